@@ -1,0 +1,29 @@
+"""Test-wide ROS 2 hygiene: localhost discovery, one DDS domain per test run, a private Context per test."""
+
+from __future__ import annotations
+
+import os
+import random
+
+# Must be set before rclpy is imported anywhere in the test run.
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+os.environ.pop("RMW_IMPLEMENTATION", None)
+# One domain per test run so two runs on one machine never cross-talk (valid ids: 0..101 on Linux).
+os.environ.setdefault("FDQ_TEST_DOMAIN_ID", str(random.SystemRandom().randint(1, 101)))
+os.environ["ROS_DOMAIN_ID"] = os.environ["FDQ_TEST_DOMAIN_ID"]
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture
+def ros_context():
+    """A fresh rclpy Context on this run's domain; pass it as `context=` to every Node and executor."""
+    import rclpy
+
+    context = rclpy.context.Context()
+    rclpy.init(args=[], context=context, domain_id=int(os.environ["ROS_DOMAIN_ID"]))
+    try:
+        yield context
+    finally:
+        context.try_shutdown()
