@@ -1,0 +1,481 @@
+"""The one place that converts numpy <-> ROS 2 messages, by the task spec's field paths.
+
+Why one module: the recorder, the converter and the policy node must read a message into the
+same feature vector, in the same order; if each had its own code they would drift apart.
+
+Extraction works on rclpy message objects AND on rosbags-deserialised ones (same attribute
+names; sequences are numpy arrays there, lists/array.array in rclpy). Building messages needs
+rclpy's generated classes, imported lazily so that extraction works without a ROS install.
+
+Main API:
+    compile_field_path(path)            -> callable(msg) -> float
+    FieldExtractor(fields, names)       -> callable(msg) -> np.ndarray
+    ObservationExtractor(spec)          -> per-topic slices and the full feature vector
+    ObservationAssembler(spec)          -> feed (topic, msg); get (stamp_ns, obs) once all topics agree
+    extract_signal(msg, signal)         -> float (reward / success / episode ...)
+    command_to_array(msg, spec)         -> np.ndarray, raises InvalidCommand
+    validate_command(values, spec)      -> (clipped array, problem or None)
+    make_command(spec, action, stamp_ns), make_signals_message(spec, topic, values, stamp_ns)
+    make_pose_stamped / make_vector3_stamped / make_joint_state / make_clock / build_message
+    stamp_to_ns(stamp), ns_to_stamp(ns), header_stamp_ns(msg)
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from fdq_ros.task_spec import FeatureSpec, SignalSpec, TaskSpec, parse_field_path
+
+if TYPE_CHECKING:
+    from fdq_ros.task_spec import CommandSpec
+
+__all__ = [
+    "ConversionError",
+    "FieldExtractor",
+    "InvalidCommand",
+    "ObservationAssembler",
+    "ObservationExtractor",
+    "build_message",
+    "command_to_array",
+    "compile_field_path",
+    "extract_signal",
+    "header_stamp_ns",
+    "make_clock",
+    "make_command",
+    "make_joint_state",
+    "make_pose_stamped",
+    "make_signals_message",
+    "make_vector3_stamped",
+    "message_class",
+    "ns_to_stamp",
+    "stamp_to_ns",
+    "validate_command",
+]
+
+
+class ConversionError(ValueError):
+    """A message does not have what the spec says (missing field, short array, wrong name)."""
+
+
+class InvalidCommand(ValueError):
+    """A command message that cannot be executed (wrong length, NaN/inf)."""
+
+
+# --------------------------------------------------------------------------------------------
+# Time
+# --------------------------------------------------------------------------------------------
+
+
+def stamp_to_ns(stamp: Any) -> int:
+    """builtin_interfaces/Time (rclpy or rosbags) -> integer nanoseconds."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def header_stamp_ns(msg: Any) -> int:
+    """A message's header.stamp in nanoseconds."""
+    return stamp_to_ns(msg.header.stamp)
+
+
+def ns_to_stamp(ns: int) -> Any:
+    """Integer nanoseconds -> rclpy builtin_interfaces.msg.Time."""
+    from builtin_interfaces.msg import Time
+
+    ns = int(ns)
+    if ns < 0:
+        raise ValueError(f"negative time stamp {ns} ns")
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+# --------------------------------------------------------------------------------------------
+# Extraction (rclpy or rosbags message objects)
+# --------------------------------------------------------------------------------------------
+
+
+def compile_field_path(path: str) -> Callable[[Any], float]:
+    """A fast getter for one numeric field path, e.g. `pose.position.x` or `position[7]`."""
+    steps = parse_field_path(path)
+
+    def get(msg: Any) -> float:
+        obj = msg
+        for name, index in steps:
+            try:
+                obj = getattr(obj, name)
+            except AttributeError:
+                raise ConversionError(
+                    f"{type(msg).__name__} message has no field {name!r} (path {path!r}): "
+                    "the message type does not match the task spec") from None
+            if index is not None:
+                try:
+                    obj = obj[index]
+                except (IndexError, TypeError):
+                    n = len(obj) if hasattr(obj, "__len__") else "?"
+                    raise ConversionError(
+                        f"{path}: index {index} out of range, the message's {name} has {n} "
+                        "entries; the publisher does not fill what the task spec expects") from None
+        return float(obj)
+
+    get.__name__ = f"get_{path}"
+    return get
+
+
+def _named_index_checks(fields: Sequence[str], names: Sequence[str] | None) -> list[tuple[str, int, str]]:
+    """For `x[i]` fields with expected names: (array attribute, i, expected msg.name[i])."""
+    if names is None:
+        return []
+    checks = []
+    for path, expected in zip(fields, names, strict=True):
+        steps = parse_field_path(path)
+        if len(steps) == 1 and steps[0][1] is not None:
+            checks.append((steps[0][0], steps[0][1], expected))
+    return checks
+
+
+class FieldExtractor:
+    """Reads a fixed list of field paths from a message into a float64 vector.
+
+    If `names` is given (JointState-style named arrays), `msg.name[i]` is checked against the
+    expected name for each indexed field, so reordered joints are an error, not wrong data.
+    """
+
+    def __init__(self, fields: Sequence[str], names: Sequence[str] | None = None, what: str = "") -> None:
+        self.fields = tuple(fields)
+        self._getters = [compile_field_path(p) for p in self.fields]
+        self._checks = _named_index_checks(self.fields, names)
+        self.what = what
+
+    @property
+    def dim(self) -> int:
+        return len(self.fields)
+
+    def check_names(self, msg: Any) -> None:
+        if not self._checks:
+            return
+        got = getattr(msg, "name", None)
+        if got is None:
+            raise ConversionError(f"{self.what}: message has no `name` array to check against")
+        for _attr, i, expected in self._checks:
+            actual = got[i] if i < len(got) else None
+            if actual != expected:
+                raise ConversionError(
+                    f"{self.what}: expected name[{i}] == {expected!r}, got {actual!r}: the publisher's "
+                    "joint/axis order differs from the task spec")
+
+    def __call__(self, msg: Any, out: np.ndarray | None = None) -> np.ndarray:
+        self.check_names(msg)
+        if out is None:
+            out = np.empty(len(self._getters), dtype=np.float64)
+        for i, g in enumerate(self._getters):
+            out[i] = g(msg)
+        return out
+
+
+def extract_signal(msg: Any, signal: SignalSpec) -> float:
+    """One scalar signal (reward, success, episode ...) from its message, name-checked if named."""
+    ex = _signal_extractor(signal)
+    return float(ex(msg)[0])
+
+
+_SIGNAL_CACHE: dict[SignalSpec, FieldExtractor] = {}
+
+
+def _signal_extractor(signal: SignalSpec) -> FieldExtractor:
+    ex = _SIGNAL_CACHE.get(signal)
+    if ex is None:
+        names = [signal.name] if signal.name is not None else None
+        ex = FieldExtractor([signal.field], names, what=f"{signal.topic} {signal.field}")
+        _SIGNAL_CACHE[signal] = ex
+    return ex
+
+
+class ObservationExtractor:
+    """Turns the observation topics' messages into the spec's feature vector.
+
+    `slices[topic]` lists (slice into the full vector, FieldExtractor) for the features of that
+    topic; `extract_topic` fills just that topic's part, `assemble` the whole vector.
+    """
+
+    def __init__(self, spec: TaskSpec) -> None:
+        self.spec = spec
+        self.obs_dim = spec.obs_dim
+        self.slices: dict[str, list[tuple[slice, FieldExtractor]]] = {}
+        start = 0
+        for f in spec.observation:
+            sl = slice(start, start + f.dim)
+            self.slices.setdefault(f.topic, []).append(
+                (sl, FieldExtractor(f.fields, f.names, what=f"{f.topic} ({f.name})")))
+            start += f.dim
+        self.topics = list(self.slices)
+
+    def extract_topic(self, topic: str, msg: Any, out: np.ndarray | None = None) -> np.ndarray:
+        """Write the features of `topic` into `out` (full-length vector) and return it."""
+        if out is None:
+            out = np.full(self.obs_dim, np.nan)
+        for sl, ex in self.slices[topic]:
+            ex(msg, out[sl])
+        return out
+
+    def topic_values(self, topic: str, msg: Any) -> list[tuple[slice, np.ndarray]]:
+        return [(sl, ex(msg)) for sl, ex in self.slices[topic]]
+
+    def assemble(self, msgs: Mapping[str, Any]) -> np.ndarray:
+        """Full feature vector from one message per observation topic."""
+        missing = [t for t in self.topics if t not in msgs]
+        if missing:
+            raise ConversionError(f"no message for observation topic(s) {missing}")
+        out = np.empty(self.obs_dim, dtype=np.float64)
+        for t in self.topics:
+            self.extract_topic(t, msgs[t], out)
+        return out
+
+
+class ObservationAssembler:
+    """Collects observation messages as they arrive; yields the vector once every topic has a
+    message with the same header stamp (what the sim publishes per step).
+
+    Used by the behaviour policies and the policy node: the same feature vector the converter
+    builds from the bag.
+    """
+
+    def __init__(self, spec: TaskSpec, tolerance_ns: int = 0) -> None:
+        self.extractor = ObservationExtractor(spec)
+        self.tolerance_ns = int(tolerance_ns)
+        self._latest: dict[str, tuple[int, list[tuple[slice, np.ndarray]]]] = {}
+        self.last_stamp_ns: int | None = None
+
+    @property
+    def topics(self) -> list[str]:
+        return self.extractor.topics
+
+    def reset(self) -> None:
+        self._latest.clear()
+        self.last_stamp_ns = None
+
+    def add(self, topic: str, msg: Any) -> tuple[int, np.ndarray] | None:
+        """Feed one message; returns (stamp_ns, obs) when all topics agree on a new stamp."""
+        stamp = header_stamp_ns(msg)
+        self._latest[topic] = (stamp, self.extractor.topic_values(topic, msg))
+        if len(self._latest) < len(self.extractor.topics):
+            return None
+        if any(abs(s - stamp) > self.tolerance_ns for s, _ in self._latest.values()):
+            return None
+        if self.last_stamp_ns is not None and stamp == self.last_stamp_ns:
+            return None
+        out = np.empty(self.extractor.obs_dim, dtype=np.float64)
+        for _s, parts in self._latest.values():
+            for sl, vals in parts:
+                out[sl] = vals
+        self.last_stamp_ns = stamp
+        return stamp, out
+
+
+# --------------------------------------------------------------------------------------------
+# Commands
+# --------------------------------------------------------------------------------------------
+
+
+def validate_command(values: Any, spec: TaskSpec | CommandSpec) -> tuple[np.ndarray | None, str | None]:
+    """Check a command vector: (clipped command, None) if usable, (clipped, 'clipped ...') if it
+    was out of bounds, (None, reason) if it must be rejected (wrong length, NaN/inf)."""
+    cmd = spec.command if isinstance(spec, TaskSpec) else spec
+    try:
+        arr = np.asarray(values, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        return None, f"not a numeric vector: {values!r}"
+    if arr.shape[0] != cmd.dim:
+        return None, f"has {arr.shape[0]} values, expected {cmd.dim}"
+    if not np.all(np.isfinite(arr)):
+        return None, f"contains NaN/inf: {arr.tolist()}"
+    clipped = np.clip(arr, cmd.low, cmd.high)
+    if np.any(clipped != arr):
+        return clipped, f"out of bounds, clipped: {arr.tolist()}"
+    return arr, None
+
+
+def command_to_array(msg: Any, spec: TaskSpec | CommandSpec) -> np.ndarray:
+    """A command message -> action vector (not clipped). Raises InvalidCommand if unusable.
+
+    For JointState-style commands with axis names, a message that carries names must carry the
+    spec's names in the spec's order; an empty name list is accepted (bare arrays).
+    """
+    cmd = spec.command if isinstance(spec, TaskSpec) else spec
+    steps = [parse_field_path(p) for p in cmd.fields]
+    arrays = {s[0][0] for s in steps if len(s) == 1 and s[0][1] is not None}
+    for attr in arrays:
+        n = len(getattr(msg, attr, ()))
+        want = 1 + max(s[0][1] for s in steps if s[0][0] == attr)
+        if n != want:
+            raise InvalidCommand(f"command {attr} has {n} values, expected {want} ({', '.join(cmd.names or [])})")
+    names = getattr(msg, "name", None)
+    if cmd.names is not None and names is not None and len(names) > 0:
+        if list(names)[: len(cmd.names)] != list(cmd.names):
+            raise InvalidCommand(f"command axis names {list(names)} differ from the spec's {list(cmd.names)}")
+    try:
+        arr = FieldExtractor(cmd.fields, None, what=cmd.topic)(msg)
+    except ConversionError as exc:
+        raise InvalidCommand(str(exc)) from None
+    if not np.all(np.isfinite(arr)):
+        raise InvalidCommand(f"command contains NaN/inf: {arr.tolist()}")
+    return arr
+
+
+# --------------------------------------------------------------------------------------------
+# Building messages (rclpy classes)
+# --------------------------------------------------------------------------------------------
+
+
+def message_class(msgtype: str) -> type:
+    """`geometry_msgs/msg/PoseStamped` -> the rclpy message class."""
+    parts = msgtype.split("/")
+    if len(parts) != 3 or parts[1] != "msg":
+        raise ValueError(f"message type must look like pkg/msg/Name, got {msgtype!r}")
+    try:
+        module = importlib.import_module(f"{parts[0]}.msg")
+        return getattr(module, parts[2])
+    except (ImportError, AttributeError):
+        raise ValueError(f"message type {msgtype!r} is not installed for rclpy") from None
+
+
+def _header(msg: Any, stamp_ns: int, frame_id: str) -> None:
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.header.frame_id = frame_id
+
+
+def build_message(msgtype: str, fields: Sequence[str], values: Iterable[float], stamp_ns: int | None = None,
+                  names: Sequence[str] | None = None, frame_id: str = "") -> Any:
+    """A message of `msgtype` with each field path set to its value (inverse of FieldExtractor).
+
+    Sequences grow to fit the indices; `names` (if given) fill `msg.name` at the same indices.
+    """
+    msg = message_class(msgtype)()
+    values = [float(v) for v in values]
+    if len(values) != len(fields):
+        raise ValueError(f"{len(values)} values for {len(fields)} fields")
+    arrays: dict[tuple[int, str], list] = {}
+    name_arr: dict[int, str] = {}
+    for k, (path, value) in enumerate(zip(fields, values, strict=True)):
+        steps = parse_field_path(path)
+        obj = msg
+        for name, index in steps[:-1]:
+            obj = getattr(obj, name)
+            if index is not None:
+                obj = obj[index]
+        name, index = steps[-1]
+        if index is None:
+            current = getattr(obj, name)
+            setattr(obj, name, type(current)(value) if isinstance(current, (int, bool)) else value)
+        else:
+            arr = arrays.setdefault((id(obj), name), [obj, name, {}])
+            arr[2][index] = value
+            if names is not None:
+                name_arr[index] = names[k]
+    for obj, name, items in arrays.values():
+        current = list(getattr(obj, name))
+        n = max(len(current), max(items) + 1)
+        current += [0.0] * (n - len(current))
+        for i, v in items.items():
+            current[i] = v
+        setattr(obj, name, current)
+    if name_arr and hasattr(msg, "name"):
+        n = max(name_arr) + 1
+        msg.name = [name_arr.get(i, "") for i in range(n)]
+    if stamp_ns is not None and hasattr(msg, "header"):
+        _header(msg, stamp_ns, frame_id)
+    return msg
+
+
+def make_command(spec: TaskSpec | CommandSpec, action: Sequence[float], stamp_ns: int) -> Any:
+    """The command message for an action vector, stamped with the observation it answers."""
+    cmd = spec.command if isinstance(spec, TaskSpec) else spec
+    action = np.asarray(action, dtype=np.float64).reshape(-1)
+    if action.shape[0] != cmd.dim:
+        raise ValueError(f"action has {action.shape[0]} values, the command has {cmd.dim} fields")
+    return build_message(cmd.type, cmd.fields, action, stamp_ns, cmd.names)
+
+
+def make_signals_message(spec: TaskSpec, topic: str, values: Mapping[str, float], stamp_ns: int) -> Any:
+    """The message on `topic` carrying the spec's scalar signals (reward, success, episode, ...).
+
+    `values` maps signal keys (`reward`, `success`, `episode` and the keys of `signals:`) to numbers;
+    every signal of the spec on this topic must be given.
+    """
+    sigs: dict[str, SignalSpec] = {}
+    if spec.reward.signal is not None:
+        sigs["reward"] = spec.reward.signal
+    sigs["success"] = spec.success
+    sigs["episode"] = spec.episode
+    sigs.update(spec.signals)
+    mine = {k: s for k, s in sigs.items() if s.topic == topic}
+    if not mine:
+        raise ValueError(f"the task spec has no signal on {topic}")
+    missing = [k for k in mine if k not in values]
+    if missing:
+        raise ValueError(f"no value for signal(s) {missing} on {topic}")
+    types = {s.type for s in mine.values()}
+    if len(types) != 1:
+        raise ValueError(f"signals on {topic} disagree on the type: {types}")
+    keys = list(mine)
+    names = [mine[k].name or k for k in keys]
+    return build_message(types.pop(), [mine[k].field for k in keys], [values[k] for k in keys], stamp_ns, names)
+
+
+def make_pose_stamped(stamp_ns: int, frame_id: str, position: Sequence[float], quat_xyzw: Sequence[float]) -> Any:
+    from geometry_msgs.msg import PoseStamped
+
+    msg = PoseStamped()
+    _header(msg, stamp_ns, frame_id)
+    p, q = msg.pose.position, msg.pose.orientation
+    p.x, p.y, p.z = (float(v) for v in position)
+    q.x, q.y, q.z, q.w = (float(v) for v in quat_xyzw)
+    return msg
+
+
+def make_vector3_stamped(stamp_ns: int, frame_id: str, vector: Sequence[float]) -> Any:
+    from geometry_msgs.msg import Vector3Stamped
+
+    msg = Vector3Stamped()
+    _header(msg, stamp_ns, frame_id)
+    msg.vector.x, msg.vector.y, msg.vector.z = (float(v) for v in vector)
+    return msg
+
+
+def make_joint_state(stamp_ns: int, names: Sequence[str], position: Sequence[float],
+                     velocity: Sequence[float] | None = None, effort: Sequence[float] | None = None,
+                     frame_id: str = "") -> Any:
+    from sensor_msgs.msg import JointState
+
+    msg = JointState()
+    _header(msg, stamp_ns, frame_id)
+    msg.name = list(names)
+    msg.position = [float(v) for v in position]
+    if velocity is not None:
+        msg.velocity = [float(v) for v in velocity]
+    if effort is not None:
+        msg.effort = [float(v) for v in effort]
+    return msg
+
+
+def make_clock(stamp_ns: int) -> Any:
+    from rosgraph_msgs.msg import Clock
+
+    return Clock(clock=ns_to_stamp(stamp_ns))
+
+
+def is_finite_vector(x: Any) -> bool:
+    arr = np.asarray(x, dtype=np.float64)
+    return bool(arr.size) and bool(np.all(np.isfinite(arr)))
+
+
+def feature_of(spec: TaskSpec, name: str) -> tuple[FeatureSpec, slice]:
+    """The feature block named `name` and its slice in the observation vector."""
+    start = 0
+    for f in spec.observation:
+        if f.name == name:
+            return f, slice(start, start + f.dim)
+        start += f.dim
+    raise KeyError(f"task {spec.name} has no observation feature {name!r}; it has "
+                   f"{[f.name for f in spec.observation]}")
+

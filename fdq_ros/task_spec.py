@@ -1,0 +1,636 @@
+"""Task spec: the one YAML file per task that the sim, recorder, converter and policy node all read.
+
+Why one file: what a deployed policy sees must be exactly what it was trained on. The spec names
+every observation feature (topic, message type, field paths, order), the command (topic, type,
+fields, bounds), the reward / success / episode signals and the control rate. It is validated on
+load against the ROS 2 Jazzy message definitions (rosbags' typestore, so no ROS install is needed),
+so a wrong field path or an unknown type is a clear error at start, never a crash mid-run.
+
+Schema: docs/task_spec.md. Entry points: `load_task_spec(path_or_name)`, `parse_task_spec(dict)`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import sys
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+__all__ = [
+    "AlignmentSpec",
+    "CommandSpec",
+    "EnvSpec",
+    "FeatureSpec",
+    "RewardSpec",
+    "SignalSpec",
+    "TaskSpec",
+    "TaskSpecError",
+    "TopicSpec",
+    "config_dirs",
+    "find_task_spec",
+    "load_task_spec",
+    "parse_field_path",
+    "parse_task_spec",
+    "validate_field_path",
+]
+
+PACKAGE = "fdq_ros"
+SCHEMA_VERSION = 1
+_NUMERIC_BASE_TYPES = {
+    "bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16",
+    "int32", "uint32", "int64", "uint64",
+}
+_PATH_STEP = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)(?:\[(\d+)\])?$")
+_STAMP_MODES = ("header", "log")
+_STEP_SOURCES = ("command", "grid")
+_REWARD_SOURCES = ("topic", "success")
+
+
+class TaskSpecError(ValueError):
+    """A task spec that cannot be used; the message names the file, the entry and the fix."""
+
+
+# --------------------------------------------------------------------------------------------
+# Dataclasses
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TopicSpec:
+    """A topic and its ROS 2 message type (`pkg/msg/Name`)."""
+
+    topic: str
+    type: str
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    """Which simulator builds this task (only the sim arm node reads it)."""
+
+    suite: str
+    name: str
+    robot: str
+    controller: str
+    reward_shaping: bool = True
+    options: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class AlignmentSpec:
+    """How the converter turns topics into transitions.
+
+    stamp: `header` aligns on header.stamp (the sim clock), `log` on the bag's receive time.
+    tolerance_s: how far a message's stamp may be from the step stamp and still count.
+    step_source: `command` makes one transition per command message (lock-step data),
+        `grid` one per control period (real-time data).
+    """
+
+    stamp: str = "header"
+    tolerance_s: float = 0.025
+    step_source: str = "command"
+
+
+@dataclass(frozen=True)
+class FeatureSpec:
+    """One named block of the observation vector, read from one topic by field paths."""
+
+    name: str
+    topic: str
+    type: str
+    fields: tuple[str, ...]
+    names: tuple[str, ...] | None = None  # expected msg.name[i] for each `x[i]` field, if any
+
+    @property
+    def dim(self) -> int:
+        return len(self.fields)
+
+    @property
+    def feature_names(self) -> list[str]:
+        if self.dim == 1:
+            return [self.name]
+        return [f"{self.name}[{i}]" for i in range(self.dim)]
+
+
+@dataclass(frozen=True)
+class CommandSpec:
+    """The action: one stamped message per control step, bounds per axis."""
+
+    topic: str
+    type: str
+    fields: tuple[str, ...]
+    names: tuple[str, ...] | None
+    low: np.ndarray
+    high: np.ndarray
+    safe_command: np.ndarray
+
+    @property
+    def dim(self) -> int:
+        return len(self.fields)
+
+    def clip(self, action: np.ndarray) -> np.ndarray:
+        return np.clip(np.asarray(action, dtype=np.float64), self.low, self.high)
+
+
+@dataclass(frozen=True)
+class SignalSpec:
+    """A scalar signal (reward, success, episode index, ...) read from one field of a topic."""
+
+    topic: str
+    type: str
+    field: str
+    name: str | None = None  # expected msg.name[i] when `field` indexes a named array
+
+
+@dataclass(frozen=True)
+class RewardSpec:
+    """Where the reward comes from: a topic field, or 1.0 when the success signal is set."""
+
+    source: str
+    signal: SignalSpec | None  # None when source == "success"
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """A validated task spec. Build it with `load_task_spec` or `parse_task_spec`."""
+
+    name: str
+    env: EnvSpec
+    control_rate_hz: float
+    horizon: int
+    alignment: AlignmentSpec
+    observation: tuple[FeatureSpec, ...]
+    command: CommandSpec
+    reward: RewardSpec
+    success: SignalSpec
+    episode: SignalSpec
+    signals: dict[str, SignalSpec]
+    extra_topics: tuple[TopicSpec, ...]
+    success_ends_episode: bool
+    raw: dict[str, Any] = field(repr=False, compare=False, default_factory=dict)
+    source: str = field(compare=False, default="<dict>")
+
+    @property
+    def obs_dim(self) -> int:
+        return sum(f.dim for f in self.observation)
+
+    @property
+    def act_dim(self) -> int:
+        return self.command.dim
+
+    @property
+    def dt(self) -> float:
+        """Control period in seconds."""
+        return 1.0 / self.control_rate_hz
+
+    @property
+    def feature_names(self) -> list[str]:
+        """One name per scalar of the observation vector, e.g. `robot0_eef_pos[0]`."""
+        return [n for f in self.observation for n in f.feature_names]
+
+    @property
+    def action_names(self) -> list[str]:
+        if self.command.names is not None:
+            return list(self.command.names)
+        return [f"action[{i}]" for i in range(self.act_dim)]
+
+    @property
+    def observation_topics(self) -> dict[str, str]:
+        """Topic -> type for the observation, in first-use order."""
+        out: dict[str, str] = {}
+        for f in self.observation:
+            out.setdefault(f.topic, f.type)
+        return out
+
+    def topics(self) -> dict[str, str]:
+        """Every topic the spec names (what the recorder records): topic -> type."""
+        out = dict(self.observation_topics)
+        out.setdefault(self.command.topic, self.command.type)
+        sigs = [self.success, self.episode, *self.signals.values()]
+        if self.reward.signal is not None:
+            sigs.insert(0, self.reward.signal)
+        for s in sigs:
+            out.setdefault(s.topic, s.type)
+        for t in self.extra_topics:
+            out.setdefault(t.topic, t.type)
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        """The spec as loaded (plain data), e.g. to embed in a dataset's attributes."""
+        return json.loads(json.dumps(self.raw))
+
+    def to_yaml(self) -> str:
+        return yaml.safe_dump(self.to_dict(), sort_keys=False)
+
+    def fingerprint(self) -> str:
+        """sha256 of the contract part (features, command, rate): equal specs, equal policies."""
+        contract = {
+            "observation": [[f.topic, f.type, list(f.fields)] for f in self.observation],
+            "command": [self.command.topic, self.command.type, list(self.command.fields),
+                        self.command.low.tolist(), self.command.high.tolist()],
+            "control_rate_hz": self.control_rate_hz,
+        }
+        return hashlib.sha256(json.dumps(contract, sort_keys=True).encode()).hexdigest()
+
+
+# --------------------------------------------------------------------------------------------
+# Message-definition checks (rosbags typestore: the Jazzy definitions, no ROS install needed)
+# --------------------------------------------------------------------------------------------
+
+
+@lru_cache(maxsize=1)
+def _typestore():
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+def known_message_types() -> list[str]:
+    """All standard message types the spec may name."""
+    return sorted(_typestore().fielddefs)
+
+
+def parse_field_path(path: str) -> list[tuple[str, int | None]]:
+    """`pose.position.x` -> [('pose', None), ('position', None), ('x', None)]; `position[3]` indexes."""
+    if not isinstance(path, str) or not path:
+        raise ValueError(f"field path must be a non-empty string, got {path!r}")
+    steps = []
+    for part in path.split("."):
+        m = _PATH_STEP.match(part)
+        if not m:
+            raise ValueError(
+                f"bad field path {path!r}: step {part!r} is not `name` or `name[index]`")
+        steps.append((m.group(1), int(m.group(2)) if m.group(2) is not None else None))
+    return steps
+
+
+def validate_field_path(msgtype: str, path: str) -> str:
+    """Check that `path` names a numeric scalar of `msgtype`; returns its base type or raises ValueError."""
+    from rosbags.interfaces import Nodetype
+
+    store = _typestore()
+    if msgtype not in store.fielddefs:
+        raise ValueError(f"unknown message type {msgtype!r}")
+    current = msgtype
+    steps = parse_field_path(path)
+    for i, (name, index) in enumerate(steps):
+        fields = dict(store.fielddefs[current][1])
+        if name not in fields:
+            raise ValueError(
+                f"{current} has no field {name!r} (in path {path!r}); its fields are "
+                f"{', '.join(fields)}")
+        nodetype, details = fields[name]
+        last = i == len(steps) - 1
+        if nodetype in (Nodetype.ARRAY, Nodetype.SEQUENCE):
+            (elem_type, elem_details), bound = details
+            if index is None:
+                raise ValueError(f"{current}.{name} is an array: index it, e.g. {name}[0]")
+            if nodetype == Nodetype.ARRAY and index >= bound:
+                raise ValueError(f"{current}.{name} has {bound} elements, index {index} is out of range")
+            nodetype, details = elem_type, elem_details
+        elif index is not None:
+            raise ValueError(f"{current}.{name} is not an array; drop the [{index}]")
+        if nodetype == Nodetype.BASE:
+            base = details[0]
+            if not last:
+                raise ValueError(f"{current}.{name} is a {base}, it has no sub-field (path {path!r})")
+            if base not in _NUMERIC_BASE_TYPES:
+                raise ValueError(f"{current}.{name} is a {base}, not a number (path {path!r})")
+            return base
+        if nodetype == Nodetype.NAME:
+            if last:
+                sub = ", ".join(n for n, _ in store.fielddefs[details][1])
+                raise ValueError(
+                    f"{current}.{name} is a {details} message, not a number: pick one of its "
+                    f"fields ({sub})")
+            current = details
+            continue
+        raise ValueError(f"{current}.{name}: unsupported field kind {nodetype}")
+    raise ValueError(f"empty field path {path!r}")  # pragma: no cover
+
+
+def has_header(msgtype: str) -> bool:
+    fields = dict(_typestore().fielddefs[msgtype][1])
+    return "header" in fields and fields["header"][1] == "std_msgs/msg/Header"
+
+
+# --------------------------------------------------------------------------------------------
+# Parsing
+# --------------------------------------------------------------------------------------------
+
+
+class _Ctx:
+    """Builds error messages that name the file and the entry."""
+
+    def __init__(self, source: str) -> None:
+        self.source = source
+
+    def fail(self, entry: str, problem: str, fix: str = "") -> TaskSpecError:
+        msg = f"task spec {self.source}: {entry}: {problem}"
+        if fix:
+            msg += f" -> {fix}"
+        return TaskSpecError(msg)
+
+    def get(self, d: Any, key: str, entry: str, kind: type | tuple[type, ...], default: Any = ...) -> Any:
+        if not isinstance(d, dict):
+            raise self.fail(entry, f"expected a mapping, got {type(d).__name__}")
+        if key not in d:
+            if default is ...:
+                raise self.fail(f"{entry}.{key}" if entry else key, "missing", "add it (see docs/task_spec.md)")
+            return default
+        value = d[key]
+        if kind is float and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)  # accept int where a float is expected
+        if not isinstance(value, kind) or (kind is not bool and isinstance(value, bool) and kind in (int, float)):
+            want = kind.__name__ if isinstance(kind, type) else "/".join(k.__name__ for k in kind)
+            raise self.fail(f"{entry}.{key}" if entry else key,
+                            f"expected {want}, got {value!r}")
+        return value
+
+    def msgtype(self, value: Any, entry: str) -> str:
+        if not isinstance(value, str):
+            raise self.fail(entry, f"message type must be a string, got {value!r}")
+        store = _typestore()
+        if value not in store.fielddefs:
+            # Accept the ROS 1 / short form `pkg/Name` with a hint.
+            parts = value.split("/")
+            guess = f"{parts[0]}/msg/{parts[-1]}" if len(parts) == 2 else None
+            if guess and guess in store.fielddefs:
+                raise self.fail(entry, f"message type {value!r} must be spelled {guess!r}",
+                                f"write type: {guess}")
+            close = [t for t in store.fielddefs if t.split("/")[-1].lower() == parts[-1].lower()]
+            hint = f"did you mean {close[0]!r}?" if close else (
+                "use a standard ROS 2 Jazzy type from common_interfaces, e.g. sensor_msgs/msg/JointState")
+            raise self.fail(entry, f"unknown message type {value!r}", hint)
+        return value
+
+    def path(self, msgtype: str, path: Any, entry: str) -> str:
+        try:
+            validate_field_path(msgtype, path)
+        except ValueError as exc:
+            raise self.fail(entry, str(exc), "fix the field path to a numeric field of the type") from None
+        return path
+
+    def topic(self, value: Any, entry: str) -> str:
+        if not isinstance(value, str) or not re.match(r"^/?[A-Za-z_][A-Za-z0-9_/]*$", value) or "//" in value \
+                or value.endswith("/"):
+            raise self.fail(entry, f"bad topic name {value!r}", "use a ROS topic name like /fdq/eef_pose")
+        return value if value.startswith("/") else "/" + value
+
+
+def _vector(ctx: _Ctx, value: Any, dim: int, entry: str) -> np.ndarray:
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        arr = np.full(dim, float(value))
+    elif isinstance(value, list) and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+        if len(value) != dim:
+            raise ctx.fail(entry, f"has {len(value)} values but the command has {dim} fields",
+                           f"give one number or {dim} numbers")
+        arr = np.asarray(value, dtype=np.float64)
+    else:
+        raise ctx.fail(entry, f"expected a number or a list of {dim} numbers, got {value!r}")
+    if not np.all(np.isfinite(arr)):
+        raise ctx.fail(entry, f"must be finite, got {value!r}")
+    return arr
+
+
+def _names_for(ctx: _Ctx, d: dict, fields: list[str], entry: str) -> tuple[str, ...] | None:
+    names = d.get("names")
+    if names is None:
+        return None
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+        raise ctx.fail(f"{entry}.names", f"expected a list of strings, got {names!r}")
+    if len(names) != len(fields):
+        raise ctx.fail(f"{entry}.names", f"has {len(names)} names for {len(fields)} fields",
+                       "give one name per field")
+    if len(set(names)) != len(names):
+        raise ctx.fail(f"{entry}.names", f"names repeat: {names}")
+    return tuple(names)
+
+
+def _signal(ctx: _Ctx, d: Any, entry: str) -> SignalSpec:
+    topic = ctx.topic(ctx.get(d, "topic", entry, str), f"{entry}.topic")
+    msgtype = ctx.msgtype(ctx.get(d, "type", entry, str), f"{entry}.type")
+    path = ctx.path(msgtype, ctx.get(d, "field", entry, str), f"{entry}.field")
+    name = ctx.get(d, "name", entry, str, None)
+    if not has_header(msgtype):
+        raise ctx.fail(f"{entry}.type", f"{msgtype} has no header stamp, so it cannot be time-aligned",
+                       "use a stamped type (e.g. sensor_msgs/msg/JointState with named entries)")
+    return SignalSpec(topic, msgtype, path, name)
+
+
+def parse_task_spec(data: Any, source: str = "<dict>") -> TaskSpec:
+    """Validate a spec given as plain data (e.g. from a dataset's attributes); raises TaskSpecError."""
+    ctx = _Ctx(source)
+    if not isinstance(data, dict):
+        raise ctx.fail("top level", f"expected a mapping, got {type(data).__name__}",
+                       "the file must be a YAML mapping (see docs/task_spec.md)")
+    known = {"schema_version", "name", "description", "env", "control_rate_hz", "horizon", "alignment",
+             "observation", "command", "reward", "success", "episode", "signals", "extra_topics",
+             "success_ends_episode"}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise ctx.fail(", ".join(unknown), "unknown key(s)", f"remove them; known keys: {', '.join(sorted(known))}")
+    version = ctx.get(data, "schema_version", "", int, SCHEMA_VERSION)
+    if version != SCHEMA_VERSION:
+        raise ctx.fail("schema_version", f"is {version}, this code reads {SCHEMA_VERSION}")
+
+    name = ctx.get(data, "name", "", str)
+    e = ctx.get(data, "env", "", dict)
+    env = EnvSpec(
+        suite=ctx.get(e, "suite", "env", str),
+        name=ctx.get(e, "name", "env", str),
+        robot=ctx.get(e, "robot", "env", str, "Panda"),
+        controller=ctx.get(e, "controller", "env", str, "OSC_POSE"),
+        reward_shaping=ctx.get(e, "reward_shaping", "env", bool, True),
+        options=ctx.get(e, "options", "env", dict, {}),
+    )
+    rate = ctx.get(data, "control_rate_hz", "", float)
+    if not (np.isfinite(rate) and 0.0 < rate <= 10000.0):
+        raise ctx.fail("control_rate_hz", f"must be in (0, 10000], got {rate}")
+    horizon = ctx.get(data, "horizon", "", int)
+    if horizon < 1:
+        raise ctx.fail("horizon", f"must be >= 1, got {horizon}")
+
+    a = ctx.get(data, "alignment", "", dict, {})
+    alignment = AlignmentSpec(
+        stamp=ctx.get(a, "stamp", "alignment", str, "header"),
+        tolerance_s=ctx.get(a, "tolerance_s", "alignment", float, 0.5 / rate),
+        step_source=ctx.get(a, "step_source", "alignment", str, "command"),
+    )
+    if alignment.stamp not in _STAMP_MODES:
+        raise ctx.fail("alignment.stamp", f"is {alignment.stamp!r}", f"use one of {_STAMP_MODES}")
+    if alignment.step_source not in _STEP_SOURCES:
+        raise ctx.fail("alignment.step_source", f"is {alignment.step_source!r}", f"use one of {_STEP_SOURCES}")
+    if not (0.0 < alignment.tolerance_s < 1.0 / rate):
+        raise ctx.fail("alignment.tolerance_s", f"is {alignment.tolerance_s}, must be in (0, one control period "
+                       f"= {1.0 / rate:.4g} s)", "half a period is a good value")
+
+    obs_list = ctx.get(data, "observation", "", list)
+    if not obs_list:
+        raise ctx.fail("observation", "is empty", "list at least one feature")
+    features: list[FeatureSpec] = []
+    topic_types: dict[str, str] = {}
+
+    def claim(topic: str, msgtype: str, entry: str) -> None:
+        if topic_types.setdefault(topic, msgtype) != msgtype:
+            raise ctx.fail(entry, f"topic {topic} is given type {msgtype} here but {topic_types[topic]} elsewhere",
+                           "one topic has one type")
+
+    seen_names: set[str] = set()
+    for i, f in enumerate(obs_list):
+        entry = f"observation[{i}]"
+        fname = ctx.get(f, "name", entry, str)
+        entry = f"observation[{i}] ({fname})"
+        if fname in seen_names:
+            raise ctx.fail(entry, f"feature name {fname!r} repeats", "feature names must be unique")
+        seen_names.add(fname)
+        topic = ctx.topic(ctx.get(f, "topic", entry, str), f"{entry}.topic")
+        msgtype = ctx.msgtype(ctx.get(f, "type", entry, str), f"{entry}.type")
+        claim(topic, msgtype, f"{entry}.type")
+        fields = ctx.get(f, "fields", entry, list)
+        if not fields:
+            raise ctx.fail(f"{entry}.fields", "is empty", "list at least one field path")
+        for j, p in enumerate(fields):
+            ctx.path(msgtype, p, f"{entry}.fields[{j}]")
+        if "dim" in f and f["dim"] != len(fields):
+            raise ctx.fail(f"{entry}.dim", f"says {f['dim']} but {len(fields)} fields are listed",
+                           "make dim match the fields (or drop dim)")
+        if not has_header(msgtype) and alignment.stamp == "header":
+            raise ctx.fail(f"{entry}.type", f"{msgtype} has no header stamp but alignment.stamp is 'header'",
+                           "use a stamped type (e.g. geometry_msgs/msg/PoseStamped)")
+        extra = set(f) - {"name", "topic", "type", "fields", "names", "dim"}
+        if extra:
+            raise ctx.fail(entry, f"unknown key(s) {sorted(extra)}", "remove them")
+        features.append(FeatureSpec(fname, topic, msgtype, tuple(fields), _names_for(ctx, f, fields, entry)))
+
+    c = ctx.get(data, "command", "", dict)
+    ctopic = ctx.topic(ctx.get(c, "topic", "command", str), "command.topic")
+    ctype = ctx.msgtype(ctx.get(c, "type", "command", str), "command.type")
+    claim(ctopic, ctype, "command.type")
+    if ctopic in {f.topic for f in features}:
+        raise ctx.fail("command.topic", f"{ctopic} is also an observation topic", "give the command its own topic")
+    cfields = ctx.get(c, "fields", "command", list)
+    if not cfields:
+        raise ctx.fail("command.fields", "is empty")
+    for j, p in enumerate(cfields):
+        ctx.path(ctype, p, f"command.fields[{j}]")
+    if "dim" in c and c["dim"] != len(cfields):
+        raise ctx.fail("command.dim", f"says {c['dim']} but {len(cfields)} fields are listed")
+    cdim = len(cfields)
+    low = _vector(ctx, ctx.get(c, "low", "command", (int, float, list)), cdim, "command.low")
+    high = _vector(ctx, ctx.get(c, "high", "command", (int, float, list)), cdim, "command.high")
+    if np.any(low >= high):
+        raise ctx.fail("command.low/high", f"low must be < high on every axis (low={low.tolist()}, "
+                       f"high={high.tolist()})", "swap or fix the bounds")
+    safe = _vector(ctx, ctx.get(c, "safe_command", "command", (int, float, list), 0.0), cdim, "command.safe_command")
+    if np.any(safe < low) or np.any(safe > high):
+        raise ctx.fail("command.safe_command", f"{safe.tolist()} is outside [low, high]",
+                       "pick a safe command within the bounds")
+    if not has_header(ctype):
+        raise ctx.fail("command.type", f"{ctype} has no header stamp", "use a stamped type, e.g. sensor_msgs/msg/JointState")
+    command = CommandSpec(ctopic, ctype, tuple(cfields), _names_for(ctx, c, cfields, "command"), low, high, safe)
+
+    r = ctx.get(data, "reward", "", dict)
+    rsource = ctx.get(r, "source", "reward", str, "topic")
+    if rsource not in _REWARD_SOURCES:
+        raise ctx.fail("reward.source", f"is {rsource!r}", f"use one of {_REWARD_SOURCES}")
+    reward = RewardSpec(rsource, _signal(ctx, r, "reward") if rsource == "topic" else None)
+    success = _signal(ctx, ctx.get(data, "success", "", dict), "success")
+    episode = _signal(ctx, ctx.get(data, "episode", "", dict), "episode")
+    signals = {}
+    for key, s in ctx.get(data, "signals", "", dict, {}).items():
+        signals[str(key)] = _signal(ctx, s, f"signals.{key}")
+    for sname, s in [("reward", reward.signal), ("success", success), ("episode", episode), *signals.items()]:
+        if s is not None:
+            claim(s.topic, s.type, f"{sname}.type")
+
+    extras = []
+    for i, t in enumerate(ctx.get(data, "extra_topics", "", list, [])):
+        topic = ctx.topic(ctx.get(t, "topic", f"extra_topics[{i}]", str), f"extra_topics[{i}].topic")
+        msgtype = ctx.msgtype(ctx.get(t, "type", f"extra_topics[{i}]", str), f"extra_topics[{i}].type")
+        claim(topic, msgtype, f"extra_topics[{i}].type")
+        extras.append(TopicSpec(topic, msgtype))
+
+    return TaskSpec(
+        name=name, env=env, control_rate_hz=rate, horizon=horizon, alignment=alignment,
+        observation=tuple(features), command=command, reward=reward, success=success, episode=episode,
+        signals=signals, extra_topics=tuple(extras),
+        success_ends_episode=ctx.get(data, "success_ends_episode", "", bool, True),
+        raw=json.loads(json.dumps(data)), source=source,
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Finding and loading files
+# --------------------------------------------------------------------------------------------
+
+
+def config_dirs() -> list[Path]:
+    """Where task specs are looked up by name, first match wins.
+
+    $FDQ_CONFIG_DIR, then config/ next to the package (source checkout / `pip install -e .`,
+    which installs no data_files), then share/fdq_ros/config under each ament prefix and under
+    sys.prefix (colcon / wheel installs).
+    """
+    dirs: list[Path] = []
+    if os.environ.get("FDQ_CONFIG_DIR"):
+        dirs.append(Path(os.environ["FDQ_CONFIG_DIR"]))
+    here = Path(__file__).resolve().parent
+    dirs += [here.parent / "config", here / "config"]
+    prefixes = [p for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
+    prefixes.append(sys.prefix)
+    dirs += [Path(p) / "share" / PACKAGE / "config" for p in prefixes]
+    out: list[Path] = []
+    for d in dirs:
+        if d not in out:
+            out.append(d)
+    return out
+
+
+def find_task_spec(path_or_name: str | os.PathLike) -> Path:
+    """A spec file path from a path or a task name (`lift` -> config/lift.yaml)."""
+    p = Path(path_or_name)
+    looks_like_path = p.suffix in (".yaml", ".yml") or len(p.parts) > 1
+    if p.is_file():
+        return p
+    if looks_like_path:
+        raise TaskSpecError(f"task spec {p}: file not found -> check the path, or give a task name "
+                            f"like 'lift' to look it up in {config_dirs()[1]}")
+    tried = []
+    for d in config_dirs():
+        for ext in (".yaml", ".yml"):
+            cand = d / f"{p.name}{ext}"
+            tried.append(str(cand))
+            if cand.is_file():
+                return cand
+    available = sorted({c.stem for d in config_dirs() if d.is_dir() for c in d.glob("*.yaml")
+                        if _looks_like_task_spec(c)})
+    raise TaskSpecError(f"task spec {str(path_or_name)!r}: no such task; looked in {', '.join(tried[::2])}"
+                        f" -> use one of {available or '(none found)'} or give a path to a .yaml file")
+
+
+def _looks_like_task_spec(path: Path) -> bool:
+    try:
+        data = yaml.safe_load(path.read_text())
+    except Exception:  # noqa: BLE001 - just for listing
+        return False
+    return isinstance(data, dict) and "observation" in data and "command" in data
+
+
+def load_task_spec(path_or_name: str | os.PathLike) -> TaskSpec:
+    """Load and validate a task spec from a file path or a task name; raises TaskSpecError."""
+    path = find_task_spec(path_or_name)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise TaskSpecError(f"task spec {path}: not valid YAML: {exc} -> fix the syntax") from None
+    except OSError as exc:
+        raise TaskSpecError(f"task spec {path}: cannot read: {exc}") from None
+    return parse_task_spec(data, source=str(path))
