@@ -1,0 +1,169 @@
+"""What every offline-RL algorithm of fdq shares: the shared Q-network critics, their targets, and
+forward-dynamics pretraining of the critics' trunks (the paper's Algorithm 1).
+
+An algorithm subclasses `OfflineAlgorithm`, builds its actor (and any extra nets) in `build()`, and
+implements `update(batch)`. Pretraining, the joint-loss and frozen-trunk variants, target syncing
+and state (de)serialisation live here, so they are identical across algorithms and vanilla and
+pretrained runs differ only in the pretraining switch.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import torch
+from torch import nn
+
+from fdq_core.batch import Batch
+from fdq_core.networks import SharedQNetwork
+
+DYNAMICS_TARGETS = ("next_state", "delta")
+
+
+@dataclass
+class AlgoConfig:
+    """Settings common to every algorithm."""
+
+    hidden_sizes: tuple[int, ...] = (256, 256)  # trunk (and actor) MLP widths
+    n_critics: int = 2  # shared Q-networks in the critic ensemble (twin critics: 2)
+    critic_lr: float = 3e-4  # Adam learning rate of the critics
+    actor_lr: float = 3e-4  # Adam learning rate of the actor
+    gamma: float = 0.99  # discount factor
+    tau: float = 0.005  # Polyak rate of the target networks
+    pretrain_lr: float = 3e-4  # Adam learning rate of forward-dynamics pretraining (phi, psi)
+    dynamics_target: str = "next_state"  # what g_psi predicts: "next_state" (the paper) or "delta" (s' - s)
+    joint_loss_weight: float = 0.0  # > 0: add weight * dynamics loss to the critic loss throughout (App. B)
+    freeze_trunk: bool = False  # after pretraining, train only the linear Q head (App. G)
+    fused_optimizer: bool = True  # fused Adam kernels: same maths, fewer operator launches
+
+    def __post_init__(self) -> None:
+        self.hidden_sizes = tuple(int(h) for h in self.hidden_sizes)
+        if self.dynamics_target not in DYNAMICS_TARGETS:
+            raise ValueError(f"dynamics_target must be one of {DYNAMICS_TARGETS}, got {self.dynamics_target!r}")
+
+
+def make_optimizer(params: Iterable[nn.Parameter], lr: float, fused: bool) -> torch.optim.Adam:
+    params = list(params)
+    if fused:
+        return torch.optim.Adam(params, lr=lr, fused=True)
+    return torch.optim.Adam(params, lr=lr, foreach=True)
+
+
+@torch.no_grad()
+def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
+    """target <- (1 - tau) target + tau source, as one fused op over all tensors."""
+    torch._foreach_lerp_(list(target.parameters()), list(source.parameters()), tau)
+
+
+class OfflineAlgorithm:
+    """Base of every algorithm: critics = an ensemble of shared Q-networks with target copies."""
+
+    name: ClassVar[str] = "base"
+    config_class: ClassVar[type[AlgoConfig]] = AlgoConfig
+
+    def __init__(self, obs_dim: int, act_dim: int, config: AlgoConfig, device: str = "cpu") -> None:
+        self.obs_dim, self.act_dim, self.config = obs_dim, act_dim, config
+        self.device = torch.device(device)
+        self.critic = SharedQNetwork(obs_dim, act_dim, config.hidden_sizes, config.n_critics).to(self.device)
+        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        self.critic_optimizer = make_optimizer(self.critic.parameters(), config.critic_lr, config.fused_optimizer)
+        self.dynamics_optimizer = make_optimizer(
+            self.critic.pretrain_parameters(), config.pretrain_lr, config.fused_optimizer
+        )
+        self.phase = "pretrain"
+        self.num_updates = 0
+        self.build()
+
+    # --- what subclasses provide -------------------------------------------------------------
+    def build(self) -> None:
+        """Create the actor (`self.actor`, deterministic forward in [-1, 1]) and any extra nets."""
+        raise NotImplementedError
+
+    def update(self, batch: Batch) -> dict[str, float]:
+        """One gradient step of the offline-RL algorithm."""
+        raise NotImplementedError
+
+    def modules(self) -> dict[str, nn.Module]:
+        """Everything with weights, by name, for checkpoints."""
+        return {"critic": self.critic, "critic_target": self.critic_target, "actor": self.actor}
+
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        return {"critic_optimizer": self.critic_optimizer, "dynamics_optimizer": self.dynamics_optimizer}
+
+    # --- forward-dynamics pretraining ---------------------------------------------------------
+    def dynamics_target(self, batch: Batch) -> torch.Tensor:
+        if self.config.dynamics_target == "delta":
+            return batch.next_observations - batch.observations
+        return batch.next_observations
+
+    def dynamics_loss(self, prediction: torch.Tensor, batch: Batch) -> torch.Tensor:
+        """Mean squared error of g_psi(h_phi(s, a)) against s' (normalised), summed over critics."""
+        return ((prediction - self.dynamics_target(batch)) ** 2).mean(dim=(1, 2)).sum()
+
+    def pretrain_update(self, batch: Batch) -> dict[str, float]:
+        """Algorithm 1: one step on the dynamics loss, updating the trunks (phi) and next-state heads (psi)."""
+        loss = self.dynamics_loss(self.critic.predict_next(batch.observations, batch.actions), batch)
+        self.dynamics_optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.dynamics_optimizer.step()
+        return {"pretrain/dynamics_loss": loss.item() / self.config.n_critics}
+
+    @torch.no_grad()
+    def dynamics_mse(self, batch: Batch) -> float:
+        """Per-critic mean dynamics MSE (for held-out data)."""
+        prediction = self.critic.predict_next(batch.observations, batch.actions)
+        return self.dynamics_loss(prediction, batch).item() / self.config.n_critics
+
+    def start_training(self) -> None:
+        """Switch from pretraining to RL: every critic target starts from the pretrained critic."""
+        self.critic_target.load_state_dict(self.critic.state_dict())
+        self.phase = "train"
+        self._apply_phase()
+
+    def _apply_phase(self) -> None:
+        if self.phase == "train" and self.config.freeze_trunk:
+            self.critic.trunk.requires_grad_(False)
+
+    def critic_values(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Q of every critic on the batch, and the joint-loss dynamics term when that variant is on."""
+        if self.config.joint_loss_weight > 0:
+            q, prediction = self.critic.q_and_next(batch.observations, batch.actions)
+            return q, self.config.joint_loss_weight * self.dynamics_loss(prediction, batch)
+        return self.critic(batch.observations, batch.actions), None
+
+    def critic_step(self, loss: torch.Tensor, dynamics: torch.Tensor | None) -> dict[str, float]:
+        metrics = {"losses/critic_loss": loss.item()}
+        if dynamics is not None:
+            metrics["losses/dynamics_loss"] = dynamics.item() / (
+                self.config.joint_loss_weight * self.config.n_critics
+            )
+            loss = loss + dynamics
+        self.critic_optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.critic_optimizer.step()
+        return metrics
+
+    # --- acting and state ---------------------------------------------------------------------
+    @torch.no_grad()
+    def act(self, observations: torch.Tensor) -> torch.Tensor:
+        """Deterministic actions for normalised observations."""
+        return self.actor(observations)
+
+    def state_dict(self) -> dict[str, Any]:
+        state: dict[str, Any] = {k: m.state_dict() for k, m in self.modules().items()}
+        state.update({k: o.state_dict() for k, o in self.optimizers().items()})
+        state["phase"] = self.phase
+        state["num_updates"] = self.num_updates
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        for k, m in self.modules().items():
+            m.load_state_dict(state[k])
+        for k, o in self.optimizers().items():
+            o.load_state_dict(state[k])
+        self.phase = state["phase"]
+        self.num_updates = int(state["num_updates"])
+        self._apply_phase()

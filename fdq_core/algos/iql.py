@@ -1,0 +1,81 @@
+"""IQL (Kostrikov et al., 2021) on the shared Q-network: expectile regression of V against the
+target critics, Q regressed on r + gamma V(s'), and an advantage-weighted (AWR) Gaussian actor."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from fdq_core.algos.base import AlgoConfig, OfflineAlgorithm, make_optimizer, soft_update
+from fdq_core.batch import Batch
+from fdq_core.networks import GaussianActor, ValueNetwork
+
+
+@dataclass
+class IQLConfig(AlgoConfig):
+    expectile: float = 0.7  # expectile tau of the value regression
+    temperature: float = 3.0  # inverse temperature beta of the advantage weights
+    max_weight: float = 100.0  # clip of exp(beta * advantage)
+    value_lr: float = 3e-4  # Adam learning rate of V
+
+
+class IQL(OfflineAlgorithm):
+    name = "iql"
+    config_class = IQLConfig
+    config: IQLConfig
+
+    def build(self) -> None:
+        hidden = self.config.hidden_sizes
+        fused = self.config.fused_optimizer
+        self.actor = GaussianActor(self.obs_dim, self.act_dim, hidden).to(self.device)
+        self.value = ValueNetwork(self.obs_dim, hidden).to(self.device)
+        self.actor_optimizer = make_optimizer(self.actor.parameters(), self.config.actor_lr, fused)
+        self.value_optimizer = make_optimizer(self.value.parameters(), self.config.value_lr, fused)
+
+    def modules(self):
+        return {**super().modules(), "value": self.value}
+
+    def optimizers(self):
+        return {
+            **super().optimizers(),
+            "actor_optimizer": self.actor_optimizer,
+            "value_optimizer": self.value_optimizer,
+        }
+
+    def update(self, batch: Batch) -> dict[str, float]:
+        metrics, advantage = self.update_value(batch)
+        metrics.update(self.update_critic(batch))
+        soft_update(self.critic_target, self.critic, self.config.tau)
+        metrics.update(self.update_actor(batch, advantage))
+        self.num_updates += 1
+        return metrics
+
+    def update_value(self, batch: Batch) -> tuple[dict[str, float], torch.Tensor]:
+        with torch.no_grad():
+            target_q = self.critic_target(batch.observations, batch.actions).min(dim=0).values
+        advantage = target_q - self.value(batch.observations)
+        weight = torch.abs(self.config.expectile - (advantage < 0).float())
+        loss = (weight * advantage**2).mean()
+        self.value_optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.value_optimizer.step()
+        return {"losses/value_loss": loss.item()}, advantage.detach()
+
+    def update_critic(self, batch: Batch) -> dict[str, float]:
+        with torch.no_grad():
+            next_v = self.value(batch.next_observations)
+            target = batch.rewards + self.config.gamma * (1.0 - batch.dones) * next_v
+        q, dynamics = self.critic_values(batch)
+        loss = ((q - target) ** 2).mean(dim=1).sum()
+        metrics = self.critic_step(loss, dynamics)
+        metrics["charts/q_mean"] = q.mean().item()
+        return metrics
+
+    def update_actor(self, batch: Batch, advantage: torch.Tensor) -> dict[str, float]:
+        weights = torch.exp(self.config.temperature * advantage).clamp(max=self.config.max_weight)
+        loss = -(weights * self.actor.log_prob(batch.observations, batch.actions)).mean()
+        self.actor_optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.actor_optimizer.step()
+        return {"losses/actor_loss": loss.item()}

@@ -1,0 +1,76 @@
+"""TD3 (Fujimoto et al., 2018) on the shared Q-network: clipped double-Q, target policy smoothing,
+delayed actor and target updates. TD3+BC changes only the actor loss."""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import torch
+
+from fdq_core.algos.base import AlgoConfig, OfflineAlgorithm, make_optimizer, soft_update
+from fdq_core.batch import Batch
+from fdq_core.networks import DeterministicActor
+
+
+@dataclass
+class TD3Config(AlgoConfig):
+    policy_noise: float = 0.2  # std of the target policy smoothing noise
+    noise_clip: float = 0.5  # clip of that noise
+    policy_freq: int = 2  # critic updates per actor (and target) update
+
+
+class TD3(OfflineAlgorithm):
+    name = "td3"
+    config_class = TD3Config
+    config: TD3Config
+
+    def build(self) -> None:
+        self.actor = DeterministicActor(self.obs_dim, self.act_dim, self.config.hidden_sizes).to(self.device)
+        self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
+        self.actor_optimizer = make_optimizer(
+            self.actor.parameters(), self.config.actor_lr, self.config.fused_optimizer
+        )
+
+    def modules(self):
+        return {**super().modules(), "actor_target": self.actor_target}
+
+    def optimizers(self):
+        return {**super().optimizers(), "actor_optimizer": self.actor_optimizer}
+
+    def update(self, batch: Batch) -> dict[str, float]:
+        metrics = self.update_critic(batch)
+        if self.num_updates % self.config.policy_freq == 0:
+            metrics.update(self.update_actor(batch))
+            soft_update(self.critic_target, self.critic, self.config.tau)
+            soft_update(self.actor_target, self.actor, self.config.tau)
+        self.num_updates += 1
+        return metrics
+
+    @torch.no_grad()
+    def td_target(self, batch: Batch) -> torch.Tensor:
+        noise = (torch.randn_like(batch.actions) * self.config.policy_noise).clamp(
+            -self.config.noise_clip, self.config.noise_clip
+        )
+        next_actions = (self.actor_target(batch.next_observations) + noise).clamp(-1.0, 1.0)
+        next_q = self.critic_target(batch.next_observations, next_actions).min(dim=0).values
+        return batch.rewards + self.config.gamma * (1.0 - batch.dones) * next_q
+
+    def update_critic(self, batch: Batch) -> dict[str, float]:
+        target = self.td_target(batch)
+        q, dynamics = self.critic_values(batch)
+        loss = ((q - target) ** 2).mean(dim=1).sum()
+        metrics = self.critic_step(loss, dynamics)
+        metrics["charts/q_mean"] = q.mean().item()
+        return metrics
+
+    def actor_loss(self, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
+        q = self.critic(batch.observations, self.actor(batch.observations))[0]
+        return -q.mean(), {}
+
+    def update_actor(self, batch: Batch) -> dict[str, float]:
+        loss, metrics = self.actor_loss(batch)
+        self.actor_optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.actor_optimizer.step()
+        return {"losses/actor_loss": loss.item(), **metrics}

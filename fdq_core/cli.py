@@ -1,0 +1,157 @@
+"""Plain command-line tools (no ROS needed): `fdq-train` and `fdq-rank`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import yaml
+
+from fdq_core.algos import ALGORITHMS
+from fdq_core.data.dataset import DatasetError, Normalizer
+from fdq_core.data.hdf5 import read_hdf5
+from fdq_core.metrics import feature_rank
+from fdq_core.training import CheckpointError, TrainConfig, Trainer, load_run
+
+EVALUATORS = ("none", "pendulum")
+
+
+def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
+    """`key=value` pairs, values parsed as YAML (so 3e-4, true, [256, 256] work)."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise SystemExit(f"--set expects key=value, got {item!r}")
+        out[key.strip()] = yaml.safe_load(value)
+    return out
+
+
+def make_evaluator(name: str, episodes: int):
+    if name == "pendulum":
+        from fdq_core.envs.pendulum import make_evaluator as pendulum_evaluator
+
+        return pendulum_evaluator(episodes)
+    return None
+
+
+def train_main(argv: Sequence[str] | None = None) -> int:
+    """Train (or resume) a run: forward-dynamics pretraining, then an offline-RL algorithm."""
+    p = argparse.ArgumentParser(prog="fdq-train", description=train_main.__doc__)
+    p.add_argument("--dataset", required=True, help="HDF5 dataset (fdq/D4RL keys, or a robomimic file)")
+    p.add_argument("--out", required=True, help="run directory; an existing checkpoint there is resumed")
+    p.add_argument("--algo", default="td3_bc", choices=sorted(ALGORITHMS))
+    p.add_argument("--pretrain-rate", type=float, default=0.1, help="share of --steps for pretraining (0 = vanilla)")
+    p.add_argument("--steps", type=int, default=100_000, help="total gradient steps, pretraining included")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--batch-size", type=int, default=256)
+    p.add_argument("--fraction", type=float, default=1.0, help="uniform share of transitions to use")
+    p.add_argument("--log-interval", type=int, default=1000)
+    p.add_argument("--checkpoint-interval", type=int, default=10_000)
+    p.add_argument("--eval", choices=EVALUATORS, default="none", help="evaluation environment")
+    p.add_argument("--eval-interval", type=int, default=0)
+    p.add_argument("--eval-episodes", type=int, default=10)
+    p.add_argument("--threads", type=int, default=0, help="torch threads (0: default)")
+    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="algorithm setting")
+    args = p.parse_args(argv)
+    try:
+        dataset = read_hdf5(args.dataset)
+        config = TrainConfig(
+            algo=args.algo,
+            total_steps=args.steps,
+            pretrain_rate=args.pretrain_rate,
+            batch_size=args.batch_size,
+            seed=args.seed,
+            dataset_fraction=args.fraction,
+            log_interval=args.log_interval,
+            checkpoint_interval=args.checkpoint_interval,
+            eval_interval=args.eval_interval,
+            num_threads=args.threads,
+            progress=not args.no_progress,
+            algo_params=parse_overrides(args.set),
+        )
+        trainer = Trainer(
+            config, dataset, args.out, evaluator=make_evaluator(args.eval, args.eval_episodes),
+            metadata={"dataset": str(args.dataset)},
+        )
+    except (DatasetError, ValueError, TypeError) as e:
+        print(f"fdq-train: error: {e}", file=sys.stderr)
+        return 2
+
+    def stop(signum, _frame):
+        print(f"\nfdq-train: {signal.Signals(signum).name}: saving a checkpoint and stopping", file=sys.stderr)
+        trainer.request_stop()
+
+    previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        result = trainer.run()
+    except CheckpointError as e:
+        print(f"fdq-train: error: {e}", file=sys.stderr)
+        return 2
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    if not result.finished:
+        print(f"fdq-train: stopped at step {result.step}; run the same command again to resume", file=sys.stderr)
+        return 130
+    print(json.dumps({"out": str(result.out_dir), "step": result.step, **result.final_metrics}, indent=2))
+    return 0
+
+
+def rank_table(dataset_path: str, run_dirs: Sequence[str], samples: int = 512, seed: int = 0) -> list[dict[str, Any]]:
+    """Feature rank of each run's first critic over the same `samples` transitions (Table 1)."""
+    dataset = read_hdf5(dataset_path)
+    index = np.random.default_rng(seed).choice(len(dataset), size=min(samples, len(dataset)), replace=False)
+    rows = []
+    for run in run_dirs:
+        algo, normalizer, config = load_run(run)
+        if config["dataset"]["obs_dim"] != dataset.obs_dim or config["dataset"]["act_dim"] != dataset.act_dim:
+            raise CheckpointError(f"{run} was trained on other observation/action sizes than {dataset_path}")
+        rows.append({"run": str(run), **_rank_row(algo, normalizer, dataset, index, config)})
+    return rows
+
+
+def _rank_row(algo, normalizer: Normalizer, dataset, index, config) -> dict[str, Any]:
+    obs = torch.as_tensor(normalizer(dataset.observations[index]))
+    act = torch.as_tensor(dataset.actions[index])
+    with torch.no_grad():
+        ranks = feature_rank(algo.critic.features(obs, act)[0])
+    train = config["train"]
+    return {"algo": train["algo"], "pretrain_rate": train["pretrain_rate"], "step": config["step"], **ranks}
+
+
+def rank_main(argv: Sequence[str] | None = None) -> int:
+    """Print the trunk-feature rank of runs (e.g. vanilla vs pretrained) on one dataset."""
+    p = argparse.ArgumentParser(prog="fdq-rank", description=rank_main.__doc__)
+    p.add_argument("--dataset", required=True)
+    p.add_argument("--run", action="append", required=True, help="run directory (repeat)")
+    p.add_argument("--samples", type=int, default=512)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", help="also write the table as JSON here")
+    args = p.parse_args(argv)
+    try:
+        rows = rank_table(args.dataset, args.run, args.samples, args.seed)
+    except (DatasetError, CheckpointError, ValueError) as e:
+        print(f"fdq-rank: error: {e}", file=sys.stderr)
+        return 2
+    header = f"{'run':<40} {'algo':<8} {'pretrain':>8} {'step':>8} {'rank':>6} {'srank':>6} {'max':>5}"
+    print(header)
+    print("-" * len(header))
+    for r in rows:
+        print(f"{r['run'][-40:]:<40} {r['algo']:<8} {r['pretrain_rate']:>8} {r['step']:>8} "
+              f"{r['rank']:>6} {r['srank']:>6} {r['max_rank']:>5}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(train_main())

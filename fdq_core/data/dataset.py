@@ -1,0 +1,144 @@
+"""The transition dataset (D4RL keys), its validation, fractions and normalisation statistics."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+ARRAY_KEYS = ("observations", "actions", "rewards", "next_observations", "terminals", "timeouts")
+
+
+class DatasetError(ValueError):
+    """A dataset that cannot be trained on; the message names the key and what to do."""
+
+
+@dataclass
+class TransitionDataset:
+    """Transitions (s, a, r, s', terminal, timeout) as flat arrays, D4RL style.
+
+    `terminals` marks true task ends (no bootstrapping); `timeouts` marks truncations (horizon, bag
+    end, gap) after which the episode continues conceptually, so TD targets still bootstrap.
+    """
+
+    observations: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    next_observations: np.ndarray
+    terminals: np.ndarray
+    timeouts: np.ndarray
+    feature_names: list[str] = field(default_factory=list)
+    attrs: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.observations = np.asarray(self.observations, dtype=np.float32)
+        self.actions = np.asarray(self.actions, dtype=np.float32)
+        self.rewards = np.asarray(self.rewards, dtype=np.float32).reshape(-1)
+        self.next_observations = np.asarray(self.next_observations, dtype=np.float32)
+        self.terminals = np.asarray(self.terminals, dtype=bool).reshape(-1)
+        self.timeouts = np.asarray(self.timeouts, dtype=bool).reshape(-1)
+        self.validate()
+        if not self.feature_names:
+            self.feature_names = [f"obs[{i}]" for i in range(self.obs_dim)]
+
+    def __len__(self) -> int:
+        return int(self.observations.shape[0])
+
+    @property
+    def obs_dim(self) -> int:
+        return int(self.observations.shape[1])
+
+    @property
+    def act_dim(self) -> int:
+        return int(self.actions.shape[1])
+
+    def validate(self) -> None:
+        """Fail early, naming the key: a NaN found at step 40k of training is far more costly."""
+        for key in ("observations", "actions", "next_observations"):
+            if getattr(self, key).ndim != 2:
+                raise DatasetError(f"'{key}' must be 2-D (N, dim), got shape {getattr(self, key).shape}")
+        n = len(self.observations)
+        if n == 0:
+            raise DatasetError("dataset is empty: 'observations' has no rows; convert or collect more data")
+        for key in ARRAY_KEYS:
+            if len(getattr(self, key)) != n:
+                raise DatasetError(
+                    f"'{key}' has {len(getattr(self, key))} rows but 'observations' has {n}: "
+                    "all D4RL keys must have one row per transition"
+                )
+        if self.next_observations.shape[1] != self.observations.shape[1]:
+            raise DatasetError(
+                f"'next_observations' has dim {self.next_observations.shape[1]}, "
+                f"'observations' has {self.observations.shape[1]}"
+            )
+        for key in ("observations", "actions", "rewards", "next_observations"):
+            bad = ~np.isfinite(getattr(self, key))
+            if bad.any():
+                rows = np.unique(np.nonzero(bad)[0])
+                raise DatasetError(
+                    f"'{key}' has {int(bad.sum())} NaN/inf values in {len(rows)} rows "
+                    f"(first at row {int(rows[0])}): drop or repair those transitions before training"
+                )
+        if self.feature_names and len(self.feature_names) != self.obs_dim:
+            raise DatasetError(
+                f"{len(self.feature_names)} feature names for observations of dim {self.obs_dim}"
+            )
+
+    def subset(self, index: np.ndarray) -> TransitionDataset:
+        return TransitionDataset(
+            **{k: getattr(self, k)[index] for k in ARRAY_KEYS},
+            feature_names=list(self.feature_names),
+            attrs=dict(self.attrs),
+        )
+
+    def fraction(self, fraction: float, seed: int) -> TransitionDataset:
+        """A uniform random share of the transitions (the paper's 1/3/10/30/100%), reproducible by seed."""
+        if not 0.0 < fraction <= 1.0:
+            raise DatasetError(f"dataset fraction must be in (0, 1], got {fraction}")
+        if fraction == 1.0:
+            return self
+        n_keep = max(1, int(round(fraction * len(self))))
+        index = np.sort(np.random.default_rng(seed).choice(len(self), size=n_keep, replace=False))
+        out = self.subset(index)
+        out.attrs["fraction"] = fraction
+        out.attrs["fraction_seed"] = seed
+        return out
+
+    def episode_returns(self) -> np.ndarray:
+        """Sum of rewards per episode, episodes ending at terminals or timeouts (the last may be open)."""
+        ends = np.nonzero(self.terminals | self.timeouts)[0]
+        if len(ends) == 0 or ends[-1] != len(self) - 1:
+            ends = np.append(ends, len(self) - 1)
+        starts = np.concatenate([[0], ends[:-1] + 1])
+        cums = np.concatenate([[0.0], np.cumsum(self.rewards, dtype=np.float64)])
+        return cums[ends + 1] - cums[starts]
+
+
+@dataclass
+class Normalizer:
+    """Per-feature state mean/std (TD3+BC's normalisation); stored with every checkpoint and export."""
+
+    mean: np.ndarray
+    std: np.ndarray
+
+    @classmethod
+    def fit(cls, observations: np.ndarray, eps: float = 1e-3) -> Normalizer:
+        return cls(
+            mean=observations.mean(0).astype(np.float32),
+            std=(observations.std(0) + eps).astype(np.float32),
+        )
+
+    @classmethod
+    def identity(cls, dim: int) -> Normalizer:
+        return cls(mean=np.zeros(dim, np.float32), std=np.ones(dim, np.float32))
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        return ((x - self.mean) / self.std).astype(np.float32)
+
+    def state_dict(self) -> dict[str, list[float]]:
+        return {"mean": self.mean.tolist(), "std": self.std.tolist()}
+
+    @classmethod
+    def from_state_dict(cls, state: dict[str, Any]) -> Normalizer:
+        return cls(np.asarray(state["mean"], np.float32), np.asarray(state["std"], np.float32))

@@ -1,0 +1,1 @@
+"""Small reference environments for tests and the core demo (no ROS needed)."""

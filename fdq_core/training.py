@@ -1,0 +1,370 @@
+"""The training loop: forward-dynamics pretraining for `pretrain_rate` of the step budget, then the
+offline-RL algorithm; metrics, evaluation, atomic checkpoints and exact resume.
+
+A run is a directory: config.yaml, checkpoint.pt (latest), metrics.csv, policy.pt2 (final export),
+policy_best.pt2 (best evaluation, when an evaluator is given), summary.json, learning_curve.png.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import tempfile
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import yaml
+from tqdm import tqdm
+
+from fdq_core.algos import OfflineAlgorithm, algorithm_class, make_algo_config
+from fdq_core.batch import TensorBatchSampler, as_tensor
+from fdq_core.data.dataset import Normalizer, TransitionDataset
+from fdq_core.export import export_policy
+from fdq_core.metrics import MetricsLogger
+
+CHECKPOINT_FORMAT = 1
+# Settings that do not change what is learned, so a resumed run may differ in them.
+RESUMABLE_DIFFERENCES = ("log_interval", "checkpoint_interval", "eval_interval", "num_threads", "progress")
+
+PolicyFn = Callable[[np.ndarray], np.ndarray]
+Evaluator = Callable[[PolicyFn], dict[str, float]]
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint that does not belong to this run (other config, task or sizes)."""
+
+
+@dataclass
+class TrainConfig:
+    """One training run. Dumped as config.yaml beside every checkpoint."""
+
+    algo: str = "td3_bc"  # algorithm name (fdq_core.algos.ALGORITHMS)
+    total_steps: int = 100_000  # gradient-step budget, pretraining included
+    pretrain_rate: float = 0.1  # share of total_steps spent on forward-dynamics pretraining; 0 = vanilla
+    batch_size: int = 256  # transitions per gradient step (both phases)
+    seed: int = 0  # seeds weights, batch sampling, noise, the dataset fraction and the held-out split
+    dataset_fraction: float = 1.0  # uniform share of the dataset's transitions to train on
+    heldout_fraction: float = 0.05  # share kept out of pretraining to measure held-out dynamics MSE
+    normalize_states: bool = True  # standardise states with dataset statistics (TD3+BC's recipe)
+    reward_scale: float = 1.0  # rewards are multiplied by this before training
+    log_interval: int = 1000  # steps between metric rows (losses averaged over the interval)
+    eval_interval: int = 0  # steps between evaluations (0: only at the end); needs an evaluator
+    eval_metric: str = "eval/return_mean"  # what "best" means for policy_best.pt2
+    checkpoint_interval: int = 10_000  # steps between checkpoints (also written at the end and on stop)
+    num_threads: int = 0  # torch intra-op threads (0: torch's default)
+    device: str = "cpu"  # torch device
+    progress: bool = True  # show a tqdm bar
+    algo_params: dict[str, Any] = field(default_factory=dict)  # overrides of the algorithm's settings
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.pretrain_rate < 1.0:
+            raise ValueError(f"pretrain_rate must be in [0, 1), got {self.pretrain_rate}")
+        if self.total_steps < 1 or self.batch_size < 1:
+            raise ValueError("total_steps and batch_size must be positive")
+        algorithm_class(self.algo)  # unknown algorithm: fail now
+
+    @property
+    def pretrain_steps(self) -> int:
+        return int(round(self.pretrain_rate * self.total_steps))
+
+
+@dataclass
+class TrainResult:
+    out_dir: Path
+    step: int
+    finished: bool
+    final_metrics: dict[str, float]
+    best_eval: float | None
+    policy_path: Path | None
+
+
+def atomic_write_bytes(path: Path, write: Callable[[str], None]) -> None:
+    """Call write(tmp_path) then rename onto `path`: readers never see a half-written file."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+class Trainer:
+    """Runs (or resumes) one training run in `out_dir`. Thread-safe stop/checkpoint requests let a
+    ROS node or a signal handler drive it while it trains."""
+
+    def __init__(
+        self,
+        config: TrainConfig,
+        dataset: TransitionDataset,
+        out_dir: str | os.PathLike,
+        evaluator: Evaluator | None = None,
+        action_bounds: tuple[float, float] = (-1.0, 1.0),
+        metadata: dict[str, Any] | None = None,
+        on_progress: Callable[[dict[str, Any]], None] | None = None,
+    ) -> None:
+        self.config = config
+        self.algo_config = make_algo_config(config.algo, config.algo_params)
+        self.out_dir = Path(out_dir)
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        self.evaluator = evaluator
+        self.action_bounds = action_bounds
+        self.metadata = dict(metadata or {})
+        self.on_progress = on_progress
+        self._stop = threading.Event()
+        self._checkpoint_now = threading.Event()
+
+        if config.num_threads > 0:
+            torch.set_num_threads(config.num_threads)
+        seed_everything(config.seed)
+        self.full_dataset = dataset
+        self.dataset = dataset.fraction(config.dataset_fraction, seed=config.seed)
+        self.normalizer = (
+            Normalizer.fit(self.dataset.observations)
+            if config.normalize_states
+            else Normalizer.identity(self.dataset.obs_dim)
+        )
+        self.sampler = TensorBatchSampler(
+            self.dataset, self.normalizer, seed=config.seed, device=config.device, reward_scale=config.reward_scale
+        )
+        n_heldout = int(round(config.heldout_fraction * len(self.dataset))) if len(self.dataset) >= 20 else 0
+        order = np.random.default_rng(config.seed + 1).permutation(len(self.dataset))
+        self.heldout_batch = self.sampler.take(torch.as_tensor(order[:n_heldout])) if n_heldout else None
+        self.pretrain_pool = torch.as_tensor(np.sort(order[n_heldout:]))
+        self.algo: OfflineAlgorithm = algorithm_class(config.algo)(
+            self.dataset.obs_dim, self.dataset.act_dim, self.algo_config, device=config.device
+        )
+        self.step = 0
+        self.best_eval: float | None = None
+
+    # --- requests from other threads ------------------------------------------------------------
+    def request_stop(self) -> None:
+        self._stop.set()
+
+    def request_checkpoint(self) -> None:
+        self._checkpoint_now.set()
+
+    # --- config and checkpoints -------------------------------------------------------------------
+    def config_dict(self) -> dict[str, Any]:
+        return {
+            "train": asdict(self.config),
+            "algo": {**asdict(self.algo_config), "hidden_sizes": list(self.algo_config.hidden_sizes)},
+            "dataset": {
+                "transitions": len(self.dataset),
+                "obs_dim": self.dataset.obs_dim,
+                "act_dim": self.dataset.act_dim,
+                "feature_names": list(self.dataset.feature_names),
+            },
+        }
+
+    @property
+    def checkpoint_path(self) -> Path:
+        return self.out_dir / "checkpoint.pt"
+
+    def save_checkpoint(self) -> Path:
+        state = {
+            "format": CHECKPOINT_FORMAT,
+            "step": self.step,
+            "config": self.config_dict(),
+            "algo": self.algo.state_dict(),
+            "sampler": self.sampler.state_dict(),
+            "torch_rng": torch.get_rng_state(),
+            "normalizer": self.normalizer.state_dict(),
+            "best_eval": self.best_eval,
+        }
+        atomic_write_bytes(self.checkpoint_path, lambda tmp: torch.save(state, tmp))
+        self._dump_config()
+        return self.checkpoint_path
+
+    def _dump_config(self) -> None:
+        text = yaml.safe_dump(self.config_dict(), sort_keys=False)
+        atomic_write_bytes(self.out_dir / "config.yaml", lambda tmp: Path(tmp).write_text(text))
+
+    def load_checkpoint(self, path: Path) -> None:
+        state = torch.load(path, map_location=self.config.device, weights_only=True)
+        if state.get("format") != CHECKPOINT_FORMAT:
+            raise CheckpointError(f"{path}: unknown checkpoint format {state.get('format')!r}")
+        saved, current = state["config"], self.config_dict()
+        for key in ("obs_dim", "act_dim"):
+            if saved["dataset"][key] != current["dataset"][key]:
+                raise CheckpointError(
+                    f"{path} was trained with {key}={saved['dataset'][key]}, this dataset has "
+                    f"{key}={current['dataset'][key]}: use a new output directory for this dataset"
+                )
+        diffs = sorted(
+            k for k in current["train"]
+            if k not in RESUMABLE_DIFFERENCES and saved["train"].get(k) != current["train"][k]
+        )
+        if saved["algo"] != current["algo"]:
+            diffs.append("algo settings")
+        if saved["dataset"] != current["dataset"]:
+            diffs.append("dataset")
+        if diffs:
+            raise CheckpointError(
+                f"{path} belongs to a run with different {', '.join(diffs)}; resume with the same "
+                "settings, or use a new output directory"
+            )
+        self.algo.load_state_dict(state["algo"])
+        self.sampler.load_state_dict(state["sampler"])
+        torch.set_rng_state(state["torch_rng"])
+        self.normalizer = Normalizer.from_state_dict(state["normalizer"])
+        self.best_eval = state["best_eval"]
+        self.step = int(state["step"])
+
+    # --- policy ----------------------------------------------------------------------------------
+    def policy_fn(self) -> PolicyFn:
+        """Raw observations (numpy) -> actions, as the deployed policy computes them."""
+        low, high = self.action_bounds
+
+        def act(obs: np.ndarray) -> np.ndarray:
+            x = as_tensor(self.normalizer(np.atleast_2d(obs)), self.config.device)
+            return self.algo.act(x).clamp(low, high).cpu().numpy().reshape(np.shape(obs)[:-1] + (-1,))
+
+        return act
+
+    def export(self, path: Path) -> Path:
+        meta = {
+            **self.metadata,
+            "algo": self.config.algo,
+            "step": self.step,
+            "feature_names": list(self.dataset.feature_names),
+            "act_dim": self.dataset.act_dim,
+            "config": self.config_dict(),
+        }
+        return export_policy(self.algo.actor, self.normalizer, path, meta, *self.action_bounds)
+
+    # --- the loop --------------------------------------------------------------------------------
+    def _evaluate(self) -> dict[str, float]:
+        if self.evaluator is None:
+            return {}
+        metrics = self.evaluator(self.policy_fn())
+        score = metrics.get(self.config.eval_metric)
+        if score is not None and (self.best_eval is None or score > self.best_eval):
+            self.best_eval = float(score)
+            self.export(self.out_dir / "policy_best.pt2")
+        return metrics
+
+    def _heldout_metrics(self) -> dict[str, float]:
+        if self.heldout_batch is None:
+            return {}
+        return {"pretrain/heldout_dynamics_mse": self.algo.dynamics_mse(self.heldout_batch)}
+
+    def run(self) -> TrainResult:
+        cfg = self.config
+        resumed = self.checkpoint_path.exists()
+        if resumed:
+            self.load_checkpoint(self.checkpoint_path)
+        logger = MetricsLogger(self.out_dir, resume_step=self.step if resumed else None)
+        self._dump_config()
+        if not resumed:
+            logger.log(0, self._heldout_metrics())
+        pretrain_steps = cfg.pretrain_steps
+        if self.step >= pretrain_steps and self.algo.phase == "pretrain":
+            self.algo.start_training()
+        sums: dict[str, float] = {}
+        count = 0
+        interval_start = time.perf_counter()
+        final: dict[str, float] = {}
+        bar = tqdm(
+            total=cfg.total_steps, initial=self.step, disable=not cfg.progress, desc=f"{cfg.algo}", unit="step"
+        )
+        try:
+            while self.step < cfg.total_steps and not self._stop.is_set():
+                if self.step < pretrain_steps:
+                    metrics = self.algo.pretrain_update(self.sampler.sample(cfg.batch_size, self.pretrain_pool))
+                else:
+                    if self.algo.phase == "pretrain":
+                        self.algo.start_training()
+                    metrics = self.algo.update(self.sampler.sample(cfg.batch_size))
+                self.step += 1
+                bar.update(1)
+                for k, v in metrics.items():
+                    sums[k] = sums.get(k, 0.0) + v
+                count += 1
+                boundary = self.step == pretrain_steps or self.step == cfg.total_steps
+                if self.step % cfg.log_interval == 0 or boundary:
+                    elapsed = time.perf_counter() - interval_start
+                    row = {k: v / count for k, v in sums.items()}
+                    row.update(self._heldout_metrics())
+                    row["charts/steps_per_s"] = count / max(elapsed, 1e-9)
+                    row["charts/phase_is_pretrain"] = float(self.step <= pretrain_steps and pretrain_steps > 0)
+                    if cfg.eval_interval and self.step % cfg.eval_interval == 0 and self.step > pretrain_steps:
+                        row.update(self._evaluate())
+                    logger.log(self.step, row)
+                    final = row
+                    if self.on_progress is not None:
+                        self.on_progress({"step": self.step, "phase": self.algo.phase, **row})
+                    bar.set_postfix({k.split("/")[-1]: f"{v:.3g}" for k, v in row.items() if "loss" in k})
+                    sums, count, interval_start = {}, 0, time.perf_counter()
+                if self.step % cfg.checkpoint_interval == 0 or self._checkpoint_now.is_set():
+                    self._checkpoint_now.clear()
+                    self.save_checkpoint()
+            finished = self.step >= cfg.total_steps
+            policy_path = None
+            if finished:
+                if self.algo.phase == "pretrain":
+                    self.algo.start_training()  # a pretraining-only budget still exports an actor
+                eval_metrics = self._evaluate() if not (cfg.eval_interval and self.step % cfg.eval_interval == 0) else {}
+                if eval_metrics:
+                    logger.log(self.step, eval_metrics)
+                    final = {**final, **eval_metrics}
+                policy_path = self.export(self.out_dir / "policy.pt2")
+            self.save_checkpoint()
+        finally:
+            bar.close()
+            logger.close()
+        result = TrainResult(self.out_dir, self.step, finished, final, self.best_eval, policy_path)
+        if finished:
+            self._write_summary(result)
+        return result
+
+    def _write_summary(self, result: TrainResult) -> None:
+        summary = {
+            "algo": self.config.algo,
+            "seed": self.config.seed,
+            "pretrain_rate": self.config.pretrain_rate,
+            "pretrain_steps": self.config.pretrain_steps,
+            "total_steps": self.config.total_steps,
+            "dataset_fraction": self.config.dataset_fraction,
+            "transitions": len(self.dataset),
+            "final_metrics": result.final_metrics,
+            "best_eval": result.best_eval,
+            "eval_metric": self.config.eval_metric,
+        }
+        text = json.dumps(summary, indent=2)
+        atomic_write_bytes(self.out_dir / "summary.json", lambda tmp: Path(tmp).write_text(text))
+        try:
+            from fdq_core.plots import plot_learning_curve
+
+            plot_learning_curve(self.out_dir / "metrics.csv", self.out_dir / "learning_curve.png", self.config.pretrain_steps)
+        except ImportError:  # matplotlib is optional for training itself
+            pass
+
+
+def load_run(out_dir: str | os.PathLike, device: str = "cpu") -> tuple[OfflineAlgorithm, Normalizer, dict[str, Any]]:
+    """The algorithm (weights of the latest checkpoint), normaliser and config of a run directory."""
+    path = Path(out_dir) / "checkpoint.pt"
+    if not path.exists():
+        raise CheckpointError(f"no checkpoint.pt in {out_dir}: is it a training run's output directory?")
+    state = torch.load(path, map_location=device, weights_only=True)
+    config = state["config"]
+    algo_name = config["train"]["algo"]
+    algo_config = make_algo_config(algo_name, config["algo"])
+    dims = config["dataset"]
+    algo = algorithm_class(algo_name)(dims["obs_dim"], dims["act_dim"], algo_config, device=device)
+    algo.load_state_dict(state["algo"])
+    return algo, Normalizer.from_state_dict(state["normalizer"]), {**config, "step": state["step"]}
