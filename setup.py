@@ -12,6 +12,8 @@ CONSOLE_SCRIPTS = [
     "fdq-train = fdq_core.cli:train_main",
     "fdq-rank = fdq_core.cli:rank_main",
     "fdq-pendulum-data = fdq_core.envs.pendulum:dataset_main",
+    "bag_to_dataset = fdq_ros.converter:main",
+    "fdq-convert = fdq_ros.converter:main",
 ]
 
 setup(

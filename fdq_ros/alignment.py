@@ -1,0 +1,326 @@
+"""Streaming time alignment: timestamped samples of many topics -> control steps.
+
+Pure NumPy, no ROS: samples come in (roughly) the bag's log-time order, already reduced to numbers.
+Each control step is a command message (or a point of a fixed grid at the control rate); its
+observation is the latest sample of each feature stamped at or before the step, and no older than
+the tolerance. A step is resolved as soon as every stream has moved past its stamp (or after
+`settle_ns` of log time, so a dead stream cannot stall the conversion), and buffers are pruned
+behind it: memory is bounded by the settle window, not by the bag.
+
+Segments (the dataset's episodes) end where the episode index changes, where consecutive steps are
+further apart than one period plus the tolerance (a gap), and at the end of the bag. For the last
+step of a segment the next observation is sampled one period later (or just before the next
+episode starts, whichever is first) with the same tolerance rule.
+"""
+
+from __future__ import annotations
+
+from bisect import bisect_right, insort
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+
+@dataclass
+class SampleBuffer:
+    """Stamped samples of one stream, sorted by stamp, pruned from the front."""
+
+    name: str
+    stamps: list[int] = field(default_factory=list)
+    values: list = field(default_factory=list)
+    head: int = 0
+    latest: int = -(2**63)
+    out_of_order: int = 0
+
+    def add(self, stamp: int, value: object) -> None:
+        if stamp >= self.latest:
+            self.stamps.append(stamp)
+            self.values.append(value)
+            self.latest = stamp
+            return
+        self.out_of_order += 1
+        i = bisect_right(self.stamps, stamp, lo=self.head)
+        self.stamps.insert(i, stamp)
+        self.values.insert(i, value)
+
+    def at_or_before(self, t: int) -> int:
+        """Index of the latest sample stamped <= t, or -1."""
+        i = bisect_right(self.stamps, t, lo=self.head) - 1
+        return i if i >= self.head else -1
+
+    def prune_before(self, t: int) -> None:
+        """Forget samples older than t, keeping the newest of them (it tells stale from missing)."""
+        i = bisect_right(self.stamps, t, lo=self.head) - 1
+        if i > self.head:
+            self.head = i
+        if self.head > 4096 and self.head * 2 > len(self.stamps):
+            del self.stamps[: self.head]
+            del self.values[: self.head]
+            self.head = 0
+
+    def __len__(self) -> int:
+        return len(self.stamps) - self.head
+
+
+@dataclass
+class AlignConfig:
+    """What the aligner needs from the task spec, in plain numbers.
+
+    Samples arrive per observation topic (all of that topic's fields at once); `obs_order` maps the
+    concatenation of topic vectors (in `topics` order) to the spec's feature order.
+    """
+
+    topics: list[str]
+    scalar_names: list[str]  # one per scalar of the observation (spec order), for NaN reasons
+    obs_order: np.ndarray | None  # None: the topic concatenation already is the spec order
+    period_ns: int
+    tolerance_ns: int
+    step_source: str = "command"  # or "grid"
+    reward_topic: bool = True  # False: reward comes from success
+    settle_ns: int = 2_000_000_000
+
+
+@dataclass(slots=True)
+class Step:
+    """One resolved control step. `*_problem` names why a part is unusable (None: fine)."""
+
+    t: int
+    episode: float | None
+    obs: np.ndarray | None
+    obs_problem: str | None
+    action: np.ndarray | None
+    action_problem: str | None
+    reward_in: float | None  # reward stamped in (previous step, this step]
+    success: bool  # success signal at this step
+    new_segment: bool
+
+
+@dataclass(slots=True)
+class SegmentEnd:
+    """The end of a segment: the observation after its last step, and why it ended."""
+
+    cause: str  # "episode", "gap" or "end"
+    obs: np.ndarray | None
+    obs_problem: str | None
+    reward_in: float | None
+    success: bool
+
+
+@dataclass(slots=True)
+class _Pending:
+    t: int
+    log: int
+    action: np.ndarray | None
+
+
+class StepAligner:
+    """Feed samples with `add_*`; collect resolved `Step`/`SegmentEnd` events from `events`."""
+
+    def __init__(self, config: AlignConfig) -> None:
+        self.cfg = config
+        self.features = [SampleBuffer(topic) for topic in config.topics]
+        self.command = SampleBuffer("command")
+        self.reward = SampleBuffer("reward")
+        self.success = SampleBuffer("success")
+        self.episode = SampleBuffer("episode")
+        self.episode_changes: deque[tuple[int, float]] = deque()
+        required = [*self.features, self.success, self.episode]
+        if config.reward_topic:
+            required.append(self.reward)
+        if config.step_source == "grid":
+            required.append(self.command)
+        self._required = required
+        self.pending: deque[_Pending] = deque()
+        self.events: list[Step | SegmentEnd] = []
+        self.log_now = -(2**63)
+        self.last_t: int | None = None  # stamp of the last resolved step
+        self.last_episode: float | None = None
+        self.late_commands = 0
+        self.grid_next: int | None = None
+        self.steps = 0
+        self.gaps = 0
+
+    # -- input ---------------------------------------------------------------------------------
+    def add_feature(self, index: int, stamp: int, log: int, value: np.ndarray) -> None:
+        self.features[index].add(stamp, value)
+        self._advance(log)
+
+    def add_reward(self, stamp: int, log: int, value: float) -> None:
+        self.reward.add(stamp, value)
+        self._advance(log)
+
+    def add_success(self, stamp: int, log: int, value: float) -> None:
+        self.success.add(stamp, value)
+        self._advance(log)
+
+    def add_episode(self, stamp: int, log: int, value: float) -> None:
+        changes = self.episode_changes
+        if stamp >= self.episode.latest and (not changes or changes[-1][1] != value):
+            changes.append((stamp, value))
+        self.episode.add(stamp, value)
+        self._advance(log)
+
+    def add_command(self, stamp: int, log: int, value: np.ndarray) -> None:
+        if self.cfg.step_source == "grid":
+            self.command.add(stamp, value)
+            if self.grid_next is None:
+                self.grid_next = stamp
+            while self.grid_next <= stamp:
+                self.pending.append(_Pending(self.grid_next, log, None))
+                self.grid_next += self.cfg.period_ns
+        else:
+            if self.last_t is not None and stamp <= self.last_t:
+                self.late_commands += 1  # its step was already resolved: cannot be placed
+            elif self.pending and stamp < self.pending[-1].t:
+                self.command.out_of_order += 1
+                items = list(self.pending)
+                insort(items, _Pending(stamp, log, value), key=lambda p: p.t)
+                self.pending = deque(items)
+            else:
+                self.pending.append(_Pending(stamp, log, value))
+        self._advance(log)
+
+    def finish(self) -> None:
+        """End of input: resolve what is pending and close the last segment."""
+        while self.pending:
+            self._resolve(self.pending.popleft())
+        if self.last_t is not None:
+            self._end_segment("end", self.last_t + self.cfg.period_ns)
+            self.last_t = None
+
+    # -- resolution ----------------------------------------------------------------------------
+    def _advance(self, log: int) -> None:
+        if log > self.log_now:
+            self.log_now = log
+        pending = self.pending
+        while pending:
+            p = pending[0]
+            t = p.t
+            if self.log_now - p.log < self.cfg.settle_ns:
+                for buf in self._required:
+                    if buf.latest <= t:
+                        return
+            pending.popleft()
+            self._resolve(p)
+
+    def _episode_at(self, t: int) -> tuple[float | None, int | None]:
+        """Episode index at t and the stamp where it began."""
+        changes = self.episode_changes
+        found: tuple[int, float] | None = None
+        for stamp, value in changes:
+            if stamp <= t:
+                found = (stamp, value)
+            else:
+                break
+        if found is None:
+            return None, None
+        return found[1], found[0]
+
+    def _sample_obs(self, t: int, since: int | None) -> tuple[np.ndarray | None, str | None]:
+        tol = self.cfg.tolerance_ns
+        parts = []
+        fresh = since is None
+        for buf in self.features:
+            j = buf.at_or_before(t)
+            if j < 0:
+                return None, f"missing:{buf.name}"
+            stamp = buf.stamps[j]
+            if t - stamp > tol:
+                return None, f"stale:{buf.name}"
+            if since is not None and stamp > since:
+                fresh = True
+            parts.append(buf.values[j])
+        obs = np.concatenate(parts) if len(parts) > 1 else parts[0]
+        if self.cfg.obs_order is not None:
+            obs = obs[self.cfg.obs_order]
+        finite = np.isfinite(obs)
+        if not finite.all():
+            return None, f"nonfinite:{self.cfg.scalar_names[int(np.argmin(finite))]}"
+        if not fresh:
+            return None, "no_new_observation"
+        return obs, None
+
+    def _reward_in(self, lo: int, hi: int) -> float | None:
+        """Latest reward stamped in (lo, hi]."""
+        buf = self.reward
+        j = buf.at_or_before(hi)
+        if j < 0 or buf.stamps[j] <= lo:
+            return None
+        return float(buf.values[j])
+
+    def _success_at(self, t: int) -> bool:
+        j = self.success.at_or_before(t)
+        return j >= 0 and bool(self.success.values[j] > 0.5)
+
+    def _end_segment(self, cause: str, t_end: int) -> None:
+        last = self.last_t
+        assert last is not None
+        obs, problem = self._sample_obs(t_end, since=last)
+        reward = self._reward_in(last, t_end) if self.cfg.reward_topic else None
+        self.events.append(SegmentEnd(cause, obs, problem, reward, self._success_at(t_end)))
+
+    def _resolve(self, p: _Pending) -> None:
+        t = p.t
+        cfg = self.cfg
+        episode, began = self._episode_at(t)
+        new_segment = False
+        if self.last_t is not None:
+            if episode != self.last_episode:
+                t_end = min(began - 1, self.last_t + cfg.period_ns) if began is not None else t - 1
+                self._end_segment("episode", max(t_end, self.last_t))
+                new_segment = True
+            elif t - self.last_t > cfg.period_ns + cfg.tolerance_ns:
+                self._end_segment("gap", self.last_t + cfg.period_ns)
+                self.gaps += 1
+                new_segment = True
+        else:
+            new_segment = True
+        obs, obs_problem = self._sample_obs(t, since=None)
+        if cfg.step_source == "grid":
+            j = self.command.at_or_before(t)
+            if j < 0:
+                action, action_problem = None, "missing:command"
+            elif t - self.command.stamps[j] > cfg.tolerance_ns:
+                action, action_problem = None, "stale:command"
+            else:
+                action, action_problem = self.command.values[j], None
+        else:
+            action, action_problem = p.action, None
+        if action is not None and not np.isfinite(action).all():
+            action, action_problem = None, "nonfinite:command"
+        reward = (
+            self._reward_in(self.last_t, t)
+            if cfg.reward_topic and self.last_t is not None and not new_segment
+            else None
+        )
+        self.events.append(
+            Step(
+                t, episode, obs, obs_problem, action, action_problem, reward,
+                self._success_at(t), new_segment,
+            )
+        )
+        self.steps += 1
+        self.last_t = t
+        self.last_episode = episode
+        self._prune(t)
+
+    def _prune(self, t: int) -> None:
+        keep = t - self.cfg.tolerance_ns - 1
+        for buf in self.features:
+            buf.prune_before(keep)
+        self.reward.prune_before(keep)
+        self.success.prune_before(keep)
+        self.episode.prune_before(keep)
+        self.command.prune_before(keep)
+        changes = self.episode_changes
+        while len(changes) > 1 and changes[1][0] <= t:
+            changes.popleft()
+
+    def out_of_order_counts(self) -> dict[str, int]:
+        counts = {}
+        for buf in [*self.features, self.reward, self.success, self.episode, self.command]:
+            if buf.out_of_order:
+                counts[buf.name] = counts.get(buf.name, 0) + buf.out_of_order
+        return counts

@@ -1,0 +1,293 @@
+"""Stream decoded messages out of one bag, and say when the bag is damaged.
+
+rosbags decodes from the message definitions stored in the bag, so converting needs neither rclpy nor
+message packages. Messages are yielded one at a time (never collected), so memory does not grow with
+the bag. Two kinds of damage are handled here, because readers treat them very differently:
+
+- a truncated MCAP (recorder killed) makes rosbags refuse the whole file ("File end magic is
+  invalid"); `salvage=True` reads the intact prefix record by record with the `mcap` stream reader;
+- bytes corrupted inside a chunk usually raise nothing at all: messages silently go missing. The only
+  reliable signal is the per-topic message count the bag's index/metadata promises vs what was read,
+  so `BagReader` counts and `integrity_problems()` compares.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Collection, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, NamedTuple
+
+from rosbags.highlevel import AnyReader, AnyReaderError
+from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
+
+from fdq_ros.bag_source import BagInput
+
+TRUNCATION_MARKERS = ("end magic", "magic is invalid", "unexpected end", "could not read", "eof")
+
+
+class BagReadError(Exception):
+    """A bag could not be read."""
+
+
+class TruncatedBagError(BagReadError):
+    """The MCAP file ends early (writer killed); its index and footer are missing."""
+
+
+class CorruptBagError(BagReadError):
+    """The bag's bytes are damaged: a record failed to parse or messages are missing."""
+
+
+class BagMessage(NamedTuple):
+    topic: str
+    log_time: int  # ns, the time the recorder received the message
+    msg: Any  # a rosbags-deserialised message object
+
+
+@dataclass
+class TopicCounts:
+    """What the bag says it holds for a topic vs what was actually read."""
+
+    msgtype: str
+    expected: int | None  # None: the bag carries no count (salvaged file without a summary)
+    read: int = 0
+    undecodable: int = 0
+
+
+@dataclass
+class SalvageInfo:
+    """How much of a damaged file was recovered."""
+
+    bytes_total: int
+    bytes_read: int = 0
+    chunks_read: int = 0
+    chunks_skipped: int = 0
+    stopped_because: str = ""
+
+
+@dataclass
+class _SalvageState:
+    typestore: Any
+    schemas: dict[int, tuple[str, str, str]] = field(default_factory=dict)  # id -> name, enc, text
+    channels: dict[int, tuple[str, str]] = field(default_factory=dict)  # id -> topic, msgtype
+
+
+def _is_truncation(err: BaseException) -> bool:
+    text = " ".join(str(a) for a in err.args).lower()
+    return any(marker in text for marker in TRUNCATION_MARKERS)
+
+
+class BagReader:
+    """Open one bag (context manager), list its topics, stream decoded messages of some topics."""
+
+    def __init__(self, bag: BagInput, *, salvage: bool = False) -> None:
+        self.bag = bag
+        self.salvage = salvage
+        self.topics: dict[str, str] = {}  # topic -> msgtype
+        self.counts: dict[str, TopicCounts] = {}
+        self.salvaged: SalvageInfo | None = None
+        self._reader: AnyReader | None = None
+
+    # -- opening -------------------------------------------------------------------------------
+    def __enter__(self) -> BagReader:
+        try:
+            reader = AnyReader([self.bag.path])
+            reader.open()
+        except (AnyReaderError, OSError, ValueError, KeyError) as err:
+            self._open_failed(err)
+            return self
+        for name, info in reader.topics.items():
+            self.topics[name] = info.msgtype or "?"
+            self.counts[name] = TopicCounts(info.msgtype or "?", int(info.msgcount))
+        if self.salvage and self.bag.storage == "mcap":
+            # Damage may only show mid-stream, where rosbags cannot resume: read record by record.
+            reader.close()
+        else:
+            self._reader = reader
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._reader is not None:
+            self._reader.close()
+            self._reader = None
+
+    def _open_failed(self, err: BaseException) -> None:
+        what = " ".join(str(a) for a in err.args) or type(err).__name__
+        if self.bag.storage == "mcap" and _is_truncation(err):
+            if not self.salvage:
+                raise TruncatedBagError(
+                    f"{self.bag.label}: the MCAP file is truncated ({what}); the recorder was "
+                    "probably killed. Rerun with --salvage to convert the readable prefix."
+                ) from None
+            self._scan_salvage_topics()
+            return
+        if self.bag.storage == "mcap" and self.salvage:
+            self._scan_salvage_topics()
+            return
+        raise CorruptBagError(
+            f"{self.bag.label}: cannot open the bag ({what}). "
+            + (
+                "Rerun with --salvage to recover what is readable."
+                if self.bag.storage == "mcap"
+                else "The sqlite3 file is damaged; restore it from a copy."
+            )
+        ) from None
+
+    # -- reading -------------------------------------------------------------------------------
+    def messages(self, topics: Collection[str]) -> Iterator[BagMessage]:
+        """Decoded messages of `topics`, in log-time order (file order when salvaging)."""
+        if self._reader is None:
+            yield from self._salvage_messages(set(topics))
+            return
+        reader = self._reader
+        conns = [c for c in reader.connections if c.topic in topics]
+        if not conns:
+            return
+        deserialize = reader.deserialize
+        counts = self.counts
+        try:
+            for conn, log_time, raw in reader.messages(connections=conns):
+                topic = conn.topic
+                entry = counts[topic]
+                entry.read += 1
+                try:
+                    msg = deserialize(raw, conn.msgtype)
+                except AnyReaderError as err:
+                    entry.undecodable += 1
+                    if not self.salvage:
+                        raise CorruptBagError(
+                            f"{self.bag.label}: a {conn.msgtype} message on {topic} at log time "
+                            f"{log_time} ns does not decode ({err}); the bag is corrupted. "
+                            "Rerun with --salvage to skip undecodable messages."
+                        ) from None
+                    continue
+                yield BagMessage(topic, log_time, msg)
+        except (CorruptBagError, GeneratorExit):
+            raise
+        except Exception as err:  # noqa: BLE001 - damaged bytes raise anything from struct to zstd
+            raise CorruptBagError(
+                f"{self.bag.label}: reading stopped on damaged data ({type(err).__name__}: {err}). "
+                + (
+                    "Rerun with --salvage to recover the readable chunks."
+                    if self.bag.storage == "mcap"
+                    else "Restore the file from a copy."
+                )
+            ) from None
+
+    def integrity_problems(self, topics: Collection[str]) -> list[str]:
+        """Per-topic mismatches between the promised and the read message counts."""
+        problems = []
+        for topic in sorted(topics):
+            entry = self.counts.get(topic)
+            if entry is None or entry.expected is None:
+                continue
+            if entry.read != entry.expected:
+                problems.append(
+                    f"{topic}: {entry.expected} messages in the bag's index, {entry.read} read"
+                )
+            if entry.undecodable:
+                problems.append(f"{topic}: {entry.undecodable} messages did not decode")
+        return problems
+
+    # -- salvage (MCAP only) -------------------------------------------------------------------
+    def _file(self) -> Path:
+        return self.bag.files[0]
+
+    def _scan_salvage_topics(self) -> None:
+        """Learn topics and types from the readable prefix (schemas/channels come first)."""
+        state = self._new_salvage_state()
+        for _record in self._salvage_records(state, decode_topics=None):
+            pass
+        self.salvaged = None
+        expected = self._expected_counts_from_metadata()
+        for _cid, (topic, msgtype) in state.channels.items():
+            self.topics[topic] = msgtype
+            self.counts[topic] = TopicCounts(msgtype, expected.get(topic))
+
+    def _expected_counts_from_metadata(self) -> dict[str, int]:
+        if not self.bag.has_metadata:
+            return {}
+        import yaml
+
+        try:
+            meta = yaml.safe_load((self.bag.path / "metadata.yaml").read_text())
+            info = meta["rosbag2_bagfile_information"]["topics_with_message_count"]
+            return {x["topic_metadata"]["name"]: int(x["message_count"]) for x in info}
+        except (OSError, KeyError, TypeError, ValueError, yaml.YAMLError):
+            return {}
+
+    @staticmethod
+    def _new_salvage_state() -> _SalvageState:
+        return _SalvageState(typestore=get_typestore(Stores.EMPTY))
+
+    def _salvage_messages(self, topics: set[str]) -> Iterator[BagMessage]:
+        state = self._new_salvage_state()
+        yield from self._salvage_records(state, decode_topics=topics)
+
+    def _register_schema(self, state: _SalvageState, schema: Any) -> None:
+        text = schema.data.decode(errors="replace")
+        state.schemas[schema.id] = (schema.name, schema.encoding, text)
+        try:
+            if schema.encoding == "ros2idl":
+                types = get_types_from_idl(text)
+            else:
+                types = get_types_from_msg(text, schema.name)
+            state.typestore.register(types)
+        except Exception:  # noqa: BLE001 - a damaged schema leaves its topic undecodable
+            pass
+
+    def _salvage_records(
+        self, state: _SalvageState, decode_topics: set[str] | None
+    ) -> Iterator[BagMessage]:
+        from mcap.records import Channel, Chunk, Schema
+        from mcap.records import Message as McapMessage
+        from mcap.stream_reader import StreamReader, breakup_chunk
+
+        path = self._file()
+        info = SalvageInfo(bytes_total=path.stat().st_size)
+        self.salvaged = info
+
+        def handle(record: Any) -> Iterator[BagMessage]:
+            if isinstance(record, Schema):
+                self._register_schema(state, record)
+            elif isinstance(record, Channel):
+                schema = state.schemas.get(record.schema_id)
+                state.channels[record.id] = (record.topic, schema[0] if schema else "?")
+            elif isinstance(record, McapMessage) and decode_topics is not None:
+                channel = state.channels.get(record.channel_id)
+                if channel is None or channel[0] not in decode_topics:
+                    return
+                topic, msgtype = channel
+                entry = self.counts[topic]
+                entry.read += 1
+                try:
+                    msg = state.typestore.deserialize_cdr(record.data, msgtype)
+                except Exception:  # noqa: BLE001
+                    entry.undecodable += 1
+                    return
+                yield BagMessage(topic, record.log_time, msg)
+
+        with path.open("rb") as stream:
+            reader = StreamReader(stream, emit_chunks=True, record_size_limit=1 << 30)
+            records = reader.records
+            while True:
+                try:
+                    record = next(records)
+                except StopIteration:
+                    info.stopped_because = "end of file"
+                    break
+                except Exception as err:  # noqa: BLE001 - a truncated tail raises anything
+                    info.stopped_because = f"{type(err).__name__}: {err}"
+                    break
+                info.bytes_read = stream.tell()
+                if isinstance(record, Chunk):
+                    try:
+                        inner = breakup_chunk(record, validate_crc=True)
+                    except Exception:  # noqa: BLE001 - a damaged chunk is skipped, not fatal
+                        info.chunks_skipped += 1
+                        continue
+                    info.chunks_read += 1
+                    for sub in inner:
+                        yield from handle(sub)
+                else:
+                    yield from handle(record)

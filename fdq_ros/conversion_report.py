@@ -1,0 +1,119 @@
+"""What a conversion did, for the terminal and for the dataset's attributes.
+
+A dataset is only as trustworthy as the account of what was dropped to build it, so the report is
+stored inside the HDF5 file too (`conversion_report` attribute), not just printed.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+from fdq_ros.transitions import LabelStats
+
+
+@dataclass
+class BagReport:
+    path: str
+    storage: str
+    sha256: str
+    messages: int = 0
+    topics: dict[str, dict[str, Any]] = field(default_factory=dict)
+    steps: int = 0
+    gaps: int = 0
+    late_commands: int = 0
+    out_of_order: dict[str, int] = field(default_factory=dict)
+    invalid: dict[str, int] = field(default_factory=dict)
+    first_errors: list[str] = field(default_factory=list)
+    salvage: dict[str, Any] | None = None
+    warnings: list[str] = field(default_factory=list)
+
+
+@dataclass
+class ConversionReport:
+    output: str
+    task: str
+    bags: list[BagReport] = field(default_factory=list)
+    kept: int = 0
+    dropped: dict[str, int] = field(default_factory=dict)
+    episodes: int = 0
+    empty_episodes: int = 0
+    successes: int = 0
+    terminals: int = 0
+    timeouts: int = 0
+    clipped_actions: int = 0
+    ended_by: dict[str, int] = field(default_factory=dict)
+    seconds: float = 0.0
+
+    @property
+    def steps(self) -> int:
+        return sum(b.steps for b in self.bags)
+
+    @property
+    def messages(self) -> int:
+        return sum(b.messages for b in self.bags)
+
+    @property
+    def dropped_total(self) -> int:
+        return sum(self.dropped.values())
+
+    def absorb_labels(self, stats: LabelStats) -> None:
+        self.kept = stats.kept
+        dropped: Counter = Counter(stats.dropped)
+        for bag in self.bags:
+            if bag.late_commands:
+                dropped["late:command"] += bag.late_commands
+        self.dropped = dict(sorted(dropped.items()))
+        self.episodes = stats.episodes
+        self.empty_episodes = stats.empty_episodes
+        self.successes = stats.successes
+        self.terminals = stats.terminals
+        self.timeouts = stats.timeouts
+        self.clipped_actions = stats.clipped_actions
+        self.ended_by = dict(sorted(stats.ended_by.items()))
+
+    def dropped_summary(self) -> str:
+        return ", ".join(f"{k}: {v}" for k, v in self.dropped.items())
+
+    def to_dict(self) -> dict[str, Any]:
+        data = asdict(self)
+        data["steps"] = self.steps
+        data["messages"] = self.messages
+        data["dropped_total"] = self.dropped_total
+        return data
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2)
+
+    def format(self) -> str:
+        lines = [f"converted {len(self.bags)} bag(s) -> {self.output} (task {self.task})"]
+        for bag in self.bags:
+            lines.append(f"  {bag.path} [{bag.storage}] sha256 {bag.sha256[:12]}: {bag.messages} messages, "
+                         f"{bag.steps} steps, {bag.gaps} gaps")
+            for topic, c in bag.topics.items():
+                expected = "?" if c["expected"] is None else c["expected"]
+                lines.append(f"    {topic:<28} {c['type']:<30} read {c['read']} / {expected}")
+            if bag.out_of_order:
+                lines.append(f"    stamps out of order: {bag.out_of_order}")
+            if bag.invalid:
+                lines.append(f"    invalid messages: {bag.invalid}; first errors: {bag.first_errors[:3]}")
+            if bag.salvage:
+                s = bag.salvage
+                lines.append(f"    SALVAGED: {s['bytes_read']} of {s['bytes_total']} bytes, "
+                             f"{s['chunks_read']} chunks read, {s['chunks_skipped']} skipped "
+                             f"({s['stopped_because']})")
+            for warning in bag.warnings:
+                lines.append(f"    WARNING: {warning}")
+        lines.append(f"  steps {self.steps}: kept {self.kept} transitions, dropped {self.dropped_total}"
+                     + (f" ({self.dropped_summary()})" if self.dropped else ""))
+        lines.append(f"  episodes {self.episodes} (+{self.empty_episodes} with no kept steps), "
+                     f"successes {self.successes}, terminals {self.terminals}, timeouts {self.timeouts}, "
+                     f"ended by {self.ended_by}")
+        if self.clipped_actions:
+            lines.append(f"  actions clipped to the spec's bounds: {self.clipped_actions}")
+        if self.seconds:
+            lines.append(f"  {self.messages} messages in {self.seconds:.2f} s "
+                         f"({self.messages / self.seconds:,.0f} msg/s)")
+        return "\n".join(lines)

@@ -1,0 +1,413 @@
+"""Convert rosbag2 / MCAP bags into an fdq HDF5 dataset, by a task spec.
+
+    fdq-convert BAG... --spec config/lift.yaml --out data/lift.hdf5 [--strict] [--salvage]
+    ros2 run fdq_ros bag_to_dataset BAG... --spec lift --out data/lift.hdf5
+
+Library entry point: `convert_bags(bags, spec, out) -> ConversionReport`. No rclpy needed: rosbags
+decodes from the definitions stored in the bag, and the spec's field paths read rosbags' objects.
+The pipeline streams (bag reader -> aligner -> labeler -> block writer), so memory stays flat as
+bags grow. Timing contract it relies on: docs/task_spec.md ("Timing contract").
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fdq_ros.alignment import AlignConfig, StepAligner
+from fdq_ros.bag_reader import BagReader, BagReadError
+from fdq_ros.bag_source import BagInput, BagInputError, resolve_bags, sha256_files
+from fdq_ros.conversion_report import BagReport, ConversionReport
+from fdq_ros.conversions import ConversionError, FieldExtractor, ObservationExtractor, stamp_to_ns
+from fdq_ros.dataset_writer import DatasetWriteError, StreamingDatasetWriter
+from fdq_ros.task_spec import TaskSpec, TaskSpecError, load_task_spec
+from fdq_ros.transitions import TransitionLabeler
+
+CONVERTER_VERSION = "1.0.0"
+PROGRESS_EVERY = 512
+
+
+class ConvertError(Exception):
+    """The conversion cannot produce a trustworthy dataset; the message says what and what to do."""
+
+
+class StrictModeError(ConvertError):
+    """--strict was given and some steps would have been dropped."""
+
+
+# -- spec -> per-topic handlers ------------------------------------------------------------------
+
+
+@dataclass
+class _TopicPlan:
+    """What to do with each message of one topic (a topic may feed several streams)."""
+
+    topic: str
+    msgtype: str
+    handlers: list[Callable[[int, int, Any], None]]  # (stamp, log, msg)
+    uses_header: bool
+
+
+class _Plan:
+    """The task spec compiled into streams for the aligner and handlers per topic."""
+
+    def __init__(self, spec: TaskSpec, aligner: StepAligner, problems: dict[str, int]) -> None:
+        self.spec = spec
+        self.problems = problems
+        extractor = ObservationExtractor(spec)
+        self.topics: dict[str, _TopicPlan] = {}
+        header = spec.alignment.stamp == "header"
+
+        def plan(topic: str, msgtype: str) -> _TopicPlan:
+            if topic not in self.topics:
+                self.topics[topic] = _TopicPlan(topic, msgtype, [], header)
+            return self.topics[topic]
+
+        for index, topic in enumerate(extractor.topics):
+            parts = [ex for _sl, ex in extractor.slices[topic]]
+            plan(topic, spec.observation_topics[topic]).handlers.append(
+                self._feature_handler(aligner, index, topic, parts)
+            )
+        cmd = spec.command
+        plan(cmd.topic, cmd.type).handlers.append(self._command_handler(aligner, spec))
+        signals = [(spec.success, aligner.add_success), (spec.episode, aligner.add_episode)]
+        if spec.reward.source == "topic":
+            assert spec.reward.signal is not None
+            signals.insert(0, (spec.reward.signal, aligner.add_reward))
+        for signal, add in signals:
+            names = [signal.name] if signal.name is not None else None
+            ex = FieldExtractor([signal.field], names, what=f"{signal.topic} {signal.field}")
+            plan(signal.topic, signal.type).handlers.append(self._signal_handler(add, signal.topic, ex))
+
+    def _bad(self, topic: str, err: Exception) -> None:
+        key = f"invalid:{topic}"
+        self.problems[key] = self.problems.get(key, 0) + 1
+        self.problems.setdefault(f"first_error:{topic}:{err}", 1)
+
+    def _feature_handler(
+        self, aligner: StepAligner, index: int, topic: str, parts: list[FieldExtractor]
+    ) -> Callable[[int, int, Any], None]:
+        add = aligner.add_feature
+        single = parts[0] if len(parts) == 1 else None
+
+        def handle(stamp: int, log: int, msg: Any) -> None:
+            try:
+                value = single(msg) if single else np.concatenate([ex(msg) for ex in parts])
+            except (ConversionError, TypeError, ValueError) as err:
+                self._bad(topic, err)
+                return
+            add(index, stamp, log, value)
+
+        return handle
+
+    def _command_handler(self, aligner: StepAligner, spec: TaskSpec) -> Callable[[int, int, Any], None]:
+        cmd = spec.command
+        ex = FieldExtractor(cmd.fields, None, what=cmd.topic)
+        names = list(cmd.names) if cmd.names is not None else None
+        add = aligner.add_command
+
+        def handle(stamp: int, log: int, msg: Any) -> None:
+            got = getattr(msg, "name", None)
+            try:
+                if names is not None and got is not None and len(got) and list(got[: len(names)]) != names:
+                    raise ConversionError(f"axis names {list(got)} differ from the spec's {names}")
+                value = ex(msg)
+            except (ConversionError, TypeError, ValueError) as err:
+                self._bad(cmd.topic, err)
+                return
+            add(stamp, log, value)
+
+        return handle
+
+    def _signal_handler(
+        self, add: Callable[[int, int, float], None], topic: str, ex: FieldExtractor
+    ) -> Callable[[int, int, Any], None]:
+        def handle(stamp: int, log: int, msg: Any) -> None:
+            try:
+                value = float(ex(msg)[0])
+            except (ConversionError, TypeError, ValueError) as err:
+                self._bad(topic, err)
+                return
+            add(stamp, log, value)
+
+        return handle
+
+
+def _align_config(spec: TaskSpec, extractor_topics: list[str], settle_s: float) -> AlignConfig:
+    extractor = ObservationExtractor(spec)
+    positions = [
+        i for topic in extractor.topics for sl, _ex in extractor.slices[topic] for i in range(sl.start, sl.stop)
+    ]
+    order = np.argsort(np.asarray(positions))
+    identity = bool((order == np.arange(len(order))).all())
+    return AlignConfig(
+        topics=list(extractor_topics),
+        scalar_names=spec.feature_names,
+        obs_order=None if identity else order,
+        period_ns=round(1e9 / spec.control_rate_hz),
+        tolerance_ns=round(spec.alignment.tolerance_s * 1e9),
+        step_source=spec.alignment.step_source,
+        reward_topic=spec.reward.source == "topic",
+        settle_ns=round(settle_s * 1e9),
+    )
+
+
+# -- checks before reading -----------------------------------------------------------------------
+
+
+def _check_topics(bag: BagInput, reader: BagReader, plan: _Plan) -> None:
+    present = reader.topics
+    missing = [t for t in plan.topics if t not in present]
+    if missing:
+        listing = ", ".join(f"{t} ({present[t]})" for t in sorted(present)) or "none"
+        raise ConvertError(
+            f"{bag.label}: the task spec needs topic(s) {missing} but the bag has none of them. "
+            f"Topics in the bag: {listing}. Record them, or use the spec the bag was recorded with."
+        )
+    wrong = [
+        f"{t} is {present[t]} in the bag, the spec expects {p.msgtype}"
+        for t, p in plan.topics.items()
+        if present[t] != p.msgtype
+    ]
+    if wrong:
+        raise ConvertError(f"{bag.label}: wrong message type: {'; '.join(wrong)}. Fix the spec or the recorder.")
+
+
+# -- the conversion ------------------------------------------------------------------------------
+
+
+def convert_bags(
+    bags: Sequence[str | Path],
+    spec: TaskSpec | str | Path,
+    out: str | Path,
+    *,
+    strict: bool = False,
+    salvage: bool = False,
+    progress: bool = False,
+    settle_s: float = 2.0,
+) -> ConversionReport:
+    """Convert bags to one HDF5 dataset at `out`; raises ConvertError (nothing written) on failure."""
+    started = time.perf_counter()
+    try:
+        task = spec if isinstance(spec, TaskSpec) else load_task_spec(spec)
+        inputs = resolve_bags(bags)
+    except (TaskSpecError, BagInputError) as err:
+        raise ConvertError(str(err)) from None
+    report = ConversionReport(output=str(out), task=task.name)
+    labeler = TransitionLabeler(
+        horizon=task.horizon,
+        success_ends_episode=task.success_ends_episode,
+        reward_from_success=task.reward.source == "success",
+        low=task.command.low,
+        high=task.command.high,
+    )
+    try:
+        writer = StreamingDatasetWriter(out, task.obs_dim, task.act_dim)
+    except DatasetWriteError as err:
+        raise ConvertError(str(err)) from None
+    try:
+        for bag in inputs:
+            report.bags.append(_convert_one(bag, task, labeler, writer, report, salvage, progress, settle_s))
+        report.absorb_labels(labeler.stats)
+        if strict and report.dropped_total:
+            raise StrictModeError(
+                f"--strict: {report.dropped_total} step(s) would be dropped "
+                f"({report.dropped_summary()}); fix the recording or drop --strict"
+            )
+        if writer.pending_total == 0:
+            raise ConvertError(
+                f"no transition could be built from {[b.label for b in inputs]} "
+                f"(dropped: {report.dropped_summary() or 'none'}; steps: {report.steps}). "
+                "Check that the bag holds commands and observations of this task spec."
+            )
+        report.seconds = time.perf_counter() - started
+        writer.commit(_attrs(task, report))
+    except (ConvertError, BagReadError, DatasetWriteError) as err:
+        writer.abort()
+        raise ConvertError(str(err)) from None
+    except BaseException:
+        writer.abort()
+        raise
+    return report
+
+
+def _attrs(task: TaskSpec, report: ConversionReport) -> dict[str, Any]:
+    return {
+        "feature_names": task.feature_names,
+        "action_names": task.action_names,
+        "control_rate_hz": float(task.control_rate_hz),
+        "task_name": task.name,
+        "task_spec": task.to_yaml(),
+        "task_spec_dict": task.to_dict(),
+        "task_fingerprint": task.fingerprint(),
+        "source_bags": [{"path": b.path, "sha256": b.sha256} for b in report.bags],
+        "converter_version": CONVERTER_VERSION,
+        "conversion_report": report.to_dict(),
+    }
+
+
+def _convert_one(
+    bag: BagInput,
+    task: TaskSpec,
+    labeler: TransitionLabeler,
+    writer: StreamingDatasetWriter,
+    report: ConversionReport,
+    salvage: bool,
+    progress: bool,
+    settle_s: float,
+) -> BagReport:
+    problems: dict[str, int] = {}
+    extractor_topics = ObservationExtractor(task).topics
+    aligner = StepAligner(_align_config(task, extractor_topics, settle_s))
+    plan = _Plan(task, aligner, problems)
+    bag_report = BagReport(path=str(bag.path), storage=bag.storage, sha256=sha256_files(bag.files))
+    with BagReader(bag, salvage=salvage) as reader:
+        if not reader.topics or all(c.expected == 0 for c in reader.counts.values()):
+            raise ConvertError(
+                f"{bag.label}: the bag is empty (no messages); record some data or drop this bag"
+            )
+        _check_topics(bag, reader, plan)
+        wanted = list(plan.topics)
+        total = sum(reader.counts[t].expected or 0 for t in wanted) or None
+        bar = _progress_bar(progress, total, bag.path.name)
+        dispatch = {t: p.handlers for t, p in plan.topics.items()}
+        header = task.alignment.stamp == "header"
+        events = aligner.events
+        feed = labeler.feed
+        out = labeler.out
+        count = 0
+        try:
+            for topic, log_time, msg in reader.messages(wanted):
+                stamp = stamp_to_ns(msg.header.stamp) if header else log_time
+                for handle in dispatch[topic]:
+                    handle(stamp, log_time, msg)
+                count += 1
+                if events:
+                    for event in events:
+                        feed(event)
+                    events.clear()
+                    if out:
+                        _write(writer, out)
+                if bar is not None and count % PROGRESS_EVERY == 0:
+                    bar.update(PROGRESS_EVERY)
+            aligner.finish()
+            for event in events:
+                feed(event)
+            events.clear()
+            _write(writer, out)
+        finally:
+            if bar is not None:
+                bar.update(count % PROGRESS_EVERY)
+                bar.close()
+        bag_report.messages = count
+        if count == 0:
+            raise ConvertError(
+                f"{bag.label}: no messages on the spec's topics {wanted}; nothing to convert"
+            )
+        bag_report.topics = {
+            t: {"type": c.msgtype, "expected": c.expected, "read": c.read, "undecodable": c.undecodable}
+            for t, c in sorted(reader.counts.items())
+            if t in plan.topics
+        }
+        integrity = reader.integrity_problems(wanted)
+        if reader.salvaged is not None:
+            info = reader.salvaged
+            bag_report.salvage = {
+                "bytes_total": info.bytes_total, "bytes_read": info.bytes_read,
+                "chunks_read": info.chunks_read, "chunks_skipped": info.chunks_skipped,
+                "stopped_because": info.stopped_because,
+            }
+        if integrity:
+            if not salvage:
+                raise ConvertError(
+                    f"{bag.label}: the bag is corrupted, messages are missing: {'; '.join(integrity)}. "
+                    "Rerun with --salvage to convert what is readable."
+                )
+            bag_report.warnings.extend(integrity)
+    bag_report.out_of_order = aligner.out_of_order_counts()
+    bag_report.late_commands = aligner.late_commands
+    bag_report.steps = aligner.steps
+    bag_report.gaps = aligner.gaps
+    bag_report.invalid = {k: v for k, v in problems.items() if not k.startswith("first_error:")}
+    bag_report.first_errors = [k.split(":", 2)[2] for k in problems if k.startswith("first_error:")]
+    return bag_report
+
+
+def _write(writer: StreamingDatasetWriter, out: list) -> None:
+    for tr in out:
+        writer.append(tr.obs, tr.action, tr.reward, tr.next_obs, tr.terminal, tr.timeout, tr.episode, tr.stamp)
+    out.clear()
+
+
+def _progress_bar(enabled: bool, total: int | None, name: str) -> Any:
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=f"convert {name}", unit="msg", unit_scale=True, file=sys.stderr)
+
+
+# -- CLI -----------------------------------------------------------------------------------------
+
+
+def strip_ros_args(argv: Sequence[str]) -> list[str]:
+    """Drop `--ros-args ... [--]` (what `ros2 run` appends) so argparse sees only our options."""
+    out: list[str] = []
+    inside = False
+    for arg in argv:
+        if arg == "--ros-args":
+            inside = True
+            continue
+        if inside:
+            if arg == "--":
+                inside = False
+            continue
+        out.append(arg)
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="fdq-convert",
+        description="Convert rosbag2 (MCAP/sqlite3) or bare .mcap/.db3 bags into an fdq HDF5 dataset.",
+    )
+    parser.add_argument("bags", nargs="+", help="rosbag2 directories, .mcap/.db3 files, or folders of bags")
+    parser.add_argument("--spec", required=True, help="task spec: a YAML path or a task name (lift, can)")
+    parser.add_argument("--out", required=True, help="output .hdf5 path (written atomically)")
+    parser.add_argument("--strict", action="store_true", help="fail instead of dropping any step")
+    parser.add_argument("--salvage", action="store_true", help="convert the readable part of damaged bags")
+    parser.add_argument("--report-json", help="also write the report as JSON to this path")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--settle-s", type=float, default=2.0,
+                        help="log-time seconds to wait for late messages before resolving a step")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(strip_ros_args(sys.argv[1:] if argv is None else argv))
+    try:
+        report = convert_bags(
+            args.bags, args.spec, args.out, strict=args.strict, salvage=args.salvage,
+            progress=not args.no_progress, settle_s=args.settle_s,
+        )
+    except ConvertError as err:
+        print(f"fdq-convert: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("fdq-convert: interrupted; nothing was written", file=sys.stderr)
+        return 130
+    print(report.format())
+    if args.report_json:
+        Path(args.report_json).write_text(report.to_json())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

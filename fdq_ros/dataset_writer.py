@@ -1,0 +1,123 @@
+"""Write transitions to the fdq HDF5 dataset format incrementally, atomically.
+
+Same layout as fdq_core's dataset files (D4RL keys + self-describing root attributes), but appended
+in blocks so the converter never holds the whole dataset in memory. The file is written under a
+temporary name next to the target and renamed only after `commit()`: a failed or interrupted
+conversion never leaves a file that looks complete.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+FDQ_FORMAT_VERSION = 1
+KEYS_FLOAT = ("observations", "actions", "rewards", "next_observations")
+KEYS_BOOL = ("terminals", "timeouts")
+
+
+class DatasetWriteError(Exception):
+    """The dataset file could not be written."""
+
+
+class StreamingDatasetWriter:
+    """Append transitions in blocks; `commit(attrs)` finalises, `abort()` removes the temp file."""
+
+    def __init__(self, path: str | Path, obs_dim: int, act_dim: int, block: int = 4096) -> None:
+        self.path = Path(path)
+        self.obs_dim = obs_dim
+        self.act_dim = act_dim
+        self.block = block
+        self.count = 0
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".partial", dir=self.path.parent)
+            os.close(fd)
+        except OSError as err:
+            raise DatasetWriteError(f"{self.path}: cannot create the output file ({err})") from None
+        self.tmp_path = Path(tmp)
+        self._file = h5py.File(self.tmp_path, "w")
+        shapes = {
+            "observations": (obs_dim,), "next_observations": (obs_dim,), "actions": (act_dim,),
+            "rewards": (), "terminals": (), "timeouts": (), "episode_ids": (), "stamps_ns": (),
+        }
+        dtypes = {k: np.float32 for k in KEYS_FLOAT} | {k: np.bool_ for k in KEYS_BOOL}
+        dtypes |= {"episode_ids": np.int64, "stamps_ns": np.int64}
+        self._dsets = {
+            key: self._file.create_dataset(
+                key, shape=(0, *shape), maxshape=(None, *shape), dtype=dtypes[key],
+                chunks=(block, *shape),
+            )
+            for key, shape in shapes.items()
+        }
+        self._buf: dict[str, list] = {key: [] for key in shapes}
+
+    def append(
+        self, obs: np.ndarray, action: np.ndarray, reward: float, next_obs: np.ndarray,
+        terminal: bool, timeout: bool, episode: int, stamp: int,
+    ) -> None:
+        buf = self._buf
+        buf["observations"].append(obs)
+        buf["actions"].append(action)
+        buf["rewards"].append(reward)
+        buf["next_observations"].append(next_obs)
+        buf["terminals"].append(terminal)
+        buf["timeouts"].append(timeout)
+        buf["episode_ids"].append(episode)
+        buf["stamps_ns"].append(stamp)
+        if len(buf["rewards"]) >= self.block:
+            self.flush()
+
+    @property
+    def pending_total(self) -> int:
+        """Transitions appended so far (written or still buffered)."""
+        return self.count + len(self._buf["rewards"])
+
+    def flush(self) -> None:
+        n = len(self._buf["rewards"])
+        if not n:
+            return
+        for key, values in self._buf.items():
+            dset = self._dsets[key]
+            dset.resize(self.count + n, axis=0)
+            dset[self.count :] = np.asarray(values, dtype=dset.dtype)
+            values.clear()
+        self.count += n
+
+    def commit(self, attrs: Mapping[str, Any]) -> Path:
+        """Write the root attributes, close, and atomically rename onto the target path."""
+        try:
+            self.flush()
+            for key, value in attrs.items():
+                self._file.attrs[key] = _attr(value)
+            self._file.attrs["fdq_format_version"] = FDQ_FORMAT_VERSION
+            self._file.attrs["obs_dim"] = self.obs_dim
+            self._file.attrs["act_dim"] = self.act_dim
+            self._file.attrs["num_transitions"] = self.count
+            self._file.close()
+            os.replace(self.tmp_path, self.path)
+        except (OSError, ValueError, TypeError) as err:
+            self.abort()
+            raise DatasetWriteError(f"{self.path}: writing failed ({err}); nothing was written") from None
+        return self.path
+
+    def abort(self) -> None:
+        try:
+            self._file.close()
+        except Exception:  # noqa: BLE001 - closing a broken file is best effort
+            pass
+        self.tmp_path.unlink(missing_ok=True)
+
+
+def _attr(value: Any) -> Any:
+    """HDF5 attributes hold strings and numbers; lists and dicts go in as JSON."""
+    if isinstance(value, (list, dict, tuple)):
+        return json.dumps(value)
+    return value

@@ -1,0 +1,174 @@
+"""Resolved steps -> labelled transitions (reward, terminal, timeout), one episode at a time.
+
+Kept apart from alignment because labelling is task semantics, not timing: `terminals` marks a true
+task end (success, when the spec says success ends the episode), `timeouts` marks a trajectory cut
+for any other reason (horizon, next episode without success, gap, end of bag), so that offline RL
+bootstraps through timeouts but not through terminals (the D4RL convention).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from fdq_ros.alignment import SegmentEnd, Step
+
+
+@dataclass(slots=True)
+class Transition:
+    obs: np.ndarray
+    action: np.ndarray
+    reward: float
+    next_obs: np.ndarray
+    terminal: bool
+    timeout: bool
+    episode: int  # dataset episode index (0, 1, ... across all bags)
+    stamp: int  # ns, the step's stamp
+
+
+@dataclass
+class LabelStats:
+    """What happened to the steps: kept, dropped (by reason), episodes and successes."""
+
+    kept: int = 0
+    dropped: Counter = field(default_factory=Counter)
+    episodes: int = 0  # episodes with at least one kept transition
+    empty_episodes: int = 0  # episodes whose steps were all dropped (or had none)
+    successes: int = 0
+    terminals: int = 0
+    timeouts: int = 0
+    clipped_actions: int = 0
+    ended_by: Counter = field(default_factory=Counter)
+
+
+class TransitionLabeler:
+    """Feed `Step`/`SegmentEnd` events in order; collect finished transitions from `out`."""
+
+    def __init__(
+        self,
+        *,
+        horizon: int,
+        success_ends_episode: bool,
+        reward_from_success: bool,
+        low: np.ndarray,
+        high: np.ndarray,
+        first_episode: int = 0,
+    ) -> None:
+        self.horizon = horizon
+        self.success_ends_episode = success_ends_episode
+        self.reward_from_success = reward_from_success
+        self.low = np.asarray(low, dtype=np.float64)
+        self.high = np.asarray(high, dtype=np.float64)
+        self.stats = LabelStats()
+        self.out: list[Transition] = []
+        self.next_episode = first_episode
+        self._prev: Step | None = None
+        self._steps = 0  # step candidates seen in this episode
+        self._done: str | None = None  # why the episode is over before its segment ends
+        self._ended: str | None = None  # "success" or "horizon" once that happened
+        self._held: Transition | None = None  # last kept transition, until we know if it ends
+        self._succeeded = False
+        self._in_segment = False
+        self.out_episode_open = False  # an episode gets its id when its first transition is kept
+
+    def feed(self, event: Step | SegmentEnd) -> None:
+        if isinstance(event, SegmentEnd):
+            self._segment_end(event)
+        else:
+            self._step(event)
+
+    def _step(self, step: Step) -> None:
+        if step.new_segment and self._in_segment:
+            raise AssertionError("a segment must end before the next one starts")  # pragma: no cover
+        self._in_segment = True
+        if self._done is not None:
+            self.stats.dropped[self._done] += 1
+            return
+        if self._prev is not None:
+            self._make(self._prev, step.obs, step.obs_problem, step.reward_in, step.success, False)
+        self._prev = step
+        self._steps += 1
+
+    def _segment_end(self, end: SegmentEnd) -> None:
+        if self._prev is not None and self._done is None:
+            self._make(self._prev, end.obs, end.obs_problem, end.reward_in, end.success, True)
+        self.stats.ended_by[self._ended or end.cause] += 1
+        self._close_episode()
+        self._prev = None
+        self._steps = 0
+        self._done = None
+        self._ended = None
+        self._succeeded = False
+        self._in_segment = False
+
+    def _make(
+        self,
+        step: Step,
+        next_obs: np.ndarray | None,
+        next_problem: str | None,
+        reward_in: float | None,
+        success: bool,
+        last: bool,
+    ) -> None:
+        index = self._steps - 1  # this step's index in the episode
+        terminal = success and self.success_ends_episode
+        at_horizon = index + 1 >= self.horizon
+        if success:
+            self._succeeded = True
+        if terminal:
+            self._done, self._ended = "after_terminal", "success"
+        elif at_horizon:
+            self._done, self._ended = "past_horizon", "horizon"
+        if self.reward_from_success:
+            reward: float | None = 1.0 if success else 0.0
+        else:
+            reward = reward_in
+        problem = (
+            step.obs_problem
+            or step.action_problem
+            or (f"next_{next_problem}" if next_problem else None)
+            or ("missing:reward" if reward is None else None)
+            or (None if np.isfinite(reward) else "nonfinite:reward")
+        )
+        if problem is not None:
+            self.stats.dropped[problem] += 1
+            return
+        assert step.obs is not None and step.action is not None and next_obs is not None
+        action = step.action
+        if (action < self.low).any() or (action > self.high).any():
+            self.stats.clipped_actions += 1
+            action = np.clip(action, self.low, self.high)
+        self._release(False)
+        if self._held is None and not self.out_episode_open:
+            self._open_episode()
+        self._held = Transition(
+            step.obs, action, float(reward), next_obs, terminal,
+            (not terminal) and (last or at_horizon), self.next_episode - 1, step.t,
+        )
+
+    def _open_episode(self) -> None:
+        self.next_episode += 1
+        self.out_episode_open = True
+        self.stats.episodes += 1
+
+    def _release(self, ending: bool) -> None:
+        held = self._held
+        if held is None:
+            return
+        if ending and not held.terminal:
+            held.timeout = True
+        self.out.append(held)
+        self.stats.kept += 1
+        self.stats.terminals += held.terminal
+        self.stats.timeouts += held.timeout
+        self._held = None
+
+    def _close_episode(self) -> None:
+        self._release(True)
+        if self.out_episode_open:
+            self.stats.successes += self._succeeded
+        else:
+            self.stats.empty_episodes += 1
+        self.out_episode_open = False
