@@ -83,11 +83,12 @@ class TransitionLabeler:
         if step.new_segment and self._in_segment:
             raise AssertionError("a segment must end before the next one starts")  # pragma: no cover
         self._in_segment = True
-        if self._done is not None:
-            self.stats.dropped[self._done] += 1
-            return
         if self._prev is not None:
             self._make(self._prev, step.obs, step.obs_problem, step.reward_in, step.success, False)
+        if self._done is not None:  # success or horizon reached: the rest of the segment is not data
+            self.stats.dropped[self._done] += 1
+            self._prev = None
+            return
         self._prev = step
         self._steps += 1
 
