@@ -220,7 +220,7 @@ class SimArmNode(Node):
         self.max_episodes = declare_int(self, "max_episodes", 0, "stop after this many episodes (0: never)")
         self.wait_for_subscribers = declare_int(
             self, "wait_for_subscribers", 1, "publish the first state once every state topic has this many "
-            "subscribers (so nothing is lost at start)")
+            "subscribers (so nothing is lost at start); 0: wait for the reset service / start()")
         self.out_of_bounds = declare_str(self, "out_of_bounds", "clip", "what to do with an out-of-bounds command",
                                          ("clip", "reject"))
         self.stale_command_s = declare_float(self, "stale_command_s", 0.5,
@@ -277,7 +277,7 @@ class SimArmNode(Node):
     # -- start / reset ------------------------------------------------------------------------
 
     def _maybe_start(self) -> None:
-        if self.started:
+        if self.started or self.wait_for_subscribers == 0:
             return
         if min(p.get_subscription_count() for p in self._pubs.values()) < self.wait_for_subscribers:
             return

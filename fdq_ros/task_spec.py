@@ -119,7 +119,7 @@ class FeatureSpec:
         return [f"{self.name}[{i}]" for i in range(self.dim)]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class CommandSpec:
     """The action: one stamped message per control step, bounds per axis."""
 
@@ -134,6 +134,15 @@ class CommandSpec:
     @property
     def dim(self) -> int:
         return len(self.fields)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, CommandSpec):
+            return NotImplemented
+        return (self.topic, self.type, self.fields, self.names) == (other.topic, other.type, other.fields, other.names) \
+            and all(np.array_equal(a, b) for a, b in ((self.low, other.low), (self.high, other.high),
+                                                       (self.safe_command, other.safe_command)))
+
+    __hash__ = None  # type: ignore[assignment]
 
     def clip(self, action: np.ndarray) -> np.ndarray:
         return np.clip(np.asarray(action, dtype=np.float64), self.low, self.high)
@@ -513,9 +522,9 @@ def parse_task_spec(data: Any, source: str = "<dict>") -> TaskSpec:
     c = ctx.get(data, "command", "", dict)
     ctopic = ctx.topic(ctx.get(c, "topic", "command", str), "command.topic")
     ctype = ctx.msgtype(ctx.get(c, "type", "command", str), "command.type")
-    claim(ctopic, ctype, "command.type")
     if ctopic in {f.topic for f in features}:
         raise ctx.fail("command.topic", f"{ctopic} is also an observation topic", "give the command its own topic")
+    claim(ctopic, ctype, "command.type")
     cfields = ctx.get(c, "fields", "command", list)
     if not cfields:
         raise ctx.fail("command.fields", "is empty")

@@ -1,0 +1,247 @@
+"""fdq-collect: N episodes per noise level of sim arm + behaviour + recorder into one rosbag2 bag.
+
+Why one process, one SingleThreadedExecutor: lock-step over real topics is deterministic and as
+fast as the simulator; the data still goes through the same publishers, QoS, stamps and recorder a
+real robot run would. The bag appears under --out only when complete (written in a temporary
+directory next to it, then renamed); an episodes.json next to metadata.yaml lists per-episode
+noise level, success and length.
+
+    fdq-collect --task lift --episodes-per-level 8 --out bags/lift_mg_small
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from fdq_ros.behavior import DEFAULT_LEVELS
+
+
+@dataclass
+class CollectResult:
+    """What a collection run produced."""
+
+    path: Path
+    episodes: list[dict[str, Any]]
+    levels: list[float]
+    published: dict[str, int]
+    recorded: dict[str, int]
+    seconds: float
+    steps: int
+
+    def success_table(self) -> list[dict[str, Any]]:
+        rows = []
+        for i, sigma in enumerate(self.levels):
+            eps = [e for e in self.episodes if e["level"] == i]
+            n = len(eps)
+            rows.append({"level": i, "sigma": sigma, "episodes": n,
+                         "success_rate": (sum(e["success"] for e in eps) / n) if n else float("nan"),
+                         "mean_steps": (sum(e["steps"] for e in eps) / n) if n else float("nan")})
+        return rows
+
+    def format_table(self) -> str:
+        lines = ["| level | sigma | episodes | success | mean steps |", "|---|---|---|---|---|"]
+        for r in self.success_table():
+            lines.append(f"| {r['level']} | {r['sigma']:g} | {r['episodes']} | {100 * r['success_rate']:.0f}% | "
+                         f"{r['mean_steps']:.1f} |")
+        return "\n".join(lines)
+
+
+def _spin_until(executor: Any, done: Any, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while not done():
+        if time.monotonic() > deadline:
+            return False
+        executor.spin_once(timeout_sec=0.01)
+    return True
+
+
+def collect(task: str, episodes_per_level: int, out: str | Path, levels: list[float] | None = None,
+            seed: int = 0, epsilon: float = 0.0, horizon: int = 0, compress: bool = True,
+            progress: bool = True, domain_id: int | None = None, context: Any = None) -> CollectResult:
+    """Run the collection in this process and return what was recorded (raises on any problem)."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    from fdq_ros.behavior import BehaviorNode, level_of
+    from fdq_ros.recorder import RecorderError, RecorderNode
+    from fdq_ros.sim_arm import SimArmNode
+    from fdq_ros.task_spec import load_task_spec
+
+    spec = load_task_spec(task)
+    levels = list(levels) if levels else list(DEFAULT_LEVELS.get(spec.name, (0.0,)))
+    if episodes_per_level < 1:
+        raise ValueError(f"--episodes-per-level must be >= 1, got {episodes_per_level}")
+    out = Path(out)
+    if out.exists():
+        raise RecorderError(f"{out} exists already: choose another --out or delete it")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    n_episodes = episodes_per_level * len(levels)
+    tmpdir = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
+    tmp_bag = tmpdir / out.name
+
+    own_context = context is None
+    if own_context:
+        context = rclpy.context.Context()
+        init_kwargs: dict[str, Any] = {"args": [], "context": context}
+        if domain_id is not None:
+            init_kwargs["domain_id"] = domain_id
+        rclpy.init(**init_kwargs)
+    nodes: list[Any] = []
+    executor = SingleThreadedExecutor(context=context)
+    t0 = time.monotonic()
+    try:
+        P = Parameter
+        sim = SimArmNode(spec, context=context, parameter_overrides=[
+            P("mode", value="lockstep"), P("seed", value=seed), P("max_episodes", value=n_episodes),
+            P("horizon", value=int(horizon)), P("wait_for_subscribers", value=0)])
+        behavior = BehaviorNode(spec, context=context, parameter_overrides=[
+            P("seed", value=seed), P("noise_levels", value=[float(v) for v in levels]),
+            P("episodes_per_level", value=episodes_per_level), P("epsilon", value=float(epsilon))])
+        recorder = RecorderNode(spec, context=context, parameter_overrides=[
+            P("out", value=str(tmp_bag)), P("compress", value=compress)])
+        nodes = [sim, behavior, recorder]
+        for n in nodes:
+            executor.add_node(n)
+        if not _spin_until(executor, lambda: _all_connected(sim, behavior, recorder), 20.0):
+            raise RuntimeError("nodes did not discover each other within 20 s (is ROS_DOMAIN_ID shared with "
+                               "another run? is ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST set?)")
+        sim.start()
+        bar = _progress(n_episodes, spec.name, progress)
+        done_seen = 0
+        while not sim.finished:
+            executor.spin_once(timeout_sec=1.0)
+            if sim.episodes_done != done_seen:
+                bar.update(sim.episodes_done - done_seen)
+                done_seen = sim.episodes_done
+                ok = sim.successes
+                bar.set_postfix(level=level_of(sim.episode, levels, episodes_per_level), success=f"{ok}/{done_seen}")
+            if time.monotonic() - t0 > 3600 * 6:
+                raise RuntimeError("collection made no end within 6 h")
+        bar.close()
+        # Drain: every published message must be in the bag.
+        expected = _expected_counts(sim, behavior, recorder)
+        if not _spin_until(executor, lambda: all(recorder.counts[t] >= n for t, n in expected.items()), 30.0):
+            missing = {t: n - recorder.counts[t] for t, n in expected.items() if recorder.counts[t] < n}
+            raise RuntimeError(f"recorder missed messages: {missing}")
+        episodes = []
+        for e in sim.episode_results:
+            lv = level_of(e["episode"], levels, episodes_per_level)
+            episodes.append({**e, "level": lv, "sigma": levels[lv], "epsilon": epsilon,
+                             "seed": seed})
+        meta = {"task": spec.name, "seed": seed, "levels": levels, "episodes_per_level": episodes_per_level,
+                "epsilon": epsilon, "horizon": sim.horizon, "episodes": episodes}
+        recorder.writer.set_custom_data("fdq.collect", json.dumps({k: v for k, v in meta.items() if k != "episodes"}))
+        recorder.writer.set_custom_data("fdq.episodes", json.dumps(episodes))
+        recorded = dict(recorder.counts)
+        published = expected
+        steps = sim.counts["steps"]
+        recorder.close()
+    except BaseException:
+        for n in nodes:
+            if isinstance(n, RecorderNode):
+                n.close()
+        shutil.rmtree(tmpdir, ignore_errors=True)
+        raise
+    finally:
+        for n in nodes:
+            executor.remove_node(n)
+            n.destroy_node()
+        executor.shutdown()
+        if own_context:
+            context.try_shutdown()
+    (tmp_bag / "episodes.json").write_text(json.dumps(meta, indent=1) + "\n")
+    os.replace(tmp_bag, out)
+    shutil.rmtree(tmpdir, ignore_errors=True)
+    return CollectResult(out, episodes, levels, published, recorded, time.monotonic() - t0, steps)
+
+
+def _all_connected(sim: Any, behavior: Any, recorder: Any) -> bool:
+    """Every sim topic reaches the recorder (and the observation/task topics the behaviour);
+    the command reaches the sim and the recorder."""
+    need_behavior = set(behavior.topics) | {behavior.task_topic}
+    for topic, pub in sim._pubs.items():
+        want = 1 + (topic in need_behavior)
+        if topic not in recorder.topics:
+            want -= 1
+        if pub.get_subscription_count() < want:
+            return False
+    return behavior.pub.get_subscription_count() >= 2
+
+
+def _expected_counts(sim: Any, behavior: Any, recorder: Any) -> dict[str, int]:
+    out = {t: n for t, n in sim.published.items() if t in recorder.topics}
+    out[behavior.spec.command.topic] = behavior.published
+    return out
+
+
+class _NoBar:
+    def update(self, n: int) -> None: ...
+    def set_postfix(self, **kw: Any) -> None: ...
+    def close(self) -> None: ...
+
+
+def _progress(total: int, name: str, enabled: bool) -> Any:
+    if not enabled:
+        return _NoBar()
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=f"collect {name}", unit="ep", file=sys.stderr)
+
+
+def main(argv: list[str] | None = None) -> int:
+    # Everything runs in this process: no reason to discover anything beyond this machine.
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    parser = argparse.ArgumentParser(prog="fdq-collect", description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--task", default="lift", help="task name (config/<task>.yaml) or spec path")
+    parser.add_argument("--episodes-per-level", type=int, default=8, help="episodes per noise level")
+    parser.add_argument("--levels", type=str, default="",
+                        help="comma-separated noise sigmas (default: lift 2,1,0.6,0.3,0.1; can 1,0.8,0.6,0.45,0.3,0.1)")
+    parser.add_argument("--epsilon", type=float, default=0.0, help="probability of a uniform random action")
+    parser.add_argument("--seed", type=int, default=0, help="run seed (episode k of seed s is reproducible)")
+    parser.add_argument("--horizon", type=int, default=0, help="override the spec's horizon (0: keep)")
+    parser.add_argument("--out", required=True, help="output bag directory (must not exist)")
+    parser.add_argument("--no-compress", action="store_true", help="write uncompressed MCAP chunks")
+    parser.add_argument("--json", default="", help="also write the result summary to this JSON file")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    args = parser.parse_args(argv)
+    try:
+        levels = [float(v) for v in args.levels.split(",")] if args.levels else None
+    except ValueError:
+        parser.error(f"--levels must be comma-separated numbers, got {args.levels!r}")
+    from fdq_ros.recorder import RecorderError
+    from fdq_ros.task_spec import TaskSpecError
+
+    try:
+        res = collect(args.task, args.episodes_per_level, args.out, levels=levels, seed=args.seed,
+                      epsilon=args.epsilon, horizon=args.horizon, compress=not args.no_compress,
+                      progress=not args.quiet)
+    except (TaskSpecError, RecorderError, ValueError, RuntimeError) as exc:
+        print(f"fdq-collect: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("fdq-collect: interrupted; nothing written to --out", file=sys.stderr)
+        return 130
+    size = sum(f.stat().st_size for f in res.path.iterdir()) / 1e6
+    print(res.format_table())
+    print(f"{len(res.episodes)} episodes, {res.steps} steps, {sum(res.recorded.values())} messages, "
+          f"{size:.1f} MB -> {res.path} in {res.seconds:.1f} s ({res.steps / res.seconds:.0f} steps/s)")
+    if args.json:
+        summary = {"path": str(res.path), "seconds": res.seconds, "steps": res.steps, "size_mb": size,
+                   "table": res.success_table(), "recorded": res.recorded}
+        Path(args.json).write_text(json.dumps(summary, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

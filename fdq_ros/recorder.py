@@ -1,0 +1,208 @@
+"""Recorder: live topics -> rosbag2 directory (metadata.yaml + .mcap) written with rosbags.
+
+Why rosbags and raw CDR: rosbag2_py is not on pip; `create_subscription(..., raw=True)` hands us
+the exact serialized bytes, which go into the bag untouched (no deserialise/serialise round trip,
+and the bag's type hashes equal rclpy's). `ros2 bag info/play` and Foxglove open the result.
+
+Reliability: subscriptions are reliable (or best effort if a publisher only offers that) with a
+deep queue, so at the control rate nothing is lost. On SIGINT/SIGTERM the bag is flushed and
+closed (metadata.yaml written). A hard kill leaves the .mcap without its summary; messages of
+every chunk already written (1 MiB chunks) stay readable with a streaming reader.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from fdq_ros.task_spec import TaskSpec, load_task_spec
+
+
+class RecorderError(RuntimeError):
+    """The bag cannot be written (output exists, unknown type ...)."""
+
+
+def _rosbags_qos(qos: QoSProfile) -> Any:
+    from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+
+    zero = QosTime(sec=0, nsec=0)
+    return Qos(
+        history=QosHistory.KEEP_LAST, depth=qos.depth,
+        reliability=QosReliability.RELIABLE if qos.reliability == ReliabilityPolicy.RELIABLE
+        else QosReliability.BEST_EFFORT,
+        durability=QosDurability.TRANSIENT_LOCAL if qos.durability == DurabilityPolicy.TRANSIENT_LOCAL
+        else QosDurability.VOLATILE,
+        deadline=zero, lifespan=zero, liveliness=QosLiveliness.AUTOMATIC, liveliness_lease_duration=zero,
+        avoid_ros_namespace_conventions=False,
+    )
+
+
+class BagWriter:
+    """A rosbag2 (MCAP storage) writer over rosbags, one connection per topic; no ROS needed."""
+
+    def __init__(self, path: str | Path, compress: bool = True) -> None:
+        from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
+
+        self.path = Path(path)
+        if self.path.exists():
+            raise RecorderError(f"bag {self.path} exists already: choose another output path or delete it")
+        if not self.path.parent.is_dir():
+            raise RecorderError(f"bag {self.path}: parent directory {self.path.parent} does not exist")
+        self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
+        if compress:  # zstd MCAP chunks: readers decompress transparently
+            self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+        self._writer.open()
+        from rosbags.typesys import Stores, get_typestore
+
+        self._typestore = get_typestore(Stores.ROS2_JAZZY)
+        self._connections: dict[str, Any] = {}
+        self.counts: dict[str, int] = {}
+        self.closed = False
+
+    def add_topic(self, topic: str, msgtype: str, qos: QoSProfile | None = None) -> None:
+        if msgtype not in self._typestore.fielddefs:
+            raise RecorderError(f"topic {topic}: unknown message type {msgtype!r}")
+        offered = [_rosbags_qos(qos)] if qos is not None else []
+        self._connections[topic] = self._writer.add_connection(topic, msgtype, typestore=self._typestore,
+                                                               offered_qos_profiles=offered)
+        self.counts[topic] = 0
+
+    def write(self, topic: str, timestamp_ns: int, data: bytes | memoryview) -> None:
+        if self.closed:
+            return
+        self._writer.write(self._connections[topic], int(timestamp_ns), data)
+        self.counts[topic] += 1
+
+    def set_custom_data(self, key: str, value: str) -> None:
+        self._writer.set_custom_data(key, value)
+
+    def close(self) -> None:
+        """Flush the last chunk, write the MCAP summary and metadata.yaml. Idempotent."""
+        if not self.closed:
+            self.closed = True
+            self._writer.close()
+
+
+class RecorderNode(Node):
+    """Records the topics of a task spec (plus `extra_topics`) into a rosbag2 MCAP directory."""
+
+    def __init__(self, spec: TaskSpec | None = None, **kwargs: Any) -> None:
+        super().__init__("recorder", **kwargs)
+        from fdq_ros.conversions import message_class
+        from fdq_ros.ros_params import declare_bool, declare_int, declare_str, declare_str_list
+
+        task = declare_str(self, "task", "lift", "task name or spec path: its topics are recorded")
+        out = declare_str(self, "out", "", "output bag directory (must not exist); default bags/<task>_<time>")
+        self.compress = declare_bool(self, "compress", True, "zstd-compress the MCAP chunks")
+        self.depth = declare_int(self, "qos_depth", 1000, "subscription queue depth (nothing lost at the control rate)")
+        extra = declare_str_list(self, "extra_topics", [], "more topics to record, as topic:pkg/msg/Type")
+        self.spec = spec if spec is not None else load_task_spec(task)
+        topics = dict(self.spec.topics())
+        for item in extra:
+            if ":" not in item:
+                raise ValueError(f"recorder: extra_topics entry {item!r} must be topic:pkg/msg/Type")
+            t, ty = item.split(":", 1)
+            topics[t] = ty
+        if not out:
+            out = f"bags/{self.spec.name}_{time.strftime('%Y%m%d_%H%M%S')}"
+        self.writer = BagWriter(out, compress=self.compress)
+        self.writer.set_custom_data("fdq.task", self.spec.name)
+        self.writer.set_custom_data("fdq.task_spec", self.spec.to_yaml())
+        self.topics = topics
+        self._subs: dict[str, Any] = {}
+        self._qos: dict[str, QoSProfile] = {}
+        self._classes = {t: message_class(ty) for t, ty in topics.items()}
+        for topic, msgtype in topics.items():
+            qos = self._matching_qos(topic)
+            self.writer.add_topic(topic, msgtype, qos)
+            self._subscribe(topic, qos)
+        self._qos_timer = self.create_timer(1.0, self._check_qos)
+        self.get_logger().info(f"recording {len(topics)} topics to {self.writer.path}")
+
+    @property
+    def counts(self) -> dict[str, int]:
+        return self.writer.counts
+
+    @property
+    def path(self) -> Path:
+        return self.writer.path
+
+    def _matching_qos(self, topic: str) -> QoSProfile:
+        """Reliable unless a publisher only offers best effort; transient-local if all publishers are."""
+        infos = self.get_publishers_info_by_topic(topic)
+        reliability, durability = ReliabilityPolicy.RELIABLE, DurabilityPolicy.VOLATILE
+        if infos:
+            if any(i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for i in infos):
+                reliability = ReliabilityPolicy.BEST_EFFORT
+            if all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos):
+                durability = DurabilityPolicy.TRANSIENT_LOCAL
+        return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=self.depth, reliability=reliability,
+                          durability=durability)
+
+    def _subscribe(self, topic: str, qos: QoSProfile) -> None:
+        self._qos[topic] = qos
+        self._subs[topic] = self.create_subscription(
+            self._classes[topic], topic, lambda data, t=topic: self._on_message(t, data), qos, raw=True)
+
+    def _check_qos(self) -> None:
+        """A best-effort publisher that appears later cannot reach a reliable subscription: re-subscribe."""
+        for topic, qos in list(self._qos.items()):
+            if qos.reliability != ReliabilityPolicy.RELIABLE:
+                continue
+            infos = self.get_publishers_info_by_topic(topic)
+            if any(i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for i in infos):
+                self.get_logger().warning(f"{topic}: a best-effort publisher appeared; re-subscribing best effort")
+                self.destroy_subscription(self._subs[topic])
+                self._subscribe(topic, self._matching_qos(topic))
+
+    def _on_message(self, topic: str, data: bytes) -> None:
+        self.writer.write(topic, self.get_clock().now().nanoseconds, data)
+
+    def close(self) -> None:
+        """Stop recording and finish the bag (safe to call twice)."""
+        for sub in self._subs.values():
+            self.destroy_subscription(sub)
+        self._subs.clear()
+        self.writer.close()
+
+    def destroy_node(self) -> None:
+        try:
+            self.close()
+        finally:
+            super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> None:
+    """`ros2 run fdq_ros recorder --ros-args -p task:=lift -p out:=bags/run1`; Ctrl-C or SIGTERM closes the bag."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    from fdq_ros.task_spec import TaskSpecError
+
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = RecorderNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (RecorderError, TaskSpecError, ValueError) as exc:
+        print(f"recorder: {exc}", file=sys.stderr)
+        code = 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+            print(f"recorder: wrote {sum(node.counts.values())} messages to {node.path}", file=sys.stderr)
+        rclpy.try_shutdown()
+    if code:
+        sys.exit(code)
+
+
+if __name__ == "__main__":
+    main()
