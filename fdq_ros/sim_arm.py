@@ -52,6 +52,11 @@ def episode_seed(seed: int, episode: int) -> int:
     return int(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, int(episode)]).generate_state(1)[0])
 
 
+def model_seed(seed: int) -> int:
+    """The seed the simulator model is built with (random object sizes), fixed per run seed."""
+    return int(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, 0xFFFFFFFF]).generate_state(1)[0])
+
+
 @dataclass
 class ArmState:
     """The simulator state after a reset or step, in the units the topics carry."""
@@ -82,9 +87,14 @@ def _quiet_robosuite() -> None:
 
 
 class RobosuiteArm:
-    """robosuite env built from a task spec; reset(seed, episode) re-seeds before every reset."""
+    """robosuite env built from a task spec; reset(seed, episode) re-seeds before every reset.
 
-    def __init__(self, spec: TaskSpec, horizon: int | None = None, control_rate_hz: float | None = None) -> None:
+    The model (e.g. Lift's cube size) is drawn once from `seed` at construction; with
+    hard_reset=False it stays for all episodes, so build the arm with the run seed you reset with.
+    """
+
+    def __init__(self, spec: TaskSpec, horizon: int | None = None, control_rate_hz: float | None = None,
+                 seed: int = 0) -> None:
         if spec.env.suite != "robosuite":
             raise ValueError(f"task {spec.name}: env.suite is {spec.env.suite!r}; the sim arm runs robosuite only")
         if spec.env.name not in OBJECT_PREFIX:
@@ -106,6 +116,8 @@ class RobosuiteArm:
             use_camera_obs=False, use_object_obs=True, reward_shaping=spec.env.reward_shaping,
             control_freq=self.control_rate_hz, horizon=self.horizon, hard_reset=False,
             ignore_done=True,  # the node counts the horizon itself
+            # The model itself is random too (Lift's cube size is drawn at load): fix it per run seed.
+            seed=model_seed(seed),
         )
         kwargs.update(spec.env.options)
         self.env = suite.make(spec.env.name, **kwargs)
@@ -233,7 +245,7 @@ class SimArmNode(Node):
             raise ValueError("sim_arm: max_episodes, horizon, control_rate_hz and wait_for_subscribers must be >= 0")
         _check_spec_against_sim(self.spec)
 
-        self.arm = RobosuiteArm(self.spec, horizon=horizon or None, control_rate_hz=rate or None)
+        self.arm = RobosuiteArm(self.spec, horizon=horizon or None, control_rate_hz=rate or None, seed=self.seed)
         self.horizon = self.arm.horizon
         self.dt_ns = int(round(1e9 / self.arm.control_rate_hz))
 

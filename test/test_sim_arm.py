@@ -1,0 +1,265 @@
+"""Sim arm + behaviour + recorder over real topics, in one process, without launch."""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bag_check import metadata, read_mcap, read_rosbags
+from fdq_ros import conversions as cv
+from fdq_ros.task_spec import load_task_spec
+
+LOW_DIM_KEYS = ["robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object-state"]
+SEED = 7
+HORIZON = 25
+LEVELS = [0.1, 2.0]
+
+
+def _collect(out: Path, **kw):
+    from fdq_ros.collect import collect
+
+    args = dict(task="lift", episodes_per_level=1, levels=LEVELS, seed=SEED, horizon=HORIZON, progress=False,
+                domain_id=int(os.environ["ROS_DOMAIN_ID"]))
+    args.update(kw)
+    return collect(out=out, **args)
+
+
+@pytest.fixture(scope="module")
+def lift_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("collect") / "lift_bag"
+    res = _collect(out)
+    return res, read_rosbags(out), out
+
+
+def _plain(obj):
+    """A deserialised message as plain Python data, for equality across runs."""
+    if hasattr(obj, "__msgtype__") or hasattr(obj, "__dataclass_fields__"):
+        return tuple((k, _plain(getattr(obj, k))) for k in obj.__dataclass_fields__ if k != "__msgtype__")
+    if isinstance(obj, np.ndarray):
+        return tuple(obj.tolist())
+    if isinstance(obj, (list, tuple)):
+        return tuple(_plain(v) for v in obj)
+    return obj
+
+
+def _by_stamp(msgs):
+    return {cv.header_stamp_ns(m): m for _t, m in msgs}
+
+
+# ------------------------------------------------------------------------------------------
+
+
+def test_arm_episodes_are_reproducible_on_their_own():
+    from fdq_ros.sim_arm import RobosuiteArm
+
+    arm = RobosuiteArm(load_task_spec("lift"), horizon=20, seed=3)
+    a = arm.reset(3, 5)
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1, 1, (10, 7))
+    traj_a = [arm.step(x).low_dim(LOW_DIM_KEYS) for x in actions]
+    arm.reset(3, 6)  # another episode in between must not matter
+    arm.step(actions[0])
+    b = arm.reset(3, 5)
+    traj_b = [arm.step(x).low_dim(LOW_DIM_KEYS) for x in actions]
+    np.testing.assert_array_equal(a.obj_pos, b.obj_pos)
+    np.testing.assert_array_equal(np.array(traj_a), np.array(traj_b))
+    assert not np.array_equal(arm.reset(3, 6).obj_pos, a.obj_pos)
+    assert not np.array_equal(arm.reset(4, 5).obj_pos, a.obj_pos)
+    # A fresh simulator (same run seed) reproduces episode 5 without running anything before it.
+    fresh = RobosuiteArm(load_task_spec("lift"), horizon=20, seed=3)
+    c = fresh.reset(3, 5)
+    np.testing.assert_array_equal(c.low_dim(LOW_DIM_KEYS), a.low_dim(LOW_DIM_KEYS))
+    np.testing.assert_array_equal(fresh.step(actions[0]).low_dim(LOW_DIM_KEYS), traj_a[0])
+
+
+def test_can_first_observation_is_not_zero():
+    from fdq_ros.sim_arm import RobosuiteArm
+
+    arm = RobosuiteArm(load_task_spec("can"), horizon=10)
+    s = arm.reset(0, 0)
+    assert np.linalg.norm(s.obj_in_eef_pos) > 0.05 and np.linalg.norm(s.obj_in_eef_quat) > 0.5
+    assert s.low_dim(LOW_DIM_KEYS).shape == (23,)
+
+
+def test_short_collection_counts_match_both_readers(lift_run):
+    res, (msgs, meta_counts), path = lift_run
+    assert len(res.episodes) == 2 and [e["level"] for e in res.episodes] == [0, 1]
+    published = res.published
+    assert published["/fdq/command"] == res.steps > 0
+    for topic, n in published.items():
+        assert n > 0
+        assert len(msgs[topic]) == n, topic
+        assert meta_counts[topic] == n, topic
+    info = metadata(path)
+    assert info["storage_identifier"] == "mcap"
+    assert info["message_count"] == sum(published.values())
+    independent = read_mcap(path)
+    assert {t: len(v) for t, v in independent.items()} == published
+    a = [m.pose.position.x for m in independent["/fdq/eef_pose"]]
+    b = [m.pose.position.x for _t, m in msgs["/fdq/eef_pose"]]
+    assert a == b
+    assert (path / "episodes.json").is_file()
+
+
+def test_bag_values_match_the_simulator_state(lift_run):
+    """Replay the recorded commands in a fresh env: every recorded state must be what the sim had."""
+    from fdq_ros.sim_arm import RobosuiteArm
+
+    res, (msgs, _), _ = lift_run
+    spec = load_task_spec("lift")
+    ex = cv.ObservationExtractor(spec)
+    state_at = {t: _by_stamp(msgs[t]) for t in ex.topics}
+    task_at = _by_stamp(msgs["/fdq/task_state"])
+    commands = sorted(msgs["/fdq/command"], key=lambda tm: cv.header_stamp_ns(tm[1]))
+    arm = RobosuiteArm(spec, horizon=HORIZON, seed=SEED)
+    dt = int(round(1e9 / spec.control_rate_hz))
+    checked = 0
+    for ep in res.episodes:
+        ep_cmds = [m for _t, m in commands
+                   if int(cv.extract_signal(task_at[cv.header_stamp_ns(m)], spec.episode)) == ep["episode"]]
+        assert len(ep_cmds) == ep["steps"]
+        t0 = cv.header_stamp_ns(ep_cmds[0])
+        state = arm.reset(SEED, ep["episode"])
+        assert cv.extract_signal(task_at[t0], spec.signals["step"]) == 0
+        for k, cmd in enumerate(ep_cmds):
+            t = cv.header_stamp_ns(cmd)
+            assert t == t0 + k * dt
+            obs = ex.assemble({topic: state_at[topic][t] for topic in ex.topics})
+            np.testing.assert_array_equal(obs, state.low_dim(LOW_DIM_KEYS))
+            state = arm.step(cv.command_to_array(cmd, spec))
+            checked += 1
+        t_end = t0 + len(ep_cmds) * dt
+        obs = ex.assemble({topic: state_at[topic][t_end] for topic in ex.topics})
+        np.testing.assert_array_equal(obs, state.low_dim(LOW_DIM_KEYS))
+        last = task_at[t_end]
+        assert cv.extract_signal(last, spec.success) == float(state.success) == float(ep["success"])
+        ended = cv.extract_signal(last, spec.signals["terminated"]) + cv.extract_signal(last, spec.signals["truncated"])
+        assert ended == 1.0
+        assert cv.extract_signal(last, spec.signals["shaped_reward"]) == pytest.approx(state.shaped_reward)
+    assert checked == res.steps
+    stamps = [cv.header_stamp_ns(m) for _t, m in msgs["/fdq/task_state"]]
+    assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps)
+
+
+def test_lockstep_runs_with_the_same_seed_are_identical(lift_run, tmp_path):
+    res, (msgs, _), _ = lift_run
+    res2 = _collect(tmp_path / "again")
+    msgs2, _ = read_rosbags(tmp_path / "again")
+    assert res2.published == res.published
+    for topic in res.published:
+        assert [_plain(m) for _t, m in msgs[topic]] == [_plain(m) for _t, m in msgs2[topic]], topic
+
+
+def _spin_until(executor, cond, timeout=30.0):
+    deadline = time.monotonic() + timeout
+    while not cond() and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.02)
+    return cond()
+
+
+def test_bad_commands_are_rejected_without_a_crash(ros_context):
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import JointState
+
+    from fdq_ros.sim_arm import SimArmNode
+
+    spec = load_task_spec("lift")
+    sim = SimArmNode(spec, context=ros_context, parameter_overrides=[
+        Parameter("horizon", value=50), Parameter("wait_for_subscribers", value=0)])
+    peer = Node("peer", context=ros_context)
+    pub = peer.create_publisher(JointState, spec.command.topic, sim.qos)
+    states = []
+    peer.create_subscription(JointState, "/fdq/task_state", states.append, sim.qos)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(sim)
+    ex.add_node(peer)
+    try:
+        assert _spin_until(ex, lambda: pub.get_subscription_count() >= 1)
+        sim.start()
+        assert _spin_until(ex, lambda: len(states) == 1)
+        t = sim.stamp_ns
+        good = np.array([0.1, 0, 0, 0, 0, 0, -1])
+        bad = [
+            cv.make_joint_state(t, ["dx"], [0.1]),                               # wrong length
+            cv.make_command(spec, np.full(7, np.nan), t),                        # NaN
+            cv.make_command(spec, np.array([np.inf, 0, 0, 0, 0, 0, 0]), t),      # inf
+            cv.make_command(spec, good, t + 1),                                  # answers no state
+            cv.make_joint_state(t, list(reversed(spec.action_names)), good),     # axes reordered
+        ]
+        for m in bad:
+            pub.publish(m)
+        assert _spin_until(ex, lambda: sim.counts["received"] == len(bad))
+        assert sim.counts["rejected"] == 4 and sim.counts["stale"] == 1 and sim.counts["steps"] == 0
+        pub.publish(cv.make_command(spec, good * 5, t))  # out of bounds: clipped and applied
+        assert _spin_until(ex, lambda: sim.counts["steps"] == 1 and len(states) == 2)
+        assert sim.counts["clipped"] == 1
+        sim.out_of_bounds = "reject"
+        pub.publish(cv.make_command(spec, good * 5, sim.stamp_ns))
+        pub.publish(cv.make_command(spec, good, sim.stamp_ns))
+        assert _spin_until(ex, lambda: sim.counts["received"] == len(bad) + 3 and len(states) == 3)
+        assert sim.counts["rejected"] == 5 and sim.counts["steps"] == 2
+        assert cv.extract_signal(states[-1], spec.signals["step"]) == 2.0
+    finally:
+        ex.shutdown()
+        sim.destroy_node()
+        peer.destroy_node()
+
+
+def test_realtime_mode_and_reset_service(ros_context):
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import JointState
+    from std_srvs.srv import Trigger
+
+    from fdq_ros.sim_arm import RESET_SERVICE, SimArmNode
+
+    spec = load_task_spec("lift")
+    sim = SimArmNode(spec, context=ros_context, parameter_overrides=[
+        Parameter("mode", value="realtime"), Parameter("control_rate_hz", value=50),  # an int: accepted
+        Parameter("horizon", value=400), Parameter("wait_for_subscribers", value=0), Parameter("seed", value=3)])
+    assert sim.arm.control_rate_hz == 50.0
+    peer = Node("peer", context=ros_context)
+    states = []
+    peer.create_subscription(JointState, "/fdq/task_state", states.append, sim.qos)
+    client = peer.create_client(Trigger, RESET_SERVICE)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(sim)
+    ex.add_node(peer)
+    try:
+        assert _spin_until(ex, lambda: client.service_is_ready())
+        assert not sim.started
+        fut = client.call_async(Trigger.Request())
+        assert _spin_until(ex, fut.done)
+        assert fut.result().success and "episode 0" in fut.result().message
+        # No command at all: the timer keeps stepping with the safe command.
+        assert _spin_until(ex, lambda: sim.counts["steps"] >= 5)
+        assert sim.counts["received"] == 0
+        fut = client.call_async(Trigger.Request())
+        assert _spin_until(ex, fut.done) and "episode 1" in fut.result().message
+        assert _spin_until(ex, lambda: any(cv.extract_signal(m, spec.episode) == 1.0 for m in states))
+        first = next(m for m in states if cv.extract_signal(m, spec.episode) == 1.0)
+        assert cv.extract_signal(first, spec.signals["step"]) == 0.0
+    finally:
+        ex.shutdown()
+        sim.destroy_node()
+        peer.destroy_node()
+
+
+def test_sim_refuses_a_spec_it_cannot_serve(ros_context, tmp_path):
+    import yaml
+
+    from fdq_ros.sim_arm import SimArmNode
+    from fdq_ros.task_spec import parse_task_spec
+
+    data = load_task_spec("lift").to_dict()
+    data["observation"][0]["topic"] = "/elsewhere/eef_pose"
+    spec = parse_task_spec(yaml.safe_load(yaml.safe_dump(data)), source="moved.yaml")
+    with pytest.raises(ValueError, match="/elsewhere/eef_pose.*not published by the sim arm"):
+        SimArmNode(spec, context=ros_context)
