@@ -14,6 +14,10 @@ CONSOLE_SCRIPTS = [
     "fdq-pendulum-data = fdq_core.envs.pendulum:dataset_main",
     "bag_to_dataset = fdq_ros.converter:main",
     "fdq-convert = fdq_ros.converter:main",
+    "sim_arm = fdq_ros.sim_arm:main",
+    "behavior = fdq_ros.behavior:main",
+    "recorder = fdq_ros.recorder:main",
+    "fdq-collect = fdq_ros.collect:main",
 ]
 
 setup(

@@ -9,6 +9,8 @@ spec, so nothing privileged leaks in except the task's fixed geometry (the Can t
 
 from __future__ import annotations
 
+import sys
+
 from collections.abc import Sequence
 from typing import Any
 
@@ -301,15 +303,21 @@ def main(args: list[str] | None = None) -> None:
 
     rclpy.init(args=args)
     node = None
+    code = 0
     try:
         node = BehaviorNode()
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except ValueError as exc:  # bad parameter or task spec (TaskSpecError is a ValueError)
+        print(f"behavior: {exc}", file=sys.stderr)
+        code = 2
     finally:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+    if code:
+        sys.exit(code)
 
 
 if __name__ == "__main__":

@@ -14,6 +14,8 @@ docs/task_spec.md. `RobosuiteArm` is the ROS-free simulator wrapper (also used b
 
 from __future__ import annotations
 
+import sys
+
 import logging
 import time
 from dataclasses import dataclass, field
@@ -449,15 +451,21 @@ def main(args: list[str] | None = None) -> None:
 
     rclpy.init(args=args)
     node = None
+    code = 0
     try:
         node = SimArmNode()
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except ValueError as exc:  # bad parameter or task spec (TaskSpecError is a ValueError)
+        print(f"sim_arm: {exc}", file=sys.stderr)
+        code = 2
     finally:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+    if code:
+        sys.exit(code)
 
 
 if __name__ == "__main__":
