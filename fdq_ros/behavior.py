@@ -10,7 +10,6 @@ spec, so nothing privileged leaks in except the task's fixed geometry (the Can t
 from __future__ import annotations
 
 import sys
-
 from collections.abc import Sequence
 from typing import Any
 

@@ -28,7 +28,14 @@ class RecorderError(RuntimeError):
 
 
 def _rosbags_qos(qos: QoSProfile) -> Any:
-    from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+    from rosbags.interfaces import (
+        Qos,
+        QosDurability,
+        QosHistory,
+        QosLiveliness,
+        QosReliability,
+        QosTime,
+    )
 
     zero = QosTime(sec=0, nsec=0)
     return Qos(

@@ -14,9 +14,8 @@ docs/task_spec.md. `RobosuiteArm` is the ROS-free simulator wrapper (also used b
 
 from __future__ import annotations
 
-import sys
-
 import logging
+import sys
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -215,8 +214,8 @@ class SimArmNode(Node):
 
     def __init__(self, spec: TaskSpec | None = None, **kwargs: Any) -> None:
         super().__init__("sim_arm", **kwargs)
-        from rclpy.qos import QoSProfile, ReliabilityPolicy, DurabilityPolicy, HistoryPolicy
         from geometry_msgs.msg import PoseStamped, Vector3Stamped
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
         from rosgraph_msgs.msg import Clock
         from sensor_msgs.msg import JointState
         from std_srvs.srv import Trigger
@@ -344,7 +343,12 @@ class SimArmNode(Node):
                                   throttle_duration_sec=self.log_throttle_s)
 
     def _on_command(self, msg: Any) -> None:
-        from fdq_ros.conversions import InvalidCommand, command_to_array, header_stamp_ns, validate_command
+        from fdq_ros.conversions import (
+            InvalidCommand,
+            command_to_array,
+            header_stamp_ns,
+            validate_command,
+        )
 
         self.counts["received"] += 1
         try:

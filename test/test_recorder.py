@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from bag_check import metadata, read_mcap, read_rosbags
+
 from fdq_ros import conversions as cv
 
 REPO = Path(__file__).resolve().parent.parent

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from bag_check import metadata, read_mcap, read_rosbags
+
 from fdq_ros import conversions as cv
 from fdq_ros.task_spec import load_task_spec
 

@@ -1,0 +1,146 @@
+"""Sim arm lock-step steps/s through topics vs the floor, bare robosuite env.step, interleaved.
+
+    python -m benchmarks.bench_sim_arm --task lift --steps 300 --rounds 3 --out runs/bench_sim_arm.json
+
+A: bare `env.step` (RobosuiteArm, no ROS) with the behaviour policy's actions computed from state
+B: sim arm node + behaviour node on one SingleThreadedExecutor (every step: 7 state messages out,
+   one command back)
+C: B plus the recorder writing a zstd MCAP bag
+Rounds run A B C A B C ...; the table shows medians and the ratio to A. Setups B and C use their
+own DDS domains so they never see each other.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+os.environ.pop("RMW_IMPLEMENTATION", None)
+
+
+def _bare(arm, policy, steps: int, horizon: int, state) -> tuple[float, object]:
+    t0 = time.perf_counter()
+    k = 0
+    for _ in range(steps):
+        state = arm.step(policy.act({"robot0_eef_pos": state.eef_pos, policy.expert.object_key: state.obj_pos}))
+        k += 1
+        if k % horizon == 0:
+            state = arm.reset(0, k)
+    return steps / (time.perf_counter() - t0), state
+
+
+class _RosSetup:
+    def __init__(self, task: str, domain_id: int, record: bool, horizon: int, tmp: Path, sigma: float) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.parameter import Parameter as P
+
+        from fdq_ros.behavior import BehaviorNode
+        from fdq_ros.collect import _all_connected, _spin_until
+        from fdq_ros.recorder import RecorderNode
+        from fdq_ros.sim_arm import SimArmNode
+        from fdq_ros.task_spec import load_task_spec
+
+        spec = load_task_spec(task)
+        self.context = rclpy.context.Context()
+        rclpy.init(args=[], context=self.context, domain_id=domain_id)
+        self.sim = SimArmNode(spec, context=self.context, parameter_overrides=[
+            P("horizon", value=horizon), P("wait_for_subscribers", value=0)])
+        self.behavior = BehaviorNode(spec, context=self.context, parameter_overrides=[P("noise_sigma", value=sigma)])
+        self.nodes = [self.sim, self.behavior]
+        self.recorder = None
+        if record:
+            self.recorder = RecorderNode(spec, context=self.context, parameter_overrides=[
+                P("out", value=str(tmp / f"bag_{domain_id}"))])
+            self.nodes.append(self.recorder)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        for n in self.nodes:
+            self.executor.add_node(n)
+
+        class _NoRec:
+            topics: dict = {}
+
+        rec = self.recorder or _NoRec()
+        if not _spin_until(self.executor, lambda: _all_connected(self.sim, self.behavior, rec), 30.0):
+            raise RuntimeError("nodes did not connect")
+        self.sim.start()
+
+    def run(self, steps: int) -> float:
+        target = self.sim.counts["steps"] + steps
+        t0 = time.perf_counter()
+        while self.sim.counts["steps"] < target:
+            self.executor.spin_once(timeout_sec=1.0)
+        return steps / (time.perf_counter() - t0)
+
+    def close(self) -> None:
+        for n in self.nodes:
+            self.executor.remove_node(n)
+            n.destroy_node()
+        self.executor.shutdown()
+        self.context.try_shutdown()
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--task", default="lift")
+    parser.add_argument("--steps", type=int, default=300, help="steps per measurement window")
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--horizon", type=int, default=100)
+    parser.add_argument("--sigma", type=float, default=0.3, help="behaviour noise (keeps episodes varied)")
+    parser.add_argument("--domain", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "60")))
+    parser.add_argument("--out", default="", help="write the results as JSON here")
+    args = parser.parse_args(argv)
+
+    import numpy as np
+
+    from fdq_ros.behavior import NoisyPolicy, behaviour_rng, make_expert
+    from fdq_ros.sim_arm import RobosuiteArm
+    from fdq_ros.task_spec import load_task_spec
+
+    spec = load_task_spec(args.task)
+    arm = RobosuiteArm(spec, horizon=args.horizon)
+    policy = NoisyPolicy(make_expert(spec), spec.command.low, spec.command.high, args.sigma)
+    policy.reset(behaviour_rng(0, 0))
+    state = arm.reset(0, 0)
+    with tempfile.TemporaryDirectory() as tmp:
+        setups = {"B topics": _RosSetup(args.task, args.domain, False, args.horizon, Path(tmp), args.sigma),
+                  "C topics+recorder": _RosSetup(args.task, (args.domain + 1) % 100, True, args.horizon,
+                                                 Path(tmp), args.sigma)}
+        results: dict[str, list[float]] = {"A bare env.step": [], **{k: [] for k in setups}}
+        try:
+            # warm-up (numba JIT, DDS)
+            _bare(arm, policy, 30, args.horizon, state)
+            for s in setups.values():
+                s.run(30)
+            for _ in range(args.rounds):
+                rate, state = _bare(arm, policy, args.steps, args.horizon, state)
+                results["A bare env.step"].append(rate)
+                for name, s in setups.items():
+                    results[name].append(s.run(args.steps))
+        finally:
+            for s in setups.values():
+                s.close()
+    base = statistics.median(results["A bare env.step"])
+    print(f"sim arm lock-step, task {args.task}, {args.rounds} rounds x {args.steps} steps (interleaved)")
+    print(f"{'setup':24s} {'median steps/s':>15s} {'min':>8s} {'max':>8s} {'vs bare':>8s}")
+    table = {}
+    for name, rates in results.items():
+        med = statistics.median(rates)
+        table[name] = {"median": med, "rates": rates, "ratio_vs_bare": med / base}
+        print(f"{name:24s} {med:15.1f} {min(rates):8.1f} {max(rates):8.1f} {med / base:8.2f}")
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps({"task": args.task, "steps": args.steps, "results": table,
+                                              "numpy": np.__version__}, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
