@@ -15,6 +15,7 @@ import torch
 import yaml
 
 from fdq_core.algos import ALGORITHMS
+from fdq_core.algos.base import DYNAMICS_TARGETS
 from fdq_core.data.dataset import DatasetError, Normalizer
 from fdq_core.data.hdf5 import read_hdf5
 from fdq_core.metrics import feature_rank
@@ -31,6 +32,18 @@ def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
         if not sep or not key:
             raise SystemExit(f"--set expects key=value, got {item!r}")
         out[key.strip()] = yaml.safe_load(value)
+    return out
+
+
+def variant_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    """The method's variant flags as algorithm settings (only those given, so defaults stay in one place)."""
+    out: dict[str, Any] = {}
+    if args.joint_loss_weight is not None:
+        out["joint_loss_weight"] = args.joint_loss_weight
+    if args.freeze_trunk:
+        out["freeze_trunk"] = True
+    if args.dynamics_target is not None:
+        out["dynamics_target"] = args.dynamics_target
     return out
 
 
@@ -61,6 +74,12 @@ def train_main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: default)")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="algorithm setting")
+    p.add_argument("--joint-loss-weight", type=float, metavar="W",
+                   help="joint-loss variant (App. B): add W * dynamics loss to the critic loss throughout "
+                   "(the paper pairs it with --pretrain-rate 0)")
+    p.add_argument("--freeze-trunk", action="store_true",
+                   help="frozen-trunk variant (App. G): after pretraining, train only the linear Q head")
+    p.add_argument("--dynamics-target", choices=DYNAMICS_TARGETS, help="what pretraining predicts: s' or s' - s")
     args = p.parse_args(argv)
     try:
         dataset = read_hdf5(args.dataset)
@@ -76,7 +95,7 @@ def train_main(argv: Sequence[str] | None = None) -> int:
             eval_interval=args.eval_interval,
             num_threads=args.threads,
             progress=not args.no_progress,
-            algo_params=parse_overrides(args.set),
+            algo_params={**parse_overrides(args.set), **variant_overrides(args)},
         )
         trainer = Trainer(
             config, dataset, args.out, evaluator=make_evaluator(args.eval, args.eval_episodes),

@@ -4,12 +4,15 @@ from __future__ import annotations
 
 from typing import Any
 
+from fdq_core.algos.awac import AWAC
 from fdq_core.algos.base import AlgoConfig, OfflineAlgorithm
+from fdq_core.algos.bcq import BCQ
+from fdq_core.algos.cql import CQL
 from fdq_core.algos.iql import IQL
 from fdq_core.algos.td3 import TD3
 from fdq_core.algos.td3_bc import TD3BC
 
-ALGORITHMS: dict[str, type[OfflineAlgorithm]] = {cls.name: cls for cls in (TD3BC, IQL, TD3)}
+ALGORITHMS: dict[str, type[OfflineAlgorithm]] = {cls.name: cls for cls in (TD3BC, IQL, TD3, CQL, AWAC, BCQ)}
 
 
 def algorithm_class(name: str) -> type[OfflineAlgorithm]:

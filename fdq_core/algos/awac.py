@@ -1,0 +1,72 @@
+"""AWAC (Nair et al., 2020) on the shared Q-network, as in CORL's offline AWAC: clipped double-Q
+critics regressed on r + gamma Q_target(s', a'), a' ~ pi(.|s'), and a Gaussian actor fitted by
+advantage-weighted maximum likelihood on dataset actions, A = Q(s, a) - Q(s, a_pi)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from fdq_core.algos.base import AlgoConfig, OfflineAlgorithm, make_optimizer, soft_update
+from fdq_core.batch import Batch
+from fdq_core.networks import GaussianActor
+
+
+@dataclass
+class AWACConfig(AlgoConfig):
+    awac_lambda: float = 1.0  # temperature lambda of the advantage weights exp(A / lambda)
+    max_weight: float = 100.0  # clip of exp(A / lambda)
+
+
+class AWAC(OfflineAlgorithm):
+    name = "awac"
+    config_class = AWACConfig
+    config: AWACConfig
+
+    def build(self) -> None:
+        self.actor = GaussianActor(self.obs_dim, self.act_dim, self.config.hidden_sizes).to(self.device)
+        self.actor_optimizer = make_optimizer(
+            self.actor.parameters(), self.config.actor_lr, self.config.fused_optimizer
+        )
+
+    def optimizers(self):
+        return {**super().optimizers(), "actor_optimizer": self.actor_optimizer}
+
+    def update(self, batch: Batch) -> dict[str, float]:
+        metrics = self.update_critic(batch)
+        metrics.update(self.update_actor(batch))
+        soft_update(self.critic_target, self.critic, self.config.tau)
+        self.num_updates += 1
+        return metrics
+
+    def sample_actions(self, obs: torch.Tensor) -> torch.Tensor:
+        """a ~ N(mu(s), sigma), clipped to the action box."""
+        log_std = self.actor.log_std.clamp(*self.actor.log_std_bounds)
+        mean = self.actor(obs)
+        return (mean + log_std.exp() * torch.randn_like(mean)).clamp(-1.0, 1.0)
+
+    def update_critic(self, batch: Batch) -> dict[str, float]:
+        with torch.no_grad():
+            next_actions = self.sample_actions(batch.next_observations)
+            next_q = self.critic_target(batch.next_observations, next_actions).min(dim=0).values
+            target = batch.rewards + self.config.gamma * (1.0 - batch.dones) * next_q
+        q, dynamics = self.critic_values(batch)
+        loss = ((q - target) ** 2).mean(dim=1).sum()
+        metrics = self.critic_step(loss, dynamics)
+        metrics["charts/q_mean"] = q.mean().item()
+        return metrics
+
+    def update_actor(self, batch: Batch) -> dict[str, float]:
+        with torch.no_grad():
+            # Q(s, a_data) and V(s) ~ Q(s, a_pi) in one critic pass over the 2B rows.
+            obs = batch.observations.repeat(2, 1)
+            actions = torch.cat([batch.actions, self.sample_actions(batch.observations)])
+            q, v = self.critic(obs, actions).min(dim=0).values.chunk(2)
+            advantage = q - v
+            weights = torch.exp(advantage / self.config.awac_lambda).clamp(max=self.config.max_weight)
+        loss = -(weights * self.actor.log_prob(batch.observations, batch.actions)).mean()
+        self.actor_optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.actor_optimizer.step()
+        return {"losses/actor_loss": loss.item(), "charts/advantage_mean": advantage.mean().item()}

@@ -1,0 +1,183 @@
+"""BCQ (Fujimoto et al., 2019), continuous: a conditional VAE models the behaviour policy, a
+perturbation actor nudges its samples by at most `phi`, and twin critics regress on the best of
+`n_action_samples` perturbed samples at s' (soft clipped double-Q with weight `lmbda`).
+
+Acting is argmax-Q over perturbed decoder samples. So that the deployed policy is a deterministic
+function of the observation (and exports with torch.export), it decodes a fixed latent set
+(z = 0 and n - 1 draws of BCQ's clipped N(0, 1), stored with the weights) instead of fresh noise.
+The VAE and perturbation nets use `hidden_sizes` like the critics (BCQ's paper used 750-750/400-300).
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from fdq_core.algos.base import AlgoConfig, OfflineAlgorithm, make_optimizer, soft_update
+from fdq_core.batch import Batch
+from fdq_core.networks import EnsembleMLP, SharedQNetwork
+
+LATENT_CLIP = 0.5  # BCQ decodes z ~ N(0, 1) clipped to +-0.5: the high-density latent region
+
+
+class ConditionalVAE(nn.Module):
+    """q(z | s, a) and p(a | s, z) with a tanh-bounded decoder; latent size 2 * act_dim (BCQ)."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int]) -> None:
+        super().__init__()
+        self.latent_dim = 2 * act_dim
+        self.encoder = EnsembleMLP(1, obs_dim + act_dim, hidden_sizes, 2 * self.latent_dim)
+        self.decoder = EnsembleMLP(1, obs_dim + self.latent_dim, hidden_sizes, act_dim)
+
+    def forward(self, obs: torch.Tensor, act: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Reconstruction, latent mean and std of dataset actions."""
+        mean, log_std = self.encoder(torch.cat([obs, act], dim=-1))[0].chunk(2, dim=-1)
+        std = log_std.clamp(-4.0, 15.0).exp()
+        z = mean + std * torch.randn_like(std)
+        return self.decode(obs, z), mean, std
+
+    def decode(self, obs: torch.Tensor, z: torch.Tensor | None = None) -> torch.Tensor:
+        if z is None:
+            z = torch.randn(obs.shape[0], self.latent_dim, device=obs.device).clamp(-LATENT_CLIP, LATENT_CLIP)
+        return torch.tanh(self.decoder(torch.cat([obs, z], dim=-1))[0])
+
+
+class PerturbationActor(nn.Module):
+    """xi(s, a): a + phi * tanh(net(s, a)), clipped to the action box."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int], phi: float) -> None:
+        super().__init__()
+        self.net = EnsembleMLP(1, obs_dim + act_dim, hidden_sizes, act_dim)
+        self.phi = phi
+
+    def forward(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        perturbation = self.phi * torch.tanh(self.net(torch.cat([obs, act], dim=-1))[0])
+        return (act + perturbation).clamp(-1.0, 1.0)
+
+
+class BCQPolicy(nn.Module):
+    """The deployed BCQ policy: the best, by the first critic, of the perturbed decodings of a fixed
+    latent set. Shares the VAE and perturbation actor with the algorithm; holds a snapshot of the
+    first critic that the algorithm refreshes after every update (so pretraining leaves the policy
+    untouched and the exported program carries one critic, not the ensemble)."""
+
+    def __init__(
+        self,
+        vae: ConditionalVAE,
+        perturbation: PerturbationActor,
+        critic: SharedQNetwork,
+        hidden_sizes: Sequence[int],
+        n_samples: int,
+        seed: int = 0,
+    ) -> None:
+        super().__init__()
+        self.vae, self.perturbation = vae, perturbation
+        device = next(critic.parameters()).device
+        self.critic = SharedQNetwork(critic.obs_dim, critic.act_dim, hidden_sizes, 1).to(device)
+        self.critic.requires_grad_(False)
+        self.sync_critic(critic)
+        generator = torch.Generator().manual_seed(seed)
+        latents = torch.randn(n_samples, vae.latent_dim, generator=generator).clamp(-LATENT_CLIP, LATENT_CLIP)
+        latents[0] = 0.0
+        self.register_buffer("latents", latents.to(device))
+
+    @torch.no_grad()
+    def sync_critic(self, critic: SharedQNetwork) -> None:
+        """Copy the first member of `critic` into the policy's critic."""
+        for mine, theirs in zip(self.critic.parameters(), critic.parameters(), strict=True):
+            mine.copy_(theirs[:1])
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        k, (b, d) = self.latents.shape[0], obs.shape
+        obs_rep = obs.unsqueeze(0).expand(k, b, d).reshape(k * b, d)
+        z = self.latents.unsqueeze(1).expand(k, b, self.latents.shape[1]).reshape(k * b, -1)
+        actions = self.perturbation(obs_rep, self.vae.decode(obs_rep, z))
+        q = self.critic(obs_rep, actions)[0].reshape(k, b)
+        best = q.argmax(dim=0).reshape(1, b, 1).expand(1, b, actions.shape[-1])
+        return actions.reshape(k, b, -1).gather(0, best).squeeze(0)
+
+
+@dataclass
+class BCQConfig(AlgoConfig):
+    phi: float = 0.05  # largest perturbation of a decoded action (action units, actions in [-1, 1])
+    lmbda: float = 0.75  # weight of min over max in the soft clipped double-Q target
+    n_action_samples: int = 10  # decoded actions per state, in the target and in the deployed policy
+    vae_lr: float = 3e-4  # Adam learning rate of the VAE
+    kl_weight: float = 0.5  # weight of the KL term of the VAE loss
+
+
+class BCQ(OfflineAlgorithm):
+    name = "bcq"
+    config_class = BCQConfig
+    config: BCQConfig
+
+    def build(self) -> None:
+        cfg, hidden = self.config, self.config.hidden_sizes
+        self.vae = ConditionalVAE(self.obs_dim, self.act_dim, hidden).to(self.device)
+        self.perturbation = PerturbationActor(self.obs_dim, self.act_dim, hidden, cfg.phi).to(self.device)
+        self.perturbation_target = copy.deepcopy(self.perturbation).requires_grad_(False)
+        self.actor = BCQPolicy(self.vae, self.perturbation, self.critic, hidden, cfg.n_action_samples)
+        self.vae_optimizer = make_optimizer(self.vae.parameters(), cfg.vae_lr, cfg.fused_optimizer)
+        self.actor_optimizer = make_optimizer(self.perturbation.parameters(), cfg.actor_lr, cfg.fused_optimizer)
+
+    def modules(self):
+        return {**super().modules(), "perturbation_target": self.perturbation_target}
+
+    def optimizers(self):
+        return {**super().optimizers(), "vae_optimizer": self.vae_optimizer, "actor_optimizer": self.actor_optimizer}
+
+    def start_training(self) -> None:
+        super().start_training()
+        self.actor.sync_critic(self.critic)  # act with the pretrained critic from the first step
+
+    def update(self, batch: Batch) -> dict[str, float]:
+        metrics = self.update_vae(batch)
+        metrics.update(self.update_critic(batch))
+        metrics.update(self.update_actor(batch))
+        soft_update(self.critic_target, self.critic, self.config.tau)
+        soft_update(self.perturbation_target, self.perturbation, self.config.tau)
+        self.actor.sync_critic(self.critic)
+        self.num_updates += 1
+        return metrics
+
+    def update_vae(self, batch: Batch) -> dict[str, float]:
+        reconstruction, mean, std = self.vae(batch.observations, batch.actions)
+        reconstruction_loss = ((reconstruction - batch.actions) ** 2).mean()
+        kl = -0.5 * (1.0 + torch.log(std**2) - mean**2 - std**2).mean()
+        loss = reconstruction_loss + self.config.kl_weight * kl
+        self.vae_optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.vae_optimizer.step()
+        return {"losses/vae_loss": loss.item(), "losses/vae_reconstruction": reconstruction_loss.item()}
+
+    @torch.no_grad()
+    def td_target(self, batch: Batch) -> torch.Tensor:
+        n, b = self.config.n_action_samples, batch.rewards.shape[0]
+        next_obs = batch.next_observations.repeat(n, 1)  # (n * B, d), sample-major
+        next_actions = self.perturbation_target(next_obs, self.vae.decode(next_obs))
+        q = self.critic_target(next_obs, next_actions)
+        q = self.config.lmbda * q.min(dim=0).values + (1.0 - self.config.lmbda) * q.max(dim=0).values
+        next_q = q.reshape(n, b).max(dim=0).values
+        return batch.rewards + self.config.gamma * (1.0 - batch.dones) * next_q
+
+    def update_critic(self, batch: Batch) -> dict[str, float]:
+        target = self.td_target(batch)
+        q, dynamics = self.critic_values(batch)
+        loss = ((q - target) ** 2).mean(dim=1).sum()
+        metrics = self.critic_step(loss, dynamics)
+        metrics["charts/q_mean"] = q.mean().item()
+        return metrics
+
+    def update_actor(self, batch: Batch) -> dict[str, float]:
+        with torch.no_grad():
+            sampled = self.vae.decode(batch.observations)
+        q = self.critic(batch.observations, self.perturbation(batch.observations, sampled))[0]
+        loss = -q.mean()
+        self.actor_optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.actor_optimizer.step()
+        return {"losses/actor_loss": loss.item()}

@@ -1,0 +1,135 @@
+"""SAC (Haarnoja et al., 2018) on the shared Q-network, as the base of CQL: a tanh-Gaussian actor,
+clipped double-Q targets from a sampled next action, and a learned entropy temperature.
+
+Not registered as an offline algorithm of its own (without a conservative term it overestimates
+out-of-distribution actions); CQL adds exactly that term to its critic loss.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from fdq_core.algos.base import AlgoConfig, OfflineAlgorithm, make_optimizer, soft_update
+from fdq_core.batch import Batch
+from fdq_core.networks import EnsembleMLP
+
+
+class TanhGaussianActor(nn.Module):
+    """SAC actor: a = tanh(u), u ~ N(mu(s), sigma(s)); deploys tanh(mu(s))."""
+
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        hidden_sizes: Sequence[int] = (256, 256),
+        log_std_bounds: tuple[float, float] = (-5.0, 2.0),
+    ) -> None:
+        super().__init__()
+        self.act_dim = act_dim
+        self.net = EnsembleMLP(1, obs_dim, hidden_sizes, 2 * act_dim)
+        self.log_std_bounds = log_std_bounds
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        """The deterministic (deployed) action."""
+        return torch.tanh(self.net(obs)[0][..., : self.act_dim])
+
+    def sample(self, obs: torch.Tensor, n: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Reparameterised actions and their log-probabilities: (B, A), (B) or, with `n`, n draws per
+        state from one pass of the network: (n, B, A), (n, B)."""
+        mean, log_std = self.net(obs)[0].split(self.act_dim, dim=-1)
+        log_std = log_std.clamp(*self.log_std_bounds)
+        shape = mean.shape if n is None else (n, *mean.shape)
+        eps = torch.randn(shape, dtype=mean.dtype, device=mean.device)
+        u = mean + log_std.exp() * eps
+        # log N(u; mean, std) - sum log(1 - tanh(u)^2), the latter in its stable softplus form.
+        log_prob = (-0.5 * eps**2 - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+        log_prob = log_prob - (2.0 * (math.log(2.0) - u - F.softplus(-2.0 * u))).sum(-1)
+        return torch.tanh(u), log_prob
+
+
+@dataclass
+class SACConfig(AlgoConfig):
+    init_temperature: float = 1.0  # initial entropy temperature alpha
+    temperature_lr: float = 3e-4  # Adam learning rate of log(alpha)
+    target_entropy: float | None = None  # entropy target of the temperature; None: -act_dim
+    backup_entropy: bool = False  # subtract alpha * log pi(a'|s') in the TD target (CQL's default: off)
+
+
+class SAC(OfflineAlgorithm):
+    name = "sac"
+    config_class = SACConfig
+    config: SACConfig
+
+    def build(self) -> None:
+        cfg = self.config
+        self.actor = TanhGaussianActor(self.obs_dim, self.act_dim, cfg.hidden_sizes).to(self.device)
+        self.actor_optimizer = make_optimizer(self.actor.parameters(), cfg.actor_lr, cfg.fused_optimizer)
+        self.log_alpha = nn.Parameter(torch.tensor(math.log(cfg.init_temperature), device=self.device))
+        self.temperature_optimizer = make_optimizer([self.log_alpha], cfg.temperature_lr, cfg.fused_optimizer)
+        self.target_entropy = -float(self.act_dim) if cfg.target_entropy is None else cfg.target_entropy
+
+    def modules(self):
+        return {**super().modules(), "temperature": nn.ParameterList([self.log_alpha])}
+
+    def optimizers(self):
+        return {
+            **super().optimizers(),
+            "actor_optimizer": self.actor_optimizer,
+            "temperature_optimizer": self.temperature_optimizer,
+        }
+
+    @property
+    def alpha(self) -> torch.Tensor:
+        return self.log_alpha.detach().exp()
+
+    def update(self, batch: Batch) -> dict[str, float]:
+        metrics = self.update_critic(batch)
+        metrics.update(self.update_actor(batch))
+        soft_update(self.critic_target, self.critic, self.config.tau)
+        self.num_updates += 1
+        return metrics
+
+    @torch.no_grad()
+    def td_target(self, batch: Batch, next_actions: torch.Tensor, next_log_prob: torch.Tensor) -> torch.Tensor:
+        next_q = self.critic_target(batch.next_observations, next_actions).min(dim=0).values
+        if self.config.backup_entropy:
+            next_q = next_q - self.alpha * next_log_prob
+        return batch.rewards + self.config.gamma * (1.0 - batch.dones) * next_q
+
+    def critic_loss(self, batch: Batch, q: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
+        """TD loss summed over critics; CQL adds its conservative penalty here."""
+        with torch.no_grad():
+            next_actions, next_log_prob = self.actor.sample(batch.next_observations)
+        target = self.td_target(batch, next_actions, next_log_prob)
+        return ((q - target) ** 2).mean(dim=1).sum(), {}
+
+    def update_critic(self, batch: Batch) -> dict[str, float]:
+        q, dynamics = self.critic_values(batch)
+        loss, extra = self.critic_loss(batch, q)
+        metrics = self.critic_step(loss, dynamics)
+        metrics["charts/q_mean"] = q.mean().item()
+        return {**metrics, **extra}
+
+    def update_actor(self, batch: Batch) -> dict[str, float]:
+        actions, log_prob = self.actor.sample(batch.observations)
+        q = self.critic(batch.observations, actions).min(dim=0).values
+        actor_loss = (self.alpha * log_prob - q).mean()
+        self.actor_optimizer.zero_grad(set_to_none=True)
+        actor_loss.backward()
+        self.actor_optimizer.step()
+        temperature_loss = -(self.log_alpha * (log_prob.detach() + self.target_entropy)).mean()
+        self.temperature_optimizer.zero_grad(set_to_none=True)
+        temperature_loss.backward()
+        self.temperature_optimizer.step()
+        return {
+            "losses/actor_loss": actor_loss.item(),
+            "losses/temperature_loss": temperature_loss.item(),
+            "charts/alpha": self.alpha.item(),
+            "charts/entropy": -log_prob.mean().item(),
+        }
