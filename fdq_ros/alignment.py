@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+PRUNE_EVERY = 16  # steps; pruning later only keeps a few more samples, never loses needed ones
 
 
 @dataclass
@@ -34,7 +35,8 @@ class SampleBuffer:
     latest: int = -(2**63)
     out_of_order: int = 0
 
-    def add(self, stamp: int, value: object) -> None:
+    def add(self, stamp: int, log: int, value: object) -> None:
+        """Insert a sample (`log`, the receive time, is unused here: it keeps the sink signature)."""
         if stamp >= self.latest:
             self.stamps.append(stamp)
             self.values.append(value)
@@ -116,7 +118,8 @@ class _Pending:
 
 
 class StepAligner:
-    """Feed samples with `add_*`; collect resolved `Step`/`SegmentEnd` events from `events`."""
+    """Feed one message's samples with `add_*`, then `advance(log_time)`; collect the resolved
+    `Step`/`SegmentEnd` events from `events`."""
 
     def __init__(self, config: AlignConfig) -> None:
         self.cfg = config
@@ -132,6 +135,7 @@ class StepAligner:
         if config.step_source == "grid":
             required.append(self.command)
         self._required = required
+        self._blocker = required[0]
         self.pending: deque[_Pending] = deque()
         self.events: list[Step | SegmentEnd] = []
         self.log_now = -(2**63)
@@ -144,27 +148,23 @@ class StepAligner:
 
     # -- input ---------------------------------------------------------------------------------
     def add_feature(self, index: int, stamp: int, log: int, value: np.ndarray) -> None:
-        self.features[index].add(stamp, value)
-        self._advance(log)
+        self.features[index].add(stamp, log, value)
 
     def add_reward(self, stamp: int, log: int, value: float) -> None:
-        self.reward.add(stamp, value)
-        self._advance(log)
+        self.reward.add(stamp, log, value)
 
     def add_success(self, stamp: int, log: int, value: float) -> None:
-        self.success.add(stamp, value)
-        self._advance(log)
+        self.success.add(stamp, log, value)
 
     def add_episode(self, stamp: int, log: int, value: float) -> None:
         changes = self.episode_changes
         if stamp >= self.episode.latest and (not changes or changes[-1][1] != value):
             changes.append((stamp, value))
-        self.episode.add(stamp, value)
-        self._advance(log)
+        self.episode.add(stamp, log, value)
 
     def add_command(self, stamp: int, log: int, value: np.ndarray) -> None:
         if self.cfg.step_source == "grid":
-            self.command.add(stamp, value)
+            self.command.add(stamp, log, value)
             if self.grid_next is None:
                 self.grid_next = stamp
             while self.grid_next <= stamp:
@@ -177,10 +177,10 @@ class StepAligner:
                 self.command.out_of_order += 1
                 items = list(self.pending)
                 insort(items, _Pending(stamp, log, value), key=lambda p: p.t)
-                self.pending = deque(items)
+                self.pending.clear()  # in place: callers hold a reference to it
+                self.pending.extend(items)
             else:
                 self.pending.append(_Pending(stamp, log, value))
-        self._advance(log)
 
     def finish(self) -> None:
         """End of input: resolve what is pending and close the last segment."""
@@ -191,7 +191,8 @@ class StepAligner:
             self.last_t = None
 
     # -- resolution ----------------------------------------------------------------------------
-    def _advance(self, log: int) -> None:
+    def advance(self, log: int) -> None:
+        """Call after each message's samples are added: resolves the steps that are settled."""
         if log > self.log_now:
             self.log_now = log
         pending = self.pending
@@ -199,8 +200,11 @@ class StepAligner:
             p = pending[0]
             t = p.t
             if self.log_now - p.log < self.cfg.settle_ns:
+                if self._blocker.latest <= t:  # the stream that held us up last time, first
+                    return
                 for buf in self._required:
                     if buf.latest <= t:
+                        self._blocker = buf
                         return
             pending.popleft()
             self._resolve(p)
@@ -235,9 +239,11 @@ class StepAligner:
         obs = np.concatenate(parts) if len(parts) > 1 else parts[0]
         if self.cfg.obs_order is not None:
             obs = obs[self.cfg.obs_order]
-        finite = np.isfinite(obs)
-        if not finite.all():
-            return None, f"nonfinite:{self.cfg.scalar_names[int(np.argmin(finite))]}"
+        total = float(obs.sum())  # one reduction: NaN/inf anywhere make the sum non-finite
+        if total - total != 0.0:
+            finite = np.isfinite(obs)
+            if not finite.all():  # (else the sum merely overflowed)
+                return None, f"nonfinite:{self.cfg.scalar_names[int(np.argmin(finite))]}"
         if not fresh:
             return None, "no_new_observation"
         return obs, None
@@ -288,8 +294,7 @@ class StepAligner:
                 action, action_problem = self.command.values[j], None
         else:
             action, action_problem = p.action, None
-        if action is not None and not np.isfinite(action).all():
-            action, action_problem = None, "nonfinite:command"
+        # NaN/inf commands are caught with the bounds check in TransitionLabeler (one pass).
         reward = (
             self._reward_in(self.last_t, t)
             if cfg.reward_topic and self.last_t is not None and not new_segment
@@ -304,7 +309,8 @@ class StepAligner:
         self.steps += 1
         self.last_t = t
         self.last_episode = episode
-        self._prune(t)
+        if self.steps % PRUNE_EVERY == 0:
+            self._prune(t)
 
     def _prune(self, t: int) -> None:
         keep = t - self.cfg.tolerance_ns - 1

@@ -13,12 +13,14 @@ the bag. Two kinds of damage are handled here, because readers treat them very d
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Collection, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
 from rosbags.highlevel import AnyReader, AnyReaderError
+from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
 
 from fdq_ros.bag_source import BagInput
@@ -36,12 +38,6 @@ class TruncatedBagError(BagReadError):
 
 class CorruptBagError(BagReadError):
     """The bag's bytes are damaged: a record failed to parse or messages are missing."""
-
-
-class BagMessage(NamedTuple):
-    topic: str
-    log_time: int  # ns, the time the recorder received the message
-    msg: Any  # a rosbags-deserialised message object
 
 
 @dataclass
@@ -134,8 +130,9 @@ class BagReader:
         ) from None
 
     # -- reading -------------------------------------------------------------------------------
-    def messages(self, topics: Collection[str]) -> Iterator[BagMessage]:
-        """Decoded messages of `topics`, in log-time order (file order when salvaging)."""
+    def messages(self, topics: Collection[str]) -> Iterator[tuple[str, int, Any]]:
+        """(topic, log time ns, decoded message) of `topics`, in log-time order (file order when
+        salvaging). Plain tuples: this is the converter's innermost loop."""
         if self._reader is None:
             yield from self._salvage_messages(set(topics))
             return
@@ -143,25 +140,41 @@ class BagReader:
         conns = [c for c in reader.connections if c.topic in topics]
         if not conns:
             return
-        deserialize = reader.deserialize
-        counts = self.counts
+        typestore = reader.typestore
+        # One bag path -> one rosbags Reader: iterate it directly (AnyReader only adds a heap merge).
+        source = (
+            reader.readers[0].messages(connections=conns)
+            if len(reader.readers) == 1
+            else reader.messages(connections=conns)
+        )
+        decoders: dict[int, tuple[TopicCounts, Any, Any]] = {}
         try:
-            for conn, log_time, raw in reader.messages(connections=conns):
-                topic = conn.topic
-                entry = counts[topic]
+            for conn, log_time, raw in source:
+                decoder = decoders.get(conn.id)
+                if decoder is None:
+                    msgdef = typestore.get_msgdef(conn.msgtype)
+                    decoder = (self.counts[conn.topic], msgdef.deserialize_cdr_le, msgdef.cls)
+                    decoders[conn.id] = decoder
+                entry, decode_le, cls = decoder
                 entry.read += 1
                 try:
-                    msg = deserialize(raw, conn.msgtype)
-                except AnyReaderError as err:
+                    # Typestore.deserialize_cdr's checks, with its per-message type lookup hoisted.
+                    if len(raw) >= 4 and raw[0] == 0 and raw[1] == 1:
+                        msg, pos = decode_le(raw[4:], 0, cls, typestore)
+                        if pos + 4 + 3 < len(raw):
+                            raise SerdeError(f"CDR message size mismatch for {conn.msgtype!r}.")
+                    else:
+                        msg = typestore.deserialize_cdr(raw, conn.msgtype)
+                except (SerdeError, struct.error, UnicodeDecodeError, ValueError, IndexError) as err:
                     entry.undecodable += 1
                     if not self.salvage:
                         raise CorruptBagError(
-                            f"{self.bag.label}: a {conn.msgtype} message on {topic} at log time "
+                            f"{self.bag.label}: a {conn.msgtype} message on {conn.topic} at log time "
                             f"{log_time} ns does not decode ({err}); the bag is corrupted. "
                             "Rerun with --salvage to skip undecodable messages."
                         ) from None
                     continue
-                yield BagMessage(topic, log_time, msg)
+                yield conn.topic, log_time, msg
         except (CorruptBagError, GeneratorExit):
             raise
         except Exception as err:  # noqa: BLE001 - damaged bytes raise anything from struct to zstd
@@ -220,7 +233,7 @@ class BagReader:
     def _new_salvage_state() -> _SalvageState:
         return _SalvageState(typestore=get_typestore(Stores.EMPTY))
 
-    def _salvage_messages(self, topics: set[str]) -> Iterator[BagMessage]:
+    def _salvage_messages(self, topics: set[str]) -> Iterator[tuple[str, int, Any]]:
         state = self._new_salvage_state()
         yield from self._salvage_records(state, decode_topics=topics)
 
@@ -238,7 +251,7 @@ class BagReader:
 
     def _salvage_records(
         self, state: _SalvageState, decode_topics: set[str] | None
-    ) -> Iterator[BagMessage]:
+    ) -> Iterator[tuple[str, int, Any]]:
         from mcap.records import Channel, Chunk, Schema
         from mcap.records import Message as McapMessage
         from mcap.stream_reader import StreamReader, breakup_chunk
@@ -247,7 +260,7 @@ class BagReader:
         info = SalvageInfo(bytes_total=path.stat().st_size)
         self.salvaged = info
 
-        def handle(record: Any) -> Iterator[BagMessage]:
+        def handle(record: Any) -> Iterator[tuple[str, int, Any]]:
             if isinstance(record, Schema):
                 self._register_schema(state, record)
             elif isinstance(record, Channel):
@@ -265,7 +278,7 @@ class BagReader:
                 except Exception:  # noqa: BLE001
                     entry.undecodable += 1
                     return
-                yield BagMessage(topic, record.log_time, msg)
+                yield topic, record.log_time, msg
 
         with path.open("rb") as stream:
             reader = StreamReader(stream, emit_chunks=True, record_size_limit=1 << 30)

@@ -25,13 +25,14 @@ from fdq_ros.alignment import AlignConfig, StepAligner
 from fdq_ros.bag_reader import BagReader, BagReadError
 from fdq_ros.bag_source import BagInput, BagInputError, resolve_bags, sha256_files
 from fdq_ros.conversion_report import BagReport, ConversionReport
-from fdq_ros.conversions import ConversionError, FieldExtractor, ObservationExtractor, stamp_to_ns
+from fdq_ros.conversions import ConversionError, ObservationExtractor
 from fdq_ros.dataset_writer import DatasetWriteError, StreamingDatasetWriter
 from fdq_ros.task_spec import TaskSpec, TaskSpecError, load_task_spec
+from fdq_ros.topic_extractor import TopicExtractor
 from fdq_ros.transitions import TransitionLabeler
 
 CONVERTER_VERSION = "1.0.0"
-PROGRESS_EVERY = 512
+PROGRESS_EVERY = 64  # steps
 
 
 class ConvertError(Exception):
@@ -47,97 +48,113 @@ class StrictModeError(ConvertError):
 
 @dataclass
 class _TopicPlan:
-    """What to do with each message of one topic (a topic may feed several streams)."""
+    """What to do with each message of one topic: one extraction, then each part to its stream."""
 
     topic: str
     msgtype: str
-    handlers: list[Callable[[int, int, Any], None]]  # (stamp, log, msg)
-    uses_header: bool
+    handle: Callable[[int, Any], None]  # (log time, msg)
 
 
 class _Plan:
-    """The task spec compiled into streams for the aligner and handlers per topic."""
+    """The task spec compiled into one handler per topic feeding the aligner's streams."""
 
-    def __init__(self, spec: TaskSpec, aligner: StepAligner, problems: dict[str, int]) -> None:
-        self.spec = spec
+    def __init__(self, spec: TaskSpec, aligner: StepAligner, problems: dict[str, Any]) -> None:
         self.problems = problems
+        self.aligner = aligner
+        self.header = spec.alignment.stamp == "header"
         extractor = ObservationExtractor(spec)
-        self.topics: dict[str, _TopicPlan] = {}
-        header = spec.alignment.stamp == "header"
+        # topic -> [(fields, names)] and [(sink, offset, length)]
+        groups: dict[str, list[tuple[tuple[str, ...], Any]]] = {}
+        sinks: dict[str, list[tuple[Callable[..., None], int, int]]] = {}
+        types: dict[str, str] = {}
 
-        def plan(topic: str, msgtype: str) -> _TopicPlan:
-            if topic not in self.topics:
-                self.topics[topic] = _TopicPlan(topic, msgtype, [], header)
-            return self.topics[topic]
+        def part(topic: str, msgtype: str, parts: list[tuple[Sequence[str], Any]], sink: Callable[..., None]) -> None:
+            """Read `parts` ((fields, names) groups) from `topic`, hand their values to `sink`."""
+            types.setdefault(topic, msgtype)
+            offset = sum(len(f) for f, _n in groups.get(topic, []))
+            groups.setdefault(topic, []).extend((tuple(f), n) for f, n in parts)
+            sinks.setdefault(topic, []).append((sink, offset, sum(len(f) for f, _n in parts)))
 
-        for index, topic in enumerate(extractor.topics):
-            parts = [ex for _sl, ex in extractor.slices[topic]]
-            plan(topic, spec.observation_topics[topic]).handlers.append(
-                self._feature_handler(aligner, index, topic, parts)
-            )
+        for index, topic in enumerate(extractor.topics):  # the aligner's feature streams
+            feats = [(f.fields, f.names) for f in spec.observation if f.topic == topic]
+            part(topic, spec.observation_topics[topic], feats, _feature_sink(aligner, index))
         cmd = spec.command
-        plan(cmd.topic, cmd.type).handlers.append(self._command_handler(aligner, spec))
+        part(cmd.topic, cmd.type, [(cmd.fields, None)], aligner.add_command)
         signals = [(spec.success, aligner.add_success), (spec.episode, aligner.add_episode)]
         if spec.reward.source == "topic":
             assert spec.reward.signal is not None
             signals.insert(0, (spec.reward.signal, aligner.add_reward))
         for signal, add in signals:
             names = [signal.name] if signal.name is not None else None
-            ex = FieldExtractor([signal.field], names, what=f"{signal.topic} {signal.field}")
-            plan(signal.topic, signal.type).handlers.append(self._signal_handler(add, signal.topic, ex))
+            part(signal.topic, signal.type, [([signal.field], names)], _scalar_sink(add))
+        command_names = list(cmd.names) if cmd.names is not None else None
+        self.topics = {
+            topic: _TopicPlan(
+                topic, types[topic],
+                self._handler(topic, TopicExtractor(groups[topic], what=topic), sinks[topic],
+                              command_names if topic == cmd.topic else None),
+            )
+            for topic in groups
+        }
 
-    def _bad(self, topic: str, err: Exception) -> None:
-        key = f"invalid:{topic}"
-        self.problems[key] = self.problems.get(key, 0) + 1
-        self.problems.setdefault(f"first_error:{topic}:{err}", 1)
+    def _handler(
+        self, topic: str, extract: TopicExtractor, sinks: list[tuple[Callable[..., None], int, int]],
+        command_names: list[str] | None,
+    ) -> Callable[[int, Any], None]:
+        problems = self.problems
+        whole = len(sinks) == 1 and sinks[0][1] == 0 and sinks[0][2] == extract.dim
+        only = sinks[0][0]
+        read = extract.extract
+        header = self.header
+        aligner = self.aligner
+        pending = aligner.pending  # resolution can only progress while a step is pending
+        advance = aligner.advance
 
-    def _feature_handler(
-        self, aligner: StepAligner, index: int, topic: str, parts: list[FieldExtractor]
-    ) -> Callable[[int, int, Any], None]:
-        add = aligner.add_feature
-        single = parts[0] if len(parts) == 1 else None
+        def invalid(err: Exception) -> None:
+            key = f"invalid:{topic}"
+            problems[key] = problems.get(key, 0) + 1
+            problems.setdefault(f"first_error:{topic}", f"{topic}: {err}")
 
-        def handle(stamp: int, log: int, msg: Any) -> None:
+        def read_checked(msg: Any) -> np.ndarray:
+            got = msg.name
+            if len(got) and list(got[: len(command_names)]) != command_names:
+                raise ConversionError(f"command axis names {list(got)} differ from the spec's {command_names}")
+            return read(msg)
+
+        reader = read_checked if command_names is not None else read
+
+        def handle(log: int, msg: Any) -> None:
+            """One message: stamp, extract, hand to the streams, resolve settled steps."""
+            if header:
+                st = msg.header.stamp
+                stamp = st.sec * 1_000_000_000 + st.nanosec
+            else:
+                stamp = log
             try:
-                value = single(msg) if single else np.concatenate([ex(msg) for ex in parts])
+                value = reader(msg)
             except (ConversionError, TypeError, ValueError) as err:
-                self._bad(topic, err)
-                return
-            add(index, stamp, log, value)
+                invalid(err)
+            else:
+                if whole:
+                    only(stamp, log, value)
+                else:
+                    for sink, offset, length in sinks:
+                        sink(stamp, log, value[offset : offset + length])
+            if pending:
+                advance(log)
 
         return handle
 
-    def _command_handler(self, aligner: StepAligner, spec: TaskSpec) -> Callable[[int, int, Any], None]:
-        cmd = spec.command
-        ex = FieldExtractor(cmd.fields, None, what=cmd.topic)
-        names = list(cmd.names) if cmd.names is not None else None
-        add = aligner.add_command
 
-        def handle(stamp: int, log: int, msg: Any) -> None:
-            got = getattr(msg, "name", None)
-            try:
-                if names is not None and got is not None and len(got) and list(got[: len(names)]) != names:
-                    raise ConversionError(f"axis names {list(got)} differ from the spec's {names}")
-                value = ex(msg)
-            except (ConversionError, TypeError, ValueError) as err:
-                self._bad(cmd.topic, err)
-                return
-            add(stamp, log, value)
+def _feature_sink(aligner: StepAligner, index: int) -> Callable[[int, int, np.ndarray], None]:
+    return aligner.features[index].add
 
-        return handle
 
-    def _signal_handler(
-        self, add: Callable[[int, int, float], None], topic: str, ex: FieldExtractor
-    ) -> Callable[[int, int, Any], None]:
-        def handle(stamp: int, log: int, msg: Any) -> None:
-            try:
-                value = float(ex(msg)[0])
-            except (ConversionError, TypeError, ValueError) as err:
-                self._bad(topic, err)
-                return
-            add(stamp, log, value)
+def _scalar_sink(add: Callable[[int, int, float], None]) -> Callable[[int, int, np.ndarray], None]:
+    def sink(stamp: int, log: int, value: np.ndarray) -> None:
+        add(stamp, log, float(value[0]))
 
-        return handle
+    return sink
 
 
 def _align_config(spec: TaskSpec, extractor_topics: list[str], settle_s: float) -> AlignConfig:
@@ -263,7 +280,7 @@ def _convert_one(
     progress: bool,
     settle_s: float,
 ) -> BagReport:
-    problems: dict[str, int] = {}
+    problems: dict[str, Any] = {}
     extractor_topics = ObservationExtractor(task).topics
     aligner = StepAligner(_align_config(task, extractor_topics, settle_s))
     plan = _Plan(task, aligner, problems)
@@ -275,28 +292,26 @@ def _convert_one(
             )
         _check_topics(bag, reader, plan)
         wanted = list(plan.topics)
-        total = sum(reader.counts[t].expected or 0 for t in wanted) or None
+        # Progress in control steps (one per command in lock-step data), updated as steps resolve.
+        total = reader.counts[task.command.topic].expected if task.alignment.step_source == "command" else None
         bar = _progress_bar(progress, total, bag.path.name)
-        dispatch = {t: p.handlers for t, p in plan.topics.items()}
-        header = task.alignment.stamp == "header"
+        dispatch = {t: p.handle for t, p in plan.topics.items()}
         events = aligner.events
         feed = labeler.feed
         out = labeler.out
-        count = 0
+        shown = 0
         try:
             for topic, log_time, msg in reader.messages(wanted):
-                stamp = stamp_to_ns(msg.header.stamp) if header else log_time
-                for handle in dispatch[topic]:
-                    handle(stamp, log_time, msg)
-                count += 1
+                dispatch[topic](log_time, msg)
                 if events:
                     for event in events:
                         feed(event)
                     events.clear()
                     if out:
                         _write(writer, out)
-                if bar is not None and count % PROGRESS_EVERY == 0:
-                    bar.update(PROGRESS_EVERY)
+                    if bar is not None and aligner.steps - shown >= PROGRESS_EVERY:
+                        bar.update(aligner.steps - shown)
+                        shown = aligner.steps
             aligner.finish()
             for event in events:
                 feed(event)
@@ -304,8 +319,9 @@ def _convert_one(
             _write(writer, out)
         finally:
             if bar is not None:
-                bar.update(count % PROGRESS_EVERY)
+                bar.update(aligner.steps - shown)
                 bar.close()
+        count = sum(reader.counts[t].read for t in wanted)
         bag_report.messages = count
         if count == 0:
             raise ConvertError(
@@ -336,7 +352,7 @@ def _convert_one(
     bag_report.steps = aligner.steps
     bag_report.gaps = aligner.gaps
     bag_report.invalid = {k: v for k, v in problems.items() if not k.startswith("first_error:")}
-    bag_report.first_errors = [k.split(":", 2)[2] for k in problems if k.startswith("first_error:")]
+    bag_report.first_errors = [str(v) for k, v in problems.items() if k.startswith("first_error:")]
     return bag_report
 
 
@@ -351,7 +367,7 @@ def _progress_bar(enabled: bool, total: int | None, name: str) -> Any:
         return None
     from tqdm import tqdm
 
-    return tqdm(total=total, desc=f"convert {name}", unit="msg", unit_scale=True, file=sys.stderr)
+    return tqdm(total=total, desc=f"convert {name}", unit="step", unit_scale=True, file=sys.stderr)
 
 
 # -- CLI -----------------------------------------------------------------------------------------

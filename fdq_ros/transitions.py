@@ -8,6 +8,7 @@ bootstraps through timeouts but not through terminals (the D4RL convention).
 
 from __future__ import annotations
 
+import math
 from collections import Counter
 from dataclasses import dataclass, field
 
@@ -61,6 +62,8 @@ class TransitionLabeler:
         self.reward_from_success = reward_from_success
         self.low = np.asarray(low, dtype=np.float64)
         self.high = np.asarray(high, dtype=np.float64)
+        uniform = bool((self.low == self.low.flat[0]).all() and (self.high == self.high.flat[0]).all())
+        self._uniform = (float(self.low.flat[0]), float(self.high.flat[0])) if uniform else None
         self.stats = LabelStats()
         self.out: list[Transition] = []
         self.next_episode = first_episode
@@ -126,19 +129,25 @@ class TransitionLabeler:
             reward: float | None = 1.0 if success else 0.0
         else:
             reward = reward_in
+        action = step.action
         problem = (
             step.obs_problem
             or step.action_problem
             or (f"next_{next_problem}" if next_problem else None)
             or ("missing:reward" if reward is None else None)
-            or (None if np.isfinite(reward) else "nonfinite:reward")
+            or (None if math.isfinite(reward) else "nonfinite:reward")
         )
+        clip = False
+        if problem is None:
+            assert action is not None
+            clip = not self._within_bounds(action)
+            if clip and not np.isfinite(action).all():
+                problem = "nonfinite:command"
         if problem is not None:
             self.stats.dropped[problem] += 1
             return
-        assert step.obs is not None and step.action is not None and next_obs is not None
-        action = step.action
-        if (action < self.low).any() or (action > self.high).any():
+        assert step.obs is not None and action is not None and next_obs is not None
+        if clip:
             self.stats.clipped_actions += 1
             action = np.clip(action, self.low, self.high)
         self._release(False)
@@ -148,6 +157,13 @@ class TransitionLabeler:
             step.obs, action, float(reward), next_obs, terminal,
             (not terminal) and (last or at_horizon), self.next_episode - 1, step.t,
         )
+
+    def _within_bounds(self, action: np.ndarray) -> bool:
+        """False for out-of-bounds or NaN (comparisons with NaN are false); two reductions."""
+        if self._uniform is not None:
+            lo, hi = self._uniform
+            return bool(action.min() >= lo) and bool(action.max() <= hi)
+        return bool((action >= self.low).all()) and bool((action <= self.high).all())
 
     def _open_episode(self) -> None:
         self.next_episode += 1

@@ -7,11 +7,11 @@ import json
 import shutil
 from pathlib import Path
 
+import bag_builder as bb
 import h5py
 import numpy as np
 import pytest
 
-import bag_builder as bb
 from fdq_ros.converter import ConvertError, convert_bags, main, strip_ros_args
 
 KEYS = ("observations", "actions", "rewards", "next_observations", "terminals", "timeouts", "episode_ids")

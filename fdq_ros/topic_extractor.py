@@ -1,0 +1,94 @@
+"""All of one topic's spec fields read in one C-level call: the converter's hot path.
+
+The field-path language and its error messages stay those of `fdq_ros.conversions` (the one
+numpy <-> message module): paths are parsed by `parse_field_path`, and whenever the fast getter
+fails on a message, `conversions.FieldExtractor` re-reads it to raise the same `ConversionError`
+the nodes would raise. What differs is only speed: `operator.attrgetter` over dotted paths and one
+fancy index per array field run ~4x faster than a Python loop per field, which is what keeps the
+converter near rosbags' own deserialisation speed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from operator import attrgetter
+from typing import Any
+
+import numpy as np
+
+from fdq_ros.conversions import ConversionError, FieldExtractor, parse_field_path
+
+
+class TopicExtractor:
+    """`extract(msg) -> float64 vector` of all groups' fields (in order), name-checked as specified.
+
+    `groups` are (fields, names or None) pairs, e.g. the features of one topic, in spec order.
+    """
+
+    def __init__(self, groups: Sequence[tuple[Sequence[str], Sequence[str] | None]], what: str) -> None:
+        self.what = what
+        self._reference = [FieldExtractor(f, n, what=what) for f, n in groups]
+        self.fields = tuple(p for f, _n in groups for p in f)
+        names: list[str | None] = []
+        for f, n in groups:
+            names.extend(n if n is not None else [None] * len(f))
+        steps = [parse_field_path(p) for p in self.fields]
+        plain = [i for i, s in enumerate(steps) if all(index is None for _n, index in s)]
+        indexed = {i for i, s in enumerate(steps) if len(s) == 1 and s[0][1] is not None}
+        self._mode = "generic"
+        if len(plain) == len(steps):
+            self._mode = "plain"
+            getter = attrgetter(*self.fields)
+            self._get = (lambda m: (getter(m),)) if len(self.fields) == 1 else getter
+        elif len(indexed) == len(steps) and len({s[0][0] for s in steps}) == 1:
+            self._mode = "array"
+            self._array = attrgetter(steps[0][0][0])
+            self._index = np.array([s[0][1] for s in steps], dtype=np.intp)
+        # What FieldExtractor checks: msg.name[i] equals the expected name of an indexed field.
+        checked = [i for i, n in enumerate(names) if n is not None and i in indexed]
+        self._name_index = [steps[i][0][1] for i in checked]
+        self._names = [names[i] for i in checked]
+        self.extract: Callable[[Any], np.ndarray] = self._compile()
+
+    @property
+    def dim(self) -> int:
+        return len(self.fields)
+
+    def _slow(self, msg: Any) -> np.ndarray:
+        """The reference reading (raises ConversionError naming the problem)."""
+        return np.concatenate([ex(msg) for ex in self._reference])
+
+    def __call__(self, msg: Any) -> np.ndarray:
+        return self.extract(msg)
+
+    def _failed(self, msg: Any) -> ConversionError:
+        value = self._slow(msg)  # raises ConversionError with the precise reason
+        return ConversionError(f"{self.what}: unreadable message (reads {value.tolist()})")
+
+    def _compile(self) -> Callable[[Any], np.ndarray]:
+        """A closure specialised for this topic's layout (no per-message mode dispatch)."""
+        name_index, names = self._name_index, self._names
+        errors = (AttributeError, IndexError, TypeError, ValueError)
+        if self._mode == "plain":
+            get = self._get
+            if not names:
+                def plain(msg: Any) -> np.ndarray:
+                    try:
+                        return np.array(get(msg), dtype=np.float64)
+                    except errors:
+                        raise self._failed(msg) from None
+                return plain
+        elif self._mode == "array":
+            array, index = self._array, self._index
+
+            def indexed(msg: Any) -> np.ndarray:
+                try:
+                    if names:
+                        got = msg.name
+                        if [got[i] for i in name_index] != names:
+                            raise ValueError("names differ")
+                    return np.asarray(array(msg), dtype=np.float64)[index]
+                except errors:
+                    raise self._failed(msg) from None
+            return indexed
+        return self._slow  # generic paths (indices inside the path)
