@@ -1,0 +1,31 @@
+"""Small synthetic data for fast tests."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fdq_core.data import TransitionDataset
+
+
+def linear_system_dataset(n: int = 2000, obs_dim: int = 5, act_dim: int = 2, seed: int = 0) -> TransitionDataset:
+    """s' = A s + B a + noise, episodes of 50 steps ending in timeouts, reward = -|s|^2.
+
+    Its dynamics are learnable in a few hundred steps, so pretraining must lower held-out MSE.
+    """
+    rng = np.random.default_rng(seed)
+    a_mat = np.eye(obs_dim) * 0.9 + rng.normal(0, 0.05, (obs_dim, obs_dim))
+    b_mat = rng.normal(0, 0.5, (act_dim, obs_dim))
+    obs = np.zeros((n, obs_dim))
+    act = rng.uniform(-1, 1, (n, act_dim))
+    nxt = np.zeros((n, obs_dim))
+    s = rng.normal(size=obs_dim)
+    timeouts = np.zeros(n, bool)
+    for i in range(n):
+        if i % 50 == 0:
+            s = rng.normal(size=obs_dim)
+        obs[i] = s
+        s = s @ a_mat + act[i] @ b_mat + rng.normal(0, 0.01, obs_dim)
+        nxt[i] = s
+        timeouts[i] = i % 50 == 49
+    rewards = -(obs**2).sum(1)
+    return TransitionDataset(obs, act, rewards, nxt, np.zeros(n, bool), timeouts)

@@ -1,0 +1,38 @@
+"""Learning on a real control task (gymnasium Pendulum-v1) from a noisy scripted controller's data,
+at a small budget: an algorithm that is broken (wrong target, sign, normalisation, export) does not
+get clearly above the random-policy level."""
+
+import numpy as np
+import pytest
+
+from fdq_core.algos import ALGORITHMS
+from fdq_core.envs import pendulum
+from fdq_core.training import TrainConfig, Trainer
+
+STEPS = 3000
+EVAL_EPISODES = 10
+
+
+@pytest.fixture(scope="module")
+def data():
+    dataset = pendulum.collect_dataset(episodes_per_level=10, seed=0)
+    rng = np.random.default_rng(0)
+    random_level = pendulum.evaluate(lambda obs: rng.uniform(-1, 1, 1), EVAL_EPISODES)["eval/return_mean"]
+    expert_level = pendulum.evaluate(
+        lambda obs: np.array([pendulum.scripted_action(obs) / pendulum.MAX_TORQUE]), EVAL_EPISODES
+    )["eval/return_mean"]
+    return dataset, random_level, expert_level
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("pretrain_rate", [0.0, 0.1])
+@pytest.mark.parametrize("name", sorted(set(ALGORITHMS) - {"td3"}))  # plain TD3 is not an offline algorithm
+def test_offline_learning_beats_random_policy_clearly(name, pretrain_rate, data, tmp_path):
+    dataset, random_level, expert_level = data
+    assert expert_level > random_level + 500  # the task separates good from random behaviour
+    config = TrainConfig(algo=name, total_steps=STEPS, pretrain_rate=pretrain_rate, log_interval=500,
+                         checkpoint_interval=10**9, progress=False, seed=0)
+    result = Trainer(config, dataset, tmp_path, evaluator=pendulum.make_evaluator(EVAL_EPISODES)).run()
+    score = result.final_metrics["eval/return_mean"]
+    threshold = random_level + 0.4 * (expert_level - random_level)
+    assert score > threshold, f"{name} (pretrain {pretrain_rate}) return {score:.0f} <= {threshold:.0f}"

@@ -1,0 +1,148 @@
+"""The training loop: the pretraining phase, checkpoints and what they refuse, the CLI."""
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from fdq_core.data import write_hdf5
+from fdq_core.metrics import feature_rank, read_metrics
+from fdq_core.training import CheckpointError, TrainConfig, Trainer
+from helpers import linear_system_dataset
+
+SMALL = {"hidden_sizes": [32, 32]}
+
+
+def config(**kw):
+    base = dict(total_steps=40, pretrain_rate=0.25, batch_size=32, log_interval=5, checkpoint_interval=20,
+                progress=False, algo_params=SMALL)
+    return TrainConfig(**{**base, **kw})
+
+
+@pytest.mark.parametrize("rate,steps,expected", [(0.0, 100, 0), (0.03, 100, 3), (0.1, 1000, 100), (0.3, 10, 3)])
+def test_pretrain_steps_are_the_rate_share_of_the_budget(rate, steps, expected):
+    assert TrainConfig(pretrain_rate=rate, total_steps=steps).pretrain_steps == expected
+
+
+def test_phase_switches_at_the_pretraining_boundary(tmp_path):
+    trainer = Trainer(config(total_steps=40, pretrain_rate=0.25), linear_system_dataset(500), tmp_path)
+    phases = []
+    pretrain, update = trainer.algo.pretrain_update, trainer.algo.update
+    trainer.algo.pretrain_update = lambda b: (phases.append(("pretrain", trainer.step)), pretrain(b))[1]
+    trainer.algo.update = lambda b: (phases.append(("train", trainer.step)), update(b))[1]
+    trainer.run()
+    assert [s for p, s in phases if p == "pretrain"] == list(range(10))
+    assert [s for p, s in phases if p == "train"] == list(range(10, 40))
+    series = read_metrics(tmp_path / "metrics.csv")
+    assert series["pretrain/dynamics_loss"][0].max() <= 10
+    assert series["losses/critic_loss"][0].min() > 10
+
+
+def test_vanilla_run_never_pretrains(tmp_path):
+    trainer = Trainer(config(pretrain_rate=0.0), linear_system_dataset(300), tmp_path)
+    trainer.algo.pretrain_update = lambda b: pytest.fail("pretraining ran in a vanilla run")
+    assert trainer.run().finished
+
+
+def test_pretraining_lowers_heldout_mse_and_raises_feature_rank(tmp_path):
+    ds = linear_system_dataset(3000)
+    untrained = Trainer(config(total_steps=1, pretrain_rate=0.0, algo_params={}), ds, tmp_path / "u")
+    pretrained = Trainer(config(total_steps=600, pretrain_rate=0.999, algo_params={}, log_interval=100), ds, tmp_path / "p")
+    before = untrained.algo.dynamics_mse(untrained.heldout_batch)
+    pretrained.run()
+    after = pretrained.algo.dynamics_mse(pretrained.heldout_batch)
+    assert after < 0.2 * before
+    batch = pretrained.sampler.take(torch.arange(512))
+    rank_u = feature_rank(untrained.algo.critic.features(batch.observations, batch.actions)[0])
+    rank_p = feature_rank(pretrained.algo.critic.features(batch.observations, batch.actions)[0])
+    assert rank_p["srank"] > rank_u["srank"]
+
+
+def test_feature_rank_of_known_matrices():
+    rng = np.random.default_rng(0)
+    low_rank = torch.tensor(rng.normal(size=(512, 3)) @ rng.normal(size=(3, 64)))
+    assert feature_rank(low_rank)["rank"] == 3
+    assert feature_rank(torch.tensor(rng.normal(size=(512, 64))))["rank"] == 64
+
+
+def test_checkpoint_of_other_sizes_is_refused(tmp_path):
+    Trainer(config(), linear_system_dataset(300, obs_dim=5), tmp_path).run()
+    with pytest.raises(CheckpointError, match="obs_dim=5.*obs_dim=6"):
+        Trainer(config(), linear_system_dataset(300, obs_dim=6), tmp_path).run()
+
+
+def test_checkpoint_of_other_settings_is_refused(tmp_path):
+    Trainer(config(total_steps=20), linear_system_dataset(300), tmp_path).run()
+    with pytest.raises(CheckpointError, match="different seed"):
+        Trainer(config(total_steps=20, seed=3), linear_system_dataset(300), tmp_path).run()
+
+
+def test_checkpoint_is_data_not_code(tmp_path):
+    Trainer(config(), linear_system_dataset(300), tmp_path).run()
+    state = torch.load(tmp_path / "checkpoint.pt", weights_only=True)  # raises if it held pickled code
+    assert state["step"] == 40 and state["config"]["train"]["algo"] == "td3_bc"
+    assert (tmp_path / "config.yaml").exists() and (tmp_path / "learning_curve.png").stat().st_size > 0
+
+
+def test_unknown_algorithm_setting_is_an_error():
+    with pytest.raises(ValueError, match="no setting.*'alhpa'"):
+        Trainer(config(algo_params={"alhpa": 1.0}), linear_system_dataset(100), "/nonexistent-never-created")
+
+
+def cli(*args, **kw):
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([os.getcwd(), *sys.path])}
+    return subprocess.Popen([sys.executable, "-m", "fdq_core.cli", *args], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+
+
+def test_cli_sigint_saves_and_rerun_resumes(tmp_path):
+    data = write_hdf5(tmp_path / "d.hdf5", linear_system_dataset(500))
+    out = tmp_path / "run"
+    args = ["--dataset", str(data), "--out", str(out), "--steps", "100000", "--log-interval", "50",
+            "--set", "hidden_sizes=[32, 32]", "--no-progress"]
+    proc = cli(*args)
+    deadline = time.monotonic() + 120
+    while not (out / "metrics.csv").exists() or len((out / "metrics.csv").read_text().splitlines()) < 3:
+        assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read() if proc.poll() else "slow"
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "run the same command again to resume" in err
+    step = torch.load(out / "checkpoint.pt", weights_only=True)["step"]
+    assert 0 < step < 100000
+    args[args.index("100000")] = str(step + 20)
+    proc = cli(*args)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 2 and "different total_steps" in err  # a budget change is a different run
+
+
+def test_cli_bad_dataset_is_a_clear_error(tmp_path):
+    bad = tmp_path / "bad.hdf5"
+    ds = linear_system_dataset(50)
+    ds.rewards[3] = np.nan
+    import h5py
+
+    with h5py.File(bad, "w") as f:
+        for k in ("observations", "actions", "rewards", "next_observations", "terminals", "timeouts"):
+            f[k] = getattr(ds, k)
+    proc = cli("--dataset", str(bad), "--out", str(tmp_path / "o"), "--steps", "10")
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 2
+    assert "'rewards' has 1 NaN/inf" in err and str(bad) in err
+    assert not (tmp_path / "o" / "checkpoint.pt").exists()
+
+
+def test_metrics_csv_is_long_format_with_namespaced_names(tmp_path):
+    Trainer(config(), linear_system_dataset(300), tmp_path).run()
+    with open(tmp_path / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    names = {r["metric"] for r in rows}
+    assert {"pretrain/dynamics_loss", "pretrain/heldout_dynamics_mse", "losses/critic_loss", "losses/actor_loss"} <= names
+    assert all(n.split("/")[0] in {"pretrain", "losses", "charts", "eval"} for n in names)
