@@ -357,3 +357,35 @@ def test_not_a_bag(tmp_path: Path, spec: Path) -> None:
     with pytest.raises(ConvertError, match="no bag found"):
         convert_bags([empty], spec, tmp_path / "o.hdf5")
     shutil.rmtree(empty)
+
+
+def test_grid_steps_match_command_steps_on_lockstep_data(tmp_path: Path) -> None:
+    spec = bb.write_spec(tmp_path, bb.TINY_SPEC.replace("step_source: command", "step_source: grid"))
+    bag = _make_bag(tmp_path, "mcap", bb.standard_recording())
+    out = tmp_path / "out.hdf5"
+    report = convert_bags([bag], spec, out)
+    _assert_expected(out, bb.expected_standard())
+    # Two grid points fall after the success (terminal state, reset): not data.
+    assert report.steps == 10
+    assert report.dropped == {"after_terminal": 2, "next_stale:/eef": 1, "stale:/eef": 1}
+
+
+def test_grid_step_without_a_fresh_command_is_dropped(tmp_path: Path) -> None:
+    spec = bb.write_spec(tmp_path, bb.TINY_SPEC.replace("step_source: command", "step_source: grid"))
+    bag = _make_bag(tmp_path, "mcap", bb.recording([bb.Episode(states=6, commands=5, drop={("/cmd", 2)})]))
+    out = tmp_path / "out.hdf5"
+    report = convert_bags([bag], spec, out)
+    got = _read(out)
+    np.testing.assert_array_equal(got["observations"][:, 0], [0.0, 1.0, 3.0, 4.0])
+    np.testing.assert_array_equal(got["next_observations"][:, 0], [1.0, 2.0, 4.0, 5.0])
+    np.testing.assert_array_equal(got["timeouts"], [False, False, False, True])
+    assert report.dropped == {"stale:command": 1} and report.bags[0].gaps == 0
+
+
+def test_log_time_alignment(tmp_path: Path) -> None:
+    spec = bb.write_spec(tmp_path, bb.TINY_SPEC.replace("stamp: header", "stamp: log"))
+    bag = _make_bag(tmp_path, "sqlite3", bb.standard_recording())
+    out = tmp_path / "out.hdf5"
+    report = convert_bags([bag], spec, out)
+    _assert_expected(out, bb.expected_standard())
+    assert report.dropped == {"next_stale:/eef": 1, "stale:/eef": 1}
