@@ -239,10 +239,12 @@ def convert_bags(
                 f"({report.dropped_summary()}); fix the recording or drop --strict"
             )
         if writer.pending_total == 0:
+            errors = [e for b in report.bags for e in b.first_errors]
             raise ConvertError(
                 f"no transition could be built from {[b.label for b in inputs]} "
-                f"(dropped: {report.dropped_summary() or 'none'}; steps: {report.steps}). "
-                "Check that the bag holds commands and observations of this task spec."
+                f"(dropped: {report.dropped_summary() or 'none'}; steps: {report.steps})"
+                + (f"; unreadable messages: {'; '.join(errors)}" if errors else "")
+                + ". Check that the bag holds commands and observations of this task spec."
             )
         report.seconds = time.perf_counter() - started
         writer.commit(_attrs(task, report))

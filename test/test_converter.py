@@ -389,3 +389,14 @@ def test_log_time_alignment(tmp_path: Path) -> None:
     report = convert_bags([bag], spec, out)
     _assert_expected(out, bb.expected_standard())
     assert report.dropped == {"next_stale:/eef": 1, "stale:/eef": 1}
+
+
+def test_reordered_joint_names_are_not_silently_misread(tmp_path: Path, spec: Path) -> None:
+    records = []
+    for r in bb.standard_recording():
+        if r.topic == "/js":
+            r = bb.Record(r.log, r.topic, bb.joint_state(bb.T0, ["finger", "arm"], r.msg.position[::-1]))
+        records.append(r)
+    bag = _make_bag(tmp_path, "mcap", records)
+    with pytest.raises(ConvertError, match=r"unreadable messages: /js: .*expected name\[1\] == 'finger', got 'arm'"):
+        convert_bags([bag], spec, tmp_path / "out.hdf5")
