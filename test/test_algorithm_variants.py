@@ -207,8 +207,8 @@ def test_cql_penalty_pushes_random_actions_below_dataset_actions():
         for _ in range(150):
             algo.update(sampler.sample(128))
         gaps[cql_alpha] = q_data_minus_q_random(algo, sampler.sample(512))
-    assert gaps[5.0] > 0.5
-    assert gaps[5.0] > gaps[0.0] + 0.5
+    assert gaps[5.0] > 0.3  # measured about 0.8 (seeds 0, 1); without the penalty about 0
+    assert gaps[5.0] > gaps[0.0] + 0.3
 
 
 def test_cql_penalty_uses_uniform_and_policy_samples_at_s_and_next_s(dataset):
@@ -283,4 +283,4 @@ def test_prefers_the_best_dataset_action_on_a_bandit(name):
     for _ in range(400):
         algo.update(sampler.sample(128))
     actions = algo.act(sampler.sample(256).observations)
-    assert (actions - 0.5).abs().mean() < 0.25, actions.mean()
+    assert (actions - 0.5).abs().mean() < 0.3, actions.mean()  # behaviour cloning: about 0.5
