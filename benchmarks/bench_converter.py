@@ -167,6 +167,7 @@ def main(argv: list[str] | None = None) -> int:
             assert n_floor == n_conv, (n_floor, n_conv)
             msgs = n_conv
         med = {k: statistics.median(v) for k, v in times.items()}
+        best = {k: min(v) for k, v in times.items()}  # least disturbed round: steadier on a busy host
         rates = {k: msgs / v for k, v in med.items()}
         mem_base = peak_memory(base, tmpdir / "m1.hdf5")
         mem_big = peak_memory(big, tmpdir / "m4.hdf5")
@@ -181,6 +182,8 @@ def main(argv: list[str] | None = None) -> int:
         "msgs_per_s_median": rates,
         "ratio_converter_to_floor_wall": rates["conv_wall"] / rates["floor_wall"],
         "ratio_converter_to_floor_cpu": rates["conv_cpu"] / rates["floor_cpu"],
+        "min_seconds": best,
+        "ratio_converter_to_floor_cpu_min": best["floor_cpu"] / best["conv_cpu"],
         "conversion": details,
         "peak_memory_kib": {"base": mem_base, "4x": mem_big},
         "peak_memory_ratio_4x_to_base": mem_big["peak_kib"] / mem_base["peak_kib"],
@@ -195,7 +198,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{label:<34}{med[key + '_wall']:>9.3f}{rates[key + '_wall']:>10,.0f}"
               f"{med[key + '_cpu']:>9.3f}{rates[key + '_cpu']:>10,.0f}")
     print(f"ratio converter/floor: wall {result['ratio_converter_to_floor_wall']:.2f}, "
-          f"CPU {result['ratio_converter_to_floor_cpu']:.2f}  ({msgs} messages, median of {args.rounds} rounds)")
+          f"CPU {result['ratio_converter_to_floor_cpu']:.2f}  ({msgs} messages, median of {args.rounds} rounds); "
+          f"best rounds CPU {result['ratio_converter_to_floor_cpu_min']:.2f}")
     print(f"peak RSS: {mem_base['peak_kib'] / 1024:.1f} MiB ({n_base} msgs) vs "
           f"{mem_big['peak_kib'] / 1024:.1f} MiB ({n_big} msgs, 4x): "
           f"ratio {result['peak_memory_ratio_4x_to_base']:.2f}")

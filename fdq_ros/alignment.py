@@ -1,6 +1,7 @@
 """Streaming time alignment: timestamped samples of many topics -> control steps.
 
-Pure NumPy, no ROS: samples come in (roughly) the bag's log-time order, already reduced to numbers.
+Pure Python, no ROS: samples come in (roughly) the bag's log-time order, already reduced to tuples
+of floats (an observation is a tuple too: arrays are built per block by the writer, not per step).
 Each control step is a command message (or a point of a fixed grid at the control rate); its
 observation is the latest sample of each feature stamped at or before the step, and no older than
 the tolerance. A step is resolved as soon as every stream has moved past its stamp (or after
@@ -15,12 +16,12 @@ episode starts, whichever is first) with the same tolerance rule.
 
 from __future__ import annotations
 
+import math
 from bisect import bisect_right, insort
 from collections import deque
 from dataclasses import dataclass, field
 
-import numpy as np
-
+Values = tuple[float, ...]
 PRUNE_EVERY = 16  # steps; pruning later only keeps a few more samples, never loses needed ones
 
 
@@ -76,7 +77,7 @@ class AlignConfig:
 
     topics: list[str]
     scalar_names: list[str]  # one per scalar of the observation (spec order), for NaN reasons
-    obs_order: np.ndarray | None  # None: the topic concatenation already is the spec order
+    obs_order: list[int] | None  # None: the topic concatenation already is the spec order
     period_ns: int
     tolerance_ns: int
     step_source: str = "command"  # or "grid"
@@ -90,9 +91,9 @@ class Step:
 
     t: int
     episode: float | None
-    obs: np.ndarray | None
+    obs: Values | None
     obs_problem: str | None
-    action: np.ndarray | None
+    action: Values | None
     action_problem: str | None
     reward_in: float | None  # reward stamped in (previous step, this step]
     success: bool  # success signal at this step
@@ -104,7 +105,7 @@ class SegmentEnd:
     """The end of a segment: the observation after its last step, and why it ended."""
 
     cause: str  # "episode", "gap" or "end"
-    obs: np.ndarray | None
+    obs: Values | None
     obs_problem: str | None
     reward_in: float | None
     success: bool
@@ -114,7 +115,7 @@ class SegmentEnd:
 class _Pending:
     t: int
     log: int
-    action: np.ndarray | None
+    action: Values | None
 
 
 class StepAligner:
@@ -147,7 +148,7 @@ class StepAligner:
         self.gaps = 0
 
     # -- input ---------------------------------------------------------------------------------
-    def add_feature(self, index: int, stamp: int, log: int, value: np.ndarray) -> None:
+    def add_feature(self, index: int, stamp: int, log: int, value: Values) -> None:
         self.features[index].add(stamp, log, value)
 
     def add_reward(self, stamp: int, log: int, value: float) -> None:
@@ -162,7 +163,7 @@ class StepAligner:
             changes.append((stamp, value))
         self.episode.add(stamp, log, value)
 
-    def add_command(self, stamp: int, log: int, value: np.ndarray) -> None:
+    def add_command(self, stamp: int, log: int, value: Values) -> None:
         if self.cfg.step_source == "grid":
             self.command.add(stamp, log, value)
             if self.grid_next is None:
@@ -222,7 +223,7 @@ class StepAligner:
             return None, None
         return found[1], found[0]
 
-    def _sample_obs(self, t: int, since: int | None) -> tuple[np.ndarray | None, str | None]:
+    def _sample_obs(self, t: int, since: int | None) -> tuple[Values | None, str | None]:
         tol = self.cfg.tolerance_ns
         parts = []
         fresh = since is None
@@ -236,14 +237,15 @@ class StepAligner:
             if since is not None and stamp > since:
                 fresh = True
             parts.append(buf.values[j])
-        obs = np.concatenate(parts) if len(parts) > 1 else parts[0]
-        if self.cfg.obs_order is not None:
-            obs = obs[self.cfg.obs_order]
-        total = float(obs.sum())  # one reduction: NaN/inf anywhere make the sum non-finite
+        obs = parts[0] if len(parts) == 1 else sum(parts, ())
+        order = self.cfg.obs_order
+        if order is not None:
+            obs = tuple([obs[i] for i in order])
+        total = sum(obs)  # NaN/inf anywhere make the sum non-finite
         if total - total != 0.0:
-            finite = np.isfinite(obs)
-            if not finite.all():  # (else the sum merely overflowed)
-                return None, f"nonfinite:{self.cfg.scalar_names[int(np.argmin(finite))]}"
+            for i, x in enumerate(obs):
+                if not math.isfinite(x):  # (if none is, the sum merely overflowed)
+                    return None, f"nonfinite:{self.cfg.scalar_names[i]}"
         if not fresh:
             return None, "no_new_observation"
         return obs, None

@@ -80,13 +80,16 @@ class _Plan:
             part(topic, spec.observation_topics[topic], feats, _feature_sink(aligner, index))
         cmd = spec.command
         part(cmd.topic, cmd.type, [(cmd.fields, None)], aligner.add_command)
-        signals = [(spec.success, aligner.add_success), (spec.episode, aligner.add_episode)]
+        signals = [(spec.success, aligner.success.add), (spec.episode, aligner.add_episode)]
         if spec.reward.source == "topic":
             assert spec.reward.signal is not None
-            signals.insert(0, (spec.reward.signal, aligner.add_reward))
+            signals.insert(0, (spec.reward.signal, aligner.reward.add))
+        by_topic: dict[str, list[tuple[Any, Callable[[int, int, float], None]]]] = {}
         for signal, add in signals:
-            names = [signal.name] if signal.name is not None else None
-            part(signal.topic, signal.type, [([signal.field], names)], _scalar_sink(add))
+            by_topic.setdefault(signal.topic, []).append((signal, add))
+        for topic, items in by_topic.items():  # all scalar signals of one topic: one read, one sink
+            parts = [([sig.field], [sig.name] if sig.name is not None else None) for sig, _add in items]
+            part(topic, items[0][0].type, parts, _scalars_sink([add for _sig, add in items]))
         command_names = list(cmd.names) if cmd.names is not None else None
         self.topics = {
             topic: _TopicPlan(
@@ -115,7 +118,7 @@ class _Plan:
             problems[key] = problems.get(key, 0) + 1
             problems.setdefault(f"first_error:{topic}", f"{topic}: {err}")
 
-        def read_checked(msg: Any) -> np.ndarray:
+        def read_checked(msg: Any) -> tuple[float, ...]:
             got = msg.name
             if len(got) and list(got[: len(command_names)]) != command_names:
                 raise ConversionError(f"command axis names {list(got)} differ from the spec's {command_names}")
@@ -146,13 +149,14 @@ class _Plan:
         return handle
 
 
-def _feature_sink(aligner: StepAligner, index: int) -> Callable[[int, int, np.ndarray], None]:
+def _feature_sink(aligner: StepAligner, index: int) -> Callable[[int, int, tuple[float, ...]], None]:
     return aligner.features[index].add
 
 
-def _scalar_sink(add: Callable[[int, int, float], None]) -> Callable[[int, int, np.ndarray], None]:
-    def sink(stamp: int, log: int, value: np.ndarray) -> None:
-        add(stamp, log, float(value[0]))
+def _scalars_sink(adds: list[Callable[[int, int, float], None]]) -> Callable[[int, int, tuple[float, ...]], None]:
+    def sink(stamp: int, log: int, value: tuple[float, ...]) -> None:
+        for add, x in zip(adds, value, strict=True):
+            add(stamp, log, x)
 
     return sink
 
@@ -167,7 +171,7 @@ def _align_config(spec: TaskSpec, extractor_topics: list[str], settle_s: float) 
     return AlignConfig(
         topics=list(extractor_topics),
         scalar_names=spec.feature_names,
-        obs_order=None if identity else order,
+        obs_order=None if identity else order.tolist(),
         period_ns=round(1e9 / spec.control_rate_hz),
         tolerance_ns=round(spec.alignment.tolerance_s * 1e9),
         step_source=spec.alignment.step_source,
@@ -310,7 +314,8 @@ def _convert_one(
                         feed(event)
                     events.clear()
                     if out:
-                        _write(writer, out)
+                        writer.extend(out)
+                        out.clear()
                     if bar is not None and aligner.steps - shown >= PROGRESS_EVERY:
                         bar.update(aligner.steps - shown)
                         shown = aligner.steps
@@ -318,7 +323,8 @@ def _convert_one(
             for event in events:
                 feed(event)
             events.clear()
-            _write(writer, out)
+            writer.extend(out)
+            out.clear()
         finally:
             if bar is not None:
                 bar.update(aligner.steps - shown)
@@ -356,12 +362,6 @@ def _convert_one(
     bag_report.invalid = {k: v for k, v in problems.items() if not k.startswith("first_error:")}
     bag_report.first_errors = [str(v) for k, v in problems.items() if k.startswith("first_error:")]
     return bag_report
-
-
-def _write(writer: StreamingDatasetWriter, out: list) -> None:
-    for tr in out:
-        writer.append(tr.obs, tr.action, tr.reward, tr.next_obs, tr.terminal, tr.timeout, tr.episode, tr.stamp)
-    out.clear()
 
 
 def _progress_bar(enabled: bool, total: int | None, name: str) -> Any:

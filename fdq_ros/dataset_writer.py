@@ -57,39 +57,41 @@ class StreamingDatasetWriter:
             )
             for key, shape in shapes.items()
         }
-        self._buf: dict[str, list] = {key: [] for key in shapes}
+        self._queue: list[Any] = []
 
-    def append(
-        self, obs: np.ndarray, action: np.ndarray, reward: float, next_obs: np.ndarray,
-        terminal: bool, timeout: bool, episode: int, stamp: int,
-    ) -> None:
-        buf = self._buf
-        buf["observations"].append(obs)
-        buf["actions"].append(action)
-        buf["rewards"].append(reward)
-        buf["next_observations"].append(next_obs)
-        buf["terminals"].append(terminal)
-        buf["timeouts"].append(timeout)
-        buf["episode_ids"].append(episode)
-        buf["stamps_ns"].append(stamp)
-        if len(buf["rewards"]) >= self.block:
+    def extend(self, transitions: list[Any]) -> None:
+        """Queue transitions (objects with obs, action, reward, next_obs, terminal, timeout,
+        episode, stamp); they are stacked into arrays one block at a time."""
+        self._queue.extend(transitions)
+        if len(self._queue) >= self.block:
             self.flush()
 
     @property
     def pending_total(self) -> int:
-        """Transitions appended so far (written or still buffered)."""
-        return self.count + len(self._buf["rewards"])
+        """Transitions appended so far (written or still queued)."""
+        return self.count + len(self._queue)
 
     def flush(self) -> None:
-        n = len(self._buf["rewards"])
+        queue = self._queue
+        n = len(queue)
         if not n:
             return
-        for key, values in self._buf.items():
+        columns = {
+            "observations": [t.obs for t in queue],
+            "actions": [t.action for t in queue],
+            "rewards": [t.reward for t in queue],
+            "next_observations": [t.next_obs for t in queue],
+            "terminals": [t.terminal for t in queue],
+            "timeouts": [t.timeout for t in queue],
+            "episode_ids": [t.episode for t in queue],
+            "stamps_ns": [t.stamp for t in queue],
+        }
+        for key, values in columns.items():
             dset = self._dsets[key]
             dset.resize(self.count + n, axis=0)
             dset[self.count :] = np.asarray(values, dtype=dset.dtype)
-            values.clear()
         self.count += n
+        queue.clear()
 
     def commit(self, attrs: Mapping[str, Any]) -> Path:
         """Write the root attributes, close, and atomically rename onto the target path."""

@@ -11,7 +11,7 @@ converter near rosbags' own deserialisation speed.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from operator import attrgetter
+from operator import attrgetter, itemgetter
 from typing import Any
 
 import numpy as np
@@ -58,37 +58,49 @@ class TopicExtractor:
         """The reference reading (raises ConversionError naming the problem)."""
         return np.concatenate([ex(msg) for ex in self._reference])
 
-    def __call__(self, msg: Any) -> np.ndarray:
+    def __call__(self, msg: Any) -> tuple[float, ...]:
         return self.extract(msg)
 
     def _failed(self, msg: Any) -> ConversionError:
         value = self._slow(msg)  # raises ConversionError with the precise reason
-        return ConversionError(f"{self.what}: unreadable message (reads {value.tolist()})")
+        return ConversionError(f"{self.what}: unreadable message (reads {list(value)})")
 
-    def _compile(self) -> Callable[[Any], np.ndarray]:
-        """A closure specialised for this topic's layout (no per-message mode dispatch)."""
+    def _slow_tuple(self, msg: Any) -> tuple[float, ...]:
+        return tuple(self._slow(msg).tolist())
+
+    def _compile(self) -> Callable[[Any], tuple[float, ...]]:
+        """A closure specialised for this topic's layout (no per-message mode dispatch).
+
+        Values come back as a tuple, not an array: the converter builds one array per step (and
+        the writer one per block) instead of one per message.
+        """
         name_index, names = self._name_index, self._names
         errors = (AttributeError, IndexError, TypeError, ValueError)
-        if self._mode == "plain":
+        if self._mode == "plain" and not names:
             get = self._get
-            if not names:
-                def plain(msg: Any) -> np.ndarray:
-                    try:
-                        return np.array(get(msg), dtype=np.float64)
-                    except errors:
-                        raise self._failed(msg) from None
-                return plain
-        elif self._mode == "array":
-            array, index = self._array, self._index
 
-            def indexed(msg: Any) -> np.ndarray:
+            def plain(msg: Any) -> tuple[float, ...]:
+                try:
+                    return get(msg)
+                except errors:
+                    raise self._failed(msg) from None
+
+            return plain
+        if self._mode == "array":
+            array = self._array
+            pick = itemgetter(*self._index.tolist())
+            single = len(self._index) == 1
+
+            def indexed(msg: Any) -> tuple[float, ...]:
                 try:
                     if names:
                         got = msg.name
                         if [got[i] for i in name_index] != names:
                             raise ValueError("names differ")
-                    return np.asarray(array(msg), dtype=np.float64)[index]
+                    values = pick(array(msg))
+                    return (values,) if single else values
                 except errors:
                     raise self._failed(msg) from None
+
             return indexed
-        return self._slow  # generic paths (indices inside the path)
+        return self._slow_tuple  # generic paths (indices inside the path)

@@ -14,15 +14,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fdq_ros.alignment import SegmentEnd, Step
+from fdq_ros.alignment import SegmentEnd, Step, Values
 
 
 @dataclass(slots=True)
 class Transition:
-    obs: np.ndarray
-    action: np.ndarray
+    obs: Values
+    action: Values
     reward: float
-    next_obs: np.ndarray
+    next_obs: Values
     terminal: bool
     timeout: bool
     episode: int  # dataset episode index (0, 1, ... across all bags)
@@ -110,7 +110,7 @@ class TransitionLabeler:
     def _make(
         self,
         step: Step,
-        next_obs: np.ndarray | None,
+        next_obs: Values | None,
         next_problem: str | None,
         reward_in: float | None,
         success: bool,
@@ -141,7 +141,7 @@ class TransitionLabeler:
         if problem is None:
             assert action is not None
             clip = not self._within_bounds(action)
-            if clip and not np.isfinite(action).all():
+            if clip and not math.isfinite(sum(action)):
                 problem = "nonfinite:command"
         if problem is not None:
             self.stats.dropped[problem] += 1
@@ -149,7 +149,7 @@ class TransitionLabeler:
         assert step.obs is not None and action is not None and next_obs is not None
         if clip:
             self.stats.clipped_actions += 1
-            action = np.clip(action, self.low, self.high)
+            action = tuple(np.clip(np.asarray(action, dtype=np.float64), self.low, self.high).tolist())
         self._release(False)
         if self._held is None and not self.out_episode_open:
             self._open_episode()
@@ -158,12 +158,14 @@ class TransitionLabeler:
             (not terminal) and (last or at_horizon), self.next_episode - 1, step.t,
         )
 
-    def _within_bounds(self, action: np.ndarray) -> bool:
-        """False for out-of-bounds or NaN (comparisons with NaN are false); two reductions."""
+    def _within_bounds(self, action: Values) -> bool:
+        """False for out-of-bounds or non-finite values."""
+        if not math.isfinite(sum(action)):
+            return False
         if self._uniform is not None:
             lo, hi = self._uniform
-            return bool(action.min() >= lo) and bool(action.max() <= hi)
-        return bool((action >= self.low).all()) and bool((action <= self.high).all())
+            return lo <= min(action) and max(action) <= hi
+        return all(lo <= x <= hi for x, lo, hi in zip(action, self.low.tolist(), self.high.tolist(), strict=True))
 
     def _open_episode(self) -> None:
         self.next_episode += 1
