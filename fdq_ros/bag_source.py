@@ -14,6 +14,7 @@ from pathlib import Path
 import yaml
 
 STORAGE_SUFFIXES: dict[str, str] = {".mcap": "mcap", ".db3": "sqlite3"}
+_YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml when present: 10x faster
 
 
 class BagInputError(Exception):
@@ -41,7 +42,7 @@ def _storage_files(directory: Path) -> list[Path]:
 def _from_directory_with_metadata(directory: Path) -> BagInput:
     meta_path = directory / "metadata.yaml"
     try:
-        meta = yaml.safe_load(meta_path.read_text())["rosbag2_bagfile_information"]
+        meta = yaml.load(meta_path.read_text(), Loader=_YAML_LOADER)["rosbag2_bagfile_information"]
         storage = str(meta["storage_identifier"])
         names = [Path(x).name for x in meta["relative_file_paths"]]
     except (OSError, yaml.YAMLError, KeyError, TypeError) as err:

@@ -112,6 +112,7 @@ class _Plan:
         aligner = self.aligner
         pending = aligner.pending  # resolution can only progress while a step is pending
         advance = aligner.advance
+        settle = aligner.cfg.settle_ns
 
         def invalid(err: Exception) -> None:
             key = f"invalid:{topic}"
@@ -144,7 +145,11 @@ class _Plan:
                     for sink, offset, length in sinks:
                         sink(stamp, log, value[offset : offset + length])
             if pending:
-                advance(log)
+                # Only a sample stamped past the oldest pending step (or the settle timeout) can
+                # unblock it: skip the check otherwise, it is the hottest call of the loop.
+                oldest = pending[0]
+                if stamp > oldest.t or log - oldest.log >= settle:
+                    advance(log)
 
         return handle
 
