@@ -58,7 +58,7 @@ class SampleBuffer:
         i = bisect_right(self.stamps, t, lo=self.head) - 1
         if i > self.head:
             self.head = i
-        if self.head > 4096 and self.head * 2 > len(self.stamps):
+        if self.head > 1024 and self.head * 2 > len(self.stamps):
             del self.stamps[: self.head]
             del self.values[: self.head]
             self.head = 0
@@ -325,6 +325,20 @@ class StepAligner:
         changes = self.episode_changes
         while len(changes) > 1 and changes[1][0] <= t:
             changes.popleft()
+
+    def trim(self) -> None:
+        """Bound memory where no step is pending (a stretch of state without commands): forget
+        samples further behind the newest stamps than any late command could still reach."""
+        if self.pending:
+            return  # resolution prunes
+        newest = min((buf.latest for buf in self._required), default=-(2**63))
+        if newest == -(2**63):
+            newest = max(buf.latest for buf in self._required)
+        keep = newest - self.cfg.settle_ns - self.cfg.tolerance_ns
+        if self.last_t is not None:
+            keep = min(keep, self.last_t - self.cfg.tolerance_ns - 1)  # the segment end needs these
+        for buf in [*self.features, self.reward, self.success, self.episode, self.command]:
+            buf.prune_before(keep)
 
     def out_of_order_counts(self) -> dict[str, int]:
         counts = {}

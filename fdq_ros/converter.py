@@ -33,6 +33,7 @@ from fdq_ros.transitions import TransitionLabeler
 
 CONVERTER_VERSION = "1.0.0"
 PROGRESS_EVERY = 64  # steps
+TRIM_EVERY = 4096  # messages: bounds the aligner's buffers through stretches without commands
 
 
 class ConvertError(Exception):
@@ -312,8 +313,13 @@ def _convert_one(
         out = labeler.out
         shown = 0
         try:
+            trim_at = TRIM_EVERY
             for topic, log_time, msg in reader.messages(wanted):
                 dispatch[topic](log_time, msg)
+                trim_at -= 1
+                if not trim_at:
+                    aligner.trim()
+                    trim_at = TRIM_EVERY
                 if events:
                     for event in events:
                         feed(event)

@@ -400,3 +400,28 @@ def test_reordered_joint_names_are_not_silently_misread(tmp_path: Path, spec: Pa
     bag = _make_bag(tmp_path, "mcap", records)
     with pytest.raises(ConvertError, match=r"unreadable messages: /js: .*expected name\[1\] == 'finger', got 'arm'"):
         convert_bags([bag], spec, tmp_path / "out.hdf5")
+
+
+def test_aligner_memory_stays_bounded_without_commands() -> None:
+    from fdq_ros.alignment import AlignConfig, StepAligner
+
+    aligner = StepAligner(AlignConfig(topics=["/a"], scalar_names=["a"], obs_order=None,
+                                      period_ns=bb.PERIOD, tolerance_ns=bb.PERIOD // 2, settle_ns=10 * bb.PERIOD))
+    for k in range(20000):
+        t = k * bb.PERIOD
+        aligner.add_feature(0, t, t, (float(k),))
+        aligner.add_success(t, t, 0.0)
+        aligner.add_episode(t, t, 0.0)
+        aligner.add_reward(t, t, 0.0)
+        if k % 100 == 0:
+            aligner.trim()
+    assert len(aligner.features[0].stamps) < 2500 and len(aligner.features[0]) < 200
+    aligner.add_command(19999 * bb.PERIOD, 20000 * bb.PERIOD, (0.0,))  # answers the last state
+    t = 20001 * bb.PERIOD
+    aligner.add_feature(0, t, t, (1.0,))
+    aligner.add_success(t, t, 0.0)
+    aligner.add_episode(t, t, 0.0)
+    aligner.add_reward(t, t, 0.0)
+    aligner.advance(t)
+    (step,) = aligner.events
+    assert step.obs == (19999.0,) and step.obs_problem is None  # the sample before the command kept
