@@ -284,3 +284,12 @@ def test_prefers_the_best_dataset_action_on_a_bandit(name):
         algo.update(sampler.sample(128))
     actions = algo.act(sampler.sample(256).observations)
     assert (actions - 0.5).abs().mean() < 0.3, actions.mean()  # behaviour cloning: about 0.5
+
+
+@pytest.mark.parametrize("overrides", [{"importance_sample": False}, {"lagrange": True}, {"backup_entropy": True}])
+def test_cql_options_give_finite_updates(overrides, dataset):
+    algo, sampler = make("cql", dataset, **overrides)
+    algo.start_training()
+    for _ in range(2):
+        metrics = algo.update(sampler.sample(32))
+    assert all(np.isfinite(v) for v in metrics.values())

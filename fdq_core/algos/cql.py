@@ -70,14 +70,12 @@ class CQL(SAC):
         k, b, _ = actions.shape
         obs = batch.observations.repeat(k, 1)
         q_sampled = self.critic(obs, actions.reshape(k * b, -1)).reshape(-1, k, b)  # (critics, 3n, B)
-        temp = self.config.cql_temperature
         if self.config.importance_sample:
-            logits = (q_sampled - log_density) / temp
-            logsumexp = torch.logsumexp(logits, dim=1) * temp
-        else:
-            logits = torch.cat([q_sampled, q.unsqueeze(1)], dim=1) / temp
-            logsumexp = torch.logsumexp(logits, dim=1) * temp
-        return (logsumexp - q).mean(dim=1)
+            logits = q_sampled - log_density
+        else:  # CQL's plain variant: the sampled actions and the dataset action, unweighted
+            logits = torch.cat([q_sampled, q.unsqueeze(1)], dim=1)
+        temp = self.config.cql_temperature
+        return (torch.logsumexp(logits / temp, dim=1) * temp - q).mean(dim=1)
 
     def critic_loss(self, batch: Batch, q: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
         td_loss, metrics = super().critic_loss(batch, q)
