@@ -64,11 +64,14 @@ class _RosSetup:
         for n in self.nodes:
             self.executor.add_node(n)
 
-        class _NoRec:
-            topics: dict = {}
+        def connected() -> bool:
+            if self.recorder is not None:
+                return _all_connected(self.sim, self.behavior, self.recorder)
+            need = set(self.behavior.topics) | {self.behavior.task_topic}
+            return all(self.sim._pubs[t].get_subscription_count() >= 1 for t in need) and \
+                self.behavior.pub.get_subscription_count() >= 1
 
-        rec = self.recorder or _NoRec()
-        if not _spin_until(self.executor, lambda: _all_connected(self.sim, self.behavior, rec), 30.0):
+        if not _spin_until(self.executor, connected, 30.0):
             raise RuntimeError("nodes did not connect")
         self.sim.start()
 
