@@ -140,3 +140,48 @@ def test_sigterm_recorder_leaves_a_readable_bag(ros_context, tmp_path):
     np.testing.assert_array_equal([m.pose.position.x for _t, m in msgs["/fdq/eef_pose"]], np.arange(n))
     assert len(read_mcap(out)["/fdq/eef_pose"]) == n
     assert metadata(out)["message_count"] == n
+
+
+def test_killed_recorder_loses_at_most_the_open_chunk(ros_context, tmp_path):
+    """SIGKILL: no summary, no metadata.yaml, but every closed 1 MiB chunk is readable by streaming."""
+    from mcap.records import Message
+    from mcap.stream_reader import StreamReader
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+
+    out = tmp_path / "killed"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "fdq_ros.recorder", "--ros-args", "-p", "task:=lift", "-p", f"out:={out}",
+         "-p", "compress:=false"], env=_child_env(), cwd=tmp_path, stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL)
+    peer = Node("peer", context=ros_context)
+    pub = peer.create_publisher(JointState, "/fdq/joint_states", QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(peer)
+    n, width = 200, 1000
+    try:
+        assert _spin_until(ex, lambda: pub.get_subscription_count() >= 1, timeout=60), "recorder never subscribed"
+        for k in range(n):
+            pub.publish(cv.make_joint_state((k + 1) * 1000, ["j"] * width, [float(k)] * width))
+            ex.spin_once(timeout_sec=0.0)
+        _spin_until(ex, lambda: False, timeout=3.0)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        ex.shutdown()
+        peer.destroy_node()
+    assert not (out / "metadata.yaml").exists()
+    values = []
+    with (out / "killed.mcap").open("rb") as f:
+        try:
+            for rec in StreamReader(f).records:
+                if isinstance(rec, Message):
+                    values.append(rec.data)
+        except Exception:  # noqa: BLE001 - the stream ends mid-record after a kill
+            pass
+    per_chunk = 2**20 // (width * 16) + 1  # a message is ~16 bytes per joint (name + position)
+    assert n - per_chunk <= len(values) <= n
