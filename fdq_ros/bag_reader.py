@@ -217,16 +217,23 @@ class BagReader:
             self.topics[topic] = msgtype
             self.counts[topic] = TopicCounts(msgtype, expected.get(topic))
 
-    def _expected_counts_from_metadata(self) -> dict[str, int]:
+    def _metadata(self) -> dict[str, Any]:
+        """rosbag2_bagfile_information of metadata.yaml, {} without one (or if unreadable)."""
         if not self.bag.has_metadata:
             return {}
         import yaml
 
         try:
             meta = yaml.safe_load((self.bag.path / "metadata.yaml").read_text())
-            info = meta["rosbag2_bagfile_information"]["topics_with_message_count"]
-            return {x["topic_metadata"]["name"]: int(x["message_count"]) for x in info}
+            return dict(meta["rosbag2_bagfile_information"])
         except (OSError, KeyError, TypeError, ValueError, yaml.YAMLError):
+            return {}
+
+    def _expected_counts_from_metadata(self) -> dict[str, int]:
+        try:
+            info = self._metadata().get("topics_with_message_count", [])
+            return {x["topic_metadata"]["name"]: int(x["message_count"]) for x in info}
+        except (KeyError, TypeError, ValueError):
             return {}
 
     @staticmethod
@@ -258,6 +265,11 @@ class BagReader:
 
         path = self._file()
         info = SalvageInfo(bytes_total=path.stat().st_size)
+        unzstd = None
+        if self._metadata().get("compression_mode", "").lower() == "message":
+            import zstandard  # rosbag2 per-message compression: rosbags undoes it, the stream reader not
+
+            unzstd = zstandard.ZstdDecompressor().decompress
         self.salvaged = info
 
         def handle(record: Any) -> Iterator[tuple[str, int, Any]]:
@@ -274,7 +286,8 @@ class BagReader:
                 entry = self.counts[topic]
                 entry.read += 1
                 try:
-                    msg = state.typestore.deserialize_cdr(record.data, msgtype)
+                    data = unzstd(record.data) if unzstd is not None else record.data
+                    msg = state.typestore.deserialize_cdr(data, msgtype)
                 except Exception:  # noqa: BLE001
                     entry.undecodable += 1
                     return

@@ -425,3 +425,21 @@ def test_aligner_memory_stays_bounded_without_commands() -> None:
     aligner.advance(t)
     (step,) = aligner.events
     assert step.obs == (19999.0,) and step.obs_problem is None  # the sample before the command kept
+
+
+def test_salvage_undoes_rosbag2_message_compression(tmp_path: Path, spec: Path) -> None:
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
+
+    bag = tmp_path / "bag"
+    writer = Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP)
+    writer.set_compression(CompressionMode.MESSAGE, CompressionFormat.ZSTD)
+    with writer:
+        conns = {t: writer.add_connection(t, m, typestore=bb.TS) for t, m in bb.TYPES.items()}
+        for rec in bb.standard_recording():
+            writer.write(conns[rec.topic], rec.log, bb.TS.serialize_cdr(rec.msg, bb.TYPES[rec.topic]))
+    out = tmp_path / "out.hdf5"
+    convert_bags([bag], spec, out)
+    _assert_expected(out, bb.expected_standard())
+    report = convert_bags([bag], spec, out, salvage=True)  # record by record, same result
+    _assert_expected(out, bb.expected_standard())
+    assert report.bags[0].salvage["chunks_skipped"] == 0 and not report.bags[0].warnings
