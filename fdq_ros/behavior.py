@@ -242,6 +242,7 @@ class BehaviorNode(Node):
         self.episode: int | None = None
         self.published = 0
         self.current_sigma = self.sigma
+        self.level_results: dict[float, tuple[int, int]] = {}
 
     def _on_obs(self, topic: str, msg: Any) -> None:
         out = self.assembler.add(topic, msg)
@@ -274,11 +275,21 @@ class BehaviorNode(Node):
             self.current_sigma = sigma
             self.policy.reset(behaviour_rng(self.seed, episode), sigma=sigma)
         if ended:
+            self._tally(float(self._cv.extract_signal(task, spec.success)) > 0.5)
             return  # the sim resets (or waits for a reset); no command for a terminal state
         named = {name: obs[sl] for name, sl in self._feature_slices}
         action = self.policy.act(named)
         self.pub.publish(self._cv.make_command(spec, action, stamp))
         self.published += 1
+
+
+    def _tally(self, success: bool) -> None:
+        """Success per noise level, logged at every episode end."""
+        key = self.current_sigma
+        done, ok = self.level_results.get(key, (0, 0))
+        self.level_results[key] = (done + 1, ok + int(success))
+        table = ", ".join(f"sigma {k:g}: {o}/{d}" for k, (d, o) in sorted(self.level_results.items(), reverse=True))
+        self.get_logger().info(f"episode {self.episode} {'success' if success else 'failure'}; {table}")
 
 
 def _descriptor(text: str) -> Any:

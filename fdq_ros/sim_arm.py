@@ -232,7 +232,7 @@ class SimArmNode(Node):
         self.auto_reset = declare_bool(self, "auto_reset", True, "reset automatically when an episode ends")
         self.max_episodes = declare_int(self, "max_episodes", 0, "stop after this many episodes (0: never)")
         self.wait_for_subscribers = declare_int(
-            self, "wait_for_subscribers", 1, "publish the first state once every state topic has this many "
+            self, "wait_for_subscribers", 1, "publish the first state once every state topic of the spec has this many "
             "subscribers (so nothing is lost at start); 0: wait for the reset service / start()")
         self.out_of_bounds = declare_str(self, "out_of_bounds", "clip", "what to do with an out-of-bounds command",
                                          ("clip", "reject"))
@@ -262,6 +262,8 @@ class SimArmNode(Node):
             OBJECT_IN_EEF: self.create_publisher(PoseStamped, OBJECT_IN_EEF, qos),
             TASK_STATE: self.create_publisher(JointState, TASK_STATE, qos),
         }
+        # Start once the topics the task spec uses have listeners (/clock listeners are optional).
+        self._start_topics = [t for t in self._pubs if t in self.spec.topics() and t != CLOCK]
         self.create_subscription(JointState, self.spec.command.topic, self._on_command, qos)
         self.create_service(Trigger, RESET_SERVICE, self._on_reset)
 
@@ -292,7 +294,7 @@ class SimArmNode(Node):
     def _maybe_start(self) -> None:
         if self.started or self.wait_for_subscribers == 0:
             return
-        if min(p.get_subscription_count() for p in self._pubs.values()) < self.wait_for_subscribers:
+        if min(self._pubs[t].get_subscription_count() for t in self._start_topics) < self.wait_for_subscribers:
             return
         self.start()
 
