@@ -168,6 +168,9 @@ def main(argv: list[str] | None = None) -> int:
             msgs = n_conv
         med = {k: statistics.median(v) for k, v in times.items()}
         best = {k: min(v) for k, v in times.items()}  # least disturbed round: steadier on a busy host
+        # Each A/B pair ran back to back under about the same load: the median of their ratios
+        # is the least sensitive to load drifting over the run.
+        paired = statistics.median(f / c for f, c in zip(times["floor_cpu"], times["conv_cpu"], strict=True))
         rates = {k: msgs / v for k, v in med.items()}
         mem_base = peak_memory(base, tmpdir / "m1.hdf5")
         mem_big = peak_memory(big, tmpdir / "m4.hdf5")
@@ -184,6 +187,7 @@ def main(argv: list[str] | None = None) -> int:
         "ratio_converter_to_floor_cpu": rates["conv_cpu"] / rates["floor_cpu"],
         "min_seconds": best,
         "ratio_converter_to_floor_cpu_min": best["floor_cpu"] / best["conv_cpu"],
+        "ratio_converter_to_floor_cpu_paired_median": paired,
         "conversion": details,
         "peak_memory_kib": {"base": mem_base, "4x": mem_big},
         "peak_memory_ratio_4x_to_base": mem_big["peak_kib"] / mem_base["peak_kib"],
@@ -199,7 +203,8 @@ def main(argv: list[str] | None = None) -> int:
               f"{med[key + '_cpu']:>9.3f}{rates[key + '_cpu']:>10,.0f}")
     print(f"ratio converter/floor: wall {result['ratio_converter_to_floor_wall']:.2f}, "
           f"CPU {result['ratio_converter_to_floor_cpu']:.2f}  ({msgs} messages, median of {args.rounds} rounds); "
-          f"best rounds CPU {result['ratio_converter_to_floor_cpu_min']:.2f}")
+          f"best rounds CPU {result['ratio_converter_to_floor_cpu_min']:.2f}, "
+          f"median of paired rounds CPU {paired:.2f}")
     print(f"peak RSS: {mem_base['peak_kib'] / 1024:.1f} MiB ({n_base} msgs) vs "
           f"{mem_big['peak_kib'] / 1024:.1f} MiB ({n_big} msgs, 4x): "
           f"ratio {result['peak_memory_ratio_4x_to_base']:.2f}")
