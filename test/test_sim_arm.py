@@ -263,3 +263,30 @@ def test_sim_refuses_a_spec_it_cannot_serve(ros_context, tmp_path):
     spec = parse_task_spec(yaml.safe_load(yaml.safe_dump(data)), source="moved.yaml")
     with pytest.raises(ValueError, match="/elsewhere/eef_pose.*not published by the sim arm"):
         SimArmNode(spec, context=ros_context)
+
+
+def test_sim_starts_once_the_spec_topics_have_listeners(ros_context):
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+
+    from fdq_ros.sim_arm import SimArmNode
+
+    spec = load_task_spec("lift")
+    sim = SimArmNode(spec, context=ros_context)  # wait_for_subscribers: 1 (default)
+    peer = Node("peer", context=ros_context)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(sim)
+    ex.add_node(peer)
+    got = []
+    try:
+        _spin_until(ex, lambda: False, timeout=0.5)
+        assert not sim.started  # nobody listens yet
+        topics = [t for t in spec.topics() if t not in ("/clock", spec.command.topic)]
+        for t in topics:  # no /clock listener: not needed to start
+            peer.create_subscription(cv.message_class(spec.topics()[t]), t, got.append, sim.qos)
+        assert _spin_until(ex, lambda: sim.started and len(got) == len(topics))
+        assert {cv.header_stamp_ns(m) for m in got} == {sim.stamp_ns}
+    finally:
+        ex.shutdown()
+        sim.destroy_node()
+        peer.destroy_node()
