@@ -89,7 +89,9 @@ class StreamingDatasetWriter:
         for key, values in columns.items():
             dset = self._dsets[key]
             dset.resize(self.count + n, axis=0)
-            dset[self.count :] = np.asarray(values, dtype=dset.dtype)
+            # float64 first: numpy's float64 path for nested Python floats is the fast one.
+            array = np.asarray(values, dtype=np.float64 if dset.dtype == np.float32 else dset.dtype)
+            dset[self.count :] = array.astype(dset.dtype, copy=False)
         self.count += n
         queue.clear()
 
