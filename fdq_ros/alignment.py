@@ -143,6 +143,7 @@ class StepAligner:
         self.last_t: int | None = None  # stamp of the last resolved step
         self.last_episode: float | None = None
         self.late_commands = 0
+        self.duplicate_commands = 0
         self.grid_next: int | None = None
         self.steps = 0
         self.gaps = 0
@@ -174,6 +175,8 @@ class StepAligner:
         else:
             if self.last_t is not None and stamp <= self.last_t:
                 self.late_commands += 1  # its step was already resolved: cannot be placed
+            elif self.pending and stamp == self.pending[-1].t:
+                self.duplicate_commands += 1  # a second command for one observation: keep the first
             elif self.pending and stamp < self.pending[-1].t:
                 self.command.out_of_order += 1
                 items = list(self.pending)

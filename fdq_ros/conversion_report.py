@@ -24,6 +24,7 @@ class BagReport:
     steps: int = 0
     gaps: int = 0
     late_commands: int = 0
+    duplicate_commands: int = 0
     out_of_order: dict[str, int] = field(default_factory=dict)
     invalid: dict[str, int] = field(default_factory=dict)
     first_errors: list[str] = field(default_factory=list)
@@ -65,6 +66,8 @@ class ConversionReport:
         for bag in self.bags:
             if bag.late_commands:
                 dropped["late:command"] += bag.late_commands
+            if bag.duplicate_commands:
+                dropped["duplicate:command"] += bag.duplicate_commands
         self.dropped = dict(sorted(dropped.items()))
         self.episodes = stats.episodes
         self.empty_episodes = stats.empty_episodes

@@ -368,6 +368,7 @@ def _convert_one(
             bag_report.warnings.extend(integrity)
     bag_report.out_of_order = aligner.out_of_order_counts()
     bag_report.late_commands = aligner.late_commands
+    bag_report.duplicate_commands = aligner.duplicate_commands
     bag_report.steps = aligner.steps
     bag_report.gaps = aligner.gaps
     bag_report.invalid = {k: v for k, v in problems.items() if not k.startswith("first_error:")}

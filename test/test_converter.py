@@ -443,3 +443,27 @@ def test_salvage_undoes_rosbag2_message_compression(tmp_path: Path, spec: Path) 
     report = convert_bags([bag], spec, out, salvage=True)  # record by record, same result
     _assert_expected(out, bb.expected_standard())
     assert report.bags[0].salvage["chunks_skipped"] == 0 and not report.bags[0].warnings
+
+
+def test_success_that_does_not_end_the_episode(tmp_path: Path) -> None:
+    spec = bb.write_spec(tmp_path, bb.TINY_SPEC.replace("success_ends_episode: true", "success_ends_episode: false"))
+    bag = _make_bag(tmp_path, "mcap", bb.standard_recording())
+    out = tmp_path / "out.hdf5"
+    report = convert_bags([bag], spec, out)
+    expected = bb.expected_standard()
+    expected["terminals"] = np.zeros(6, bool)
+    expected["timeouts"] = np.array([False, False, False, True, False, True])
+    _assert_expected(out, expected)
+    assert report.successes == 1 and report.terminals == 0 and report.ended_by == {"episode": 1, "end": 1}
+
+
+def test_duplicate_and_late_commands_are_dropped(tmp_path: Path, spec: Path) -> None:
+    records = bb.standard_recording()
+    cmds = [r for r in records if r.topic == "/cmd"]
+    records.append(bb.Record(cmds[1].log + 1, "/cmd", cmds[1].msg))  # same stamp again, right after
+    records.append(bb.Record(cmds[3].log + 3 * bb.PERIOD, "/cmd", cmds[2].msg))  # long after its step
+    bag = _make_bag(tmp_path, "mcap", sorted(records))
+    out = tmp_path / "out.hdf5"
+    report = convert_bags([bag], spec, out)
+    _assert_expected(out, bb.expected_standard())
+    assert report.dropped == {"duplicate:command": 1, "late:command": 1, "next_stale:/eef": 1, "stale:/eef": 1}
