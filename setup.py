@@ -18,6 +18,9 @@ CONSOLE_SCRIPTS = [
     "behavior = fdq_ros.behavior:main",
     "recorder = fdq_ros.recorder:main",
     "fdq-collect = fdq_ros.collect:main",
+    "policy = fdq_ros.policy_node:main",
+    "evaluate = fdq_ros.evaluate:main",
+    "fdq-evaluate = fdq_ros.evaluate:main",
 ]
 
 setup(

@@ -1,0 +1,495 @@
+"""Policy node: serves an exported policy (.pt2) over the task spec's topics.
+
+Why a node: the deployed policy must see exactly what it was trained on, so it reads the same task
+spec the recorder and converter read (the spec embedded in the policy file by default) and refuses a
+spec whose features or dimensions differ from the policy's. Two modes:
+
+- lockstep: a command is published as soon as every observation topic has delivered a message with
+  the same, new header stamp (one answer per sim step; the command carries that stamp).
+- timer: at the control rate, the latest message of each observation topic is used.
+
+Safety: a command is never NaN/inf nor out of the spec's bounds (a NaN action is dropped and
+counted, an out-of-bounds one clipped and counted). An observation message of the wrong size, with
+wrong joint names or with NaN/inf is skipped and counted. A watchdog checks the age of the newest
+observation; after `stale_timeout_s` it either stops commanding or sends the spec's safe command
+(`on_stale`), and reports it. Diagnostics go to /diagnostics (diagnostic_msgs/DiagnosticArray).
+
+    ros2 run fdq_ros policy --ros-args -p policy:=runs/lift/policy.pt2 -p mode:=lockstep
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from fdq_ros.task_spec import TaskSpec, TaskSpecError, load_task_spec, parse_task_spec
+
+DIAGNOSTICS_TOPIC = "/diagnostics"
+MODES = ("lockstep", "timer")
+ON_STALE = ("stop", "safe_command")
+
+
+class PolicyMismatchError(ValueError):
+    """The task spec does not describe the observation/action the policy was trained on."""
+
+
+def spec_from_metadata(meta: dict[str, Any], source: str) -> TaskSpec | None:
+    """The task spec embedded in an exported policy's metadata (None if it has none)."""
+    text = meta.get("task_spec")
+    if not text:
+        return None
+    import yaml
+
+    data = yaml.safe_load(text) if isinstance(text, str) else text
+    return parse_task_spec(data, source=f"{source} (embedded task spec)")
+
+
+def check_policy_matches_spec(meta: dict[str, Any], spec: TaskSpec, policy_path: str) -> None:
+    """Raise PolicyMismatchError naming both sides if the spec is not the one the policy was trained on."""
+    where = f"policy {policy_path} and task spec {spec.source} ({spec.name})"
+    problems = []
+    if int(meta.get("obs_dim", -1)) != spec.obs_dim:
+        problems.append(f"observation has {meta.get('obs_dim')} values in the policy, {spec.obs_dim} in the spec")
+    if int(meta.get("act_dim", -1)) != spec.act_dim:
+        problems.append(f"action has {meta.get('act_dim')} values in the policy, {spec.act_dim} in the spec")
+    names = meta.get("feature_names")
+    if names is not None and list(names) != spec.feature_names:
+        diff = [(i, a, b) for i, (a, b) in enumerate(zip(names, spec.feature_names)) if a != b]
+        first = f"; first difference at [{diff[0][0]}]: policy {diff[0][1]!r} vs spec {diff[0][2]!r}" if diff else ""
+        problems.append(f"feature names differ (policy: {len(names)}, spec: {len(spec.feature_names)}){first}")
+    fp = meta.get("task_spec_fingerprint")
+    if fp and not problems and fp != spec.fingerprint():
+        problems.append(f"task spec fingerprint differs (policy {fp[:12]}, spec {spec.fingerprint()[:12]}): "
+                        "topics, types, fields, bounds or control rate changed")
+    if problems:
+        raise PolicyMismatchError(f"{where} do not match: " + "; ".join(problems)
+                                  + " -> use the task spec the policy was trained with (leave `task` empty to "
+                                    "use the one embedded in the policy) or retrain")
+
+
+def flat_program(gm: Any) -> Callable[[Any], Any] | None:
+    """The exported program's graph as one flat Python function of a (1, obs_dim) tensor, or None.
+
+    Why: calling the unlifted `torch.export` module costs 3-4x the arithmetic of a small MLP (pytree
+    flattening, input guards, module attribute lookups per call). This compiles the same aten ops, in
+    the same order, on the same tensors into straight-line code; LoadedPolicy checks it returns
+    bit-identical outputs before using it. The input guards are skipped: the caller owns the input
+    buffer and its shape.
+    """
+    import torch
+
+    env: dict[str, Any] = {}
+    names: dict[Any, str] = {}
+    lines: list[str] = []
+    placeholder = None
+
+    def const(value: Any) -> str:
+        key = f"k{len(env)}"
+        env[key] = value
+        return key
+
+    def arg(a: Any) -> str:
+        if isinstance(a, torch.fx.Node):
+            return names[a]
+        if isinstance(a, (list, tuple)):
+            if any(isinstance(v, torch.fx.Node) for v in a):
+                inner = ", ".join(arg(v) for v in a)
+                return f"[{inner}]" if isinstance(a, list) else f"({inner},)"
+            return const(a)
+        return const(a)
+
+    try:
+        for node in gm.graph.nodes:
+            if node.op == "placeholder":
+                if placeholder is not None:
+                    return None
+                placeholder = names[node] = "x"
+            elif node.op == "get_attr":
+                obj = gm
+                for part in str(node.target).split("."):
+                    obj = getattr(obj, part)
+                if not isinstance(obj, torch.Tensor):
+                    return None
+                names[node] = const(obj)
+            elif node.op == "call_module":
+                if node.target != "_guards_fn":
+                    return None
+                names[node] = const(None)
+            elif node.op == "call_function":
+                fn = getattr(node.target, "_op", None)
+                if fn is None:
+                    return None
+                args = [arg(a) for a in node.args] + [f"{k}={arg(v)}" for k, v in node.kwargs.items()]
+                names[node] = f"v{len(lines)}"
+                lines.append(f"    {names[node]} = {const(fn)}({', '.join(args)})")
+            elif node.op == "output":
+                out = node.args[0]
+                while isinstance(out, (list, tuple)) and len(out) == 1:
+                    out = out[0]
+                if not isinstance(out, torch.fx.Node):
+                    return None
+                lines.append(f"    return {names[out]}")
+            else:
+                return None
+        if placeholder is None or not lines or not lines[-1].startswith("    return"):
+            return None
+        code = "def run(x):\n" + "\n".join(lines) + "\n"
+        exec(compile(code, "<fdq policy graph>", "exec"), env)  # noqa: S102 - code generated from the graph above
+        return env["run"]
+    except Exception:  # noqa: BLE001 - unknown graph shape: the caller keeps the exported module
+        return None
+
+
+class LoadedPolicy:
+    """An exported policy ready for single-observation inference without allocation per call.
+
+    `obs` is a preallocated float32 numpy view of the input tensor: write the observation into it,
+    call `infer()`, read the float64 action.
+    """
+
+    def __init__(self, path: str | os.PathLike, num_threads: int = 1) -> None:
+        import torch
+
+        from fdq_core.export import load_policy
+
+        if num_threads > 0:
+            torch.set_num_threads(int(num_threads))
+        self.path = str(path)
+        if not os.path.isfile(self.path):
+            raise FileNotFoundError(f"policy file {self.path} does not exist: export one with the trainer "
+                                    "(policy.pt2 in its output directory)")
+        self.module, self.metadata = load_policy(self.path)
+        self.obs_dim = int(self.metadata["obs_dim"])
+        self.act_dim = int(self.metadata["act_dim"])
+        self._torch = torch
+        self._obs_t = torch.zeros(1, self.obs_dim, dtype=torch.float32)
+        self.obs = self._obs_t.numpy()[0]
+        self.action = np.zeros(self.act_dim, dtype=np.float64)
+        self._forward = self.module
+        self.fast_path = False
+        fast = flat_program(self.module)
+        if fast is not None and self._same_outputs(fast):
+            self._forward, self.fast_path = fast, True
+        self.infer()  # warm up (first call of an exported program is slower)
+
+    def _same_outputs(self, fast: Callable[[Any], Any]) -> bool:
+        torch = self._torch
+        gen = torch.Generator().manual_seed(0)
+        with torch.inference_mode():
+            for scale in (0.0, 1.0, 10.0, 1e4):
+                x = torch.randn(1, self.obs_dim, generator=gen) * scale
+                try:
+                    if not torch.equal(fast(x), self.module(x)):
+                        return False
+                except Exception:  # noqa: BLE001 - any failure: use the exported module as is
+                    return False
+        return True
+
+    def infer(self) -> np.ndarray:
+        with self._torch.inference_mode():
+            out = self._forward(self._obs_t)
+        self.action[:] = out.numpy()[0]
+        return self.action
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        """Raw observation (obs_dim,) -> action (act_dim,) float64 (a copy)."""
+        self.obs[:] = obs
+        return self.infer().copy()
+
+
+from rclpy.node import Node  # noqa: E402  (the ROS-free helpers above import without rclpy)
+
+
+class _Stats:
+    """Fixed-size ring of inference times (seconds) and publish times (for the rate)."""
+
+    def __init__(self, n: int = 2048) -> None:
+        self.infer = np.zeros(n)
+        self.n = n
+        self.count = 0
+
+    def add(self, dt: float) -> None:
+        self.infer[self.count % self.n] = dt
+        self.count += 1
+
+    def recent(self) -> np.ndarray:
+        return self.infer[: min(self.count, self.n)]
+
+
+class PolicyNode(Node):
+    """Observation topics in, one command per control step out; watchdog and /diagnostics."""
+
+    def __init__(self, spec: TaskSpec | None = None, policy: LoadedPolicy | None = None, **kwargs: Any) -> None:
+        super().__init__("policy", **kwargs)
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+        from fdq_ros import conversions as cv
+        from fdq_ros.ros_params import declare_float, declare_int, declare_str
+
+        policy_path = declare_str(self, "policy", "", "exported policy file (.pt2) to serve")
+        task = declare_str(self, "task", "", "task name (config/<task>.yaml) or spec path; empty: the spec embedded "
+                           "in the policy file")
+        self.mode = declare_str(self, "mode", "lockstep", "lockstep: answer each complete new observation stamp; "
+                                "timer: command at the control rate from the latest observations", MODES)
+        rate = declare_float(self, "control_rate_hz", 0.0, "timer mode: command rate in Hz (0: the spec's rate)")
+        self.stale_timeout_s = declare_float(self, "stale_timeout_s", 0.5, "observations older than this are "
+                                             "stale: the watchdog stops commanding or sends the safe command")
+        self.on_stale = declare_str(self, "on_stale", "stop", "what to do while observations are stale: stop "
+                                    "(publish nothing) or safe_command (the spec's safe command at the control "
+                                    "rate)", ON_STALE)
+        self.diagnostics_period_s = declare_float(self, "diagnostics_period_s", 1.0,
+                                                  "seconds between /diagnostics reports (0: none)")
+        num_threads = declare_int(self, "num_threads", 1, "torch intra-op threads for inference")
+        qos_depth = declare_int(self, "qos_depth", 10, "queue depth of the observation subscriptions and the "
+                                "command publisher (reliable, volatile)")
+        self.log_throttle_s = declare_float(self, "log_throttle_s", 2.0, "minimum seconds between repeated warnings")
+        if rate < 0 or self.stale_timeout_s <= 0 or self.diagnostics_period_s < 0 or qos_depth < 1:
+            raise ValueError("policy: control_rate_hz must be >= 0, stale_timeout_s > 0, diagnostics_period_s >= 0, "
+                             "qos_depth >= 1")
+
+        if policy is None:
+            if not policy_path:
+                raise ValueError("policy: set the `policy` parameter to an exported .pt2 file")
+            policy = LoadedPolicy(policy_path, num_threads=num_threads)
+        self.policy = policy
+        if spec is None:
+            spec = load_task_spec(task) if task else spec_from_metadata(policy.metadata, policy.path)
+            if spec is None:
+                raise ValueError(f"policy: {policy.path} carries no task spec; set the `task` parameter to the spec "
+                                 "it was trained with")
+        check_policy_matches_spec(policy.metadata, spec, policy.path)
+        self.spec = spec
+        self.rate_hz = rate or spec.control_rate_hz
+        self._cv = cv
+
+        # Per topic: its slices of the observation and extractors; a scratch vector for validation.
+        ex = cv.ObservationExtractor(spec)
+        self.topics: list[str] = list(ex.topics)
+        self._parts: dict[str, list[tuple[slice, Any]]] = {t: ex.slices[t] for t in self.topics}
+        self._scratch = np.empty(spec.obs_dim, dtype=np.float64)
+        self._stamp = {t: -1 for t in self.topics}  # header stamp of the latest valid message per topic
+        self._recv = {t: 0.0 for t in self.topics}  # monotonic receive time of it
+        self._have = 0  # topics with at least one valid message
+        self._last_answered = -1
+        self._last_obs_time: float | None = None
+        self.low, self.high = spec.command.low, spec.command.high
+
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=qos_depth, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
+        cmd_cls = cv.message_class(spec.command.type)
+        self.pub = self.create_publisher(cmd_cls, spec.command.topic, qos)
+        for topic in self.topics:
+            self.create_subscription(cv.message_class(spec.observation_topics[topic]), topic,
+                                     self._make_callback(topic), qos)
+        self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
+
+        self.counts = {"observations": 0, "skipped_observations": 0, "skipped_wrong_size": 0, "skipped_nonfinite": 0,
+                       "commands": 0, "safe_commands": 0, "clipped_actions": 0, "dropped_nonfinite_actions": 0,
+                       "stale_periods": 0}
+        self.stats = _Stats()
+        self.stale = False
+        self._stale_since = 0.0
+        self._diag_last_time = time.monotonic()
+        self._diag_last_commands = 0
+        period = 1.0 / self.rate_hz
+        if self.mode == "timer":
+            self.create_timer(period, self._on_control_tick)
+        else:
+            self.create_timer(min(period, self.stale_timeout_s / 2), self._on_watchdog_tick)
+        if self.diagnostics_period_s > 0:
+            self.create_timer(self.diagnostics_period_s, self.publish_diagnostics)
+        meta = policy.metadata
+        self.get_logger().info(
+            f"policy {policy.path} ({meta.get('algo', '?')}, step {meta.get('step', '?')}) on task {spec.name}: "
+            f"{spec.obs_dim}-D observation from {len(self.topics)} topics -> {spec.command.topic}, mode {self.mode}, "
+            f"{self.rate_hz:g} Hz, stale after {self.stale_timeout_s:g} s ({self.on_stale})")
+
+    # -- observations -------------------------------------------------------------------------
+
+    def _make_callback(self, topic: str) -> Callable[[Any], None]:
+        parts = self._parts[topic]
+        scratch = self._scratch
+        obs = self.policy.obs
+        stamp_of = self._cv.header_stamp_ns
+        conv_error = self._cv.ConversionError
+        isfinite = np.isfinite
+        lockstep = self.mode == "lockstep"
+
+        def on_message(msg: Any) -> None:
+            self.counts["observations"] += 1
+            try:
+                for sl, ex in parts:
+                    ex(msg, scratch[sl])
+            except (conv_error, ValueError, TypeError) as exc:
+                self._skip("skipped_wrong_size", f"{topic}: {exc}")
+                return
+            ok = True
+            for sl, _ex in parts:
+                if not isfinite(scratch[sl]).all():
+                    ok = False
+            if not ok:
+                bad = [float(v) for sl, _ in parts for v in scratch[sl]]
+                self._skip("skipped_nonfinite", f"{topic}: NaN/inf in observation {bad}")
+                return
+            for sl, _ex in parts:
+                obs[sl] = scratch[sl]
+            stamp = stamp_of(msg)
+            if self._stamp[topic] < 0:
+                self._have += 1
+            self._stamp[topic] = stamp
+            now = time.monotonic()
+            self._recv[topic] = now
+            if not lockstep or self._have < len(self.topics) or stamp == self._last_answered:
+                return
+            for s in self._stamp.values():
+                if s != stamp:
+                    return
+            self._last_answered = stamp
+            self._last_obs_time = now
+            if self.stale:
+                self._leave_stale()
+            self._act(stamp)
+
+        return on_message
+
+    def _skip(self, key: str, why: str) -> None:
+        self.counts[key] += 1
+        self.counts["skipped_observations"] += 1
+        self.get_logger().warning(f"observation skipped: {why} ({self.counts['skipped_observations']} skipped so far)",
+                                  throttle_duration_sec=self.log_throttle_s)
+
+    # -- acting -------------------------------------------------------------------------------
+
+    def _act(self, stamp: int) -> None:
+        t0 = time.perf_counter()
+        action = self.policy.infer()
+        self.stats.add(time.perf_counter() - t0)
+        if not np.isfinite(action).all():
+            self.counts["dropped_nonfinite_actions"] += 1
+            self.get_logger().error(f"policy returned a non-finite action {action.tolist()}: not published "
+                                    f"({self.counts['dropped_nonfinite_actions']} so far)",
+                                    throttle_duration_sec=self.log_throttle_s)
+            return
+        clipped = np.clip(action, self.low, self.high)
+        if (clipped != action).any():
+            self.counts["clipped_actions"] += 1
+        self.pub.publish(self._cv.make_command(self.spec, clipped, stamp))
+        self.counts["commands"] += 1
+
+    def _publish_safe(self) -> None:
+        stamp = max(self.get_clock().now().nanoseconds, 0)
+        self.pub.publish(self._cv.make_command(self.spec, self.spec.command.safe_command, stamp))
+        self.counts["safe_commands"] += 1
+
+    def _obs_age(self, now: float) -> float | None:
+        """Seconds since the newest complete observation (lockstep) / the oldest topic's latest (timer)."""
+        if self.mode == "lockstep":
+            return None if self._last_obs_time is None else now - self._last_obs_time
+        if self._have < len(self.topics):
+            return None
+        return now - min(self._recv.values())
+
+    def _check_stale(self, now: float) -> bool:
+        age = self._obs_age(now)
+        if age is None:
+            return False  # nothing received yet: waiting, not stale
+        if age > self.stale_timeout_s:
+            if not self.stale:
+                self.stale = True
+                self._stale_since = now
+                self.counts["stale_periods"] += 1
+                what = "publishing the safe command" if self.on_stale == "safe_command" else "stopped commanding"
+                self.get_logger().warning(f"observations stale ({age:.2f} s > {self.stale_timeout_s:g} s): {what}")
+            return True
+        if self.stale:
+            self._leave_stale()
+        return False
+
+    def _leave_stale(self) -> None:
+        self.stale = False
+        self.get_logger().info(f"observations fresh again after {time.monotonic() - self._stale_since:.2f} s stale")
+
+    def _on_watchdog_tick(self) -> None:
+        if self._check_stale(time.monotonic()) and self.on_stale == "safe_command":
+            self._publish_safe()
+
+    def _on_control_tick(self) -> None:
+        if self._check_stale(time.monotonic()):
+            if self.on_stale == "safe_command":
+                self._publish_safe()
+            return
+        if self._have < len(self.topics):
+            return
+        self._act(max(self._stamp.values()))
+
+    # -- diagnostics --------------------------------------------------------------------------
+
+    def diagnostics(self) -> dict[str, Any]:
+        """What /diagnostics reports, as plain values."""
+        now = time.monotonic()
+        elapsed = max(now - self._diag_last_time, 1e-9)
+        rate = (self.counts["commands"] - self._diag_last_commands) / elapsed
+        inf = self.stats.recent()
+        age = self._obs_age(now)
+        out: dict[str, Any] = {
+            "mode": self.mode, "stale": self.stale, "fast_path": self.policy.fast_path, "command_rate_hz": rate,
+            "inference_ms_p50": float(np.median(inf) * 1e3) if inf.size else float("nan"),
+            "inference_ms_max": float(inf.max() * 1e3) if inf.size else float("nan"),
+            "last_observation_age_s": float("nan") if age is None else age,
+            **self.counts,
+        }
+        return out
+
+    def publish_diagnostics(self) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+        d = self.diagnostics()
+        self._diag_last_time = time.monotonic()
+        self._diag_last_commands = self.counts["commands"]
+        status = DiagnosticStatus(name=f"fdq policy: {self.spec.name}", hardware_id=self.get_fully_qualified_name())
+        if self.stale:
+            status.level, status.message = DiagnosticStatus.WARN, f"observations stale ({self.on_stale})"
+        elif self._have < len(self.topics):
+            status.level, status.message = DiagnosticStatus.OK, "waiting for observations"
+        elif self.counts["dropped_nonfinite_actions"]:
+            status.level, status.message = DiagnosticStatus.ERROR, "policy produced non-finite actions"
+        else:
+            status.level, status.message = DiagnosticStatus.OK, "commanding"
+        status.values = [KeyValue(key=k, value=(f"{v:.4g}" if isinstance(v, float) else str(v))) for k, v in d.items()]
+        arr = DiagnosticArray(status=[status])
+        arr.header.stamp = self.get_clock().now().to_msg()
+        self.diag_pub.publish(arr)
+
+
+def main(args: list[str] | None = None) -> None:
+    """`ros2 run fdq_ros policy --ros-args -p policy:=run/policy.pt2 [-p task:=lift] [-p mode:=timer]`."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = PolicyNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ValueError, FileNotFoundError, TaskSpecError) as exc:  # bad parameter, spec or policy file
+        print(f"policy: {exc}", file=sys.stderr)
+        code = 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    if code:
+        sys.exit(code)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,67 @@
+"""A tiny exported policy for the task spec, and a peer node that plays the sim's observation side."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fdq_ros import conversions as cv
+from fdq_ros.task_spec import TaskSpec
+
+
+def train_tiny_policy(spec: TaskSpec, out_dir: Path, steps: int = 10, seed: int = 0) -> Path:
+    """Train a few steps on random data with the spec's feature names; the exported .pt2 carries the spec."""
+    from fdq_core.data import TransitionDataset
+    from fdq_core.training import TrainConfig, Trainer
+
+    rng = np.random.default_rng(seed)
+    n = 200
+    ds = TransitionDataset(rng.normal(size=(n, spec.obs_dim)), rng.uniform(-1, 1, (n, spec.act_dim)),
+                           rng.normal(size=n), rng.normal(size=(n, spec.obs_dim)), np.zeros(n, bool),
+                           np.zeros(n, bool), feature_names=spec.feature_names)
+    cfg = TrainConfig(total_steps=steps, batch_size=32, log_interval=steps, checkpoint_interval=steps,
+                      progress=False, seed=seed)
+    meta = {"task_spec": spec.to_yaml(), "task_spec_fingerprint": spec.fingerprint()}
+    res = Trainer(cfg, ds, out_dir, metadata=meta).run()
+    assert res.policy_path is not None
+    return Path(res.policy_path)
+
+
+def observation_messages(spec: TaskSpec, obs: np.ndarray, stamp_ns: int) -> dict[str, Any]:
+    """One message per observation topic carrying `obs` (inverse of the spec's extraction)."""
+    out: dict[str, Any] = {}
+    start = 0
+    fields: dict[str, tuple[list[str], list[float], list[str] | None]] = {}
+    for f in spec.observation:
+        vals = obs[start:start + f.dim]
+        start += f.dim
+        flds, vs, names = fields.setdefault(f.topic, ([], [], None if f.names is None else []))
+        flds.extend(f.fields)
+        vs.extend(float(v) for v in vals)
+        if f.names is not None:
+            fields[f.topic] = (flds, vs, (names or []) + list(f.names))
+    for topic, (flds, vs, names) in fields.items():
+        msgtype = spec.observation_topics[topic]
+        if names:  # named arrays: fill the names at the indices the spec reads
+            msg = cv.build_message(msgtype, flds, vs, stamp_ns, names=_names_for(flds, names))
+        else:
+            msg = cv.build_message(msgtype, flds, vs, stamp_ns)
+        out[topic] = msg
+    return out
+
+
+def _names_for(fields: list[str], names: list[str]) -> list[str]:
+    # build_message pairs names[k] with fields[k]; unnamed fields (none in our specs) get "".
+    return list(names) + [""] * (len(fields) - len(names))
+
+
+def spin_until(executor: Any, done: Any, timeout: float = 10.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while not done():
+        if time.monotonic() > deadline:
+            return False
+        executor.spin_once(timeout_sec=0.01)
+    return True

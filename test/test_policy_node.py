@@ -1,0 +1,307 @@
+"""Policy node over real topics, in one process: answers, skips bad input, watchdog, spec checks, CLI."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from policy_helpers import observation_messages, spin_until, train_tiny_policy
+
+from fdq_ros import conversions as cv
+from fdq_ros.task_spec import load_task_spec, parse_task_spec
+
+REPO = Path(__file__).resolve().parent.parent
+DT = 50_000_000
+
+
+@pytest.fixture(scope="module")
+def spec():
+    return load_task_spec("lift")
+
+
+@pytest.fixture(scope="module")
+def policy_path(spec, tmp_path_factory):
+    return train_tiny_policy(spec, tmp_path_factory.mktemp("policy"))
+
+
+class Peer:
+    """The sim's side: publishes observations, collects commands and diagnostics."""
+
+    def __init__(self, spec, context):
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.node import Node
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import JointState
+
+        self.spec = spec
+        self.node = Node("peer", context=context)
+        qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        self.pubs = {t: self.node.create_publisher(cv.message_class(ty), t, qos)
+                     for t, ty in spec.observation_topics.items()}
+        self.commands = []
+        self.diagnostics = []
+        self.node.create_subscription(JointState, spec.command.topic, self.commands.append, qos)
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", self.diagnostics.append, 10)
+
+    def publish(self, obs, stamp, only=None):
+        for topic, msg in observation_messages(self.spec, obs, stamp).items():
+            if only is None or topic in only:
+                self.pubs[topic].publish(msg)
+
+    def connected(self, policy_node):
+        return all(p.get_subscription_count() >= 1 for p in self.pubs.values()) \
+            and policy_node.pub.get_subscription_count() >= 1
+
+    def last_status(self):
+        s = self.diagnostics[-1].status[0]
+        return s, {kv.key: kv.value for kv in s.values}
+
+
+def _setup(ros_context, spec, policy_path, **params):
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    from fdq_ros.policy_node import PolicyNode
+
+    overrides = [Parameter("policy", value=str(policy_path)), Parameter("diagnostics_period_s", value=0.2)]
+    overrides += [Parameter(k, value=v) for k, v in params.items()]
+    node = PolicyNode(context=ros_context, parameter_overrides=overrides)
+    peer = Peer(spec, ros_context)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(node)
+    ex.add_node(peer.node)
+    assert spin_until(ex, lambda: peer.connected(node)), "policy node and peer did not connect"
+    return node, peer, ex
+
+
+def _teardown(node, peer, ex):
+    ex.shutdown()
+    node.destroy_node()
+    peer.node.destroy_node()
+
+
+def _random_obs(spec, seed=0):
+    return np.random.default_rng(seed).normal(size=spec.obs_dim)
+
+
+def test_answers_each_observation_with_the_policys_command(ros_context, spec, policy_path):
+    from fdq_ros.policy_node import LoadedPolicy
+
+    ref = LoadedPolicy(policy_path)
+    node, peer, ex = _setup(ros_context, spec, policy_path, control_rate_hz=20)  # an int where a float is expected
+    try:
+        assert node.spec.fingerprint() == spec.fingerprint()  # the spec embedded in the policy file
+        for k in range(3):
+            obs = _random_obs(spec, k)
+            peer.publish(obs, (k + 1) * DT)
+            assert spin_until(ex, lambda k=k: len(peer.commands) == k + 1), f"no command for observation {k}"
+            cmd = peer.commands[-1]
+            assert cv.header_stamp_ns(cmd) == (k + 1) * DT
+            assert list(cmd.name) == list(spec.command.names)
+            expected = ref(obs.astype(np.float32))
+            np.testing.assert_allclose(cv.command_to_array(cmd, spec), expected, rtol=1e-6, atol=1e-7)
+        # The same stamp again is not answered twice.
+        peer.publish(_random_obs(spec, 9), 3 * DT)
+        spin_until(ex, lambda: False, 0.3)
+        assert len(peer.commands) == 3
+        assert spin_until(ex, lambda: len(peer.diagnostics) > 0, 3.0), "no /diagnostics"
+        status, values = peer.last_status()
+        assert status.level == b"\x00" and status.message == "commanding"
+        assert int(values["commands"]) == 3 and int(values["skipped_observations"]) == 0
+        assert float(values["inference_ms_p50"]) > 0
+    finally:
+        _teardown(node, peer, ex)
+
+
+def test_skips_wrong_size_and_nan_observations_and_counts_them(ros_context, spec, policy_path):
+    from sensor_msgs.msg import JointState
+
+    node, peer, ex = _setup(ros_context, spec, policy_path)
+    try:
+        obs = _random_obs(spec)
+        # Wrong size: a JointState with too few positions for the spec's position[7], position[8].
+        short = JointState(name=["a", "b"], position=[0.1, 0.2])
+        short.header.stamp = cv.ns_to_stamp(DT)
+        peer.publish(obs, DT, only=[t for t in spec.observation_topics if t != "/fdq/joint_states"])
+        peer.pubs["/fdq/joint_states"].publish(short)
+        assert spin_until(ex, lambda: node.counts["skipped_wrong_size"] == 1)
+        # NaN in one feature of the next stamp.
+        bad = obs.copy()
+        bad[0] = np.nan
+        peer.publish(bad, 2 * DT)
+        assert spin_until(ex, lambda: node.counts["skipped_nonfinite"] == 1)
+        spin_until(ex, lambda: False, 0.3)
+        assert peer.commands == [], "a command was published for an invalid observation"
+        assert node.counts["skipped_observations"] == 2
+        # A valid observation set is answered again.
+        peer.publish(obs, 3 * DT)
+        assert spin_until(ex, lambda: len(peer.commands) == 1)
+        assert cv.header_stamp_ns(peer.commands[0]) == 3 * DT
+        assert np.all(np.isfinite(cv.command_to_array(peer.commands[0], spec)))
+        assert spin_until(ex, lambda: any(int({kv.key: kv.value for kv in d.status[0].values}["skipped_observations"])
+                                          == 2 for d in peer.diagnostics), 3.0)
+    finally:
+        _teardown(node, peer, ex)
+
+
+@pytest.mark.parametrize("on_stale", ["safe_command", "stop"])
+def test_watchdog_trips_on_stale_observations(ros_context, spec, policy_path, on_stale):
+    node, peer, ex = _setup(ros_context, spec, policy_path, stale_timeout_s=0.3, on_stale=on_stale)
+    try:
+        peer.publish(_random_obs(spec), DT)
+        assert spin_until(ex, lambda: len(peer.commands) == 1)
+        assert spin_until(ex, lambda: node.stale, 5.0), "watchdog did not trip"
+        spin_until(ex, lambda: False, 0.5)
+        assert node.counts["stale_periods"] == 1
+        after = peer.commands[1:]
+        if on_stale == "safe_command":
+            assert len(after) >= 2 and node.counts["safe_commands"] >= len(after)  # some may be in flight
+            for c in after:
+                np.testing.assert_array_equal(cv.command_to_array(c, spec), spec.command.safe_command)
+        else:
+            assert after == [] and node.counts["safe_commands"] == 0
+        assert spin_until(ex, lambda: peer.diagnostics and peer.last_status()[1]["stale"] == "True", 3.0)
+        status, _ = peer.last_status()
+        assert status.level == b"\x01" and "stale" in status.message
+        # Fresh observations end the stale period.
+        n = len(peer.commands)
+        peer.publish(_random_obs(spec, 1), 2 * DT)
+        assert spin_until(ex, lambda: not node.stale and any(cv.header_stamp_ns(c) == 2 * DT for c in peer.commands[n:]))
+    finally:
+        _teardown(node, peer, ex)
+
+
+class _FakePolicy:
+    """Stands in for LoadedPolicy: returns whatever action it is told to."""
+
+    fast_path = False
+
+    def __init__(self, spec, action):
+        self.path = "fake.pt2"
+        self.metadata = {"obs_dim": spec.obs_dim, "act_dim": spec.act_dim, "feature_names": spec.feature_names}
+        self.obs = np.zeros(spec.obs_dim, dtype=np.float32)
+        self.action = np.asarray(action, dtype=np.float64)
+
+    def infer(self):
+        return self.action
+
+
+@pytest.mark.parametrize("kind", ["nan", "out_of_bounds"])
+def test_never_publishes_nan_or_out_of_bounds_commands(ros_context, spec, kind):
+    from rclpy.executors import SingleThreadedExecutor
+
+    from fdq_ros.policy_node import PolicyNode
+
+    action = np.full(spec.act_dim, np.nan) if kind == "nan" else np.linspace(-5, 5, spec.act_dim)
+    node = PolicyNode(spec, policy=_FakePolicy(spec, action), context=ros_context)
+    peer = Peer(spec, ros_context)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(node)
+    ex.add_node(peer.node)
+    try:
+        assert spin_until(ex, lambda: peer.connected(node))
+        peer.publish(_random_obs(spec), DT)
+        if kind == "nan":
+            assert spin_until(ex, lambda: node.counts["dropped_nonfinite_actions"] == 1)
+            spin_until(ex, lambda: False, 0.3)
+            assert peer.commands == []
+        else:
+            assert spin_until(ex, lambda: len(peer.commands) == 1)
+            got = cv.command_to_array(peer.commands[0], spec)
+            np.testing.assert_array_equal(got, np.clip(action, spec.command.low, spec.command.high))
+            assert node.counts["clipped_actions"] == 1
+    finally:
+        _teardown(node, peer, ex)
+
+
+def test_refuses_a_task_spec_that_does_not_match_the_policy(ros_context, spec, policy_path):
+    from rclpy.parameter import Parameter
+
+    from fdq_ros.policy_node import PolicyMismatchError, PolicyNode
+
+    with pytest.raises(PolicyMismatchError, match=r"(?s)policy .*policy\.pt2.*task spec .*can\.yaml.*23 in the spec"):
+        PolicyNode(context=ros_context, parameter_overrides=[Parameter("policy", value=str(policy_path)),
+                                                             Parameter("task", value="can")])
+    # Same sizes, features reordered: the names differ.
+    data = spec.to_dict()
+    data["observation"] = [data["observation"][1], data["observation"][0], *data["observation"][2:]]
+    swapped = parse_task_spec(data, source="swapped.yaml")
+    with pytest.raises(PolicyMismatchError, match=r"feature names differ.*robot0_eef_pos\[0\].*robot0_eef_quat\[0\]"):
+        PolicyNode(swapped, context=ros_context, parameter_overrides=[Parameter("policy", value=str(policy_path))])
+    # Same features, another control rate: the fingerprint differs.
+    data = spec.to_dict()
+    data["control_rate_hz"] = 10.0
+    with pytest.raises(PolicyMismatchError, match="fingerprint"):
+        PolicyNode(parse_task_spec(data, source="slow.yaml"), context=ros_context,
+                   parameter_overrides=[Parameter("policy", value=str(policy_path))])
+
+
+def test_fast_inference_path_is_bit_identical_to_the_exported_module(spec, policy_path):
+    import torch
+
+    from fdq_ros.policy_node import LoadedPolicy
+
+    p = LoadedPolicy(policy_path)
+    assert p.fast_path
+    x = np.random.default_rng(3).normal(size=(20, spec.obs_dim)).astype(np.float32) * 5
+    with torch.inference_mode():  # one row at a time, as the node calls it (batched matmuls round differently)
+        ref = np.stack([p.module(torch.as_tensor(row[None])).numpy()[0] for row in x])
+    got = np.stack([p(row) for row in x])
+    np.testing.assert_array_equal(got, ref.astype(np.float64))
+
+
+def _child_env():
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env.pop("RMW_IMPLEMENTATION", None)
+    return env
+
+
+def test_console_script_with_params_file_answers_and_stops_on_sigint(ros_context, spec, policy_path, tmp_path):
+    from rclpy.executors import SingleThreadedExecutor
+
+    params = tmp_path / "policy.yaml"
+    params.write_text(yaml.safe_dump({"policy": {"ros__parameters": {
+        "policy": str(policy_path), "task": "lift", "mode": "lockstep", "stale_timeout_s": 2, "num_threads": 1}}}))
+    proc = subprocess.Popen([sys.executable, "-m", "fdq_ros.policy_node", "--ros-args", "--params-file", str(params)],
+                            env=_child_env(), cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    peer = Peer(spec, ros_context)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(peer.node)
+    try:
+        ok = spin_until(ex, lambda: proc.poll() is not None or (
+            all(p.get_subscription_count() >= 1 for p in peer.pubs.values())
+            and peer.node.count_publishers(spec.command.topic) >= 1), 90)
+        assert ok and proc.poll() is None, proc.communicate(timeout=5)[0] if proc.poll() is not None else "timeout"
+        spin_until(ex, lambda: False, 0.5)  # the child's publisher matches our subscription too
+        peer.publish(_random_obs(spec), DT)
+        assert spin_until(ex, lambda: len(peer.commands) >= 1, 20), "the policy process never answered"
+        assert cv.header_stamp_ns(peer.commands[0]) == DT
+        proc.send_signal(signal.SIGINT)
+        output, _ = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+        ex.shutdown()
+        peer.node.destroy_node()
+    assert proc.returncode == 0, output
+    assert "Traceback" not in output, output
+
+
+def test_console_script_exits_2_on_a_missing_policy(tmp_path):
+    t0 = time.monotonic()
+    proc = subprocess.run([sys.executable, "-m", "fdq_ros.policy_node", "--ros-args", "-p",
+                           f"policy:={tmp_path / 'nope.pt2'}"], env=_child_env(), capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    assert "nope.pt2 does not exist" in proc.stderr and "Traceback" not in proc.stderr
+    assert time.monotonic() - t0 < 120
