@@ -21,13 +21,13 @@ CONSOLE_SCRIPTS = [
     "policy = fdq_ros.policy_node:main",
     "evaluate = fdq_ros.evaluate:main",
     "fdq-evaluate = fdq_ros.evaluate:main",
+    "trainer = fdq_ros.trainer_node:main",
 ]
 
 setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(include=["fdq_core", "fdq_core.*", "fdq_ros", "fdq_ros.*"]),
-    package_data={"fdq_ros": ["config/*.yaml"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),

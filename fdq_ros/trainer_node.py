@@ -1,0 +1,232 @@
+"""Trainer node: a dataset (or bags + task spec, converted first) -> pretrained, trained, exported policy.
+
+`ros2 run fdq_ros trainer --ros-args --params-file config/trainer.yaml`
+
+Training runs on its own thread so the node keeps answering services and publishing progress while
+it trains; every ROS call stays on the executor thread (the training thread only hands numbers over),
+so a shutdown mid-run can never fail the training loop. Progress goes to `/diagnostics` (diagnostic_msgs/DiagnosticArray: step, phase, losses,
+steps/s) and a tqdm bar. Services (std_srvs/Trigger): `~/save_checkpoint` writes a checkpoint now,
+`~/stop` saves, exports nothing unfinished and exits cleanly. SIGINT/SIGTERM save before exit. An
+existing checkpoint in the output directory is resumed.
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+from pathlib import Path
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+from std_srvs.srv import Trigger
+
+from fdq_core.algos import ALGORITHMS
+from fdq_core.data.hdf5 import read_hdf5
+from fdq_core.training import TrainConfig, Trainer, TrainResult
+from fdq_ros.converter import ConvertError
+from fdq_ros.ros_params import declare_bool, declare_float, declare_int, declare_str, declare_str_list
+
+
+class TrainerNode(Node):
+    """Owns one `Trainer`; the ROS side only starts it, reports on it and forwards requests."""
+
+    def __init__(self, **node_kwargs: Any) -> None:
+        super().__init__("fdq_trainer", **node_kwargs)
+        p = self._declare_parameters()
+        self.out_dir = Path(p["out_dir"])
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        self.task_name = p["task"]
+        self.eval_episodes = p["eval_episodes"]
+        self.eval_seed = p["eval_seed"]
+        dataset_path = self._dataset_path(p)
+        dataset = read_hdf5(dataset_path)
+        algo_params: dict[str, Any] = {}
+        for key in ("actor_lr", "critic_lr", "pretrain_lr"):
+            if p[key] > 0:
+                algo_params[key] = p[key]
+        config = TrainConfig(
+            algo=p["algo"],
+            total_steps=p["total_steps"],
+            pretrain_rate=p["pretrain_rate"],
+            batch_size=p["batch_size"],
+            seed=p["seed"],
+            dataset_fraction=p["dataset_fraction"],
+            log_interval=p["log_interval"],
+            checkpoint_interval=p["checkpoint_interval"],
+            eval_interval=p["eval_interval"],
+            eval_metric="eval/success_rate" if self.eval_episodes > 0 else "eval/return_mean",
+            num_threads=p["num_threads"],
+            progress=p["progress_bar"],
+            algo_params=algo_params,
+        )
+        metadata: dict[str, Any] = {"dataset": str(dataset_path)}
+        spec = self._task_spec()
+        if spec is not None:
+            if list(spec.feature_names) != list(dataset.feature_names):
+                raise ValueError(
+                    f"dataset {dataset_path} has features {dataset.feature_names[:3]}... "
+                    f"({dataset.obs_dim}), task '{self.task_name}' expects {spec.feature_names[:3]}... "
+                    f"({spec.obs_dim}): convert the bags with this task spec"
+                )
+            metadata.update(task=spec.name, task_spec=spec.to_yaml(), task_spec_fingerprint=spec.fingerprint())
+        bounds = (float(spec.command.low.min()), float(spec.command.high.max())) if spec is not None else (-1.0, 1.0)
+        self.trainer = Trainer(
+            config, dataset, self.out_dir, evaluator=self._make_evaluator(spec), action_bounds=bounds,
+            metadata=metadata, on_progress=self._on_progress,
+        )
+        self.result: TrainResult | None = None
+        self.error: BaseException | None = None
+        self._lock = threading.Lock()
+        self._pending_progress: dict[str, Any] | None = None
+        self.diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", QoSProfile(depth=10))
+        self.create_service(Trigger, "~/save_checkpoint", self._on_save)
+        self.create_service(Trigger, "~/stop", self._on_stop)
+        self.create_timer(0.2, self._publish_progress)
+        self._thread = threading.Thread(target=self._train, name="fdq-training", daemon=True)
+        self._thread.start()
+        self.get_logger().info(
+            f"training {config.algo} for {config.total_steps} steps ({config.pretrain_steps} pretraining) "
+            f"on {len(dataset)} transitions from {dataset_path}; output in {self.out_dir}"
+        )
+
+    def _declare_parameters(self) -> dict[str, Any]:
+        s, f, i, b = (lambda *a, **k: declare_str(self, *a, **k)), (lambda *a: declare_float(self, *a)), \
+            (lambda *a: declare_int(self, *a)), (lambda *a: declare_bool(self, *a))
+        return {
+            "dataset": s("dataset", "", "HDF5 dataset to train on; empty: convert `bags` with `task` first"),
+            "bags": declare_str_list(self, "bags", [], "rosbag2 directories or .mcap/.db3 files to convert"),
+            "task": s("task", "", "task spec name (lift, can) or YAML path; needed with `bags`, recorded in the policy"),
+            "algo": s("algo", "td3_bc", "offline-RL algorithm", choices=sorted(ALGORITHMS)),
+            "pretrain_rate": f("pretrain_rate", 0.1, "share of total_steps spent on forward-dynamics pretraining (0: vanilla)"),
+            "total_steps": i("total_steps", 100_000, "gradient-step budget, pretraining included"),
+            "batch_size": i("batch_size", 256, "transitions per gradient step"),
+            "seed": i("seed", 0, "seed of weights, batches, noise and the dataset fraction"),
+            "dataset_fraction": f("dataset_fraction", 1.0, "uniform share of the dataset's transitions to use"),
+            "actor_lr": f("actor_lr", 0.0, "actor learning rate (0: the algorithm's default)"),
+            "critic_lr": f("critic_lr", 0.0, "critic learning rate (0: the algorithm's default)"),
+            "pretrain_lr": f("pretrain_lr", 0.0, "pretraining learning rate (0: the algorithm's default)"),
+            "out_dir": s("out_dir", "runs/trainer", "run directory: checkpoints, metrics, policy.pt2; resumed if it holds a checkpoint"),
+            "checkpoint_interval": i("checkpoint_interval", 10_000, "steps between checkpoints"),
+            "log_interval": i("log_interval", 1000, "steps between metric rows and progress messages"),
+            "eval_interval": i("eval_interval", 0, "steps between closed-loop evaluations (0: only at the end)"),
+            "eval_episodes": i("eval_episodes", 0, "sim episodes per evaluation (0: no evaluation)"),
+            "eval_seed": i("eval_seed", 1000, "seed of the first evaluation episode"),
+            "num_threads": i("num_threads", 0, "torch threads (0: torch's default)"),
+            "progress_bar": b("progress_bar", True, "show a tqdm bar in the terminal"),
+            "exit_when_done": b("exit_when_done", True, "shut the node down once training has finished"),
+        }
+
+    def _task_spec(self):
+        if not self.task_name:
+            return None
+        from fdq_ros.task_spec import load_task_spec
+
+        return load_task_spec(self.task_name)
+
+    def _dataset_path(self, p: dict[str, Any]) -> Path:
+        if p["dataset"]:
+            return Path(p["dataset"])
+        if not p["bags"] or not p["task"]:
+            raise ValueError("set `dataset`, or `bags` and `task` to convert them first")
+        from fdq_ros.converter import convert_bags
+
+        out = self.out_dir / "dataset.hdf5"
+        if not out.exists():  # converting is deterministic: a resumed run reuses its dataset
+            report = convert_bags(p["bags"], p["task"], out, progress=p["progress_bar"])
+            self.get_logger().info(f"converted {p['bags']} -> {out}\n{report.format()}")
+        return out
+
+    def _make_evaluator(self, spec):
+        if self.eval_episodes <= 0 or spec is None:
+            return None
+        from fdq_ros.evaluate import make_trainer_evaluator
+
+        return make_trainer_evaluator(spec, episodes=self.eval_episodes, seed=self.eval_seed)
+
+    # --- training thread --------------------------------------------------------------------------
+    def _train(self) -> None:
+        try:
+            self.result = self.trainer.run()
+        except BaseException as e:  # reported by the main thread, which exits non-zero
+            self.error = e
+
+    @property
+    def done(self) -> bool:
+        return not self._thread.is_alive()
+
+    def stop_and_wait(self, timeout: float | None = None) -> None:
+        """Ask the loop to save and stop; wait for it (SIGINT, the stop service, shutdown)."""
+        self.trainer.request_stop()
+        self._thread.join(timeout)
+
+    def _on_progress(self, progress: dict[str, Any]) -> None:
+        """Called on the training thread: only hand the numbers over; ROS calls stay on the executor."""
+        with self._lock:
+            self._pending_progress = dict(progress)
+
+    def _publish_progress(self) -> None:
+        with self._lock:
+            progress, self._pending_progress = self._pending_progress, None
+        if progress is None:
+            return
+        status = DiagnosticStatus(
+            level=DiagnosticStatus.OK, name="fdq_trainer", hardware_id=str(self.out_dir),
+            message=f"{progress['phase']} step {progress['step']}/{self.trainer.config.total_steps}",
+            values=[KeyValue(key=k, value=f"{v:.6g}" if isinstance(v, float) else str(v)) for k, v in progress.items()],
+        )
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.diagnostics.publish(msg)
+
+    def _on_save(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        if self.done:
+            response.success, response.message = False, "training has finished; the final checkpoint is saved"
+            return response
+        self.trainer.request_checkpoint()
+        response.success = True
+        response.message = f"checkpoint requested at step {self.trainer.step}: {self.trainer.checkpoint_path}"
+        return response
+
+    def _on_stop(self, _request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        self.trainer.request_stop()
+        response.success = True
+        response.message = f"stopping at step {self.trainer.step}: saving {self.trainer.checkpoint_path}"
+        return response
+
+
+def main(args: list[str] | None = None) -> None:
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    rclpy.init(args=args)
+    node: TrainerNode | None = None
+    code = 0
+    try:
+        node = TrainerNode()
+        while rclpy.ok() and not (node.done and node.get_parameter("exit_when_done").value):
+            rclpy.spin_once(node, timeout_sec=0.2)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ValueError, OSError, ConvertError) as e:  # bad parameters, dataset, bags or spec
+        print(f"trainer: error: {e}", file=sys.stderr)
+        code = 2
+    finally:
+        if node is not None:
+            node.stop_and_wait()
+            if node.error is not None:
+                print(f"trainer: error: {node.error}", file=sys.stderr)
+                code = 1
+            elif node.result is not None:
+                r = node.result
+                state = "finished" if r.finished else "stopped (rerun to resume)"
+                print(f"trainer: {state} at step {r.step}; output in {r.out_dir}", file=sys.stderr)
+            node.destroy_node()
+        rclpy.try_shutdown()
+    if code:
+        sys.exit(code)
+
+
+if __name__ == "__main__":
+    main()
