@@ -1,0 +1,167 @@
+"""Closed-loop evaluation: sim arm + policy node over topics, one process and separate processes."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from bag_check import metadata, read_rosbags
+from policy_helpers import train_tiny_policy
+
+from fdq_ros.sim_arm import episode_seed
+from fdq_ros.task_spec import load_task_spec
+
+REPO = Path(__file__).resolve().parent.parent
+SEED = 5
+HORIZON = 12
+
+
+@pytest.fixture(scope="module")
+def spec():
+    return load_task_spec("lift")
+
+
+@pytest.fixture(scope="module")
+def policy_path(spec, tmp_path_factory):
+    return train_tiny_policy(spec, tmp_path_factory.mktemp("policy"))
+
+
+@pytest.fixture(scope="module")
+def one_process(policy_path, tmp_path_factory):
+    from fdq_ros.evaluate import evaluate_policy
+
+    out = tmp_path_factory.mktemp("eval")
+    info = evaluate_policy(policy_path, "lift", episodes=1, seed=SEED, horizon=HORIZON, out_dir=out,
+                           domain_id=int(os.environ["ROS_DOMAIN_ID"]))
+    return info, out
+
+
+def _episode_key(e):
+    return (e["episode"], e["seed"], e["success"], e["length"], e["return"], e["shaped_return"])
+
+
+def test_one_episode_closed_loop_in_one_process(one_process, spec):
+    info, out = one_process
+    assert info["mode"] == "one_process" and info["task"] == "lift"
+    [ep] = info["per_episode"]
+    assert ep["episode"] == 0 and ep["seed"] == episode_seed(SEED, 0) and ep["run_seed"] == SEED
+    # A barely trained policy does not lift the cube in 12 steps: the horizon ends the episode.
+    assert ep["length"] == HORIZON and ep["truncated"] and not ep["terminated"] and not ep["success"]
+    assert ep["return"] == 0.0 and ep["shaped_return"] > 0.0  # shaped reward: reaching term
+    # Every step went through the policy node's command topic into the sim.
+    assert info["sim_counts"]["applied"] == HORIZON
+    assert info["sim_counts"]["rejected"] == 0
+    d = info["policy_diagnostics"]
+    assert d["commands"] >= HORIZON and d["skipped_observations"] == 0 and d["dropped_nonfinite_actions"] == 0
+    assert d["fast_path"] is True
+
+
+def test_eval_info_json_contents_and_plot(one_process):
+    info, out = one_process
+    on_disk = json.loads((out / "eval_info.json").read_text())
+    assert on_disk["per_episode"] == info["per_episode"]
+    agg = on_disk["aggregated"]
+    assert agg["episodes"] == 1 and agg["success_rate"] == 0.0 and agg["successes"] == 0
+    assert agg["length_mean"] == HORIZON and agg["return_mean"] == 0.0
+    assert agg["shaped_return_mean"] == pytest.approx(info["per_episode"][0]["shaped_return"])
+    assert agg["steps"] == HORIZON and agg["steps_per_s"] > 0
+    for key in ("policy", "task_spec_fingerprint", "seed", "horizon", "mode", "created_utc"):
+        assert key in on_disk, key
+    assert (out / "eval.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not [p for p in out.iterdir() if p.name.startswith(".")], "temporary files left behind"
+
+
+def test_separate_processes_with_a_bag_give_the_same_episode(one_process, policy_path, tmp_path):
+    from fdq_ros.evaluate import evaluate_policy
+
+    bag = tmp_path / "eval_bag"
+    info = evaluate_policy(policy_path, None, episodes=1, seed=SEED, horizon=HORIZON, out_dir=tmp_path / "eval",
+                           record_bag=bag, processes=True, domain_id=int(os.environ["ROS_DOMAIN_ID"]))
+    assert info["mode"] == "processes"
+    assert info["exit_codes"] == {"sim_arm": 0, "policy": 0}  # both stopped cleanly on SIGINT
+    # Deterministic lock-step: the same episode, step for step, whichever way the nodes are run.
+    assert [_episode_key(e) for e in info["per_episode"]] == [_episode_key(e) for e in one_process[0]["per_episode"]]
+    assert int(info["policy_diagnostics"]["commands"]) >= HORIZON
+    msgs, counts = read_rosbags(bag)
+    assert counts["/fdq/task_state"] == HORIZON + 1  # the reset state and one per step
+    assert counts["/fdq/command"] >= HORIZON
+    assert metadata(bag)["message_count"] == sum(counts.values())
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".fdq_eval")], "work directory left behind"
+
+
+def test_in_process_trainer_evaluator_matches_the_topic_evaluation(one_process, policy_path):
+    from fdq_ros.evaluate import evaluate_policy_fn, make_sim_evaluator
+    from fdq_ros.policy_node import LoadedPolicy
+
+    policy = LoadedPolicy(policy_path)
+    res = evaluate_policy_fn(policy, "lift", episodes=1, seed=SEED, horizon=HORIZON)
+    assert [_episode_key(e) for e in res["per_episode"]] == [_episode_key(e) for e in one_process[0]["per_episode"]]
+    evaluator = make_sim_evaluator("lift", episodes=2, seed=SEED, horizon=5)
+    m1 = evaluator(policy)
+    m2 = evaluator(policy)  # the simulator is reused and the episodes are the same every call
+    assert m1 == m2
+    assert set(m1) >= {"eval/success_rate", "eval/return_mean", "eval/shaped_return_mean", "eval/length_mean"}
+    assert m1["eval/length_mean"] == 5.0 and all(isinstance(v, float) for v in m1.values())
+
+
+def test_cli_refuses_a_mismatching_task_and_a_missing_policy(policy_path, tmp_path, capsys):
+    from fdq_ros.evaluate import main
+
+    assert main(["--policy", str(policy_path), "--task", "can", "--episodes", "1", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "do not match" in err and "can.yaml" in err and str(policy_path) in err
+    assert main(["--policy", str(tmp_path / "missing.pt2"), "--out", str(tmp_path)]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert not (tmp_path / "eval_info.json").exists()
+
+
+def _child_env():
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env.pop("RMW_IMPLEMENTATION", None)
+    return env
+
+
+def test_evaluate_console_script_with_params_file(policy_path, tmp_path):
+    out = tmp_path / "eval"
+    params = tmp_path / "evaluate.yaml"
+    params.write_text(yaml.safe_dump({"evaluate_params": {"ros__parameters": {
+        "policy": str(policy_path), "episodes": 1, "seed": SEED, "horizon": 3, "out": str(out)}}}))
+    proc = subprocess.run([sys.executable, "-m", "fdq_ros.evaluate", "--ros-args", "--params-file", str(params)],
+                          env=_child_env(), cwd=tmp_path, capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "success rate 0.0% (0/1)" in proc.stdout
+    info = json.loads((out / "eval_info.json").read_text())
+    assert info["per_episode"][0]["length"] == 3 and info["seed"] == SEED
+
+
+def test_evaluate_stops_cleanly_on_sigint_and_writes_nothing(policy_path, tmp_path):
+    out = tmp_path / "eval"
+    proc = subprocess.Popen([sys.executable, "-m", "fdq_ros.evaluate", "--policy", str(policy_path), "--episodes",
+                             "50", "--out", str(out)], env=_child_env(), cwd=tmp_path, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    lines = []
+    try:
+        for line in proc.stdout:  # wait until the sim runs
+            lines.append(line)
+            if "[policy]" in line:
+                break
+        proc.send_signal(signal.SIGINT)
+        rest, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    output = "".join(lines) + rest
+    assert proc.returncode == 130, output
+    assert "interrupted" in output and "Traceback" not in output, output
+    assert not (out / "eval_info.json").exists()
+    assert np.isfinite(proc.returncode)
