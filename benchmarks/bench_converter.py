@@ -5,7 +5,8 @@ peak memory for a bag and one 4x larger.
 
 Writes a synthetic Lift recording (config/lift.yaml topics and types, the sim's timing contract),
 then alternates A (floor) and B (converter) rounds on the same bag and reports medians and the
-ratio. Memory: each conversion runs in a fresh subprocess that reports its ru_maxrss.
+ratio. Memory: each conversion runs in a fresh subprocess that reports its peak RSS (VmHWM, and
+ru_maxrss for comparison).
 Prints a table and writes benchmarks/results/converter.json.
 """
 
@@ -126,14 +127,23 @@ def converter_pass(bag: Path, out: Path) -> tuple[int, float, float, dict]:
 
 
 def peak_memory(bag: Path, out: Path) -> dict:
-    """Convert in a fresh interpreter; its ru_maxrss is the conversion's peak resident memory."""
+    """Convert in a fresh interpreter and report its peak resident memory.
+
+    Two readings: ru_maxrss (kernel rusage) and VmHWM (the high-water mark of this process image).
+    ru_maxrss survives execve, so a child spawned from a big parent starts at the parent's RSS:
+    VmHWM is the honest one, ru_maxrss is kept for comparison."""
     code = (
         "import resource, sys, json\n"
+        "def hwm():\n"
+        "    for line in open('/proc/self/status'):\n"
+        "        if line.startswith('VmHWM:'):\n"
+        "            return int(line.split()[1])\n"
         "from fdq_ros.converter import convert_bags\n"
-        "base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss\n"
+        "base, base_hwm = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, hwm()\n"
         f"r = convert_bags([{str(bag)!r}], {str(SPEC)!r}, {str(out)!r})\n"
-        "peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss\n"
-        "print(json.dumps({'peak_kib': peak, 'after_imports_kib': base, 'messages': r.messages}))\n"
+        "peak, peak_hwm = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, hwm()\n"
+        "print(json.dumps({'peak_kib': peak_hwm, 'after_imports_kib': base_hwm, 'ru_maxrss_kib': peak,\n"
+        "                  'ru_maxrss_after_imports_kib': base, 'messages': r.messages}))\n"
     )
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
@@ -191,6 +201,10 @@ def main(argv: list[str] | None = None) -> int:
         "conversion": details,
         "peak_memory_kib": {"base": mem_base, "4x": mem_big},
         "peak_memory_ratio_4x_to_base": mem_big["peak_kib"] / mem_base["peak_kib"],
+        "conversion_memory_kib": {  # peak minus the interpreter with the converter imported
+            "base": mem_base["peak_kib"] - mem_base["after_imports_kib"],
+            "4x": mem_big["peak_kib"] - mem_big["after_imports_kib"],
+        },
         "machine": {"python": platform.python_version(), "cpu_count": os.cpu_count(),
                     "load_average": os.getloadavg(),
                     "self_maxrss_kib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss},
@@ -205,9 +219,11 @@ def main(argv: list[str] | None = None) -> int:
           f"CPU {result['ratio_converter_to_floor_cpu']:.2f}  ({msgs} messages, median of {args.rounds} rounds); "
           f"best rounds CPU {result['ratio_converter_to_floor_cpu_min']:.2f}, "
           f"median of paired rounds CPU {paired:.2f}")
+    conv_mem = result["conversion_memory_kib"]
     print(f"peak RSS: {mem_base['peak_kib'] / 1024:.1f} MiB ({n_base} msgs) vs "
-          f"{mem_big['peak_kib'] / 1024:.1f} MiB ({n_big} msgs, 4x): "
-          f"ratio {result['peak_memory_ratio_4x_to_base']:.2f}")
+          f"{mem_big['peak_kib'] / 1024:.1f} MiB ({n_big} msgs, 4x): ratio "
+          f"{result['peak_memory_ratio_4x_to_base']:.2f}; above the imports: "
+          f"{conv_mem['base'] / 1024:.1f} vs {conv_mem['4x'] / 1024:.1f} MiB")
     print(f"wrote {args.out}")
     return 0
 
