@@ -241,7 +241,7 @@ def convert_bags(
         raise ConvertError(str(err)) from None
     try:
         for bag in inputs:
-            report.bags.append(_convert_one(bag, task, labeler, writer, report, salvage, progress, settle_s))
+            report.bags.append(_convert_one(bag, task, labeler, writer, salvage, progress, settle_s))
         report.absorb_labels(labeler.stats)
         if strict and report.dropped_total:
             raise StrictModeError(
@@ -258,7 +258,10 @@ def convert_bags(
             )
         report.seconds = time.perf_counter() - started
         writer.commit(_attrs(task, report))
-    except (ConvertError, BagReadError, DatasetWriteError) as err:
+    except ConvertError:
+        writer.abort()
+        raise
+    except (BagReadError, DatasetWriteError) as err:
         writer.abort()
         raise ConvertError(str(err)) from None
     except BaseException:
@@ -282,12 +285,11 @@ def _attrs(task: TaskSpec, report: ConversionReport) -> dict[str, Any]:
     }
 
 
-def _convert_one(
+def _convert_one(  # one bag through reader -> aligner -> labeler -> writer; returns its report
     bag: BagInput,
     task: TaskSpec,
     labeler: TransitionLabeler,
     writer: StreamingDatasetWriter,
-    report: ConversionReport,
     salvage: bool,
     progress: bool,
     settle_s: float,

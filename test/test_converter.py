@@ -467,3 +467,11 @@ def test_duplicate_and_late_commands_are_dropped(tmp_path: Path, spec: Path) -> 
     report = convert_bags([bag], spec, out)
     _assert_expected(out, bb.expected_standard())
     assert report.dropped == {"duplicate:command": 1, "late:command": 1, "next_stale:/eef": 1, "stale:/eef": 1}
+
+
+def test_strict_error_type(tmp_path: Path, spec: Path) -> None:
+    from fdq_ros.converter import StrictModeError
+
+    bag = _make_bag(tmp_path, "mcap", bb.standard_recording())
+    with pytest.raises(StrictModeError):
+        convert_bags([bag], spec, tmp_path / "out.hdf5", strict=True)
