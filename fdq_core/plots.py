@@ -23,7 +23,7 @@ def plot_learning_curve(metrics_csv: str | os.PathLike, out_png: str | os.PathLi
     ]
     panels = [(title, keys) for title, keys in panels if keys]
     fig, axes = plt.subplots(len(panels), 1, figsize=(7, 2.6 * max(1, len(panels))), sharex=True, squeeze=False)
-    for ax, (title, keys) in zip(axes[:, 0], panels):
+    for ax, (title, keys) in zip(axes[:, 0], panels, strict=False):
         for key in keys:
             steps, values = series[key]
             ax.plot(steps, values, marker="." if len(steps) < 30 else None, label=key)

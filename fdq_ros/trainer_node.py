@@ -26,7 +26,13 @@ from fdq_core.algos import ALGORITHMS
 from fdq_core.data.hdf5 import read_hdf5
 from fdq_core.training import TrainConfig, Trainer, TrainResult
 from fdq_ros.converter import ConvertError
-from fdq_ros.ros_params import declare_bool, declare_float, declare_int, declare_str, declare_str_list
+from fdq_ros.ros_params import (
+    declare_bool,
+    declare_float,
+    declare_int,
+    declare_str,
+    declare_str_list,
+)
 
 
 class TrainerNode(Node):

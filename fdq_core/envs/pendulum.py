@@ -57,7 +57,7 @@ def collect_dataset(
             else:
                 torque = np.clip(scripted_action(obs) + sigma * rng.normal(), -MAX_TORQUE, MAX_TORQUE)
             next_obs, reward, terminated, truncated, _ = env.step(np.array([torque], np.float32))
-            for k, v in zip(parts, (obs, [torque / MAX_TORQUE], reward, next_obs, terminated, truncated)):
+            for k, v in zip(parts, (obs, [torque / MAX_TORQUE], reward, next_obs, terminated, truncated), strict=False):
                 parts[k].append(v)
             obs, done = next_obs, terminated or truncated
     env.close()
