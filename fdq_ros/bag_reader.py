@@ -5,7 +5,7 @@ message packages. Messages are yielded one at a time (never collected), so memor
 the bag. Two kinds of damage are handled here, because readers treat them very differently:
 
 - a truncated MCAP (recorder killed) makes rosbags refuse the whole file ("File end magic is
-  invalid"); `salvage=True` reads the intact prefix record by record with the `mcap` stream reader;
+  invalid"); `salvage=True` reads the intact prefix record by record (fdq_ros.mcap_salvage);
 - bytes corrupted inside a chunk usually raise nothing at all: messages silently go missing. The only
   reliable signal is the per-topic message count the bag's index/metadata promises vs what was read,
   so `BagReader` counts and `integrity_problems()` compares.
@@ -15,15 +15,14 @@ from __future__ import annotations
 
 import struct
 from collections.abc import Collection, Iterator
-from dataclasses import dataclass, field
-from pathlib import Path
+from dataclasses import dataclass
 from typing import Any
 
 from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.serde import SerdeError
-from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
 
 from fdq_ros.bag_source import BagInput
+from fdq_ros.mcap_salvage import McapSalvager, SalvageInfo
 
 TRUNCATION_MARKERS = ("end magic", "magic is invalid", "unexpected end", "could not read", "eof")
 
@@ -50,24 +49,6 @@ class TopicCounts:
     undecodable: int = 0
 
 
-@dataclass
-class SalvageInfo:
-    """How much of a damaged file was recovered."""
-
-    bytes_total: int
-    bytes_read: int = 0
-    chunks_read: int = 0
-    chunks_skipped: int = 0
-    stopped_because: str = ""
-
-
-@dataclass
-class _SalvageState:
-    typestore: Any
-    schemas: dict[int, tuple[str, str, str]] = field(default_factory=dict)  # id -> name, enc, text
-    channels: dict[int, tuple[str, str]] = field(default_factory=dict)  # id -> topic, msgtype
-
-
 def _is_truncation(err: BaseException) -> bool:
     text = " ".join(str(a) for a in err.args).lower()
     return any(marker in text for marker in TRUNCATION_MARKERS)
@@ -83,6 +64,7 @@ class BagReader:
         self.counts: dict[str, TopicCounts] = {}
         self.salvaged: SalvageInfo | None = None
         self._reader: AnyReader | None = None
+        self._salvage_reader: McapSalvager | None = None
 
     # -- opening -------------------------------------------------------------------------------
     def __enter__(self) -> BagReader:
@@ -203,19 +185,31 @@ class BagReader:
         return problems
 
     # -- salvage (MCAP only) -------------------------------------------------------------------
-    def _file(self) -> Path:
-        return self.bag.files[0]
+    def _salvager(self) -> McapSalvager:
+        if self._salvage_reader is None:
+            compressed = self._metadata().get("compression_mode", "").lower() == "message"
+            self._salvage_reader = McapSalvager(self.bag.files[0], message_compressed=compressed)
+        return self._salvage_reader
 
     def _scan_salvage_topics(self) -> None:
-        """Learn topics and types from the readable prefix (schemas/channels come first)."""
-        state = self._new_salvage_state()
-        for _record in self._salvage_records(state, decode_topics=None):
-            pass
-        self.salvaged = None
+        """Topics and types from the readable prefix; expected counts only from metadata.yaml."""
         expected = self._expected_counts_from_metadata()
-        for _cid, (topic, msgtype) in state.channels.items():
+        for topic, msgtype in self._salvager().topics().items():
             self.topics[topic] = msgtype
             self.counts[topic] = TopicCounts(msgtype, expected.get(topic))
+
+    def _salvage_messages(self, topics: set[str]) -> Iterator[tuple[str, int, Any]]:
+        salvager = self._salvager()
+        self.salvaged = salvager.info
+        counts = self.counts
+        for topic, log_time, msg in salvager.messages(topics):
+            entry = counts[topic]
+            entry.read += 1
+            if msg is None:
+                entry.undecodable += 1
+                continue
+            yield topic, log_time, msg
+        self.salvaged = salvager.info
 
     def _metadata(self) -> dict[str, Any]:
         """rosbag2_bagfile_information of metadata.yaml, {} without one (or if unreadable)."""
@@ -235,85 +229,3 @@ class BagReader:
             return {x["topic_metadata"]["name"]: int(x["message_count"]) for x in info}
         except (KeyError, TypeError, ValueError):
             return {}
-
-    @staticmethod
-    def _new_salvage_state() -> _SalvageState:
-        return _SalvageState(typestore=get_typestore(Stores.EMPTY))
-
-    def _salvage_messages(self, topics: set[str]) -> Iterator[tuple[str, int, Any]]:
-        state = self._new_salvage_state()
-        yield from self._salvage_records(state, decode_topics=topics)
-
-    def _register_schema(self, state: _SalvageState, schema: Any) -> None:
-        text = schema.data.decode(errors="replace")
-        state.schemas[schema.id] = (schema.name, schema.encoding, text)
-        try:
-            if schema.encoding == "ros2idl":
-                types = get_types_from_idl(text)
-            else:
-                types = get_types_from_msg(text, schema.name)
-            state.typestore.register(types)
-        except Exception:  # noqa: BLE001 - a damaged schema leaves its topic undecodable
-            pass
-
-    def _salvage_records(
-        self, state: _SalvageState, decode_topics: set[str] | None
-    ) -> Iterator[tuple[str, int, Any]]:
-        from mcap.records import Channel, Chunk, Schema
-        from mcap.records import Message as McapMessage
-        from mcap.stream_reader import StreamReader, breakup_chunk
-
-        path = self._file()
-        info = SalvageInfo(bytes_total=path.stat().st_size)
-        unzstd = None
-        if self._metadata().get("compression_mode", "").lower() == "message":
-            import zstandard  # rosbag2 per-message compression: rosbags undoes it, the stream reader not
-
-            unzstd = zstandard.ZstdDecompressor().decompress
-        self.salvaged = info
-
-        def handle(record: Any) -> Iterator[tuple[str, int, Any]]:
-            if isinstance(record, Schema):
-                self._register_schema(state, record)
-            elif isinstance(record, Channel):
-                schema = state.schemas.get(record.schema_id)
-                state.channels[record.id] = (record.topic, schema[0] if schema else "?")
-            elif isinstance(record, McapMessage) and decode_topics is not None:
-                channel = state.channels.get(record.channel_id)
-                if channel is None or channel[0] not in decode_topics:
-                    return
-                topic, msgtype = channel
-                entry = self.counts[topic]
-                entry.read += 1
-                try:
-                    data = unzstd(record.data) if unzstd is not None else record.data
-                    msg = state.typestore.deserialize_cdr(data, msgtype)
-                except Exception:  # noqa: BLE001
-                    entry.undecodable += 1
-                    return
-                yield topic, record.log_time, msg
-
-        with path.open("rb") as stream:
-            reader = StreamReader(stream, emit_chunks=True, record_size_limit=1 << 30)
-            records = reader.records
-            while True:
-                try:
-                    record = next(records)
-                except StopIteration:
-                    info.stopped_because = "end of file"
-                    break
-                except Exception as err:  # noqa: BLE001 - a truncated tail raises anything
-                    info.stopped_because = f"{type(err).__name__}: {err}"
-                    break
-                info.bytes_read = stream.tell()
-                if isinstance(record, Chunk):
-                    try:
-                        inner = breakup_chunk(record, validate_crc=True)
-                    except Exception:  # noqa: BLE001 - a damaged chunk is skipped, not fatal
-                        info.chunks_skipped += 1
-                        continue
-                    info.chunks_read += 1
-                    for sub in inner:
-                        yield from handle(sub)
-                else:
-                    yield from handle(record)
