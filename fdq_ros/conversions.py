@@ -16,6 +16,7 @@ Main API:
     command_to_array(msg, spec)         -> np.ndarray, raises InvalidCommand
     validate_command(values, spec)      -> (clipped array, problem or None)
     make_command(spec, action, stamp_ns), make_signals_message(spec, topic, values, stamp_ns)
+    CommandBuilder(spec)(action, stamp_ns)  -> make_command's message, built fast
     make_pose_stamped / make_vector3_stamped / make_joint_state / make_clock / build_message
     stamp_to_ns(stamp), ns_to_stamp(ns), header_stamp_ns(msg)
 """
@@ -34,6 +35,7 @@ if TYPE_CHECKING:
     from fdq_ros.task_spec import CommandSpec
 
 __all__ = [
+    "CommandBuilder",
     "ConversionError",
     "FieldExtractor",
     "InvalidCommand",
@@ -394,6 +396,40 @@ def make_command(spec: TaskSpec | CommandSpec, action: Sequence[float], stamp_ns
     if action.shape[0] != cmd.dim:
         raise ValueError(f"action has {action.shape[0]} values, the command has {cmd.dim} fields")
     return build_message(cmd.type, cmd.fields, action, stamp_ns, cmd.names)
+
+
+class CommandBuilder:
+    """`builder(action, stamp_ns)` -> the same message as `make_command`, built fast (policy node hot path).
+
+    When the command's fields are one array's elements 0..n-1 in order (e.g. JointState position[0..6]),
+    the array is assigned in one go and the axis names are set from a prepared list; any other layout
+    goes through `make_command`.
+    """
+
+    def __init__(self, spec: TaskSpec | CommandSpec) -> None:
+        self.spec = spec.command if isinstance(spec, TaskSpec) else spec
+        cmd = self.spec
+        self.cls = message_class(cmd.type)
+        steps = [parse_field_path(p) for p in cmd.fields]
+        self.array: str | None = None
+        if (all(len(st) == 1 and st[0][1] is not None for st in steps) and len({st[0][0] for st in steps}) == 1
+                and [st[0][1] for st in steps] == list(range(len(steps)))):
+            self.array = steps[0][0][0]
+        self.names = list(cmd.names) if cmd.names is not None else None
+        self.has_name = hasattr(self.cls(), "name")
+
+    def __call__(self, action: Any, stamp_ns: int) -> Any:
+        action = np.asarray(action, dtype=np.float64).reshape(-1)
+        if self.array is None:
+            return make_command(self.spec, action, stamp_ns)
+        if action.shape[0] != self.spec.dim:
+            raise ValueError(f"action has {action.shape[0]} values, the command has {self.spec.dim} fields")
+        msg = self.cls()
+        _header(msg, stamp_ns, "")
+        if self.names is not None and self.has_name:
+            msg.name = list(self.names)
+        setattr(msg, self.array, action.tolist())
+        return msg
 
 
 def make_signals_message(spec: TaskSpec, topic: str, values: Mapping[str, float], stamp_ns: int) -> Any:

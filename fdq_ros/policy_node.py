@@ -19,10 +19,11 @@ observation; after `stale_timeout_s` it either stops commanding or sends the spe
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -72,14 +73,44 @@ def check_policy_matches_spec(meta: dict[str, Any], spec: TaskSpec, policy_path:
                                     "use the one embedded in the policy) or retrain")
 
 
-def flat_program(gm: Any) -> Callable[[Any], Any] | None:
-    """The exported program's graph as one flat Python function of a (1, obs_dim) tensor, or None.
+def _np_expand(x: Any, sizes: Sequence[int]) -> Any:
+    off = len(sizes) - x.ndim
+    shape = tuple(x.shape[i - off] if s == -1 else s for i, s in enumerate(sizes))
+    return x if shape == x.shape else np.broadcast_to(x, shape)
+
+
+def _np_clamp(x: Any, lo: float | None = None, hi: float | None = None) -> Any:
+    return np.clip(x, -np.inf if lo is None else lo, np.inf if hi is None else hi).astype(x.dtype, copy=False)
+
+
+# aten op (as exported by torch.export for an MLP policy) -> numpy equivalent, default arguments only.
+_NUMPY_OPS: dict[str, Callable[..., Any]] = {
+    "aten.sub.Tensor": np.subtract, "aten.add.Tensor": np.add, "aten.mul.Tensor": np.multiply,
+    "aten.div.Tensor": np.divide, "aten.unsqueeze.default": np.expand_dims, "aten.expand.default": _np_expand,
+    "aten.baddbmm.default": lambda bias, a, b: bias + np.matmul(a, b),
+    "aten.addmm.default": lambda bias, a, b: bias + a @ b,
+    "aten.mm.default": np.matmul, "aten.bmm.default": np.matmul, "aten.matmul.default": np.matmul,
+    "aten.linear.default": lambda x, w, b=None: x @ w.T if b is None else x @ w.T + b,
+    "aten.t.default": np.transpose, "aten.permute.default": np.transpose,
+    "aten.relu.default": lambda x: np.maximum(x, x.dtype.type(0)), "aten.tanh.default": np.tanh,
+    "aten.sigmoid.default": lambda x: 1 / (1 + np.exp(-x)),
+    "aten.select.int": lambda x, dim, i: x[(slice(None),) * (dim % x.ndim) + (i,)],
+    "aten.clamp.default": _np_clamp, "aten.view.default": np.reshape, "aten.reshape.default": np.reshape,
+    "aten.squeeze.dim": np.squeeze,
+}
+
+
+def flat_program(gm: Any, backend: str = "torch") -> Callable[[Any], Any] | None:
+    """The exported program's graph as one flat Python function of a (1, obs_dim) input, or None.
 
     Why: calling the unlifted `torch.export` module costs 3-4x the arithmetic of a small MLP (pytree
     flattening, input guards, module attribute lookups per call). This compiles the same aten ops, in
     the same order, on the same tensors into straight-line code; LoadedPolicy checks it returns
     bit-identical outputs before using it. The input guards are skipped: the caller owns the input
-    buffer and its shape.
+    buffer and its shape. backend="numpy" maps each aten op to its numpy equivalent (a float32 numpy
+    input; about half the per-op overhead of torch for a small MLP); only the ops in _NUMPY_OPS with
+    default arguments are known, anything else returns None. LoadedPolicy accepts it only within
+    float32 rounding of the exported module (matmuls sum in another order: not bit-identical).
     """
     import torch
 
@@ -115,13 +146,18 @@ def flat_program(gm: Any) -> Callable[[Any], Any] | None:
                     obj = getattr(obj, part)
                 if not isinstance(obj, torch.Tensor):
                     return None
-                names[node] = const(obj)
+                names[node] = const(obj.detach().cpu().numpy().copy() if backend == "numpy" else obj)
             elif node.op == "call_module":
                 if node.target != "_guards_fn":
                     return None
                 names[node] = const(None)
             elif node.op == "call_function":
-                fn = getattr(node.target, "_op", None)
+                if backend == "numpy":
+                    fn = _NUMPY_OPS.get(str(node.target))
+                    if node.kwargs or str(node.target) in ("aten.sub.Tensor", "aten.add.Tensor") and len(node.args) > 2:
+                        return None  # alpha / out / memory-format arguments: not mapped
+                else:
+                    fn = getattr(node.target, "_op", None)
                 if fn is None:
                     return None
                 args = [arg(a) for a in node.args] + [f"{k}={arg(v)}" for k, v in node.kwargs.items()]
@@ -152,11 +188,15 @@ class LoadedPolicy:
     call `infer()`, read the float64 action.
     """
 
-    def __init__(self, path: str | os.PathLike, num_threads: int = 1) -> None:
+    BACKENDS = ("auto", "numpy", "torch", "module")
+
+    def __init__(self, path: str | os.PathLike, num_threads: int = 1, backend: str = "auto") -> None:
         import torch
 
         from fdq_core.export import load_policy
 
+        if backend not in self.BACKENDS:
+            raise ValueError(f"inference backend {backend!r}: use one of {self.BACKENDS}")
         if num_threads > 0:
             torch.set_num_threads(int(num_threads))
         self.path = str(path)
@@ -168,31 +208,51 @@ class LoadedPolicy:
         self.act_dim = int(self.metadata["act_dim"])
         self._torch = torch
         self._obs_t = torch.zeros(1, self.obs_dim, dtype=torch.float32)
-        self.obs = self._obs_t.numpy()[0]
+        self._obs_np = self._obs_t.numpy()  # shares memory with the tensor
+        self.obs = self._obs_np[0]
         self.action = np.zeros(self.act_dim, dtype=np.float64)
-        self._forward = self.module
-        self.fast_path = False
-        fast = flat_program(self.module)
-        if fast is not None and self._same_outputs(fast):
-            self._forward, self.fast_path = fast, True
+        self._forward: Callable[[], Any] = lambda: self.module(self._obs_t)
+        self.backend = "module"
+        order = {"auto": ("numpy", "torch"), "numpy": ("numpy",), "torch": ("torch",), "module": ()}[backend]
+        for name in order:
+            fast = flat_program(self.module, name)
+            if fast is not None and self._agrees(fast, name):
+                arg = self._obs_np if name == "numpy" else self._obs_t
+                self._forward = lambda fast=fast, arg=arg: fast(arg)
+                self.backend = name
+                break
+        self.fast_path = self.backend != "module"
         self.infer()  # warm up (first call of an exported program is slower)
 
-    def _same_outputs(self, fast: Callable[[Any], Any]) -> bool:
+    def _agrees(self, fast: Callable[[Any], Any], backend: str) -> bool:
+        """The flat program gives the exported module's outputs (bit-identical for torch, float32
+        rounding for numpy: error allowed to grow with the input's magnitude) on random and extreme inputs."""
         torch = self._torch
         gen = torch.Generator().manual_seed(0)
         with torch.inference_mode():
-            for scale in (0.0, 1.0, 10.0, 1e4):
-                x = torch.randn(1, self.obs_dim, generator=gen) * scale
-                try:
-                    if not torch.equal(fast(x), self.module(x)):
+            for scale in (0.0, 0.1, 1.0, 10.0, 1e4):
+                for _ in range(4):
+                    x = torch.randn(1, self.obs_dim, generator=gen) * scale
+                    try:
+                        ref = self.module(x)
+                        if backend == "numpy":
+                            got = np.asarray(fast(x.numpy()))
+                            if got.shape != tuple(ref.shape) or got.dtype != np.float32 or \
+                                    not np.allclose(got, ref.numpy(), rtol=1e-5, atol=1e-6 * max(1.0, scale)):
+                                return False
+                        elif not torch.equal(fast(x), ref):
+                            return False
+                    except Exception:  # noqa: BLE001 - any failure: use the exported module as is
                         return False
-                except Exception:  # noqa: BLE001 - any failure: use the exported module as is
-                    return False
         return True
 
     def infer(self) -> np.ndarray:
+        """Action for the observation in `self.obs` (float64, reused buffer)."""
+        if self.backend == "numpy":
+            self.action[:] = self._forward()[0]
+            return self.action
         with self._torch.inference_mode():
-            out = self._forward(self._obs_t)
+            out = self._forward()
         self.action[:] = out.numpy()[0]
         return self.action
 
@@ -246,6 +306,9 @@ class PolicyNode(Node):
         self.diagnostics_period_s = declare_float(self, "diagnostics_period_s", 1.0,
                                                   "seconds between /diagnostics reports (0: none)")
         num_threads = declare_int(self, "num_threads", 1, "torch intra-op threads for inference")
+        backend = declare_str(self, "inference_backend", "auto", "auto: numpy, else torch, else the exported module, "
+                              "whichever first reproduces the exported module at load; or force one",
+                              LoadedPolicy.BACKENDS)
         qos_depth = declare_int(self, "qos_depth", 10, "queue depth of the observation subscriptions and the "
                                 "command publisher (reliable, volatile)")
         self.log_throttle_s = declare_float(self, "log_throttle_s", 2.0, "minimum seconds between repeated warnings")
@@ -256,7 +319,7 @@ class PolicyNode(Node):
         if policy is None:
             if not policy_path:
                 raise ValueError("policy: set the `policy` parameter to an exported .pt2 file")
-            policy = LoadedPolicy(policy_path, num_threads=num_threads)
+            policy = LoadedPolicy(policy_path, num_threads=num_threads, backend=backend)
         self.policy = policy
         if spec is None:
             spec = load_task_spec(task) if task else spec_from_metadata(policy.metadata, policy.path)
@@ -268,11 +331,24 @@ class PolicyNode(Node):
         self.rate_hz = rate or spec.control_rate_hz
         self._cv = cv
 
-        # Per topic: its slices of the observation and extractors; a scratch vector for validation.
-        ex = cv.ObservationExtractor(spec)
-        self.topics: list[str] = list(ex.topics)
-        self._parts: dict[str, list[tuple[slice, Any]]] = {t: ex.slices[t] for t in self.topics}
-        self._scratch = np.empty(spec.obs_dim, dtype=np.float64)
+        # Per topic: one C-level reader of all its fields (fdq_ros.topic_extractor) and where they go
+        # in the observation vector.
+        from fdq_ros.topic_extractor import TopicExtractor
+
+        self.topics: list[str] = list(spec.observation_topics)
+        self._readers: dict[str, tuple[Any, Any]] = {}
+        start = 0
+        where: dict[str, list[int]] = {t: [] for t in self.topics}
+        groups: dict[str, list[tuple[tuple[str, ...], tuple[str, ...] | None]]] = {t: [] for t in self.topics}
+        for f in spec.observation:
+            where[f.topic].extend(range(start, start + f.dim))
+            groups[f.topic].append((f.fields, f.names))
+            start += f.dim
+        for t in self.topics:
+            idx = where[t]
+            dest = slice(idx[0], idx[-1] + 1) if idx == list(range(idx[0], idx[-1] + 1)) else np.asarray(idx)
+            self._readers[t] = (TopicExtractor(groups[t], what=f"{t} ({spec.observation_topics[t]})").extract, dest)
+        self._build_command = cv.CommandBuilder(spec)
         self._stamp = {t: -1 for t in self.topics}  # header stamp of the latest valid message per topic
         self._recv = {t: 0.0 for t in self.topics}  # monotonic receive time of it
         self._have = 0  # topics with at least one valid message
@@ -298,12 +374,11 @@ class PolicyNode(Node):
         self._diag_last_time = time.monotonic()
         self._diag_last_commands = 0
         period = 1.0 / self.rate_hz
-        if self.mode == "timer":
-            self.create_timer(period, self._on_control_tick)
-        else:
-            self.create_timer(min(period, self.stale_timeout_s / 2), self._on_watchdog_tick)
-        if self.diagnostics_period_s > 0:
-            self.create_timer(self.diagnostics_period_s, self.publish_diagnostics)
+        # One timer does the watchdog (and, in timer mode, the control step) and the diagnostics:
+        # fewer entities in the wait set keep the executor's per-message cost down.
+        self._tick_s = period if self.mode == "timer" else min(period, self.stale_timeout_s / 2)
+        self._next_diag = time.monotonic() + self.diagnostics_period_s
+        self.create_timer(self._tick_s, self._on_tick)
         meta = policy.metadata
         self.get_logger().info(
             f"policy {policy.path} ({meta.get('algo', '?')}, step {meta.get('step', '?')}) on task {spec.name}: "
@@ -313,41 +388,36 @@ class PolicyNode(Node):
     # -- observations -------------------------------------------------------------------------
 
     def _make_callback(self, topic: str) -> Callable[[Any], None]:
-        parts = self._parts[topic]
-        scratch = self._scratch
+        read, dest = self._readers[topic]
         obs = self.policy.obs
-        stamp_of = self._cv.header_stamp_ns
         conv_error = self._cv.ConversionError
-        isfinite = np.isfinite
+        isfinite = math.isfinite
         lockstep = self.mode == "lockstep"
+        stamps = self._stamp
+        n_topics = len(self.topics)
 
         def on_message(msg: Any) -> None:
             self.counts["observations"] += 1
             try:
-                for sl, ex in parts:
-                    ex(msg, scratch[sl])
+                values = read(msg)
             except (conv_error, ValueError, TypeError) as exc:
-                self._skip("skipped_wrong_size", f"{topic}: {exc}")
+                self._skip("skipped_wrong_size", str(exc))
                 return
-            ok = True
-            for sl, _ex in parts:
-                if not isfinite(scratch[sl]).all():
-                    ok = False
-            if not ok:
-                bad = [float(v) for sl, _ in parts for v in scratch[sl]]
-                self._skip("skipped_nonfinite", f"{topic}: NaN/inf in observation {bad}")
-                return
-            for sl, _ex in parts:
-                obs[sl] = scratch[sl]
-            stamp = stamp_of(msg)
-            if self._stamp[topic] < 0:
+            for v in values:
+                if not isfinite(v):
+                    self._skip("skipped_nonfinite", f"{topic}: NaN/inf in observation {list(values)}")
+                    return
+            obs[dest] = values
+            st = msg.header.stamp
+            stamp = st.sec * 1_000_000_000 + st.nanosec
+            if stamps[topic] < 0:
                 self._have += 1
-            self._stamp[topic] = stamp
+            stamps[topic] = stamp
             now = time.monotonic()
             self._recv[topic] = now
-            if not lockstep or self._have < len(self.topics) or stamp == self._last_answered:
+            if not lockstep or self._have < n_topics or stamp == self._last_answered:
                 return
-            for s in self._stamp.values():
+            for s in stamps.values():
                 if s != stamp:
                     return
             self._last_answered = stamp
@@ -379,12 +449,12 @@ class PolicyNode(Node):
         clipped = np.clip(action, self.low, self.high)
         if (clipped != action).any():
             self.counts["clipped_actions"] += 1
-        self.pub.publish(self._cv.make_command(self.spec, clipped, stamp))
+        self.pub.publish(self._build_command(clipped, stamp))
         self.counts["commands"] += 1
 
     def _publish_safe(self) -> None:
         stamp = max(self.get_clock().now().nanoseconds, 0)
-        self.pub.publish(self._cv.make_command(self.spec, self.spec.command.safe_command, stamp))
+        self.pub.publish(self._build_command(self.spec.command.safe_command, stamp))
         self.counts["safe_commands"] += 1
 
     def _obs_age(self, now: float) -> float | None:
@@ -415,18 +485,16 @@ class PolicyNode(Node):
         self.stale = False
         self.get_logger().info(f"observations fresh again after {time.monotonic() - self._stale_since:.2f} s stale")
 
-    def _on_watchdog_tick(self) -> None:
-        if self._check_stale(time.monotonic()) and self.on_stale == "safe_command":
+    def _on_tick(self) -> None:
+        now = time.monotonic()
+        stale = self._check_stale(now)
+        if stale and self.on_stale == "safe_command":
             self._publish_safe()
-
-    def _on_control_tick(self) -> None:
-        if self._check_stale(time.monotonic()):
-            if self.on_stale == "safe_command":
-                self._publish_safe()
-            return
-        if self._have < len(self.topics):
-            return
-        self._act(max(self._stamp.values()))
+        elif not stale and self.mode == "timer" and self._have == len(self.topics):
+            self._act(max(self._stamp.values()))
+        if self.diagnostics_period_s > 0 and now >= self._next_diag:
+            self._next_diag = now + self.diagnostics_period_s
+            self.publish_diagnostics()
 
     # -- diagnostics --------------------------------------------------------------------------
 
@@ -438,7 +506,7 @@ class PolicyNode(Node):
         inf = self.stats.recent()
         age = self._obs_age(now)
         out: dict[str, Any] = {
-            "mode": self.mode, "stale": self.stale, "fast_path": self.policy.fast_path, "command_rate_hz": rate,
+            "mode": self.mode, "stale": self.stale, "inference_backend": getattr(self.policy, "backend", "custom"), "command_rate_hz": rate,
             "inference_ms_p50": float(np.median(inf) * 1e3) if inf.size else float("nan"),
             "inference_ms_max": float(inf.max() * 1e3) if inf.size else float("nan"),
             "last_observation_age_s": float("nan") if age is None else age,

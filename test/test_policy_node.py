@@ -243,18 +243,23 @@ def test_refuses_a_task_spec_that_does_not_match_the_policy(ros_context, spec, p
                    parameter_overrides=[Parameter("policy", value=str(policy_path))])
 
 
-def test_fast_inference_path_is_bit_identical_to_the_exported_module(spec, policy_path):
+@pytest.mark.parametrize("backend", ["torch", "numpy"])
+def test_flat_inference_paths_reproduce_the_exported_module(spec, policy_path, backend):
     import torch
 
     from fdq_ros.policy_node import LoadedPolicy
 
-    p = LoadedPolicy(policy_path)
-    assert p.fast_path
+    p = LoadedPolicy(policy_path, backend=backend)
+    assert p.backend == backend and p.fast_path
     x = np.random.default_rng(3).normal(size=(20, spec.obs_dim)).astype(np.float32) * 5
     with torch.inference_mode():  # one row at a time, as the node calls it (batched matmuls round differently)
-        ref = np.stack([p.module(torch.as_tensor(row[None])).numpy()[0] for row in x])
+        ref = np.stack([p.module(torch.as_tensor(row[None])).numpy()[0] for row in x]).astype(np.float64)
     got = np.stack([p(row) for row in x])
-    np.testing.assert_array_equal(got, ref.astype(np.float64))
+    if backend == "torch":  # the same aten kernels in the same order
+        np.testing.assert_array_equal(got, ref)
+    else:  # numpy sums the matmuls in another order: float32 rounding only
+        np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-6)
+    assert LoadedPolicy(policy_path).backend == "numpy"  # auto picks the fastest that agrees
 
 
 def _child_env():
@@ -305,3 +310,29 @@ def test_console_script_exits_2_on_a_missing_policy(tmp_path):
     assert proc.returncode == 2, proc.stderr
     assert "nope.pt2 does not exist" in proc.stderr and "Traceback" not in proc.stderr
     assert time.monotonic() - t0 < 120
+
+
+def test_timer_mode_commands_at_the_control_rate_from_the_latest_observation(ros_context, spec, policy_path):
+    node, peer, ex = _setup(ros_context, spec, policy_path, mode="timer", control_rate_hz=50, stale_timeout_s=0.4)
+    try:
+        spin_until(ex, lambda: False, 0.2)
+        assert peer.commands == [], "commanded before any observation"
+        peer.publish(_random_obs(spec), DT)
+        assert spin_until(ex, lambda: len(peer.commands) >= 3), "timer mode did not command repeatedly"
+        assert {cv.header_stamp_ns(c) for c in peer.commands} == {DT}
+        peer.publish(_random_obs(spec, 1), 2 * DT)
+        assert spin_until(ex, lambda: cv.header_stamp_ns(peer.commands[-1]) == 2 * DT)
+        assert spin_until(ex, lambda: node.stale, 5.0)  # no new observations: the watchdog stops it
+        n = len(peer.commands)
+        spin_until(ex, lambda: False, 0.3)
+        assert len(peer.commands) <= n + 1  # at most one in flight when it tripped
+    finally:
+        _teardown(node, peer, ex)
+
+
+@pytest.mark.parametrize("task", ["lift", "can"])
+def test_command_builder_builds_make_commands_message(task):
+    s = load_task_spec(task)
+    build = cv.CommandBuilder(s)
+    for action in (np.linspace(-1, 1, s.act_dim), s.command.safe_command):
+        assert build(action, 1_234_567_890_123) == cv.make_command(s, action, 1_234_567_890_123)
