@@ -1,0 +1,268 @@
+"""Training throughput, fdq vs d3rlpy: gradient updates/s of TD3+BC, IQL, CQL, AWAC and BCQ on the same
+data and settings (batch 256, 256-256 MLPs, obs 19, act 7, same torch thread count), plus fdq's
+forward-dynamics pretraining steps/s.
+
+fdq runs in this process; d3rlpy runs in a child process from its own virtual environment
+(benchmarks/d3rlpy_worker.py), created once with
+
+    python3 -m venv .venv-d3rlpy && .venv-d3rlpy/bin/pip install -r benchmarks/requirements-bench.txt
+
+and named by `--d3rlpy-python .venv-d3rlpy/bin/python` or the FDQ_D3RLPY_PYTHON environment variable
+(default: .venv-d3rlpy/bin/python under the repository, if it exists). Without it only the fdq side
+runs and the table says so.
+
+Rounds interleave the two sides per algorithm (fdq, d3rlpy, then d3rlpy, fdq in the next round), so
+load on a shared machine hits both alike; the table gives median updates/s of each side over rounds
+and the median of the per-round ratios (fdq / d3rlpy) with its range. fdq's algorithms are
+pretrained (Alg. 1) for a few steps and switched to RL first, as the Trainer runs them; every fdq
+step includes drawing its batch. `--fdq-set key=value` applies AlgoConfig overrides to every fdq
+algorithm (e.g. `--fdq-set fused_optimizer=false`).
+
+    python -m benchmarks.bench_training [--rounds 5] [--seconds 2] [--threads 1] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from benchmarks.bench_updates import synthetic_dataset
+from fdq_core.algos import make_algo_config, algorithm_class
+from fdq_core.batch import TensorBatchSampler
+from fdq_core.data.dataset import Normalizer
+
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS = Path(__file__).parent / "results" / "training.json"
+WORKER = Path(__file__).parent / "d3rlpy_worker.py"
+ALGOS = ("td3_bc", "iql", "cql", "awac", "bcq")
+PRETRAIN_STEPS = 10  # Alg. 1 steps before switching each fdq algorithm to RL
+SETUP_HINT = (
+    "d3rlpy side skipped: no d3rlpy environment. Create one with\n"
+    "    python3 -m venv .venv-d3rlpy && .venv-d3rlpy/bin/pip install -r benchmarks/requirements-bench.txt\n"
+    "and pass --d3rlpy-python .venv-d3rlpy/bin/python (or set FDQ_D3RLPY_PYTHON)."
+)
+
+
+def parse_value(text: str) -> Any:
+    lowered = text.lower()
+    if lowered in ("true", "false"):
+        return lowered == "true"
+    for cast in (int, float):
+        try:
+            return cast(text)
+        except ValueError:
+            pass
+    return text
+
+
+def fdq_steps(names: Sequence[str], sampler: TensorBatchSampler, obs_dim: int, act_dim: int, batch_size: int,
+              hidden: tuple[int, ...], overrides: dict[str, Any]) -> dict[str, Callable[[], None]]:
+    """One Trainer step (batch included) of each algorithm after a short pretraining, and 'pretrain':
+    one step of Alg. 1 (on TD3+BC's critics)."""
+    steps: dict[str, Callable[[], None]] = {}
+    for name in names:
+        cls = algorithm_class(name)
+        known = set(cls.config_class.__dataclass_fields__)
+        config = make_algo_config(name, {"hidden_sizes": hidden, **{k: v for k, v in overrides.items() if k in known}})
+        algo = cls(obs_dim, act_dim, config)
+        for _ in range(PRETRAIN_STEPS):
+            algo.pretrain_update(sampler.sample(batch_size))
+        algo.start_training()
+        steps[name] = (lambda a: lambda: a.update(sampler.sample(batch_size)))(algo)
+    pretrainer = algorithm_class("td3_bc")(obs_dim, act_dim, make_algo_config(
+        "td3_bc", {"hidden_sizes": hidden, **{k: v for k, v in overrides.items()
+                                               if k in algorithm_class("td3_bc").config_class.__dataclass_fields__}}))
+    steps["pretrain"] = lambda: pretrainer.pretrain_update(sampler.sample(batch_size))
+    return steps
+
+
+def rate(step: Callable[[], None], seconds: float) -> float:
+    n, start = 0, time.perf_counter()
+    while True:
+        step()
+        n += 1
+        elapsed = time.perf_counter() - start
+        if elapsed >= seconds and n >= 3:
+            return n / elapsed
+
+
+class D3rlpyWorker:
+    """The d3rlpy child process: one JSON request/answer per line."""
+
+    def __init__(self, python: str, data: Path, names: Sequence[str], threads: int, batch_size: int,
+                 hidden: str) -> None:
+        env = dict(os.environ)
+        # The ROS wheels' bootstrapper re-execs Python with its LD_LIBRARY_PATH; a child in another
+        # venv must start clean or it loads this venv's libraries.
+        env.pop("_ROS_WHEELS_BOOTSTRAP_COMPLETE", None)
+        env.pop("LD_LIBRARY_PATH", None)
+        env["OMP_NUM_THREADS"] = str(threads)
+        self.proc = subprocess.Popen(
+            [python, str(WORKER), "--data", str(data), "--algos", ",".join(names), "--threads", str(threads),
+             "--batch-size", str(batch_size), "--hidden", hidden],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+        )
+        self.info = self._read()
+
+    def _read(self) -> dict[str, Any]:
+        assert self.proc.stdout is not None
+        line = self.proc.stdout.readline()
+        if not line:
+            assert self.proc.stderr is not None
+            raise RuntimeError(f"d3rlpy worker exited:\n{self.proc.stderr.read()[-3000:]}")
+        return json.loads(line)
+
+    def rate(self, name: str, seconds: float) -> float:
+        assert self.proc.stdin is not None
+        self.proc.stdin.write(json.dumps({"algo": name, "seconds": seconds}) + "\n")
+        self.proc.stdin.flush()
+        return float(self._read()["updates_per_s"])
+
+    def close(self) -> None:
+        if self.proc.stdin:
+            self.proc.stdin.close()
+        try:
+            self.proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+
+
+def find_d3rlpy_python(flag: str | None) -> str | None:
+    candidate = flag or os.environ.get("FDQ_D3RLPY_PYTHON")
+    if candidate:
+        if not Path(candidate).exists():
+            raise SystemExit(f"d3rlpy python {candidate!r} does not exist.\n{SETUP_HINT}")
+        return candidate
+    default = ROOT / ".venv-d3rlpy" / "bin" / "python"
+    return str(default) if default.exists() else None
+
+
+def summarize(values: Sequence[float]) -> dict[str, float]:
+    return {"median": statistics.median(values), "min": min(values), "max": max(values)}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--algos", default=",".join(ALGOS))
+    p.add_argument("--rounds", type=int, default=5)
+    p.add_argument("--seconds", type=float, default=2.0, help="timed seconds per side per algorithm per round")
+    p.add_argument("--threads", type=int, default=1, help="torch intra-op threads on both sides")
+    p.add_argument("--batch-size", type=int, default=256)
+    p.add_argument("--hidden", default="256,256")
+    p.add_argument("--obs-dim", type=int, default=19)
+    p.add_argument("--act-dim", type=int, default=7)
+    p.add_argument("--size", type=int, default=100_000, help="transitions in the synthetic dataset")
+    p.add_argument("--fdq-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="AlgoConfig override for every fdq algorithm (repeatable)")
+    p.add_argument("--d3rlpy-python", default=None, help="python of the d3rlpy venv (or FDQ_D3RLPY_PYTHON)")
+    p.add_argument("--no-d3rlpy", action="store_true", help="fdq side only")
+    p.add_argument("--quick", action="store_true", help="smoke run: 1 round, short timings, small data")
+    p.add_argument("--out", default=str(RESULTS))
+    args = p.parse_args(argv)
+    if args.quick:
+        args.rounds, args.seconds, args.size = 1, min(args.seconds, 0.2), min(args.size, 5_000)
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+    hidden = tuple(int(h) for h in args.hidden.split(","))
+    names = [n for n in args.algos.split(",") if n]
+    overrides = dict((kv.split("=", 1)[0], parse_value(kv.split("=", 1)[1])) for kv in args.fdq_set)
+
+    dataset = synthetic_dataset(args.obs_dim, args.act_dim, args.size)
+    sampler = TensorBatchSampler(dataset, Normalizer.fit(dataset.observations), seed=0)
+    steps = fdq_steps(names, sampler, args.obs_dim, args.act_dim, args.batch_size, hidden, overrides)
+
+    python = None if args.no_d3rlpy else find_d3rlpy_python(args.d3rlpy_python)
+    worker: D3rlpyWorker | None = None
+    with tempfile.TemporaryDirectory() as tmp:
+        if python:
+            data = Path(tmp) / "data.npz"  # the exact normalised arrays fdq samples from
+            np.savez(data, observations=sampler.observations.numpy(), actions=sampler.actions.numpy(),
+                     rewards=sampler.rewards.numpy(), next_observations=sampler.next_observations.numpy(),
+                     terminals=sampler.dones.numpy())
+            worker = D3rlpyWorker(python, data, names, args.threads, args.batch_size, args.hidden)
+        elif not args.no_d3rlpy:
+            print(SETUP_HINT, file=sys.stderr)
+        try:
+            for step in steps.values():  # warm-up: allocator, kernels
+                for _ in range(3):
+                    step()
+            if worker:
+                for n in names:
+                    worker.rate(n, 0.0)
+            fdq: dict[str, list[float]] = {n: [] for n in steps}
+            d3: dict[str, list[float]] = {n: [] for n in names}
+            for r in range(args.rounds):
+                for n in names:
+                    order = ("fdq", "d3rlpy") if r % 2 == 0 else ("d3rlpy", "fdq")
+                    for side in order:
+                        if side == "fdq":
+                            fdq[n].append(rate(steps[n], args.seconds))
+                        elif worker:
+                            d3[n].append(worker.rate(n, args.seconds))
+                fdq["pretrain"].append(rate(steps["pretrain"], args.seconds))
+        finally:
+            if worker:
+                worker.close()
+
+    rows: dict[str, dict[str, Any]] = {}
+    for n in names:
+        row: dict[str, Any] = {"fdq": summarize(fdq[n]), "fdq_samples": fdq[n]}
+        if d3[n]:
+            ratios = [a / b for a, b in zip(fdq[n], d3[n], strict=True)]
+            row.update({"d3rlpy": summarize(d3[n]), "d3rlpy_samples": d3[n], "ratio": summarize(ratios)})
+        rows[n] = row
+    pretrain = summarize(fdq["pretrain"])
+    pretrain_vs_td3_bc = None
+    if "td3_bc" in fdq:
+        pretrain_vs_td3_bc = summarize([a / b for a, b in zip(fdq["pretrain"], fdq["td3_bc"], strict=True)])
+
+    threads = torch.get_num_threads()
+    print(f"updates/s: batch {args.batch_size}, hidden {args.hidden}, obs {args.obs_dim}, act {args.act_dim}, "
+          f"{threads} thread(s) each side, median of {args.rounds} interleaved round(s)"
+          + (f", fdq overrides {overrides}" if overrides else ""))
+    print(f"{'algorithm':<10} {'fdq':>9} {'d3rlpy':>9} {'fdq/d3rlpy':>11} {'ratio range':>14}")
+    for n in names:
+        row = rows[n]
+        if "ratio" in row:
+            ratio = row["ratio"]
+            print(f"{n:<10} {row['fdq']['median']:>9.1f} {row['d3rlpy']['median']:>9.1f} {ratio['median']:>10.2f}x "
+                  f"{ratio['min']:>6.2f}-{ratio['max']:.2f}x")
+        else:
+            print(f"{n:<10} {row['fdq']['median']:>9.1f} {'-':>9} {'-':>11}")
+    line = f"{'pretrain':<10} {pretrain['median']:>9.1f}   (forward-dynamics steps/s"
+    if pretrain_vs_td3_bc:
+        line += f"; {pretrain_vs_td3_bc['median']:.2f}x a TD3+BC update"
+    print(line + ")")
+
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({
+        "benchmark": "training",
+        "settings": {**{k: v for k, v in vars(args).items() if k != "d3rlpy_python"}, "threads_used": threads,
+                     "fdq_overrides": overrides, "torch": torch.__version__, "python": platform.python_version(),
+                     "machine": platform.machine(), "cpus": os.cpu_count(),
+                     "load_average": os.getloadavg(), "d3rlpy": worker.info if worker else None},
+        "algorithms": rows,
+        "pretrain_steps_per_s": pretrain,
+        "pretrain_vs_td3_bc_update": pretrain_vs_td3_bc,
+    }, indent=2))
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
