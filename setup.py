@@ -22,6 +22,8 @@ CONSOLE_SCRIPTS = [
     "evaluate = fdq_ros.evaluate:main",
     "fdq-evaluate = fdq_ros.evaluate:main",
     "trainer = fdq_ros.trainer_node:main",
+    "fdq-study = fdq_ros.study:main",
+    "fdq-main = fdq_ros.main_job:main",
 ]
 
 setup(

@@ -29,3 +29,10 @@ def linear_system_dataset(n: int = 2000, obs_dim: int = 5, act_dim: int = 2, see
         timeouts[i] = i % 50 == 49
     rewards = -(obs**2).sum(1)
     return TransitionDataset(obs, act, rewards, nxt, np.zeros(n, bool), timeouts)
+
+
+def fake_run(cell, run_dir, calls_file: str) -> dict:
+    """A sweep run function for tests: records that it ran and returns a value derived from the cell."""
+    with open(calls_file, "a") as f:
+        f.write(cell.key + "\n")
+    return {"score": cell.seed * 10 + cell.fraction}

@@ -1,0 +1,126 @@
+"""A resumable sweep runner: many independent runs, each storing its result as it finishes.
+
+A run is identified by its cell (algorithm, pretraining rate, dataset fraction, seed, ...); a cell
+whose `result.json` exists is skipped, so rerunning a sweep only does what is missing. Runs go to a
+local process pool by default (one torch thread per worker, as many workers as cores), or to Ray
+(`backend="ray"`: a local Ray by default, a cluster by `address`) when a user outgrows one machine.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+RESULT_FILE = "result.json"
+BACKENDS = ("local", "ray")
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One run of a study."""
+
+    algo: str
+    pretrain_rate: float
+    fraction: float
+    seed: int
+    condition: str = "default"  # e.g. the reward labelling ("sparse", "shaped")
+
+    @property
+    def key(self) -> str:
+        return f"{self.condition}/{self.algo}/pre{self.pretrain_rate:g}/frac{self.fraction:g}/seed{self.seed}"
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def cell_dir(root: str | os.PathLike, cell: Cell) -> Path:
+    return Path(root) / cell.key
+
+
+def load_results(root: str | os.PathLike) -> list[dict[str, Any]]:
+    """Every finished run's result under `root`."""
+    return [json.loads(p.read_text()) for p in sorted(Path(root).rglob(RESULT_FILE))]
+
+
+def pending(cells: Iterable[Cell], root: str | os.PathLike) -> list[Cell]:
+    return [c for c in cells if not (cell_dir(root, c) / RESULT_FILE).exists()]
+
+
+def write_result(run_dir: Path, result: dict[str, Any]) -> None:
+    """Atomic: a crash mid-write never leaves a result that looks finished."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    tmp = run_dir / f".{RESULT_FILE}.tmp"
+    tmp.write_text(json.dumps(result, indent=2))
+    os.replace(tmp, run_dir / RESULT_FILE)
+
+
+def _run_and_store(run_fn: Callable[..., dict[str, Any]], cell: Cell, root: str, kwargs: dict[str, Any]) -> dict[str, Any]:
+    import torch
+
+    torch.set_num_threads(1)  # workers share the cores: one thread each beats oversubscription
+    run_dir = cell_dir(root, cell)
+    result = {"cell": cell.to_dict(), **run_fn(cell, run_dir, **kwargs)}
+    write_result(run_dir, result)
+    return result
+
+
+def run_sweep(
+    cells: Sequence[Cell],
+    run_fn: Callable[..., dict[str, Any]],
+    root: str | os.PathLike,
+    workers: int = 0,
+    backend: str = "local",
+    address: str | None = None,
+    on_result: Callable[[dict[str, Any]], None] | None = None,
+    **kwargs: Any,
+) -> list[dict[str, Any]]:
+    """Run every cell not finished yet; returns the results of this call.
+
+    `run_fn(cell, run_dir, **kwargs) -> dict` must be a module-level function (it is pickled to
+    workers); it should itself resume from `run_dir` (fdq's Trainer does), so an interrupted run
+    continues rather than restarts.
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    todo = pending(cells, root)
+    results: list[dict[str, Any]] = []
+    if not todo:
+        return results
+    root = str(root)
+    if backend == "ray":
+        try:
+            import ray
+        except ImportError:
+            raise RuntimeError("backend 'ray' needs Ray: pip install 'ray[default]' (or use backend 'local')") from None
+        ray.init(address=address, ignore_reinit_error=True)
+        remote = ray.remote(num_cpus=1)(_run_and_store)
+        refs = [remote.remote(run_fn, cell, root, kwargs) for cell in todo]
+        while refs:
+            done, refs = ray.wait(refs, num_returns=1)
+            result = ray.get(done[0])
+            results.append(result)
+            if on_result:
+                on_result(result)
+        return results
+    workers = workers or os.cpu_count() or 1
+    if workers == 1:
+        for cell in todo:
+            result = _run_and_store(run_fn, cell, root, kwargs)
+            results.append(result)
+            if on_result:
+                on_result(result)
+        return results
+    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+        futures = [pool.submit(_run_and_store, run_fn, cell, root, kwargs) for cell in todo]
+        for future in as_completed(futures):
+            result = future.result()
+            results.append(result)
+            if on_result:
+                on_result(result)
+    return results

@@ -1,0 +1,243 @@
+"""The data-efficiency study: algorithms x pretraining x dataset fraction x seeds, each run trained
+on the same step budget and scored by closed-loop success, then tabulated and plotted like the
+paper (Table 2, Fig. 3, Fig. 6).
+
+    fdq-study run --dataset sparse=data/lift.hdf5 --task lift --algos td3_bc,iql \
+        --rates 0,0.1 --fractions 0.1,0.3,1 --seeds 0,1,2 --steps 100000 --eval-episodes 50 --out results/study
+    fdq-study report --root results/study --out results/study/report
+
+`run` is resumable (finished runs are skipped; an interrupted one resumes from its checkpoint) and
+parallel (one process per core, or `--backend ray [--address ...]`). During training, evaluation
+runs the simulator in-process (the same observation assembly and seeding as the sim arm node,
+without topics) for speed; the best and the final evaluation are both reported.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections import defaultdict
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fdq_core.sweep import BACKENDS, Cell, load_results, run_sweep
+
+EVAL_KEYS = ("eval/success_rate", "eval/return_mean")
+
+
+def run_cell(cell: Cell, run_dir: Path, datasets: dict[str, str], task: str, steps: int, eval_episodes: int,
+             eval_interval: int, eval_seed: int) -> dict[str, Any]:
+    """Train one cell (resuming if its run directory holds a checkpoint) and summarise its evaluations."""
+    from fdq_core.data.hdf5 import read_hdf5
+    from fdq_core.metrics import read_metrics
+    from fdq_core.training import TrainConfig, Trainer
+    from fdq_ros.evaluate import make_sim_evaluator
+
+    dataset = read_hdf5(datasets[cell.condition])
+    config = TrainConfig(
+        algo=cell.algo, total_steps=steps, pretrain_rate=cell.pretrain_rate, seed=cell.seed,
+        dataset_fraction=cell.fraction, eval_interval=eval_interval, eval_metric="eval/success_rate",
+        log_interval=min(1000, eval_interval or 1000), checkpoint_interval=eval_interval or 10_000,
+        progress=False, num_threads=1,
+    )
+    trainer = Trainer(config, dataset, run_dir / "train",
+                      evaluator=make_sim_evaluator(task, episodes=eval_episodes, seed=eval_seed))
+    result = trainer.run()
+    series = read_metrics(run_dir / "train" / "metrics.csv")
+    steps_s, success = series.get("eval/success_rate", (np.array([]), np.array([])))
+    return {
+        "transitions": len(trainer.dataset),
+        "pretrain_steps": config.pretrain_steps,
+        "total_steps": steps,
+        "eval_episodes": eval_episodes,
+        "final": {k: result.final_metrics.get(k) for k in EVAL_KEYS},
+        "best_success_rate": float(success.max()) if len(success) else None,
+        "curve": {"step": steps_s.tolist(), "success_rate": success.tolist()},
+    }
+
+
+def aggregate(results: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Mean and std over seeds per (condition, algo, pretrain_rate, fraction)."""
+    groups: dict[tuple, list[dict[str, Any]]] = defaultdict(list)
+    for r in results:
+        c = r["cell"]
+        groups[(c["condition"], c["algo"], c["pretrain_rate"], c["fraction"])].append(r)
+    rows = []
+    for (condition, algo, rate, fraction), rs in sorted(groups.items()):
+        best = np.array([r["best_success_rate"] for r in rs], dtype=float)
+        final = np.array([r["final"]["eval/success_rate"] for r in rs], dtype=float)
+        rows.append({
+            "condition": condition, "algo": algo, "pretrain_rate": rate, "fraction": fraction,
+            "seeds": len(rs), "best_mean": float(best.mean()), "best_std": float(best.std()),
+            "final_mean": float(final.mean()), "final_std": float(final.std()),
+            "transitions": rs[0]["transitions"], "total_steps": rs[0]["total_steps"],
+            "eval_episodes": rs[0]["eval_episodes"],
+        })
+    return rows
+
+
+def markdown_table(rows: Sequence[dict[str, Any]]) -> str:
+    lines = [
+        "| condition | algorithm | pretraining | fraction | transitions | seeds | best success % | final success % |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['condition']} | {r['algo']} | {r['pretrain_rate']:g} | {100 * r['fraction']:g}% | {r['transitions']} "
+            f"| {r['seeds']} | {100 * r['best_mean']:.1f} ± {100 * r['best_std']:.1f} "
+            f"| {100 * r['final_mean']:.1f} ± {100 * r['final_std']:.1f} |"
+        )
+    return "\n".join(lines)
+
+
+def plot_report(results: Sequence[dict[str, Any]], rows: Sequence[dict[str, Any]], out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    conditions = sorted({r["condition"] for r in rows})
+    algos = sorted({r["algo"] for r in rows})
+    fig, axes = plt.subplots(len(conditions), len(algos), figsize=(4 * len(algos), 3.2 * len(conditions)),
+                             squeeze=False)
+    for i, condition in enumerate(conditions):
+        for j, algo in enumerate(algos):
+            ax = axes[i, j]
+            for rate in sorted({r["pretrain_rate"] for r in rows}):
+                sel = [r for r in rows if r["condition"] == condition and r["algo"] == algo and r["pretrain_rate"] == rate]
+                if not sel:
+                    continue
+                x = [100 * r["fraction"] for r in sel]
+                y = [100 * r["best_mean"] for r in sel]
+                e = [100 * r["best_std"] for r in sel]
+                ax.errorbar(x, y, yerr=e, marker="o", capsize=3,
+                            label="vanilla" if rate == 0 else f"pretrained ({rate:g})")
+            ax.set_xscale("log")
+            ax.set_title(f"{algo} ({condition} reward)")
+            ax.set_xlabel("dataset fraction (%)")
+            ax.set_ylabel("best success rate (%)")
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=7)
+    fig.tight_layout()
+    paths.append(out / "success_vs_fraction.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+
+    fig, axes = plt.subplots(len(conditions), len(algos), figsize=(4 * len(algos), 3.2 * len(conditions)),
+                             squeeze=False)
+    for i, condition in enumerate(conditions):
+        for j, algo in enumerate(algos):
+            ax = axes[i, j]
+            sel = [r for r in results if r["cell"]["condition"] == condition and r["cell"]["algo"] == algo
+                   and r["cell"]["fraction"] == 1.0]
+            by_rate: dict[float, list] = defaultdict(list)
+            for r in sel:
+                by_rate[r["cell"]["pretrain_rate"]].append(r)
+            for rate, rs in sorted(by_rate.items()):
+                steps = rs[0]["curve"]["step"]
+                curves = np.array([r["curve"]["success_rate"] for r in rs if len(r["curve"]["step"]) == len(steps)])
+                if not len(steps) or not len(curves):
+                    continue
+                mean = 100 * curves.mean(0)
+                line = ax.plot(steps, mean, marker=".", label="vanilla" if rate == 0 else f"pretrained ({rate:g})")[0]
+                ax.fill_between(steps, mean - 100 * curves.std(0), mean + 100 * curves.std(0), alpha=0.15,
+                                color=line.get_color())
+                if rate > 0:
+                    ax.axvspan(0, rs[0]["pretrain_steps"], color="tab:orange", alpha=0.1)
+            ax.set_title(f"{algo}, 100% data ({condition})")
+            ax.set_xlabel("gradient step")
+            ax.set_ylabel("success rate (%)")
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=7)
+    fig.tight_layout()
+    paths.append(out / "learning_curves.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+    return paths
+
+
+def report(root: str | Path, out: str | Path) -> dict[str, Any]:
+    results = load_results(root)
+    if not results:
+        raise FileNotFoundError(f"no finished runs (result.json) under {root}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = aggregate(results)
+    table = markdown_table(rows)
+    (out / "results.md").write_text(table + "\n")
+    (out / "results.json").write_text(json.dumps({"rows": rows}, indent=2))
+    plots = plot_report(results, rows, out)
+    return {"rows": rows, "table": table, "plots": [str(p) for p in plots]}
+
+
+def _floats(text: str) -> list[float]:
+    return [float(x) for x in text.split(",") if x]
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="fdq-study", description=__doc__.split("\n\n")[0])
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="run (or resume) the sweep")
+    r.add_argument("--dataset", action="append", required=True, metavar="CONDITION=PATH",
+                   help="an HDF5 dataset per reward condition, e.g. sparse=data/lift.hdf5 (repeat)")
+    r.add_argument("--task", default="lift")
+    r.add_argument("--algos", default="td3_bc,iql")
+    r.add_argument("--rates", default="0,0.1", help="pretraining rates")
+    r.add_argument("--fractions", default="0.1,0.3,1")
+    r.add_argument("--seeds", default="0,1,2")
+    r.add_argument("--steps", type=int, default=100_000, help="gradient-step budget of every run")
+    r.add_argument("--eval-episodes", type=int, default=50)
+    r.add_argument("--eval-interval", type=int, default=10_000)
+    r.add_argument("--eval-seed", type=int, default=1000)
+    r.add_argument("--workers", type=int, default=0, help="parallel runs (0: one per core)")
+    r.add_argument("--backend", choices=BACKENDS, default="local")
+    r.add_argument("--address", help="Ray cluster address (backend ray); default: a local Ray")
+    r.add_argument("--out", required=True)
+    g = sub.add_parser("report", help="tabulate and plot finished runs")
+    g.add_argument("--root", required=True)
+    g.add_argument("--out", required=True)
+    args = p.parse_args(argv)
+
+    if args.command == "report":
+        try:
+            rep = report(args.root, args.out)
+        except FileNotFoundError as e:
+            print(f"fdq-study: error: {e}", file=sys.stderr)
+            return 2
+        print(rep["table"])
+        print("plots: " + ", ".join(rep["plots"]))
+        return 0
+
+    datasets = {}
+    for item in args.dataset:
+        condition, sep, path = item.partition("=")
+        if not sep or not Path(path).exists():
+            print(f"fdq-study: error: --dataset wants CONDITION=PATH of an existing file, got {item!r}", file=sys.stderr)
+            return 2
+        datasets[condition] = path
+    cells = [
+        Cell(algo, rate, fraction, seed, condition)
+        for condition in datasets for algo in args.algos.split(",") for rate in _floats(args.rates)
+        for fraction in _floats(args.fractions) for seed in (int(s) for s in args.seeds.split(","))
+    ]
+    print(f"fdq-study: {len(cells)} runs in {args.out}")
+
+    def show(result: dict[str, Any]) -> None:
+        c = result["cell"]
+        print(f"done {Cell(**c).key}: best {result['best_success_rate']}, final {result['final']}", flush=True)
+
+    run_sweep(cells, run_cell, args.out, workers=args.workers, backend=args.backend, address=args.address,
+              on_result=show, datasets=datasets, task=args.task, steps=args.steps,
+              eval_episodes=args.eval_episodes, eval_interval=args.eval_interval, eval_seed=args.eval_seed)
+    rep = report(args.out, Path(args.out) / "report")
+    print(rep["table"])
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,50 @@
+"""The sweep runner: every cell once, results stored as they finish, reruns skip finished cells."""
+
+import json
+
+import pytest
+
+from fdq_core.sweep import Cell, load_results, pending, run_sweep
+from fdq_ros.study import aggregate, markdown_table
+from helpers import fake_run
+
+
+def cells():
+    return [Cell("td3_bc", rate, frac, seed) for rate in (0.0, 0.1) for frac in (0.1, 1.0) for seed in (0, 1)]
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_runs_each_cell_once_and_resumes(tmp_path, workers):
+    calls = tmp_path / "calls.txt"
+    first = run_sweep(cells()[:3], fake_run, tmp_path / "sweep", workers=workers, calls_file=str(calls))
+    assert len(first) == 3
+    assert len(pending(cells(), tmp_path / "sweep")) == 5
+    second = run_sweep(cells(), fake_run, tmp_path / "sweep", workers=workers, calls_file=str(calls))
+    assert len(second) == 5  # only the missing ones ran
+    ran = calls.read_text().split()
+    assert sorted(ran) == sorted(c.key for c in cells())
+    stored = load_results(tmp_path / "sweep")
+    assert len(stored) == 8
+    for r in stored:
+        cell = Cell(**r["cell"])
+        assert r["score"] == cell.seed * 10 + cell.fraction
+
+
+def test_unknown_backend_is_refused(tmp_path):
+    with pytest.raises(ValueError, match="backend"):
+        run_sweep(cells(), fake_run, tmp_path, backend="slurm", calls_file=str(tmp_path / "c"))
+
+
+def test_aggregate_mean_and_std_over_seeds():
+    def result(rate, frac, seed, best, final):
+        return {"cell": Cell("iql", rate, frac, seed, "sparse").to_dict(), "best_success_rate": best,
+                "final": {"eval/success_rate": final}, "transitions": 100, "total_steps": 10, "eval_episodes": 5}
+
+    rows = aggregate([result(0.1, 1.0, 0, 0.2, 0.1), result(0.1, 1.0, 1, 0.4, 0.3), result(0.0, 1.0, 0, 0.0, 0.0)])
+    by_rate = {r["pretrain_rate"]: r for r in rows}
+    assert by_rate[0.1]["seeds"] == 2
+    assert by_rate[0.1]["best_mean"] == pytest.approx(0.3) and by_rate[0.1]["best_std"] == pytest.approx(0.1)
+    assert by_rate[0.1]["final_mean"] == pytest.approx(0.2)
+    table = markdown_table(rows)
+    assert "| sparse | iql | 0.1 | 100% | 100 | 2 | 30.0 ± 10.0 | 20.0 ± 10.0 |" in table
+    json.dumps(rows)
