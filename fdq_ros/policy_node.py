@@ -213,7 +213,10 @@ class LoadedPolicy:
         self.action = np.zeros(self.act_dim, dtype=np.float64)
         self._forward: Callable[[], Any] = lambda: self.module(self._obs_t)
         self.backend = "module"
-        order = {"auto": ("numpy", "torch"), "numpy": ("numpy",), "torch": ("torch",), "module": ()}[backend]
+        # auto = torch: its intra-op threads follow torch.set_num_threads(1). The numpy graph is ~30% faster
+        # in a tight loop, but numpy's OpenBLAS wakes its own worker threads for the 256x256 matmuls,
+        # which measured ~0.5 ms per inference inside a busy executor on a loaded 2-core machine.
+        order = {"auto": ("torch",), "numpy": ("numpy",), "torch": ("torch",), "module": ()}[backend]
         for name in order:
             fast = flat_program(self.module, name)
             if fast is not None and self._agrees(fast, name):
@@ -306,8 +309,9 @@ class PolicyNode(Node):
         self.diagnostics_period_s = declare_float(self, "diagnostics_period_s", 1.0,
                                                   "seconds between /diagnostics reports (0: none)")
         num_threads = declare_int(self, "num_threads", 1, "torch intra-op threads for inference")
-        backend = declare_str(self, "inference_backend", "auto", "auto: numpy, else torch, else the exported module, "
-                              "whichever first reproduces the exported module at load; or force one",
+        backend = declare_str(self, "inference_backend", "auto", "auto/torch: the exported graph as flat torch code "
+                              "(bit-identical, checked at load; else the exported module as loaded); numpy: the same "
+                              "graph in numpy (float32 rounding; OpenBLAS threads are not limited); module: as loaded",
                               LoadedPolicy.BACKENDS)
         qos_depth = declare_int(self, "qos_depth", 10, "queue depth of the observation subscriptions and the "
                                 "command publisher (reliable, volatile)")

@@ -60,7 +60,7 @@ def test_one_episode_closed_loop_in_one_process(one_process, spec):
     assert info["sim_counts"]["rejected"] == 0
     d = info["policy_diagnostics"]
     assert d["commands"] >= HORIZON and d["skipped_observations"] == 0 and d["dropped_nonfinite_actions"] == 0
-    assert d["inference_backend"] == "numpy"
+    assert d["inference_backend"] == "torch"
 
 
 def test_eval_info_json_contents_and_plot(one_process):

@@ -1,0 +1,323 @@
+"""Policy node latency: observation published -> command received, vs a bare rclpy ping-pong.
+
+    python -m benchmarks.bench_policy_latency --rounds 5 --iters 300 [--policy run/policy.pt2]
+
+Each round trip publishes one observation set of the task spec (Lift: two PoseStamped, a JointState and
+a Vector3Stamped with the same stamp) and waits for the command (a JointState) that answers that stamp.
+
+Servers:
+  bare:   a plain rclpy node that waits for the same four messages and publishes a pre-built JointState
+          with that stamp (no extraction, no inference: the floor for this message pattern)
+  policy: the policy node (lock-step), exported policy with the default network
+Placement:
+  1proc:  client and server nodes on one SingleThreadedExecutor in this process
+  2proc:  the server in its own process (`python -m ...`), the client here
+Every setup has its own DDS domain; rounds run bare/policy x 1proc/2proc interleaved, and the table
+shows the median over rounds of each round's p50/p90/p99, and the p50 ratio to the bare ping-pong in
+the same placement. Inference alone (the node's flat fast path and the exported module as loaded) is
+timed in a loop. JSON goes to benchmarks/results/policy_latency.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+os.environ.pop("RMW_IMPLEMENTATION", None)
+
+REPO = Path(__file__).resolve().parent.parent
+RESULTS = Path(__file__).resolve().parent / "results" / "policy_latency.json"
+
+
+def _qos() -> Any:
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+def make_bare_server(spec: Any, context: Any) -> Any:
+    """The floor: same subscriptions and publication as the policy node, nothing in between."""
+    from rclpy.node import Node
+
+    from fdq_ros import conversions as cv
+
+    node = Node("bare_server", context=context)
+    topics = list(spec.observation_topics)
+    last = dict.fromkeys(topics, -1)
+    answered = [-1]
+    cmd = cv.make_command(spec, spec.command.safe_command, 0)
+    pub = node.create_publisher(cv.message_class(spec.command.type), spec.command.topic, _qos())
+
+    def make_cb(topic: str) -> Any:
+        def cb(msg: Any) -> None:
+            st = msg.header.stamp
+            stamp = st.sec * 1_000_000_000 + st.nanosec
+            last[topic] = stamp
+            if stamp == answered[0] or any(v != stamp for v in last.values()):
+                return
+            answered[0] = stamp
+            cmd.header.stamp = st
+            pub.publish(cmd)
+        return cb
+
+    for t in topics:
+        node.create_subscription(cv.message_class(spec.observation_topics[t]), t, make_cb(t), _qos())
+    node.pub = pub
+    return node
+
+
+class Client:
+    """Publishes observation sets and times the command that answers each."""
+
+    def __init__(self, spec: Any, context: Any) -> None:
+        import numpy as np
+        from rclpy.node import Node
+
+        from fdq_ros import conversions as cv
+
+        sys.path.insert(0, str(REPO / "test"))
+        from policy_helpers import observation_messages
+
+        self.node = Node("latency_client", context=context)
+        self.msgs = observation_messages(spec, np.random.default_rng(0).normal(size=spec.obs_dim) * 0.1, 1)
+        self.pubs = [(self.node.create_publisher(cv.message_class(spec.observation_topics[t]), t, _qos()), m)
+                     for t, m in self.msgs.items()]
+        self.got: dict[int, float] = {}
+        self.cmd_topic = spec.command.topic
+        self.node.create_subscription(cv.message_class(spec.command.type), spec.command.topic, self._on_cmd, _qos())
+        self.stamp = 0
+
+    def _on_cmd(self, msg: Any) -> None:
+        st = msg.header.stamp
+        self.got[st.sec * 1_000_000_000 + st.nanosec] = time.perf_counter()
+
+    def connected(self, server_pub: Any | None = None) -> bool:
+        ok = all(p.get_subscription_count() >= 1 for p, _ in self.pubs)
+        if server_pub is not None:
+            return ok and server_pub.get_subscription_count() >= 1
+        return ok and self.node.count_publishers(self.cmd_topic) >= 1
+
+    def round_trip(self, executor: Any, timeout_s: float = 1.0) -> float | None:
+        from fdq_ros import conversions as cv
+
+        self.stamp += 1_000_000
+        stamp = cv.ns_to_stamp(self.stamp)
+        for _p, m in self.pubs:
+            m.header.stamp = stamp
+        t0 = time.perf_counter()
+        for p, m in self.pubs:
+            p.publish(m)
+        deadline = t0 + timeout_s
+        while self.stamp not in self.got:
+            executor.spin_once(timeout_sec=0.05)
+            if time.perf_counter() > deadline:
+                return None
+        return self.got.pop(self.stamp) - t0
+
+
+class Setup:
+    """One server kind in one placement, on its own DDS domain."""
+
+    def __init__(self, kind: str, placement: str, spec: Any, policy_path: str, domain: int, tmp: Path) -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.parameter import Parameter
+
+        self.kind, self.placement, self.proc = kind, placement, None
+        self.context = rclpy.context.Context()
+        rclpy.init(args=[], context=self.context, domain_id=domain)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.nodes = []
+        server_pub = None
+        if placement == "1proc":
+            if kind == "bare":
+                server = make_bare_server(spec, self.context)
+            else:
+                from fdq_ros.policy_node import PolicyNode
+
+                server = PolicyNode(spec, context=self.context, parameter_overrides=[
+                    Parameter("policy", value=policy_path), Parameter("qos_depth", value=10)])
+            self.nodes.append(server)
+            server_pub = server.pub
+        else:
+            env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+            env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
+            if kind == "bare":
+                cmd = [sys.executable, "-m", "benchmarks.bench_policy_latency", "--serve-bare"]
+            else:
+                cmd = [sys.executable, "-m", "fdq_ros.policy_node", "--ros-args", "-p", f"policy:={policy_path}",
+                       "-p", "task:=lift"]
+            self.proc = subprocess.Popen(cmd, env=env, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                         text=True)
+        self.client = Client(spec, self.context)
+        self.nodes.append(self.client.node)
+        for n in self.nodes:
+            self.executor.add_node(n)
+        deadline = time.monotonic() + 120
+        while not self.client.connected(server_pub):
+            self.executor.spin_once(timeout_sec=0.05)
+            if self.proc is not None and self.proc.poll() is not None:
+                raise RuntimeError(f"{kind} server exited: {self.proc.stderr.read()[-2000:]}")
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"{kind}/{placement}: client and server did not connect")
+        end = time.monotonic() + 0.5
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.05)
+        while self.client.round_trip(self.executor, timeout_s=2.0) is None:  # warm up until answered
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"{kind}/{placement}: no answer")
+
+    def run(self, iters: int) -> tuple[list[float], int]:
+        lat, lost = [], 0
+        for _ in range(iters):
+            dt = self.client.round_trip(self.executor)
+            if dt is None:
+                lost += 1
+            else:
+                lat.append(dt)
+        return lat, lost
+
+    def close(self) -> None:
+        for n in self.nodes:
+            self.executor.remove_node(n)
+            n.destroy_node()
+        self.executor.shutdown()
+        self.context.try_shutdown()
+        if self.proc is not None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+
+
+def _pct(values: list[float], q: float) -> float:
+    import numpy as np
+
+    return float(np.percentile(np.asarray(values), q)) if values else float("nan")
+
+
+def inference_times(policy_path: str, n: int = 3000) -> dict[str, float]:
+    """Median/p99 of LoadedPolicy.infer() per backend (numpy flat graph, torch flat graph, the exported
+    module as torch.export loads it), interleaved."""
+    import numpy as np
+
+    from fdq_ros.policy_node import LoadedPolicy
+
+    pols = {b: LoadedPolicy(policy_path, num_threads=1, backend=b) for b in ("numpy", "torch", "module")}
+    times: dict[str, list[float]] = {b: [] for b in pols}
+    for _rep in range(5):
+        for b, p in pols.items():
+            for _ in range(50):
+                p.infer()
+            for _ in range(n // 5):
+                t0 = time.perf_counter()
+                p.infer()
+                times[b].append(time.perf_counter() - t0)
+    out: dict[str, float] = {}
+    for b, ts in times.items():
+        out[f"{b}_us_p50"] = float(np.median(ts) * 1e6)
+        out[f"{b}_us_p99"] = _pct(ts, 99) * 1e6
+    return out
+
+
+def _serve_bare() -> None:
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    from fdq_ros.task_spec import load_task_spec
+
+    rclpy.init()
+    node = make_bare_server(load_task_spec("lift"), rclpy.get_default_context())
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--policy", default="", help="exported policy (.pt2); default: train a tiny one (default net)")
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--iters", type=int, default=300, help="round trips per setup per round")
+    parser.add_argument("--domain-base", type=int, default=60, help="setups use domains base..base+3")
+    parser.add_argument("--out", default=str(RESULTS))
+    parser.add_argument("--serve-bare", action="store_true", help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.serve_bare:
+        _serve_bare()
+        return 0
+    import torch
+
+    from fdq_ros.task_spec import load_task_spec
+
+    torch.set_num_threads(1)
+    spec = load_task_spec("lift")
+    tmp = Path(tempfile.mkdtemp(prefix="bench_policy_"))
+    policy_path = args.policy
+    if not policy_path:
+        sys.path.insert(0, str(REPO / "test"))
+        from policy_helpers import train_tiny_policy
+
+        policy_path = str(train_tiny_policy(spec, tmp / "run", steps=10))
+    names = [("bare", "1proc"), ("policy", "1proc"), ("bare", "2proc"), ("policy", "2proc")]
+    setups = {}
+    try:
+        for i, (kind, place) in enumerate(names):
+            setups[(kind, place)] = Setup(kind, place, spec, policy_path, args.domain_base + i, tmp)
+        per_round: dict[tuple[str, str], list[dict[str, float]]] = {k: [] for k in names}
+        lost = dict.fromkeys(names, 0)
+        for r in range(args.rounds):
+            for k in (names if r % 2 == 0 else names[::-1]):  # A B A B ..., alternating order too
+                lat, n_lost = setups[k].run(args.iters)
+                lost[k] += n_lost
+                per_round[k].append({"p50": _pct(lat, 50), "p90": _pct(lat, 90), "p99": _pct(lat, 99)})
+    finally:
+        for s in setups.values():
+            s.close()
+    inf = inference_times(policy_path)
+    rows = []
+    for kind, place in names:
+        med = {q: statistics.median(x[q] for x in per_round[(kind, place)]) * 1e3 for q in ("p50", "p90", "p99")}
+        rows.append({"server": kind, "placement": place, **{f"{q}_ms": v for q, v in med.items()},
+                     "lost": lost[(kind, place)]})
+    for row in rows:
+        bare = next(b for b in rows if b["server"] == "bare" and b["placement"] == row["placement"])
+        row["p50_ratio_vs_bare"] = row["p50_ms"] / bare["p50_ms"]
+    print(f"| server | placement | p50 ms | p90 ms | p99 ms | p50 / bare | lost |\n|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['server']} | {r['placement']} | {r['p50_ms']:.3f} | {r['p90_ms']:.3f} | {r['p99_ms']:.3f} | "
+              f"{r['p50_ratio_vs_bare']:.2f}x | {r['lost']} |")
+    print("inference alone (p50/p99 us): " + ", ".join(
+        f"{b} {inf[f'{b}_us_p50']:.0f}/{inf[f'{b}_us_p99']:.0f}" for b in ("numpy", "torch", "module"))
+        + "  (torch: the node's default flat graph; numpy: optional; module: the exported program as loaded)")
+    result = {"rows": rows, "inference": inf, "rounds": args.rounds, "iters": args.iters,
+              "per_round": {f"{k[0]}/{k[1]}": v for k, v in per_round.items()},
+              "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
+                          "load_avg": os.getloadavg()}, "policy": "tiny default-net" if not args.policy else policy_path,
+              "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=1) + "\n")
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
