@@ -382,10 +382,14 @@ def evaluate_policy(policy_path: str | os.PathLike, task: str | TaskSpec | None 
     record_bag: record the spec's topics to this (new) rosbag2 directory; processes: sim and policy node
     as separate processes; context: an initialised rclpy Context to use (else one is made on domain_id).
     Raises EvaluationError if the loop stalls or a process dies; FileNotFoundError / ValueError on bad input.
+    The topic names are fixed by the spec: two evaluations at once need different domain_ids. torch's
+    thread count (the in-process policy node runs with 1) is restored on return.
     """
     import rclpy
+    import torch
     from rclpy.executors import SingleThreadedExecutor
 
+    torch_threads = torch.get_num_threads()  # the in-process policy node sets 1 thread: restored at the end
     policy_path = str(policy_path)
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
@@ -528,6 +532,7 @@ def evaluate_policy(policy_path: str | os.PathLike, task: str | TaskSpec | None 
         if own_context:
             context.try_shutdown()
         exit_codes = _stop(procs)
+        torch.set_num_threads(torch_threads)
         if bag_final is not None and (work / bag_final.name).is_dir() and completed:
             os.replace(work / bag_final.name, bag_final)
         shutil.rmtree(work, ignore_errors=True)

@@ -33,13 +33,22 @@ def policy_path(spec, tmp_path_factory):
     return train_tiny_policy(spec, tmp_path_factory.mktemp("policy"))
 
 
+THREADS = {}
+
+
 @pytest.fixture(scope="module")
 def one_process(policy_path, tmp_path_factory):
+    import torch
+
     from fdq_ros.evaluate import evaluate_policy
+
+    torch.set_num_threads(2)
+    THREADS["before"] = torch.get_num_threads()
 
     out = tmp_path_factory.mktemp("eval")
     info = evaluate_policy(policy_path, "lift", episodes=1, seed=SEED, horizon=HORIZON, out_dir=out,
                            domain_id=int(os.environ["ROS_DOMAIN_ID"]))
+    THREADS["after"] = torch.get_num_threads()
     return info, out
 
 
@@ -61,6 +70,8 @@ def test_one_episode_closed_loop_in_one_process(one_process, spec):
     d = info["policy_diagnostics"]
     assert d["commands"] >= HORIZON and d["skipped_observations"] == 0 and d["dropped_nonfinite_actions"] == 0
     assert d["inference_backend"] == "torch"
+    # The in-process policy node ran with 1 torch thread; the caller's setting is restored.
+    assert THREADS["after"] == THREADS["before"]
 
 
 def test_eval_info_json_contents_and_plot(one_process):
@@ -165,3 +176,25 @@ def test_evaluate_stops_cleanly_on_sigint_and_writes_nothing(policy_path, tmp_pa
     assert "interrupted" in output and "Traceback" not in output, output
     assert not (out / "eval_info.json").exists()
     assert np.isfinite(proc.returncode)
+
+
+def test_a_successful_episode_is_tallied_as_success_with_sparse_return_one(spec):
+    """The scripted expert (noise-free) lifts the cube: success ends the episode, sparse return 1."""
+    from fdq_ros.behavior import LiftExpert
+    from fdq_ros.evaluate import evaluate_policy_fn
+
+    expert = LiftExpert()
+    slices, start = {}, 0
+    for f in spec.observation:
+        slices[f.name] = slice(start, start + f.dim)
+        start += f.dim
+
+    def policy_fn(obs):
+        return expert.act({name: np.asarray(obs[sl], dtype=np.float64) for name, sl in slices.items()})
+
+    res = evaluate_policy_fn(policy_fn, spec, episodes=1, seed=SEED, horizon=150)
+    [ep] = res["per_episode"]
+    assert ep["success"] and ep["terminated"] and not ep["truncated"], ep
+    assert ep["sparse_return"] == 1.0 and ep["return"] == 1.0 and 10 < ep["length"] < 150
+    assert res["aggregated"]["success_rate"] == 1.0
+
