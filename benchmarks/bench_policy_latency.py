@@ -300,7 +300,7 @@ def main(argv: list[str] | None = None) -> int:
     for row in rows:
         bare = next(b for b in rows if b["server"] == "bare" and b["placement"] == row["placement"])
         row["p50_ratio_vs_bare"] = row["p50_ms"] / bare["p50_ms"]
-    print(f"| server | placement | p50 ms | p90 ms | p99 ms | p50 / bare | lost |\n|---|---|---|---|---|---|---|")
+    print("| server | placement | p50 ms | p90 ms | p99 ms | p50 / bare | lost |\n|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['server']} | {r['placement']} | {r['p50_ms']:.3f} | {r['p90_ms']:.3f} | {r['p99_ms']:.3f} | "
               f"{r['p50_ratio_vs_bare']:.2f}x | {r['lost']} |")

@@ -225,7 +225,6 @@ class EpisodeMonitor(Node):
         from diagnostic_msgs.msg import DiagnosticArray
         from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-        from fdq_ros.conversions import message_class
 
         self.spec = spec
         self.tally = EpisodeTally(run_seed)

@@ -60,7 +60,7 @@ def check_policy_matches_spec(meta: dict[str, Any], spec: TaskSpec, policy_path:
         problems.append(f"action has {meta.get('act_dim')} values in the policy, {spec.act_dim} in the spec")
     names = meta.get("feature_names")
     if names is not None and list(names) != spec.feature_names:
-        diff = [(i, a, b) for i, (a, b) in enumerate(zip(names, spec.feature_names)) if a != b]
+        diff = [(i, a, b) for i, (a, b) in enumerate(zip(names, spec.feature_names, strict=False)) if a != b]
         first = f"; first difference at [{diff[0][0]}]: policy {diff[0][1]!r} vs spec {diff[0][2]!r}" if diff else ""
         problems.append(f"feature names differ (policy: {len(names)}, spec: {len(spec.feature_names)}){first}")
     fp = meta.get("task_spec_fingerprint")
