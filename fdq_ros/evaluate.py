@@ -632,7 +632,7 @@ def _ros_parameters(argv: list[str]) -> dict[str, Any]:
     ctx = rclpy.context.Context()
     rclpy.init(args=["fdq-evaluate", *argv], context=ctx)
     try:
-        node = Node("evaluate_params", context=ctx)
+        node = Node("evaluate", context=ctx)
         out: dict[str, Any] = {}
         for name, (default, desc) in _PARAMS.items():
             declare = declare_bool if isinstance(default, bool) else declare_int if isinstance(default, int) \

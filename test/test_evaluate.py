@@ -144,7 +144,7 @@ def _child_env():
 def test_evaluate_console_script_with_params_file(policy_path, tmp_path):
     out = tmp_path / "eval"
     params = tmp_path / "evaluate.yaml"
-    params.write_text(yaml.safe_dump({"evaluate_params": {"ros__parameters": {
+    params.write_text(yaml.safe_dump({"evaluate": {"ros__parameters": {
         "policy": str(policy_path), "episodes": 1, "seed": SEED, "horizon": 3, "out": str(out)}}}))
     proc = subprocess.run([sys.executable, "-m", "fdq_ros.evaluate", "--ros-args", "--params-file", str(params)],
                           env=_child_env(), cwd=tmp_path, capture_output=True, text=True, timeout=240)
