@@ -71,7 +71,7 @@ def train_main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--eval", choices=EVALUATORS, default="none", help="evaluation environment")
     p.add_argument("--eval-interval", type=int, default=0)
     p.add_argument("--eval-episodes", type=int, default=10)
-    p.add_argument("--threads", type=int, default=0, help="torch threads (0: default)")
+    p.add_argument("--threads", type=int, default=1, help="torch threads (0: torch's default)")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="algorithm setting")
     p.add_argument("--joint-loss-weight", type=float, metavar="W",

@@ -58,7 +58,8 @@ class TrainConfig:
     eval_interval: int = 0  # steps between evaluations (0: only at the end); needs an evaluator
     eval_metric: str = "eval/return_mean"  # what "best" means for policy_best.pt2
     checkpoint_interval: int = 10_000  # steps between checkpoints (also written at the end and on stop)
-    num_threads: int = 0  # torch intra-op threads (0: torch's default)
+    num_threads: int = 1  # torch intra-op threads (0: torch's default). 1: these small nets gain little from
+    # more, and 2 threads collapse on shared cores (measured under load 9: 0.7 steps/s vs 159 with 1)
     device: str = "cpu"  # torch device
     progress: bool = True  # show a tqdm bar
     algo_params: dict[str, Any] = field(default_factory=dict)  # overrides of the algorithm's settings

@@ -119,7 +119,7 @@ class TrainerNode(Node):
             "eval_interval": i("eval_interval", 0, "steps between closed-loop evaluations (0: only at the end)"),
             "eval_episodes": i("eval_episodes", 0, "sim episodes per evaluation (0: no evaluation)"),
             "eval_seed": i("eval_seed", 1000, "seed of the first evaluation episode"),
-            "num_threads": i("num_threads", 0, "torch threads (0: torch's default)"),
+            "num_threads": i("num_threads", 1, "torch threads (0: torch's default; 1 avoids oversubscribing shared cores)"),
             "progress_bar": b("progress_bar", True, "show a tqdm bar in the terminal"),
             "exit_when_done": b("exit_when_done", True, "shut the node down once training has finished"),
         }
