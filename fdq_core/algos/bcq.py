@@ -3,8 +3,8 @@ perturbation actor nudges its samples by at most `phi`, and twin critics regress
 `n_action_samples` perturbed samples at s' (soft clipped double-Q with weight `lmbda`).
 
 Acting is argmax-Q over perturbed decoder samples. So that the deployed policy is a deterministic
-function of the observation (and exports with torch.export), it decodes a fixed latent set
-(z = 0 and n - 1 draws of BCQ's clipped N(0, 1), stored with the weights) instead of fresh noise.
+function of the observation (and exports with torch.export), it decodes a fixed latent set (z = 0
+and `policy_samples` - 1 draws of BCQ's clipped N(0, 1), stored with the weights), not fresh noise.
 The VAE and perturbation nets use `hidden_sizes` like the critics (BCQ's paper used 750-750/400-300).
 """
 
@@ -105,8 +105,11 @@ class BCQPolicy(nn.Module):
 class BCQConfig(AlgoConfig):
     phi: float = 0.05  # largest perturbation of a decoded action (action units, actions in [-1, 1])
     lmbda: float = 0.75  # weight of min over max in the soft clipped double-Q target
-    n_action_samples: int = 10  # decoded actions per state, in the target and in the deployed policy
-    vae_lr: float = 3e-4  # Adam learning rate of the VAE
+    n_action_samples: int = 10  # decoded actions per state in the TD target
+    policy_samples: int = 100  # fixed latents the deployed policy picks the best of (BCQ acts with 100)
+    critic_lr: float = 1e-3  # BCQ's learning rates (Adam's default in the reference code)
+    actor_lr: float = 1e-3
+    vae_lr: float = 1e-3  # Adam learning rate of the VAE
     kl_weight: float = 0.5  # weight of the KL term of the VAE loss
 
 
@@ -120,7 +123,7 @@ class BCQ(OfflineAlgorithm):
         self.vae = ConditionalVAE(self.obs_dim, self.act_dim, hidden).to(self.device)
         self.perturbation = PerturbationActor(self.obs_dim, self.act_dim, hidden, cfg.phi).to(self.device)
         self.perturbation_target = copy.deepcopy(self.perturbation).requires_grad_(False)
-        self.actor = BCQPolicy(self.vae, self.perturbation, self.critic, hidden, cfg.n_action_samples)
+        self.actor = BCQPolicy(self.vae, self.perturbation, self.critic, hidden, cfg.policy_samples)
         self.vae_optimizer = make_optimizer(self.vae.parameters(), cfg.vae_lr, cfg.fused_optimizer)
         self.actor_optimizer = make_optimizer(self.perturbation.parameters(), cfg.actor_lr, cfg.fused_optimizer)
 

@@ -81,13 +81,14 @@ class CQL(SAC):
         td_loss, metrics = super().critic_loss(batch, q)
         gap = self.conservative_gap(batch, q)
         if self.config.lagrange:
-            alpha_prime = self.log_alpha_prime.exp().clamp(0.0, self.config.alpha_prime_max)
-            alpha_prime_loss = -(alpha_prime * self.config.cql_alpha * (gap.detach() - self.config.target_action_gap)).mean()
+            # Dual ascent: alpha' grows while the gap exceeds its target, shrinks below it.
+            cfg = self.config
+            alpha_prime = self.log_alpha_prime.exp().clamp(0.0, cfg.alpha_prime_max)
+            alpha_prime_loss = -(alpha_prime * cfg.cql_alpha * (gap.detach() - cfg.target_action_gap)).mean()
             self.alpha_prime_optimizer.zero_grad(set_to_none=True)
             alpha_prime_loss.backward()
             self.alpha_prime_optimizer.step()
-            weight = alpha_prime.detach() * self.config.cql_alpha
-            penalty = (weight * (gap - self.config.target_action_gap)).sum()
+            penalty = (alpha_prime.detach() * cfg.cql_alpha * (gap - cfg.target_action_gap)).sum()
             metrics["charts/alpha_prime"] = alpha_prime.item()
         else:
             penalty = self.config.cql_alpha * gap.sum()
