@@ -13,8 +13,8 @@ Placement:
   1proc:  client and server nodes on one SingleThreadedExecutor in this process
   2proc:  the server in its own process (`python -m ...`), the client here
 Every setup has its own DDS domain; rounds run bare/policy x 1proc/2proc interleaved, and the table
-shows the median over rounds of each round's p50/p90/p99, and the p50 ratio to the bare ping-pong in
-the same placement. Inference alone (the node's flat fast path and the exported module as loaded) is
+shows the median over rounds of each round's p50/p90/p99, the ratio of those p50 medians to the bare
+ping-pong in the same placement, and the median of the per-round (paired) p50 ratios. Inference alone (the node's flat fast path and the exported module as loaded) is
 timed in a loop. JSON goes to benchmarks/results/policy_latency.json.
 """
 
@@ -300,13 +300,17 @@ def main(argv: list[str] | None = None) -> int:
     for row in rows:
         bare = next(b for b in rows if b["server"] == "bare" and b["placement"] == row["placement"])
         row["p50_ratio_vs_bare"] = row["p50_ms"] / bare["p50_ms"]
-    print("| server | placement | p50 ms | p90 ms | p99 ms | p50 / bare | lost |\n|---|---|---|---|---|---|---|")
+        # Paired: each round's p50 over the bare p50 of the same round (robust to load drifting between rounds).
+        mine, floor = per_round[(row["server"], row["placement"])], per_round[("bare", row["placement"])]
+        row["p50_ratio_paired_median"] = statistics.median(a["p50"] / b["p50"] for a, b in zip(mine, floor, strict=True))
+    print("| server | placement | p50 ms | p90 ms | p99 ms | p50 / bare | paired p50 ratio | lost |\n"
+          "|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['server']} | {r['placement']} | {r['p50_ms']:.3f} | {r['p90_ms']:.3f} | {r['p99_ms']:.3f} | "
-              f"{r['p50_ratio_vs_bare']:.2f}x | {r['lost']} |")
+              f"{r['p50_ratio_vs_bare']:.2f}x | {r['p50_ratio_paired_median']:.2f}x | {r['lost']} |")
     print("inference alone (p50/p99 us): " + ", ".join(
         f"{b} {inf[f'{b}_us_p50']:.0f}/{inf[f'{b}_us_p99']:.0f}" for b in ("numpy", "torch", "module"))
-        + "  (torch: the node's default flat graph; numpy: optional; module: the exported program as loaded)")
+        + "  (numpy: the node's default flat graph; torch: bit-identical flat graph; module: the exported program as loaded)")
     result = {"rows": rows, "inference": inf, "rounds": args.rounds, "iters": args.iters,
               "per_round": {f"{k[0]}/{k[1]}": v for k, v in per_round.items()},
               "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),

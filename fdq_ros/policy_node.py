@@ -79,6 +79,13 @@ def _np_expand(x: Any, sizes: Sequence[int]) -> Any:
     return x if shape == x.shape else np.broadcast_to(x, shape)
 
 
+def _mm(a: Any, b: Any) -> Any:
+    """matmul (with batch broadcasting) without BLAS."""
+    if a.ndim == 1 or b.ndim == 1:
+        return np.matmul(a, b)
+    return np.einsum("...ij,...jk->...ik", a, b)
+
+
 def _np_clamp(x: Any, lo: float | None = None, hi: float | None = None) -> Any:
     return np.clip(x, -np.inf if lo is None else lo, np.inf if hi is None else hi).astype(x.dtype, copy=False)
 
@@ -87,10 +94,12 @@ def _np_clamp(x: Any, lo: float | None = None, hi: float | None = None) -> Any:
 _NUMPY_OPS: dict[str, Callable[..., Any]] = {
     "aten.sub.Tensor": np.subtract, "aten.add.Tensor": np.add, "aten.mul.Tensor": np.multiply,
     "aten.div.Tensor": np.divide, "aten.unsqueeze.default": np.expand_dims, "aten.expand.default": _np_expand,
-    "aten.baddbmm.default": lambda bias, a, b: bias + np.matmul(a, b),
-    "aten.addmm.default": lambda bias, a, b: bias + a @ b,
-    "aten.mm.default": np.matmul, "aten.bmm.default": np.matmul, "aten.matmul.default": np.matmul,
-    "aten.linear.default": lambda x, w, b=None: x @ w.T if b is None else x @ w.T + b,
+    # Products through einsum's own loops, not BLAS: as fast for these sizes, and OpenBLAS' worker
+    # threads (not limited by torch.set_num_threads) cost ~0.5 ms per wake-up in a busy executor.
+    "aten.baddbmm.default": lambda bias, a, b: bias + _mm(a, b), "aten.addmm.default": lambda bias, a, b: bias + _mm(a, b),
+    "aten.mm.default": lambda a, b: _mm(a, b), "aten.bmm.default": lambda a, b: _mm(a, b),
+    "aten.matmul.default": lambda a, b: _mm(a, b),
+    "aten.linear.default": lambda x, w, b=None: _mm(x, w.T) if b is None else _mm(x, w.T) + b,
     "aten.t.default": np.transpose, "aten.permute.default": np.transpose,
     "aten.relu.default": lambda x: np.maximum(x, x.dtype.type(0)), "aten.tanh.default": np.tanh,
     "aten.sigmoid.default": lambda x: 1 / (1 + np.exp(-x)),
@@ -108,7 +117,7 @@ def flat_program(gm: Any, backend: str = "torch") -> Callable[[Any], Any] | None
     the same order, on the same tensors into straight-line code; LoadedPolicy checks it returns
     bit-identical outputs before using it. The input guards are skipped: the caller owns the input
     buffer and its shape. backend="numpy" maps each aten op to its numpy equivalent (a float32 numpy
-    input; about half the per-op overhead of torch for a small MLP); only the ops in _NUMPY_OPS with
+    input; lower per-op overhead than torch for a small MLP); only the ops in _NUMPY_OPS with
     default arguments are known, anything else returns None. LoadedPolicy accepts it only within
     float32 rounding of the exported module (matmuls sum in another order: not bit-identical).
     """
@@ -213,10 +222,9 @@ class LoadedPolicy:
         self.action = np.zeros(self.act_dim, dtype=np.float64)
         self._forward: Callable[[], Any] = lambda: self.module(self._obs_t)
         self.backend = "module"
-        # auto = torch: its intra-op threads follow torch.set_num_threads(1). The numpy graph is ~30% faster
-        # in a tight loop, but numpy's OpenBLAS wakes its own worker threads for the 256x256 matmuls,
-        # which measured ~0.5 ms per inference inside a busy executor on a loaded 2-core machine.
-        order = {"auto": ("torch",), "numpy": ("numpy",), "torch": ("torch",), "module": ()}[backend]
+        # auto: the numpy graph (~25 us for the default MLP, products via einsum, no BLAS threads), else the
+        # torch graph (~35 us, bit-identical), else the exported module as loaded (~120-200 us).
+        order = {"auto": ("numpy", "torch"), "numpy": ("numpy",), "torch": ("torch",), "module": ()}[backend]
         for name in order:
             fast = flat_program(self.module, name)
             if fast is not None and self._agrees(fast, name):
@@ -309,9 +317,10 @@ class PolicyNode(Node):
         self.diagnostics_period_s = declare_float(self, "diagnostics_period_s", 1.0,
                                                   "seconds between /diagnostics reports (0: none)")
         num_threads = declare_int(self, "num_threads", 1, "torch intra-op threads for inference")
-        backend = declare_str(self, "inference_backend", "auto", "auto/torch: the exported graph as flat torch code "
-                              "(bit-identical, checked at load; else the exported module as loaded); numpy: the same "
-                              "graph in numpy (float32 rounding; OpenBLAS threads are not limited); module: as loaded",
+        backend = declare_str(self, "inference_backend", "auto", "numpy: the exported graph as flat numpy code (float32 "
+                              "rounding of the module, checked at load); torch: as flat torch code (bit-identical); "
+                              "module: the exported module as loaded; auto: the first of numpy, torch, module that "
+                              "reproduces the module at load",
                               LoadedPolicy.BACKENDS)
         qos_depth = declare_int(self, "qos_depth", 10, "queue depth of the observation subscriptions and the "
                                 "command publisher (reliable, volatile)")

@@ -69,7 +69,7 @@ def test_one_episode_closed_loop_in_one_process(one_process, spec):
     assert info["sim_counts"]["rejected"] == 0
     d = info["policy_diagnostics"]
     assert d["commands"] >= HORIZON and d["skipped_observations"] == 0 and d["dropped_nonfinite_actions"] == 0
-    assert d["inference_backend"] == "torch"
+    assert d["inference_backend"] == "numpy"
     # The in-process policy node ran with 1 torch thread; the caller's setting is restored.
     assert THREADS["after"] == THREADS["before"]
 

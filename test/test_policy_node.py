@@ -259,7 +259,7 @@ def test_flat_inference_paths_reproduce_the_exported_module(spec, policy_path, b
         np.testing.assert_array_equal(got, ref)
     else:  # numpy sums the matmuls in another order: float32 rounding only
         np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-6)
-    assert LoadedPolicy(policy_path).backend == "torch"  # auto: the bit-identical torch graph
+    assert LoadedPolicy(policy_path).backend == "numpy"  # auto: the fastest one that reproduces the module
 
 
 def _child_env():
