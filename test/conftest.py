@@ -14,6 +14,11 @@ os.environ["ROS_DOMAIN_ID"] = os.environ["FDQ_TEST_DOMAIN_ID"]
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 import pytest  # noqa: E402
+import torch  # noqa: E402
+
+# The networks under test are small: one intra-op thread is as fast, and it does not collapse when
+# the test run shares its cores with other processes (two threads on busy cores ran ~100x slower).
+torch.set_num_threads(1)
 
 
 @pytest.fixture
