@@ -53,6 +53,17 @@ def make_step(name: str, sampler: TensorBatchSampler, obs_dim: int, act_dim: int
     return lambda: algo.update(sampler.sample(batch_size))
 
 
+def gflop_per_update(step: Callable[[], None]) -> float:
+    """Matrix-multiply GFLOP of one update (forward and backward), counted by torch: what bounds
+    an algorithm whose rate is close to TD3+BC's rate times the inverse FLOP ratio."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    counter = FlopCounterMode(display=False)
+    with counter:
+        step()
+    return counter.get_total_flops() / 1e9
+
+
 def rate(step: Callable[[], None], seconds: float) -> float:
     """Updates/s over at least `seconds` (and at least 3 updates)."""
     n, start = 0, time.perf_counter()
@@ -88,6 +99,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     for step in steps.values():  # warm-up: allocator, kernels
         for _ in range(3):
             step()
+    gflop = {n: gflop_per_update(steps[n]) for n in names}
     samples: dict[str, list[float]] = {n: [] for n in names}
     for _ in range(args.rounds):
         for n in names:
@@ -96,16 +108,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     base = medians.get(BASELINE)
     print(f"updates/s  batch {args.batch_size}, hidden {args.hidden}, obs {args.obs_dim}, act {args.act_dim}, "
           f"{torch.get_num_threads()} threads, {args.device}, median of {args.rounds} interleaved rounds")
-    print(f"{'algorithm':<10} {'median':>9} {'min':>9} {'max':>9} {'vs ' + BASELINE:>10}")
+    print(f"{'algorithm':<10} {'median':>9} {'min':>9} {'max':>9} {'vs ' + BASELINE:>10} "
+          f"{'GFLOP/upd':>10} {'GFLOP/s':>8}")
     for n in names:
         ratio = f"{medians[n] / base:.2f}x" if base else "-"
-        print(f"{n:<10} {medians[n]:>9.1f} {min(samples[n]):>9.1f} {max(samples[n]):>9.1f} {ratio:>10}")
+        print(f"{n:<10} {medians[n]:>9.1f} {min(samples[n]):>9.1f} {max(samples[n]):>9.1f} {ratio:>10} "
+              f"{gflop[n]:>10.2f} {gflop[n] * medians[n]:>8.1f}")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({
         "settings": {**vars(args), "threads_used": torch.get_num_threads(), "torch": torch.__version__,
                      "machine": platform.processor() or platform.machine()},
         "median_updates_per_s": medians,
+        "gflop_per_update": gflop,
         "samples": samples,
         "ratio_to_" + BASELINE: {n: medians[n] / base for n in names} if base else {},
     }, indent=2))
