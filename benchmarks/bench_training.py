@@ -40,7 +40,7 @@ import numpy as np
 import torch
 
 from benchmarks.bench_updates import synthetic_dataset
-from fdq_core.algos import make_algo_config, algorithm_class
+from fdq_core.algos import algorithm_class, make_algo_config
 from fdq_core.batch import TensorBatchSampler
 from fdq_core.data.dataset import Normalizer
 

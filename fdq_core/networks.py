@@ -3,6 +3,11 @@
 Every network here is an *ensemble* of independent members evaluated as one batched computation
 (`torch.baddbmm` over a member dimension) rather than a Python loop over modules: at batch 256 the
 per-operator overhead dominates, so two critics in one op cost about as much as one.
+
+Reduced precision (AlgoConfig.bf16): under `torch.autocast(dtype=torch.bfloat16)` the hidden layers
+multiply in bfloat16, while every network's output layer (Q and next-state heads, action and value
+outputs) stays float32, so Q-values, TD errors and losses are never rounded to bf16's 8-bit mantissa.
+Without autocast all of this is plain float32.
 """
 
 from __future__ import annotations
@@ -17,9 +22,11 @@ from torch import nn
 class EnsembleLinear(nn.Module):
     """`n` independent linear layers applied at once: (n, B, in) -> (n, B, out)."""
 
-    def __init__(self, n: int, in_features: int, out_features: int) -> None:
+    def __init__(self, n: int, in_features: int, out_features: int, full_precision: bool = False) -> None:
         super().__init__()
         self.n, self.in_features, self.out_features = n, in_features, out_features
+        # Output layers: computed in the weights' dtype (float32) even under bf16 autocast.
+        self.full_precision = full_precision
         self.weight = nn.Parameter(torch.empty(n, in_features, out_features))
         self.bias = nn.Parameter(torch.empty(n, 1, out_features))
         self.reset_parameters()
@@ -33,8 +40,13 @@ class EnsembleLinear(nn.Module):
             self.weight.data[i] = w.t()
         nn.init.uniform_(self.bias, -bound, bound)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.baddbmm(self.bias, x, self.weight)
+    def forward(self, x: torch.Tensor, members: int | None = None) -> torch.Tensor:
+        """`members`: evaluate only the first `members` members (x then has that many)."""
+        weight, bias = (self.weight, self.bias) if members is None else (self.weight[:members], self.bias[:members])
+        if self.full_precision and torch.is_autocast_enabled(x.device.type):
+            with torch.autocast(x.device.type, enabled=False):
+                return torch.baddbmm(bias, x.to(weight.dtype), weight)
+        return torch.baddbmm(bias, x, weight)
 
     def extra_repr(self) -> str:
         return f"n={self.n}, in_features={self.in_features}, out_features={self.out_features}"
@@ -52,15 +64,20 @@ class EnsembleMLP(nn.Module):
             layers += [EnsembleLinear(n, last, h), nn.ReLU()]
             last = h
         if out_dim is not None:
-            layers.append(EnsembleLinear(n, last, out_dim))
+            layers.append(EnsembleLinear(n, last, out_dim, full_precision=True))
             last = out_dim
         self.layers = nn.Sequential(*layers)
         self.out_dim = last
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, members: int | None = None) -> torch.Tensor:
+        """`members`: only the first `members` members, (members, B, out)."""
         if x.dim() == 2:
-            x = x.unsqueeze(0).expand(self.n, -1, -1)
-        return self.layers(x)
+            x = x.unsqueeze(0).expand(self.n if members is None else members, -1, -1)
+        if members is None:
+            return self.layers(x)
+        for layer in self.layers:
+            x = layer(x, members) if isinstance(layer, EnsembleLinear) else layer(x)
+        return x
 
 
 class SharedQNetwork(nn.Module):
@@ -81,16 +98,17 @@ class SharedQNetwork(nn.Module):
         super().__init__()
         self.obs_dim, self.act_dim, self.ensemble_size = obs_dim, act_dim, ensemble_size
         self.trunk = EnsembleMLP(ensemble_size, obs_dim + act_dim, hidden_sizes, out_dim=None)
-        self.q_head = EnsembleLinear(ensemble_size, self.trunk.out_dim, 1)
-        self.dynamics_head = EnsembleLinear(ensemble_size, self.trunk.out_dim, obs_dim)
+        self.q_head = EnsembleLinear(ensemble_size, self.trunk.out_dim, 1, full_precision=True)
+        self.dynamics_head = EnsembleLinear(ensemble_size, self.trunk.out_dim, obs_dim, full_precision=True)
 
-    def features(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
-        """Trunk features h_phi(s, a): (n, B, hidden)."""
-        return self.trunk(torch.cat([obs, act], dim=-1))
+    def features(self, obs: torch.Tensor, act: torch.Tensor, members: int | None = None) -> torch.Tensor:
+        """Trunk features h_phi(s, a): (n, B, hidden) (`members`: the first few only)."""
+        return self.trunk(torch.cat([obs, act], dim=-1), members)
 
-    def forward(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
-        """Q-values of every member: (n, B)."""
-        return self.q_head(self.features(obs, act)).squeeze(-1)
+    def forward(self, obs: torch.Tensor, act: torch.Tensor, members: int | None = None) -> torch.Tensor:
+        """Q-values of every member: (n, B); with `members`, of the first `members` only (the same
+        numbers, without computing the rest: TD3's actor loss needs Q_1 alone)."""
+        return self.q_head(self.features(obs, act, members), members).squeeze(-1)
 
     def predict_next(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
         """Forward-dynamics prediction of every member: (n, B, obs_dim)."""

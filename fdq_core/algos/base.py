@@ -9,8 +9,10 @@ pretrained runs differ only in the pretraining switch.
 
 from __future__ import annotations
 
+import contextlib
 import copy
-from collections.abc import Iterable
+import functools
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -38,6 +40,10 @@ class AlgoConfig:
     joint_loss_weight: float = 0.0  # > 0: add weight * dynamics loss to the critic loss throughout (App. B)
     freeze_trunk: bool = False  # after pretraining, train only the linear Q head (App. G)
     fused_optimizer: bool = True  # fused Adam kernels: same maths, fewer operator launches
+    # Hidden-layer matmuls in bfloat16 (autocast; float32 weights, optimiser state, output layers and
+    # losses). CHANGES the numbers at bf16 rounding (test/test_fast_paths.py bounds how far they move);
+    # about 1.3x (TD3+BC) to 2.5x (CQL) faster on CPUs with AVX512-BF16/AMX. Off: plain float32.
+    bf16: bool = False
 
     def __post_init__(self) -> None:
         self.hidden_sizes = tuple(int(h) for h in self.hidden_sizes)
@@ -52,6 +58,18 @@ def make_optimizer(params: Iterable[nn.Parameter], lr: float, fused: bool) -> to
     return torch.optim.Adam(params, lr=lr, foreach=True)
 
 
+def _with_precision(method: Callable[..., Any]) -> Callable[..., Any]:
+    """Run an update method under the algorithm's precision (see AlgoConfig.bf16)."""
+
+    @functools.wraps(method)
+    def wrapper(self: OfflineAlgorithm, *args: Any, **kwargs: Any) -> Any:
+        with self.precision():
+            return method(self, *args, **kwargs)
+
+    wrapper._with_precision = True  # type: ignore[attr-defined]
+    return wrapper
+
+
 @torch.no_grad()
 def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
     """target <- (1 - tau) target + tau source, as one fused op over all tensors."""
@@ -63,6 +81,14 @@ class OfflineAlgorithm:
 
     name: ClassVar[str] = "base"
     config_class: ClassVar[type[AlgoConfig]] = AlgoConfig
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        # Every subclass's `update` runs under self.precision(), so AlgoConfig.bf16 applies to all
+        # algorithms without each one having to remember it.
+        super().__init_subclass__(**kwargs)
+        update = cls.__dict__.get("update")
+        if update is not None and not getattr(update, "_with_precision", False):
+            cls.update = _with_precision(update)  # type: ignore[method-assign]
 
     def __init__(self, obs_dim: int, act_dim: int, config: AlgoConfig, device: str = "cpu") -> None:
         self.obs_dim, self.act_dim, self.config = obs_dim, act_dim, config
@@ -93,6 +119,23 @@ class OfflineAlgorithm:
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
         return {"critic_optimizer": self.critic_optimizer, "dynamics_optimizer": self.dynamics_optimizer}
 
+    def precision(self) -> contextlib.AbstractContextManager[Any]:
+        """bf16 autocast when AlgoConfig.bf16 is on, else nothing."""
+        if self.config.bf16:
+            return torch.autocast(self.device.type, dtype=torch.bfloat16)
+        return contextlib.nullcontext()
+
+    def actor_step(self, loss: torch.Tensor, optimizer: torch.optim.Optimizer) -> None:
+        """Optimiser step on `loss` for `optimizer`'s parameters only. The same gradients as
+        `loss.backward()` for them, without computing the critics' weight gradients an actor loss also
+        reaches (the critic step zeroes those before its own backward anyway)."""
+        params = [p for group in optimizer.param_groups for p in group["params"] if p.requires_grad]
+        grads = torch.autograd.grad(loss, params)
+        optimizer.zero_grad(set_to_none=True)
+        for p, g in zip(params, grads, strict=True):
+            p.grad = g
+        optimizer.step()
+
     # --- forward-dynamics pretraining ---------------------------------------------------------
     def dynamics_target(self, batch: Batch) -> torch.Tensor:
         if self.config.dynamics_target == "delta":
@@ -105,7 +148,8 @@ class OfflineAlgorithm:
 
     def pretrain_update(self, batch: Batch) -> dict[str, float]:
         """Algorithm 1: one step on the dynamics loss, updating the trunks (phi) and next-state heads (psi)."""
-        loss = self.dynamics_loss(self.critic.predict_next(batch.observations, batch.actions), batch)
+        with self.precision():
+            loss = self.dynamics_loss(self.critic.predict_next(batch.observations, batch.actions), batch)
         self.dynamics_optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.dynamics_optimizer.step()

@@ -65,12 +65,10 @@ class TD3(OfflineAlgorithm):
         return metrics
 
     def actor_loss(self, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
-        q = self.critic(batch.observations, self.actor(batch.observations))[0]
+        q = self.critic(batch.observations, self.actor(batch.observations), members=1)[0]  # Q_1 only
         return -q.mean(), {}
 
     def update_actor(self, batch: Batch) -> dict[str, float]:
         loss, metrics = self.actor_loss(batch)
-        self.actor_optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        self.actor_optimizer.step()
+        self.actor_step(loss, self.actor_optimizer)
         return {"losses/actor_loss": loss.item(), **metrics}

@@ -23,7 +23,7 @@ class TD3BC(TD3):
 
     def actor_loss(self, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
         actions = self.actor(batch.observations)
-        q = self.critic(batch.observations, actions)[0]
+        q = self.critic(batch.observations, actions, members=1)[0]  # Q_1 only
         lmbda = self.config.alpha / q.abs().mean().detach()
         bc_loss = ((actions - batch.actions) ** 2).mean()
         return -lmbda * q.mean() + bc_loss, {"losses/bc_loss": bc_loss.item()}
