@@ -15,8 +15,10 @@ Rounds interleave the two sides per algorithm (fdq, d3rlpy, then d3rlpy, fdq in 
 load on a shared machine hits both alike; the table gives median updates/s of each side over rounds
 and the median of the per-round ratios (fdq / d3rlpy) with its range. fdq's algorithms are
 pretrained (Alg. 1) for a few steps and switched to RL first, as the Trainer runs them; every fdq
-step includes drawing its batch. `--fdq-set key=value` applies AlgoConfig overrides to every fdq
-algorithm (e.g. `--fdq-set fused_optimizer=false`).
+step includes drawing its batch. fdq runs as two variants in the same rounds: `fdq` (the defaults:
+float32) and `fdq_bf16` (AlgoConfig.bf16: bf16 hidden-layer matmuls, which changes results within
+the tolerance test/test_fast_paths.py checks). `--fdq-set key=value` applies an AlgoConfig override
+to every fdq variant (e.g. `--fdq-set fused_optimizer=false`); `--variants fdq` runs one only.
 
     python -m benchmarks.bench_training [--rounds 5] [--seconds 2] [--threads 1] [--quick]
 """
@@ -48,6 +50,7 @@ ROOT = Path(__file__).resolve().parent.parent
 RESULTS = Path(__file__).parent / "results" / "training.json"
 WORKER = Path(__file__).parent / "d3rlpy_worker.py"
 ALGOS = ("td3_bc", "iql", "cql", "awac", "bcq")
+VARIANTS = {"fdq": {}, "fdq_bf16": {"bf16": True}}  # fdq configurations timed side by side
 PRETRAIN_STEPS = 10  # Alg. 1 steps before switching each fdq algorithm to RL
 SETUP_HINT = (
     "d3rlpy side skipped: no d3rlpy environment. Create one with\n"
@@ -166,6 +169,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--obs-dim", type=int, default=19)
     p.add_argument("--act-dim", type=int, default=7)
     p.add_argument("--size", type=int, default=100_000, help="transitions in the synthetic dataset")
+    p.add_argument("--variants", default=",".join(VARIANTS), help=f"fdq variants, of {sorted(VARIANTS)}")
     p.add_argument("--fdq-set", action="append", default=[], metavar="KEY=VALUE",
                    help="AlgoConfig override for every fdq algorithm (repeatable)")
     p.add_argument("--d3rlpy-python", default=None, help="python of the d3rlpy venv (or FDQ_D3RLPY_PYTHON)")
@@ -183,7 +187,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     dataset = synthetic_dataset(args.obs_dim, args.act_dim, args.size)
     sampler = TensorBatchSampler(dataset, Normalizer.fit(dataset.observations), seed=0)
-    steps = fdq_steps(names, sampler, args.obs_dim, args.act_dim, args.batch_size, hidden, overrides)
+    variants = [v for v in args.variants.split(",") if v]
+    steps = {v: fdq_steps(names, sampler, args.obs_dim, args.act_dim, args.batch_size, hidden,
+                          {**VARIANTS[v], **overrides}) for v in variants}
 
     python = None if args.no_d3rlpy else find_d3rlpy_python(args.d3rlpy_python)
     worker: D3rlpyWorker | None = None
@@ -197,63 +203,75 @@ def main(argv: Sequence[str] | None = None) -> int:
         elif not args.no_d3rlpy:
             print(SETUP_HINT, file=sys.stderr)
         try:
-            for step in steps.values():  # warm-up: allocator, kernels
-                for _ in range(3):
-                    step()
+            for variant_steps in steps.values():  # warm-up: allocator, kernels
+                for step in variant_steps.values():
+                    for _ in range(3):
+                        step()
             if worker:
                 for n in names:
                     worker.rate(n, 0.0)
-            fdq: dict[str, list[float]] = {n: [] for n in steps}
+            fdq: dict[str, dict[str, list[float]]] = {v: {n: [] for n in steps[v]} for v in variants}
             d3: dict[str, list[float]] = {n: [] for n in names}
             for r in range(args.rounds):
                 for n in names:
-                    order = ("fdq", "d3rlpy") if r % 2 == 0 else ("d3rlpy", "fdq")
-                    for side in order:
-                        if side == "fdq":
-                            fdq[n].append(rate(steps[n], args.seconds))
+                    sides = [*variants, "d3rlpy"]
+                    for side in sides if r % 2 == 0 else sides[::-1]:
+                        if side != "d3rlpy":
+                            fdq[side][n].append(rate(steps[side][n], args.seconds))
                         elif worker:
                             d3[n].append(worker.rate(n, args.seconds))
-                fdq["pretrain"].append(rate(steps["pretrain"], args.seconds))
+                for v in variants:
+                    fdq[v]["pretrain"].append(rate(steps[v]["pretrain"], args.seconds))
         finally:
             if worker:
                 worker.close()
 
     rows: dict[str, dict[str, Any]] = {}
     for n in names:
-        row: dict[str, Any] = {"fdq": summarize(fdq[n]), "fdq_samples": fdq[n]}
+        row: dict[str, Any] = {}
         if d3[n]:
-            ratios = [a / b for a, b in zip(fdq[n], d3[n], strict=True)]
-            row.update({"d3rlpy": summarize(d3[n]), "d3rlpy_samples": d3[n], "ratio": summarize(ratios)})
+            row.update({"d3rlpy": summarize(d3[n]), "d3rlpy_samples": d3[n]})
+        for v in variants:
+            row[v] = summarize(fdq[v][n])
+            row[v + "_samples"] = fdq[v][n]
+            if d3[n]:
+                row[v + "_vs_d3rlpy"] = summarize([a / b for a, b in zip(fdq[v][n], d3[n], strict=True)])
         rows[n] = row
-    pretrain = summarize(fdq["pretrain"])
-    pretrain_vs_td3_bc = None
-    if "td3_bc" in fdq:
-        pretrain_vs_td3_bc = summarize([a / b for a, b in zip(fdq["pretrain"], fdq["td3_bc"], strict=True)])
+    pretrain = {v: summarize(fdq[v]["pretrain"]) for v in variants}
+    pretrain_vs_td3_bc = {}
+    if "td3_bc" in names:
+        pretrain_vs_td3_bc = {v: summarize([a / b for a, b in zip(fdq[v]["pretrain"], fdq[v]["td3_bc"], strict=True)])
+                              for v in variants}
 
     threads = torch.get_num_threads()
     print(f"updates/s: batch {args.batch_size}, hidden {args.hidden}, obs {args.obs_dim}, act {args.act_dim}, "
           f"{threads} thread(s) each side, median of {args.rounds} interleaved round(s)"
           + (f", fdq overrides {overrides}" if overrides else ""))
-    print(f"{'algorithm':<10} {'fdq':>9} {'d3rlpy':>9} {'fdq/d3rlpy':>11} {'ratio range':>14}")
+    header = f"{'algorithm':<10} {'d3rlpy':>8}"
+    for v in variants:
+        header += f" {v:>9} {'x d3rlpy (range)':>20}"
+    print(header)
     for n in names:
         row = rows[n]
-        if "ratio" in row:
-            ratio = row["ratio"]
-            print(f"{n:<10} {row['fdq']['median']:>9.1f} {row['d3rlpy']['median']:>9.1f} {ratio['median']:>10.2f}x "
-                  f"{ratio['min']:>6.2f}-{ratio['max']:.2f}x")
-        else:
-            print(f"{n:<10} {row['fdq']['median']:>9.1f} {'-':>9} {'-':>11}")
-    line = f"{'pretrain':<10} {pretrain['median']:>9.1f}   (forward-dynamics steps/s"
-    if pretrain_vs_td3_bc:
-        line += f"; {pretrain_vs_td3_bc['median']:.2f}x a TD3+BC update"
-    print(line + ")")
+        line = f"{n:<10} {row['d3rlpy']['median'] if 'd3rlpy' in row else float('nan'):>8.1f}"
+        for v in variants:
+            ratio = row.get(v + "_vs_d3rlpy")
+            text = f"{ratio['median']:.2f}x ({ratio['min']:.2f}-{ratio['max']:.2f})" if ratio else "-"
+            line += f" {row[v]['median']:>9.1f} {text:>20}"
+        print(line)
+    line = f"{'pretrain':<10} {'-':>8}"
+    for v in variants:
+        vs = pretrain_vs_td3_bc.get(v)
+        text = f"{vs['median']:.2f}x TD3+BC upd" if vs else ""
+        line += f" {pretrain[v]['median']:>9.1f} {text:>20}"
+    print(line + "   (forward-dynamics pretraining steps/s)")
 
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({
         "benchmark": "training",
         "settings": {**{k: v for k, v in vars(args).items() if k != "d3rlpy_python"}, "threads_used": threads,
-                     "fdq_overrides": overrides, "torch": torch.__version__, "python": platform.python_version(),
+                     "fdq_overrides": overrides, "variants": {v: {**VARIANTS[v], **overrides} for v in variants}, "torch": torch.__version__, "python": platform.python_version(),
                      "machine": platform.machine(), "cpus": os.cpu_count(),
                      "load_average": os.getloadavg(), "d3rlpy": worker.info if worker else None},
         "algorithms": rows,
