@@ -234,6 +234,52 @@ def inference_times(policy_path: str, n: int = 3000) -> dict[str, float]:
     return out
 
 
+def node_cpu_per_step(spec: Any, policy_path: str, steps: int = 2000) -> dict[str, float]:
+    """CPU time (this thread, so robust to other processes' load) of one step's callbacks with the
+    publisher stubbed out: the four observation callbacks, and for the policy node inference + command."""
+    import numpy as np
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    from fdq_ros.policy_node import PolicyNode
+
+    sys.path.insert(0, str(REPO / "test"))
+    from policy_helpers import observation_messages
+
+    class _Stub:
+        def publish(self, msg: Any) -> None:
+            pass
+
+    ctx = rclpy.context.Context()
+    rclpy.init(args=[], context=ctx, domain_id=99)
+    out: dict[str, float] = {}
+    try:
+        bare = make_bare_server(spec, ctx)
+        pol = PolicyNode(spec, context=ctx, parameter_overrides=[Parameter("policy", value=policy_path)])
+        msgs = observation_messages(spec, np.random.default_rng(0).normal(size=spec.obs_dim) * 0.1, 1)
+        for name, node in (("bare", bare), ("policy", pol)):
+            cbs = {t: s.callback for s in node.subscriptions for t in [s.topic_name] if t in msgs}
+            # the bare server publishes through the closure's `pub`; swap the publisher object's method
+            node.pub.publish = _Stub().publish
+            samples = []
+            for rep in range(10):
+                t0 = time.thread_time_ns()
+                for k in range(steps // 10):
+                    stamp = (rep * steps + k + 2) * 1000
+                    for t, m in msgs.items():
+                        m.header.stamp.sec, m.header.stamp.nanosec = 0, stamp
+                        cbs[t](m)
+                samples.append((time.thread_time_ns() - t0) / (steps // 10) / 1e3)
+            out[f"{name}_cpu_us_per_step"] = statistics.median(samples)
+            if name == "policy":
+                out["policy_commands"] = float(node.counts["commands"])
+        for n in (bare, pol):
+            n.destroy_node()
+    finally:
+        ctx.try_shutdown()
+    return out
+
+
 def _serve_bare() -> None:
     import rclpy
     from rclpy.executors import ExternalShutdownException
@@ -292,6 +338,7 @@ def main(argv: list[str] | None = None) -> int:
         for s in setups.values():
             s.close()
     inf = inference_times(policy_path)
+    cpu = node_cpu_per_step(spec, policy_path)
     rows = []
     for kind, place in names:
         med = {q: statistics.median(x[q] for x in per_round[(kind, place)]) * 1e3 for q in ("p50", "p90", "p99")}
@@ -311,7 +358,9 @@ def main(argv: list[str] | None = None) -> int:
     print("inference alone (p50/p99 us): " + ", ".join(
         f"{b} {inf[f'{b}_us_p50']:.0f}/{inf[f'{b}_us_p99']:.0f}" for b in ("numpy", "torch", "module"))
         + "  (numpy: the node's default flat graph; torch: bit-identical flat graph; module: the exported program as loaded)")
-    result = {"rows": rows, "inference": inf, "rounds": args.rounds, "iters": args.iters,
+    print(f"CPU per step without transport (this thread): bare callbacks {cpu['bare_cpu_us_per_step']:.1f} us, "
+          f"policy node {cpu['policy_cpu_us_per_step']:.1f} us (4 callbacks + inference + command)")
+    result = {"rows": rows, "inference": inf, "cpu_per_step": cpu, "rounds": args.rounds, "iters": args.iters,
               "per_round": {f"{k[0]}/{k[1]}": v for k, v in per_round.items()},
               "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
                           "load_avg": os.getloadavg()}, "policy": "tiny default-net" if not args.policy else policy_path,

@@ -403,10 +403,13 @@ class CommandBuilder:
 
     When the command's fields are one array's elements 0..n-1 in order (e.g. JointState position[0..6]),
     the array is assigned in one go and the axis names are set from a prepared list; any other layout
-    goes through `make_command`.
+    goes through `make_command`. reuse=True refills one message object (for a publisher: rclpy
+    serialises on publish, so the object may change right after).
     """
 
-    def __init__(self, spec: TaskSpec | CommandSpec) -> None:
+    def __init__(self, spec: TaskSpec | CommandSpec, reuse: bool = False) -> None:
+        self.reuse = bool(reuse)  # return the same message object each call (publish serialises at once)
+        self._msg: Any = None
         self.spec = spec.command if isinstance(spec, TaskSpec) else spec
         cmd = self.spec
         self.cls = message_class(cmd.type)
@@ -424,10 +427,19 @@ class CommandBuilder:
             return make_command(self.spec, action, stamp_ns)
         if action.shape[0] != self.spec.dim:
             raise ValueError(f"action has {action.shape[0]} values, the command has {self.spec.dim} fields")
-        msg = self.cls()
-        _header(msg, stamp_ns, "")
-        if self.names is not None and self.has_name:
-            msg.name = list(self.names)
+        msg = self._msg
+        if msg is None:
+            msg = self.cls()
+            _header(msg, stamp_ns, "")
+            if self.names is not None and self.has_name:
+                msg.name = list(self.names)
+            if self.reuse:
+                self._msg = msg
+        else:
+            stamp_ns = int(stamp_ns)
+            if stamp_ns < 0:
+                raise ValueError(f"negative time stamp {stamp_ns} ns")
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
         setattr(msg, self.array, action.tolist())
         return msg
 

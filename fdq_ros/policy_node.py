@@ -79,6 +79,11 @@ def _np_expand(x: Any, sizes: Sequence[int]) -> Any:
     return x if shape == x.shape else np.broadcast_to(x, shape)
 
 
+def _np_unsqueeze(x: Any, d: int) -> Any:
+    d = d if d >= 0 else d + x.ndim + 1
+    return x.reshape(x.shape[:d] + (1,) + x.shape[d:])
+
+
 def _mm(a: Any, b: Any) -> Any:
     """matmul (with batch broadcasting) without BLAS."""
     if a.ndim == 1 or b.ndim == 1:
@@ -93,7 +98,7 @@ def _np_clamp(x: Any, lo: float | None = None, hi: float | None = None) -> Any:
 # aten op (as exported by torch.export for an MLP policy) -> numpy equivalent, default arguments only.
 _NUMPY_OPS: dict[str, Callable[..., Any]] = {
     "aten.sub.Tensor": np.subtract, "aten.add.Tensor": np.add, "aten.mul.Tensor": np.multiply,
-    "aten.div.Tensor": np.divide, "aten.unsqueeze.default": np.expand_dims, "aten.expand.default": _np_expand,
+    "aten.div.Tensor": np.divide, "aten.unsqueeze.default": lambda x, d: _np_unsqueeze(x, d), "aten.expand.default": _np_expand,
     # Products through einsum's own loops, not BLAS: as fast for these sizes, and OpenBLAS' worker
     # threads (not limited by torch.set_num_threads) cost ~0.5 ms per wake-up in a busy executor.
     "aten.baddbmm.default": lambda bias, a, b: bias + _mm(a, b), "aten.addmm.default": lambda bias, a, b: bias + _mm(a, b),
@@ -361,7 +366,7 @@ class PolicyNode(Node):
             idx = where[t]
             dest = slice(idx[0], idx[-1] + 1) if idx == list(range(idx[0], idx[-1] + 1)) else np.asarray(idx)
             self._readers[t] = (TopicExtractor(groups[t], what=f"{t} ({spec.observation_topics[t]})").extract, dest)
-        self._build_command = cv.CommandBuilder(spec)
+        self._build_command = cv.CommandBuilder(spec, reuse=True)
         self._stamp = {t: -1 for t in self.topics}  # header stamp of the latest valid message per topic
         self._recv = {t: 0.0 for t in self.topics}  # monotonic receive time of it
         self._have = 0  # topics with at least one valid message
@@ -459,10 +464,10 @@ class PolicyNode(Node):
                                     f"({self.counts['dropped_nonfinite_actions']} so far)",
                                     throttle_duration_sec=self.log_throttle_s)
             return
-        clipped = np.clip(action, self.low, self.high)
-        if (clipped != action).any():
+        if (action < self.low).any() or (action > self.high).any():
+            action = np.clip(action, self.low, self.high)
             self.counts["clipped_actions"] += 1
-        self.pub.publish(self._build_command(clipped, stamp))
+        self.pub.publish(self._build_command(action, stamp))
         self.counts["commands"] += 1
 
     def _publish_safe(self) -> None:

@@ -336,3 +336,11 @@ def test_command_builder_builds_make_commands_message(task):
     build = cv.CommandBuilder(s)
     for action in (np.linspace(-1, 1, s.act_dim), s.command.safe_command):
         assert build(action, 1_234_567_890_123) == cv.make_command(s, action, 1_234_567_890_123)
+
+
+def test_command_builder_reusing_its_message_still_builds_each_command():
+    s = load_task_spec("lift")
+    build = cv.CommandBuilder(s, reuse=True)
+    for k, action in enumerate((np.linspace(-1, 1, s.act_dim), s.command.safe_command, -np.ones(s.act_dim))):
+        stamp = 3_000_000_007 * (k + 1)
+        assert build(action, stamp) == cv.make_command(s, action, stamp)
