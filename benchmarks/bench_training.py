@@ -11,9 +11,12 @@ and named by `--d3rlpy-python .venv-d3rlpy/bin/python` or the FDQ_D3RLPY_PYTHON 
 (default: .venv-d3rlpy/bin/python under the repository, if it exists). Without it only the fdq side
 runs and the table says so.
 
-Rounds interleave the two sides per algorithm (fdq, d3rlpy, then d3rlpy, fdq in the next round), so
+Rounds interleave the sides per algorithm (fdq, d3rlpy, then d3rlpy, fdq in the next round), so
 load on a shared machine hits both alike; the table gives median updates/s of each side over rounds
-and the median of the per-round ratios (fdq / d3rlpy) with its range. fdq's algorithms are
+and the median of the per-round ratios (fdq / d3rlpy) with its range. Each side also counts updates
+per CPU second of its own process: with one thread that is much less sensitive to other jobs on
+the machine than wall-clock time, and its ratio (`cpu_ratio` in the JSON, last column) is the
+steadier figure on a busy machine. fdq's algorithms are
 pretrained (Alg. 1) for a few steps and switched to RL first, as the Trainer runs them; every fdq
 step includes drawing its batch. fdq runs as two variants in the same rounds: `fdq` (the defaults:
 float32) and `fdq_bf16` (AlgoConfig.bf16: bf16 hidden-layer matmuls, which changes results within
@@ -92,14 +95,15 @@ def fdq_steps(names: Sequence[str], sampler: TensorBatchSampler, obs_dim: int, a
     return steps
 
 
-def rate(step: Callable[[], None], seconds: float) -> float:
-    n, start = 0, time.perf_counter()
+def rate(step: Callable[[], None], seconds: float) -> tuple[float, float]:
+    """(updates per wall-clock second, updates per CPU second of this process)."""
+    n, start, cpu_start = 0, time.perf_counter(), time.process_time()
     while True:
         step()
         n += 1
         elapsed = time.perf_counter() - start
         if elapsed >= seconds and n >= 3:
-            return n / elapsed
+            return n / elapsed, n / max(time.process_time() - cpu_start, 1e-9)
 
 
 class D3rlpyWorker:
@@ -128,11 +132,12 @@ class D3rlpyWorker:
             raise RuntimeError(f"d3rlpy worker exited:\n{self.proc.stderr.read()[-3000:]}")
         return json.loads(line)
 
-    def rate(self, name: str, seconds: float) -> float:
+    def rate(self, name: str, seconds: float) -> tuple[float, float]:
         assert self.proc.stdin is not None
         self.proc.stdin.write(json.dumps({"algo": name, "seconds": seconds}) + "\n")
         self.proc.stdin.flush()
-        return float(self._read()["updates_per_s"])
+        answer = self._read()
+        return float(answer["updates_per_s"]), float(answer["updates_per_cpu_s"])
 
     def close(self) -> None:
         if self.proc.stdin:
@@ -212,16 +217,23 @@ def main(argv: Sequence[str] | None = None) -> int:
                     worker.rate(n, 0.0)
             fdq: dict[str, dict[str, list[float]]] = {v: {n: [] for n in steps[v]} for v in variants}
             d3: dict[str, list[float]] = {n: [] for n in names}
+            fdq_cpu: dict[str, dict[str, list[float]]] = {v: {n: [] for n in steps[v]} for v in variants}
+            d3_cpu: dict[str, list[float]] = {n: [] for n in names}
+
+            def record(wall: list[float], cpu: list[float], measured: tuple[float, float]) -> None:
+                wall.append(measured[0])
+                cpu.append(measured[1])
+
             for r in range(args.rounds):
                 for n in names:
                     sides = [*variants, "d3rlpy"]
                     for side in sides if r % 2 == 0 else sides[::-1]:
                         if side != "d3rlpy":
-                            fdq[side][n].append(rate(steps[side][n], args.seconds))
+                            record(fdq[side][n], fdq_cpu[side][n], rate(steps[side][n], args.seconds))
                         elif worker:
-                            d3[n].append(worker.rate(n, args.seconds))
+                            record(d3[n], d3_cpu[n], worker.rate(n, args.seconds))
                 for v in variants:
-                    fdq[v]["pretrain"].append(rate(steps[v]["pretrain"], args.seconds))
+                    record(fdq[v]["pretrain"], fdq_cpu[v]["pretrain"], rate(steps[v]["pretrain"], args.seconds))
         finally:
             if worker:
                 worker.close()
@@ -230,12 +242,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     for n in names:
         row: dict[str, Any] = {}
         if d3[n]:
-            row.update({"d3rlpy": summarize(d3[n]), "d3rlpy_samples": d3[n]})
+            row.update({"d3rlpy": summarize(d3[n]), "d3rlpy_samples": d3[n], "d3rlpy_cpu": summarize(d3_cpu[n])})
         for v in variants:
             row[v] = summarize(fdq[v][n])
             row[v + "_samples"] = fdq[v][n]
+            row[v + "_cpu"] = summarize(fdq_cpu[v][n])
             if d3[n]:
                 row[v + "_vs_d3rlpy"] = summarize([a / b for a, b in zip(fdq[v][n], d3[n], strict=True)])
+                row[v + "_vs_d3rlpy_cpu"] = summarize([a / b for a, b in zip(fdq_cpu[v][n], d3_cpu[n], strict=True)])
         rows[n] = row
     pretrain = {v: summarize(fdq[v]["pretrain"]) for v in variants}
     pretrain_vs_td3_bc = {}
@@ -249,7 +263,7 @@ def main(argv: Sequence[str] | None = None) -> int:
           + (f", fdq overrides {overrides}" if overrides else ""))
     header = f"{'algorithm':<10} {'d3rlpy':>8}"
     for v in variants:
-        header += f" {v:>9} {'x d3rlpy (range)':>20}"
+        header += f" {v:>9} {'x d3rlpy (range)':>20} {'cpu-s x':>8}"
     print(header)
     for n in names:
         row = rows[n]
@@ -257,13 +271,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         for v in variants:
             ratio = row.get(v + "_vs_d3rlpy")
             text = f"{ratio['median']:.2f}x ({ratio['min']:.2f}-{ratio['max']:.2f})" if ratio else "-"
-            line += f" {row[v]['median']:>9.1f} {text:>20}"
+            cpu = row.get(v + "_vs_d3rlpy_cpu")
+            cpu_text = f"{cpu['median']:.2f}x" if cpu else "-"
+            line += f" {row[v]['median']:>9.1f} {text:>20} {cpu_text:>8}"
         print(line)
     line = f"{'pretrain':<10} {'-':>8}"
     for v in variants:
         vs = pretrain_vs_td3_bc.get(v)
         text = f"{vs['median']:.2f}x TD3+BC upd" if vs else ""
-        line += f" {pretrain[v]['median']:>9.1f} {text:>20}"
+        line += f" {pretrain[v]['median']:>9.1f} {text:>20} {'':>8}"
     print(line + "   (forward-dynamics pretraining steps/s)")
 
     out = Path(args.out)

@@ -5,7 +5,8 @@ Not a benchmark on its own: bench_training starts it as a child, sends one JSON 
 stdin and reads one JSON answer per line on stdout, so rounds of fdq and d3rlpy interleave while
 each side keeps its models, allocator and caches warm. Imports only d3rlpy, torch and numpy.
 
-    {"algo": "td3_bc", "seconds": 2.0}  ->  {"algo": "td3_bc", "updates_per_s": 98.1, "updates": 197}
+    {"algo": "td3_bc", "seconds": 2.0}
+        ->  {"algo": "td3_bc", "updates_per_s": 98.1, "updates_per_cpu_s": 99.0, "updates": 197}
 
 Each update is d3rlpy's own `impl.update(TorchMiniBatch, grad_step)` on batches drawn up front from
 the same dataset (d3rlpy's replay-buffer sampling and numpy -> torch conversion are left out, which
@@ -103,7 +104,7 @@ def main() -> int:
         request = json.loads(line)
         entry = algos[request["algo"]]
         algo, seconds, min_updates = entry[0], float(request["seconds"]), int(request.get("min_updates", 3))
-        n, start = 0, time.perf_counter()
+        n, start, cpu_start = 0, time.perf_counter(), time.process_time()
         while True:
             algo.impl.update(pool[entry[1] % POOL], entry[1])
             entry[1] += 1
@@ -111,7 +112,9 @@ def main() -> int:
             elapsed = time.perf_counter() - start
             if elapsed >= seconds and n >= min_updates:
                 break
-        print(json.dumps({"algo": request["algo"], "updates_per_s": n / elapsed, "updates": n}), flush=True)
+        cpu = max(time.process_time() - cpu_start, 1e-9)
+        print(json.dumps({"algo": request["algo"], "updates_per_s": n / elapsed, "updates_per_cpu_s": n / cpu,
+                          "updates": n}), flush=True)
     return 0
 
 
