@@ -9,7 +9,6 @@ spec, so nothing privileged leaks in except the task's fixed geometry (the Can t
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Sequence
 from typing import Any
 
@@ -308,26 +307,9 @@ def _feature_slices(spec: TaskSpec) -> list[tuple[Any, slice]]:
 
 def main(args: list[str] | None = None) -> None:
     """`ros2 run fdq_ros behavior --ros-args -p task:=lift -p noise_sigma:=0.3`."""
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
+    from fdq_ros.node_main import run_node
 
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    try:
-        node = BehaviorNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ValueError as exc:  # bad parameter or task spec (TaskSpecError is a ValueError)
-        print(f"behavior: {exc}", file=sys.stderr)
-        code = 2
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    if code:
-        sys.exit(code)
+    run_node(BehaviorNode, "behavior", args)  # ValueError covers bad parameters and TaskSpecError
 
 
 if __name__ == "__main__":

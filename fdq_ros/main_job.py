@@ -43,8 +43,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="fdq-main", description=__doc__.split("\n\n")[0])
     p.add_argument("--bags", nargs="+", default=[str(REPO_ROOT / "bags" / "lift_mg_small")])
     p.add_argument("--task", default="lift", help="task spec name or YAML path")
-    p.add_argument("--reward", choices=REWARDS, default="shaped",
-                   help="spec: the spec's reward (sparse success for Lift); shaped: the simulator's dense reward")
+    p.add_argument("--reward", choices=REWARDS, default="spec",
+                   help="spec: the spec's reward (sparse success for Lift, as robomimic); shaped: the simulator's dense reward")
     p.add_argument("--algo", choices=sorted(ALGORITHMS), default="td3_bc")
     p.add_argument("--pretrain-rate", type=float, default=0.1)
     p.add_argument("--steps", type=int, default=20_000, help="gradient steps, pretraining included")

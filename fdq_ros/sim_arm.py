@@ -15,7 +15,6 @@ docs/task_spec.md. `RobosuiteArm` is the ROS-free simulator wrapper (also used b
 from __future__ import annotations
 
 import logging
-import sys
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -452,26 +451,9 @@ class SimArmNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """`ros2 run fdq_ros sim_arm --ros-args -p task:=lift -p mode:=realtime`."""
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
+    from fdq_ros.node_main import run_node
 
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    try:
-        node = SimArmNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except ValueError as exc:  # bad parameter or task spec (TaskSpecError is a ValueError)
-        print(f"sim_arm: {exc}", file=sys.stderr)
-        code = 2
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    if code:
-        sys.exit(code)
+    run_node(SimArmNode, "sim_arm", args)  # ValueError covers bad parameters and TaskSpecError
 
 
 if __name__ == "__main__":

@@ -11,6 +11,9 @@ from fdq_core.training import TrainConfig, Trainer
 
 STEPS = 3000
 EVAL_EPISODES = 10
+# CQL (30 extra critic passes per state) and BCQ (VAE + 10 samples) cost 7-20x a TD3+BC update at
+# 256-256; at 64-64 the same 3000-step budget fits CI and still separates learning from not.
+HIDDEN = {"cql": [64, 64], "bcq": [64, 64]}
 
 
 @pytest.fixture(scope="module")
@@ -31,7 +34,8 @@ def test_offline_learning_beats_random_policy_clearly(name, pretrain_rate, data,
     dataset, random_level, expert_level = data
     assert expert_level > random_level + 500  # the task separates good from random behaviour
     config = TrainConfig(algo=name, total_steps=STEPS, pretrain_rate=pretrain_rate, log_interval=500,
-                         checkpoint_interval=10**9, progress=False, seed=0)
+                         checkpoint_interval=10**9, progress=False, seed=0,
+                         algo_params={"hidden_sizes": HIDDEN[name]} if name in HIDDEN else {})
     result = Trainer(config, dataset, tmp_path, evaluator=pendulum.make_evaluator(EVAL_EPISODES)).run()
     score = result.final_metrics["eval/return_mean"]
     threshold = random_level + 0.4 * (expert_level - random_level)

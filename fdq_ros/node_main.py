@@ -1,0 +1,37 @@
+"""The one Jazzy `main` every fdq node uses: init, spin, clean shutdown, and a clear exit on bad input."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+
+from rclpy.node import Node
+
+
+def run_node(make_node: Callable[[], Node], name: str, args: list[str] | None = None,
+             input_errors: tuple[type[BaseException], ...] = (ValueError,)) -> None:
+    """`rclpy.init(args)`, spin the node until Ctrl-C/SIGTERM/shutdown, destroy it, shut down.
+
+    `input_errors` raised while building the node (bad parameter, spec or file) are printed as one
+    line naming the node and exit with status 2 instead of a traceback.
+    """
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = make_node()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except input_errors as exc:
+        print(f"{name}: {exc}", file=sys.stderr)
+        code = 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    if code:
+        sys.exit(code)
