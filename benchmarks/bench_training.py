@@ -174,6 +174,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--obs-dim", type=int, default=19)
     p.add_argument("--act-dim", type=int, default=7)
     p.add_argument("--size", type=int, default=100_000, help="transitions in the synthetic dataset")
+    p.add_argument("--dataset", default="", help="an fdq HDF5 dataset (e.g. from fdq-convert) instead of "
+                   "synthetic data; obs/act dims come from it")
     p.add_argument("--variants", default=",".join(VARIANTS), help=f"fdq variants, of {sorted(VARIANTS)}")
     p.add_argument("--fdq-set", action="append", default=[], metavar="KEY=VALUE",
                    help="AlgoConfig override for every fdq algorithm (repeatable)")
@@ -190,7 +192,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     names = [n for n in args.algos.split(",") if n]
     overrides = dict((kv.split("=", 1)[0], parse_value(kv.split("=", 1)[1])) for kv in args.fdq_set)
 
-    dataset = synthetic_dataset(args.obs_dim, args.act_dim, args.size)
+    if args.dataset:
+        from fdq_core.data.hdf5 import read_hdf5
+
+        dataset = read_hdf5(args.dataset)
+        args.obs_dim, args.act_dim = dataset.obs_dim, dataset.act_dim
+    else:
+        dataset = synthetic_dataset(args.obs_dim, args.act_dim, args.size)
     sampler = TensorBatchSampler(dataset, Normalizer.fit(dataset.observations), seed=0)
     variants = [v for v in args.variants.split(",") if v]
     steps = {v: fdq_steps(names, sampler, args.obs_dim, args.act_dim, args.batch_size, hidden,
