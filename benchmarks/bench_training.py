@@ -294,7 +294,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({
         "benchmark": "training",
-        "settings": {**{k: v for k, v in vars(args).items() if k != "d3rlpy_python"}, "threads_used": threads,
+        # No machine paths in the results: the dataset by file name only, the output path left out.
+        "settings": {**{k: v for k, v in vars(args).items() if k not in ("d3rlpy_python", "out", "dataset")},
+                     "dataset": Path(args.dataset).name if args.dataset else f"synthetic ({args.size} transitions)",
+                     "threads_used": threads,
                      "fdq_overrides": overrides, "variants": {v: {**VARIANTS[v], **overrides} for v in variants}, "torch": torch.__version__, "python": platform.python_version(),
                      "machine": platform.machine(), "cpus": os.cpu_count(),
                      "load_average": os.getloadavg(), "d3rlpy": worker.info if worker else None},
