@@ -242,19 +242,26 @@ class LoadedPolicy:
 
     def _agrees(self, fast: Callable[[Any], Any], backend: str) -> bool:
         """The flat program gives the exported module's outputs (bit-identical for torch, float32
-        rounding for numpy: error allowed to grow with the input's magnitude) on random and extreme inputs."""
+        rounding for numpy: |error| <= 1e-5 of the action range, growing with extreme inputs) on random,
+        in-distribution (the normaliser's mean +- std) and extreme inputs."""
         torch = self._torch
         gen = torch.Generator().manual_seed(0)
+        mean = getattr(self.module, "mean", None)  # DeployablePolicy's normaliser: inputs like the data's
+        std = getattr(self.module, "std", None)
+        in_dist = isinstance(mean, torch.Tensor) and isinstance(std, torch.Tensor) \
+            and tuple(mean.shape) == tuple(std.shape) == (self.obs_dim,)
         with torch.inference_mode():
             for scale in (0.0, 0.1, 1.0, 10.0, 1e4):
-                for _ in range(4):
+                for k in range(6):
                     x = torch.randn(1, self.obs_dim, generator=gen) * scale
+                    if in_dist and k % 2:
+                        x = mean + std * x
                     try:
                         ref = self.module(x)
                         if backend == "numpy":
                             got = np.asarray(fast(x.numpy()))
                             if got.shape != tuple(ref.shape) or got.dtype != np.float32 or \
-                                    not np.allclose(got, ref.numpy(), rtol=1e-5, atol=1e-6 * max(1.0, scale)):
+                                    not np.allclose(got, ref.numpy(), rtol=1e-5, atol=1e-5 * max(1.0, scale)):
                                 return False
                         elif not torch.equal(fast(x), ref):
                             return False

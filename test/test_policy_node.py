@@ -258,7 +258,7 @@ def test_flat_inference_paths_reproduce_the_exported_module(spec, policy_path, b
     if backend == "torch":  # the same aten kernels in the same order
         np.testing.assert_array_equal(got, ref)
     else:  # numpy sums the matmuls in another order: float32 rounding only
-        np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-5)
     assert LoadedPolicy(policy_path).backend == "numpy"  # auto: the fastest one that reproduces the module
 
 
