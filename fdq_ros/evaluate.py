@@ -14,8 +14,10 @@ One process (default): sim arm, policy node and an episode monitor on one Single
 fdq_ros.sim_arm --ros-args -p ...`), this process only watches /fdq/task_state (and records).
 
 Python API: `evaluate_policy(...) -> dict` (the eval_info.json content), and for the trainer
-`make_sim_evaluator(task, episodes, seed)` -> `Callable[[policy_fn], dict[str, float]]`, which runs
-the simulator in-process WITHOUT ROS topics (same observation assembly, same seeding, faster).
+`make_sim_evaluator(task, episodes, seed)` (alias `make_trainer_evaluator`) ->
+`Callable[[policy_fn], dict[str, float]]`, which runs
+the simulator in-process WITHOUT ROS topics (same observation assembly and seeding; no discovery or
+start-up cost per call; per step the simulator dominates either way).
 """
 
 from __future__ import annotations
@@ -208,6 +210,9 @@ def make_sim_evaluator(task: str | TaskSpec, episodes: int = 5, seed: int = 0,
                          "shaped_return_std", "length_mean")}
 
     return evaluate
+
+
+make_trainer_evaluator = make_sim_evaluator  # the name the trainer node uses
 
 
 # --------------------------------------------------------------------------------------------

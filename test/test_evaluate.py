@@ -108,8 +108,10 @@ def test_separate_processes_with_a_bag_give_the_same_episode(one_process, policy
 
 
 def test_in_process_trainer_evaluator_matches_the_topic_evaluation(one_process, policy_path):
-    from fdq_ros.evaluate import evaluate_policy_fn, make_sim_evaluator
+    from fdq_ros.evaluate import evaluate_policy_fn, make_sim_evaluator, make_trainer_evaluator
     from fdq_ros.policy_node import LoadedPolicy
+
+    assert make_trainer_evaluator is make_sim_evaluator
 
     policy = LoadedPolicy(policy_path)
     res = evaluate_policy_fn(policy, "lift", episodes=1, seed=SEED, horizon=HORIZON)
