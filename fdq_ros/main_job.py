@@ -23,6 +23,7 @@ from fdq_core.algos import ALGORITHMS
 from fdq_core.data.hdf5 import read_hdf5
 from fdq_core.training import CheckpointError, TrainConfig, Trainer
 from fdq_ros.converter import ConvertError, convert_bags
+from fdq_ros.evaluate import EvaluationError, evaluate_policy
 from fdq_ros.task_spec import TaskSpec, TaskSpecError, load_task_spec, parse_task_spec
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -91,15 +92,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"fdq-main: training stopped at step {result.step}; run again to resume", file=sys.stderr)
             return 130
 
-        from fdq_ros.evaluate import evaluate_policy
-
         t0 = time.perf_counter()
         info = evaluate_policy(
             result.policy_path, spec, episodes=args.episodes, seed=args.eval_seed, out_dir=out / "eval",
             progress=progress,
         )
         timings["evaluate_s"] = time.perf_counter() - t0
-    except (ConvertError, TaskSpecError, CheckpointError, ValueError, OSError) as e:
+    except (ConvertError, TaskSpecError, CheckpointError, EvaluationError, ValueError, OSError) as e:
         print(f"fdq-main: error: {e}", file=sys.stderr)
         return 2
 

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import math
 import os
-import sys
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -562,26 +561,10 @@ class PolicyNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """`ros2 run fdq_ros policy --ros-args -p policy:=run/policy.pt2 [-p task:=lift] [-p mode:=timer]`."""
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
+    from fdq_ros.node_main import run_node
 
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    try:
-        node = PolicyNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ValueError, FileNotFoundError, TaskSpecError) as exc:  # bad parameter, spec or policy file
-        print(f"policy: {exc}", file=sys.stderr)
-        code = 2
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    if code:
-        sys.exit(code)
+    # bad parameter, spec or policy file: one line and exit 2
+    run_node(PolicyNode, "policy", args, input_errors=(ValueError, FileNotFoundError, TaskSpecError))
 
 
 if __name__ == "__main__":
