@@ -46,16 +46,10 @@ class AWAC(OfflineAlgorithm):
         mean = self.actor(obs)
         return (mean + log_std.exp() * torch.randn_like(mean)).clamp(-1.0, 1.0)
 
-    def update_critic(self, batch: Batch) -> dict[str, float]:
-        with torch.no_grad():
-            next_actions = self.sample_actions(batch.next_observations)
-            next_q = self.critic_target(batch.next_observations, next_actions).min(dim=0).values
-            target = batch.rewards + self.config.gamma * (1.0 - batch.dones) * next_q
-        q, dynamics = self.critic_values(batch)
-        loss = ((q - target) ** 2).mean(dim=1).sum()
-        metrics = self.critic_step(loss, dynamics)
-        metrics["charts/q_mean"] = q.mean().item()
-        return metrics
+    def td_target(self, batch: Batch) -> torch.Tensor:
+        next_actions = self.sample_actions(batch.next_observations)
+        next_q = self.critic_target(batch.next_observations, next_actions).min(dim=0).values
+        return batch.rewards + self.config.gamma * (1.0 - batch.dones) * next_q
 
     def update_actor(self, batch: Batch) -> dict[str, float]:
         with torch.no_grad():

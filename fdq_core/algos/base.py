@@ -178,6 +178,20 @@ class OfflineAlgorithm:
             return q, self.config.joint_loss_weight * self.dynamics_loss(prediction, batch)
         return self.critic(batch.observations, batch.actions), None
 
+    def td_target(self, batch: Batch) -> torch.Tensor:
+        """The algorithm's regression target for every critic (computed without gradients)."""
+        raise NotImplementedError
+
+    def update_critic(self, batch: Batch) -> dict[str, float]:
+        """Regress every critic on `td_target` (plus the joint-loss dynamics term when it is on)."""
+        with torch.no_grad():
+            target = self.td_target(batch)
+        q, dynamics = self.critic_values(batch)
+        loss = ((q - target) ** 2).mean(dim=1).sum()
+        metrics = self.critic_step(loss, dynamics)
+        metrics["charts/q_mean"] = q.mean().item()
+        return metrics
+
     def critic_step(self, loss: torch.Tensor, dynamics: torch.Tensor | None) -> dict[str, float]:
         metrics = {"losses/critic_loss": loss.item()}
         if dynamics is not None:

@@ -167,14 +167,6 @@ class BCQ(OfflineAlgorithm):
         next_q = q.reshape(n, b).max(dim=0).values
         return batch.rewards + self.config.gamma * (1.0 - batch.dones) * next_q
 
-    def update_critic(self, batch: Batch) -> dict[str, float]:
-        target = self.td_target(batch)
-        q, dynamics = self.critic_values(batch)
-        loss = ((q - target) ** 2).mean(dim=1).sum()
-        metrics = self.critic_step(loss, dynamics)
-        metrics["charts/q_mean"] = q.mean().item()
-        return metrics
-
     def update_actor(self, batch: Batch) -> dict[str, float]:
         with torch.no_grad():
             sampled = self.vae.decode(batch.observations)

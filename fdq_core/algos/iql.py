@@ -62,15 +62,9 @@ class IQL(OfflineAlgorithm):
         self.value_optimizer.step()
         return {"losses/value_loss": loss.item()}, advantage.detach()
 
-    def update_critic(self, batch: Batch) -> dict[str, float]:
-        with torch.no_grad():
-            next_v = self.value(batch.next_observations)
-            target = batch.rewards + self.config.gamma * (1.0 - batch.dones) * next_v
-        q, dynamics = self.critic_values(batch)
-        loss = ((q - target) ** 2).mean(dim=1).sum()
-        metrics = self.critic_step(loss, dynamics)
-        metrics["charts/q_mean"] = q.mean().item()
-        return metrics
+    def td_target(self, batch: Batch) -> torch.Tensor:
+        """r + gamma V(s'): IQL never queries Q at actions outside the dataset."""
+        return batch.rewards + self.config.gamma * (1.0 - batch.dones) * self.value(batch.next_observations)
 
     def update_actor(self, batch: Batch, advantage: torch.Tensor) -> dict[str, float]:
         weights = torch.exp(self.config.temperature * advantage).clamp(max=self.config.max_weight)

@@ -96,7 +96,7 @@ class SAC(OfflineAlgorithm):
         return metrics
 
     @torch.no_grad()
-    def td_target(self, batch: Batch, next_actions: torch.Tensor, next_log_prob: torch.Tensor) -> torch.Tensor:
+    def soft_td_target(self, batch: Batch, next_actions: torch.Tensor, next_log_prob: torch.Tensor) -> torch.Tensor:
         next_q = self.critic_target(batch.next_observations, next_actions).min(dim=0).values
         if self.config.backup_entropy:
             next_q = next_q - self.alpha * next_log_prob
@@ -106,7 +106,7 @@ class SAC(OfflineAlgorithm):
         """TD loss summed over critics; CQL adds its conservative penalty here."""
         with torch.no_grad():
             next_actions, next_log_prob = self.actor.sample(batch.next_observations)
-        target = self.td_target(batch, next_actions, next_log_prob)
+        target = self.soft_td_target(batch, next_actions, next_log_prob)
         return ((q - target) ** 2).mean(dim=1).sum(), {}
 
     def update_critic(self, batch: Batch) -> dict[str, float]:

@@ -56,14 +56,6 @@ class TD3(OfflineAlgorithm):
         next_q = self.critic_target(batch.next_observations, next_actions).min(dim=0).values
         return batch.rewards + self.config.gamma * (1.0 - batch.dones) * next_q
 
-    def update_critic(self, batch: Batch) -> dict[str, float]:
-        target = self.td_target(batch)
-        q, dynamics = self.critic_values(batch)
-        loss = ((q - target) ** 2).mean(dim=1).sum()
-        metrics = self.critic_step(loss, dynamics)
-        metrics["charts/q_mean"] = q.mean().item()
-        return metrics
-
     def actor_loss(self, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
         q = self.critic(batch.observations, self.actor(batch.observations), members=1)[0]  # Q_1 only
         return -q.mean(), {}
