@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from fdq_ros.behavior import DEFAULT_LEVELS
+from fdq_ros.node_main import spin_until
 
 
 @dataclass
@@ -53,15 +54,6 @@ class CollectResult:
             lines.append(f"| {r['level']} | {r['sigma']:g} | {r['episodes']} | {100 * r['success_rate']:.0f}% | "
                          f"{r['mean_steps']:.1f} |")
         return "\n".join(lines)
-
-
-def _spin_until(executor: Any, done: Any, timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while not done():
-        if time.monotonic() > deadline:
-            return False
-        executor.spin_once(timeout_sec=0.01)
-    return True
 
 
 def collect(task: str, episodes_per_level: int, out: str | Path, levels: list[float] | None = None,
@@ -112,7 +104,7 @@ def collect(task: str, episodes_per_level: int, out: str | Path, levels: list[fl
         nodes = [sim, behavior, recorder]
         for n in nodes:
             executor.add_node(n)
-        if not _spin_until(executor, lambda: _all_connected(sim, behavior, recorder), 20.0):
+        if not spin_until(executor, lambda: _all_connected(sim, behavior, recorder), 20.0):
             raise RuntimeError("nodes did not discover each other within 20 s (is ROS_DOMAIN_ID shared with "
                                "another run? is ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST set?)")
         sim.start()
@@ -130,7 +122,7 @@ def collect(task: str, episodes_per_level: int, out: str | Path, levels: list[fl
         bar.close()
         # Drain: every published message must be in the bag.
         expected = _expected_counts(sim, behavior, recorder)
-        if not _spin_until(executor, lambda: all(recorder.counts[t] >= n for t, n in expected.items()), 30.0):
+        if not spin_until(executor, lambda: all(recorder.counts[t] >= n for t, n in expected.items()), 30.0):
             missing = {t: n - recorder.counts[t] for t, n in expected.items() if recorder.counts[t] < n}
             raise RuntimeError(f"recorder missed messages: {missing}")
         episodes = []
@@ -184,18 +176,10 @@ def _expected_counts(sim: Any, behavior: Any, recorder: Any) -> dict[str, int]:
     return out
 
 
-class _NoBar:
-    def update(self, n: int) -> None: ...
-    def set_postfix(self, **kw: Any) -> None: ...
-    def close(self) -> None: ...
-
-
 def _progress(total: int, name: str, enabled: bool) -> Any:
-    if not enabled:
-        return _NoBar()
     from tqdm import tqdm
 
-    return tqdm(total=total, desc=f"collect {name}", unit="ep", file=sys.stderr)
+    return tqdm(total=total, desc=f"collect {name}", unit="ep", file=sys.stderr, disable=not enabled)
 
 
 def main(argv: list[str] | None = None) -> int:

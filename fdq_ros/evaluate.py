@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from fdq_ros.node_main import spin_until
 from fdq_ros.task_spec import TaskSpec, TaskSpecError, load_task_spec
 
 EVAL_INFO = "eval_info.json"
@@ -267,15 +268,6 @@ class EpisodeMonitor(Node):
                 self.diagnostics_received += 1
 
 
-def _spin_until(executor: Any, done: Callable[[], bool], timeout_s: float, step_s: float = 0.01) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while not done():
-        if time.monotonic() > deadline:
-            return False
-        executor.spin_once(timeout_sec=step_s)
-    return True
-
-
 def _call_reset(executor: Any, node: Node, timeout_s: float, procs: dict[str, subprocess.Popen]) -> None:
     from std_srvs.srv import Trigger
 
@@ -283,11 +275,11 @@ def _call_reset(executor: Any, node: Node, timeout_s: float, procs: dict[str, su
 
     client = node.create_client(Trigger, RESET_SERVICE)
     try:
-        if not _spin_until(executor, client.service_is_ready, timeout_s):
+        if not spin_until(executor, client.service_is_ready, timeout_s):
             raise EvaluationError(f"the sim arm's {RESET_SERVICE} service did not appear within {timeout_s:g} s"
                                   + _outputs(procs))
         future = client.call_async(Trigger.Request())
-        if not _spin_until(executor, future.done, timeout_s) or not future.result().success:
+        if not spin_until(executor, future.done, timeout_s) or not future.result().success:
             why = future.result().message if future.done() else "no answer"
             raise EvaluationError(f"{RESET_SERVICE} failed: {why}")
     finally:
@@ -479,20 +471,21 @@ def evaluate_policy(policy_path: str | os.PathLike, task: str | TaskSpec | None 
                     and _node_on(m, monitor.task_topic, "sim_arm", "pub")
                     and all(m.count_publishers(t) >= 1 for t in rec_topics))
 
-        if not _spin_until(executor, connected, connect_timeout_s):
+        if not spin_until(executor, connected, connect_timeout_s):
             raise EvaluationError(f"sim arm, policy node and monitor did not connect within {connect_timeout_s:g} s "
                                   "(ROS_DOMAIN_ID shared with another run? ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST?)"
                                   + _outputs(procs))
         if sim is not None:
             sim.start()
         else:  # start the first episode through the sim's reset service once everything is matched
-            _spin_until(executor, lambda: False, 0.5)  # let the far ends finish matching what we see
+            spin_until(executor, lambda: False, 0.5)  # let the far ends finish matching what we see
             _call_reset(executor, monitor, connect_timeout_s, procs)
         monitor.last_progress = t_loop = time.monotonic()
         setup_s = t_loop - t0
         bar = _progress(episodes, spec.name, progress)
         done = 0
         while len(monitor.tally.finished) < episodes:
+            spin_until(executor, lambda: True, 0.0)  # raises once Ctrl-C has shut the context down
             executor.spin_once(timeout_sec=0.1)
             if len(monitor.tally.finished) != done:
                 bar.update(len(monitor.tally.finished) - done)
@@ -510,13 +503,13 @@ def evaluate_policy(policy_path: str | os.PathLike, task: str | TaskSpec | None 
             policy_diag = {k: v for k, v in policy.diagnostics().items()}
         else:
             n0 = monitor.diagnostics_received
-            _spin_until(executor, lambda: monitor.diagnostics_received > n0 + 1, 3.0)
+            spin_until(executor, lambda: monitor.diagnostics_received > n0 + 1, 3.0)
             policy_diag = dict(monitor.policy_diagnostics)
         if recorder is not None:
             expected = {monitor.task_topic: monitor.task_messages}
             if sim is not None:
                 expected = {t: n for t, n in sim.published.items() if t in rec_topics}
-            if not _spin_until(executor, lambda: all(recorder.counts.get(t, 0) >= n for t, n in expected.items()),
+            if not spin_until(executor, lambda: all(recorder.counts.get(t, 0) >= n for t, n in expected.items()),
                                30.0):
                 raise EvaluationError(f"recorder missed messages: recorded {recorder.counts}, expected {expected}")
             recorder.writer.set_custom_data("fdq.evaluate", json.dumps(
@@ -598,18 +591,10 @@ def _stop(procs: dict[str, subprocess.Popen]) -> dict[str, int]:
     return codes
 
 
-class _NoBar:
-    def update(self, n: int) -> None: ...
-    def set_postfix(self, **kw: Any) -> None: ...
-    def close(self) -> None: ...
-
-
 def _progress(total: int, name: str, enabled: bool) -> Any:
-    if not enabled:
-        return _NoBar()
     from tqdm import tqdm
 
-    return tqdm(total=total, desc=f"evaluate {name}", unit="ep", file=sys.stderr)
+    return tqdm(total=total, desc=f"evaluate {name}", unit="ep", file=sys.stderr, disable=not enabled)
 
 
 # --------------------------------------------------------------------------------------------

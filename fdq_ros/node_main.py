@@ -35,3 +35,24 @@ def run_node(make_node: Callable[[], Node], name: str, args: list[str] | None = 
         rclpy.try_shutdown()
     if code:
         sys.exit(code)
+
+
+def spin_until(executor, done: Callable[[], bool], timeout_s: float, step_s: float = 0.01) -> bool:
+    """spin_once until `done()` (True) or `timeout_s` passes (False).
+
+    Raises ExternalShutdownException once the executor's context is shut down (Ctrl-C/SIGTERM land
+    there), so a tool waiting on its nodes stops at once instead of spinning a dead context until
+    its timeout.
+    """
+    import time
+
+    from rclpy.executors import ExternalShutdownException
+
+    deadline = time.monotonic() + timeout_s
+    while not done():
+        if not executor.context.ok():
+            raise ExternalShutdownException()
+        if time.monotonic() > deadline:
+            return False
+        executor.spin_once(timeout_sec=step_s)
+    return True
