@@ -666,6 +666,10 @@ def main(argv: list[str] | None = None) -> int:
     out = p["out"] or str(Path(p["policy"]).resolve().parent / "eval")
     from rclpy.executors import ExternalShutdownException
 
+    from fdq_ros.node_main import interrupt_on_signals
+
+    interrupt_on_signals()
+
     from fdq_ros.policy_node import PolicyMismatchError
 
     try:

@@ -24,6 +24,7 @@ from fdq_core.data.hdf5 import read_hdf5
 from fdq_core.training import CheckpointError, TrainConfig, Trainer
 from fdq_ros.converter import ConvertError, convert_bags
 from fdq_ros.evaluate import EvaluationError, evaluate_policy
+from fdq_ros.node_main import interrupt_on_signals
 from fdq_ros.task_spec import TaskSpec, TaskSpecError, load_task_spec, parse_task_spec
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -59,6 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    interrupt_on_signals()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     progress = not args.no_progress
@@ -101,6 +103,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ConvertError, TaskSpecError, CheckpointError, EvaluationError, ValueError, OSError) as e:
         print(f"fdq-main: error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("fdq-main: interrupted; run again to resume from the last checkpoint", file=sys.stderr)
+        return 130
 
     agg = info["aggregated"]
     summary = {

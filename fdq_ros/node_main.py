@@ -56,3 +56,19 @@ def spin_until(executor, done: Callable[[], bool], timeout_s: float, step_s: flo
             return False
         executor.spin_once(timeout_sec=step_s)
     return True
+
+
+def interrupt_on_signals() -> None:
+    """Make SIGINT and SIGTERM raise KeyboardInterrupt in a tool that runs nodes on its own Context.
+
+    rclpy's handler only shuts down the default context and then defers to the previous handler;
+    when a tool was started with SIGINT ignored (a background job of a non-interactive shell) or is
+    stopped with SIGTERM, nothing would stop it. Call before rclpy.init so rclpy chains to this.
+    """
+    import signal
+
+    def raise_interrupt(signum: int, _frame: object) -> None:
+        raise KeyboardInterrupt(signal.Signals(signum).name)
+
+    signal.signal(signal.SIGINT, raise_interrupt)
+    signal.signal(signal.SIGTERM, raise_interrupt)
