@@ -36,3 +36,26 @@ def fake_run(cell, run_dir, calls_file: str) -> dict:
     with open(calls_file, "a") as f:
         f.write(cell.key + "\n")
     return {"score": cell.seed * 10 + cell.fraction}
+
+
+SMALL_NETS = {"hidden_sizes": (32, 32)}
+
+
+def make_algo(name, dataset, seed=0, **overrides):
+    """A small algorithm of `name` and a sampler over `dataset`, seeded."""
+    import torch
+
+    from fdq_core.algos import algorithm_class, make_algo_config
+    from fdq_core.batch import TensorBatchSampler
+    from fdq_core.data import Normalizer
+
+    torch.manual_seed(seed)
+    algo = algorithm_class(name)(dataset.obs_dim, dataset.act_dim, make_algo_config(name, {**SMALL_NETS, **overrides}))
+    return algo, TensorBatchSampler(dataset, Normalizer.fit(dataset.observations), seed=seed)
+
+
+def weights(module):
+    """All parameters of a module as one flat tensor."""
+    import torch
+
+    return torch.cat([p.detach().flatten() for p in module.parameters()])

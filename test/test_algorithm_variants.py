@@ -7,27 +7,15 @@ import pytest
 import torch
 import yaml
 
-from fdq_core.algos import ALGORITHMS, algorithm_class, make_algo_config
-from fdq_core.batch import TensorBatchSampler
+from fdq_core.algos import ALGORITHMS, make_algo_config
 from fdq_core.cli import train_main
-from fdq_core.data import Normalizer, TransitionDataset
+from fdq_core.data import TransitionDataset
 from fdq_core.metrics import read_metrics
 from fdq_core.training import TrainConfig, Trainer
-from helpers import linear_system_dataset
+from helpers import SMALL_NETS, linear_system_dataset, make_algo, weights
 
 ALGOS = sorted(ALGORITHMS)
-SMALL = {"hidden_sizes": (32, 32)}
-
-
-def make(name, dataset, seed=0, **overrides):
-    torch.manual_seed(seed)
-    algo = algorithm_class(name)(dataset.obs_dim, dataset.act_dim, make_algo_config(name, {**SMALL, **overrides}))
-    sampler = TensorBatchSampler(dataset, Normalizer.fit(dataset.observations), seed=seed)
-    return algo, sampler
-
-
-def weights(module):
-    return torch.cat([p.detach().flatten() for p in module.parameters()])
+SMALL = SMALL_NETS
 
 
 def bandit_dataset(n=2000, obs_dim=3, act_dim=1, best=0.5, seed=0):
@@ -67,7 +55,7 @@ def dataset():
 
 @pytest.mark.parametrize("name", ALGOS)
 def test_frozen_trunk_trains_only_the_heads(name, dataset):
-    algo, sampler = make(name, dataset, freeze_trunk=True)
+    algo, sampler = make_algo(name, dataset, freeze_trunk=True)
     for _ in range(5):
         algo.pretrain_update(sampler.sample(64))
     algo.start_training()
@@ -82,9 +70,9 @@ def test_frozen_trunk_trains_only_the_heads(name, dataset):
 
 @pytest.mark.parametrize("name", ALGOS)
 def test_frozen_trunk_survives_a_state_dict_round_trip(name, dataset):
-    algo, sampler = make(name, dataset, freeze_trunk=True)
+    algo, sampler = make_algo(name, dataset, freeze_trunk=True)
     algo.start_training()
-    copy_algo, _ = make(name, dataset, seed=1, freeze_trunk=True)
+    copy_algo, _ = make_algo(name, dataset, seed=1, freeze_trunk=True)
     copy_algo.load_state_dict(algo.state_dict())
     trunk = weights(copy_algo.critic.trunk)
     copy_algo.update(sampler.sample(64))
@@ -93,7 +81,7 @@ def test_frozen_trunk_survives_a_state_dict_round_trip(name, dataset):
 
 @pytest.mark.parametrize("name", ALGOS)
 def test_joint_loss_makes_the_dynamics_loss_fall(name, dataset):
-    algo, sampler = make(name, dataset, joint_loss_weight=1.0)
+    algo, sampler = make_algo(name, dataset, joint_loss_weight=1.0)
     algo.start_training()  # no pretraining phase: the joint loss alone trains the dynamics head
     heldout = sampler.sample(256)
     before = algo.dynamics_mse(heldout)
@@ -105,7 +93,7 @@ def test_joint_loss_makes_the_dynamics_loss_fall(name, dataset):
 
 @pytest.mark.parametrize("name", ["td3_bc", "cql"])
 def test_without_joint_loss_rl_leaves_the_dynamics_head_alone(name, dataset):
-    algo, sampler = make(name, dataset)
+    algo, sampler = make_algo(name, dataset)
     algo.start_training()
     head = weights(algo.critic.dynamics_head)
     metrics = [algo.update(sampler.sample(64)) for _ in range(3)]
@@ -114,7 +102,7 @@ def test_without_joint_loss_rl_leaves_the_dynamics_head_alone(name, dataset):
 
 
 def test_delta_dynamics_target_learns_the_state_change(dataset):
-    algo, sampler = make("td3_bc", dataset, dynamics_target="delta")
+    algo, sampler = make_algo("td3_bc", dataset, dynamics_target="delta")
     batch = sampler.sample(256)
     torch.testing.assert_close(algo.dynamics_target(batch), batch.next_observations - batch.observations)
     for _ in range(300):
@@ -202,7 +190,7 @@ def test_cql_penalty_pushes_random_actions_below_dataset_actions():
     data = narrow_action_dataset()
     gaps = {}
     for cql_alpha in (0.0, 5.0):
-        algo, sampler = make("cql", data, cql_alpha=cql_alpha, hidden_sizes=(64, 64))
+        algo, sampler = make_algo("cql", data, cql_alpha=cql_alpha, hidden_sizes=(64, 64))
         algo.start_training()
         for _ in range(150):
             algo.update(sampler.sample(128))
@@ -212,7 +200,7 @@ def test_cql_penalty_pushes_random_actions_below_dataset_actions():
 
 
 def test_cql_penalty_uses_uniform_and_policy_samples_at_s_and_next_s(dataset):
-    algo, sampler = make("cql", dataset, n_action_samples=4)
+    algo, sampler = make_algo("cql", dataset, n_action_samples=4)
     batch = sampler.sample(8)
     actions, log_density = algo.penalty_actions(batch)
     assert actions.shape == (12, 8, dataset.act_dim) and log_density.shape == (12, 8)
@@ -222,19 +210,19 @@ def test_cql_penalty_uses_uniform_and_policy_samples_at_s_and_next_s(dataset):
 
 @pytest.mark.parametrize(("target_gap", "direction"), [(50.0, -1), (-50.0, 1)])
 def test_cql_lagrangian_alpha_moves_toward_the_target_gap(target_gap, direction, dataset):
-    algo, sampler = make("cql", dataset, lagrange=True, target_action_gap=target_gap, alpha_prime_lr=1e-2)
+    algo, sampler = make_algo("cql", dataset, lagrange=True, target_action_gap=target_gap, alpha_prime_lr=1e-2)
     algo.start_training()
     for _ in range(10):
         metrics = algo.update(sampler.sample(64))
     assert np.sign(metrics["charts/alpha_prime"] - 1.0) == direction
-    fixed, sampler = make("cql", dataset)
+    fixed, sampler = make_algo("cql", dataset)
     fixed.start_training()
     fixed.update(sampler.sample(64))
     assert fixed.log_alpha_prime.item() == 0.0  # the fixed-alpha variant never touches alpha'
 
 
 def test_cql_temperature_is_learned(dataset):
-    algo, sampler = make("cql", dataset)
+    algo, sampler = make_algo("cql", dataset)
     algo.start_training()
     for _ in range(10):
         metrics = algo.update(sampler.sample(64))
@@ -245,7 +233,7 @@ def test_cql_temperature_is_learned(dataset):
 
 def test_bcq_vae_reconstructs_dataset_actions():
     data = narrow_action_dataset()
-    algo, sampler = make("bcq", data, hidden_sizes=(64, 64), vae_lr=1e-3)
+    algo, sampler = make_algo("bcq", data, hidden_sizes=(64, 64), vae_lr=1e-3)
     for _ in range(400):
         algo.update_vae(sampler.sample(128))
     batch = sampler.sample(512)
@@ -257,7 +245,7 @@ def test_bcq_vae_reconstructs_dataset_actions():
 
 
 def test_bcq_policy_is_deterministic_and_stays_near_decoded_actions(dataset):
-    algo, sampler = make("bcq", dataset)
+    algo, sampler = make_algo("bcq", dataset)
     algo.start_training()
     for _ in range(3):
         algo.update(sampler.sample(64))
@@ -278,7 +266,7 @@ def test_bcq_policy_is_deterministic_and_stays_near_decoded_actions(dataset):
 @pytest.mark.parametrize("name", ["cql", "awac", "bcq"])
 def test_prefers_the_best_dataset_action_on_a_bandit(name):
     data = bandit_dataset()
-    algo, sampler = make(name, data, hidden_sizes=(64, 64), actor_lr=1e-3, critic_lr=1e-3)
+    algo, sampler = make_algo(name, data, hidden_sizes=(64, 64), actor_lr=1e-3, critic_lr=1e-3)
     algo.start_training()
     for _ in range(400):
         algo.update(sampler.sample(128))
@@ -288,7 +276,7 @@ def test_prefers_the_best_dataset_action_on_a_bandit(name):
 
 @pytest.mark.parametrize("overrides", [{"importance_sample": False}, {"lagrange": True}, {"backup_entropy": True}])
 def test_cql_options_give_finite_updates(overrides, dataset):
-    algo, sampler = make("cql", dataset, **overrides)
+    algo, sampler = make_algo("cql", dataset, **overrides)
     algo.start_training()
     for _ in range(2):
         metrics = algo.update(sampler.sample(32))

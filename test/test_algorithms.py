@@ -10,26 +10,13 @@ import numpy as np
 import pytest
 import torch
 
-from fdq_core.algos import ALGORITHMS, algorithm_class, make_algo_config
+from fdq_core.algos import ALGORITHMS
 from fdq_core.algos.base import soft_update
-from fdq_core.batch import TensorBatchSampler
-from fdq_core.data import Normalizer
 from fdq_core.training import TrainConfig, Trainer
-from helpers import linear_system_dataset
+from helpers import SMALL_NETS, linear_system_dataset, make_algo, weights
 
 ALGOS = sorted(ALGORITHMS)
-SMALL = {"hidden_sizes": (32, 32)}
-
-
-def make(name, dataset, seed=0, **overrides):
-    torch.manual_seed(seed)
-    algo = algorithm_class(name)(dataset.obs_dim, dataset.act_dim, make_algo_config(name, {**SMALL, **overrides}))
-    sampler = TensorBatchSampler(dataset, Normalizer.fit(dataset.observations), seed=seed)
-    return algo, sampler
-
-
-def weights(module):
-    return torch.cat([p.detach().flatten() for p in module.parameters()])
+SMALL = SMALL_NETS
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +26,7 @@ def dataset():
 
 @pytest.mark.parametrize("name", ALGOS)
 def test_update_returns_finite_namespaced_metrics_and_moves_weights(name, dataset):
-    algo, sampler = make(name, dataset)
+    algo, sampler = make_algo(name, dataset)
     algo.start_training()
     critic_before, actor_before = weights(algo.critic), weights(algo.actor)
     for _ in range(4):
@@ -54,7 +41,7 @@ def test_update_returns_finite_namespaced_metrics_and_moves_weights(name, datase
 
 @pytest.mark.parametrize("name", ALGOS)
 def test_pretraining_updates_only_trunk_and_dynamics_head(name, dataset):
-    algo, sampler = make(name, dataset)
+    algo, sampler = make_algo(name, dataset)
     q_head, actor = weights(algo.critic.q_head), weights(algo.actor)
     trunk, dyn = weights(algo.critic.trunk), weights(algo.critic.dynamics_head)
     first = algo.pretrain_update(sampler.sample(128))["pretrain/dynamics_loss"]
@@ -78,14 +65,14 @@ def test_soft_update_is_polyak_averaging():
 
 @pytest.mark.parametrize("name", ALGOS)
 def test_state_dict_round_trip_continues_identically(name, dataset):
-    algo, sampler = make(name, dataset)
+    algo, sampler = make_algo(name, dataset)
     algo.start_training()
     for _ in range(3):
         algo.update(sampler.sample(32))
     buffer = io.BytesIO()  # through bytes, as a checkpoint file would be
     torch.save(algo.state_dict(), buffer)
     buffer.seek(0)
-    copy_algo, _ = make(name, dataset, seed=99)
+    copy_algo, _ = make_algo(name, dataset, seed=99)
     copy_algo.load_state_dict(torch.load(buffer, weights_only=True))
     batch = sampler.sample(32)
     torch.manual_seed(5)
