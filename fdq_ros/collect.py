@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from fdq_ros.behavior import DEFAULT_LEVELS
-from fdq_ros.node_main import spin_until
+from fdq_ros.node_main import close_nodes, spin_until
 
 
 @dataclass
@@ -145,12 +145,7 @@ def collect(task: str, episodes_per_level: int, out: str | Path, levels: list[fl
         shutil.rmtree(tmpdir, ignore_errors=True)
         raise
     finally:
-        for n in nodes:
-            executor.remove_node(n)
-            n.destroy_node()
-        executor.shutdown()
-        if own_context:
-            context.try_shutdown()
+        close_nodes(executor, nodes, context if own_context else None)
     (tmp_bag / "episodes.json").write_text(json.dumps(meta, indent=1) + "\n")
     os.replace(tmp_bag, out)
     shutil.rmtree(tmpdir, ignore_errors=True)

@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from fdq_ros.node_main import spin_until
+from fdq_ros.node_main import close_nodes, spin_until
 from fdq_ros.task_spec import TaskSpec, TaskSpecError, load_task_spec
 
 EVAL_INFO = "eval_info.json"
@@ -522,12 +522,7 @@ def evaluate_policy(policy_path: str | os.PathLike, task: str | TaskSpec | None 
             recorder.close()
         raise
     finally:
-        for n in nodes:
-            executor.remove_node(n)
-            n.destroy_node()
-        executor.shutdown()
-        if own_context:
-            context.try_shutdown()
+        close_nodes(executor, nodes, context if own_context else None)
         exit_codes = _stop(procs)
         torch.set_num_threads(torch_threads)
         if bag_final is not None and (work / bag_final.name).is_dir() and completed:

@@ -72,3 +72,13 @@ def interrupt_on_signals() -> None:
 
     signal.signal(signal.SIGINT, raise_interrupt)
     signal.signal(signal.SIGTERM, raise_interrupt)
+
+
+def close_nodes(executor, nodes, context=None) -> None:
+    """Remove and destroy `nodes`, shut the executor down and, when given, the tool's own context."""
+    for node in nodes:
+        executor.remove_node(node)
+        node.destroy_node()
+    executor.shutdown()
+    if context is not None:
+        context.try_shutdown()
