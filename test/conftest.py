@@ -32,3 +32,19 @@ def ros_context():
         yield context
     finally:
         context.try_shutdown()
+
+
+@pytest.fixture(scope="module")
+def spec():
+    """The Lift task spec (policy-node and evaluation tests)."""
+    from fdq_ros.task_spec import load_task_spec
+
+    return load_task_spec("lift")
+
+
+@pytest.fixture(scope="module")
+def policy_path(spec, tmp_path_factory):
+    """A tiny exported policy for `spec`, trained once per test module."""
+    from policy_helpers import train_tiny_policy
+
+    return train_tiny_policy(spec, tmp_path_factory.mktemp("policy"))

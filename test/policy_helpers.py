@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 from typing import Any
 
@@ -59,9 +58,7 @@ def _names_for(fields: list[str], names: list[str]) -> list[str]:
 
 
 def spin_until(executor: Any, done: Any, timeout: float = 10.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while not done():
-        if time.monotonic() > deadline:
-            return False
-        executor.spin_once(timeout_sec=0.01)
-    return True
+    """fdq_ros.node_main.spin_until with the tests' default timeout."""
+    from fdq_ros.node_main import spin_until as spin
+
+    return spin(executor, done, timeout)

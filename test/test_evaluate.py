@@ -13,24 +13,12 @@ import numpy as np
 import pytest
 import yaml
 from bag_check import metadata, read_rosbags
-from policy_helpers import train_tiny_policy
 
 from fdq_ros.sim_arm import episode_seed
-from fdq_ros.task_spec import load_task_spec
 
 REPO = Path(__file__).resolve().parent.parent
 SEED = 5
 HORIZON = 12
-
-
-@pytest.fixture(scope="module")
-def spec():
-    return load_task_spec("lift")
-
-
-@pytest.fixture(scope="module")
-def policy_path(spec, tmp_path_factory):
-    return train_tiny_policy(spec, tmp_path_factory.mktemp("policy"))
 
 
 THREADS = {}

@@ -12,23 +12,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from policy_helpers import observation_messages, spin_until, train_tiny_policy
+from policy_helpers import observation_messages, spin_until
 
 from fdq_ros import conversions as cv
 from fdq_ros.task_spec import load_task_spec, parse_task_spec
 
 REPO = Path(__file__).resolve().parent.parent
 DT = 50_000_000
-
-
-@pytest.fixture(scope="module")
-def spec():
-    return load_task_spec("lift")
-
-
-@pytest.fixture(scope="module")
-def policy_path(spec, tmp_path_factory):
-    return train_tiny_policy(spec, tmp_path_factory.mktemp("policy"))
 
 
 class Peer:
