@@ -27,7 +27,7 @@ from fdq_ros.bag_source import BagInput, BagInputError, resolve_bags, sha256_fil
 from fdq_ros.conversion_report import BagReport, ConversionReport
 from fdq_ros.conversions import ConversionError, ObservationExtractor
 from fdq_ros.dataset_writer import DatasetWriteError, StreamingDatasetWriter
-from fdq_ros.task_spec import TaskSpec, TaskSpecError, load_task_spec
+from fdq_ros.task_spec import TaskSpec, TaskSpecError, load_task_spec, with_reward_signal
 from fdq_ros.topic_extractor import TopicExtractor
 from fdq_ros.transitions import TransitionLabeler
 
@@ -413,6 +413,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("bags", nargs="+", help="rosbag2 directories, .mcap/.db3 files, or folders of bags")
     parser.add_argument("--spec", required=True, help="task spec: a YAML path or a task name (lift, can)")
     parser.add_argument("--out", required=True, help="output .hdf5 path (written atomically)")
+    parser.add_argument("--reward-signal", default="",
+                        help="label rewards with this named signal of the spec (e.g. shaped_reward) instead of its reward")
     parser.add_argument("--strict", action="store_true", help="fail instead of dropping any step")
     parser.add_argument("--salvage", action="store_true", help="convert the readable part of damaged bags")
     parser.add_argument("--report-json", help="also write the report as JSON to this path")
@@ -425,8 +427,15 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(strip_ros_args(sys.argv[1:] if argv is None else argv))
     try:
+        spec = load_task_spec(args.spec)
+        if args.reward_signal:
+            spec = with_reward_signal(spec, args.reward_signal)
+    except TaskSpecError as err:
+        print(f"fdq-convert: error: {err}", file=sys.stderr)
+        return 2
+    try:
         report = convert_bags(
-            args.bags, args.spec, args.out, strict=args.strict, salvage=args.salvage,
+            args.bags, spec, args.out, strict=args.strict, salvage=args.salvage,
             progress=not args.no_progress, settle_s=args.settle_s,
         )
     except ConvertError as err:

@@ -11,7 +11,6 @@ success rate, returns, and plots (learning curve with the pretraining phase mark
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 import os
 import sys
@@ -25,20 +24,10 @@ from fdq_core.training import CheckpointError, TrainConfig, Trainer
 from fdq_ros.converter import ConvertError, convert_bags
 from fdq_ros.evaluate import EvaluationError, evaluate_policy
 from fdq_ros.node_main import interrupt_on_signals
-from fdq_ros.task_spec import TaskSpec, TaskSpecError, load_task_spec, parse_task_spec
+from fdq_ros.task_spec import TaskSpecError, load_task_spec, with_reward_signal
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 REWARDS = ("spec", "shaped")
-
-
-def with_reward_signal(spec: TaskSpec, signal: str) -> TaskSpec:
-    """The spec with its reward taken from one of its named `signals` (e.g. the simulator's shaped
-    reward), re-validated, so the dataset's embedded spec says which reward it was labelled with."""
-    if signal not in spec.raw.get("signals", {}):
-        raise TaskSpecError(f"task '{spec.name}' has no signal {signal!r}; it has {sorted(spec.signals)}")
-    raw = copy.deepcopy(spec.raw)
-    raw["reward"] = {"source": "topic", **raw["signals"][signal]}
-    return parse_task_spec(raw, source=f"{spec.source} (reward: {signal})")
 
 
 def build_parser() -> argparse.ArgumentParser:

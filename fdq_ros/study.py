@@ -220,10 +220,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"fdq-study: error: --dataset wants CONDITION=PATH of an existing file, got {item!r}", file=sys.stderr)
             return 2
         datasets[condition] = path
+    # Seed-major: a sweep stopped part-way has whole replicates of the protocol, not some cells x all seeds.
     cells = [
         Cell(algo, rate, fraction, seed, condition)
-        for condition in datasets for algo in args.algos.split(",") for rate in _floats(args.rates)
-        for fraction in _floats(args.fractions) for seed in (int(s) for s in args.seeds.split(","))
+        for seed in (int(s) for s in args.seeds.split(",")) for condition in datasets
+        for algo in args.algos.split(",") for rate in _floats(args.rates) for fraction in _floats(args.fractions)
     ]
     print(f"fdq-study: {len(cells)} runs in {args.out}")
 

@@ -11,6 +11,7 @@ Schema: docs/task_spec.md. Entry points: `load_task_spec(path_or_name)`, `parse_
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import json
 import os
@@ -643,3 +644,13 @@ def load_task_spec(path_or_name: str | os.PathLike) -> TaskSpec:
     except OSError as exc:
         raise TaskSpecError(f"task spec {path}: cannot read: {exc}") from None
     return parse_task_spec(data, source=str(path))
+
+
+def with_reward_signal(spec: TaskSpec, signal: str) -> TaskSpec:
+    """The spec with its reward taken from one of its named `signals` (e.g. the simulator's shaped
+    reward), re-validated, so a dataset's embedded spec says which reward it was labelled with."""
+    if signal not in spec.raw.get("signals", {}):
+        raise TaskSpecError(f"task '{spec.name}' has no signal {signal!r}; it has {sorted(spec.signals)}")
+    raw = copy.deepcopy(spec.raw)
+    raw["reward"] = {"source": "topic", **raw["signals"][signal]}
+    return parse_task_spec(raw, source=f"{spec.source} (reward: {signal})")

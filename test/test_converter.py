@@ -475,3 +475,27 @@ def test_strict_error_type(tmp_path: Path, spec: Path) -> None:
     bag = _make_bag(tmp_path, "mcap", bb.standard_recording())
     with pytest.raises(StrictModeError):
         convert_bags([bag], spec, tmp_path / "out.hdf5", strict=True)
+
+
+def test_cli_reward_signal_relabels_rewards(tmp_path: Path, capsys) -> None:
+    text = bb.TINY_SPEC + (
+        'signals:\n  success_as_reward: {topic: /task_state, type: sensor_msgs/msg/JointState, field: "position[1]", '
+        "name: success}\n"
+    )
+    spec = bb.write_spec(tmp_path, text)
+    bag = _make_bag(tmp_path, "mcap", bb.standard_recording())
+    plain, relabelled = tmp_path / "plain.hdf5", tmp_path / "relabelled.hdf5"
+    assert main([str(bag), "--spec", str(spec), "--out", str(plain), "--no-progress"]) == 0
+    assert main([str(bag), "--spec", str(spec), "--out", str(relabelled), "--no-progress",
+                 "--reward-signal", "success_as_reward"]) == 0
+    got, base = _read(relabelled), _read(plain)
+    np.testing.assert_array_equal(got["rewards"], np.array([0, 0, 0, 1, 0, 0], dtype=np.float32))
+    assert not np.array_equal(got["rewards"], base["rewards"])
+    np.testing.assert_array_equal(got["observations"], base["observations"])
+    with h5py.File(relabelled, "r") as f:
+        assert "success_as_reward" in json.dumps(dict(f.attrs), default=str)
+
+    rc = main([str(bag), "--spec", str(spec), "--out", str(tmp_path / "x.hdf5"), "--reward-signal", "dense"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "'dense'" in err and "success_as_reward" in err
+    assert not (tmp_path / "x.hdf5").exists()
