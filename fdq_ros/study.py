@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from collections import defaultdict
 from collections.abc import Sequence
 from pathlib import Path
@@ -24,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from fdq_core.sweep import BACKENDS, Cell, load_results, run_sweep
+from fdq_core.sweep import BACKENDS, Cell, cell_dir, load_results, pending, run_sweep
 
 EVAL_KEYS = ("eval/success_rate", "eval/return_mean")
 
@@ -37,6 +38,7 @@ def run_cell(cell: Cell, run_dir: Path, datasets: dict[str, str], task: str, ste
     from fdq_core.training import TrainConfig, Trainer
     from fdq_ros.evaluate import make_sim_evaluator
 
+    started = time.perf_counter()
     dataset = read_hdf5(datasets[cell.condition])
     config = TrainConfig(
         algo=cell.algo, total_steps=steps, pretrain_rate=cell.pretrain_rate, seed=cell.seed,
@@ -50,6 +52,8 @@ def run_cell(cell: Cell, run_dir: Path, datasets: dict[str, str], task: str, ste
     series = read_metrics(run_dir / "train" / "metrics.csv")
     steps_s, success = series.get("eval/success_rate", (np.array([]), np.array([])))
     return {
+        "dataset": str(Path(datasets[cell.condition]).resolve()),
+        "wall_s": time.perf_counter() - started,  # this call only (a resumed run counts its last part)
         "transitions": len(trainer.dataset),
         "pretrain_steps": config.pretrain_steps,
         "total_steps": steps,
@@ -133,8 +137,9 @@ def plot_report(results: Sequence[dict[str, Any]], rows: Sequence[dict[str, Any]
     for i, condition in enumerate(conditions):
         for j, algo in enumerate(algos):
             ax = axes[i, j]
-            sel = [r for r in results if r["cell"]["condition"] == condition and r["cell"]["algo"] == algo
-                   and r["cell"]["fraction"] == 1.0]
+            mine = [r for r in results if r["cell"]["condition"] == condition and r["cell"]["algo"] == algo]
+            largest = max((r["cell"]["fraction"] for r in mine), default=1.0)  # the full dataset when it ran
+            sel = [r for r in mine if r["cell"]["fraction"] == largest]
             by_rate: dict[float, list] = defaultdict(list)
             for r in sel:
                 by_rate[r["cell"]["pretrain_rate"]].append(r)
@@ -149,7 +154,7 @@ def plot_report(results: Sequence[dict[str, Any]], rows: Sequence[dict[str, Any]
                                 color=line.get_color())
                 if rate > 0:
                     ax.axvspan(0, rs[0]["pretrain_steps"], color="tab:orange", alpha=0.1)
-            ax.set_title(f"{algo}, 100% data ({condition})")
+            ax.set_title(f"{algo}, {100 * largest:g}% data ({condition})")
             ax.set_xlabel("gradient step")
             ax.set_ylabel("success rate (%)")
             ax.grid(alpha=0.3)
@@ -161,6 +166,45 @@ def plot_report(results: Sequence[dict[str, Any]], rows: Sequence[dict[str, Any]
     return paths
 
 
+def rank_rows(root: str | Path, results: Sequence[dict[str, Any]], samples: int = 512) -> list[dict[str, Any]]:
+    """Trunk-feature rank of every finished run's final critic on its own dataset (the paper's Table 1),
+    mean and std over seeds per cell."""
+    from fdq_core.cli import rank_table
+
+    by_dataset: dict[str, list[dict[str, Any]]] = defaultdict(list)
+    for r in results:
+        if r.get("dataset") and Path(r["dataset"]).exists():
+            by_dataset[r["dataset"]].append(r)
+    groups: dict[tuple, list[dict[str, Any]]] = defaultdict(list)
+    for dataset, rs in by_dataset.items():
+        runs = [str(cell_dir(root, Cell(**r["cell"])) / "train") for r in rs]
+        for r, rank in zip(rs, rank_table(dataset, runs, samples=samples), strict=True):
+            c = r["cell"]
+            groups[(c["condition"], c["algo"], c["pretrain_rate"], c["fraction"])].append(rank)
+    rows = []
+    for (condition, algo, rate, fraction), ranks in sorted(groups.items()):
+        rank, srank = (np.array([x[k] for x in ranks], dtype=float) for k in ("rank", "srank"))
+        rows.append({"condition": condition, "algo": algo, "pretrain_rate": rate, "fraction": fraction,
+                     "seeds": len(ranks), "rank_mean": float(rank.mean()), "rank_std": float(rank.std()),
+                     "srank_mean": float(srank.mean()), "srank_std": float(srank.std()),
+                     "max_rank": ranks[0]["max_rank"]})
+    return rows
+
+
+def markdown_rank_table(rows: Sequence[dict[str, Any]]) -> str:
+    lines = [
+        "| condition | algorithm | pretraining | fraction | seeds | rank | srank | max |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['condition']} | {r['algo']} | {r['pretrain_rate']:g} | {100 * r['fraction']:g}% | {r['seeds']} "
+            f"| {r['rank_mean']:.1f} ± {r['rank_std']:.1f} | {r['srank_mean']:.1f} ± {r['srank_std']:.1f} "
+            f"| {r['max_rank']} |"
+        )
+    return "\n".join(lines)
+
+
 def report(root: str | Path, out: str | Path) -> dict[str, Any]:
     results = load_results(root)
     if not results:
@@ -168,11 +212,17 @@ def report(root: str | Path, out: str | Path) -> dict[str, Any]:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rows = aggregate(results)
+    ranks = rank_rows(root, results)
     table = markdown_table(rows)
-    (out / "results.md").write_text(table + "\n")
-    (out / "results.json").write_text(json.dumps({"rows": rows}, indent=2))
+    text = table + "\n"
+    if ranks:
+        text += "\nTrunk-feature rank of the final critic (512 dataset transitions):\n\n" + markdown_rank_table(ranks) + "\n"
+    (out / "results.md").write_text(text)
+    runs = [{"cell": r["cell"], **{k: r.get(k) for k in ("final", "best_success_rate", "curve", "wall_s")}}
+            for r in results]
+    (out / "results.json").write_text(json.dumps({"rows": rows, "rank_rows": ranks, "runs": runs}, indent=2))
     plots = plot_report(results, rows, out)
-    return {"rows": rows, "table": table, "plots": [str(p) for p in plots]}
+    return {"rows": rows, "rank_rows": ranks, "table": text, "plots": [str(p) for p in plots]}
 
 
 def _floats(text: str) -> list[float]:
@@ -226,7 +276,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         for seed in (int(s) for s in args.seeds.split(",")) for condition in datasets
         for algo in args.algos.split(",") for rate in _floats(args.rates) for fraction in _floats(args.fractions)
     ]
-    print(f"fdq-study: {len(cells)} runs in {args.out}")
+    print(f"fdq-study: {len(cells)} runs in {args.out}, {len(pending(cells, args.out))} runs to do", flush=True)
 
     def show(result: dict[str, Any]) -> None:
         c = result["cell"]

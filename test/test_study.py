@@ -1,0 +1,61 @@
+"""fdq-study end to end at a toy budget: runs train and are scored in the Lift simulator, results are
+stored per run, a rerun skips them, and the report has the success table, the rank table and plots."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from fdq_core.data import TransitionDataset
+from fdq_core.data.hdf5 import write_hdf5
+from fdq_ros.study import main
+
+
+def _lift_sized_dataset(path: Path, spec, n: int = 300) -> Path:
+    rng = np.random.default_rng(0)
+    ds = TransitionDataset(rng.normal(size=(n, spec.obs_dim)), rng.uniform(-1, 1, (n, spec.act_dim)),
+                           (rng.random(n) < 0.05).astype(np.float32), rng.normal(size=(n, spec.obs_dim)),
+                           np.zeros(n, bool), np.arange(n) % 100 == 99, feature_names=spec.feature_names)
+    return write_hdf5(path, ds)
+
+
+def test_study_runs_resumes_and_reports(tmp_path: Path, spec, capsys) -> None:
+    data = _lift_sized_dataset(tmp_path / "lift.hdf5", spec)
+    out = tmp_path / "study"
+    argv = ["run", "--dataset", f"sparse={data}", "--task", "lift", "--algos", "td3_bc", "--rates", "0,0.5",
+            "--fractions", "0.5", "--seeds", "0", "--steps", "20", "--eval-episodes", "1",
+            "--eval-interval", "10", "--workers", "1", "--out", str(out)]
+    assert main(argv) == 0
+    results = sorted(out.rglob("result.json"))
+    assert len(results) == 2
+    stamps = [p.stat().st_mtime_ns for p in results]
+    for p in results:
+        r = json.loads(p.read_text())
+        # evaluations start once RL does: a pretrained run is not scored during pretraining
+        assert r["curve"]["step"] == ([20] if r["cell"]["pretrain_rate"] else [10, 20])
+        assert 0.0 <= r["best_success_rate"] <= 1.0
+        assert r["best_success_rate"] >= r["final"]["eval/success_rate"]
+        assert r["transitions"] == 150
+        assert r["pretrain_steps"] == (10 if r["cell"]["pretrain_rate"] == 0.5 else 0)
+
+    capsys.readouterr()
+    assert main(argv) == 0  # everything finished: nothing reruns
+    assert "0 runs to do" in capsys.readouterr().out
+    assert [p.stat().st_mtime_ns for p in results] == stamps
+
+    report = json.loads((out / "report" / "results.json").read_text())
+    assert {(r["pretrain_rate"], r["fraction"]) for r in report["rows"]} == {(0, 0.5), (0.5, 0.5)}
+    assert len(report["rank_rows"]) == 2 and all(0 < r["rank_mean"] <= r["max_rank"] for r in report["rank_rows"])
+    assert len(report["runs"]) == 2
+    text = (out / "report" / "results.md").read_text()
+    assert "| sparse | td3_bc | 0.5 | 50% | 150 | 1 |" in text and "rank" in text
+    for name in ("success_vs_fraction.png", "learning_curves.png"):
+        assert (out / "report" / name).stat().st_size > 1000
+
+
+def test_study_refuses_a_missing_dataset(tmp_path: Path, capsys) -> None:
+    rc = main(["run", "--dataset", f"sparse={tmp_path / 'none.hdf5'}", "--out", str(tmp_path / "s")])
+    assert rc == 2 and "none.hdf5" in capsys.readouterr().err
+    assert not (tmp_path / "s").exists()
