@@ -6,13 +6,13 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import torch
 from torch import nn
 
+from fdq_core.atomic import atomic_path
 from fdq_core.data.dataset import Normalizer
 
 METADATA_FILE = "fdq_policy.json"
@@ -50,15 +50,8 @@ def export_policy(
     batch = torch.export.Dim("batch", min=1, max=65536)
     program = torch.export.export(module, example, dynamic_shapes=({0: batch},))
     meta = {**metadata, "obs_dim": obs_dim, "action_low": low, "action_high": high, "format": "fdq-policy-1"}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".tmp.pt2", dir=path.parent)
-    os.close(fd)
-    try:
-        torch.export.save(program, tmp, extra_files={METADATA_FILE: json.dumps(meta)})
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path, suffix=".tmp.pt2") as tmp:
+        torch.export.save(program, str(tmp), extra_files={METADATA_FILE: json.dumps(meta)})
     return path
 
 

@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import os
 import random
-import tempfile
 import threading
 import time
 from collections.abc import Callable
@@ -24,6 +23,7 @@ import yaml
 from tqdm import tqdm
 
 from fdq_core.algos import OfflineAlgorithm, algorithm_class, make_algo_config
+from fdq_core.atomic import atomic_path, atomic_write_text
 from fdq_core.batch import TensorBatchSampler, as_tensor
 from fdq_core.data.dataset import Normalizer, TransitionDataset
 from fdq_core.export import export_policy
@@ -84,18 +84,6 @@ class TrainResult:
     final_metrics: dict[str, float]
     best_eval: float | None
     policy_path: Path | None
-
-
-def atomic_write_bytes(path: Path, write: Callable[[str], None]) -> None:
-    """Call write(tmp_path) then rename onto `path`: readers never see a half-written file."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def seed_everything(seed: int) -> None:
@@ -187,13 +175,14 @@ class Trainer:
             "normalizer": self.normalizer.state_dict(),
             "best_eval": self.best_eval,
         }
-        atomic_write_bytes(self.checkpoint_path, lambda tmp: torch.save(state, tmp))
+        with atomic_path(self.checkpoint_path) as tmp:
+            torch.save(state, tmp)
         self._dump_config()
         return self.checkpoint_path
 
     def _dump_config(self) -> None:
         text = yaml.safe_dump(self.config_dict(), sort_keys=False)
-        atomic_write_bytes(self.out_dir / "config.yaml", lambda tmp: Path(tmp).write_text(text))
+        atomic_write_text(self.out_dir / "config.yaml", text)
 
     def load_checkpoint(self, path: Path) -> None:
         state = torch.load(path, map_location=self.config.device, weights_only=True)
@@ -347,7 +336,7 @@ class Trainer:
             "eval_metric": self.config.eval_metric,
         }
         text = json.dumps(summary, indent=2)
-        atomic_write_bytes(self.out_dir / "summary.json", lambda tmp: Path(tmp).write_text(text))
+        atomic_write_text(self.out_dir / "summary.json", text)
         try:
             from fdq_core.plots import plot_learning_curve
 

@@ -9,14 +9,14 @@ conversion never leaves a file that looks complete.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import h5py
 import numpy as np
+
+from fdq_core.atomic import publish, temp_beside
 
 FDQ_FORMAT_VERSION = 1
 KEYS_FLOAT = ("observations", "actions", "rewards", "next_observations")
@@ -37,12 +37,9 @@ class StreamingDatasetWriter:
         self.block = block
         self.count = 0
         try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".partial", dir=self.path.parent)
-            os.close(fd)
+            self.tmp_path = temp_beside(self.path, suffix=".partial")
         except OSError as err:
             raise DatasetWriteError(f"{self.path}: cannot create the output file ({err})") from None
-        self.tmp_path = Path(tmp)
         # No chunk cache: blocks are written whole, and HDF5's cache otherwise grows with the file
         # (measured: +25 MB RSS for 200k transitions; flat without it).
         self._file = h5py.File(self.tmp_path, "w", rdcc_nbytes=0)
@@ -108,7 +105,7 @@ class StreamingDatasetWriter:
             self._file.attrs["act_dim"] = self.act_dim
             self._file.attrs["num_transitions"] = self.count
             self._file.close()
-            os.replace(self.tmp_path, self.path)
+            publish(self.tmp_path, self.path)
         except (OSError, ValueError, TypeError) as err:
             self.abort()
             raise DatasetWriteError(f"{self.path}: writing failed ({err}); nothing was written") from None

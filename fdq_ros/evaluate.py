@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from fdq_core.atomic import atomic_path, atomic_write_text
 from fdq_ros.node_main import close_nodes, spin_until
 from fdq_ros.task_spec import TaskSpec, TaskSpecError, load_task_spec
 
@@ -302,13 +303,6 @@ def _child_env(domain_id: int | None) -> dict[str, str]:
     return env
 
 
-def _atomic_write_text(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.replace(tmp, path)
-
-
 def plot_evaluation(info: dict[str, Any], out_png: str | os.PathLike) -> Path:
     """Per-episode return (success green, failure red), shaped return and length, written atomically."""
     import matplotlib
@@ -335,14 +329,11 @@ def plot_evaluation(info: dict[str, Any], out_png: str | os.PathLike) -> Path:
                  f"{agg.get('episodes', 0)} episodes (seed {info.get('seed')})", fontsize=10)
     fig.tight_layout()
     out_png = Path(out_png)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out_png.stem}.", suffix=".tmp.png", dir=out_png.parent)
-    os.close(fd)
     try:
-        fig.savefig(tmp, dpi=100, format="png")
-        os.replace(tmp, out_png)
+        with atomic_path(out_png, suffix=".tmp.png") as tmp:
+            fig.savefig(tmp, dpi=100, format="png")
     finally:
         plt.close(fig)
-        Path(tmp).unlink(missing_ok=True)
     return out_png
 
 
@@ -547,7 +538,7 @@ def evaluate_policy(policy_path: str | os.PathLike, task: str | TaskSpec | None 
     if out is not None:
         info["plot"] = EVAL_PLOT
         plot_evaluation(info, out / EVAL_PLOT)
-        _atomic_write_text(out / EVAL_INFO, json.dumps(info, indent=1, default=_json_default) + "\n")
+        atomic_write_text(out / EVAL_INFO, json.dumps(info, indent=1, default=_json_default) + "\n")
     return info
 
 

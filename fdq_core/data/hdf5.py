@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -12,6 +11,7 @@ from typing import Any
 import h5py
 import numpy as np
 
+from fdq_core.atomic import atomic_path
 from fdq_core.data.dataset import ARRAY_KEYS, DatasetError, TransitionDataset
 
 FORMAT_VERSION = 1
@@ -29,22 +29,15 @@ def write_hdf5(path: str | os.PathLike, dataset: TransitionDataset, attrs: dict[
     all_attrs["fdq_format_version"] = FORMAT_VERSION
     all_attrs["obs_dim"] = dataset.obs_dim
     all_attrs["act_dim"] = dataset.act_dim
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        with h5py.File(tmp, "w") as f:
-            for key in ARRAY_KEYS:
-                f.create_dataset(key, data=getattr(dataset, key), compression="gzip", compression_opts=4)
-            for key, value in all_attrs.items():
-                if key in JSON_ATTRS or isinstance(value, (dict, list, tuple)):
-                    value = json.dumps(value)
-                elif value is None:
-                    value = "null"
-                f.attrs[key] = value
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
+        for key in ARRAY_KEYS:
+            f.create_dataset(key, data=getattr(dataset, key), compression="gzip", compression_opts=4)
+        for key, value in all_attrs.items():
+            if key in JSON_ATTRS or isinstance(value, (dict, list, tuple)):
+                value = json.dumps(value)
+            elif value is None:
+                value = "null"
+            f.attrs[key] = value
     return path
 
 
