@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import json
 import os
+import threading
+import time
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
@@ -58,6 +60,19 @@ def write_result(run_dir: Path, result: dict[str, Any]) -> None:
     tmp = run_dir / f".{RESULT_FILE}.tmp"
     tmp.write_text(json.dumps(result, indent=2))
     os.replace(tmp, run_dir / RESULT_FILE)
+
+
+def _exit_with_parent(parent_pid: int) -> None:
+    """Pool-worker initializer: a sweep killed with SIGTERM (or SIGKILL) takes no signal to its workers,
+    which would go on training and writing into the results folder; each worker leaves when its parent
+    is gone (a checkpoint or result cut short is never half-written: both are atomic)."""
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(1.0)
+        os._exit(143)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
 
 
 def _run_and_store(run_fn: Callable[..., dict[str, Any]], cell: Cell, root: str, kwargs: dict[str, Any]) -> dict[str, Any]:
@@ -116,7 +131,8 @@ def run_sweep(
             if on_result:
                 on_result(result)
         return results
-    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"),
+                             initializer=_exit_with_parent, initargs=(os.getpid(),)) as pool:
         futures = [pool.submit(_run_and_store, run_fn, cell, root, kwargs) for cell in todo]
         for future in as_completed(futures):
             result = future.result()

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 
 from fdq_core.data import TransitionDataset
@@ -36,6 +38,16 @@ def fake_run(cell, run_dir, calls_file: str) -> dict:
     with open(calls_file, "a") as f:
         f.write(cell.key + "\n")
     return {"score": cell.seed * 10 + cell.fraction}
+
+
+def slow_run(cell, run_dir, pid_dir: str) -> dict:
+    """A sweep run function that announces its process and then outlasts any test."""
+    import time
+    from pathlib import Path
+
+    Path(pid_dir, f"{os.getpid()}.pid").write_text(cell.key)
+    time.sleep(600)
+    return {}
 
 
 SMALL_NETS = {"hidden_sizes": (32, 32)}

@@ -48,3 +48,53 @@ def test_aggregate_mean_and_std_over_seeds():
     table = markdown_table(rows)
     assert "| sparse | iql | 0.1 | 100% | 100 | 2 | 30.0 ± 10.0 | 20.0 ± 10.0 |" in table
     json.dumps(rows)
+
+
+def test_workers_leave_when_the_sweep_is_killed(tmp_path):
+    """SIGTERM to a sweep reaches only its main process; its workers must not train on as orphans."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    pids = tmp_path / "pids"
+    pids.mkdir()
+    script = (
+        "import sys; sys.path.insert(0, sys.argv[1])\n"
+        "from fdq_core.sweep import Cell, run_sweep\n"
+        "from helpers import slow_run\n"
+        "cells = [Cell('td3_bc', 0.0, 1.0, s) for s in (0, 1)]\n"
+        "run_sweep(cells, slow_run, sys.argv[2], workers=2, pid_dir=sys.argv[3])\n"
+    )
+    test_dir = str(Path(__file__).parent)
+    proc = subprocess.Popen([sys.executable, "-c", script, test_dir, str(tmp_path / "sweep"), str(pids)])
+    try:
+        deadline = time.monotonic() + 120
+        while len(list(pids.iterdir())) < 2 and time.monotonic() < deadline:
+            time.sleep(0.2)
+        workers = [int(p.stem) for p in pids.iterdir()]
+        assert len(workers) == 2, "the workers never started"
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=30)
+
+        def alive(pid: int) -> bool:
+            try:
+                os.kill(pid, 0)
+            except ProcessLookupError:
+                return False
+            return True
+
+        deadline = time.monotonic() + 30
+        while any(alive(p) for p in workers) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not any(alive(p) for p in workers), "workers outlived the killed sweep"
+    finally:
+        proc.kill()
+        for p in pids.iterdir():
+            try:
+                os.kill(int(p.stem), signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+    assert not list((tmp_path / "sweep").rglob("result.json"))
