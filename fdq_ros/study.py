@@ -282,9 +282,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         c = result["cell"]
         print(f"done {Cell(**c).key}: best {result['best_success_rate']}, final {result['final']}", flush=True)
 
-    run_sweep(cells, run_cell, args.out, workers=args.workers, backend=args.backend, address=args.address,
-              on_result=show, datasets=datasets, task=args.task, steps=args.steps,
-              eval_episodes=args.eval_episodes, eval_interval=args.eval_interval, eval_seed=args.eval_seed)
+    try:
+        run_sweep(cells, run_cell, args.out, workers=args.workers, backend=args.backend, address=args.address,
+                  on_result=show, datasets=datasets, task=args.task, steps=args.steps,
+                  eval_episodes=args.eval_episodes, eval_interval=args.eval_interval, eval_seed=args.eval_seed)
+    except KeyboardInterrupt:
+        print("fdq-study: interrupted; finished runs are stored, run the same command again to resume",
+              file=sys.stderr)
+        return 130
     rep = report(args.out, Path(args.out) / "report")
     print(rep["table"])
     return 0

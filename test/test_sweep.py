@@ -1,6 +1,7 @@
 """The sweep runner: every cell once, results stored as they finish, reruns skip finished cells."""
 
 import json
+import signal
 
 import pytest
 
@@ -50,10 +51,11 @@ def test_aggregate_mean_and_std_over_seeds():
     json.dumps(rows)
 
 
-def test_workers_leave_when_the_sweep_is_killed(tmp_path):
-    """SIGTERM to a sweep reaches only its main process; its workers must not train on as orphans."""
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_workers_leave_when_the_sweep_is_killed(tmp_path, signum):
+    """A signal sent to the sweep's main process only (kill, a service manager) must stop its workers
+    too, promptly: no orphans training on, no waiting for the running cells to end."""
     import os
-    import signal
     import subprocess
     import sys
     import time
@@ -76,7 +78,7 @@ def test_workers_leave_when_the_sweep_is_killed(tmp_path):
             time.sleep(0.2)
         workers = [int(p.stem) for p in pids.iterdir()]
         assert len(workers) == 2, "the workers never started"
-        proc.send_signal(signal.SIGTERM)
+        proc.send_signal(signum)
         proc.wait(timeout=30)
 
         def alive(pid: int) -> bool:
