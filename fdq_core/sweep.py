@@ -131,7 +131,9 @@ def run_sweep(
             if on_result:
                 on_result(result)
         return results
-    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"),
+    # A fresh process per run: nothing a run leaves behind (a simulator, allocator growth, torch
+    # state) reaches the next one. Seen: reused workers at 1.4 and 2.2 GB RSS after ten Lift runs each.
+    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), max_tasks_per_child=1,
                              initializer=_exit_with_parent, initargs=(os.getpid(),)) as pool:
         futures = [pool.submit(_run_and_store, run_fn, cell, root, kwargs) for cell in todo]
         try:

@@ -36,7 +36,7 @@ def linear_system_dataset(n: int = 2000, obs_dim: int = 5, act_dim: int = 2, see
 def fake_run(cell, run_dir, calls_file: str) -> dict:
     """A sweep run function for tests: records that it ran and returns a value derived from the cell."""
     with open(calls_file, "a") as f:
-        f.write(cell.key + "\n")
+        f.write(f"{cell.key} {os.getpid()}\n")
     return {"score": cell.seed * 10 + cell.fraction}
 
 

@@ -22,8 +22,10 @@ def test_runs_each_cell_once_and_resumes(tmp_path, workers):
     assert len(pending(cells(), tmp_path / "sweep")) == 5
     second = run_sweep(cells(), fake_run, tmp_path / "sweep", workers=workers, calls_file=str(calls))
     assert len(second) == 5  # only the missing ones ran
-    ran = calls.read_text().split()
-    assert sorted(ran) == sorted(c.key for c in cells())
+    ran = [line.split() for line in calls.read_text().splitlines()]
+    assert sorted(key for key, _ in ran) == sorted(c.key for c in cells())
+    if workers > 1:  # every run in a fresh process: nothing leaks from one run into the next
+        assert len({pid for _, pid in ran}) == len(ran)
     stored = load_results(tmp_path / "sweep")
     assert len(stored) == 8
     for r in stored:
