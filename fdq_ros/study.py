@@ -84,6 +84,37 @@ def aggregate(results: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     return rows
 
 
+def paired_differences(results: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Pretrained minus vanilla final success, paired by seed (the same seed draws the same dataset
+    fraction and evaluation episodes), per (condition, algo, pretraining rate, fraction)."""
+    final = {(r["cell"]["condition"], r["cell"]["algo"], r["cell"]["pretrain_rate"], r["cell"]["fraction"],
+              r["cell"]["seed"]): r["final"]["eval/success_rate"] for r in results}
+    groups: dict[tuple, list[float]] = defaultdict(list)
+    for (condition, algo, rate, fraction, seed), value in sorted(final.items()):
+        vanilla = final.get((condition, algo, 0.0, fraction, seed))
+        if rate > 0 and vanilla is not None:
+            groups[(condition, algo, rate, fraction)].append(value - vanilla)
+    return [{"condition": c, "algo": a, "pretrain_rate": r, "fraction": f, "seeds": len(d),
+             "diff_mean": float(np.mean(d)), "diff_std": float(np.std(d)), "diffs": d,
+             "pretrained_better": sum(x > 0 for x in d), "vanilla_better": sum(x < 0 for x in d)}
+            for (c, a, r, f), d in sorted(groups.items())]
+
+
+def markdown_paired_table(rows: Sequence[dict[str, Any]]) -> str:
+    lines = [
+        "| condition | algorithm | pretraining | fraction | seeds | pretrained - vanilla (points) | per seed | better / worse |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        per_seed = ", ".join(f"{100 * x:+.0f}" for x in r["diffs"])
+        lines.append(
+            f"| {r['condition']} | {r['algo']} | {r['pretrain_rate']:g} | {100 * r['fraction']:g}% | {r['seeds']} "
+            f"| {100 * r['diff_mean']:+.1f} ± {100 * r['diff_std']:.1f} | {per_seed} "
+            f"| {r['pretrained_better']} / {r['vanilla_better']} |"
+        )
+    return "\n".join(lines)
+
+
 def markdown_table(rows: Sequence[dict[str, Any]]) -> str:
     lines = [
         "| condition | algorithm | pretraining | fraction | transitions | seeds | best success % | final success % |",
@@ -213,16 +244,20 @@ def report(root: str | Path, out: str | Path) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     rows = aggregate(results)
     ranks = rank_rows(root, results)
+    paired = paired_differences(results)
     table = markdown_table(rows)
     text = table + "\n"
+    if paired:
+        text += "\nFinal success, pretrained minus vanilla, paired by seed:\n\n" + markdown_paired_table(paired) + "\n"
     if ranks:
         text += "\nTrunk-feature rank of the final critic (512 dataset transitions):\n\n" + markdown_rank_table(ranks) + "\n"
     (out / "results.md").write_text(text)
     runs = [{"cell": r["cell"], **{k: r.get(k) for k in ("final", "best_success_rate", "curve", "wall_s")}}
             for r in results]
-    (out / "results.json").write_text(json.dumps({"rows": rows, "rank_rows": ranks, "runs": runs}, indent=2))
+    (out / "results.json").write_text(json.dumps({"rows": rows, "paired": paired, "rank_rows": ranks, "runs": runs},
+                                                 indent=2))
     plots = plot_report(results, rows, out)
-    return {"rows": rows, "rank_rows": ranks, "table": text, "plots": [str(p) for p in plots]}
+    return {"rows": rows, "paired": paired, "rank_rows": ranks, "table": text, "plots": [str(p) for p in plots]}
 
 
 def _floats(text: str) -> list[float]:

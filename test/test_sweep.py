@@ -6,7 +6,7 @@ import signal
 import pytest
 
 from fdq_core.sweep import Cell, load_results, pending, run_sweep
-from fdq_ros.study import aggregate, markdown_table
+from fdq_ros.study import aggregate, markdown_paired_table, markdown_table, paired_differences
 from helpers import fake_run
 
 
@@ -102,3 +102,16 @@ def test_workers_leave_when_the_sweep_is_killed(tmp_path, signum):
             except ProcessLookupError:
                 pass
     assert not list((tmp_path / "sweep").rglob("result.json"))
+
+
+def test_paired_differences_pair_runs_by_seed():
+    def result(rate, seed, final):
+        return {"cell": Cell("td3_bc", rate, 0.1, seed, "sparse").to_dict(), "final": {"eval/success_rate": final}}
+
+    runs = [result(0.0, 0, 0.1), result(0.1, 0, 0.3), result(0.0, 1, 0.5), result(0.1, 1, 0.4), result(0.1, 2, 0.9)]
+    (row,) = paired_differences(runs)
+    assert row["seeds"] == 2  # seed 2 has no vanilla run to pair with
+    assert row["diffs"] == pytest.approx([0.2, -0.1])
+    assert row["diff_mean"] == pytest.approx(0.05)
+    assert (row["pretrained_better"], row["vanilla_better"]) == (1, 1)
+    assert "| sparse | td3_bc | 0.1 | 10% | 2 | +5.0 ± 15.0 | +20, -10 | 1 / 1 |" in markdown_paired_table([row])
