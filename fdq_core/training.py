@@ -286,13 +286,15 @@ class Trainer:
                     sums[k] = sums.get(k, 0.0) + v
                 count += 1
                 boundary = self.step == pretrain_steps or self.step == cfg.total_steps
-                if self.step % cfg.log_interval == 0 or boundary:
+                evaluate_now = bool(cfg.eval_interval) and self.step % cfg.eval_interval == 0 \
+                    and self.step > pretrain_steps
+                if self.step % cfg.log_interval == 0 or boundary or evaluate_now:
                     elapsed = time.perf_counter() - interval_start
                     row = {k: v / count for k, v in sums.items()}
                     row.update(self._heldout_metrics())
                     row["charts/steps_per_s"] = count / max(elapsed, 1e-9)
                     row["charts/phase_is_pretrain"] = float(self.step <= pretrain_steps and pretrain_steps > 0)
-                    if cfg.eval_interval and self.step % cfg.eval_interval == 0 and self.step > pretrain_steps:
+                    if evaluate_now:
                         row.update(self._evaluate())
                     logger.log(self.step, row)
                     final = row

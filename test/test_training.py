@@ -44,6 +44,23 @@ def test_phase_switches_at_the_pretraining_boundary(tmp_path):
     assert series["losses/critic_loss"][0].min() > 10
 
 
+@pytest.mark.parametrize("eval_interval,expected", [(15, [15, 30, 40]), (10, [20, 30, 40])])
+def test_evaluations_follow_their_own_interval(tmp_path, eval_interval, expected):
+    """Every eval_interval steps once RL runs (not only where a log row falls), and at the end."""
+    steps = []
+
+    def evaluator(policy_fn):
+        steps.append(trainer.step)
+        return {"eval/success_rate": 0.0}
+
+    trainer = Trainer(config(total_steps=40, pretrain_rate=0.25, log_interval=4, eval_interval=eval_interval),
+                      linear_system_dataset(300), tmp_path, evaluator=evaluator)
+    trainer.run()
+    assert steps == expected
+    logged = read_metrics(tmp_path / "metrics.csv")["eval/success_rate"][0]
+    assert logged.tolist() == expected
+
+
 def test_vanilla_run_never_pretrains(tmp_path):
     trainer = Trainer(config(pretrain_rate=0.0), linear_system_dataset(300), tmp_path)
     trainer.algo.pretrain_update = lambda b: pytest.fail("pretraining ran in a vanilla run")
