@@ -43,7 +43,8 @@ class _RosSetup:
         from rclpy.parameter import Parameter as P
 
         from fdq_ros.behavior import BehaviorNode
-        from fdq_ros.collect import _all_connected, _spin_until
+        from fdq_ros.collect import _all_connected
+        from fdq_ros.node_main import spin_until
         from fdq_ros.recorder import RecorderNode
         from fdq_ros.sim_arm import SimArmNode
         from fdq_ros.task_spec import load_task_spec
@@ -71,7 +72,7 @@ class _RosSetup:
             return all(self.sim._pubs[t].get_subscription_count() >= 1 for t in need) and \
                 self.behavior.pub.get_subscription_count() >= 1
 
-        if not _spin_until(self.executor, connected, 30.0):
+        if not spin_until(self.executor, connected, 30.0):
             raise RuntimeError("nodes did not connect")
         self.sim.start()
 

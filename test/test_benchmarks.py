@@ -1,8 +1,12 @@
-"""The training benchmark and the bench runner don't rot: a tiny run writes well-formed JSON.
+"""The benchmark scripts and their runner don't rot: tiny runs write well-formed JSON.
 Never a timing assertion: benchmarks are scripts, not tests."""
 
 import json
 import math
+import os
+import subprocess
+
+import pytest
 
 from benchmarks import bench_training, run_all
 
@@ -27,3 +31,15 @@ def test_run_all_finds_every_benchmark_script(capsys):
     lines = capsys.readouterr().out.splitlines()
     assert any("benchmarks.bench_training --quick" in line for line in lines)
     assert len(lines) == len(run_all.scripts()) >= 1
+
+
+@pytest.mark.parametrize("name", [n for n in run_all.scripts() if n != "bench_training"])
+def test_every_benchmark_smoke_run_writes_json(tmp_path, name):
+    """Each script's smoke run (the settings `run_all --quick` uses) exits 0 and writes a JSON object."""
+    cmd = run_all.command(name, quick=True, out_dir=tmp_path)
+    env = {**os.environ, "ROS_DOMAIN_ID": os.environ["ROS_DOMAIN_ID"]}
+    proc = subprocess.run(cmd, cwd=run_all.HERE.parent, env=env, capture_output=True, text=True, timeout=540)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    (out,) = tmp_path.glob("*.json")
+    result = json.loads(out.read_text())
+    assert isinstance(result, dict) and result
