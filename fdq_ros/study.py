@@ -100,33 +100,28 @@ def paired_differences(results: Sequence[dict[str, Any]]) -> list[dict[str, Any]
             for (c, a, r, f), d in sorted(groups.items())]
 
 
-def markdown_paired_table(rows: Sequence[dict[str, Any]]) -> str:
-    lines = [
-        "| condition | algorithm | pretraining | fraction | seeds | pretrained - vanilla (points) | per seed | better / worse |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
+def _markdown(columns: Sequence[str], rows: Sequence[dict[str, Any]], cells: Any) -> str:
+    """A table keyed like the study's cells: condition, algorithm, pretraining, fraction, then `columns`."""
+    head = ["condition", "algorithm", "pretraining", "fraction", *columns]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
-        per_seed = ", ".join(f"{100 * x:+.0f}" for x in r["diffs"])
-        lines.append(
-            f"| {r['condition']} | {r['algo']} | {r['pretrain_rate']:g} | {100 * r['fraction']:g}% | {r['seeds']} "
-            f"| {100 * r['diff_mean']:+.1f} ± {100 * r['diff_std']:.1f} | {per_seed} "
-            f"| {r['pretrained_better']} / {r['vanilla_better']} |"
-        )
+        key = [r["condition"], r["algo"], f"{r['pretrain_rate']:g}", f"{100 * r['fraction']:g}%"]
+        lines.append("| " + " | ".join([*key, *cells(r)]) + " |")
     return "\n".join(lines)
+
+
+def markdown_paired_table(rows: Sequence[dict[str, Any]]) -> str:
+    return _markdown(
+        ["seeds", "pretrained - vanilla (points)", "per seed", "better / worse"], rows,
+        lambda r: [str(r["seeds"]), f"{100 * r['diff_mean']:+.1f} ± {100 * r['diff_std']:.1f}",
+                   ", ".join(f"{100 * x:+.0f}" for x in r["diffs"]), f"{r['pretrained_better']} / {r['vanilla_better']}"])
 
 
 def markdown_table(rows: Sequence[dict[str, Any]]) -> str:
-    lines = [
-        "| condition | algorithm | pretraining | fraction | transitions | seeds | best success % | final success % |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
-    for r in rows:
-        lines.append(
-            f"| {r['condition']} | {r['algo']} | {r['pretrain_rate']:g} | {100 * r['fraction']:g}% | {r['transitions']} "
-            f"| {r['seeds']} | {100 * r['best_mean']:.1f} ± {100 * r['best_std']:.1f} "
-            f"| {100 * r['final_mean']:.1f} ± {100 * r['final_std']:.1f} |"
-        )
-    return "\n".join(lines)
+    return _markdown(
+        ["transitions", "seeds", "best success %", "final success %"], rows,
+        lambda r: [str(r["transitions"]), str(r["seeds"]), f"{100 * r['best_mean']:.1f} ± {100 * r['best_std']:.1f}",
+                   f"{100 * r['final_mean']:.1f} ± {100 * r['final_std']:.1f}"])
 
 
 def plot_report(results: Sequence[dict[str, Any]], rows: Sequence[dict[str, Any]], out: Path) -> list[Path]:
@@ -223,17 +218,10 @@ def rank_rows(root: str | Path, results: Sequence[dict[str, Any]], samples: int 
 
 
 def markdown_rank_table(rows: Sequence[dict[str, Any]]) -> str:
-    lines = [
-        "| condition | algorithm | pretraining | fraction | seeds | rank | srank | max |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
-    for r in rows:
-        lines.append(
-            f"| {r['condition']} | {r['algo']} | {r['pretrain_rate']:g} | {100 * r['fraction']:g}% | {r['seeds']} "
-            f"| {r['rank_mean']:.1f} ± {r['rank_std']:.1f} | {r['srank_mean']:.1f} ± {r['srank_std']:.1f} "
-            f"| {r['max_rank']} |"
-        )
-    return "\n".join(lines)
+    return _markdown(
+        ["seeds", "rank", "srank", "max"], rows,
+        lambda r: [str(r["seeds"]), f"{r['rank_mean']:.1f} ± {r['rank_std']:.1f}",
+                   f"{r['srank_mean']:.1f} ± {r['srank_std']:.1f}", str(r["max_rank"])])
 
 
 def report(root: str | Path, out: str | Path) -> dict[str, Any]:
