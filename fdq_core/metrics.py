@@ -9,6 +9,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from fdq_core.atomic import atomic_path
+
 CSV_FIELDS = ("step", "metric", "value")
 
 
@@ -40,12 +42,10 @@ class MetricsLogger:
     def _truncate_after(self, step: int) -> None:
         with open(self.path, newline="") as f:
             rows = [r for r in csv.reader(f)][1:]
-        tmp = self.path.with_suffix(".csv.tmp")
-        with open(tmp, "w", newline="") as f:
+        with atomic_path(self.path) as tmp, open(tmp, "w", newline="") as f:
             w = csv.writer(f)
             w.writerow(CSV_FIELDS)
             w.writerows(r for r in rows if r and int(r[0]) <= step)
-        os.replace(tmp, self.path)
 
     def log(self, step: int, metrics: dict[str, float]) -> None:
         for name, value in metrics.items():

@@ -19,6 +19,8 @@ from multiprocessing import active_children, get_context
 from pathlib import Path
 from typing import Any
 
+from fdq_core.atomic import atomic_write_text
+
 RESULT_FILE = "result.json"
 BACKENDS = ("local", "ray")
 
@@ -56,10 +58,7 @@ def pending(cells: Iterable[Cell], root: str | os.PathLike) -> list[Cell]:
 
 def write_result(run_dir: Path, result: dict[str, Any]) -> None:
     """Atomic: a crash mid-write never leaves a result that looks finished."""
-    run_dir.mkdir(parents=True, exist_ok=True)
-    tmp = run_dir / f".{RESULT_FILE}.tmp"
-    tmp.write_text(json.dumps(result, indent=2))
-    os.replace(tmp, run_dir / RESULT_FILE)
+    atomic_write_text(run_dir / RESULT_FILE, json.dumps(result, indent=2))
 
 
 def _exit_with_parent(parent_pid: int) -> None:
