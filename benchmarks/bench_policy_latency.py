@@ -10,9 +10,11 @@ Servers:
           with that stamp (no extraction, no inference: the floor for this message pattern)
   policy: the policy node (lock-step), exported policy with the default network
 Placement:
-  1proc:  client and server nodes on one SingleThreadedExecutor in this process
+  1proc:  client and server nodes on one executor in this process
   2proc:  the server in its own process (`python -m ...`), the client here
-Every setup has its own DDS domain; rounds run bare/policy x 1proc/2proc interleaved, and the table
+Executor (--executors): events (rclpy's EventsExecutor, what fdq's nodes and tools spin on by default) and/or
+single (SingleThreadedExecutor), used by client and server alike, so each ratio compares like with like.
+Every setup has its own DDS domain; rounds run bare/policy x 1proc/2proc x executors interleaved, and the table
 shows the median over rounds of each round's p50/p90/p99, the ratio of those p50 medians to the bare
 ping-pong in the same placement, and the median of the per-round (paired) p50 ratios. Inference alone (the node's flat fast path and the exported module as loaded) is
 timed in a loop. JSON goes to benchmarks/results/policy_latency.json.
@@ -130,15 +132,16 @@ class Client:
 class Setup:
     """One server kind in one placement, on its own DDS domain."""
 
-    def __init__(self, kind: str, placement: str, spec: Any, policy_path: str, domain: int, tmp: Path) -> None:
+    def __init__(self, kind: str, placement: str, executor: str, spec: Any, policy_path: str, domain: int) -> None:
         import rclpy
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.parameter import Parameter
+
+        from fdq_ros.node_main import EXECUTOR_ENV, make_executor
 
         self.kind, self.placement, self.proc = kind, placement, None
         self.context = rclpy.context.Context()
         rclpy.init(args=[], context=self.context, domain_id=domain)
-        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor = make_executor(self.context, executor)
         self.nodes = []
         server_pub = None
         if placement == "1proc":
@@ -153,6 +156,7 @@ class Setup:
             server_pub = server.pub
         else:
             env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+            env[EXECUTOR_ENV] = executor
             env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
             if kind == "bare":
                 cmd = [sys.executable, "-m", "benchmarks.bench_policy_latency", "--serve-bare"]
@@ -284,12 +288,15 @@ def _serve_bare() -> None:
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
+    from fdq_ros.node_main import make_executor, spin
     from fdq_ros.task_spec import load_task_spec
 
     rclpy.init()
+    executor = make_executor()  # the kind from the environment, as the policy node's
     node = make_bare_server(load_task_spec("lift"), rclpy.get_default_context())
     try:
-        rclpy.spin(node)
+        executor.add_node(node)
+        spin(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -302,7 +309,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--policy", default="", help="exported policy (.pt2); default: train a tiny one (default net)")
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--iters", type=int, default=300, help="round trips per setup per round")
-    parser.add_argument("--domain-base", type=int, default=60, help="setups use domains base..base+3")
+    parser.add_argument("--executors", default="events,single", help="comma-separated: events, single")
+    parser.add_argument("--domain-base", type=int, default=60, help="setups use domains base, base+1, ...")
     parser.add_argument("--out", default=str(RESULTS))
     parser.add_argument("--serve-bare", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -315,19 +323,21 @@ def main(argv: list[str] | None = None) -> int:
 
     torch.set_num_threads(1)
     spec = load_task_spec("lift")
-    tmp = Path(tempfile.mkdtemp(prefix="bench_policy_"))
+    tmp_dir = tempfile.TemporaryDirectory(prefix="bench_policy_")  # removed when the script exits
+    tmp = Path(tmp_dir.name)
     policy_path = args.policy
     if not policy_path:
         sys.path.insert(0, str(REPO / "test"))
         from policy_helpers import train_tiny_policy
 
         policy_path = str(train_tiny_policy(spec, tmp / "run", steps=10))
-    names = [("bare", "1proc"), ("policy", "1proc"), ("bare", "2proc"), ("policy", "2proc")]
+    executors = [e for e in args.executors.split(",") if e]
+    names = [(kind, place, ex) for ex in executors for place in ("1proc", "2proc") for kind in ("bare", "policy")]
     setups = {}
     try:
-        for i, (kind, place) in enumerate(names):
-            setups[(kind, place)] = Setup(kind, place, spec, policy_path, args.domain_base + i, tmp)
-        per_round: dict[tuple[str, str], list[dict[str, float]]] = {k: [] for k in names}
+        for i, (kind, place, ex) in enumerate(names):
+            setups[(kind, place, ex)] = Setup(kind, place, ex, spec, policy_path, args.domain_base + i)
+        per_round: dict[tuple[str, str, str], list[dict[str, float]]] = {k: [] for k in names}
         lost = dict.fromkeys(names, 0)
         for r in range(args.rounds):
             for k in (names if r % 2 == 0 else names[::-1]):  # A B A B ..., alternating order too
@@ -340,20 +350,22 @@ def main(argv: list[str] | None = None) -> int:
     inf = inference_times(policy_path)
     cpu = node_cpu_per_step(spec, policy_path)
     rows = []
-    for kind, place in names:
-        med = {q: statistics.median(x[q] for x in per_round[(kind, place)]) * 1e3 for q in ("p50", "p90", "p99")}
-        rows.append({"server": kind, "placement": place, **{f"{q}_ms": v for q, v in med.items()},
-                     "lost": lost[(kind, place)]})
+    for kind, place, ex in names:
+        med = {q: statistics.median(x[q] for x in per_round[(kind, place, ex)]) * 1e3 for q in ("p50", "p90", "p99")}
+        rows.append({"server": kind, "placement": place, "executor": ex, **{f"{q}_ms": v for q, v in med.items()},
+                     "lost": lost[(kind, place, ex)]})
     for row in rows:
-        bare = next(b for b in rows if b["server"] == "bare" and b["placement"] == row["placement"])
+        bare = next(b for b in rows if b["server"] == "bare" and b["placement"] == row["placement"]
+                    and b["executor"] == row["executor"])
         row["p50_ratio_vs_bare"] = row["p50_ms"] / bare["p50_ms"]
         # Paired: each round's p50 over the bare p50 of the same round (robust to load drifting between rounds).
-        mine, floor = per_round[(row["server"], row["placement"])], per_round[("bare", row["placement"])]
+        mine = per_round[(row["server"], row["placement"], row["executor"])]
+        floor = per_round[("bare", row["placement"], row["executor"])]
         row["p50_ratio_paired_median"] = statistics.median(a["p50"] / b["p50"] for a, b in zip(mine, floor, strict=True))
-    print("| server | placement | p50 ms | p90 ms | p99 ms | p50 / bare | paired p50 ratio | lost |\n"
-          "|---|---|---|---|---|---|---|---|")
+    print("| server | placement | executor | p50 ms | p90 ms | p99 ms | p50 / bare | paired p50 ratio | lost |\n"
+          "|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['server']} | {r['placement']} | {r['p50_ms']:.3f} | {r['p90_ms']:.3f} | {r['p99_ms']:.3f} | "
+        print(f"| {r['server']} | {r['placement']} | {r['executor']} | {r['p50_ms']:.3f} | {r['p90_ms']:.3f} | {r['p99_ms']:.3f} | "
               f"{r['p50_ratio_vs_bare']:.2f}x | {r['p50_ratio_paired_median']:.2f}x | {r['lost']} |")
     print("inference alone (p50/p99 us): " + ", ".join(
         f"{b} {inf[f'{b}_us_p50']:.0f}/{inf[f'{b}_us_p99']:.0f}" for b in ("numpy", "torch", "module"))
@@ -361,7 +373,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"CPU per step without transport (this thread): bare callbacks {cpu['bare_cpu_us_per_step']:.1f} us, "
           f"policy node {cpu['policy_cpu_us_per_step']:.1f} us (4 callbacks + inference + command)")
     result = {"rows": rows, "inference": inf, "cpu_per_step": cpu, "rounds": args.rounds, "iters": args.iters,
-              "per_round": {f"{k[0]}/{k[1]}": v for k, v in per_round.items()},
+              "per_round": {"/".join(k): v for k, v in per_round.items()},
               "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
                           "load_avg": os.getloadavg()}, "policy": "tiny default-net" if not args.policy else policy_path,
               "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}

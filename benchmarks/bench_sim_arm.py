@@ -3,10 +3,11 @@
     python -m benchmarks.bench_sim_arm --task lift --steps 300 --rounds 3 --out runs/bench_sim_arm.json
 
 A: bare `env.step` (RobosuiteArm, no ROS) with the behaviour policy's actions computed from state
-B: sim arm node + behaviour node on one SingleThreadedExecutor (every step: 7 state messages out,
-   one command back)
-C: B plus the recorder writing a zstd MCAP bag
-Rounds run A B C A B C ...; the table shows medians and the ratio to A. Setups B and C use their
+B: sim arm node + behaviour node on one executor (every step: 7 state messages out, one command
+   back), for each of --executors: events (rclpy's EventsExecutor, fdq's default) and single
+   (SingleThreadedExecutor)
+C: B plus the recorder writing a zstd MCAP bag (first executor only)
+Rounds run A B C A B C ...; the table shows medians and the ratio to A. The ROS setups use their
 own DDS domains so they never see each other.
 """
 
@@ -37,14 +38,14 @@ def _bare(arm, policy, steps: int, horizon: int, state) -> tuple[float, object]:
 
 
 class _RosSetup:
-    def __init__(self, task: str, domain_id: int, record: bool, horizon: int, tmp: Path, sigma: float) -> None:
+    def __init__(self, task: str, domain_id: int, record: bool, horizon: int, tmp: Path, sigma: float,
+                 executor: str) -> None:
         import rclpy
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.parameter import Parameter as P
 
         from fdq_ros.behavior import BehaviorNode
         from fdq_ros.collect import _all_connected
-        from fdq_ros.node_main import spin_until
+        from fdq_ros.node_main import make_executor, spin_until
         from fdq_ros.recorder import RecorderNode
         from fdq_ros.sim_arm import SimArmNode
         from fdq_ros.task_spec import load_task_spec
@@ -61,7 +62,7 @@ class _RosSetup:
             self.recorder = RecorderNode(spec, context=self.context, parameter_overrides=[
                 P("out", value=str(tmp / f"bag_{domain_id}"))])
             self.nodes.append(self.recorder)
-        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor = make_executor(self.context, executor)
         for n in self.nodes:
             self.executor.add_node(n)
 
@@ -99,6 +100,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--horizon", type=int, default=100)
     parser.add_argument("--sigma", type=float, default=0.3, help="behaviour noise (keeps episodes varied)")
     parser.add_argument("--domain", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "60")))
+    parser.add_argument("--executors", default="events,single", help="comma-separated: events, single")
     parser.add_argument("--out", default="", help="write the results as JSON here")
     args = parser.parse_args(argv)
 
@@ -114,9 +116,11 @@ def main(argv: list[str] | None = None) -> int:
     policy.reset(behaviour_rng(0, 0))
     state = arm.reset(0, 0)
     with tempfile.TemporaryDirectory() as tmp:
-        setups = {"B topics": _RosSetup(args.task, args.domain, False, args.horizon, Path(tmp), args.sigma),
-                  "C topics+recorder": _RosSetup(args.task, (args.domain + 1) % 100, True, args.horizon,
-                                                 Path(tmp), args.sigma)}
+        executors = [e for e in args.executors.split(",") if e]
+        setups = {f"B topics ({ex})": _RosSetup(args.task, (args.domain + i) % 100, False, args.horizon, Path(tmp),
+                                                args.sigma, ex) for i, ex in enumerate(executors)}
+        setups[f"C topics+recorder ({executors[0]})"] = _RosSetup(
+            args.task, (args.domain + len(executors)) % 100, True, args.horizon, Path(tmp), args.sigma, executors[0])
         results: dict[str, list[float]] = {"A bare env.step": [], **{k: [] for k in setups}}
         try:
             # warm-up (numba JIT, DDS)

@@ -1,6 +1,6 @@
 """fdq-collect: N episodes per noise level of sim arm + behaviour + recorder into one rosbag2 bag.
 
-Why one process, one SingleThreadedExecutor: lock-step over real topics is deterministic and as
+Why one process, one executor (fdq_ros.node_main.make_executor): lock-step over real topics is deterministic and as
 fast as the simulator; the data still goes through the same publishers, QoS, stamps and recorder a
 real robot run would. The bag appears under --out only when complete (written in a temporary
 directory next to it, then renamed); an episodes.json next to metadata.yaml lists per-episode
@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from fdq_ros.behavior import DEFAULT_LEVELS
-from fdq_ros.node_main import close_nodes, spin_until
+from fdq_ros.node_main import close_nodes, make_executor, spin_until
 
 
 @dataclass
@@ -61,7 +61,6 @@ def collect(task: str, episodes_per_level: int, out: str | Path, levels: list[fl
             progress: bool = True, domain_id: int | None = None, context: Any = None) -> CollectResult:
     """Run the collection in this process and return what was recorded (raises on any problem)."""
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
 
     from fdq_ros.behavior import BehaviorNode, level_of
@@ -89,7 +88,7 @@ def collect(task: str, episodes_per_level: int, out: str | Path, levels: list[fl
             init_kwargs["domain_id"] = domain_id
         rclpy.init(**init_kwargs)
     nodes: list[Any] = []
-    executor = SingleThreadedExecutor(context=context)
+    executor = make_executor(context)
     t0 = time.monotonic()
     try:
         P = Parameter

@@ -9,7 +9,8 @@ every time (the sim arm seeds each reset from (s, k)), so any episode can be re-
     fdq-evaluate --policy runs/lift/policy.pt2 --task lift --episodes 20 --seed 0 --out runs/lift/eval
     ros2 run fdq_ros evaluate --ros-args -p policy:=runs/lift/policy.pt2 -p episodes:=20 -p out:=runs/lift/eval
 
-One process (default): sim arm, policy node and an episode monitor on one SingleThreadedExecutor.
+One process (default): sim arm, policy node and an episode monitor on one executor
+(fdq_ros.node_main.make_executor: rclpy's EventsExecutor unless FDQ_EXECUTOR=single).
 `--processes`: the sim arm and the policy node each run as their own process (`python -m
 fdq_ros.sim_arm --ros-args -p ...`), this process only watches /fdq/task_state (and records).
 
@@ -39,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from fdq_core.atomic import atomic_path, atomic_write_text
-from fdq_ros.node_main import close_nodes, spin_until
+from fdq_ros.node_main import close_nodes, make_executor, spin_until
 from fdq_ros.task_spec import TaskSpec, TaskSpecError, load_task_spec
 
 EVAL_INFO = "eval_info.json"
@@ -374,7 +375,6 @@ def evaluate_policy(policy_path: str | os.PathLike, task: str | TaskSpec | None 
     """
     import rclpy
     import torch
-    from rclpy.executors import SingleThreadedExecutor
 
     torch_threads = torch.get_num_threads()  # the in-process policy node sets 1 thread: restored at the end
     policy_path = str(policy_path)
@@ -400,7 +400,7 @@ def evaluate_policy(policy_path: str | os.PathLike, task: str | TaskSpec | None 
         rclpy.init(**kw)
     if domain_id is None:
         domain_id = context.get_domain_id()
-    executor = SingleThreadedExecutor(context=context)
+    executor = make_executor(context)
     nodes: list[Any] = []
     procs: dict[str, subprocess.Popen] = {}
     sim = policy = recorder = None

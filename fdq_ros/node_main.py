@@ -2,10 +2,49 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from collections.abc import Callable
+from typing import Any
 
 from rclpy.node import Node
+
+EXECUTOR_ENV = "FDQ_EXECUTOR"
+EXECUTORS = ("events", "single")
+
+
+def make_executor(context: Any = None, kind: str | None = None) -> Any:
+    """The executor every fdq node and tool spins on: `kind`, else $FDQ_EXECUTOR, else "events".
+
+    events: rclpy's EventsExecutor (in Jazzy since rclpy 7.1.4, under rclpy.experimental). It
+    dispatches from C++ instead of rebuilding a Python wait set for every callback, which the
+    lock-step loop pays eight times per sim step (7 messages out, one command back): the sim arm
+    runs at about 0.95x of bare robosuite with it, 0.8x without (benchmarks/bench_sim_arm.py).
+    single: rclpy's SingleThreadedExecutor, the fallback if the events executor misbehaves.
+    """
+    import rclpy
+
+    kind = kind or os.environ.get(EXECUTOR_ENV) or "events"
+    if kind not in EXECUTORS:
+        raise ValueError(f"executor {kind!r} (set by {EXECUTOR_ENV}?): use one of {EXECUTORS}")
+    context = context if context is not None else rclpy.get_default_context()
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor(context=context)
+    from rclpy.executors import SingleThreadedExecutor
+
+    return SingleThreadedExecutor(context=context)
+
+
+def spin(executor: Any, period_s: float = 0.1) -> None:
+    """Spin until the executor's context is shut down (Ctrl-C, SIGTERM, rclpy.shutdown).
+
+    A spin_once loop rather than executor.spin(): the events executor's spin() does not return
+    once a signal has shut its context down (it busy-loops at 100% CPU), its spin_once does.
+    """
+    while executor.context.ok():
+        executor.spin_once(timeout_sec=period_s)
 
 
 def run_node(make_node: Callable[[], Node], name: str, args: list[str] | None = None,
@@ -22,8 +61,10 @@ def run_node(make_node: Callable[[], Node], name: str, args: list[str] | None = 
     node = None
     code = 0
     try:
+        executor = make_executor()
         node = make_node()
-        rclpy.spin(node)
+        executor.add_node(node)
+        spin(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except input_errors as exc:

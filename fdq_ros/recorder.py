@@ -189,14 +189,17 @@ def main(args: list[str] | None = None) -> None:
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
+    from fdq_ros.node_main import make_executor, spin
     from fdq_ros.task_spec import TaskSpecError
 
     rclpy.init(args=args)
     node = None
     code = 0
     try:
+        executor = make_executor()
         node = RecorderNode()
-        rclpy.spin(node)
+        executor.add_node(node)
+        spin(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (RecorderError, TaskSpecError, ValueError) as exc:

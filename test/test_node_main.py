@@ -1,0 +1,63 @@
+"""The executor every node and tool spins on, and the spin loop that must stop on shutdown."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+
+from fdq_ros.node_main import EXECUTOR_ENV, make_executor, spin
+
+
+def test_default_is_the_events_executor(ros_context, monkeypatch):
+    monkeypatch.delenv(EXECUTOR_ENV, raising=False)
+    executor = make_executor(ros_context)
+    assert not isinstance(executor, SingleThreadedExecutor)
+    assert type(executor).__name__ == "EventsExecutor"
+    executor.shutdown()
+
+
+def test_environment_and_argument_choose_the_single_threaded_one(ros_context, monkeypatch):
+    monkeypatch.setenv(EXECUTOR_ENV, "single")
+    assert isinstance(make_executor(ros_context), SingleThreadedExecutor)
+    monkeypatch.delenv(EXECUTOR_ENV)
+    assert isinstance(make_executor(ros_context, "single"), SingleThreadedExecutor)
+
+
+def test_unknown_executor_names_the_variable(ros_context, monkeypatch):
+    monkeypatch.setenv(EXECUTOR_ENV, "multi")
+    with pytest.raises(ValueError, match=f"'multi'.*{EXECUTOR_ENV}.*events"):
+        make_executor(ros_context)
+
+
+@pytest.mark.parametrize("kind", ["events", "single"])
+def test_spin_runs_callbacks_and_stops_when_the_context_shuts_down(ros_context, kind):
+    """The events executor's own spin() never returns after a shutdown; fdq's spin() must."""
+    executor = make_executor(ros_context, kind)
+    node = Node("spin_probe", context=ros_context)
+    ticks = []
+    node.create_timer(0.01, lambda: ticks.append(time.monotonic()))
+    executor.add_node(node)
+    outcome: list[str] = []
+
+    def run() -> None:
+        try:
+            spin(executor, period_s=0.05)
+            outcome.append("returned")
+        except ExternalShutdownException:
+            outcome.append("external shutdown")
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 10.0
+    while len(ticks) < 5 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    ros_context.shutdown()
+    thread.join(timeout=10.0)
+    assert not thread.is_alive(), f"{kind}: spin() kept running after the context was shut down"
+    assert len(ticks) >= 5, f"{kind}: the timer ran {len(ticks)} times"
+    assert outcome, f"{kind}: spin() raised something other than ExternalShutdownException"
+    node.destroy_node()
