@@ -235,6 +235,7 @@ class BehaviorNode(Node):
             self.get_logger().warning(f"episode signal on {self.task_topic}, not {TASK_STATE}")
         self.create_subscription(JointState, self.task_topic, self._on_task_state, qos)
         self.pub = self.create_publisher(JointState, self.spec.command.topic, qos)
+        self._build_command = cv.CommandBuilder(self.spec, reuse=True)  # publish serialises at once
         self._feature_slices = [(f.name, sl) for f, sl in _feature_slices(self.spec)]
         self._pending_obs: dict[int, np.ndarray] = {}
         self._pending_task: dict[int, Any] = {}
@@ -278,7 +279,7 @@ class BehaviorNode(Node):
             return  # the sim resets (or waits for a reset); no command for a terminal state
         named = {name: obs[sl] for name, sl in self._feature_slices}
         action = self.policy.act(named)
-        self.pub.publish(self._cv.make_command(spec, action, stamp))
+        self.pub.publish(self._build_command(action, stamp))
         self.published += 1
 
 

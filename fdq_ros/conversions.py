@@ -297,31 +297,46 @@ def validate_command(values: Any, spec: TaskSpec | CommandSpec) -> tuple[np.ndar
     return arr, None
 
 
-def command_to_array(msg: Any, spec: TaskSpec | CommandSpec) -> np.ndarray:
-    """A command message -> action vector (not clipped). Raises InvalidCommand if unusable.
+class CommandReader:
+    """`reader(msg)` -> the action vector of a command message (not clipped); raises InvalidCommand
+    if unusable. The field paths are parsed once here, not per message (the sim arm's hot path).
 
     For JointState-style commands with axis names, a message that carries names must carry the
     spec's names in the spec's order; an empty name list is accepted (bare arrays).
     """
-    cmd = spec.command if isinstance(spec, TaskSpec) else spec
-    steps = [parse_field_path(p) for p in cmd.fields]
-    arrays = {s[0][0] for s in steps if len(s) == 1 and s[0][1] is not None}
-    for attr in arrays:
-        n = len(getattr(msg, attr, ()))
-        want = 1 + max(s[0][1] for s in steps if s[0][0] == attr)
-        if n != want:
-            raise InvalidCommand(f"command {attr} has {n} values, expected {want} ({', '.join(cmd.names or [])})")
-    names = getattr(msg, "name", None)
-    if cmd.names is not None and names is not None and len(names) > 0:
-        if list(names)[: len(cmd.names)] != list(cmd.names):
-            raise InvalidCommand(f"command axis names {list(names)} differ from the spec's {list(cmd.names)}")
-    try:
-        arr = FieldExtractor(cmd.fields, None, what=cmd.topic)(msg)
-    except ConversionError as exc:
-        raise InvalidCommand(str(exc)) from None
-    if not np.all(np.isfinite(arr)):
-        raise InvalidCommand(f"command contains NaN/inf: {arr.tolist()}")
-    return arr
+
+    def __init__(self, spec: TaskSpec | CommandSpec) -> None:
+        cmd = spec.command if isinstance(spec, TaskSpec) else spec
+        self.cmd = cmd
+        steps = [parse_field_path(p) for p in cmd.fields]
+        # array attribute -> the length the spec's indices need
+        self._lengths = {a: 1 + max(s[0][1] for s in steps if len(s) == 1 and s[0][0] == a)
+                         for a in {s[0][0] for s in steps if len(s) == 1 and s[0][1] is not None}}
+        self._names = list(cmd.names) if cmd.names is not None else None
+        self._extract = FieldExtractor(cmd.fields, None, what=cmd.topic)
+
+    def __call__(self, msg: Any) -> np.ndarray:
+        cmd = self.cmd
+        for attr, want in self._lengths.items():
+            n = len(getattr(msg, attr, ()))
+            if n != want:
+                raise InvalidCommand(f"command {attr} has {n} values, expected {want} ({', '.join(cmd.names or [])})")
+        names = getattr(msg, "name", None)
+        if self._names is not None and names is not None and len(names) > 0:
+            if list(names)[: len(self._names)] != self._names:
+                raise InvalidCommand(f"command axis names {list(names)} differ from the spec's {self._names}")
+        try:
+            arr = self._extract(msg)
+        except ConversionError as exc:
+            raise InvalidCommand(str(exc)) from None
+        if not np.all(np.isfinite(arr)):
+            raise InvalidCommand(f"command contains NaN/inf: {arr.tolist()}")
+        return arr
+
+
+def command_to_array(msg: Any, spec: TaskSpec | CommandSpec) -> np.ndarray:
+    """A command message -> action vector (not clipped); see CommandReader, which a hot loop keeps."""
+    return CommandReader(spec)(msg)
 
 
 # --------------------------------------------------------------------------------------------
@@ -470,46 +485,74 @@ def make_signals_message(spec: TaskSpec, topic: str, values: Mapping[str, float]
     return build_message(types.pop(), [mine[k].field for k in keys], [values[k] for k in keys], stamp_ns, names)
 
 
-def make_pose_stamped(stamp_ns: int, frame_id: str, position: Sequence[float], quat_xyzw: Sequence[float]) -> Any:
+# The make_* helpers take `out=`: a message from an earlier call to fill in again instead of
+# building a new one (constructing a PoseStamped costs ~5x setting its fields). Safe for a publisher
+# (rclpy serialises the message inside publish), not for a message something else keeps.
+
+
+def _set_stamp(stamp: Any, stamp_ns: int) -> None:
+    stamp_ns = int(stamp_ns)
+    if stamp_ns < 0:
+        raise ValueError(f"negative time stamp {stamp_ns} ns")
+    stamp.sec, stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+
+
+def _set_header(msg: Any, stamp_ns: int, frame_id: str) -> None:
+    _set_stamp(msg.header.stamp, stamp_ns)
+    if msg.header.frame_id != frame_id:
+        msg.header.frame_id = frame_id
+
+
+def _floats(values: Any) -> list[float]:
+    """Python floats (what rclpy's float fields accept) from an array or a sequence."""
+    if isinstance(values, np.ndarray):
+        return values.astype(np.float64, copy=False).reshape(-1).tolist()
+    return [float(v) for v in values]
+
+
+def make_pose_stamped(stamp_ns: int, frame_id: str, position: Sequence[float], quat_xyzw: Sequence[float],
+                      out: Any = None) -> Any:
     from geometry_msgs.msg import PoseStamped
 
-    msg = PoseStamped()
-    _header(msg, stamp_ns, frame_id)
+    msg = out if out is not None else PoseStamped()
+    _set_header(msg, stamp_ns, frame_id)
     p, q = msg.pose.position, msg.pose.orientation
-    p.x, p.y, p.z = (float(v) for v in position)
-    q.x, q.y, q.z, q.w = (float(v) for v in quat_xyzw)
+    p.x, p.y, p.z = _floats(position)
+    q.x, q.y, q.z, q.w = _floats(quat_xyzw)
     return msg
 
 
-def make_vector3_stamped(stamp_ns: int, frame_id: str, vector: Sequence[float]) -> Any:
+def make_vector3_stamped(stamp_ns: int, frame_id: str, vector: Sequence[float], out: Any = None) -> Any:
     from geometry_msgs.msg import Vector3Stamped
 
-    msg = Vector3Stamped()
-    _header(msg, stamp_ns, frame_id)
-    msg.vector.x, msg.vector.y, msg.vector.z = (float(v) for v in vector)
+    msg = out if out is not None else Vector3Stamped()
+    _set_header(msg, stamp_ns, frame_id)
+    msg.vector.x, msg.vector.y, msg.vector.z = _floats(vector)
     return msg
 
 
 def make_joint_state(stamp_ns: int, names: Sequence[str], position: Sequence[float],
                      velocity: Sequence[float] | None = None, effort: Sequence[float] | None = None,
-                     frame_id: str = "") -> Any:
+                     frame_id: str = "", out: Any = None) -> Any:
     from sensor_msgs.msg import JointState
 
-    msg = JointState()
-    _header(msg, stamp_ns, frame_id)
-    msg.name = list(names)
-    msg.position = [float(v) for v in position]
-    if velocity is not None:
-        msg.velocity = [float(v) for v in velocity]
-    if effort is not None:
-        msg.effort = [float(v) for v in effort]
+    msg = out if out is not None else JointState()
+    _set_header(msg, stamp_ns, frame_id)
+    names = list(names)
+    if msg.name != names:
+        msg.name = names
+    msg.position = _floats(position)
+    msg.velocity = _floats(velocity) if velocity is not None else []
+    msg.effort = _floats(effort) if effort is not None else []
     return msg
 
 
-def make_clock(stamp_ns: int) -> Any:
+def make_clock(stamp_ns: int, out: Any = None) -> Any:
     from rosgraph_msgs.msg import Clock
 
-    return Clock(clock=ns_to_stamp(stamp_ns))
+    msg = out if out is not None else Clock()
+    _set_stamp(msg.clock, stamp_ns)
+    return msg
 
 
 def is_finite_vector(x: Any) -> bool:

@@ -263,6 +263,10 @@ class SimArmNode(Node):
         }
         # Start once the topics the task spec uses have listeners (/clock listeners are optional).
         self._start_topics = [t for t in self._pubs if t in self.spec.topics() and t != CLOCK]
+        from fdq_ros.conversions import CommandReader
+
+        self._read_command = CommandReader(self.spec)  # field paths parsed once, not per command
+        self._messages: dict[str, Any] = {}  # the last published message per topic, refilled each step
         self.create_subscription(JointState, self.spec.command.topic, self._on_command, qos)
         self.create_service(Trigger, RESET_SERVICE, self._on_reset)
 
@@ -344,16 +348,11 @@ class SimArmNode(Node):
                                   throttle_duration_sec=self.log_throttle_s)
 
     def _on_command(self, msg: Any) -> None:
-        from fdq_ros.conversions import (
-            InvalidCommand,
-            command_to_array,
-            header_stamp_ns,
-            validate_command,
-        )
+        from fdq_ros.conversions import InvalidCommand, header_stamp_ns, validate_command
 
         self.counts["received"] += 1
         try:
-            values = command_to_array(msg, self.spec)
+            values = self._read_command(msg)
         except (InvalidCommand, ValueError, TypeError) as exc:
             self._reject(str(exc))
             return
@@ -427,17 +426,21 @@ class SimArmNode(Node):
         from fdq_ros import conversions as cv
 
         t = self.stamp_ns
+        old = self._messages  # refilled, not rebuilt: publish serialises at once
         msgs = {
-            CLOCK: cv.make_clock(t),
-            JOINT_STATES: cv.make_joint_state(t, s.joint_names, s.joint_pos, s.joint_vel, frame_id="world"),
-            EEF_POSE: cv.make_pose_stamped(t, "world", s.eef_pos, s.eef_quat),
-            OBJECT_POSE: cv.make_pose_stamped(t, "world", s.obj_pos, s.obj_quat),
-            EEF_TO_OBJECT: cv.make_vector3_stamped(t, "world", s.eef_to_obj),
-            OBJECT_IN_EEF: cv.make_pose_stamped(t, "robot0_eef", s.obj_in_eef_pos, s.obj_in_eef_quat),
+            CLOCK: cv.make_clock(t, out=old.get(CLOCK)),
+            JOINT_STATES: cv.make_joint_state(t, s.joint_names, s.joint_pos, s.joint_vel, frame_id="world",
+                                              out=old.get(JOINT_STATES)),
+            EEF_POSE: cv.make_pose_stamped(t, "world", s.eef_pos, s.eef_quat, out=old.get(EEF_POSE)),
+            OBJECT_POSE: cv.make_pose_stamped(t, "world", s.obj_pos, s.obj_quat, out=old.get(OBJECT_POSE)),
+            EEF_TO_OBJECT: cv.make_vector3_stamped(t, "world", s.eef_to_obj, out=old.get(EEF_TO_OBJECT)),
+            OBJECT_IN_EEF: cv.make_pose_stamped(t, "robot0_eef", s.obj_in_eef_pos, s.obj_in_eef_quat,
+                                                out=old.get(OBJECT_IN_EEF)),
         }
         values = (s.reward, s.shaped_reward, float(s.success), float(self.episode), float(self.step_in_episode),
                   float(terminated), float(truncated))
-        msgs[TASK_STATE] = cv.make_joint_state(t, TASK_STATE_NAMES, values)
+        msgs[TASK_STATE] = cv.make_joint_state(t, TASK_STATE_NAMES, values, out=old.get(TASK_STATE))
+        self._messages = msgs
         for topic, msg in msgs.items():  # task state last: when it arrives, the step is complete
             self._pubs[topic].publish(msg)
             self.published[topic] += 1

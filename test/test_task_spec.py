@@ -204,6 +204,39 @@ def test_command_roundtrip_and_validation():
         cv.command_to_array(renamed, spec)
 
 
+def test_one_command_reader_serves_many_messages():
+    spec = load_task_spec("lift")
+    read = cv.CommandReader(spec)
+    rng = np.random.default_rng(0)
+    for k in range(3):
+        action = rng.uniform(-1, 1, 7)
+        np.testing.assert_array_equal(read(cv.make_command(spec, action, k)), action)
+    with pytest.raises(cv.InvalidCommand, match="1 values, expected 7"):
+        read(cv.make_joint_state(42, ["dx"], [0.1]))
+    np.testing.assert_array_equal(read(cv.make_command(spec, np.zeros(7), 9)), np.zeros(7))
+
+
+def test_refilled_messages_equal_fresh_ones():
+    """out= fills a message from an earlier call again: every field as a fresh build, names and frames too."""
+    rng = np.random.default_rng(1)
+    pose = vec = joints = clock = None
+    for stamp, frame, names in ((5, "world", ["a", "b"]), (2_000_000_007, "robot0_eef", ["c", "d"])):
+        p, q, v = rng.normal(size=3), rng.normal(size=4), rng.normal(size=3).astype(np.float32)
+        pos, vel = rng.normal(size=2), [1, 2]  # ints must become floats
+        pose = cv.make_pose_stamped(stamp, frame, p, q, out=pose)
+        assert pose == cv.make_pose_stamped(stamp, frame, p, q)
+        vec = cv.make_vector3_stamped(stamp, frame, v, out=vec)
+        assert vec == cv.make_vector3_stamped(stamp, frame, v)
+        joints = cv.make_joint_state(stamp, names, pos, vel, frame_id=frame, out=joints)
+        assert joints == cv.make_joint_state(stamp, names, pos, vel, frame_id=frame)
+        clock = cv.make_clock(stamp, out=clock)
+        assert clock == cv.make_clock(stamp)
+    joints = cv.make_joint_state(1, ["a"], [0.5], out=joints)  # fewer joints, no velocity
+    assert list(joints.name) == ["a"] and list(joints.velocity) == []
+    with pytest.raises(ValueError, match="negative"):
+        cv.make_clock(-1, out=clock)
+
+
 def test_signals_message_and_extraction():
     spec = load_task_spec("lift")
     values = {"reward": 1.0, "shaped_reward": 0.25, "success": 1.0, "episode": 7.0, "step": 12.0,
