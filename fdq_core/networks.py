@@ -45,7 +45,16 @@ class EnsembleLinear(nn.Module):
         weight, bias = (self.weight, self.bias) if members is None else (self.weight[:members], self.bias[:members])
         if self.full_precision and torch.is_autocast_enabled(x.device.type):
             with torch.autocast(x.device.type, enabled=False):
-                return torch.baddbmm(bias, x.to(weight.dtype), weight)
+                return self._affine(bias, x.to(weight.dtype), weight)
+        return self._affine(bias, x, weight)
+
+    @staticmethod
+    def _affine(bias: torch.Tensor, x: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+        if weight.shape[-1] == 1 and weight.shape[0] > 1:
+            # One output column over several members (the critics' Q heads): MKL's batched GEMM takes
+            # ~145 us for this at batch 256 with two members, a batched dot product ~30 us (the same
+            # sums in another order: float32 rounding apart).
+            return torch.linalg.vecdot(x, weight.transpose(1, 2)).unsqueeze(-1) + bias
         return torch.baddbmm(bias, x, weight)
 
     def extra_repr(self) -> str:

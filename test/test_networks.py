@@ -1,5 +1,6 @@
 """The shared Q-network: shapes, heads sharing one trunk, ensemble members independent."""
 
+import pytest
 import torch
 
 from fdq_core.networks import DeterministicActor, EnsembleLinear, GaussianActor, SharedQNetwork
@@ -27,13 +28,21 @@ def test_heads_are_linear_on_the_shared_trunk():
     )
 
 
-def test_batched_ensemble_equals_each_member_alone():
+@pytest.mark.parametrize("out_features", [4, 1])  # 1: the Q heads' dot-product path
+def test_batched_ensemble_equals_each_member_alone(out_features):
     torch.manual_seed(0)
-    layer = EnsembleLinear(3, 6, 4)
-    x = torch.randn(3, 10, 6)
+    layer = EnsembleLinear(3, 6, out_features)
+    x = torch.randn(3, 10, 6, requires_grad=True)
     out = layer(x)
+    assert out.shape == (3, 10, out_features)
     for i in range(3):
         torch.testing.assert_close(out[i], x[i] @ layer.weight[i] + layer.bias[i])
+    # and the same gradients as the plain product
+    grads = torch.autograd.grad(out.square().sum(), [x, layer.weight, layer.bias])
+    ref = torch.baddbmm(layer.bias, x, layer.weight)
+    ref_grads = torch.autograd.grad(ref.square().sum(), [x, layer.weight, layer.bias])
+    for g, r in zip(grads, ref_grads, strict=True):
+        torch.testing.assert_close(g, r)
 
 
 def test_members_are_initialised_differently():
