@@ -46,6 +46,7 @@ import torch
 
 from benchmarks.bench_updates import synthetic_dataset
 from fdq_core.algos import algorithm_class, make_algo_config
+from fdq_core.allocator import keep_freed_memory
 from fdq_core.batch import TensorBatchSampler
 from fdq_core.data.dataset import Normalizer
 
@@ -78,6 +79,7 @@ def fdq_steps(names: Sequence[str], sampler: TensorBatchSampler, obs_dim: int, a
               hidden: tuple[int, ...], overrides: dict[str, Any]) -> dict[str, Callable[[], None]]:
     """One Trainer step (batch included) of each algorithm after a short pretraining, and 'pretrain':
     one step of Alg. 1 (on TD3+BC's critics)."""
+    keep_freed_memory()  # as the Trainer does
     steps: dict[str, Callable[[], None]] = {}
     for name in names:
         cls = algorithm_class(name)

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from fdq_core.algos import ALGORITHMS, make_algo_config
+from fdq_core.allocator import keep_freed_memory
 from fdq_core.batch import TensorBatchSampler
 from fdq_core.data.dataset import Normalizer, TransitionDataset
 
@@ -44,6 +45,7 @@ def synthetic_dataset(obs_dim: int, act_dim: int, size: int, seed: int = 0) -> T
 def make_step(name: str, sampler: TensorBatchSampler, obs_dim: int, act_dim: int, batch_size: int,
               hidden: tuple[int, ...], device: str) -> Callable[[], None]:
     """One training step of `name` as the Trainer runs it (batch sampling included)."""
+    keep_freed_memory()  # as the Trainer does
     pretrain = name == "pretrain"
     algo_name = BASELINE if pretrain else name
     algo = ALGORITHMS[algo_name](obs_dim, act_dim, make_algo_config(algo_name, {"hidden_sizes": hidden}), device)

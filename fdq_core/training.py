@@ -23,6 +23,7 @@ import yaml
 from tqdm import tqdm
 
 from fdq_core.algos import OfflineAlgorithm, algorithm_class, make_algo_config
+from fdq_core.allocator import keep_freed_memory
 from fdq_core.atomic import atomic_path, atomic_write_text
 from fdq_core.batch import TensorBatchSampler, as_tensor
 from fdq_core.data.dataset import Normalizer, TransitionDataset
@@ -119,6 +120,7 @@ class Trainer:
 
         if config.num_threads > 0:
             torch.set_num_threads(config.num_threads)
+        keep_freed_memory()  # large activations (CQL) reuse the heap instead of fresh pages per update
         seed_everything(config.seed)
         self.full_dataset = dataset
         self.dataset = dataset.fraction(config.dataset_fraction, seed=config.seed)
