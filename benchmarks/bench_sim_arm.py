@@ -7,8 +7,9 @@ B: sim arm node + behaviour node on one executor (every step: 7 state messages o
    back), for each of --executors: events (rclpy's EventsExecutor, fdq's default) and single
    (SingleThreadedExecutor)
 C: B plus the recorder writing a zstd MCAP bag (first executor only)
-Rounds run A B C A B C ...; the table shows medians and the ratio to A. The ROS setups use their
-own DDS domains so they never see each other.
+Rounds run A B C A B C ...; the table shows medians, the ratio of medians to A and the median of
+the per-round (paired) ratios, which shrugs off load that drifts between rounds. The ROS setups use
+their own DDS domains so they never see each other.
 """
 
 from __future__ import annotations
@@ -96,7 +97,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--task", default="lift")
     parser.add_argument("--steps", type=int, default=300, help="steps per measurement window")
-    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--rounds", type=int, default=7)
     parser.add_argument("--horizon", type=int, default=100)
     parser.add_argument("--sigma", type=float, default=0.3, help="behaviour noise (keeps episodes varied)")
     parser.add_argument("--domain", type=int, default=int(os.environ.get("ROS_DOMAIN_ID", "60")))
@@ -137,16 +138,18 @@ def main(argv: list[str] | None = None) -> int:
                 s.close()
     base = statistics.median(results["A bare env.step"])
     print(f"sim arm lock-step, task {args.task}, {args.rounds} rounds x {args.steps} steps (interleaved)")
-    print(f"{'setup':24s} {'median steps/s':>15s} {'min':>8s} {'max':>8s} {'vs bare':>8s}")
+    print(f"{'setup':28s} {'median steps/s':>15s} {'min':>8s} {'max':>8s} {'vs bare':>8s} {'paired':>8s}")
     table = {}
     for name, rates in results.items():
         med = statistics.median(rates)
-        table[name] = {"median": med, "rates": rates, "ratio_vs_bare": med / base}
-        print(f"{name:24s} {med:15.1f} {min(rates):8.1f} {max(rates):8.1f} {med / base:8.2f}")
+        paired = statistics.median(r / b for r, b in zip(rates, results["A bare env.step"], strict=True))
+        table[name] = {"median": med, "rates": rates, "ratio_vs_bare": med / base, "paired_ratio_median": paired}
+        print(f"{name:28s} {med:15.1f} {min(rates):8.1f} {max(rates):8.1f} {med / base:8.2f} {paired:8.2f}")
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(json.dumps({"task": args.task, "steps": args.steps, "results": table,
-                                              "numpy": np.__version__}, indent=1) + "\n")
+        Path(args.out).write_text(json.dumps({"task": args.task, "steps": args.steps, "rounds": args.rounds,
+                                              "results": table, "numpy": np.__version__,
+                                              "load_avg": os.getloadavg()}, indent=1) + "\n")
     return 0
 
 

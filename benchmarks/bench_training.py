@@ -23,6 +23,11 @@ float32) and `fdq_bf16` (AlgoConfig.bf16: bf16 hidden-layer matmuls, which chang
 the tolerance test/test_fast_paths.py checks). `--fdq-set key=value` applies an AlgoConfig override
 to every fdq variant (e.g. `--fdq-set fused_optimizer=false`); `--variants fdq` runs one only.
 
+A roofline follows the table: matrix-multiply GFLOP per update of each side (torch's FLOP counter),
+this core's GEMM peak (256^3, float32 and bfloat16), and the ceiling they imply: no implementation
+of the same algorithm and config can exceed peak / GFLOP updates/s, so `ceil x d3rlpy` bounds any
+fdq / d3rlpy ratio on this machine.
+
     python -m benchmarks.bench_training [--rounds 5] [--seconds 2] [--threads 1] [--quick]
 """
 
@@ -141,6 +146,12 @@ class D3rlpyWorker:
         answer = self._read()
         return float(answer["updates_per_s"]), float(answer["updates_per_cpu_s"])
 
+    def gflop_per_update(self, name: str, updates: int = 2) -> float:
+        assert self.proc.stdin is not None
+        self.proc.stdin.write(json.dumps({"algo": name, "flops": updates}) + "\n")
+        self.proc.stdin.flush()
+        return float(self._read()["gflop_per_update"])
+
     def close(self) -> None:
         if self.proc.stdin:
             self.proc.stdin.close()
@@ -149,6 +160,33 @@ class D3rlpyWorker:
         except subprocess.TimeoutExpired:
             self.proc.kill()
             self.proc.wait()
+
+
+def gflop_per_update(step: Callable[[], None], updates: int = 2) -> float:
+    """Matrix-multiply GFLOP per update (forward and backward) by torch's FLOP counter, averaged over
+    `updates` (TD3's actor trains every second update)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    counter = FlopCounterMode(display=False)
+    with counter:
+        for _ in range(updates):
+            step()
+    return counter.get_total_flops() / 1e9 / updates
+
+
+def gemm_peak_gflops(dtype: torch.dtype, size: int = 256, reps: int = 20, tries: int = 7) -> float:
+    """Best GFLOP/s of a size x size x size matmul on this thread count: the arithmetic ceiling of
+    an update made of 256-wide layers."""
+    a, b = torch.randn(size, size, dtype=dtype), torch.randn(size, size, dtype=dtype)
+    for _ in range(5):
+        a @ b
+    best = float("inf")
+    for _ in range(tries):
+        start = time.perf_counter()
+        for _ in range(reps):
+            a @ b
+        best = min(best, (time.perf_counter() - start) / reps)
+    return 2 * size**3 / best / 1e9
 
 
 def find_d3rlpy_python(flag: str | None) -> str | None:
@@ -244,6 +282,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                             record(d3[n], d3_cpu[n], worker.rate(n, args.seconds))
                 for v in variants:
                     record(fdq[v]["pretrain"], fdq_cpu[v]["pretrain"], rate(steps[v]["pretrain"], args.seconds))
+            # Roofline: FLOPs per update of both sides, and this core's GEMM peak.
+            flops = {"fdq": {n: gflop_per_update(steps[variants[0]][n]) for n in names}}
+            if worker:
+                flops["d3rlpy"] = {n: worker.gflop_per_update(n) for n in names}
+            peak = {"float32": gemm_peak_gflops(torch.float32), "bfloat16": gemm_peak_gflops(torch.bfloat16)}
         finally:
             if worker:
                 worker.close()
@@ -292,10 +335,37 @@ def main(argv: Sequence[str] | None = None) -> int:
         line += f" {pretrain[v]['median']:>9.1f} {text:>20} {'':>8}"
     print(line + "   (forward-dynamics pretraining steps/s)")
 
+    # The ceiling: every FLOP at the GEMM peak. fdq cannot beat d3rlpy by more than ceiling / d3rlpy
+    # without doing fewer FLOPs (another algorithm or config).
+    roofline: dict[str, dict[str, float]] = {}
+    print(f"roofline: 256^3 GEMM peak {peak['float32']:.0f} GFLOP/s float32, {peak['bfloat16']:.0f} bfloat16 "
+          f"({threads} thread(s)); ceiling = peak / GFLOP per update")
+    print(f"{'algorithm':<10} {'GFLOP/upd':>9} {'d3rlpy':>7} {'fdq GFLOP/s':>11} {'ceiling/s':>9} "
+          f"{'ceil x d3rlpy':>13} {'bf16 ceil x':>11}")
+    for n in names:
+        g = flops["fdq"][n]
+        entry = {"gflop_per_update": g, "fdq_gflop_per_s": g * rows[n][variants[0]]["median"],
+                 "ceiling_updates_per_s_float32": peak["float32"] / g,
+                 "ceiling_updates_per_s_bfloat16": peak["bfloat16"] / g}
+        d3_text = "-"
+        if "d3rlpy" in flops:
+            entry["d3rlpy_gflop_per_update"] = flops["d3rlpy"][n]
+            d3_text = f"{flops['d3rlpy'][n]:.2f}"
+        if "d3rlpy" in rows[n]:
+            entry["ceiling_vs_d3rlpy_float32"] = entry["ceiling_updates_per_s_float32"] / rows[n]["d3rlpy"]["median"]
+            entry["ceiling_vs_d3rlpy_bfloat16"] = entry["ceiling_updates_per_s_bfloat16"] / rows[n]["d3rlpy"]["median"]
+        roofline[n] = entry
+        print(f"{n:<10} {g:>9.2f} {d3_text:>7} {entry['fdq_gflop_per_s']:>11.1f} "
+              f"{entry['ceiling_updates_per_s_float32']:>9.1f} "
+              f"{entry.get('ceiling_vs_d3rlpy_float32', float('nan')):>12.2f}x "
+              f"{entry.get('ceiling_vs_d3rlpy_bfloat16', float('nan')):>10.2f}x")
+
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({
         "benchmark": "training",
+        "gemm_peak_gflops": peak,
+        "roofline": roofline,
         # No machine paths in the results: the dataset by file name only, the output path left out.
         "settings": {**{k: v for k, v in vars(args).items() if k not in ("d3rlpy_python", "out", "dataset")},
                      "dataset": Path(args.dataset).name if args.dataset else f"synthetic ({args.size} transitions)",

@@ -7,6 +7,8 @@ each side keeps its models, allocator and caches warm. Imports only d3rlpy, torc
 
     {"algo": "td3_bc", "seconds": 2.0}
         ->  {"algo": "td3_bc", "updates_per_s": 98.1, "updates_per_cpu_s": 99.0, "updates": 197}
+    {"algo": "td3_bc", "flops": 2}
+        ->  {"algo": "td3_bc", "gflop_per_update": 0.33}   (torch's FLOP counter over 2 updates)
 
 Each update is d3rlpy's own `impl.update(TorchMiniBatch, grad_step)` on batches drawn up front from
 the same dataset (d3rlpy's replay-buffer sampling and numpy -> torch conversion are left out, which
@@ -103,6 +105,17 @@ def main() -> int:
     for line in sys.stdin:
         request = json.loads(line)
         entry = algos[request["algo"]]
+        if request.get("flops"):
+            from torch.utils.flop_counter import FlopCounterMode
+
+            counter, k = FlopCounterMode(display=False), int(request["flops"])
+            with counter:
+                for _ in range(k):
+                    entry[0].impl.update(pool[entry[1] % POOL], entry[1])
+                    entry[1] += 1
+            print(json.dumps({"algo": request["algo"], "gflop_per_update": counter.get_total_flops() / 1e9 / k}),
+                  flush=True)
+            continue
         algo, seconds, min_updates = entry[0], float(request["seconds"]), int(request.get("min_updates", 3))
         n, start, cpu_start = 0, time.perf_counter(), time.process_time()
         while True:
