@@ -451,10 +451,7 @@ class CommandBuilder:
             if self.reuse:
                 self._msg = msg
         else:
-            stamp_ns = int(stamp_ns)
-            if stamp_ns < 0:
-                raise ValueError(f"negative time stamp {stamp_ns} ns")
-            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+            _set_stamp(msg.header.stamp, stamp_ns)
         setattr(msg, self.array, action.tolist())
         return msg
 
