@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from fdq_ros.behavior import DEFAULT_LEVELS
-from fdq_ros.node_main import close_nodes, make_executor, spin_until
+from fdq_ros.node_main import close_nodes, executor_kind, make_executor, spin_until
 
 
 @dataclass
@@ -72,6 +72,7 @@ def collect(task: str, episodes_per_level: int, out: str | Path, levels: list[fl
     levels = list(levels) if levels else list(DEFAULT_LEVELS.get(spec.name, (0.0,)))
     if episodes_per_level < 1:
         raise ValueError(f"--episodes-per-level must be >= 1, got {episodes_per_level}")
+    kind = executor_kind()  # a bad FDQ_EXECUTOR fails here, before anything is created
     out = Path(out)
     if out.exists():
         raise RecorderError(f"{out} exists already: choose another --out or delete it")
@@ -88,7 +89,7 @@ def collect(task: str, episodes_per_level: int, out: str | Path, levels: list[fl
             init_kwargs["domain_id"] = domain_id
         rclpy.init(**init_kwargs)
     nodes: list[Any] = []
-    executor = make_executor(context)
+    executor = make_executor(context, kind)
     t0 = time.monotonic()
     try:
         P = Parameter

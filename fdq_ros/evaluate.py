@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from fdq_core.atomic import atomic_path, atomic_write_text
-from fdq_ros.node_main import close_nodes, make_executor, spin_until
+from fdq_ros.node_main import close_nodes, executor_kind, make_executor, spin_until
 from fdq_ros.task_spec import TaskSpec, TaskSpecError, load_task_spec
 
 EVAL_INFO = "eval_info.json"
@@ -380,6 +380,7 @@ def evaluate_policy(policy_path: str | os.PathLike, task: str | TaskSpec | None 
     policy_path = str(policy_path)
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
+    kind = executor_kind()  # a bad FDQ_EXECUTOR fails here, before anything is created
     spec, meta = _resolve_spec(policy_path, task)
     out = Path(out_dir) if out_dir is not None else None
     if out is not None:
@@ -387,9 +388,9 @@ def evaluate_policy(policy_path: str | os.PathLike, task: str | TaskSpec | None 
     bag_final = Path(record_bag) if record_bag else None
     if bag_final is not None and bag_final.exists():
         raise FileExistsError(f"{bag_final} exists already: choose another --record-bag or delete it")
-    work = Path(tempfile.mkdtemp(prefix=".fdq_eval.", dir=(bag_final.parent if bag_final else None)))
     if bag_final is not None:
         bag_final.parent.mkdir(parents=True, exist_ok=True)
+    work = Path(tempfile.mkdtemp(prefix=".fdq_eval.", dir=(bag_final.parent if bag_final else None)))
 
     own_context = context is None
     if own_context:
@@ -400,7 +401,7 @@ def evaluate_policy(policy_path: str | os.PathLike, task: str | TaskSpec | None 
         rclpy.init(**kw)
     if domain_id is None:
         domain_id = context.get_domain_id()
-    executor = make_executor(context)
+    executor = make_executor(context, kind)
     nodes: list[Any] = []
     procs: dict[str, subprocess.Popen] = {}
     sim = policy = recorder = None

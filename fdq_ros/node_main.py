@@ -13,6 +13,15 @@ EXECUTOR_ENV = "FDQ_EXECUTOR"
 EXECUTORS = ("events", "single")
 
 
+def executor_kind(kind: str | None = None) -> str:
+    """`kind`, else $FDQ_EXECUTOR, else "events"; a ValueError naming the variable if unknown.
+    Tools call it before they create anything, so a bad setting leaves nothing behind."""
+    kind = kind or os.environ.get(EXECUTOR_ENV) or "events"
+    if kind not in EXECUTORS:
+        raise ValueError(f"executor {kind!r} (set by {EXECUTOR_ENV}?): use one of {EXECUTORS}")
+    return kind
+
+
 def make_executor(context: Any = None, kind: str | None = None) -> Any:
     """The executor every fdq node and tool spins on: `kind`, else $FDQ_EXECUTOR, else "events".
 
@@ -25,9 +34,7 @@ def make_executor(context: Any = None, kind: str | None = None) -> Any:
     """
     import rclpy
 
-    kind = kind or os.environ.get(EXECUTOR_ENV) or "events"
-    if kind not in EXECUTORS:
-        raise ValueError(f"executor {kind!r} (set by {EXECUTOR_ENV}?): use one of {EXECUTORS}")
+    kind = executor_kind(kind)
     context = context if context is not None else rclpy.get_default_context()
     if kind == "events":
         from rclpy.experimental import EventsExecutor

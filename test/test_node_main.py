@@ -61,3 +61,22 @@ def test_spin_runs_callbacks_and_stops_when_the_context_shuts_down(ros_context, 
     assert len(ticks) >= 5, f"{kind}: the timer ran {len(ticks)} times"
     assert outcome, f"{kind}: spin() raised something other than ExternalShutdownException"
     node.destroy_node()
+
+
+def test_a_bad_executor_setting_stops_the_tools_before_they_create_anything(
+        monkeypatch, tmp_path, policy_path):
+    import tempfile
+
+    from fdq_ros.collect import collect
+    from fdq_ros.evaluate import evaluate_policy
+
+    monkeypatch.setenv(EXECUTOR_ENV, "bogus")
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
+    with pytest.raises(ValueError, match=EXECUTOR_ENV):
+        evaluate_policy(policy_path, episodes=1, out_dir=tmp_path / "eval", record_bag=tmp_path / "bags" / "eval")
+    with pytest.raises(ValueError, match=EXECUTOR_ENV):
+        collect("lift", 1, tmp_path / "bags" / "collected", progress=False)
+    assert not (tmp_path / "eval").exists()
+    assert not (tmp_path / "bags").exists() or not any((tmp_path / "bags").iterdir())
+    assert not any((tmp_path / "tmp").iterdir()), "a temporary folder was left behind"
