@@ -356,9 +356,17 @@ def message_class(msgtype: str) -> type:
         raise ValueError(f"message type {msgtype!r} is not installed for rclpy") from None
 
 
-def _header(msg: Any, stamp_ns: int, frame_id: str) -> None:
-    msg.header.stamp = ns_to_stamp(stamp_ns)
-    msg.header.frame_id = frame_id
+def _set_stamp(stamp: Any, stamp_ns: int) -> None:
+    stamp_ns = int(stamp_ns)
+    if stamp_ns < 0:
+        raise ValueError(f"negative time stamp {stamp_ns} ns")
+    stamp.sec, stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+
+
+def _set_header(msg: Any, stamp_ns: int, frame_id: str) -> None:
+    _set_stamp(msg.header.stamp, stamp_ns)
+    if msg.header.frame_id != frame_id:
+        msg.header.frame_id = frame_id
 
 
 def build_message(msgtype: str, fields: Sequence[str], values: Iterable[float], stamp_ns: int | None = None,
@@ -400,7 +408,7 @@ def build_message(msgtype: str, fields: Sequence[str], values: Iterable[float], 
         n = max(name_arr) + 1
         msg.name = [name_arr.get(i, "") for i in range(n)]
     if stamp_ns is not None and hasattr(msg, "header"):
-        _header(msg, stamp_ns, frame_id)
+        _set_header(msg, stamp_ns, frame_id)
     return msg
 
 
@@ -445,7 +453,7 @@ class CommandBuilder:
         msg = self._msg
         if msg is None:
             msg = self.cls()
-            _header(msg, stamp_ns, "")
+            _set_header(msg, stamp_ns, "")
             if self.names is not None and self.has_name:
                 msg.name = list(self.names)
             if self.reuse:
@@ -485,19 +493,6 @@ def make_signals_message(spec: TaskSpec, topic: str, values: Mapping[str, float]
 # The make_* helpers take `out=`: a message from an earlier call to fill in again instead of
 # building a new one (constructing a PoseStamped costs ~5x setting its fields). Safe for a publisher
 # (rclpy serialises the message inside publish), not for a message something else keeps.
-
-
-def _set_stamp(stamp: Any, stamp_ns: int) -> None:
-    stamp_ns = int(stamp_ns)
-    if stamp_ns < 0:
-        raise ValueError(f"negative time stamp {stamp_ns} ns")
-    stamp.sec, stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
-
-
-def _set_header(msg: Any, stamp_ns: int, frame_id: str) -> None:
-    _set_stamp(msg.header.stamp, stamp_ns)
-    if msg.header.frame_id != frame_id:
-        msg.header.frame_id = frame_id
 
 
 def _floats(values: Any) -> list[float]:
