@@ -49,7 +49,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from benchmarks.bench_updates import synthetic_dataset
+from benchmarks.bench_updates import gflop_per_update, synthetic_dataset
 from fdq_core.algos import algorithm_class, make_algo_config
 from fdq_core.allocator import keep_freed_memory
 from fdq_core.batch import TensorBatchSampler
@@ -162,18 +162,6 @@ class D3rlpyWorker:
             self.proc.wait()
 
 
-def gflop_per_update(step: Callable[[], None], updates: int = 2) -> float:
-    """Matrix-multiply GFLOP per update (forward and backward) by torch's FLOP counter, averaged over
-    `updates` (TD3's actor trains every second update)."""
-    from torch.utils.flop_counter import FlopCounterMode
-
-    counter = FlopCounterMode(display=False)
-    with counter:
-        for _ in range(updates):
-            step()
-    return counter.get_total_flops() / 1e9 / updates
-
-
 def gemm_peak_gflops(dtype: torch.dtype, size: int = 256, reps: int = 20, tries: int = 7) -> float:
     """Best GFLOP/s of a size x size x size matmul on this thread count: the arithmetic ceiling of
     an update made of 256-wide layers."""
@@ -283,7 +271,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 for v in variants:
                     record(fdq[v]["pretrain"], fdq_cpu[v]["pretrain"], rate(steps[v]["pretrain"], args.seconds))
             # Roofline: FLOPs per update of both sides, and this core's GEMM peak.
-            flops = {"fdq": {n: gflop_per_update(steps[variants[0]][n]) for n in names}}
+            flops = {"fdq": {n: gflop_per_update(steps[variants[0]][n], updates=2) for n in names}}
             if worker:
                 flops["d3rlpy"] = {n: worker.gflop_per_update(n) for n in names}
             peak = {"float32": gemm_peak_gflops(torch.float32), "bfloat16": gemm_peak_gflops(torch.bfloat16)}

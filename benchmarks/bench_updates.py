@@ -55,15 +55,17 @@ def make_step(name: str, sampler: TensorBatchSampler, obs_dim: int, act_dim: int
     return lambda: algo.update(sampler.sample(batch_size))
 
 
-def gflop_per_update(step: Callable[[], None]) -> float:
-    """Matrix-multiply GFLOP of one update (forward and backward), counted by torch: what bounds
-    an algorithm whose rate is close to TD3+BC's rate times the inverse FLOP ratio."""
+def gflop_per_update(step: Callable[[], None], updates: int = 1) -> float:
+    """Matrix-multiply GFLOP per update (forward and backward), counted by torch over `updates`
+    steps (TD3's actor trains every second update): what bounds an algorithm whose rate is close to
+    TD3+BC's rate times the inverse FLOP ratio."""
     from torch.utils.flop_counter import FlopCounterMode
 
     counter = FlopCounterMode(display=False)
     with counter:
-        step()
-    return counter.get_total_flops() / 1e9
+        for _ in range(updates):
+            step()
+    return counter.get_total_flops() / 1e9 / updates
 
 
 def rate(step: Callable[[], None], seconds: float) -> float:
