@@ -285,23 +285,14 @@ def node_cpu_per_step(spec: Any, policy_path: str, steps: int = 2000) -> dict[st
 
 
 def _serve_bare() -> None:
+    """The bare server as its own process, spun like every fdq node (the executor kind from the
+    environment, as the policy node's)."""
     import rclpy
-    from rclpy.executors import ExternalShutdownException
 
-    from fdq_ros.node_main import make_executor, spin
+    from fdq_ros.node_main import run_node
     from fdq_ros.task_spec import load_task_spec
 
-    rclpy.init()
-    executor = make_executor()  # the kind from the environment, as the policy node's
-    node = make_bare_server(load_task_spec("lift"), rclpy.get_default_context())
-    try:
-        executor.add_node(node)
-        spin(executor)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(lambda: make_bare_server(load_task_spec("lift"), rclpy.get_default_context()), "bare_server", [])
 
 
 def main(argv: list[str] | None = None) -> int:
