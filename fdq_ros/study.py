@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from fdq_core.atomic import atomic_write_text
 from fdq_core.sweep import BACKENDS, Cell, cell_dir, load_results, pending, run_sweep
 
 EVAL_KEYS = ("eval/success_rate", "eval/return_mean")
@@ -239,11 +240,11 @@ def report(root: str | Path, out: str | Path) -> dict[str, Any]:
         text += "\nFinal success, pretrained minus vanilla, paired by seed:\n\n" + markdown_paired_table(paired) + "\n"
     if ranks:
         text += "\nTrunk-feature rank of the final critic (512 dataset transitions):\n\n" + markdown_rank_table(ranks) + "\n"
-    (out / "results.md").write_text(text)
+    atomic_write_text(out / "results.md", text)
     runs = [{"cell": r["cell"], **{k: r.get(k) for k in ("final", "best_success_rate", "curve", "wall_s")}}
             for r in results]
-    (out / "results.json").write_text(json.dumps({"rows": rows, "paired": paired, "rank_rows": ranks, "runs": runs},
-                                                 indent=2))
+    atomic_write_text(out / "results.json",
+                      json.dumps({"rows": rows, "paired": paired, "rank_rows": ranks, "runs": runs}, indent=2))
     plots = plot_report(results, rows, out)
     return {"rows": rows, "paired": paired, "rank_rows": ranks, "table": text, "plots": [str(p) for p in plots]}
 
