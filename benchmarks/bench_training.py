@@ -26,7 +26,8 @@ to every fdq variant (e.g. `--fdq-set fused_optimizer=false`); `--variants fdq` 
 A roofline follows the table: matrix-multiply GFLOP per update of each side (torch's FLOP counter),
 this core's GEMM peak (256^3, float32 and bfloat16), and the ceiling they imply: no implementation
 of the same algorithm and config can exceed peak / GFLOP updates/s, so `ceil x d3rlpy` bounds any
-fdq / d3rlpy ratio on this machine.
+fdq / d3rlpy ratio on this machine. Last, a profile of each fdq update splits its time into the GEMMs
+and the rest, beside the time per update each speed goal allows.
 
     python -m benchmarks.bench_training [--rounds 5] [--seconds 2] [--threads 1] [--quick]
 """
@@ -60,6 +61,7 @@ RESULTS = Path(__file__).parent / "results" / "training.json"
 WORKER = Path(__file__).parent / "d3rlpy_worker.py"
 ALGOS = ("td3_bc", "iql", "cql", "awac", "bcq")
 VARIANTS = {"fdq": {}, "fdq_bf16": {"bf16": True}}  # fdq configurations timed side by side
+GOALS = {"td3_bc": 3.0, "cql": 10.0, "bcq": 10.0}  # the speed goals, fdq / d3rlpy updates/s
 PRETRAIN_STEPS = 10  # Alg. 1 steps before switching each fdq algorithm to RL
 SETUP_HINT = (
     "d3rlpy side skipped: no d3rlpy environment. Create one with\n"
@@ -177,6 +179,26 @@ def gemm_peak_gflops(dtype: torch.dtype, size: int = 256, reps: int = 20, tries:
     return 2 * size**3 / best / 1e9
 
 
+MATMUL_OPS = ("aten::bmm", "aten::baddbmm", "aten::mm", "aten::addmm")  # the GEMMs the roofline counts
+
+
+def time_split(step: Callable[[], None], updates: int = 20) -> dict[str, float]:
+    """Milliseconds per update, profiled, and how many of them the GEMMs take (their self time).
+
+    Against a goal this says how much of the update anything but the arithmetic could still give
+    back: if the GEMMs alone take more than the goal's time per update, no cut elsewhere reaches it.
+    The profiler adds a little to every operator, so the total is a bit above the timed rate."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for _ in range(updates):
+            step()
+    events = prof.key_averages()
+    total = sum(e.self_cpu_time_total for e in events)
+    matmul = sum(e.self_cpu_time_total for e in events if e.key in MATMUL_OPS)
+    return {"ms_per_update": total / 1e3 / updates, "matmul_ms_per_update": matmul / 1e3 / updates}
+
+
 def find_d3rlpy_python(flag: str | None) -> str | None:
     candidate = flag or os.environ.get("FDQ_D3RLPY_PYTHON")
     if candidate:
@@ -275,6 +297,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             if worker:
                 flops["d3rlpy"] = {n: worker.gflop_per_update(n) for n in names}
             peak = {"float32": gemm_peak_gflops(torch.float32), "bfloat16": gemm_peak_gflops(torch.bfloat16)}
+            split = {v: {n: time_split(steps[v][n], updates=2 if args.quick else 20) for n in names} for v in variants}
         finally:
             if worker:
                 worker.close()
@@ -348,12 +371,28 @@ def main(argv: Sequence[str] | None = None) -> int:
               f"{entry.get('ceiling_vs_d3rlpy_float32', float('nan')):>12.2f}x "
               f"{entry.get('ceiling_vs_d3rlpy_bfloat16', float('nan')):>10.2f}x")
 
+    # Where an update's time goes, against the time per update each goal allows (GOALS x d3rlpy's rate).
+    print("time per update, profiled: GEMMs (bmm/baddbmm/mm/addmm self time) and the rest, against the goal's budget")
+    print(f"{'algorithm':<10} {'variant':<9} {'ms/upd':>7} {'GEMM ms':>8} {'rest ms':>8} {'goal':>5} {'budget ms':>9}")
+    for n in names:
+        for v in variants:
+            entry = split[v][n]
+            entry["rest_ms_per_update"] = entry["ms_per_update"] - entry["matmul_ms_per_update"]
+            budget = float("nan")
+            if n in GOALS and "d3rlpy" in rows[n]:
+                budget = 1e3 / (GOALS[n] * rows[n]["d3rlpy"]["median"])
+                entry.update({"goal_vs_d3rlpy": GOALS[n], "goal_budget_ms_per_update": budget})
+            goal = f"{GOALS[n]:g}x" if n in GOALS else "-"
+            print(f"{n:<10} {v:<9} {entry['ms_per_update']:>7.2f} {entry['matmul_ms_per_update']:>8.2f} "
+                  f"{entry['rest_ms_per_update']:>8.2f} {goal:>5} {budget:>9.2f}")
+
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps({
         "benchmark": "training",
         "gemm_peak_gflops": peak,
         "roofline": roofline,
+        "time_split": split,
         # No machine paths in the results: the dataset by file name only, the output path left out.
         "settings": {**{k: v for k, v in vars(args).items() if k not in ("d3rlpy_python", "out", "dataset")},
                      "dataset": Path(args.dataset).name if args.dataset else f"synthetic ({args.size} transitions)",

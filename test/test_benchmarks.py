@@ -24,6 +24,9 @@ def test_bench_training_tiny_run_writes_well_formed_json(tmp_path):
             assert math.isfinite(row[variant]["median"]) and row[variant]["median"] > 0
     assert set(result["pretrain_steps_per_s"]) == set(bench_training.VARIANTS)
     assert result["settings"]["threads_used"] == 1
+    for variant in bench_training.VARIANTS:
+        for split in result["time_split"][variant].values():
+            assert 0 < split["matmul_ms_per_update"] < split["ms_per_update"]
 
 
 def test_run_all_finds_every_benchmark_script(capsys):
