@@ -10,7 +10,7 @@ test:
 	scripts/venv.sh python -m pytest -q
 
 bench:
-	scripts/venv.sh python -m benchmarks.run_all
+	scripts/venv.sh --with-d3rlpy python -m benchmarks.run_all
 
 lint:
 	scripts/venv.sh ruff check .

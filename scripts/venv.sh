@@ -1,21 +1,47 @@
 #!/usr/bin/env bash
 # Creates (or reuses) .venv from the pinned requirements, then runs the given command inside it.
-# The venv is rebuilt whenever requirements*.txt change, so a stale one is never used.
+# A venv is rebuilt whenever its requirements change, so a stale one is never used.
+#   scripts/venv.sh [--with-d3rlpy] COMMAND...
+# --with-d3rlpy also sets up .venv-d3rlpy (benchmarks/requirements-bench.txt: the training benchmark's
+# anchor, which pins other numpy/gym versions than fdq) and points FDQ_D3RLPY_PYTHON at it, unless
+# that is set already.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-venv="${FDQ_VENV:-$root/.venv}"
 python="${PYTHON:-python3}"
-stamp="$venv/.fdq-requirements.sha256"
-want="$(cat "$root"/requirements*.txt "$root/setup.py" | sha256sum | cut -d' ' -f1)"
-if [ ! -x "$venv/bin/python" ] || [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
-    echo "[fdq] setting up $venv from pinned requirements (first run takes a few minutes)" >&2
-    rm -rf "$venv"
-    "$python" -m venv "$venv"
-    "$venv/bin/python" -m pip install --quiet --upgrade pip
-    "$venv/bin/python" -m pip install --quiet -r "$root/requirements-dev.txt"
-    "$venv/bin/python" -m pip install --quiet --no-deps -e "$root"
-    echo "$want" > "$stamp"
+
+# ensure_venv DIR HASH INSTALL...: (re)build DIR unless its stamp matches HASH, then run INSTALL in it.
+ensure_venv() {
+    local venv="$1" want="$2"
+    shift 2
+    local stamp="$venv/.fdq-requirements.sha256"
+    if [ ! -x "$venv/bin/python" ] || [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
+        echo "[fdq] setting up $venv from pinned requirements (first run takes a few minutes)" >&2
+        rm -rf "$venv"
+        "$python" -m venv "$venv"
+        "$venv/bin/python" -m pip install --quiet --upgrade pip
+        "$@"
+        echo "$want" > "$stamp"
+    fi
+}
+
+with_d3rlpy=0
+if [ "${1:-}" = "--with-d3rlpy" ]; then
+    with_d3rlpy=1
+    shift
 fi
+
+venv="${FDQ_VENV:-$root/.venv}"
+ensure_venv "$venv" "$(cat "$root"/requirements*.txt "$root/setup.py" | sha256sum | cut -d' ' -f1)" \
+    sh -c '"$1/bin/python" -m pip install --quiet -r "$2/requirements-dev.txt" &&
+           "$1/bin/python" -m pip install --quiet --no-deps -e "$2"' _ "$venv" "$root"
+
+if [ "$with_d3rlpy" = 1 ] && [ -z "${FDQ_D3RLPY_PYTHON:-}" ]; then
+    bench_venv="$root/.venv-d3rlpy"
+    ensure_venv "$bench_venv" "$(sha256sum "$root/benchmarks/requirements-bench.txt" | cut -d' ' -f1)" \
+        "$bench_venv/bin/python" -m pip install --quiet -r "$root/benchmarks/requirements-bench.txt"
+    export FDQ_D3RLPY_PYTHON="$bench_venv/bin/python"
+fi
+
 # ROS 2 hygiene: discovery on this host only, the only RMW the pip wheels ship, and the venv as the
 # ament prefix so the package index resolves.
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
