@@ -3,12 +3,10 @@ data and settings (batch 256, 256-256 MLPs, obs 19, act 7, same torch thread cou
 forward-dynamics pretraining steps/s.
 
 fdq runs in this process; d3rlpy runs in a child process from its own virtual environment
-(benchmarks/d3rlpy_worker.py), created once with
-
-    python3 -m venv .venv-d3rlpy && .venv-d3rlpy/bin/pip install -r benchmarks/requirements-bench.txt
-
-and named by `--d3rlpy-python .venv-d3rlpy/bin/python` or the FDQ_D3RLPY_PYTHON environment variable
-(default: .venv-d3rlpy/bin/python under the repository, if it exists). Without it only the fdq side
+(benchmarks/d3rlpy_worker.py), .venv-d3rlpy/ from benchmarks/requirements-bench.txt, which `make bench`
+and `scripts/venv.sh --with-d3rlpy ...` set up, or another named by `--d3rlpy-python` or the
+FDQ_D3RLPY_PYTHON environment variable (default: .venv-d3rlpy/bin/python under the repository, if it
+exists). Without it only the fdq side
 runs and the table says so.
 
 Rounds interleave the sides per algorithm (fdq, d3rlpy, then d3rlpy, fdq in the next round), so
@@ -53,6 +51,7 @@ import torch
 from benchmarks.bench_updates import gflop_per_update, synthetic_dataset
 from fdq_core.algos import algorithm_class, make_algo_config
 from fdq_core.allocator import keep_freed_memory
+from fdq_core.atomic import atomic_write_text
 from fdq_core.batch import TensorBatchSampler
 from fdq_core.data.dataset import Normalizer
 
@@ -64,9 +63,9 @@ VARIANTS = {"fdq": {}, "fdq_bf16": {"bf16": True}}  # fdq configurations timed s
 GOALS = {"td3_bc": 3.0, "cql": 10.0, "bcq": 10.0}  # the speed goals, fdq / d3rlpy updates/s
 PRETRAIN_STEPS = 10  # Alg. 1 steps before switching each fdq algorithm to RL
 SETUP_HINT = (
-    "d3rlpy side skipped: no d3rlpy environment. Create one with\n"
-    "    python3 -m venv .venv-d3rlpy && .venv-d3rlpy/bin/pip install -r benchmarks/requirements-bench.txt\n"
-    "and pass --d3rlpy-python .venv-d3rlpy/bin/python (or set FDQ_D3RLPY_PYTHON)."
+    "d3rlpy side skipped: no d3rlpy environment. Run through\n"
+    "    scripts/venv.sh --with-d3rlpy python -m benchmarks.bench_training   (make bench does)\n"
+    "which sets up .venv-d3rlpy, or pass --d3rlpy-python PYTHON (or set FDQ_D3RLPY_PYTHON)."
 )
 
 
@@ -293,7 +292,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 for v in variants:
                     record(fdq[v]["pretrain"], fdq_cpu[v]["pretrain"], rate(steps[v]["pretrain"], args.seconds))
             # Roofline: FLOPs per update of both sides, and this core's GEMM peak.
-            flops = {"fdq": {n: gflop_per_update(steps[variants[0]][n], updates=2) for n in names}}
+            flops = {"fdq": {n: gflop_per_update(steps[variants[0]][n]) for n in names}}
             if worker:
                 flops["d3rlpy"] = {n: worker.gflop_per_update(n) for n in names}
             peak = {"float32": gemm_peak_gflops(torch.float32), "bfloat16": gemm_peak_gflops(torch.bfloat16)}
@@ -387,8 +386,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                   f"{entry['rest_ms_per_update']:>8.2f} {goal:>5} {budget:>9.2f}")
 
     out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({
+    atomic_write_text(out, json.dumps({
         "benchmark": "training",
         "gemm_peak_gflops": peak,
         "roofline": roofline,

@@ -7,8 +7,8 @@ run (the exit status is non-zero if any failed).
     python -m benchmarks.run_all --quick         # smoke runs (seconds each), JSON to a temporary folder
     python -m benchmarks.run_all --only training,updates
 
-`make bench` runs the first. The training benchmark's d3rlpy side needs its own venv
-(see benchmarks/bench_training.py: FDQ_D3RLPY_PYTHON or .venv-d3rlpy/).
+`make bench` runs the first, after setting up the d3rlpy venv that bench_training and
+bench_seed_batching compare against (scripts/venv.sh --with-d3rlpy; or FDQ_D3RLPY_PYTHON).
 """
 
 from __future__ import annotations
