@@ -29,6 +29,8 @@ from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
+from fdq_core.atomic import atomic_write_text
+
 ROOT = Path(__file__).resolve().parent.parent
 SPEC = ROOT / "config" / "lift.yaml"
 RESULTS = ROOT / "benchmarks" / "results" / "converter.json"
@@ -209,8 +211,7 @@ def main(argv: list[str] | None = None) -> int:
                     "load_average": os.getloadavg(),
                     "self_maxrss_kib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss},
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2))
+    atomic_write_text(args.out, json.dumps(result, indent=2))
     print(f"{'':<34}{'wall s':>9}{'msg/s':>10}{'CPU s':>9}{'msg/s':>10}")
     for label, key in (("floor: rosbags read+deserialise", "floor"), ("converter (bag -> hdf5)", "conv")):
         print(f"{label:<34}{med[key + '_wall']:>9.3f}{rates[key + '_wall']:>10,.0f}"

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import torch
 
+from fdq_core.atomic import atomic_write_text
 from fdq_core.networks import SharedQNetwork
 
 
@@ -59,8 +60,7 @@ def main() -> None:
     for k, v in med.items():
         print(f"{k:<10} {1e3 * v:>18.3f}")
     print(f"batched ensemble is {result['speedup_batched_vs_loop']:.2f}x the loop (threads={args.threads})")
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(result, indent=2))
+    atomic_write_text(Path(args.out), json.dumps(result, indent=2))
 
 
 if __name__ == "__main__":

@@ -35,6 +35,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from fdq_core.atomic import atomic_write_text
+
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ.pop("RMW_IMPLEMENTATION", None)
 
@@ -369,8 +371,7 @@ def main(argv: list[str] | None = None) -> int:
                           "load_avg": os.getloadavg()}, "policy": "tiny default-net" if not args.policy else policy_path,
               "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=1) + "\n")
+    atomic_write_text(out, json.dumps(result, indent=1) + "\n")
     print(f"wrote {out}")
     return 0
 

@@ -35,6 +35,7 @@ from benchmarks.bench_updates import synthetic_dataset
 from fdq_core.algos import algorithm_class, make_algo_config
 from fdq_core.algos.base import soft_update
 from fdq_core.allocator import keep_freed_memory
+from fdq_core.atomic import atomic_write_text
 from fdq_core.batch import TensorBatchSampler
 from fdq_core.data.dataset import Normalizer
 from fdq_core.networks import EnsembleMLP, SharedQNetwork
@@ -192,8 +193,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{prec:<9} {k:>4} {statistics.median(per_step):>8.1f} {k * statistics.median(per_step):>10.1f} "
                   f"{vs:>20.2f}x {vs_d3rlpy(aggregate)}")
     out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"benchmark": "seed_batching", "settings": {
+    atomic_write_text(out, json.dumps({"benchmark": "seed_batching", "settings": {
         "seeds": ks, "rounds": args.rounds, "seconds": args.seconds, "hidden": list(hidden), "batch": batch,
         "threads": args.threads, "torch": torch.__version__, "load_average": os.getloadavg(),
         "d3rlpy": worker.info if worker else None},

@@ -23,6 +23,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from fdq_core.atomic import atomic_write_text
+
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ.pop("RMW_IMPLEMENTATION", None)
 
@@ -146,8 +148,7 @@ def main(argv: list[str] | None = None) -> int:
         table[name] = {"median": med, "rates": rates, "ratio_vs_bare": med / base, "paired_ratio_median": paired}
         print(f"{name:28s} {med:15.1f} {min(rates):8.1f} {max(rates):8.1f} {med / base:8.2f} {paired:8.2f}")
     if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(json.dumps({"task": args.task, "steps": args.steps, "rounds": args.rounds,
+        atomic_write_text(Path(args.out), json.dumps({"task": args.task, "steps": args.steps, "rounds": args.rounds,
                                               "results": table, "numpy": np.__version__,
                                               "load_avg": os.getloadavg()}, indent=1) + "\n")
     return 0

@@ -22,6 +22,7 @@ import torch
 
 from fdq_core.algos import ALGORITHMS, make_algo_config
 from fdq_core.allocator import keep_freed_memory
+from fdq_core.atomic import atomic_write_text
 from fdq_core.batch import TensorBatchSampler
 from fdq_core.data.dataset import Normalizer, TransitionDataset
 
@@ -55,7 +56,7 @@ def make_step(name: str, sampler: TensorBatchSampler, obs_dim: int, act_dim: int
     return lambda: algo.update(sampler.sample(batch_size))
 
 
-def gflop_per_update(step: Callable[[], None], updates: int = 1) -> float:
+def gflop_per_update(step: Callable[[], None], updates: int = 2) -> float:
     """Matrix-multiply GFLOP per update (forward and backward), counted by torch over `updates`
     steps (TD3's actor trains every second update): what bounds an algorithm whose rate is close to
     TD3+BC's rate times the inverse FLOP ratio."""
@@ -119,9 +120,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{n:<10} {medians[n]:>9.1f} {min(samples[n]):>9.1f} {max(samples[n]):>9.1f} {ratio:>10} "
               f"{gflop[n]:>10.2f} {gflop[n] * medians[n]:>8.1f}")
     out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({
-        "settings": {**vars(args), "threads_used": torch.get_num_threads(), "torch": torch.__version__,
+    atomic_write_text(out, json.dumps({
+        # No machine paths in the results: the output path is left out.
+        "settings": {**{k: v for k, v in vars(args).items() if k != "out"},
+                     "threads_used": torch.get_num_threads(), "torch": torch.__version__,
                      "machine": platform.processor() or platform.machine()},
         "median_updates_per_s": medians,
         "gflop_per_update": gflop,
