@@ -22,15 +22,15 @@ import copy
 import json
 import os
 import statistics
+import sys
 import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
 import torch
 
-from benchmarks.bench_training import D3rlpyWorker, find_d3rlpy_python
+from benchmarks.bench_training import SETUP_HINT, D3rlpyWorker, find_d3rlpy_python
 from benchmarks.bench_updates import synthetic_dataset
 from fdq_core.algos import algorithm_class, make_algo_config
 from fdq_core.algos.base import soft_update
@@ -141,11 +141,9 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         worker = None
         if python:
-            path = Path(tmp) / "data.npz"  # the exact normalised arrays fdq samples from
-            np.savez(path, observations=sampler.observations.numpy(), actions=sampler.actions.numpy(),
-                     rewards=sampler.rewards.numpy(), next_observations=sampler.next_observations.numpy(),
-                     terminals=sampler.dones.numpy())
-            worker = D3rlpyWorker(python, path, ["td3_bc"], args.threads, batch, args.hidden)
+            worker = D3rlpyWorker.on_sampler(python, sampler, Path(tmp), ["td3_bc"], args.threads, batch, args.hidden)
+        elif not args.no_d3rlpy:
+            print(SETUP_HINT, file=sys.stderr)
         try:
             for step in steps.values():  # warm-up: allocator, kernels
                 rate(step, min(args.seconds, 0.5))

@@ -63,8 +63,8 @@ VARIANTS = {"fdq": {}, "fdq_bf16": {"bf16": True}}  # fdq configurations timed s
 GOALS = {"td3_bc": 3.0, "cql": 10.0, "bcq": 10.0}  # the speed goals, fdq / d3rlpy updates/s
 PRETRAIN_STEPS = 10  # Alg. 1 steps before switching each fdq algorithm to RL
 SETUP_HINT = (
-    "d3rlpy side skipped: no d3rlpy environment. Run through\n"
-    "    scripts/venv.sh --with-d3rlpy python -m benchmarks.bench_training   (make bench does)\n"
+    "d3rlpy side skipped: no d3rlpy environment. Run the benchmark through\n"
+    "    scripts/venv.sh --with-d3rlpy python -m benchmarks.<name>   (make bench does)\n"
     "which sets up .venv-d3rlpy, or pass --d3rlpy-python PYTHON (or set FDQ_D3RLPY_PYTHON)."
 )
 
@@ -131,6 +131,17 @@ class D3rlpyWorker:
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
         )
         self.info = self._read()
+
+    @classmethod
+    def on_sampler(cls, python: str, sampler: TensorBatchSampler, folder: Path, names: Sequence[str],
+                   threads: int, batch_size: int, hidden: str) -> D3rlpyWorker:
+        """A worker that trains on exactly the normalised arrays `sampler` draws fdq's batches from
+        (written to `folder`)."""
+        data = folder / "data.npz"
+        np.savez(data, observations=sampler.observations.numpy(), actions=sampler.actions.numpy(),
+                 rewards=sampler.rewards.numpy(), next_observations=sampler.next_observations.numpy(),
+                 terminals=sampler.dones.numpy())
+        return cls(python, data, names, threads, batch_size, hidden)
 
     def _read(self) -> dict[str, Any]:
         assert self.proc.stdout is not None
@@ -257,11 +268,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     worker: D3rlpyWorker | None = None
     with tempfile.TemporaryDirectory() as tmp:
         if python:
-            data = Path(tmp) / "data.npz"  # the exact normalised arrays fdq samples from
-            np.savez(data, observations=sampler.observations.numpy(), actions=sampler.actions.numpy(),
-                     rewards=sampler.rewards.numpy(), next_observations=sampler.next_observations.numpy(),
-                     terminals=sampler.dones.numpy())
-            worker = D3rlpyWorker(python, data, names, args.threads, args.batch_size, args.hidden)
+            worker = D3rlpyWorker.on_sampler(python, sampler, Path(tmp), names, args.threads, args.batch_size,
+                                             args.hidden)
         elif not args.no_d3rlpy:
             print(SETUP_HINT, file=sys.stderr)
         try:
