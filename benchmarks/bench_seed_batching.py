@@ -24,15 +24,14 @@ import os
 import statistics
 import sys
 import tempfile
-import time
 from collections.abc import Callable
 from pathlib import Path
 
 import torch
 
 from benchmarks.bench_training import SETUP_HINT, D3rlpyWorker, find_d3rlpy_python
-from benchmarks.bench_updates import synthetic_dataset
-from fdq_core.algos import algorithm_class, make_algo_config
+from benchmarks.bench_updates import make_step, rate, synthetic_dataset
+from fdq_core.algos import make_algo_config
 from fdq_core.algos.base import soft_update
 from fdq_core.allocator import keep_freed_memory
 from fdq_core.atomic import atomic_write_text
@@ -91,23 +90,6 @@ def batched_td3_bc_step(sampler: TensorBatchSampler, seeds: int, obs_dim: int, a
     return step
 
 
-def fdq_step(sampler: TensorBatchSampler, obs_dim: int, act_dim: int, batch: int, hidden: tuple[int, ...],
-             bf16: bool) -> Callable[[], None]:
-    algo = algorithm_class("td3_bc")(obs_dim, act_dim, make_algo_config("td3_bc", {"hidden_sizes": hidden,
-                                                                                    "bf16": bf16}))
-    algo.start_training()
-    return lambda: algo.update(sampler.sample(batch))
-
-
-def rate(step: Callable[[], None], seconds: float) -> float:
-    n, start = 0, time.perf_counter()
-    while True:
-        step()
-        n += 1
-        if time.perf_counter() - start >= seconds and n >= 3:
-            return n / (time.perf_counter() - start)
-
-
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--seeds", default="1,4,8,16", help="comma-separated K values")
@@ -133,8 +115,8 @@ def main(argv: list[str] | None = None) -> int:
     precisions = {"float32": False, "bf16": True}
     steps = {(prec, k): batched_td3_bc_step(sampler, k, obs_dim, act_dim, batch, hidden, bf16)
              for prec, bf16 in precisions.items() for k in ks}
-    steps.update({(prec, "fdq"): fdq_step(sampler, obs_dim, act_dim, batch, hidden, bf16)
-                  for prec, bf16 in precisions.items()})
+    steps.update({(prec, "fdq"): make_step("td3_bc", sampler, obs_dim, act_dim, batch, hidden, "cpu",
+                                           {"bf16": bf16}) for prec, bf16 in precisions.items()})
     python = None if args.no_d3rlpy else find_d3rlpy_python(args.d3rlpy_python)
     rates: dict[tuple[str, int | str], list[float]] = {key: [] for key in steps}
     d3: list[float] = []

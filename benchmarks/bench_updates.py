@@ -16,6 +16,7 @@ import statistics
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -44,12 +45,14 @@ def synthetic_dataset(obs_dim: int, act_dim: int, size: int, seed: int = 0) -> T
 
 
 def make_step(name: str, sampler: TensorBatchSampler, obs_dim: int, act_dim: int, batch_size: int,
-              hidden: tuple[int, ...], device: str) -> Callable[[], None]:
-    """One training step of `name` as the Trainer runs it (batch sampling included)."""
+              hidden: tuple[int, ...], device: str, overrides: dict[str, Any] | None = None) -> Callable[[], None]:
+    """One training step of `name` as the Trainer runs it (batch sampling included); `overrides`:
+    AlgoConfig fields (e.g. bf16)."""
     keep_freed_memory()  # as the Trainer does
     pretrain = name == "pretrain"
     algo_name = BASELINE if pretrain else name
-    algo = ALGORITHMS[algo_name](obs_dim, act_dim, make_algo_config(algo_name, {"hidden_sizes": hidden}), device)
+    config = make_algo_config(algo_name, {"hidden_sizes": hidden, **(overrides or {})})
+    algo = ALGORITHMS[algo_name](obs_dim, act_dim, config, device)
     if pretrain:
         return lambda: algo.pretrain_update(sampler.sample(batch_size))
     algo.start_training()
