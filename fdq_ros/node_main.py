@@ -28,8 +28,8 @@ def make_executor(context: Any = None, kind: str | None = None) -> Any:
     events: rclpy's EventsExecutor (in Jazzy since rclpy 7.1.4, under rclpy.experimental). It
     dispatches from C++ instead of rebuilding a Python wait set for every callback, which the
     lock-step loop pays eight times per sim step (7 messages out, one command back): the sim arm
-    runs at about 0.88x of bare robosuite with it, 0.78x without (benchmarks/bench_sim_arm.py), and
-    the policy node's round trip in one process falls from 0.70 to 0.25 ms.
+    runs at about 0.9x of bare robosuite with it, about 0.8x without (benchmarks/bench_sim_arm.py),
+    and the policy node's round trip in one process falls from 0.70 to 0.25 ms.
     single: rclpy's SingleThreadedExecutor, the fallback if the events executor misbehaves.
     """
     import rclpy
