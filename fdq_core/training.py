@@ -20,7 +20,6 @@ from typing import Any
 import numpy as np
 import torch
 import yaml
-from tqdm import tqdm
 
 from fdq_core.algos import OfflineAlgorithm, algorithm_class, make_algo_config
 from fdq_core.allocator import keep_freed_memory
@@ -29,6 +28,7 @@ from fdq_core.batch import TensorBatchSampler, as_tensor
 from fdq_core.data.dataset import Normalizer, TransitionDataset
 from fdq_core.export import export_policy
 from fdq_core.metrics import MetricsLogger
+from fdq_core.progress import progress_bar
 
 CHECKPOINT_FORMAT = 1
 # Settings that do not change what is learned, so a resumed run may differ in them.
@@ -62,7 +62,7 @@ class TrainConfig:
     num_threads: int = 1  # torch intra-op threads (0: torch's default). 1: these small nets gain little from
     # more, and 2 threads collapse on shared cores (measured under load 9: 0.7 steps/s vs 159 with 1)
     device: str = "cpu"  # torch device
-    progress: bool = True  # show a tqdm bar
+    progress: bool = True  # show progress (a bar on a terminal, a line every few seconds otherwise)
     algo_params: dict[str, Any] = field(default_factory=dict)  # overrides of the algorithm's settings
 
     def __post_init__(self) -> None:
@@ -271,9 +271,7 @@ class Trainer:
         count = 0
         interval_start = time.perf_counter()
         final: dict[str, float] = {}
-        bar = tqdm(
-            total=cfg.total_steps, initial=self.step, disable=not cfg.progress, desc=f"{cfg.algo}", unit="step"
-        )
+        bar = progress_bar(cfg.total_steps, f"{cfg.algo}", "step", enabled=cfg.progress, initial=self.step)
         try:
             while self.step < cfg.total_steps and not self._stop.is_set():
                 if self.step < pretrain_steps:

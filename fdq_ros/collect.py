@@ -172,9 +172,9 @@ def _expected_counts(sim: Any, behavior: Any, recorder: Any) -> dict[str, int]:
 
 
 def _progress(total: int, name: str, enabled: bool) -> Any:
-    from tqdm import tqdm
+    from fdq_core.progress import progress_bar
 
-    return tqdm(total=total, desc=f"collect {name}", unit="ep", file=sys.stderr, disable=not enabled)
+    return progress_bar(total, f"collect {name}", "ep", enabled=enabled)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -381,9 +381,9 @@ def _convert_one(  # one bag through reader -> aligner -> labeler -> writer; ret
 def _progress_bar(enabled: bool, total: int | None, name: str) -> Any:
     if not enabled:
         return None
-    from tqdm import tqdm
+    from fdq_core.progress import progress_bar
 
-    return tqdm(total=total, desc=f"convert {name}", unit="step", unit_scale=True, file=sys.stderr)
+    return progress_bar(total, f"convert {name}", "step")
 
 
 # -- CLI -----------------------------------------------------------------------------------------
