@@ -17,6 +17,7 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -82,6 +83,20 @@ class ArmState:
 
 
 def _quiet_robosuite() -> None:
+    """robosuite warns at import about files fdq does not use (a private macro file, robosuite_models,
+    mink IK) and sets its logger to INFO while doing so. Without a user's own macros_private.py, a
+    stand-in that only sets its console level to ERROR is imported in its place; a user's file wins."""
+    import importlib.util
+    import sys
+    import types
+
+    if "robosuite" not in sys.modules and "robosuite.macros_private" not in sys.modules:
+        found = importlib.util.find_spec("robosuite")  # locates the package without importing it
+        locations = list(found.submodule_search_locations or []) if found else []
+        if found and not any((Path(loc) / "macros_private.py").exists() for loc in locations):
+            stand_in = types.ModuleType("robosuite.macros_private")
+            stand_in.CONSOLE_LOGGING_LEVEL = "ERROR"
+            sys.modules["robosuite.macros_private"] = stand_in
     for name in ("robosuite_logs", "robosuite"):
         logging.getLogger(name).setLevel(logging.ERROR)
 
@@ -270,7 +285,11 @@ class SimArmNode(Node):
         self.create_subscription(JointState, self.spec.command.topic, self._on_command, qos)
         self.create_service(Trigger, RESET_SERVICE, self._on_reset)
 
-        self.counts = {"received": 0, "applied": 0, "clipped": 0, "rejected": 0, "stale": 0, "steps": 0}
+        # after_end: commands answering an episode's last state, which the policy cannot know is the last
+        # one; they arrive after the episode ended (the expected case, not counted as stale).
+        self.counts = {"received": 0, "applied": 0, "clipped": 0, "rejected": 0, "stale": 0, "after_end": 0,
+                       "steps": 0}
+        self._ended_stamps: set[int] = set()  # stamps of the last states of ended episodes (recent ones)
         self.published: dict[str, int] = {t: 0 for t in self._pubs}
         self.episode = self.first_episode - 1
         self.episodes_done = 0
@@ -372,6 +391,9 @@ class SimArmNode(Node):
             self._latest_cmd_time = time.monotonic()
             return
         stamp = header_stamp_ns(msg)
+        if stamp != 0 and stamp in self._ended_stamps:
+            self.counts["after_end"] += 1
+            return
         if self.episode_over or not self.started:
             self._reject("no episode running (episode over or not started): call the reset service", "stale")
             return
@@ -409,6 +431,9 @@ class SimArmNode(Node):
 
     def _end_episode(self, success: bool) -> None:
         self.episode_over = True
+        if len(self._ended_stamps) >= 16:  # only the latest episodes' answers can still be in flight
+            self._ended_stamps.discard(min(self._ended_stamps))
+        self._ended_stamps.add(self.stamp_ns)
         self.episodes_done += 1
         self.successes += int(success)
         self.episode_results.append({"episode": self.episode, "success": bool(success),

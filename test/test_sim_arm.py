@@ -211,6 +211,47 @@ def test_bad_commands_are_rejected_without_a_crash(ros_context):
         peer.destroy_node()
 
 
+def test_a_command_answering_an_episodes_last_state_is_not_stale(ros_context):
+    """The policy answers every state, the last one of an episode too; that answer arrives after the
+    reset. It is counted apart (after_end), while a command for a state that never ended stays stale."""
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import JointState
+
+    from fdq_ros.sim_arm import SimArmNode
+
+    spec = load_task_spec("lift")
+    sim = SimArmNode(spec, context=ros_context, parameter_overrides=[
+        Parameter("horizon", value=2), Parameter("wait_for_subscribers", value=0)])
+    peer = Node("peer", context=ros_context)
+    pub = peer.create_publisher(JointState, spec.command.topic, sim.qos)
+    states = []
+    peer.create_subscription(JointState, "/fdq/task_state", states.append, sim.qos)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(sim)
+    ex.add_node(peer)
+    zero = np.zeros(7)
+    try:
+        assert _spin_until(ex, lambda: pub.get_subscription_count() >= 1)
+        sim.start()
+        assert _spin_until(ex, lambda: len(states) == 1)
+        for n in (2, 3):  # two steps: the second ends the episode (horizon 2) and the sim resets
+            pub.publish(cv.make_command(spec, zero, sim.stamp_ns))
+            assert _spin_until(ex, lambda n=n: sim.counts["steps"] == n - 1 and len(states) >= n)
+        assert _spin_until(ex, lambda: len(states) == 4)  # the last state, then the next episode's first
+        last_stamp = cv.header_stamp_ns(states[2])
+        assert cv.extract_signal(states[2], spec.signals["truncated"]) == 1.0
+        pub.publish(cv.make_command(spec, zero, last_stamp))       # answers the ended episode's last state
+        pub.publish(cv.make_command(spec, zero, last_stamp - 1))   # answers no state at all
+        assert _spin_until(ex, lambda: sim.counts["received"] == 4)
+        assert sim.counts["after_end"] == 1 and sim.counts["stale"] == 1 and sim.counts["steps"] == 2
+    finally:
+        ex.shutdown()
+        sim.destroy_node()
+        peer.destroy_node()
+
+
 def test_realtime_mode_and_reset_service(ros_context):
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
