@@ -84,3 +84,15 @@ def feature_rank(features: torch.Tensor, delta: float = 0.01) -> dict[str, float
     cumulative = torch.cumsum(s, 0) / s.sum().clamp_min(1e-12)
     srank = int(torch.searchsorted(cumulative, torch.tensor(1.0 - delta, dtype=torch.float64)).item()) + 1
     return {"rank": int((s > tol).sum().item()), "srank": min(srank, len(s)), "max_rank": min(h.shape)}
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """Wilson score interval of a success rate (95% by default): unlike the normal approximation it
+    stays inside [0, 1] and is not empty at 0 or n successes, which is where small evaluations land."""
+    if n <= 0:
+        return float("nan"), float("nan")
+    p = successes / n
+    denom = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return float(max(0.0, centre - half)), float(min(1.0, centre + half))

@@ -362,13 +362,15 @@ def evaluate_policy(policy_path: str | os.PathLike, task: str | TaskSpec | None 
                     seed: int = 0, out_dir: str | os.PathLike | None = None, horizon: int = 0,
                     first_episode: int = 0, record_bag: str | os.PathLike | None = None, processes: bool = False,
                     domain_id: int | None = None, context: Any = None, stall_timeout_s: float = 60.0,
-                    connect_timeout_s: float = 120.0, progress: bool = False) -> dict[str, Any]:
+                    connect_timeout_s: float = 120.0, progress: bool = False,
+                    on_episode: Callable[[int, int], None] | None = None) -> dict[str, Any]:
     """Evaluate an exported policy over topics; returns the eval_info dict (and writes it to out_dir).
 
     policy_path: the .pt2; task: spec name/path/TaskSpec (None: the spec embedded in the policy);
     episodes k = first_episode .. first_episode+episodes-1 of run seed `seed`; horizon: 0 = the spec's;
     record_bag: record the spec's topics to this (new) rosbag2 directory; processes: sim and policy node
-    as separate processes; context: an initialised rclpy Context to use (else one is made on domain_id).
+    as separate processes; context: an initialised rclpy Context to use (else one is made on domain_id);
+    on_episode(done, successes): called as episodes end (for a caller's own progress display).
     Raises EvaluationError if the loop stalls or a process dies; FileNotFoundError / ValueError on bad input.
     The topic names are fixed by the spec: two evaluations at once need different domain_ids. torch's
     thread count (the in-process policy node runs with 1) is restored on return.
@@ -482,7 +484,10 @@ def evaluate_policy(policy_path: str | os.PathLike, task: str | TaskSpec | None 
             if len(monitor.tally.finished) != done:
                 bar.update(len(monitor.tally.finished) - done)
                 done = len(monitor.tally.finished)
-                bar.set_postfix(success=f"{sum(e['success'] for e in monitor.tally.finished)}/{done}")
+                successes = sum(e["success"] for e in monitor.tally.finished)
+                bar.set_postfix(success=f"{successes}/{done}")
+                if on_episode is not None:
+                    on_episode(done, successes)
             _check_alive(procs)
             if time.monotonic() - monitor.last_progress > stall_timeout_s:
                 raise EvaluationError(
@@ -579,9 +584,9 @@ def _stop(procs: dict[str, subprocess.Popen]) -> dict[str, int]:
 
 
 def _progress(total: int, name: str, enabled: bool) -> Any:
-    from tqdm import tqdm
+    from fdq_core.progress import progress_bar
 
-    return tqdm(total=total, desc=f"evaluate {name}", unit="ep", file=sys.stderr, disable=not enabled)
+    return progress_bar(total, f"evaluate {name}", "ep", enabled=enabled)
 
 
 # --------------------------------------------------------------------------------------------

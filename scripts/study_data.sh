@@ -4,6 +4,9 @@
 # DATA_DIR/<task>_mg_shaped.hdf5 (the same transitions labelled with the simulator's dense reward).
 #
 #   scripts/venv.sh scripts/study_data.sh lift /data/fdq 100
+#   scripts/venv.sh scripts/study_data.sh lift bags 50 --bags-only   # the default bags (bags/README.md)
+#
+# --bags-only: collect the two bags and stop (no datasets).
 #
 # The noise levels are split over two collectors that run side by side (one per core), each on its
 # own ROS domain and seed; the same command reproduces identical messages. A finished half is kept
@@ -12,6 +15,8 @@ set -euo pipefail
 task="${1:?usage: study_data.sh TASK DATA_DIR [EPISODES_PER_LEVEL]}"
 data="${2:?usage: study_data.sh TASK DATA_DIR [EPISODES_PER_LEVEL]}"
 episodes="${3:-100}"
+bags_only=0
+if [ "${4:-}" = "--bags-only" ]; then bags_only=1; fi
 case "$task" in
     lift) halves=("a 1 2.0,0.3,0.1" "b 2 1.0,0.6") ;;
     can) halves=("a 1 1.0,0.6,0.3" "b 2 0.8,0.45,0.1") ;;
@@ -39,6 +44,7 @@ if [ "$status" != 0 ]; then
     echo "study_data.sh: a collector failed; see $data/collect_${task}_*.log" >&2
     exit 1
 fi
+if [ "$bags_only" = 1 ]; then exit 0; fi
 fdq-convert "$data/${task}_mg_a" "$data/${task}_mg_b" --spec "$task" --out "$data/${task}_mg_sparse.hdf5" \
     --report-json "$data/${task}_mg_sparse.report.json" --no-progress
 fdq-convert "$data/${task}_mg_a" "$data/${task}_mg_b" --spec "$task" --reward-signal shaped_reward \
