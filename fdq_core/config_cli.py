@@ -1,8 +1,8 @@
 """Command-line flags derived from a dataclass config, so each setting is declared once.
 
 A field's help text and choices live in its `field(metadata={"help": ..., "choices": ...})`; the flag
-is the field name with dashes (`pretrain_rate` -> `--pretrain-rate`), its type and default are the
-field's. Booleans get `--x / --no-x`, lists take one or more values.
+is the field name with dashes (`pretrain_rate` -> `--pretrain-rate`) unless metadata "flag" names it,
+its type and default are the field's. Booleans get `--x / --no-x`, lists take one or more values.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ def add_config_arguments(parser: argparse.ArgumentParser, cls: type, skip: tuple
         if f.name in skip or not f.metadata.get("cli", True):
             continue
         default = _default(f)
-        flag = "--" + f.name.replace("_", "-")
+        flag = f.metadata.get("flag") or "--" + f.name.replace("_", "-")
         kw: dict[str, Any] = {"default": default, "dest": f.name, "help": f.metadata.get("help", "")}
         if f.metadata.get("choices"):
             kw["choices"] = f.metadata["choices"]

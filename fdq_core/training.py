@@ -8,6 +8,7 @@ policy_best.pt2 (best evaluation, when an evaluator is given), summary.json, lea
 from __future__ import annotations
 
 import json
+import math
 import os
 import random
 import threading
@@ -31,6 +32,7 @@ from fdq_core.metrics import MetricsLogger
 from fdq_core.progress import progress_bar
 
 CHECKPOINT_FORMAT = 1
+ACTOR_LR_SCHEDULES = ("constant", "cosine")
 # Settings that do not change what is learned, so a resumed run may differ in them.
 RESUMABLE_DIFFERENCES = ("log_interval", "checkpoint_interval", "eval_interval", "num_threads", "progress")
 
@@ -62,6 +64,10 @@ class TrainConfig:
     num_threads: int = 1  # torch intra-op threads (0: torch's default). 1: these small nets gain little from
     # more, and 2 threads collapse on shared cores (measured under load 9: 0.7 steps/s vs 159 with 1)
     device: str = "cpu"  # torch device
+    # Actor learning rate over the RL phase: "constant", or "cosine" (decayed to 0 at the end, as the
+    # IQL authors' implementation does: the exported final policy is then a settled one, not a snapshot
+    # of an actor still moving with the critic).
+    actor_lr_schedule: str = "constant"
     progress: bool = True  # show progress (a bar on a terminal, a line every few seconds otherwise)
     algo_params: dict[str, Any] = field(default_factory=dict)  # overrides of the algorithm's settings
 
@@ -71,6 +77,8 @@ class TrainConfig:
         if self.total_steps < 1 or self.batch_size < 1:
             raise ValueError("total_steps and batch_size must be positive")
         algorithm_class(self.algo)  # unknown algorithm: fail now
+        if self.actor_lr_schedule not in ACTOR_LR_SCHEDULES:
+            raise ValueError(f"actor_lr_schedule must be one of {ACTOR_LR_SCHEDULES}, got {self.actor_lr_schedule!r}")
 
     @property
     def pretrain_steps(self) -> int:
@@ -240,6 +248,19 @@ class Trainer:
         return export_policy(self.algo.actor, self.normalizer, path, meta, *self.action_bounds)
 
     # --- the loop --------------------------------------------------------------------------------
+    def _schedule_actor_lr(self) -> None:
+        """Set the actor's learning rate for the coming RL step (a function of the step alone, so a
+        resumed run follows the same schedule)."""
+        cfg = self.config
+        optimizer = self.algo.optimizers().get("actor_optimizer")
+        if cfg.actor_lr_schedule == "constant" or optimizer is None:
+            return
+        total = max(1, cfg.total_steps - cfg.pretrain_steps)
+        done = min(max(0, self.step - cfg.pretrain_steps), total)
+        lr = self.algo_config.actor_lr * 0.5 * (1.0 + math.cos(math.pi * done / total))
+        for group in optimizer.param_groups:
+            group["lr"] = lr
+
     def _evaluate(self) -> dict[str, float]:
         if self.evaluator is None:
             return {}
@@ -269,6 +290,7 @@ class Trainer:
             self.algo.start_training()
         sums: dict[str, float] = {}
         count = 0
+        scheduled = cfg.actor_lr_schedule != "constant"
         interval_start = time.perf_counter()
         final: dict[str, float] = {}
         bar = progress_bar(cfg.total_steps, f"{cfg.algo}", "step", enabled=cfg.progress, initial=self.step)
@@ -279,6 +301,8 @@ class Trainer:
                 else:
                     if self.algo.phase == "pretrain":
                         self.algo.start_training()
+                    if scheduled:
+                        self._schedule_actor_lr()
                     metrics = self.algo.update(self.sampler.sample(cfg.batch_size))
                 self.step += 1
                 bar.update(1)

@@ -56,6 +56,10 @@ class MainConfig:
     pretrain_rate: float = field(default=0.1, metadata={
         "help": "share of the budget the pretrained run spends on forward-dynamics pretraining (the paper's 10%%)"})
     steps: int = field(default=20_000, metadata={"help": "gradient steps per run, pretraining included"})
+    actor_lr_schedule: str = field(default="cosine", metadata={
+        "choices": ["constant", "cosine"], "help": "actor learning rate over the RL phase (fdq_core.training)"})
+    algo_settings: list[str] = field(default_factory=list, metadata={
+        "flag": "--set", "help": "algorithm setting KEY=VALUE, e.g. --set temperature=10 (see fdq-train --set)"})
     seed: int = field(default=0, metadata={"help": "training seed of both runs (weights, batches)"})
     episodes: int = field(default=50, metadata={"help": "closed-loop evaluation episodes over topics, per run"})
     eval_seed: int = field(default=1000, metadata={
@@ -79,9 +83,20 @@ class MainConfig:
             raise ValueError("--curve-points and --horizon must be >= 0")
         if not 0.0 < self.pretrain_rate < 1.0:
             raise ValueError(f"--pretrain-rate must be in (0, 1) (the vanilla run has 0), got {self.pretrain_rate}")
+        for item in self.algo_settings:
+            if "=" not in item or item.startswith("="):
+                raise ValueError(f"--set expects KEY=VALUE, got {item!r}")
+        from fdq_core.algos import make_algo_config
+
+        make_algo_config(self.algo, self.algo_params())  # an unknown setting fails here, not in a run
 
     def first_domain(self) -> int:
         return self.domain_id if self.domain_id >= 0 else int(os.environ.get("ROS_DOMAIN_ID", "0") or 0)
+
+    def algo_params(self) -> dict[str, Any]:
+        from fdq_core.cli import parse_overrides
+
+        return parse_overrides(self.algo_settings)
 
     def pretrain_rate_of(self, run: str) -> float:
         return 0.0 if run == "vanilla" else self.pretrain_rate
@@ -128,6 +143,7 @@ def train_and_evaluate(config: MainConfig, run: str, index: int, dataset_path: s
         algo=config.algo, total_steps=config.steps, pretrain_rate=config.pretrain_rate_of(run), seed=config.seed,
         eval_interval=interval, eval_metric="eval/success_rate", log_interval=min(500, config.steps),
         checkpoint_interval=max(1000, config.steps // 4), progress=False, num_threads=1,
+        actor_lr_schedule=config.actor_lr_schedule, algo_params=config.algo_params(),
     )
     evaluator = (make_sim_evaluator(spec, episodes=config.curve_episodes, seed=config.eval_seed,
                                     horizon=config.horizon) if interval else None)

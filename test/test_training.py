@@ -161,3 +161,31 @@ def test_metrics_csv_is_long_format_with_namespaced_names(tmp_path):
     names = {r["metric"] for r in rows}
     assert {"pretrain/dynamics_loss", "pretrain/heldout_dynamics_mse", "losses/critic_loss", "losses/actor_loss"} <= names
     assert all(n.split("/")[0] in {"pretrain", "losses", "charts", "eval"} for n in names)
+
+
+def test_cosine_actor_schedule_decays_over_the_rl_phase_and_resumes_exactly(tmp_path):
+    """The actor's learning rate is a function of the step: full at the start of RL, ~0 at the end,
+    untouched during pretraining, and a resumed run follows it to the same weights."""
+    seen = []
+    trainer = Trainer(config(actor_lr_schedule="cosine", algo="iql"), linear_system_dataset(300), tmp_path / "a")
+    update = trainer.algo.update
+    trainer.algo.update = lambda b: (seen.append(trainer.algo.actor_optimizer.param_groups[0]["lr"]), update(b))[1]
+    trainer.run()
+    base = trainer.algo_config.actor_lr
+    assert len(seen) == 30 and seen[0] == pytest.approx(base) and seen[-1] < 0.01 * base
+    assert all(a > b for a, b in zip(seen, seen[1:], strict=False))
+
+    stopped = Trainer(config(actor_lr_schedule="cosine", algo="iql"), linear_system_dataset(300), tmp_path / "b")
+    inner = stopped.algo.update
+    stopped.algo.update = lambda b: (stopped.request_stop() if stopped.step >= 24 else None, inner(b))[1]
+    assert not stopped.run().finished
+    resumed = Trainer(config(actor_lr_schedule="cosine", algo="iql"), linear_system_dataset(300), tmp_path / "b")
+    assert resumed.run().finished
+    for name in ("actor", "critic"):
+        for p, q in zip(getattr(resumed.algo, name).parameters(), getattr(trainer.algo, name).parameters(), strict=True):
+            assert torch.equal(p, q)
+
+
+def test_unknown_actor_schedule_is_refused():
+    with pytest.raises(ValueError, match="actor_lr_schedule"):
+        TrainConfig(actor_lr_schedule="linear")
