@@ -34,7 +34,8 @@ from fdq_core.progress import progress_bar
 CHECKPOINT_FORMAT = 1
 ACTOR_LR_SCHEDULES = ("constant", "cosine")
 # Settings that do not change what is learned, so a resumed run may differ in them.
-RESUMABLE_DIFFERENCES = ("log_interval", "checkpoint_interval", "eval_interval", "num_threads", "progress")
+RESUMABLE_DIFFERENCES = ("log_interval", "checkpoint_interval", "eval_interval", "eval_at_end", "num_threads",
+                         "progress")
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
 Evaluator = Callable[[PolicyFn], dict[str, float]]
@@ -60,6 +61,8 @@ class TrainConfig:
     log_interval: int = 1000  # steps between metric rows (losses averaged over the interval)
     eval_interval: int = 0  # steps between evaluations (0: only at the end); needs an evaluator
     eval_metric: str = "eval/return_mean"  # what "best" means for policy_best.pt2
+    eval_at_end: bool = True  # also evaluate the final policy; False when the caller evaluates it itself
+    # (the main job measures the final policy over ROS topics, so an in-process copy would be wasted time)
     checkpoint_interval: int = 10_000  # steps between checkpoints (also written at the end and on stop)
     num_threads: int = 1  # torch intra-op threads (0: torch's default). 1: these small nets gain little from
     # more, and 2 threads collapse on shared cores (measured under load 9: 0.7 steps/s vs 159 with 1)
@@ -311,7 +314,7 @@ class Trainer:
                 count += 1
                 boundary = self.step == pretrain_steps or self.step == cfg.total_steps
                 evaluate_now = bool(cfg.eval_interval) and self.step % cfg.eval_interval == 0 \
-                    and self.step > pretrain_steps
+                    and self.step > pretrain_steps and (cfg.eval_at_end or self.step < cfg.total_steps)
                 if self.step % cfg.log_interval == 0 or boundary or evaluate_now:
                     elapsed = time.perf_counter() - interval_start
                     row = {k: v / count for k, v in sums.items()}
@@ -334,7 +337,8 @@ class Trainer:
             if finished:
                 if self.algo.phase == "pretrain":
                     self.algo.start_training()  # a pretraining-only budget still exports an actor
-                eval_metrics = self._evaluate() if not (cfg.eval_interval and self.step % cfg.eval_interval == 0) else {}
+                evaluated = cfg.eval_interval and self.step % cfg.eval_interval == 0
+                eval_metrics = self._evaluate() if cfg.eval_at_end and not evaluated else {}
                 if eval_metrics:
                     logger.log(self.step, eval_metrics)
                     final = {**final, **eval_metrics}

@@ -40,6 +40,10 @@ REPO_ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_BAGS = [str(REPO_ROOT / "bags" / "lift_mg_a"), str(REPO_ROOT / "bags" / "lift_mg_b")]
 REWARDS = ("spec", "shaped")
 RUN_NAMES = ("vanilla", "pretrained")
+# Settings the main job uses over an algorithm's defaults, chosen by measurement (README, "What it
+# reaches"): with the sparse 0/1 reward IQL's advantages are small, and temperature 3 weights the noisy
+# behaviour's actions almost uniformly; 10 makes the advantage-weighted actor prefer the good ones.
+RECIPES: dict[str, dict[str, Any]] = {"iql": {"temperature": 10.0}}
 
 
 @dataclass
@@ -53,19 +57,22 @@ class MainConfig:
         "choices": REWARDS, "help": "spec: the spec's reward (sparse success for Lift, as robomimic); "
                                     "shaped: the simulator's dense reward"})
     algo: str = field(default="iql", metadata={"choices": sorted(ALGORITHMS), "help": "offline-RL algorithm"})
+    algo_settings: list[str] = field(default_factory=list, metadata={
+        "flag": "--set", "help": "algorithm settings KEY=VALUE (see fdq-train --set), applied over the main "
+                                "job's recipe for the algorithm (IQL: temperature=10)"})
     pretrain_rate: float = field(default=0.1, metadata={
         "help": "share of the budget the pretrained run spends on forward-dynamics pretraining (the paper's 10%%)"})
-    steps: int = field(default=20_000, metadata={"help": "gradient steps per run, pretraining included"})
+    steps: int = field(default=10_000, metadata={"help": "gradient steps per run, pretraining included"})
     actor_lr_schedule: str = field(default="cosine", metadata={
         "choices": ["constant", "cosine"], "help": "actor learning rate over the RL phase (fdq_core.training)"})
-    algo_settings: list[str] = field(default_factory=list, metadata={
-        "flag": "--set", "help": "algorithm setting KEY=VALUE, e.g. --set temperature=10 (see fdq-train --set)"})
+
     seed: int = field(default=0, metadata={"help": "training seed of both runs (weights, batches)"})
     episodes: int = field(default=50, metadata={"help": "closed-loop evaluation episodes over topics, per run"})
     eval_seed: int = field(default=1000, metadata={
         "help": "evaluation seed (never a training seed): both runs see the same episodes"})
     curve_points: int = field(default=4, metadata={
-        "help": "in-process evaluations during training (the learning curve); 0: none"})
+        "help": "learning-curve points: in-process evaluations every steps/N during training, the last "
+                "one being the final evaluation over topics; 0: none"})
     curve_episodes: int = field(default=10, metadata={"help": "episodes per learning-curve evaluation"})
     horizon: int = field(default=0, metadata={"help": "evaluation episode length (0: the spec's horizon)"})
     domain_id: int = field(default=-1, metadata={
@@ -96,7 +103,7 @@ class MainConfig:
     def algo_params(self) -> dict[str, Any]:
         from fdq_core.cli import parse_overrides
 
-        return parse_overrides(self.algo_settings)
+        return {**RECIPES.get(self.algo, {}), **parse_overrides(self.algo_settings)}
 
     def pretrain_rate_of(self, run: str) -> float:
         return 0.0 if run == "vanilla" else self.pretrain_rate
@@ -144,6 +151,7 @@ def train_and_evaluate(config: MainConfig, run: str, index: int, dataset_path: s
         eval_interval=interval, eval_metric="eval/success_rate", log_interval=min(500, config.steps),
         checkpoint_interval=max(1000, config.steps // 4), progress=False, num_threads=1,
         actor_lr_schedule=config.actor_lr_schedule, algo_params=config.algo_params(),
+        eval_at_end=False,  # the final policy is measured over topics below
     )
     evaluator = (make_sim_evaluator(spec, episodes=config.curve_episodes, seed=config.eval_seed,
                                     horizon=config.horizon) if interval else None)

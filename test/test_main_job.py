@@ -22,7 +22,7 @@ def tiny_bag(tmp_path_factory):
 
 
 def _args(bag, out, *extra):
-    return ["--bags", str(bag), "--steps", "40", "--episodes", "2", "--horizon", "15", "--curve-points", "1",
+    return ["--bags", str(bag), "--steps", "40", "--episodes", "2", "--horizon", "15", "--curve-points", "2",
             "--curve-episodes", "1", "--no-progress", "--out", str(out), *extra]
 
 
@@ -38,7 +38,7 @@ def test_two_runs_give_the_table_json_and_figure(tiny_bag, tmp_path, capsys):
         assert r["episodes"] == 2 and r["total_steps"] == 40 and r["seed"] == 0
         lo, hi = r["success_ci95"]
         assert 0.0 <= lo <= r["success_rate"] <= hi <= 1.0
-        assert r["curve"]["step"] == [40] and len(r["curve"]["success_rate"]) == 1
+        assert r["curve"]["step"] == [20] and len(r["curve"]["success_rate"]) == 1  # the final one is over topics
         assert r["length_mean"] <= 15
         info = json.loads(open(r["eval_info"]).read())  # the over-topics evaluation's own record
         assert info["mode"] == "one_process" and info["episodes"] == 2 and info["seed"] == 1000

@@ -189,3 +189,16 @@ def test_cosine_actor_schedule_decays_over_the_rl_phase_and_resumes_exactly(tmp_
 def test_unknown_actor_schedule_is_refused():
     with pytest.raises(ValueError, match="actor_lr_schedule"):
         TrainConfig(actor_lr_schedule="linear")
+
+
+def test_no_final_evaluation_when_the_caller_measures_it(tmp_path):
+    steps = []
+
+    def evaluator(policy_fn):
+        steps.append(trainer.step)
+        return {"eval/success_rate": 0.0}
+
+    trainer = Trainer(config(total_steps=40, pretrain_rate=0.25, eval_interval=10, eval_at_end=False),
+                      linear_system_dataset(300), tmp_path, evaluator=evaluator)
+    assert trainer.run().finished and (tmp_path / "policy.pt2").exists()
+    assert steps == [20, 30]
