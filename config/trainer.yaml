@@ -3,7 +3,7 @@
 # Every parameter is described by `ros2 param describe /fdq_trainer <name>`.
 fdq_trainer:
   ros__parameters:
-    bags: ["bags/lift_mg_small"]   # converted with `task` into out_dir/dataset.hdf5 first
+    bags: ["bags/lift_mg_a", "bags/lift_mg_b"]   # converted with `task` into out_dir/dataset.hdf5 first
     dataset: ""                     # or: an HDF5 dataset (then `bags` is ignored)
     task: lift
     algo: td3_bc

@@ -6,7 +6,7 @@ real robot run would. The bag appears under --out only when complete (written in
 directory next to it, then renamed); an episodes.json next to metadata.yaml lists per-episode
 noise level, success and length.
 
-    fdq-collect --task lift --episodes-per-level 8 --out bags/lift_mg_small
+    fdq-collect --task lift --episodes-per-level 8 --out data/lift_mg_small
 """
 
 from __future__ import annotations
