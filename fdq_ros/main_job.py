@@ -62,7 +62,7 @@ class MainConfig:
                                 "job's recipe for the algorithm (IQL: temperature=10)"})
     pretrain_rate: float = field(default=0.1, metadata={
         "help": "share of the budget the pretrained run spends on forward-dynamics pretraining (the paper's 10%%)"})
-    steps: int = field(default=10_000, metadata={"help": "gradient steps per run, pretraining included"})
+    steps: int = field(default=20_000, metadata={"help": "gradient steps per run, pretraining included"})
     actor_lr_schedule: str = field(default="cosine", metadata={
         "choices": ["constant", "cosine"], "help": "actor learning rate over the RL phase (fdq_core.training)"})
 
