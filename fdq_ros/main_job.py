@@ -338,7 +338,10 @@ def plot_comparison(rows: dict[str, dict], out_png: Path, title: str) -> Path:
             ax.axvspan(0, r["pretrain_steps"], color=c, alpha=0.12, label=f"{run}: pretraining phase")
         lo, hi = r["success_ci95"]
         y = 100 * r["success_rate"]
-        ax.errorbar([r["total_steps"]], [y], yerr=[[y - 100 * lo], [100 * hi - y]], marker="*", markersize=14,
+        x = r["total_steps"] * (1.0 + 0.012 * (RUN_NAMES.index(run) - 0.5))  # side by side, both bars visible
+        if steps:
+            ax.plot([steps[-1], x], [success[-1], y], color=c, linestyle=":", linewidth=1)
+        ax.errorbar([x], [y], yerr=[[y - 100 * lo], [100 * hi - y]], marker="*", markersize=14,
                     color=c, capsize=4, linestyle="none",
                     label=f"{run}: final over topics, {r['episodes']} episodes ({y:.0f}%)")
     ax.set_xlabel("gradient step")
