@@ -10,7 +10,19 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
+from fdq_core.atomic import atomic_path  # noqa: E402
 from fdq_core.metrics import read_metrics  # noqa: E402
+
+
+def save_figure(fig: plt.Figure, out_png: str | os.PathLike, dpi: int = 110) -> Path:
+    """Write a figure as PNG atomically (a temporary file renamed into place) and close it."""
+    out_png = Path(out_png)
+    try:
+        with atomic_path(out_png, suffix=".tmp.png") as tmp:
+            fig.savefig(tmp, dpi=dpi, format="png")
+    finally:
+        plt.close(fig)
+    return out_png
 
 
 def plot_learning_curve(metrics_csv: str | os.PathLike, out_png: str | os.PathLike, pretrain_steps: int) -> Path:

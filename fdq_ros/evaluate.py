@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from fdq_core.atomic import atomic_path, atomic_write_text
+from fdq_core.atomic import atomic_write_text
 from fdq_ros.node_main import close_nodes, executor_kind, make_executor, spin_until
 from fdq_ros.task_spec import TaskSpec, TaskSpecError, load_task_spec
 
@@ -329,13 +329,9 @@ def plot_evaluation(info: dict[str, Any], out_png: str | os.PathLike) -> Path:
     fig.suptitle(f"{info.get('task', '')}: success {100 * agg.get('success_rate', float('nan')):.0f}% over "
                  f"{agg.get('episodes', 0)} episodes (seed {info.get('seed')})", fontsize=10)
     fig.tight_layout()
-    out_png = Path(out_png)
-    try:
-        with atomic_path(out_png, suffix=".tmp.png") as tmp:
-            fig.savefig(tmp, dpi=100, format="png")
-    finally:
-        plt.close(fig)
-    return out_png
+    from fdq_core.plots import save_figure
+
+    return save_figure(fig, out_png, dpi=100)
 
 
 def _resolve_spec(policy_path: str, task: str | TaskSpec | None) -> tuple[TaskSpec, dict[str, Any]]:

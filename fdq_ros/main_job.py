@@ -31,7 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from fdq_core.algos import ALGORITHMS
-from fdq_core.atomic import atomic_path, atomic_write_text
+from fdq_core.atomic import atomic_write_text
 from fdq_core.config_cli import add_config_arguments, config_from_args
 from fdq_core.metrics import wilson_interval
 from fdq_core.progress import LINE_INTERVAL_S, is_terminal
@@ -351,12 +351,9 @@ def plot_comparison(rows: dict[str, dict], out_png: Path, title: str) -> Path:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="best")
     fig.tight_layout()
-    try:
-        with atomic_path(out_png, suffix=".tmp.png") as tmp:
-            fig.savefig(tmp, dpi=110, format="png")
-    finally:
-        plt.close(fig)
-    return out_png
+    from fdq_core.plots import save_figure
+
+    return save_figure(fig, out_png)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -161,7 +161,8 @@ def _spin_until(executor, cond, timeout=30.0):
     return cond()
 
 
-def test_bad_commands_are_rejected_without_a_crash(ros_context):
+def _sim_with_commander(ros_context, spec, horizon):
+    """A lock-step sim arm and a peer node that publishes commands and collects task states."""
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from rclpy.parameter import Parameter
@@ -169,9 +170,8 @@ def test_bad_commands_are_rejected_without_a_crash(ros_context):
 
     from fdq_ros.sim_arm import SimArmNode
 
-    spec = load_task_spec("lift")
     sim = SimArmNode(spec, context=ros_context, parameter_overrides=[
-        Parameter("horizon", value=50), Parameter("wait_for_subscribers", value=0)])
+        Parameter("horizon", value=horizon), Parameter("wait_for_subscribers", value=0)])
     peer = Node("peer", context=ros_context)
     pub = peer.create_publisher(JointState, spec.command.topic, sim.qos)
     states = []
@@ -179,6 +179,12 @@ def test_bad_commands_are_rejected_without_a_crash(ros_context):
     ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(sim)
     ex.add_node(peer)
+    return sim, peer, pub, states, ex
+
+
+def test_bad_commands_are_rejected_without_a_crash(ros_context):
+    spec = load_task_spec("lift")
+    sim, peer, pub, states, ex = _sim_with_commander(ros_context, spec, horizon=50)
     try:
         assert _spin_until(ex, lambda: pub.get_subscription_count() >= 1)
         sim.start()
@@ -214,23 +220,8 @@ def test_bad_commands_are_rejected_without_a_crash(ros_context):
 def test_a_command_answering_an_episodes_last_state_is_not_stale(ros_context):
     """The policy answers every state, the last one of an episode too; that answer arrives after the
     reset. It is counted apart (after_end), while a command for a state that never ended stays stale."""
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.node import Node
-    from rclpy.parameter import Parameter
-    from sensor_msgs.msg import JointState
-
-    from fdq_ros.sim_arm import SimArmNode
-
     spec = load_task_spec("lift")
-    sim = SimArmNode(spec, context=ros_context, parameter_overrides=[
-        Parameter("horizon", value=2), Parameter("wait_for_subscribers", value=0)])
-    peer = Node("peer", context=ros_context)
-    pub = peer.create_publisher(JointState, spec.command.topic, sim.qos)
-    states = []
-    peer.create_subscription(JointState, "/fdq/task_state", states.append, sim.qos)
-    ex = SingleThreadedExecutor(context=ros_context)
-    ex.add_node(sim)
-    ex.add_node(peer)
+    sim, peer, pub, states, ex = _sim_with_commander(ros_context, spec, horizon=2)
     zero = np.zeros(7)
     try:
         assert _spin_until(ex, lambda: pub.get_subscription_count() >= 1)
