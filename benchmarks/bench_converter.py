@@ -120,7 +120,7 @@ def floor_pass(bag: Path, topics: set[str]) -> tuple[int, float, float]:
 
 def converter_pass(bag: Path, out: Path) -> tuple[int, float, float, dict]:
     """The whole conversion (spec load, hashing, reading, aligning, labelling, HDF5 writing)."""
-    from fdq_ros.converter import convert_bags
+    from fdq_ros.convert.converter import convert_bags
 
     start, cpu = time.perf_counter(), time.process_time()
     report = convert_bags([bag], SPEC, out)
@@ -140,7 +140,7 @@ def peak_memory(bag: Path, out: Path) -> dict:
         "    for line in open('/proc/self/status'):\n"
         "        if line.startswith('VmHWM:'):\n"
         "            return int(line.split()[1])\n"
-        "from fdq_ros.converter import convert_bags\n"
+        "from fdq_ros.convert.converter import convert_bags\n"
         "base, base_hwm = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, hwm()\n"
         f"r = convert_bags([{str(bag)!r}], {str(SPEC)!r}, {str(out)!r})\n"
         "peak, peak_hwm = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, hwm()\n"
@@ -159,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=RESULTS)
     args = parser.parse_args(argv)
     sys.path.insert(0, str(ROOT))
-    from fdq_ros.task_spec import load_task_spec
+    from fdq_ros.spec.task_spec import load_task_spec
 
     topics = set(load_task_spec(SPEC).topics()) - {"/clock"}
     with tempfile.TemporaryDirectory(prefix="bench_converter_") as tmp:

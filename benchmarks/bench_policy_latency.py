@@ -55,7 +55,7 @@ def make_bare_server(spec: Any, context: Any) -> Any:
     """The floor: same subscriptions and publication as the policy node, nothing in between."""
     from rclpy.node import Node
 
-    from fdq_ros import conversions as cv
+    from fdq_ros.spec import codec as cv
 
     node = Node("bare_server", context=context)
     topics = list(spec.observation_topics)
@@ -89,7 +89,7 @@ class Client:
         import numpy as np
         from rclpy.node import Node
 
-        from fdq_ros import conversions as cv
+        from fdq_ros.spec import codec as cv
 
         sys.path.insert(0, str(REPO / "test"))
         from policy_helpers import observation_messages
@@ -114,7 +114,7 @@ class Client:
         return ok and self.node.count_publishers(self.cmd_topic) >= 1
 
     def round_trip(self, executor: Any, timeout_s: float = 1.0) -> float | None:
-        from fdq_ros import conversions as cv
+        from fdq_ros.spec import codec as cv
 
         self.stamp += 1_000_000
         stamp = cv.ns_to_stamp(self.stamp)
@@ -138,7 +138,7 @@ class Setup:
         import rclpy
         from rclpy.parameter import Parameter
 
-        from fdq_ros.node_main import EXECUTOR_ENV, make_executor
+        from fdq_ros.nodes.runtime import EXECUTOR_ENV, make_executor
 
         self.kind, self.placement, self.proc = kind, placement, None
         self.context = rclpy.context.Context()
@@ -150,7 +150,7 @@ class Setup:
             if kind == "bare":
                 server = make_bare_server(spec, self.context)
             else:
-                from fdq_ros.policy_node import PolicyNode
+                from fdq_ros.nodes.policy import PolicyNode
 
                 server = PolicyNode(spec, context=self.context, parameter_overrides=[
                     Parameter("policy", value=policy_path), Parameter("qos_depth", value=10)])
@@ -163,7 +163,7 @@ class Setup:
             if kind == "bare":
                 cmd = [sys.executable, "-m", "benchmarks.bench_policy_latency", "--serve-bare"]
             else:
-                cmd = [sys.executable, "-m", "fdq_ros.policy_node", "--ros-args", "-p", f"policy:={policy_path}",
+                cmd = [sys.executable, "-m", "fdq_ros.nodes.policy", "--ros-args", "-p", f"policy:={policy_path}",
                        "-p", "task:=lift"]
             self.proc = subprocess.Popen(cmd, env=env, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                                          text=True)
@@ -221,7 +221,7 @@ def inference_times(policy_path: str, n: int = 3000) -> dict[str, float]:
     module as torch.export loads it), interleaved."""
     import numpy as np
 
-    from fdq_ros.policy_node import LoadedPolicy
+    from fdq_core.inference import LoadedPolicy
 
     pols = {b: LoadedPolicy(policy_path, num_threads=1, backend=b) for b in ("numpy", "torch", "module")}
     times: dict[str, list[float]] = {b: [] for b in pols}
@@ -247,7 +247,7 @@ def node_cpu_per_step(spec: Any, policy_path: str, steps: int = 2000) -> dict[st
     import rclpy
     from rclpy.parameter import Parameter
 
-    from fdq_ros.policy_node import PolicyNode
+    from fdq_ros.nodes.policy import PolicyNode
 
     sys.path.insert(0, str(REPO / "test"))
     from policy_helpers import observation_messages
@@ -291,8 +291,8 @@ def _serve_bare() -> None:
     environment, as the policy node's)."""
     import rclpy
 
-    from fdq_ros.node_main import run_node
-    from fdq_ros.task_spec import load_task_spec
+    from fdq_ros.nodes.runtime import run_node
+    from fdq_ros.spec.task_spec import load_task_spec
 
     run_node(lambda: make_bare_server(load_task_spec("lift"), rclpy.get_default_context()), "bare_server", [])
 
@@ -312,7 +312,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     import torch
 
-    from fdq_ros.task_spec import load_task_spec
+    from fdq_ros.spec.task_spec import load_task_spec
 
     torch.set_num_threads(1)
     spec = load_task_spec("lift")

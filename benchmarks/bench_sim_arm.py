@@ -46,12 +46,12 @@ class _RosSetup:
         import rclpy
         from rclpy.parameter import Parameter as P
 
-        from fdq_ros.behavior import BehaviorNode
-        from fdq_ros.collect import _all_connected
-        from fdq_ros.node_main import make_executor, spin_until
-        from fdq_ros.recorder import RecorderNode
-        from fdq_ros.sim_arm import SimArmNode
-        from fdq_ros.task_spec import load_task_spec
+        from fdq_ros.nodes.behavior import BehaviorNode
+        from fdq_ros.nodes.recorder import RecorderNode
+        from fdq_ros.nodes.runtime import make_executor, spin_until
+        from fdq_ros.nodes.sim_arm import SimArmNode
+        from fdq_ros.spec.task_spec import load_task_spec
+        from fdq_ros.tools.collect import _all_connected
 
         spec = load_task_spec(task)
         self.context = rclpy.context.Context()
@@ -109,9 +109,9 @@ def main(argv: list[str] | None = None) -> int:
 
     import numpy as np
 
-    from fdq_ros.behavior import NoisyPolicy, behaviour_rng, make_expert
-    from fdq_ros.sim_arm import RobosuiteArm
-    from fdq_ros.task_spec import load_task_spec
+    from fdq_ros.sim.arm import RobosuiteArm
+    from fdq_ros.sim.experts import NoisyPolicy, behaviour_rng, make_expert
+    from fdq_ros.spec.task_spec import load_task_spec
 
     spec = load_task_spec(args.task)
     arm = RobosuiteArm(spec, horizon=args.horizon)

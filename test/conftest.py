@@ -37,7 +37,7 @@ def ros_context():
 @pytest.fixture(scope="module")
 def spec():
     """The Lift task spec (policy-node and evaluation tests)."""
-    from fdq_ros.task_spec import load_task_spec
+    from fdq_ros.spec.task_spec import load_task_spec
 
     return load_task_spec("lift")
 

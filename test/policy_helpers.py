@@ -7,8 +7,8 @@ from typing import Any
 
 import numpy as np
 
-from fdq_ros import conversions as cv
-from fdq_ros.task_spec import TaskSpec
+from fdq_ros.spec import codec as cv
+from fdq_ros.spec.task_spec import TaskSpec
 
 
 def train_tiny_policy(spec: TaskSpec, out_dir: Path, steps: int = 10, seed: int = 0) -> Path:
@@ -58,7 +58,7 @@ def _names_for(fields: list[str], names: list[str]) -> list[str]:
 
 
 def spin_until(executor: Any, done: Any, timeout: float = 10.0) -> bool:
-    """fdq_ros.node_main.spin_until with the tests' default timeout."""
-    from fdq_ros.node_main import spin_until as spin
+    """fdq_ros.nodes.runtime.spin_until with the tests' default timeout."""
+    from fdq_ros.nodes.runtime import spin_until as spin
 
     return spin(executor, done, timeout)

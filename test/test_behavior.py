@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fdq_ros.behavior import NoisyPolicy, behaviour_rng, level_of, make_expert
-from fdq_ros.task_spec import load_task_spec
+from fdq_ros.sim.experts import NoisyPolicy, behaviour_rng, level_of, make_expert
+from fdq_ros.spec.task_spec import load_task_spec
 
 
 def _run(arm, policy, seed, episode, max_steps):
@@ -22,7 +22,7 @@ def _run(arm, policy, seed, episode, max_steps):
 
 
 def test_clean_lift_expert_succeeds():
-    from fdq_ros.sim_arm import RobosuiteArm
+    from fdq_ros.sim.arm import RobosuiteArm
 
     spec = load_task_spec("lift")
     arm = RobosuiteArm(spec, horizon=120, seed=11)

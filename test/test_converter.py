@@ -12,7 +12,7 @@ import h5py
 import numpy as np
 import pytest
 
-from fdq_ros.converter import ConvertError, convert_bags, main, strip_ros_args
+from fdq_ros.convert.converter import ConvertError, convert_bags, main, strip_ros_args
 
 KEYS = ("observations", "actions", "rewards", "next_observations", "terminals", "timeouts", "episode_ids")
 
@@ -403,7 +403,7 @@ def test_reordered_joint_names_are_not_silently_misread(tmp_path: Path, spec: Pa
 
 
 def test_aligner_memory_stays_bounded_without_commands() -> None:
-    from fdq_ros.alignment import AlignConfig, StepAligner
+    from fdq_ros.convert.align import AlignConfig, StepAligner
 
     aligner = StepAligner(AlignConfig(topics=["/a"], scalar_names=["a"], obs_order=None,
                                       period_ns=bb.PERIOD, tolerance_ns=bb.PERIOD // 2, settle_ns=10 * bb.PERIOD))
@@ -470,7 +470,7 @@ def test_duplicate_and_late_commands_are_dropped(tmp_path: Path, spec: Path) -> 
 
 
 def test_strict_error_type(tmp_path: Path, spec: Path) -> None:
-    from fdq_ros.converter import StrictModeError
+    from fdq_ros.convert.converter import StrictModeError
 
     bag = _make_bag(tmp_path, "mcap", bb.standard_recording())
     with pytest.raises(StrictModeError):

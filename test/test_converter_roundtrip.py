@@ -13,8 +13,8 @@ import h5py
 import numpy as np
 import pytest
 
-from fdq_ros.converter import convert_bags
-from fdq_ros.task_spec import load_task_spec
+from fdq_ros.convert.converter import convert_bags
+from fdq_ros.spec.task_spec import load_task_spec
 
 SEED = 11
 HORIZON = 80  # long enough for the low-noise expert to lift the cube (49 steps)
@@ -24,7 +24,7 @@ LOW_DIM_KEYS = ["robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "obj
 
 @pytest.fixture(scope="module")
 def lift_dataset(tmp_path_factory):
-    from fdq_ros.collect import collect
+    from fdq_ros.tools.collect import collect
 
     root = tmp_path_factory.mktemp("roundtrip")
     res = collect(task="lift", episodes_per_level=1, levels=LEVELS, seed=SEED, horizon=HORIZON,
@@ -54,8 +54,8 @@ def test_every_command_becomes_one_transition(lift_dataset) -> None:
 def test_observations_equal_what_the_sim_published(lift_dataset) -> None:
     from bag_check import read_mcap
 
-    from fdq_ros import conversions as cv
-    from fdq_ros.sim_arm import RobosuiteArm
+    from fdq_ros.sim.arm import RobosuiteArm
+    from fdq_ros.spec import codec as cv
 
     res, _report, data, _ = lift_dataset
     spec = load_task_spec("lift")

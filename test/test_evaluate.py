@@ -14,7 +14,7 @@ import pytest
 import yaml
 from bag_check import metadata, read_rosbags
 
-from fdq_ros.sim_arm import episode_seed
+from fdq_ros.sim.arm import episode_seed
 
 REPO = Path(__file__).resolve().parent.parent
 SEED = 5
@@ -28,7 +28,7 @@ THREADS = {}
 def one_process(policy_path, tmp_path_factory):
     import torch
 
-    from fdq_ros.evaluate import evaluate_policy
+    from fdq_ros.tools.evaluate import evaluate_policy
 
     torch.set_num_threads(2)
     THREADS["before"] = torch.get_num_threads()
@@ -78,7 +78,7 @@ def test_eval_info_json_contents_and_plot(one_process):
 
 
 def test_separate_processes_with_a_bag_give_the_same_episode(one_process, policy_path, tmp_path):
-    from fdq_ros.evaluate import evaluate_policy
+    from fdq_ros.tools.evaluate import evaluate_policy
 
     bag = tmp_path / "eval_bag"
     info = evaluate_policy(policy_path, None, episodes=1, seed=SEED, horizon=HORIZON, out_dir=tmp_path / "eval",
@@ -96,8 +96,8 @@ def test_separate_processes_with_a_bag_give_the_same_episode(one_process, policy
 
 
 def test_in_process_trainer_evaluator_matches_the_topic_evaluation(one_process, policy_path):
-    from fdq_ros.evaluate import evaluate_policy_fn, make_sim_evaluator, make_trainer_evaluator
-    from fdq_ros.policy_node import LoadedPolicy
+    from fdq_core.inference import LoadedPolicy
+    from fdq_ros.sim.rollout import evaluate_policy_fn, make_sim_evaluator, make_trainer_evaluator
 
     assert make_trainer_evaluator is make_sim_evaluator
 
@@ -113,7 +113,7 @@ def test_in_process_trainer_evaluator_matches_the_topic_evaluation(one_process, 
 
 
 def test_cli_refuses_a_mismatching_task_and_a_missing_policy(policy_path, tmp_path, capsys):
-    from fdq_ros.evaluate import main
+    from fdq_ros.tools.evaluate import main
 
     assert main(["--policy", str(policy_path), "--task", "can", "--episodes", "1", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
@@ -136,7 +136,7 @@ def test_evaluate_console_script_with_params_file(policy_path, tmp_path):
     params = tmp_path / "evaluate.yaml"
     params.write_text(yaml.safe_dump({"evaluate": {"ros__parameters": {
         "policy": str(policy_path), "episodes": 1, "seed": SEED, "horizon": 3, "out": str(out)}}}))
-    proc = subprocess.run([sys.executable, "-m", "fdq_ros.evaluate", "--ros-args", "--params-file", str(params)],
+    proc = subprocess.run([sys.executable, "-m", "fdq_ros.tools.evaluate", "--ros-args", "--params-file", str(params)],
                           env=_child_env(), cwd=tmp_path, capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "success rate 0.0% (0/1)" in proc.stdout
@@ -146,7 +146,7 @@ def test_evaluate_console_script_with_params_file(policy_path, tmp_path):
 
 def test_evaluate_stops_cleanly_on_sigint_and_writes_nothing(policy_path, tmp_path):
     out = tmp_path / "eval"
-    proc = subprocess.Popen([sys.executable, "-m", "fdq_ros.evaluate", "--policy", str(policy_path), "--episodes",
+    proc = subprocess.Popen([sys.executable, "-m", "fdq_ros.tools.evaluate", "--policy", str(policy_path), "--episodes",
                              "50", "--out", str(out)], env=_child_env(), cwd=tmp_path, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
     lines = []
@@ -170,8 +170,8 @@ def test_evaluate_stops_cleanly_on_sigint_and_writes_nothing(policy_path, tmp_pa
 
 def test_a_successful_episode_is_tallied_as_success_with_sparse_return_one(spec):
     """The scripted expert (noise-free) lifts the cube: success ends the episode, sparse return 1."""
-    from fdq_ros.behavior import LiftExpert
-    from fdq_ros.evaluate import evaluate_policy_fn
+    from fdq_ros.sim.experts import LiftExpert
+    from fdq_ros.sim.rollout import evaluate_policy_fn
 
     expert = LiftExpert()
     slices, start = {}, 0

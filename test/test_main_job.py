@@ -8,12 +8,12 @@ import os
 
 import pytest
 
-from fdq_ros import main_job
+from fdq_ros.tools import main_job
 
 
 @pytest.fixture(scope="module")
 def tiny_bag(tmp_path_factory):
-    from fdq_ros.collect import collect
+    from fdq_ros.tools.collect import collect
 
     root = tmp_path_factory.mktemp("main_job_bag")
     res = collect(task="lift", episodes_per_level=1, levels=[0.1, 1.0], seed=3, horizon=60, out=root / "bag",

@@ -9,7 +9,7 @@ import pytest
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
-from fdq_ros.node_main import EXECUTOR_ENV, make_executor, spin
+from fdq_ros.nodes.runtime import EXECUTOR_ENV, make_executor, spin
 
 
 def test_default_is_the_events_executor(ros_context, monkeypatch):
@@ -67,8 +67,8 @@ def test_a_bad_executor_setting_stops_the_tools_before_they_create_anything(
         monkeypatch, tmp_path, policy_path):
     import tempfile
 
-    from fdq_ros.collect import collect
-    from fdq_ros.evaluate import evaluate_policy
+    from fdq_ros.tools.collect import collect
+    from fdq_ros.tools.evaluate import evaluate_policy
 
     monkeypatch.setenv(EXECUTOR_ENV, "bogus")
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))

@@ -14,8 +14,8 @@ import pytest
 import yaml
 from policy_helpers import observation_messages, spin_until
 
-from fdq_ros import conversions as cv
-from fdq_ros.task_spec import load_task_spec, parse_task_spec
+from fdq_ros.spec import codec as cv
+from fdq_ros.spec.task_spec import load_task_spec, parse_task_spec
 
 REPO = Path(__file__).resolve().parent.parent
 DT = 50_000_000
@@ -58,7 +58,7 @@ def _setup(ros_context, spec, policy_path, **params):
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
 
-    from fdq_ros.policy_node import PolicyNode
+    from fdq_ros.nodes.policy import PolicyNode
 
     overrides = [Parameter("policy", value=str(policy_path)), Parameter("diagnostics_period_s", value=0.2)]
     overrides += [Parameter(k, value=v) for k, v in params.items()]
@@ -82,7 +82,7 @@ def _random_obs(spec, seed=0):
 
 
 def test_answers_each_observation_with_the_policys_command(ros_context, spec, policy_path):
-    from fdq_ros.policy_node import LoadedPolicy
+    from fdq_core.inference import LoadedPolicy
 
     ref = LoadedPolicy(policy_path)
     node, peer, ex = _setup(ros_context, spec, policy_path, control_rate_hz=20)  # an int where a float is expected
@@ -187,7 +187,7 @@ class _FakePolicy:
 def test_never_publishes_nan_or_out_of_bounds_commands(ros_context, spec, kind):
     from rclpy.executors import SingleThreadedExecutor
 
-    from fdq_ros.policy_node import PolicyNode
+    from fdq_ros.nodes.policy import PolicyNode
 
     action = np.full(spec.act_dim, np.nan) if kind == "nan" else np.linspace(-5, 5, spec.act_dim)
     node = PolicyNode(spec, policy=_FakePolicy(spec, action), context=ros_context)
@@ -214,7 +214,8 @@ def test_never_publishes_nan_or_out_of_bounds_commands(ros_context, spec, kind):
 def test_refuses_a_task_spec_that_does_not_match_the_policy(ros_context, spec, policy_path):
     from rclpy.parameter import Parameter
 
-    from fdq_ros.policy_node import PolicyMismatchError, PolicyNode
+    from fdq_ros.nodes.policy import PolicyNode
+    from fdq_ros.spec.contract import PolicyMismatchError
 
     with pytest.raises(PolicyMismatchError, match=r"(?s)policy .*policy\.pt2.*task spec .*can\.yaml.*23 in the spec"):
         PolicyNode(context=ros_context, parameter_overrides=[Parameter("policy", value=str(policy_path)),
@@ -237,7 +238,7 @@ def test_refuses_a_task_spec_that_does_not_match_the_policy(ros_context, spec, p
 def test_flat_inference_paths_reproduce_the_exported_module(spec, policy_path, backend):
     import torch
 
-    from fdq_ros.policy_node import LoadedPolicy
+    from fdq_core.inference import LoadedPolicy
 
     p = LoadedPolicy(policy_path, backend=backend)
     assert p.backend == backend and p.fast_path
@@ -266,7 +267,7 @@ def test_console_script_with_params_file_answers_and_stops_on_sigint(ros_context
     params = tmp_path / "policy.yaml"
     params.write_text(yaml.safe_dump({"policy": {"ros__parameters": {
         "policy": str(policy_path), "task": "lift", "mode": "lockstep", "stale_timeout_s": 2, "num_threads": 1}}}))
-    proc = subprocess.Popen([sys.executable, "-m", "fdq_ros.policy_node", "--ros-args", "--params-file", str(params)],
+    proc = subprocess.Popen([sys.executable, "-m", "fdq_ros.nodes.policy", "--ros-args", "--params-file", str(params)],
                             env=_child_env(), cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     peer = Peer(spec, ros_context)
     ex = SingleThreadedExecutor(context=ros_context)
@@ -294,7 +295,7 @@ def test_console_script_with_params_file_answers_and_stops_on_sigint(ros_context
 
 def test_console_script_exits_2_on_a_missing_policy(tmp_path):
     t0 = time.monotonic()
-    proc = subprocess.run([sys.executable, "-m", "fdq_ros.policy_node", "--ros-args", "-p",
+    proc = subprocess.run([sys.executable, "-m", "fdq_ros.nodes.policy", "--ros-args", "-p",
                            f"policy:={tmp_path / 'nope.pt2'}"], env=_child_env(), capture_output=True, text=True,
                           timeout=120)
     assert proc.returncode == 2, proc.stderr

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from bag_check import metadata, read_mcap, read_rosbags
 
-from fdq_ros import conversions as cv
+from fdq_ros.spec import codec as cv
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -33,7 +33,7 @@ def test_recorder_writes_what_was_published_with_matching_qos(ros_context, tmp_p
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
 
-    from fdq_ros.recorder import RecorderNode
+    from fdq_ros.nodes.recorder import RecorderNode
 
     peer = Node("peer", context=ros_context)
     reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -75,7 +75,7 @@ def test_recorder_writes_what_was_published_with_matching_qos(ros_context, tmp_p
 
 
 def test_bag_writer_refuses_to_overwrite(tmp_path):
-    from fdq_ros.recorder import BagWriter, RecorderError
+    from fdq_ros.nodes.recorder import BagWriter, RecorderError
 
     (tmp_path / "exists").mkdir()
     with pytest.raises(RecorderError, match="exists already"):
@@ -91,7 +91,7 @@ def test_bag_writer_refuses_to_overwrite(tmp_path):
 
 
 def test_collect_refuses_existing_output(tmp_path):
-    from fdq_ros.collect import main
+    from fdq_ros.tools.collect import main
 
     (tmp_path / "bag").mkdir()
     assert main(["--task", "lift", "--out", str(tmp_path / "bag"), "--quiet"]) == 2
@@ -115,7 +115,7 @@ def test_sigterm_recorder_leaves_a_readable_bag(ros_context, tmp_path):
 
     out = tmp_path / "bag"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "fdq_ros.recorder", "--ros-args", "-p", "task:=lift", "-p", f"out:={out}"],
+        [sys.executable, "-m", "fdq_ros.nodes.recorder", "--ros-args", "-p", "task:=lift", "-p", f"out:={out}"],
         env=_child_env(), cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     peer = Node("peer", context=ros_context)
     pub = peer.create_publisher(PoseStamped, "/fdq/eef_pose", QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
@@ -153,7 +153,7 @@ def test_killed_recorder_loses_at_most_the_open_chunk(ros_context, tmp_path):
 
     out = tmp_path / "killed"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "fdq_ros.recorder", "--ros-args", "-p", "task:=lift", "-p", f"out:={out}",
+        [sys.executable, "-m", "fdq_ros.nodes.recorder", "--ros-args", "-p", "task:=lift", "-p", f"out:={out}",
          "-p", "compress:=false"], env=_child_env(), cwd=tmp_path, stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL)
     peer = Node("peer", context=ros_context)

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from bag_check import metadata, read_mcap, read_rosbags
 
-from fdq_ros import conversions as cv
-from fdq_ros.task_spec import load_task_spec
+from fdq_ros.spec import codec as cv
+from fdq_ros.spec.task_spec import load_task_spec
 
 LOW_DIM_KEYS = ["robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object-state"]
 SEED = 7
@@ -20,7 +20,7 @@ LEVELS = [0.1, 2.0]
 
 
 def _collect(out: Path, **kw):
-    from fdq_ros.collect import collect
+    from fdq_ros.tools.collect import collect
 
     args = dict(task="lift", episodes_per_level=1, levels=LEVELS, seed=SEED, horizon=HORIZON, progress=False,
                 domain_id=int(os.environ["ROS_DOMAIN_ID"]))
@@ -54,7 +54,7 @@ def _by_stamp(msgs):
 
 
 def test_arm_episodes_are_reproducible_on_their_own():
-    from fdq_ros.sim_arm import RobosuiteArm
+    from fdq_ros.sim.arm import RobosuiteArm
 
     arm = RobosuiteArm(load_task_spec("lift"), horizon=20, seed=3)
     a = arm.reset(3, 5)
@@ -77,7 +77,7 @@ def test_arm_episodes_are_reproducible_on_their_own():
 
 
 def test_can_first_observation_is_not_zero():
-    from fdq_ros.sim_arm import RobosuiteArm
+    from fdq_ros.sim.arm import RobosuiteArm
 
     arm = RobosuiteArm(load_task_spec("can"), horizon=10)
     s = arm.reset(0, 0)
@@ -107,7 +107,7 @@ def test_short_collection_counts_match_both_readers(lift_run):
 
 def test_bag_values_match_the_simulator_state(lift_run):
     """Replay the recorded commands in a fresh env: every recorded state must be what the sim had."""
-    from fdq_ros.sim_arm import RobosuiteArm
+    from fdq_ros.sim.arm import RobosuiteArm
 
     res, (msgs, _), _ = lift_run
     spec = load_task_spec("lift")
@@ -168,7 +168,7 @@ def _sim_with_commander(ros_context, spec, horizon):
     from rclpy.parameter import Parameter
     from sensor_msgs.msg import JointState
 
-    from fdq_ros.sim_arm import SimArmNode
+    from fdq_ros.nodes.sim_arm import SimArmNode
 
     sim = SimArmNode(spec, context=ros_context, parameter_overrides=[
         Parameter("horizon", value=horizon), Parameter("wait_for_subscribers", value=0)])
@@ -250,7 +250,8 @@ def test_realtime_mode_and_reset_service(ros_context):
     from sensor_msgs.msg import JointState
     from std_srvs.srv import Trigger
 
-    from fdq_ros.sim_arm import RESET_SERVICE, SimArmNode
+    from fdq_ros.nodes.sim_arm import SimArmNode
+    from fdq_ros.sim.arm import RESET_SERVICE
 
     spec = load_task_spec("lift")
     sim = SimArmNode(spec, context=ros_context, parameter_overrides=[
@@ -287,8 +288,8 @@ def test_realtime_mode_and_reset_service(ros_context):
 def test_sim_refuses_a_spec_it_cannot_serve(ros_context, tmp_path):
     import yaml
 
-    from fdq_ros.sim_arm import SimArmNode
-    from fdq_ros.task_spec import parse_task_spec
+    from fdq_ros.nodes.sim_arm import SimArmNode
+    from fdq_ros.spec.task_spec import parse_task_spec
 
     data = load_task_spec("lift").to_dict()
     data["observation"][0]["topic"] = "/elsewhere/eef_pose"
@@ -301,7 +302,7 @@ def test_sim_starts_once_the_spec_topics_have_listeners(ros_context):
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
 
-    from fdq_ros.sim_arm import SimArmNode
+    from fdq_ros.nodes.sim_arm import SimArmNode
 
     spec = load_task_spec("lift")
     sim = SimArmNode(spec, context=ros_context)  # wait_for_subscribers: 1 (default)

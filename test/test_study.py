@@ -10,7 +10,7 @@ import numpy as np
 
 from fdq_core.data import TransitionDataset
 from fdq_core.data.hdf5 import write_hdf5
-from fdq_ros.study import main
+from fdq_ros.tools.study import main
 
 
 def _lift_sized_dataset(path: Path, spec, n: int = 300) -> Path:

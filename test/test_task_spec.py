@@ -9,8 +9,13 @@ import numpy as np
 import pytest
 import yaml
 
-from fdq_ros import conversions as cv
-from fdq_ros.task_spec import TaskSpecError, load_task_spec, parse_task_spec, validate_field_path
+from fdq_ros.spec import codec as cv
+from fdq_ros.spec.task_spec import (
+    TaskSpecError,
+    load_task_spec,
+    parse_task_spec,
+    validate_field_path,
+)
 
 REPO = Path(__file__).resolve().parent.parent
 

@@ -14,7 +14,7 @@ from rclpy.parameter import Parameter
 from std_srvs.srv import Trigger
 
 from fdq_core.data import write_hdf5
-from fdq_ros.trainer_node import TrainerNode
+from fdq_ros.nodes.trainer import TrainerNode
 from helpers import linear_system_dataset
 
 
@@ -99,7 +99,7 @@ def test_save_and_stop_services(ros_context, dataset_path, tmp_path):
 def start_console_script(params_file):
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([os.getcwd(), *sys.path])}
     return subprocess.Popen(
-        [sys.executable, "-m", "fdq_ros.trainer_node", "--ros-args", "--params-file", str(params_file)],
+        [sys.executable, "-m", "fdq_ros.nodes.trainer", "--ros-args", "--params-file", str(params_file)],
         env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
 

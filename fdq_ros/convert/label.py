@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fdq_ros.alignment import SegmentEnd, Step, Values
+from fdq_ros.convert.align import SegmentEnd, Step, Values
 
 
 @dataclass(slots=True)

@@ -24,6 +24,8 @@ from typing import Any
 
 import numpy as np
 import yaml
+from rosbags.interfaces import Nodetype
+from rosbags.typesys import Stores, get_typestore
 
 __all__ = [
     "AlignmentSpec",
@@ -257,7 +259,6 @@ class TaskSpec:
 
 @lru_cache(maxsize=1)
 def _typestore():
-    from rosbags.typesys import Stores, get_typestore
 
     return get_typestore(Stores.ROS2_JAZZY)
 
@@ -283,7 +284,6 @@ def parse_field_path(path: str) -> list[tuple[str, int | None]]:
 
 def validate_field_path(msgtype: str, path: str) -> str:
     """Check that `path` names a numeric scalar of `msgtype`; returns its base type or raises ValueError."""
-    from rosbags.interfaces import Nodetype
 
     store = _typestore()
     if msgtype not in store.fielddefs:
@@ -592,8 +592,8 @@ def config_dirs() -> list[Path]:
     dirs: list[Path] = []
     if os.environ.get("FDQ_CONFIG_DIR"):
         dirs.append(Path(os.environ["FDQ_CONFIG_DIR"]))
-    here = Path(__file__).resolve().parent
-    dirs += [here.parent / "config", here / "config"]
+    package = Path(__file__).resolve().parents[1]  # fdq_ros/
+    dirs += [package.parent / "config", package / "config"]
     prefixes = [p for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
     prefixes.append(sys.prefix)
     dirs += [Path(p) / "share" / PACKAGE / "config" for p in prefixes]

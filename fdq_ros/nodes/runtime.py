@@ -3,10 +3,15 @@
 from __future__ import annotations
 
 import os
+import signal
 import sys
+import time
 from collections.abc import Callable
 from typing import Any
 
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 
 EXECUTOR_ENV = "FDQ_EXECUTOR"
@@ -32,15 +37,12 @@ def make_executor(context: Any = None, kind: str | None = None) -> Any:
     and the policy node's round trip in one process falls from 0.70 to 0.25 ms.
     single: rclpy's SingleThreadedExecutor, the fallback if the events executor misbehaves.
     """
-    import rclpy
 
     kind = executor_kind(kind)
     context = context if context is not None else rclpy.get_default_context()
     if kind == "events":
-        from rclpy.experimental import EventsExecutor
 
         return EventsExecutor(context=context)
-    from rclpy.executors import SingleThreadedExecutor
 
     return SingleThreadedExecutor(context=context)
 
@@ -62,8 +64,6 @@ def run_node(make_node: Callable[[], Node], name: str, args: list[str] | None = 
     `input_errors` raised while building the node (bad parameter, spec or file) are printed as one
     line naming the node and exit with status 2 instead of a traceback.
     """
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
 
     rclpy.init(args=args)
     node = None
@@ -93,9 +93,7 @@ def spin_until(executor, done: Callable[[], bool], timeout_s: float, step_s: flo
     there), so a tool waiting on its nodes stops at once instead of spinning a dead context until
     its timeout.
     """
-    import time
 
-    from rclpy.executors import ExternalShutdownException
 
     deadline = time.monotonic() + timeout_s
     while not done():
@@ -114,7 +112,6 @@ def interrupt_on_signals() -> None:
     when a tool was started with SIGINT ignored (a background job of a non-interactive shell) or is
     stopped with SIGTERM, nothing would stop it. Call before rclpy.init so rclpy chains to this.
     """
-    import signal
 
     def raise_interrupt(signum: int, _frame: object) -> None:
         raise KeyboardInterrupt(signal.Signals(signum).name)

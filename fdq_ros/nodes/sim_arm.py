@@ -9,200 +9,52 @@ topics, QoS and stamps that a real robot would give them. Two modes:
   are warned about and replaced by the spec's safe command).
 
 Everything is stamped with sim time, also published on /clock. Topic semantics and timing:
-docs/task_spec.md. `RobosuiteArm` is the ROS-free simulator wrapper (also used by benchmarks).
+docs/task_spec.md. The simulator itself, without ROS, is `fdq_ros.sim.arm.RobosuiteArm`.
 """
 
 from __future__ import annotations
 
-import logging
 import time
-from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
+from geometry_msgs.msg import PoseStamped, Vector3Stamped
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
 
-from fdq_ros.task_spec import TaskSpec, load_task_spec
-
-# Topics the sim publishes (type, frame). A task spec may use any of them as features.
-JOINT_STATES = "/fdq/joint_states"
-EEF_POSE = "/fdq/eef_pose"
-OBJECT_POSE = "/fdq/object_pose"
-EEF_TO_OBJECT = "/fdq/eef_to_object"
-OBJECT_IN_EEF = "/fdq/object_in_eef"
-TASK_STATE = "/fdq/task_state"
-CLOCK = "/clock"
-RESET_SERVICE = "/fdq/reset"
-SIM_TOPICS = {
-    CLOCK: "rosgraph_msgs/msg/Clock",
-    JOINT_STATES: "sensor_msgs/msg/JointState",
-    EEF_POSE: "geometry_msgs/msg/PoseStamped",
-    OBJECT_POSE: "geometry_msgs/msg/PoseStamped",
-    EEF_TO_OBJECT: "geometry_msgs/msg/Vector3Stamped",
-    OBJECT_IN_EEF: "geometry_msgs/msg/PoseStamped",
-    TASK_STATE: "sensor_msgs/msg/JointState",
-}
-# Order of the named scalars in /fdq/task_state (JointState.name / .position).
-TASK_STATE_NAMES = ("reward", "shaped_reward", "success", "episode", "step", "terminated", "truncated")
-# robosuite env name -> the observation-key prefix of its object.
-OBJECT_PREFIX = {"Lift": "cube", "PickPlaceCan": "Can"}
-
-
-def episode_seed(seed: int, episode: int) -> int:
-    """The RNG seed of episode `episode` under run seed `seed`: episode k is reproducible alone."""
-    return int(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, int(episode)]).generate_state(1)[0])
-
-
-def model_seed(seed: int) -> int:
-    """The seed the simulator model is built with (random object sizes), fixed per run seed."""
-    return int(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, 0xFFFFFFFF]).generate_state(1)[0])
-
-
-@dataclass
-class ArmState:
-    """The simulator state after a reset or step, in the units the topics carry."""
-
-    joint_names: list[str]
-    joint_pos: np.ndarray
-    joint_vel: np.ndarray
-    eef_pos: np.ndarray
-    eef_quat: np.ndarray  # x, y, z, w
-    obj_pos: np.ndarray
-    obj_quat: np.ndarray
-    eef_to_obj: np.ndarray  # obj_pos - eef_pos, world axes
-    obj_in_eef_pos: np.ndarray
-    obj_in_eef_quat: np.ndarray
-    reward: float  # sparse: 1.0 on success (robomimic)
-    shaped_reward: float  # robosuite reward_shaping=True
-    success: bool
-    obs: dict[str, Any] = field(repr=False, default_factory=dict)
-
-    def low_dim(self, keys: list[str]) -> np.ndarray:
-        """robomimic-style concatenation of raw robosuite observation keys (for checks)."""
-        return np.concatenate([np.asarray(self.obs[k], dtype=np.float64).reshape(-1) for k in keys])
-
-
-def _quiet_robosuite() -> None:
-    """robosuite warns at import about files fdq does not use (a private macro file, robosuite_models,
-    mink IK) and sets its logger to INFO while doing so. Without a user's own macros_private.py, a
-    stand-in that only sets its console level to ERROR is imported in its place; a user's file wins."""
-    import importlib.util
-    import sys
-    import types
-
-    if "robosuite" not in sys.modules and "robosuite.macros_private" not in sys.modules:
-        found = importlib.util.find_spec("robosuite")  # locates the package without importing it
-        locations = list(found.submodule_search_locations or []) if found else []
-        if found and not any((Path(loc) / "macros_private.py").exists() for loc in locations):
-            stand_in = types.ModuleType("robosuite.macros_private")
-            stand_in.CONSOLE_LOGGING_LEVEL = "ERROR"
-            sys.modules["robosuite.macros_private"] = stand_in
-    for name in ("robosuite_logs", "robosuite"):
-        logging.getLogger(name).setLevel(logging.ERROR)
-
-
-class RobosuiteArm:
-    """robosuite env built from a task spec; reset(seed, episode) re-seeds before every reset.
-
-    The model (e.g. Lift's cube size) is drawn once from `seed` at construction; with
-    hard_reset=False it stays for all episodes, so build the arm with the run seed you reset with.
-    """
-
-    def __init__(self, spec: TaskSpec, horizon: int | None = None, control_rate_hz: float | None = None,
-                 seed: int = 0) -> None:
-        if spec.env.suite != "robosuite":
-            raise ValueError(f"task {spec.name}: env.suite is {spec.env.suite!r}; the sim arm runs robosuite only")
-        if spec.env.name not in OBJECT_PREFIX:
-            raise ValueError(f"task {spec.name}: env.name {spec.env.name!r} is not supported; "
-                             f"use one of {sorted(OBJECT_PREFIX)}")
-        if spec.env.controller != "OSC_POSE":
-            raise ValueError(f"task {spec.name}: controller {spec.env.controller!r} is not supported; use OSC_POSE")
-        _quiet_robosuite()
-        import robosuite as suite
-        from robosuite.controllers import load_composite_controller_config
-
-        _quiet_robosuite()
-        self.spec = spec
-        self.horizon = int(horizon or spec.horizon)
-        self.control_rate_hz = float(control_rate_hz or spec.control_rate_hz)
-        cfg = load_composite_controller_config(controller="BASIC", robot=spec.env.robot)
-        kwargs = dict(
-            robots=spec.env.robot, controller_configs=cfg, has_renderer=False, has_offscreen_renderer=False,
-            use_camera_obs=False, use_object_obs=True, reward_shaping=spec.env.reward_shaping,
-            control_freq=self.control_rate_hz, horizon=self.horizon, hard_reset=False,
-            ignore_done=True,  # the node counts the horizon itself
-            # The model itself is random too (Lift's cube size is drawn at load): fix it per run seed.
-            seed=model_seed(seed),
-        )
-        kwargs.update(spec.env.options)
-        self.env = suite.make(spec.env.name, **kwargs)
-        robot = self.env.robots[0]
-        self.joint_names = list(robot.robot_joints) + list(robot.gripper["right"].joints)
-        self.prefix = OBJECT_PREFIX[spec.env.name]
-        self.action_dim = int(self.env.action_dim)
-        if self.action_dim != spec.act_dim:
-            raise ValueError(f"task {spec.name}: the env takes {self.action_dim}-D actions, the spec's command "
-                             f"has {spec.act_dim} fields")
-        self._obs: dict[str, Any] = {}
-        self._shaped = 0.0
-
-    def reset(self, seed: int, episode: int) -> ArmState:
-        """Reset to episode `episode` of run seed `seed` (bit-identical every time)."""
-        rng = np.random.default_rng(episode_seed(seed, episode))
-        # Placement samplers and robot init noise hold references to env.rng: seed it in place.
-        self.env.rng.bit_generator.state = rng.bit_generator.state
-        self.env.reset()
-        # PickPlaceCan's first observation has zeros in the object-relative keys otherwise.
-        self._obs = self.env._get_observations(force_update=True)
-        self._shaped = 0.0
-        return self.state(reward=0.0, shaped_reward=0.0)
-
-    def step(self, action: np.ndarray) -> ArmState:
-        obs, shaped, _done, _info = self.env.step(np.asarray(action, dtype=np.float64))
-        self._obs = obs
-        success = bool(self.env._check_success())
-        return self.state(reward=1.0 if success else 0.0, shaped_reward=float(shaped))
-
-    def state(self, reward: float = 0.0, shaped_reward: float = 0.0) -> ArmState:
-        import robosuite.utils.transform_utils as T
-
-        o, p = self._obs, self.prefix
-        eef_pos = np.asarray(o["robot0_eef_pos"], dtype=np.float64)
-        eef_quat = np.asarray(o["robot0_eef_quat"], dtype=np.float64)
-        obj_pos = np.asarray(o[f"{p}_pos"], dtype=np.float64)
-        obj_quat = np.asarray(o[f"{p}_quat"], dtype=np.float64)
-        if f"{p}_to_robot0_eef_pos" in o:
-            rel_pos = np.asarray(o[f"{p}_to_robot0_eef_pos"], dtype=np.float64)
-            rel_quat = np.asarray(o[f"{p}_to_robot0_eef_quat"], dtype=np.float64)
-        else:  # same formula robosuite's PickPlace uses
-            world_in_eef = T.pose_inv(T.pose2mat((eef_pos, eef_quat)))
-            rel_pos, rel_quat = T.mat2pose(T.pose_in_A_to_pose_in_B(T.pose2mat((obj_pos, obj_quat)), world_in_eef))
-        key = f"gripper_to_{p}_pos"
-        eef_to_obj = np.asarray(o[key], dtype=np.float64) if key in o else obj_pos - eef_pos
-        return ArmState(
-            joint_names=self.joint_names,
-            joint_pos=np.concatenate([o["robot0_joint_pos"], o["robot0_gripper_qpos"]]).astype(np.float64),
-            joint_vel=np.concatenate([o["robot0_joint_vel"], o["robot0_gripper_qvel"]]).astype(np.float64),
-            eef_pos=eef_pos, eef_quat=eef_quat, obj_pos=obj_pos, obj_quat=obj_quat, eef_to_obj=eef_to_obj,
-            obj_in_eef_pos=np.asarray(rel_pos, dtype=np.float64), obj_in_eef_quat=np.asarray(rel_quat, dtype=np.float64),
-            reward=float(reward), shaped_reward=float(shaped_reward),
-            success=bool(self.env._check_success()), obs=dict(o),
-        )
-
-    def close(self) -> None:
-        self.env.close()
-
-
-# ----------------------------------------------------------------------------------------------
-# The node
-# ----------------------------------------------------------------------------------------------
-
-from rclpy.node import Node  # noqa: E402  (the ROS-free part above stays importable first)
+from fdq_ros.nodes.params import declare_bool, declare_float, declare_int, declare_str
+from fdq_ros.nodes.runtime import run_node
+from fdq_ros.sim.arm import (
+    CLOCK,
+    EEF_POSE,
+    EEF_TO_OBJECT,
+    JOINT_STATES,
+    OBJECT_IN_EEF,
+    OBJECT_POSE,
+    RESET_SERVICE,
+    SIM_TOPICS,
+    TASK_STATE,
+    TASK_STATE_NAMES,
+    ArmState,
+    RobosuiteArm,
+    state_messages,
+)
+from fdq_ros.spec.codec import (
+    CommandReader,
+    FieldExtractor,
+    InvalidCommand,
+    header_stamp_ns,
+    make_joint_state,
+    validate_command,
+)
+from fdq_ros.spec.task_spec import TaskSpec, load_task_spec
 
 
 def _check_spec_against_sim(spec: TaskSpec) -> None:
     """Fail at start if the spec names a topic the sim does not publish, or a misplaced signal."""
-    from fdq_ros.conversions import FieldExtractor, make_joint_state
 
     for topic, msgtype in spec.observation_topics.items():
         if SIM_TOPICS.get(topic) != msgtype:
@@ -228,13 +80,7 @@ class SimArmNode(Node):
 
     def __init__(self, spec: TaskSpec | None = None, **kwargs: Any) -> None:
         super().__init__("sim_arm", **kwargs)
-        from geometry_msgs.msg import PoseStamped, Vector3Stamped
-        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-        from rosgraph_msgs.msg import Clock
-        from sensor_msgs.msg import JointState
-        from std_srvs.srv import Trigger
 
-        from fdq_ros.ros_params import declare_bool, declare_float, declare_int, declare_str
 
         task = declare_str(self, "task", "lift", "task name (config/<task>.yaml) or path to a task spec")
         self.mode = declare_str(self, "mode", "lockstep", "lockstep: one step per command; realtime: timer at "
@@ -278,7 +124,6 @@ class SimArmNode(Node):
         }
         # Start once the topics the task spec uses have listeners (/clock listeners are optional).
         self._start_topics = [t for t in self._pubs if t in self.spec.topics() and t != CLOCK]
-        from fdq_ros.conversions import CommandReader
 
         self._read_command = CommandReader(self.spec)  # field paths parsed once, not per command
         self._messages: dict[str, Any] = {}  # the last published message per topic, refilled each step
@@ -367,7 +212,6 @@ class SimArmNode(Node):
                                   throttle_duration_sec=self.log_throttle_s)
 
     def _on_command(self, msg: Any) -> None:
-        from fdq_ros.conversions import InvalidCommand, header_stamp_ns, validate_command
 
         self.counts["received"] += 1
         try:
@@ -448,25 +292,9 @@ class SimArmNode(Node):
     # -- publishing ---------------------------------------------------------------------------
 
     def _publish(self, s: ArmState, terminated: bool, truncated: bool) -> None:
-        from fdq_ros import conversions as cv
-
-        t = self.stamp_ns
-        old = self._messages  # refilled, not rebuilt: publish serialises at once
-        msgs = {
-            CLOCK: cv.make_clock(t, out=old.get(CLOCK)),
-            JOINT_STATES: cv.make_joint_state(t, s.joint_names, s.joint_pos, s.joint_vel, frame_id="world",
-                                              out=old.get(JOINT_STATES)),
-            EEF_POSE: cv.make_pose_stamped(t, "world", s.eef_pos, s.eef_quat, out=old.get(EEF_POSE)),
-            OBJECT_POSE: cv.make_pose_stamped(t, "world", s.obj_pos, s.obj_quat, out=old.get(OBJECT_POSE)),
-            EEF_TO_OBJECT: cv.make_vector3_stamped(t, "world", s.eef_to_obj, out=old.get(EEF_TO_OBJECT)),
-            OBJECT_IN_EEF: cv.make_pose_stamped(t, "robot0_eef", s.obj_in_eef_pos, s.obj_in_eef_quat,
-                                                out=old.get(OBJECT_IN_EEF)),
-        }
-        values = (s.reward, s.shaped_reward, float(s.success), float(self.episode), float(self.step_in_episode),
-                  float(terminated), float(truncated))
-        msgs[TASK_STATE] = cv.make_joint_state(t, TASK_STATE_NAMES, values, out=old.get(TASK_STATE))
-        self._messages = msgs
-        for topic, msg in msgs.items():  # task state last: when it arrives, the step is complete
+        self._messages = state_messages(s, self.stamp_ns, self.episode, self.step_in_episode, terminated,
+                                        truncated, out=self._messages)
+        for topic, msg in self._messages.items():  # task state last: when it arrives, the step is complete
             self._pubs[topic].publish(msg)
             self.published[topic] += 1
 
@@ -479,7 +307,6 @@ class SimArmNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """`ros2 run fdq_ros sim_arm --ros-args -p task:=lift -p mode:=realtime`."""
-    from fdq_ros.node_main import run_node
 
     run_node(SimArmNode, "sim_arm", args)  # ValueError covers bad parameters and TaskSpecError
 

@@ -5,7 +5,7 @@ message packages. Messages are yielded one at a time (never collected), so memor
 the bag. Two kinds of damage are handled here, because readers treat them very differently:
 
 - a truncated MCAP (recorder killed) makes rosbags refuse the whole file ("File end magic is
-  invalid"); `salvage=True` reads the intact prefix record by record (fdq_ros.mcap_salvage);
+  invalid"); `salvage=True` reads the intact prefix record by record (fdq_ros.convert.salvage);
 - bytes corrupted inside a chunk usually raise nothing at all: messages silently go missing. The only
   reliable signal is the per-topic message count the bag's index/metadata promises vs what was read,
   so `BagReader` counts and `integrity_problems()` compares.
@@ -18,11 +18,12 @@ from collections.abc import Collection, Iterator
 from dataclasses import dataclass
 from typing import Any
 
+import yaml
 from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.serde import SerdeError
 
-from fdq_ros.bag_source import BagInput
-from fdq_ros.mcap_salvage import McapSalvager, SalvageInfo
+from fdq_ros.convert.salvage import McapSalvager, SalvageInfo
+from fdq_ros.convert.sources import BagInput
 
 TRUNCATION_MARKERS = ("end magic", "magic is invalid", "unexpected end", "could not read", "eof")
 
@@ -215,7 +216,6 @@ class BagReader:
         """rosbag2_bagfile_information of metadata.yaml, {} without one (or if unreadable)."""
         if not self.bag.has_metadata:
             return {}
-        import yaml
 
         try:
             meta = yaml.safe_load((self.bag.path / "metadata.yaml").read_text())

@@ -14,6 +14,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import zstandard
+from mcap.records import Channel, Chunk, Schema
+from mcap.records import Message as McapMessage
+from mcap.stream_reader import StreamReader, breakup_chunk
 from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
 
 
@@ -47,7 +51,6 @@ class McapSalvager:
         self.info = SalvageInfo(bytes_total=path.stat().st_size)
         self._unzstd = None
         if message_compressed:
-            import zstandard
 
             self._unzstd = zstandard.ZstdDecompressor().decompress
 
@@ -78,8 +81,6 @@ class McapSalvager:
             pass
 
     def _handle(self, state: _State, record: Any, decode: set[str] | None) -> Iterator[tuple[str, int, Any]]:
-        from mcap.records import Channel, Schema
-        from mcap.records import Message as McapMessage
 
         if isinstance(record, Schema):
             self._register_schema(state, record)
@@ -98,8 +99,6 @@ class McapSalvager:
             yield topic, record.log_time, msg
 
     def _records(self, state: _State, decode: set[str] | None) -> Iterator[tuple[str, int, Any]]:
-        from mcap.records import Chunk
-        from mcap.stream_reader import StreamReader, breakup_chunk
 
         info = self.info
         with self.path.open("rb") as stream:

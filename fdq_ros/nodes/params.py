@@ -10,6 +10,7 @@ from collections.abc import Sequence
 
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 
 
 def declare_float(node: Node, name: str, default: float, description: str) -> float:
@@ -42,7 +43,6 @@ def declare_str(node: Node, name: str, default: str, description: str,
 
 
 def declare_str_list(node: Node, name: str, default: Sequence[str], description: str) -> list[str]:
-    from rclpy.parameter import Parameter
 
     desc = ParameterDescriptor(description=description)
     value = node.declare_parameter(name, Parameter.Type.STRING_ARRAY if not default else list(default), desc).value

@@ -10,15 +10,12 @@ every time (the sim arm seeds each reset from (s, k)), so any episode can be re-
     ros2 run fdq_ros evaluate --ros-args -p policy:=runs/lift/policy.pt2 -p episodes:=20 -p out:=runs/lift/eval
 
 One process (default): sim arm, policy node and an episode monitor on one executor
-(fdq_ros.node_main.make_executor: rclpy's EventsExecutor unless FDQ_EXECUTOR=single).
+(fdq_ros.nodes.runtime.make_executor: rclpy's EventsExecutor unless FDQ_EXECUTOR=single).
 `--processes`: the sim arm and the policy node each run as their own process (`python -m
-fdq_ros.sim_arm --ros-args -p ...`), this process only watches /fdq/task_state (and records).
+fdq_ros.nodes.sim_arm --ros-args -p ...`), this process only watches /fdq/task_state (and records).
 
-Python API: `evaluate_policy(...) -> dict` (the eval_info.json content), and for the trainer
-`make_sim_evaluator(task, episodes, seed)` (alias `make_trainer_evaluator`) ->
-`Callable[[policy_fn], dict[str, float]]`, which runs
-the simulator in-process WITHOUT ROS topics (same observation assembly and seeding; no discovery or
-start-up cost per call; per step the simulator dominates either way).
+Python API: `evaluate_policy(...) -> dict` (the eval_info.json content). The in-process evaluator
+without topics (for the trainer) is fdq_ros.sim.rollout.make_sim_evaluator.
 """
 
 from __future__ import annotations
@@ -33,196 +30,46 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter as P
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_srvs.srv import Trigger
 
 from fdq_core.atomic import atomic_write_text
-from fdq_ros.node_main import close_nodes, executor_kind, make_executor, spin_until
-from fdq_ros.task_spec import TaskSpec, TaskSpecError, load_task_spec
+from fdq_core.export import load_policy
+from fdq_core.plots import save_figure
+from fdq_core.progress import progress_bar
+from fdq_ros.nodes.params import declare_bool, declare_int, declare_str
+from fdq_ros.nodes.policy import PolicyNode
+from fdq_ros.nodes.recorder import RecorderNode
+from fdq_ros.nodes.runtime import (
+    close_nodes,
+    executor_kind,
+    interrupt_on_signals,
+    make_executor,
+    spin_until,
+)
+from fdq_ros.nodes.sim_arm import SimArmNode
+from fdq_ros.sim.arm import RESET_SERVICE
+from fdq_ros.sim.rollout import EpisodeTally, aggregate, task_values
+from fdq_ros.spec.codec import message_class
+from fdq_ros.spec.contract import PolicyMismatchError, check_policy_matches_spec, spec_from_metadata
+from fdq_ros.spec.task_spec import TaskSpec, TaskSpecError, load_task_spec
 
 EVAL_INFO = "eval_info.json"
 EVAL_PLOT = "eval.png"
-PolicyFn = Callable[[np.ndarray], np.ndarray]
 
 
 class EvaluationError(RuntimeError):
     """The closed loop did not run to the end (a process died, nothing moved, nodes never connected)."""
-
-
-# --------------------------------------------------------------------------------------------
-# Episode bookkeeping (shared by the topic-based and the in-process evaluation)
-# --------------------------------------------------------------------------------------------
-
-
-class EpisodeTally:
-    """Accumulates one record per episode from per-step task-state values."""
-
-    def __init__(self, run_seed: int) -> None:
-        self.run_seed = int(run_seed)
-        self.current: dict[int, dict[str, Any]] = {}
-        self.finished: list[dict[str, Any]] = []
-        self.steps = 0
-
-    def add(self, episode: int, step: int, reward: float, sparse: float, shaped: float, success: bool,
-            terminated: bool, truncated: bool) -> dict[str, Any] | None:
-        """One task-state sample; returns the episode record when it ends."""
-        from fdq_ros.sim_arm import episode_seed
-
-        rec = self.current.get(episode)
-        if rec is None:
-            rec = self.current[episode] = {
-                "episode": int(episode), "seed": episode_seed(self.run_seed, episode), "run_seed": self.run_seed,
-                "success": False, "return": 0.0, "sparse_return": 0.0, "shaped_return": 0.0, "length": 0,
-                "terminated": False, "truncated": False}
-        if step > 0:  # the reset state carries no reward
-            rec["return"] += float(reward)
-            rec["sparse_return"] += float(sparse)
-            rec["shaped_return"] += float(shaped)
-            rec["length"] = int(step)
-            self.steps += 1
-        rec["success"] = bool(rec["success"] or success)
-        if terminated or truncated:
-            rec["terminated"], rec["truncated"] = bool(terminated), bool(truncated)
-            self.finished.append(self.current.pop(episode))
-            return rec
-        return None
-
-
-def aggregate(per_episode: Sequence[dict[str, Any]]) -> dict[str, float]:
-    """Success rate and mean/std/min/max of returns and lengths over episodes."""
-    out: dict[str, float] = {"episodes": len(per_episode)}
-    if not per_episode:
-        return out
-    out["success_rate"] = float(np.mean([e["success"] for e in per_episode]))
-    out["successes"] = int(sum(e["success"] for e in per_episode))
-    for key in ("return", "sparse_return", "shaped_return", "length"):
-        v = np.asarray([e[key] for e in per_episode], dtype=np.float64)
-        out[f"{key}_mean"], out[f"{key}_std"] = float(v.mean()), float(v.std())
-        out[f"{key}_min"], out[f"{key}_max"] = float(v.min()), float(v.max())
-    return out
-
-
-def _signal_keys(spec: TaskSpec) -> tuple[Any, Any, Any, Any, Any, Any]:
-    sig = spec.signals
-    return (spec.reward.signal, sig.get("shaped_reward"), sig.get("step"), sig.get("terminated"),
-            sig.get("truncated"), spec.success)
-
-
-def _task_values(spec: TaskSpec, msg: Any) -> tuple[int, int, float, float, float, bool, bool, bool]:
-    """(episode, step, reward, sparse, shaped, success, terminated, truncated) of one task-state message."""
-    from fdq_ros.conversions import extract_signal
-
-    reward_sig, shaped_sig, step_sig, term_sig, trunc_sig, success_sig = _signal_keys(spec)
-    success = extract_signal(msg, success_sig) > 0.5
-    sparse = 1.0 if success else 0.0
-    reward = extract_signal(msg, reward_sig) if reward_sig is not None else sparse
-    shaped = extract_signal(msg, shaped_sig) if shaped_sig is not None else reward
-    step = int(extract_signal(msg, step_sig)) if step_sig is not None else 1
-    term = extract_signal(msg, term_sig) > 0.5 if term_sig is not None else False
-    trunc = extract_signal(msg, trunc_sig) > 0.5 if trunc_sig is not None else False
-    return int(extract_signal(msg, spec.episode)), step, reward, sparse, shaped, success, term, trunc
-
-
-# --------------------------------------------------------------------------------------------
-# In-process evaluation without topics (for the trainer's periodic evaluation)
-# --------------------------------------------------------------------------------------------
-
-
-def state_messages(spec: TaskSpec, state: Any, stamp_ns: int, episode: int, step: int, terminated: bool,
-                   truncated: bool) -> dict[str, Any]:
-    """The messages the sim arm node publishes for one state (observation topics + task state)."""
-    from fdq_ros import conversions as cv
-    from fdq_ros import sim_arm as sa
-
-    s, t = state, stamp_ns
-    msgs = {
-        sa.JOINT_STATES: lambda: cv.make_joint_state(t, s.joint_names, s.joint_pos, s.joint_vel, frame_id="world"),
-        sa.EEF_POSE: lambda: cv.make_pose_stamped(t, "world", s.eef_pos, s.eef_quat),
-        sa.OBJECT_POSE: lambda: cv.make_pose_stamped(t, "world", s.obj_pos, s.obj_quat),
-        sa.EEF_TO_OBJECT: lambda: cv.make_vector3_stamped(t, "world", s.eef_to_obj),
-        sa.OBJECT_IN_EEF: lambda: cv.make_pose_stamped(t, "robot0_eef", s.obj_in_eef_pos, s.obj_in_eef_quat),
-    }
-    out = {topic: msgs[topic]() for topic in spec.observation_topics}
-    values = (s.reward, s.shaped_reward, float(s.success), float(episode), float(step), float(terminated),
-              float(truncated))
-    out[sa.TASK_STATE] = cv.make_joint_state(t, sa.TASK_STATE_NAMES, values)
-    return out
-
-
-def evaluate_policy_fn(policy_fn: PolicyFn, task: str | TaskSpec, episodes: int = 5, seed: int = 0,
-                       horizon: int = 0, first_episode: int = 0, arm: Any = None) -> dict[str, Any]:
-    """Run `episodes` episodes in-process (no ROS topics) with the sim arm's seeding and observation
-    assembly; returns {"per_episode": [...], "aggregated": {...}} like evaluate_policy."""
-    from fdq_ros import conversions as cv
-    from fdq_ros.sim_arm import TASK_STATE, RobosuiteArm
-
-    spec = task if isinstance(task, TaskSpec) else load_task_spec(task)
-    own_arm = arm is None
-    if own_arm:
-        arm = RobosuiteArm(spec, horizon=horizon or None, seed=seed)
-    extractor = cv.ObservationExtractor(spec)
-    tally = EpisodeTally(seed)
-    dt_ns = int(round(1e9 / arm.control_rate_hz))
-    tick = 0
-    t0 = time.perf_counter()
-    try:
-        for k in range(first_episode, first_episode + episodes):
-            state, step = arm.reset(seed, k), 0
-            terminated = truncated = False
-            while True:
-                tick += 1
-                msgs = state_messages(spec, state, tick * dt_ns, k, step, terminated, truncated)
-                if tally.add(*_task_values(spec, msgs[TASK_STATE])) is not None:
-                    break
-                obs = extractor.assemble(msgs).astype(np.float32)
-                action, _problem = cv.validate_command(np.asarray(policy_fn(obs), dtype=np.float64).reshape(-1), spec)
-                if action is None:
-                    action = spec.command.safe_command
-                state, step = arm.step(action), step + 1
-                terminated = state.success and spec.success_ends_episode
-                truncated = (not terminated) and step >= arm.horizon
-    finally:
-        if own_arm:
-            arm.close()
-    agg = aggregate(tally.finished)
-    agg["wall_s"] = time.perf_counter() - t0
-    return {"per_episode": tally.finished, "aggregated": agg}
-
-
-def make_sim_evaluator(task: str | TaskSpec, episodes: int = 5, seed: int = 0,
-                       horizon: int = 0) -> Callable[[PolicyFn], dict[str, float]]:
-    """A `fdq_core.training.Trainer` evaluator: policy_fn -> {"eval/success_rate", "eval/return_mean", ...}.
-
-    Runs the simulator in this process without ROS topics (the simulator is built once and reused);
-    the same episodes (seed, 0..episodes-1) every call, so evaluations are comparable across steps.
-    """
-    spec = task if isinstance(task, TaskSpec) else load_task_spec(task)
-    holder: dict[str, Any] = {}
-
-    def evaluate(policy_fn: PolicyFn) -> dict[str, float]:
-        from fdq_ros.sim_arm import RobosuiteArm
-
-        if "arm" not in holder:
-            holder["arm"] = RobosuiteArm(spec, horizon=horizon or None, seed=seed)
-        agg = evaluate_policy_fn(policy_fn, spec, episodes, seed, arm=holder["arm"])["aggregated"]
-        return {f"eval/{k}": float(v) for k, v in agg.items()
-                if k in ("success_rate", "return_mean", "return_std", "sparse_return_mean", "shaped_return_mean",
-                         "shaped_return_std", "length_mean")}
-
-    return evaluate
-
-
-make_trainer_evaluator = make_sim_evaluator  # the name the trainer node uses
-
-
-# --------------------------------------------------------------------------------------------
-# Over topics
-# --------------------------------------------------------------------------------------------
-
-from rclpy.node import Node  # noqa: E402
 
 
 class EpisodeMonitor(Node):
@@ -230,8 +77,6 @@ class EpisodeMonitor(Node):
 
     def __init__(self, spec: TaskSpec, run_seed: int, subscribe_now: bool = True, **kwargs: Any) -> None:
         super().__init__("evaluate", **kwargs)
-        from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 
         self.spec = spec
@@ -249,7 +94,6 @@ class EpisodeMonitor(Node):
         self.diagnostics_received = 0
 
     def subscribe_task_state(self) -> None:
-        from fdq_ros.conversions import message_class
 
         if self._task_sub is None:
             self._task_sub = self.create_subscription(message_class(self.spec.episode.type), self.task_topic,
@@ -258,7 +102,7 @@ class EpisodeMonitor(Node):
     def _on_task_state(self, msg: Any) -> None:
         self.task_messages += 1
         self.last_progress = time.monotonic()
-        self.tally.add(*_task_values(self.spec, msg))
+        self.tally.add(*task_values(self.spec, msg))
 
     def _on_diagnostics(self, msg: Any) -> None:
         for status in msg.status:
@@ -271,9 +115,7 @@ class EpisodeMonitor(Node):
 
 
 def _call_reset(executor: Any, node: Node, timeout_s: float, procs: dict[str, subprocess.Popen]) -> None:
-    from std_srvs.srv import Trigger
 
-    from fdq_ros.sim_arm import RESET_SERVICE
 
     client = node.create_client(Trigger, RESET_SERVICE)
     try:
@@ -295,7 +137,7 @@ def _node_on(node: Node, topic: str, name: str, kind: str) -> bool:
 
 def _child_env(domain_id: int | None) -> dict[str, str]:
     env = dict(os.environ)
-    root = str(Path(__file__).resolve().parent.parent)
+    root = str(Path(__file__).resolve().parents[2])
     env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     env.pop("RMW_IMPLEMENTATION", None)
@@ -329,15 +171,12 @@ def plot_evaluation(info: dict[str, Any], out_png: str | os.PathLike) -> Path:
     fig.suptitle(f"{info.get('task', '')}: success {100 * agg.get('success_rate', float('nan')):.0f}% over "
                  f"{agg.get('episodes', 0)} episodes (seed {info.get('seed')})", fontsize=10)
     fig.tight_layout()
-    from fdq_core.plots import save_figure
 
     return save_figure(fig, out_png, dpi=100)
 
 
 def _resolve_spec(policy_path: str, task: str | TaskSpec | None) -> tuple[TaskSpec, dict[str, Any]]:
     """The task spec to evaluate on (given, or embedded in the policy), checked against the policy."""
-    from fdq_core.export import load_policy
-    from fdq_ros.policy_node import check_policy_matches_spec, spec_from_metadata
 
     if not os.path.isfile(policy_path):
         raise FileNotFoundError(f"policy file {policy_path} does not exist")
@@ -371,7 +210,6 @@ def evaluate_policy(policy_path: str | os.PathLike, task: str | TaskSpec | None 
     The topic names are fixed by the spec: two evaluations at once need different domain_ids. torch's
     thread count (the in-process policy node runs with 1) is restored on return.
     """
-    import rclpy
     import torch
 
     torch_threads = torch.get_num_threads()  # the in-process policy node sets 1 thread: restored at the end
@@ -406,10 +244,7 @@ def evaluate_policy(policy_path: str | os.PathLike, task: str | TaskSpec | None 
     completed = False
     t0 = time.monotonic()
     try:
-        from rclpy.parameter import Parameter as P
 
-        from fdq_ros.recorder import RecorderNode
-        from fdq_ros.sim_arm import SimArmNode
 
         monitor = EpisodeMonitor(spec, seed, context=context)
         nodes.append(monitor)
@@ -424,16 +259,15 @@ def evaluate_policy(policy_path: str | os.PathLike, task: str | TaskSpec | None 
             spec_file.write_text(spec.to_yaml())
             env = _child_env(domain_id)
             ros = ["--ros-args", "--log-level", "warn"]
-            sim_cmd = [sys.executable, "-m", "fdq_ros.sim_arm", *ros, "-p", f"task:={spec_file}",
+            sim_cmd = [sys.executable, "-m", "fdq_ros.nodes.sim_arm", *ros, "-p", f"task:={spec_file}",
                        *[a for k, v in sim_params.items() for a in ("-p", f"{k}:={v}")],
                        "-p", "wait_for_subscribers:=0"]
-            pol_cmd = [sys.executable, "-m", "fdq_ros.policy_node", *ros, "-p", f"policy:={policy_path}",
+            pol_cmd = [sys.executable, "-m", "fdq_ros.nodes.policy", *ros, "-p", f"policy:={policy_path}",
                        "-p", f"task:={spec_file}", "-p", "mode:=lockstep", "-p", "diagnostics_period_s:=0.5"]
             for name, cmd in (("sim_arm", sim_cmd), ("policy", pol_cmd)):
                 procs[name] = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                                text=True, start_new_session=True)
         else:
-            from fdq_ros.policy_node import PolicyNode
 
             sim = SimArmNode(spec, context=context, parameter_overrides=[
                 *[P(k, value=v) for k, v in sim_params.items()], P("wait_for_subscribers", value=0)])
@@ -580,7 +414,6 @@ def _stop(procs: dict[str, subprocess.Popen]) -> dict[str, int]:
 
 
 def _progress(total: int, name: str, enabled: bool) -> Any:
-    from fdq_core.progress import progress_bar
 
     return progress_bar(total, f"evaluate {name}", "ep", enabled=enabled)
 
@@ -603,9 +436,7 @@ _PARAMS = {  # name: (default, description)
 
 
 def _ros_parameters(argv: list[str]) -> dict[str, Any]:
-    import rclpy
 
-    from fdq_ros.ros_params import declare_bool, declare_int, declare_str
 
     ctx = rclpy.context.Context()
     rclpy.init(args=["fdq-evaluate", *argv], context=ctx)
@@ -652,13 +483,10 @@ def main(argv: list[str] | None = None) -> int:
         print("evaluate: set the policy (--policy or -p policy:=...)", file=sys.stderr)
         return 2
     out = p["out"] or str(Path(p["policy"]).resolve().parent / "eval")
-    from rclpy.executors import ExternalShutdownException
 
-    from fdq_ros.node_main import interrupt_on_signals
 
     interrupt_on_signals()
 
-    from fdq_ros.policy_node import PolicyMismatchError
 
     try:
         info = evaluate_policy(p["policy"], p["task"] or None, episodes=p["episodes"], seed=p["seed"], out_dir=out,

@@ -29,10 +29,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from fdq_ros.task_spec import FeatureSpec, SignalSpec, TaskSpec, parse_field_path
+from fdq_ros.spec.task_spec import FeatureSpec, SignalSpec, TaskSpec, parse_field_path
 
 if TYPE_CHECKING:
-    from fdq_ros.task_spec import CommandSpec
+    from fdq_ros.spec.task_spec import CommandSpec
 
 __all__ = [
     "CommandBuilder",

@@ -1,6 +1,6 @@
 """fdq-collect: N episodes per noise level of sim arm + behaviour + recorder into one rosbag2 bag.
 
-Why one process, one executor (fdq_ros.node_main.make_executor): lock-step over real topics is deterministic and as
+Why one process, one executor (fdq_ros.nodes.runtime.make_executor): lock-step over real topics is deterministic and as
 fast as the simulator; the data still goes through the same publishers, QoS, stamps and recorder a
 real robot run would. The bag appears under --out only when complete (written in a temporary
 directory next to it, then renamed); an episodes.json next to metadata.yaml lists per-episode
@@ -22,8 +22,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from fdq_ros.behavior import DEFAULT_LEVELS
-from fdq_ros.node_main import close_nodes, executor_kind, make_executor, spin_until
+import rclpy
+from rclpy.parameter import Parameter
+
+from fdq_core.progress import progress_bar
+from fdq_ros.nodes.behavior import BehaviorNode
+from fdq_ros.nodes.recorder import RecorderError, RecorderNode
+from fdq_ros.nodes.runtime import close_nodes, executor_kind, make_executor, spin_until
+from fdq_ros.nodes.sim_arm import SimArmNode
+from fdq_ros.sim.experts import DEFAULT_LEVELS, level_of
+from fdq_ros.spec.task_spec import TaskSpecError, load_task_spec
 
 
 @dataclass
@@ -60,13 +68,7 @@ def collect(task: str, episodes_per_level: int, out: str | Path, levels: list[fl
             seed: int = 0, epsilon: float = 0.0, horizon: int = 0, compress: bool = True,
             progress: bool = True, domain_id: int | None = None, context: Any = None) -> CollectResult:
     """Run the collection in this process and return what was recorded (raises on any problem)."""
-    import rclpy
-    from rclpy.parameter import Parameter
 
-    from fdq_ros.behavior import BehaviorNode, level_of
-    from fdq_ros.recorder import RecorderError, RecorderNode
-    from fdq_ros.sim_arm import SimArmNode
-    from fdq_ros.task_spec import load_task_spec
 
     spec = load_task_spec(task)
     levels = list(levels) if levels else list(DEFAULT_LEVELS.get(spec.name, (0.0,)))
@@ -172,7 +174,6 @@ def _expected_counts(sim: Any, behavior: Any, recorder: Any) -> dict[str, int]:
 
 
 def _progress(total: int, name: str, enabled: bool) -> Any:
-    from fdq_core.progress import progress_bar
 
     return progress_bar(total, f"collect {name}", "ep", enabled=enabled)
 
@@ -198,8 +199,6 @@ def main(argv: list[str] | None = None) -> int:
         levels = [float(v) for v in args.levels.split(",")] if args.levels else None
     except ValueError:
         parser.error(f"--levels must be comma-separated numbers, got {args.levels!r}")
-    from fdq_ros.recorder import RecorderError
-    from fdq_ros.task_spec import TaskSpecError
 
     try:
         res = collect(args.task, args.episodes_per_level, args.out, levels=levels, seed=args.seed,

@@ -26,7 +26,12 @@ from typing import Any
 import numpy as np
 
 from fdq_core.atomic import atomic_write_text
+from fdq_core.cli import rank_table
+from fdq_core.data.hdf5 import read_hdf5
+from fdq_core.metrics import read_metrics
 from fdq_core.sweep import BACKENDS, Cell, cell_dir, load_results, pending, run_sweep
+from fdq_core.training import TrainConfig, Trainer
+from fdq_ros.sim.rollout import make_sim_evaluator
 
 EVAL_KEYS = ("eval/success_rate", "eval/return_mean")
 
@@ -34,10 +39,6 @@ EVAL_KEYS = ("eval/success_rate", "eval/return_mean")
 def run_cell(cell: Cell, run_dir: Path, datasets: dict[str, str], task: str, steps: int, eval_episodes: int,
              eval_interval: int, eval_seed: int) -> dict[str, Any]:
     """Train one cell (resuming if its run directory holds a checkpoint) and summarise its evaluations."""
-    from fdq_core.data.hdf5 import read_hdf5
-    from fdq_core.metrics import read_metrics
-    from fdq_core.training import TrainConfig, Trainer
-    from fdq_ros.evaluate import make_sim_evaluator
 
     started = time.perf_counter()
     dataset = read_hdf5(datasets[cell.condition])
@@ -196,7 +197,6 @@ def plot_report(results: Sequence[dict[str, Any]], rows: Sequence[dict[str, Any]
 def rank_rows(root: str | Path, results: Sequence[dict[str, Any]], samples: int = 512) -> list[dict[str, Any]]:
     """Trunk-feature rank of every finished run's final critic on its own dataset (the paper's Table 1),
     mean and std over seeds per cell."""
-    from fdq_core.cli import rank_table
 
     by_dataset: dict[str, list[dict[str, Any]]] = defaultdict(list)
     for r in results:

@@ -20,271 +20,27 @@ observation; after `stale_timeout_s` it either stops commanding or sends the spe
 from __future__ import annotations
 
 import math
-import os
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from fdq_ros.task_spec import TaskSpec, TaskSpecError, load_task_spec, parse_task_spec
+from fdq_core.inference import LoadedPolicy
+from fdq_ros.nodes.params import declare_float, declare_int, declare_str
+from fdq_ros.nodes.runtime import run_node
+from fdq_ros.spec import codec as cv
+from fdq_ros.spec.contract import check_policy_matches_spec, spec_from_metadata
+from fdq_ros.spec.extractor import TopicExtractor
+from fdq_ros.spec.task_spec import TaskSpec, TaskSpecError, load_task_spec
 
 DIAGNOSTICS_TOPIC = "/diagnostics"
 MODES = ("lockstep", "timer")
 ON_STALE = ("stop", "safe_command")
 
-
-class PolicyMismatchError(ValueError):
-    """The task spec does not describe the observation/action the policy was trained on."""
-
-
-def spec_from_metadata(meta: dict[str, Any], source: str) -> TaskSpec | None:
-    """The task spec embedded in an exported policy's metadata (None if it has none)."""
-    text = meta.get("task_spec")
-    if not text:
-        return None
-    import yaml
-
-    data = yaml.safe_load(text) if isinstance(text, str) else text
-    return parse_task_spec(data, source=f"{source} (embedded task spec)")
-
-
-def check_policy_matches_spec(meta: dict[str, Any], spec: TaskSpec, policy_path: str) -> None:
-    """Raise PolicyMismatchError naming both sides if the spec is not the one the policy was trained on."""
-    where = f"policy {policy_path} and task spec {spec.source} ({spec.name})"
-    problems = []
-    if int(meta.get("obs_dim", -1)) != spec.obs_dim:
-        problems.append(f"observation has {meta.get('obs_dim')} values in the policy, {spec.obs_dim} in the spec")
-    if int(meta.get("act_dim", -1)) != spec.act_dim:
-        problems.append(f"action has {meta.get('act_dim')} values in the policy, {spec.act_dim} in the spec")
-    names = meta.get("feature_names")
-    if names is not None and list(names) != spec.feature_names:
-        diff = [(i, a, b) for i, (a, b) in enumerate(zip(names, spec.feature_names, strict=False)) if a != b]
-        first = f"; first difference at [{diff[0][0]}]: policy {diff[0][1]!r} vs spec {diff[0][2]!r}" if diff else ""
-        problems.append(f"feature names differ (policy: {len(names)}, spec: {len(spec.feature_names)}){first}")
-    fp = meta.get("task_spec_fingerprint")
-    if fp and not problems and fp != spec.fingerprint():
-        problems.append(f"task spec fingerprint differs (policy {fp[:12]}, spec {spec.fingerprint()[:12]}): "
-                        "topics, types, fields, bounds or control rate changed")
-    if problems:
-        raise PolicyMismatchError(f"{where} do not match: " + "; ".join(problems)
-                                  + " -> use the task spec the policy was trained with (leave `task` empty to "
-                                    "use the one embedded in the policy) or retrain")
-
-
-def _np_expand(x: Any, sizes: Sequence[int]) -> Any:
-    off = len(sizes) - x.ndim
-    shape = tuple(x.shape[i - off] if s == -1 else s for i, s in enumerate(sizes))
-    return x if shape == x.shape else np.broadcast_to(x, shape)
-
-
-def _np_unsqueeze(x: Any, d: int) -> Any:
-    d = d if d >= 0 else d + x.ndim + 1
-    return x.reshape(x.shape[:d] + (1,) + x.shape[d:])
-
-
-def _mm(a: Any, b: Any) -> Any:
-    """matmul (with batch broadcasting) without BLAS."""
-    if a.ndim == 1 or b.ndim == 1:
-        return np.matmul(a, b)
-    return np.einsum("...ij,...jk->...ik", a, b)
-
-
-def _np_clamp(x: Any, lo: float | None = None, hi: float | None = None) -> Any:
-    return np.clip(x, -np.inf if lo is None else lo, np.inf if hi is None else hi).astype(x.dtype, copy=False)
-
-
-# aten op (as exported by torch.export for an MLP policy) -> numpy equivalent, default arguments only.
-_NUMPY_OPS: dict[str, Callable[..., Any]] = {
-    "aten.sub.Tensor": np.subtract, "aten.add.Tensor": np.add, "aten.mul.Tensor": np.multiply,
-    "aten.div.Tensor": np.divide, "aten.unsqueeze.default": lambda x, d: _np_unsqueeze(x, d), "aten.expand.default": _np_expand,
-    # Products through einsum's own loops, not BLAS: as fast for these sizes, and OpenBLAS' worker
-    # threads (not limited by torch.set_num_threads) cost ~0.5 ms per wake-up in a busy executor.
-    "aten.baddbmm.default": lambda bias, a, b: bias + _mm(a, b), "aten.addmm.default": lambda bias, a, b: bias + _mm(a, b),
-    "aten.mm.default": lambda a, b: _mm(a, b), "aten.bmm.default": lambda a, b: _mm(a, b),
-    "aten.matmul.default": lambda a, b: _mm(a, b),
-    "aten.linear.default": lambda x, w, b=None: _mm(x, w.T) if b is None else _mm(x, w.T) + b,
-    "aten.t.default": np.transpose, "aten.permute.default": np.transpose,
-    "aten.relu.default": lambda x: np.maximum(x, x.dtype.type(0)), "aten.tanh.default": np.tanh,
-    "aten.sigmoid.default": lambda x: 1 / (1 + np.exp(-x)),
-    "aten.select.int": lambda x, dim, i: x[(slice(None),) * (dim % x.ndim) + (i,)],
-    "aten.clamp.default": _np_clamp, "aten.view.default": np.reshape, "aten.reshape.default": np.reshape,
-    "aten.squeeze.dim": np.squeeze,
-}
-
-
-def flat_program(gm: Any, backend: str = "torch") -> Callable[[Any], Any] | None:
-    """The exported program's graph as one flat Python function of a (1, obs_dim) input, or None.
-
-    Why: calling the unlifted `torch.export` module costs 3-4x the arithmetic of a small MLP (pytree
-    flattening, input guards, module attribute lookups per call). This compiles the same aten ops, in
-    the same order, on the same tensors into straight-line code; LoadedPolicy checks it returns
-    bit-identical outputs before using it. The input guards are skipped: the caller owns the input
-    buffer and its shape. backend="numpy" maps each aten op to its numpy equivalent (a float32 numpy
-    input; lower per-op overhead than torch for a small MLP); only the ops in _NUMPY_OPS with
-    default arguments are known, anything else returns None. LoadedPolicy accepts it only within
-    float32 rounding of the exported module (matmuls sum in another order: not bit-identical).
-    """
-    import torch
-
-    env: dict[str, Any] = {}
-    names: dict[Any, str] = {}
-    lines: list[str] = []
-    placeholder = None
-
-    def const(value: Any) -> str:
-        key = f"k{len(env)}"
-        env[key] = value
-        return key
-
-    def arg(a: Any) -> str:
-        if isinstance(a, torch.fx.Node):
-            return names[a]
-        if isinstance(a, (list, tuple)):
-            if any(isinstance(v, torch.fx.Node) for v in a):
-                inner = ", ".join(arg(v) for v in a)
-                return f"[{inner}]" if isinstance(a, list) else f"({inner},)"
-            return const(a)
-        return const(a)
-
-    try:
-        for node in gm.graph.nodes:
-            if node.op == "placeholder":
-                if placeholder is not None:
-                    return None
-                placeholder = names[node] = "x"
-            elif node.op == "get_attr":
-                obj = gm
-                for part in str(node.target).split("."):
-                    obj = getattr(obj, part)
-                if not isinstance(obj, torch.Tensor):
-                    return None
-                names[node] = const(obj.detach().cpu().numpy().copy() if backend == "numpy" else obj)
-            elif node.op == "call_module":
-                if node.target != "_guards_fn":
-                    return None
-                names[node] = const(None)
-            elif node.op == "call_function":
-                if backend == "numpy":
-                    fn = _NUMPY_OPS.get(str(node.target))
-                    if node.kwargs or str(node.target) in ("aten.sub.Tensor", "aten.add.Tensor") and len(node.args) > 2:
-                        return None  # alpha / out / memory-format arguments: not mapped
-                else:
-                    fn = getattr(node.target, "_op", None)
-                if fn is None:
-                    return None
-                args = [arg(a) for a in node.args] + [f"{k}={arg(v)}" for k, v in node.kwargs.items()]
-                names[node] = f"v{len(lines)}"
-                lines.append(f"    {names[node]} = {const(fn)}({', '.join(args)})")
-            elif node.op == "output":
-                out = node.args[0]
-                while isinstance(out, (list, tuple)) and len(out) == 1:
-                    out = out[0]
-                if not isinstance(out, torch.fx.Node):
-                    return None
-                lines.append(f"    return {names[out]}")
-            else:
-                return None
-        if placeholder is None or not lines or not lines[-1].startswith("    return"):
-            return None
-        code = "def run(x):\n" + "\n".join(lines) + "\n"
-        exec(compile(code, "<fdq policy graph>", "exec"), env)  # noqa: S102 - code generated from the graph above
-        return env["run"]
-    except Exception:  # noqa: BLE001 - unknown graph shape: the caller keeps the exported module
-        return None
-
-
-class LoadedPolicy:
-    """An exported policy ready for single-observation inference without allocation per call.
-
-    `obs` is a preallocated float32 numpy view of the input tensor: write the observation into it,
-    call `infer()`, read the float64 action.
-    """
-
-    BACKENDS = ("auto", "numpy", "torch", "module")
-
-    def __init__(self, path: str | os.PathLike, num_threads: int = 1, backend: str = "auto") -> None:
-        import torch
-
-        from fdq_core.export import load_policy
-
-        if backend not in self.BACKENDS:
-            raise ValueError(f"inference backend {backend!r}: use one of {self.BACKENDS}")
-        if num_threads > 0:
-            torch.set_num_threads(int(num_threads))
-        self.path = str(path)
-        if not os.path.isfile(self.path):
-            raise FileNotFoundError(f"policy file {self.path} does not exist: export one with the trainer "
-                                    "(policy.pt2 in its output directory)")
-        self.module, self.metadata = load_policy(self.path)
-        self.obs_dim = int(self.metadata["obs_dim"])
-        self.act_dim = int(self.metadata["act_dim"])
-        self._torch = torch
-        self._obs_t = torch.zeros(1, self.obs_dim, dtype=torch.float32)
-        self._obs_np = self._obs_t.numpy()  # shares memory with the tensor
-        self.obs = self._obs_np[0]
-        self.action = np.zeros(self.act_dim, dtype=np.float64)
-        self._forward: Callable[[], Any] = lambda: self.module(self._obs_t)
-        self.backend = "module"
-        # auto: the numpy graph (~25 us for the default MLP, products via einsum, no BLAS threads), else the
-        # torch graph (~35 us, bit-identical), else the exported module as loaded (~120-200 us).
-        order = {"auto": ("numpy", "torch"), "numpy": ("numpy",), "torch": ("torch",), "module": ()}[backend]
-        for name in order:
-            fast = flat_program(self.module, name)
-            if fast is not None and self._agrees(fast, name):
-                arg = self._obs_np if name == "numpy" else self._obs_t
-                self._forward = lambda fast=fast, arg=arg: fast(arg)
-                self.backend = name
-                break
-        self.fast_path = self.backend != "module"
-        self.infer()  # warm up (first call of an exported program is slower)
-
-    def _agrees(self, fast: Callable[[Any], Any], backend: str) -> bool:
-        """The flat program gives the exported module's outputs (bit-identical for torch, float32
-        rounding for numpy: |error| <= 1e-5 of the action range, growing with extreme inputs) on random,
-        in-distribution (the normaliser's mean +- std) and extreme inputs."""
-        torch = self._torch
-        gen = torch.Generator().manual_seed(0)
-        mean = getattr(self.module, "mean", None)  # DeployablePolicy's normaliser: inputs like the data's
-        std = getattr(self.module, "std", None)
-        in_dist = isinstance(mean, torch.Tensor) and isinstance(std, torch.Tensor) \
-            and tuple(mean.shape) == tuple(std.shape) == (self.obs_dim,)
-        with torch.inference_mode():
-            for scale in (0.0, 0.1, 1.0, 10.0, 1e4):
-                for k in range(6):
-                    x = torch.randn(1, self.obs_dim, generator=gen) * scale
-                    if in_dist and k % 2:
-                        x = mean + std * x
-                    try:
-                        ref = self.module(x)
-                        if backend == "numpy":
-                            got = np.asarray(fast(x.numpy()))
-                            if got.shape != tuple(ref.shape) or got.dtype != np.float32 or \
-                                    not np.allclose(got, ref.numpy(), rtol=1e-5, atol=1e-5 * max(1.0, scale)):
-                                return False
-                        elif not torch.equal(fast(x), ref):
-                            return False
-                    except Exception:  # noqa: BLE001 - any failure: use the exported module as is
-                        return False
-        return True
-
-    def infer(self) -> np.ndarray:
-        """Action for the observation in `self.obs` (float64, reused buffer)."""
-        if self.backend == "numpy":
-            self.action[:] = self._forward()[0]
-            return self.action
-        with self._torch.inference_mode():
-            out = self._forward()
-        self.action[:] = out.numpy()[0]
-        return self.action
-
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
-        """Raw observation (obs_dim,) -> action (act_dim,) float64 (a copy)."""
-        self.obs[:] = obs
-        return self.infer().copy()
-
-
-from rclpy.node import Node  # noqa: E402  (the ROS-free helpers above import without rclpy)
 
 
 class _Stats:
@@ -308,11 +64,7 @@ class PolicyNode(Node):
 
     def __init__(self, spec: TaskSpec | None = None, policy: LoadedPolicy | None = None, **kwargs: Any) -> None:
         super().__init__("policy", **kwargs)
-        from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-        from fdq_ros import conversions as cv
-        from fdq_ros.ros_params import declare_float, declare_int, declare_str
 
         policy_path = declare_str(self, "policy", "", "exported policy file (.pt2) to serve")
         task = declare_str(self, "task", "", "task name (config/<task>.yaml) or spec path; empty: the spec embedded "
@@ -355,9 +107,8 @@ class PolicyNode(Node):
         self.rate_hz = rate or spec.control_rate_hz
         self._cv = cv
 
-        # Per topic: one C-level reader of all its fields (fdq_ros.topic_extractor) and where they go
+        # Per topic: one C-level reader of all its fields (fdq_ros.spec.extractor) and where they go
         # in the observation vector.
-        from fdq_ros.topic_extractor import TopicExtractor
 
         self.topics: list[str] = list(spec.observation_topics)
         self._readers: dict[str, tuple[Any, Any]] = {}
@@ -539,7 +290,6 @@ class PolicyNode(Node):
         return out
 
     def publish_diagnostics(self) -> None:
-        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
         d = self.diagnostics()
         self._diag_last_time = time.monotonic()
@@ -561,7 +311,6 @@ class PolicyNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """`ros2 run fdq_ros policy --ros-args -p policy:=run/policy.pt2 [-p task:=lift] [-p mode:=timer]`."""
-    from fdq_ros.node_main import run_node
 
     # bad parameter, spec or policy file: one line and exit 2
     run_node(PolicyNode, "policy", args, input_errors=(ValueError, FileNotFoundError, TaskSpecError))

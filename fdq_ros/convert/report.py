@@ -11,7 +11,7 @@ from collections import Counter
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from fdq_ros.transitions import LabelStats
+from fdq_ros.convert.label import LabelStats
 
 
 @dataclass

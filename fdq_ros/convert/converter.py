@@ -21,15 +21,16 @@ from typing import Any
 
 import numpy as np
 
-from fdq_ros.alignment import AlignConfig, StepAligner
-from fdq_ros.bag_reader import BagReader, BagReadError
-from fdq_ros.bag_source import BagInput, BagInputError, resolve_bags, sha256_files
-from fdq_ros.conversion_report import BagReport, ConversionReport
-from fdq_ros.conversions import ConversionError, ObservationExtractor
-from fdq_ros.dataset_writer import DatasetWriteError, StreamingDatasetWriter
-from fdq_ros.task_spec import TaskSpec, TaskSpecError, load_task_spec, with_reward_signal
-from fdq_ros.topic_extractor import TopicExtractor
-from fdq_ros.transitions import TransitionLabeler
+from fdq_core.progress import progress_bar
+from fdq_ros.convert.align import AlignConfig, StepAligner
+from fdq_ros.convert.label import TransitionLabeler
+from fdq_ros.convert.reader import BagReader, BagReadError
+from fdq_ros.convert.report import BagReport, ConversionReport
+from fdq_ros.convert.sources import BagInput, BagInputError, resolve_bags, sha256_files
+from fdq_ros.convert.writer import DatasetWriteError, StreamingDatasetWriter
+from fdq_ros.spec.codec import ConversionError, ObservationExtractor
+from fdq_ros.spec.extractor import TopicExtractor
+from fdq_ros.spec.task_spec import TaskSpec, TaskSpecError, load_task_spec, with_reward_signal
 
 CONVERTER_VERSION = "1.0.0"
 PROGRESS_EVERY = 64  # steps
@@ -381,7 +382,6 @@ def _convert_one(  # one bag through reader -> aligner -> labeler -> writer; ret
 def _progress_bar(enabled: bool, total: int | None, name: str) -> Any:
     if not enabled:
         return None
-    from fdq_core.progress import progress_bar
 
     return progress_bar(total, f"convert {name}", "step")
 

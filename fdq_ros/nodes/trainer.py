@@ -17,7 +17,9 @@ import threading
 from pathlib import Path
 from typing import Any
 
+import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from std_srvs.srv import Trigger
@@ -25,14 +27,16 @@ from std_srvs.srv import Trigger
 from fdq_core.algos import ALGORITHMS
 from fdq_core.data.hdf5 import read_hdf5
 from fdq_core.training import TrainConfig, Trainer, TrainResult
-from fdq_ros.converter import ConvertError
-from fdq_ros.ros_params import (
+from fdq_ros.convert.converter import ConvertError, convert_bags
+from fdq_ros.nodes.params import (
     declare_bool,
     declare_float,
     declare_int,
     declare_str,
     declare_str_list,
 )
+from fdq_ros.sim.rollout import make_trainer_evaluator
+from fdq_ros.spec.task_spec import load_task_spec
 
 
 class TrainerNode(Node):
@@ -127,7 +131,6 @@ class TrainerNode(Node):
     def _task_spec(self):
         if not self.task_name:
             return None
-        from fdq_ros.task_spec import load_task_spec
 
         return load_task_spec(self.task_name)
 
@@ -136,7 +139,6 @@ class TrainerNode(Node):
             return Path(p["dataset"])
         if not p["bags"] or not p["task"]:
             raise ValueError("set `dataset`, or `bags` and `task` to convert them first")
-        from fdq_ros.converter import convert_bags
 
         out = self.out_dir / "dataset.hdf5"
         if not out.exists():  # converting is deterministic: a resumed run reuses its dataset
@@ -147,7 +149,6 @@ class TrainerNode(Node):
     def _make_evaluator(self, spec):
         if self.eval_episodes <= 0 or spec is None:
             return None
-        from fdq_ros.evaluate import make_trainer_evaluator
 
         return make_trainer_evaluator(spec, episodes=self.eval_episodes, seed=self.eval_seed)
 
@@ -203,8 +204,6 @@ class TrainerNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
 
     rclpy.init(args=args)
     node: TrainerNode | None = None

@@ -1,6 +1,6 @@
 """All of one topic's spec fields read in one C-level call: the converter's hot path.
 
-The field-path language and its error messages stay those of `fdq_ros.conversions` (the one
+The field-path language and its error messages stay those of `fdq_ros.spec.codec` (the one
 numpy <-> message module): paths are parsed by `parse_field_path`, and whenever the fast getter
 fails on a message, `conversions.FieldExtractor` re-reads it to raise the same `ConversionError`
 the nodes would raise. What differs is only speed: `operator.attrgetter` over dotted paths and one
@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from fdq_ros.conversions import ConversionError, FieldExtractor, parse_field_path
+from fdq_ros.spec.codec import ConversionError, FieldExtractor, parse_field_path
 
 
 class TopicExtractor:

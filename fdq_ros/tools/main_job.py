@@ -8,8 +8,8 @@ times), runs/main/main_job.json and one comparison figure (success vs gradient s
 pretraining phase shaded, the final over-topics success marked).
 
     make main                                   # what the README runs
-    python -m fdq_ros.main_job --seed 1 --out runs/main_seed1
-    python -m fdq_ros.main_job --algo td3_bc --steps 40000 --out runs/main_td3bc
+    python -m fdq_ros.tools.main_job --seed 1 --out runs/main_seed1
+    python -m fdq_ros.tools.main_job --algo td3_bc --steps 40000 --out runs/main_td3bc
 
 Each run resumes from its checkpoint when the job is run again with the same settings.
 """
@@ -30,13 +30,24 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from fdq_core.algos import ALGORITHMS
-from fdq_core.atomic import atomic_write_text
-from fdq_core.config_cli import add_config_arguments, config_from_args
-from fdq_core.metrics import wilson_interval
-from fdq_core.progress import LINE_INTERVAL_S, is_terminal
+import h5py
 
-REPO_ROOT = Path(__file__).resolve().parent.parent
+from fdq_core.algos import ALGORITHMS, make_algo_config
+from fdq_core.atomic import atomic_write_text
+from fdq_core.cli import parse_overrides
+from fdq_core.config_cli import add_config_arguments, config_from_args
+from fdq_core.data.hdf5 import read_hdf5
+from fdq_core.metrics import read_metrics, wilson_interval
+from fdq_core.plots import save_figure
+from fdq_core.progress import LINE_INTERVAL_S, is_terminal
+from fdq_core.training import TrainConfig, Trainer
+from fdq_ros.convert.converter import ConvertError, convert_bags
+from fdq_ros.nodes.runtime import interrupt_on_signals
+from fdq_ros.sim.rollout import make_sim_evaluator
+from fdq_ros.spec.task_spec import TaskSpecError, load_task_spec, with_reward_signal
+from fdq_ros.tools.evaluate import evaluate_policy
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_BAGS = [str(REPO_ROOT / "bags" / "lift_mg_a"), str(REPO_ROOT / "bags" / "lift_mg_b")]
 REWARDS = ("spec", "shaped")
 RUN_NAMES = ("vanilla", "pretrained")
@@ -93,7 +104,6 @@ class MainConfig:
         for item in self.algo_settings:
             if "=" not in item or item.startswith("="):
                 raise ValueError(f"--set expects KEY=VALUE, got {item!r}")
-        from fdq_core.algos import make_algo_config
 
         make_algo_config(self.algo, self.algo_params())  # an unknown setting fails here, not in a run
 
@@ -101,7 +111,6 @@ class MainConfig:
         return self.domain_id if self.domain_id >= 0 else int(os.environ.get("ROS_DOMAIN_ID", "0") or 0)
 
     def algo_params(self) -> dict[str, Any]:
-        from fdq_core.cli import parse_overrides
 
         return {**RECIPES.get(self.algo, {}), **parse_overrides(self.algo_settings)}
 
@@ -130,11 +139,6 @@ def _run_one(config: MainConfig, run: str, index: int, dataset_path: str, events
 
 def train_and_evaluate(config: MainConfig, run: str, index: int, dataset_path: str, events: Any = None) -> dict:
     """Train one of the two runs and evaluate its final policy over topics; the run's row."""
-    from fdq_core.data.hdf5 import read_hdf5
-    from fdq_core.metrics import read_metrics
-    from fdq_core.training import TrainConfig, Trainer
-    from fdq_ros.evaluate import evaluate_policy, make_sim_evaluator
-    from fdq_ros.task_spec import load_task_spec, with_reward_signal
 
     def report(kind: str, done: int, total: int, **extra: Any) -> None:
         if events is not None:
@@ -351,7 +355,6 @@ def plot_comparison(rows: dict[str, dict], out_png: Path, title: str) -> Path:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, loc="best")
     fig.tight_layout()
-    from fdq_core.plots import save_figure
 
     return save_figure(fig, out_png)
 
@@ -363,9 +366,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from fdq_ros.converter import ConvertError, convert_bags
-    from fdq_ros.node_main import interrupt_on_signals
-    from fdq_ros.task_spec import TaskSpecError, load_task_spec, with_reward_signal
 
     args = build_parser().parse_args(argv)
     try:
@@ -428,7 +428,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _transitions(dataset_path: Path) -> int:
-    import h5py
 
     with h5py.File(dataset_path, "r") as f:
         return int(f["actions"].shape[0])

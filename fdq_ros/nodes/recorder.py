@@ -17,10 +17,17 @@ import time
 from pathlib import Path
 from typing import Any
 
+import rclpy
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
 
-from fdq_ros.task_spec import TaskSpec, load_task_spec
+from fdq_ros.nodes.params import declare_bool, declare_int, declare_str, declare_str_list
+from fdq_ros.nodes.runtime import make_executor, spin
+from fdq_ros.spec.codec import message_class
+from fdq_ros.spec.task_spec import TaskSpec, TaskSpecError, load_task_spec
 
 
 class RecorderError(RuntimeError):
@@ -53,7 +60,6 @@ class BagWriter:
     """A rosbag2 (MCAP storage) writer over rosbags, one connection per topic; no ROS needed."""
 
     def __init__(self, path: str | Path, compress: bool = True) -> None:
-        from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 
         self.path = Path(path)
         if self.path.exists():
@@ -64,7 +70,6 @@ class BagWriter:
         if compress:  # zstd MCAP chunks: readers decompress transparently
             self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
         self._writer.open()
-        from rosbags.typesys import Stores, get_typestore
 
         self._typestore = get_typestore(Stores.ROS2_JAZZY)
         self._connections: dict[str, Any] = {}
@@ -100,8 +105,6 @@ class RecorderNode(Node):
 
     def __init__(self, spec: TaskSpec | None = None, **kwargs: Any) -> None:
         super().__init__("recorder", **kwargs)
-        from fdq_ros.conversions import message_class
-        from fdq_ros.ros_params import declare_bool, declare_int, declare_str, declare_str_list
 
         task = declare_str(self, "task", "lift", "task name or spec path: its topics are recorded")
         out = declare_str(self, "out", "", "output bag directory (must not exist); default bags/<task>_<time>")
@@ -186,11 +189,7 @@ class RecorderNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """`ros2 run fdq_ros recorder --ros-args -p task:=lift -p out:=bags/run1`; Ctrl-C or SIGTERM closes the bag."""
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
 
-    from fdq_ros.node_main import make_executor, spin
-    from fdq_ros.task_spec import TaskSpecError
 
     rclpy.init(args=args)
     node = None

@@ -1,0 +1,134 @@
+"""Behaviour node: runs a scripted (noisy) expert on the task spec's topics."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+
+from fdq_ros.nodes.params import declare_float, declare_int, declare_str
+from fdq_ros.nodes.runtime import run_node
+from fdq_ros.sim.arm import TASK_STATE
+from fdq_ros.sim.experts import NoisyPolicy, behaviour_rng, level_of, make_expert
+from fdq_ros.spec import codec as cv
+from fdq_ros.spec.task_spec import TaskSpec, load_task_spec
+
+
+class BehaviorNode(Node):
+    """Runs a scripted (noisy) policy: observation topics in, one stamped command per state out."""
+
+    def __init__(self, spec: TaskSpec | None = None, **kwargs: Any) -> None:
+        super().__init__("behavior", **kwargs)
+
+
+        task = declare_str(self, "task", "lift", "task name (config/<task>.yaml) or path to a task spec")
+        self.seed = declare_int(self, "seed", 0, "noise seed; episode k's noise depends only on (seed, k)")
+        self.sigma = declare_float(self, "noise_sigma", 0.0, "Gaussian action noise std (used without noise_levels)")
+        self.epsilon = declare_float(self, "epsilon", 0.0, "probability of a uniform random action per step")
+        node_levels = self.declare_parameter(
+            "noise_levels", [0.0], _descriptor("noise levels (sigma) run in order, episodes_per_level episodes each; "
+                                                "[0.0] with episodes_per_level 0 means noise_sigma throughout")).value
+        self.episodes_per_level = declare_int(self, "episodes_per_level", 0,
+                                              "episodes per noise level (0: always noise_sigma)")
+        self.first_episode = declare_int(self, "first_episode", 0, "episode index of the first level's first episode")
+        self.levels = [float(v) for v in node_levels]
+        if self.sigma < 0 or any(v < 0 for v in self.levels) or not (0 <= self.epsilon <= 1):
+            raise ValueError("behavior: noise_sigma / noise_levels must be >= 0 and epsilon in [0, 1]")
+        self.spec = spec if spec is not None else load_task_spec(task)
+        self.policy = NoisyPolicy(make_expert(self.spec), self.spec.command.low, self.spec.command.high,
+                                  self.sigma, self.epsilon)
+        self.assembler = cv.ObservationAssembler(self.spec)
+        self._cv = cv
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
+        self.topics = list(self.assembler.topics)
+        for topic in self.topics:
+            msg_cls = cv.message_class(self.spec.observation_topics[topic])
+            self.create_subscription(msg_cls, topic, lambda m, t=topic: self._on_obs(t, m), qos)
+        self.task_topic = self.spec.episode.topic
+        if self.task_topic != TASK_STATE:
+            self.get_logger().warning(f"episode signal on {self.task_topic}, not {TASK_STATE}")
+        self.create_subscription(JointState, self.task_topic, self._on_task_state, qos)
+        self.pub = self.create_publisher(JointState, self.spec.command.topic, qos)
+        self._build_command = cv.CommandBuilder(self.spec, reuse=True)  # publish serialises at once
+        self._feature_slices = [(f.name, sl) for f, sl in _feature_slices(self.spec)]
+        self._pending_obs: dict[int, np.ndarray] = {}
+        self._pending_task: dict[int, Any] = {}
+        self.episode: int | None = None
+        self.published = 0
+        self.current_sigma = self.sigma
+        self.level_results: dict[float, tuple[int, int]] = {}
+
+    def _on_obs(self, topic: str, msg: Any) -> None:
+        out = self.assembler.add(topic, msg)
+        if out is not None:
+            self._pending_obs[out[0]] = out[1]
+            self._try_act(out[0])
+
+    def _on_task_state(self, msg: Any) -> None:
+        stamp = self._cv.header_stamp_ns(msg)
+        self._pending_task[stamp] = msg
+        self._try_act(stamp)
+
+    def _try_act(self, stamp: int) -> None:
+        if stamp not in self._pending_obs or stamp not in self._pending_task:
+            return
+        obs = self._pending_obs.pop(stamp)
+        task = self._pending_task.pop(stamp)
+        for d in (self._pending_obs, self._pending_task):  # drop anything older
+            for k in [k for k in d if k < stamp]:
+                del d[k]
+        spec = self.spec
+        episode = int(self._cv.extract_signal(task, spec.episode))
+        ended = any(self._cv.extract_signal(task, spec.signals[k]) > 0.5
+                    for k in ("terminated", "truncated") if k in spec.signals)
+        if episode != self.episode:
+            self.episode = episode
+            sigma = self.sigma
+            if self.episodes_per_level > 0:
+                sigma = self.levels[level_of(episode, self.levels, self.episodes_per_level, self.first_episode)]
+            self.current_sigma = sigma
+            self.policy.reset(behaviour_rng(self.seed, episode), sigma=sigma)
+        if ended:
+            self._tally(float(self._cv.extract_signal(task, spec.success)) > 0.5)
+            return  # the sim resets (or waits for a reset); no command for a terminal state
+        named = {name: obs[sl] for name, sl in self._feature_slices}
+        action = self.policy.act(named)
+        self.pub.publish(self._build_command(action, stamp))
+        self.published += 1
+
+
+    def _tally(self, success: bool) -> None:
+        """Success per noise level, logged at every episode end."""
+        key = self.current_sigma
+        done, ok = self.level_results.get(key, (0, 0))
+        self.level_results[key] = (done + 1, ok + int(success))
+        table = ", ".join(f"sigma {k:g}: {o}/{d}" for k, (d, o) in sorted(self.level_results.items(), reverse=True))
+        self.get_logger().info(f"episode {self.episode} {'success' if success else 'failure'}; {table}")
+
+
+def _descriptor(text: str) -> Any:
+
+    return ParameterDescriptor(description=text)
+
+
+def _feature_slices(spec: TaskSpec) -> list[tuple[Any, slice]]:
+    out, start = [], 0
+    for f in spec.observation:
+        out.append((f, slice(start, start + f.dim)))
+        start += f.dim
+    return out
+
+
+def main(args: list[str] | None = None) -> None:
+    """`ros2 run fdq_ros behavior --ros-args -p task:=lift -p noise_sigma:=0.3`."""
+
+    run_node(BehaviorNode, "behavior", args)  # ValueError covers bad parameters and TaskSpecError
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,166 @@
+"""In-process rollouts of the sim arm without ROS topics or rclpy: the trainer's periodic evaluation.
+
+Same observation assembly (through the same messages the sim arm node publishes, read by the task
+spec's extractor) and the same seeding as the evaluation over topics (fdq_ros.tools.evaluate),
+without discovery or start-up cost per call; per step the simulator dominates either way.
+
+`make_sim_evaluator(task, episodes, seed)` (alias `make_trainer_evaluator`) ->
+`Callable[[policy_fn], dict[str, float]]`; `evaluate_policy_fn(...)` for one batch of episodes.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from fdq_ros.sim.arm import TASK_STATE, RobosuiteArm, episode_seed, state_messages
+from fdq_ros.spec import codec as cv
+from fdq_ros.spec.codec import extract_signal
+from fdq_ros.spec.task_spec import TaskSpec, load_task_spec
+
+PolicyFn = Callable[[np.ndarray], np.ndarray]
+
+
+# --------------------------------------------------------------------------------------------
+# Episode bookkeeping (shared by the topic-based and the in-process evaluation)
+# --------------------------------------------------------------------------------------------
+
+
+class EpisodeTally:
+    """Accumulates one record per episode from per-step task-state values."""
+
+    def __init__(self, run_seed: int) -> None:
+        self.run_seed = int(run_seed)
+        self.current: dict[int, dict[str, Any]] = {}
+        self.finished: list[dict[str, Any]] = []
+        self.steps = 0
+
+    def add(self, episode: int, step: int, reward: float, sparse: float, shaped: float, success: bool,
+            terminated: bool, truncated: bool) -> dict[str, Any] | None:
+        """One task-state sample; returns the episode record when it ends."""
+
+        rec = self.current.get(episode)
+        if rec is None:
+            rec = self.current[episode] = {
+                "episode": int(episode), "seed": episode_seed(self.run_seed, episode), "run_seed": self.run_seed,
+                "success": False, "return": 0.0, "sparse_return": 0.0, "shaped_return": 0.0, "length": 0,
+                "terminated": False, "truncated": False}
+        if step > 0:  # the reset state carries no reward
+            rec["return"] += float(reward)
+            rec["sparse_return"] += float(sparse)
+            rec["shaped_return"] += float(shaped)
+            rec["length"] = int(step)
+            self.steps += 1
+        rec["success"] = bool(rec["success"] or success)
+        if terminated or truncated:
+            rec["terminated"], rec["truncated"] = bool(terminated), bool(truncated)
+            self.finished.append(self.current.pop(episode))
+            return rec
+        return None
+
+
+def aggregate(per_episode: Sequence[dict[str, Any]]) -> dict[str, float]:
+    """Success rate and mean/std/min/max of returns and lengths over episodes."""
+    out: dict[str, float] = {"episodes": len(per_episode)}
+    if not per_episode:
+        return out
+    out["success_rate"] = float(np.mean([e["success"] for e in per_episode]))
+    out["successes"] = int(sum(e["success"] for e in per_episode))
+    for key in ("return", "sparse_return", "shaped_return", "length"):
+        v = np.asarray([e[key] for e in per_episode], dtype=np.float64)
+        out[f"{key}_mean"], out[f"{key}_std"] = float(v.mean()), float(v.std())
+        out[f"{key}_min"], out[f"{key}_max"] = float(v.min()), float(v.max())
+    return out
+
+
+def _signal_keys(spec: TaskSpec) -> tuple[Any, Any, Any, Any, Any, Any]:
+    sig = spec.signals
+    return (spec.reward.signal, sig.get("shaped_reward"), sig.get("step"), sig.get("terminated"),
+            sig.get("truncated"), spec.success)
+
+
+def task_values(spec: TaskSpec, msg: Any) -> tuple[int, int, float, float, float, bool, bool, bool]:
+    """(episode, step, reward, sparse, shaped, success, terminated, truncated) of one task-state message."""
+
+    reward_sig, shaped_sig, step_sig, term_sig, trunc_sig, success_sig = _signal_keys(spec)
+    success = extract_signal(msg, success_sig) > 0.5
+    sparse = 1.0 if success else 0.0
+    reward = extract_signal(msg, reward_sig) if reward_sig is not None else sparse
+    shaped = extract_signal(msg, shaped_sig) if shaped_sig is not None else reward
+    step = int(extract_signal(msg, step_sig)) if step_sig is not None else 1
+    term = extract_signal(msg, term_sig) > 0.5 if term_sig is not None else False
+    trunc = extract_signal(msg, trunc_sig) > 0.5 if trunc_sig is not None else False
+    return int(extract_signal(msg, spec.episode)), step, reward, sparse, shaped, success, term, trunc
+
+
+# --------------------------------------------------------------------------------------------
+# In-process evaluation without topics (for the trainer's periodic evaluation)
+# --------------------------------------------------------------------------------------------
+
+
+def evaluate_policy_fn(policy_fn: PolicyFn, task: str | TaskSpec, episodes: int = 5, seed: int = 0,
+                       horizon: int = 0, first_episode: int = 0, arm: Any = None) -> dict[str, Any]:
+    """Run `episodes` episodes in-process (no ROS topics) with the sim arm's seeding and observation
+    assembly; returns {"per_episode": [...], "aggregated": {...}} like evaluate_policy."""
+
+    spec = task if isinstance(task, TaskSpec) else load_task_spec(task)
+    own_arm = arm is None
+    if own_arm:
+        arm = RobosuiteArm(spec, horizon=horizon or None, seed=seed)
+    extractor = cv.ObservationExtractor(spec)
+    topics = (*spec.observation_topics, TASK_STATE)
+    tally = EpisodeTally(seed)
+    dt_ns = int(round(1e9 / arm.control_rate_hz))
+    tick = 0
+    t0 = time.perf_counter()
+    try:
+        for k in range(first_episode, first_episode + episodes):
+            state, step = arm.reset(seed, k), 0
+            terminated = truncated = False
+            while True:
+                tick += 1
+                msgs = state_messages(state, tick * dt_ns, k, step, terminated, truncated, topics)
+                if tally.add(*task_values(spec, msgs[TASK_STATE])) is not None:
+                    break
+                obs = extractor.assemble(msgs).astype(np.float32)
+                action, _problem = cv.validate_command(np.asarray(policy_fn(obs), dtype=np.float64).reshape(-1), spec)
+                if action is None:
+                    action = spec.command.safe_command
+                state, step = arm.step(action), step + 1
+                terminated = state.success and spec.success_ends_episode
+                truncated = (not terminated) and step >= arm.horizon
+    finally:
+        if own_arm:
+            arm.close()
+    agg = aggregate(tally.finished)
+    agg["wall_s"] = time.perf_counter() - t0
+    return {"per_episode": tally.finished, "aggregated": agg}
+
+
+def make_sim_evaluator(task: str | TaskSpec, episodes: int = 5, seed: int = 0,
+                       horizon: int = 0) -> Callable[[PolicyFn], dict[str, float]]:
+    """A `fdq_core.training.Trainer` evaluator: policy_fn -> {"eval/success_rate", "eval/return_mean", ...}.
+
+    Runs the simulator in this process without ROS topics (the simulator is built once and reused);
+    the same episodes (seed, 0..episodes-1) every call, so evaluations are comparable across steps.
+    """
+    spec = task if isinstance(task, TaskSpec) else load_task_spec(task)
+    holder: dict[str, Any] = {}
+
+    def evaluate(policy_fn: PolicyFn) -> dict[str, float]:
+
+        if "arm" not in holder:
+            holder["arm"] = RobosuiteArm(spec, horizon=horizon or None, seed=seed)
+        agg = evaluate_policy_fn(policy_fn, spec, episodes, seed, arm=holder["arm"])["aggregated"]
+        return {f"eval/{k}": float(v) for k, v in agg.items()
+                if k in ("success_rate", "return_mean", "return_std", "sparse_return_mean", "shaped_return_mean",
+                         "shaped_return_std", "length_mean")}
+
+    return evaluate
+
+
+make_trainer_evaluator = make_sim_evaluator  # the name the trainer node uses
+

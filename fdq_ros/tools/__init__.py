@@ -1,0 +1,1 @@
+"""Command-line tools that run several nodes or whole pipelines: collect, evaluate, main job, study."""
