@@ -148,8 +148,6 @@ class LoadedPolicy:
     BACKENDS = ("auto", "numpy", "torch", "module")
 
     def __init__(self, path: str | os.PathLike, num_threads: int = 1, backend: str = "auto") -> None:
-
-
         if backend not in self.BACKENDS:
             raise ValueError(f"inference backend {backend!r}: use one of {self.BACKENDS}")
         if num_threads > 0:

@@ -51,7 +51,6 @@ class McapSalvager:
         self.info = SalvageInfo(bytes_total=path.stat().st_size)
         self._unzstd = None
         if message_compressed:
-
             self._unzstd = zstandard.ZstdDecompressor().decompress
 
     def topics(self) -> dict[str, str]:
@@ -81,7 +80,6 @@ class McapSalvager:
             pass
 
     def _handle(self, state: _State, record: Any, decode: set[str] | None) -> Iterator[tuple[str, int, Any]]:
-
         if isinstance(record, Schema):
             self._register_schema(state, record)
         elif isinstance(record, Channel):
@@ -99,7 +97,6 @@ class McapSalvager:
             yield topic, record.log_time, msg
 
     def _records(self, state: _State, decode: set[str] | None) -> Iterator[tuple[str, int, Any]]:
-
         info = self.info
         with self.path.open("rb") as stream:
             records = StreamReader(stream, emit_chunks=True, record_size_limit=1 << 30).records

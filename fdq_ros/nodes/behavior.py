@@ -24,7 +24,6 @@ class BehaviorNode(Node):
     def __init__(self, spec: TaskSpec | None = None, **kwargs: Any) -> None:
         super().__init__("behavior", **kwargs)
 
-
         task = declare_str(self, "task", "lift", "task name (config/<task>.yaml) or path to a task spec")
         self.seed = declare_int(self, "seed", 0, "noise seed; episode k's noise depends only on (seed, k)")
         self.sigma = declare_float(self, "noise_sigma", 0.0, "Gaussian action noise std (used without noise_levels)")
@@ -101,7 +100,6 @@ class BehaviorNode(Node):
         self.pub.publish(self._build_command(action, stamp))
         self.published += 1
 
-
     def _tally(self, success: bool) -> None:
         """Success per noise level, logged at every episode end."""
         key = self.current_sigma
@@ -112,7 +110,6 @@ class BehaviorNode(Node):
 
 
 def _descriptor(text: str) -> Any:
-
     return ParameterDescriptor(description=text)
 
 

@@ -43,7 +43,6 @@ def declare_str(node: Node, name: str, default: str, description: str,
 
 
 def declare_str_list(node: Node, name: str, default: Sequence[str], description: str) -> list[str]:
-
     desc = ParameterDescriptor(description=description)
     value = node.declare_parameter(name, Parameter.Type.STRING_ARRAY if not default else list(default), desc).value
     return [str(v) for v in (value or [])]

@@ -65,7 +65,6 @@ class PolicyNode(Node):
     def __init__(self, spec: TaskSpec | None = None, policy: LoadedPolicy | None = None, **kwargs: Any) -> None:
         super().__init__("policy", **kwargs)
 
-
         policy_path = declare_str(self, "policy", "", "exported policy file (.pt2) to serve")
         task = declare_str(self, "task", "", "task name (config/<task>.yaml) or spec path; empty: the spec embedded "
                            "in the policy file")
@@ -290,7 +289,6 @@ class PolicyNode(Node):
         return out
 
     def publish_diagnostics(self) -> None:
-
         d = self.diagnostics()
         self._diag_last_time = time.monotonic()
         self._diag_last_commands = self.counts["commands"]

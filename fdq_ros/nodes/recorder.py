@@ -60,7 +60,6 @@ class BagWriter:
     """A rosbag2 (MCAP storage) writer over rosbags, one connection per topic; no ROS needed."""
 
     def __init__(self, path: str | Path, compress: bool = True) -> None:
-
         self.path = Path(path)
         if self.path.exists():
             raise RecorderError(f"bag {self.path} exists already: choose another output path or delete it")
@@ -189,7 +188,6 @@ class RecorderNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """`ros2 run fdq_ros recorder --ros-args -p task:=lift -p out:=bags/run1`; Ctrl-C or SIGTERM closes the bag."""
-
 
     rclpy.init(args=args)
     node = None

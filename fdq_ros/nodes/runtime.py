@@ -41,7 +41,6 @@ def make_executor(context: Any = None, kind: str | None = None) -> Any:
     kind = executor_kind(kind)
     context = context if context is not None else rclpy.get_default_context()
     if kind == "events":
-
         return EventsExecutor(context=context)
 
     return SingleThreadedExecutor(context=context)
@@ -93,7 +92,6 @@ def spin_until(executor, done: Callable[[], bool], timeout_s: float, step_s: flo
     there), so a tool waiting on its nodes stops at once instead of spinning a dead context until
     its timeout.
     """
-
 
     deadline = time.monotonic() + timeout_s
     while not done():

@@ -81,7 +81,6 @@ class SimArmNode(Node):
     def __init__(self, spec: TaskSpec | None = None, **kwargs: Any) -> None:
         super().__init__("sim_arm", **kwargs)
 
-
         task = declare_str(self, "task", "lift", "task name (config/<task>.yaml) or path to a task spec")
         self.mode = declare_str(self, "mode", "lockstep", "lockstep: one step per command; realtime: timer at "
                                 "the control rate holding the last command", ("lockstep", "realtime"))
@@ -212,7 +211,6 @@ class SimArmNode(Node):
                                   throttle_duration_sec=self.log_throttle_s)
 
     def _on_command(self, msg: Any) -> None:
-
         self.counts["received"] += 1
         try:
             values = self._read_command(msg)

@@ -204,7 +204,6 @@ class TrainerNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-
     rclpy.init(args=args)
     node: TrainerNode | None = None
     code = 0

@@ -151,7 +151,6 @@ def make_sim_evaluator(task: str | TaskSpec, episodes: int = 5, seed: int = 0,
     holder: dict[str, Any] = {}
 
     def evaluate(policy_fn: PolicyFn) -> dict[str, float]:
-
         if "arm" not in holder:
             holder["arm"] = RobosuiteArm(spec, horizon=horizon or None, seed=seed)
         agg = evaluate_policy_fn(policy_fn, spec, episodes, seed, arm=holder["arm"])["aggregated"]

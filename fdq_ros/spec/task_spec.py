@@ -259,7 +259,6 @@ class TaskSpec:
 
 @lru_cache(maxsize=1)
 def _typestore():
-
     return get_typestore(Stores.ROS2_JAZZY)
 
 

@@ -69,7 +69,6 @@ def collect(task: str, episodes_per_level: int, out: str | Path, levels: list[fl
             progress: bool = True, domain_id: int | None = None, context: Any = None) -> CollectResult:
     """Run the collection in this process and return what was recorded (raises on any problem)."""
 
-
     spec = load_task_spec(task)
     levels = list(levels) if levels else list(DEFAULT_LEVELS.get(spec.name, (0.0,)))
     if episodes_per_level < 1:
@@ -174,7 +173,6 @@ def _expected_counts(sim: Any, behavior: Any, recorder: Any) -> dict[str, int]:
 
 
 def _progress(total: int, name: str, enabled: bool) -> Any:
-
     return progress_bar(total, f"collect {name}", "ep", enabled=enabled)
 
 

@@ -78,7 +78,6 @@ class EpisodeMonitor(Node):
     def __init__(self, spec: TaskSpec, run_seed: int, subscribe_now: bool = True, **kwargs: Any) -> None:
         super().__init__("evaluate", **kwargs)
 
-
         self.spec = spec
         self.tally = EpisodeTally(run_seed)
         self.qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
@@ -94,7 +93,6 @@ class EpisodeMonitor(Node):
         self.diagnostics_received = 0
 
     def subscribe_task_state(self) -> None:
-
         if self._task_sub is None:
             self._task_sub = self.create_subscription(message_class(self.spec.episode.type), self.task_topic,
                                                       self._on_task_state, self.qos)
@@ -115,8 +113,6 @@ class EpisodeMonitor(Node):
 
 
 def _call_reset(executor: Any, node: Node, timeout_s: float, procs: dict[str, subprocess.Popen]) -> None:
-
-
     client = node.create_client(Trigger, RESET_SERVICE)
     try:
         if not spin_until(executor, client.service_is_ready, timeout_s):
@@ -244,8 +240,6 @@ def evaluate_policy(policy_path: str | os.PathLike, task: str | TaskSpec | None 
     completed = False
     t0 = time.monotonic()
     try:
-
-
         monitor = EpisodeMonitor(spec, seed, context=context)
         nodes.append(monitor)
         if bag_final is not None:
@@ -268,7 +262,6 @@ def evaluate_policy(policy_path: str | os.PathLike, task: str | TaskSpec | None 
                 procs[name] = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                                text=True, start_new_session=True)
         else:
-
             sim = SimArmNode(spec, context=context, parameter_overrides=[
                 *[P(k, value=v) for k, v in sim_params.items()], P("wait_for_subscribers", value=0)])
             policy = PolicyNode(spec, context=context, parameter_overrides=[
@@ -414,7 +407,6 @@ def _stop(procs: dict[str, subprocess.Popen]) -> dict[str, int]:
 
 
 def _progress(total: int, name: str, enabled: bool) -> Any:
-
     return progress_bar(total, f"evaluate {name}", "ep", enabled=enabled)
 
 
@@ -436,8 +428,6 @@ _PARAMS = {  # name: (default, description)
 
 
 def _ros_parameters(argv: list[str]) -> dict[str, Any]:
-
-
     ctx = rclpy.context.Context()
     rclpy.init(args=["fdq-evaluate", *argv], context=ctx)
     try:
@@ -484,9 +474,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     out = p["out"] or str(Path(p["policy"]).resolve().parent / "eval")
 
-
     interrupt_on_signals()
-
 
     try:
         info = evaluate_policy(p["policy"], p["task"] or None, episodes=p["episodes"], seed=p["seed"], out_dir=out,

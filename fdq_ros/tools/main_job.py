@@ -111,7 +111,6 @@ class MainConfig:
         return self.domain_id if self.domain_id >= 0 else int(os.environ.get("ROS_DOMAIN_ID", "0") or 0)
 
     def algo_params(self) -> dict[str, Any]:
-
         return {**RECIPES.get(self.algo, {}), **parse_overrides(self.algo_settings)}
 
     def pretrain_rate_of(self, run: str) -> float:
@@ -366,7 +365,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-
     args = build_parser().parse_args(argv)
     try:
         config = config_from_args(MainConfig, args)
@@ -428,7 +426,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _transitions(dataset_path: Path) -> int:
-
     with h5py.File(dataset_path, "r") as f:
         return int(f["actions"].shape[0])
 
