@@ -16,12 +16,17 @@ import yaml
 
 from fdq_core.algos import ALGORITHMS
 from fdq_core.algos.base import DYNAMICS_TARGETS
+from fdq_core.config_cli import add_config_arguments, config_from_args
 from fdq_core.data.dataset import DatasetError, Normalizer
 from fdq_core.data.hdf5 import read_hdf5
 from fdq_core.metrics import feature_rank
-from fdq_core.training import CheckpointError, TrainConfig, Trainer, load_run
+from fdq_core.training import ACTOR_LR_SCHEDULES, CheckpointError, TrainConfig, Trainer, load_run
 
 EVALUATORS = ("none", "pendulum")
+# fdq-train's flags are TrainConfig's fields (fdq_core.config_cli); these add choices and keep the
+# short spellings of earlier releases working.
+TRAIN_CHOICES = {"algo": sorted(ALGORITHMS), "actor_lr_schedule": list(ACTOR_LR_SCHEDULES)}
+TRAIN_ALIASES = {"total_steps": ["--steps"], "dataset_fraction": ["--fraction"], "num_threads": ["--threads"]}
 
 
 def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
@@ -60,19 +65,9 @@ def train_main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="fdq-train", description=train_main.__doc__)
     p.add_argument("--dataset", required=True, help="HDF5 dataset (fdq/D4RL keys, or a robomimic file)")
     p.add_argument("--out", required=True, help="run directory; an existing checkpoint there is resumed")
-    p.add_argument("--algo", default="td3_bc", choices=sorted(ALGORITHMS))
-    p.add_argument("--pretrain-rate", type=float, default=0.1, help="share of --steps for pretraining (0 = vanilla)")
-    p.add_argument("--steps", type=int, default=100_000, help="total gradient steps, pretraining included")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--batch-size", type=int, default=256)
-    p.add_argument("--fraction", type=float, default=1.0, help="uniform share of transitions to use")
-    p.add_argument("--log-interval", type=int, default=1000)
-    p.add_argument("--checkpoint-interval", type=int, default=10_000)
+    add_config_arguments(p, TrainConfig, skip=("algo_params",), choices=TRAIN_CHOICES, aliases=TRAIN_ALIASES)
     p.add_argument("--eval", choices=EVALUATORS, default="none", help="evaluation environment")
-    p.add_argument("--eval-interval", type=int, default=0)
-    p.add_argument("--eval-episodes", type=int, default=10)
-    p.add_argument("--threads", type=int, default=1, help="torch threads (0: torch's default)")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--eval-episodes", type=int, default=10, help="episodes per evaluation")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="algorithm setting")
     p.add_argument("--joint-loss-weight", type=float, metavar="W",
                    help="joint-loss variant (App. B): add W * dynamics loss to the critic loss throughout "
@@ -83,20 +78,8 @@ def train_main(argv: Sequence[str] | None = None) -> int:
     args = p.parse_args(argv)
     try:
         dataset = read_hdf5(args.dataset)
-        config = TrainConfig(
-            algo=args.algo,
-            total_steps=args.steps,
-            pretrain_rate=args.pretrain_rate,
-            batch_size=args.batch_size,
-            seed=args.seed,
-            dataset_fraction=args.fraction,
-            log_interval=args.log_interval,
-            checkpoint_interval=args.checkpoint_interval,
-            eval_interval=args.eval_interval,
-            num_threads=args.threads,
-            progress=not args.no_progress,
-            algo_params={**parse_overrides(args.set), **variant_overrides(args)},
-        )
+        config = config_from_args(TrainConfig, args,
+                                  algo_params={**parse_overrides(args.set), **variant_overrides(args)})
         trainer = Trainer(
             config, dataset, args.out, evaluator=make_evaluator(args.eval, args.eval_episodes),
             metadata={"dataset": str(args.dataset)},

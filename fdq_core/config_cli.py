@@ -1,45 +1,123 @@
 """Command-line flags derived from a dataclass config, so each setting is declared once.
 
-A field's help text and choices live in its `field(metadata={"help": ..., "choices": ...})`; the flag
-is the field name with dashes (`pretrain_rate` -> `--pretrain-rate`) unless metadata "flag" names it,
-its type and default are the field's. Booleans get `--x / --no-x`, lists take one or more values.
+A field's help text is its comment in the class source (`total_steps: int = 100_000  # gradient-step
+budget`), or `field(metadata={"help": ...})` where it needs more room; choices come from metadata
+"choices". The flag is the field name with dashes (`pretrain_rate` -> `--pretrain-rate`) unless metadata
+"flag" names it; metadata "aliases" adds older spellings that keep working. Type and default are the
+field's. Booleans get `--x / --no-x`, lists take one or more values. The ROS side derives node
+parameters from the same fields (fdq_ros.nodes.params.declare_config), under the field's own name.
 """
 
 from __future__ import annotations
 
 import argparse
+import ast
 import dataclasses
+import functools
+import inspect
+import io
+import textwrap
+import tokenize
+import typing
 from typing import Any, TypeVar
 
 T = TypeVar("T")
 
 
-def _default(f: dataclasses.Field) -> Any:
+def field_default(f: dataclasses.Field) -> Any:
+    """A field's default value (a fresh one for default_factory fields)."""
     if f.default is not dataclasses.MISSING:
         return f.default
-    if f.default_factory is not dataclasses.MISSING:  # type: ignore[misc]
-        return f.default_factory()  # type: ignore[misc]
-    raise TypeError(f"config field {f.name} needs a default to become a flag")
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    raise TypeError(f"config field {f.name} needs a default to become a flag or parameter")
 
 
-def add_config_arguments(parser: argparse.ArgumentParser, cls: type, skip: tuple[str, ...] = ()) -> None:
-    """One flag per field of the dataclass `cls` (except `skip` and fields with metadata cli=False)."""
+@functools.cache
+def field_help(cls: type) -> dict[str, str]:
+    """Each field's comment in the source of `cls` and its dataclass bases: the comment on the field's
+    line (plus comment-only lines that follow it before the next field), or, for a field without one,
+    the comment-only lines just above it. Metadata "help" wins over the comment."""
+    out: dict[str, str] = {}
+    for klass in reversed([k for k in cls.__mro__ if dataclasses.is_dataclass(k)]):
+        out.update(_comments_of(klass))
+    for f in dataclasses.fields(cls):
+        if f.metadata.get("help"):
+            out[f.name] = f.metadata["help"]
+    return out
+
+
+def _comments_of(klass: type) -> dict[str, str]:
+    try:
+        source = textwrap.dedent(inspect.getsource(klass))
+    except (OSError, TypeError):  # no source (e.g. a class made at run time): no comments
+        return {}
+    body = ast.parse(source).body[0]
+    fields = [(n.target.id, n.lineno, n.end_lineno or n.lineno) for n in getattr(body, "body", [])
+              if isinstance(n, ast.AnnAssign) and isinstance(n.target, ast.Name)]
+    trailing: dict[int, str] = {}
+    alone: dict[int, str] = {}
+    lines = source.splitlines()
+    for tok in tokenize.generate_tokens(io.StringIO(source).readline):
+        if tok.type == tokenize.COMMENT:
+            text = tok.string.lstrip("#").strip()
+            row = tok.start[0]
+            (alone if lines[row - 1].lstrip().startswith("#") else trailing)[row] = text
+    out: dict[str, list[str]] = {}
+    for k, (name, start, end) in enumerate(fields):
+        own = [trailing[r] for r in range(start, end + 1) if r in trailing]
+        if not own:  # the comment block right above the field
+            above, r = [], start - 1
+            while r in alone:
+                above.insert(0, alone[r])
+                r -= 1
+            own = above
+        nxt_start = fields[k + 1][1] if k + 1 < len(fields) else len(lines) + 1
+        nxt_has_own = k + 1 < len(fields) and any(r in trailing for r in range(fields[k + 1][1], fields[k + 1][2] + 1))
+        if own and nxt_has_own:  # comment-only lines before a field that has its own: our continuation
+            own += [alone[r] for r in range(end + 1, nxt_start) if r in alone]
+        out[name] = own
+    return {name: " ".join(parts) for name, parts in out.items() if parts}
+
+
+def field_type(cls: type, f: dataclasses.Field) -> Any:
+    """The field's annotated type (resolved), for flags and parameters of the right kind."""
+    return typing.get_type_hints(cls).get(f.name, type(field_default(f)))
+
+
+def _item_type(tp: Any, default: Any) -> type:
+    args = [a for a in typing.get_args(tp) if a is not Ellipsis]
+    if args and isinstance(args[0], type):
+        return args[0]
+    return type(default[0]) if default else str
+
+
+def add_config_arguments(parser: argparse.ArgumentParser, cls: type, skip: tuple[str, ...] = (),
+                         choices: dict[str, list[Any]] | None = None,
+                         aliases: dict[str, list[str]] | None = None) -> None:
+    """One flag per field of the dataclass `cls` (except `skip` and fields with metadata cli=False).
+    `choices` / `aliases` by field name add to (or stand in for) the fields' metadata, for a config
+    class that belongs to a package the CLI should not reach into."""
+    helps = field_help(cls)
     for f in dataclasses.fields(cls):
         if f.name in skip or not f.metadata.get("cli", True):
             continue
-        default = _default(f)
-        flag = f.metadata.get("flag") or "--" + f.name.replace("_", "-")
-        kw: dict[str, Any] = {"default": default, "dest": f.name, "help": f.metadata.get("help", "")}
-        if f.metadata.get("choices"):
-            kw["choices"] = f.metadata["choices"]
-        if isinstance(default, bool):
-            parser.add_argument(flag, action=argparse.BooleanOptionalAction, **kw)
+        default = field_default(f)
+        tp = field_type(cls, f)
+        flags = [f.metadata.get("flag") or "--" + f.name.replace("_", "-"), *f.metadata.get("aliases", ()),
+                 *(aliases or {}).get(f.name, ())]
+        kw: dict[str, Any] = {"default": default, "dest": f.name, "help": helps.get(f.name, "").replace("%", "%%")}
+        if (choices or {}).get(f.name) or f.metadata.get("choices"):
+            kw["choices"] = (choices or {}).get(f.name) or f.metadata["choices"]
+        if tp is bool or isinstance(default, bool):
+            parser.add_argument(*flags, action=argparse.BooleanOptionalAction, **kw)
         elif isinstance(default, (list, tuple)):
-            item = type(default[0]) if default else str
-            parser.add_argument(flag, nargs="+", type=item, **kw)
+            parser.add_argument(*flags, nargs="+", type=_item_type(tp, default), **kw)
+        elif isinstance(default, dict):
+            raise TypeError(f"config field {f.name} is a dict: skip it and give it its own flag")
         else:
             kw["help"] += f" (default: {default})" if kw["help"] else f"default: {default}"
-            parser.add_argument(flag, type=type(default), **kw)
+            parser.add_argument(*flags, type=tp if tp in (int, float, str) else type(default), **kw)
 
 
 def config_from_args(cls: type[T], args: argparse.Namespace, **overrides: Any) -> T:

@@ -28,13 +28,13 @@ THREADS = {}
 def one_process(policy_path, tmp_path_factory):
     import torch
 
-    from fdq_ros.tools.evaluate import evaluate_policy
+    from fdq_ros.tools.evaluate import EvalConfig, evaluate_policy
 
     torch.set_num_threads(2)
     THREADS["before"] = torch.get_num_threads()
 
     out = tmp_path_factory.mktemp("eval")
-    info = evaluate_policy(policy_path, "lift", episodes=1, seed=SEED, horizon=HORIZON, out_dir=out,
+    info = evaluate_policy(EvalConfig(str(policy_path), "lift", episodes=1, seed=SEED, horizon=HORIZON, out=str(out)),
                            domain_id=int(os.environ["ROS_DOMAIN_ID"]))
     THREADS["after"] = torch.get_num_threads()
     return info, out
@@ -78,11 +78,11 @@ def test_eval_info_json_contents_and_plot(one_process):
 
 
 def test_separate_processes_with_a_bag_give_the_same_episode(one_process, policy_path, tmp_path):
-    from fdq_ros.tools.evaluate import evaluate_policy
+    from fdq_ros.tools.evaluate import EvalConfig, evaluate_policy
 
     bag = tmp_path / "eval_bag"
-    info = evaluate_policy(policy_path, None, episodes=1, seed=SEED, horizon=HORIZON, out_dir=tmp_path / "eval",
-                           record_bag=bag, processes=True, domain_id=int(os.environ["ROS_DOMAIN_ID"]))
+    info = evaluate_policy(EvalConfig(str(policy_path), episodes=1, seed=SEED, horizon=HORIZON, out=str(tmp_path / "eval"),
+                                      record_bag=str(bag), processes=True), domain_id=int(os.environ["ROS_DOMAIN_ID"]))
     assert info["mode"] == "processes"
     assert info["exit_codes"] == {"sim_arm": 0, "policy": 0}  # both stopped cleanly on SIGINT
     # Deterministic lock-step: the same episode, step for step, whichever way the nodes are run.

@@ -68,13 +68,14 @@ def test_a_bad_executor_setting_stops_the_tools_before_they_create_anything(
     import tempfile
 
     from fdq_ros.tools.collect import collect
-    from fdq_ros.tools.evaluate import evaluate_policy
+    from fdq_ros.tools.evaluate import EvalConfig, evaluate_policy
 
     monkeypatch.setenv(EXECUTOR_ENV, "bogus")
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))
     (tmp_path / "tmp").mkdir()
     with pytest.raises(ValueError, match=EXECUTOR_ENV):
-        evaluate_policy(policy_path, episodes=1, out_dir=tmp_path / "eval", record_bag=tmp_path / "bags" / "eval")
+        evaluate_policy(EvalConfig(str(policy_path), episodes=1, out=str(tmp_path / "eval"),
+                                   record_bag=str(tmp_path / "bags" / "eval")))
     with pytest.raises(ValueError, match=EXECUTOR_ENV):
         collect("lift", 1, tmp_path / "bags" / "collected", progress=False)
     assert not (tmp_path / "eval").exists()

@@ -1,4 +1,5 @@
-"""Parameter declaration helpers: every parameter gets a description, floats accept ints.
+"""Node parameters: declared from the config dataclasses (one declaration per setting), each with a
+description, floats accepting ints, unknown names refused.
 
 Why: `-p rate_hz:=20` on a DOUBLE parameter crashes a Jazzy node (INTEGER vs DOUBLE); declaring
 float parameters with dynamic typing and converting here accepts both.
@@ -6,11 +7,15 @@ float parameters with dynamic typing and converting here accepts both.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
+from typing import Any
 
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+
+from fdq_core.config_cli import field_default, field_help, field_type
 
 
 def declare_float(node: Node, name: str, default: float, description: str) -> float:
@@ -46,3 +51,43 @@ def declare_str_list(node: Node, name: str, default: Sequence[str], description:
     desc = ParameterDescriptor(description=description)
     value = node.declare_parameter(name, Parameter.Type.STRING_ARRAY if not default else list(default), desc).value
     return [str(v) for v in (value or [])]
+
+
+def declare_config(node: Node, cls: type, skip: tuple[str, ...] = (),
+                   choices: dict[str, Sequence[str]] | None = None) -> dict[str, Any]:
+    """One parameter per field of the dataclass `cls`, named as the field, described by its comment,
+    typed and defaulted by it (fdq_core.config_cli: the CLI flags come from the same fields). Returns
+    {name: value}; dict fields must be skipped (they have no ROS parameter type)."""
+    helps = field_help(cls)
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):
+        if f.name in skip:
+            continue
+        default, tp = field_default(f), field_type(cls, f)
+        desc = helps.get(f.name, "")
+        options = (choices or {}).get(f.name) or f.metadata.get("choices")
+        if tp is bool or isinstance(default, bool):
+            out[f.name] = declare_bool(node, f.name, default, desc)
+        elif tp is int:
+            out[f.name] = declare_int(node, f.name, default, desc)
+        elif tp is float:
+            out[f.name] = declare_float(node, f.name, default, desc)
+        elif tp is str:
+            out[f.name] = declare_str(node, f.name, default, desc, choices=options)
+        elif isinstance(default, (list, tuple)) and all(isinstance(v, str) for v in default):
+            out[f.name] = declare_str_list(node, f.name, default, desc)
+        else:
+            raise TypeError(f"config field {cls.__name__}.{f.name} ({tp}) has no ROS parameter type: skip it")
+    return out
+
+
+def reject_unknown_parameters(node: Node, renamed: dict[str, str] | None = None) -> None:
+    """Fail on a parameter given to this node (params file, -p) that it never declared: rclpy would
+    ignore it silently, so a typo or an old name would run with the default instead."""
+    given = getattr(node, "_parameter_overrides", {})  # what the node was started with, by name
+    unknown = sorted(name for name in given if not node.has_parameter(name) and name != "use_sim_time")
+    if unknown:
+        hints = [f"{n} (renamed: use {renamed[n]})" for n in unknown if renamed and n in renamed]
+        declared = sorted(n for n in node.list_parameters([], 0).names if n != "use_sim_time")
+        raise ValueError(f"node {node.get_name()}: unknown parameter(s) {', '.join(hints or unknown)} -> "
+                         f"use one of {', '.join(declared)}")

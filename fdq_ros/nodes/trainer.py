@@ -12,8 +12,10 @@ existing checkpoint in the output directory is resumed.
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import threading
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -25,18 +27,31 @@ from rclpy.qos import QoSProfile
 from std_srvs.srv import Trigger
 
 from fdq_core.algos import ALGORITHMS
+from fdq_core.cli import parse_overrides
 from fdq_core.data.hdf5 import read_hdf5
-from fdq_core.training import TrainConfig, Trainer, TrainResult
+from fdq_core.training import ACTOR_LR_SCHEDULES, TrainConfig, Trainer, TrainResult
 from fdq_ros.convert.converter import ConvertError, convert_bags
-from fdq_ros.nodes.params import (
-    declare_bool,
-    declare_float,
-    declare_int,
-    declare_str,
-    declare_str_list,
-)
+from fdq_ros.nodes.params import declare_config, reject_unknown_parameters
 from fdq_ros.sim.rollout import make_trainer_evaluator
 from fdq_ros.spec.task_spec import load_task_spec
+
+
+@dataclass
+class TrainerNodeConfig:
+    """The trainer node's own parameters; the run's settings are TrainConfig's fields, under their names."""
+
+    dataset: str = ""  # HDF5 dataset to train on; empty: convert `bags` with `task` first
+    bags: list[str] = field(default_factory=list)  # rosbag2 directories or .mcap/.db3 files to convert
+    task: str = ""  # task spec name (lift, can) or YAML path; needed with `bags`, recorded in the policy
+    out_dir: str = "runs/trainer"  # run directory: checkpoints, metrics, policy.pt2; resumed if it holds a checkpoint
+    algo_settings: list[str] = field(default_factory=list)  # algorithm settings KEY=VALUE (as fdq-train --set)
+    actor_lr: float = 0.0  # actor learning rate (0: the algorithm's default)
+    critic_lr: float = 0.0  # critic learning rate (0: the algorithm's default)
+    pretrain_lr: float = 0.0  # pretraining learning rate (0: the algorithm's default)
+    eval_episodes: int = 0  # sim episodes per evaluation (0: no evaluation)
+    eval_seed: int = 1000  # seed of the first evaluation episode (never a training seed)
+    progress_bar: bool = True  # the earlier name of `progress`: false also turns progress off
+    exit_when_done: bool = True  # shut the node down once training has finished
 
 
 class TrainerNode(Node):
@@ -52,25 +67,11 @@ class TrainerNode(Node):
         self.eval_seed = p["eval_seed"]
         dataset_path = self._dataset_path(p)
         dataset = read_hdf5(dataset_path)
-        algo_params: dict[str, Any] = {}
-        for key in ("actor_lr", "critic_lr", "pretrain_lr"):
-            if p[key] > 0:
-                algo_params[key] = p[key]
-        config = TrainConfig(
-            algo=p["algo"],
-            total_steps=p["total_steps"],
-            pretrain_rate=p["pretrain_rate"],
-            batch_size=p["batch_size"],
-            seed=p["seed"],
-            dataset_fraction=p["dataset_fraction"],
-            log_interval=p["log_interval"],
-            checkpoint_interval=p["checkpoint_interval"],
-            eval_interval=p["eval_interval"],
-            eval_metric="eval/success_rate" if self.eval_episodes > 0 else "eval/return_mean",
-            num_threads=p["num_threads"],
-            progress=p["progress_bar"],
-            algo_params=algo_params,
-        )
+        algo_params: dict[str, Any] = {key: p[key] for key in ("actor_lr", "critic_lr", "pretrain_lr") if p[key] > 0}
+        algo_params.update(parse_overrides(p["algo_settings"]))
+        train = {f.name: p[f.name] for f in dataclasses.fields(TrainConfig) if f.name in p}
+        config = TrainConfig(**{**train, "progress": p["progress"] and p["progress_bar"], "algo_params": algo_params,
+                                "eval_metric": "eval/success_rate" if self.eval_episodes > 0 else "eval/return_mean"})
         metadata: dict[str, Any] = {"dataset": str(dataset_path)}
         spec = self._task_spec()
         if spec is not None:
@@ -102,31 +103,13 @@ class TrainerNode(Node):
         )
 
     def _declare_parameters(self) -> dict[str, Any]:
-        s, f, i, b = (lambda *a, **k: declare_str(self, *a, **k)), (lambda *a: declare_float(self, *a)), \
-            (lambda *a: declare_int(self, *a)), (lambda *a: declare_bool(self, *a))
-        return {
-            "dataset": s("dataset", "", "HDF5 dataset to train on; empty: convert `bags` with `task` first"),
-            "bags": declare_str_list(self, "bags", [], "rosbag2 directories or .mcap/.db3 files to convert"),
-            "task": s("task", "", "task spec name (lift, can) or YAML path; needed with `bags`, recorded in the policy"),
-            "algo": s("algo", "td3_bc", "offline-RL algorithm", choices=sorted(ALGORITHMS)),
-            "pretrain_rate": f("pretrain_rate", 0.1, "share of total_steps spent on forward-dynamics pretraining (0: vanilla)"),
-            "total_steps": i("total_steps", 100_000, "gradient-step budget, pretraining included"),
-            "batch_size": i("batch_size", 256, "transitions per gradient step"),
-            "seed": i("seed", 0, "seed of weights, batches, noise and the dataset fraction"),
-            "dataset_fraction": f("dataset_fraction", 1.0, "uniform share of the dataset's transitions to use"),
-            "actor_lr": f("actor_lr", 0.0, "actor learning rate (0: the algorithm's default)"),
-            "critic_lr": f("critic_lr", 0.0, "critic learning rate (0: the algorithm's default)"),
-            "pretrain_lr": f("pretrain_lr", 0.0, "pretraining learning rate (0: the algorithm's default)"),
-            "out_dir": s("out_dir", "runs/trainer", "run directory: checkpoints, metrics, policy.pt2; resumed if it holds a checkpoint"),
-            "checkpoint_interval": i("checkpoint_interval", 10_000, "steps between checkpoints"),
-            "log_interval": i("log_interval", 1000, "steps between metric rows and progress messages"),
-            "eval_interval": i("eval_interval", 0, "steps between closed-loop evaluations (0: only at the end)"),
-            "eval_episodes": i("eval_episodes", 0, "sim episodes per evaluation (0: no evaluation)"),
-            "eval_seed": i("eval_seed", 1000, "seed of the first evaluation episode"),
-            "num_threads": i("num_threads", 1, "torch threads (0: torch's default; 1 avoids oversubscribing shared cores)"),
-            "progress_bar": b("progress_bar", True, "show a tqdm bar in the terminal"),
-            "exit_when_done": b("exit_when_done", True, "shut the node down once training has finished"),
-        }
+        """The node's own settings and the training run's (TrainConfig's fields, same names), declared
+        from their dataclasses; a parameter the node does not know is an error, not ignored."""
+        p = declare_config(self, TrainerNodeConfig)
+        p.update(declare_config(self, TrainConfig, skip=("algo_params", "eval_metric"),
+                                choices={"algo": sorted(ALGORITHMS), "actor_lr_schedule": ACTOR_LR_SCHEDULES}))
+        reject_unknown_parameters(self)
+        return p
 
     def _task_spec(self):
         if not self.task_name:
@@ -142,7 +125,7 @@ class TrainerNode(Node):
 
         out = self.out_dir / "dataset.hdf5"
         if not out.exists():  # converting is deterministic: a resumed run reuses its dataset
-            report = convert_bags(p["bags"], p["task"], out, progress=p["progress_bar"])
+            report = convert_bags(p["bags"], p["task"], out, progress=p["progress"] and p["progress_bar"])
             self.get_logger().info(f"converted {p['bags']} -> {out}\n{report.format()}")
         return out
 

@@ -14,7 +14,7 @@ One process (default): sim arm, policy node and an episode monitor on one execut
 `--processes`: the sim arm and the policy node each run as their own process (`python -m
 fdq_ros.nodes.sim_arm --ros-args -p ...`), this process only watches /fdq/task_state (and records).
 
-Python API: `evaluate_policy(...) -> dict` (the eval_info.json content). The in-process evaluator
+Python API: `evaluate_policy(EvalConfig(...)) -> dict` (the eval_info.json content). The in-process evaluator
 without topics (for the trainer) is fdq_ros.sim.rollout.make_sim_evaluator.
 """
 
@@ -31,6 +31,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -44,10 +45,11 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from std_srvs.srv import Trigger
 
 from fdq_core.atomic import atomic_write_text
+from fdq_core.config_cli import add_config_arguments, config_from_args
 from fdq_core.export import load_policy
 from fdq_core.plots import save_figure
 from fdq_core.progress import progress_bar
-from fdq_ros.nodes.params import declare_bool, declare_int, declare_str
+from fdq_ros.nodes.params import declare_config, reject_unknown_parameters
 from fdq_ros.nodes.policy import PolicyNode
 from fdq_ros.nodes.recorder import RecorderNode
 from fdq_ros.nodes.runtime import (
@@ -66,6 +68,31 @@ from fdq_ros.spec.task_spec import TaskSpec, TaskSpecError, load_task_spec
 
 EVAL_INFO = "eval_info.json"
 EVAL_PLOT = "eval.png"
+
+
+@dataclass
+class EvalConfig:
+    """One closed-loop evaluation. The fields are fdq-evaluate's flags and the parameters of
+    `ros2 run fdq_ros evaluate` (fdq_core.config_cli, fdq_ros.nodes.params)."""
+
+    policy: str = ""  # exported policy (.pt2)
+    task: str = ""  # task name or spec path (empty: the spec embedded in the policy)
+    episodes: int = 10  # number of episodes
+    seed: int = 0  # run seed: episode k of seed s starts from the same state every time
+    first_episode: int = 0  # index of the first episode
+    horizon: int = 0  # steps per episode (0: the spec's horizon)
+    # output directory for eval_info.json and eval.png (empty: <policy dir>/eval from the command
+    # line; nothing written from the Python API)
+    out: str = ""
+    record_bag: str = ""  # also record the evaluation to this new rosbag2 directory
+    processes: bool = False  # run the sim arm and the policy node as separate processes
+    stall_timeout_s: float = 60.0  # fail when no task state arrives for this long
+    connect_timeout_s: float = 120.0  # fail when the nodes have not connected after this long
+    quiet: bool = False  # no progress bar
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1:
+            raise ValueError(f"episodes must be >= 1, got {self.episodes}")
 
 
 class EvaluationError(RuntimeError):
@@ -189,19 +216,14 @@ def _resolve_spec(policy_path: str, task: str | TaskSpec | None) -> tuple[TaskSp
     return spec, meta
 
 
-def evaluate_policy(policy_path: str | os.PathLike, task: str | TaskSpec | None = None, episodes: int = 10,
-                    seed: int = 0, out_dir: str | os.PathLike | None = None, horizon: int = 0,
-                    first_episode: int = 0, record_bag: str | os.PathLike | None = None, processes: bool = False,
-                    domain_id: int | None = None, context: Any = None, stall_timeout_s: float = 60.0,
-                    connect_timeout_s: float = 120.0, progress: bool = False,
-                    on_episode: Callable[[int, int], None] | None = None) -> dict[str, Any]:
-    """Evaluate an exported policy over topics; returns the eval_info dict (and writes it to out_dir).
+def evaluate_policy(config: EvalConfig, spec: TaskSpec | None = None, domain_id: int | None = None,
+                    context: Any = None, on_episode: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+    """Evaluate an exported policy over topics; returns the eval_info dict (and writes it to config.out).
 
-    policy_path: the .pt2; task: spec name/path/TaskSpec (None: the spec embedded in the policy);
-    episodes k = first_episode .. first_episode+episodes-1 of run seed `seed`; horizon: 0 = the spec's;
-    record_bag: record the spec's topics to this (new) rosbag2 directory; processes: sim and policy node
-    as separate processes; context: an initialised rclpy Context to use (else one is made on domain_id);
-    on_episode(done, successes): called as episodes end (for a caller's own progress display).
+    Episodes k = first_episode .. first_episode+episodes-1 of run seed `seed` (EvalConfig); `spec`: a
+    TaskSpec object to use instead of config.task; context: an initialised rclpy Context to use (else
+    one is made on domain_id); on_episode(done, successes): called as episodes end (for a caller's own
+    progress display).
     Raises EvaluationError if the loop stalls or a process dies; FileNotFoundError / ValueError on bad input.
     The topic names are fixed by the spec: two evaluations at once need different domain_ids. torch's
     thread count (the in-process policy node runs with 1) is restored on return.
@@ -209,15 +231,14 @@ def evaluate_policy(policy_path: str | os.PathLike, task: str | TaskSpec | None 
     import torch
 
     torch_threads = torch.get_num_threads()  # the in-process policy node sets 1 thread: restored at the end
-    policy_path = str(policy_path)
-    if episodes < 1:
-        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    c = config
+    policy_path, episodes, seed, first_episode, horizon = c.policy, c.episodes, c.seed, c.first_episode, c.horizon
     kind = executor_kind()  # a bad FDQ_EXECUTOR fails here, before anything is created
-    spec, meta = _resolve_spec(policy_path, task)
-    out = Path(out_dir) if out_dir is not None else None
+    spec, meta = _resolve_spec(policy_path, spec or c.task or None)
+    out = Path(c.out) if c.out else None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-    bag_final = Path(record_bag) if record_bag else None
+    bag_final = Path(c.record_bag) if c.record_bag else None
     if bag_final is not None and bag_final.exists():
         raise FileExistsError(f"{bag_final} exists already: choose another --record-bag or delete it")
     if bag_final is not None:
@@ -248,7 +269,7 @@ def evaluate_policy(policy_path: str | os.PathLike, task: str | TaskSpec | None 
             nodes.append(recorder)
         sim_params = {"seed": int(seed), "first_episode": int(first_episode), "max_episodes": int(episodes),
                       "horizon": int(horizon), "mode": "lockstep"}
-        if processes:
+        if c.processes:
             spec_file = work / f"{spec.name}_task_spec.yaml"
             spec_file.write_text(spec.to_yaml())
             env = _child_env(domain_id)
@@ -288,18 +309,18 @@ def evaluate_policy(policy_path: str | os.PathLike, task: str | TaskSpec | None 
                     and _node_on(m, monitor.task_topic, "sim_arm", "pub")
                     and all(m.count_publishers(t) >= 1 for t in rec_topics))
 
-        if not spin_until(executor, connected, connect_timeout_s):
-            raise EvaluationError(f"sim arm, policy node and monitor did not connect within {connect_timeout_s:g} s "
+        if not spin_until(executor, connected, c.connect_timeout_s):
+            raise EvaluationError(f"sim arm, policy node and monitor did not connect within {c.connect_timeout_s:g} s "
                                   "(ROS_DOMAIN_ID shared with another run? ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST?)"
                                   + _outputs(procs))
         if sim is not None:
             sim.start()
         else:  # start the first episode through the sim's reset service once everything is matched
             spin_until(executor, lambda: False, 0.5)  # let the far ends finish matching what we see
-            _call_reset(executor, monitor, connect_timeout_s, procs)
+            _call_reset(executor, monitor, c.connect_timeout_s, procs)
         monitor.last_progress = t_loop = time.monotonic()
         setup_s = t_loop - t0
-        bar = _progress(episodes, spec.name, progress)
+        bar = _progress(episodes, spec.name, not c.quiet)
         done = 0
         while len(monitor.tally.finished) < episodes:
             spin_until(executor, lambda: True, 0.0)  # raises once Ctrl-C has shut the context down
@@ -312,9 +333,9 @@ def evaluate_policy(policy_path: str | os.PathLike, task: str | TaskSpec | None 
                 if on_episode is not None:
                     on_episode(done, successes)
             _check_alive(procs)
-            if time.monotonic() - monitor.last_progress > stall_timeout_s:
+            if time.monotonic() - monitor.last_progress > c.stall_timeout_s:
                 raise EvaluationError(
-                    f"no task state for {stall_timeout_s:g} s after {monitor.task_messages} messages "
+                    f"no task state for {c.stall_timeout_s:g} s after {monitor.task_messages} messages "
                     f"({done}/{episodes} episodes done): the lock-step loop stalled (policy diagnostics: "
                     f"{monitor.policy_diagnostics or (policy.diagnostics() if policy else 'none')})" + _outputs(procs))
         bar.close()
@@ -357,7 +378,7 @@ def evaluate_policy(policy_path: str | os.PathLike, task: str | TaskSpec | None 
         "policy": policy_path, "task": spec.name, "task_spec_fingerprint": spec.fingerprint(),
         "algo": meta.get("algo"), "policy_step": meta.get("step"), "seed": int(seed),
         "first_episode": int(first_episode), "episodes": int(episodes),
-        "horizon": int(horizon) or spec.horizon, "mode": "processes" if processes else "one_process",
+        "horizon": int(horizon) or spec.horizon, "mode": "processes" if c.processes else "one_process",
         "reward": "spec reward signal" if spec.reward.signal is not None else "success",
         "record_bag": str(bag_final) if bag_final is not None else None,
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
@@ -414,31 +435,18 @@ def _progress(total: int, name: str, enabled: bool) -> Any:
 # Command line: plain flags, or `--ros-args -p ...` / `--params-file` (ros2 run fdq_ros evaluate)
 # --------------------------------------------------------------------------------------------
 
-_PARAMS = {  # name: (default, description)
-    "policy": ("", "exported policy (.pt2)"),
-    "task": ("", "task name or spec path (empty: the spec embedded in the policy)"),
-    "episodes": (10, "number of episodes"),
-    "seed": (0, "run seed: episode k of seed s starts from the same state every time"),
-    "first_episode": (0, "index of the first episode"),
-    "horizon": (0, "steps per episode (0: the spec's horizon)"),
-    "out": ("", "output directory for eval_info.json and eval.png"),
-    "record_bag": ("", "also record the evaluation to this new rosbag2 directory"),
-    "processes": (False, "run the sim arm and the policy node as separate processes"),
-}
-
-
-def _ros_parameters(argv: list[str]) -> dict[str, Any]:
+def _ros_parameters(argv: list[str]) -> EvalConfig:
+    """EvalConfig from `--ros-args -p ... / --params-file` (`ros2 run fdq_ros evaluate`)."""
     ctx = rclpy.context.Context()
     rclpy.init(args=["fdq-evaluate", *argv], context=ctx)
     try:
         node = Node("evaluate", context=ctx)
-        out: dict[str, Any] = {}
-        for name, (default, desc) in _PARAMS.items():
-            declare = declare_bool if isinstance(default, bool) else declare_int if isinstance(default, int) \
-                else declare_str
-            out[name] = declare(node, name, default, desc)
-        node.destroy_node()
-        return out
+        try:
+            values = declare_config(node, EvalConfig)
+            reject_unknown_parameters(node)
+        finally:
+            node.destroy_node()
+        return EvalConfig(**values)
     finally:
         ctx.try_shutdown()
 
@@ -446,41 +454,25 @@ def _ros_parameters(argv: list[str]) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     argv = list(sys.argv[1:] if argv is None else argv)
-    if "--ros-args" in argv:
-        try:
-            p = _ros_parameters(argv)
-        except Exception as exc:  # noqa: BLE001 - bad parameter value/type
-            print(f"evaluate: {exc}", file=sys.stderr)
-            return 2
-    else:
-        parser = argparse.ArgumentParser(prog="fdq-evaluate", description=__doc__.split("\n\n")[0],
-                                         formatter_class=argparse.RawDescriptionHelpFormatter)
-        parser.add_argument("--policy", required=True, help=_PARAMS["policy"][1])
-        parser.add_argument("--task", default="", help=_PARAMS["task"][1])
-        parser.add_argument("--episodes", type=int, default=10, help=_PARAMS["episodes"][1])
-        parser.add_argument("--seed", type=int, default=0, help=_PARAMS["seed"][1])
-        parser.add_argument("--first-episode", type=int, default=0, help=_PARAMS["first_episode"][1])
-        parser.add_argument("--horizon", type=int, default=0, help=_PARAMS["horizon"][1])
-        parser.add_argument("--out", default="", help=_PARAMS["out"][1] + " (default: <policy dir>/eval)")
-        parser.add_argument("--record-bag", default="", help=_PARAMS["record_bag"][1])
-        parser.add_argument("--processes", action="store_true", help=_PARAMS["processes"][1])
-        parser.add_argument("--quiet", action="store_true", help="no progress bar")
-        a = parser.parse_args(argv)
-        p = {"policy": a.policy, "task": a.task, "episodes": a.episodes, "seed": a.seed,
-             "first_episode": a.first_episode, "horizon": a.horizon, "out": a.out, "record_bag": a.record_bag,
-             "processes": a.processes, "quiet": a.quiet}
-    if not p["policy"]:
+    try:
+        if "--ros-args" in argv:
+            config = _ros_parameters(argv)
+        else:
+            parser = argparse.ArgumentParser(prog="fdq-evaluate", description=__doc__.split("\n\n")[0],
+                                             formatter_class=argparse.RawDescriptionHelpFormatter)
+            add_config_arguments(parser, EvalConfig)
+            config = config_from_args(EvalConfig, parser.parse_args(argv))
+    except (ValueError, TypeError) as exc:  # bad parameter value/type
+        print(f"evaluate: {exc}", file=sys.stderr)
+        return 2
+    if not config.policy:
         print("evaluate: set the policy (--policy or -p policy:=...)", file=sys.stderr)
         return 2
-    out = p["out"] or str(Path(p["policy"]).resolve().parent / "eval")
-
+    if not config.out:
+        config.out = str(Path(config.policy).resolve().parent / "eval")
     interrupt_on_signals()
-
     try:
-        info = evaluate_policy(p["policy"], p["task"] or None, episodes=p["episodes"], seed=p["seed"], out_dir=out,
-                               horizon=p["horizon"], first_episode=p["first_episode"],
-                               record_bag=p["record_bag"] or None, processes=p["processes"],
-                               progress=not p.get("quiet", False))
+        info = evaluate_policy(config)
     except (FileNotFoundError, FileExistsError, TaskSpecError, PolicyMismatchError, ValueError,
             EvaluationError) as exc:
         print(f"evaluate: {exc}", file=sys.stderr)
@@ -488,6 +480,7 @@ def main(argv: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         print("evaluate: interrupted; nothing written", file=sys.stderr)
         return 130
+    out = config.out
     agg = info["aggregated"]
     print(f"{info['task']}: success rate {100 * agg['success_rate']:.1f}% ({agg['successes']}/{agg['episodes']}), "
           f"return {agg['return_mean']:.3f} +- {agg['return_std']:.3f}, shaped return {agg['shaped_return_mean']:.2f}, "

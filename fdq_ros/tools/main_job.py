@@ -45,7 +45,7 @@ from fdq_ros.convert.converter import ConvertError, convert_bags
 from fdq_ros.nodes.runtime import interrupt_on_signals
 from fdq_ros.sim.rollout import make_sim_evaluator
 from fdq_ros.spec.task_spec import TaskSpecError, load_task_spec, with_reward_signal
-from fdq_ros.tools.evaluate import evaluate_policy
+from fdq_ros.tools.evaluate import EvalConfig, evaluate_policy
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_BAGS = [str(REPO_ROOT / "bags" / "lift_mg_a"), str(REPO_ROOT / "bags" / "lift_mg_b")]
@@ -174,8 +174,9 @@ def train_and_evaluate(config: MainConfig, run: str, index: int, dataset_path: s
     report("evaluate", 0, config.episodes)
     t0 = time.perf_counter()
     info = evaluate_policy(
-        result.policy_path, spec, episodes=config.episodes, seed=config.eval_seed, out_dir=run_dir / "eval",
-        horizon=config.horizon, domain_id=config.first_domain() + index,
+        EvalConfig(policy=str(result.policy_path), episodes=config.episodes, seed=config.eval_seed,
+                   out=str(run_dir / "eval"), horizon=config.horizon, quiet=True),
+        spec, domain_id=config.first_domain() + index,
         on_episode=lambda done, ok: report("evaluate", done, config.episodes, successes=ok),
     )
     evaluate_s = time.perf_counter() - t0

@@ -1,0 +1,97 @@
+"""One declaration per setting: a config dataclass's fields (name, type, default, comment) become the
+CLI flags (fdq_core.config_cli) and the ROS parameters (fdq_ros.nodes.params) alike."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from dataclasses import dataclass, field
+
+import pytest
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from fdq_core.cli import TRAIN_ALIASES, TRAIN_CHOICES
+from fdq_core.config_cli import add_config_arguments, config_from_args, field_help
+from fdq_core.training import TrainConfig
+from fdq_ros.nodes.params import declare_config, reject_unknown_parameters
+
+
+@dataclass
+class Example:
+    """A config written the way fdq's are."""
+
+    steps: int = 10  # how many steps
+    rate: float = 0.5  # a rate in [0, 1]; this comment goes on
+    # onto a second line (the next field has its own comment)
+    names: list[str] = field(default_factory=lambda: ["a"])  # names to use
+    # The comment block above a field without one of its own
+    # is its help.
+    mode: str = "fast"
+    verbose: bool = True  # say more
+    extra: dict[str, int] = field(default_factory=dict, metadata={"help": "from metadata"})
+
+
+def test_help_is_the_fields_comment():
+    helps = field_help(Example)
+    assert helps["steps"] == "how many steps"
+    assert helps["rate"] == "a rate in [0, 1]; this comment goes on onto a second line (the next field has its own comment)"
+    assert helps["mode"] == "The comment block above a field without one of its own is its help."
+    assert helps["extra"] == "from metadata"
+
+
+def test_flags_come_from_the_fields_with_types_and_aliases():
+    parser = argparse.ArgumentParser()
+    add_config_arguments(parser, Example, skip=("extra",), aliases={"steps": ["--n"]}, choices={"mode": ["fast", "slow"]})
+    cfg = config_from_args(Example, parser.parse_args(["--n", "3", "--rate", "1", "--names", "x", "y", "--no-verbose"]))
+    assert cfg == Example(steps=3, rate=1.0, mode="fast", names=["x", "y"], verbose=False)
+    assert isinstance(cfg.rate, float)
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--mode", "medium"])
+
+
+def test_fdq_train_keeps_its_short_flags():
+    parser = argparse.ArgumentParser()
+    add_config_arguments(parser, TrainConfig, skip=("algo_params",), choices=TRAIN_CHOICES, aliases=TRAIN_ALIASES)
+    args = parser.parse_args(["--steps", "7", "--threads", "2", "--fraction", "0.5", "--no-progress"])
+    cfg = config_from_args(TrainConfig, args)
+    assert (cfg.total_steps, cfg.num_threads, cfg.dataset_fraction, cfg.progress) == (7, 2, 0.5, False)
+
+
+def test_parameters_come_from_the_same_fields(ros_context):
+    node = Node("settings_test", context=ros_context,
+                parameter_overrides=[Parameter("steps", value=4), Parameter("rate", value=1)])
+    try:
+        values = declare_config(node, Example, skip=("extra",))
+        assert values == {"steps": 4, "rate": 1.0, "names": ["a"], "mode": "fast", "verbose": True}
+        assert isinstance(values["rate"], float)  # `-p rate:=1` on a float setting is accepted
+        helps = field_help(Example)
+        for name in values:
+            assert node.describe_parameter(name).description == helps[name]
+        reject_unknown_parameters(node)  # every given parameter was declared
+    finally:
+        node.destroy_node()
+
+
+def test_an_unknown_parameter_is_refused_by_name(ros_context):
+    node = Node("settings_test", context=ros_context, parameter_overrides=[Parameter("stepz", value=4)])
+    try:
+        declare_config(node, Example, skip=("extra",))
+        with pytest.raises(ValueError, match=r"unknown parameter\(s\) stepz -> use one of .*steps"):
+            reject_unknown_parameters(node)
+    finally:
+        node.destroy_node()
+
+
+def test_a_dict_field_must_be_skipped(ros_context):
+    node = Node("settings_test", context=ros_context)
+    try:
+        with pytest.raises(TypeError, match="Example.extra"):
+            declare_config(node, Example)
+    finally:
+        node.destroy_node()
+
+
+def test_train_config_fields_all_have_help():
+    helps = field_help(TrainConfig)
+    assert [f.name for f in dataclasses.fields(TrainConfig) if not helps.get(f.name)] == []
