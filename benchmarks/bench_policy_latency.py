@@ -135,15 +135,13 @@ class Setup:
     """One server kind in one placement, on its own DDS domain."""
 
     def __init__(self, kind: str, placement: str, executor: str, spec: Any, policy_path: str, domain: int) -> None:
-        import rclpy
         from rclpy.parameter import Parameter
 
-        from fdq_ros.nodes.runtime import EXECUTOR_ENV, make_executor
+        from fdq_ros.nodes.runtime import EXECUTOR_ENV, NodeGraph, child_env
 
         self.kind, self.placement, self.proc = kind, placement, None
-        self.context = rclpy.context.Context()
-        rclpy.init(args=[], context=self.context, domain_id=domain)
-        self.executor = make_executor(self.context, executor)
+        self.graph = NodeGraph(domain_id=domain, kind=executor)
+        self.context, self.executor = self.graph.context, self.graph.executor
         self.nodes = []
         server_pub = None
         if placement == "1proc":
@@ -157,9 +155,8 @@ class Setup:
             self.nodes.append(server)
             server_pub = server.pub
         else:
-            env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+            env = dict(child_env(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
             env[EXECUTOR_ENV] = executor
-            env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
             if kind == "bare":
                 cmd = [sys.executable, "-m", "benchmarks.bench_policy_latency", "--serve-bare"]
             else:
@@ -170,7 +167,7 @@ class Setup:
         self.client = Client(spec, self.context)
         self.nodes.append(self.client.node)
         for n in self.nodes:
-            self.executor.add_node(n)
+            self.graph.add(n)
         deadline = time.monotonic() + 120
         while not self.client.connected(server_pub):
             self.executor.spin_once(timeout_sec=0.05)
@@ -196,11 +193,7 @@ class Setup:
         return lat, lost
 
     def close(self) -> None:
-        for n in self.nodes:
-            self.executor.remove_node(n)
-            n.destroy_node()
-        self.executor.shutdown()
-        self.context.try_shutdown()
+        self.graph.close()
         if self.proc is not None:
             self.proc.send_signal(signal.SIGINT)
             try:

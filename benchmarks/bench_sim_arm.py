@@ -43,19 +43,18 @@ def _bare(arm, policy, steps: int, horizon: int, state) -> tuple[float, object]:
 class _RosSetup:
     def __init__(self, task: str, domain_id: int, record: bool, horizon: int, tmp: Path, sigma: float,
                  executor: str) -> None:
-        import rclpy
         from rclpy.parameter import Parameter as P
 
         from fdq_ros.nodes.behavior import BehaviorNode
         from fdq_ros.nodes.recorder import RecorderNode
-        from fdq_ros.nodes.runtime import make_executor, spin_until
+        from fdq_ros.nodes.runtime import NodeGraph
         from fdq_ros.nodes.sim_arm import SimArmNode
         from fdq_ros.spec.task_spec import load_task_spec
         from fdq_ros.tools.collect import _all_connected
 
         spec = load_task_spec(task)
-        self.context = rclpy.context.Context()
-        rclpy.init(args=[], context=self.context, domain_id=domain_id)
+        self.graph = NodeGraph(domain_id=domain_id, kind=executor)
+        self.context, self.executor = self.graph.context, self.graph.executor
         self.sim = SimArmNode(spec, context=self.context, parameter_overrides=[
             P("horizon", value=horizon), P("wait_for_subscribers", value=0)])
         self.behavior = BehaviorNode(spec, context=self.context, parameter_overrides=[P("noise_sigma", value=sigma)])
@@ -65,9 +64,8 @@ class _RosSetup:
             self.recorder = RecorderNode(spec, context=self.context, parameter_overrides=[
                 P("out", value=str(tmp / f"bag_{domain_id}"))])
             self.nodes.append(self.recorder)
-        self.executor = make_executor(self.context, executor)
         for n in self.nodes:
-            self.executor.add_node(n)
+            self.graph.add(n)
 
         def connected() -> bool:
             if self.recorder is not None:
@@ -76,8 +74,7 @@ class _RosSetup:
             return all(self.sim._pubs[t].get_subscription_count() >= 1 for t in need) and \
                 self.behavior.pub.get_subscription_count() >= 1
 
-        if not spin_until(self.executor, connected, 30.0):
-            raise RuntimeError("nodes did not connect")
+        self.graph.wait_for(connected, 30.0, "nodes did not connect")
         self.sim.start()
 
     def run(self, steps: int) -> float:
@@ -88,11 +85,7 @@ class _RosSetup:
         return steps / (time.perf_counter() - t0)
 
     def close(self) -> None:
-        for n in self.nodes:
-            self.executor.remove_node(n)
-            n.destroy_node()
-        self.executor.shutdown()
-        self.context.try_shutdown()
+        self.graph.close()
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -5,6 +5,7 @@ permissions a plain `open(path, "w")` would give (mkstemp's own are owner-only).
 from __future__ import annotations
 
 import os
+import shutil
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -46,6 +47,23 @@ def atomic_path(path: str | os.PathLike, suffix: str = ".tmp") -> Iterator[Path]
         publish(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
+
+
+@contextmanager
+def atomic_dir(path: str | os.PathLike) -> Iterator[Path]:
+    """`with atomic_dir(d) as tmp: write into tmp` -> directory `d` appears complete, or not at all.
+    `tmp` is named like `d` inside a hidden `.<name>.*.partial` folder beside it (for tools such as
+    rosbags' writer that insist on creating the directory themselves: `tmp` does not exist yet)."""
+    path = Path(path)
+    if path.exists():
+        raise FileExistsError(f"{path} exists already: choose another path or delete it")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    stage = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent))
+    try:
+        yield stage / path.name
+        os.replace(stage / path.name, path)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:

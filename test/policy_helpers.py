@@ -57,8 +57,3 @@ def _names_for(fields: list[str], names: list[str]) -> list[str]:
     return list(names) + [""] * (len(fields) - len(names))
 
 
-def spin_until(executor: Any, done: Any, timeout: float = 10.0) -> bool:
-    """fdq_ros.nodes.runtime.spin_until with the tests' default timeout."""
-    from fdq_ros.nodes.runtime import spin_until as spin
-
-    return spin(executor, done, timeout)

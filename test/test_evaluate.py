@@ -14,6 +14,7 @@ import pytest
 import yaml
 from bag_check import metadata, read_rosbags
 
+from fdq_ros.nodes.runtime import child_env
 from fdq_ros.sim.arm import episode_seed
 
 REPO = Path(__file__).resolve().parent.parent
@@ -123,12 +124,6 @@ def test_cli_refuses_a_mismatching_task_and_a_missing_policy(policy_path, tmp_pa
     assert not (tmp_path / "eval_info.json").exists()
 
 
-def _child_env():
-    env = dict(os.environ)
-    env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env.pop("RMW_IMPLEMENTATION", None)
-    return env
 
 
 def test_evaluate_console_script_with_params_file(policy_path, tmp_path):
@@ -137,7 +132,7 @@ def test_evaluate_console_script_with_params_file(policy_path, tmp_path):
     params.write_text(yaml.safe_dump({"evaluate": {"ros__parameters": {
         "policy": str(policy_path), "episodes": 1, "seed": SEED, "horizon": 3, "out": str(out)}}}))
     proc = subprocess.run([sys.executable, "-m", "fdq_ros.tools.evaluate", "--ros-args", "--params-file", str(params)],
-                          env=_child_env(), cwd=tmp_path, capture_output=True, text=True, timeout=240)
+                          env=child_env(), cwd=tmp_path, capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "success rate 0.0% (0/1)" in proc.stdout
     info = json.loads((out / "eval_info.json").read_text())
@@ -147,7 +142,7 @@ def test_evaluate_console_script_with_params_file(policy_path, tmp_path):
 def test_evaluate_stops_cleanly_on_sigint_and_writes_nothing(policy_path, tmp_path):
     out = tmp_path / "eval"
     proc = subprocess.Popen([sys.executable, "-m", "fdq_ros.tools.evaluate", "--policy", str(policy_path), "--episodes",
-                             "50", "--out", str(out)], env=_child_env(), cwd=tmp_path, stdout=subprocess.PIPE,
+                             "50", "--out", str(out)], env=child_env(), cwd=tmp_path, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
     lines = []
     try:

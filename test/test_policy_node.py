@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys
@@ -12,8 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from policy_helpers import observation_messages, spin_until
+from policy_helpers import observation_messages
 
+from fdq_ros.nodes.runtime import child_env, spin_until
 from fdq_ros.spec import codec as cv
 from fdq_ros.spec.task_spec import load_task_spec, parse_task_spec
 
@@ -253,12 +253,6 @@ def test_flat_inference_paths_reproduce_the_exported_module(spec, policy_path, b
     assert LoadedPolicy(policy_path).backend == "numpy"  # auto: the fastest one that reproduces the module
 
 
-def _child_env():
-    env = dict(os.environ)
-    env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env.pop("RMW_IMPLEMENTATION", None)
-    return env
 
 
 def test_console_script_with_params_file_answers_and_stops_on_sigint(ros_context, spec, policy_path, tmp_path):
@@ -268,7 +262,7 @@ def test_console_script_with_params_file_answers_and_stops_on_sigint(ros_context
     params.write_text(yaml.safe_dump({"policy": {"ros__parameters": {
         "policy": str(policy_path), "task": "lift", "mode": "lockstep", "stale_timeout_s": 2, "num_threads": 1}}}))
     proc = subprocess.Popen([sys.executable, "-m", "fdq_ros.nodes.policy", "--ros-args", "--params-file", str(params)],
-                            env=_child_env(), cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                            env=child_env(), cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     peer = Peer(spec, ros_context)
     ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(peer.node)
@@ -296,7 +290,7 @@ def test_console_script_with_params_file_answers_and_stops_on_sigint(ros_context
 def test_console_script_exits_2_on_a_missing_policy(tmp_path):
     t0 = time.monotonic()
     proc = subprocess.run([sys.executable, "-m", "fdq_ros.nodes.policy", "--ros-args", "-p",
-                           f"policy:={tmp_path / 'nope.pt2'}"], env=_child_env(), capture_output=True, text=True,
+                           f"policy:={tmp_path / 'nope.pt2'}"], env=child_env(), capture_output=True, text=True,
                           timeout=120)
     assert proc.returncode == 2, proc.stderr
     assert "nope.pt2 does not exist" in proc.stderr and "Traceback" not in proc.stderr

@@ -2,27 +2,21 @@
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 from bag_check import metadata, read_mcap, read_rosbags
 
+from fdq_ros.nodes.runtime import child_env, spin_until
 from fdq_ros.spec import codec as cv
 
 REPO = Path(__file__).resolve().parent.parent
 
 
-def _spin_until(executor, cond, timeout=30.0):
-    deadline = time.monotonic() + timeout
-    while not cond() and time.monotonic() < deadline:
-        executor.spin_once(timeout_sec=0.02)
-    return cond()
 
 
 def test_recorder_writes_what_was_published_with_matching_qos(ros_context, tmp_path):
@@ -42,21 +36,21 @@ def test_recorder_writes_what_was_published_with_matching_qos(ros_context, tmp_p
     js_pub = peer.create_publisher(JointState, "/fdq/joint_states", best_effort)
     ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(peer)
-    assert _spin_until(ex, lambda: peer.count_publishers("/fdq/joint_states") == 1)
+    assert spin_until(ex, lambda: peer.count_publishers("/fdq/joint_states") == 1)
     rec = RecorderNode(context=ros_context, parameter_overrides=[
         Parameter("task", value="lift"), Parameter("out", value=str(tmp_path / "bag"))])
     ex.add_node(rec)
     try:
         assert rec._qos["/fdq/joint_states"].reliability == ReliabilityPolicy.BEST_EFFORT
         assert rec._qos["/fdq/eef_pose"].reliability == ReliabilityPolicy.RELIABLE
-        assert _spin_until(ex, lambda: pose_pub.get_subscription_count() == 1 and js_pub.get_subscription_count() == 1)
+        assert spin_until(ex, lambda: pose_pub.get_subscription_count() == 1 and js_pub.get_subscription_count() == 1)
         n = 40
         for k in range(n):
             pose_pub.publish(cv.make_pose_stamped((k + 1) * 50_000_000, "world", [k, 0, 0], [0, 0, 0, 1]))
             js_pub.publish(cv.make_joint_state((k + 1) * 50_000_000, ["a"], [float(k)]))
             ex.spin_once(timeout_sec=0.0)
-        assert _spin_until(ex, lambda: rec.counts["/fdq/eef_pose"] == n, timeout=20)
-        _spin_until(ex, lambda: rec.counts["/fdq/joint_states"] == n, timeout=5)
+        assert spin_until(ex, lambda: rec.counts["/fdq/eef_pose"] == n, timeout=20)
+        spin_until(ex, lambda: rec.counts["/fdq/joint_states"] == n, timeout=5)
     finally:
         ex.remove_node(rec)
         rec.destroy_node()  # closes the bag
@@ -99,12 +93,6 @@ def test_collect_refuses_existing_output(tmp_path):
     assert not (tmp_path / "new").exists()
 
 
-def _child_env() -> dict[str, str]:
-    env = dict(os.environ)
-    env["PYTHONPATH"] = str(REPO) + os.pathsep + env.get("PYTHONPATH", "")
-    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
-    env.pop("RMW_IMPLEMENTATION", None)
-    return env
 
 
 def test_sigterm_recorder_leaves_a_readable_bag(ros_context, tmp_path):
@@ -116,17 +104,17 @@ def test_sigterm_recorder_leaves_a_readable_bag(ros_context, tmp_path):
     out = tmp_path / "bag"
     proc = subprocess.Popen(
         [sys.executable, "-m", "fdq_ros.nodes.recorder", "--ros-args", "-p", "task:=lift", "-p", f"out:={out}"],
-        env=_child_env(), cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        env=child_env(), cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     peer = Node("peer", context=ros_context)
     pub = peer.create_publisher(PoseStamped, "/fdq/eef_pose", QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
     ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(peer)
     n = 30
     try:
-        assert _spin_until(ex, lambda: pub.get_subscription_count() >= 1, timeout=60), "recorder never subscribed"
+        assert spin_until(ex, lambda: pub.get_subscription_count() >= 1, timeout=60), "recorder never subscribed"
         for k in range(n):
             pub.publish(cv.make_pose_stamped((k + 1) * 50_000_000, "world", [k, 1, 2], [0, 0, 0, 1]))
-        _spin_until(ex, lambda: False, timeout=2.0)  # let reliable delivery finish
+        spin_until(ex, lambda: False, timeout=2.0)  # let reliable delivery finish
         proc.send_signal(signal.SIGTERM)
         output, _ = proc.communicate(timeout=30)
     finally:
@@ -154,7 +142,7 @@ def test_killed_recorder_loses_at_most_the_open_chunk(ros_context, tmp_path):
     out = tmp_path / "killed"
     proc = subprocess.Popen(
         [sys.executable, "-m", "fdq_ros.nodes.recorder", "--ros-args", "-p", "task:=lift", "-p", f"out:={out}",
-         "-p", "compress:=false"], env=_child_env(), cwd=tmp_path, stdout=subprocess.DEVNULL,
+         "-p", "compress:=false"], env=child_env(), cwd=tmp_path, stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL)
     peer = Node("peer", context=ros_context)
     pub = peer.create_publisher(JointState, "/fdq/joint_states", QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
@@ -162,11 +150,11 @@ def test_killed_recorder_loses_at_most_the_open_chunk(ros_context, tmp_path):
     ex.add_node(peer)
     n, width = 200, 1000
     try:
-        assert _spin_until(ex, lambda: pub.get_subscription_count() >= 1, timeout=60), "recorder never subscribed"
+        assert spin_until(ex, lambda: pub.get_subscription_count() >= 1, timeout=60), "recorder never subscribed"
         for k in range(n):
             pub.publish(cv.make_joint_state((k + 1) * 1000, ["j"] * width, [float(k)] * width))
             ex.spin_once(timeout_sec=0.0)
-        _spin_until(ex, lambda: False, timeout=3.0)
+        spin_until(ex, lambda: False, timeout=3.0)
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=30)
     finally:

@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import os
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 from bag_check import metadata, read_mcap, read_rosbags
 
+from fdq_ros.nodes.runtime import spin_until
 from fdq_ros.spec import codec as cv
 from fdq_ros.spec.task_spec import load_task_spec
 
@@ -154,11 +154,6 @@ def test_lockstep_runs_with_the_same_seed_are_identical(lift_run, tmp_path):
         assert [_plain(m) for _t, m in msgs[topic]] == [_plain(m) for _t, m in msgs2[topic]], topic
 
 
-def _spin_until(executor, cond, timeout=30.0):
-    deadline = time.monotonic() + timeout
-    while not cond() and time.monotonic() < deadline:
-        executor.spin_once(timeout_sec=0.02)
-    return cond()
 
 
 def _sim_with_commander(ros_context, spec, horizon):
@@ -186,9 +181,9 @@ def test_bad_commands_are_rejected_without_a_crash(ros_context):
     spec = load_task_spec("lift")
     sim, peer, pub, states, ex = _sim_with_commander(ros_context, spec, horizon=50)
     try:
-        assert _spin_until(ex, lambda: pub.get_subscription_count() >= 1)
+        assert spin_until(ex, lambda: pub.get_subscription_count() >= 1)
         sim.start()
-        assert _spin_until(ex, lambda: len(states) == 1)
+        assert spin_until(ex, lambda: len(states) == 1)
         t = sim.stamp_ns
         good = np.array([0.1, 0, 0, 0, 0, 0, -1])
         bad = [
@@ -200,15 +195,15 @@ def test_bad_commands_are_rejected_without_a_crash(ros_context):
         ]
         for m in bad:
             pub.publish(m)
-        assert _spin_until(ex, lambda: sim.counts["received"] == len(bad))
+        assert spin_until(ex, lambda: sim.counts["received"] == len(bad))
         assert sim.counts["rejected"] == 4 and sim.counts["stale"] == 1 and sim.counts["steps"] == 0
         pub.publish(cv.make_command(spec, good * 5, t))  # out of bounds: clipped and applied
-        assert _spin_until(ex, lambda: sim.counts["steps"] == 1 and len(states) == 2)
+        assert spin_until(ex, lambda: sim.counts["steps"] == 1 and len(states) == 2)
         assert sim.counts["clipped"] == 1
         sim.out_of_bounds = "reject"
         pub.publish(cv.make_command(spec, good * 5, sim.stamp_ns))
         pub.publish(cv.make_command(spec, good, sim.stamp_ns))
-        assert _spin_until(ex, lambda: sim.counts["received"] == len(bad) + 3 and len(states) == 3)
+        assert spin_until(ex, lambda: sim.counts["received"] == len(bad) + 3 and len(states) == 3)
         assert sim.counts["rejected"] == 5 and sim.counts["steps"] == 2
         assert cv.extract_signal(states[-1], spec.signals["step"]) == 2.0
     finally:
@@ -224,18 +219,18 @@ def test_a_command_answering_an_episodes_last_state_is_not_stale(ros_context):
     sim, peer, pub, states, ex = _sim_with_commander(ros_context, spec, horizon=2)
     zero = np.zeros(7)
     try:
-        assert _spin_until(ex, lambda: pub.get_subscription_count() >= 1)
+        assert spin_until(ex, lambda: pub.get_subscription_count() >= 1)
         sim.start()
-        assert _spin_until(ex, lambda: len(states) == 1)
+        assert spin_until(ex, lambda: len(states) == 1)
         for n in (2, 3):  # two steps: the second ends the episode (horizon 2) and the sim resets
             pub.publish(cv.make_command(spec, zero, sim.stamp_ns))
-            assert _spin_until(ex, lambda n=n: sim.counts["steps"] == n - 1 and len(states) >= n)
-        assert _spin_until(ex, lambda: len(states) == 4)  # the last state, then the next episode's first
+            assert spin_until(ex, lambda n=n: sim.counts["steps"] == n - 1 and len(states) >= n)
+        assert spin_until(ex, lambda: len(states) == 4)  # the last state, then the next episode's first
         last_stamp = cv.header_stamp_ns(states[2])
         assert cv.extract_signal(states[2], spec.signals["truncated"]) == 1.0
         pub.publish(cv.make_command(spec, zero, last_stamp))       # answers the ended episode's last state
         pub.publish(cv.make_command(spec, zero, last_stamp - 1))   # answers no state at all
-        assert _spin_until(ex, lambda: sim.counts["received"] == 4)
+        assert spin_until(ex, lambda: sim.counts["received"] == 4)
         assert sim.counts["after_end"] == 1 and sim.counts["stale"] == 1 and sim.counts["steps"] == 2
     finally:
         ex.shutdown()
@@ -266,17 +261,17 @@ def test_realtime_mode_and_reset_service(ros_context):
     ex.add_node(sim)
     ex.add_node(peer)
     try:
-        assert _spin_until(ex, lambda: client.service_is_ready())
+        assert spin_until(ex, lambda: client.service_is_ready())
         assert not sim.started
         fut = client.call_async(Trigger.Request())
-        assert _spin_until(ex, fut.done)
+        assert spin_until(ex, fut.done)
         assert fut.result().success and "episode 0" in fut.result().message
         # No command at all: the timer keeps stepping with the safe command.
-        assert _spin_until(ex, lambda: sim.counts["steps"] >= 5)
+        assert spin_until(ex, lambda: sim.counts["steps"] >= 5)
         assert sim.counts["received"] == 0
         fut = client.call_async(Trigger.Request())
-        assert _spin_until(ex, fut.done) and "episode 1" in fut.result().message
-        assert _spin_until(ex, lambda: any(cv.extract_signal(m, spec.episode) == 1.0 for m in states))
+        assert spin_until(ex, fut.done) and "episode 1" in fut.result().message
+        assert spin_until(ex, lambda: any(cv.extract_signal(m, spec.episode) == 1.0 for m in states))
         first = next(m for m in states if cv.extract_signal(m, spec.episode) == 1.0)
         assert cv.extract_signal(first, spec.signals["step"]) == 0.0
     finally:
@@ -312,12 +307,12 @@ def test_sim_starts_once_the_spec_topics_have_listeners(ros_context):
     ex.add_node(peer)
     got = []
     try:
-        _spin_until(ex, lambda: False, timeout=0.5)
+        spin_until(ex, lambda: False, timeout=0.5)
         assert not sim.started  # nobody listens yet
         topics = [t for t in spec.topics() if t not in ("/clock", spec.command.topic)]
         for t in topics:  # no /clock listener: not needed to start
             peer.create_subscription(cv.message_class(spec.topics()[t]), t, got.append, sim.qos)
-        assert _spin_until(ex, lambda: sim.started and len(got) == len(topics))
+        assert spin_until(ex, lambda: sim.started and len(got) == len(topics))
         assert {cv.header_stamp_ns(m) for m in got} == {sim.stamp_ns}
     finally:
         ex.shutdown()

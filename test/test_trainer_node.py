@@ -14,6 +14,7 @@ from rclpy.parameter import Parameter
 from std_srvs.srv import Trigger
 
 from fdq_core.data import write_hdf5
+from fdq_ros.nodes.runtime import spin_until
 from fdq_ros.nodes.trainer import TrainerNode
 from helpers import linear_system_dataset
 
@@ -29,17 +30,12 @@ def make_node(ctx, out, steps, **extra):
     return TrainerNode(context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
 
 
-def spin_until(executor, condition, timeout=120.0):
-    deadline = time.monotonic() + timeout
-    while not condition():
-        assert time.monotonic() < deadline, "condition not reached in time"
-        executor.spin_once(timeout_sec=0.05)
 
 
 def call(executor, client, timeout=30.0):
     assert client.wait_for_service(timeout_sec=timeout)
     future = client.call_async(Trigger.Request())
-    spin_until(executor, future.done, timeout)
+    assert spin_until(executor, future.done, timeout)
     return future.result()
 
 
@@ -55,7 +51,7 @@ def test_trains_publishes_progress_and_exports(ros_context, dataset_path, tmp_pa
     executor.add_node(node)
     executor.add_node(probe)
     try:
-        spin_until(executor, lambda: node.done and received)
+        assert spin_until(executor, lambda: node.done and received, 120.0)
         assert node.error is None and node.result.finished
         assert (tmp_path / "run" / "policy.pt2").exists()
         values = {kv.key: kv.value for kv in received[-1].status[0].values}
@@ -80,12 +76,12 @@ def test_save_and_stop_services(ros_context, dataset_path, tmp_path):
     executor.add_node(node)
     executor.add_node(client_node)
     try:
-        spin_until(executor, lambda: node.trainer.step > 5)
+        assert spin_until(executor, lambda: node.trainer.step > 5, 120.0)
         assert call(executor, save).success
-        spin_until(executor, lambda: (tmp_path / "run" / "checkpoint.pt").exists())
+        assert spin_until(executor, lambda: (tmp_path / "run" / "checkpoint.pt").exists(), 120.0)
         response = call(executor, stop)
         assert response.success and "stopping" in response.message
-        spin_until(executor, lambda: node.done)
+        assert spin_until(executor, lambda: node.done, 120.0)
         assert node.error is None and not node.result.finished
         saved = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=True)
         assert saved["step"] == node.result.step  # stop saves the step it stopped at

@@ -172,6 +172,11 @@ class RecorderNode(Node):
     def _on_message(self, topic: str, data: bytes) -> None:
         self.writer.write(topic, self.get_clock().now().nanoseconds, data)
 
+    def missing(self, expected: dict[str, int]) -> dict[str, int]:
+        """Messages still to arrive, by topic, of the `expected` counts (empty: everything is in)."""
+        counts = self.counts
+        return {t: n - counts.get(t, 0) for t, n in expected.items() if counts.get(t, 0) < n}
+
     def close(self) -> None:
         """Stop recording and finish the bag (safe to call twice)."""
         for sub in self._subs.values():

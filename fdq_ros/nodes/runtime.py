@@ -1,4 +1,5 @@
-"""The one Jazzy `main` every fdq node uses: init, spin, clean shutdown, and a clear exit on bad input."""
+"""The one node runtime: the Jazzy `main` every fdq node uses (init, spin, clean shutdown, a clear exit on
+bad input), the executor they spin on, and `NodeGraph` for running several nodes in one process."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import signal
 import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import rclpy
@@ -85,7 +87,7 @@ def run_node(make_node: Callable[[], Node], name: str, args: list[str] | None = 
         sys.exit(code)
 
 
-def spin_until(executor, done: Callable[[], bool], timeout_s: float, step_s: float = 0.01) -> bool:
+def spin_until(executor, done: Callable[[], bool], timeout_s: float = 30.0, step_s: float = 0.01) -> bool:
     """spin_once until `done()` (True) or `timeout_s` passes (False).
 
     Raises ExternalShutdownException once the executor's context is shut down (Ctrl-C/SIGTERM land
@@ -126,3 +128,80 @@ def close_nodes(executor, nodes, context=None) -> None:
     executor.shutdown()
     if context is not None:
         context.try_shutdown()
+
+
+def child_env(domain_id: int | None = None) -> dict[str, str]:
+    """The environment for a node run as its own process (`python -m fdq_ros.nodes.sim_arm ...`): this
+    checkout first on PYTHONPATH, localhost-only discovery, the default RMW, and `domain_id` if given."""
+    env = dict(os.environ)
+    root = str(Path(__file__).resolve().parents[2])
+    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env.pop("RMW_IMPLEMENTATION", None)
+    if domain_id is not None:
+        env["ROS_DOMAIN_ID"] = str(int(domain_id))
+    return env
+
+
+class NodeGraph:
+    """Several nodes in this process on one executor: what collect, evaluate, the benchmarks and the
+    tests each need (a context, an executor, waiting for connections, spinning until something holds,
+    and a teardown that leaves nothing running).
+
+        with NodeGraph(domain_id=7) as graph:
+            sim = graph.add(SimArmNode(spec, context=graph.context, ...))
+            graph.wait_for(lambda: connected(sim), 20.0, "nodes did not discover each other")
+
+    `context`: an initialised rclpy Context to use (it stays up on close); else the graph makes its own
+    on `domain_id` and shuts it down on close. The executor kind is checked first, so a bad
+    $FDQ_EXECUTOR fails before anything is created.
+    """
+
+    def __init__(self, context: Any = None, domain_id: int | None = None, kind: str | None = None) -> None:
+        self.kind = executor_kind(kind)
+        self.own_context = context is None
+        if context is None:
+            context = rclpy.context.Context()
+            kw: dict[str, Any] = {"args": [], "context": context}
+            if domain_id is not None:
+                kw["domain_id"] = int(domain_id)
+            rclpy.init(**kw)
+        self.context = context
+        self.executor = make_executor(context, self.kind)
+        self.nodes: list[Node] = []
+        self._closed = False
+
+    @property
+    def domain_id(self) -> int:
+        return int(self.context.get_domain_id())
+
+    def add(self, node: Any) -> Any:
+        """Put `node` on the executor (it is destroyed on close); returns it."""
+        self.executor.add_node(node)
+        self.nodes.append(node)
+        return node
+
+    def spin_until(self, done: Callable[[], bool], timeout_s: float, step_s: float = 0.01) -> bool:
+        """`spin_until` on this graph's executor: True once done(), False after timeout_s."""
+        return spin_until(self.executor, done, timeout_s, step_s)
+
+    def wait_for(self, done: Callable[[], bool], timeout_s: float, what: str,
+                 error: type[Exception] = RuntimeError) -> None:
+        """Spin until done(), or raise `error` saying `what` did not happen within timeout_s."""
+        if not self.spin_until(done, timeout_s):
+            raise error(f"{what} within {timeout_s:g} s")
+
+    def spin_once(self, timeout_s: float) -> None:
+        self.executor.spin_once(timeout_sec=timeout_s)
+
+    def close(self) -> None:
+        """Destroy the nodes, shut the executor down and the graph's own context (idempotent)."""
+        if not self._closed:
+            self._closed = True
+            close_nodes(self.executor, self.nodes, self.context if self.own_context else None)
+
+    def __enter__(self) -> NodeGraph:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -14,21 +14,19 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shutil
 import sys
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import rclpy
 from rclpy.parameter import Parameter
 
+from fdq_core.atomic import atomic_dir
 from fdq_core.progress import progress_bar
 from fdq_ros.nodes.behavior import BehaviorNode
 from fdq_ros.nodes.recorder import RecorderError, RecorderNode
-from fdq_ros.nodes.runtime import close_nodes, executor_kind, make_executor, spin_until
+from fdq_ros.nodes.runtime import NodeGraph
 from fdq_ros.nodes.sim_arm import SimArmNode
 from fdq_ros.sim.experts import DEFAULT_LEVELS, level_of
 from fdq_ros.spec.task_spec import TaskSpecError, load_task_spec
@@ -73,84 +71,54 @@ def collect(task: str, episodes_per_level: int, out: str | Path, levels: list[fl
     levels = list(levels) if levels else list(DEFAULT_LEVELS.get(spec.name, (0.0,)))
     if episodes_per_level < 1:
         raise ValueError(f"--episodes-per-level must be >= 1, got {episodes_per_level}")
-    kind = executor_kind()  # a bad FDQ_EXECUTOR fails here, before anything is created
     out = Path(out)
     if out.exists():
         raise RecorderError(f"{out} exists already: choose another --out or delete it")
-    out.parent.mkdir(parents=True, exist_ok=True)
     n_episodes = episodes_per_level * len(levels)
-    tmpdir = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
-    tmp_bag = tmpdir / out.name
-
-    own_context = context is None
-    if own_context:
-        context = rclpy.context.Context()
-        init_kwargs: dict[str, Any] = {"args": [], "context": context}
-        if domain_id is not None:
-            init_kwargs["domain_id"] = domain_id
-        rclpy.init(**init_kwargs)
-    nodes: list[Any] = []
-    executor = make_executor(context, kind)
     t0 = time.monotonic()
-    try:
-        P = Parameter
-        sim = SimArmNode(spec, context=context, parameter_overrides=[
+    P = Parameter
+    with NodeGraph(context, domain_id) as graph, atomic_dir(out) as tmp_bag:
+        sim = graph.add(SimArmNode(spec, context=graph.context, parameter_overrides=[
             P("mode", value="lockstep"), P("seed", value=seed), P("max_episodes", value=n_episodes),
-            P("horizon", value=int(horizon)), P("wait_for_subscribers", value=0)])
-        behavior = BehaviorNode(spec, context=context, parameter_overrides=[
+            P("horizon", value=int(horizon)), P("wait_for_subscribers", value=0)]))
+        behavior = graph.add(BehaviorNode(spec, context=graph.context, parameter_overrides=[
             P("seed", value=seed), P("noise_levels", value=[float(v) for v in levels]),
-            P("episodes_per_level", value=episodes_per_level), P("epsilon", value=float(epsilon))])
-        recorder = RecorderNode(spec, context=context, parameter_overrides=[
-            P("out", value=str(tmp_bag)), P("compress", value=compress)])
-        nodes = [sim, behavior, recorder]
-        for n in nodes:
-            executor.add_node(n)
-        if not spin_until(executor, lambda: _all_connected(sim, behavior, recorder), 20.0):
-            raise RuntimeError("nodes did not discover each other within 20 s (is ROS_DOMAIN_ID shared with "
-                               "another run? is ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST set?)")
-        sim.start()
-        bar = _progress(n_episodes, spec.name, progress)
-        done_seen = 0
-        while not sim.finished:
-            executor.spin_once(timeout_sec=1.0)
-            if sim.episodes_done != done_seen:
-                bar.update(sim.episodes_done - done_seen)
-                done_seen = sim.episodes_done
-                ok = sim.successes
-                bar.set_postfix(level=level_of(sim.episode, levels, episodes_per_level), success=f"{ok}/{done_seen}")
-            if time.monotonic() - t0 > 3600 * 6:
-                raise RuntimeError("collection made no end within 6 h")
-        bar.close()
-        # Drain: every published message must be in the bag.
-        expected = _expected_counts(sim, behavior, recorder)
-        if not spin_until(executor, lambda: all(recorder.counts[t] >= n for t, n in expected.items()), 30.0):
-            missing = {t: n - recorder.counts[t] for t, n in expected.items() if recorder.counts[t] < n}
-            raise RuntimeError(f"recorder missed messages: {missing}")
-        episodes = []
-        for e in sim.episode_results:
-            lv = level_of(e["episode"], levels, episodes_per_level)
-            episodes.append({**e, "level": lv, "sigma": levels[lv], "epsilon": epsilon,
-                             "seed": seed})
-        meta = {"task": spec.name, "seed": seed, "levels": levels, "episodes_per_level": episodes_per_level,
-                "epsilon": epsilon, "horizon": sim.horizon, "episodes": episodes}
-        recorder.writer.set_custom_data("fdq.collect", json.dumps({k: v for k, v in meta.items() if k != "episodes"}))
-        recorder.writer.set_custom_data("fdq.episodes", json.dumps(episodes))
-        recorded = dict(recorder.counts)
-        published = expected
-        steps = sim.counts["steps"]
-        recorder.close()
-    except BaseException:
-        for n in nodes:
-            if isinstance(n, RecorderNode):
-                n.close()
-        shutil.rmtree(tmpdir, ignore_errors=True)
-        raise
-    finally:
-        close_nodes(executor, nodes, context if own_context else None)
-    (tmp_bag / "episodes.json").write_text(json.dumps(meta, indent=1) + "\n")
-    os.replace(tmp_bag, out)
-    shutil.rmtree(tmpdir, ignore_errors=True)
-    return CollectResult(out, episodes, levels, published, recorded, time.monotonic() - t0, steps)
+            P("episodes_per_level", value=episodes_per_level), P("epsilon", value=float(epsilon))]))
+        recorder = graph.add(RecorderNode(spec, context=graph.context, parameter_overrides=[
+            P("out", value=str(tmp_bag)), P("compress", value=compress)]))
+        try:  # the recorder is closed before the staged bag is renamed or removed
+            graph.wait_for(lambda: _all_connected(sim, behavior, recorder), 20.0,
+                           "nodes did not discover each other (is ROS_DOMAIN_ID shared with another run? is "
+                           "ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST set?)")
+            sim.start()
+            bar = progress_bar(n_episodes, f"collect {spec.name}", "ep", enabled=progress)
+            done_seen = 0
+            while not sim.finished:
+                graph.spin_once(1.0)
+                if sim.episodes_done != done_seen:
+                    bar.update(sim.episodes_done - done_seen)
+                    done_seen = sim.episodes_done
+                    ok = sim.successes
+                    bar.set_postfix(level=level_of(sim.episode, levels, episodes_per_level), success=f"{ok}/{done_seen}")
+                if time.monotonic() - t0 > 3600 * 6:
+                    raise RuntimeError("collection made no end within 6 h")
+            bar.close()
+            expected = _expected_counts(sim, behavior, recorder)  # every published message must be in the bag
+            if not graph.spin_until(lambda: not recorder.missing(expected), 30.0):
+                raise RuntimeError(f"recorder missed messages: {recorder.missing(expected)}")
+            episodes = []
+            for e in sim.episode_results:
+                lv = level_of(e["episode"], levels, episodes_per_level)
+                episodes.append({**e, "level": lv, "sigma": levels[lv], "epsilon": epsilon, "seed": seed})
+            meta = {"task": spec.name, "seed": seed, "levels": levels, "episodes_per_level": episodes_per_level,
+                    "epsilon": epsilon, "horizon": sim.horizon, "episodes": episodes}
+            recorder.writer.set_custom_data("fdq.collect", json.dumps({k: v for k, v in meta.items() if k != "episodes"}))
+            recorder.writer.set_custom_data("fdq.episodes", json.dumps(episodes))
+            recorded, steps = dict(recorder.counts), sim.counts["steps"]
+        finally:
+            recorder.close()
+        (tmp_bag / "episodes.json").write_text(json.dumps(meta, indent=1) + "\n")
+    return CollectResult(out, episodes, levels, expected, recorded, time.monotonic() - t0, steps)
 
 
 def _all_connected(sim: Any, behavior: Any, recorder: Any) -> bool:
@@ -170,10 +138,6 @@ def _expected_counts(sim: Any, behavior: Any, recorder: Any) -> dict[str, int]:
     out = {t: n for t, n in sim.published.items() if t in recorder.topics}
     out[behavior.spec.command.topic] = behavior.published
     return out
-
-
-def _progress(total: int, name: str, enabled: bool) -> Any:
-    return progress_bar(total, f"collect {name}", "ep", enabled=enabled)
 
 
 def main(argv: list[str] | None = None) -> int:

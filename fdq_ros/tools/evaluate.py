@@ -21,10 +21,10 @@ without topics (for the trainer) is fdq_ros.sim.rollout.make_sim_evaluator.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -44,7 +44,7 @@ from rclpy.parameter import Parameter as P
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
-from fdq_core.atomic import atomic_write_text
+from fdq_core.atomic import atomic_dir, atomic_write_text
 from fdq_core.config_cli import add_config_arguments, config_from_args
 from fdq_core.export import load_policy
 from fdq_core.plots import save_figure
@@ -52,13 +52,7 @@ from fdq_core.progress import progress_bar
 from fdq_ros.nodes.params import declare_config, reject_unknown_parameters
 from fdq_ros.nodes.policy import PolicyNode
 from fdq_ros.nodes.recorder import RecorderNode
-from fdq_ros.nodes.runtime import (
-    close_nodes,
-    executor_kind,
-    interrupt_on_signals,
-    make_executor,
-    spin_until,
-)
+from fdq_ros.nodes.runtime import NodeGraph, child_env, executor_kind, interrupt_on_signals
 from fdq_ros.nodes.sim_arm import SimArmNode
 from fdq_ros.sim.arm import RESET_SERVICE
 from fdq_ros.sim.rollout import EpisodeTally, aggregate, task_values
@@ -139,14 +133,14 @@ class EpisodeMonitor(Node):
                 self.diagnostics_received += 1
 
 
-def _call_reset(executor: Any, node: Node, timeout_s: float, procs: dict[str, subprocess.Popen]) -> None:
+def _call_reset(graph: NodeGraph, node: Node, timeout_s: float, procs: dict[str, subprocess.Popen]) -> None:
     client = node.create_client(Trigger, RESET_SERVICE)
     try:
-        if not spin_until(executor, client.service_is_ready, timeout_s):
+        if not graph.spin_until(client.service_is_ready, timeout_s):
             raise EvaluationError(f"the sim arm's {RESET_SERVICE} service did not appear within {timeout_s:g} s"
                                   + _outputs(procs))
         future = client.call_async(Trigger.Request())
-        if not spin_until(executor, future.done, timeout_s) or not future.result().success:
+        if not graph.spin_until(future.done, timeout_s) or not future.result().success:
             why = future.result().message if future.done() else "no answer"
             raise EvaluationError(f"{RESET_SERVICE} failed: {why}")
     finally:
@@ -156,17 +150,6 @@ def _call_reset(executor: Any, node: Node, timeout_s: float, procs: dict[str, su
 def _node_on(node: Node, topic: str, name: str, kind: str) -> bool:
     infos = node.get_subscriptions_info_by_topic(topic) if kind == "sub" else node.get_publishers_info_by_topic(topic)
     return any(i.node_name == name for i in infos)
-
-
-def _child_env(domain_id: int | None) -> dict[str, str]:
-    env = dict(os.environ)
-    root = str(Path(__file__).resolve().parents[2])
-    env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    env.pop("RMW_IMPLEMENTATION", None)
-    if domain_id is not None:
-        env["ROS_DOMAIN_ID"] = str(int(domain_id))
-    return env
 
 
 def plot_evaluation(info: dict[str, Any], out_png: str | os.PathLike) -> Path:
@@ -233,7 +216,7 @@ def evaluate_policy(config: EvalConfig, spec: TaskSpec | None = None, domain_id:
     torch_threads = torch.get_num_threads()  # the in-process policy node sets 1 thread: restored at the end
     c = config
     policy_path, episodes, seed, first_episode, horizon = c.policy, c.episodes, c.seed, c.first_episode, c.horizon
-    kind = executor_kind()  # a bad FDQ_EXECUTOR fails here, before anything is created
+    executor_kind()  # a bad FDQ_EXECUTOR fails here, before anything is created
     spec, meta = _resolve_spec(policy_path, spec or c.task or None)
     out = Path(c.out) if c.out else None
     if out is not None:
@@ -241,134 +224,113 @@ def evaluate_policy(config: EvalConfig, spec: TaskSpec | None = None, domain_id:
     bag_final = Path(c.record_bag) if c.record_bag else None
     if bag_final is not None and bag_final.exists():
         raise FileExistsError(f"{bag_final} exists already: choose another --record-bag or delete it")
-    if bag_final is not None:
-        bag_final.parent.mkdir(parents=True, exist_ok=True)
-    work = Path(tempfile.mkdtemp(prefix=".fdq_eval.", dir=(bag_final.parent if bag_final else None)))
-
-    own_context = context is None
-    if own_context:
-        context = rclpy.context.Context()
-        kw: dict[str, Any] = {"args": [], "context": context}
-        if domain_id is not None:
-            kw["domain_id"] = int(domain_id)
-        rclpy.init(**kw)
-    if domain_id is None:
-        domain_id = context.get_domain_id()
-    executor = make_executor(context, kind)
-    nodes: list[Any] = []
     procs: dict[str, subprocess.Popen] = {}
     sim = policy = recorder = None
-    completed = False
     t0 = time.monotonic()
-    try:
-        monitor = EpisodeMonitor(spec, seed, context=context)
-        nodes.append(monitor)
-        if bag_final is not None:
-            recorder = RecorderNode(spec, context=context, parameter_overrides=[
-                P("out", value=str(work / bag_final.name)), P("compress", value=True)])
-            nodes.append(recorder)
-        sim_params = {"seed": int(seed), "first_episode": int(first_episode), "max_episodes": int(episodes),
-                      "horizon": int(horizon), "mode": "lockstep"}
-        if c.processes:
-            spec_file = work / f"{spec.name}_task_spec.yaml"
-            spec_file.write_text(spec.to_yaml())
-            env = _child_env(domain_id)
-            ros = ["--ros-args", "--log-level", "warn"]
-            sim_cmd = [sys.executable, "-m", "fdq_ros.nodes.sim_arm", *ros, "-p", f"task:={spec_file}",
-                       *[a for k, v in sim_params.items() for a in ("-p", f"{k}:={v}")],
-                       "-p", "wait_for_subscribers:=0"]
-            pol_cmd = [sys.executable, "-m", "fdq_ros.nodes.policy", *ros, "-p", f"policy:={policy_path}",
-                       "-p", f"task:={spec_file}", "-p", "mode:=lockstep", "-p", "diagnostics_period_s:=0.5"]
-            for name, cmd in (("sim_arm", sim_cmd), ("policy", pol_cmd)):
-                procs[name] = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                               text=True, start_new_session=True)
-        else:
-            sim = SimArmNode(spec, context=context, parameter_overrides=[
-                *[P(k, value=v) for k, v in sim_params.items()], P("wait_for_subscribers", value=0)])
-            policy = PolicyNode(spec, context=context, parameter_overrides=[
-                P("policy", value=policy_path), P("mode", value="lockstep")])
-            nodes += [sim, policy]
-        for n in nodes:
-            executor.add_node(n)
+    # Closed in reverse: the staged bag is renamed into place (or removed on error), then the nodes go.
+    with contextlib.ExitStack() as stack:
+        work = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix=".fdq_eval.")))
+        graph = stack.enter_context(NodeGraph(context, domain_id))
+        bag_tmp = stack.enter_context(atomic_dir(bag_final)) if bag_final is not None else None
+        try:
+            monitor = EpisodeMonitor(spec, seed, context=graph.context)
+            graph.add(monitor)
+            if bag_final is not None:
+                recorder = RecorderNode(spec, context=graph.context, parameter_overrides=[
+                    P("out", value=str(bag_tmp)), P("compress", value=True)])
+                graph.add(recorder)
+            sim_params = {"seed": int(seed), "first_episode": int(first_episode), "max_episodes": int(episodes),
+                          "horizon": int(horizon), "mode": "lockstep"}
+            if c.processes:
+                spec_file = work / f"{spec.name}_task_spec.yaml"
+                spec_file.write_text(spec.to_yaml())
+                env = child_env(graph.domain_id)
+                ros = ["--ros-args", "--log-level", "warn"]
+                sim_cmd = [sys.executable, "-m", "fdq_ros.nodes.sim_arm", *ros, "-p", f"task:={spec_file}",
+                           *[a for k, v in sim_params.items() for a in ("-p", f"{k}:={v}")],
+                           "-p", "wait_for_subscribers:=0"]
+                pol_cmd = [sys.executable, "-m", "fdq_ros.nodes.policy", *ros, "-p", f"policy:={policy_path}",
+                           "-p", f"task:={spec_file}", "-p", "mode:=lockstep", "-p", "diagnostics_period_s:=0.5"]
+                for name, cmd in (("sim_arm", sim_cmd), ("policy", pol_cmd)):
+                    procs[name] = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                                   text=True, start_new_session=True)
+            else:
+                sim = SimArmNode(spec, context=graph.context, parameter_overrides=[
+                    *[P(k, value=v) for k, v in sim_params.items()], P("wait_for_subscribers", value=0)])
+                policy = PolicyNode(spec, context=graph.context, parameter_overrides=[
+                    P("policy", value=policy_path), P("mode", value="lockstep")])
+                graph.add(sim)
+                graph.add(policy)
 
-        rec_topics = set(recorder.topics) if recorder is not None else set()
-        obs_topics = list(spec.observation_topics)
+            rec_topics = set(recorder.topics) if recorder is not None else set()
+            obs_topics = list(spec.observation_topics)
 
-        def connected() -> bool:
-            _check_alive(procs)
-            if sim is not None:  # one process: the publishers' matched counts are exact
-                for topic, pub in sim._pubs.items():
-                    want = (topic in obs_topics) + (topic == monitor.task_topic) + (topic in rec_topics)
-                    if pub.get_subscription_count() < want:
-                        return False
-                return policy.pub.get_subscription_count() >= 1 + (spec.command.topic in rec_topics)
-            m = monitor
-            return (all(_node_on(m, t, "policy", "sub") and _node_on(m, t, "sim_arm", "pub") for t in obs_topics)
-                    and _node_on(m, spec.command.topic, "sim_arm", "sub")
-                    and _node_on(m, spec.command.topic, "policy", "pub")
-                    and _node_on(m, monitor.task_topic, "sim_arm", "pub")
-                    and all(m.count_publishers(t) >= 1 for t in rec_topics))
+            def connected() -> bool:
+                _check_alive(procs)
+                if sim is not None:  # one process: the publishers' matched counts are exact
+                    for topic, pub in sim._pubs.items():
+                        want = (topic in obs_topics) + (topic == monitor.task_topic) + (topic in rec_topics)
+                        if pub.get_subscription_count() < want:
+                            return False
+                    return policy.pub.get_subscription_count() >= 1 + (spec.command.topic in rec_topics)
+                m = monitor
+                return (all(_node_on(m, t, "policy", "sub") and _node_on(m, t, "sim_arm", "pub") for t in obs_topics)
+                        and _node_on(m, spec.command.topic, "sim_arm", "sub")
+                        and _node_on(m, spec.command.topic, "policy", "pub")
+                        and _node_on(m, monitor.task_topic, "sim_arm", "pub")
+                        and all(m.count_publishers(t) >= 1 for t in rec_topics))
 
-        if not spin_until(executor, connected, c.connect_timeout_s):
-            raise EvaluationError(f"sim arm, policy node and monitor did not connect within {c.connect_timeout_s:g} s "
-                                  "(ROS_DOMAIN_ID shared with another run? ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST?)"
-                                  + _outputs(procs))
-        if sim is not None:
-            sim.start()
-        else:  # start the first episode through the sim's reset service once everything is matched
-            spin_until(executor, lambda: False, 0.5)  # let the far ends finish matching what we see
-            _call_reset(executor, monitor, c.connect_timeout_s, procs)
-        monitor.last_progress = t_loop = time.monotonic()
-        setup_s = t_loop - t0
-        bar = _progress(episodes, spec.name, not c.quiet)
-        done = 0
-        while len(monitor.tally.finished) < episodes:
-            spin_until(executor, lambda: True, 0.0)  # raises once Ctrl-C has shut the context down
-            executor.spin_once(timeout_sec=0.1)
-            if len(monitor.tally.finished) != done:
-                bar.update(len(monitor.tally.finished) - done)
-                done = len(monitor.tally.finished)
-                successes = sum(e["success"] for e in monitor.tally.finished)
-                bar.set_postfix(success=f"{successes}/{done}")
-                if on_episode is not None:
-                    on_episode(done, successes)
-            _check_alive(procs)
-            if time.monotonic() - monitor.last_progress > c.stall_timeout_s:
-                raise EvaluationError(
-                    f"no task state for {c.stall_timeout_s:g} s after {monitor.task_messages} messages "
-                    f"({done}/{episodes} episodes done): the lock-step loop stalled (policy diagnostics: "
-                    f"{monitor.policy_diagnostics or (policy.diagnostics() if policy else 'none')})" + _outputs(procs))
-        bar.close()
-        loop_s = time.monotonic() - t_loop
-        if policy is not None:
-            policy_diag = {k: v for k, v in policy.diagnostics().items()}
-        else:
-            n0 = monitor.diagnostics_received
-            spin_until(executor, lambda: monitor.diagnostics_received > n0 + 1, 3.0)
-            policy_diag = dict(monitor.policy_diagnostics)
-        if recorder is not None:
-            expected = {monitor.task_topic: monitor.task_messages}
+            if not graph.spin_until(connected, c.connect_timeout_s):
+                raise EvaluationError(f"sim arm, policy node and monitor did not connect within {c.connect_timeout_s:g} s "
+                                      "(ROS_DOMAIN_ID shared with another run? ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST?)"
+                                      + _outputs(procs))
             if sim is not None:
-                expected = {t: n for t, n in sim.published.items() if t in rec_topics}
-            if not spin_until(executor, lambda: all(recorder.counts.get(t, 0) >= n for t, n in expected.items()),
-                               30.0):
-                raise EvaluationError(f"recorder missed messages: recorded {recorder.counts}, expected {expected}")
-            recorder.writer.set_custom_data("fdq.evaluate", json.dumps(
-                {"policy": policy_path, "seed": seed, "episodes": episodes, "first_episode": first_episode}))
-            recorder.close()
-        sim_counts = dict(sim.counts) if sim is not None else None
-        completed = True
-    except BaseException:
-        if recorder is not None:
-            recorder.close()
-        raise
-    finally:
-        close_nodes(executor, nodes, context if own_context else None)
-        exit_codes = _stop(procs)
-        torch.set_num_threads(torch_threads)
-        if bag_final is not None and (work / bag_final.name).is_dir() and completed:
-            os.replace(work / bag_final.name, bag_final)
-        shutil.rmtree(work, ignore_errors=True)
+                sim.start()
+            else:  # start the first episode through the sim's reset service once everything is matched
+                graph.spin_until(lambda: False, 0.5)  # let the far ends finish matching what we see
+                _call_reset(graph, monitor, c.connect_timeout_s, procs)
+            monitor.last_progress = t_loop = time.monotonic()
+            setup_s = t_loop - t0
+            bar = _progress(episodes, spec.name, not c.quiet)
+            done = 0
+            while len(monitor.tally.finished) < episodes:
+                graph.spin_until(lambda: True, 0.0)  # raises once Ctrl-C has shut the context down
+                graph.spin_once(0.1)
+                if len(monitor.tally.finished) != done:
+                    bar.update(len(monitor.tally.finished) - done)
+                    done = len(monitor.tally.finished)
+                    successes = sum(e["success"] for e in monitor.tally.finished)
+                    bar.set_postfix(success=f"{successes}/{done}")
+                    if on_episode is not None:
+                        on_episode(done, successes)
+                _check_alive(procs)
+                if time.monotonic() - monitor.last_progress > c.stall_timeout_s:
+                    raise EvaluationError(
+                        f"no task state for {c.stall_timeout_s:g} s after {monitor.task_messages} messages "
+                        f"({done}/{episodes} episodes done): the lock-step loop stalled (policy diagnostics: "
+                        f"{monitor.policy_diagnostics or (policy.diagnostics() if policy else 'none')})" + _outputs(procs))
+            bar.close()
+            loop_s = time.monotonic() - t_loop
+            if policy is not None:
+                policy_diag = {k: v for k, v in policy.diagnostics().items()}
+            else:
+                n0 = monitor.diagnostics_received
+                graph.spin_until(lambda: monitor.diagnostics_received > n0 + 1, 3.0)
+                policy_diag = dict(monitor.policy_diagnostics)
+            if recorder is not None:
+                expected = {monitor.task_topic: monitor.task_messages}
+                if sim is not None:
+                    expected = {t: n for t, n in sim.published.items() if t in rec_topics}
+                if not graph.spin_until(lambda: not recorder.missing(expected), 30.0):
+                    raise EvaluationError(f"recorder missed messages: recorded {recorder.counts}, expected {expected}")
+                recorder.writer.set_custom_data("fdq.evaluate", json.dumps(
+                    {"policy": policy_path, "seed": seed, "episodes": episodes, "first_episode": first_episode}))
+            sim_counts = dict(sim.counts) if sim is not None else None
+        finally:
+                if recorder is not None:
+                    recorder.close()
+                exit_codes = _stop(procs)
+                torch.set_num_threads(torch_threads)
 
     per_episode = sorted(monitor.tally.finished, key=lambda e: e["episode"])
     agg = aggregate(per_episode)
