@@ -20,6 +20,7 @@ import sys
 import time
 from collections import defaultdict
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +28,7 @@ import numpy as np
 
 from fdq_core.atomic import atomic_write_text
 from fdq_core.cli import rank_table
+from fdq_core.config_cli import add_config_arguments, config_from_args
 from fdq_core.data.hdf5 import read_hdf5
 from fdq_core.metrics import read_metrics
 from fdq_core.sweep import BACKENDS, Cell, cell_dir, load_results, pending, run_sweep
@@ -36,9 +38,28 @@ from fdq_ros.sim.rollout import make_sim_evaluator
 EVAL_KEYS = ("eval/success_rate", "eval/return_mean")
 
 
-def run_cell(cell: Cell, run_dir: Path, datasets: dict[str, str], task: str, steps: int, eval_episodes: int,
-             eval_interval: int, eval_seed: int) -> dict[str, Any]:
+@dataclass
+class StudyConfig:
+    """The protocol of a sweep (`fdq-study run`); the fields are its flags (fdq_core.config_cli)."""
+
+    task: str = "lift"  # task spec of the closed-loop evaluations (name or YAML path)
+    algos: str = "td3_bc,iql"  # comma-separated algorithms
+    rates: str = "0,0.1"  # comma-separated pretraining rates (0: vanilla)
+    fractions: str = "0.1,0.3,1"  # comma-separated dataset fractions
+    seeds: str = "0,1,2"  # comma-separated training seeds
+    steps: int = 100_000  # gradient-step budget of every run
+    eval_episodes: int = 50  # closed-loop episodes per evaluation
+    eval_interval: int = 10_000  # steps between evaluations (the learning curve)
+    eval_seed: int = 1000  # evaluation seed (never a training seed)
+    workers: int = 0  # parallel runs (0: one per core)
+    backend: str = field(default="local", metadata={"choices": BACKENDS})  # where runs execute: local processes or Ray
+    address: str = ""  # Ray cluster address (backend ray); empty: a local Ray
+
+
+def run_cell(cell: Cell, run_dir: Path, datasets: dict[str, str], config: StudyConfig) -> dict[str, Any]:
     """Train one cell (resuming if its run directory holds a checkpoint) and summarise its evaluations."""
+    task, steps, eval_episodes = config.task, config.steps, config.eval_episodes
+    eval_interval, eval_seed = config.eval_interval, config.eval_seed
 
     started = time.perf_counter()
     dataset = read_hdf5(datasets[cell.condition])
@@ -259,19 +280,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     r = sub.add_parser("run", help="run (or resume) the sweep")
     r.add_argument("--dataset", action="append", required=True, metavar="CONDITION=PATH",
                    help="an HDF5 dataset per reward condition, e.g. sparse=data/lift.hdf5 (repeat)")
-    r.add_argument("--task", default="lift")
-    r.add_argument("--algos", default="td3_bc,iql")
-    r.add_argument("--rates", default="0,0.1", help="pretraining rates")
-    r.add_argument("--fractions", default="0.1,0.3,1")
-    r.add_argument("--seeds", default="0,1,2")
-    r.add_argument("--steps", type=int, default=100_000, help="gradient-step budget of every run")
-    r.add_argument("--eval-episodes", type=int, default=50)
-    r.add_argument("--eval-interval", type=int, default=10_000)
-    r.add_argument("--eval-seed", type=int, default=1000)
-    r.add_argument("--workers", type=int, default=0, help="parallel runs (0: one per core)")
-    r.add_argument("--backend", choices=BACKENDS, default="local")
-    r.add_argument("--address", help="Ray cluster address (backend ray); default: a local Ray")
-    r.add_argument("--out", required=True)
+    add_config_arguments(r, StudyConfig)
+    r.add_argument("--out", required=True, help="sweep directory (one folder per run; resumed)")
     g = sub.add_parser("report", help="tabulate and plot finished runs")
     g.add_argument("--root", required=True)
     g.add_argument("--out", required=True)
@@ -294,11 +304,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"fdq-study: error: --dataset wants CONDITION=PATH of an existing file, got {item!r}", file=sys.stderr)
             return 2
         datasets[condition] = path
+    config = config_from_args(StudyConfig, args)
     # Seed-major: a sweep stopped part-way has whole replicates of the protocol, not some cells x all seeds.
     cells = [
         Cell(algo, rate, fraction, seed, condition)
-        for seed in (int(s) for s in args.seeds.split(",")) for condition in datasets
-        for algo in args.algos.split(",") for rate in _floats(args.rates) for fraction in _floats(args.fractions)
+        for seed in (int(s) for s in config.seeds.split(",")) for condition in datasets
+        for algo in config.algos.split(",") for rate in _floats(config.rates) for fraction in _floats(config.fractions)
     ]
     print(f"fdq-study: {len(cells)} runs in {args.out}, {len(pending(cells, args.out))} runs to do", flush=True)
 
@@ -307,9 +318,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"done {Cell(**c).key}: best {result['best_success_rate']}, final {result['final']}", flush=True)
 
     try:
-        run_sweep(cells, run_cell, args.out, workers=args.workers, backend=args.backend, address=args.address,
-                  on_result=show, datasets=datasets, task=args.task, steps=args.steps,
-                  eval_episodes=args.eval_episodes, eval_interval=args.eval_interval, eval_seed=args.eval_seed)
+        run_sweep(cells, run_cell, args.out, workers=config.workers, backend=config.backend,
+                  address=config.address or None, on_result=show, datasets=datasets, config=config)
     except KeyboardInterrupt:
         print("fdq-study: interrupted; finished runs are stored, run the same command again to resume",
               file=sys.stderr)
