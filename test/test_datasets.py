@@ -1,10 +1,14 @@
-"""Datasets: validation, HDF5 and robomimic round trips, fractions, atomic writes."""
+"""Datasets: validation, HDF5 and robomimic round trips, the block writer, files of the former
+writers, fractions, atomic writes."""
+
+import json
 
 import h5py
 import numpy as np
 import pytest
 
 from fdq_core.data import DatasetError, Normalizer, TransitionDataset, read_hdf5, write_hdf5
+from fdq_core.data.hdf5 import ARRAY_KEYS, DatasetWriteError, DatasetWriter
 from helpers import linear_system_dataset
 
 
@@ -91,6 +95,97 @@ def test_failed_write_leaves_no_file(tmp_path, monkeypatch):
     with pytest.raises(RuntimeError):
         write_hdf5(target, ds)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_block_writer_matches_write_hdf5_whatever_the_pieces(tmp_path):
+    ds = linear_system_dataset(1000)
+    whole = write_hdf5(tmp_path / "whole.hdf5", ds, {"task_name": "lift"})
+    pieces = tmp_path / "pieces.hdf5"
+    extra = np.arange(1000, dtype=np.int64) // 50
+    with DatasetWriter(pieces, ds.obs_dim, ds.act_dim, extra={"episode_ids": np.int64}, block=64) as writer:
+        for start, stop in [(0, 1), (1, 64), (64, 300), (300, 300), (300, 1000)]:
+            writer.append({**{k: getattr(ds, k)[start:stop] for k in ARRAY_KEYS}, "episode_ids": extra[start:stop]})
+        assert writer.count == 1000
+        writer.commit({**ds.attrs, "task_name": "lift", "feature_names": ds.feature_names})
+    a, b = read_hdf5(whole), read_hdf5(pieces)
+    for key in ARRAY_KEYS:
+        np.testing.assert_array_equal(getattr(a, key), getattr(b, key))
+    assert a.attrs == b.attrs and a.attrs["num_transitions"] == 1000
+    with h5py.File(pieces) as f:
+        np.testing.assert_array_equal(f["episode_ids"][()], extra)
+        assert f["observations"].chunks == (64, ds.obs_dim)
+        assert (f["observations"].compression, f["observations"].shuffle) == ("gzip", True)
+
+
+def test_block_writer_refuses_wrong_columns(tmp_path):
+    ds = linear_system_dataset(10)
+    with DatasetWriter(tmp_path / "d.hdf5", ds.obs_dim, ds.act_dim) as writer:
+        columns = {k: getattr(ds, k) for k in ARRAY_KEYS}
+        with pytest.raises(ValueError, match="columns"):
+            writer.append({k: v for k, v in columns.items() if k != "timeouts"})
+        with pytest.raises(ValueError, match="'actions' has rows of shape"):
+            writer.append({**columns, "actions": ds.actions[:, :1]})
+        with pytest.raises(ValueError, match="different row counts"):
+            writer.append({**columns, "rewards": ds.rewards[:5]})
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_block_writer_publishes_only_on_commit(tmp_path):
+    ds = linear_system_dataset(10)
+    target = tmp_path / "d.hdf5"
+    target.write_bytes(b"previous")
+    columns = {k: getattr(ds, k) for k in ARRAY_KEYS}
+    with pytest.raises(KeyError), DatasetWriter(target, ds.obs_dim, ds.act_dim) as writer:
+        writer.append(columns)
+        raise KeyError("interrupted")
+    with DatasetWriter(target, ds.obs_dim, ds.act_dim) as writer:
+        writer.append(columns)  # left without commit: discarded
+    writer = DatasetWriter(target, ds.obs_dim, ds.act_dim)
+    writer.append(columns)
+    with pytest.raises(DatasetWriteError, match="nothing was written"):
+        writer.commit({"bad": object()})  # HDF5 cannot store it
+    assert target.read_bytes() == b"previous"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d.hdf5"]
+
+
+def test_attributes_round_trip_including_json_looking_strings(tmp_path):
+    attrs = {"none": None, "number_text": "42", "null_text": "null", "quoted": '"x"', "yaml": "a: 1\nb: [2]\n",
+             "rate": 20.0, "flag": True, "count": 3, "tuple": (1, 2), "extra": {"k": [1]}}
+    back = read_hdf5(write_hdf5(tmp_path / "d.hdf5", linear_system_dataset(10), attrs)).attrs
+    assert {k: back[k] for k in attrs} == {**attrs, "tuple": [1, 2]}
+
+
+@pytest.mark.parametrize("former", ["write_hdf5", "converter"])
+def test_files_of_the_former_writers_read_as_before(tmp_path, former):
+    """Before one writer: write_hdf5 (gzip 4, h5py's chunks, None as "null") and the converter's
+    StreamingDatasetWriter (uncompressed, 4096-row chunks, + episode_ids, stamps_ns, num_transitions);
+    both stored strings raw, numbers natively, lists/dicts and feature_names etc. as JSON text."""
+    ds = linear_system_dataset(100)
+    path = tmp_path / "old.hdf5"
+    with h5py.File(path, "w") as f:
+        for key in ARRAY_KEYS:
+            if former == "write_hdf5":
+                f.create_dataset(key, data=getattr(ds, key), compression="gzip", compression_opts=4)
+            else:
+                data = getattr(ds, key)
+                f.create_dataset(key, data=data, maxshape=(None, *data.shape[1:]), chunks=(4096, *data.shape[1:]))
+        attrs = {"task_name": "lift", "control_rate_hz": 20.0, "answer": "42", "flag": np.bool_(True),
+                 "feature_names": json.dumps([f"f{i}" for i in range(5)]), "source_bags": json.dumps([{"path": "a"}]),
+                 "fdq_format_version": 1, "obs_dim": 5, "act_dim": 2}
+        if former == "write_hdf5":
+            attrs["note"] = "null"
+        else:
+            f["episode_ids"] = np.zeros(100, np.int64)
+            attrs["num_transitions"] = 100
+        f.attrs.update(attrs)
+    back = read_hdf5(path)
+    for key in ARRAY_KEYS:
+        np.testing.assert_array_equal(getattr(back, key), getattr(ds, key))
+    assert back.feature_names == [f"f{i}" for i in range(5)]
+    expected = {"task_name": "lift", "control_rate_hz": 20.0, "answer": 42, "flag": True,
+                "source_bags": [{"path": "a"}], "fdq_format_version": 1, "obs_dim": 5, "act_dim": 2}
+    expected |= {"note": None} if former == "write_hdf5" else {"num_transitions": 100}
+    assert back.attrs == expected
 
 
 @pytest.mark.parametrize("fraction", [0.01, 0.03, 0.1, 0.3, 1.0])

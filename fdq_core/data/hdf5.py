@@ -1,47 +1,61 @@
-"""Dataset files: our HDF5 (D4RL keys + self-describing attributes) and robomimic's layout (read)."""
+"""Dataset files: our HDF5 (D4RL keys + self-describing attributes), written by the one
+`DatasetWriter` (block by block, atomically), and robomimic's layout (read).
+
+Layout: one row per transition in the root datasets `observations`, `actions`, `rewards`,
+`next_observations` (float32), `terminals`, `timeouts` (bool), plus any extra per-transition columns
+a writer declares (the converter's `episode_ids`, `stamps_ns`), chunked by `BLOCK` rows and
+compressed with `COMPRESSION`. Root attributes: what the caller gives, plus `fdq_format_version`,
+`obs_dim`, `act_dim`, `num_transitions`; encoded by `encode_attr`.
+"""
 
 from __future__ import annotations
 
 import json
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+from types import TracebackType
 from typing import Any
 
 import h5py
 import numpy as np
+from numpy.typing import ArrayLike, DTypeLike
 
-from fdq_core.atomic import atomic_path
+from fdq_core.atomic import publish, temp_beside
 from fdq_core.data.dataset import ARRAY_KEYS, DatasetError, TransitionDataset
 
 FORMAT_VERSION = 1
 # Attributes stored as JSON text so any HDF5 tool shows them readably.
 JSON_ATTRS = ("feature_names", "source_bags", "task_spec_dict", "extra")
+BLOCK = 4096  # rows per chunk: the writer writes whole chunks, each compressed once
+# Measured on the converted Lift bags (63,126 transitions, obs 19, act 7, + episode_ids and
+# stamps_ns: 12.75 MB raw), written in 4096-row blocks, CPU seconds: none 13.3 MB / 0.05 s,
+# lzf + shuffle 9.4 MB / 0.26 s, gzip 1 9.4 MB / 0.57 s, gzip 1 + shuffle 8.6 MB / 0.52 s, gzip 4
+# 9.4 MB / 0.75 s, gzip 4 + shuffle 8.4 MB / 0.57-0.81 s, gzip 9 + shuffle 8.3 MB / 2.9 s; reading
+# back 0.1 s for any gzip. gzip and shuffle are built into libhdf5, so any HDF5 tool reads the
+# files (lzf is h5py's own filter).
+COMPRESSION: dict[str, Any] = {"compression": "gzip", "compression_opts": 1, "shuffle": True}
 
 
-def write_hdf5(path: str | os.PathLike, dataset: TransitionDataset, attrs: dict[str, Any] | None = None) -> Path:
-    """Write atomically (temp file in the same folder, then rename): a crash never leaves a file that
-    looks complete."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    all_attrs: dict[str, Any] = {**dataset.attrs, **(attrs or {})}
-    all_attrs["feature_names"] = list(dataset.feature_names)
-    all_attrs["fdq_format_version"] = FORMAT_VERSION
-    all_attrs["obs_dim"] = dataset.obs_dim
-    all_attrs["act_dim"] = dataset.act_dim
-    with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
-        for key in ARRAY_KEYS:
-            f.create_dataset(key, data=getattr(dataset, key), compression="gzip", compression_opts=4)
-        for key, value in all_attrs.items():
-            if key in JSON_ATTRS or isinstance(value, (dict, list, tuple)):
-                value = json.dumps(value)
-            elif value is None:
-                value = "null"
-            f.attrs[key] = value
-    return path
+class DatasetWriteError(Exception):
+    """The dataset file could not be written (disk, permissions, an attribute HDF5 refuses); nothing
+    was published at the target path."""
 
 
-def _decode_attr(value: Any) -> Any:
+def encode_attr(key: str, value: Any) -> Any:
+    """The one attribute encoding: numbers, bools and plain strings as themselves; lists, dicts,
+    tuples, None and the `JSON_ATTRS` as JSON text; a string that would read back as something
+    else ('1', 'null', '"x"') as a JSON string, so `decode_attr` returns it unchanged."""
+    if key in JSON_ATTRS or value is None or isinstance(value, (dict, list, tuple)):
+        return json.dumps(value)
+    if isinstance(value, str) and decode_attr(value) != value:
+        return json.dumps(value)
+    return value
+
+
+def decode_attr(value: Any) -> Any:
+    """Inverse of `encode_attr`; also reads the files written before it (the same rules, minus the
+    quoting of JSON-looking strings)."""
     if isinstance(value, bytes):
         value = value.decode()
     if isinstance(value, str):
@@ -52,6 +66,154 @@ def _decode_attr(value: Any) -> Any:
     if isinstance(value, np.generic):
         return value.item()
     return value
+
+
+class DatasetWriter:
+    """Write one dataset file block by block, so a caller never holds it all in memory, atomically:
+    the file is built under a temporary name beside the target (`.NAME.*.partial`) and renamed onto
+    it only by `commit()`; `abort()`, an error, or leaving the `with` block without committing
+    removes it, so no half-written file ever looks complete.
+
+        with DatasetWriter(path, obs_dim, act_dim) as writer:
+            writer.append({"observations": ..., "actions": ..., ...})  # any number of rows, repeatedly
+            writer.commit(attrs)
+
+    Columns: the six D4RL keys, plus `extra` (name -> dtype, one scalar per transition).
+    """
+
+    def __init__(
+        self, path: str | os.PathLike, obs_dim: int, act_dim: int,
+        extra: Mapping[str, DTypeLike] | None = None, block: int = BLOCK,
+    ) -> None:
+        self.path = Path(path)
+        self.obs_dim = obs_dim
+        self.act_dim = act_dim
+        self.block = block
+        self._shapes: dict[str, tuple[int, ...]] = {
+            "observations": (obs_dim,), "actions": (act_dim,), "rewards": (),
+            "next_observations": (obs_dim,), "terminals": (), "timeouts": (),
+        }
+        dtypes: dict[str, Any] = {k: np.float32 for k in ("observations", "actions", "rewards", "next_observations")}
+        dtypes |= {"terminals": np.bool_, "timeouts": np.bool_}
+        for key, dtype in (extra or {}).items():
+            self._shapes[key] = ()
+            dtypes[key] = dtype
+        self._written = 0
+        self._pending: list[dict[str, np.ndarray]] = []  # appended, not yet a whole block
+        self._pending_rows = 0
+        self._done = False
+        self._file: h5py.File | None = None
+        try:
+            self.tmp_path = temp_beside(self.path, suffix=".partial")
+        except OSError as err:
+            raise DatasetWriteError(f"{self.path}: cannot create the output file ({err})") from None
+        try:
+            # No chunk cache: blocks are written whole, and HDF5's cache otherwise grows with the
+            # file (measured: +25 MB RSS for 200k transitions; flat without it).
+            self._file = h5py.File(self.tmp_path, "w", rdcc_nbytes=0)
+            self._dsets = {
+                key: self._file.create_dataset(
+                    key, shape=(0, *shape), maxshape=(None, *shape), dtype=dtypes[key],
+                    chunks=(block, *shape), **COMPRESSION,
+                )
+                for key, shape in self._shapes.items()
+            }
+        except BaseException as err:
+            self.abort()
+            if isinstance(err, OSError):
+                raise DatasetWriteError(f"{self.path}: cannot create the output file ({err})") from None
+            raise
+
+    @property
+    def count(self) -> int:
+        """Transitions appended so far (written or still pending)."""
+        return self._written + self._pending_rows
+
+    def append(self, columns: Mapping[str, ArrayLike]) -> None:
+        """Add rows: one array per column (all of them), the same number of rows in each."""
+        if set(columns) != set(self._shapes):
+            raise ValueError(f"columns {sorted(columns)} differ from the writer's {sorted(self._shapes)}")
+        arrays = {}
+        for key, shape in self._shapes.items():
+            array = np.asarray(columns[key], dtype=self._dsets[key].dtype)
+            if array.shape[1:] != shape:
+                raise ValueError(f"'{key}' has rows of shape {array.shape[1:]}, expected {shape}")
+            arrays[key] = array
+        rows = {len(a) for a in arrays.values()}
+        if len(rows) != 1:
+            raise ValueError(f"columns have different row counts: { {k: len(a) for k, a in arrays.items()} }")
+        n = rows.pop()
+        if n:
+            self._pending.append(arrays)
+            self._pending_rows += n
+            if self._pending_rows >= self.block:
+                self._write(final=False)
+
+    def _write(self, final: bool) -> None:
+        """Write the pending rows in whole blocks (all of them if `final`), keep the remainder."""
+        n = self._pending_rows if final else self._pending_rows // self.block * self.block
+        if not n:
+            return
+        if len(self._pending) == 1:
+            pending = self._pending[0]
+        else:
+            pending = {k: np.concatenate([p[k] for p in self._pending]) for k in self._shapes}
+        try:
+            for key, dset in self._dsets.items():
+                dset.resize(self._written + n, axis=0)
+                dset[self._written :] = pending[key][:n]
+        except OSError as err:
+            self.abort()
+            raise DatasetWriteError(f"{self.path}: writing failed ({err}); nothing was written") from None
+        self._written += n
+        rest = self._pending_rows - n
+        self._pending = [{k: a[n:] for k, a in pending.items()}] if rest else []
+        self._pending_rows = rest
+
+    def commit(self, attrs: Mapping[str, Any]) -> Path:
+        """Write the pending rows and the root attributes (`encode_attr`; the format's own ones
+        win), close, and rename onto the target path."""
+        try:
+            self._write(final=True)
+            own = {"fdq_format_version": FORMAT_VERSION, "obs_dim": self.obs_dim, "act_dim": self.act_dim,
+                   "num_transitions": self._written}
+            for key, value in {**attrs, **own}.items():
+                self._file.attrs[key] = encode_attr(key, value)
+            self._file.close()
+            publish(self.tmp_path, self.path)
+        except (OSError, ValueError, TypeError) as err:
+            self.abort()
+            raise DatasetWriteError(f"{self.path}: writing failed ({err}); nothing was written") from None
+        self._done = True
+        return self.path
+
+    def abort(self) -> None:
+        """Discard everything: close and remove the temporary file (a no-op after `commit`)."""
+        if self._done:
+            return
+        self._done = True
+        if self._file is not None:
+            try:
+                self._file.close()
+            except Exception:  # noqa: BLE001 - closing a broken file is best effort
+                pass
+        self.tmp_path.unlink(missing_ok=True)
+
+    def __enter__(self) -> DatasetWriter:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None,
+    ) -> None:
+        self.abort()
+
+
+def write_hdf5(path: str | os.PathLike, dataset: TransitionDataset, attrs: dict[str, Any] | None = None) -> Path:
+    """A whole dataset, through `DatasetWriter` (same layout, encoding and atomic publish);
+    `attrs` add to (and override) `dataset.attrs`."""
+    with DatasetWriter(path, dataset.obs_dim, dataset.act_dim) as writer:
+        writer.append({key: getattr(dataset, key) for key in ARRAY_KEYS})
+        return writer.commit({**dataset.attrs, **(attrs or {}), "feature_names": list(dataset.feature_names)})
 
 
 def read_hdf5(path: str | os.PathLike) -> TransitionDataset:
@@ -73,7 +235,7 @@ def read_hdf5(path: str | os.PathLike) -> TransitionDataset:
                 "expected observations, actions, rewards, next_observations, terminals, timeouts"
             )
         arrays = {k: f[k][()] for k in ARRAY_KEYS}
-        attrs = {k: _decode_attr(v) for k, v in f.attrs.items()}
+        attrs = {k: decode_attr(v) for k, v in f.attrs.items()}
     feature_names = attrs.pop("feature_names", []) or []
     try:
         return TransitionDataset(**arrays, feature_names=list(feature_names), attrs=attrs)
