@@ -21,13 +21,13 @@ from typing import Any
 
 import numpy as np
 
+from fdq_core.data.hdf5 import DatasetWriteError, DatasetWriter
 from fdq_core.progress import progress_bar
 from fdq_ros.convert.align import AlignConfig, StepAligner
-from fdq_ros.convert.label import TransitionLabeler
+from fdq_ros.convert.label import Transition, TransitionLabeler
 from fdq_ros.convert.reader import BagReader, BagReadError
 from fdq_ros.convert.report import BagReport, ConversionReport
 from fdq_ros.convert.sources import BagInput, BagInputError, resolve_bags, sha256_files
-from fdq_ros.convert.writer import DatasetWriteError, StreamingDatasetWriter
 from fdq_ros.spec.codec import ConversionError, ObservationExtractor
 from fdq_ros.spec.extractor import TopicExtractor
 from fdq_ros.spec.task_spec import TaskSpec, TaskSpecError, load_task_spec, with_reward_signal
@@ -187,6 +187,47 @@ def _align_config(spec: TaskSpec, extractor_topics: list[str], settle_s: float) 
     )
 
 
+# -- transitions -> the dataset file --------------------------------------------------------------
+
+
+class _TransitionWriter:
+    """Labelled transitions into the dataset writer (fdq_core.data.hdf5), stacked into its columns
+    a block at a time: one numpy conversion per block, not per event."""
+
+    EXTRA = {"episode_ids": np.int64, "stamps_ns": np.int64}
+
+    def __init__(self, writer: DatasetWriter) -> None:
+        self.writer = writer
+        self._queue: list[Transition] = []
+
+    @property
+    def total(self) -> int:
+        """Transitions so far (written or still queued)."""
+        return self.writer.count + len(self._queue)
+
+    def extend(self, transitions: list[Transition]) -> None:
+        self._queue.extend(transitions)
+        if len(self._queue) >= self.writer.block:
+            self.flush()
+
+    def flush(self) -> None:
+        queue = self._queue
+        if not queue:
+            return
+        # float64 first: numpy's float64 path for nested Python floats is the fast one.
+        self.writer.append({
+            "observations": np.asarray([t.obs for t in queue], np.float64),
+            "actions": np.asarray([t.action for t in queue], np.float64),
+            "rewards": np.asarray([t.reward for t in queue], np.float64),
+            "next_observations": np.asarray([t.next_obs for t in queue], np.float64),
+            "terminals": np.asarray([t.terminal for t in queue], np.bool_),
+            "timeouts": np.asarray([t.timeout for t in queue], np.bool_),
+            "episode_ids": np.asarray([t.episode for t in queue], np.int64),
+            "stamps_ns": np.asarray([t.stamp for t in queue], np.int64),
+        })
+        queue.clear()
+
+
 # -- checks before reading -----------------------------------------------------------------------
 
 
@@ -237,19 +278,20 @@ def convert_bags(
         high=task.command.high,
     )
     try:
-        writer = StreamingDatasetWriter(out, task.obs_dim, task.act_dim)
+        writer = DatasetWriter(out, task.obs_dim, task.act_dim, extra=_TransitionWriter.EXTRA)
     except DatasetWriteError as err:
         raise ConvertError(str(err)) from None
+    rows = _TransitionWriter(writer)
     try:
         for bag in inputs:
-            report.bags.append(_convert_one(bag, task, labeler, writer, salvage, progress, settle_s))
+            report.bags.append(_convert_one(bag, task, labeler, rows, salvage, progress, settle_s))
         report.absorb_labels(labeler.stats)
         if strict and report.dropped_total:
             raise StrictModeError(
                 f"--strict: {report.dropped_total} step(s) would be dropped "
                 f"({report.dropped_summary()}); fix the recording or drop --strict"
             )
-        if writer.pending_total == 0:
+        if rows.total == 0:
             errors = [e for b in report.bags for e in b.first_errors]
             raise ConvertError(
                 f"no transition could be built from {[b.label for b in inputs]} "
@@ -258,6 +300,7 @@ def convert_bags(
                 + ". Check that the bag holds commands and observations of this task spec."
             )
         report.seconds = time.perf_counter() - started
+        rows.flush()
         writer.commit(_attrs(task, report))
     except ConvertError:
         writer.abort()
@@ -290,7 +333,7 @@ def _convert_one(  # one bag through reader -> aligner -> labeler -> writer; ret
     bag: BagInput,
     task: TaskSpec,
     labeler: TransitionLabeler,
-    writer: StreamingDatasetWriter,
+    writer: _TransitionWriter,
     salvage: bool,
     progress: bool,
     settle_s: float,
