@@ -27,6 +27,7 @@ from fdq_core.allocator import keep_freed_memory
 from fdq_core.atomic import atomic_path, atomic_write_text
 from fdq_core.batch import TensorBatchSampler, as_tensor
 from fdq_core.data.dataset import Normalizer, TransitionDataset
+from fdq_core.errors import FdqError
 from fdq_core.export import export_policy
 from fdq_core.metrics import MetricsLogger
 from fdq_core.progress import progress_bar
@@ -41,7 +42,7 @@ PolicyFn = Callable[[np.ndarray], np.ndarray]
 Evaluator = Callable[[PolicyFn], dict[str, float]]
 
 
-class CheckpointError(RuntimeError):
+class CheckpointError(FdqError, RuntimeError):
     """A checkpoint that does not belong to this run (other config, task or sizes)."""
 
 

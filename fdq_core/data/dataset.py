@@ -7,10 +7,12 @@ from typing import Any
 
 import numpy as np
 
+from fdq_core.errors import FdqError
+
 ARRAY_KEYS = ("observations", "actions", "rewards", "next_observations", "terminals", "timeouts")
 
 
-class DatasetError(ValueError):
+class DatasetError(FdqError, ValueError):
     """A dataset that cannot be trained on; the message names the key and what to do."""
 
 

@@ -23,6 +23,7 @@ from numpy.typing import ArrayLike, DTypeLike
 
 from fdq_core.atomic import publish, temp_beside
 from fdq_core.data.dataset import ARRAY_KEYS, DatasetError, TransitionDataset
+from fdq_core.errors import FdqError
 
 FORMAT_VERSION = 1
 # Attributes stored as JSON text so any HDF5 tool shows them readably.
@@ -37,7 +38,7 @@ BLOCK = 4096  # rows per chunk: the writer writes whole chunks, each compressed 
 COMPRESSION: dict[str, Any] = {"compression": "gzip", "compression_opts": 1, "shuffle": True}
 
 
-class DatasetWriteError(Exception):
+class DatasetWriteError(FdqError):
     """The dataset file could not be written (disk, permissions, an attribute HDF5 refuses); nothing
     was published at the target path."""
 

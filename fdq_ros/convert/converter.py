@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from fdq_core.data.hdf5 import DatasetWriteError, DatasetWriter
+from fdq_core.errors import FdqError
 from fdq_core.progress import progress_bar
 from fdq_ros.convert.align import AlignConfig, StepAligner
 from fdq_ros.convert.label import Transition, TransitionLabeler
@@ -37,7 +38,7 @@ PROGRESS_EVERY = 64  # steps
 TRIM_EVERY = 4096  # messages: bounds the aligner's buffers through stretches without commands
 
 
-class ConvertError(Exception):
+class ConvertError(FdqError):
     """The conversion cannot produce a trustworthy dataset; the message says what and what to do."""
 
 

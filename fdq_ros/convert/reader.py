@@ -22,13 +22,14 @@ import yaml
 from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.serde import SerdeError
 
+from fdq_core.errors import FdqError
 from fdq_ros.convert.salvage import McapSalvager, SalvageInfo
 from fdq_ros.convert.sources import BagInput
 
 TRUNCATION_MARKERS = ("end magic", "magic is invalid", "unexpected end", "could not read", "eof")
 
 
-class BagReadError(Exception):
+class BagReadError(FdqError):
     """A bag could not be read."""
 
 

@@ -13,11 +13,13 @@ from pathlib import Path
 
 import yaml
 
+from fdq_core.errors import FdqError
+
 STORAGE_SUFFIXES: dict[str, str] = {".mcap": "mcap", ".db3": "sqlite3"}
 _YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml when present: 10x faster
 
 
-class BagInputError(Exception):
+class BagInputError(FdqError):
     """A path does not name a readable bag."""
 
 

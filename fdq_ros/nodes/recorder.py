@@ -24,13 +24,14 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
+from fdq_core.errors import FdqError
 from fdq_ros.nodes.params import declare_bool, declare_int, declare_str, declare_str_list
 from fdq_ros.nodes.runtime import make_executor, spin
 from fdq_ros.spec.codec import message_class
 from fdq_ros.spec.task_spec import TaskSpec, TaskSpecError, load_task_spec
 
 
-class RecorderError(RuntimeError):
+class RecorderError(FdqError, RuntimeError):
     """The bag cannot be written (output exists, unknown type ...)."""
 
 

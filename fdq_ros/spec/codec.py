@@ -29,6 +29,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from fdq_core.errors import FdqError
 from fdq_ros.spec.task_spec import FeatureSpec, SignalSpec, TaskSpec, parse_field_path
 
 if TYPE_CHECKING:
@@ -59,11 +60,11 @@ __all__ = [
 ]
 
 
-class ConversionError(ValueError):
+class ConversionError(FdqError, ValueError):
     """A message does not have what the spec says (missing field, short array, wrong name)."""
 
 
-class InvalidCommand(ValueError):
+class InvalidCommand(FdqError, ValueError):
     """A command message that cannot be executed (wrong length, NaN/inf)."""
 
 

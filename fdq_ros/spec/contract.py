@@ -6,10 +6,11 @@ from typing import Any
 
 import yaml
 
+from fdq_core.errors import FdqError
 from fdq_ros.spec.task_spec import TaskSpec, parse_task_spec
 
 
-class PolicyMismatchError(ValueError):
+class PolicyMismatchError(FdqError, ValueError):
     """The task spec does not describe the observation/action the policy was trained on."""
 
 

@@ -27,6 +27,8 @@ import yaml
 from rosbags.interfaces import Nodetype
 from rosbags.typesys import Stores, get_typestore
 
+from fdq_core.errors import FdqError
+
 __all__ = [
     "AlignmentSpec",
     "CommandSpec",
@@ -57,7 +59,7 @@ _STEP_SOURCES = ("command", "grid")
 _REWARD_SOURCES = ("topic", "success")
 
 
-class TaskSpecError(ValueError):
+class TaskSpecError(FdqError, ValueError):
     """A task spec that cannot be used; the message names the file, the entry and the fix."""
 
 

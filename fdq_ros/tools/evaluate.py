@@ -44,6 +44,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from std_srvs.srv import Trigger
 
 from fdq_core.atomic import atomic_write_text
+from fdq_core.errors import FdqError
 from fdq_core.export import load_policy
 from fdq_core.plots import save_figure
 from fdq_core.progress import progress_bar
@@ -68,7 +69,7 @@ EVAL_INFO = "eval_info.json"
 EVAL_PLOT = "eval.png"
 
 
-class EvaluationError(RuntimeError):
+class EvaluationError(FdqError, RuntimeError):
     """The closed loop did not run to the end (a process died, nothing moved, nodes never connected)."""
 
 
