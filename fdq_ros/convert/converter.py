@@ -39,7 +39,11 @@ TRIM_EVERY = 4096  # messages: bounds the aligner's buffers through stretches wi
 
 
 class ConvertError(FdqError):
-    """The conversion cannot produce a trustworthy dataset; the message says what and what to do."""
+    """The conversion cannot produce a trustworthy dataset; the message says what and what to do.
+
+    The bag -> dataset conversion failing as a whole (nothing is written). Not
+    `fdq_ros.spec.codec.ConversionError`, which is one message lacking a field the spec names (the
+    converter counts those and goes on)."""
 
 
 class StrictModeError(ConvertError):

@@ -61,7 +61,11 @@ __all__ = [
 
 
 class ConversionError(FdqError, ValueError):
-    """A message does not have what the spec says (missing field, short array, wrong name)."""
+    """A message does not have what the spec says (missing field, short array, wrong name).
+
+    One message's fields, not a whole conversion: the converter counts such messages as invalid and
+    goes on, the policy node skips them. Not `fdq_ros.convert.converter.ConvertError`, which is the
+    bag -> dataset conversion failing as a whole."""
 
 
 class InvalidCommand(FdqError, ValueError):
