@@ -29,6 +29,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from fdq_core.errors import FdqError
 from fdq_ros.spec.task_spec import FeatureSpec, SignalSpec, TaskSpec, parse_field_path
 
 if TYPE_CHECKING:
@@ -59,11 +60,15 @@ __all__ = [
 ]
 
 
-class ConversionError(ValueError):
-    """A message does not have what the spec says (missing field, short array, wrong name)."""
+class ConversionError(FdqError, ValueError):
+    """A message does not have what the spec says (missing field, short array, wrong name).
+
+    One message's fields, not a whole conversion: the converter counts such messages as invalid and
+    goes on, the policy node skips them. Not `fdq_ros.convert.converter.ConvertError`, which is the
+    bag -> dataset conversion failing as a whole."""
 
 
-class InvalidCommand(ValueError):
+class InvalidCommand(FdqError, ValueError):
     """A command message that cannot be executed (wrong length, NaN/inf)."""
 
 

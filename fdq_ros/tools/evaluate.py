@@ -46,6 +46,7 @@ from std_srvs.srv import Trigger
 
 from fdq_core.atomic import atomic_dir, atomic_write_text
 from fdq_core.config_cli import add_config_arguments, config_from_args
+from fdq_core.errors import FdqError
 from fdq_core.export import load_policy
 from fdq_core.plots import save_figure
 from fdq_core.progress import progress_bar
@@ -89,7 +90,7 @@ class EvalConfig:
             raise ValueError(f"episodes must be >= 1, got {self.episodes}")
 
 
-class EvaluationError(RuntimeError):
+class EvaluationError(FdqError, RuntimeError):
     """The closed loop did not run to the end (a process died, nothing moved, nodes never connected)."""
 
 
