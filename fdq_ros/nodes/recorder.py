@@ -17,8 +17,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
@@ -26,9 +24,9 @@ from rosbags.typesys import Stores, get_typestore
 
 from fdq_core.errors import FdqError
 from fdq_ros.nodes.params import declare_bool, declare_int, declare_str, declare_str_list
-from fdq_ros.nodes.runtime import make_executor, spin
+from fdq_ros.nodes.runtime import run_node
 from fdq_ros.spec.codec import message_class
-from fdq_ros.spec.task_spec import TaskSpec, TaskSpecError, load_task_spec
+from fdq_ros.spec.task_spec import TaskSpec, load_task_spec
 
 
 class RecorderError(FdqError, RuntimeError):
@@ -194,28 +192,9 @@ class RecorderNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """`ros2 run fdq_ros recorder --ros-args -p task:=lift -p out:=bags/run1`; Ctrl-C or SIGTERM closes the bag."""
-
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    try:
-        executor = make_executor()
-        node = RecorderNode()
-        executor.add_node(node)
-        spin(executor)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (RecorderError, TaskSpecError, ValueError) as exc:
-        print(f"recorder: {exc}", file=sys.stderr)
-        code = 2
-    finally:
-        if node is not None:
-            node.destroy_node()
-            print(f"recorder: wrote {sum(node.counts.values())} messages to {node.path}", file=sys.stderr)
-        rclpy.try_shutdown()
-    if code:
-        sys.exit(code)
-
+    run_node(RecorderNode, "recorder", args, input_errors=(RecorderError, ValueError),
+             on_exit=lambda node: print(f"recorder: wrote {sum(node.counts.values())} messages to {node.path}",
+                                        file=sys.stderr))
 
 if __name__ == "__main__":
     main()

@@ -59,11 +59,13 @@ def spin(executor: Any, period_s: float = 0.1) -> None:
 
 
 def run_node(make_node: Callable[[], Node], name: str, args: list[str] | None = None,
-             input_errors: tuple[type[BaseException], ...] = (ValueError,)) -> None:
+             input_errors: tuple[type[BaseException], ...] = (ValueError,),
+             on_exit: Callable[[Any], None] | None = None) -> None:
     """`rclpy.init(args)`, spin the node until Ctrl-C/SIGTERM/shutdown, destroy it, shut down.
 
     `input_errors` raised while building the node (bad parameter, spec or file) are printed as one
-    line naming the node and exit with status 2 instead of a traceback.
+    line naming the node and exit with status 2 instead of a traceback. `on_exit(node)` runs after
+    the node is destroyed (e.g. to say what it wrote).
     """
 
     rclpy.init(args=args)
@@ -82,6 +84,8 @@ def run_node(make_node: Callable[[], Node], name: str, args: list[str] | None = 
     finally:
         if node is not None:
             node.destroy_node()
+            if on_exit is not None:
+                on_exit(node)
         rclpy.try_shutdown()
     if code:
         sys.exit(code)

@@ -31,6 +31,7 @@ from fdq_core.cli import rank_table
 from fdq_core.config_cli import add_config_arguments, config_from_args
 from fdq_core.data.hdf5 import read_hdf5
 from fdq_core.metrics import read_metrics
+from fdq_core.plots import save_figure
 from fdq_core.sweep import BACKENDS, Cell, cell_dir, load_results, pending, run_sweep
 from fdq_core.training import TrainConfig, Trainer
 from fdq_ros.sim.rollout import make_sim_evaluator
@@ -147,6 +148,14 @@ def markdown_table(rows: Sequence[dict[str, Any]]) -> str:
                    f"{100 * r['final_mean']:.1f} ± {100 * r['final_std']:.1f}"])
 
 
+def _label(ax: Any, title: str, xlabel: str, ylabel: str) -> None:
+    ax.set_title(title)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+
+
 def plot_report(results: Sequence[dict[str, Any]], rows: Sequence[dict[str, Any]], out: Path) -> list[Path]:
     import matplotlib
 
@@ -171,15 +180,9 @@ def plot_report(results: Sequence[dict[str, Any]], rows: Sequence[dict[str, Any]
                 ax.errorbar(x, y, yerr=e, marker="o", capsize=3,
                             label="vanilla" if rate == 0 else f"pretrained ({rate:g})")
             ax.set_xscale("log")
-            ax.set_title(f"{algo} ({condition} reward)")
-            ax.set_xlabel("dataset fraction (%)")
-            ax.set_ylabel("best success rate (%)")
-            ax.grid(alpha=0.3)
-            ax.legend(fontsize=7)
+            _label(ax, f"{algo} ({condition} reward)", "dataset fraction (%)", "best success rate (%)")
     fig.tight_layout()
-    paths.append(out / "success_vs_fraction.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    paths.append(save_figure(fig, out / "success_vs_fraction.png", dpi=110))
 
     fig, axes = plt.subplots(len(conditions), len(algos), figsize=(4 * len(algos), 3.2 * len(conditions)),
                              squeeze=False)
@@ -203,15 +206,9 @@ def plot_report(results: Sequence[dict[str, Any]], rows: Sequence[dict[str, Any]
                                 color=line.get_color())
                 if rate > 0:
                     ax.axvspan(0, rs[0]["pretrain_steps"], color="tab:orange", alpha=0.1)
-            ax.set_title(f"{algo}, {100 * largest:g}% data ({condition})")
-            ax.set_xlabel("gradient step")
-            ax.set_ylabel("success rate (%)")
-            ax.grid(alpha=0.3)
-            ax.legend(fontsize=7)
+            _label(ax, f"{algo}, {100 * largest:g}% data ({condition})", "gradient step", "success rate (%)")
     fig.tight_layout()
-    paths.append(out / "learning_curves.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    paths.append(save_figure(fig, out / "learning_curves.png", dpi=110))
     return paths
 
 
