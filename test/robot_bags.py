@@ -18,6 +18,7 @@ Topics (what a real cell publishes, and the quirk each one carries on purpose):
 | `/success` | **std_msgs/Bool** | 20 Hz | no header: only the log time (tick + 3 ms + abs(N(0, 0.3 ms))) places it. Published at every tick of an episode, True at the success tick. Task managers publish plain flags. |
 | `/episode` | **std_msgs/UInt32** | once per episode | no header; **published once, at each episode start** (logged 10 ms before tick 0): a counter, not a per-step signal. |
 | `/tf`, `/tf_static` | tf2_msgs/TFMessage | 20 Hz / once per bag | only with `tf=True`: `world -> panda_link0` and `world -> camera_link` static, `panda_link0 -> panda_hand` dynamic, stamped with the joint states' stamp. |
+| `/task_state` | sensor_msgs/JointState | 20 Hz | only with `task_state=True`: names `success`, `episode` in `position[0..1]`, stamped exactly at each tick (when /success is), logged like /success. Not what a real cell does: the stamped variant our task-spec schema can name, so converter tests can take the unstamped signals out of the picture and see the alignment quirks alone. |
 
 Episodes. Control ticks are t_k = t_start + k * 50 ms. At tick k the state is observed and the
 command k answering it is published; the kinematic model below moves the arm under command k over
@@ -79,6 +80,7 @@ DELAY_NS = {
     "/tf": (1_200_000, 300_000),
     "/cmd": (4_000_000, 500_000),
     "/success": (3_000_000, 300_000),
+    "/task_state": (3_000_000, 300_000),
 }
 
 # -- topics ----------------------------------------------------------------------------------------
@@ -93,6 +95,8 @@ TOPICS = {
     "/episode": "std_msgs/msg/UInt32",
 }
 TF_TOPICS = {"/tf": "tf2_msgs/msg/TFMessage", "/tf_static": "tf2_msgs/msg/TFMessage"}
+TASK_STATE_TOPICS = {"/task_state": "sensor_msgs/msg/JointState"}
+TASK_STATE_NAMES = ["success", "episode"]
 UNSTAMPED = ("/success", "/episode")
 NOMINAL_RATE_HZ = {"/joint_states": 20.0, "/eef_pose": 20.0, "/vision/cube_pose": 10.0, "/cmd": 20.0,
                    "/success": 20.0, "/tf": 20.0}
@@ -106,6 +110,7 @@ FIELDS: dict[str, list[str]] = {
     "/cmd": [f"position[{i}]" for i in range(7)],
     "/success": ["data"],
     "/episode": ["data"],
+    "/task_state": ["position[0]", "position[1]"],
     "/tf": ["transforms[0].transform.translation.x", "transforms[0].transform.translation.y",
             "transforms[0].transform.translation.z", "transforms[0].transform.rotation.x",
             "transforms[0].transform.rotation.y", "transforms[0].transform.rotation.z",
@@ -232,6 +237,8 @@ def _values(topic: str, s: _State, *, success: bool = False, episode: int = 0,
         return np.array([float(success)])
     if topic == "/episode":
         return np.array([float(episode)])
+    if topic == "/task_state":
+        return np.array([float(success), float(episode)])
     raise KeyError(topic)
 
 
@@ -395,13 +402,15 @@ def _delay(rng: np.random.Generator, topic: str) -> int:
 
 
 def _episode_messages(rng: np.random.Generator, ep: EpisodeTruth, states: list[_State],
-                      actions: list[np.ndarray], tf: bool, camera_phase_ns: int) -> None:
+                      actions: list[np.ndarray], tf: bool, task_state: bool, camera_phase_ns: int) -> None:
     ticks = ep.ticks_ns
     last_obs = ep.last_observed_tick
     msgs: dict[str, list[Message]] = {t: [] for t in ["/episode", "/joint_states", "/eef_pose", "/cmd",
                                                        "/success", "/vision/cube_pose"]}
     if tf:
         msgs["/tf"] = []
+    if task_state:
+        msgs["/task_state"] = []
     i = ep.index
     msgs["/episode"].append(Message("/episode", None, int(ticks[0]) - EPISODE_LEAD_NS,
                                     np.array([float(ep.episode_id)]), i))
@@ -415,8 +424,11 @@ def _episode_messages(rng: np.random.Generator, ep: EpisodeTruth, states: list[_
                     msgs["/tf"].append(Message("/tf", stamp, stamp + _delay(rng, "/tf"), _values("/tf", s), i))
         if k < len(actions):
             msgs["/cmd"].append(Message("/cmd", t, t + _delay(rng, "/cmd"), np.asarray(actions[k]), i))
-        msgs["/success"].append(Message("/success", None, t + _delay(rng, "/success"),
-                                        np.array([float(ep.success_step == k)]), i))
+        log = t + _delay(rng, "/success")
+        msgs["/success"].append(Message("/success", None, log, np.array([float(ep.success_step == k)]), i))
+        if task_state:
+            msgs["/task_state"].append(Message("/task_state", t, log, np.array(
+                [float(ep.success_step == k), float(ep.episode_id)]), i))
     # The camera runs on its own clock; captures inside the recorded part of the episode.
     end = int(ticks[last_obs])
     first = int(ticks[0]) + (camera_phase_ns - int(ticks[0])) % VISION_PERIOD_NS
@@ -465,6 +477,9 @@ def _message_dict(m: Message) -> dict:
         return {"data": bool(v[0] > 0.5)}
     if m.topic == "/episode":
         return {"data": int(v[0])}
+    if m.topic == "/task_state":
+        return {"header": _header(m.stamp_ns, ""), "name": TASK_STATE_NAMES, "position": v,
+                "velocity": [], "effort": []}
     if m.topic == "/tf":
         return {"transforms": [_transform(m.stamp_ns, "panda_link0", "panda_hand", v[:3], v[3:])]}
     raise KeyError(m.topic)
@@ -552,6 +567,7 @@ def write_robot_bag(
     horizon: int = 80,
     outcomes: Sequence[bool] | None = None,
     tf: bool = False,
+    task_state: bool = False,
     noise: float = 0.05,
     reset_s: float = RESET_S,
     first_episode_id: int = 0,
@@ -570,7 +586,7 @@ def write_robot_bag(
     if len(outcomes) != episodes:
         raise ValueError(f"{len(outcomes)} outcomes for {episodes} episodes")
     rng = np.random.default_rng(seed)
-    topics = dict(TOPICS, **(TF_TOPICS if tf else {}))
+    topics = dict(TOPICS, **(TF_TOPICS if tf else {}), **(TASK_STATE_TOPICS if task_state else {}))
     camera_phase = int(rng.integers(0, VISION_PERIOD_NS))
 
     # Simulate every episode and lay its ticks on the recording's clock.
@@ -586,7 +602,7 @@ def write_robot_bag(
         sims.append((states, actions))
         t = int(ticks[-1]) + int(round(reset_s * 1e9))
     for ep, (states, actions) in zip(eps, sims, strict=True):
-        _episode_messages(rng, ep, states, actions, tf, camera_phase)
+        _episode_messages(rng, ep, states, actions, tf, task_state, camera_phase)
 
     # 3% of all captures dropped (exactly), chosen at random over the whole recording.
     captured = [(e.index, j) for e in eps for j in range(len(e.messages["/vision/cube_pose"]))]

@@ -208,3 +208,20 @@ def test_deterministic_per_seed(tmp_path):
     c = rb.write_robot_bag(tmp_path / "c", episodes=2, seed=8)
     assert a.bags[0].read_bytes() == b.bags[0].read_bytes()
     assert a.bags[0].read_bytes() != c.bags[0].read_bytes()
+
+
+def test_task_state_variant_adds_a_stamped_signal_topic_only(tmp_path):
+    plain = rb.write_robot_bag(tmp_path / "p", episodes=3, seed=9)
+    ts = rb.write_robot_bag(tmp_path / "t", episodes=3, seed=9, task_state=True)
+    a, b = read_any(plain.bags), read_any(ts.bags)
+    assert set(b) - set(a) == {"/task_state"} and b["/task_state"]["type"] == "sensor_msgs/msg/JointState"
+    for topic in a:  # the rest of the recording is unchanged
+        assert a[topic]["log"] == b[topic]["log"] and a[topic]["stamp"] == b[topic]["stamp"]
+    st = b["/task_state"]
+    assert st["log"] == b["/success"]["log"]  # published with /success, but stamped at the tick
+    ticks = set(np.concatenate([e.ticks_ns for e in ts.episodes]).tolist())
+    assert set(st["stamp"]) == ticks
+    assert [list(m.name) for m in st["msgs"][:1]] == [rb.TASK_STATE_NAMES]
+    success = [m.position[0] for m in st["msgs"]]
+    assert success == [float(m.data) for m in b["/success"]["msgs"]]
+    assert sorted({m.position[1] for m in st["msgs"]}) == [0.0, 1.0, 2.0]
