@@ -14,6 +14,7 @@ CONSOLE_SCRIPTS = [
     "fdq-pendulum-data = fdq_core.envs.pendulum:dataset_main",
     "bag_to_dataset = fdq_ros.convert.converter:main",
     "fdq-convert = fdq_ros.convert.converter:main",
+    "fdq-inspect = fdq_ros.convert.inspect:main",
     "sim_arm = fdq_ros.nodes.sim_arm:main",
     "behavior = fdq_ros.nodes.behavior:main",
     "recorder = fdq_ros.nodes.recorder:main",

@@ -1,0 +1,1020 @@
+"""fdq-inspect: the first look at a new bag, and a draft task spec to start from.
+
+    fdq-inspect BAG... [--spec-out draft.yaml] [--command TOPIC] [--json summary.json]
+
+Before a bag can be converted someone has to write its task spec, and for that they need to know
+what is in it: which topics, at what rate, stamped or not, how late they arrive, where they have
+holes. This module reads every message of every topic once (rosbags only, no rclpy: it imports with
+rclpy blocked like the rest of fdq_ros.convert) and reports, per topic: type, message count, rate
+(median period, and the jitter of the periods around it), whether it has a header stamp, the
+stamp-to-receive-time offset (the latency: median and p95), gaps (the largest, the count of those
+longer than 3x the median period, and the messages missing in shorter holes), start and end; per
+bag its duration and message count; for several bags the same per bag plus totals.
+
+`--spec-out` writes a draft task spec (docs/task_spec.md) that `load_task_spec` accepts: the
+control rate from the command-like topic (or `--command TOPIC`), observation features for
+JointState (position, velocity), PoseStamped (position, orientation) and Vector3Stamped topics,
+reward / success / episode signals where the bag has stamped ones, and YAML comments marking every
+guess and everything the current schema cannot express (unstamped topics, slow topics). It is a
+draft: read it, fix it, then convert.
+
+Library: `inspect_bags(paths) -> BagSummary` (`.format()`, `.to_dict()`, `.draft_spec()`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fdq_ros.convert.reader import BagReader, BagReadError
+from fdq_ros.convert.sources import BagInput, BagInputError, resolve_bags
+
+GAP_FACTOR = 3.0  # a gap: more than this many median periods between two messages
+MISSED_FACTOR = 1.5  # shorter holes above this many periods: messages missing (dropped)
+# periodic: at least this many messages, this share of the periods within 0.5..1.5 median periods,
+# and their std below this fraction of the median; otherwise a topic is irregular (events)
+PERIODIC_MIN_COUNT = 10
+PERIODIC_SHARE = 0.8
+PERIODIC_JITTER = 0.15
+OTHER_CLOCK_S = 1.0  # |receive time - stamp| beyond this: the stamps come from another clock
+JOINT_STATE = "sensor_msgs/msg/JointState"
+POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
+VECTOR3_STAMPED = "geometry_msgs/msg/Vector3Stamped"
+TWIST_STAMPED = "geometry_msgs/msg/TwistStamped"
+SCALAR_TYPES = {f"std_msgs/msg/{n}" for n in (
+    "Bool", "Byte", "Char", "Float32", "Float64", "Int8", "Int16", "Int32", "Int64",
+    "UInt8", "UInt16", "UInt32", "UInt64")}
+SIGNAL_NAMES = ("reward", "success", "episode", "step", "terminated", "truncated", "done")
+COMMAND_HINT = re.compile(r"cmd|command|action|setpoint|target|goal", re.IGNORECASE)
+COMMAND_TYPES = (JOINT_STATE, TWIST_STAMPED)
+SUCCESS_HINT = re.compile(r"success|succeeded|goal_reached|is_success", re.IGNORECASE)
+EPISODE_HINT = re.compile(r"episode|trial|demo_index|rollout", re.IGNORECASE)
+REWARD_HINT = re.compile(r"reward", re.IGNORECASE)
+PLACEHOLDER_TOPIC = "/REPLACE_ME/task_state"
+
+
+class InspectError(Exception):
+    """Bad input or an impossible request; the message names the path and what to do."""
+
+
+# --------------------------------------------------------------------------------------------
+# Reading: one accumulator per (bag, topic)
+# --------------------------------------------------------------------------------------------
+
+
+class _Acc:
+    """Everything kept about one topic of one bag while its messages stream past."""
+
+    def __init__(self, msgtype: str) -> None:
+        self.msgtype = msgtype
+        self.logs: list[int] = []
+        self.stamps: list[int] = []  # header stamps (stamped topics only)
+        self.stamped: bool | None = None  # decided by the first message
+        self.zero_stamps = 0
+        self.undecodable = 0
+        # content (what the draft spec needs)
+        self.names: list[str] | None = None  # JointState: first message's names
+        self.lengths: tuple[int, int, int] | None = None  # JointState: position/velocity/effort
+        self.inconsistent = 0  # JointState messages whose names/lengths differ from the first
+        self.lo: np.ndarray | None = None  # JointState: per-index min/max of the main array
+        self.hi: np.ndarray | None = None
+        self.frame_id: str | None = None
+        self.values: dict[str, _Values] = {}  # scalar signals: key -> value stats
+
+    def add(self, log: int, msg: Any) -> None:
+        self.logs.append(log)
+        header = getattr(msg, "header", None)
+        if self.stamped is None:
+            self.stamped = header is not None and hasattr(header, "stamp")
+            if self.stamped:
+                self.frame_id = str(getattr(header, "frame_id", "")) or None
+        if self.stamped:
+            st = header.stamp
+            stamp = st.sec * 1_000_000_000 + st.nanosec
+            self.stamps.append(stamp)
+            if stamp == 0:
+                self.zero_stamps += 1
+        if self.msgtype == JOINT_STATE:
+            self._joint_state(log, msg)
+        elif self.msgtype in SCALAR_TYPES:
+            self.values.setdefault("data", _Values()).add(log, float(msg.data))
+
+    def _joint_state(self, log: int, msg: Any) -> None:
+        position, velocity, effort = msg.position, msg.velocity, msg.effort
+        lengths = (len(position), len(velocity), len(effort))
+        if self.lengths is None:
+            self.names, self.lengths = [str(n) for n in msg.name], lengths
+            self._main = 0 if lengths[0] else 1 if lengths[1] else 2
+            self._signals = None
+            if _looks_like_signals(self.names) and lengths[0] == len(self.names):
+                self._signals = [self.values.setdefault(n, _Values()) for n in self.names]
+        elif lengths != self.lengths or len(msg.name) != len(self.names):
+            self.inconsistent += 1
+            return
+        arr = (position, velocity, effort)[self._main]
+        if self.lo is None:
+            self.lo = np.array(arr, dtype=np.float64)
+            self.hi = self.lo.copy()
+        else:
+            np.minimum(self.lo, arr, out=self.lo)
+            np.maximum(self.hi, arr, out=self.hi)
+        if self._signals is not None:
+            for stats, x in zip(self._signals, arr.tolist(), strict=True):
+                stats.add(log, x)
+
+
+class _Values:
+    """A scalar signal's values: range, non-zero count, rising edges, and where it changes."""
+
+    def __init__(self) -> None:
+        self.count = 0
+        self.lo = math.inf
+        self.hi = -math.inf
+        self.nonzero = 0
+        self.rises = 0  # zero -> non-zero (a success flag's episodes)
+        self.last: float | None = None
+        self.changes: list[tuple[int, float]] = []  # (log time, new value), the first included
+        self.distinct: set[float] = set()
+
+    def add(self, log: int, x: float) -> None:
+        self.count += 1
+        self.lo, self.hi = min(self.lo, x), max(self.hi, x)
+        if x:
+            self.nonzero += 1
+            if not self.last:
+                self.rises += 1
+        if x != self.last:
+            self.changes.append((log, x))
+        if len(self.distinct) <= 20:
+            self.distinct.add(x)
+        self.last = x
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "min": self.lo, "max": self.hi, "nonzero": self.nonzero, "rises": self.rises,
+            "changes": len(self.changes),
+            "distinct": sorted(self.distinct) if len(self.distinct) <= 20 else None,
+        }
+
+
+def _looks_like_signals(names: Sequence[str]) -> bool:
+    """A JointState used as a named scalar vector (like the sim's /fdq/task_state)."""
+    return any(n.lower() in SIGNAL_NAMES for n in names)
+
+
+# --------------------------------------------------------------------------------------------
+# Statistics
+# --------------------------------------------------------------------------------------------
+
+
+def _ms(ns: float | None) -> float | None:
+    return None if ns is None else float(ns) / 1e6
+
+
+@dataclass
+class TopicSummary:
+    """One topic of one bag (or of all bags, in the totals). Times in seconds unless named _ms."""
+
+    topic: str
+    type: str
+    count: int
+    stamped: bool  # has a header stamp
+    period_from: str  # 'header' (stamps) or 'log' (receive times)
+    periodic: bool  # a stream at a rate (else irregular: events, once-per-episode messages)
+    rate_hz: float | None
+    period_s: float | None  # median period
+    jitter_ms: float | None  # std of the periods within 0.5..1.5 median periods
+    latency_ms: float | None  # median of receive time - header stamp
+    latency_p95_ms: float | None
+    latency_min_ms: float | None
+    largest_gap_s: float | None
+    gaps: int  # periods > GAP_FACTOR x median (pauses, outages, episode resets)
+    missed: int  # messages missing in shorter holes (MISSED_FACTOR..GAP_FACTOR periods)
+    out_of_order: int  # header stamps going backwards in receive order
+    zero_stamps: int
+    start_ns: int  # first / last receive time
+    end_ns: int
+    first_stamp_ns: int | None
+    last_stamp_ns: int | None
+    undecodable: int = 0
+    bags: int = 1  # how many bags hold the topic
+    content: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def other_clock(self) -> bool:
+        """The stamps and the receive times come from different clocks (sim time, no sync)."""
+        return self.latency_ms is not None and abs(self.latency_ms) > OTHER_CLOCK_S * 1e3
+
+    @property
+    def missed_fraction(self) -> float:
+        return self.missed / (self.count + self.missed) if self.count + self.missed else 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dict(self.__dict__)
+        d["missed_fraction"] = self.missed_fraction
+        return d
+
+
+def _summarise(topic: str, accs: list[_Acc]) -> TopicSummary:
+    """Statistics over one topic's accumulators (one per bag: periods never span two bags)."""
+    msgtype = accs[0].msgtype
+    stamped = any(a.stamped for a in accs)
+    zero = sum(a.zero_stamps for a in accs)
+    use_stamps = stamped and zero == 0
+    periods, latencies, out_of_order = [], [], 0
+    for a in accs:
+        times = np.asarray(a.stamps if use_stamps else a.logs, dtype=np.int64)
+        if len(times) > 1:
+            periods.append(np.diff(np.sort(times)))
+        if stamped and a.stamps:
+            stamps = np.asarray(a.stamps, dtype=np.int64)
+            latencies.append(np.asarray(a.logs, dtype=np.int64) - stamps)
+            out_of_order += int(np.count_nonzero(np.diff(stamps) < 0))
+    p = np.concatenate(periods) if periods else np.zeros(0, dtype=np.int64)
+    median = float(np.median(p)) if len(p) else None
+    rate = jitter = largest = None
+    gaps = missed = 0
+    periodic = False
+    if median:
+        rate = 1e9 / median
+        normal = p[(p > 0.5 * median) & (p < 1.5 * median)]
+        jitter = float(np.std(normal)) / 1e6 if len(normal) > 1 else 0.0
+        largest = float(p.max()) / 1e9
+        periodic = (len(p) + len(accs) >= PERIODIC_MIN_COUNT and len(normal) >= PERIODIC_SHARE * len(p)
+                    and jitter * 1e6 < PERIODIC_JITTER * median)
+    if periodic:
+        gaps = int(np.count_nonzero(p > GAP_FACTOR * median))
+        holes = p[(p > MISSED_FACTOR * median) & (p <= GAP_FACTOR * median)]
+        missed = int(np.sum(np.rint(holes / median) - 1)) if len(holes) else 0
+    lat = np.concatenate(latencies) if latencies else None
+    all_stamps = [s for a in accs for s in a.stamps]
+    return TopicSummary(
+        topic=topic, type=msgtype, count=sum(len(a.logs) for a in accs), stamped=stamped,
+        period_from="header" if use_stamps else "log", periodic=periodic, rate_hz=rate,
+        period_s=None if median is None else median / 1e9, jitter_ms=jitter,
+        latency_ms=None if lat is None else _ms(np.median(lat)),
+        latency_p95_ms=None if lat is None else _ms(np.percentile(lat, 95)),
+        latency_min_ms=None if lat is None else _ms(lat.min()),
+        largest_gap_s=largest, gaps=gaps, missed=missed, out_of_order=out_of_order,
+        zero_stamps=zero, start_ns=min(a.logs[0] for a in accs), end_ns=max(a.logs[-1] for a in accs),
+        first_stamp_ns=min(all_stamps) if all_stamps else None,
+        last_stamp_ns=max(all_stamps) if all_stamps else None,
+        undecodable=sum(a.undecodable for a in accs), bags=len(accs),
+        content=_content(accs),
+    )
+
+
+def _content(accs: list[_Acc]) -> dict[str, Any]:
+    a = accs[0]
+    out: dict[str, Any] = {}
+    if a.frame_id:
+        out["frame_id"] = a.frame_id
+    if a.msgtype == JOINT_STATE and a.lengths is not None:
+        out["names"] = a.names
+        out["position"], out["velocity"], out["effort"] = a.lengths
+        out["inconsistent"] = sum(x.inconsistent for x in accs)
+        los = [x.lo for x in accs if x.lo is not None and x.lo.shape == a.lo.shape]
+        his = [x.hi for x in accs if x.hi is not None and x.hi.shape == a.lo.shape]
+        if los:
+            out["min"] = np.min(los, axis=0).tolist()
+            out["max"] = np.max(his, axis=0).tolist()
+    keys = [k for k in a.values]
+    if keys:
+        merged = {}
+        for k in keys:
+            stats = [x.values[k] for x in accs if k in x.values]
+            total = _Values()
+            for s in stats:
+                total.count += s.count
+                total.lo, total.hi = min(total.lo, s.lo), max(total.hi, s.hi)
+                total.nonzero += s.nonzero
+                total.rises += s.rises
+                total.changes += s.changes
+                total.distinct |= s.distinct
+            merged[k] = total.to_dict()
+        out["values"] = merged
+    return out
+
+
+@dataclass
+class BagStats:
+    """One bag: where, how long, how many messages, and its topics."""
+
+    path: str
+    storage: str
+    start_ns: int
+    end_ns: int
+    messages: int
+    topics: dict[str, TopicSummary]
+    problems: list[str] = field(default_factory=list)
+
+    @property
+    def duration_s(self) -> float:
+        return (self.end_ns - self.start_ns) / 1e9
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "path": self.path, "storage": self.storage, "start_ns": self.start_ns, "end_ns": self.end_ns,
+            "duration_s": self.duration_s, "messages": self.messages, "problems": self.problems,
+            "topics": {t: s.to_dict() for t, s in self.topics.items()},
+        }
+
+
+@dataclass
+class Guess:
+    """What the draft spec would use, and why (each a topic or None)."""
+
+    command: str | None = None
+    command_why: str = ""
+    control_rate_hz: float | None = None
+    success: str | None = None
+    episode: str | None = None
+    reward: str | None = None
+    episodes: int | None = None  # counted from the episode topic
+    successes: int | None = None  # counted from the success topic
+    longest_episode_steps: int | None = None  # commands in the longest episode (the horizon guess)
+    # alignment preview: per stamped topic, the share of command stamps at which the topic's latest
+    # sample stamped at or before is missing or older than half a control period (what the
+    # converter's rule would drop as missing/stale)
+    stale_at_commands: dict[str, float] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dict(self.__dict__)
+
+
+@dataclass
+class BagSummary:
+    """What `inspect_bags` found: per bag, totals over all bags, notes and guesses."""
+
+    bags: list[BagStats]
+    totals: dict[str, TopicSummary]
+    guess: Guess
+    notes: list[str]
+    _accs: list[dict[str, _Acc]] = field(repr=False, default_factory=list)
+
+    @property
+    def messages(self) -> int:
+        return sum(b.messages for b in self.bags)
+
+    @property
+    def duration_s(self) -> float:
+        """Summed over the bags (a pause between two bags does not count)."""
+        return sum(b.duration_s for b in self.bags)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "bags": [b.to_dict() for b in self.bags],
+            "total": {"bags": len(self.bags), "messages": self.messages, "duration_s": self.duration_s,
+                      "topics": {t: s.to_dict() for t, s in self.totals.items()}},
+            "guess": self.guess.to_dict(),
+            "notes": self.notes,
+        }
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2)
+
+    def format(self) -> str:
+        return format_summary(self)
+
+    def draft_spec(self, name: str | None = None) -> str:
+        return draft_spec(self, name=name)
+
+
+def inspect_bags(paths: Sequence[str | Path], *, command: str | None = None,
+                 salvage: bool = False) -> BagSummary:
+    """Read every message of the bags behind `paths` (resolve_bags) once; raises InspectError."""
+    try:
+        inputs = resolve_bags(paths)
+    except BagInputError as err:
+        raise InspectError(_with_hint(str(err))) from None
+    bags, accs_all = [], []
+    for bag in inputs:
+        stats, accs = _inspect_one(bag, salvage)
+        bags.append(stats)
+        accs_all.append(accs)
+    by_topic: dict[str, list[_Acc]] = {}
+    for accs in accs_all:
+        for topic, acc in accs.items():
+            by_topic.setdefault(topic, []).append(acc)
+    totals = {t: _summarise(t, a) for t, a in sorted(by_topic.items())}
+    summary = BagSummary(bags, totals, Guess(), [], accs_all)
+    summary.guess = _guess(summary, command)
+    summary.notes = _notes(summary)
+    return summary
+
+
+def _with_hint(message: str) -> str:
+    if "expected" in message or "->" in message:
+        return message
+    return f"{message} -> give a rosbag2 directory, a .mcap or .db3 file, or a folder holding bags"
+
+
+def _inspect_one(bag: BagInput, salvage: bool) -> tuple[BagStats, dict[str, _Acc]]:
+    try:
+        with BagReader(bag, salvage=salvage) as reader:
+            if not reader.topics or all(c.expected == 0 for c in reader.counts.values()):
+                raise InspectError(f"{bag.label}: the bag is empty (no messages) -> record some data, "
+                                   "or leave this bag out")
+            accs = {t: _Acc(ty) for t, ty in sorted(reader.topics.items())}
+            for topic, log, msg in reader.messages(list(reader.topics)):
+                accs[topic].add(log, msg)
+            problems = reader.integrity_problems(list(reader.topics))
+            for topic, counts in reader.counts.items():
+                accs[topic].undecodable = counts.undecodable
+    except BagReadError as err:
+        raise InspectError(str(err)) from None
+    accs = {t: a for t, a in accs.items() if a.logs}
+    if not accs:
+        raise InspectError(f"{bag.label}: no message could be read -> the bag is empty or damaged; "
+                           "try --salvage, or leave this bag out")
+    topics = {t: _summarise(t, [a]) for t, a in accs.items()}
+    stats = BagStats(
+        path=str(bag.path), storage=bag.storage,
+        start_ns=min(s.start_ns for s in topics.values()), end_ns=max(s.end_ns for s in topics.values()),
+        messages=sum(s.count for s in topics.values()), topics=topics, problems=problems,
+    )
+    return stats, accs
+
+
+# --------------------------------------------------------------------------------------------
+# Guesses (what the draft spec uses)
+# --------------------------------------------------------------------------------------------
+
+
+def _is_signal_joint_state(s: TopicSummary) -> bool:
+    names = s.content.get("names") or []
+    return s.type == JOINT_STATE and bool(names) and _looks_like_signals(names)
+
+
+def command_candidates(summary: BagSummary) -> list[TopicSummary]:
+    """Stamped topics whose type can carry a command, most plausible first: a command-like name
+    (cmd, command, action, ...), then the higher rate."""
+    out = [s for s in summary.totals.values()
+           if s.type in COMMAND_TYPES and s.stamped and not _is_signal_joint_state(s) and s.rate_hz]
+    return sorted(out, key=lambda s: (not COMMAND_HINT.search(s.topic), -(s.rate_hz or 0.0), s.topic))
+
+
+def _nice_rate(rate: float) -> float:
+    r = round(rate)
+    return float(r) if r and abs(rate - r) < 0.02 * rate else round(rate, 1)
+
+
+def _guess(summary: BagSummary, command: str | None) -> Guess:
+    g = Guess()
+    totals = summary.totals
+    if command is not None:
+        s = totals.get(command)
+        if s is None:
+            raise InspectError(f"--command {command}: no such topic in the bag(s); topics: "
+                               f"{', '.join(totals)} -> pick one of them")
+        if not s.stamped:
+            raise InspectError(f"--command {command}: {s.type} has no header stamp, and a task spec "
+                               "needs a stamped command -> record it stamped (e.g. sensor_msgs/msg/"
+                               "JointState with named axes)")
+        g.command, g.command_why = command, "given with --command"
+    else:
+        cands = command_candidates(summary)
+        if cands:
+            g.command = cands[0].topic
+            hinted = bool(COMMAND_HINT.search(g.command))
+            g.command_why = (f"GUESS: {'its name looks like a command' if hinted else 'highest rate'} "
+                             f"among {', '.join(c.topic for c in cands)}")
+    if g.command is not None:
+        rate = totals[g.command].rate_hz
+        g.control_rate_hz = _nice_rate(rate) if rate else None
+    # signals: stamped JointState entries first (usable), then plain std_msgs scalars (not yet)
+    for role, hint in (("success", SUCCESS_HINT), ("episode", EPISODE_HINT), ("reward", REWARD_HINT)):
+        found = None
+        for s in totals.values():
+            if _is_signal_joint_state(s) and role in [n.lower() for n in s.content["names"]]:
+                found = s.topic
+                break
+        if found is None:
+            for s in totals.values():
+                if s.type in SCALAR_TYPES and hint.search(s.topic):
+                    found = s.topic
+                    break
+        setattr(g, role, found)
+    if g.success is not None:
+        g.successes = _signal_values(totals[g.success], "success").get("rises")
+    if g.episode is not None:
+        g.episodes = _episode_count(summary, g.episode)
+    if g.command is not None:
+        g.longest_episode_steps = _longest_episode(summary, g.command, g.episode)
+        g.stale_at_commands = _stale_at_commands(summary, g.command, 0.5 / g.control_rate_hz)
+    return g
+
+
+def _stale_at_commands(summary: BagSummary, command: str, tolerance_s: float) -> dict[str, float]:
+    """For each other stamped topic: the share of command stamps where its latest sample stamped at
+    or before the command is missing or older than `tolerance_s` (the converter's sampling rule)."""
+    tol = int(round(tolerance_s * 1e9))
+    stale: dict[str, list[int]] = {}
+    for accs in summary._accs:
+        cmd = accs.get(command)
+        if cmd is None or not cmd.stamped or not cmd.stamps:
+            continue
+        cs = np.asarray(cmd.stamps, dtype=np.int64)
+        for topic, acc in accs.items():
+            if topic == command or not acc.stamped or acc.zero_stamps or not acc.stamps:
+                continue
+            ts = np.sort(np.asarray(acc.stamps, dtype=np.int64))
+            idx = np.searchsorted(ts, cs, side="right") - 1
+            age = cs - ts[np.maximum(idx, 0)]
+            bad = int(np.count_nonzero((idx < 0) | (age > tol)))
+            counts = stale.setdefault(topic, [0, 0])
+            counts[0] += bad
+            counts[1] += len(cs)
+    return {t: b / n for t, (b, n) in sorted(stale.items()) if n}
+
+
+def _signal_values(s: TopicSummary, role: str) -> dict[str, Any]:
+    values = s.content.get("values", {})
+    if "data" in values:
+        return values["data"]
+    for name, v in values.items():
+        if name.lower() == role:
+            return v
+    return {}
+
+
+def _episode_starts(acc: _Acc, role: str = "episode") -> list[int]:
+    """Receive times where the episode value changes (its first message included)."""
+    v = acc.values.get("data")
+    if v is None:
+        v = next((x for k, x in acc.values.items() if k.lower() == role), None)
+    return [log for log, _x in v.changes] if v is not None else []
+
+
+def _episode_count(summary: BagSummary, topic: str) -> int:
+    return sum(len(_episode_starts(accs[topic])) for accs in summary._accs if topic in accs)
+
+
+def _longest_episode(summary: BagSummary, command: str, episode: str | None) -> int | None:
+    """Commands between consecutive episode starts (or per bag), the most of any episode."""
+    longest = 0
+    for accs in summary._accs:
+        if command not in accs:
+            continue
+        logs = np.asarray(accs[command].logs, dtype=np.int64)
+        starts = _episode_starts(accs[episode]) if episode is not None and episode in accs else []
+        edges = np.searchsorted(logs, np.asarray(starts, dtype=np.int64)) if starts else np.zeros(0, int)
+        bounds = np.unique(np.concatenate([[0], edges, [len(logs)]]))
+        longest = max(longest, int(np.max(np.diff(bounds))) if len(bounds) > 1 else len(logs))
+    return longest or None
+
+
+# --------------------------------------------------------------------------------------------
+# Notes: what a spec writer must know
+# --------------------------------------------------------------------------------------------
+
+
+def _notes(summary: BagSummary) -> list[str]:
+    notes: list[str] = []
+    totals = summary.totals
+    rate = summary.guess.control_rate_hz
+    unstamped = [t for t, s in totals.items() if not s.stamped]
+    if unstamped:
+        named = [f"{t} (stamps per transform)" if totals[t].type == "tf2_msgs/msg/TFMessage" else t
+                 for t in unstamped]
+        notes.append(f"no header stamp (only the receive time places them): {', '.join(named)}")
+    for t, s in totals.items():
+        if s.zero_stamps:
+            notes.append(f"{t}: {s.zero_stamps} messages have a zero header stamp (the publisher does not "
+                         "fill it): align it on receive time, or fix the publisher")
+        if not s.periodic and s.period_s:
+            notes.append(f"{t}: irregular ({s.count} messages, median period {s.period_s:.3g} s): events, "
+                         "not a stream at a rate")
+        if s.other_clock:
+            notes.append(f"{t}: stamps and receive times differ by {s.latency_ms / 1000:.1f} s: they come "
+                         "from different clocks (sim time, or an unsynchronised machine)")
+        elif s.stamped and s.latency_ms is not None and rate and s.latency_ms > 0.25e3 / rate:
+            notes.append(f"{t}: arrives {s.latency_ms:.0f} ms after its stamp (p95 {s.latency_p95_ms:.0f} ms): "
+                         "align on header stamps, not receive time")
+        if rate and s.periodic and s.rate_hz < 0.9 * rate and t != summary.guess.command:
+            notes.append(f"{t}: {s.rate_hz:.1f} Hz, slower than the {rate:g} Hz control rate: at a step its "
+                         f"latest sample can be up to {1e3 / s.rate_hz:.0f} ms old")
+        if s.missed:
+            notes.append(f"{t}: about {s.missed} messages missing ({100 * s.missed_fraction:.1f}%): holes of "
+                         f"{MISSED_FACTOR:g}-{GAP_FACTOR:g} periods")
+        if s.out_of_order:
+            notes.append(f"{t}: {s.out_of_order} header stamps go backwards in receive order")
+        if s.periodic and s.stamped and s.jitter_ms > 0.02 * s.period_s * 1e3:
+            notes.append(f"{t}: the stamps' period jitters by {s.jitter_ms:.1f} ms "
+                         f"({100 * s.jitter_ms / (s.period_s * 1e3):.0f}% of {s.period_s * 1e3:.0f} ms)")
+        if s.content.get("inconsistent"):
+            notes.append(f"{t}: {s.content['inconsistent']} JointState messages differ from the first in "
+                         "names or array lengths")
+        if s.undecodable:
+            notes.append(f"{t}: {s.undecodable} messages did not decode")
+        if s.count == s.bags:
+            notes.append(f"{t}: one message per bag (latched / static, or once per recording)")
+    g = summary.guess
+    if g.command is not None:
+        c = totals[g.command]
+        if c.gaps:
+            notes.append(f"{g.command}: the commands pause {c.gaps} time(s) for more than {GAP_FACTOR:g} periods "
+                         f"(up to {c.largest_gap_s:.3g} s): episode resets or outages; each ends a segment")
+        tol_ms = 500.0 / g.control_rate_hz
+        for t, share in g.stale_at_commands.items():
+            if share > 0.01:
+                notes.append(f"{t}: at {100 * share:.0f}% of the {g.command} stamps its latest sample stamped at or "
+                             f"before is missing or older than {tol_ms:g} ms (half a period): the converter "
+                             "would drop those steps (missing/stale)")
+    for b in summary.bags:
+        for p in b.problems:
+            notes.append(f"{b.path}: {p}")
+    return notes
+
+
+# --------------------------------------------------------------------------------------------
+# The table
+# --------------------------------------------------------------------------------------------
+
+
+def _utc(ns: int) -> str:
+    return datetime.fromtimestamp(ns / 1e9, tz=UTC).strftime("%Y-%m-%d %H:%M:%S.%f")[:-3]
+
+
+def _f(x: float | None, fmt: str) -> str:
+    return "-" if x is None else format(x, fmt)
+
+
+_COLUMNS = ("topic", "type", "msgs", "rate Hz", "jitter ms", "stamp", "latency ms med/p95",
+            "gaps>3x", "largest gap s", "missed")
+
+
+def _rows(topics: dict[str, TopicSummary]) -> list[tuple[str, ...]]:
+    rows = []
+    for t, s in topics.items():
+        if s.latency_ms is None:
+            latency = "-"
+        elif s.other_clock:
+            latency = f"other clock ({s.latency_ms / 1e3:+.0f} s)"
+        else:
+            latency = f"{s.latency_ms:.1f} / {s.latency_p95_ms:.1f}"
+        rate = _f(s.rate_hz, ".2f") if s.periodic or s.rate_hz is None else "irregular"
+        rows.append((
+            t, s.type, str(s.count), rate, _f(s.jitter_ms if s.periodic else None, ".1f"),
+            "header" if s.stamped else "none", latency, str(s.gaps), _f(s.largest_gap_s, ".3f"),
+            str(s.missed),
+        ))
+    return rows
+
+
+def _table(topics: dict[str, TopicSummary], indent: str = "  ") -> list[str]:
+    rows = [_COLUMNS, *_rows(topics)]
+    widths = [max(len(r[i]) for r in rows) for i in range(len(_COLUMNS))]
+    right = {2, 3, 4, 7, 8, 9}
+    out = []
+    for r in rows:
+        cells = [c.rjust(w) if i in right else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths, strict=True))]
+        out.append(indent + "  ".join(cells).rstrip())
+    return out
+
+
+def format_summary(summary: BagSummary) -> str:
+    lines = []
+    for b in summary.bags:
+        lines.append(f"{b.path} ({b.storage}): {b.duration_s:.2f} s, {b.messages} messages, "
+                     f"{_utc(b.start_ns)} .. {_utc(b.end_ns)} UTC")
+        lines += _table(b.topics)
+    if len(summary.bags) > 1:
+        lines.append(f"total: {len(summary.bags)} bags, {summary.duration_s:.2f} s, {summary.messages} messages")
+        lines += _table(summary.totals)
+    g = summary.guess
+    lines.append("guess:")
+    if g.command:
+        lines.append(f"  command {g.command} at {g.control_rate_hz:g} Hz ({g.command_why})")
+    else:
+        lines.append("  command: none found (no stamped JointState/TwistStamped topic) -> name it with --command")
+    for role in ("success", "episode", "reward"):
+        topic = getattr(g, role)
+        if topic:
+            extra = ""
+            if role == "success" and g.successes is not None:
+                extra = f", set {g.successes} time(s)"
+            if role == "episode" and g.episodes is not None:
+                extra = f", {g.episodes} episode start(s)"
+            stamp = "" if summary.totals[topic].stamped else ", unstamped"
+            lines.append(f"  {role}: {topic} ({summary.totals[topic].type}{stamp}{extra})")
+    if g.longest_episode_steps:
+        lines.append(f"  longest episode: {g.longest_episode_steps} commands")
+    if summary.notes:
+        lines.append("notes:")
+        lines += [f"  - {n}" for n in summary.notes]
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------------------------
+# The draft task spec
+# --------------------------------------------------------------------------------------------
+
+
+def _q(x: Any) -> str:
+    """A YAML scalar or flow list (JSON is valid YAML for these)."""
+    return json.dumps(x)
+
+
+def _feature_base(topic: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_]", "_", topic.strip("/")) or "topic"
+
+
+def _topic_comment(s: TopicSummary, rate: float | None, tolerance: float | None,
+                   stale: float | None = None) -> list[str]:
+    out = [f"# {s.topic}: {_f(s.rate_hz, '.1f')} Hz, {s.count} messages"
+           + (f", latency {s.latency_ms:.1f} ms (p95 {s.latency_p95_ms:.1f})"
+              if s.latency_ms is not None and not s.other_clock else "")
+           + (", stamps on another clock than the receive times" if s.other_clock else "")
+           + (f", ~{s.missed} missing ({100 * s.missed_fraction:.1f}%)" if s.missed else "")]
+    if rate and s.periodic and tolerance and s.rate_hz < 0.9 * rate:
+        out.append(f"# NOTE: {s.rate_hz:.1f} Hz is slower than the control rate: its latest sample is up to "
+                   f"{1e3 / s.rate_hz:.0f} ms old at a step, more than tolerance_s ({tolerance * 1e3:g} ms), and")
+        out.append("# the schema keeps tolerance_s below one control period and has no per-topic tolerance:"
+                   " expect stale drops")
+    if s.periodic and s.stamped and s.jitter_ms > 0.02 * s.period_s * 1e3:
+        out.append(f"# NOTE: stamps jitter ({s.jitter_ms:.1f} ms period std) around the control ticks")
+    if stale is not None and stale > 0.01:
+        out.append(f"# NOTE: at {100 * stale:.0f}% of the command stamps the latest sample stamped at or before is "
+                   "missing or older than tolerance_s: those steps drop")
+    return out
+
+
+def _observation_blocks(s: TopicSummary) -> list[tuple[str, list[str], list[str] | None, str]]:
+    """(feature name, fields, names or None, comment) for a topic the draft can read."""
+    base = _feature_base(s.topic)
+    if s.type == JOINT_STATE:
+        names = s.content.get("names") or []
+        blocks = []
+        for array in ("position", "velocity"):
+            n = s.content.get(array, 0)
+            if n:
+                fields = [f"{array}[{i}]" for i in range(n)]
+                blocks.append((f"{base}_{array}", fields, names if len(names) == n else None, ""))
+        return blocks
+    if s.type == POSE_STAMPED:
+        return [
+            (f"{base}_position", ["pose.position.x", "pose.position.y", "pose.position.z"], None, ""),
+            (f"{base}_orientation", ["pose.orientation.x", "pose.orientation.y", "pose.orientation.z",
+                                     "pose.orientation.w"], None, "quaternion x, y, z, w"),
+        ]
+    if s.type == VECTOR3_STAMPED:
+        return [(base, ["vector.x", "vector.y", "vector.z"], None, "")]
+    return []
+
+
+def _command_fields(s: TopicSummary) -> tuple[list[str], list[str] | None, list[float] | None, list[float] | None]:
+    if s.type == JOINT_STATE:
+        c = s.content
+        array = "position" if c.get("position") else "velocity" if c.get("velocity") else "effort"
+        n = c.get(array, 0)
+        names = c.get("names") or []
+        return ([f"{array}[{i}]" for i in range(n)], names if len(names) == n and n else None,
+                c.get("min"), c.get("max"))
+    fields = [f"twist.{part}.{axis}" for part in ("linear", "angular") for axis in "xyz"]
+    return fields, None, None, None
+
+
+def _bounds(lo: list[float] | None, hi: list[float] | None, n: int) -> tuple[Any, Any, str]:
+    if lo is None or hi is None or len(lo) != n:
+        return -1.0, 1.0, "GUESS: no range seen; set the real bounds"
+    if min(lo) >= -1.0 and max(hi) <= 1.0:
+        return -1.0, 1.0, f"GUESS: every value seen lies in [-1, 1] (min {min(lo):.3g}, max {max(hi):.3g})"
+    low, high = [], []
+    for a, b in zip(lo, hi, strict=True):
+        margin = max(0.05 * (b - a), 1e-3)
+        low.append(round(a - margin, 4))
+        high.append(round(b + margin, 4))
+    return low, high, "GUESS: the range seen plus 5%; set the real bounds"
+
+
+def _signal_field(s: TopicSummary, role: str) -> tuple[str, str | None] | None:
+    """(field, name) of `role` in a stamped signal JointState."""
+    names = s.content.get("names") or []
+    for i, n in enumerate(names):
+        if n.lower() == role:
+            return f"position[{i}]", n
+    return None
+
+
+def draft_spec(summary: BagSummary, name: str | None = None) -> str:
+    """A draft task spec (YAML text with comments) that parse_task_spec accepts; raises InspectError
+    when no command topic can be chosen."""
+    g = summary.guess
+    totals = summary.totals
+    if g.command is None or g.control_rate_hz is None:
+        raise InspectError("cannot draft a task spec: no stamped command-like topic (JointState or TwistStamped) "
+                           "in the bag(s) -> name the command topic with --command TOPIC")
+    cmd = totals[g.command]
+    rate = g.control_rate_hz
+    tolerance = round(0.5 / rate, 6)
+    name = name or _feature_base(Path(summary.bags[0].path).stem) or "draft"
+    horizon = g.longest_episode_steps or 400
+    L: list[str] = []
+    L.append(f"# DRAFT task spec written by fdq-inspect from {', '.join(b.path for b in summary.bags)}.")
+    L.append("# GUESS marks what was guessed from the bag, NOTE what the schema (docs/task_spec.md) cannot")
+    L.append("# express yet. Check every entry, then: fdq-convert BAG... --spec THIS_FILE --out data.hdf5")
+    L.append("schema_version: 1")
+    L.append(f"name: {_q(name)}")
+    L.append(f"description: {_q('Drafted by fdq-inspect; describe the task here.')}")
+    L.append("env: {suite: none, name: " + _q(name) + "}   # read by the simulator only")
+    L.append(f"control_rate_hz: {float(rate)!r}   # GUESS: the rate of the command topic {g.command} "
+             f"({cmd.rate_hz:.3f} Hz measured)")
+    why = ("GUESS: the longest episode seen, in commands" if g.longest_episode_steps else
+           "GUESS: default, no episode seen")
+    L.append(f"horizon: {horizon}   # {why}")
+    L.append("success_ends_episode: true")
+    L.append("alignment:")
+    L.append("  stamp: header   # align on header.stamp (the publishers' clock), not on receive time")
+    L.append(f"  tolerance_s: {tolerance:g}   # half a control period")
+    L.append("  step_source: command   # one transition per command message; `grid` for one per period")
+    L.append("")
+    L.append("observation:")
+    used: set[str] = {g.command}
+    features = 0
+    seen_names: set[str] = set()
+    for topic, s in totals.items():
+        if topic == g.command or _is_signal_joint_state(s) or not s.stamped:
+            continue
+        blocks = _observation_blocks(s)
+        if not blocks:
+            continue
+        used.add(topic)
+        L += ["  " + c for c in _topic_comment(s, rate, tolerance, g.stale_at_commands.get(topic))]
+        for fname, fields, names, comment in blocks:
+            while fname in seen_names:
+                fname += "_"
+            seen_names.add(fname)
+            L.append(f"  - name: {fname}" + (f"   # {comment}" if comment else ""))
+            L.append(f"    topic: {topic}")
+            L.append(f"    type: {s.type}")
+            L.append(f"    fields: {_q(fields)}")
+            if names:
+                L.append(f"    names: {_q(names)}")
+            features += 1
+    if not features:
+        raise InspectError("cannot draft a task spec: no stamped JointState, PoseStamped or Vector3Stamped "
+                           "topic to observe besides the command -> record the robot's state stamped")
+    L.append("")
+    fields, cnames, lo, hi = _command_fields(cmd)
+    low, high, bounds_why = _bounds(lo, hi, len(fields))
+    safe = [0.0 if lo_ <= 0.0 <= hi_ else round((lo_ + hi_) / 2, 4)
+            for lo_, hi_ in zip(low if isinstance(low, list) else [low] * len(fields),
+                                high if isinstance(high, list) else [high] * len(fields), strict=True)]
+    L.append(f"command:   # {g.command_why}; {cmd.rate_hz:.2f} Hz")
+    L.append(f"  topic: {g.command}")
+    L.append(f"  type: {cmd.type}")
+    L.append(f"  fields: {_q(fields)}")
+    if cnames:
+        L.append(f"  names: {_q(cnames)}")
+    L.append(f"  low: {_q(low)}   # {bounds_why}")
+    L.append(f"  high: {_q(high)}")
+    L.append(f"  safe_command: {_q(safe)}   # GUESS: what the robot may always execute")
+    L.append("")
+    L += _signals_yaml(summary, used)
+    extras = [(t, s) for t, s in totals.items() if t not in used and s.type != "?" and _known_type(s.type)]
+    unknown = [(t, s) for t, s in totals.items() if t not in used and not _known_type(s.type)]
+    if extras:
+        L.append("extra_topics:   # recorded, not used as features")
+        for t, s in extras:
+            L.append(f"  - {{topic: {t}, type: {s.type}}}")
+    for t, s in unknown:
+        L.append(f"# not listed: {t} ({s.type}) is not a standard ROS 2 Jazzy type")
+    return "\n".join(L) + "\n"
+
+
+def _known_type(msgtype: str) -> bool:
+    from fdq_ros.spec.task_spec import known_message_types
+
+    return msgtype in set(known_message_types())
+
+
+def _signals_yaml(summary: BagSummary, used: set[str]) -> list[str]:
+    g = summary.guess
+    totals = summary.totals
+    L: list[str] = []
+    stamped: dict[str, tuple[str, str, str | None]] = {}  # role -> (topic, field, name)
+    unstamped: dict[str, TopicSummary] = {}
+    for role in ("success", "episode", "reward"):
+        topic = getattr(g, role)
+        if topic is None:
+            continue
+        s = totals[topic]
+        if s.type == JOINT_STATE:
+            found = _signal_field(s, role)
+            if found is not None:
+                stamped[role] = (topic, *found)
+                used.add(topic)
+        elif s.type in SCALAR_TYPES:
+            unstamped[role] = s
+            used.add(topic)
+    # further named entries of the stamped signal topics -> `signals`
+    more: list[tuple[str, str, str, str]] = []
+    for topic in sorted({t for t, _f, _n in stamped.values()}):
+        s = totals[topic]
+        taken = {n for t, _f, n in stamped.values() if t == topic}
+        for i, n in enumerate(s.content.get("names") or []):
+            if n not in taken and re.match(r"^[A-Za-z_][A-Za-z0-9_]*$", n):
+                more.append((n, topic, f"position[{i}]", n))
+    # the schema's signals must be stamped: unstamped std_msgs scalars become comments
+    for role, s in unstamped.items():
+        v = _signal_values(s, role)
+        L.append(f"# NOTE: {role} (GUESS: by its name) is {s.topic}, {s.type}, field `data`, {s.count} messages"
+                 + (f", set {v.get('rises')} time(s)" if role == "success" and v else "")
+                 + (f", {v.get('changes')} value change(s)" if role == "episode" and v else "") + ";")
+        L.append("#   it has no header stamp, and the schema (schema_version 1) only accepts stamped signal")
+        L.append(f"#   types, so it cannot name it: republish it stamped (e.g. on {PLACEHOLDER_TOPIC} as")
+        L.append(f"#   sensor_msgs/msg/JointState with name [{role}]) or extend the schema.")
+    other_scalars = [s for t, s in totals.items() if s.type in SCALAR_TYPES and t not in used]
+    for s in other_scalars:
+        used.add(s.topic)
+        L.append(f"# NOTE: {s.topic} ({s.type}, {s.count} messages) is a scalar without header stamp: the schema "
+                 "cannot use it as a signal")
+    if "reward" in stamped:
+        topic, fld, nm = stamped["reward"]
+        L.append("reward:   # GUESS: by its name")
+        L.append(f"  source: topic\n  topic: {topic}\n  type: {JOINT_STATE}\n  field: {_q(fld)}\n  name: {_q(nm)}")
+    else:
+        L.append("reward:   # sparse: 1.0 when the success signal is set at the next step")
+        L.append("  source: success")
+    for role in ("success", "episode"):
+        if role in stamped:
+            topic, fld, nm = stamped[role]
+            L.append(f"{role}:   # GUESS: by its name")
+            L.append(f"  topic: {topic}\n  type: {JOINT_STATE}\n  field: {_q(fld)}\n  name: {_q(nm)}")
+        else:
+            index = 0 if role == "success" else 1
+            L.append(f"{role}:   # PLACEHOLDER: no stamped {role} signal in the bag (see the NOTE above); the converter"
+                     " will refuse this topic until it exists")
+            L.append(f"  topic: {PLACEHOLDER_TOPIC}\n  type: {JOINT_STATE}\n  field: \"position[{index}]\"\n"
+                     f"  name: {role}")
+    if more:
+        L.append("signals:   # the other named entries of the signal topic")
+        for key, topic, fld, nm in more:
+            L.append(f"  {key}: {{topic: {topic}, type: {JOINT_STATE}, field: {_q(fld)}, name: {_q(nm)}}}")
+    L.append("")
+    return L
+
+
+# --------------------------------------------------------------------------------------------
+# CLI
+# --------------------------------------------------------------------------------------------
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="fdq-inspect",
+        description="What is in a bag: per topic type, count, rate, stamps, latency, gaps; optionally a "
+                    "draft task spec to start from.",
+    )
+    parser.add_argument("bags", nargs="+", help="rosbag2 directories, .mcap/.db3 files, or folders of bags")
+    parser.add_argument("--spec-out", help="write a draft task spec (YAML) to this path")
+    parser.add_argument("--command", help="the command topic for the draft (default: guessed)")
+    parser.add_argument("--name", help="task name for the draft (default: the first bag's name)")
+    parser.add_argument("--json", help="also write the summary as JSON to this path")
+    parser.add_argument("--salvage", action="store_true", help="read the readable part of damaged MCAP bags")
+    return parser
+
+
+def _write(path: str, text: str) -> None:
+    from fdq_core.atomic import atomic_path
+
+    try:
+        with atomic_path(path) as tmp:
+            tmp.write_text(text)
+    except OSError as err:
+        raise InspectError(f"{path}: cannot write ({err.strerror or err}) -> check the folder exists "
+                           "and is writable") from None
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
+    try:
+        summary = inspect_bags(args.bags, command=args.command, salvage=args.salvage)
+        print(summary.format())
+        if args.json:
+            _write(args.json, summary.to_json() + "\n")
+        if args.spec_out:
+            _write(args.spec_out, summary.draft_spec(args.name))
+            print(f"draft task spec: {args.spec_out} (check every GUESS and NOTE before converting)")
+    except InspectError as err:
+        print(f"fdq-inspect: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("fdq-inspect: interrupted", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

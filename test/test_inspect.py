@@ -1,0 +1,279 @@
+"""fdq-inspect on bags shaped like a real cell's (test/robot_bags.py): rates, latency, drop holes,
+unstamped topics, one-bag-per-episode folders, the draft task spec (it must parse), bad input."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import bag_builder as bb
+import numpy as np
+import pytest
+import robot_bags as rb
+import yaml
+
+from fdq_ros.convert.inspect import PLACEHOLDER_TOPIC, inspect_bags, main
+from fdq_ros.spec.task_spec import load_task_spec, parse_task_spec
+
+
+@pytest.fixture(scope="module")
+def single(tmp_path_factory):
+    """One bag, 6 episodes (4 successes)."""
+    gt = rb.write_robot_bag(tmp_path_factory.mktemp("insp") / "cell", episodes=6, seed=3)
+    return gt, inspect_bags(gt.bags)
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory):
+    """A folder with one bag per episode, with tf."""
+    root = tmp_path_factory.mktemp("insp_eps") / "episodes"
+    gt = rb.write_robot_bag(root, episodes=5, seed=11, layout="per_episode", tf=True)
+    return gt, inspect_bags([root])
+
+
+def test_rates_jitter_and_latency(single):
+    _gt, s = single
+    t = s.totals
+    for topic in ("/joint_states", "/eef_pose", "/cmd", "/success"):
+        assert t[topic].periodic and abs(t[topic].rate_hz - 20.0) < 0.3, topic
+    assert abs(t["/vision/cube_pose"].rate_hz - 10.0) < 0.2
+    assert t["/joint_states"].period_from == "header" and t["/success"].period_from == "log"
+    assert 2.0 < t["/joint_states"].jitter_ms < 4.0  # 2 ms stamp jitter: sqrt(2) x 2 ms on the period
+    assert t["/cmd"].jitter_ms < 0.1  # stamped exactly at the ticks
+    v = t["/vision/cube_pose"]
+    assert abs(v.latency_ms - 30.0) < 0.5 and 30.0 < v.latency_p95_ms < 33.0
+    assert 1.0 < t["/joint_states"].latency_ms < 2.0 and 4.0 < t["/cmd"].latency_ms < 5.5
+    assert s.guess.command == "/cmd" and s.guess.control_rate_hz == 20.0
+
+
+def test_unstamped_topics_are_flagged(single):
+    _gt, s = single
+    t = s.totals
+    assert not t["/success"].stamped and not t["/episode"].stamped and t["/eef_pose"].stamped
+    assert t["/success"].latency_ms is None
+    assert not t["/episode"].periodic  # once per episode: events, not a rate
+    text = s.format()
+    assert "no header stamp (only the receive time places them): /episode, /success" in text
+    assert "/episode: irregular (6 messages" in text
+    row = next(line for line in text.splitlines() if line.strip().startswith("/success"))
+    assert " none " in row
+
+
+def test_gaps_in_one_bag_are_the_episode_resets(single):
+    gt, s = single
+    for topic in ("/joint_states", "/cmd", "/success"):
+        assert s.totals[topic].gaps == len(gt.episodes) - 1, topic
+        assert abs(s.totals[topic].largest_gap_s - rb.RESET_S) < 0.1
+    assert "/cmd: the commands pause 5 time(s)" in s.format()
+    assert s.guess.episodes == 6 and s.guess.successes == sum(gt.successes) == 4
+    assert s.guess.longest_episode_steps == 80  # the failures run to the horizon
+
+
+def _interior_drops(gt: rb.GroundTruth, episode: rb.EpisodeTruth) -> int:
+    written = [m.stamp_ns for m in episode.messages["/vision/cube_pose"]]
+    return sum(min(written) < d < max(written) for d in episode.dropped.get("/vision/cube_pose", []))
+
+
+def test_drop_holes_per_bag(folder):
+    gt, s = folder
+    assert len(s.bags) == 5 and [b.path for b in s.bags] == [str(p) for p in gt.bags]
+    seen = 0
+    for bag, e in zip(s.bags, gt.episodes, strict=True):
+        v = bag.topics["/vision/cube_pose"]
+        expected = _interior_drops(gt, e)
+        assert v.missed == expected and v.gaps == 0
+        if expected:
+            assert 0.18 < v.largest_gap_s < 0.22  # one capture missing: two periods
+            seen += 1
+        else:
+            assert v.largest_gap_s < 0.15
+        assert bag.topics["/joint_states"].gaps == 0 and bag.topics["/joint_states"].missed == 0
+    assert seen >= 1  # the seed puts a drop inside an episode
+    total = s.totals["/vision/cube_pose"]
+    assert total.missed == sum(b.topics["/vision/cube_pose"].missed for b in s.bags)
+    assert f"about {total.missed} messages missing" in s.format()
+
+
+def test_one_bag_per_episode_folder_is_summarised(folder):
+    gt, s = folder
+    assert s.messages == sum(b.messages for b in s.bags)
+    assert s.totals["/cmd"].count == sum(e.steps for e in gt.episodes)
+    assert s.totals["/episode"].count == 5 and s.totals["/episode"].bags == 5
+    assert all(b.topics["/episode"].count == 1 for b in s.bags)
+    assert s.totals["/tf_static"].count == 5
+    assert s.guess.episodes == 5 and s.guess.successes == sum(gt.successes)
+    assert s.guess.longest_episode_steps == max(e.steps for e in gt.episodes)
+    text = s.format()
+    assert text.count("episode_00") == 5 and "total: 5 bags" in text
+    assert "/tf_static: one message per bag" in text and "/tf (stamps per transform)" in text
+    durations = [b.duration_s for b in s.bags]
+    assert np.isclose(s.duration_s, sum(durations))
+
+
+def test_alignment_preview_counts_stale_samples(single):
+    gt, s = single
+    stale = s.guess.stale_at_commands
+    # the truth: at each command stamp, the age of the latest sample stamped at or before it
+    ages = np.concatenate([e.age_ns("/joint_states")[: e.steps] for e in gt.episodes])
+    expected = np.mean((ages < 0) | (ages > 25e6))
+    assert stale["/joint_states"] == pytest.approx(expected)
+    assert 0.3 < stale["/joint_states"] < 0.7  # jitter: about half the steps see the previous sample
+    assert stale["/vision/cube_pose"] > 0.4  # 10 Hz: up to 100 ms old
+
+
+def test_draft_spec_parses_and_marks_what_it_cannot_say(single, tmp_path):
+    _gt, s = single
+    text = s.draft_spec()
+    spec = parse_task_spec(yaml.safe_load(text), source="draft")
+    assert spec.control_rate_hz == 20.0 and spec.horizon == 80 and spec.alignment.tolerance_s == 0.025
+    assert spec.command.topic == "/cmd" and spec.command.names == tuple(rb.COMMAND_NAMES)
+    assert spec.act_dim == 7 and np.all(spec.command.low == -1.0) and np.all(spec.command.high == 1.0)
+    assert [f.name for f in spec.observation] == [
+        "eef_pose_position", "eef_pose_orientation", "joint_states_position", "joint_states_velocity",
+        "vision_cube_pose_position", "vision_cube_pose_orientation"]
+    assert spec.obs_dim == 3 + 4 + 9 + 9 + 3 + 4
+    js = spec.observation[2]
+    assert js.fields[7] == "position[7]" and js.names == tuple(rb.JOINT_NAMES)
+    # unstamped success / episode: comments, and a placeholder the converter will refuse
+    assert spec.success.topic == spec.episode.topic == PLACEHOLDER_TOPIC
+    assert spec.reward.source == "success"
+    assert "# NOTE: success (GUESS: by its name) is /success, std_msgs/msg/Bool" in text
+    assert "# NOTE: episode (GUESS: by its name) is /episode, std_msgs/msg/UInt32" in text
+    assert "no per-topic tolerance" in text  # the 10 Hz vision topic
+    assert "control_rate_hz: 20.0   # GUESS" in text
+    # every non-comment key is schema: nothing invented
+    path = tmp_path / "draft.yaml"
+    path.write_text(text)
+    assert load_task_spec(path).fingerprint() == spec.fingerprint()
+
+
+def test_draft_uses_stamped_signals_when_the_bag_has_them(tmp_path):
+    gt = rb.write_robot_bag(tmp_path / "cell", episodes=3, seed=2, task_state=True)
+    spec = parse_task_spec(yaml.safe_load(inspect_bags(gt.bags).draft_spec()))
+    assert (spec.success.topic, spec.success.field, spec.success.name) == ("/task_state", "position[0]", "success")
+    assert (spec.episode.topic, spec.episode.field, spec.episode.name) == ("/task_state", "position[1]", "episode")
+    assert "/task_state" not in spec.observation_topics
+
+
+def test_draft_of_a_sim_style_bag_reads_its_task_state(tmp_path):
+    """The sim's convention (one stamped JointState of named signals) gives reward, success,
+    episode and the other entries as signals, as config/lift.yaml has them."""
+    bag = bb.write_rosbags(tmp_path / "sim", bb.standard_recording())
+    s = inspect_bags([bag])
+    spec = parse_task_spec(yaml.safe_load(s.draft_spec(name="tiny")))
+    assert spec.name == "tiny" and spec.control_rate_hz == 10.0
+    assert spec.reward.source == "topic" and spec.reward.signal.field == "position[0]"
+    assert spec.success.field == "position[1]" and spec.episode.field == "position[2]"
+    assert spec.command.topic == "/cmd" and spec.command.names == ("dx", "dy")
+    assert {f.topic for f in spec.observation} == {"/eef", "/js"}
+
+
+def test_cli_writes_table_json_and_draft(single, tmp_path, capsys):
+    gt, s = single
+    draft, js = tmp_path / "draft.yaml", tmp_path / "summary.json"
+    assert main([str(gt.bags[0]), "--spec-out", str(draft), "--json", str(js)]) == 0
+    out = capsys.readouterr().out
+    row = next(line for line in out.splitlines() if line.strip().startswith("/vision/cube_pose"))
+    v = s.totals["/vision/cube_pose"]
+    assert f"{v.latency_ms:.1f} / {v.latency_p95_ms:.1f}" in row and " 9.9" in row
+    assert f"draft task spec: {draft}" in out
+    load_task_spec(draft)
+    data = json.loads(js.read_text())
+    assert data["total"]["bags"] == 1 and data["guess"]["command"] == "/cmd"
+    v = data["bags"][0]["topics"]["/vision/cube_pose"]
+    assert abs(v["rate_hz"] - 10.0) < 0.2 and abs(v["latency_ms"] - 30.0) < 0.5
+    assert data["bags"][0]["topics"]["/success"]["stamped"] is False
+
+
+def test_command_override(single, tmp_path, capsys):
+    gt, _s = single
+    draft = tmp_path / "d.yaml"
+    assert main([str(gt.bags[0]), "--command", "/joint_states", "--spec-out", str(draft)]) == 0
+    spec = load_task_spec(draft)
+    assert spec.command.topic == "/joint_states" and spec.act_dim == 9
+    assert "/joint_states" not in spec.observation_topics and "/cmd" in spec.observation_topics
+    capsys.readouterr()
+    assert main([str(gt.bags[0]), "--command", "/nope", "--spec-out", str(draft)]) == 2
+    err = capsys.readouterr().err
+    assert "--command /nope: no such topic" in err and "/cmd" in err
+    assert main([str(gt.bags[0]), "--command", "/success", "--spec-out", str(draft)]) == 2
+    assert "has no header stamp" in capsys.readouterr().err
+
+
+def test_sqlite3_bag(tmp_path):
+    gt = rb.write_robot_bag(tmp_path / "db", episodes=2, seed=4, storage="sqlite3")
+    s = inspect_bags(gt.bags)
+    assert s.bags[0].storage == "sqlite3" and s.totals["/cmd"].count == sum(e.steps for e in gt.episodes)
+    assert abs(s.totals["/vision/cube_pose"].latency_ms - 30.0) < 1.0
+
+
+def _empty_mcap(path: Path) -> Path:
+    from mcap_ros2.writer import Writer
+
+    with path.open("wb") as f:
+        Writer(f).finish()
+    return path
+
+
+def _empty_rosbag2(path: Path) -> Path:
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    with Writer(path, version=9, storage_plugin=StoragePlugin.SQLITE3) as w:
+        w.add_connection("/x", "std_msgs/msg/Bool", typestore=bb.TS)
+    return path
+
+
+@pytest.mark.parametrize("case, needle", [
+    ("missing", "no such file or directory -> give a rosbag2 directory"),
+    ("not_a_bag", "not a bag (expected a rosbag2 directory"),
+    ("garbage_mcap", "Rerun with --salvage"),
+    ("empty_mcap", "the bag is empty (no messages) -> record some data"),
+    ("empty_rosbag2", "the bag is empty (no messages) -> record some data"),
+    ("empty_dir", "no bag found"),
+])
+def test_bad_input_exits_2_with_one_line(tmp_path, capsys, case, needle):
+    path = tmp_path / case
+    if case == "not_a_bag":
+        path = tmp_path / "notes.txt"
+        path.write_text("hello")
+    elif case == "garbage_mcap":
+        path = tmp_path / "x.mcap"
+        path.write_bytes(b"\x00" * 100)
+    elif case == "empty_mcap":
+        path = _empty_mcap(tmp_path / "e.mcap")
+    elif case == "empty_rosbag2":
+        path = _empty_rosbag2(path)
+    elif case == "empty_dir":
+        path.mkdir()
+    assert main([str(path)]) == 2
+    captured = capsys.readouterr()
+    err = captured.err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in captured.err
+    assert err.startswith("fdq-inspect: error: ") and str(path) in err and needle in err
+
+
+def test_truncated_bag_needs_salvage(single, tmp_path, capsys):
+    gt, s = single
+    cut = tmp_path / "cut.mcap"
+    data = gt.bags[0].read_bytes()
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    assert main([str(cut)]) == 2
+    assert "truncated" in capsys.readouterr().err
+    assert main([str(cut), "--salvage"]) == 0
+    salvaged = inspect_bags([cut], salvage=True)
+    assert 0 < salvaged.totals["/cmd"].count < s.totals["/cmd"].count
+    assert abs(salvaged.totals["/vision/cube_pose"].latency_ms - 30.0) < 1.0
+
+
+def test_unwritable_output_exits_2(single, tmp_path, capsys):
+    gt, _s = single
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    assert main([str(gt.bags[0]), "--json", str(blocker / "sub" / "s.json")]) == 2
+    err = capsys.readouterr().err
+    assert "cannot write" in err and len(err.strip().splitlines()) == 1
+
+
+def test_entry_point_registered():
+    setup = (Path(__file__).resolve().parents[1] / "setup.py").read_text()
+    assert '"fdq-inspect = fdq_ros.convert.inspect:main"' in setup
