@@ -28,6 +28,7 @@ import json
 import math
 import re
 import sys
+from array import array
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -77,8 +78,8 @@ class _Acc:
 
     def __init__(self, msgtype: str) -> None:
         self.msgtype = msgtype
-        self.logs: list[int] = []
-        self.stamps: list[int] = []  # header stamps (stamped topics only)
+        self.logs = array("q")  # receive times, ns (8 bytes a message, not a Python int's 36)
+        self.stamps = array("q")  # header stamps (stamped topics only)
         self.stamped: bool | None = None  # decided by the first message
         self.zero_stamps = 0
         self.undecodable = 0
@@ -90,6 +91,8 @@ class _Acc:
         self.hi: np.ndarray | None = None
         self.frame_id: str | None = None
         self.values: dict[str, _Values] = {}  # scalar signals: key -> value stats
+        self._main = 0  # JointState: which array the range is taken of (position, velocity, effort)
+        self._signals: list[_Values] | None = None  # JointState of named signals: one per entry
 
     def add(self, log: int, msg: Any) -> None:
         self.logs.append(log)
@@ -115,7 +118,6 @@ class _Acc:
         if self.lengths is None:
             self.names, self.lengths = [str(n) for n in msg.name], lengths
             self._main = 0 if lengths[0] else 1 if lengths[1] else 2
-            self._signals = None
             if _looks_like_signals(self.names) and lengths[0] == len(self.names):
                 self._signals = [self.values.setdefault(n, _Values()) for n in self.names]
         elif lengths != self.lengths or len(msg.name) != len(self.names):
@@ -129,7 +131,7 @@ class _Acc:
             np.minimum(self.lo, arr, out=self.lo)
             np.maximum(self.hi, arr, out=self.hi)
         if self._signals is not None:
-            for stats, x in zip(self._signals, arr.tolist(), strict=True):
+            for stats, x in zip(self._signals, np.asarray(arr, dtype=np.float64).tolist(), strict=True):
                 stats.add(log, x)
 
 
@@ -232,14 +234,19 @@ def _summarise(topic: str, accs: list[_Acc]) -> TopicSummary:
     zero = sum(a.zero_stamps for a in accs)
     use_stamps = stamped and zero == 0
     periods, latencies, out_of_order = [], [], 0
+    first_stamp = last_stamp = None
     for a in accs:
-        times = np.asarray(a.stamps if use_stamps else a.logs, dtype=np.int64)
+        logs = np.frombuffer(a.logs, dtype=np.int64)
+        times = np.frombuffer(a.stamps, dtype=np.int64) if use_stamps else logs
         if len(times) > 1:
             periods.append(np.diff(np.sort(times)))
         if stamped and a.stamps:
-            stamps = np.asarray(a.stamps, dtype=np.int64)
-            latencies.append(np.asarray(a.logs, dtype=np.int64) - stamps)
+            stamps = np.frombuffer(a.stamps, dtype=np.int64)
+            latencies.append(logs - stamps)
             out_of_order += int(np.count_nonzero(np.diff(stamps) < 0))
+            lo, hi = int(stamps.min()), int(stamps.max())
+            first_stamp = lo if first_stamp is None else min(first_stamp, lo)
+            last_stamp = hi if last_stamp is None else max(last_stamp, hi)
     p = np.concatenate(periods) if periods else np.zeros(0, dtype=np.int64)
     median = float(np.median(p)) if len(p) else None
     rate = jitter = largest = None
@@ -250,14 +257,14 @@ def _summarise(topic: str, accs: list[_Acc]) -> TopicSummary:
         normal = p[(p > 0.5 * median) & (p < 1.5 * median)]
         jitter = float(np.std(normal)) / 1e6 if len(normal) > 1 else 0.0
         largest = float(p.max()) / 1e9
-        periodic = (len(p) + len(accs) >= PERIODIC_MIN_COUNT and len(normal) >= PERIODIC_SHARE * len(p)
+        count = sum(len(a.logs) for a in accs)
+        periodic = (count >= PERIODIC_MIN_COUNT and len(normal) >= PERIODIC_SHARE * len(p)
                     and jitter * 1e6 < PERIODIC_JITTER * median)
     if periodic:
         gaps = int(np.count_nonzero(p > GAP_FACTOR * median))
         holes = p[(p > MISSED_FACTOR * median) & (p <= GAP_FACTOR * median)]
         missed = int(np.sum(np.rint(holes / median) - 1)) if len(holes) else 0
     lat = np.concatenate(latencies) if latencies else None
-    all_stamps = [s for a in accs for s in a.stamps]
     return TopicSummary(
         topic=topic, type=msgtype, count=sum(len(a.logs) for a in accs), stamped=stamped,
         period_from="header" if use_stamps else "log", periodic=periodic, rate_hz=rate,
@@ -266,9 +273,9 @@ def _summarise(topic: str, accs: list[_Acc]) -> TopicSummary:
         latency_p95_ms=None if lat is None else _ms(np.percentile(lat, 95)),
         latency_min_ms=None if lat is None else _ms(lat.min()),
         largest_gap_s=largest, gaps=gaps, missed=missed, out_of_order=out_of_order,
-        zero_stamps=zero, start_ns=min(a.logs[0] for a in accs), end_ns=max(a.logs[-1] for a in accs),
-        first_stamp_ns=min(all_stamps) if all_stamps else None,
-        last_stamp_ns=max(all_stamps) if all_stamps else None,
+        zero_stamps=zero, start_ns=min(int(np.min(a.logs)) for a in accs),
+        end_ns=max(int(np.max(a.logs)) for a in accs),
+        first_stamp_ns=first_stamp, last_stamp_ns=last_stamp,
         undecodable=sum(a.undecodable for a in accs), bags=len(accs),
         content=_content(accs),
     )
@@ -566,7 +573,7 @@ def _longest_episode(summary: BagSummary, command: str, episode: str | None) -> 
     for accs in summary._accs:
         if command not in accs:
             continue
-        logs = np.asarray(accs[command].logs, dtype=np.int64)
+        logs = np.sort(np.asarray(accs[command].logs, dtype=np.int64))
         starts = _episode_starts(accs[episode]) if episode is not None and episode in accs else []
         edges = np.searchsorted(logs, np.asarray(starts, dtype=np.int64)) if starts else np.zeros(0, int)
         bounds = np.unique(np.concatenate([[0], edges, [len(logs)]]))
@@ -631,6 +638,10 @@ def _notes(summary: BagSummary) -> list[str]:
                 notes.append(f"{t}: at {100 * share:.0f}% of the {g.command} stamps its latest sample stamped at or "
                              f"before is missing or older than {tol_ms:g} ms (half a period): the converter "
                              "would drop those steps (missing/stale)")
+    for t in totals:
+        types = sorted({b.topics[t].type for b in summary.bags if t in b.topics})
+        if len(types) > 1:
+            notes.append(f"{t}: the bags disagree on its type ({', '.join(types)}); one spec cannot read both")
     for b in summary.bags:
         for p in b.problems:
             notes.append(f"{b.path}: {p}")
@@ -756,11 +767,11 @@ def _observation_blocks(s: TopicSummary) -> list[tuple[str, list[str], list[str]
     if s.type == JOINT_STATE:
         names = s.content.get("names") or []
         blocks = []
-        for array in ("position", "velocity"):
-            n = s.content.get(array, 0)
+        for key in ("position", "velocity"):
+            n = s.content.get(key, 0)
             if n:
-                fields = [f"{array}[{i}]" for i in range(n)]
-                blocks.append((f"{base}_{array}", fields, names if len(names) == n else None, ""))
+                fields = [f"{key}[{i}]" for i in range(n)]
+                blocks.append((f"{base}_{key}", fields, names if len(names) == n else None, ""))
         return blocks
     if s.type == POSE_STAMPED:
         return [
@@ -776,10 +787,10 @@ def _observation_blocks(s: TopicSummary) -> list[tuple[str, list[str], list[str]
 def _command_fields(s: TopicSummary) -> tuple[list[str], list[str] | None, list[float] | None, list[float] | None]:
     if s.type == JOINT_STATE:
         c = s.content
-        array = "position" if c.get("position") else "velocity" if c.get("velocity") else "effort"
-        n = c.get(array, 0)
+        key = "position" if c.get("position") else "velocity" if c.get("velocity") else "effort"
+        n = c.get(key, 0)
         names = c.get("names") or []
-        return ([f"{array}[{i}]" for i in range(n)], names if len(names) == n and n else None,
+        return ([f"{key}[{i}]" for i in range(n)], names if len(names) == n and n else None,
                 c.get("min"), c.get("max"))
     fields = [f"twist.{part}.{axis}" for part in ("linear", "angular") for axis in "xyz"]
     return fields, None, None, None
@@ -1005,7 +1016,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.json:
             _write(args.json, summary.to_json() + "\n")
         if args.spec_out:
-            _write(args.spec_out, summary.draft_spec(args.name))
+            _write(args.spec_out, summary.draft_spec(args.name or Path(args.bags[0]).resolve().stem))
             print(f"draft task spec: {args.spec_out} (check every GUESS and NOTE before converting)")
     except InspectError as err:
         print(f"fdq-inspect: error: {err}", file=sys.stderr)
