@@ -12,6 +12,7 @@ import pytest
 import robot_bags as rb
 import yaml
 
+from fdq_ros.convert.converter import ConvertError, convert_bags
 from fdq_ros.convert.inspect import PLACEHOLDER_TOPIC, inspect_bags, main
 from fdq_ros.spec.task_spec import load_task_spec, parse_task_spec
 
@@ -145,6 +146,10 @@ def test_draft_spec_parses_and_marks_what_it_cannot_say(single, tmp_path):
     path = tmp_path / "draft.yaml"
     path.write_text(text)
     assert load_task_spec(path).fingerprint() == spec.fingerprint()
+    # the placeholder makes the converter stop with a clear message, never convert garbage
+    with pytest.raises(ConvertError, match=r"needs topic\(s\) \['/REPLACE_ME/task_state'\]"):
+        convert_bags(_gt.bags, path, tmp_path / "x.hdf5")
+    assert not (tmp_path / "x.hdf5").exists()
 
 
 def test_draft_uses_stamped_signals_when_the_bag_has_them(tmp_path):
