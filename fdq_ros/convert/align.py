@@ -3,13 +3,15 @@
 Pure Python, no ROS: samples come in (roughly) the bag's log-time order, already reduced to tuples
 of floats (an observation is a tuple too: arrays are built per block by the writer, not per step).
 Each control step is a command message (or a point of a fixed grid at the control rate); its
-observation is the latest sample of each feature stamped at or before the step, and no older than
-the tolerance. A step is resolved as soon as every stream has moved past its stamp (or after
+observation is the latest sample of each observation topic stamped at or before the step (a
+zero-order hold), and no older than that topic's `max_age`. A sample's stamp is its header stamp or
+its receive time, plus the topic's known delay, as the converter sets them: a step never uses a
+sample stamped after it (no future leakage). A step is resolved as soon as every stream has moved past its stamp (or after
 `settle_ns` of log time, so a dead stream cannot stall the conversion), and buffers are pruned
 behind it: memory is bounded by the settle window, not by the bag.
 
 Segments (the dataset's episodes) end where the episode index changes, where consecutive steps are
-further apart than one period plus the tolerance (a gap), and at the end of the bag. For the last
+further apart than the gap (default: one period plus the tolerance), and at the end of the bag. For the last
 step of a segment the next observation is sampled one period later (or just before the next
 episode starts, whichever is first) with the same tolerance rule.
 """
@@ -79,10 +81,13 @@ class AlignConfig:
     scalar_names: list[str]  # one per scalar of the observation (spec order), for NaN reasons
     obs_order: list[int] | None  # None: the topic concatenation already is the spec order
     period_ns: int
-    tolerance_ns: int
+    tolerance_ns: int  # how old a held sample may be: the default of every stream
     step_source: str = "command"  # or "grid"
     reward_topic: bool = True  # False: reward comes from success
     settle_ns: int = 2_000_000_000
+    max_age_ns: list[int] | None = None  # per observation topic (in `topics` order); None: tolerance_ns
+    episode_held: bool = False  # the episode index is published once per episode (held until it changes)
+    gap_ns: int | None = None  # steps further apart than this split a segment; None: period + tolerance
 
 
 @dataclass(slots=True)
@@ -130,7 +135,13 @@ class StepAligner:
         self.success = SampleBuffer("success")
         self.episode = SampleBuffer("episode")
         self.episode_changes: deque[tuple[int, float]] = deque()
-        required = [*self.features, self.success, self.episode]
+        self.max_age = list(config.max_age_ns) if config.max_age_ns is not None else \
+            [config.tolerance_ns] * len(self.features)
+        self._oldest_needed = max([config.tolerance_ns, *self.max_age])
+        self.gap_ns = config.gap_ns if config.gap_ns is not None else config.period_ns + config.tolerance_ns
+        # A held episode index never moves past a step within its episode: waiting for it would only
+        # delay every step by the settle window, so it is not a stream the resolution waits on.
+        required = [*self.features, self.success] + ([] if config.episode_held else [self.episode])
         if config.reward_topic:
             required.append(self.reward)
         if config.step_source == "grid":
@@ -227,15 +238,14 @@ class StepAligner:
         return found[1], found[0]
 
     def _sample_obs(self, t: int, since: int | None) -> tuple[Values | None, str | None]:
-        tol = self.cfg.tolerance_ns
         parts = []
         fresh = since is None
-        for buf in self.features:
+        for buf, max_age in zip(self.features, self.max_age, strict=True):
             j = buf.at_or_before(t)
             if j < 0:
                 return None, f"missing:{buf.name}"
             stamp = buf.stamps[j]
-            if t - stamp > tol:
+            if t - stamp > max_age:
                 return None, f"stale:{buf.name}"
             if since is not None and stamp > since:
                 fresh = True
@@ -282,7 +292,7 @@ class StepAligner:
                 t_end = min(began - 1, self.last_t + cfg.period_ns) if began is not None else t - 1
                 self._end_segment("episode", max(t_end, self.last_t))
                 new_segment = True
-            elif t - self.last_t > cfg.period_ns + cfg.tolerance_ns:
+            elif t - self.last_t > self.gap_ns:
                 self._end_segment("gap", self.last_t + cfg.period_ns)
                 self.gaps += 1
                 new_segment = True
@@ -318,7 +328,7 @@ class StepAligner:
             self._prune(t)
 
     def _prune(self, t: int) -> None:
-        keep = t - self.cfg.tolerance_ns - 1
+        keep = t - self._oldest_needed - 1
         for buf in self.features:
             buf.prune_before(keep)
         self.reward.prune_before(keep)
@@ -337,9 +347,9 @@ class StepAligner:
         newest = min((buf.latest for buf in self._required), default=-(2**63))
         if newest == -(2**63):
             newest = max(buf.latest for buf in self._required)
-        keep = newest - self.cfg.settle_ns - self.cfg.tolerance_ns
+        keep = newest - self.cfg.settle_ns - self._oldest_needed
         if self.last_t is not None:
-            keep = min(keep, self.last_t - self.cfg.tolerance_ns - 1)  # the segment end needs these
+            keep = min(keep, self.last_t - self._oldest_needed - 1)  # the segment end needs these
         for buf in [*self.features, self.reward, self.success, self.episode, self.command]:
             buf.prune_before(keep)
 

@@ -42,6 +42,7 @@ class LabelStats:
     timeouts: int = 0
     clipped_actions: int = 0
     ended_by: Counter = field(default_factory=Counter)
+    terminal_without_next: int = 0  # terminal transitions kept although no next observation came
 
 
 class TransitionLabeler:
@@ -119,8 +120,6 @@ class TransitionLabeler:
         index = self._steps - 1  # this step's index in the episode
         terminal = success and self.success_ends_episode
         at_horizon = index + 1 >= self.horizon
-        if success:
-            self._succeeded = True
         if terminal:
             self._done, self._ended = "after_terminal", "success"
         elif at_horizon:
@@ -129,6 +128,12 @@ class TransitionLabeler:
             reward: float | None = 1.0 if success else 0.0
         else:
             reward = reward_in
+        end_without_next = terminal and next_problem is not None and next_obs is None and step.obs is not None
+        if end_without_next:
+            # A logger often stops at the success step: the task ended there, so the transition is
+            # kept. Its next observation is never bootstrapped from (terminal), and is stored as a
+            # copy of its observation.
+            next_obs, next_problem = step.obs, None
         action = step.action
         problem = (
             step.obs_problem
@@ -147,6 +152,9 @@ class TransitionLabeler:
             self.stats.dropped[problem] += 1
             return
         assert step.obs is not None and action is not None and next_obs is not None
+        self.stats.terminal_without_next += end_without_next
+        if success:  # counted only when its transition is written: successes and terminals agree
+            self._succeeded = True
         if clip:
             self.stats.clipped_actions += 1
             action = tuple(np.clip(np.asarray(action, dtype=np.float64), self.low, self.high).tolist())
