@@ -38,6 +38,33 @@ def test_lift_and_can_load_with_robomimic_dims():
     assert lift.feature_names[-1] == "gripper_to_cube_pos[2]"
     assert len(can.feature_names) == 23 and len(set(can.feature_names)) == 23
     assert lift.action_names == ["dx", "dy", "dz", "dax", "day", "daz", "gripper"]
+
+
+def test_the_spec_owns_the_observation_layout():
+    """feature_slices: each feature's block in spec order; observation_layout: per topic, where its read goes."""
+    lift = load_task_spec("lift")
+    assert lift.feature_slices == {
+        "robot0_eef_pos": slice(0, 3), "robot0_eef_quat": slice(3, 7), "robot0_gripper_qpos": slice(7, 9),
+        "cube_pos": slice(9, 12), "cube_quat": slice(12, 16), "gripper_to_cube_pos": slice(16, 19)}
+    assert lift.feature_slices is lift.feature_slices  # computed once
+    layout = lift.observation_layout
+    assert list(layout) == list(lift.observation_topics)
+    assert layout["/fdq/eef_pose"].index == tuple(range(7)) and layout["/fdq/eef_pose"].dest == slice(0, 7)
+    assert [f.name for f in layout["/fdq/object_pose"].features] == ["cube_pos", "cube_quat"]
+    # a topic whose features are not adjacent in the vector: an index array
+    raw = _raw()
+    obs = {f["name"]: f for f in raw["observation"]}
+    raw["observation"] = [obs["robot0_eef_pos"], obs["cube_pos"], obs["robot0_eef_quat"],
+                          obs["robot0_gripper_qpos"], obs["cube_quat"], obs["gripper_to_cube_pos"]]
+    mixed = parse_task_spec(raw)
+    eef = mixed.observation_layout["/fdq/eef_pose"]
+    assert eef.index == (0, 1, 2, 6, 7, 8, 9) and eef.dim == 7
+    np.testing.assert_array_equal(eef.dest, [0, 1, 2, 6, 7, 8, 9])
+    for spec in (lift, mixed, load_task_spec("can")):
+        names = spec.feature_names
+        assert sorted(i for t in spec.observation_layout.values() for i in t.index) == list(range(spec.obs_dim))
+        for f in spec.observation:
+            assert names[spec.feature_slices[f.name]] == f.feature_names
     assert lift.control_rate_hz == 20.0 and lift.horizon == 400 and lift.dt == pytest.approx(0.05)
     assert "/fdq/command" in lift.topics() and "/clock" in lift.topics()
     assert lift.source.endswith("lift.yaml")

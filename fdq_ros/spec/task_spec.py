@@ -18,7 +18,7 @@ import os
 import re
 import sys
 from dataclasses import dataclass, field
-from functools import lru_cache
+from functools import cached_property, lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +36,7 @@ __all__ = [
     "SignalSpec",
     "TaskSpec",
     "TaskSpecError",
+    "TopicLayout",
     "TopicSpec",
     "config_dirs",
     "find_task_spec",
@@ -120,6 +121,37 @@ class FeatureSpec:
         if self.dim == 1:
             return [self.name]
         return [f"{self.name}[{i}]" for i in range(self.dim)]
+
+
+@dataclass(frozen=True)
+class TopicLayout:
+    """One observation topic's part of the observation vector (see `TaskSpec.observation_layout`).
+
+    A reader of the topic reads the fields of `features` in this order (spec order); value k of
+    that read goes to position `index[k]` of the observation vector.
+    """
+
+    topic: str
+    type: str
+    features: tuple[FeatureSpec, ...]
+    index: tuple[int, ...]
+
+    @property
+    def dim(self) -> int:
+        return len(self.index)
+
+    @property
+    def groups(self) -> list[tuple[tuple[str, ...], tuple[str, ...] | None]]:
+        """(fields, names) per feature, in read order: what a per-topic reader is built from."""
+        return [(f.fields, f.names) for f in self.features]
+
+    @property
+    def dest(self) -> slice | np.ndarray:
+        """Where the read values go: a slice when `index` is contiguous, else the index array."""
+        index = list(self.index)
+        if index == list(range(index[0], index[-1] + 1)):
+            return slice(index[0], index[-1] + 1)
+        return np.asarray(index)
 
 
 @dataclass(frozen=True, eq=False)
@@ -212,6 +244,33 @@ class TaskSpec:
         if self.command.names is not None:
             return list(self.command.names)
         return [f"action[{i}]" for i in range(self.act_dim)]
+
+    @cached_property
+    def feature_slices(self) -> dict[str, slice]:
+        """Feature name -> its slice of the observation vector (features concatenated in spec order).
+
+        The one place the offsets are computed; computed once per spec (treat the dict as read-only).
+        """
+        out: dict[str, slice] = {}
+        start = 0
+        for f in self.observation:
+            out[f.name] = slice(start, start + f.dim)
+            start += f.dim
+        return out
+
+    @cached_property
+    def observation_layout(self) -> dict[str, TopicLayout]:
+        """Observation topic -> its features and their positions in the observation vector, topics
+        in first-use order (as `observation_topics`). Computed once per spec (treat as read-only)."""
+        features: dict[str, list[FeatureSpec]] = {}
+        for f in self.observation:
+            features.setdefault(f.topic, []).append(f)
+        slices = self.feature_slices
+        return {
+            topic: TopicLayout(topic, feats[0].type, tuple(feats),
+                               tuple(i for f in feats for i in range(slices[f.name].start, slices[f.name].stop)))
+            for topic, feats in features.items()
+        }
 
     @property
     def observation_topics(self) -> dict[str, str]:
