@@ -174,10 +174,7 @@ def test_a_successful_episode_is_tallied_as_success_with_sparse_return_one(spec)
     from fdq_ros.sim.rollout import evaluate_policy_fn
 
     expert = LiftExpert()
-    slices, start = {}, 0
-    for f in spec.observation:
-        slices[f.name] = slice(start, start + f.dim)
-        start += f.dim
+    slices = spec.feature_slices
 
     def policy_fn(obs):
         return expert.act({name: np.asarray(obs[sl], dtype=np.float64) for name, sl in slices.items()})

@@ -55,7 +55,7 @@ class BehaviorNode(Node):
         self.create_subscription(JointState, self.task_topic, self._on_task_state, qos)
         self.pub = self.create_publisher(JointState, self.spec.command.topic, qos)
         self._build_command = cv.CommandBuilder(self.spec, reuse=True)  # publish serialises at once
-        self._feature_slices = [(f.name, sl) for f, sl in _feature_slices(self.spec)]
+        self._feature_slices = list(self.spec.feature_slices.items())
         self._pending_obs: dict[int, np.ndarray] = {}
         self._pending_task: dict[int, Any] = {}
         self.episode: int | None = None
@@ -114,14 +114,6 @@ class BehaviorNode(Node):
 def _descriptor(text: str) -> Any:
 
     return ParameterDescriptor(description=text)
-
-
-def _feature_slices(spec: TaskSpec) -> list[tuple[Any, slice]]:
-    out, start = [], 0
-    for f in spec.observation:
-        out.append((f, slice(start, start + f.dim)))
-        start += f.dim
-    return out
 
 
 def main(args: list[str] | None = None) -> None:

@@ -203,13 +203,12 @@ class ObservationExtractor:
     def __init__(self, spec: TaskSpec) -> None:
         self.spec = spec
         self.obs_dim = spec.obs_dim
-        self.slices: dict[str, list[tuple[slice, FieldExtractor]]] = {}
-        start = 0
-        for f in spec.observation:
-            sl = slice(start, start + f.dim)
-            self.slices.setdefault(f.topic, []).append(
-                (sl, FieldExtractor(f.fields, f.names, what=f"{f.topic} ({f.name})")))
-            start += f.dim
+        where = spec.feature_slices
+        self.slices: dict[str, list[tuple[slice, FieldExtractor]]] = {
+            topic: [(where[f.name], FieldExtractor(f.fields, f.names, what=f"{f.topic} ({f.name})"))
+                    for f in layout.features]
+            for topic, layout in spec.observation_layout.items()
+        }
         self.topics = list(self.slices)
 
     def extract_topic(self, topic: str, msg: Any, out: np.ndarray | None = None) -> np.ndarray:
@@ -554,11 +553,9 @@ def is_finite_vector(x: Any) -> bool:
 
 def feature_of(spec: TaskSpec, name: str) -> tuple[FeatureSpec, slice]:
     """The feature block named `name` and its slice in the observation vector."""
-    start = 0
     for f in spec.observation:
         if f.name == name:
-            return f, slice(start, start + f.dim)
-        start += f.dim
+            return f, spec.feature_slices[name]
     raise KeyError(f"task {spec.name} has no observation feature {name!r}; it has "
                    f"{[f.name for f in spec.observation]}")
 
