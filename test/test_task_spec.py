@@ -199,6 +199,25 @@ def test_observation_from_rclpy_and_rosbags_messages_is_identical():
     assert cv.header_stamp_ns(_to_rosbags(msgs["/fdq/eef_pose"], types["/fdq/eef_pose"])) == 1_500_000_000
 
 
+def test_topic_readers_fill_the_layout_like_the_observation_extractor():
+    """topic_reader (the converter's and the policy node's reader) + observation_layout give the
+    ObservationExtractor's vector, also when a topic's features are not adjacent in it."""
+    from fdq_ros.spec.extractor import topic_reader
+
+    raw = _raw()
+    obs = {f["name"]: f for f in raw["observation"]}
+    raw["observation"] = [obs["cube_pos"], obs["robot0_eef_pos"], obs["robot0_gripper_qpos"], obs["cube_quat"],
+                          obs["gripper_to_cube_pos"], obs["robot0_eef_quat"]]
+    for spec in (load_task_spec("lift"), parse_task_spec(raw)):
+        types = spec.observation_topics
+        msgs = _state_messages(7)
+        for m in (msgs, {t: _to_rosbags(x, types[t]) for t, x in msgs.items()}):
+            out = np.full(spec.obs_dim, np.nan)
+            for topic, layout in spec.observation_layout.items():
+                out[layout.dest] = topic_reader(spec, topic, what=topic).extract(m[topic])
+            np.testing.assert_array_equal(out, cv.ObservationExtractor(spec).assemble(m))
+
+
 def test_named_array_order_is_checked():
     spec = load_task_spec("lift")
     msgs = _state_messages(5)

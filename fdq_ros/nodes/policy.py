@@ -34,7 +34,7 @@ from fdq_ros.nodes.params import declare_float, declare_int, declare_str
 from fdq_ros.nodes.runtime import run_node
 from fdq_ros.spec import codec as cv
 from fdq_ros.spec.contract import check_policy_matches_spec, spec_from_metadata
-from fdq_ros.spec.extractor import TopicExtractor
+from fdq_ros.spec.extractor import topic_reader
 from fdq_ros.spec.task_spec import TaskSpec, TaskSpecError, load_task_spec
 
 DIAGNOSTICS_TOPIC = "/diagnostics"
@@ -107,22 +107,14 @@ class PolicyNode(Node):
         self.rate_hz = rate or spec.control_rate_hz
         self._cv = cv
 
-        # Per topic: one C-level reader of all its fields (fdq_ros.spec.extractor) and where they go
-        # in the observation vector.
+        # Per topic: one C-level reader of all its fields, the converter's (fdq_ros.spec.extractor.topic_reader),
+        # and where they go in the observation vector (the spec's layout).
 
-        self.topics: list[str] = list(spec.observation_topics)
-        self._readers: dict[str, tuple[Any, Any]] = {}
-        start = 0
-        where: dict[str, list[int]] = {t: [] for t in self.topics}
-        groups: dict[str, list[tuple[tuple[str, ...], tuple[str, ...] | None]]] = {t: [] for t in self.topics}
-        for f in spec.observation:
-            where[f.topic].extend(range(start, start + f.dim))
-            groups[f.topic].append((f.fields, f.names))
-            start += f.dim
-        for t in self.topics:
-            idx = where[t]
-            dest = slice(idx[0], idx[-1] + 1) if idx == list(range(idx[0], idx[-1] + 1)) else np.asarray(idx)
-            self._readers[t] = (TopicExtractor(groups[t], what=f"{t} ({spec.observation_topics[t]})").extract, dest)
+        self.topics: list[str] = list(spec.observation_layout)
+        self._readers: dict[str, tuple[Any, Any]] = {
+            t: (topic_reader(spec, t, what=f"{t} ({layout.type})").extract, layout.dest)
+            for t, layout in spec.observation_layout.items()
+        }
         self._build_command = cv.CommandBuilder(spec, reuse=True)
         self._stamp = {t: -1 for t in self.topics}  # header stamp of the latest valid message per topic
         self._recv = {t: 0.0 for t in self.topics}  # monotonic receive time of it

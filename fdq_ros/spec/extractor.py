@@ -1,4 +1,8 @@
-"""All of one topic's spec fields read in one C-level call: the converter's hot path.
+"""All of one topic's spec fields read in one C-level call: the converter's and the policy node's hot path.
+
+`topic_reader(spec, topic, ...)` is the one place those readers are built: both the converter and
+the policy node read an observation topic with it, into the positions `spec.observation_layout`
+gives, so they assemble the same observation from the same message.
 
 The field-path language and its error messages stay those of `fdq_ros.spec.codec` (the one
 numpy <-> message module): paths are parsed by `parse_field_path`, and whenever the fast getter
@@ -17,6 +21,9 @@ from typing import Any
 import numpy as np
 
 from fdq_ros.spec.codec import ConversionError, FieldExtractor, parse_field_path
+from fdq_ros.spec.task_spec import TaskSpec
+
+Group = tuple[Sequence[str], Sequence[str] | None]  # (field paths, expected names or None)
 
 
 class TopicExtractor:
@@ -25,7 +32,7 @@ class TopicExtractor:
     `groups` are (fields, names or None) pairs, e.g. the features of one topic, in spec order.
     """
 
-    def __init__(self, groups: Sequence[tuple[Sequence[str], Sequence[str] | None]], what: str) -> None:
+    def __init__(self, groups: Sequence[Group], what: str) -> None:
         self.what = what
         self._reference = [FieldExtractor(f, n, what=what) for f, n in groups]
         self.fields = tuple(p for f, _n in groups for p in f)
@@ -104,3 +111,17 @@ class TopicExtractor:
 
             return indexed
         return self._slow_tuple  # generic paths (indices inside the path)
+
+
+def topic_reader(spec: TaskSpec, topic: str, what: str, extra: Sequence[Group] = ()) -> TopicExtractor:
+    """The reader of `topic`'s spec fields, built here for both the converter and the policy node.
+
+    It reads the topic's observation features first, as `spec.observation_layout[topic]` lays them
+    out (value k of the read goes to position `layout.index[k]` of the observation vector, for
+    k < layout.dim), then the `extra` groups (the converter's command / signals on that topic), all
+    in one call. `what` names the topic in error messages.
+    """
+    layout = spec.observation_layout.get(topic)
+    groups = [*(layout.groups if layout is not None else ()), *extra]
+    return TopicExtractor(groups, what=what)
+
