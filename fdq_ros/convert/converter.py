@@ -28,8 +28,8 @@ from fdq_ros.convert.reader import BagReader, BagReadError
 from fdq_ros.convert.report import BagReport, ConversionReport
 from fdq_ros.convert.sources import BagInput, BagInputError, resolve_bags, sha256_files
 from fdq_ros.convert.writer import DatasetWriteError, StreamingDatasetWriter
-from fdq_ros.spec.codec import ConversionError, ObservationExtractor
-from fdq_ros.spec.extractor import TopicExtractor
+from fdq_ros.spec.codec import ConversionError
+from fdq_ros.spec.extractor import TopicExtractor, topic_reader
 from fdq_ros.spec.task_spec import TaskSpec, TaskSpecError, load_task_spec, with_reward_signal
 
 CONVERTER_VERSION = "1.0.0"
@@ -64,22 +64,24 @@ class _Plan:
         self.problems = problems
         self.aligner = aligner
         self.header = spec.alignment.stamp == "header"
-        extractor = ObservationExtractor(spec)
-        # topic -> [(fields, names)] and [(sink, offset, length)]
+        # topic -> the (fields, names) groups read after its observation features (topic_reader reads
+        # those first), [(sink, offset, length)] of the values read, and how many values are read
         groups: dict[str, list[tuple[tuple[str, ...], Any]]] = {}
         sinks: dict[str, list[tuple[Callable[..., None], int, int]]] = {}
         types: dict[str, str] = {}
+        width: dict[str, int] = {}
+        for index, (topic, obs) in enumerate(spec.observation_layout.items()):  # the aligner's feature streams
+            types[topic], groups[topic], width[topic] = obs.type, [], obs.dim
+            sinks[topic] = [(_feature_sink(aligner, index), 0, obs.dim)]
 
         def part(topic: str, msgtype: str, parts: list[tuple[Sequence[str], Any]], sink: Callable[..., None]) -> None:
-            """Read `parts` ((fields, names) groups) from `topic`, hand their values to `sink`."""
+            """Read `parts` ((fields, names) groups) from `topic` too, hand their values to `sink`."""
             types.setdefault(topic, msgtype)
-            offset = sum(len(f) for f, _n in groups.get(topic, []))
+            offset, length = width.get(topic, 0), sum(len(f) for f, _n in parts)
             groups.setdefault(topic, []).extend((tuple(f), n) for f, n in parts)
-            sinks.setdefault(topic, []).append((sink, offset, sum(len(f) for f, _n in parts)))
+            sinks.setdefault(topic, []).append((sink, offset, length))
+            width[topic] = offset + length
 
-        for index, topic in enumerate(extractor.topics):  # the aligner's feature streams
-            feats = [(f.fields, f.names) for f in spec.observation if f.topic == topic]
-            part(topic, spec.observation_topics[topic], feats, _feature_sink(aligner, index))
         cmd = spec.command
         part(cmd.topic, cmd.type, [(cmd.fields, None)], aligner.add_command)
         signals = [(spec.success, aligner.success.add), (spec.episode, aligner.add_episode)]
@@ -96,7 +98,7 @@ class _Plan:
         self.topics = {
             topic: _TopicPlan(
                 topic, types[topic],
-                self._handler(topic, TopicExtractor(groups[topic], what=topic), sinks[topic],
+                self._handler(topic, topic_reader(spec, topic, what=topic, extra=groups[topic]), sinks[topic],
                               command_names if topic == cmd.topic else None),
             )
             for topic in groups
@@ -168,15 +170,13 @@ def _scalars_sink(adds: list[Callable[[int, int, float], None]]) -> Callable[[in
     return sink
 
 
-def _align_config(spec: TaskSpec, extractor_topics: list[str], settle_s: float) -> AlignConfig:
-    extractor = ObservationExtractor(spec)
-    positions = [
-        i for topic in extractor.topics for sl, _ex in extractor.slices[topic] for i in range(sl.start, sl.stop)
-    ]
+def _align_config(spec: TaskSpec, settle_s: float) -> AlignConfig:
+    # Samples arrive per observation topic (what topic_reader reads); obs_order puts them in spec order.
+    positions = [i for layout in spec.observation_layout.values() for i in layout.index]
     order = np.argsort(np.asarray(positions))
     identity = bool((order == np.arange(len(order))).all())
     return AlignConfig(
-        topics=list(extractor_topics),
+        topics=list(spec.observation_layout),
         scalar_names=spec.feature_names,
         obs_order=None if identity else order.tolist(),
         period_ns=round(1e9 / spec.control_rate_hz),
@@ -296,8 +296,7 @@ def _convert_one(  # one bag through reader -> aligner -> labeler -> writer; ret
     settle_s: float,
 ) -> BagReport:
     problems: dict[str, Any] = {}
-    extractor_topics = ObservationExtractor(task).topics
-    aligner = StepAligner(_align_config(task, extractor_topics, settle_s))
+    aligner = StepAligner(_align_config(task, settle_s))
     plan = _Plan(task, aligner, problems)
     bag_report = BagReport(path=str(bag.path), storage=bag.storage, sha256=sha256_files(bag.files))
     with BagReader(bag, salvage=salvage) as reader:
