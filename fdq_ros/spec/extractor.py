@@ -124,4 +124,3 @@ def topic_reader(spec: TaskSpec, topic: str, what: str, extra: Sequence[Group] =
     layout = spec.observation_layout.get(topic)
     groups = [*(layout.groups if layout is not None else ()), *extra]
     return TopicExtractor(groups, what=what)
-
