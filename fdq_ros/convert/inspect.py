@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from fdq_core.errors import FdqError
 from fdq_ros.convert.reader import BagReader, BagReadError
 from fdq_ros.convert.sources import BagInput, BagInputError, resolve_bags
 
@@ -64,7 +65,7 @@ REWARD_HINT = re.compile(r"reward", re.IGNORECASE)
 PLACEHOLDER_TOPIC = "/REPLACE_ME/task_state"
 
 
-class InspectError(Exception):
+class InspectError(FdqError):
     """Bad input or an impossible request; the message names the path and what to do."""
 
 
