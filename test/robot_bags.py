@@ -402,7 +402,8 @@ def _delay(rng: np.random.Generator, topic: str) -> int:
 
 
 def _episode_messages(rng: np.random.Generator, ep: EpisodeTruth, states: list[_State],
-                      actions: list[np.ndarray], tf: bool, task_state: bool, camera_phase_ns: int) -> None:
+                      actions: list[np.ndarray], tf: bool, task_state: bool, camera_phase_ns: int,
+                      sensor_lead_ns: int = 0) -> None:
     ticks = ep.ticks_ns
     last_obs = ep.last_observed_tick
     msgs: dict[str, list[Message]] = {t: [] for t in ["/episode", "/joint_states", "/eef_pose", "/cmd",
@@ -414,7 +415,14 @@ def _episode_messages(rng: np.random.Generator, ep: EpisodeTruth, states: list[_
     i = ep.index
     msgs["/episode"].append(Message("/episode", None, int(ticks[0]) - EPISODE_LEAD_NS,
                                     np.array([float(ep.episode_id)]), i))
-    for k, t in enumerate(ticks.tolist()):
+    lead = [int(ticks[0]) - j * PERIOD_NS for j in range(sensor_lead_ns // PERIOD_NS, 0, -1)]
+    for k, t in [(-1, t) for t in lead] + list(enumerate(ticks.tolist())):
+        if k < 0:  # the sensors run (and are logged) before the episode's first command
+            for topic in ("/joint_states", "/eef_pose"):
+                stamp = t + _jitter(rng, STAMP_JITTER_NS)
+                s = _state_at(states, actions, ticks, stamp)
+                msgs[topic].append(Message(topic, stamp, stamp + _delay(rng, topic), _values(topic, s), i))
+            continue
         if k <= last_obs:
             for topic in ("/joint_states", "/eef_pose"):
                 stamp = t + _jitter(rng, STAMP_JITTER_NS)
@@ -431,7 +439,8 @@ def _episode_messages(rng: np.random.Generator, ep: EpisodeTruth, states: list[_
                 [float(ep.success_step == k), float(ep.episode_id)]), i))
     # The camera runs on its own clock; captures inside the recorded part of the episode.
     end = int(ticks[last_obs])
-    first = int(ticks[0]) + (camera_phase_ns - int(ticks[0])) % VISION_PERIOD_NS
+    start = int(ticks[0]) - sensor_lead_ns
+    first = start + (camera_phase_ns - start) % VISION_PERIOD_NS
     for c in range(first, end + 1, VISION_PERIOD_NS):
         stamp = c + _jitter(rng, STAMP_JITTER_NS // 2)
         s = _state_at(states, actions, ticks, stamp)
@@ -571,6 +580,7 @@ def write_robot_bag(
     noise: float = 0.05,
     reset_s: float = RESET_S,
     first_episode_id: int = 0,
+    sensor_lead_s: float = 0.0,
 ) -> GroundTruth:
     """Write a real-cell-like recording (module docstring) and return its ground truth.
 
@@ -578,6 +588,9 @@ def write_robot_bag(
     missing; a rosbag2 directory for 'sqlite3'), or the folder that receives one bag per episode
     (`episode_000.mcap` / `episode_000/`) for `layout='per_episode'`.
     outcomes: which episodes succeed (default: every third episode fails, starting with the third).
+    sensor_lead_s: the sensors (joint states, eef pose, camera) are logged from this long before an
+    episode's first tick, as a logger that starts recording before the first command does; 0: from
+    the first tick on (then the first steps of an episode have no fresh camera frame yet).
     """
     if layout not in ("single", "per_episode"):
         raise ValueError(f"layout must be 'single' or 'per_episode', got {layout!r}")
@@ -602,7 +615,7 @@ def write_robot_bag(
         sims.append((states, actions))
         t = int(ticks[-1]) + int(round(reset_s * 1e9))
     for ep, (states, actions) in zip(eps, sims, strict=True):
-        _episode_messages(rng, ep, states, actions, tf, task_state, camera_phase)
+        _episode_messages(rng, ep, states, actions, tf, task_state, camera_phase, round(sensor_lead_s * 1e9))
 
     # 3% of all captures dropped (exactly), chosen at random over the whole recording.
     captured = [(e.index, j) for e in eps for j in range(len(e.messages["/vision/cube_pose"]))]

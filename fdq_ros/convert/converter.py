@@ -68,7 +68,7 @@ class _Plan:
     def __init__(self, spec: TaskSpec, aligner: StepAligner, problems: dict[str, Any]) -> None:
         self.problems = problems
         self.aligner = aligner
-        self.header = spec.alignment.stamp == "header"
+        self.spec = spec
         # topic -> the (fields, names) groups read after its observation features (topic_reader reads
         # those first), [(sink, offset, length)] of the values read, and how many values are read
         groups: dict[str, list[tuple[tuple[str, ...], Any]]] = {}
@@ -89,7 +89,9 @@ class _Plan:
 
         cmd = spec.command
         part(cmd.topic, cmd.type, [(cmd.fields, None)], aligner.add_command)
-        signals = [(spec.success, aligner.success.add), (spec.episode, aligner.add_episode)]
+        signals = [(spec.success, aligner.success.add)]
+        if spec.episode is not None:  # else one bag is one episode
+            signals.append((spec.episode, aligner.add_episode))
         if spec.reward.source == "topic":
             assert spec.reward.signal is not None
             signals.insert(0, (spec.reward.signal, aligner.reward.add))
@@ -117,7 +119,9 @@ class _Plan:
         whole = len(sinks) == 1 and sinks[0][1] == 0 and sinks[0][2] == extract.dim
         only = sinks[0][0]
         read = extract.extract
-        header = self.header
+        timing = self.spec.timing(topic)
+        header = timing.stamp == "header"
+        delay = round(timing.delay_s * 1e9)  # a known latency: the message counts from stamp + delay
         aligner = self.aligner
         pending = aligner.pending  # resolution can only progress while a step is pending
         advance = aligner.advance
@@ -140,9 +144,9 @@ class _Plan:
             """One message: stamp, extract, hand to the streams, resolve settled steps."""
             if header:
                 st = msg.header.stamp
-                stamp = st.sec * 1_000_000_000 + st.nanosec
+                stamp = st.sec * 1_000_000_000 + st.nanosec + delay
             else:
-                stamp = log
+                stamp = log + delay
             try:
                 value = reader(msg)
             except (ConversionError, TypeError, ValueError) as err:
@@ -189,6 +193,9 @@ def _align_config(spec: TaskSpec, settle_s: float) -> AlignConfig:
         step_source=spec.alignment.step_source,
         reward_topic=spec.reward.source == "topic",
         settle_ns=round(settle_s * 1e9),
+        max_age_ns=[round(spec.timing(topic).max_age_s * 1e9) for topic in spec.observation_layout],
+        episode_held=spec.episode_held,
+        gap_ns=round(spec.alignment.gap_s * 1e9) if spec.alignment.gap_s is not None else None,
     )
 
 

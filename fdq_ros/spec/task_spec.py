@@ -12,6 +12,7 @@ Schema: docs/task_spec.md. Entry points: `load_task_spec(path_or_name)`, `parse_
 from __future__ import annotations
 
 import copy
+import dataclasses
 import hashlib
 import json
 import os
@@ -90,18 +91,42 @@ class EnvSpec:
 
 
 @dataclass(frozen=True)
+class TopicTiming:
+    """How one topic's messages are placed in time (`alignment.topics.<topic>` in the YAML).
+
+    stamp: `header` (header.stamp) or `log` (the bag's receive time; the only choice for unstamped
+        types such as std_msgs/msg/Bool). delay_s: added to that time. For an observation topic a
+        known latency (>= 0): a message counts only from when it would have been available, so a
+        step never uses what a live policy could not have seen yet. For a signal (success, reward,
+        episode) it may be negative: a flag logged a few ms after the tick it reports. max_age_s: the freshness window of the
+        zero-order hold: at a step the latest message stamped at or before it is used while it is no
+        older than this.
+    """
+
+    stamp: str
+    max_age_s: float
+    delay_s: float = 0.0  # observations: >= 0; a signal may move back (< 0) to the tick it reports
+
+
+@dataclass(frozen=True)
 class AlignmentSpec:
     """How the converter turns topics into transitions.
 
-    stamp: `header` aligns on header.stamp (the sim clock), `log` on the bag's receive time.
-    tolerance_s: how far a message's stamp may be from the step stamp and still count.
+    stamp: `header` aligns on header.stamp (the sim clock), `log` on the bag's receive time; a topic
+        whose type has no header is always placed by its receive time.
+    tolerance_s: how far a message's stamp may be from the step stamp and still count (the default
+        freshness window of every topic; below one control period).
     step_source: `command` makes one transition per command message (lock-step data),
         `grid` one per control period (real-time data).
+    topics: per-topic overrides of stamp, max_age_s and delay_s (mixed rates, latency).
+    gap_s: steps further apart than this start a new episode (default: one period + tolerance_s).
     """
 
     stamp: str = "header"
     tolerance_s: float = 0.025
     step_source: str = "command"
+    topics: dict[str, TopicTiming] = field(default_factory=dict)
+    gap_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -216,12 +241,22 @@ class TaskSpec:
     command: CommandSpec
     reward: RewardSpec
     success: SignalSpec
-    episode: SignalSpec
+    episode: SignalSpec | None  # None: one bag is one episode (`episode: {source: bag}`)
     signals: dict[str, SignalSpec]
     extra_topics: tuple[TopicSpec, ...]
     success_ends_episode: bool
     raw: dict[str, Any] = field(repr=False, compare=False, default_factory=dict)
     source: str = field(compare=False, default="<dict>")
+    episode_held: bool = False  # the episode signal is published once per episode, held until it changes
+
+    def timing(self, topic: str) -> TopicTiming:
+        """Where `topic`'s messages sit in time: its `alignment.topics` entry, else the defaults
+        (alignment.stamp, or `log` for a type without header; tolerance_s; no delay)."""
+        given = self.alignment.topics.get(topic)
+        if given is not None:
+            return given
+        stamped = has_header(self.topics().get(topic, ""))
+        return TopicTiming(self.alignment.stamp if stamped else "log", self.alignment.tolerance_s, 0.0)
 
     @property
     def obs_dim(self) -> int:
@@ -286,7 +321,7 @@ class TaskSpec:
         """Every topic the spec names (what the recorder records): topic -> type."""
         out = dict(self.observation_topics)
         out.setdefault(self.command.topic, self.command.type)
-        sigs = [self.success, self.episode, *self.signals.values()]
+        sigs = [self.success, *([self.episode] if self.episode is not None else []), *self.signals.values()]
         if self.reward.signal is not None:
             sigs.insert(0, self.reward.signal)
         for s in sigs:
@@ -489,9 +524,6 @@ def _signal(ctx: _Ctx, d: Any, entry: str) -> SignalSpec:
     msgtype = ctx.msgtype(ctx.get(d, "type", entry, str), f"{entry}.type")
     path = ctx.path(msgtype, ctx.get(d, "field", entry, str), f"{entry}.field")
     name = ctx.get(d, "name", entry, str, None)
-    if not has_header(msgtype):
-        raise ctx.fail(f"{entry}.type", f"{msgtype} has no header stamp, so it cannot be time-aligned",
-                       "use a stamped type (e.g. sensor_msgs/msg/JointState with named entries)")
     return SignalSpec(topic, msgtype, path, name)
 
 
@@ -529,11 +561,18 @@ def parse_task_spec(data: Any, source: str = "<dict>") -> TaskSpec:
         raise ctx.fail("horizon", f"must be >= 1, got {horizon}")
 
     a = ctx.get(data, "alignment", "", dict, {})
+    extra = set(a) - {"stamp", "tolerance_s", "step_source", "topics", "gap_s"}
+    if extra:
+        raise ctx.fail("alignment", f"unknown key(s) {sorted(extra)}", "remove them (see docs/task_spec.md)")
+    gap = ctx.get(a, "gap_s", "alignment", float, None) if a.get("gap_s") is not None else None
     alignment = AlignmentSpec(
         stamp=ctx.get(a, "stamp", "alignment", str, "header"),
         tolerance_s=ctx.get(a, "tolerance_s", "alignment", float, 0.5 / rate),
         step_source=ctx.get(a, "step_source", "alignment", str, "command"),
+        gap_s=gap,
     )
+    if gap is not None and not gap > 1.0 / rate:
+        raise ctx.fail("alignment.gap_s", f"is {gap}, must be longer than one control period ({1.0 / rate:.4g} s)")
     if alignment.stamp not in _STAMP_MODES:
         raise ctx.fail("alignment.stamp", f"is {alignment.stamp!r}", f"use one of {_STAMP_MODES}")
     if alignment.step_source not in _STEP_SOURCES:
@@ -572,9 +611,6 @@ def parse_task_spec(data: Any, source: str = "<dict>") -> TaskSpec:
         if "dim" in f and f["dim"] != len(fields):
             raise ctx.fail(f"{entry}.dim", f"says {f['dim']} but {len(fields)} fields are listed",
                            "make dim match the fields (or drop dim)")
-        if not has_header(msgtype) and alignment.stamp == "header":
-            raise ctx.fail(f"{entry}.type", f"{msgtype} has no header stamp but alignment.stamp is 'header'",
-                           "use a stamped type (e.g. geometry_msgs/msg/PoseStamped)")
         extra = set(f) - {"name", "topic", "type", "fields", "names", "dim"}
         if extra:
             raise ctx.fail(entry, f"unknown key(s) {sorted(extra)}", "remove them")
@@ -603,8 +639,6 @@ def parse_task_spec(data: Any, source: str = "<dict>") -> TaskSpec:
     if np.any(safe < low) or np.any(safe > high):
         raise ctx.fail("command.safe_command", f"{safe.tolist()} is outside [low, high]",
                        "pick a safe command within the bounds")
-    if not has_header(ctype):
-        raise ctx.fail("command.type", f"{ctype} has no header stamp", "use a stamped type, e.g. sensor_msgs/msg/JointState")
     command = CommandSpec(ctopic, ctype, tuple(cfields), _names_for(ctx, c, cfields, "command"), low, high, safe)
 
     r = ctx.get(data, "reward", "", dict)
@@ -613,7 +647,16 @@ def parse_task_spec(data: Any, source: str = "<dict>") -> TaskSpec:
         raise ctx.fail("reward.source", f"is {rsource!r}", f"use one of {_REWARD_SOURCES}")
     reward = RewardSpec(rsource, _signal(ctx, r, "reward") if rsource == "topic" else None)
     success = _signal(ctx, ctx.get(data, "success", "", dict), "success")
-    episode = _signal(ctx, ctx.get(data, "episode", "", dict), "episode")
+    e_raw = ctx.get(data, "episode", "", dict)
+    e_source = ctx.get(e_raw, "source", "episode", str, "topic")
+    if e_source not in ("topic", "bag"):
+        raise ctx.fail("episode.source", f"is {e_source!r}", "use topic (an episode index signal) or bag "
+                       "(one bag is one episode)")
+    episode = _signal(ctx, {k: v for k, v in e_raw.items() if k != "source"}, "episode") \
+        if e_source == "topic" else None
+    if e_source == "bag" and set(e_raw) - {"source"}:
+        raise ctx.fail("episode", "source: bag takes no other keys", "remove them")
+    episode_held = ctx.get(e_raw, "held", "episode", bool, False) if episode is not None else True
     signals = {}
     for key, s in ctx.get(data, "signals", "", dict, {}).items():
         signals[str(key)] = _signal(ctx, s, f"signals.{key}")
@@ -628,13 +671,54 @@ def parse_task_spec(data: Any, source: str = "<dict>") -> TaskSpec:
         claim(topic, msgtype, f"extra_topics[{i}].type")
         extras.append(TopicSpec(topic, msgtype))
 
+    timings = _topic_timings(ctx, a, alignment, topic_types, rate, horizon, {f.topic for f in features})
     return TaskSpec(
-        name=name, env=env, control_rate_hz=rate, horizon=horizon, alignment=alignment,
+        name=name, env=env, control_rate_hz=rate, horizon=horizon,
+        alignment=dataclasses.replace(alignment, topics=timings),
         observation=tuple(features), command=command, reward=reward, success=success, episode=episode,
         signals=signals, extra_topics=tuple(extras),
         success_ends_episode=ctx.get(data, "success_ends_episode", "", bool, True),
-        raw=json.loads(json.dumps(data)), source=source,
+        raw=json.loads(json.dumps(data)), source=source, episode_held=episode_held,
     )
+
+
+def _topic_timings(ctx: _Ctx, a: dict[str, Any], alignment: AlignmentSpec, topic_types: dict[str, str],
+                   rate: float, horizon: int, observation_topics: set[str]) -> dict[str, TopicTiming]:
+    """`alignment.topics`: per-topic stamp source, freshness window and delay, checked against the
+    topics the spec names and their types."""
+    out: dict[str, TopicTiming] = {}
+    for topic, d in ctx.get(a, "topics", "alignment", dict, {}).items():
+        entry = f"alignment.topics.{topic}"
+        if topic not in topic_types:
+            raise ctx.fail(entry, f"{topic} is not a topic of this spec",
+                           f"use one of {', '.join(sorted(topic_types))}")
+        if not isinstance(d, dict):
+            raise ctx.fail(entry, f"expected a mapping, got {type(d).__name__}", "e.g. {max_age_s: 0.15}")
+        extra = set(d) - {"stamp", "max_age_s", "delay_s"}
+        if extra:
+            raise ctx.fail(entry, f"unknown key(s) {sorted(extra)}", "use stamp, max_age_s, delay_s")
+        stamped = has_header(topic_types[topic])
+        stamp = ctx.get(d, "stamp", entry, str, alignment.stamp if stamped else "log")
+        if stamp not in _STAMP_MODES:
+            raise ctx.fail(f"{entry}.stamp", f"is {stamp!r}", f"use one of {_STAMP_MODES}")
+        if stamp == "header" and not stamped:
+            raise ctx.fail(f"{entry}.stamp", f"{topic_types[topic]} has no header stamp",
+                           "use stamp: log (the receive time), or a stamped type")
+        max_age = ctx.get(d, "max_age_s", entry, float, alignment.tolerance_s)
+        episode_s = horizon / rate
+        if not 0.0 < max_age <= episode_s:
+            raise ctx.fail(f"{entry}.max_age_s", f"is {max_age}, must be in (0, the longest episode = "
+                           f"horizon / control_rate_hz = {episode_s:.4g} s]",
+                           "a message older than an episode cannot describe its state")
+        delay = ctx.get(d, "delay_s", entry, float, 0.0)
+        if topic in observation_topics and delay < 0.0:
+            raise ctx.fail(f"{entry}.delay_s", f"is {delay}: an observation cannot count before it was "
+                           "received (that would use the future)", "give its latency, >= 0")
+        if not abs(delay) < 10.0 / rate:
+            raise ctx.fail(f"{entry}.delay_s", f"is {delay}, must be a latency of less than ten control "
+                           "periods", "the known latency of the topic, e.g. 0.03")
+        out[topic] = TopicTiming(stamp, float(max_age), float(delay))
+    return out
 
 
 # --------------------------------------------------------------------------------------------

@@ -1,0 +1,157 @@
+"""Bags shaped like a real cell's recording (test/robot_bags.py: jittered stamps, a 10 Hz camera
+logged 30 ms late with drops, an unstamped Bool success flag, a once-per-episode UInt32 episode
+index, a logger that stops at the success step) convert by a task spec that says so, and every
+converted value equals the recorded ground truth."""
+
+from __future__ import annotations
+
+import h5py
+import numpy as np
+import pytest
+import robot_bags as rb
+import yaml
+
+from fdq_ros.convert.converter import convert_bags
+from fdq_ros.spec.task_spec import parse_task_spec
+
+CELL_SPEC = """
+schema_version: 1
+name: cell_lift
+env: {suite: none, name: CellLift}
+control_rate_hz: 20.0
+horizon: 80
+success_ends_episode: true
+alignment:
+  stamp: header
+  tolerance_s: 0.025
+  step_source: command
+  topics:
+    /joint_states: {max_age_s: 0.06}                    # 2 ms jitter: the previous sample may be held
+    /eef_pose: {max_age_s: 0.06}
+    /vision/cube_pose: {delay_s: 0.03, max_age_s: 0.25} # 10 Hz, 30 ms late, 3% dropped
+    /success: {delay_s: -0.01}                          # unstamped, logged ~3 ms after its tick
+observation:
+  - {name: eef_pos, topic: /eef_pose, type: geometry_msgs/msg/PoseStamped,
+     fields: [pose.position.x, pose.position.y, pose.position.z]}
+  - {name: gripper_qpos, topic: /joint_states, type: sensor_msgs/msg/JointState,
+     fields: ["position[7]", "position[8]"], names: [panda_finger_joint1, panda_finger_joint2]}
+  - {name: cube_pos, topic: /vision/cube_pose, type: geometry_msgs/msg/PoseStamped,
+     fields: [pose.position.x, pose.position.y, pose.position.z]}
+command:
+  topic: /cmd
+  type: sensor_msgs/msg/JointState
+  fields: ["position[0]", "position[1]", "position[2]", "position[3]", "position[4]", "position[5]", "position[6]"]
+  names: [dx, dy, dz, dax, day, daz, gripper]
+  low: -1.0
+  high: 1.0
+reward: {source: success}
+success: {topic: /success, type: std_msgs/msg/Bool, field: data}
+episode: {topic: /episode, type: std_msgs/msg/UInt32, field: data, held: true}
+"""
+
+# (topic, the spec's field paths, the topic's delay): the observation's blocks in order.
+BLOCKS = [("/eef_pose", ["pose.position.x", "pose.position.y", "pose.position.z"], 0),
+          ("/joint_states", ["position[7]", "position[8]"], 0),
+          ("/vision/cube_pose", ["pose.position.x", "pose.position.y", "pose.position.z"], 30_000_000)]
+
+
+def cell_spec(**episode):
+    data = yaml.safe_load(CELL_SPEC)
+    if episode:
+        data["episode"] = episode
+    return parse_task_spec(data, "cell_lift (test)")
+
+
+def expected_observations(ep: rb.EpisodeTruth) -> np.ndarray:
+    """(ticks, 8): what the hold rule must give at each tick, from the messages as written: the latest
+    message of each topic with stamp + delay <= tick (a live policy would have had nothing newer)."""
+    cols = []
+    for topic, paths, delay in BLOCKS:
+        held = ep.zoh(topic, lag_ns=-delay)
+        cols.append(held[:, [rb.FIELDS[topic].index(p) for p in paths]])
+    return np.concatenate(cols, axis=1).astype(np.float32)
+
+
+def read(path):
+    with h5py.File(path) as f:
+        return {k: f[k][()] for k in f}
+
+
+def check_against_truth(gt: rb.GroundTruth, data: dict) -> int:
+    """Every converted transition equals the ground truth at its tick; returns how many were checked."""
+    by_tick = {int(t): (ep, k) for ep in gt.episodes for k, t in enumerate(ep.ticks_ns.tolist())}
+    expected = {id(ep): expected_observations(ep) for ep in gt.episodes}
+    for i, stamp in enumerate(data["stamps_ns"].tolist()):
+        ep, k = by_tick[stamp]
+        obs = expected[id(ep)]
+        np.testing.assert_array_equal(data["observations"][i], obs[k])
+        np.testing.assert_array_equal(data["actions"][i], ep.actions[k].astype(np.float32))
+        terminal = ep.success and k == ep.success_step - 1
+        assert bool(data["terminals"][i]) == terminal
+        assert data["rewards"][i] == (1.0 if terminal else 0.0)
+        if terminal and k + 1 > ep.last_observed_tick:
+            # The logger stopped at the success tick: the hold there if a sample newer than the step's
+            # arrived (a late-jittered one), else no next observation exists and it is stored as a copy
+            # of the observation (terminal: never bootstrapped from).
+            nxt = data["next_observations"][i]
+            assert np.array_equal(nxt, obs[k + 1]) or np.array_equal(nxt, data["observations"][i])
+        else:
+            np.testing.assert_array_equal(data["next_observations"][i], obs[k + 1])
+    return len(data["stamps_ns"])
+
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_a_real_cells_bag_converts_almost_whole_and_equal_to_the_truth(tmp_path, storage):
+    gt = rb.write_robot_bag(tmp_path / "cell", episodes=12, seed=3, storage=storage, sensor_lead_s=0.2)
+    report = convert_bags(gt.bags, cell_spec(), tmp_path / "cell.hdf5")
+    data = read(tmp_path / "cell.hdf5")
+    steps = sum(ep.steps for ep in gt.episodes)
+    assert report.kept >= 0.95 * steps, report.format()
+    assert check_against_truth(gt, data) == report.kept
+    # Every success is a written terminal although the logger stopped at it (no next observation).
+    assert int(data["terminals"].sum()) == sum(gt.successes) == report.successes
+    assert int(data["timeouts"].sum()) == len(gt.successes) - sum(gt.successes)
+
+
+def test_without_a_lead_only_the_first_steps_of_an_episode_wait_for_the_camera(tmp_path):
+    """Logged from the first command on, the camera's first frame of an episode comes up to 130 ms
+    in: those steps have no fresh cube pose and are dropped, nothing else is."""
+    gt = rb.write_robot_bag(tmp_path / "cell", episodes=12, seed=3)
+    convert_bags(gt.bags, cell_spec(), tmp_path / "cell.hdf5")
+    data = read(tmp_path / "cell.hdf5")
+    check_against_truth(gt, data)
+    first_ticks = {int(t) for ep in gt.episodes for t in ep.ticks_ns[:4].tolist()}
+    kept = set(data["stamps_ns"].tolist())
+    dropped = {int(t) for ep in gt.episodes for t in ep.ticks_ns[: ep.steps].tolist()} - kept
+    assert dropped and dropped <= first_ticks, sorted(dropped - first_ticks)[:5]
+    assert int(data["terminals"].sum()) == sum(gt.successes)
+
+
+def test_one_bag_per_episode(tmp_path):
+    gt = rb.write_robot_bag(tmp_path / "demos", episodes=5, seed=7, layout="per_episode", sensor_lead_s=0.2)
+    assert len(gt.bags) == 5
+    report = convert_bags([tmp_path / "demos"], cell_spec(source="bag"), tmp_path / "demos.hdf5")
+    data = read(tmp_path / "demos.hdf5")
+    assert report.episodes == 5 and sorted(set(data["episode_ids"].tolist())) == [0, 1, 2, 3, 4]
+    check_against_truth(gt, data)
+
+
+def test_a_step_never_uses_a_message_from_after_it(tmp_path):
+    """No future leakage: with the camera's 30 ms latency declared, a step holds only frames that had
+    arrived by its stamp; a frame captured before the step but arriving after it is not used."""
+    gt = rb.write_robot_bag(tmp_path / "cell", episodes=12, seed=0, sensor_lead_s=0.2)  # a camera phase
+    convert_bags(gt.bags, cell_spec(), tmp_path / "cell.hdf5")  # with frames arriving after ticks
+    data = read(tmp_path / "cell.hdf5")
+    frames = sorted((m.stamp_ns, m.log_ns, tuple(m.values[:3])) for m in gt.messages("/vision/cube_pose"))
+    stamps = np.array([f[0] for f in frames])
+    late = used_future = 0
+    for i, t in enumerate(data["stamps_ns"].tolist()):
+        cube = tuple(np.float32(v) for v in data["observations"][i][5:8])
+        j = int(np.searchsorted(stamps, t, side="right")) - 1  # the newest frame captured by t
+        ok = int(np.searchsorted(stamps, t - 30_000_000, side="right")) - 1  # the newest one arrived by t
+        future = tuple(np.float32(v) for v in frames[j][2])
+        if frames[j][1] > t and future != tuple(np.float32(v) for v in frames[ok][2]):  # the cube moved
+            late += 1
+            used_future += future == cube
+    assert late >= 5  # the bag has such steps (else this test could not fail)
+    assert used_future == 0
