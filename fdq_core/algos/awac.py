@@ -49,7 +49,7 @@ class AWAC(OfflineAlgorithm):
     def td_target(self, batch: Batch) -> torch.Tensor:
         next_actions = self.sample_actions(batch.next_observations)
         next_q = self.critic_target(batch.next_observations, next_actions).min(dim=0).values
-        return batch.rewards + self.config.gamma * (1.0 - batch.dones) * next_q
+        return self.bellman_backup(batch, next_q)
 
     def update_actor(self, batch: Batch) -> dict[str, float]:
         with torch.no_grad():
@@ -60,7 +60,5 @@ class AWAC(OfflineAlgorithm):
             advantage = q - v
             weights = torch.exp(advantage / self.config.awac_lambda).clamp(max=self.config.max_weight)
         loss = -(weights * self.actor.log_prob(batch.observations, batch.actions)).mean()
-        self.actor_optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        self.actor_optimizer.step()
+        self.optimizer_step(self.actor_optimizer, loss)
         return {"losses/actor_loss": loss.item(), "charts/advantage_mean": advantage.mean().item()}

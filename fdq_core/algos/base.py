@@ -125,6 +125,14 @@ class OfflineAlgorithm:
             return torch.autocast(self.device.type, dtype=torch.bfloat16)
         return contextlib.nullcontext()
 
+    @staticmethod
+    def optimizer_step(optimizer: torch.optim.Optimizer, loss: torch.Tensor) -> None:
+        """One step of `optimizer` on `loss`: zero_grad, backward, step, in that order for every phase
+        (pretraining, critic, actor, value, VAE, temperatures)."""
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+
     def actor_step(self, loss: torch.Tensor, optimizer: torch.optim.Optimizer) -> None:
         """Optimiser step on `loss` for `optimizer`'s parameters only. The same gradients as
         `loss.backward()` for them, without computing the critics' weight gradients an actor loss also
@@ -150,9 +158,7 @@ class OfflineAlgorithm:
         """Algorithm 1: one step on the dynamics loss, updating the trunks (phi) and next-state heads (psi)."""
         with self.precision():
             loss = self.dynamics_loss(self.critic.predict_next(batch.observations, batch.actions), batch)
-        self.dynamics_optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        self.dynamics_optimizer.step()
+        self.optimizer_step(self.dynamics_optimizer, loss)
         return {"pretrain/dynamics_loss": loss.item() / self.config.n_critics}
 
     @torch.no_grad()
@@ -182,6 +188,11 @@ class OfflineAlgorithm:
         """The algorithm's regression target for every critic (computed without gradients)."""
         raise NotImplementedError
 
+    def bellman_backup(self, batch: Batch, next_value: torch.Tensor) -> torch.Tensor:
+        """r + gamma * (1 - terminal) * next_value: the one Bellman backup of every algorithm (time-outs
+        are not terminal, so they bootstrap)."""
+        return batch.rewards + self.config.gamma * (1.0 - batch.dones) * next_value
+
     def update_critic(self, batch: Batch) -> dict[str, float]:
         """Regress every critic on `td_target` (plus the joint-loss dynamics term when it is on)."""
         with torch.no_grad():
@@ -199,9 +210,7 @@ class OfflineAlgorithm:
                 self.config.joint_loss_weight * self.config.n_critics
             )
             loss = loss + dynamics
-        self.critic_optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        self.critic_optimizer.step()
+        self.optimizer_step(self.critic_optimizer, loss)
         return metrics
 
     # --- acting and state ---------------------------------------------------------------------

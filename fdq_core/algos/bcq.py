@@ -152,9 +152,7 @@ class BCQ(OfflineAlgorithm):
         reconstruction_loss = ((reconstruction - batch.actions) ** 2).mean()
         kl = -0.5 * (1.0 + torch.log(std**2) - mean**2 - std**2).mean()
         loss = reconstruction_loss + self.config.kl_weight * kl
-        self.vae_optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        self.vae_optimizer.step()
+        self.optimizer_step(self.vae_optimizer, loss)
         return {"losses/vae_loss": loss.item(), "losses/vae_reconstruction": reconstruction_loss.item()}
 
     @torch.no_grad()
@@ -165,14 +163,12 @@ class BCQ(OfflineAlgorithm):
         q = self.critic_target(next_obs, next_actions)
         q = self.config.lmbda * q.min(dim=0).values + (1.0 - self.config.lmbda) * q.max(dim=0).values
         next_q = q.reshape(n, b).max(dim=0).values
-        return batch.rewards + self.config.gamma * (1.0 - batch.dones) * next_q
+        return self.bellman_backup(batch, next_q)
 
     def update_actor(self, batch: Batch) -> dict[str, float]:
         with torch.no_grad():
             sampled = self.vae.decode(batch.observations)
         q = self.critic(batch.observations, self.perturbation(batch.observations, sampled))[0]
         loss = -q.mean()
-        self.actor_optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        self.actor_optimizer.step()
+        self.optimizer_step(self.actor_optimizer, loss)
         return {"losses/actor_loss": loss.item()}

@@ -85,9 +85,7 @@ class CQL(SAC):
             cfg = self.config
             alpha_prime = self.log_alpha_prime.exp().clamp(0.0, cfg.alpha_prime_max)
             alpha_prime_loss = -(alpha_prime * cfg.cql_alpha * (gap.detach() - cfg.target_action_gap)).mean()
-            self.alpha_prime_optimizer.zero_grad(set_to_none=True)
-            alpha_prime_loss.backward()
-            self.alpha_prime_optimizer.step()
+            self.optimizer_step(self.alpha_prime_optimizer, alpha_prime_loss)
             penalty = (alpha_prime.detach() * cfg.cql_alpha * (gap - cfg.target_action_gap)).sum()
             metrics["charts/alpha_prime"] = alpha_prime.item()
         else:

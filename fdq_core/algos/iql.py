@@ -57,19 +57,15 @@ class IQL(OfflineAlgorithm):
         advantage = target_q - self.value(batch.observations)
         weight = torch.abs(self.config.expectile - (advantage < 0).float())
         loss = (weight * advantage**2).mean()
-        self.value_optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        self.value_optimizer.step()
+        self.optimizer_step(self.value_optimizer, loss)
         return {"losses/value_loss": loss.item()}, advantage.detach()
 
     def td_target(self, batch: Batch) -> torch.Tensor:
         """r + gamma V(s'): IQL never queries Q at actions outside the dataset."""
-        return batch.rewards + self.config.gamma * (1.0 - batch.dones) * self.value(batch.next_observations)
+        return self.bellman_backup(batch, self.value(batch.next_observations))
 
     def update_actor(self, batch: Batch, advantage: torch.Tensor) -> dict[str, float]:
         weights = torch.exp(self.config.temperature * advantage).clamp(max=self.config.max_weight)
         loss = -(weights * self.actor.log_prob(batch.observations, batch.actions)).mean()
-        self.actor_optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        self.actor_optimizer.step()
+        self.optimizer_step(self.actor_optimizer, loss)
         return {"losses/actor_loss": loss.item()}

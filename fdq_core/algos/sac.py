@@ -100,7 +100,7 @@ class SAC(OfflineAlgorithm):
         next_q = self.critic_target(batch.next_observations, next_actions).min(dim=0).values
         if self.config.backup_entropy:
             next_q = next_q - self.alpha * next_log_prob
-        return batch.rewards + self.config.gamma * (1.0 - batch.dones) * next_q
+        return self.bellman_backup(batch, next_q)
 
     def critic_loss(self, batch: Batch, q: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
         """TD loss summed over critics; CQL adds its conservative penalty here."""
@@ -120,13 +120,9 @@ class SAC(OfflineAlgorithm):
         actions, log_prob = self.actor.sample(batch.observations)
         q = self.critic(batch.observations, actions).min(dim=0).values
         actor_loss = (self.alpha * log_prob - q).mean()
-        self.actor_optimizer.zero_grad(set_to_none=True)
-        actor_loss.backward()
-        self.actor_optimizer.step()
+        self.optimizer_step(self.actor_optimizer, actor_loss)
         temperature_loss = -(self.log_alpha * (log_prob.detach() + self.target_entropy)).mean()
-        self.temperature_optimizer.zero_grad(set_to_none=True)
-        temperature_loss.backward()
-        self.temperature_optimizer.step()
+        self.optimizer_step(self.temperature_optimizer, temperature_loss)
         return {
             "losses/actor_loss": actor_loss.item(),
             "losses/temperature_loss": temperature_loss.item(),

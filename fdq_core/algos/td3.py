@@ -54,7 +54,7 @@ class TD3(OfflineAlgorithm):
         )
         next_actions = (self.actor_target(batch.next_observations) + noise).clamp(-1.0, 1.0)
         next_q = self.critic_target(batch.next_observations, next_actions).min(dim=0).values
-        return batch.rewards + self.config.gamma * (1.0 - batch.dones) * next_q
+        return self.bellman_backup(batch, next_q)
 
     def actor_loss(self, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
         q = self.critic(batch.observations, self.actor(batch.observations), members=1)[0]  # Q_1 only
