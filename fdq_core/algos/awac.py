@@ -29,9 +29,7 @@ class AWAC(OfflineAlgorithm):
         self.actor_optimizer = make_optimizer(
             self.actor.parameters(), self.config.actor_lr, self.config.fused_optimizer
         )
-
-    def optimizers(self):
-        return {**super().optimizers(), "actor_optimizer": self.actor_optimizer}
+        self.register(actor_optimizer=self.actor_optimizer)
 
     def update(self, batch: Batch) -> dict[str, float]:
         metrics = self.update_critic(batch)

@@ -1,8 +1,8 @@
 """What every offline-RL algorithm of fdq shares: the shared Q-network critics, their targets, and
 forward-dynamics pretraining of the critics' trunks (the paper's Algorithm 1).
 
-An algorithm subclasses `OfflineAlgorithm`, builds its actor (and any extra nets) in `build()`, and
-implements `update(batch)`. Pretraining, the joint-loss and frozen-trunk variants, target syncing
+An algorithm subclasses `OfflineAlgorithm`, builds its actor (and any extra nets) in `build()`,
+registers what else it checkpoints (`register`), and implements `update(batch)`. Pretraining, the joint-loss and frozen-trunk variants, target syncing
 and state (de)serialisation live here, so they are identical across algorithms and vanilla and
 pretrained runs differ only in the pretraining switch.
 """
@@ -23,6 +23,8 @@ from fdq_core.batch import Batch
 from fdq_core.networks import SharedQNetwork
 
 DYNAMICS_TARGETS = ("next_state", "delta")
+# state_dict keys of every algorithm; `register` adds the algorithm's own after these.
+_BASE_STATE = ("critic", "critic_target", "actor", "critic_optimizer", "dynamics_optimizer", "phase", "num_updates")
 
 
 @dataclass
@@ -101,6 +103,8 @@ class OfflineAlgorithm:
         )
         self.phase = "pretrain"
         self.num_updates = 0
+        self._extra_modules: dict[str, nn.Module] = {}
+        self._extra_optimizers: dict[str, torch.optim.Optimizer] = {}
         self.build()
 
     # --- what subclasses provide -------------------------------------------------------------
@@ -112,12 +116,32 @@ class OfflineAlgorithm:
         """One gradient step of the offline-RL algorithm."""
         raise NotImplementedError
 
+    # --- what is checkpointed ------------------------------------------------------------------
+    def register(self, **named: nn.Module | torch.optim.Optimizer) -> None:
+        """Checkpoint these modules and optimisers under these names (state_dict keys), after the
+        critics, the actor and the critic/dynamics optimisers and in the order given. Called from
+        `build()`, so that no subclass lists its state by overriding `modules()`/`optimizers()`."""
+        for key, item in named.items():
+            if key in _BASE_STATE or key in self._extra_modules or key in self._extra_optimizers:
+                raise ValueError(f"{key!r} is already part of the state")
+            if isinstance(item, nn.Module):
+                self._extra_modules[key] = item
+            elif isinstance(item, torch.optim.Optimizer):
+                self._extra_optimizers[key] = item
+            else:
+                raise TypeError(f"{key!r}: expected an nn.Module or an Optimizer, got {type(item).__name__}")
+
     def modules(self) -> dict[str, nn.Module]:
         """Everything with weights, by name, for checkpoints."""
-        return {"critic": self.critic, "critic_target": self.critic_target, "actor": self.actor}
+        return {"critic": self.critic, "critic_target": self.critic_target, "actor": self.actor, **self._extra_modules}
 
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
-        return {"critic_optimizer": self.critic_optimizer, "dynamics_optimizer": self.dynamics_optimizer}
+        """Every optimiser, by name, for checkpoints (and the trainer's actor learning-rate schedule)."""
+        return {
+            "critic_optimizer": self.critic_optimizer,
+            "dynamics_optimizer": self.dynamics_optimizer,
+            **self._extra_optimizers,
+        }
 
     def precision(self) -> contextlib.AbstractContextManager[Any]:
         """bf16 autocast when AlgoConfig.bf16 is on, else nothing."""

@@ -126,12 +126,11 @@ class BCQ(OfflineAlgorithm):
         self.actor = BCQPolicy(self.vae, self.perturbation, self.critic, hidden, cfg.policy_samples)
         self.vae_optimizer = make_optimizer(self.vae.parameters(), cfg.vae_lr, cfg.fused_optimizer)
         self.actor_optimizer = make_optimizer(self.perturbation.parameters(), cfg.actor_lr, cfg.fused_optimizer)
-
-    def modules(self):
-        return {**super().modules(), "perturbation_target": self.perturbation_target}
-
-    def optimizers(self):
-        return {**super().optimizers(), "vae_optimizer": self.vae_optimizer, "actor_optimizer": self.actor_optimizer}
+        self.register(
+            perturbation_target=self.perturbation_target,  # the VAE and perturbation net are in the actor
+            vae_optimizer=self.vae_optimizer,
+            actor_optimizer=self.actor_optimizer,
+        )
 
     def start_training(self) -> None:
         super().start_training()

@@ -45,12 +45,9 @@ class CQL(SAC):
         self.alpha_prime_optimizer = make_optimizer(
             [self.log_alpha_prime], self.config.alpha_prime_lr, self.config.fused_optimizer
         )
-
-    def modules(self):
-        return {**super().modules(), "alpha_prime": nn.ParameterList([self.log_alpha_prime])}
-
-    def optimizers(self):
-        return {**super().optimizers(), "alpha_prime_optimizer": self.alpha_prime_optimizer}
+        self.register(
+            alpha_prime=nn.ParameterList([self.log_alpha_prime]), alpha_prime_optimizer=self.alpha_prime_optimizer
+        )
 
     @torch.no_grad()
     def penalty_actions(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:

@@ -32,16 +32,7 @@ class IQL(OfflineAlgorithm):
         self.value = ValueNetwork(self.obs_dim, hidden).to(self.device)
         self.actor_optimizer = make_optimizer(self.actor.parameters(), self.config.actor_lr, fused)
         self.value_optimizer = make_optimizer(self.value.parameters(), self.config.value_lr, fused)
-
-    def modules(self):
-        return {**super().modules(), "value": self.value}
-
-    def optimizers(self):
-        return {
-            **super().optimizers(),
-            "actor_optimizer": self.actor_optimizer,
-            "value_optimizer": self.value_optimizer,
-        }
+        self.register(value=self.value, actor_optimizer=self.actor_optimizer, value_optimizer=self.value_optimizer)
 
     def update(self, batch: Batch) -> dict[str, float]:
         metrics, advantage = self.update_value(batch)

@@ -73,16 +73,11 @@ class SAC(OfflineAlgorithm):
         self.log_alpha = nn.Parameter(torch.tensor(math.log(cfg.init_temperature), device=self.device))
         self.temperature_optimizer = make_optimizer([self.log_alpha], cfg.temperature_lr, cfg.fused_optimizer)
         self.target_entropy = -float(self.act_dim) if cfg.target_entropy is None else cfg.target_entropy
-
-    def modules(self):
-        return {**super().modules(), "temperature": nn.ParameterList([self.log_alpha])}
-
-    def optimizers(self):
-        return {
-            **super().optimizers(),
-            "actor_optimizer": self.actor_optimizer,
-            "temperature_optimizer": self.temperature_optimizer,
-        }
+        self.register(
+            temperature=nn.ParameterList([self.log_alpha]),  # log(alpha) itself, checkpointed as a module
+            actor_optimizer=self.actor_optimizer,
+            temperature_optimizer=self.temperature_optimizer,
+        )
 
     @property
     def alpha(self) -> torch.Tensor:

@@ -31,12 +31,7 @@ class TD3(OfflineAlgorithm):
         self.actor_optimizer = make_optimizer(
             self.actor.parameters(), self.config.actor_lr, self.config.fused_optimizer
         )
-
-    def modules(self):
-        return {**super().modules(), "actor_target": self.actor_target}
-
-    def optimizers(self):
-        return {**super().optimizers(), "actor_optimizer": self.actor_optimizer}
+        self.register(actor_target=self.actor_target, actor_optimizer=self.actor_optimizer)
 
     def update(self, batch: Batch) -> dict[str, float]:
         metrics = self.update_critic(batch)
