@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import torch
 
-from fdq_core.algos.base import AlgoConfig, OfflineAlgorithm, make_optimizer, soft_update
+from fdq_core.algos.base import AlgoConfig, OfflineAlgorithm, make_optimizer
 from fdq_core.batch import Batch
 from fdq_core.networks import GaussianActor
 
@@ -30,13 +30,6 @@ class AWAC(OfflineAlgorithm):
             self.actor.parameters(), self.config.actor_lr, self.config.fused_optimizer
         )
         self.register(actor_optimizer=self.actor_optimizer)
-
-    def update(self, batch: Batch) -> dict[str, float]:
-        metrics = self.update_critic(batch)
-        metrics.update(self.update_actor(batch))
-        soft_update(self.critic_target, self.critic, self.config.tau)
-        self.num_updates += 1
-        return metrics
 
     def sample_actions(self, obs: torch.Tensor) -> torch.Tensor:
         """a ~ N(mu(s), sigma), clipped to the action box."""

@@ -2,19 +2,20 @@
 forward-dynamics pretraining of the critics' trunks (the paper's Algorithm 1).
 
 An algorithm subclasses `OfflineAlgorithm`, builds its actor (and any extra nets) in `build()`,
-registers what else it checkpoints (`register`), and implements `update(batch)`. Pretraining, the joint-loss and frozen-trunk variants, target syncing
-and state (de)serialisation live here, so they are identical across algorithms and vanilla and
-pretrained runs differ only in the pretraining switch.
+registers what else it checkpoints (`register`), and fills in the hooks of the `update` template
+(`update_step`: its gradient steps; `update_targets`: its target networks). The template itself
+(precision, target updates, the update counter), pretraining, the joint-loss and frozen-trunk
+variants and state (de)serialisation live here, so they are identical across algorithms and vanilla
+and pretrained runs differ only in the pretraining switch.
 """
 
 from __future__ import annotations
 
 import contextlib
 import copy
-import functools
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any, ClassVar, TypeVar, final
 
 import torch
 from torch import nn
@@ -23,6 +24,7 @@ from fdq_core.batch import Batch
 from fdq_core.networks import SharedQNetwork
 
 DYNAMICS_TARGETS = ("next_state", "delta")
+ModuleT = TypeVar("ModuleT", bound=nn.Module)
 # state_dict keys of every algorithm; `register` adds the algorithm's own after these.
 _BASE_STATE = ("critic", "critic_target", "actor", "critic_optimizer", "dynamics_optimizer", "phase", "num_updates")
 
@@ -60,18 +62,6 @@ def make_optimizer(params: Iterable[nn.Parameter], lr: float, fused: bool) -> to
     return torch.optim.Adam(params, lr=lr, foreach=True)
 
 
-def _with_precision(method: Callable[..., Any]) -> Callable[..., Any]:
-    """Run an update method under the algorithm's precision (see AlgoConfig.bf16)."""
-
-    @functools.wraps(method)
-    def wrapper(self: OfflineAlgorithm, *args: Any, **kwargs: Any) -> Any:
-        with self.precision():
-            return method(self, *args, **kwargs)
-
-    wrapper._with_precision = True  # type: ignore[attr-defined]
-    return wrapper
-
-
 @torch.no_grad()
 def soft_update(target: nn.Module, source: nn.Module, tau: float) -> None:
     """target <- (1 - tau) target + tau source, as one fused op over all tensors."""
@@ -84,19 +74,12 @@ class OfflineAlgorithm:
     name: ClassVar[str] = "base"
     config_class: ClassVar[type[AlgoConfig]] = AlgoConfig
 
-    def __init_subclass__(cls, **kwargs: Any) -> None:
-        # Every subclass's `update` runs under self.precision(), so AlgoConfig.bf16 applies to all
-        # algorithms without each one having to remember it.
-        super().__init_subclass__(**kwargs)
-        update = cls.__dict__.get("update")
-        if update is not None and not getattr(update, "_with_precision", False):
-            cls.update = _with_precision(update)  # type: ignore[method-assign]
-
     def __init__(self, obs_dim: int, act_dim: int, config: AlgoConfig, device: str = "cpu") -> None:
         self.obs_dim, self.act_dim, self.config = obs_dim, act_dim, config
         self.device = torch.device(device)
         self.critic = SharedQNetwork(obs_dim, act_dim, config.hidden_sizes, config.n_critics).to(self.device)
-        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        self._targets: list[tuple[nn.Module, nn.Module]] = []
+        self.critic_target = self.target_network(self.critic)
         self.critic_optimizer = make_optimizer(self.critic.parameters(), config.critic_lr, config.fused_optimizer)
         self.dynamics_optimizer = make_optimizer(
             self.critic.pretrain_parameters(), config.pretrain_lr, config.fused_optimizer
@@ -112,9 +95,42 @@ class OfflineAlgorithm:
         """Create the actor (`self.actor`, deterministic forward in [-1, 1]) and any extra nets."""
         raise NotImplementedError
 
-    def update(self, batch: Batch) -> dict[str, float]:
-        """One gradient step of the offline-RL algorithm."""
+    def update_step(self, batch: Batch) -> dict[str, float]:
+        """The gradient steps of one update, with their metrics; by default the critics', then the
+        actor's. Algorithms with more phases (IQL's V, BCQ's VAE) or delays (TD3) override it."""
+        metrics = self.update_critic(batch)
+        metrics.update(self.update_actor(batch))
+        return metrics
+
+    def update_actor(self, batch: Batch) -> dict[str, float]:
+        """One step of the actor, with its metrics."""
         raise NotImplementedError
+
+    def update_targets(self) -> None:
+        """After the gradient steps: Polyak-average every `target_network` toward its source.
+        TD3 delays this; BCQ also refreshes its policy's critic snapshot here."""
+        for target, source in self._targets:
+            soft_update(target, source, self.config.tau)
+
+    # --- the update template ------------------------------------------------------------------
+    @final
+    def update(self, batch: Batch) -> dict[str, float]:
+        """One RL update, the same skeleton for every algorithm: its gradient steps (`update_step`)
+        and target updates (`update_targets`), together under one `precision()` context (AlgoConfig.bf16
+        then covers every algorithm without each one remembering it), then the update counter. Override
+        the hooks, not this."""
+        with self.precision():
+            metrics = self.update_step(batch)
+            self.update_targets()
+        self.num_updates += 1
+        return metrics
+
+    def target_network(self, source: ModuleT) -> ModuleT:
+        """A frozen copy of `source` that `update_targets` Polyak-averages toward it (in creation
+        order). Checkpointed like any module: the critic target by the base, others via `register`."""
+        target = copy.deepcopy(source).requires_grad_(False)
+        self._targets.append((target, source))
+        return target
 
     # --- what is checkpointed ------------------------------------------------------------------
     def register(self, **named: nn.Module | torch.optim.Optimizer) -> None:

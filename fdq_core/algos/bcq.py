@@ -10,14 +10,13 @@ The VAE and perturbation nets use `hidden_sizes` like the critics (BCQ's paper u
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
 from torch import nn
 
-from fdq_core.algos.base import AlgoConfig, OfflineAlgorithm, make_optimizer, soft_update
+from fdq_core.algos.base import AlgoConfig, OfflineAlgorithm, make_optimizer
 from fdq_core.batch import Batch
 from fdq_core.networks import EnsembleMLP, SharedQNetwork
 
@@ -122,7 +121,7 @@ class BCQ(OfflineAlgorithm):
         cfg, hidden = self.config, self.config.hidden_sizes
         self.vae = ConditionalVAE(self.obs_dim, self.act_dim, hidden).to(self.device)
         self.perturbation = PerturbationActor(self.obs_dim, self.act_dim, hidden, cfg.phi).to(self.device)
-        self.perturbation_target = copy.deepcopy(self.perturbation).requires_grad_(False)
+        self.perturbation_target = self.target_network(self.perturbation)
         self.actor = BCQPolicy(self.vae, self.perturbation, self.critic, hidden, cfg.policy_samples)
         self.vae_optimizer = make_optimizer(self.vae.parameters(), cfg.vae_lr, cfg.fused_optimizer)
         self.actor_optimizer = make_optimizer(self.perturbation.parameters(), cfg.actor_lr, cfg.fused_optimizer)
@@ -136,15 +135,15 @@ class BCQ(OfflineAlgorithm):
         super().start_training()
         self.actor.sync_critic(self.critic)  # act with the pretrained critic from the first step
 
-    def update(self, batch: Batch) -> dict[str, float]:
+    def update_step(self, batch: Batch) -> dict[str, float]:
+        """The VAE's step, then the critics' and the perturbation actor's."""
         metrics = self.update_vae(batch)
-        metrics.update(self.update_critic(batch))
-        metrics.update(self.update_actor(batch))
-        soft_update(self.critic_target, self.critic, self.config.tau)
-        soft_update(self.perturbation_target, self.perturbation, self.config.tau)
-        self.actor.sync_critic(self.critic)
-        self.num_updates += 1
+        metrics.update(super().update_step(batch))
         return metrics
+
+    def update_targets(self) -> None:
+        super().update_targets()
+        self.actor.sync_critic(self.critic)  # the deployed policy acts with the updated critic
 
     def update_vae(self, batch: Batch) -> dict[str, float]:
         reconstruction, mean, std = self.vae(batch.observations, batch.actions)

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import torch
 
-from fdq_core.algos.base import AlgoConfig, OfflineAlgorithm, make_optimizer, soft_update
+from fdq_core.algos.base import AlgoConfig, OfflineAlgorithm, make_optimizer
 from fdq_core.batch import Batch
 from fdq_core.networks import GaussianActor, ValueNetwork
 
@@ -34,12 +34,11 @@ class IQL(OfflineAlgorithm):
         self.value_optimizer = make_optimizer(self.value.parameters(), self.config.value_lr, fused)
         self.register(value=self.value, actor_optimizer=self.actor_optimizer, value_optimizer=self.value_optimizer)
 
-    def update(self, batch: Batch) -> dict[str, float]:
+    def update_step(self, batch: Batch) -> dict[str, float]:
+        """V's expectile step first: its advantages Q_target(s, a) - V(s) weight the actor's regression."""
         metrics, advantage = self.update_value(batch)
         metrics.update(self.update_critic(batch))
-        soft_update(self.critic_target, self.critic, self.config.tau)
-        metrics.update(self.update_actor(batch, advantage))
-        self.num_updates += 1
+        metrics.update(self.update_weighted_actor(batch, advantage))
         return metrics
 
     def update_value(self, batch: Batch) -> tuple[dict[str, float], torch.Tensor]:
@@ -55,7 +54,8 @@ class IQL(OfflineAlgorithm):
         """r + gamma V(s'): IQL never queries Q at actions outside the dataset."""
         return self.bellman_backup(batch, self.value(batch.next_observations))
 
-    def update_actor(self, batch: Batch, advantage: torch.Tensor) -> dict[str, float]:
+    def update_weighted_actor(self, batch: Batch, advantage: torch.Tensor) -> dict[str, float]:
+        """AWR on dataset actions, weighted by exp(beta * advantage) of this update's value step."""
         weights = torch.exp(self.config.temperature * advantage).clamp(max=self.config.max_weight)
         loss = -(weights * self.actor.log_prob(batch.observations, batch.actions)).mean()
         self.optimizer_step(self.actor_optimizer, loss)

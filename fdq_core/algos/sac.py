@@ -15,7 +15,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from fdq_core.algos.base import AlgoConfig, OfflineAlgorithm, make_optimizer, soft_update
+from fdq_core.algos.base import AlgoConfig, OfflineAlgorithm, make_optimizer
 from fdq_core.batch import Batch
 from fdq_core.networks import EnsembleMLP
 
@@ -82,13 +82,6 @@ class SAC(OfflineAlgorithm):
     @property
     def alpha(self) -> torch.Tensor:
         return self.log_alpha.detach().exp()
-
-    def update(self, batch: Batch) -> dict[str, float]:
-        metrics = self.update_critic(batch)
-        metrics.update(self.update_actor(batch))
-        soft_update(self.critic_target, self.critic, self.config.tau)
-        self.num_updates += 1
-        return metrics
 
     @torch.no_grad()
     def soft_td_target(self, batch: Batch, next_actions: torch.Tensor, next_log_prob: torch.Tensor) -> torch.Tensor:

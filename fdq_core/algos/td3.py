@@ -3,12 +3,11 @@ delayed actor and target updates. TD3+BC changes only the actor loss."""
 
 from __future__ import annotations
 
-import copy
 from dataclasses import dataclass
 
 import torch
 
-from fdq_core.algos.base import AlgoConfig, OfflineAlgorithm, make_optimizer, soft_update
+from fdq_core.algos.base import AlgoConfig, OfflineAlgorithm, make_optimizer
 from fdq_core.batch import Batch
 from fdq_core.networks import DeterministicActor
 
@@ -27,20 +26,25 @@ class TD3(OfflineAlgorithm):
 
     def build(self) -> None:
         self.actor = DeterministicActor(self.obs_dim, self.act_dim, self.config.hidden_sizes).to(self.device)
-        self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
+        self.actor_target = self.target_network(self.actor)
         self.actor_optimizer = make_optimizer(
             self.actor.parameters(), self.config.actor_lr, self.config.fused_optimizer
         )
         self.register(actor_target=self.actor_target, actor_optimizer=self.actor_optimizer)
 
-    def update(self, batch: Batch) -> dict[str, float]:
+    def policy_update_due(self) -> bool:
+        """Whether this update also steps the actor and the targets: every `policy_freq`-th (delayed)."""
+        return self.num_updates % self.config.policy_freq == 0
+
+    def update_step(self, batch: Batch) -> dict[str, float]:
         metrics = self.update_critic(batch)
-        if self.num_updates % self.config.policy_freq == 0:
+        if self.policy_update_due():
             metrics.update(self.update_actor(batch))
-            soft_update(self.critic_target, self.critic, self.config.tau)
-            soft_update(self.actor_target, self.actor, self.config.tau)
-        self.num_updates += 1
         return metrics
+
+    def update_targets(self) -> None:
+        if self.policy_update_due():
+            super().update_targets()
 
     @torch.no_grad()
     def td_target(self, batch: Batch) -> torch.Tensor:
