@@ -37,12 +37,13 @@ class AWAC(OfflineAlgorithm):
         mean = self.actor(obs)
         return (mean + log_std.exp() * torch.randn_like(mean)).clamp(-1.0, 1.0)
 
-    def td_target(self, batch: Batch) -> torch.Tensor:
+    def next_value(self, batch: Batch) -> torch.Tensor:
+        """Clipped double-Q at a' ~ pi(.|s')."""
         next_actions = self.sample_actions(batch.next_observations)
-        next_q = self.critic_target(batch.next_observations, next_actions).min(dim=0).values
-        return self.bellman_backup(batch, next_q)
+        return self.critic_target(batch.next_observations, next_actions).min(dim=0).values
 
-    def update_actor(self, batch: Batch) -> dict[str, float]:
+    def actor_loss(self, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
+        """Advantage-weighted log-likelihood of the dataset actions (the weights without gradients)."""
         with torch.no_grad():
             # Q(s, a_data) and V(s) ~ Q(s, a_pi) in one critic pass over the 2B rows.
             obs = batch.observations.repeat(2, 1)
@@ -51,5 +52,4 @@ class AWAC(OfflineAlgorithm):
             advantage = q - v
             weights = torch.exp(advantage / self.config.awac_lambda).clamp(max=self.config.max_weight)
         loss = -(weights * self.actor.log_prob(batch.observations, batch.actions)).mean()
-        self.optimizer_step(self.actor_optimizer, loss)
-        return {"losses/actor_loss": loss.item(), "charts/advantage_mean": advantage.mean().item()}
+        return loss, {"charts/advantage_mean": advantage.mean().item()}

@@ -1,12 +1,20 @@
 """What every offline-RL algorithm of fdq shares: the shared Q-network critics, their targets, and
 forward-dynamics pretraining of the critics' trunks (the paper's Algorithm 1).
 
-An algorithm subclasses `OfflineAlgorithm`, builds its actor (and any extra nets) in `build()`,
-registers what else it checkpoints (`register`), and fills in the hooks of the `update` template
-(`update_step`: its gradient steps; `update_targets`: its target networks). The template itself
-(precision, target updates, the update counter), pretraining, the joint-loss and frozen-trunk
-variants and state (de)serialisation live here, so they are identical across algorithms and vanilla
-and pretrained runs differ only in the pretraining switch.
+`OfflineAlgorithm.update` is a template, the same for every algorithm: the algorithm's gradient
+steps (`update_step`), then its target networks' Polyak updates (`update_targets`), both under the
+configured precision, then the update counter. An algorithm subclasses it and fills in only what is
+its own:
+
+- `build()`: the actor (and any extra nets), with `target_network` for Polyak copies and `register`
+  for what else goes into checkpoints;
+- `next_value(batch)`: the value it bootstraps from s' (the base turns it into the TD target);
+- `actor_loss(batch)`: its actor's loss;
+- and, where it has more phases or other losses, `critic_loss`, `update_step`, `update_targets`.
+
+Pretraining, the joint-loss and frozen-trunk variants, target syncing and state (de)serialisation
+live here, so they are identical across algorithms and vanilla and pretrained runs differ only in
+the pretraining switch.
 """
 
 from __future__ import annotations
@@ -24,9 +32,12 @@ from fdq_core.batch import Batch
 from fdq_core.networks import SharedQNetwork
 
 DYNAMICS_TARGETS = ("next_state", "delta")
-ModuleT = TypeVar("ModuleT", bound=nn.Module)
 # state_dict keys of every algorithm; `register` adds the algorithm's own after these.
-_BASE_STATE = ("critic", "critic_target", "actor", "critic_optimizer", "dynamics_optimizer", "phase", "num_updates")
+_BASE_STATE = (
+    "critic", "critic_target", "actor", "critic_optimizer", "dynamics_optimizer", "phase", "num_updates"
+)
+
+ModuleT = TypeVar("ModuleT", bound=nn.Module)
 
 
 @dataclass
@@ -73,12 +84,20 @@ class OfflineAlgorithm:
 
     name: ClassVar[str] = "base"
     config_class: ClassVar[type[AlgoConfig]] = AlgoConfig
+    # True: the actor steps on gradients of its own parameters only (`actor_step`), for actor losses
+    # that run through the critics, whose weight gradients would be wasted work.
+    actor_grads_only: ClassVar[bool] = False
+
+    actor: nn.Module  # created by build(): deterministic forward in [-1, 1], the deployed policy
+    actor_optimizer: torch.optim.Optimizer  # created by build(), used by the base's `update_actor`
 
     def __init__(self, obs_dim: int, act_dim: int, config: AlgoConfig, device: str = "cpu") -> None:
         self.obs_dim, self.act_dim, self.config = obs_dim, act_dim, config
         self.device = torch.device(device)
-        self.critic = SharedQNetwork(obs_dim, act_dim, config.hidden_sizes, config.n_critics).to(self.device)
         self._targets: list[tuple[nn.Module, nn.Module]] = []
+        self._extra_modules: dict[str, nn.Module] = {}
+        self._extra_optimizers: dict[str, torch.optim.Optimizer] = {}
+        self.critic = SharedQNetwork(obs_dim, act_dim, config.hidden_sizes, config.n_critics).to(self.device)
         self.critic_target = self.target_network(self.critic)
         self.critic_optimizer = make_optimizer(self.critic.parameters(), config.critic_lr, config.fused_optimizer)
         self.dynamics_optimizer = make_optimizer(
@@ -86,13 +105,40 @@ class OfflineAlgorithm:
         )
         self.phase = "pretrain"
         self.num_updates = 0
-        self._extra_modules: dict[str, nn.Module] = {}
-        self._extra_optimizers: dict[str, torch.optim.Optimizer] = {}
         self.build()
 
-    # --- what subclasses provide -------------------------------------------------------------
+    # --- the update template --------------------------------------------------------------------
+    @final
+    def update(self, batch: Batch) -> dict[str, float]:
+        """One RL update. The gradient steps and the target updates run in one `precision()` context,
+        so AlgoConfig.bf16 covers every algorithm without any of them having to remember it (one
+        context, not one per phase: autocast's cache of bf16 weight copies lives as long as it does,
+        and the numbers depend on that). Override the hooks, not this."""
+        with self.precision():
+            metrics = self.update_step(batch)
+            self.update_targets()
+        self.num_updates += 1
+        return metrics
+
+    def precision(self) -> contextlib.AbstractContextManager[Any]:
+        """bf16 autocast when AlgoConfig.bf16 is on, else nothing."""
+        if self.config.bf16:
+            return torch.autocast(self.device.type, dtype=torch.bfloat16)
+        return contextlib.nullcontext()
+
+    # --- hooks: what each algorithm provides ------------------------------------------------------
     def build(self) -> None:
-        """Create the actor (`self.actor`, deterministic forward in [-1, 1]) and any extra nets."""
+        """Create `self.actor` (and `self.actor_optimizer`) and any extra nets; `register` what else
+        is checkpointed."""
+        raise NotImplementedError
+
+    def next_value(self, batch: Batch) -> torch.Tensor:
+        """The value of s' that the TD target bootstraps from, per transition (B,), computed without
+        gradients. What distinguishes the algorithms' critics; `td_target` does the rest."""
+        raise NotImplementedError
+
+    def actor_loss(self, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
+        """The actor's loss and any metrics of its own; `update_actor` steps on it."""
         raise NotImplementedError
 
     def update_step(self, batch: Batch) -> dict[str, float]:
@@ -102,73 +148,68 @@ class OfflineAlgorithm:
         metrics.update(self.update_actor(batch))
         return metrics
 
-    def update_actor(self, batch: Batch) -> dict[str, float]:
-        """One step of the actor, with its metrics."""
-        raise NotImplementedError
-
     def update_targets(self) -> None:
-        """After the gradient steps: Polyak-average every `target_network` toward its source.
-        TD3 delays this; BCQ also refreshes its policy's critic snapshot here."""
+        """After the gradient steps: Polyak-average every `target_network` toward its source, in
+        creation order. TD3 delays this; BCQ also refreshes its policy's critic snapshot here."""
         for target, source in self._targets:
             soft_update(target, source, self.config.tau)
 
-    # --- the update template ------------------------------------------------------------------
-    @final
-    def update(self, batch: Batch) -> dict[str, float]:
-        """One RL update, the same skeleton for every algorithm: its gradient steps (`update_step`)
-        and target updates (`update_targets`), together under one `precision()` context (AlgoConfig.bf16
-        then covers every algorithm without each one remembering it), then the update counter. Override
-        the hooks, not this."""
-        with self.precision():
-            metrics = self.update_step(batch)
-            self.update_targets()
-        self.num_updates += 1
+    # --- the critic ---------------------------------------------------------------------------------
+    def bellman_backup(self, batch: Batch, next_value: torch.Tensor) -> torch.Tensor:
+        """r + gamma * (1 - terminal) * next_value, the one Bellman backup of every algorithm
+        (time-outs are not terminal: they bootstrap)."""
+        return batch.rewards + self.config.gamma * (1.0 - batch.dones) * next_value
+
+    @torch.no_grad()
+    def td_target(self, batch: Batch) -> torch.Tensor:
+        """The regression target of every critic: the Bellman backup of `next_value`."""
+        return self.bellman_backup(batch, self.next_value(batch))
+
+    def critic_values(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Q of every critic on the batch, and the joint-loss dynamics term when that variant is on."""
+        if self.config.joint_loss_weight > 0:
+            q, prediction = self.critic.q_and_next(batch.observations, batch.actions)
+            return q, self.config.joint_loss_weight * self.dynamics_loss(prediction, batch)
+        return self.critic(batch.observations, batch.actions), None
+
+    def critic_loss(self, batch: Batch, q: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
+        """TD loss of the critics' `q`, summed over critics, and any metrics of its own. CQL adds its
+        conservative penalty here."""
+        target = self.td_target(batch)
+        return ((q - target) ** 2).mean(dim=1).sum(), {}
+
+    def update_critic(self, batch: Batch) -> dict[str, float]:
+        """One step of every critic on `critic_loss` (plus the joint-loss dynamics term when it is on)."""
+        q, dynamics = self.critic_values(batch)
+        loss, extra = self.critic_loss(batch, q)
+        metrics = self.critic_step(loss, dynamics)
+        metrics["charts/q_mean"] = q.mean().item()
+        return {**metrics, **extra}
+
+    def critic_step(self, loss: torch.Tensor, dynamics: torch.Tensor | None) -> dict[str, float]:
+        metrics = {"losses/critic_loss": loss.item()}
+        if dynamics is not None:
+            metrics["losses/dynamics_loss"] = dynamics.item() / (
+                self.config.joint_loss_weight * self.config.n_critics
+            )
+            loss = loss + dynamics
+        self.optimizer_step(self.critic_optimizer, loss)
         return metrics
 
-    def target_network(self, source: ModuleT) -> ModuleT:
-        """A frozen copy of `source` that `update_targets` Polyak-averages toward it (in creation
-        order). Checkpointed like any module: the critic target by the base, others via `register`."""
-        target = copy.deepcopy(source).requires_grad_(False)
-        self._targets.append((target, source))
-        return target
-
-    # --- what is checkpointed ------------------------------------------------------------------
-    def register(self, **named: nn.Module | torch.optim.Optimizer) -> None:
-        """Checkpoint these modules and optimisers under these names (state_dict keys), after the
-        critics, the actor and the critic/dynamics optimisers and in the order given. Called from
-        `build()`, so that no subclass lists its state by overriding `modules()`/`optimizers()`."""
-        for key, item in named.items():
-            if key in _BASE_STATE or key in self._extra_modules or key in self._extra_optimizers:
-                raise ValueError(f"{key!r} is already part of the state")
-            if isinstance(item, nn.Module):
-                self._extra_modules[key] = item
-            elif isinstance(item, torch.optim.Optimizer):
-                self._extra_optimizers[key] = item
-            else:
-                raise TypeError(f"{key!r}: expected an nn.Module or an Optimizer, got {type(item).__name__}")
-
-    def modules(self) -> dict[str, nn.Module]:
-        """Everything with weights, by name, for checkpoints."""
-        return {"critic": self.critic, "critic_target": self.critic_target, "actor": self.actor, **self._extra_modules}
-
-    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
-        """Every optimiser, by name, for checkpoints (and the trainer's actor learning-rate schedule)."""
-        return {
-            "critic_optimizer": self.critic_optimizer,
-            "dynamics_optimizer": self.dynamics_optimizer,
-            **self._extra_optimizers,
-        }
-
-    def precision(self) -> contextlib.AbstractContextManager[Any]:
-        """bf16 autocast when AlgoConfig.bf16 is on, else nothing."""
-        if self.config.bf16:
-            return torch.autocast(self.device.type, dtype=torch.bfloat16)
-        return contextlib.nullcontext()
+    # --- the actor and the optimiser steps ----------------------------------------------------------
+    def update_actor(self, batch: Batch) -> dict[str, float]:
+        """One step of the actor on `actor_loss`."""
+        loss, metrics = self.actor_loss(batch)
+        if self.actor_grads_only:
+            self.actor_step(loss, self.actor_optimizer)
+        else:
+            self.optimizer_step(self.actor_optimizer, loss)
+        return {"losses/actor_loss": loss.item(), **metrics}
 
     @staticmethod
     def optimizer_step(optimizer: torch.optim.Optimizer, loss: torch.Tensor) -> None:
         """One step of `optimizer` on `loss`: zero_grad, backward, step, in that order for every phase
-        (pretraining, critic, actor, value, VAE, temperatures)."""
+        (pretraining, critics, actors, V, VAE, temperatures)."""
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
@@ -184,7 +225,42 @@ class OfflineAlgorithm:
             p.grad = g
         optimizer.step()
 
-    # --- forward-dynamics pretraining ---------------------------------------------------------
+    # --- what is checkpointed -----------------------------------------------------------------------
+    def target_network(self, source: ModuleT) -> ModuleT:
+        """A frozen copy of `source` that `update_targets` Polyak-averages toward it. Checkpointed like
+        any module: the critic target by the base, others via `register`."""
+        target = copy.deepcopy(source).requires_grad_(False)
+        self._targets.append((target, source))
+        return target
+
+    def register(self, **named: nn.Module | torch.optim.Optimizer) -> None:
+        """Checkpoint these modules and optimisers under these names (state_dict keys), after the
+        critics, the actor and the critic/dynamics optimisers, in the order given. Called from
+        `build()`, so that no algorithm lists its state by overriding `modules()`/`optimizers()`."""
+        for key, item in named.items():
+            if key in _BASE_STATE or key in self._extra_modules or key in self._extra_optimizers:
+                raise ValueError(f"{key!r} is already part of the state")
+            if isinstance(item, nn.Module):
+                self._extra_modules[key] = item
+            elif isinstance(item, torch.optim.Optimizer):
+                self._extra_optimizers[key] = item
+            else:
+                raise TypeError(f"{key!r}: expected an nn.Module or an Optimizer, got {type(item).__name__}")
+
+    def modules(self) -> dict[str, nn.Module]:
+        """Everything with weights, by name, for checkpoints."""
+        base = {"critic": self.critic, "critic_target": self.critic_target, "actor": self.actor}
+        return {**base, **self._extra_modules}
+
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        """Every optimiser, by name, for checkpoints (and the trainer's actor learning-rate schedule)."""
+        return {
+            "critic_optimizer": self.critic_optimizer,
+            "dynamics_optimizer": self.dynamics_optimizer,
+            **self._extra_optimizers,
+        }
+
+    # --- forward-dynamics pretraining ---------------------------------------------------------------
     def dynamics_target(self, batch: Batch) -> torch.Tensor:
         if self.config.dynamics_target == "delta":
             return batch.next_observations - batch.observations
@@ -217,43 +293,7 @@ class OfflineAlgorithm:
         if self.phase == "train" and self.config.freeze_trunk:
             self.critic.trunk.requires_grad_(False)
 
-    def critic_values(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """Q of every critic on the batch, and the joint-loss dynamics term when that variant is on."""
-        if self.config.joint_loss_weight > 0:
-            q, prediction = self.critic.q_and_next(batch.observations, batch.actions)
-            return q, self.config.joint_loss_weight * self.dynamics_loss(prediction, batch)
-        return self.critic(batch.observations, batch.actions), None
-
-    def td_target(self, batch: Batch) -> torch.Tensor:
-        """The algorithm's regression target for every critic (computed without gradients)."""
-        raise NotImplementedError
-
-    def bellman_backup(self, batch: Batch, next_value: torch.Tensor) -> torch.Tensor:
-        """r + gamma * (1 - terminal) * next_value: the one Bellman backup of every algorithm (time-outs
-        are not terminal, so they bootstrap)."""
-        return batch.rewards + self.config.gamma * (1.0 - batch.dones) * next_value
-
-    def update_critic(self, batch: Batch) -> dict[str, float]:
-        """Regress every critic on `td_target` (plus the joint-loss dynamics term when it is on)."""
-        with torch.no_grad():
-            target = self.td_target(batch)
-        q, dynamics = self.critic_values(batch)
-        loss = ((q - target) ** 2).mean(dim=1).sum()
-        metrics = self.critic_step(loss, dynamics)
-        metrics["charts/q_mean"] = q.mean().item()
-        return metrics
-
-    def critic_step(self, loss: torch.Tensor, dynamics: torch.Tensor | None) -> dict[str, float]:
-        metrics = {"losses/critic_loss": loss.item()}
-        if dynamics is not None:
-            metrics["losses/dynamics_loss"] = dynamics.item() / (
-                self.config.joint_loss_weight * self.config.n_critics
-            )
-            loss = loss + dynamics
-        self.optimizer_step(self.critic_optimizer, loss)
-        return metrics
-
-    # --- acting and state ---------------------------------------------------------------------
+    # --- acting and state ---------------------------------------------------------------------------
     @torch.no_grad()
     def act(self, observations: torch.Tensor) -> torch.Tensor:
         """Deterministic actions for normalised observations."""

@@ -153,20 +153,18 @@ class BCQ(OfflineAlgorithm):
         self.optimizer_step(self.vae_optimizer, loss)
         return {"losses/vae_loss": loss.item(), "losses/vae_reconstruction": reconstruction_loss.item()}
 
-    @torch.no_grad()
-    def td_target(self, batch: Batch) -> torch.Tensor:
+    def next_value(self, batch: Batch) -> torch.Tensor:
+        """The best of `n_action_samples` perturbed decodings at s', by soft clipped double-Q."""
         n, b = self.config.n_action_samples, batch.rewards.shape[0]
         next_obs = batch.next_observations.repeat(n, 1)  # (n * B, d), sample-major
         next_actions = self.perturbation_target(next_obs, self.vae.decode(next_obs))
         q = self.critic_target(next_obs, next_actions)
         q = self.config.lmbda * q.min(dim=0).values + (1.0 - self.config.lmbda) * q.max(dim=0).values
-        next_q = q.reshape(n, b).max(dim=0).values
-        return self.bellman_backup(batch, next_q)
+        return q.reshape(n, b).max(dim=0).values
 
-    def update_actor(self, batch: Batch) -> dict[str, float]:
+    def actor_loss(self, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
+        """-Q_1 of the perturbed decodings: the perturbation net learns to improve on the VAE's samples."""
         with torch.no_grad():
             sampled = self.vae.decode(batch.observations)
         q = self.critic(batch.observations, self.perturbation(batch.observations, sampled))[0]
-        loss = -q.mean()
-        self.optimizer_step(self.actor_optimizer, loss)
-        return {"losses/actor_loss": loss.item()}
+        return -q.mean(), {}

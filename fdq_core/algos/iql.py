@@ -50,9 +50,9 @@ class IQL(OfflineAlgorithm):
         self.optimizer_step(self.value_optimizer, loss)
         return {"losses/value_loss": loss.item()}, advantage.detach()
 
-    def td_target(self, batch: Batch) -> torch.Tensor:
-        """r + gamma V(s'): IQL never queries Q at actions outside the dataset."""
-        return self.bellman_backup(batch, self.value(batch.next_observations))
+    def next_value(self, batch: Batch) -> torch.Tensor:
+        """V(s'): IQL never queries Q at actions outside the dataset."""
+        return self.value(batch.next_observations)
 
     def update_weighted_actor(self, batch: Batch, advantage: torch.Tensor) -> dict[str, float]:
         """AWR on dataset actions, weighted by exp(beta * advantage) of this update's value step."""

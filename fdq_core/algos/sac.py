@@ -83,28 +83,16 @@ class SAC(OfflineAlgorithm):
     def alpha(self) -> torch.Tensor:
         return self.log_alpha.detach().exp()
 
-    @torch.no_grad()
-    def soft_td_target(self, batch: Batch, next_actions: torch.Tensor, next_log_prob: torch.Tensor) -> torch.Tensor:
+    def next_value(self, batch: Batch) -> torch.Tensor:
+        """Clipped double-Q at a' ~ pi(.|s'), less alpha * log pi(a'|s') with `backup_entropy`."""
+        next_actions, next_log_prob = self.actor.sample(batch.next_observations)
         next_q = self.critic_target(batch.next_observations, next_actions).min(dim=0).values
         if self.config.backup_entropy:
             next_q = next_q - self.alpha * next_log_prob
-        return self.bellman_backup(batch, next_q)
-
-    def critic_loss(self, batch: Batch, q: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
-        """TD loss summed over critics; CQL adds its conservative penalty here."""
-        with torch.no_grad():
-            next_actions, next_log_prob = self.actor.sample(batch.next_observations)
-        target = self.soft_td_target(batch, next_actions, next_log_prob)
-        return ((q - target) ** 2).mean(dim=1).sum(), {}
-
-    def update_critic(self, batch: Batch) -> dict[str, float]:
-        q, dynamics = self.critic_values(batch)
-        loss, extra = self.critic_loss(batch, q)
-        metrics = self.critic_step(loss, dynamics)
-        metrics["charts/q_mean"] = q.mean().item()
-        return {**metrics, **extra}
+        return next_q
 
     def update_actor(self, batch: Batch) -> dict[str, float]:
+        """The actor's step, then the temperature's on the same sampled actions' log-probabilities."""
         actions, log_prob = self.actor.sample(batch.observations)
         q = self.critic(batch.observations, actions).min(dim=0).values
         actor_loss = (self.alpha * log_prob - q).mean()

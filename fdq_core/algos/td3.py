@@ -23,6 +23,7 @@ class TD3(OfflineAlgorithm):
     name = "td3"
     config_class = TD3Config
     config: TD3Config
+    actor_grads_only = True  # its actor loss runs through the critic
 
     def build(self) -> None:
         self.actor = DeterministicActor(self.obs_dim, self.act_dim, self.config.hidden_sizes).to(self.device)
@@ -46,20 +47,14 @@ class TD3(OfflineAlgorithm):
         if self.policy_update_due():
             super().update_targets()
 
-    @torch.no_grad()
-    def td_target(self, batch: Batch) -> torch.Tensor:
+    def next_value(self, batch: Batch) -> torch.Tensor:
+        """Clipped double-Q at the target actor's action plus clipped noise (target policy smoothing)."""
         noise = (torch.randn_like(batch.actions) * self.config.policy_noise).clamp(
             -self.config.noise_clip, self.config.noise_clip
         )
         next_actions = (self.actor_target(batch.next_observations) + noise).clamp(-1.0, 1.0)
-        next_q = self.critic_target(batch.next_observations, next_actions).min(dim=0).values
-        return self.bellman_backup(batch, next_q)
+        return self.critic_target(batch.next_observations, next_actions).min(dim=0).values
 
     def actor_loss(self, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
         q = self.critic(batch.observations, self.actor(batch.observations), members=1)[0]  # Q_1 only
         return -q.mean(), {}
-
-    def update_actor(self, batch: Batch) -> dict[str, float]:
-        loss, metrics = self.actor_loss(batch)
-        self.actor_step(loss, self.actor_optimizer)
-        return {"losses/actor_loss": loss.item(), **metrics}
