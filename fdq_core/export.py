@@ -21,6 +21,9 @@ METADATA_FILE = "fdq_policy.json"
 class DeployablePolicy(nn.Module):
     """obs (B, obs_dim) -> clip(actor((obs - mean) / std), low, high)."""
 
+    mean: torch.Tensor  # buffers, registered in __init__
+    std: torch.Tensor
+
     def __init__(self, actor: nn.Module, normalizer: Normalizer, low: float, high: float) -> None:
         super().__init__()
         self.actor = actor

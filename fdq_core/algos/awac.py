@@ -23,6 +23,7 @@ class AWAC(OfflineAlgorithm):
     name = "awac"
     config_class = AWACConfig
     config: AWACConfig
+    actor: GaussianActor
 
     def build(self) -> None:
         self.actor = GaussianActor(self.obs_dim, self.act_dim, self.config.hidden_sizes).to(self.device)

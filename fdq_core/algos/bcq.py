@@ -64,6 +64,8 @@ class BCQPolicy(nn.Module):
     first critic that the algorithm refreshes after every update (so pretraining leaves the policy
     untouched and the exported program carries one critic, not the ensemble)."""
 
+    latents: torch.Tensor  # buffer, registered in __init__
+
     def __init__(
         self,
         vae: ConditionalVAE,
@@ -116,6 +118,7 @@ class BCQ(OfflineAlgorithm):
     name = "bcq"
     config_class = BCQConfig
     config: BCQConfig
+    actor: BCQPolicy
 
     def build(self) -> None:
         cfg, hidden = self.config, self.config.hidden_sizes

@@ -24,6 +24,7 @@ class IQL(OfflineAlgorithm):
     name = "iql"
     config_class = IQLConfig
     config: IQLConfig
+    actor: GaussianActor
 
     def build(self) -> None:
         hidden = self.config.hidden_sizes

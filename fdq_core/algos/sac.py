@@ -65,6 +65,7 @@ class SAC(OfflineAlgorithm):
     name = "sac"
     config_class = SACConfig
     config: SACConfig
+    actor: TanhGaussianActor
 
     def build(self) -> None:
         cfg = self.config

@@ -1,0 +1,21 @@
+"""fdq_core type-checks clean: mypy with the settings of [tool.mypy] in pyproject.toml."""
+
+import importlib.util
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.mark.skipif(
+    importlib.util.find_spec("mypy") is None,
+    reason="mypy is not installed (it is pinned in requirements-dev.txt)",
+)
+def test_fdq_core_type_checks():
+    proc = subprocess.run(
+        [sys.executable, "-m", "mypy"], cwd=ROOT, capture_output=True, text=True, timeout=540
+    )
+    assert proc.returncode == 0, f"mypy found problems:\n{proc.stdout}{proc.stderr}"
