@@ -19,9 +19,12 @@ import io
 import textwrap
 import tokenize
 import typing
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
-T = TypeVar("T")
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
+T = TypeVar("T", bound="DataclassInstance")
 
 
 def field_default(f: dataclasses.Field) -> Any:
@@ -67,7 +70,8 @@ def _comments_of(klass: type) -> dict[str, str]:
     for k, (name, start, end) in enumerate(fields):
         own = [trailing[r] for r in range(start, end + 1) if r in trailing]
         if not own:  # the comment block right above the field
-            above, r = [], start - 1
+            above: list[str] = []
+            r = start - 1
             while r in alone:
                 above.insert(0, alone[r])
                 r -= 1

@@ -7,6 +7,7 @@ call ~25 us instead of ~150 us.
 
 from __future__ import annotations
 
+import functools
 import os
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -172,8 +173,8 @@ class LoadedPolicy:
         for name in order:
             fast = flat_program(self.module, name)
             if fast is not None and self._agrees(fast, name):
-                arg = self._obs_np if name == "numpy" else self._obs_t
-                self._forward = lambda fast=fast, arg=arg: fast(arg)
+                arg: Any = self._obs_np if name == "numpy" else self._obs_t
+                self._forward = functools.partial(fast, arg)
                 self.backend = name
                 break
         self.fast_path = self.backend != "module"

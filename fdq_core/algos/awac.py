@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import torch
 
-from fdq_core.algos.base import AlgoConfig, OfflineAlgorithm, make_optimizer, soft_update
+from fdq_core.algos.base import AlgoConfig, OfflineAlgorithm, make_optimizer
 from fdq_core.batch import Batch
 from fdq_core.networks import GaussianActor
 
@@ -23,22 +23,14 @@ class AWAC(OfflineAlgorithm):
     name = "awac"
     config_class = AWACConfig
     config: AWACConfig
+    actor: GaussianActor
 
     def build(self) -> None:
         self.actor = GaussianActor(self.obs_dim, self.act_dim, self.config.hidden_sizes).to(self.device)
         self.actor_optimizer = make_optimizer(
             self.actor.parameters(), self.config.actor_lr, self.config.fused_optimizer
         )
-
-    def optimizers(self):
-        return {**super().optimizers(), "actor_optimizer": self.actor_optimizer}
-
-    def update(self, batch: Batch) -> dict[str, float]:
-        metrics = self.update_critic(batch)
-        metrics.update(self.update_actor(batch))
-        soft_update(self.critic_target, self.critic, self.config.tau)
-        self.num_updates += 1
-        return metrics
+        self.register(actor_optimizer=self.actor_optimizer)
 
     def sample_actions(self, obs: torch.Tensor) -> torch.Tensor:
         """a ~ N(mu(s), sigma), clipped to the action box."""
@@ -46,12 +38,13 @@ class AWAC(OfflineAlgorithm):
         mean = self.actor(obs)
         return (mean + log_std.exp() * torch.randn_like(mean)).clamp(-1.0, 1.0)
 
-    def td_target(self, batch: Batch) -> torch.Tensor:
+    def next_value(self, batch: Batch) -> torch.Tensor:
+        """Clipped double-Q at a' ~ pi(.|s')."""
         next_actions = self.sample_actions(batch.next_observations)
-        next_q = self.critic_target(batch.next_observations, next_actions).min(dim=0).values
-        return batch.rewards + self.config.gamma * (1.0 - batch.dones) * next_q
+        return self.critic_target(batch.next_observations, next_actions).min(dim=0).values
 
-    def update_actor(self, batch: Batch) -> dict[str, float]:
+    def actor_loss(self, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
+        """Advantage-weighted log-likelihood of the dataset actions (the weights without gradients)."""
         with torch.no_grad():
             # Q(s, a_data) and V(s) ~ Q(s, a_pi) in one critic pass over the 2B rows.
             obs = batch.observations.repeat(2, 1)
@@ -60,7 +53,4 @@ class AWAC(OfflineAlgorithm):
             advantage = q - v
             weights = torch.exp(advantage / self.config.awac_lambda).clamp(max=self.config.max_weight)
         loss = -(weights * self.actor.log_prob(batch.observations, batch.actions)).mean()
-        self.actor_optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        self.actor_optimizer.step()
-        return {"losses/actor_loss": loss.item(), "charts/advantage_mean": advantage.mean().item()}
+        return loss, {"charts/advantage_mean": advantage.mean().item()}

@@ -10,14 +10,13 @@ The VAE and perturbation nets use `hidden_sizes` like the critics (BCQ's paper u
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
 from torch import nn
 
-from fdq_core.algos.base import AlgoConfig, OfflineAlgorithm, make_optimizer, soft_update
+from fdq_core.algos.base import AlgoConfig, OfflineAlgorithm, make_optimizer
 from fdq_core.batch import Batch
 from fdq_core.networks import EnsembleMLP, SharedQNetwork
 
@@ -64,6 +63,8 @@ class BCQPolicy(nn.Module):
     latent set. Shares the VAE and perturbation actor with the algorithm; holds a snapshot of the
     first critic that the algorithm refreshes after every update (so pretraining leaves the policy
     untouched and the exported program carries one critic, not the ensemble)."""
+
+    latents: torch.Tensor  # buffer, registered in __init__
 
     def __init__(
         self,
@@ -117,62 +118,56 @@ class BCQ(OfflineAlgorithm):
     name = "bcq"
     config_class = BCQConfig
     config: BCQConfig
+    actor: BCQPolicy
 
     def build(self) -> None:
         cfg, hidden = self.config, self.config.hidden_sizes
         self.vae = ConditionalVAE(self.obs_dim, self.act_dim, hidden).to(self.device)
         self.perturbation = PerturbationActor(self.obs_dim, self.act_dim, hidden, cfg.phi).to(self.device)
-        self.perturbation_target = copy.deepcopy(self.perturbation).requires_grad_(False)
+        self.perturbation_target = self.target_network(self.perturbation)
         self.actor = BCQPolicy(self.vae, self.perturbation, self.critic, hidden, cfg.policy_samples)
         self.vae_optimizer = make_optimizer(self.vae.parameters(), cfg.vae_lr, cfg.fused_optimizer)
         self.actor_optimizer = make_optimizer(self.perturbation.parameters(), cfg.actor_lr, cfg.fused_optimizer)
-
-    def modules(self):
-        return {**super().modules(), "perturbation_target": self.perturbation_target}
-
-    def optimizers(self):
-        return {**super().optimizers(), "vae_optimizer": self.vae_optimizer, "actor_optimizer": self.actor_optimizer}
+        self.register(
+            perturbation_target=self.perturbation_target,  # the VAE and perturbation net are in the actor
+            vae_optimizer=self.vae_optimizer,
+            actor_optimizer=self.actor_optimizer,
+        )
 
     def start_training(self) -> None:
         super().start_training()
         self.actor.sync_critic(self.critic)  # act with the pretrained critic from the first step
 
-    def update(self, batch: Batch) -> dict[str, float]:
+    def update_step(self, batch: Batch) -> dict[str, float]:
+        """The VAE's step, then the critics' and the perturbation actor's."""
         metrics = self.update_vae(batch)
-        metrics.update(self.update_critic(batch))
-        metrics.update(self.update_actor(batch))
-        soft_update(self.critic_target, self.critic, self.config.tau)
-        soft_update(self.perturbation_target, self.perturbation, self.config.tau)
-        self.actor.sync_critic(self.critic)
-        self.num_updates += 1
+        metrics.update(super().update_step(batch))
         return metrics
+
+    def update_targets(self) -> None:
+        super().update_targets()
+        self.actor.sync_critic(self.critic)  # the deployed policy acts with the updated critic
 
     def update_vae(self, batch: Batch) -> dict[str, float]:
         reconstruction, mean, std = self.vae(batch.observations, batch.actions)
         reconstruction_loss = ((reconstruction - batch.actions) ** 2).mean()
         kl = -0.5 * (1.0 + torch.log(std**2) - mean**2 - std**2).mean()
         loss = reconstruction_loss + self.config.kl_weight * kl
-        self.vae_optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        self.vae_optimizer.step()
+        self.optimizer_step(self.vae_optimizer, loss)
         return {"losses/vae_loss": loss.item(), "losses/vae_reconstruction": reconstruction_loss.item()}
 
-    @torch.no_grad()
-    def td_target(self, batch: Batch) -> torch.Tensor:
+    def next_value(self, batch: Batch) -> torch.Tensor:
+        """The best of `n_action_samples` perturbed decodings at s', by soft clipped double-Q."""
         n, b = self.config.n_action_samples, batch.rewards.shape[0]
         next_obs = batch.next_observations.repeat(n, 1)  # (n * B, d), sample-major
         next_actions = self.perturbation_target(next_obs, self.vae.decode(next_obs))
         q = self.critic_target(next_obs, next_actions)
         q = self.config.lmbda * q.min(dim=0).values + (1.0 - self.config.lmbda) * q.max(dim=0).values
-        next_q = q.reshape(n, b).max(dim=0).values
-        return batch.rewards + self.config.gamma * (1.0 - batch.dones) * next_q
+        return q.reshape(n, b).max(dim=0).values
 
-    def update_actor(self, batch: Batch) -> dict[str, float]:
+    def actor_loss(self, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
+        """-Q_1 of the perturbed decodings: the perturbation net learns to improve on the VAE's samples."""
         with torch.no_grad():
             sampled = self.vae.decode(batch.observations)
         q = self.critic(batch.observations, self.perturbation(batch.observations, sampled))[0]
-        loss = -q.mean()
-        self.actor_optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        self.actor_optimizer.step()
-        return {"losses/actor_loss": loss.item()}
+        return -q.mean(), {}

@@ -45,12 +45,9 @@ class CQL(SAC):
         self.alpha_prime_optimizer = make_optimizer(
             [self.log_alpha_prime], self.config.alpha_prime_lr, self.config.fused_optimizer
         )
-
-    def modules(self):
-        return {**super().modules(), "alpha_prime": nn.ParameterList([self.log_alpha_prime])}
-
-    def optimizers(self):
-        return {**super().optimizers(), "alpha_prime_optimizer": self.alpha_prime_optimizer}
+        self.register(
+            alpha_prime=nn.ParameterList([self.log_alpha_prime]), alpha_prime_optimizer=self.alpha_prime_optimizer
+        )
 
     @torch.no_grad()
     def penalty_actions(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
@@ -85,9 +82,7 @@ class CQL(SAC):
             cfg = self.config
             alpha_prime = self.log_alpha_prime.exp().clamp(0.0, cfg.alpha_prime_max)
             alpha_prime_loss = -(alpha_prime * cfg.cql_alpha * (gap.detach() - cfg.target_action_gap)).mean()
-            self.alpha_prime_optimizer.zero_grad(set_to_none=True)
-            alpha_prime_loss.backward()
-            self.alpha_prime_optimizer.step()
+            self.optimizer_step(self.alpha_prime_optimizer, alpha_prime_loss)
             penalty = (alpha_prime.detach() * cfg.cql_alpha * (gap - cfg.target_action_gap)).sum()
             metrics["charts/alpha_prime"] = alpha_prime.item()
         else:

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import torch
 
-from fdq_core.algos.base import AlgoConfig, OfflineAlgorithm, make_optimizer, soft_update
+from fdq_core.algos.base import AlgoConfig, OfflineAlgorithm, make_optimizer
 from fdq_core.batch import Batch
 from fdq_core.networks import GaussianActor, ValueNetwork
 
@@ -24,6 +24,7 @@ class IQL(OfflineAlgorithm):
     name = "iql"
     config_class = IQLConfig
     config: IQLConfig
+    actor: GaussianActor
 
     def build(self) -> None:
         hidden = self.config.hidden_sizes
@@ -32,23 +33,13 @@ class IQL(OfflineAlgorithm):
         self.value = ValueNetwork(self.obs_dim, hidden).to(self.device)
         self.actor_optimizer = make_optimizer(self.actor.parameters(), self.config.actor_lr, fused)
         self.value_optimizer = make_optimizer(self.value.parameters(), self.config.value_lr, fused)
+        self.register(value=self.value, actor_optimizer=self.actor_optimizer, value_optimizer=self.value_optimizer)
 
-    def modules(self):
-        return {**super().modules(), "value": self.value}
-
-    def optimizers(self):
-        return {
-            **super().optimizers(),
-            "actor_optimizer": self.actor_optimizer,
-            "value_optimizer": self.value_optimizer,
-        }
-
-    def update(self, batch: Batch) -> dict[str, float]:
+    def update_step(self, batch: Batch) -> dict[str, float]:
+        """V's expectile step first: its advantages Q_target(s, a) - V(s) weight the actor's regression."""
         metrics, advantage = self.update_value(batch)
         metrics.update(self.update_critic(batch))
-        soft_update(self.critic_target, self.critic, self.config.tau)
-        metrics.update(self.update_actor(batch, advantage))
-        self.num_updates += 1
+        metrics.update(self.update_weighted_actor(batch, advantage))
         return metrics
 
     def update_value(self, batch: Batch) -> tuple[dict[str, float], torch.Tensor]:
@@ -57,19 +48,16 @@ class IQL(OfflineAlgorithm):
         advantage = target_q - self.value(batch.observations)
         weight = torch.abs(self.config.expectile - (advantage < 0).float())
         loss = (weight * advantage**2).mean()
-        self.value_optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        self.value_optimizer.step()
+        self.optimizer_step(self.value_optimizer, loss)
         return {"losses/value_loss": loss.item()}, advantage.detach()
 
-    def td_target(self, batch: Batch) -> torch.Tensor:
-        """r + gamma V(s'): IQL never queries Q at actions outside the dataset."""
-        return batch.rewards + self.config.gamma * (1.0 - batch.dones) * self.value(batch.next_observations)
+    def next_value(self, batch: Batch) -> torch.Tensor:
+        """V(s'): IQL never queries Q at actions outside the dataset."""
+        return self.value(batch.next_observations)
 
-    def update_actor(self, batch: Batch, advantage: torch.Tensor) -> dict[str, float]:
+    def update_weighted_actor(self, batch: Batch, advantage: torch.Tensor) -> dict[str, float]:
+        """AWR on dataset actions, weighted by exp(beta * advantage) of this update's value step."""
         weights = torch.exp(self.config.temperature * advantage).clamp(max=self.config.max_weight)
         loss = -(weights * self.actor.log_prob(batch.observations, batch.actions)).mean()
-        self.actor_optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        self.actor_optimizer.step()
+        self.optimizer_step(self.actor_optimizer, loss)
         return {"losses/actor_loss": loss.item()}

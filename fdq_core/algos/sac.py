@@ -15,7 +15,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from fdq_core.algos.base import AlgoConfig, OfflineAlgorithm, make_optimizer, soft_update
+from fdq_core.algos.base import AlgoConfig, OfflineAlgorithm, make_optimizer
 from fdq_core.batch import Batch
 from fdq_core.networks import EnsembleMLP
 
@@ -65,6 +65,7 @@ class SAC(OfflineAlgorithm):
     name = "sac"
     config_class = SACConfig
     config: SACConfig
+    actor: TanhGaussianActor
 
     def build(self) -> None:
         cfg = self.config
@@ -73,60 +74,32 @@ class SAC(OfflineAlgorithm):
         self.log_alpha = nn.Parameter(torch.tensor(math.log(cfg.init_temperature), device=self.device))
         self.temperature_optimizer = make_optimizer([self.log_alpha], cfg.temperature_lr, cfg.fused_optimizer)
         self.target_entropy = -float(self.act_dim) if cfg.target_entropy is None else cfg.target_entropy
-
-    def modules(self):
-        return {**super().modules(), "temperature": nn.ParameterList([self.log_alpha])}
-
-    def optimizers(self):
-        return {
-            **super().optimizers(),
-            "actor_optimizer": self.actor_optimizer,
-            "temperature_optimizer": self.temperature_optimizer,
-        }
+        self.register(
+            temperature=nn.ParameterList([self.log_alpha]),  # log(alpha) itself, checkpointed as a module
+            actor_optimizer=self.actor_optimizer,
+            temperature_optimizer=self.temperature_optimizer,
+        )
 
     @property
     def alpha(self) -> torch.Tensor:
         return self.log_alpha.detach().exp()
 
-    def update(self, batch: Batch) -> dict[str, float]:
-        metrics = self.update_critic(batch)
-        metrics.update(self.update_actor(batch))
-        soft_update(self.critic_target, self.critic, self.config.tau)
-        self.num_updates += 1
-        return metrics
-
-    @torch.no_grad()
-    def soft_td_target(self, batch: Batch, next_actions: torch.Tensor, next_log_prob: torch.Tensor) -> torch.Tensor:
+    def next_value(self, batch: Batch) -> torch.Tensor:
+        """Clipped double-Q at a' ~ pi(.|s'), less alpha * log pi(a'|s') with `backup_entropy`."""
+        next_actions, next_log_prob = self.actor.sample(batch.next_observations)
         next_q = self.critic_target(batch.next_observations, next_actions).min(dim=0).values
         if self.config.backup_entropy:
             next_q = next_q - self.alpha * next_log_prob
-        return batch.rewards + self.config.gamma * (1.0 - batch.dones) * next_q
-
-    def critic_loss(self, batch: Batch, q: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
-        """TD loss summed over critics; CQL adds its conservative penalty here."""
-        with torch.no_grad():
-            next_actions, next_log_prob = self.actor.sample(batch.next_observations)
-        target = self.soft_td_target(batch, next_actions, next_log_prob)
-        return ((q - target) ** 2).mean(dim=1).sum(), {}
-
-    def update_critic(self, batch: Batch) -> dict[str, float]:
-        q, dynamics = self.critic_values(batch)
-        loss, extra = self.critic_loss(batch, q)
-        metrics = self.critic_step(loss, dynamics)
-        metrics["charts/q_mean"] = q.mean().item()
-        return {**metrics, **extra}
+        return next_q
 
     def update_actor(self, batch: Batch) -> dict[str, float]:
+        """The actor's step, then the temperature's on the same sampled actions' log-probabilities."""
         actions, log_prob = self.actor.sample(batch.observations)
         q = self.critic(batch.observations, actions).min(dim=0).values
         actor_loss = (self.alpha * log_prob - q).mean()
-        self.actor_optimizer.zero_grad(set_to_none=True)
-        actor_loss.backward()
-        self.actor_optimizer.step()
+        self.optimizer_step(self.actor_optimizer, actor_loss)
         temperature_loss = -(self.log_alpha * (log_prob.detach() + self.target_entropy)).mean()
-        self.temperature_optimizer.zero_grad(set_to_none=True)
-        temperature_loss.backward()
-        self.temperature_optimizer.step()
+        self.optimizer_step(self.temperature_optimizer, temperature_loss)
         return {
             "losses/actor_loss": actor_loss.item(),
             "losses/temperature_loss": temperature_loss.item(),

@@ -3,12 +3,11 @@ delayed actor and target updates. TD3+BC changes only the actor loss."""
 
 from __future__ import annotations
 
-import copy
 from dataclasses import dataclass
 
 import torch
 
-from fdq_core.algos.base import AlgoConfig, OfflineAlgorithm, make_optimizer, soft_update
+from fdq_core.algos.base import AlgoConfig, OfflineAlgorithm, make_optimizer
 from fdq_core.batch import Batch
 from fdq_core.networks import DeterministicActor
 
@@ -24,43 +23,38 @@ class TD3(OfflineAlgorithm):
     name = "td3"
     config_class = TD3Config
     config: TD3Config
+    actor_grads_only = True  # its actor loss runs through the critic
 
     def build(self) -> None:
         self.actor = DeterministicActor(self.obs_dim, self.act_dim, self.config.hidden_sizes).to(self.device)
-        self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
+        self.actor_target = self.target_network(self.actor)
         self.actor_optimizer = make_optimizer(
             self.actor.parameters(), self.config.actor_lr, self.config.fused_optimizer
         )
+        self.register(actor_target=self.actor_target, actor_optimizer=self.actor_optimizer)
 
-    def modules(self):
-        return {**super().modules(), "actor_target": self.actor_target}
+    def policy_update_due(self) -> bool:
+        """Whether this update also steps the actor and the targets: every `policy_freq`-th (delayed)."""
+        return self.num_updates % self.config.policy_freq == 0
 
-    def optimizers(self):
-        return {**super().optimizers(), "actor_optimizer": self.actor_optimizer}
-
-    def update(self, batch: Batch) -> dict[str, float]:
+    def update_step(self, batch: Batch) -> dict[str, float]:
         metrics = self.update_critic(batch)
-        if self.num_updates % self.config.policy_freq == 0:
+        if self.policy_update_due():
             metrics.update(self.update_actor(batch))
-            soft_update(self.critic_target, self.critic, self.config.tau)
-            soft_update(self.actor_target, self.actor, self.config.tau)
-        self.num_updates += 1
         return metrics
 
-    @torch.no_grad()
-    def td_target(self, batch: Batch) -> torch.Tensor:
+    def update_targets(self) -> None:
+        if self.policy_update_due():
+            super().update_targets()
+
+    def next_value(self, batch: Batch) -> torch.Tensor:
+        """Clipped double-Q at the target actor's action plus clipped noise (target policy smoothing)."""
         noise = (torch.randn_like(batch.actions) * self.config.policy_noise).clamp(
             -self.config.noise_clip, self.config.noise_clip
         )
         next_actions = (self.actor_target(batch.next_observations) + noise).clamp(-1.0, 1.0)
-        next_q = self.critic_target(batch.next_observations, next_actions).min(dim=0).values
-        return batch.rewards + self.config.gamma * (1.0 - batch.dones) * next_q
+        return self.critic_target(batch.next_observations, next_actions).min(dim=0).values
 
     def actor_loss(self, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
         q = self.critic(batch.observations, self.actor(batch.observations), members=1)[0]  # Q_1 only
         return -q.mean(), {}
-
-    def update_actor(self, batch: Batch) -> dict[str, float]:
-        loss, metrics = self.actor_loss(batch)
-        self.actor_step(loss, self.actor_optimizer)
-        return {"losses/actor_loss": loss.item(), **metrics}

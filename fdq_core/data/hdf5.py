@@ -178,9 +178,12 @@ class DatasetWriter:
             self._write(final=True)
             own = {"fdq_format_version": FORMAT_VERSION, "obs_dim": self.obs_dim, "act_dim": self.act_dim,
                    "num_transitions": self._written}
+            file = self._file
+            if file is None:
+                raise ValueError("the writer was aborted")
             for key, value in {**attrs, **own}.items():
-                self._file.attrs[key] = encode_attr(key, value)
-            self._file.close()
+                file.attrs[key] = encode_attr(key, value)
+            file.close()
             publish(self.tmp_path, self.path)
         except (OSError, ValueError, TypeError) as err:
             self.abort()
