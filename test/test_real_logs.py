@@ -155,3 +155,82 @@ def test_a_step_never_uses_a_message_from_after_it(tmp_path):
             used_future += future == cube
     assert late >= 5  # the bag has such steps (else this test could not fail)
     assert used_future == 0
+
+
+class _RecordingPolicy:
+    """Stands in for a loaded policy: the policy node writes observations into `obs`."""
+
+    path, backend = "stub", "stub"
+
+    def __init__(self, spec):
+        self.metadata = {"obs_dim": spec.obs_dim, "act_dim": spec.act_dim, "feature_names": spec.feature_names}
+        self.obs = np.zeros(spec.obs_dim, dtype=np.float32)
+        self.action = np.zeros(spec.act_dim)
+
+    def infer(self):
+        return self.action
+
+
+def test_the_policy_node_assembles_the_converters_observations_bit_for_bit(tmp_path, ros_context):
+    """Deployment parity: the bag's messages delivered to the policy node in the order a live node
+    would receive them (each at its stamp + the topic's declared delay) leave, at every converted
+    step, exactly the converter's observation in the policy's input buffer."""
+    from rclpy.parameter import Parameter
+    from rosbags.highlevel import AnyReader
+
+    from fdq_ros.nodes.policy import PolicyNode
+
+    gt = rb.write_robot_bag(tmp_path / "cell", episodes=6, seed=3, sensor_lead_s=0.2)
+    spec = cell_spec()
+    convert_bags(gt.bags, spec, tmp_path / "cell.hdf5")
+    data = read(tmp_path / "cell.hdf5")
+    converted = dict(zip(data["stamps_ns"].tolist(), data["observations"], strict=True))
+
+    policy = _RecordingPolicy(spec)
+    node = PolicyNode(spec, policy=policy, context=ros_context, parameter_overrides=[
+        Parameter("mode", value="timer"), Parameter("diagnostics_period_s", value=0.0)])
+    try:
+        deliver = {s.topic_name: s.callback for s in node.subscriptions}
+        events = []
+        with AnyReader(gt.bags) as reader:
+            for conn, _log, raw in reader.messages():
+                if conn.topic not in deliver and conn.topic != spec.command.topic:
+                    continue
+                msg = reader.deserialize(raw, conn.msgtype)
+                stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+                arrives = stamp + round(spec.timing(conn.topic).delay_s * 1e9)
+                events.append((arrives, conn.topic != spec.command.topic, conn.topic, msg))
+        events.sort(key=lambda e: (e[0], not e[1]))  # at equal times a message arrives before the step
+        checked = 0
+        for t, is_obs, topic, msg in events:
+            if is_obs:
+                deliver[topic](msg)
+            elif t in converted:
+                np.testing.assert_array_equal(policy.obs, converted[t])
+                checked += 1
+        assert checked == len(converted) > 0
+        assert node.counts["skipped_observations"] == 0
+    finally:
+        node.destroy_node()
+
+
+def test_the_policy_node_watchdog_uses_each_topics_hold_window(ros_context):
+    """Live, a held input older than its max_age_s is stale (the converter would drop that step);
+    topics the spec gives no window keep the node's stale_timeout_s."""
+    from rclpy.parameter import Parameter
+
+    from fdq_ros.nodes.policy import PolicyNode
+
+    spec = cell_spec()
+    node = PolicyNode(spec, policy=_RecordingPolicy(spec), context=ros_context, parameter_overrides=[
+        Parameter("mode", value="timer"), Parameter("diagnostics_period_s", value=0.0)])
+    try:
+        assert node.max_age_s == {"/eef_pose": 0.06, "/joint_states": 0.06, "/vision/cube_pose": 0.25}
+        node._have = len(node.topics)
+        node._recv = {"/eef_pose": 10.0, "/joint_states": 10.0, "/vision/cube_pose": 9.9}
+        assert node.stale_topics(10.05) == []
+        assert node.stale_topics(10.12) == ["/eef_pose", "/joint_states"]  # the camera's 0.22 s is held
+        node._recv = {"/eef_pose": 10.3, "/joint_states": 10.3, "/vision/cube_pose": 10.0}
+        assert node.stale_topics(10.3) == ["/vision/cube_pose"]
+    finally:
+        node.destroy_node()

@@ -35,7 +35,7 @@ from fdq_ros.nodes.runtime import run_node
 from fdq_ros.spec import codec as cv
 from fdq_ros.spec.contract import check_policy_matches_spec, spec_from_metadata
 from fdq_ros.spec.extractor import topic_reader
-from fdq_ros.spec.task_spec import TaskSpec, TaskSpecError, load_task_spec
+from fdq_ros.spec.task_spec import TaskSpec, TaskSpecError, has_header, load_task_spec
 
 DIAGNOSTICS_TOPIC = "/diagnostics"
 MODES = ("lockstep", "timer")
@@ -117,6 +117,11 @@ class PolicyNode(Node):
         self._build_command = cv.CommandBuilder(spec, reuse=True)
         self._stamp = {t: -1 for t in self.topics}  # header stamp of the latest valid message per topic
         self._recv = {t: 0.0 for t in self.topics}  # monotonic receive time of it
+        # The converter's hold window per topic (alignment.topics.<topic>.max_age_s) where the spec sets
+        # one: a held input older than that live is stale, as the converter would drop that step.
+        # Elsewhere the node's own stale_timeout_s.
+        self.max_age_s = {t: spec.alignment.topics[t].max_age_s if t in spec.alignment.topics
+                          else self.stale_timeout_s for t in self.topics}
         self._have = 0  # topics with at least one valid message
         self._last_answered = -1
         self._last_obs_time: float | None = None
@@ -161,6 +166,7 @@ class PolicyNode(Node):
         lockstep = self.mode == "lockstep"
         stamps = self._stamp
         n_topics = len(self.topics)
+        stamped = has_header(self.spec.observation_topics[topic])
 
         def on_message(msg: Any) -> None:
             self.counts["observations"] += 1
@@ -174,8 +180,11 @@ class PolicyNode(Node):
                     self._skip("skipped_nonfinite", f"{topic}: NaN/inf in observation {list(values)}")
                     return
             obs[dest] = values
-            st = msg.header.stamp
-            stamp = st.sec * 1_000_000_000 + st.nanosec
+            if stamped:
+                st = msg.header.stamp
+                stamp = st.sec * 1_000_000_000 + st.nanosec
+            else:  # an unstamped type: its receive time on the node's clock
+                stamp = self.get_clock().now().nanoseconds
             if stamps[topic] < 0:
                 self._have += 1
             stamps[topic] = stamp
@@ -231,17 +240,24 @@ class PolicyNode(Node):
             return None
         return now - min(self._recv.values())
 
+    def stale_topics(self, now: float) -> list[str]:
+        """Timer mode: the topics whose latest message is older than their hold window (max_age_s)."""
+        if self.mode == "lockstep" or self._have < len(self.topics):
+            return []
+        return [t for t in self.topics if now - self._recv[t] > self.max_age_s[t]]
+
     def _check_stale(self, now: float) -> bool:
         age = self._obs_age(now)
         if age is None:
             return False  # nothing received yet: waiting, not stale
-        if age > self.stale_timeout_s:
+        if (age > self.stale_timeout_s) if self.mode == "lockstep" else bool(self.stale_topics(now)):
             if not self.stale:
                 self.stale = True
                 self._stale_since = now
                 self.counts["stale_periods"] += 1
                 what = "publishing the safe command" if self.on_stale == "safe_command" else "stopped commanding"
-                self.get_logger().warning(f"observations stale ({age:.2f} s > {self.stale_timeout_s:g} s): {what}")
+                late = ", ".join(self.stale_topics(now)) or f"{age:.2f} s > {self.stale_timeout_s:g} s"
+                self.get_logger().warning(f"observations stale ({late}): {what}")
             return True
         if self.stale:
             self._leave_stale()
