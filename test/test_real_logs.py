@@ -111,6 +111,14 @@ def test_a_real_cells_bag_converts_almost_whole_and_equal_to_the_truth(tmp_path,
     # Every success is a written terminal although the logger stopped at it (no next observation).
     assert int(data["terminals"].sum()) == sum(gt.successes) == report.successes
     assert int(data["timeouts"].sum()) == len(gt.successes) - sum(gt.successes)
+    # The report's synchronisation figures: ages within each hold window; the 10 Hz camera feeding a
+    # 20 Hz controller holds the previous frame at about every other step.
+    sync = report.bags[0].sync
+    assert set(sync) == {"/eef_pose", "/joint_states", "/vision/cube_pose"}
+    assert all(s["steps"] == report.steps for s in sync.values())
+    assert sync["/joint_states"]["age_ms_max"] <= 60 and sync["/vision/cube_pose"]["age_ms_max"] <= 250
+    assert 30 <= sync["/vision/cube_pose"]["age_ms_median"] <= 130
+    assert 0.4 * report.steps <= sync["/vision/cube_pose"]["held_steps"] <= 0.6 * report.steps
 
 
 def test_without_a_lead_only_the_first_steps_of_an_episode_wait_for_the_camera(tmp_path):

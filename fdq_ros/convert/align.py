@@ -19,6 +19,7 @@ episode starts, whichever is first) with the same tolerance rule.
 from __future__ import annotations
 
 import math
+from array import array
 from bisect import bisect_right, insort
 from collections import deque
 from dataclasses import dataclass, field
@@ -139,6 +140,11 @@ class StepAligner:
             [config.tolerance_ns] * len(self.features)
         self._oldest_needed = max([config.tolerance_ns, *self.max_age])
         self.gap_ns = config.gap_ns if config.gap_ns is not None else config.period_ns + config.tolerance_ns
+        # Synchronisation figures per observation topic, over the steps: the age of the held sample
+        # (ns) and how often a step held the same sample as the step before (a slower topic).
+        self.ages = [array("q") for _ in self.features]
+        self.held = [0] * len(self.features)
+        self._last_sample: list[tuple[int, int]] = [(-1, -1)] * len(self.features)
         # A held episode index never moves past a step within its episode: waiting for it would only
         # delay every step by the settle window, so it is not a stream the resolution waits on.
         required = [*self.features, self.success] + ([] if config.episode_held else [self.episode])
@@ -240,11 +246,17 @@ class StepAligner:
     def _sample_obs(self, t: int, since: int | None) -> tuple[Values | None, str | None]:
         parts = []
         fresh = since is None
-        for buf, max_age in zip(self.features, self.max_age, strict=True):
+        step = since is None  # a step's observation (not a segment's closing one): counted
+        for k, (buf, max_age) in enumerate(zip(self.features, self.max_age, strict=True)):
             j = buf.at_or_before(t)
             if j < 0:
                 return None, f"missing:{buf.name}"
             stamp = buf.stamps[j]
+            if step:
+                self.ages[k].append(t - stamp)
+                if self._last_sample[k] == (stamp, id(buf.values[j])):
+                    self.held[k] += 1
+                self._last_sample[k] = (stamp, id(buf.values[j]))
             if t - stamp > max_age:
                 return None, f"stale:{buf.name}"
             if since is not None and stamp > since:
@@ -352,6 +364,19 @@ class StepAligner:
             keep = min(keep, self.last_t - self._oldest_needed - 1)  # the segment end needs these
         for buf in [*self.features, self.reward, self.success, self.episode, self.command]:
             buf.prune_before(keep)
+
+    def sync_figures(self) -> dict[str, dict[str, float | int]]:
+        """Per observation topic: steps sampled, age of the held sample at them (median, p95, max, in
+        ms), and steps that held the previous step's sample."""
+        out: dict[str, dict[str, float | int]] = {}
+        for buf, ages, held in zip(self.features, self.ages, self.held, strict=True):
+            if not ages:
+                continue
+            a = sorted(ages)
+            out[buf.name] = {"steps": len(a), "age_ms_median": a[len(a) // 2] / 1e6,
+                             "age_ms_p95": a[min(len(a) - 1, int(0.95 * len(a)))] / 1e6,
+                             "age_ms_max": a[-1] / 1e6, "held_steps": held}
+        return out
 
     def out_of_order_counts(self) -> dict[str, int]:
         counts = {}

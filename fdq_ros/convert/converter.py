@@ -424,6 +424,7 @@ def _convert_one(  # one bag through reader -> aligner -> labeler -> writer; ret
                 )
             bag_report.warnings.extend(integrity)
     bag_report.out_of_order = aligner.out_of_order_counts()
+    bag_report.sync = aligner.sync_figures()
     bag_report.late_commands = aligner.late_commands
     bag_report.duplicate_commands = aligner.duplicate_commands
     bag_report.steps = aligner.steps

@@ -26,6 +26,7 @@ class BagReport:
     late_commands: int = 0
     duplicate_commands: int = 0
     out_of_order: dict[str, int] = field(default_factory=dict)
+    sync: dict[str, dict[str, Any]] = field(default_factory=dict)  # per observation topic (StepAligner.sync_figures)
     invalid: dict[str, int] = field(default_factory=dict)
     first_errors: list[str] = field(default_factory=list)
     salvage: dict[str, Any] | None = None
@@ -100,6 +101,10 @@ class ConversionReport:
                 lines.append(f"    {topic:<28} {c['type']:<30} read {c['read']} / {expected}")
             if bag.out_of_order:
                 lines.append(f"    stamps out of order: {bag.out_of_order}")
+            for topic, s in bag.sync.items():
+                lines.append(f"    hold {topic:<24} age at the steps {s['age_ms_median']:.1f} / {s['age_ms_p95']:.1f} / "
+                             f"{s['age_ms_max']:.1f} ms (median / p95 / max), the previous sample held at "
+                             f"{s['held_steps']} of {s['steps']} steps")
             if bag.invalid:
                 lines.append(f"    invalid messages: {bag.invalid}; first errors: {bag.first_errors[:3]}")
             if bag.salvage:
