@@ -12,9 +12,8 @@ import pytest
 import robot_bags as rb
 import yaml
 
-from fdq_ros.convert.converter import ConvertError, convert_bags
 from fdq_ros.convert.inspect import PLACEHOLDER_TOPIC, inspect_bags, main
-from fdq_ros.spec.task_spec import load_task_spec, parse_task_spec
+from fdq_ros.spec.task_spec import TopicTiming, load_task_spec, parse_task_spec
 
 
 @pytest.fixture(scope="module")
@@ -122,7 +121,7 @@ def test_alignment_preview_counts_stale_samples(single):
     assert stale["/vision/cube_pose"] > 0.4  # 10 Hz: up to 100 ms old
 
 
-def test_draft_spec_parses_and_marks_what_it_cannot_say(single, tmp_path):
+def test_draft_spec_parses_and_marks_its_guesses(single, tmp_path):
     _gt, s = single
     text = s.draft_spec()
     spec = parse_task_spec(yaml.safe_load(text), source="draft")
@@ -135,21 +134,27 @@ def test_draft_spec_parses_and_marks_what_it_cannot_say(single, tmp_path):
     assert spec.obs_dim == 3 + 4 + 9 + 9 + 3 + 4
     js = spec.observation[2]
     assert js.fields[7] == "position[7]" and js.names == tuple(rb.JOINT_NAMES)
-    # unstamped success / episode: comments, and a placeholder the converter will refuse
-    assert spec.success.topic == spec.episode.topic == PLACEHOLDER_TOPIC
+    # unstamped success / episode: real signals, placed by receive time; no placeholder left
+    assert (spec.success.topic, spec.success.type, spec.success.field) == ("/success", "std_msgs/msg/Bool", "data")
+    assert (spec.episode.topic, spec.episode.type, spec.episode.field) == ("/episode", "std_msgs/msg/UInt32", "data")
+    assert spec.episode_held  # 6 messages for 263 commands: once per episode
     assert spec.reward.source == "success"
-    assert "# NOTE: success (GUESS: by its name) is /success, std_msgs/msg/Bool" in text
-    assert "# NOTE: episode (GUESS: by its name) is /episode, std_msgs/msg/UInt32" in text
-    assert "no per-topic tolerance" in text  # the 10 Hz vision topic
+    assert PLACEHOLDER_TOPIC not in text and "# NOTE:" not in text
+    # per-topic timing from what was measured: jitter -> 1.2 periods; 10 Hz, drops, 30 ms late ->
+    # 2.5 of its periods from stamp + p95 latency; the flag logged ~3 ms after its tick -> 10 ms back
+    topics = spec.alignment.topics
+    assert topics["/joint_states"] == topics["/eef_pose"] == TopicTiming("header", 0.06, 0.0)
+    assert topics["/vision/cube_pose"] == TopicTiming("header", 0.25, 0.032)
+    assert topics["/success"] == TopicTiming("log", 0.025, -0.01)
+    assert "/episode" not in topics  # logged 10 ms before the episode's first tick: as is
+    assert "hold up to 250 ms (5.0 control periods), count from stamp + 32 ms" in text
+    assert "# /success: GUESS: no header stamp, logged 3." in text
+    assert "published once per episode, held until it changes (GUESS)" in text
     assert "control_rate_hz: 20.0   # GUESS" in text
     # every non-comment key is schema: nothing invented
     path = tmp_path / "draft.yaml"
     path.write_text(text)
     assert load_task_spec(path).fingerprint() == spec.fingerprint()
-    # the placeholder makes the converter stop with a clear message, never convert garbage
-    with pytest.raises(ConvertError, match=r"needs topic\(s\) \['/REPLACE_ME/task_state'\]"):
-        convert_bags(_gt.bags, path, tmp_path / "x.hdf5")
-    assert not (tmp_path / "x.hdf5").exists()
 
 
 def test_draft_uses_stamped_signals_when_the_bag_has_them(tmp_path):

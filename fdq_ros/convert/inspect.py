@@ -14,9 +14,15 @@ bag its duration and message count; for several bags the same per bag plus total
 `--spec-out` writes a draft task spec (docs/task_spec.md) that `load_task_spec` accepts: the
 control rate from the command-like topic (or `--command TOPIC`), observation features for
 JointState (position, velocity), PoseStamped (position, orientation) and Vector3Stamped topics,
-reward / success / episode signals where the bag has stamped ones, and YAML comments marking every
-guess and everything the current schema cannot express (unstamped topics, slow topics). It is a
-draft: read it, fix it, then convert.
+and per observation topic, where the default tolerance would drop steps, an `alignment.topics`
+entry from what was measured: `max_age_s` covering its period, jitter (its own and the
+command's) and drop holes, `delay_s` its p95 stamp-to-receive latency when that is over LATE_MS.
+Reward / success / episode signals: stamped JointState entries by name, or std_msgs scalars
+without header (placed by receive time, with a negative `delay_s` when a flag is logged just
+after the tick it reports; an episode index published once per episode `held`); without an
+episode topic `episode: {source: bag}`. YAML comments mark every guess and what it could not
+decide; without a success-like topic the success signal is a placeholder topic the converter
+refuses. It is a draft: read it, fix it, then convert.
 
 Library: `inspect_bags(paths) -> BagSummary` (`.format()`, `.to_dict()`, `.draft_spec()`).
 """
@@ -24,6 +30,7 @@ Library: `inspect_bags(paths) -> BagSummary` (`.format()`, `.to_dict()`, `.draft
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import re
@@ -62,7 +69,10 @@ COMMAND_TYPES = (JOINT_STATE, TWIST_STAMPED)
 SUCCESS_HINT = re.compile(r"success|succeeded|goal_reached|is_success", re.IGNORECASE)
 EPISODE_HINT = re.compile(r"episode|trial|demo_index|rollout", re.IGNORECASE)
 REWARD_HINT = re.compile(r"reward", re.IGNORECASE)
-PLACEHOLDER_TOPIC = "/REPLACE_ME/task_state"
+PLACEHOLDER_TOPIC = "/REPLACE_ME/task_state"  # the draft's success topic when the bag has none
+SIGNAL_ROLES = ("success", "episode", "reward")
+LATE_MS = 5.0  # a header-stamped observation logged later than this (p95) gets a delay_s in the draft
+DEFAULT_HORIZON = 400  # the draft's horizon when no episode can be seen
 
 
 class InspectError(FdqError):
@@ -211,6 +221,7 @@ class TopicSummary:
     last_stamp_ns: int | None
     undecodable: int = 0
     bags: int = 1  # how many bags hold the topic
+    hole_periods: int = 1  # the longest drop hole, in median periods (1: none; 2: one message missing)
     content: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -261,10 +272,12 @@ def _summarise(topic: str, accs: list[_Acc]) -> TopicSummary:
         count = sum(len(a.logs) for a in accs)
         periodic = (count >= PERIODIC_MIN_COUNT and len(normal) >= PERIODIC_SHARE * len(p)
                     and jitter * 1e6 < PERIODIC_JITTER * median)
+    hole_periods = 1
     if periodic:
         gaps = int(np.count_nonzero(p > GAP_FACTOR * median))
         holes = p[(p > MISSED_FACTOR * median) & (p <= GAP_FACTOR * median)]
         missed = int(np.sum(np.rint(holes / median) - 1)) if len(holes) else 0
+        hole_periods = int(np.max(np.rint(holes / median))) if len(holes) else 1
     lat = np.concatenate(latencies) if latencies else None
     return TopicSummary(
         topic=topic, type=msgtype, count=sum(len(a.logs) for a in accs), stamped=stamped,
@@ -277,7 +290,7 @@ def _summarise(topic: str, accs: list[_Acc]) -> TopicSummary:
         zero_stamps=zero, start_ns=min(int(np.min(a.logs)) for a in accs),
         end_ns=max(int(np.max(a.logs)) for a in accs),
         first_stamp_ns=first_stamp, last_stamp_ns=last_stamp,
-        undecodable=sum(a.undecodable for a in accs), bags=len(accs),
+        undecodable=sum(a.undecodable for a in accs), bags=len(accs), hole_periods=hole_periods,
         content=_content(accs),
     )
 
@@ -339,6 +352,40 @@ class BagStats:
 
 
 @dataclass
+class TimingGuess:
+    """The draft's `alignment.topics` entry for one topic (what it measured, what it chose, why).
+
+    Observation topics: `stamp` (header, or log when the stamps are zero), `delay_s` (the p95
+    stamp-to-receive latency, rounded up to the ms, when above LATE_MS), `max_age_s` (a hold window
+    covering the topic's period, jitter and drop holes; None: the default tolerance_s does), and the
+    share of the command stamps at which its latest sample is older than tolerance_s (`old_default`)
+    or missing / older than the chosen window (`stale`). Signals placed by receive time: `delay_s`
+    < 0 when they are logged after the control tick they report (`offset_ms`: median, min, max of
+    their receive times minus the nearest command stamp, folded into one period)."""
+
+    topic: str
+    stamp: str = "header"
+    delay_s: float = 0.0
+    max_age_s: float | None = None
+    old_default: float | None = None
+    stale: float | None = None
+    offset_ms: tuple[float, float, float] | None = None
+    why: str = ""
+    notes: list[str] = field(default_factory=list)  # what the draft cannot decide for it
+
+    def entry(self, has_header: bool) -> dict[str, Any]:
+        """The keys the spec needs (empty: the defaults do)."""
+        out: dict[str, Any] = {}
+        if has_header and self.stamp != "header":
+            out["stamp"] = self.stamp
+        if self.max_age_s is not None:
+            out["max_age_s"] = self.max_age_s
+        if self.delay_s:
+            out["delay_s"] = self.delay_s
+        return out
+
+
+@dataclass
 class Guess:
     """What the draft spec would use, and why (each a topic or None)."""
 
@@ -353,11 +400,15 @@ class Guess:
     longest_episode_steps: int | None = None  # commands in the longest episode (the horizon guess)
     # alignment preview: per stamped topic, the share of command stamps at which the topic's latest
     # sample stamped at or before is missing or older than half a control period (what the
-    # converter's rule would drop as missing/stale)
+    # converter's default rule would drop as missing/stale)
     stale_at_commands: dict[str, float] = field(default_factory=dict)
+    # the draft's per-topic timing (observation topics, then signals placed by receive time)
+    timing: dict[str, TimingGuess] = field(default_factory=dict)
+    # share of the command stamps at which every observation topic has a sample under that timing
+    fresh_at_commands: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
-        return dict(self.__dict__)
+        return dataclasses.asdict(self)
 
 
 @dataclass
@@ -520,30 +571,179 @@ def _guess(summary: BagSummary, command: str | None) -> Guess:
     if g.command is not None:
         g.longest_episode_steps = _longest_episode(summary, g.command, g.episode)
         g.stale_at_commands = _stale_at_commands(summary, g.command, 0.5 / g.control_rate_hz)
+        horizon = g.longest_episode_steps or DEFAULT_HORIZON
+        g.timing, g.fresh_at_commands = _observation_timing(summary, g.command, g.control_rate_hz, horizon)
+        for role in SIGNAL_ROLES:
+            topic = getattr(g, role)
+            if topic is not None and topic not in g.timing and not totals[topic].stamped:
+                g.timing[topic] = _signal_timing(summary, g.command, topic, g.control_rate_hz)
     return g
+
+
+def _ages_at_commands(summary: BagSummary, command: str, topic: str, stamp: str = "header",
+                      delay_ns: int = 0) -> dict[int, np.ndarray]:
+    """Per bag (index) holding both topics: at each command stamp, the age of `topic`'s latest
+    sample placed at or before it (its header stamp or receive time, plus `delay_ns`: the
+    converter's rule), -1 where there is none yet. Bags whose `topic` has zero stamps are left
+    out for `stamp='header'`."""
+    out: dict[int, np.ndarray] = {}
+    for b, accs in enumerate(summary._accs):
+        cmd, acc = accs.get(command), accs.get(topic)
+        if cmd is None or acc is None or not cmd.stamped or not cmd.stamps:
+            continue
+        if stamp == "header" and (not acc.stamped or acc.zero_stamps or not acc.stamps):
+            continue
+        cs = np.asarray(cmd.stamps, dtype=np.int64)
+        ts = np.sort(np.asarray(acc.stamps if stamp == "header" else acc.logs, dtype=np.int64)) + delay_ns
+        idx = np.searchsorted(ts, cs, side="right") - 1
+        out[b] = np.where(idx >= 0, cs - ts[np.maximum(idx, 0)], -1)
+    return out
 
 
 def _stale_at_commands(summary: BagSummary, command: str, tolerance_s: float) -> dict[str, float]:
     """For each other stamped topic: the share of command stamps where its latest sample stamped at
-    or before the command is missing or older than `tolerance_s` (the converter's sampling rule)."""
+    or before the command is missing or older than `tolerance_s` (the converter's default rule)."""
     tol = int(round(tolerance_s * 1e9))
-    stale: dict[str, list[int]] = {}
-    for accs in summary._accs:
+    topics = sorted({t for accs in summary._accs for t in accs if t != command})
+    out: dict[str, float] = {}
+    for topic in topics:
+        ages = list(_ages_at_commands(summary, command, topic).values())
+        if ages:
+            a = np.concatenate(ages)
+            out[topic] = float(np.count_nonzero((a < 0) | (a > tol))) / len(a)
+    return out
+
+
+def _observed(s: TopicSummary, command: str | None) -> bool:
+    """A topic the draft observes: stamped, of a type it reads, neither the command nor signals."""
+    return s.topic != command and s.stamped and not _is_signal_joint_state(s) and bool(_observation_blocks(s))
+
+
+def _hold_s(s: TopicSummary, command_jitter_ms: float = 0.0) -> float:
+    """How old a periodic topic's latest sample can get at a step: its longest drop hole (one
+    period without drops) plus a margin, three times the jitter of its period and the command's
+    together (half a period when it drops messages: the holes' neighbours jitter too, and a second
+    drop can come close), rounded up to 10 ms (to the ms below 50 ms)."""
+    period = float(s.period_s or 0.0)
+    jitter = math.hypot(s.jitter_ms or 0.0, command_jitter_ms) / 1e3
+    holes = s.hole_periods if s.missed else 1
+    raw = holes * period + max(3.0 * jitter, 0.5 * period if s.missed else 0.0)
+    step = 0.01 if raw >= 0.05 else 0.001
+    return round(max(1, math.ceil(raw / step - 0.1)) * step, 3)
+
+
+def _observation_timing(summary: BagSummary, command: str, rate: float, horizon: int
+                        ) -> tuple[dict[str, TimingGuess], float | None]:
+    """The draft's timing of each observed topic, and the share of the command stamps at which
+    every one of them has a sample within its window under that timing."""
+    tol_s = 0.5 / rate
+    tol = round(tol_s * 1e9)
+    out: dict[str, TimingGuess] = {}
+    fresh: dict[int, np.ndarray] = {}
+    cmd_jitter = summary.totals[command].jitter_ms or 0.0
+    for b, accs in enumerate(summary._accs):
         cmd = accs.get(command)
-        if cmd is None or not cmd.stamped or not cmd.stamps:
+        if cmd is not None and cmd.stamped and cmd.stamps:
+            fresh[b] = np.ones(len(cmd.stamps), dtype=bool)
+    for s in summary.totals.values():
+        if not _observed(s, command):
             continue
-        cs = np.asarray(cmd.stamps, dtype=np.int64)
-        for topic, acc in accs.items():
-            if topic == command or not acc.stamped or acc.zero_stamps or not acc.stamps:
-                continue
-            ts = np.sort(np.asarray(acc.stamps, dtype=np.int64))
-            idx = np.searchsorted(ts, cs, side="right") - 1
-            age = cs - ts[np.maximum(idx, 0)]
-            bad = int(np.count_nonzero((idx < 0) | (age > tol)))
-            counts = stale.setdefault(topic, [0, 0])
-            counts[0] += bad
-            counts[1] += len(cs)
-    return {t: b / n for t, (b, n) in sorted(stale.items()) if n}
+        t = TimingGuess(s.topic, stamp="log" if s.zero_stamps else "header")
+        if t.stamp == "header" and s.latency_p95_ms is not None and not s.other_clock and s.latency_p95_ms > LATE_MS:
+            t.delay_s = math.ceil(s.latency_p95_ms - 1e-6) / 1e3
+        ages = _ages_at_commands(summary, command, s.topic, t.stamp, round(t.delay_s * 1e9))
+        every = np.concatenate(list(ages.values())) if ages else np.zeros(0, dtype=np.int64)
+        t.old_default = float(np.count_nonzero(every > tol)) / len(every) if len(every) else None
+        if s.periodic and s.period_s and t.old_default:
+            hold = _hold_s(s, cmd_jitter)
+            if hold > tol_s:
+                t.max_age_s = min(hold, horizon / rate)
+        elif not s.periodic and t.old_default:
+            t.notes.append(f"irregular ({s.count} messages): at {100 * t.old_default:.0f}% of the commands its "
+                           f"latest sample is older than tolerance_s ({tol_s * 1e3:g} ms): set max_age_s by hand")
+        window = round((t.max_age_s or tol_s) * 1e9)
+        bad = 0
+        for b in fresh:
+            ok = (ages[b] >= 0) & (ages[b] <= window) if b in ages else np.zeros(len(fresh[b]), dtype=bool)
+            fresh[b] &= ok
+            bad += int(np.count_nonzero(~ok))
+        n = sum(len(f) for f in fresh.values())
+        t.stale = bad / n if n else None
+        if t.stamp == "log":
+            t.notes.append(f"{s.zero_stamps} messages have a zero header stamp: placed by receive time (stamp: log)")
+        t.why = _timing_why(s, t, rate)
+        out[s.topic] = t
+    n = sum(len(f) for f in fresh.values())
+    share = sum(int(np.count_nonzero(f)) for f in fresh.values()) / n if n and out else None
+    return out, share
+
+
+def _timing_why(s: TopicSummary, t: TimingGuess, rate: float) -> str:
+    """The comment on an observation topic's timing entry."""
+    seen = [f"{_nice_rate(s.rate_hz):g} Hz" if s.rate_hz else "irregular"]
+    if s.periodic and s.jitter_ms and s.period_s and s.jitter_ms > 0.02 * s.period_s * 1e3:
+        seen.append(f"{s.jitter_ms:.1f} ms jitter")
+    if s.missed:
+        seen.append(f"~{s.missed} missing (holes of up to {s.hole_periods} periods)")
+    if t.delay_s:
+        seen.append(f"{s.latency_ms:.0f} ms late (p95 {s.latency_p95_ms:.1f})")
+    done = []
+    if t.max_age_s is not None:
+        done.append(f"hold up to {t.max_age_s * 1e3:.0f} ms ({t.max_age_s * rate:.1f} control periods)")
+    if t.delay_s:
+        done.append(f"count from stamp + {t.delay_s * 1e3:.0f} ms")
+    if t.stamp == "log":
+        done.append("place by receive time")
+    text = ", ".join(seen) + (": " + ", ".join(done) if done else "")
+    if t.old_default is not None and t.stale is not None and (t.max_age_s is not None or t.old_default):
+        text += (f"; older than tolerance_s at {100 * t.old_default:.0f}% of the commands"
+                 + (f", missing/stale with this at {100 * t.stale:.1f}%" if t.max_age_s is not None else ""))
+    return text
+
+
+def _signal_timing(summary: BagSummary, command: str, topic: str, rate: float) -> TimingGuess:
+    """A signal placed by receive time: where its messages fall against the command ticks, and the
+    delay_s (< 0) that moves a flag logged just after its tick back onto it."""
+    period = round(1e9 / rate)
+    offsets = []
+    for accs in summary._accs:
+        cmd, acc = accs.get(command), accs.get(topic)
+        if cmd is None or acc is None or not cmd.stamps or not acc.logs:
+            continue
+        cs = np.sort(np.asarray(cmd.stamps, dtype=np.int64))
+        ls = np.asarray(acc.logs, dtype=np.int64)
+        if len(cs) == 1:
+            near = np.full(len(ls), cs[0])
+        else:
+            i = np.clip(np.searchsorted(cs, ls), 1, len(cs) - 1)
+            prev, nxt = cs[i - 1], cs[i]
+            near = np.where(ls - prev <= nxt - ls, prev, nxt)
+        offsets.append((ls - near + period // 2) % period - period // 2)  # folded into one period
+    t = TimingGuess(topic, stamp="log")
+    if not offsets:
+        return t
+    o = np.concatenate(offsets) / 1e6
+    med, lo, hi = float(np.median(o)), float(o.min()), float(o.max())
+    t.offset_ms = (med, lo, hi)
+    if summary.totals[command].other_clock:
+        t.notes.append(f"the command stamps are on another clock than {topic}'s receive times: it cannot be "
+                       "placed against them; record it stamped")
+        return t
+    if med <= 0:
+        t.why = f"logged {-med:.1f} ms before the command ticks (median): placed by receive time as is"
+        return t
+    step_ms = 1e3 / rate
+    delay = math.ceil(hi / 10 - 1e-9) * 10
+    if delay >= step_ms + lo:
+        delay = math.ceil(hi - 1e-9)
+    if delay >= step_ms + lo:
+        t.notes.append(f"its receive times spread over the control period ({lo:.1f} .. {hi:.1f} ms from the "
+                       "command ticks): set its delay_s by hand")
+        return t
+    t.delay_s = -delay / 1e3
+    t.why = (f"GUESS: no header stamp, logged {med:.1f} ms (up to {hi:.1f}) after the command tick it reports: "
+             f"placed {delay} ms earlier, at that tick")
+    return t
 
 
 def _signal_values(s: TopicSummary, role: str) -> dict[str, Any]:
@@ -569,14 +769,19 @@ def _episode_count(summary: BagSummary, topic: str) -> int:
 
 
 def _longest_episode(summary: BagSummary, command: str, episode: str | None) -> int | None:
-    """Commands between consecutive episode starts (or per bag), the most of any episode."""
+    """Commands between consecutive episode starts, bag ends and pauses of the commands longer
+    than the converter's default gap (1.5 periods: each ends a segment), the most of any episode."""
     longest = 0
+    period = summary.totals[command].period_s
     for accs in summary._accs:
         if command not in accs:
             continue
         logs = np.sort(np.asarray(accs[command].logs, dtype=np.int64))
         starts = _episode_starts(accs[episode]) if episode is not None and episode in accs else []
         edges = np.searchsorted(logs, np.asarray(starts, dtype=np.int64)) if starts else np.zeros(0, int)
+        if period and len(logs) > 1:
+            pauses = np.flatnonzero(np.diff(logs) > 1.5 * period * 1e9) + 1
+            edges = np.concatenate([edges, pauses])
         bounds = np.unique(np.concatenate([[0], edges, [len(logs)]]))
         longest = max(longest, int(np.max(np.diff(bounds))) if len(bounds) > 1 else len(logs))
     return longest or None
@@ -636,9 +841,13 @@ def _notes(summary: BagSummary) -> list[str]:
         tol_ms = 500.0 / g.control_rate_hz
         for t, share in g.stale_at_commands.items():
             if share > 0.01:
+                timing = g.timing.get(t)
+                entry = timing.entry(True) if timing is not None else {}
+                fix = (f"; the draft's alignment.topics entry {_flow(entry)} leaves {100 * timing.stale:.1f}%"
+                       if entry and timing is not None and timing.stale is not None else "")
                 notes.append(f"{t}: at {100 * share:.0f}% of the {g.command} stamps its latest sample stamped at or "
-                             f"before is missing or older than {tol_ms:g} ms (half a period): the converter "
-                             "would drop those steps (missing/stale)")
+                             f"before is missing or older than {tol_ms:g} ms (half a period): the default rule "
+                             f"would drop those steps (missing/stale){fix}")
     for t in totals:
         types = sorted({b.topics[t].type for b in summary.bags if t in b.topics})
         if len(types) > 1:
@@ -722,6 +931,13 @@ def format_summary(summary: BagSummary) -> str:
             lines.append(f"  {role}: {topic} ({summary.totals[topic].type}{stamp}{extra})")
     if g.longest_episode_steps:
         lines.append(f"  longest episode: {g.longest_episode_steps} commands")
+    timed = [(t, x.entry(summary.totals[t].stamped)) for t, x in g.timing.items()]
+    for t, entry in timed:
+        if entry:
+            lines.append(f"  timing {t}: {_flow(entry)}")
+    if g.fresh_at_commands is not None:
+        lines.append(f"  with that timing every observation topic has a sample at {100 * g.fresh_at_commands:.1f}% "
+                     f"of the {g.command} stamps")
     if summary.notes:
         lines.append("notes:")
         lines += [f"  - {n}" for n in summary.notes]
@@ -742,23 +958,14 @@ def _feature_base(topic: str) -> str:
     return re.sub(r"[^A-Za-z0-9_]", "_", topic.strip("/")) or "topic"
 
 
-def _topic_comment(s: TopicSummary, rate: float | None, tolerance: float | None,
-                   stale: float | None = None) -> list[str]:
+def _topic_comment(s: TopicSummary, timing: TimingGuess | None) -> list[str]:
     out = [f"# {s.topic}: {_f(s.rate_hz, '.1f')} Hz, {s.count} messages"
            + (f", latency {s.latency_ms:.1f} ms (p95 {s.latency_p95_ms:.1f})"
               if s.latency_ms is not None and not s.other_clock else "")
            + (", stamps on another clock than the receive times" if s.other_clock else "")
-           + (f", ~{s.missed} missing ({100 * s.missed_fraction:.1f}%)" if s.missed else "")]
-    if rate and s.periodic and tolerance and s.rate_hz < 0.9 * rate:
-        out.append(f"# NOTE: {s.rate_hz:.1f} Hz is slower than the control rate: its latest sample is up to "
-                   f"{1e3 / s.rate_hz:.0f} ms old at a step, more than tolerance_s ({tolerance * 1e3:g} ms), and")
-        out.append("# the schema keeps tolerance_s below one control period and has no per-topic tolerance:"
-                   " expect stale drops")
-    if s.periodic and s.stamped and s.jitter_ms > 0.02 * s.period_s * 1e3:
-        out.append(f"# NOTE: stamps jitter ({s.jitter_ms:.1f} ms period std) around the control ticks")
-    if stale is not None and stale > 0.01:
-        out.append(f"# NOTE: at {100 * stale:.0f}% of the command stamps the latest sample stamped at or before is "
-                   "missing or older than tolerance_s: those steps drop")
+           + (f", ~{s.missed} missing ({100 * s.missed_fraction:.1f}%)" if s.missed else "")
+           + (": timing in alignment.topics" if timing is not None and timing.entry(True) else "")]
+    out += [f"# NOTE: {n}" for n in (timing.notes if timing is not None else [])]
     return out
 
 
@@ -819,6 +1026,16 @@ def _signal_field(s: TopicSummary, role: str) -> tuple[str, str | None] | None:
     return None
 
 
+def _num(x: float) -> str:
+    """A float YAML reads back as a float (PyYAML takes `1e-05` for a string): fixed point."""
+    text = f"{x:.6f}".rstrip("0")
+    return text + "0" if text.endswith(".") else text
+
+
+def _flow(d: dict[str, Any]) -> str:
+    return "{" + ", ".join(f"{k}: {_num(v)}" if isinstance(v, float) else f"{k}: {v}" for k, v in d.items()) + "}"
+
+
 def draft_spec(summary: BagSummary, name: str | None = None) -> str:
     """A draft task spec (YAML text with comments) that parse_task_spec accepts; raises InspectError
     when no command topic can be chosen."""
@@ -831,11 +1048,20 @@ def draft_spec(summary: BagSummary, name: str | None = None) -> str:
     rate = g.control_rate_hz
     tolerance = round(0.5 / rate, 6)
     name = name or _feature_base(Path(summary.bags[0].path).stem) or "draft"
-    horizon = g.longest_episode_steps or 400
+    horizon = g.longest_episode_steps or DEFAULT_HORIZON
+    observed = [s for s in totals.values() if _observed(s, g.command)]
+    if not observed:
+        raise InspectError("cannot draft a task spec: no stamped JointState, PoseStamped or Vector3Stamped "
+                           "topic to observe besides the command -> record the robot's state stamped")
+    used: set[str] = {g.command, *(s.topic for s in observed)}
+    signal_lines, signal_timing = _signals_yaml(summary, used)
     L: list[str] = []
     L.append(f"# DRAFT task spec written by fdq-inspect from {', '.join(b.path for b in summary.bags)}.")
-    L.append("# GUESS marks what was guessed from the bag, NOTE what the schema (docs/task_spec.md) cannot")
-    L.append("# express yet. Check every entry, then: fdq-convert BAG... --spec THIS_FILE --out data.hdf5")
+    L.append("# GUESS marks what was guessed from the bag, NOTE what it could not decide. Check every entry,")
+    L.append("# then: fdq-convert BAG... --spec THIS_FILE --out data.hdf5")
+    if g.fresh_at_commands is not None:
+        L.append(f"# Preview: with this timing every observation topic has a sample within its window at "
+                 f"{100 * g.fresh_at_commands:.1f}% of the {g.command} stamps.")
     L.append("schema_version: 1")
     L.append(f"name: {_q(name)}")
     L.append(f"description: {_q('Drafted by fdq-inspect; describe the task here.')}")
@@ -848,35 +1074,31 @@ def draft_spec(summary: BagSummary, name: str | None = None) -> str:
     L.append("success_ends_episode: true")
     L.append("alignment:")
     L.append("  stamp: header   # align on header.stamp (the publishers' clock), not on receive time")
-    L.append(f"  tolerance_s: {tolerance:g}   # half a control period")
+    L.append(f"  tolerance_s: {tolerance:g}   # half a control period: the default max_age_s of every topic")
     L.append("  step_source: command   # one transition per command message; `grid` for one per period")
+    entries = [(s.topic, g.timing[s.topic].entry(True), g.timing[s.topic].why) for s in observed
+               if s.topic in g.timing and g.timing[s.topic].entry(True)] + signal_timing
+    if entries:
+        L.append("  topics:   # max_age_s: how old a topic's latest sample may be at a step; delay_s: it counts "
+                 "from stamp + delay")
+        for topic, entry, comment in entries:
+            L.append(f"    # {topic}: {comment}")
+            L.append(f"    {topic}: {_flow(entry)}")
     L.append("")
     L.append("observation:")
-    used: set[str] = {g.command}
-    features = 0
     seen_names: set[str] = set()
-    for topic, s in totals.items():
-        if topic == g.command or _is_signal_joint_state(s) or not s.stamped:
-            continue
-        blocks = _observation_blocks(s)
-        if not blocks:
-            continue
-        used.add(topic)
-        L += ["  " + c for c in _topic_comment(s, rate, tolerance, g.stale_at_commands.get(topic))]
-        for fname, fields, names, comment in blocks:
+    for s in observed:
+        L += ["  " + c for c in _topic_comment(s, g.timing.get(s.topic))]
+        for fname, fields, names, comment in _observation_blocks(s):
             while fname in seen_names:
                 fname += "_"
             seen_names.add(fname)
             L.append(f"  - name: {fname}" + (f"   # {comment}" if comment else ""))
-            L.append(f"    topic: {topic}")
+            L.append(f"    topic: {s.topic}")
             L.append(f"    type: {s.type}")
             L.append(f"    fields: {_q(fields)}")
             if names:
                 L.append(f"    names: {_q(names)}")
-            features += 1
-    if not features:
-        raise InspectError("cannot draft a task spec: no stamped JointState, PoseStamped or Vector3Stamped "
-                           "topic to observe besides the command -> record the robot's state stamped")
     L.append("")
     fields, cnames, lo, hi = _command_fields(cmd)
     low, high, bounds_why = _bounds(lo, hi, len(fields))
@@ -893,7 +1115,7 @@ def draft_spec(summary: BagSummary, name: str | None = None) -> str:
     L.append(f"  high: {_q(high)}")
     L.append(f"  safe_command: {_q(safe)}   # GUESS: what the robot may always execute")
     L.append("")
-    L += _signals_yaml(summary, used)
+    L += signal_lines
     extras = [(t, s) for t, s in totals.items() if t not in used and s.type != "?" and _known_type(s.type)]
     unknown = [(t, s) for t, s in totals.items() if t not in used and not _known_type(s.type)]
     if extras:
@@ -911,13 +1133,22 @@ def _known_type(msgtype: str) -> bool:
     return msgtype in set(known_message_types())
 
 
-def _signals_yaml(summary: BagSummary, used: set[str]) -> list[str]:
+def _at_rate(s: TopicSummary, rate: float) -> bool:
+    """Published at every control step (or faster)."""
+    return bool(s.periodic and s.rate_hz and s.rate_hz >= 0.9 * rate)
+
+
+def _signals_yaml(summary: BagSummary, used: set[str]) -> tuple[list[str], list[tuple[str, dict[str, Any], str]]]:
+    """The reward / success / episode (and `signals`) entries, and the alignment.topics entries of
+    the signals placed by receive time ((topic, entry, comment))."""
     g = summary.guess
     totals = summary.totals
+    rate = float(g.control_rate_hz or 1.0)
     L: list[str] = []
+    timing: list[tuple[str, dict[str, Any], str]] = []
     stamped: dict[str, tuple[str, str, str | None]] = {}  # role -> (topic, field, name)
-    unstamped: dict[str, TopicSummary] = {}
-    for role in ("success", "episode", "reward"):
+    scalar: dict[str, TopicSummary] = {}  # role -> a std_msgs scalar without header
+    for role in SIGNAL_ROLES:
         topic = getattr(g, role)
         if topic is None:
             continue
@@ -928,8 +1159,21 @@ def _signals_yaml(summary: BagSummary, used: set[str]) -> list[str]:
                 stamped[role] = (topic, *found)
                 used.add(topic)
         elif s.type in SCALAR_TYPES:
-            unstamped[role] = s
-            used.add(topic)
+            scalar[role] = s
+    if "reward" in scalar and not _at_rate(scalar["reward"], rate):
+        s = scalar.pop("reward")
+        L.append(f"# NOTE: {s.topic} ({s.type}) looks like a reward by its name but has {s.count} messages, not one "
+                 "per control step: the converter needs one in every step, so the draft uses the sparse success "
+                 "reward")
+    for role, s in scalar.items():
+        used.add(s.topic)
+        t = g.timing.get(s.topic)
+        if t is None:
+            continue
+        for n in t.notes:
+            L.append(f"# NOTE: {role} {s.topic}: {n}")
+        if t.delay_s:
+            timing.append((s.topic, {"delay_s": t.delay_s}, t.why))
     # further named entries of the stamped signal topics -> `signals`
     more: list[tuple[str, str, str, str]] = []
     for topic in sorted({t for t, _f, _n in stamped.values()}):
@@ -938,44 +1182,63 @@ def _signals_yaml(summary: BagSummary, used: set[str]) -> list[str]:
         for i, n in enumerate(s.content.get("names") or []):
             if n not in taken and re.match(r"^[A-Za-z_][A-Za-z0-9_]*$", n):
                 more.append((n, topic, f"position[{i}]", n))
-    # the schema's signals must be stamped: unstamped std_msgs scalars become comments
-    for role, s in unstamped.items():
-        v = _signal_values(s, role)
-        L.append(f"# NOTE: {role} (GUESS: by its name) is {s.topic}, {s.type}, field `data`, {s.count} messages"
-                 + (f", set {v.get('rises')} time(s)" if role == "success" and v else "")
-                 + (f", {v.get('changes')} value change(s)" if role == "episode" and v else "") + ";")
-        L.append("#   it has no header stamp, and the schema (schema_version 1) only accepts stamped signal")
-        L.append(f"#   types, so it cannot name it: republish it stamped (e.g. on {PLACEHOLDER_TOPIC} as")
-        L.append(f"#   sensor_msgs/msg/JointState with name [{role}]) or extend the schema.")
-    other_scalars = [s for t, s in totals.items() if s.type in SCALAR_TYPES and t not in used]
-    for s in other_scalars:
-        used.add(s.topic)
-        L.append(f"# NOTE: {s.topic} ({s.type}, {s.count} messages) is a scalar without header stamp: the schema "
-                 "cannot use it as a signal")
+    cmd_count = totals[g.command].count if g.command else 0
     if "reward" in stamped:
         topic, fld, nm = stamped["reward"]
         L.append("reward:   # GUESS: by its name")
         L.append(f"  source: topic\n  topic: {topic}\n  type: {JOINT_STATE}\n  field: {_q(fld)}\n  name: {_q(nm)}")
+    elif "reward" in scalar:
+        s = scalar["reward"]
+        L.append("reward:   # GUESS: by its name; no header stamp: placed by receive time")
+        L.append(f"  source: topic\n  topic: {s.topic}\n  type: {s.type}\n  field: data")
     else:
         L.append("reward:   # sparse: 1.0 when the success signal is set at the next step")
         L.append("  source: success")
-    for role in ("success", "episode"):
-        if role in stamped:
-            topic, fld, nm = stamped[role]
-            L.append(f"{role}:   # GUESS: by its name")
-            L.append(f"  topic: {topic}\n  type: {JOINT_STATE}\n  field: {_q(fld)}\n  name: {_q(nm)}")
+    if "success" in stamped:
+        topic, fld, nm = stamped["success"]
+        L.append("success:   # GUESS: by its name")
+        L.append(f"  topic: {topic}\n  type: {JOINT_STATE}\n  field: {_q(fld)}\n  name: {_q(nm)}")
+    elif "success" in scalar:
+        s = scalar["success"]
+        v = _signal_values(s, "success")
+        L.append(f"success:   # GUESS: by its name; no header stamp: placed by receive time; set {v.get('rises', 0)} "
+                 f"time(s) in {s.count} messages")
+        if not _at_rate(s, rate):
+            L.append(f"  # NOTE: {s.count} messages only: the converter holds its latest value until the next one, so it "
+                     "must also publish the unset value (e.g. at each episode start)")
+        L.append(f"  topic: {s.topic}\n  type: {s.type}\n  field: data")
+    else:
+        L.append("success:   # PLACEHOLDER: no success-like topic in the bag (a std_msgs scalar named like success or "
+                 "goal_reached, or a stamped JointState entry named success)")
+        L.append("  # -> name the topic that says the task succeeded; the converter refuses this placeholder topic")
+        L.append(f"  topic: {PLACEHOLDER_TOPIC}\n  type: {JOINT_STATE}\n  field: \"position[0]\"\n  name: success")
+    if "episode" in stamped:
+        topic, fld, nm = stamped["episode"]
+        L.append("episode:   # GUESS: by its name")
+        L.append(f"  topic: {topic}\n  type: {JOINT_STATE}\n  field: {_q(fld)}\n  name: {_q(nm)}")
+    elif "episode" in scalar:
+        s = scalar["episode"]
+        held = not _at_rate(s, rate)
+        L.append("episode:   # GUESS: by its name; no header stamp: placed by receive time"
+                 + (f"; {s.count} messages for {cmd_count} commands: published once per episode, held until it "
+                    "changes (GUESS)" if held else ""))
+        L.append(f"  topic: {s.topic}\n  type: {s.type}\n  field: data" + ("\n  held: true" if held else ""))
+    else:
+        n = len(summary.bags)
+        pauses = totals[g.command].gaps if g.command else 0
+        if n > 1:
+            L.append(f"episode:   # GUESS: no episode topic in the {n} bags: one bag is one episode")
         else:
-            index = 0 if role == "success" else 1
-            L.append(f"{role}:   # PLACEHOLDER: no stamped {role} signal in the bag (see the NOTE above); the converter"
-                     " will refuse this topic until it exists")
-            L.append(f"  topic: {PLACEHOLDER_TOPIC}\n  type: {JOINT_STATE}\n  field: \"position[{index}]\"\n"
-                     f"  name: {role}")
+            L.append("episode:   # GUESS: no episode topic: the bag is one episode, split where the commands pause "
+                     f"longer than alignment.gap_s (one period + tolerance_s); {pauses} pause(s) > "
+                     f"{GAP_FACTOR:g} periods seen")
+        L.append("  source: bag")
     if more:
         L.append("signals:   # the other named entries of the signal topic")
         for key, topic, fld, nm in more:
             L.append(f"  {key}: {{topic: {topic}, type: {JOINT_STATE}, field: {_q(fld)}, name: {_q(nm)}}}")
     L.append("")
-    return L
+    return L, timing
 
 
 # --------------------------------------------------------------------------------------------
