@@ -7,11 +7,13 @@ import json
 from pathlib import Path
 
 import bag_builder as bb
+import h5py
 import numpy as np
 import pytest
 import robot_bags as rb
 import yaml
 
+from fdq_ros.convert.converter import ConvertError, convert_bags
 from fdq_ros.convert.inspect import PLACEHOLDER_TOPIC, inspect_bags, main
 from fdq_ros.spec.task_spec import TopicTiming, load_task_spec, parse_task_spec
 
@@ -137,7 +139,7 @@ def test_draft_spec_parses_and_marks_its_guesses(single, tmp_path):
     # unstamped success / episode: real signals, placed by receive time; no placeholder left
     assert (spec.success.topic, spec.success.type, spec.success.field) == ("/success", "std_msgs/msg/Bool", "data")
     assert (spec.episode.topic, spec.episode.type, spec.episode.field) == ("/episode", "std_msgs/msg/UInt32", "data")
-    assert spec.episode_held  # 6 messages for 263 commands: once per episode
+    assert spec.episode_held  # 6 messages, one per episode
     assert spec.reward.source == "success"
     assert PLACEHOLDER_TOPIC not in text and "# NOTE:" not in text
     # per-topic timing from what was measured: jitter -> 1.2 periods; 10 Hz, drops, 30 ms late ->
@@ -155,6 +157,67 @@ def test_draft_spec_parses_and_marks_its_guesses(single, tmp_path):
     path = tmp_path / "draft.yaml"
     path.write_text(text)
     assert load_task_spec(path).fingerprint() == spec.fingerprint()
+
+
+def test_the_unedited_draft_converts_a_real_cells_bag(tmp_path, capsys):
+    """The draft as fdq-inspect writes it, not edited, converts the realistic bag: >= 95% of the
+    commands kept, every success a terminal, and the values are the ground truth under the timing
+    the draft declares (the camera counted from stamp + its p95 latency)."""
+    gt = rb.write_robot_bag(tmp_path / "cell", episodes=12, seed=3, sensor_lead_s=0.2)
+    draft = tmp_path / "draft.yaml"
+    assert main([str(gt.bags[0]), "--spec-out", str(draft)]) == 0
+    assert "timing /vision/cube_pose: {max_age_s: 0.25, delay_s: 0.032}" in capsys.readouterr().out
+    spec = load_task_spec(draft)
+    report = convert_bags(gt.bags, draft, tmp_path / "cell.hdf5")
+    steps = sum(ep.steps for ep in gt.episodes)
+    assert report.kept >= 0.95 * steps, report.format()
+    with h5py.File(tmp_path / "cell.hdf5") as f:
+        data = {k: f[k][()] for k in f}
+    assert int(data["terminals"].sum()) == report.successes == sum(gt.successes)
+    assert int(data["timeouts"].sum()) == len(gt.successes) - sum(gt.successes)
+    assert len(set(data["episode_ids"].tolist())) == report.episodes == len(gt.episodes)
+    # values: eef position (held, no delay) and cube position (counted from stamp + delay) at each tick
+    sl = spec.feature_slices
+    delay = round(spec.alignment.topics["/vision/cube_pose"].delay_s * 1e9)
+    by_tick = {int(t): (ep, k) for ep in gt.episodes for k, t in enumerate(ep.ticks_ns.tolist())}
+    held = {id(ep): (ep.zoh("/eef_pose")[:, :3], ep.zoh("/vision/cube_pose", lag_ns=-delay)[:, :3])
+            for ep in gt.episodes}
+    for i, stamp in enumerate(data["stamps_ns"].tolist()):
+        ep, k = by_tick[stamp]
+        eef, cube = held[id(ep)]
+        np.testing.assert_array_equal(data["observations"][i][sl["eef_pose_position"]], eef[k].astype(np.float32))
+        np.testing.assert_array_equal(data["observations"][i][sl["vision_cube_pose_position"]],
+                                      cube[k].astype(np.float32))
+        np.testing.assert_array_equal(data["actions"][i], ep.actions[k].astype(np.float32))
+        assert bool(data["terminals"][i]) == (ep.success and k == ep.success_step - 1)
+
+
+def _bag_without_signals(path: Path, episodes: list[bb.Episode]) -> Path:
+    """A sim-style bag with no success / episode topic (its /task_state left out)."""
+    types = {t: ty for t, ty in bb.TYPES.items() if t != "/task_state"}
+    records = [r for r in bb.recording(episodes) if r.topic != "/task_state"]
+    return bb.write_rosbags(path, records, types=types)
+
+
+def test_draft_without_signal_topics(tmp_path):
+    """No episode topic: one bag is one episode (split where the commands pause); no success-like
+    topic: a placeholder with a comment, which the converter refuses (never converts garbage)."""
+    eps = [bb.Episode(states=5, commands=4), bb.Episode(states=5, commands=4)]
+    bag = _bag_without_signals(tmp_path / "one", eps)
+    text = inspect_bags([bag]).draft_spec()
+    spec = parse_task_spec(yaml.safe_load(text))
+    assert spec.episode is None and spec.horizon == 4  # the reset pause splits the bag's 8 commands
+    assert "the bag is one episode, split where the commands pause" in text
+    assert spec.success.topic == PLACEHOLDER_TOPIC and "# PLACEHOLDER: no success-like topic" in text
+    path = tmp_path / "draft.yaml"
+    path.write_text(text)
+    with pytest.raises(ConvertError, match=r"needs topic\(s\) \['/REPLACE_ME/task_state'\]"):
+        convert_bags([bag], path, tmp_path / "x.hdf5")
+    assert not (tmp_path / "x.hdf5").exists()
+    bags = [_bag_without_signals(tmp_path / f"ep{i}", eps[:1]) for i in range(2)]
+    text = inspect_bags(bags).draft_spec()
+    assert parse_task_spec(yaml.safe_load(text)).episode is None
+    assert "# GUESS: no episode topic in the 2 bags: one bag is one episode" in text
 
 
 def test_draft_uses_stamped_signals_when_the_bag_has_them(tmp_path):
