@@ -49,8 +49,8 @@ def test_recorder_writes_what_was_published_with_matching_qos(ros_context, tmp_p
             pose_pub.publish(cv.make_pose_stamped((k + 1) * 50_000_000, "world", [k, 0, 0], [0, 0, 0, 1]))
             js_pub.publish(cv.make_joint_state((k + 1) * 50_000_000, ["a"], [float(k)]))
             ex.spin_once(timeout_sec=0.0)
-        assert spin_until(ex, lambda: rec.counts["/fdq/eef_pose"] == n, timeout=20)
-        spin_until(ex, lambda: rec.counts["/fdq/joint_states"] == n, timeout=5)
+        assert spin_until(ex, lambda: rec.counts["/fdq/eef_pose"] == n, timeout_s=20)
+        spin_until(ex, lambda: rec.counts["/fdq/joint_states"] == n, timeout_s=5)
     finally:
         ex.remove_node(rec)
         rec.destroy_node()  # closes the bag
@@ -111,10 +111,10 @@ def test_sigterm_recorder_leaves_a_readable_bag(ros_context, tmp_path):
     ex.add_node(peer)
     n = 30
     try:
-        assert spin_until(ex, lambda: pub.get_subscription_count() >= 1, timeout=60), "recorder never subscribed"
+        assert spin_until(ex, lambda: pub.get_subscription_count() >= 1, timeout_s=60), "recorder never subscribed"
         for k in range(n):
             pub.publish(cv.make_pose_stamped((k + 1) * 50_000_000, "world", [k, 1, 2], [0, 0, 0, 1]))
-        spin_until(ex, lambda: False, timeout=2.0)  # let reliable delivery finish
+        spin_until(ex, lambda: False, timeout_s=2.0)  # let reliable delivery finish
         proc.send_signal(signal.SIGTERM)
         output, _ = proc.communicate(timeout=30)
     finally:
@@ -150,11 +150,11 @@ def test_killed_recorder_loses_at_most_the_open_chunk(ros_context, tmp_path):
     ex.add_node(peer)
     n, width = 200, 1000
     try:
-        assert spin_until(ex, lambda: pub.get_subscription_count() >= 1, timeout=60), "recorder never subscribed"
+        assert spin_until(ex, lambda: pub.get_subscription_count() >= 1, timeout_s=60), "recorder never subscribed"
         for k in range(n):
             pub.publish(cv.make_joint_state((k + 1) * 1000, ["j"] * width, [float(k)] * width))
             ex.spin_once(timeout_sec=0.0)
-        spin_until(ex, lambda: False, timeout=3.0)
+        spin_until(ex, lambda: False, timeout_s=3.0)
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=30)
     finally:

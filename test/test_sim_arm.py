@@ -307,7 +307,7 @@ def test_sim_starts_once_the_spec_topics_have_listeners(ros_context):
     ex.add_node(peer)
     got = []
     try:
-        spin_until(ex, lambda: False, timeout=0.5)
+        spin_until(ex, lambda: False, timeout_s=0.5)
         assert not sim.started  # nobody listens yet
         topics = [t for t in spec.topics() if t not in ("/clock", spec.command.topic)]
         for t in topics:  # no /clock listener: not needed to start
