@@ -42,7 +42,7 @@ def test_colcon_build_installs_every_node(tmp_path):
     assert colcon, "colcon is in requirements-dev.txt; install it"
     src = tmp_path / "ws"
     shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(
-        ".venv", ".git", "build", "install", "log", "runs", "data", "__pycache__", "*.egg-info", "bags"))
+        ".venv", ".git", "build", "install", "log", "runs", "data", "__pycache__", "*.egg-info", "bags", ".mypy_cache"))
     proc = subprocess.run([colcon, "build"], cwd=src, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     lib = src / "install" / "fdq_ros" / "lib" / "fdq_ros"
