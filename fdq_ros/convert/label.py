@@ -42,7 +42,6 @@ class LabelStats:
     timeouts: int = 0
     clipped_actions: int = 0
     ended_by: Counter = field(default_factory=Counter)
-    terminal_without_next: int = 0  # terminal transitions kept although no next observation came
 
 
 class TransitionLabeler:
@@ -152,7 +151,6 @@ class TransitionLabeler:
             self.stats.dropped[problem] += 1
             return
         assert step.obs is not None and action is not None and next_obs is not None
-        self.stats.terminal_without_next += end_without_next
         if success:  # counted only when its transition is written: successes and terminals agree
             self._succeeded = True
         if clip:

@@ -292,7 +292,7 @@ def evaluate_policy(config: EvalConfig, spec: TaskSpec | None = None, domain_id:
                 _call_reset(graph, monitor, c.connect_timeout_s, procs)
             monitor.last_progress = t_loop = time.monotonic()
             setup_s = t_loop - t0
-            bar = _progress(episodes, spec.name, not c.quiet)
+            bar = progress_bar(episodes, f"evaluate {spec.name}", "ep", enabled=not c.quiet)
             done = 0
             while len(monitor.tally.finished) < episodes:
                 graph.spin_until(lambda: True, 0.0)  # raises once Ctrl-C has shut the context down
@@ -388,10 +388,6 @@ def _stop(procs: dict[str, subprocess.Popen]) -> dict[str, int]:
             p.communicate()
         codes[name] = p.returncode
     return codes
-
-
-def _progress(total: int, name: str, enabled: bool) -> Any:
-    return progress_bar(total, f"evaluate {name}", "ep", enabled=enabled)
 
 
 # --------------------------------------------------------------------------------------------
