@@ -422,6 +422,8 @@ def _episode_messages(rng: np.random.Generator, ep: EpisodeTruth, states: list[_
                 stamp = t + _jitter(rng, STAMP_JITTER_NS)
                 s = _state_at(states, actions, ticks, stamp)
                 msgs[topic].append(Message(topic, stamp, stamp + _delay(rng, topic), _values(topic, s), i))
+                if tf and topic == "/joint_states":  # tf comes from the joint states, lead included
+                    msgs["/tf"].append(Message("/tf", stamp, stamp + _delay(rng, "/tf"), _values("/tf", s), i))
             continue
         if k <= last_obs:
             for topic in ("/joint_states", "/eef_pose"):

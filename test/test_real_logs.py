@@ -214,7 +214,7 @@ def test_the_policy_node_assembles_the_converters_observations_bit_for_bit(tmp_p
             if is_obs:
                 deliver[topic](msg)
             elif t in converted:
-                np.testing.assert_array_equal(policy.obs, converted[t])
+                np.testing.assert_array_equal(node.observation(), converted[t])
                 checked += 1
         assert checked == len(converted) > 0
         assert node.counts["skipped_observations"] == 0

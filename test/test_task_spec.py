@@ -321,3 +321,22 @@ def test_assembler_joins_topics_on_stamp():
     for topic in asm.topics[1:]:
         out = asm.add(topic, second[topic])
     assert out is not None and out[0] == 200 and out[1].shape == (19,)
+
+
+def test_a_derived_block_is_the_same_on_the_sim_path_and_the_converters():
+    """ObservationExtractor (behaviour policies, in-process evaluation) and the converter's / policy
+    node's assembler (fdq_ros.spec.observation) compute a `difference` block identically, in order."""
+    from fdq_ros.spec.extractor import topic_reader
+    from fdq_ros.spec.observation import observation_assembler
+
+    raw = _raw()
+    raw["observation"].insert(0, {"name": "eef_minus_cube", "difference": ["robot0_eef_pos", "cube_pos"]})
+    spec = parse_task_spec(raw)
+    msgs = _state_messages(9)
+    parts = [topic_reader(spec, t, what=t).extract(msgs[t]) for t in spec.observation_layout]
+    assembled = np.asarray(observation_assembler(spec)(parts))
+    sim = cv.ObservationExtractor(spec).assemble(msgs)
+    np.testing.assert_array_equal(assembled, sim)
+    got = spec.feature_slices
+    np.testing.assert_array_equal(sim[got["eef_minus_cube"]], sim[got["robot0_eef_pos"]] - sim[got["cube_pos"]])
+    assert not np.allclose(sim[got["eef_minus_cube"]], 0.0)

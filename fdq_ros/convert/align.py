@@ -22,6 +22,7 @@ import math
 from array import array
 from bisect import bisect_right, insort
 from collections import deque
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 Values = tuple[float, ...]
@@ -89,6 +90,9 @@ class AlignConfig:
     max_age_ns: list[int] | None = None  # per observation topic (in `topics` order); None: tolerance_ns
     episode_held: bool = False  # the episode index is published once per episode (held until it changes)
     gap_ns: int | None = None  # steps further apart than this split a segment; None: period + tolerance
+    # streams' values -> the observation (spec order, derived blocks): fdq_ros.spec.observation's
+    # assembler, the policy node's too; None: concatenate and apply obs_order
+    assemble: Callable[[Sequence[Values]], Values] | None = None
 
 
 @dataclass(slots=True)
@@ -262,10 +266,14 @@ class StepAligner:
             if since is not None and stamp > since:
                 fresh = True
             parts.append(buf.values[j])
-        obs = parts[0] if len(parts) == 1 else sum(parts, ())
-        order = self.cfg.obs_order
-        if order is not None:
-            obs = tuple([obs[i] for i in order])
+        assemble = self.cfg.assemble
+        if assemble is not None:
+            obs = assemble(parts)
+        else:
+            obs = parts[0] if len(parts) == 1 else sum(parts, ())
+            order = self.cfg.obs_order
+            if order is not None:
+                obs = tuple([obs[i] for i in order])
         total = sum(obs)  # NaN/inf anywhere make the sum non-finite
         if total - total != 0.0:
             for i, x in enumerate(obs):

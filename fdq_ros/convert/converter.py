@@ -31,7 +31,17 @@ from fdq_ros.convert.report import BagReport, ConversionReport
 from fdq_ros.convert.sources import BagInput, BagInputError, resolve_bags, sha256_files
 from fdq_ros.spec.codec import ConversionError
 from fdq_ros.spec.extractor import TopicExtractor, topic_reader
-from fdq_ros.spec.task_spec import TaskSpec, TaskSpecError, load_task_spec, with_reward_signal
+from fdq_ros.spec.observation import observation_assembler
+from fdq_ros.spec.task_spec import (
+    TF_STATIC_TOPIC,
+    TF_TOPIC,
+    TF_TYPE,
+    TaskSpec,
+    TaskSpecError,
+    load_task_spec,
+    with_reward_signal,
+)
+from fdq_ros.spec.tf import TfChains
 
 CONVERTER_VERSION = "1.0.0"
 PROGRESS_EVERY = 64  # steps
@@ -110,6 +120,39 @@ class _Plan:
             )
             for topic in groups
         }
+        # tf chains: the aligner's streams after the topics', fed by /tf and /tf_static.
+        self.tf: TfChains | None = None
+        self.optional: set[str] = set()  # topics a bag may lack
+        if spec.tf_layout:
+            clash = sorted(set(spec.tf_topics) & set(self.topics))
+            if clash:
+                raise ConvertError(f"task spec {spec.source}: {clash} are read both as tf and as plain topics -> "
+                                   "take the poses from tf features only")
+            self.tf = TfChains.for_spec(spec)
+            first = len(spec.observation_layout)
+            for topic, static in ((TF_TOPIC, False), (TF_STATIC_TOPIC, True)):
+                self.topics[topic] = _TopicPlan(topic, TF_TYPE, self._tf_handler(self.tf, first, static))
+            self.optional.add(TF_STATIC_TOPIC)  # a tree of /tf transforms only needs none
+
+    def _tf_handler(self, chains: TfChains, first: int, static: bool) -> Callable[[int, Any], None]:
+        """/tf or /tf_static: update the tree, hand each changed chain's pose to its stream."""
+        streams = self.aligner.features[first:]
+        aligner = self.aligner
+        pending = aligner.pending
+        settle = aligner.cfg.settle_ns
+        add = chains.add
+
+        def handle(log: int, msg: Any) -> None:
+            newest = -(2**63)
+            for k, stamp, values in add(msg, static, log):
+                streams[k].add(stamp, log, values)
+                newest = max(newest, stamp)
+            if pending:
+                oldest = pending[0]
+                if newest > oldest.t or log - oldest.log >= settle:
+                    aligner.advance(log)
+
+        return handle
 
     def _handler(
         self, topic: str, extract: TopicExtractor, sinks: list[tuple[Callable[..., None], int, int]],
@@ -180,20 +223,22 @@ def _scalars_sink(adds: list[Callable[[int, int, float], None]]) -> Callable[[in
 
 
 def _align_config(spec: TaskSpec, settle_s: float) -> AlignConfig:
-    # Samples arrive per observation topic (what topic_reader reads); obs_order puts them in spec order.
-    positions = [i for layout in spec.observation_layout.values() for i in layout.index]
-    order = np.argsort(np.asarray(positions))
-    identity = bool((order == np.arange(len(order))).all())
+    # Samples arrive per input stream (what topic_reader reads per topic, then one composed pose per tf
+    # chain); the assembler puts them in spec order and computes the derived blocks.
+    streams = spec.observation_streams
+    timings = [spec.timing(topic) for topic in spec.observation_layout] \
+        + [spec.timing(TF_TOPIC) for _chain in spec.tf_layout]
     return AlignConfig(
-        topics=list(spec.observation_layout),
+        topics=streams,
         scalar_names=spec.feature_names,
-        obs_order=None if identity else order.tolist(),
+        obs_order=None,
+        assemble=observation_assembler(spec),
         period_ns=round(1e9 / spec.control_rate_hz),
         tolerance_ns=round(spec.alignment.tolerance_s * 1e9),
         step_source=spec.alignment.step_source,
         reward_topic=spec.reward.source == "topic",
         settle_ns=round(settle_s * 1e9),
-        max_age_ns=[round(spec.timing(topic).max_age_s * 1e9) for topic in spec.observation_layout],
+        max_age_ns=[round(t.max_age_s * 1e9) for t in timings],
         episode_held=spec.episode_held,
         gap_ns=round(spec.alignment.gap_s * 1e9) if spec.alignment.gap_s is not None else None,
     )
@@ -245,7 +290,7 @@ class _TransitionWriter:
 
 def _check_topics(bag: BagInput, reader: BagReader, plan: _Plan) -> None:
     present = reader.topics
-    missing = [t for t in plan.topics if t not in present]
+    missing = [t for t in plan.topics if t not in present and t not in plan.optional]
     if missing:
         listing = ", ".join(f"{t} ({present[t]})" for t in sorted(present)) or "none"
         raise ConvertError(
@@ -255,7 +300,7 @@ def _check_topics(bag: BagInput, reader: BagReader, plan: _Plan) -> None:
     wrong = [
         f"{t} is {present[t]} in the bag, the spec expects {p.msgtype}"
         for t, p in plan.topics.items()
-        if present[t] != p.msgtype
+        if t in present and present[t] != p.msgtype
     ]
     if wrong:
         raise ConvertError(f"{bag.label}: wrong message type: {'; '.join(wrong)}. Fix the spec or the recorder.")
@@ -360,7 +405,7 @@ def _convert_one(  # one bag through reader -> aligner -> labeler -> writer; ret
                 f"{bag.label}: the bag is empty (no messages); record some data or drop this bag"
             )
         _check_topics(bag, reader, plan)
-        wanted = list(plan.topics)
+        wanted = [t for t in plan.topics if t in reader.topics]
         # Progress in control steps (one per command in lock-step data), updated as steps resolve.
         total = reader.counts[task.command.topic].expected if task.alignment.step_source == "command" else None
         bar = _progress_bar(progress, total, bag.path.name)
@@ -399,6 +444,10 @@ def _convert_one(  # one bag through reader -> aligner -> labeler -> writer; ret
                 bar.close()
         count = sum(reader.counts[t].read for t in wanted)
         bag_report.messages = count
+        if plan.tf is not None:
+            for k, emitted in enumerate(plan.tf.emitted):
+                if not emitted:
+                    raise ConvertError(str(plan.tf.missing_error(k, bag.label)))
         if count == 0:
             raise ConvertError(
                 f"{bag.label}: no messages on the spec's topics {wanted}; nothing to convert"

@@ -35,7 +35,17 @@ from fdq_ros.nodes.runtime import run_node
 from fdq_ros.spec import codec as cv
 from fdq_ros.spec.contract import check_policy_matches_spec, spec_from_metadata
 from fdq_ros.spec.extractor import topic_reader
-from fdq_ros.spec.task_spec import TaskSpec, TaskSpecError, has_header, load_task_spec
+from fdq_ros.spec.observation import observation_assembler
+from fdq_ros.spec.task_spec import (
+    TF_STATIC_TOPIC,
+    TF_TOPIC,
+    TF_TYPE,
+    TaskSpec,
+    TaskSpecError,
+    has_header,
+    load_task_spec,
+)
+from fdq_ros.spec.tf import TfChains
 
 DIAGNOSTICS_TOPIC = "/diagnostics"
 MODES = ("lockstep", "timer")
@@ -106,22 +116,26 @@ class PolicyNode(Node):
         self.rate_hz = rate or spec.control_rate_hz
         self._cv = cv
 
-        # Per topic: one C-level reader of all its fields, the converter's (fdq_ros.spec.extractor.topic_reader),
-        # and where they go in the observation vector (the spec's layout).
-
-        self.topics: list[str] = list(spec.observation_layout)
-        self._readers: dict[str, tuple[Any, Any]] = {
-            t: (topic_reader(spec, t, what=f"{t} ({layout.type})").extract, layout.dest)
-            for t, layout in spec.observation_layout.items()
-        }
+        # Per input stream (spec.observation_streams: the observation topics, then one per tf chain): its
+        # latest values, assembled into the observation by the converter's own function
+        # (fdq_ros.spec.observation) when a command is computed. Topics are read with the converter's
+        # per-topic reader (fdq_ros.spec.extractor.topic_reader), tf chains composed by fdq_ros.spec.tf.
+        self.topics: list[str] = spec.observation_streams
+        self._readers = {t: topic_reader(spec, t, what=f"{t} ({layout.type})").extract
+                         for t, layout in spec.observation_layout.items()}
+        self._assemble = observation_assembler(spec)
+        self._parts: list[tuple[float, ...] | None] = [None] * len(self.topics)
+        self._tf = TfChains.for_spec(spec) if spec.tf_layout else None
         self._build_command = cv.CommandBuilder(spec, reuse=True)
-        self._stamp = {t: -1 for t in self.topics}  # header stamp of the latest valid message per topic
+        self._stamp = {t: -1 for t in self.topics}  # stamp of the latest valid message per stream
         self._recv = {t: 0.0 for t in self.topics}  # monotonic receive time of it
-        # The converter's hold window per topic (alignment.topics.<topic>.max_age_s) where the spec sets
-        # one: a held input older than that live is stale, as the converter would drop that step.
-        # Elsewhere the node's own stale_timeout_s.
-        self.max_age_s = {t: spec.alignment.topics[t].max_age_s if t in spec.alignment.topics
-                          else self.stale_timeout_s for t in self.topics}
+        # The converter's hold window per stream (alignment.topics.<topic>.max_age_s; /tf's for the tf
+        # chains) where the spec sets one: a held input older than that live is stale, as the converter
+        # would drop that step. Elsewhere the node's own stale_timeout_s.
+        window = {t: spec.alignment.topics[t].max_age_s for t in spec.alignment.topics}
+        self.max_age_s = {t: window.get(t, self.stale_timeout_s) for t in spec.observation_layout}
+        for chain in spec.tf_layout.values():
+            self.max_age_s[chain.stream] = window.get(TF_TOPIC, self.stale_timeout_s)
         self._have = 0  # topics with at least one valid message
         self._last_answered = -1
         self._last_obs_time: float | None = None
@@ -131,9 +145,21 @@ class PolicyNode(Node):
                          durability=DurabilityPolicy.VOLATILE)
         cmd_cls = cv.message_class(spec.command.type)
         self.pub = self.create_publisher(cmd_cls, spec.command.topic, qos)
-        for topic in self.topics:
+        for k, topic in enumerate(spec.observation_layout):
             self.create_subscription(cv.message_class(spec.observation_topics[topic]), topic,
-                                     self._make_callback(topic), qos)
+                                     self._make_callback(k, topic), qos)
+        if self._tf is not None:  # /tf_static is latched: transient local, as tf2's static broadcaster
+            try:
+                tf_cls = cv.message_class(TF_TYPE)
+            except ValueError:
+                raise ValueError(f"policy: the task spec's tf features ({', '.join(c.stream for c in spec.tf_layout.values())}) "
+                                 f"need {TF_TYPE} for rclpy, which is not installed -> install tf2_msgs "
+                                 "(ros-jazzy-tf2-msgs from the ROS apt repository, part of any ROS install)") from None
+            static_qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                                    reliability=ReliabilityPolicy.RELIABLE,
+                                    durability=DurabilityPolicy.TRANSIENT_LOCAL)
+            self.create_subscription(tf_cls, TF_TOPIC, self._make_tf_callback(False), qos)
+            self.create_subscription(tf_cls, TF_STATIC_TOPIC, self._make_tf_callback(True), static_qos)
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
 
         self.counts = {"observations": 0, "skipped_observations": 0, "skipped_wrong_size": 0, "skipped_nonfinite": 0,
@@ -158,15 +184,12 @@ class PolicyNode(Node):
 
     # -- observations -------------------------------------------------------------------------
 
-    def _make_callback(self, topic: str) -> Callable[[Any], None]:
-        read, dest = self._readers[topic]
-        obs = self.policy.obs
+    def _make_callback(self, k: int, topic: str) -> Callable[[Any], None]:
+        read = self._readers[topic]
         conv_error = self._cv.ConversionError
         isfinite = math.isfinite
-        lockstep = self.mode == "lockstep"
-        stamps = self._stamp
-        n_topics = len(self.topics)
         stamped = has_header(self.spec.observation_topics[topic])
+        update = self._update
 
         def on_message(msg: Any) -> None:
             self.counts["observations"] += 1
@@ -179,29 +202,59 @@ class PolicyNode(Node):
                 if not isfinite(v):
                     self._skip("skipped_nonfinite", f"{topic}: NaN/inf in observation {list(values)}")
                     return
-            obs[dest] = values
             if stamped:
                 st = msg.header.stamp
                 stamp = st.sec * 1_000_000_000 + st.nanosec
             else:  # an unstamped type: its receive time on the node's clock
                 stamp = self.get_clock().now().nanoseconds
-            if stamps[topic] < 0:
-                self._have += 1
-            stamps[topic] = stamp
-            now = time.monotonic()
-            self._recv[topic] = now
-            if not lockstep or self._have < n_topics or stamp == self._last_answered:
-                return
-            for s in stamps.values():
-                if s != stamp:
-                    return
-            self._last_answered = stamp
-            self._last_obs_time = now
-            if self.stale:
-                self._leave_stale()
-            self._act(stamp)
+            update(k, topic, values, stamp)
 
         return on_message
+
+    def _make_tf_callback(self, static: bool) -> Callable[[Any], None]:
+        """/tf or /tf_static: the converter's tf composition (fdq_ros.spec.tf), each changed chain a stream."""
+        chains = self._tf
+        assert chains is not None
+        first = len(self.spec.observation_layout)
+        streams = self.topics
+        isfinite = math.isfinite
+
+        def on_tf(msg: Any) -> None:
+            self.counts["observations"] += 1
+            now = self.get_clock().now().nanoseconds
+            for k, stamp, values in chains.add(msg, static, now):
+                if not all(isfinite(v) for v in values):
+                    self._skip("skipped_nonfinite", f"{streams[first + k]}: NaN/inf in the composed transform")
+                    continue
+                self._update(first + k, streams[first + k], values, stamp)
+
+        return on_tf
+
+    def _update(self, k: int, stream: str, values: tuple[float, ...], stamp: int) -> None:
+        """Stream k has new values: hold them; in lockstep mode, act once every stream has this stamp."""
+        self._parts[k] = values
+        stamps = self._stamp
+        if stamps[stream] < 0:
+            self._have += 1
+        stamps[stream] = stamp
+        now = time.monotonic()
+        self._recv[stream] = now
+        if self.mode != "lockstep" or self._have < len(stamps) or stamp == self._last_answered:
+            return
+        for s in stamps.values():
+            if s != stamp:
+                return
+        self._last_answered = stamp
+        self._last_obs_time = now
+        if self.stale:
+            self._leave_stale()
+        self._act(stamp)
+
+    def observation(self) -> np.ndarray:
+        """The held streams assembled into the policy's input buffer (as the converter assembles a step)."""
+        obs = self.policy.obs
+        obs[:] = self._assemble(self._parts)  # type: ignore[arg-type]  # every stream is held by now
+        return obs
 
     def _skip(self, key: str, why: str) -> None:
         self.counts[key] += 1
@@ -213,6 +266,7 @@ class PolicyNode(Node):
 
     def _act(self, stamp: int) -> None:
         t0 = time.perf_counter()
+        self.observation()
         action = self.policy.infer()
         self.stats.add(time.perf_counter() - t0)
         if not np.isfinite(action).all():

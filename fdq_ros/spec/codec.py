@@ -206,7 +206,13 @@ class ObservationExtractor:
     """
 
     def __init__(self, spec: TaskSpec) -> None:
+        if spec.tf_layout:
+            raise ConversionError(
+                f"task {spec.name}: its tf features ({', '.join(c.stream for c in spec.tf_layout.values())}) are "
+                "composed by the converter and the policy node; the simulator's nodes publish no tf -> use a spec "
+                "that reads the poses from topics for simulation")
         self.spec = spec
+        self.differences = spec.differences
         self.obs_dim = spec.obs_dim
         where = spec.feature_slices
         self.slices: dict[str, list[tuple[slice, FieldExtractor]]] = {
@@ -235,6 +241,13 @@ class ObservationExtractor:
         out = np.empty(self.obs_dim, dtype=np.float64)
         for t in self.topics:
             self.extract_topic(t, msgs[t], out)
+        return self.derive(out)
+
+    def derive(self, out: np.ndarray) -> np.ndarray:
+        """Fill the derived blocks (`difference: [a, b]`) of a float64 vector from its read blocks, in
+        place: the float64 a - b that fdq_ros.spec.observation computes for the converter."""
+        for dest, a, b in self.differences:
+            np.subtract(out[a], out[b], out=out[dest])
         return out
 
 
@@ -275,7 +288,7 @@ class ObservationAssembler:
             for sl, vals in parts:
                 out[sl] = vals
         self.last_stamp_ns = stamp
-        return stamp, out
+        return stamp, self.extractor.derive(out)
 
 
 # --------------------------------------------------------------------------------------------

@@ -39,6 +39,7 @@ __all__ = [
     "SignalSpec",
     "TaskSpec",
     "TaskSpecError",
+    "TfLayout",
     "TopicLayout",
     "TopicSpec",
     "config_dirs",
@@ -59,6 +60,13 @@ _PATH_STEP = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)(?:\[(\d+)\])?$")
 _STAMP_MODES = ("header", "log")
 _STEP_SOURCES = ("command", "grid")
 _REWARD_SOURCES = ("topic", "success")
+TF_TOPIC = "/tf"  # dynamic transforms (tf2_msgs/msg/TFMessage)
+TF_STATIC_TOPIC = "/tf_static"  # static transforms, published once (transient local)
+TF_TYPE = "tf2_msgs/msg/TFMessage"
+TRANSFORM_TYPE = "geometry_msgs/msg/Transform"  # what a tf feature's field paths name
+# A composed transform's values, in the order tf streams carry them.
+TRANSFORM_FIELDS = ("translation.x", "translation.y", "translation.z",
+                    "rotation.x", "rotation.y", "rotation.z", "rotation.w")
 
 
 class TaskSpecError(FdqError, ValueError):
@@ -131,13 +139,26 @@ class AlignmentSpec:
 
 @dataclass(frozen=True)
 class FeatureSpec:
-    """One named block of the observation vector, read from one topic by field paths."""
+    """One named block of the observation vector.
+
+    Three kinds (`kind`): read from one topic by field paths (`topic`); a transform looked up in tf
+    (`tf` = (parent, child) frames; `fields` are paths of geometry_msgs/msg/Transform, read from the
+    composition of the chain's /tf and /tf_static transforms); or derived, the difference of two
+    other blocks (`difference` = (a, b): a - b, computed in float64 from the blocks as read).
+    """
 
     name: str
-    topic: str
-    type: str
+    topic: str  # the topic read; TF_TOPIC for a tf feature, "" for a derived one
+    type: str  # its message type ("" for a derived feature)
     fields: tuple[str, ...]
     names: tuple[str, ...] | None = None  # expected msg.name[i] for each `x[i]` field, if any
+    tf: tuple[str, str] | None = None  # (parent frame, child frame): the pose of child in parent
+    difference: tuple[str, str] | None = None  # (a, b): this block is feature a minus feature b
+
+    @property
+    def kind(self) -> str:
+        """`topic`, `tf` or `difference`."""
+        return "tf" if self.tf is not None else "difference" if self.difference is not None else "topic"
 
     @property
     def dim(self) -> int:
@@ -179,6 +200,30 @@ class TopicLayout:
         if index == list(range(index[0], index[-1] + 1)):
             return slice(index[0], index[-1] + 1)
         return np.asarray(index)
+
+
+@dataclass(frozen=True)
+class TfLayout:
+    """One tf chain's part of the observation vector (see `TaskSpec.tf_layout`).
+
+    The chain's composed transform is a 7-tuple in TRANSFORM_FIELDS order; value `pick[k]` of it goes
+    to position `index[k]` of the observation vector.
+    """
+
+    parent: str
+    child: str
+    features: tuple[FeatureSpec, ...]
+    pick: tuple[int, ...]
+    index: tuple[int, ...]
+
+    @property
+    def stream(self) -> str:
+        """The chain's name in reports and errors, e.g. `tf:world->panda_hand`."""
+        return f"tf:{self.parent}->{self.child}"
+
+    @property
+    def dim(self) -> int:
+        return len(self.index)
 
 
 @dataclass(frozen=True, eq=False)
@@ -255,7 +300,7 @@ class TaskSpec:
         given = self.alignment.topics.get(topic)
         if given is not None:
             return given
-        stamped = has_header(self.topics().get(topic, ""))
+        stamped = has_stamps(self.topics().get(topic, ""))
         return TopicTiming(self.alignment.stamp if stamped else "log", self.alignment.tolerance_s, 0.0)
 
     @property
@@ -298,10 +343,12 @@ class TaskSpec:
     @cached_property
     def observation_layout(self) -> dict[str, TopicLayout]:
         """Observation topic -> its features and their positions in the observation vector, topics
-        in first-use order (as `observation_topics`). Computed once per spec (treat as read-only)."""
+        in first-use order (as `observation_topics`; tf and derived features are not read from a
+        topic of their own: `tf_layout`, `differences`). Computed once per spec (treat as read-only)."""
         features: dict[str, list[FeatureSpec]] = {}
         for f in self.observation:
-            features.setdefault(f.topic, []).append(f)
+            if f.kind == "topic":
+                features.setdefault(f.topic, []).append(f)
         slices = self.feature_slices
         return {
             topic: TopicLayout(topic, feats[0].type, tuple(feats),
@@ -309,17 +356,54 @@ class TaskSpec:
             for topic, feats in features.items()
         }
 
+    @cached_property
+    def tf_layout(self) -> dict[tuple[str, str], TfLayout]:
+        """(parent, child) -> the tf features of that chain and their positions, chains in first-use
+        order. Computed once per spec (treat as read-only)."""
+        features: dict[tuple[str, str], list[FeatureSpec]] = {}
+        for f in self.observation:
+            if f.tf is not None:
+                features.setdefault(f.tf, []).append(f)
+        slices = self.feature_slices
+        return {
+            frames: TfLayout(frames[0], frames[1], tuple(feats),
+                             tuple(TRANSFORM_FIELDS.index(p) for f in feats for p in f.fields),
+                             tuple(i for f in feats for i in range(slices[f.name].start, slices[f.name].stop)))
+            for frames, feats in features.items()
+        }
+
+    @cached_property
+    def differences(self) -> tuple[tuple[slice, slice, slice], ...]:
+        """(this block, a, b) slices of each derived `difference: [a, b]` block, in spec order."""
+        slices = self.feature_slices
+        return tuple((slices[f.name], slices[f.difference[0]], slices[f.difference[1]])
+                     for f in self.observation if f.difference is not None)
+
+    @property
+    def observation_streams(self) -> list[str]:
+        """The observation's input streams, in the order the converter and the policy node hold them:
+        the observation topics (`observation_layout`), then one stream per tf chain (`tf_layout`)."""
+        return [*self.observation_layout, *(chain.stream for chain in self.tf_layout.values())]
+
     @property
     def observation_topics(self) -> dict[str, str]:
-        """Topic -> type for the observation, in first-use order."""
+        """Topic -> type of the topics observation features are read from, in first-use order (tf
+        features come from `tf_topics`, derived ones from other features)."""
         out: dict[str, str] = {}
         for f in self.observation:
-            out.setdefault(f.topic, f.type)
+            if f.kind == "topic":
+                out.setdefault(f.topic, f.type)
         return out
+
+    @property
+    def tf_topics(self) -> dict[str, str]:
+        """/tf and /tf_static -> their type when a feature is a tf lookup, else empty."""
+        return {TF_TOPIC: TF_TYPE, TF_STATIC_TOPIC: TF_TYPE} if self.tf_layout else {}
 
     def topics(self) -> dict[str, str]:
         """Every topic the spec names (what the recorder records): topic -> type."""
         out = dict(self.observation_topics)
+        out.update(self.tf_topics)
         out.setdefault(self.command.topic, self.command.type)
         sigs = [self.success, *([self.episode] if self.episode is not None else []), *self.signals.values()]
         if self.reward.signal is not None:
@@ -340,7 +424,11 @@ class TaskSpec:
     def fingerprint(self) -> str:
         """sha256 of the contract part (features, command, rate): equal specs, equal policies."""
         contract = {
-            "observation": [[f.topic, f.type, list(f.fields)] for f in self.observation],
+            # tf frames / difference operands only where set: older specs keep their fingerprints
+            "observation": [[f.topic, f.type, list(f.fields)]
+                            + ([list(f.tf)] if f.tf is not None else [])
+                            + ([list(f.difference)] if f.difference is not None else [])
+                            for f in self.observation],
             "command": [self.command.topic, self.command.type, list(self.command.fields),
                         self.command.low.tolist(), self.command.high.tolist()],
             "control_rate_hz": self.control_rate_hz,
@@ -424,6 +512,11 @@ def validate_field_path(msgtype: str, path: str) -> str:
 def has_header(msgtype: str) -> bool:
     fields = dict(_typestore().fielddefs[msgtype][1])
     return "header" in fields and fields["header"][1] == "std_msgs/msg/Header"
+
+
+def has_stamps(msgtype: str) -> bool:
+    """A type whose messages carry header stamps: a header, or tf's per-transform headers."""
+    return msgtype == TF_TYPE or has_header(msgtype)
 
 
 # --------------------------------------------------------------------------------------------
@@ -600,21 +693,35 @@ def parse_task_spec(data: Any, source: str = "<dict>") -> TaskSpec:
         if fname in seen_names:
             raise ctx.fail(entry, f"feature name {fname!r} repeats", "feature names must be unique")
         seen_names.add(fname)
-        topic = ctx.topic(ctx.get(f, "topic", entry, str), f"{entry}.topic")
-        msgtype = ctx.msgtype(ctx.get(f, "type", entry, str), f"{entry}.type")
-        claim(topic, msgtype, f"{entry}.type")
+        if "difference" in f:
+            features.append(_difference_feature(ctx, f, fname, entry))
+            continue
+        tf_frames = _tf_frames(ctx, f, entry) if "tf" in f else None
+        if tf_frames is not None:
+            topic, msgtype, path_type = TF_TOPIC, TF_TYPE, TRANSFORM_TYPE
+            claim(TF_TOPIC, TF_TYPE, f"{entry}.tf")
+            claim(TF_STATIC_TOPIC, TF_TYPE, f"{entry}.tf")
+        else:
+            topic = ctx.topic(ctx.get(f, "topic", entry, str), f"{entry}.topic")
+            msgtype = path_type = ctx.msgtype(ctx.get(f, "type", entry, str), f"{entry}.type")
+            claim(topic, msgtype, f"{entry}.type")
         fields = ctx.get(f, "fields", entry, list)
         if not fields:
             raise ctx.fail(f"{entry}.fields", "is empty", "list at least one field path")
         for j, p in enumerate(fields):
-            ctx.path(msgtype, p, f"{entry}.fields[{j}]")
+            ctx.path(path_type, p, f"{entry}.fields[{j}]")
         if "dim" in f and f["dim"] != len(fields):
             raise ctx.fail(f"{entry}.dim", f"says {f['dim']} but {len(fields)} fields are listed",
                            "make dim match the fields (or drop dim)")
-        extra = set(f) - {"name", "topic", "type", "fields", "names", "dim"}
+        allowed = {"name", "tf", "fields", "dim"} if tf_frames is not None else \
+            {"name", "topic", "type", "fields", "names", "dim"}
+        extra = set(f) - allowed
         if extra:
-            raise ctx.fail(entry, f"unknown key(s) {sorted(extra)}", "remove them")
-        features.append(FeatureSpec(fname, topic, msgtype, tuple(fields), _names_for(ctx, f, fields, entry)))
+            fix = "a tf feature takes name, tf, fields (the topic is /tf)" if tf_frames is not None else "remove them"
+            raise ctx.fail(entry, f"unknown key(s) {sorted(extra)}", fix)
+        names = _names_for(ctx, f, fields, entry) if tf_frames is None else None
+        features.append(FeatureSpec(fname, topic, msgtype, tuple(fields), names, tf=tf_frames))
+    _check_differences(ctx, features)
 
     c = ctx.get(data, "command", "", dict)
     ctopic = ctx.topic(ctx.get(c, "topic", "command", str), "command.topic")
@@ -682,6 +789,60 @@ def parse_task_spec(data: Any, source: str = "<dict>") -> TaskSpec:
     )
 
 
+def _tf_frames(ctx: _Ctx, f: dict[str, Any], entry: str) -> tuple[str, str]:
+    """`tf: {parent: P, child: C}` -> (P, C): the pose of frame C in frame P, looked up in tf."""
+    t = ctx.get(f, "tf", entry, dict)
+    extra = set(t) - {"parent", "child"}
+    if extra:
+        raise ctx.fail(f"{entry}.tf", f"unknown key(s) {sorted(extra)}", "give parent and child frames")
+    parent = ctx.get(t, "parent", f"{entry}.tf", str)
+    child = ctx.get(t, "child", f"{entry}.tf", str)
+    for key, frame in (("parent", parent), ("child", child)):
+        if not frame or frame.startswith("/") or frame.strip() != frame:
+            raise ctx.fail(f"{entry}.tf.{key}", f"bad frame id {frame!r}",
+                           "use the frame_id as tf publishes it, e.g. panda_hand (no leading /)")
+    if parent == child:
+        raise ctx.fail(f"{entry}.tf", f"parent and child are both {parent!r}", "a pose needs two different frames")
+    return parent, child
+
+
+def _difference_feature(ctx: _Ctx, f: dict[str, Any], fname: str, entry: str) -> FeatureSpec:
+    """`difference: [a, b]`: a derived block, feature a minus feature b (checked once all are read)."""
+    pair = ctx.get(f, "difference", entry, list)
+    if len(pair) != 2 or not all(isinstance(x, str) for x in pair):
+        raise ctx.fail(f"{entry}.difference", f"is {pair!r}", "name two features: [a, b] gives a - b")
+    extra = set(f) - {"name", "difference", "dim"}
+    if extra:
+        raise ctx.fail(entry, f"unknown key(s) {sorted(extra)}",
+                       "a derived feature takes name and difference only (its values come from the two features)")
+    return FeatureSpec(fname, "", "", (), None, difference=(pair[0], pair[1]))
+
+
+def _check_differences(ctx: _Ctx, features: list[FeatureSpec]) -> None:
+    """Resolve each `difference: [a, b]` against the features read from topics or tf (in place)."""
+    by_name = {f.name: f for f in features}
+    for i, f in enumerate(features):
+        if f.difference is None:
+            continue
+        entry = f"observation[{i}] ({f.name}).difference"
+        dims = []
+        for operand in f.difference:
+            other = by_name.get(operand)
+            if other is None:
+                raise ctx.fail(entry, f"no feature named {operand!r}",
+                               f"use two of {', '.join(n for n, g in by_name.items() if g.difference is None)}")
+            if other.difference is not None:
+                raise ctx.fail(entry, f"{operand!r} is itself derived",
+                               "take the difference of features read from topics or tf")
+            dims.append(other.dim)
+        if dims[0] != dims[1]:
+            raise ctx.fail(entry, f"{f.difference[0]!r} has {dims[0]} values, {f.difference[1]!r} {dims[1]}",
+                           "subtract blocks of the same size")
+        # Its "fields" name what each value is (the fingerprint and dim read them).
+        fields = tuple(f"{f.difference[0]}[{k}] - {f.difference[1]}[{k}]" for k in range(dims[0]))
+        features[i] = dataclasses.replace(f, fields=fields)
+
+
 def _topic_timings(ctx: _Ctx, a: dict[str, Any], alignment: AlignmentSpec, topic_types: dict[str, str],
                    rate: float, horizon: int, observation_topics: set[str]) -> dict[str, TopicTiming]:
     """`alignment.topics`: per-topic stamp source, freshness window and delay, checked against the
@@ -697,7 +858,7 @@ def _topic_timings(ctx: _Ctx, a: dict[str, Any], alignment: AlignmentSpec, topic
         extra = set(d) - {"stamp", "max_age_s", "delay_s"}
         if extra:
             raise ctx.fail(entry, f"unknown key(s) {sorted(extra)}", "use stamp, max_age_s, delay_s")
-        stamped = has_header(topic_types[topic])
+        stamped = has_stamps(topic_types[topic])
         stamp = ctx.get(d, "stamp", entry, str, alignment.stamp if stamped else "log")
         if stamp not in _STAMP_MODES:
             raise ctx.fail(f"{entry}.stamp", f"is {stamp!r}", f"use one of {_STAMP_MODES}")
