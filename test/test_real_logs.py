@@ -242,3 +242,74 @@ def test_the_policy_node_watchdog_uses_each_topics_hold_window(ros_context):
         assert node.stale_topics(10.3) == ["/vision/cube_pose"]
     finally:
         node.destroy_node()
+
+
+def test_the_policy_node_deploys_on_the_cell_spec_over_topics(tmp_path, ros_context):
+    """The cell's recording replayed over ROS topics (rclpy messages, not the bag's objects) to a policy
+    node serving an exported policy that carries the cell spec: at every converted step the node holds
+    the converter's observation, and it commands on /cmd with the spec's axes, within bounds."""
+    from policy_helpers import train_tiny_policy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+
+    from fdq_ros.nodes.policy import PolicyNode
+    from fdq_ros.nodes.runtime import spin_until
+    from fdq_ros.spec import codec as cv
+
+    gt = rb.write_robot_bag(tmp_path / "cell", episodes=2, seed=4, sensor_lead_s=0.2)
+    spec = cell_spec()
+    convert_bags(gt.bags, spec, tmp_path / "cell.hdf5")
+    data = read(tmp_path / "cell.hdf5")
+    converted = dict(zip(data["stamps_ns"].tolist(), data["observations"], strict=True))
+    policy_path = train_tiny_policy(spec, tmp_path / "run")
+
+    node = PolicyNode(context=ros_context, parameter_overrides=[
+        Parameter("policy", value=str(policy_path)), Parameter("mode", value="timer"),
+        Parameter("control_rate_hz", value=100.0), Parameter("diagnostics_period_s", value=0.0)])
+    peer = Node("cell", context=ros_context)
+    qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+    topics = list(spec.observation_topics)
+    pubs = {t: peer.create_publisher(cv.message_class(spec.observation_topics[t]), t, qos) for t in topics}
+    commands: list = []
+    peer.create_subscription(JointState, spec.command.topic, commands.append, qos)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(node)
+    ex.add_node(peer)
+    try:
+        assert node.spec.fingerprint() == spec.fingerprint()  # the spec travelled inside the policy
+        assert spin_until(ex, lambda: all(p.get_subscription_count() for p in pubs.values())
+                          and node.pub.get_subscription_count())
+        names = {"/joint_states": rb.JOINT_NAMES * 2}
+        events = []
+        for ep in gt.episodes:
+            for topic in topics:
+                delay = round(spec.timing(topic).delay_s * 1e9)
+                for m in ep.messages[topic]:
+                    msg = cv.build_message(spec.observation_topics[topic], rb.FIELDS[topic], m.values,
+                                           m.stamp_ns, names=names.get(topic))
+                    events.append((m.stamp_ns + delay, True, msg, topic))
+            events += [(int(t), False, None, None) for t in ep.ticks_ns.tolist()]
+        events.sort(key=lambda e: (e[0], not e[1]))
+        sent = checked = 0
+        for t, is_obs, msg, topic in events:
+            if is_obs:
+                pubs[topic].publish(msg)
+                sent += 1
+            elif t in converted:
+                assert spin_until(ex, lambda n=sent: node.counts["observations"] == n, 10.0)
+                np.testing.assert_array_equal(node.observation(), converted[t])
+                checked += 1
+        assert checked == len(converted) > 0
+        assert node.counts["skipped_observations"] == 0
+        assert spin_until(ex, lambda: len(commands) > 0, 10.0), "the node never commanded"
+        for c in commands:
+            assert list(c.name) == list(spec.command.names)
+            action = cv.command_to_array(c, spec)
+            assert np.isfinite(action).all() and (action >= -1).all() and (action <= 1).all()
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        peer.destroy_node()
