@@ -1,11 +1,23 @@
 """The deployable policy: one `torch.export` program (.pt2) that takes raw observations and returns
 clipped actions, with normalisation baked in. It loads with plain torch (`torch.export.load`), no
-fdq import, and carries its metadata (feature names, dims, bounds, task spec) inside the file."""
+fdq import, and carries its metadata (feature names, dims, bounds, task spec) inside the file.
+
+Integrity: a damaged policy must never be served (a few flipped bytes in the weights give finite
+but different commands). The file is a zip; `load_policy` reads every member through its CRC-32
+and, for files that carry one, checks `content_sha256` in the metadata: sha256 over every member
+but the metadata itself and torch's archive id (relative name, size and bytes, sorted by name),
+written at export. Files
+exported before the hash existed still load, their zip CRCs checked: the CRCs catch accidental
+damage just as well, and refusing them would strand every existing run's policy.
+"""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
+import zipfile
+import zlib
 from pathlib import Path
 from typing import Any
 
@@ -14,8 +26,17 @@ from torch import nn
 
 from fdq_core.atomic import atomic_path
 from fdq_core.data.dataset import Normalizer
+from fdq_core.errors import FdqError
 
 METADATA_FILE = "fdq_policy.json"
+HASH_KEY = "content_sha256"
+# Members the content hash leaves out: the metadata that holds it, and torch's id of the archive,
+# which torch derives from every record, the metadata included (both still CRC-checked).
+UNHASHED = (f"extra/{METADATA_FILE}", ".data/serialization_id")
+
+
+class PolicyFileError(FdqError, ValueError):
+    """A policy file that is empty, truncated, damaged or not an fdq export: never served."""
 
 
 class DeployablePolicy(nn.Module):
@@ -53,13 +74,88 @@ def export_policy(
     batch = torch.export.Dim("batch", min=1, max=65536)
     program = torch.export.export(module, example, dynamic_shapes=({0: batch},))
     meta = {**metadata, "obs_dim": obs_dim, "action_low": low, "action_high": high, "format": "fdq-policy-1"}
+    meta.pop(HASH_KEY, None)
     with atomic_path(path, suffix=".tmp.pt2") as tmp:
+        # Twice: the hash covers the members the first save wrote (serialisation is deterministic;
+        # the check below refuses to publish a file whose second save differs).
         torch.export.save(program, str(tmp), extra_files={METADATA_FILE: json.dumps(meta)})
+        meta[HASH_KEY] = _content_hash(_read_members(tmp, str(path)))
+        torch.export.save(program, str(tmp), extra_files={METADATA_FILE: json.dumps(meta)})
+        verify_policy_file(tmp)
     return path
 
 
+def _read_members(path: str | os.PathLike, name: str) -> dict[str, bytes]:
+    """Every member of the archive by its name below the archive's top folder, each read through
+    its CRC-32; PolicyFileError naming `name` (and the member) if any of it is unreadable."""
+    where = f"policy file {name}"
+    size = os.path.getsize(path)
+    if size == 0:
+        raise PolicyFileError(f"{where} is empty (0 bytes): export it again (policy.pt2 of a training run)")
+    members: dict[str, bytes] = {}
+    rel = ""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            for info in archive.infolist():
+                rel = info.filename.split("/", 1)[-1]
+                if rel in members:
+                    raise zipfile.BadZipFile("a member appears twice")
+                members[rel] = archive.read(info)  # raises on a CRC-32 mismatch
+    except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, NotImplementedError) as exc:
+        member = f"member {rel}: " if rel else ""
+        why = "Bad CRC-32" if "CRC" in str(exc) else _one_line(exc)
+        raise PolicyFileError(f"{where} is damaged or truncated ({size} bytes; {member}{why}): do not serve it; "
+                              "export it again or restore a copy") from exc
+    return members
+
+
+def _one_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
+
+
+def _content_hash(members: dict[str, bytes]) -> str:
+    """sha256 over (name, size, bytes) of every member but UNHASHED, in name order."""
+    digest = hashlib.sha256()
+    for rel in sorted(members):
+        if rel in UNHASHED:
+            continue
+        data = members[rel]
+        digest.update(rel.encode() + b"\0" + len(data).to_bytes(8, "little"))
+        digest.update(data)
+    return digest.hexdigest()
+
+
+def verify_policy_file(path: str | os.PathLike) -> dict[str, Any]:
+    """The metadata of an intact fdq policy file; PolicyFileError (naming the file) for an empty,
+    truncated or damaged one, or a file that is not an fdq export."""
+    where = f"policy file {path}"
+    members = _read_members(path, str(path))
+    raw = members.get(f"extra/{METADATA_FILE}")
+    if raw is None:
+        raise PolicyFileError(f"{where} has no readable extra/{METADATA_FILE}: it is damaged, or not a policy "
+                              "exported by fdq: export it again (fdq-train or the trainer node)")
+    try:
+        meta = json.loads(raw)
+    except (UnicodeDecodeError, ValueError) as exc:
+        raise PolicyFileError(f"{where}: its {METADATA_FILE} is not JSON ({_one_line(exc)}): export it again") from exc
+    if not isinstance(meta, dict):
+        raise PolicyFileError(f"{where}: its {METADATA_FILE} is not a JSON object: export it again")
+    expected = meta.get(HASH_KEY)
+    if expected is not None and _content_hash(members) != expected:
+        raise PolicyFileError(f"{where} is damaged: its content hash differs from the one written at export "
+                              f"({str(expected)[:12]}...): do not serve it; export it again or restore a copy")
+    return meta
+
+
 def load_policy(path: str | os.PathLike) -> tuple[nn.Module, dict[str, Any]]:
-    """(callable module, metadata). Exactly what a deployment without fdq would do."""
+    """(callable module, metadata) of a verified policy file (see the module docstring); the load
+    itself is exactly what a deployment without fdq would do."""
+    meta = verify_policy_file(path)
     extra = {METADATA_FILE: ""}
-    program = torch.export.load(str(path), extra_files=extra)
-    return program.module(), json.loads(extra[METADATA_FILE])
+    try:
+        program = torch.export.load(str(path), extra_files=extra)
+    except (RuntimeError, ValueError, KeyError, OSError) as exc:  # intact zip, but not a program torch reads
+        raise PolicyFileError(f"policy file {path} passed its checksums but torch {torch.__version__} cannot load "
+                              f"it ({_one_line(exc)}): export it again with this version") from exc
+    return program.module(), meta

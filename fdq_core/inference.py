@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from fdq_core.export import load_policy
+from fdq_core.export import PolicyFileError, load_policy
 
 
 def _np_expand(x: Any, sizes: Sequence[int]) -> Any:
@@ -157,9 +157,13 @@ class LoadedPolicy:
         if not os.path.isfile(self.path):
             raise FileNotFoundError(f"policy file {self.path} does not exist: export one with the trainer "
                                     "(policy.pt2 in its output directory)")
-        self.module, self.metadata = load_policy(self.path)
-        self.obs_dim = int(self.metadata["obs_dim"])
-        self.act_dim = int(self.metadata["act_dim"])
+        self.module, self.metadata = load_policy(self.path)  # verified: PolicyFileError if damaged
+        try:
+            self.obs_dim = int(self.metadata["obs_dim"])
+            self.act_dim = int(self.metadata["act_dim"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise PolicyFileError(f"policy file {self.path}: its metadata has no valid obs_dim/act_dim ({exc!r}): "
+                                  "export it again with fdq-train or the trainer node") from exc
         self._torch = torch
         self._obs_t = torch.zeros(1, self.obs_dim, dtype=torch.float32)
         self._obs_np = self._obs_t.numpy()  # shares memory with the tensor

@@ -29,6 +29,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from fdq_core.errors import FdqError
 from fdq_core.inference import LoadedPolicy
 from fdq_ros.nodes.params import declare_float, declare_int, declare_str
 from fdq_ros.nodes.runtime import run_node
@@ -318,8 +319,8 @@ class PolicyNode(Node):
 def main(args: list[str] | None = None) -> None:
     """`ros2 run fdq_ros policy --ros-args -p policy:=run/policy.pt2 [-p task:=lift] [-p mode:=timer]`."""
 
-    # bad parameter, spec or policy file: one line and exit 2
-    run_node(PolicyNode, "policy", args, input_errors=(ValueError, FileNotFoundError, TaskSpecError))
+    # bad parameter, spec or policy file (missing, damaged, of another task): one line and exit 2
+    run_node(PolicyNode, "policy", args, input_errors=(ValueError, FileNotFoundError, TaskSpecError, FdqError))
 
 
 if __name__ == "__main__":
