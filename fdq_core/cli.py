@@ -76,34 +76,47 @@ def train_main(argv: Sequence[str] | None = None) -> int:
                    help="frozen-trunk variant (App. G): after pretraining, train only the linear Q head")
     p.add_argument("--dynamics-target", choices=DYNAMICS_TARGETS, help="what pretraining predicts: s' or s' - s")
     args = p.parse_args(argv)
-    try:
-        dataset = read_hdf5(args.dataset)
-        config = config_from_args(TrainConfig, args,
-                                  algo_params={**parse_overrides(args.set), **variant_overrides(args)})
-        trainer = Trainer(
-            config, dataset, args.out, evaluator=make_evaluator(args.eval, args.eval_episodes),
-            metadata={"dataset": str(args.dataset)},
-        )
-    except (DatasetError, ValueError, TypeError) as e:
-        print(f"fdq-train: error: {e}", file=sys.stderr)
-        return 2
+    # One shutdown rule (as fdq-evaluate): SIGINT and SIGTERM stop cleanly, exit status 128 + the
+    # signal's number. While loading, nothing is written yet: stop at once. While training: save a
+    # checkpoint and stop; a rerun of the same command resumes.
+    trainer: Trainer | None = None
+    received: list[int] = []
 
     def stop(signum, _frame):
+        received.append(signum)
+        if trainer is None:
+            raise KeyboardInterrupt(signal.Signals(signum).name)
         print(f"\nfdq-train: {signal.Signals(signum).name}: saving a checkpoint and stopping", file=sys.stderr)
         trainer.request_stop()
 
     previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        result = trainer.run()
-    except CheckpointError as e:
-        print(f"fdq-train: error: {e}", file=sys.stderr)
-        return 2
+        try:
+            dataset = read_hdf5(args.dataset)
+            config = config_from_args(TrainConfig, args,
+                                      algo_params={**parse_overrides(args.set), **variant_overrides(args)})
+            trainer = Trainer(
+                config, dataset, args.out, evaluator=make_evaluator(args.eval, args.eval_episodes),
+                metadata={"dataset": str(args.dataset)},
+            )
+        except (DatasetError, ValueError, TypeError) as e:
+            print(f"fdq-train: error: {e}", file=sys.stderr)
+            return 2
+        except KeyboardInterrupt:
+            name = signal.Signals(received[-1]).name if received else "SIGINT"
+            print(f"fdq-train: {name} while loading; nothing written", file=sys.stderr)
+            return 128 + (received[-1] if received else signal.SIGINT)
+        try:
+            result = trainer.run()
+        except CheckpointError as e:
+            print(f"fdq-train: error: {e}", file=sys.stderr)
+            return 2
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
     if not result.finished:
         print(f"fdq-train: stopped at step {result.step}; run the same command again to resume", file=sys.stderr)
-        return 130
+        return 128 + (received[-1] if received else signal.SIGINT)
     print(json.dumps({"out": str(result.out_dir), "step": result.step, **result.final_metrics}, indent=2))
     return 0
 

@@ -26,7 +26,7 @@ from fdq_core.algos import OfflineAlgorithm, algorithm_class, make_algo_config
 from fdq_core.allocator import keep_freed_memory
 from fdq_core.atomic import atomic_path, atomic_write_text
 from fdq_core.batch import TensorBatchSampler, as_tensor
-from fdq_core.data.dataset import Normalizer, TransitionDataset
+from fdq_core.data.dataset import DatasetError, Normalizer, TransitionDataset
 from fdq_core.errors import FdqError
 from fdq_core.export import export_policy
 from fdq_core.metrics import MetricsLogger
@@ -99,6 +99,41 @@ class TrainResult:
     policy_path: Path | None
 
 
+def dataset_contract(attrs: dict[str, Any]) -> dict[str, Any]:
+    """The task contract a converted dataset carries, as policy metadata: the task name, its spec (YAML
+    text) and the spec's fingerprint. Why: a policy must deploy on exactly the topics, fields, bounds
+    and rate its data came from, and the policy node refuses any other spec by this fingerprint.
+    Plain data here (fdq_core knows no ROS); fdq_ros.spec.contract parses and checks it. Empty for a
+    dataset without a spec (D4RL or robomimic files)."""
+    spec = attrs.get("task_spec_dict") or attrs.get("task_spec")
+    if isinstance(spec, str):
+        spec = yaml.safe_load(spec)
+    if not isinstance(spec, dict):
+        return {}
+    out: dict[str, Any] = {"task_spec": yaml.safe_dump(spec, sort_keys=False)}
+    if spec.get("name"):
+        out["task"] = str(spec["name"])
+    if attrs.get("task_fingerprint"):
+        out["task_spec_fingerprint"] = str(attrs["task_fingerprint"])
+    return out
+
+
+def contract_action_bounds(attrs: dict[str, Any]) -> tuple[float, float] | None:
+    """(lowest, highest) command bound of the dataset's task spec, as the trainer node exports with;
+    None without a spec or bounds."""
+    spec = attrs.get("task_spec_dict") or attrs.get("task_spec")
+    if isinstance(spec, str):
+        spec = yaml.safe_load(spec)
+    command = spec.get("command") if isinstance(spec, dict) else None
+    if not isinstance(command, dict) or "low" not in command or "high" not in command:
+        return None
+    try:
+        low, high = np.min(np.asarray(command["low"], float)), np.max(np.asarray(command["high"], float))
+    except (TypeError, ValueError):
+        return None
+    return float(low), float(high)
+
+
 def seed_everything(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed)
@@ -115,17 +150,18 @@ class Trainer:
         dataset: TransitionDataset,
         out_dir: str | os.PathLike,
         evaluator: Evaluator | None = None,
-        action_bounds: tuple[float, float] = (-1.0, 1.0),
+        action_bounds: tuple[float, float] | None = None,
         metadata: dict[str, Any] | None = None,
         on_progress: Callable[[dict[str, Any]], None] | None = None,
     ) -> None:
         self.config = config
         self.algo_config = make_algo_config(config.algo, config.algo_params)
-        self.out_dir = Path(out_dir)
-        self.out_dir.mkdir(parents=True, exist_ok=True)
+        self.out_dir = Path(out_dir)  # created by run(): a run refused here leaves no empty folder
         self.evaluator = evaluator
-        self.action_bounds = action_bounds
-        self.metadata = dict(metadata or {})
+        # Default: the bounds of the dataset's task spec, else [-1, 1].
+        self.action_bounds = action_bounds or contract_action_bounds(dataset.attrs) or (-1.0, 1.0)
+        # The dataset's task contract goes into every exported policy; the caller's metadata wins.
+        self.metadata = {**dataset_contract(dataset.attrs), **(metadata or {})}
         self.on_progress = on_progress
         self._stop = threading.Event()
         self._checkpoint_now = threading.Event()
@@ -136,6 +172,13 @@ class Trainer:
         seed_everything(config.seed)
         self.full_dataset = dataset
         self.dataset = dataset.fraction(config.dataset_fraction, seed=config.seed)
+        # A fraction that leaves less than one batch would train on a handful of transitions drawn over
+        # and over (0.00001 of the Lift data: one). A whole dataset that small still trains (tests, smoke runs).
+        if config.dataset_fraction < 1.0 and len(self.dataset) < config.batch_size:
+            raise DatasetError(
+                f"dataset_fraction {config.dataset_fraction:g} leaves {len(self.dataset)} of the dataset's "
+                f"{len(dataset)} transitions, fewer than one batch ({config.batch_size}): use a larger fraction "
+                "or a smaller batch_size")
         self.normalizer = (
             Normalizer.fit(self.dataset.observations)
             if config.normalize_states
@@ -153,6 +196,10 @@ class Trainer:
         )
         self.step = 0
         self.best_eval: float | None = None
+        # The open log interval's running sums and step count: checkpointed, so a resumed run's
+        # metric rows equal an uninterrupted run's (timings aside).
+        self._log_sums: dict[str, float] = {}
+        self._log_count = 0
 
     # --- requests from other threads ------------------------------------------------------------
     def request_stop(self) -> None:
@@ -188,6 +235,8 @@ class Trainer:
             "torch_rng": torch.get_rng_state(),
             "normalizer": self.normalizer.state_dict(),
             "best_eval": self.best_eval,
+            "log_sums": dict(self._log_sums),
+            "log_count": self._log_count,
         }
         with atomic_path(self.checkpoint_path) as tmp:
             torch.save(state, tmp)
@@ -228,6 +277,9 @@ class Trainer:
         self.normalizer = Normalizer.from_state_dict(state["normalizer"])
         self.best_eval = state["best_eval"]
         self.step = int(state["step"])
+        # Checkpoints written before these keys: the interval restarts (rows then differ in that interval only).
+        self._log_sums = {str(k): float(v) for k, v in state.get("log_sums", {}).items()}
+        self._log_count = int(state.get("log_count", 0))
 
     # --- policy ----------------------------------------------------------------------------------
     def policy_fn(self) -> PolicyFn:
@@ -282,6 +334,7 @@ class Trainer:
 
     def run(self) -> TrainResult:
         cfg = self.config
+        self.out_dir.mkdir(parents=True, exist_ok=True)
         resumed = self.checkpoint_path.exists()
         if resumed:
             self.load_checkpoint(self.checkpoint_path)
@@ -292,10 +345,8 @@ class Trainer:
         pretrain_steps = cfg.pretrain_steps
         if self.step >= pretrain_steps and self.algo.phase == "pretrain":
             self.algo.start_training()
-        sums: dict[str, float] = {}
-        count = 0
         scheduled = cfg.actor_lr_schedule != "constant"
-        interval_start = time.perf_counter()
+        interval_start, timed = time.perf_counter(), 0  # steps_per_s: the steps this process timed
         final: dict[str, float] = {}
         bar = progress_bar(cfg.total_steps, f"{cfg.algo}", "step", enabled=cfg.progress, initial=self.step)
         try:
@@ -310,9 +361,12 @@ class Trainer:
                     metrics = self.algo.update(self.sampler.sample(cfg.batch_size))
                 self.step += 1
                 bar.update(1)
+                sums = self._log_sums
                 for k, v in metrics.items():
                     sums[k] = sums.get(k, 0.0) + v
-                count += 1
+                self._log_count += 1
+                count = self._log_count
+                timed += 1
                 boundary = self.step == pretrain_steps or self.step == cfg.total_steps
                 evaluate_now = bool(cfg.eval_interval) and self.step % cfg.eval_interval == 0 \
                     and self.step > pretrain_steps and (cfg.eval_at_end or self.step < cfg.total_steps)
@@ -320,7 +374,7 @@ class Trainer:
                     elapsed = time.perf_counter() - interval_start
                     row = {k: v / count for k, v in sums.items()}
                     row.update(self._heldout_metrics())
-                    row["charts/steps_per_s"] = count / max(elapsed, 1e-9)
+                    row["charts/steps_per_s"] = timed / max(elapsed, 1e-9)
                     row["charts/phase_is_pretrain"] = float(self.step <= pretrain_steps and pretrain_steps > 0)
                     if evaluate_now:
                         row.update(self._evaluate())
@@ -329,7 +383,8 @@ class Trainer:
                     if self.on_progress is not None:
                         self.on_progress({"step": self.step, "phase": self.algo.phase, **row})
                     bar.set_postfix({k.split("/")[-1]: f"{v:.3g}" for k, v in row.items() if "loss" in k})
-                    sums, count, interval_start = {}, 0, time.perf_counter()
+                    self._log_sums, self._log_count = {}, 0
+                    interval_start, timed = time.perf_counter(), 0
                 if self.step % cfg.checkpoint_interval == 0 or self._checkpoint_now.is_set():
                     self._checkpoint_now.clear()
                     self.save_checkpoint()

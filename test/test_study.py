@@ -13,7 +13,7 @@ from fdq_core.data.hdf5 import write_hdf5
 from fdq_ros.tools.study import main
 
 
-def _lift_sized_dataset(path: Path, spec, n: int = 300) -> Path:
+def _lift_sized_dataset(path: Path, spec, n: int = 600) -> Path:
     rng = np.random.default_rng(0)
     ds = TransitionDataset(rng.normal(size=(n, spec.obs_dim)), rng.uniform(-1, 1, (n, spec.act_dim)),
                            (rng.random(n) < 0.05).astype(np.float32), rng.normal(size=(n, spec.obs_dim)),
@@ -37,7 +37,7 @@ def test_study_runs_resumes_and_reports(tmp_path: Path, spec, capsys) -> None:
         assert r["curve"]["step"] == ([20] if r["cell"]["pretrain_rate"] else [10, 20])
         assert 0.0 <= r["best_success_rate"] <= 1.0
         assert r["best_success_rate"] >= r["final"]["eval/success_rate"]
-        assert r["transitions"] == 150
+        assert r["transitions"] == 300  # half of 600: at least one batch (256)
         assert r["pretrain_steps"] == (10 if r["cell"]["pretrain_rate"] == 0.5 else 0)
 
     capsys.readouterr()

@@ -140,6 +140,7 @@ class PolicyNode(Node):
         self.counts = {"observations": 0, "skipped_observations": 0, "skipped_wrong_size": 0, "skipped_nonfinite": 0,
                        "commands": 0, "safe_commands": 0, "clipped_actions": 0, "dropped_nonfinite_actions": 0,
                        "stale_periods": 0}
+        self.last_action_finite = True  # the diagnostics level: the current state (the counts keep the history)
         self.stats = _Stats()
         self.stale = False
         self._stale_since = 0.0
@@ -217,6 +218,7 @@ class PolicyNode(Node):
         action = self.policy.infer()
         self.stats.add(time.perf_counter() - t0)
         if not np.isfinite(action).all():
+            self.last_action_finite = False
             self.counts["dropped_nonfinite_actions"] += 1
             self.get_logger().error(f"policy returned a non-finite action {action.tolist()}: not published "
                                     f"({self.counts['dropped_nonfinite_actions']} so far)",
@@ -227,6 +229,7 @@ class PolicyNode(Node):
             self.counts["clipped_actions"] += 1
         self.pub.publish(self._build_command(action, stamp))
         self.counts["commands"] += 1
+        self.last_action_finite = True
 
     def _publish_safe(self) -> None:
         stamp = max(self.get_clock().now().nanoseconds, 0)
@@ -306,10 +309,12 @@ class PolicyNode(Node):
             status.level, status.message = DiagnosticStatus.WARN, f"observations stale ({self.on_stale})"
         elif self._have < len(self.topics):
             status.level, status.message = DiagnosticStatus.OK, "waiting for observations"
-        elif self.counts["dropped_nonfinite_actions"]:
-            status.level, status.message = DiagnosticStatus.ERROR, "policy produced non-finite actions"
-        else:
-            status.level, status.message = DiagnosticStatus.OK, "commanding"
+        elif not self.last_action_finite:
+            status.level, status.message = DiagnosticStatus.ERROR, "policy produced a non-finite action (dropped)"
+        else:  # commanding normally (again): OK; the counters say what happened before
+            dropped = self.counts["dropped_nonfinite_actions"]
+            status.level = DiagnosticStatus.OK
+            status.message = f"commanding ({dropped} non-finite actions dropped earlier)" if dropped else "commanding"
         status.values = [KeyValue(key=k, value=(f"{v:.4g}" if isinstance(v, float) else str(v))) for k, v in d.items()]
         arr = DiagnosticArray(status=[status])
         arr.header.stamp = self.get_clock().now().to_msg()

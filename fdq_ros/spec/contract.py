@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import yaml
 
 from fdq_core.errors import FdqError
@@ -39,10 +40,50 @@ def check_policy_matches_spec(meta: dict[str, Any], spec: TaskSpec, policy_path:
         problems.append(f"feature names differ (policy: {len(names)}, spec: {len(spec.feature_names)}){first}")
     fp = meta.get("task_spec_fingerprint")
     if fp and not problems and fp != spec.fingerprint():
-        problems.append(f"task spec fingerprint differs (policy {fp[:12]}, spec {spec.fingerprint()[:12]}): "
-                        "topics, types, fields, bounds or control rate changed")
+        trained = _embedded_spec(meta, policy_path)
+        # The same contract under today's fingerprint rule (a fingerprint written by an older
+        # release): the embedded spec is the policy's own record, and it matches.
+        if trained is None or trained.fingerprint() != spec.fingerprint():
+            changed = contract_differences(trained, spec) if trained is not None else []
+            problems.append(f"task spec fingerprint differs (policy {fp[:12]}, spec {spec.fingerprint()[:12]}): "
+                            + ("; ".join(changed) if changed else
+                               "topics, types, fields, bounds or control rate changed"))
     if problems:
         raise PolicyMismatchError(f"{where} do not match: " + "; ".join(problems)
                                   + " -> use the task spec the policy was trained with (leave `task` empty to "
                                     "use the one embedded in the policy) or retrain")
 
+
+
+def _embedded_spec(meta: dict[str, Any], source: str) -> TaskSpec | None:
+    """The policy's embedded spec, or None if it has none or it no longer parses."""
+    try:
+        return spec_from_metadata(meta, source)
+    except (FdqError, ValueError, yaml.YAMLError):
+        return None
+
+
+def contract_differences(trained: TaskSpec, spec: TaskSpec) -> list[str]:
+    """What differs between the spec a policy was trained on and `spec`, in the fingerprint's terms
+    (control rate, command topic/type/fields/bounds, observation topics/types/fields)."""
+    out = []
+    if trained.control_rate_hz != spec.control_rate_hz:
+        out.append(f"control rate {trained.control_rate_hz:g} Hz in the policy, {spec.control_rate_hz:g} Hz in the spec")
+    a, b = trained.command, spec.command
+    for what, x, y in (("topic", a.topic, b.topic), ("type", a.type, b.type), ("fields", list(a.fields), list(b.fields))):
+        if x != y:
+            out.append(f"command {what} {x} in the policy, {y} in the spec")
+    if a.low.shape != b.low.shape or not (np.array_equal(a.low, b.low) and np.array_equal(a.high, b.high)):
+        out.append(f"command bounds [{a.low.min():g}, {a.high.max():g}] in the policy, "
+                   f"[{b.low.min():g}, {b.high.max():g}] in the spec")
+    obs_a = [(f.topic, f.type, list(f.fields)) for f in trained.observation]
+    obs_b = [(f.topic, f.type, list(f.fields)) for f in spec.observation]
+    for i, (x, y) in enumerate(zip(obs_a, obs_b, strict=False)):
+        if x != y:
+            what = "topic" if x[0] != y[0] else "type" if x[1] != y[1] else "fields"
+            k = {"topic": 0, "type": 1, "fields": 2}[what]
+            out.append(f"observation feature {i} {what} {x[k]} in the policy, {y[k]} in the spec")
+            break
+    if len(obs_a) != len(obs_b):
+        out.append(f"{len(obs_a)} observation features in the policy, {len(obs_b)} in the spec")
+    return out

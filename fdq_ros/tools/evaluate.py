@@ -220,8 +220,8 @@ def evaluate_policy(config: EvalConfig, spec: TaskSpec | None = None, domain_id:
     executor_kind()  # a bad FDQ_EXECUTOR fails here, before anything is created
     spec, meta = _resolve_spec(policy_path, spec or c.task or None)
     out = Path(c.out) if c.out else None
-    if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
+    if out is not None:  # created only when the results are written: a failed run leaves no empty folder
+        _check_writable(out)
     bag_final = Path(c.record_bag) if c.record_bag else None
     if bag_final is not None and bag_final.exists():
         raise FileExistsError(f"{bag_final} exists already: choose another --record-bag or delete it")
@@ -308,7 +308,7 @@ def evaluate_policy(config: EvalConfig, spec: TaskSpec | None = None, domain_id:
                 if time.monotonic() - monitor.last_progress > c.stall_timeout_s:
                     raise EvaluationError(
                         f"no task state for {c.stall_timeout_s:g} s after {monitor.task_messages} messages "
-                        f"({done}/{episodes} episodes done): the lock-step loop stalled (policy diagnostics: "
+                        f"({done}/{episodes} episodes done): the lock-step loop stalled with policy {policy_path} (policy diagnostics: "
                         f"{monitor.policy_diagnostics or (policy.diagnostics() if policy else 'none')})" + _outputs(procs))
             bar.close()
             loop_s = time.monotonic() - t_loop
@@ -350,9 +350,21 @@ def evaluate_policy(config: EvalConfig, spec: TaskSpec | None = None, domain_id:
     }
     if out is not None:
         info["plot"] = EVAL_PLOT
+        out.mkdir(parents=True, exist_ok=True)
         plot_evaluation(info, out / EVAL_PLOT)
         atomic_write_text(out / EVAL_INFO, json.dumps(info, indent=1, default=_json_default) + "\n")
     return info
+
+
+def _check_writable(out: Path) -> None:
+    """Fail before the evaluation, not after it, when `out` could not be created or written."""
+    if out.exists() and not out.is_dir():
+        raise FileExistsError(f"--out {out} is a file: give a directory")
+    existing = out
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise EvaluationError(f"--out {out}: {existing} is not writable: choose another output directory")
 
 
 def _json_default(o: Any) -> Any:
@@ -377,16 +389,23 @@ def _outputs(procs: dict[str, subprocess.Popen]) -> str:
 def _stop(procs: dict[str, subprocess.Popen]) -> dict[str, int]:
     """SIGINT every child, wait, kill what does not stop; their exit codes."""
     codes: dict[str, int] = {}
-    for p in procs.values():
-        if p.poll() is None:
-            p.send_signal(signal.SIGINT)
-    for name, p in procs.items():
-        try:
-            p.communicate(timeout=20)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.communicate()
-        codes[name] = p.returncode
+    try:
+        for p in procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        for name, p in procs.items():
+            try:
+                p.communicate(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.communicate()
+            codes[name] = p.returncode
+    except KeyboardInterrupt:  # a second SIGINT/SIGTERM while stopping: no child is left behind
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+        raise
     return codes
 
 
@@ -433,12 +452,15 @@ def main(argv: list[str] | None = None) -> int:
     try:
         info = evaluate_policy(config)
     except (FileNotFoundError, FileExistsError, TaskSpecError, PolicyMismatchError, ValueError,
-            EvaluationError) as exc:
+            EvaluationError, FdqError) as exc:  # FdqError: e.g. a damaged policy file (PolicyFileError)
         print(f"evaluate: {exc}", file=sys.stderr)
         return 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        print("evaluate: interrupted; nothing written", file=sys.stderr)
-        return 130
+    except (KeyboardInterrupt, ExternalShutdownException) as exc:
+        # One shutdown rule (as fdq-train): SIGINT and SIGTERM stop cleanly, exit 128 + the signal's number.
+        name = exc.args[0] if isinstance(exc, KeyboardInterrupt) and exc.args else "SIGINT"
+        signum = signal.Signals[name] if name in signal.Signals.__members__ else signal.SIGINT
+        print(f"evaluate: {signal.Signals(signum).name}: stopped; nothing written", file=sys.stderr)
+        return 128 + signum
     out = config.out
     agg = info["aggregated"]
     print(f"{info['task']}: success rate {100 * agg['success_rate']:.1f}% ({agg['successes']}/{agg['episodes']}), "
