@@ -139,28 +139,56 @@ def test_evaluate_console_script_with_params_file(policy_path, tmp_path):
     assert info["per_episode"][0]["length"] == 3 and info["seed"] == SEED
 
 
-def test_evaluate_stops_cleanly_on_sigint_and_writes_nothing(policy_path, tmp_path):
+def _children(pid: int) -> list[int]:
+    try:
+        return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    except OSError:
+        return []
+
+
+@pytest.mark.parametrize("sig,processes", [(signal.SIGINT, False), (signal.SIGTERM, True)])
+def test_evaluate_stops_cleanly_on_sigint_and_sigterm_and_writes_nothing(policy_path, tmp_path, sig, processes):
+    """One shutdown rule: either signal stops it, exit 128 + the signal, no output folder, no child left."""
     out = tmp_path / "eval"
     proc = subprocess.Popen([sys.executable, "-m", "fdq_ros.tools.evaluate", "--policy", str(policy_path), "--episodes",
-                             "50", "--out", str(out)], env=child_env(), cwd=tmp_path, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)
-    lines = []
+                             "50", "--out", str(out), *(["--processes"] if processes else [])], env=child_env(),
+                            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines, children = [], []
     try:
-        for line in proc.stdout:  # wait until the sim runs
-            lines.append(line)
-            if "[policy]" in line:
-                break
-        proc.send_signal(signal.SIGINT)
+        if processes:  # wait until the sim arm and policy processes run
+            import time
+
+            deadline = time.monotonic() + 120
+            while len(children) < 2 and proc.poll() is None and time.monotonic() < deadline:
+                time.sleep(0.2)
+                children = _children(proc.pid)
+        else:
+            for line in proc.stdout:  # wait until the sim runs
+                lines.append(line)
+                if "[policy]" in line:
+                    break
+        proc.send_signal(sig)
         rest, _ = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.communicate()
     output = "".join(lines) + rest
-    assert proc.returncode == 130, output
-    assert "interrupted" in output and "Traceback" not in output, output
-    assert not (out / "eval_info.json").exists()
-    assert np.isfinite(proc.returncode)
+    assert proc.returncode == 128 + sig, output
+    assert f"interrupted by {sig.name}" in output and "Traceback" not in output, output
+    assert not out.exists(), "an interrupted evaluation left its output folder"
+    assert not processes or len(children) == 2, output
+    assert all(not Path(f"/proc/{c}").exists() or "zombie" in Path(f"/proc/{c}/status").read_text()
+               for c in children), "a child process outlived the evaluation"
+
+
+def test_a_failed_evaluation_leaves_no_output_folder(policy_path, tmp_path, capsys):
+    from fdq_ros.tools.evaluate import main
+
+    out = tmp_path / "new" / "eval"
+    assert main(["--policy", str(policy_path), "--episodes", "1", "--connect-timeout-s", "0", "--out", str(out)]) == 2
+    assert "did not connect" in capsys.readouterr().err
+    assert not (tmp_path / "new").exists()
 
 
 def test_a_successful_episode_is_tallied_as_success_with_sparse_return_one(spec):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import signal
 import subprocess
 import sys
@@ -329,3 +330,90 @@ def test_command_builder_reusing_its_message_still_builds_each_command():
     for k, action in enumerate((np.linspace(-1, 1, s.act_dim), s.command.safe_command, -np.ones(s.act_dim))):
         stamp = 3_000_000_007 * (k + 1)
         assert build(action, stamp) == cv.make_command(s, action, stamp)
+
+
+def test_diagnostics_recover_to_ok_after_a_dropped_nonfinite_action(ros_context, spec):
+    """The level is the current state (ERROR while the last action was non-finite, OK once it commands
+    again); the counters keep the history."""
+    from diagnostic_msgs.msg import DiagnosticStatus
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    from fdq_ros.nodes.policy import PolicyNode
+
+    policy = _FakePolicy(spec, np.full(spec.act_dim, np.nan))  # its action is changed below
+    node = PolicyNode(spec, policy=policy, context=ros_context,
+                      parameter_overrides=[Parameter("diagnostics_period_s", value=0.1)])
+    peer = Peer(spec, ros_context)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(node)
+    ex.add_node(peer.node)
+    try:
+        assert spin_until(ex, lambda: peer.connected(node))
+        peer.publish(_random_obs(spec), DT)
+        assert spin_until(ex, lambda: node.counts["dropped_nonfinite_actions"] == 1)
+        peer.diagnostics.clear()
+        assert spin_until(ex, lambda: len(peer.diagnostics) >= 1)
+        status, values = peer.last_status()
+        assert status.level == DiagnosticStatus.ERROR and "non-finite" in status.message
+
+        policy.action = np.zeros(spec.act_dim)
+        peer.publish(_random_obs(spec, 1), 2 * DT)
+        assert spin_until(ex, lambda: len(peer.commands) == 1)
+        peer.diagnostics.clear()
+        assert spin_until(ex, lambda: len(peer.diagnostics) >= 1)
+        status, values = peer.last_status()
+        assert status.level == DiagnosticStatus.OK and "1 non-finite actions dropped earlier" in status.message
+        assert values["dropped_nonfinite_actions"] == "1" and values["commands"] == "1"
+    finally:
+        _teardown(node, peer, ex)
+
+
+@pytest.fixture(scope="module")
+def fdq_train_policy(spec, tmp_path_factory):
+    """A policy made by fdq-train from a dataset that carries its task spec as the converter writes it."""
+    from fdq_core.cli import train_main
+    from fdq_core.data import TransitionDataset, write_hdf5
+
+    root = tmp_path_factory.mktemp("fdq_train")
+    rng = np.random.default_rng(0)
+    n = 300
+    ds = TransitionDataset(rng.normal(size=(n, spec.obs_dim)), rng.uniform(-1, 1, (n, spec.act_dim)),
+                           rng.normal(size=n), rng.normal(size=(n, spec.obs_dim)), np.zeros(n, bool),
+                           np.zeros(n, bool), feature_names=spec.feature_names)
+    data = write_hdf5(root / "lift.hdf5", ds, attrs={"task_spec": spec.to_yaml(), "task_spec_dict": spec.to_dict(),
+                                                    "task_fingerprint": spec.fingerprint()})
+    assert train_main(["--dataset", str(data), "--out", str(root / "run"), "--steps", "4", "--batch-size", "32",
+                       "--set", "hidden_sizes=[16, 16]", "--no-progress"]) == 0
+    return root / "run" / "policy.pt2"
+
+
+def test_an_fdq_train_policy_deploys_without_task_and_refuses_a_changed_spec(ros_context, spec, fdq_train_policy):
+    from rclpy.parameter import Parameter
+
+    from fdq_ros.nodes.policy import PolicyNode
+    from fdq_ros.spec.contract import PolicyMismatchError
+
+    params = [Parameter("policy", value=str(fdq_train_policy))]
+    node = PolicyNode(context=ros_context, parameter_overrides=params)  # no `task`: the embedded spec
+    try:
+        assert node.spec.name == spec.name and node.spec.fingerprint() == spec.fingerprint()
+        assert node.policy.metadata["task_spec_fingerprint"] == spec.fingerprint()
+    finally:
+        node.destroy_node()
+
+    def changed(edit):
+        data = spec.to_dict()
+        edit(data)
+        return parse_task_spec(data, source="changed.yaml")
+
+    cases = {
+        "control rate 20 Hz in the policy, 10 Hz in the spec": lambda d: d.update(control_rate_hz=10.0),
+        "command topic /fdq/command in the policy, /other/command in the spec":
+            lambda d: d["command"].update(topic="/other/command"),
+        "command bounds [-1, 1] in the policy, [-0.5, 0.5] in the spec":
+            lambda d: d["command"].update(low=-0.5, high=0.5),
+    }
+    for message, edit in cases.items():
+        with pytest.raises(PolicyMismatchError, match=re.escape(message)):
+            PolicyNode(changed(edit), context=ros_context, parameter_overrides=params)

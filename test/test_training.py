@@ -116,7 +116,9 @@ def cli(*args, **kw):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
 
 
-def test_cli_sigint_saves_and_rerun_resumes(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_cli_sigint_and_sigterm_save_and_rerun_resumes(tmp_path, sig):
+    """One shutdown rule: either signal saves a checkpoint and stops (exit 128 + the signal), nothing half-written."""
     data = write_hdf5(tmp_path / "d.hdf5", linear_system_dataset(500))
     out = tmp_path / "run"
     args = ["--dataset", str(data), "--out", str(out), "--steps", "100000", "--log-interval", "50",
@@ -126,16 +128,49 @@ def test_cli_sigint_saves_and_rerun_resumes(tmp_path):
     while not (out / "metrics.csv").exists() or len((out / "metrics.csv").read_text().splitlines()) < 3:
         assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read() if proc.poll() else "slow"
         time.sleep(0.2)
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130, err
-    assert "run the same command again to resume" in err
+    assert proc.returncode == 128 + sig, err
+    assert sig.name in err and "run the same command again to resume" in err and "Traceback" not in err
+    assert not [p.name for p in out.iterdir() if p.name.startswith(".")], "a temp file was left behind"
     step = torch.load(out / "checkpoint.pt", weights_only=True)["step"]
     assert 0 < step < 100000
     args[args.index("100000")] = str(step + 20)
     proc = cli(*args)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 2 and "different total_steps" in err  # a budget change is a different run
+
+
+def _rows(path):
+    """metrics.csv rows without the one timing metric."""
+    with open(path) as f:
+        return [r for r in csv.DictReader(f) if r["metric"] != "charts/steps_per_s"]
+
+
+@pytest.mark.parametrize("stop_at", [23, 20])  # inside a log interval (5 steps), and on its edge
+def test_a_resumed_run_logs_the_same_metric_rows_as_an_uninterrupted_one(tmp_path, stop_at):
+    Trainer(config(), linear_system_dataset(300), tmp_path / "a").run()
+    stopped = Trainer(config(), linear_system_dataset(300), tmp_path / "b")
+    inner = stopped.algo.update
+    stopped.algo.update = lambda b: (stopped.request_stop() if stopped.step + 1 >= stop_at else None, inner(b))[1]
+    assert not stopped.run().finished and stopped.step == stop_at
+    assert Trainer(config(), linear_system_dataset(300), tmp_path / "b").run().finished
+    assert _rows(tmp_path / "b" / "metrics.csv") == _rows(tmp_path / "a" / "metrics.csv")
+
+
+def test_a_fraction_that_leaves_less_than_one_batch_is_refused(tmp_path):
+    from fdq_core.data.dataset import DatasetError
+
+    with pytest.raises(DatasetError, match=r"dataset_fraction 0.01 leaves 3 of the dataset's 300 transitions, fewer "
+                                           r"than one batch \(32\)"):
+        Trainer(config(dataset_fraction=0.01), linear_system_dataset(300), tmp_path / "run")
+    assert not (tmp_path / "run").exists()  # refused before anything is written
+    assert len(Trainer(config(dataset_fraction=0.2), linear_system_dataset(300), tmp_path / "ok").dataset) == 60
+    data = write_hdf5(tmp_path / "d.hdf5", linear_system_dataset(300))
+    proc = cli("--dataset", str(data), "--out", str(tmp_path / "cli"), "--fraction", "0.00001", "--no-progress")
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 2 and "fewer than one batch (256)" in err and "Traceback" not in err, err
+    assert not (tmp_path / "cli").exists()
 
 
 def test_cli_bad_dataset_is_a_clear_error(tmp_path):

@@ -459,7 +459,7 @@ def main(argv: list[str] | None = None) -> int:
         # One shutdown rule (as fdq-train): SIGINT and SIGTERM stop cleanly, exit 128 + the signal's number.
         name = exc.args[0] if isinstance(exc, KeyboardInterrupt) and exc.args else "SIGINT"
         signum = signal.Signals[name] if name in signal.Signals.__members__ else signal.SIGINT
-        print(f"evaluate: {signal.Signals(signum).name}: stopped; nothing written", file=sys.stderr)
+        print(f"evaluate: interrupted by {signal.Signals(signum).name}; nothing written", file=sys.stderr)
         return 128 + signum
     out = config.out
     agg = info["aggregated"]
