@@ -182,12 +182,15 @@ def test_evaluate_stops_cleanly_on_sigint_and_sigterm_and_writes_nothing(policy_
                for c in children), "a child process outlived the evaluation"
 
 
-def test_a_failed_evaluation_leaves_no_output_folder(policy_path, tmp_path, capsys):
+def test_a_failed_evaluation_leaves_no_output_folder(policy_path, tmp_path, capfd):
     from fdq_ros.tools.evaluate import main
 
     out = tmp_path / "new" / "eval"
-    assert main(["--policy", str(policy_path), "--episodes", "1", "--connect-timeout-s", "0", "--out", str(out)]) == 2
-    assert "did not connect" in capsys.readouterr().err
+    # a loop that stalls at once (no task state within 0 s) must not leave the folder it would write to
+    assert main(["--policy", str(policy_path), "--episodes", "1", "--horizon", "50", "--stall-timeout-s", "0",
+                 "--out", str(out)]) == 2
+    err = capfd.readouterr().err  # capfd: the sim arm needs a real stdout
+    assert "the lock-step loop stalled with policy" in err and str(policy_path) in err, err
     assert not (tmp_path / "new").exists()
 
 
