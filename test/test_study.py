@@ -51,7 +51,7 @@ def test_study_runs_resumes_and_reports(tmp_path: Path, spec, capsys) -> None:
     assert len(report["runs"]) == 2
     assert [(r["pretrain_rate"], r["seeds"]) for r in report["paired"]] == [(0.5, 1)]
     text = (out / "report" / "results.md").read_text()
-    assert "| sparse | td3_bc | 0.5 | 50% | 150 | 1 |" in text and "rank" in text
+    assert "| sparse | td3_bc | 0.5 | 50% | 300 | 1 |" in text and "rank" in text
     for name in ("success_vs_fraction.png", "learning_curves.png"):
         assert (out / "report" / name).stat().st_size > 1000
 
