@@ -29,6 +29,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from fdq_core.errors import FdqError
 from fdq_core.inference import LoadedPolicy
 from fdq_ros.nodes.params import declare_float, declare_int, declare_str
 from fdq_ros.nodes.runtime import run_node
@@ -165,6 +166,7 @@ class PolicyNode(Node):
         self.counts = {"observations": 0, "skipped_observations": 0, "skipped_wrong_size": 0, "skipped_nonfinite": 0,
                        "commands": 0, "safe_commands": 0, "clipped_actions": 0, "dropped_nonfinite_actions": 0,
                        "stale_periods": 0}
+        self.last_action_finite = True  # the diagnostics level: the current state (the counts keep the history)
         self.stats = _Stats()
         self.stale = False
         self._stale_since = 0.0
@@ -270,6 +272,7 @@ class PolicyNode(Node):
         action = self.policy.infer()
         self.stats.add(time.perf_counter() - t0)
         if not np.isfinite(action).all():
+            self.last_action_finite = False
             self.counts["dropped_nonfinite_actions"] += 1
             self.get_logger().error(f"policy returned a non-finite action {action.tolist()}: not published "
                                     f"({self.counts['dropped_nonfinite_actions']} so far)",
@@ -280,6 +283,7 @@ class PolicyNode(Node):
             self.counts["clipped_actions"] += 1
         self.pub.publish(self._build_command(action, stamp))
         self.counts["commands"] += 1
+        self.last_action_finite = True
 
     def _publish_safe(self) -> None:
         stamp = max(self.get_clock().now().nanoseconds, 0)
@@ -359,10 +363,12 @@ class PolicyNode(Node):
             status.level, status.message = DiagnosticStatus.WARN, f"observations stale ({self.on_stale})"
         elif self._have < len(self.topics):
             status.level, status.message = DiagnosticStatus.OK, "waiting for observations"
-        elif self.counts["dropped_nonfinite_actions"]:
-            status.level, status.message = DiagnosticStatus.ERROR, "policy produced non-finite actions"
-        else:
-            status.level, status.message = DiagnosticStatus.OK, "commanding"
+        elif not self.last_action_finite:
+            status.level, status.message = DiagnosticStatus.ERROR, "policy produced a non-finite action (dropped)"
+        else:  # commanding normally (again): OK; the counters say what happened before
+            dropped = self.counts["dropped_nonfinite_actions"]
+            status.level = DiagnosticStatus.OK
+            status.message = f"commanding ({dropped} non-finite actions dropped earlier)" if dropped else "commanding"
         status.values = [KeyValue(key=k, value=(f"{v:.4g}" if isinstance(v, float) else str(v))) for k, v in d.items()]
         arr = DiagnosticArray(status=[status])
         arr.header.stamp = self.get_clock().now().to_msg()
@@ -372,8 +378,8 @@ class PolicyNode(Node):
 def main(args: list[str] | None = None) -> None:
     """`ros2 run fdq_ros policy --ros-args -p policy:=run/policy.pt2 [-p task:=lift] [-p mode:=timer]`."""
 
-    # bad parameter, spec or policy file: one line and exit 2
-    run_node(PolicyNode, "policy", args, input_errors=(ValueError, FileNotFoundError, TaskSpecError))
+    # bad parameter, spec or policy file (missing, damaged, of another task): one line and exit 2
+    run_node(PolicyNode, "policy", args, input_errors=(ValueError, FileNotFoundError, TaskSpecError, FdqError))
 
 
 if __name__ == "__main__":
