@@ -107,7 +107,9 @@ def test_one_bag_per_episode_folder_is_summarised(folder):
     assert s.guess.longest_episode_steps == max(e.steps for e in gt.episodes)
     text = s.format()
     assert text.count("episode_00") == 5 and "total: 5 bags" in text
-    assert "/tf_static: one message per bag" in text and "/tf (stamps per transform)" in text
+    assert "/tf_static: one message per bag" in text
+    row = next(line for line in text.splitlines() if line.strip().startswith("/tf "))
+    assert " per tf " in row and "/tf" not in text.split("no header stamp")[1].splitlines()[0]
     durations = [b.duration_s for b in s.bags]
     assert np.isclose(s.duration_s, sum(durations))
 
@@ -190,6 +192,98 @@ def test_the_unedited_draft_converts_a_real_cells_bag(tmp_path, capsys):
                                       cube[k].astype(np.float32))
         np.testing.assert_array_equal(data["actions"][i], ep.actions[k].astype(np.float32))
         assert bool(data["terminals"][i]) == (ep.success and k == ep.success_step - 1)
+
+
+def test_summary_names_the_tf_edges(folder, tmp_path):
+    """The tree of the folder's bags: two static edges (one /tf_static message per bag), the moving
+    hand at the joint states' rate, their stamps (the per-transform headers) measured like a topic's."""
+    gt, s = folder
+    edges = {(e.topic, e.parent, e.child): e for e in s.tf}
+    assert set(edges) == {("/tf_static", "world", "panda_link0"), ("/tf_static", "world", "camera_link"),
+                          ("/tf", "panda_link0", "panda_hand")}
+    assert edges["/tf_static", "world", "panda_link0"].static and edges["/tf_static", "world", "panda_link0"].count == 5
+    hand = edges["/tf", "panda_link0", "panda_hand"]
+    assert not hand.static and hand.count == gt.count("/tf") == s.totals["/joint_states"].count
+    assert abs(hand.stats.rate_hz - 20.0) < 0.3 and 2.0 < hand.stats.jitter_ms < 4.0
+    assert 1.0 < hand.stats.latency_ms < 2.0  # logged 1.2 ms + |N(0, 0.3 ms)| after its stamp
+    # the stamps are the transforms' headers: the joint states' stamps, as robot_bags writes them
+    stamps = sorted(m.stamp_ns for m in gt.messages("/tf"))
+    assert hand.stats.first_stamp_ns == stamps[0] and hand.stats.last_stamp_ns == stamps[-1]
+    assert all(len(b.tf) == 3 for b in s.bags)
+    text = s.format()
+    lines = text.splitlines()
+    head = next(i for i, line in enumerate(lines) if line.startswith("tf: "))
+    assert lines[head].startswith("tf: 3 edge(s) on /tf, /tf_static (2 static, 1 dynamic), root(s) world")
+    tree = lines[head + 1: head + 4]
+    assert tree[0].split()[:4] == ["world", "->", "camera_link", "static"]
+    assert tree[1].split()[:4] == ["world", "->", "panda_link0", "static"]
+    assert tree[2].startswith("    panda_link0 -> panda_hand") and "dynamic  /tf  " in tree[2]  # one level down
+    assert f"{hand.stats.rate_hz:.2f} Hz, {hand.count} transforms" in tree[2]
+    assert "tf pose: panda_hand in world" in text
+    js = tmp_path / "s.json"
+    assert main([str(gt.bags[0].parent), "--json", str(js)]) == 0
+    data = json.loads(js.read_text())
+    total = {(e["topic"], e["parent"], e["child"]): e for e in data["total"]["tf"]}
+    assert total["/tf", "panda_link0", "panda_hand"]["count"] == hand.count
+    assert total["/tf_static", "world", "camera_link"]["static"] is True
+    assert data["guess"]["tf_chains"][0]["stream"] == "tf:world->panda_hand"
+    assert len(data["bags"][0]["tf"]) == 3
+
+
+def _uncomment_difference(text: str) -> str:
+    """The draft's commented-out difference example, taken in (what a user who wants it does)."""
+    return text.replace("  # - name: ", "  - name: ").replace("  #   difference: ", "    difference: ")
+
+
+def test_the_unedited_draft_converts_tf_poses_equal_to_the_truth(tmp_path):
+    """A bag whose end-effector pose lives in tf: the draft looks up the moving leaf frame in the tree's
+    root (world -> panda_link0 static, panda_link0 -> panda_hand dynamic), times /tf by the rule of the
+    other observation topics, and converts as written to the composed truth; its commented-out
+    difference example, taken in, converts to cube minus hand."""
+    from test_derived_features import _quat_matrix, truth_by_tick
+
+    gt = rb.write_robot_bag(tmp_path / "cell", episodes=8, seed=5, tf=True, sensor_lead_s=0.2)
+    text = inspect_bags(gt.bags).draft_spec()
+    draft = tmp_path / "draft.yaml"
+    draft.write_text(text)
+    spec = load_task_spec(draft)
+    tf_features = [f for f in spec.observation if f.kind == "tf"]
+    assert [(f.name, f.tf, f.fields) for f in tf_features] == [
+        ("panda_hand_pos", ("world", "panda_hand"), ("translation.x", "translation.y", "translation.z")),
+        ("panda_hand_quat", ("world", "panda_hand"), ("rotation.x", "rotation.y", "rotation.z", "rotation.w"))]
+    assert "# GUESS: panda_hand moves (/tf) and is a leaf of the tf tree" in text
+    # /tf is stamped like the joint states (it is their stamps): the same rule gives the same window
+    assert spec.alignment.topics["/tf"] == spec.alignment.topics["/joint_states"] == TopicTiming("header", 0.06, 0.0)
+    assert {t.topic for t in spec.extra_topics}.isdisjoint({"/tf", "/tf_static"})
+    assert all(f.difference is None for f in spec.observation)  # the example stays a comment
+    assert "  # - name: panda_hand_to_vision_cube_pose" in text
+
+    report = convert_bags(gt.bags, draft, tmp_path / "cell.hdf5")
+    steps = sum(ep.steps for ep in gt.episodes)
+    assert report.kept >= 0.95 * steps, report.format()
+    with h5py.File(tmp_path / "cell.hdf5") as f:
+        stamps, obs = f["stamps_ns"][()], f["observations"][()]
+    truth = truth_by_tick(gt)
+    sl = spec.feature_slices
+    errors = [np.abs(obs[i][sl["panda_hand_pos"]] - truth[t][1]).max() for i, t in enumerate(stamps.tolist())]
+    assert max(errors) < 1e-6
+    for i, t in enumerate(stamps.tolist()):
+        np.testing.assert_allclose(_quat_matrix(obs[i][sl["panda_hand_quat"]].astype(np.float64)), truth[t][2],
+                                   atol=1e-6)
+
+    taken = tmp_path / "with_difference.yaml"
+    taken.write_text(_uncomment_difference(text))
+    spec2 = load_task_spec(taken)
+    assert spec2.observation[-1].difference == ("vision_cube_pose_position", "panda_hand_pos")
+    convert_bags(gt.bags, taken, tmp_path / "diff.hdf5")
+    with h5py.File(tmp_path / "diff.hdf5") as f:
+        stamps, obs = f["stamps_ns"][()], f["observations"][()]
+    delay = round(spec2.alignment.topics["/vision/cube_pose"].delay_s * 1e9)
+    cube = {int(t): c for ep in gt.episodes
+            for t, c in zip(ep.ticks_ns.tolist(), ep.zoh("/vision/cube_pose", lag_ns=-delay)[:, :3], strict=True)}
+    d = spec2.feature_slices["panda_hand_to_vision_cube_pose"]
+    for i, t in enumerate(stamps.tolist()):
+        np.testing.assert_allclose(obs[i][d], cube[t] - truth[t][1], atol=1e-6)
 
 
 def _bag_without_signals(path: Path, episodes: list[bb.Episode]) -> Path:

@@ -9,7 +9,9 @@ rclpy blocked like the rest of fdq_ros.convert) and reports, per topic: type, me
 (median period, and the jitter of the periods around it), whether it has a header stamp, the
 stamp-to-receive-time offset (the latency: median and p95), gaps (the largest, the count of those
 longer than 3x the median period, and the messages missing in shorter holes), start and end; per
-bag its duration and message count; for several bags the same per bag plus totals.
+bag its duration and message count; for several bags the same per bag plus totals. TFMessage
+topics (/tf, /tf_static) also give their edges (parent -> child frame, count, and for the dynamic
+ones rate, jitter, latency and gaps of the per-transform header stamps), printed as the tree.
 
 `--spec-out` writes a draft task spec (docs/task_spec.md) that `load_task_spec` accepts: the
 control rate from the command-like topic (or `--command TOPIC`), observation features for
@@ -20,9 +22,13 @@ command's) and drop holes, `delay_s` its p95 stamp-to-receive latency when that 
 Reward / success / episode signals: stamped JointState entries by name, or std_msgs scalars
 without header (placed by receive time, with a negative `delay_s` when a flag is logged just
 after the tick it reports; an episode index published once per episode `held`); without an
-episode topic `episode: {source: bag}`. YAML comments mark every guess and what it could not
-decide; without a success-like topic the success signal is a placeholder topic the converter
-refuses. It is a draft: read it, fix it, then convert.
+episode topic `episode: {source: bag}`. A frame that moves on /tf and is a leaf of the tf tree gets
+tf features (position, quaternion) in its tree's root, with an `alignment.topics./tf` entry by the
+same rule as the observation topics (measured on the chain's /tf stamps); where an end-effector-like
+and an object-like position block are both drafted, a commented-out `difference` of the two is
+offered. YAML comments mark every guess and what it could not decide; without a success-like
+topic the success signal is a placeholder topic the converter refuses. It is a draft: read it,
+fix it, then convert.
 
 Library: `inspect_bags(paths) -> BagSummary` (`.format()`, `.to_dict()`, `.draft_spec()`).
 """
@@ -47,6 +53,7 @@ import numpy as np
 from fdq_core.errors import FdqError
 from fdq_ros.convert.reader import BagReader, BagReadError
 from fdq_ros.convert.sources import BagInput, BagInputError, resolve_bags
+from fdq_ros.spec.task_spec import TF_STATIC_TOPIC, TF_TOPIC, TF_TYPE
 
 GAP_FACTOR = 3.0  # a gap: more than this many median periods between two messages
 MISSED_FACTOR = 1.5  # shorter holes above this many periods: messages missing (dropped)
@@ -60,6 +67,8 @@ JOINT_STATE = "sensor_msgs/msg/JointState"
 POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
 VECTOR3_STAMPED = "geometry_msgs/msg/Vector3Stamped"
 TWIST_STAMPED = "geometry_msgs/msg/TwistStamped"
+TF_MESSAGE = TF_TYPE
+TRANSFORM_STAMPED = "geometry_msgs/msg/TransformStamped"  # one tf edge's transforms (per-transform headers)
 SCALAR_TYPES = {f"std_msgs/msg/{n}" for n in (
     "Bool", "Byte", "Char", "Float32", "Float64", "Int8", "Int16", "Int32", "Int64",
     "UInt8", "UInt16", "UInt32", "UInt64")}
@@ -73,6 +82,12 @@ PLACEHOLDER_TOPIC = "/REPLACE_ME/task_state"  # the draft's success topic when t
 SIGNAL_ROLES = ("success", "episode", "reward")
 LATE_MS = 5.0  # a header-stamped observation logged later than this (p95) gets a delay_s in the draft
 DEFAULT_HORIZON = 400  # the draft's horizon when no episode can be seen
+TF_POSITION = ["translation.x", "translation.y", "translation.z"]  # a tf feature's fields
+TF_QUATERNION = ["rotation.x", "rotation.y", "rotation.z", "rotation.w"]
+# words in a position block's name that make it the end effector's / an object's (the difference example)
+EEF_TOKENS = {"eef", "ee", "hand", "gripper", "tool", "tcp", "flange", "wrist", "effector", "endeffector", "fingertip"}
+OBJECT_TOKENS = {"cube", "object", "obj", "can", "block", "box", "bottle", "cup", "mug", "item", "marker", "tag",
+                 "target", "part", "peg", "ball"}
 
 
 class InspectError(FdqError):
@@ -104,6 +119,8 @@ class _Acc:
         self.values: dict[str, _Values] = {}  # scalar signals: key -> value stats
         self._main = 0  # JointState: which array the range is taken of (position, velocity, effort)
         self._signals: list[_Values] | None = None  # JointState of named signals: one per entry
+        # TFMessage: one accumulator per (parent, child) edge, fed each transform (its header stamps)
+        self.edges: dict[tuple[str, str], _Acc] = {}
 
     def add(self, log: int, msg: Any) -> None:
         self.logs.append(log)
@@ -120,6 +137,13 @@ class _Acc:
                 self.zero_stamps += 1
         if self.msgtype == JOINT_STATE:
             self._joint_state(log, msg)
+        elif self.msgtype == TF_MESSAGE:
+            for tr in msg.transforms:
+                edge = (str(tr.header.frame_id).lstrip("/"), str(tr.child_frame_id).lstrip("/"))
+                acc = self.edges.get(edge)
+                if acc is None:
+                    acc = self.edges[edge] = _Acc(TRANSFORM_STAMPED)
+                acc.add(log, tr)
         elif self.msgtype in SCALAR_TYPES:
             self.values.setdefault("data", _Values()).add(log, float(msg.data))
 
@@ -328,8 +352,96 @@ def _content(accs: list[_Acc]) -> dict[str, Any]:
 
 
 @dataclass
+class TfEdge:
+    """One parent -> child edge of tf as one TFMessage topic carries it. `stats` treats the edge's
+    transforms as a stamped stream (each transform's header stamp): count, rate, jitter, latency,
+    gaps, as for a stamped topic."""
+
+    topic: str
+    parent: str
+    child: str
+    static: bool  # carried by a tf_static topic (published once, latched)
+    stats: TopicSummary
+
+    @property
+    def count(self) -> int:
+        return self.stats.count
+
+    @property
+    def name(self) -> str:
+        return f"{self.parent} -> {self.child}"
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"topic": self.topic, "parent": self.parent, "child": self.child, "static": self.static,
+                "count": self.count, "stats": self.stats.to_dict()}
+
+
+def _is_static_tf(topic: str) -> bool:
+    return topic.rstrip("/").endswith("tf_static")
+
+
+def _tf_edges(by_topic: dict[str, list[_Acc]]) -> list[TfEdge]:
+    """The edges of every TFMessage topic, summarised over the accumulators given (one per bag)."""
+    out = []
+    for topic, accs in sorted(by_topic.items()):
+        if accs[0].msgtype != TF_MESSAGE:
+            continue
+        for edge in sorted({e for a in accs for e in a.edges}):
+            parts = [a.edges[edge] for a in accs if edge in a.edges]
+            out.append(TfEdge(topic, *edge, _is_static_tf(topic), _summarise(f"{edge[0]} -> {edge[1]}", parts)))
+    return out
+
+
+@dataclass
+class TfTree:
+    """The frames /tf and /tf_static connect (the ones a task spec's tf features read): each child's
+    edge (the first seen where tf disagrees), roots and leaves, the chain from a root down to a frame."""
+
+    parent_edge: dict[str, TfEdge]  # child frame -> its edge
+    conflicts: dict[str, list[str]]  # child frame -> the parents seen, where more than one
+
+    @classmethod
+    def of(cls, edges: Sequence[TfEdge], topics: Sequence[str] = (TF_TOPIC, TF_STATIC_TOPIC)) -> TfTree:
+        parent_edge: dict[str, TfEdge] = {}
+        parents: dict[str, set[str]] = {}
+        for e in edges:
+            if e.topic not in topics:
+                continue
+            parent_edge.setdefault(e.child, e)
+            parents.setdefault(e.child, set()).add(e.parent)
+        return cls(parent_edge, {c: sorted(p) for c, p in parents.items() if len(p) > 1})
+
+    @property
+    def frames(self) -> set[str]:
+        return {*self.parent_edge, *(e.parent for e in self.parent_edge.values())}
+
+    def chain(self, frame: str) -> list[TfEdge]:
+        """The edges from the root of `frame`'s tree down to it (stops at a cycle)."""
+        out: list[TfEdge] = []
+        while frame in self.parent_edge and len(out) <= len(self.parent_edge):
+            e = self.parent_edge[frame]
+            out.append(e)
+            frame = e.parent
+        return out[::-1]
+
+    def root(self, frame: str) -> str:
+        chain = self.chain(frame)
+        return chain[0].parent if chain else frame
+
+    def is_leaf(self, frame: str) -> bool:
+        return all(e.parent != frame for e in self.parent_edge.values())
+
+    def children(self, frame: str) -> list[TfEdge]:
+        return sorted((e for e in self.parent_edge.values() if e.parent == frame), key=lambda e: e.child)
+
+    @property
+    def roots(self) -> list[str]:
+        return sorted({e.parent for e in self.parent_edge.values()} - set(self.parent_edge))
+
+
+@dataclass
 class BagStats:
-    """One bag: where, how long, how many messages, and its topics."""
+    """One bag: where, how long, how many messages, its topics and its tf edges."""
 
     path: str
     storage: str
@@ -338,6 +450,7 @@ class BagStats:
     messages: int
     topics: dict[str, TopicSummary]
     problems: list[str] = field(default_factory=list)
+    tf: list[TfEdge] = field(default_factory=list)
 
     @property
     def duration_s(self) -> float:
@@ -348,6 +461,7 @@ class BagStats:
             "path": self.path, "storage": self.storage, "start_ns": self.start_ns, "end_ns": self.end_ns,
             "duration_s": self.duration_s, "messages": self.messages, "problems": self.problems,
             "topics": {t: s.to_dict() for t, s in self.topics.items()},
+            "tf": [e.to_dict() for e in self.tf],
         }
 
 
@@ -406,6 +520,9 @@ class Guess:
     timing: dict[str, TimingGuess] = field(default_factory=dict)
     # share of the command stamps at which every observation topic has a sample under that timing
     fresh_at_commands: float | None = None
+    # the tf poses the draft proposes (one per moving leaf frame, in its tree's root); their timing
+    # is the /tf entry of `timing`
+    tf_chains: list[TfChainGuess] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -419,7 +536,12 @@ class BagSummary:
     totals: dict[str, TopicSummary]
     guess: Guess
     notes: list[str]
+    tf: list[TfEdge] = field(default_factory=list)  # the tf edges over all bags
     _accs: list[dict[str, _Acc]] = field(repr=False, default_factory=list)
+
+    @property
+    def tf_tree(self) -> TfTree:
+        return TfTree.of(self.tf)
 
     @property
     def messages(self) -> int:
@@ -434,7 +556,8 @@ class BagSummary:
         return {
             "bags": [b.to_dict() for b in self.bags],
             "total": {"bags": len(self.bags), "messages": self.messages, "duration_s": self.duration_s,
-                      "topics": {t: s.to_dict() for t, s in self.totals.items()}},
+                      "topics": {t: s.to_dict() for t, s in self.totals.items()},
+                      "tf": [e.to_dict() for e in self.tf]},
             "guess": self.guess.to_dict(),
             "notes": self.notes,
         }
@@ -466,7 +589,7 @@ def inspect_bags(paths: Sequence[str | Path], *, command: str | None = None,
         for topic, acc in accs.items():
             by_topic.setdefault(topic, []).append(acc)
     totals = {t: _summarise(t, a) for t, a in sorted(by_topic.items())}
-    summary = BagSummary(bags, totals, Guess(), [], accs_all)
+    summary = BagSummary(bags, totals, Guess(), [], tf=_tf_edges(by_topic), _accs=accs_all)
     summary.guess = _guess(summary, command)
     summary.notes = _notes(summary)
     return summary
@@ -501,6 +624,7 @@ def _inspect_one(bag: BagInput, salvage: bool) -> tuple[BagStats, dict[str, _Acc
         path=str(bag.path), storage=bag.storage,
         start_ns=min(s.start_ns for s in topics.values()), end_ns=max(s.end_ns for s in topics.values()),
         messages=sum(s.count for s in topics.values()), topics=topics, problems=problems,
+        tf=_tf_edges({t: [a] for t, a in accs.items()}),
     )
     return stats, accs
 
@@ -508,6 +632,11 @@ def _inspect_one(bag: BagInput, salvage: bool) -> tuple[BagStats, dict[str, _Acc
 # --------------------------------------------------------------------------------------------
 # Guesses (what the draft spec uses)
 # --------------------------------------------------------------------------------------------
+
+
+def _has_stamps(s: TopicSummary) -> bool:
+    """A header stamp to align on (a TFMessage has one per transform)."""
+    return s.stamped or s.type == TF_MESSAGE
 
 
 def _is_signal_joint_state(s: TopicSummary) -> bool:
@@ -572,7 +701,15 @@ def _guess(summary: BagSummary, command: str | None) -> Guess:
         g.longest_episode_steps = _longest_episode(summary, g.command, g.episode)
         g.stale_at_commands = _stale_at_commands(summary, g.command, 0.5 / g.control_rate_hz)
         horizon = g.longest_episode_steps or DEFAULT_HORIZON
-        g.timing, g.fresh_at_commands = _observation_timing(summary, g.command, g.control_rate_hz, horizon)
+        g.tf_chains = _tf_chain_guesses(summary)
+        g.timing, g.fresh_at_commands = _observation_timing(summary, g.command, g.control_rate_hz, horizon,
+                                                            g.tf_chains)
+        tol = round(0.5e9 / g.control_rate_hz)
+        for chain in g.tf_chains:
+            share = _stale_share(_ages_at_commands(summary, g.command, chain.stream,
+                                                   source=_chain_accs(summary, chain)), tol)
+            if share is not None:
+                g.stale_at_commands[chain.stream] = share
         for role in SIGNAL_ROLES:
             topic = getattr(g, role)
             if topic is not None and topic not in g.timing and not totals[topic].stamped:
@@ -581,14 +718,15 @@ def _guess(summary: BagSummary, command: str | None) -> Guess:
 
 
 def _ages_at_commands(summary: BagSummary, command: str, topic: str, stamp: str = "header",
-                      delay_ns: int = 0) -> dict[int, np.ndarray]:
+                      delay_ns: int = 0, source: Sequence[_Acc | None] | None = None) -> dict[int, np.ndarray]:
     """Per bag (index) holding both topics: at each command stamp, the age of `topic`'s latest
     sample placed at or before it (its header stamp or receive time, plus `delay_ns`: the
     converter's rule), -1 where there is none yet. Bags whose `topic` has zero stamps are left
-    out for `stamp='header'`."""
+    out for `stamp='header'`. `source`: per bag, the samples to use instead of `topic`'s (a tf chain)."""
     out: dict[int, np.ndarray] = {}
     for b, accs in enumerate(summary._accs):
-        cmd, acc = accs.get(command), accs.get(topic)
+        cmd = accs.get(command)
+        acc = accs.get(topic) if source is None else source[b]
         if cmd is None or acc is None or not cmd.stamped or not cmd.stamps:
             continue
         if stamp == "header" and (not acc.stamped or acc.zero_stamps or not acc.stamps):
@@ -600,6 +738,13 @@ def _ages_at_commands(summary: BagSummary, command: str, topic: str, stamp: str 
     return out
 
 
+def _stale_share(ages: dict[int, np.ndarray], tol: int) -> float | None:
+    if not ages:
+        return None
+    a = np.concatenate(list(ages.values()))
+    return float(np.count_nonzero((a < 0) | (a > tol))) / len(a)
+
+
 def _stale_at_commands(summary: BagSummary, command: str, tolerance_s: float) -> dict[str, float]:
     """For each other stamped topic: the share of command stamps where its latest sample stamped at
     or before the command is missing or older than `tolerance_s` (the converter's default rule)."""
@@ -607,10 +752,9 @@ def _stale_at_commands(summary: BagSummary, command: str, tolerance_s: float) ->
     topics = sorted({t for accs in summary._accs for t in accs if t != command})
     out: dict[str, float] = {}
     for topic in topics:
-        ages = list(_ages_at_commands(summary, command, topic).values())
-        if ages:
-            a = np.concatenate(ages)
-            out[topic] = float(np.count_nonzero((a < 0) | (a > tol))) / len(a)
+        share = _stale_share(_ages_at_commands(summary, command, topic), tol)
+        if share is not None:
+            out[topic] = share
     return out
 
 
@@ -632,50 +776,158 @@ def _hold_s(s: TopicSummary, command_jitter_ms: float = 0.0) -> float:
     return round(max(1, math.ceil(raw / step - 0.1)) * step, 3)
 
 
-def _observation_timing(summary: BagSummary, command: str, rate: float, horizon: int
-                        ) -> tuple[dict[str, TimingGuess], float | None]:
-    """The draft's timing of each observed topic, and the share of the command stamps at which
+@dataclass
+class TfChainGuess:
+    """A tf pose the draft proposes: frame `child` (a leaf of the /tf + /tf_static tree whose own edge
+    is on /tf) in frame `parent` (its tree's root). `timing`: the draft's rule applied to the chain's
+    composed stream (the stamps of its /tf edges), as to an observation topic."""
+
+    parent: str
+    child: str
+    stream: str  # as the converter names it: tf:PARENT->CHILD
+    edges: list[str]  # the chain, root first: 'world -> panda_link0 (static, /tf_static)'
+    dynamic: list[tuple[str, str]]  # (parent, child) of the chain's /tf edges
+    timing: TimingGuess | None = None
+
+
+def _tf_chain_guesses(summary: BagSummary) -> list[TfChainGuess]:
+    """One chain per moving leaf frame of the tree /tf and /tf_static build, from its tree's root."""
+    tree = summary.tf_tree
+    out = []
+    for frame, e in sorted(tree.parent_edge.items()):
+        if e.static or e.topic != TF_TOPIC or not tree.is_leaf(frame):
+            continue
+        chain = tree.chain(frame)
+        root = chain[0].parent if chain else frame
+        if root == frame:
+            continue  # a cycle: no root to look it up from
+        out.append(TfChainGuess(
+            root, frame, f"tf:{root}->{frame}",
+            [f"{x.name} ({'static' if x.static else 'dynamic'}, {x.topic})" for x in chain],
+            [(x.parent, x.child) for x in chain if not x.static]))
+    return out
+
+
+def _chain_accs(summary: BagSummary, chain: TfChainGuess) -> list[_Acc | None]:
+    """Per bag, the chain's composed stream as the converter emits it: a sample at each stamp of one
+    of its /tf edges (None where the bag lacks one of them)."""
+    out: list[_Acc | None] = []
+    for accs in summary._accs:
+        tf = accs.get(TF_TOPIC)
+        parts = [tf.edges.get(e) for e in chain.dynamic] if tf is not None else [None]
+        if not parts or any(p is None for p in parts):
+            out.append(None)
+            continue
+        stamps = np.concatenate([np.frombuffer(p.stamps, dtype=np.int64) for p in parts])
+        logs = np.concatenate([np.frombuffer(p.logs, dtype=np.int64) for p in parts])
+        order = np.lexsort((logs, stamps))
+        stamps, logs = stamps[order], logs[order]
+        first = np.concatenate([[True], np.diff(stamps) != 0]) if len(stamps) else np.zeros(0, bool)
+        acc = _Acc(TRANSFORM_STAMPED)
+        acc.stamped = True
+        acc.stamps = array("q", stamps[first].tolist())
+        acc.logs = array("q", logs[first].tolist())
+        acc.zero_stamps = int(np.count_nonzero(stamps[first] == 0))
+        out.append(acc)
+    return out
+
+
+class _Fresh:
+    """Per bag, which command stamps have a sample of every observed stream within its window."""
+
+    def __init__(self, summary: BagSummary, command: str) -> None:
+        self.ok: dict[int, np.ndarray] = {}
+        for b, accs in enumerate(summary._accs):
+            cmd = accs.get(command)
+            if cmd is not None and cmd.stamped and cmd.stamps:
+                self.ok[b] = np.ones(len(cmd.stamps), dtype=bool)
+
+    def add(self, ages: dict[int, np.ndarray], window_s: float) -> float | None:
+        """AND in one stream under its window; returns its share of missing/stale command stamps."""
+        window = round(window_s * 1e9)
+        bad = 0
+        for b, ok in self.ok.items():
+            mine = (ages[b] >= 0) & (ages[b] <= window) if b in ages else np.zeros(len(ok), dtype=bool)
+            ok &= mine
+            bad += int(np.count_nonzero(~mine))
+        n = sum(len(f) for f in self.ok.values())
+        return bad / n if n else None
+
+    @property
+    def share(self) -> float | None:
+        n = sum(len(f) for f in self.ok.values())
+        return sum(int(np.count_nonzero(f)) for f in self.ok.values()) / n if n else None
+
+
+def _stream_timing(summary: BagSummary, command: str, s: TopicSummary, source: Sequence[_Acc | None] | None,
+                   rate: float, horizon: int) -> tuple[TimingGuess, dict[int, np.ndarray]]:
+    """The draft's rule for one observed stream (a topic, or a tf chain with its per-bag `source`):
+    stamp source, delay from the p95 latency, a hold window where tolerance_s is too short; and the
+    ages at the command stamps under that timing."""
+    tol_s = 0.5 / rate
+    cmd_jitter = summary.totals[command].jitter_ms or 0.0
+    t = TimingGuess(s.topic, stamp="log" if s.zero_stamps else "header")
+    if t.stamp == "header" and s.latency_p95_ms is not None and not s.other_clock and s.latency_p95_ms > LATE_MS:
+        t.delay_s = math.ceil(s.latency_p95_ms - 1e-6) / 1e3
+    ages = _ages_at_commands(summary, command, s.topic, t.stamp, round(t.delay_s * 1e9), source)
+    every = np.concatenate(list(ages.values())) if ages else np.zeros(0, dtype=np.int64)
+    t.old_default = float(np.count_nonzero(every > round(tol_s * 1e9))) / len(every) if len(every) else None
+    if s.periodic and s.period_s and t.old_default:
+        hold = _hold_s(s, cmd_jitter)
+        if hold > tol_s:
+            t.max_age_s = min(hold, horizon / rate)
+    elif not s.periodic and t.old_default:
+        t.notes.append(f"irregular ({s.count} messages): at {100 * t.old_default:.0f}% of the commands its "
+                       f"latest sample is older than tolerance_s ({tol_s * 1e3:g} ms): set max_age_s by hand")
+    if t.stamp == "log":
+        t.notes.append(f"{s.zero_stamps} messages have a zero header stamp: placed by receive time (stamp: log)")
+    return t, ages
+
+
+def _observation_timing(summary: BagSummary, command: str, rate: float, horizon: int,
+                        chains: Sequence[TfChainGuess] = ()) -> tuple[dict[str, TimingGuess], float | None]:
+    """The draft's timing of each observed topic and of /tf (one entry for all the proposed tf
+    chains: the widest window, the largest delay), and the share of the command stamps at which
     every one of them has a sample within its window under that timing."""
     tol_s = 0.5 / rate
-    tol = round(tol_s * 1e9)
     out: dict[str, TimingGuess] = {}
-    fresh: dict[int, np.ndarray] = {}
-    cmd_jitter = summary.totals[command].jitter_ms or 0.0
-    for b, accs in enumerate(summary._accs):
-        cmd = accs.get(command)
-        if cmd is not None and cmd.stamped and cmd.stamps:
-            fresh[b] = np.ones(len(cmd.stamps), dtype=bool)
+    fresh = _Fresh(summary, command)
     for s in summary.totals.values():
         if not _observed(s, command):
             continue
-        t = TimingGuess(s.topic, stamp="log" if s.zero_stamps else "header")
-        if t.stamp == "header" and s.latency_p95_ms is not None and not s.other_clock and s.latency_p95_ms > LATE_MS:
-            t.delay_s = math.ceil(s.latency_p95_ms - 1e-6) / 1e3
-        ages = _ages_at_commands(summary, command, s.topic, t.stamp, round(t.delay_s * 1e9))
-        every = np.concatenate(list(ages.values())) if ages else np.zeros(0, dtype=np.int64)
-        t.old_default = float(np.count_nonzero(every > tol)) / len(every) if len(every) else None
-        if s.periodic and s.period_s and t.old_default:
-            hold = _hold_s(s, cmd_jitter)
-            if hold > tol_s:
-                t.max_age_s = min(hold, horizon / rate)
-        elif not s.periodic and t.old_default:
-            t.notes.append(f"irregular ({s.count} messages): at {100 * t.old_default:.0f}% of the commands its "
-                           f"latest sample is older than tolerance_s ({tol_s * 1e3:g} ms): set max_age_s by hand")
-        window = round((t.max_age_s or tol_s) * 1e9)
-        bad = 0
-        for b in fresh:
-            ok = (ages[b] >= 0) & (ages[b] <= window) if b in ages else np.zeros(len(fresh[b]), dtype=bool)
-            fresh[b] &= ok
-            bad += int(np.count_nonzero(~ok))
-        n = sum(len(f) for f in fresh.values())
-        t.stale = bad / n if n else None
-        if t.stamp == "log":
-            t.notes.append(f"{s.zero_stamps} messages have a zero header stamp: placed by receive time (stamp: log)")
+        t, ages = _stream_timing(summary, command, s, None, rate, horizon)
+        t.stale = fresh.add(ages, t.max_age_s or tol_s)
         t.why = _timing_why(s, t, rate)
         out[s.topic] = t
-    n = sum(len(f) for f in fresh.values())
-    share = sum(int(np.count_nonzero(f)) for f in fresh.values()) / n if n and out else None
-    return out, share
+    sources = []
+    for chain in chains:
+        source = _chain_accs(summary, chain)
+        present = [a for a in source if a is not None]
+        if not present:
+            continue
+        s = _summarise(chain.stream, present)
+        chain.timing, _ages = _stream_timing(summary, command, s, source, rate, horizon)
+        sources.append((chain, source, s))
+    if sources:
+        timed = [c.timing for c, _src, _s in sources if c.timing is not None]
+        windows = [x.max_age_s for x in timed if x.max_age_s is not None]
+        t = TimingGuess(TF_TOPIC, stamp="log" if any(x.stamp == "log" for x in timed) else "header",
+                        delay_s=max(x.delay_s for x in timed), max_age_s=max(windows) if windows else None,
+                        notes=[n for x in timed for n in x.notes])
+        olds = [x.old_default for x in timed if x.old_default is not None]
+        t.old_default = max(olds) if olds else None
+        stale = []
+        for chain, source, cs in sources:
+            ages = _ages_at_commands(summary, command, chain.stream, t.stamp, round(t.delay_s * 1e9), source)
+            got = fresh.add(ages, t.max_age_s or tol_s)
+            if chain.timing is not None:
+                chain.timing.stale = got
+                chain.timing.why = _timing_why(cs, chain.timing, rate)
+            stale.append(got or 0.0)
+        t.stale = max(stale)
+        t.why = "; ".join(f"{c.stream}: {c.timing.why}" for c, _src, _s in sources if c.timing is not None)
+        out[TF_TOPIC] = t
+    return out, fresh.share if out else None
 
 
 def _timing_why(s: TopicSummary, t: TimingGuess, rate: float) -> str:
@@ -796,11 +1048,9 @@ def _notes(summary: BagSummary) -> list[str]:
     notes: list[str] = []
     totals = summary.totals
     rate = summary.guess.control_rate_hz
-    unstamped = [t for t, s in totals.items() if not s.stamped]
+    unstamped = [t for t, s in totals.items() if not _has_stamps(s)]
     if unstamped:
-        named = [f"{t} (stamps per transform)" if totals[t].type == "tf2_msgs/msg/TFMessage" else t
-                 for t in unstamped]
-        notes.append(f"no header stamp (only the receive time places them): {', '.join(named)}")
+        notes.append(f"no header stamp (only the receive time places them): {', '.join(unstamped)}")
     for t, s in totals.items():
         if s.zero_stamps:
             notes.append(f"{t}: {s.zero_stamps} messages have a zero header stamp (the publisher does not "
@@ -841,7 +1091,7 @@ def _notes(summary: BagSummary) -> list[str]:
         tol_ms = 500.0 / g.control_rate_hz
         for t, share in g.stale_at_commands.items():
             if share > 0.01:
-                timing = g.timing.get(t)
+                timing = g.timing.get(TF_TOPIC if t.startswith("tf:") else t)
                 entry = timing.entry(True) if timing is not None else {}
                 fix = (f"; the draft's alignment.topics entry {_flow(entry)} leaves {100 * timing.stale:.1f}%"
                        if entry and timing is not None and timing.stale is not None else "")
@@ -855,6 +1105,25 @@ def _notes(summary: BagSummary) -> list[str]:
     for b in summary.bags:
         for p in b.problems:
             notes.append(f"{b.path}: {p}")
+    notes += _tf_notes(summary)
+    return notes
+
+
+def _tf_notes(summary: BagSummary) -> list[str]:
+    """What the tf tree means for a spec: frames with several parents, tf on other topics."""
+    notes = []
+    tree = summary.tf_tree
+    for child, parents in tree.conflicts.items():
+        notes.append(f"tf: frame {child} has {len(parents)} parents ({', '.join(parents)}): tf keeps one at a "
+                     f"time; the draft uses {tree.parent_edge[child].parent}")
+    other = sorted({e.topic for e in summary.tf if e.topic not in (TF_TOPIC, TF_STATIC_TOPIC)})
+    if other:
+        notes.append(f"tf on {', '.join(other)}: a task spec's tf features read {TF_TOPIC} and {TF_STATIC_TOPIC} "
+                     "only (remap them when recording)")
+    dynamic = [e for e in tree.parent_edge.values() if not e.static]
+    if dynamic and not summary.guess.tf_chains:
+        notes.append("tf: no moving leaf frame to look up (every /tf edge has children): name the frames in a "
+                     "tf feature by hand")
     return notes
 
 
@@ -887,7 +1156,7 @@ def _rows(topics: dict[str, TopicSummary]) -> list[tuple[str, ...]]:
         rate = _f(s.rate_hz, ".2f") if s.periodic or s.rate_hz is None else "irregular"
         rows.append((
             t, s.type, str(s.count), rate, _f(s.jitter_ms if s.periodic else None, ".1f"),
-            "header" if s.stamped else "none", latency, str(s.gaps), _f(s.largest_gap_s, ".3f"),
+            "header" if s.stamped else "per tf" if s.type == TF_MESSAGE else "none", latency, str(s.gaps), _f(s.largest_gap_s, ".3f"),
             str(s.missed),
         ))
     return rows
@@ -904,6 +1173,54 @@ def _table(topics: dict[str, TopicSummary], indent: str = "  ") -> list[str]:
     return out
 
 
+def _tf_lines(edges: Sequence[TfEdge]) -> list[str]:
+    """The tf tree, one edge a line, indented by depth: static edges, dynamic ones with their rate."""
+    if not edges:
+        return []
+    by_parent: dict[str, list[TfEdge]] = {}
+    for e in edges:
+        by_parent.setdefault(e.parent, []).append(e)
+    children = {e.child for e in edges}
+    roots = sorted(set(by_parent) - children) or sorted(by_parent)[:1]  # a cycle: start anywhere
+    rows: list[tuple[str, TfEdge]] = []
+    seen: set[int] = set()
+
+    def walk(frame: str, depth: int) -> None:
+        for e in sorted(by_parent.get(frame, []), key=lambda x: (x.child, x.topic)):
+            if id(e) in seen:
+                continue
+            seen.add(id(e))
+            rows.append(("  " * depth + e.name, e))
+            walk(e.child, depth + 1)
+
+    for r in roots:
+        walk(r, 0)
+    rows += [(e.name, e) for e in edges if id(e) not in seen]  # inside a cycle
+    topics = sorted({e.topic for e in edges})
+    n_static = sum(e.static for e in edges)
+    out = [f"tf: {len(edges)} edge(s) on {', '.join(topics)} ({n_static} static, {len(edges) - n_static} dynamic), "
+           f"root(s) {', '.join(roots)}"]
+    width = max(len(name) for name, _e in rows)
+    for name, e in rows:
+        st = e.stats
+        if e.static:
+            what = f"static   {e.topic}  {e.count} transform(s)"
+        else:
+            rate = f"{st.rate_hz:.2f} Hz" if st.periodic and st.rate_hz else "irregular"
+            what = f"dynamic  {e.topic}  {rate}, {e.count} transforms"
+            if st.periodic and st.jitter_ms is not None:
+                what += f", jitter {st.jitter_ms:.1f} ms"
+            if st.latency_ms is not None:
+                what += (f", latency other clock ({st.latency_ms / 1e3:+.0f} s)" if st.other_clock else
+                         f", latency {st.latency_ms:.1f} / {st.latency_p95_ms:.1f} ms")
+            if st.gaps:
+                what += f", {st.gaps} gap(s) > {GAP_FACTOR:g}x (largest {st.largest_gap_s:.3g} s)"
+            if st.missed:
+                what += f", {st.missed} missed"
+        out.append(f"  {name.ljust(width)}  {what}")
+    return out
+
+
 def format_summary(summary: BagSummary) -> str:
     lines = []
     for b in summary.bags:
@@ -913,6 +1230,7 @@ def format_summary(summary: BagSummary) -> str:
     if len(summary.bags) > 1:
         lines.append(f"total: {len(summary.bags)} bags, {summary.duration_s:.2f} s, {summary.messages} messages")
         lines += _table(summary.totals)
+    lines += _tf_lines(summary.tf)
     g = summary.guess
     lines.append("guess:")
     if g.command:
@@ -931,7 +1249,9 @@ def format_summary(summary: BagSummary) -> str:
             lines.append(f"  {role}: {topic} ({summary.totals[topic].type}{stamp}{extra})")
     if g.longest_episode_steps:
         lines.append(f"  longest episode: {g.longest_episode_steps} commands")
-    timed = [(t, x.entry(summary.totals[t].stamped)) for t, x in g.timing.items()]
+    for c in g.tf_chains:
+        lines.append(f"  tf pose: {c.child} in {c.parent} (GUESS: a moving leaf of the tf tree, from its root)")
+    timed = [(t, x.entry(_has_stamps(summary.totals[t]))) for t, x in g.timing.items()]
     for t, entry in timed:
         if entry:
             lines.append(f"  timing {t}: {_flow(entry)}")
@@ -1050,10 +1370,14 @@ def draft_spec(summary: BagSummary, name: str | None = None) -> str:
     name = name or _feature_base(Path(summary.bags[0].path).stem) or "draft"
     horizon = g.longest_episode_steps or DEFAULT_HORIZON
     observed = [s for s in totals.values() if _observed(s, g.command)]
-    if not observed:
+    if not observed and not g.tf_chains:
         raise InspectError("cannot draft a task spec: no stamped JointState, PoseStamped or Vector3Stamped "
-                           "topic to observe besides the command -> record the robot's state stamped")
+                           "topic and no moving tf frame to observe besides the command -> record the robot's "
+                           "state stamped")
     used: set[str] = {g.command, *(s.topic for s in observed)}
+    tf_timing = g.timing.get(TF_TOPIC) if g.tf_chains else None
+    if g.tf_chains:
+        used |= {TF_TOPIC, TF_STATIC_TOPIC}  # read by the tf features, recorded for them
     signal_lines, signal_timing = _signals_yaml(summary, used)
     L: list[str] = []
     L.append(f"# DRAFT task spec written by fdq-inspect from {', '.join(b.path for b in summary.bags)}.")
@@ -1077,7 +1401,10 @@ def draft_spec(summary: BagSummary, name: str | None = None) -> str:
     L.append(f"  tolerance_s: {tolerance:g}   # half a control period: the default max_age_s of every topic")
     L.append("  step_source: command   # one transition per command message; `grid` for one per period")
     entries = [(s.topic, g.timing[s.topic].entry(True), g.timing[s.topic].why) for s in observed
-               if s.topic in g.timing and g.timing[s.topic].entry(True)] + signal_timing
+               if s.topic in g.timing and g.timing[s.topic].entry(True)]
+    if tf_timing is not None and tf_timing.entry(True):
+        entries.append((TF_TOPIC, tf_timing.entry(True), f"the tf poses' chains, {tf_timing.why}"))
+    entries += signal_timing
     if entries:
         L.append("  topics:   # max_age_s: how old a topic's latest sample may be at a step; delay_s: it counts "
                  "from stamp + delay")
@@ -1087,6 +1414,7 @@ def draft_spec(summary: BagSummary, name: str | None = None) -> str:
     L.append("")
     L.append("observation:")
     seen_names: set[str] = set()
+    positions: list[tuple[str, str | None]] = []  # (feature, frame) of the position blocks read from topics
     for s in observed:
         L += ["  " + c for c in _topic_comment(s, g.timing.get(s.topic))]
         for fname, fields, names, comment in _observation_blocks(s):
@@ -1099,6 +1427,25 @@ def draft_spec(summary: BagSummary, name: str | None = None) -> str:
             L.append(f"    fields: {_q(fields)}")
             if names:
                 L.append(f"    names: {_q(names)}")
+            if fields[0] == "pose.position.x":
+                positions.append((fname, s.content.get("frame_id")))
+    tf_positions: list[tuple[str, str | None]] = []
+    for c in g.tf_chains:
+        L.append(f"  # tf: {c.child} in {c.parent}, composed from {'; '.join(c.edges)}"
+                 + (": timing in alignment.topics./tf" if tf_timing is not None and tf_timing.entry(True) else ""))
+        L += [f"  # NOTE: {n}" for n in (c.timing.notes if c.timing is not None else [])]
+        for suffix, fields, what in (("pos", TF_POSITION, "position"), ("quat", TF_QUATERNION, "quaternion x, y, z, w")):
+            fname = f"{_feature_base(c.child)}_{suffix}"
+            while fname in seen_names:
+                fname += "_"
+            seen_names.add(fname)
+            L.append(f"  - name: {fname}   # GUESS: {c.child} moves (/tf) and is a leaf of the tf tree: its {what} "
+                     f"in {c.parent}, the tree's root")
+            L.append(f"    tf: {{parent: {_q(c.parent)}, child: {_q(c.child)}}}")
+            L.append(f"    fields: {_q(fields)}")
+            if suffix == "pos":
+                tf_positions.append((fname, c.parent))
+    L += _difference_example(tf_positions + positions)
     L.append("")
     fields, cnames, lo, hi = _command_fields(cmd)
     low, high, bounds_why = _bounds(lo, hi, len(fields))
@@ -1125,6 +1472,34 @@ def draft_spec(summary: BagSummary, name: str | None = None) -> str:
     for t, s in unknown:
         L.append(f"# not listed: {t} ({s.type}) is not a standard ROS 2 Jazzy type")
     return "\n".join(L) + "\n"
+
+
+def _name_tokens(name: str) -> set[str]:
+    return {t for t in re.split(r"[^a-z]+", name.lower()) if t}
+
+
+def _difference_example(positions: Sequence[tuple[str, str | None]]) -> list[str]:
+    """A commented-out `difference` block, the object's position minus the end effector's (robomimic's
+    gripper_to_cube_pos), where the draft has position blocks named like both: which pair is meant,
+    and whether it is wanted at all, the user decides. tf positions come first in `positions` (on a
+    robot the end effector's pose usually lives in tf)."""
+    eef = next(((n, f) for n, f in positions if _name_tokens(n) & EEF_TOKENS), None)
+    obj = next(((n, f) for n, f in positions
+                if _name_tokens(n) & OBJECT_TOKENS and not _name_tokens(n) & EEF_TOKENS), None)
+    if eef is None or obj is None:
+        return []
+
+    def stem(n: str) -> str:
+        return re.sub(r"_(position|pos)$", "", n)
+
+    out = [f"  # GUESS (commented out: you decide): the object's position relative to the end effector, "
+           f"{obj[0]} - {eef[0]}, computed by the converter and the policy node alike"]
+    if eef[1] and obj[1] and eef[1] != obj[1]:
+        out.append(f"  # NOTE: {eef[0]} is in frame {eef[1]}, {obj[0]} in {obj[1]}: their difference means "
+                   "something only in one frame")
+    out.append(f"  # - name: {stem(eef[0])}_to_{stem(obj[0])}")
+    out.append(f"  #   difference: {_q([obj[0], eef[0]])}")
+    return out
 
 
 def _known_type(msgtype: str) -> bool:
