@@ -699,17 +699,11 @@ def _guess(summary: BagSummary, command: str | None) -> Guess:
         g.episodes = _episode_count(summary, g.episode)
     if g.command is not None:
         g.longest_episode_steps = _longest_episode(summary, g.command, g.episode)
-        g.stale_at_commands = _stale_at_commands(summary, g.command, 0.5 / g.control_rate_hz)
-        horizon = g.longest_episode_steps or DEFAULT_HORIZON
         g.tf_chains = _tf_chain_guesses(summary)
+        g.stale_at_commands = _stale_at_commands(summary, g.command, 0.5 / g.control_rate_hz, g.tf_chains)
+        horizon = g.longest_episode_steps or DEFAULT_HORIZON
         g.timing, g.fresh_at_commands = _observation_timing(summary, g.command, g.control_rate_hz, horizon,
                                                             g.tf_chains)
-        tol = round(0.5e9 / g.control_rate_hz)
-        for chain in g.tf_chains:
-            share = _stale_share(_ages_at_commands(summary, g.command, chain.stream,
-                                                   source=_chain_accs(summary, chain)), tol)
-            if share is not None:
-                g.stale_at_commands[chain.stream] = share
         for role in SIGNAL_ROLES:
             topic = getattr(g, role)
             if topic is not None and topic not in g.timing and not totals[topic].stamped:
@@ -745,9 +739,11 @@ def _stale_share(ages: dict[int, np.ndarray], tol: int) -> float | None:
     return float(np.count_nonzero((a < 0) | (a > tol))) / len(a)
 
 
-def _stale_at_commands(summary: BagSummary, command: str, tolerance_s: float) -> dict[str, float]:
-    """For each other stamped topic: the share of command stamps where its latest sample stamped at
-    or before the command is missing or older than `tolerance_s` (the converter's default rule)."""
+def _stale_at_commands(summary: BagSummary, command: str, tolerance_s: float,
+                       chains: Sequence[TfChainGuess] = ()) -> dict[str, float]:
+    """For each other stamped topic (and each tf chain, by its stream name): the share of command
+    stamps where its latest sample stamped at or before the command is missing or older than
+    `tolerance_s` (the converter's default rule)."""
     tol = int(round(tolerance_s * 1e9))
     topics = sorted({t for accs in summary._accs for t in accs if t != command})
     out: dict[str, float] = {}
@@ -755,6 +751,11 @@ def _stale_at_commands(summary: BagSummary, command: str, tolerance_s: float) ->
         share = _stale_share(_ages_at_commands(summary, command, topic), tol)
         if share is not None:
             out[topic] = share
+    for chain in chains:
+        share = _stale_share(_ages_at_commands(summary, command, chain.stream, source=_chain_accs(summary, chain)),
+                             tol)
+        if share is not None:
+            out[chain.stream] = share
     return out
 
 
@@ -814,8 +815,9 @@ def _chain_accs(summary: BagSummary, chain: TfChainGuess) -> list[_Acc | None]:
     out: list[_Acc | None] = []
     for accs in summary._accs:
         tf = accs.get(TF_TOPIC)
-        parts = [tf.edges.get(e) for e in chain.dynamic] if tf is not None else [None]
-        if not parts or any(p is None for p in parts):
+        edges = tf.edges if tf is not None else {}
+        parts = [edges[e] for e in chain.dynamic if e in edges]
+        if not parts or len(parts) < len(chain.dynamic):
             out.append(None)
             continue
         stamps = np.concatenate([np.frombuffer(p.stamps, dtype=np.int64) for p in parts])
@@ -1156,8 +1158,8 @@ def _rows(topics: dict[str, TopicSummary]) -> list[tuple[str, ...]]:
         rate = _f(s.rate_hz, ".2f") if s.periodic or s.rate_hz is None else "irregular"
         rows.append((
             t, s.type, str(s.count), rate, _f(s.jitter_ms if s.periodic else None, ".1f"),
-            "header" if s.stamped else "per tf" if s.type == TF_MESSAGE else "none", latency, str(s.gaps), _f(s.largest_gap_s, ".3f"),
-            str(s.missed),
+            "header" if s.stamped else "per tf" if s.type == TF_MESSAGE else "none", latency, str(s.gaps),
+            _f(s.largest_gap_s, ".3f"), str(s.missed),
         ))
     return rows
 
