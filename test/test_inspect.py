@@ -4,6 +4,7 @@ unstamped topics, one-bag-per-episode folders, the draft task spec (it must pars
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import bag_builder as bb
@@ -284,6 +285,72 @@ def test_the_unedited_draft_converts_tf_poses_equal_to_the_truth(tmp_path):
     d = spec2.feature_slices["panda_hand_to_vision_cube_pose"]
     for i, t in enumerate(stamps.tolist()):
         np.testing.assert_allclose(obs[i][d], cube[t] - truth[t][1], atol=1e-6)
+
+
+def _arm_tf_bag(path: Path, steps: int = 60) -> tuple[Path, dict[int, tuple[np.ndarray, np.ndarray]]]:
+    """A bag whose only observation is tf, as an arm driver publishes it: world -> base static,
+    base -> link1 and link1 -> hand moving, both in one TFMessage per tick (stamped 2 ms before it);
+    a command and an unstamped success flag per tick. Returns the bag and, per tick, the hand's
+    world position and rotation matrix composed by hand (written-out matrices, not scipy)."""
+    from test_derived_features import _quat_matrix
+
+    def about(axis: int, angle: float) -> np.ndarray:
+        q = np.zeros(4)
+        q[axis], q[3] = math.sin(angle / 2), math.cos(angle / 2)
+        return q
+
+    p_wb, q_wb = np.array([1.0, 2.0, 0.0]), about(2, math.pi / 2)
+    topics = {"/cmd": "sensor_msgs/msg/JointState", "/success": "std_msgs/msg/Bool",
+              "/tf": "tf2_msgs/msg/TFMessage", "/tf_static": "tf2_msgs/msg/TFMessage"}
+    out = rb._BagOut(path, "mcap", topics)
+    truth = {}
+    records = [(rb.T0_NS - 1, "/tf_static", {"transforms": [rb._transform(rb.T0_NS - 1, "world", "base", p_wb, q_wb)]})]
+    for k in range(steps + 1):
+        tick = rb.T0_NS + rb.PERIOD_NS * (k + 1)
+        p1, q1 = np.array([0.01 * k, 0.0, 0.3]), about(2, 0.02 * k)
+        ph, qh = np.array([0.0, 0.2, 0.05 * math.sin(0.1 * k)]), about(0, 0.03 * k)
+        stamp = tick - 2_000_000
+        records.append((stamp + 1_000_000, "/tf", {"transforms": [rb._transform(stamp, "base", "link1", p1, q1),
+                                                                  rb._transform(stamp, "link1", "hand", ph, qh)]}))
+        r_wb, r1 = _quat_matrix(q_wb), _quat_matrix(q1)
+        truth[tick] = (r_wb @ (r1 @ ph + p1) + p_wb, r_wb @ r1 @ _quat_matrix(qh))
+        if k < steps:
+            records.append((tick + 4_000_000, "/cmd", {"header": rb._header(tick, ""), "name": ["dx", "dy"],
+                                                       "position": [0.5 * math.sin(0.2 * k), 0.1], "velocity": [],
+                                                       "effort": []}))
+        records.append((tick + 3_000_000, "/success", {"data": False}))
+    try:
+        for log, topic, msg in sorted(records, key=lambda r: (r[0], r[1])):
+            out.write(topic, log, msg)
+    finally:
+        out.close()
+    return path, truth
+
+
+def test_a_frame_with_children_is_not_drafted_and_a_two_link_chain_converts(tmp_path):
+    """Only the leaf of the moving chain (hand, not link1) is looked up, from the root (world), over a
+    static and two dynamic edges; the draft, unedited, converts to the hand pose composed by hand."""
+    from test_derived_features import _quat_matrix
+
+    bag, truth = _arm_tf_bag(tmp_path / "arm.mcap")
+    s = inspect_bags([bag])
+    assert [(c.parent, c.child, c.dynamic) for c in s.guess.tf_chains] == [
+        ("world", "hand", [("base", "link1"), ("link1", "hand")])]
+    text = s.format()
+    assert "\n  world -> base " in text and "\n    base -> link1 " in text and "\n      link1 -> hand " in text
+    draft = tmp_path / "draft.yaml"
+    draft.write_text(s.draft_spec())
+    spec = load_task_spec(draft)
+    assert [(f.name, f.tf) for f in spec.observation] == [("hand_pos", ("world", "hand")),
+                                                         ("hand_quat", ("world", "hand"))]
+    report = convert_bags([bag], draft, tmp_path / "arm.hdf5")
+    assert report.kept >= 0.95 * 60, report.format()
+    with h5py.File(tmp_path / "arm.hdf5") as f:
+        stamps, obs = f["stamps_ns"][()], f["observations"][()]
+    for i, t in enumerate(stamps.tolist()):
+        pos, rot = truth[t]
+        np.testing.assert_allclose(obs[i][:3], pos, atol=1e-6)
+        np.testing.assert_allclose(_quat_matrix(obs[i][3:7].astype(np.float64)), rot, atol=1e-6)
 
 
 def _bag_without_signals(path: Path, episodes: list[bb.Episode]) -> Path:
