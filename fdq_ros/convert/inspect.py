@@ -395,7 +395,7 @@ def _tf_edges(by_topic: dict[str, list[_Acc]]) -> list[TfEdge]:
 @dataclass
 class TfTree:
     """The frames /tf and /tf_static connect (the ones a task spec's tf features read): each child's
-    edge (the first seen where tf disagrees), roots and leaves, the chain from a root down to a frame."""
+    edge (the first seen where tf disagrees), leaves, the chain from a root down to a frame."""
 
     parent_edge: dict[str, TfEdge]  # child frame -> its edge
     conflicts: dict[str, list[str]]  # child frame -> the parents seen, where more than one
@@ -411,10 +411,6 @@ class TfTree:
             parents.setdefault(e.child, set()).add(e.parent)
         return cls(parent_edge, {c: sorted(p) for c, p in parents.items() if len(p) > 1})
 
-    @property
-    def frames(self) -> set[str]:
-        return {*self.parent_edge, *(e.parent for e in self.parent_edge.values())}
-
     def chain(self, frame: str) -> list[TfEdge]:
         """The edges from the root of `frame`'s tree down to it (stops at a cycle)."""
         out: list[TfEdge] = []
@@ -424,19 +420,8 @@ class TfTree:
             frame = e.parent
         return out[::-1]
 
-    def root(self, frame: str) -> str:
-        chain = self.chain(frame)
-        return chain[0].parent if chain else frame
-
     def is_leaf(self, frame: str) -> bool:
         return all(e.parent != frame for e in self.parent_edge.values())
-
-    def children(self, frame: str) -> list[TfEdge]:
-        return sorted((e for e in self.parent_edge.values() if e.parent == frame), key=lambda e: e.child)
-
-    @property
-    def roots(self) -> list[str]:
-        return sorted({e.parent for e in self.parent_edge.values()} - set(self.parent_edge))
 
 
 @dataclass
