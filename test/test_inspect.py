@@ -4,6 +4,7 @@ unstamped topics, one-bag-per-episode folders, the draft task spec (it must pars
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import bag_builder as bb
@@ -107,7 +108,9 @@ def test_one_bag_per_episode_folder_is_summarised(folder):
     assert s.guess.longest_episode_steps == max(e.steps for e in gt.episodes)
     text = s.format()
     assert text.count("episode_00") == 5 and "total: 5 bags" in text
-    assert "/tf_static: one message per bag" in text and "/tf (stamps per transform)" in text
+    assert "/tf_static: one message per bag" in text
+    row = next(line for line in text.splitlines() if line.strip().startswith("/tf "))
+    assert " per tf " in row and "/tf" not in text.split("no header stamp")[1].splitlines()[0]
     durations = [b.duration_s for b in s.bags]
     assert np.isclose(s.duration_s, sum(durations))
 
@@ -190,6 +193,164 @@ def test_the_unedited_draft_converts_a_real_cells_bag(tmp_path, capsys):
                                       cube[k].astype(np.float32))
         np.testing.assert_array_equal(data["actions"][i], ep.actions[k].astype(np.float32))
         assert bool(data["terminals"][i]) == (ep.success and k == ep.success_step - 1)
+
+
+def test_summary_names_the_tf_edges(folder, tmp_path):
+    """The tree of the folder's bags: two static edges (one /tf_static message per bag), the moving
+    hand at the joint states' rate, their stamps (the per-transform headers) measured like a topic's."""
+    gt, s = folder
+    edges = {(e.topic, e.parent, e.child): e for e in s.tf}
+    assert set(edges) == {("/tf_static", "world", "panda_link0"), ("/tf_static", "world", "camera_link"),
+                          ("/tf", "panda_link0", "panda_hand")}
+    assert edges["/tf_static", "world", "panda_link0"].static and edges["/tf_static", "world", "panda_link0"].count == 5
+    hand = edges["/tf", "panda_link0", "panda_hand"]
+    assert not hand.static and hand.count == gt.count("/tf") == s.totals["/joint_states"].count
+    assert abs(hand.stats.rate_hz - 20.0) < 0.3 and 2.0 < hand.stats.jitter_ms < 4.0
+    assert 1.0 < hand.stats.latency_ms < 2.0  # logged 1.2 ms + |N(0, 0.3 ms)| after its stamp
+    # the stamps are the transforms' headers: the joint states' stamps, as robot_bags writes them
+    stamps = sorted(m.stamp_ns for m in gt.messages("/tf"))
+    assert hand.stats.first_stamp_ns == stamps[0] and hand.stats.last_stamp_ns == stamps[-1]
+    assert all(len(b.tf) == 3 for b in s.bags)
+    text = s.format()
+    lines = text.splitlines()
+    head = next(i for i, line in enumerate(lines) if line.startswith("tf: "))
+    assert lines[head].startswith("tf: 3 edge(s) on /tf, /tf_static (2 static, 1 dynamic), root(s) world")
+    tree = lines[head + 1: head + 4]
+    assert tree[0].split()[:4] == ["world", "->", "camera_link", "static"]
+    assert tree[1].split()[:4] == ["world", "->", "panda_link0", "static"]
+    assert tree[2].startswith("    panda_link0 -> panda_hand") and "dynamic  /tf  " in tree[2]  # one level down
+    assert f"{hand.stats.rate_hz:.2f} Hz, {hand.count} transforms" in tree[2]
+    assert "tf pose: panda_hand in world" in text
+    js = tmp_path / "s.json"
+    assert main([str(gt.bags[0].parent), "--json", str(js)]) == 0
+    data = json.loads(js.read_text())
+    total = {(e["topic"], e["parent"], e["child"]): e for e in data["total"]["tf"]}
+    assert total["/tf", "panda_link0", "panda_hand"]["count"] == hand.count
+    assert total["/tf_static", "world", "camera_link"]["static"] is True
+    assert data["guess"]["tf_chains"][0]["stream"] == "tf:world->panda_hand"
+    assert len(data["bags"][0]["tf"]) == 3
+
+
+def _uncomment_difference(text: str) -> str:
+    """The draft's commented-out difference example, taken in (what a user who wants it does)."""
+    return text.replace("  # - name: ", "  - name: ").replace("  #   difference: ", "    difference: ")
+
+
+def test_the_unedited_draft_converts_tf_poses_equal_to_the_truth(tmp_path):
+    """A bag whose end-effector pose lives in tf: the draft looks up the moving leaf frame in the tree's
+    root (world -> panda_link0 static, panda_link0 -> panda_hand dynamic), times /tf by the rule of the
+    other observation topics, and converts as written to the composed truth; its commented-out
+    difference example, taken in, converts to cube minus hand."""
+    from test_derived_features import _quat_matrix, truth_by_tick
+
+    gt = rb.write_robot_bag(tmp_path / "cell", episodes=8, seed=5, tf=True, sensor_lead_s=0.2)
+    text = inspect_bags(gt.bags).draft_spec()
+    draft = tmp_path / "draft.yaml"
+    draft.write_text(text)
+    spec = load_task_spec(draft)
+    tf_features = [f for f in spec.observation if f.kind == "tf"]
+    assert [(f.name, f.tf, f.fields) for f in tf_features] == [
+        ("panda_hand_pos", ("world", "panda_hand"), ("translation.x", "translation.y", "translation.z")),
+        ("panda_hand_quat", ("world", "panda_hand"), ("rotation.x", "rotation.y", "rotation.z", "rotation.w"))]
+    assert "# GUESS: panda_hand moves (/tf) and is a leaf of the tf tree" in text
+    # /tf is stamped like the joint states (it is their stamps): the same rule gives the same window
+    assert spec.alignment.topics["/tf"] == spec.alignment.topics["/joint_states"] == TopicTiming("header", 0.06, 0.0)
+    assert {t.topic for t in spec.extra_topics}.isdisjoint({"/tf", "/tf_static"})
+    assert all(f.difference is None for f in spec.observation)  # the example stays a comment
+    assert "  # - name: panda_hand_to_vision_cube_pose" in text
+
+    report = convert_bags(gt.bags, draft, tmp_path / "cell.hdf5")
+    steps = sum(ep.steps for ep in gt.episodes)
+    assert report.kept >= 0.95 * steps, report.format()
+    with h5py.File(tmp_path / "cell.hdf5") as f:
+        stamps, obs = f["stamps_ns"][()], f["observations"][()]
+    truth = truth_by_tick(gt)
+    sl = spec.feature_slices
+    errors = [np.abs(obs[i][sl["panda_hand_pos"]] - truth[t][1]).max() for i, t in enumerate(stamps.tolist())]
+    assert max(errors) < 1e-6
+    for i, t in enumerate(stamps.tolist()):
+        np.testing.assert_allclose(_quat_matrix(obs[i][sl["panda_hand_quat"]].astype(np.float64)), truth[t][2],
+                                   atol=1e-6)
+
+    taken = tmp_path / "with_difference.yaml"
+    taken.write_text(_uncomment_difference(text))
+    spec2 = load_task_spec(taken)
+    assert spec2.observation[-1].difference == ("vision_cube_pose_position", "panda_hand_pos")
+    convert_bags(gt.bags, taken, tmp_path / "diff.hdf5")
+    with h5py.File(tmp_path / "diff.hdf5") as f:
+        stamps, obs = f["stamps_ns"][()], f["observations"][()]
+    delay = round(spec2.alignment.topics["/vision/cube_pose"].delay_s * 1e9)
+    cube = {int(t): c for ep in gt.episodes
+            for t, c in zip(ep.ticks_ns.tolist(), ep.zoh("/vision/cube_pose", lag_ns=-delay)[:, :3], strict=True)}
+    d = spec2.feature_slices["panda_hand_to_vision_cube_pose"]
+    for i, t in enumerate(stamps.tolist()):
+        np.testing.assert_allclose(obs[i][d], cube[t] - truth[t][1], atol=1e-6)
+
+
+def _arm_tf_bag(path: Path, steps: int = 60) -> tuple[Path, dict[int, tuple[np.ndarray, np.ndarray]]]:
+    """A bag whose only observation is tf, as an arm driver publishes it: world -> base static,
+    base -> link1 and link1 -> hand moving, both in one TFMessage per tick (stamped 2 ms before it);
+    a command and an unstamped success flag per tick. Returns the bag and, per tick, the hand's
+    world position and rotation matrix composed by hand (written-out matrices, not scipy)."""
+    from test_derived_features import _quat_matrix
+
+    def about(axis: int, angle: float) -> np.ndarray:
+        q = np.zeros(4)
+        q[axis], q[3] = math.sin(angle / 2), math.cos(angle / 2)
+        return q
+
+    p_wb, q_wb = np.array([1.0, 2.0, 0.0]), about(2, math.pi / 2)
+    topics = {"/cmd": "sensor_msgs/msg/JointState", "/success": "std_msgs/msg/Bool",
+              "/tf": "tf2_msgs/msg/TFMessage", "/tf_static": "tf2_msgs/msg/TFMessage"}
+    out = rb._BagOut(path, "mcap", topics)
+    truth = {}
+    records = [(rb.T0_NS - 1, "/tf_static", {"transforms": [rb._transform(rb.T0_NS - 1, "world", "base", p_wb, q_wb)]})]
+    for k in range(steps + 1):
+        tick = rb.T0_NS + rb.PERIOD_NS * (k + 1)
+        p1, q1 = np.array([0.01 * k, 0.0, 0.3]), about(2, 0.02 * k)
+        ph, qh = np.array([0.0, 0.2, 0.05 * math.sin(0.1 * k)]), about(0, 0.03 * k)
+        stamp = tick - 2_000_000
+        records.append((stamp + 1_000_000, "/tf", {"transforms": [rb._transform(stamp, "base", "link1", p1, q1),
+                                                                  rb._transform(stamp, "link1", "hand", ph, qh)]}))
+        r_wb, r1 = _quat_matrix(q_wb), _quat_matrix(q1)
+        truth[tick] = (r_wb @ (r1 @ ph + p1) + p_wb, r_wb @ r1 @ _quat_matrix(qh))
+        if k < steps:
+            records.append((tick + 4_000_000, "/cmd", {"header": rb._header(tick, ""), "name": ["dx", "dy"],
+                                                       "position": [0.5 * math.sin(0.2 * k), 0.1], "velocity": [],
+                                                       "effort": []}))
+        records.append((tick + 3_000_000, "/success", {"data": False}))
+    try:
+        for log, topic, msg in sorted(records, key=lambda r: (r[0], r[1])):
+            out.write(topic, log, msg)
+    finally:
+        out.close()
+    return path, truth
+
+
+def test_a_frame_with_children_is_not_drafted_and_a_two_link_chain_converts(tmp_path):
+    """Only the leaf of the moving chain (hand, not link1) is looked up, from the root (world), over a
+    static and two dynamic edges; the draft, unedited, converts to the hand pose composed by hand."""
+    from test_derived_features import _quat_matrix
+
+    bag, truth = _arm_tf_bag(tmp_path / "arm.mcap")
+    s = inspect_bags([bag])
+    assert [(c.parent, c.child, c.dynamic) for c in s.guess.tf_chains] == [
+        ("world", "hand", [("base", "link1"), ("link1", "hand")])]
+    text = s.format()
+    assert "\n  world -> base " in text and "\n    base -> link1 " in text and "\n      link1 -> hand " in text
+    draft = tmp_path / "draft.yaml"
+    draft.write_text(s.draft_spec())
+    spec = load_task_spec(draft)
+    assert [(f.name, f.tf) for f in spec.observation] == [("hand_pos", ("world", "hand")),
+                                                         ("hand_quat", ("world", "hand"))]
+    report = convert_bags([bag], draft, tmp_path / "arm.hdf5")
+    assert report.kept >= 0.95 * 60, report.format()
+    with h5py.File(tmp_path / "arm.hdf5") as f:
+        stamps, obs = f["stamps_ns"][()], f["observations"][()]
+    for i, t in enumerate(stamps.tolist()):
+        pos, rot = truth[t]
+        np.testing.assert_allclose(obs[i][:3], pos, atol=1e-6)
+        np.testing.assert_allclose(_quat_matrix(obs[i][3:7].astype(np.float64)), rot, atol=1e-6)
 
 
 def _bag_without_signals(path: Path, episodes: list[bb.Episode]) -> Path:
