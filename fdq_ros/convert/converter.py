@@ -416,6 +416,8 @@ def _convert_one(  # one bag through reader -> aligner -> labeler -> writer; ret
                 "chunks_read": info.chunks_read, "chunks_skipped": info.chunks_skipped,
                 "stopped_because": info.stopped_because,
             }
+            bag_report.warnings.extend(info.damage)
+        bag_report.warnings.extend(reader.crc_problems)  # only with --salvage (else they raised)
         if integrity:
             if not salvage:
                 raise ConvertError(

@@ -6,16 +6,21 @@ the bag. Two kinds of damage are handled here, because readers treat them very d
 
 - a truncated MCAP (recorder killed) makes rosbags refuse the whole file ("File end magic is
   invalid"); `salvage=True` reads the intact prefix record by record (fdq_ros.convert.salvage);
-- bytes corrupted inside a chunk usually raise nothing at all: messages silently go missing. The only
-  reliable signal is the per-topic message count the bag's index/metadata promises vs what was read,
-  so `BagReader` counts and `integrity_problems()` compares.
+- bytes corrupted inside a chunk usually raise nothing at all when the writer left its CRC out
+  (rosbags writes 0, "absent"): messages silently go missing, or decode to other values. So every
+  CRC the file carries is verified: the data-section and summary CRCs when the bag is opened
+  (`mcap_crc_problems`), each chunk's when it is decompressed (rosbags and the salvager check it);
+  and without CRCs the remaining signal is the per-topic message count the bag's index/metadata
+  promises vs what was read, so `BagReader` counts and `integrity_problems()` compares.
 """
 
 from __future__ import annotations
 
 import struct
+import zlib
 from collections.abc import Collection, Iterator
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import yaml
@@ -39,6 +44,84 @@ class TruncatedBagError(BagReadError):
 
 class CorruptBagError(BagReadError):
     """The bag's bytes are damaged: a record failed to parse or messages are missing."""
+
+
+class ChecksumBagError(CorruptBagError):
+    """A CRC stored in the MCAP file does not match the bytes it covers."""
+
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+_FOOTER = 37  # opcode 1, length 8, summary_start 8, summary_offset_start 8, summary_crc 4, magic 8
+_DATA_END = 13  # opcode 1, length 8, data_section_crc 4
+
+
+def _crc_of(stream: Any, start: int, stop: int, block: int = 1 << 20) -> int:
+    stream.seek(start)
+    crc, left = 0, stop - start
+    while left > 0:
+        data = stream.read(min(block, left))
+        if not data:
+            break
+        crc = zlib.crc32(data, crc)
+        left -= len(data)
+    return crc
+
+
+def _footer(stream: Any, size: int) -> tuple[int, int] | None:
+    """(summary_start, summary_crc) of a valid footer, None without one."""
+    if size < len(MCAP_MAGIC) + _DATA_END + _FOOTER:
+        return None
+    stream.seek(size - _FOOTER)
+    footer = stream.read(_FOOTER)
+    if footer[0] != 0x02 or footer[-8:] != MCAP_MAGIC or struct.unpack_from("<Q", footer, 1)[0] != 20:
+        return None
+    summary_start, _offsets, summary_crc = struct.unpack_from("<QQI", footer, 9)
+    return summary_start, summary_crc
+
+
+def summary_crc_present(path: Path) -> bool:
+    """The file has a summary guarded by a CRC (which `mcap_crc_problems` verifies)."""
+    with path.open("rb") as stream:
+        footer = _footer(stream, path.stat().st_size)
+    return footer is not None and bool(footer[0]) and bool(footer[1])
+
+
+def mcap_crc_problems(path: Path) -> list[str]:
+    """The MCAP file's data-section and summary CRCs that do not match its bytes (one line each).
+
+    A CRC of 0 means "not computed" (MCAP spec) and is skipped; so is a file without a valid footer
+    (truncated: the readers report that). Chunk CRCs are checked where chunks are decompressed.
+    Costs one sequential read of the file (the bag's sha256 reads it too, so it is in the page cache).
+    """
+    size = path.stat().st_size
+    problems = []
+    with path.open("rb") as stream:
+        footer = _footer(stream, size)
+        if footer is None:
+            return []
+        summary_start, summary_crc = footer
+        footer_at = size - _FOOTER
+        if summary_start and not len(MCAP_MAGIC) + _DATA_END <= summary_start <= footer_at:
+            return [f"the footer's summary offset {summary_start} lies outside the file's {size} bytes"]
+        if summary_crc:
+            # The summary section and the footer up to (not including) its own CRC field.
+            computed = _crc_of(stream, summary_start or footer_at, footer_at + 25)
+            if computed != summary_crc:
+                problems.append(f"the summary section fails its CRC check (stored {summary_crc:#010x}, "
+                                f"computed {computed:#010x})")
+        data_end_at = (summary_start or footer_at) - _DATA_END
+        stream.seek(data_end_at)
+        record = stream.read(_DATA_END)
+        if record[0] == 0x0F and struct.unpack_from("<Q", record, 1)[0] == 4:
+            data_crc = struct.unpack_from("<I", record, 9)[0]
+            if data_crc:
+                computed = _crc_of(stream, 0, data_end_at)
+                if computed != data_crc:
+                    problems.append(f"the data section (messages, chunks, indexes) fails its CRC check "
+                                    f"(stored {data_crc:#010x}, computed {computed:#010x})")
+        elif summary_crc and not problems:
+            problems.append(f"no DataEnd record at byte {data_end_at}, where the footer says the summary starts")
+    return problems
 
 
 @dataclass
@@ -65,11 +148,16 @@ class BagReader:
         self.topics: dict[str, str] = {}  # topic -> msgtype
         self.counts: dict[str, TopicCounts] = {}
         self.salvaged: SalvageInfo | None = None
+        self.crc_problems: list[str] = []  # with salvage: the file-level CRC mismatches found
+        self._summary_ok = False  # the first file's summary passed its CRC check (the salvager may use it)
         self._reader: AnyReader | None = None
         self._salvage_reader: McapSalvager | None = None
 
     # -- opening -------------------------------------------------------------------------------
     def __enter__(self) -> BagReader:
+        if self.bag.storage == "mcap" and self._check_crcs():
+            self._scan_salvage_topics()  # the summary (index, counts) is damaged: read record by record
+            return self
         try:
             reader = AnyReader([self.bag.path])
             reader.open()
@@ -90,6 +178,28 @@ class BagReader:
         if self._reader is not None:
             self._reader.close()
             self._reader = None
+
+    def _check_crcs(self) -> bool:
+        """Verify the files' data-section and summary CRCs: raise on a mismatch, or with salvage
+        note it in `crc_problems`; True if a summary is damaged (its index must not be used)."""
+        summary_damaged = False
+        for file in self.bag.files:
+            try:
+                problems = mcap_crc_problems(file)
+                verified = summary_crc_present(file)
+            except OSError as err:
+                raise BagReadError(f"{self.bag.label}: cannot read {file.name} ({err})") from None
+            if problems and not self.salvage:
+                raise ChecksumBagError(
+                    f"{self.bag.label}: {file.name} is damaged: {'; '.join(problems)}. "
+                    "Rerun with --salvage to convert the chunks that pass their own CRC, or restore the bag from a copy."
+                )
+            self.crc_problems += [f"{file.name}: {p}" for p in problems]
+            damaged = any("summary" in p or "footer" in p for p in problems)
+            summary_damaged |= damaged
+            if file == self.bag.files[0]:  # the one the salvager reads
+                self._summary_ok = verified and not damaged
+        return summary_damaged
 
     def _open_failed(self, err: BaseException) -> None:
         what = " ".join(str(a) for a in err.args) or type(err).__name__
@@ -162,6 +272,11 @@ class BagReader:
         except (CorruptBagError, GeneratorExit):
             raise
         except Exception as err:  # noqa: BLE001 - damaged bytes raise anything from struct to zstd
+            if "checksum" in str(err).lower():  # rosbags: "Chunk checksum mismatch."
+                raise ChecksumBagError(
+                    f"{self.bag.label}: a chunk fails its CRC check ({err}); the bag is damaged. "
+                    "Rerun with --salvage to skip the damaged chunks, or restore the bag from a copy."
+                ) from None
             raise CorruptBagError(
                 f"{self.bag.label}: reading stopped on damaged data ({type(err).__name__}: {err}). "
                 + (
@@ -190,15 +305,25 @@ class BagReader:
     def _salvager(self) -> McapSalvager:
         if self._salvage_reader is None:
             compressed = self._metadata().get("compression_mode", "").lower() == "message"
-            self._salvage_reader = McapSalvager(self.bag.files[0], message_compressed=compressed)
+            self._salvage_reader = McapSalvager(self.bag.files[0], message_compressed=compressed,
+                                                use_summary=self._summary_ok)
         return self._salvage_reader
 
     def _scan_salvage_topics(self) -> None:
         """Topics and types from the readable prefix; expected counts only from metadata.yaml."""
         expected = self._expected_counts_from_metadata()
-        for topic, msgtype in self._salvager().topics().items():
+        salvager = self._salvager()
+        for topic, msgtype in salvager.topics().items():
             self.topics[topic] = msgtype
             self.counts[topic] = TopicCounts(msgtype, expected.get(topic))
+        if not self.topics:
+            info = salvager.info
+            damage = "; ".join([*self.crc_problems, *info.damage[:3]])
+            raise CorruptBagError(
+                f"{self.bag.label}: nothing is salvageable: no intact chunk names a topic in the "
+                f"{info.bytes_read} of {info.bytes_total} bytes read (stopped: {info.stopped_because}"
+                + (f"; {damage}" if damage else "") + "). Restore the bag from a copy."
+            )
 
     def _salvage_messages(self, topics: set[str]) -> Iterator[tuple[str, int, Any]]:
         salvager = self._salvager()

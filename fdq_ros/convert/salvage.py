@@ -3,7 +3,8 @@
 rosbags' MCAP reader needs the summary at the end of the file, so a recording whose writer was
 killed (no footer: "File end magic is invalid") is refused whole. The `mcap` library's stream
 reader walks the records from the start instead; here every intact chunk is used, a chunk that
-fails its CRC or decompression is skipped, and reading stops where the file stops making sense.
+fails its CRC or decompression is skipped (and named in `SalvageInfo.damage`), and reading stops
+where the file stops making sense.
 Messages are decoded from the schemas found in the file itself, as rosbags would.
 """
 
@@ -15,10 +16,13 @@ from pathlib import Path
 from typing import Any
 
 import zstandard
+from mcap.reader import SeekingReader
 from mcap.records import Channel, Chunk, Schema
 from mcap.records import Message as McapMessage
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
+
+MAX_DAMAGE_LINES = 20
 
 
 @dataclass
@@ -30,6 +34,7 @@ class SalvageInfo:
     chunks_read: int = 0
     chunks_skipped: int = 0
     stopped_because: str = ""
+    damage: list[str] = field(default_factory=list)  # one line per skipped chunk (the first MAX_DAMAGE_LINES)
 
 
 @dataclass
@@ -44,11 +49,15 @@ class McapSalvager:
 
     None marks a message that did not decode (counted by the caller). `message_compressed`:
     rosbag2's per-message zstd compression, which rosbags undoes but the stream reader does not.
+    `use_summary`: take the schemas and channels from the file's summary too (pass it only when the
+    summary passed its CRC check): writers put them in the first chunk, so when that chunk is
+    damaged, the summary's copies still let every other chunk decode.
     """
 
-    def __init__(self, path: Path, message_compressed: bool = False) -> None:
+    def __init__(self, path: Path, message_compressed: bool = False, use_summary: bool = False) -> None:
         self.path = path
         self.info = SalvageInfo(bytes_total=path.stat().st_size)
+        self._use_summary = use_summary
         self._unzstd = None
         if message_compressed:
             self._unzstd = zstandard.ZstdDecompressor().decompress
@@ -65,9 +74,24 @@ class McapSalvager:
         self.info = SalvageInfo(bytes_total=self.info.bytes_total)
         yield from self._records(self._new_state(), decode=set(topics))
 
+    def _new_state(self) -> _State:
+        state = _State(typestore=get_typestore(Stores.EMPTY))
+        if self._use_summary:
+            try:
+                with self.path.open("rb") as stream:
+                    summary = SeekingReader(stream).get_summary()
+            except Exception:  # noqa: BLE001 - no usable summary: the chunks' own copies only
+                summary = None
+            if summary is not None:
+                for schema in summary.schemas.values():
+                    self._register_schema(state, schema)
+                for channel in summary.channels.values():
+                    self._handle_channel(state, channel)
+        return state
+
     @staticmethod
-    def _new_state() -> _State:
-        return _State(typestore=get_typestore(Stores.EMPTY))
+    def _handle_channel(state: _State, channel: Channel) -> None:
+        state.channels[channel.id] = (channel.topic, state.schemas.get(channel.schema_id, "?"))
 
     @staticmethod
     def _register_schema(state: _State, schema: Any) -> None:
@@ -83,7 +107,7 @@ class McapSalvager:
         if isinstance(record, Schema):
             self._register_schema(state, record)
         elif isinstance(record, Channel):
-            state.channels[record.id] = (record.topic, state.schemas.get(record.schema_id, "?"))
+            self._handle_channel(state, record)
         elif isinstance(record, McapMessage) and decode is not None:
             channel = state.channels.get(record.channel_id)
             if channel is None or channel[0] not in decode:
@@ -101,6 +125,7 @@ class McapSalvager:
         with self.path.open("rb") as stream:
             records = StreamReader(stream, emit_chunks=True, record_size_limit=1 << 30).records
             while True:
+                start = stream.tell()
                 try:
                     record = next(records)
                 except StopIteration:
@@ -113,8 +138,12 @@ class McapSalvager:
                 if isinstance(record, Chunk):
                     try:
                         inner = breakup_chunk(record, validate_crc=True)
-                    except Exception:  # noqa: BLE001 - a damaged chunk is skipped, not fatal
+                    except Exception as err:  # noqa: BLE001 - a damaged chunk is skipped, not fatal
                         info.chunks_skipped += 1
+                        if len(info.damage) < MAX_DAMAGE_LINES:
+                            why = "fails its CRC check" if isinstance(err, CRCValidationError) else (
+                                f"does not decompress ({type(err).__name__}: {err})")
+                            info.damage.append(f"chunk at byte {start} {why}: skipped")
                         continue
                     info.chunks_read += 1
                     for sub in inner:

@@ -8,15 +8,24 @@ Reliability: subscriptions are reliable (or best effort if a publisher only offe
 deep queue, so at the control rate nothing is lost. On SIGINT/SIGTERM the bag is flushed and
 closed (metadata.yaml written). A hard kill leaves the .mcap without its summary; messages of
 every chunk already written (1 MiB chunks) stay readable with a streaming reader.
+
+Checksums: rosbags' own MCAP storage writes every CRC as 0 ("absent"), so bytes damaged inside a
+chunk go unseen by every reader. rosbags still writes the rosbag2 side (connections, metadata.yaml);
+the MCAP file itself is written by the `mcap` library (`McapCrcStorage`), with a CRC-32 on every
+chunk, on the data section and on the summary, which fdq-convert verifies.
 """
 
 from __future__ import annotations
 
 import sys
 import time
+from functools import partial
+from importlib.metadata import version
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
+from mcap.writer import CompressionType
+from mcap.writer import Writer as McapFileWriter
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
@@ -55,16 +64,72 @@ def _rosbags_qos(qos: QoSProfile) -> Any:
     )
 
 
+CHUNK_SIZE = 1 << 20  # uncompressed bytes per MCAP chunk: what a hard kill can lose at most
+
+
+class McapCrcStorage:
+    """rosbags' storage-writer interface (what `rosbags.rosbag2.Writer` calls) over the `mcap`
+    library's writer, so the file carries chunk, data-section and summary CRCs. The records are
+    the ones rosbags writes (ros2 profile, one schema per type, channels with their offered QoS,
+    the rosbag2 metadata record), so rosbags, mcap readers and `ros2 bag` read it unchanged."""
+
+    def __init__(self, path: Path, compression: CompressionMode, chunk_size: int = CHUNK_SIZE) -> None:
+        self.path = path / f"{path.name}.mcap"
+        self._stream: IO[bytes] = self.path.open("xb")
+        zstd = compression == CompressionMode.STORAGE
+        self._mcap = McapFileWriter(
+            self._stream, chunk_size=chunk_size,
+            compression=CompressionType.ZSTD if zstd else CompressionType.NONE,
+            enable_crcs=True, enable_data_crcs=True,
+        )
+        self._mcap.start(profile="ros2", library=f"fdq recorder, mcap {version('mcap')}")
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[int, int] = {}  # rosbags connection id -> mcap channel id
+
+    def add_msgtype(self, connection: Any) -> None:
+        msgdef = connection.msgdef
+        encoding = "ros2idl" if msgdef.format.name == "IDL" else "ros2msg"
+        self._schemas[connection.msgtype] = self._mcap.register_schema(
+            connection.msgtype, encoding, msgdef.data.encode())
+
+    def add_connection(self, connection: Any, offered_qos_profiles: str) -> None:
+        self._channels[connection.id] = self._mcap.register_channel(
+            connection.topic, connection.ext.serialization_format, self._schemas[connection.msgtype],
+            {"offered_qos_profiles": offered_qos_profiles})
+
+    def write(self, connection: Any, timestamp: int, data: bytes | memoryview) -> None:
+        self._mcap.add_message(self._channels[connection.id], timestamp, bytes(data), timestamp)
+
+    def close(self, version: int, metadata: str) -> None:
+        """The last chunk, the rosbag2 metadata record, DataEnd (data CRC), summary, footer (summary CRC)."""
+        del version  # rosbags passes the rosbag2 version; the metadata text carries it
+        self._mcap.add_metadata("rosbag2", {"serialized_metadata": metadata})
+        self._mcap.finish()
+        self._stream.close()
+
+    def abort(self) -> None:
+        """Close without summary and footer (what a killed recorder leaves)."""
+        self._stream.close()
+
+
+class _CrcWriter(Writer):
+    """rosbags' rosbag2 writer with `McapCrcStorage` as its MCAP storage."""
+
+    def __init__(self, path: Path, chunk_size: int) -> None:
+        super().__init__(path, version=9, storage_plugin=StoragePlugin.MCAP)
+        self.STORAGE_PLUGINS = {StoragePlugin.MCAP: partial(McapCrcStorage, chunk_size=chunk_size)}  # type: ignore[misc]
+
+
 class BagWriter:
     """A rosbag2 (MCAP storage) writer over rosbags, one connection per topic; no ROS needed."""
 
-    def __init__(self, path: str | Path, compress: bool = True) -> None:
+    def __init__(self, path: str | Path, compress: bool = True, chunk_size: int = CHUNK_SIZE) -> None:
         self.path = Path(path)
         if self.path.exists():
             raise RecorderError(f"bag {self.path} exists already: choose another output path or delete it")
         if not self.path.parent.is_dir():
             raise RecorderError(f"bag {self.path}: parent directory {self.path.parent} does not exist")
-        self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
+        self._writer = _CrcWriter(self.path, chunk_size)
         if compress:  # zstd MCAP chunks: readers decompress transparently
             self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
         self._writer.open()
