@@ -1,10 +1,17 @@
 """Atomic file output: write beside the target, then rename, so a reader (or a crash) never sees a
 half-written file. The one place that makes such temp files, so every output gets the same
-permissions a plain `open(path, "w")` would give (mkstemp's own are owner-only)."""
+permissions a plain `open(path, "w")` would give (mkstemp's own are owner-only).
+
+Temp names are `.NAME.PID.RANDOM SUFFIX` (hidden, beside the target, with the writer's process
+id). A process killed before it could clean up (SIGKILL, power loss) leaves one behind; the next
+write of the same target removes those whose process is gone (`remove_stale`), so leftovers do not
+pile up, while a temp file of a live writer (another process converting to the same path) is kept.
+"""
 
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import tempfile
 from collections.abc import Iterator
@@ -22,11 +29,50 @@ def _umask() -> int:
     return 0o022
 
 
+_RANDOM = r"[a-z0-9_]{8}"  # tempfile's random part
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process
+        return True
+    return True
+
+
+def remove_stale(path: str | os.PathLike, suffix: str) -> list[Path]:
+    """Remove the temp files/folders `.NAME.PID.RANDOM SUFFIX` of target `path` whose process is
+    gone, and those named `.NAME.RANDOM SUFFIX` (written before temp names carried the pid);
+    returns what was removed."""
+    path = Path(path)
+    pattern = re.compile(rf"\.{re.escape(path.name)}\.(?:(\d+)\.)?{_RANDOM}{re.escape(suffix)}")
+    removed = []
+    try:
+        entries = list(os.scandir(path.parent))
+    except OSError:
+        return []
+    for entry in entries:
+        match = pattern.fullmatch(entry.name)
+        if match is None or (match[1] is not None and _alive(int(match[1]))):
+            continue
+        stale = Path(entry.path)
+        if entry.is_dir(follow_symlinks=False):
+            shutil.rmtree(stale, ignore_errors=True)
+        else:
+            stale.unlink(missing_ok=True)
+        removed.append(stale)
+    return removed
+
+
 def temp_beside(path: str | os.PathLike, suffix: str = ".tmp") -> Path:
-    """An empty temp file in `path`'s folder (created if missing), hidden by a leading dot."""
+    """An empty temp file in `path`'s folder (created if missing), hidden by a leading dot; stale
+    temp files of the same target and suffix are removed first."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
+    remove_stale(path, suffix)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}.", suffix=suffix, dir=path.parent)
     os.close(fd)
     return Path(tmp)
 
@@ -58,7 +104,8 @@ def atomic_dir(path: str | os.PathLike) -> Iterator[Path]:
     if path.exists():
         raise FileExistsError(f"{path} exists already: choose another path or delete it")
     path.parent.mkdir(parents=True, exist_ok=True)
-    stage = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent))
+    remove_stale(path, ".partial")
+    stage = Path(tempfile.mkdtemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".partial", dir=path.parent))
     try:
         yield stage / path.name
         os.replace(stage / path.name, path)

@@ -6,10 +6,17 @@ Layout: one row per transition in the root datasets `observations`, `actions`, `
 a writer declares (the converter's `episode_ids`, `stamps_ns`), chunked by `BLOCK` rows and
 compressed with `COMPRESSION`. Root attributes: what the caller gives, plus `fdq_format_version`,
 `obs_dim`, `act_dim`, `num_transitions`; encoded by `encode_attr`.
+
+Integrity: `content_sha256` (JSON) holds one SHA-256 per column, over its bytes as stored
+(little-endian, computed block by block while writing, so it costs no second pass), and one over
+the other attributes as stored. `read_hdf5` recomputes and refuses a file that does not match
+(`DatasetIntegrityError`), so a damaged or edited file is named, never trained on. HDF5's own
+checks do not cover this: gzip detects some damaged chunks, but not all bytes, and no attributes.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from collections.abc import Mapping, Sequence
@@ -27,7 +34,9 @@ from fdq_core.errors import FdqError
 
 FORMAT_VERSION = 1
 # Attributes stored as JSON text so any HDF5 tool shows them readably.
-JSON_ATTRS = ("feature_names", "source_bags", "task_spec_dict", "extra")
+JSON_ATTRS = ("feature_names", "source_bags", "task_spec_dict", "extra", "content_sha256")
+HASH_ATTR = "content_sha256"
+ATTRS_HASH_KEY = "@attrs"  # the hash of the attributes, beside the columns' in HASH_ATTR
 BLOCK = 4096  # rows per chunk: the writer writes whole chunks, each compressed once
 # Measured on the converted Lift bags (63,126 transitions, obs 19, act 7, + episode_ids and
 # stamps_ns: 12.75 MB raw), written in 4096-row blocks, CPU seconds: none 13.3 MB / 0.05 s,
@@ -41,6 +50,32 @@ COMPRESSION: dict[str, Any] = {"compression": "gzip", "compression_opts": 1, "sh
 class DatasetWriteError(FdqError):
     """The dataset file could not be written (disk, permissions, an attribute HDF5 refuses); nothing
     was published at the target path."""
+
+
+class DatasetIntegrityError(DatasetError):
+    """A dataset file's content does not match the hash stored in it: damaged, or changed after writing."""
+
+
+def _column_bytes(array: np.ndarray) -> memoryview:
+    """A column's bytes as hashed: little-endian, C order (as stored, on any machine)."""
+    return memoryview(np.ascontiguousarray(array.astype(array.dtype.newbyteorder("<"), copy=False))).cast("B")
+
+
+def _attrs_digest(attrs: Mapping[str, Any]) -> str:
+    """SHA-256 over the attributes as HDF5 returns them (the hash attribute itself excluded)."""
+    digest = hashlib.sha256()
+    for key in sorted(k for k in attrs if k != HASH_ATTR):
+        value = attrs[key]
+        if isinstance(value, str):
+            data = b"s" + value.encode()
+        elif isinstance(value, bytes):
+            data = b"b" + value
+        else:
+            array = np.asarray(value)
+            data = f"a{array.dtype.str}{array.shape}".encode() + bytes(_column_bytes(array))
+        name = key.encode()
+        digest.update(len(name).to_bytes(8, "little") + name + len(data).to_bytes(8, "little") + data)
+    return digest.hexdigest()
 
 
 def encode_attr(key: str, value: Any) -> Any:
@@ -100,6 +135,7 @@ class DatasetWriter:
             self._shapes[key] = ()
             dtypes[key] = dtype
         self._written = 0
+        self._hashes = {key: hashlib.sha256() for key in self._shapes}  # of the rows written so far
         self._pending: list[dict[str, np.ndarray]] = []  # appended, not yet a whole block
         self._pending_rows = 0
         self._done = False
@@ -131,14 +167,26 @@ class DatasetWriter:
         return self._written + self._pending_rows
 
     def append(self, columns: Mapping[str, ArrayLike]) -> None:
-        """Add rows: one array per column (all of them), the same number of rows in each."""
+        """Add rows: one array per column (all of them), the same number of rows in each.
+
+        Raises DatasetError if a float column holds NaN/inf *as stored*: a float64 value beyond
+        float32's range becomes inf in the cast, so finiteness is checked after it (a caller that
+        drops such rows, like the converter, casts and checks first)."""
         if set(columns) != set(self._shapes):
             raise ValueError(f"columns {sorted(columns)} differ from the writer's {sorted(self._shapes)}")
         arrays = {}
         for key, shape in self._shapes.items():
-            array = np.asarray(columns[key], dtype=self._dsets[key].dtype)
+            dtype = self._dsets[key].dtype
+            with np.errstate(over="ignore"):  # overflow to inf is refused just below
+                array = np.asarray(columns[key], dtype=dtype)
             if array.shape[1:] != shape:
                 raise ValueError(f"'{key}' has rows of shape {array.shape[1:]}, expected {shape}")
+            if dtype.kind == "f" and not (finite := np.isfinite(array)).all():
+                rows = np.flatnonzero(~finite.reshape(len(array), -1).all(axis=1))
+                raise DatasetError(
+                    f"{self.path}: '{key}' would store {int((~finite).sum())} NaN/inf values as {dtype} "
+                    f"in {len(rows)} rows (first at appended row {int(rows[0])}); drop or repair them first"
+                )
             arrays[key] = array
         rows = {len(a) for a in arrays.values()}
         if len(rows) != 1:
@@ -161,8 +209,10 @@ class DatasetWriter:
             pending = {k: np.concatenate([p[k] for p in self._pending]) for k in self._shapes}
         try:
             for key, dset in self._dsets.items():
+                rows = pending[key][:n]
                 dset.resize(self._written + n, axis=0)
-                dset[self._written :] = pending[key][:n]
+                dset[self._written :] = rows
+                self._hashes[key].update(_column_bytes(rows))
         except OSError as err:
             self.abort()
             raise DatasetWriteError(f"{self.path}: writing failed ({err}); nothing was written") from None
@@ -182,7 +232,11 @@ class DatasetWriter:
             if file is None:
                 raise ValueError("the writer was aborted")
             for key, value in {**attrs, **own}.items():
-                file.attrs[key] = encode_attr(key, value)
+                if key != HASH_ATTR:
+                    file.attrs[key] = encode_attr(key, value)
+            content = {key: h.hexdigest() for key, h in self._hashes.items()}
+            content[ATTRS_HASH_KEY] = _attrs_digest(dict(file.attrs))  # as stored, read back
+            file.attrs[HASH_ATTR] = encode_attr(HASH_ATTR, content)
             file.close()
             publish(self.tmp_path, self.path)
         except (OSError, ValueError, TypeError) as err:
@@ -238,13 +292,51 @@ def read_hdf5(path: str | os.PathLike) -> TransitionDataset:
                 f"{path} lacks the D4RL key(s) {missing} (has {sorted(f.keys())}); "
                 "expected observations, actions, rewards, next_observations, terminals, timeouts"
             )
-        arrays = {k: f[k][()] for k in ARRAY_KEYS}
-        attrs = {k: decode_attr(v) for k, v in f.attrs.items()}
+        try:
+            arrays = {k: f[k][()] for k in ARRAY_KEYS}
+            raw_attrs = dict(f.attrs)
+            _verify_content(f, path, arrays, raw_attrs)
+        except OSError as e:  # HDF5 could not decode a chunk or an attribute
+            raise DatasetIntegrityError(
+                f"{path} is damaged: HDF5 cannot read it ({e}); convert the bags again or restore it from a copy"
+            ) from None
+        attrs = {k: decode_attr(v) for k, v in raw_attrs.items() if k != HASH_ATTR}
     feature_names = attrs.pop("feature_names", []) or []
     try:
         return TransitionDataset(**arrays, feature_names=list(feature_names), attrs=attrs)
     except DatasetError as e:
         raise DatasetError(f"{path}: {e}") from None
+
+
+def _verify_content(f: h5py.File, path: Path, loaded: Mapping[str, np.ndarray], attrs: Mapping[str, Any]) -> None:
+    """Recompute `content_sha256` (columns already `loaded` from memory, the others streamed by
+    block) and raise DatasetIntegrityError naming the first mismatch. Files written before the hash
+    existed carry none and are accepted as they are."""
+    if HASH_ATTR not in attrs:
+        return
+    damaged = (f"{path} is damaged or was changed after it was written: {{what}} does not match the "
+               "content hash stored in the file; convert the bags again or restore it from a copy")
+    try:
+        stored = decode_attr(attrs[HASH_ATTR])
+        expected = {str(k): str(v) for k, v in stored.items()}
+    except (AttributeError, TypeError, ValueError):
+        raise DatasetIntegrityError(damaged.format(what=f"its '{HASH_ATTR}' attribute")) from None
+    if expected.get(ATTRS_HASH_KEY) != _attrs_digest(attrs):
+        raise DatasetIntegrityError(damaged.format(what="its attributes (task spec, report, names ...)"))
+    for key, hexdigest in expected.items():
+        if key == ATTRS_HASH_KEY:
+            continue
+        if key not in f:
+            raise DatasetIntegrityError(damaged.format(what=f"column '{key}' (missing)"))
+        digest = hashlib.sha256()
+        if key in loaded:
+            digest.update(_column_bytes(loaded[key]))
+        else:
+            dset = f[key]
+            for start in range(0, len(dset), BLOCK):
+                digest.update(_column_bytes(dset[start : start + BLOCK]))
+        if digest.hexdigest() != hexdigest:
+            raise DatasetIntegrityError(damaged.format(what=f"column '{key}'"))
 
 
 # robomimic's low-dim observation keys in the order its configs list them.

@@ -13,19 +13,23 @@ from __future__ import annotations
 
 import argparse
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from signal import SIGTERM, Signals
+from signal import signal as set_signal_handler
 from typing import Any
 
 import numpy as np
 
+from fdq_core.atomic import publish, temp_beside
 from fdq_core.data.hdf5 import DatasetWriteError, DatasetWriter
 from fdq_core.errors import FdqError
 from fdq_core.progress import progress_bar
 from fdq_ros.convert.align import AlignConfig, StepAligner
-from fdq_ros.convert.label import Transition, TransitionLabeler
+from fdq_ros.convert.label import LabelStats, Transition, TransitionLabeler
 from fdq_ros.convert.reader import BagReader, BagReadError
 from fdq_ros.convert.report import BagReport, ConversionReport
 from fdq_ros.convert.sources import BagInput, BagInputError, resolve_bags, sha256_files
@@ -204,12 +208,22 @@ def _align_config(spec: TaskSpec, settle_s: float) -> AlignConfig:
 
 class _TransitionWriter:
     """Labelled transitions into the dataset writer (fdq_core.data.hdf5), stacked into its columns
-    a block at a time: one numpy conversion per block, not per event."""
+    a block at a time: one numpy conversion per block, not per event.
+
+    Finiteness is checked here, on the values as stored (float32), not only upstream on float64:
+    a value beyond float32's range (3.4e38) passes the aligner's NaN/inf check but would be stored
+    as inf. Such a transition is dropped and counted like the labeller's `nonfinite:` drops, and the
+    labeller's statistics are corrected. The last kept transition is held back until the next block
+    (or the end), so an episode whose final transition is dropped can still be closed on the one
+    before it (marked timeout), as the labeller would have done."""
 
     EXTRA = {"episode_ids": np.int64, "stamps_ns": np.int64}
+    FLOATS = ("observations", "actions", "rewards", "next_observations")
 
-    def __init__(self, writer: DatasetWriter) -> None:
+    def __init__(self, writer: DatasetWriter, stats: LabelStats, feature_names: Sequence[str]) -> None:
         self.writer = writer
+        self.stats = stats
+        self.feature_names = list(feature_names)
         self._queue: list[Transition] = []
 
     @property
@@ -220,24 +234,80 @@ class _TransitionWriter:
     def extend(self, transitions: list[Transition]) -> None:
         self._queue.extend(transitions)
         if len(self._queue) >= self.writer.block:
-            self.flush()
+            self.flush(final=False)
 
-    def flush(self) -> None:
+    def flush(self, final: bool = True) -> None:
         queue = self._queue
         if not queue:
             return
-        # float64 first: numpy's float64 path for nested Python floats is the fast one.
+        # float64 first: numpy's float64 path for nested Python floats is the fast one; then the
+        # stored dtype (overflow to inf is what is checked next, so numpy need not warn about it).
+        with np.errstate(over="ignore"):
+            floats = {
+                "observations": np.asarray([t.obs for t in queue], np.float64).astype(np.float32),
+                "actions": np.asarray([t.action for t in queue], np.float64).astype(np.float32),
+                "rewards": np.asarray([t.reward for t in queue], np.float64).astype(np.float32),
+                "next_observations": np.asarray([t.next_obs for t in queue], np.float64).astype(np.float32),
+            }
+        finite = np.isfinite(floats["rewards"])
+        for key in ("observations", "actions"):
+            finite &= np.isfinite(floats[key]).all(axis=1)
+        next_finite = np.isfinite(floats["next_observations"]).all(axis=1)
+        if not next_finite.all():
+            # As the labeller does for a terminal whose next observation is unusable: the task ended
+            # there, the next observation is never bootstrapped from, store a copy of the observation.
+            ended = finite & ~next_finite & np.asarray([t.terminal for t in queue], np.bool_)
+            floats["next_observations"][ended] = floats["observations"][ended]
+            finite &= next_finite | ended
+        keep = np.arange(len(queue))
+        if not finite.all():
+            self._drop(queue, floats, finite)
+            keep = np.flatnonzero(finite)
+        held: list[Transition] = []
+        if not final and len(keep):
+            held = [queue[keep[-1]]]
+            keep = keep[:-1]
+        rows = [queue[i] for i in keep]
         self.writer.append({
-            "observations": np.asarray([t.obs for t in queue], np.float64),
-            "actions": np.asarray([t.action for t in queue], np.float64),
-            "rewards": np.asarray([t.reward for t in queue], np.float64),
-            "next_observations": np.asarray([t.next_obs for t in queue], np.float64),
-            "terminals": np.asarray([t.terminal for t in queue], np.bool_),
-            "timeouts": np.asarray([t.timeout for t in queue], np.bool_),
-            "episode_ids": np.asarray([t.episode for t in queue], np.int64),
-            "stamps_ns": np.asarray([t.stamp for t in queue], np.int64),
+            **{key: value[keep] for key, value in floats.items()},
+            "terminals": np.asarray([t.terminal for t in rows], np.bool_),
+            "timeouts": np.asarray([t.timeout for t in rows], np.bool_),
+            "episode_ids": np.asarray([t.episode for t in rows], np.int64),
+            "stamps_ns": np.asarray([t.stamp for t in rows], np.int64),
         })
-        queue.clear()
+        self._queue = held
+
+    def _drop(self, queue: list[Transition], floats: dict[str, np.ndarray], finite: np.ndarray) -> None:
+        """Count the transitions that are not finite as stored, and close their episodes."""
+        stats = self.stats
+        for i in np.flatnonzero(~finite):
+            t = queue[i]
+            stats.dropped[self._reason(floats, i)] += 1
+            stats.kept -= 1
+            stats.terminals -= t.terminal
+            stats.timeouts -= t.timeout
+            stats.successes -= t.terminal  # successes are counted at their (terminal) transition
+            if not (t.terminal or t.timeout):
+                continue
+            before = [j for j in range(i) if finite[j] and queue[j].episode == t.episode]
+            if not before:  # nothing of this episode was kept
+                stats.episodes -= 1
+                stats.empty_episodes += 1
+            elif not (last := queue[before[-1]]).terminal and not last.timeout:
+                last.timeout = True
+                stats.timeouts += 1
+
+    def _reason(self, floats: dict[str, np.ndarray], i: int) -> str:
+        """The labeller's drop reason for the first non-finite value of row i (same precedence)."""
+        obs = np.flatnonzero(~np.isfinite(floats["observations"][i]))
+        if len(obs):
+            return f"nonfinite:{self.feature_names[obs[0]]}"
+        if not np.isfinite(floats["actions"][i]).all():
+            return "nonfinite:command"
+        nxt = np.flatnonzero(~np.isfinite(floats["next_observations"][i]))
+        if len(nxt):
+            return f"next_nonfinite:{self.feature_names[nxt[0]]}"
+        return "nonfinite:reward"
 
 
 # -- checks before reading -----------------------------------------------------------------------
@@ -293,10 +363,11 @@ def convert_bags(
         writer = DatasetWriter(out, task.obs_dim, task.act_dim, extra=_TransitionWriter.EXTRA)
     except DatasetWriteError as err:
         raise ConvertError(str(err)) from None
-    rows = _TransitionWriter(writer)
+    rows = _TransitionWriter(writer, labeler.stats, task.feature_names)
     try:
         for bag in inputs:
             report.bags.append(_convert_one(bag, task, labeler, rows, salvage, progress, settle_s))
+        rows.flush()  # the last transitions: their finiteness check can still drop some
         report.absorb_labels(labeler.stats)
         if strict and report.dropped_total:
             raise StrictModeError(
@@ -312,7 +383,6 @@ def convert_bags(
                 + ". Check that the bag holds commands and observations of this task spec."
             )
         report.seconds = time.perf_counter() - started
-        rows.flush()
         writer.commit(_attrs(task, report))
     except ConvertError:
         writer.abort()
@@ -481,7 +551,13 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _raise_interrupt(signum: int, _frame: object) -> None:
+    raise KeyboardInterrupt(Signals(signum).name)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    """fdq-convert. SIGTERM (what `timeout`, systemd and `docker stop` send) stops like Ctrl-C: the
+    dataset's temp file is removed and nothing is published (exit 143, 130 for SIGINT)."""
     args = build_parser().parse_args(strip_ros_args(sys.argv[1:] if argv is None else argv))
     try:
         spec = load_task_spec(args.spec)
@@ -490,20 +566,44 @@ def main(argv: Sequence[str] | None = None) -> int:
     except TaskSpecError as err:
         print(f"fdq-convert: error: {err}", file=sys.stderr)
         return 2
+    report_tmp: Path | None = None
+    if args.report_json:  # refused before any work, and written atomically at the end
+        try:
+            report_tmp = temp_beside(args.report_json, suffix=".tmp")
+        except OSError as err:
+            print(f"fdq-convert: error: cannot write the report to {args.report_json} ({err}); "
+                  "choose another --report-json path", file=sys.stderr)
+            return 2
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = set_signal_handler(SIGTERM, _raise_interrupt) if main_thread else None
+    report: ConversionReport | None = None
     try:
         report = convert_bags(
             args.bags, spec, args.out, strict=args.strict, salvage=args.salvage,
             progress=not args.no_progress, settle_s=args.settle_s,
         )
+        print(report.format())
+        if report_tmp is not None:
+            try:
+                report_tmp.write_text(report.to_json())
+                publish(report_tmp, args.report_json)
+            except OSError as err:
+                print(f"fdq-convert: error: {args.out} was written, but not its report {args.report_json} "
+                      f"({err})", file=sys.stderr)
+                return 2
     except ConvertError as err:
         print(f"fdq-convert: error: {err}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("fdq-convert: interrupted; nothing was written", file=sys.stderr)
-        return 130
-    print(report.format())
-    if args.report_json:
-        Path(args.report_json).write_text(report.to_json())
+    except KeyboardInterrupt as err:
+        name = str(err) or "SIGINT"
+        done = f"{args.out} was written, its report was not" if report is not None else "nothing was written"
+        print(f"fdq-convert: interrupted ({name}); {done}", file=sys.stderr)
+        return 143 if name == "SIGTERM" else 130
+    finally:
+        if main_thread and previous is not None:
+            set_signal_handler(SIGTERM, previous)
+        if report_tmp is not None:
+            report_tmp.unlink(missing_ok=True)
     return 0
 
 
