@@ -45,3 +45,28 @@ def test_failure_leaves_the_old_file_and_no_temp(tmp_path: Path) -> None:
         raise RuntimeError("boom")
     assert target.read_text() == "old"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out.txt"]
+
+
+def test_stale_temp_leftovers_are_removed_live_ones_kept(tmp_path):
+    """A killed writer leaves `.NAME.PID.RANDOM.partial`; the next write of NAME removes it (its
+    process is gone), keeps a live process's, and never touches another target's."""
+    import subprocess
+    import sys
+
+    from fdq_core.atomic import atomic_dir, temp_beside
+
+    dead = int(subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                              capture_output=True, text=True, check=True).stdout)
+    (tmp_path / f".bag.{dead}.abcd1234.partial").mkdir()  # atomic_dir's stage of a killed collector
+    (tmp_path / f".bag.{dead}.abcd1234.partial" / "bag").mkdir()
+    (tmp_path / ".bag.zz_99xyz.partial").write_text("")  # written before temp names had the pid
+    live = tmp_path / f".bag.{os.getpid()}.live1234.partial"
+    live.mkdir()
+    other = tmp_path / f".bag2.{dead}.abcd1234.partial"
+    other.write_text("")
+    with atomic_dir(tmp_path / "bag") as stage:
+        assert stage.parent.name.startswith(f".bag.{os.getpid()}.")
+        stage.mkdir()
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["bag", live.name, other.name])
+    tmp = temp_beside(tmp_path / "bag2", suffix=".partial")
+    assert not other.exists() and tmp.name.startswith(f".bag2.{os.getpid()}.")

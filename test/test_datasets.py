@@ -214,3 +214,79 @@ def test_normalizer_round_trip():
     np.testing.assert_allclose(norm(obs).mean(0), 0, atol=1e-5)
     back = Normalizer.from_state_dict(norm.state_dict())
     np.testing.assert_array_equal(back.mean, norm.mean)
+
+
+# -- content hash ---------------------------------------------------------------------------------
+
+
+def test_content_hash_is_written_streaming_and_verified(tmp_path):
+    from fdq_core.data.hdf5 import HASH_ATTR
+
+    ds = linear_system_dataset(1000)
+    whole = write_hdf5(tmp_path / "whole.hdf5", ds)
+    pieces = tmp_path / "pieces.hdf5"
+    with DatasetWriter(pieces, ds.obs_dim, ds.act_dim, block=64) as writer:
+        for start, stop in [(0, 1), (1, 300), (300, 1000)]:
+            writer.append({k: getattr(ds, k)[start:stop] for k in ARRAY_KEYS})
+        writer.commit({**ds.attrs, "feature_names": ds.feature_names})
+    with h5py.File(whole) as a, h5py.File(pieces) as b:
+        hashes = json.loads(a.attrs[HASH_ATTR])
+        assert set(hashes) == {*ARRAY_KEYS, "@attrs"}
+        assert hashes == json.loads(b.attrs[HASH_ATTR])  # by content, not by how it was appended
+    assert HASH_ATTR not in read_hdf5(whole).attrs
+
+
+@pytest.mark.parametrize("edit", ["value", "attribute", "hash"])
+def test_a_changed_file_is_refused_naming_it(tmp_path, edit):
+    from fdq_core.data.hdf5 import DatasetIntegrityError
+
+    path = write_hdf5(tmp_path / "d.hdf5", linear_system_dataset(200), {"task_name": "lift"})
+    with h5py.File(path, "r+") as f:
+        if edit == "value":
+            f["actions"][17, 0] += 1e-3
+        elif edit == "attribute":
+            f.attrs["task_name"] = "can"
+        else:
+            f.attrs["content_sha256"] = "{not json"
+    what = {"value": "column 'actions'", "attribute": "its attributes", "hash": "content_sha256"}[edit]
+    with pytest.raises(DatasetIntegrityError, match=rf"{path}.*{what}"):
+        read_hdf5(path)
+
+
+def test_damaged_bytes_are_refused_never_read_as_other_data(tmp_path):
+    """200 random bytes at many offsets (the HDF5 superblock and object headers first, then the
+    compressed chunks): the file reads back exactly, or a DatasetError names it."""
+    ds = linear_system_dataset(3000)
+    clean = write_hdf5(tmp_path / "clean.hdf5", ds, {"task_name": "lift"})
+    raw = clean.read_bytes()
+    reference = read_hdf5(clean)
+    rng = np.random.default_rng(5)
+    offsets = [0, 96, 512, 1024, 2048, 4096, *rng.integers(0, len(raw) - 200, 14)]
+    refused = 0
+    for offset in offsets:
+        damaged = bytearray(raw)
+        damaged[offset : offset + 200] = np.random.default_rng(offset).integers(0, 256, 200, dtype=np.uint8).tobytes()
+        path = tmp_path / f"damaged_{offset}.hdf5"
+        path.write_bytes(bytes(damaged))
+        try:
+            back = read_hdf5(path)
+        except DatasetError as err:
+            assert str(path) in str(err) and "\n" not in str(err)
+            refused += 1
+            continue
+        for key in ARRAY_KEYS:
+            np.testing.assert_array_equal(getattr(back, key), getattr(reference, key), err_msg=f"offset {offset}")
+        assert back.attrs == reference.attrs, offset
+    assert refused >= len(offsets) // 2
+
+
+def test_fdq_train_refuses_a_damaged_dataset_in_one_line(tmp_path, capsys):
+    from fdq_core.cli import train_main
+
+    path = write_hdf5(tmp_path / "d.hdf5", linear_system_dataset(200))
+    with h5py.File(path, "r+") as f:
+        f["rewards"][3] = 42.0
+    assert train_main(["--dataset", str(path), "--out", str(tmp_path / "run"), "--steps", "10"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("fdq-train: error: ") and str(path) in err and "\n" not in err
+    assert not (tmp_path / "run").exists()

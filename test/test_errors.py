@@ -47,7 +47,7 @@ def test_the_walk_finds_the_known_classes() -> None:
     expected = {
         "CheckpointError", "DatasetError", "DatasetWriteError", "ConversionError", "InvalidCommand",
         "PolicyMismatchError", "TaskSpecError", "ConvertError", "StrictModeError", "BagInputError",
-        "BagReadError", "TruncatedBagError", "CorruptBagError",
+        "BagReadError", "TruncatedBagError", "CorruptBagError", "ChecksumBagError", "DatasetIntegrityError",
     }
     if HAVE_RCLPY:
         expected |= {"RecorderError", "EvaluationError"}

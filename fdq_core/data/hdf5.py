@@ -58,7 +58,7 @@ class DatasetIntegrityError(DatasetError):
 
 def _column_bytes(array: np.ndarray) -> memoryview:
     """A column's bytes as hashed: little-endian, C order (as stored, on any machine)."""
-    return memoryview(np.ascontiguousarray(array.astype(array.dtype.newbyteorder("<"), copy=False))).cast("B")
+    return np.ascontiguousarray(array.astype(array.dtype.newbyteorder("<"), copy=False)).data.cast("B")
 
 
 def _attrs_digest(attrs: Mapping[str, Any]) -> str:
@@ -182,10 +182,10 @@ class DatasetWriter:
             if array.shape[1:] != shape:
                 raise ValueError(f"'{key}' has rows of shape {array.shape[1:]}, expected {shape}")
             if dtype.kind == "f" and not (finite := np.isfinite(array)).all():
-                rows = np.flatnonzero(~finite.reshape(len(array), -1).all(axis=1))
+                bad = np.flatnonzero(~finite.reshape(len(array), -1).all(axis=1))
                 raise DatasetError(
                     f"{self.path}: '{key}' would store {int((~finite).sum())} NaN/inf values as {dtype} "
-                    f"in {len(rows)} rows (first at appended row {int(rows[0])}); drop or repair them first"
+                    f"in {len(bad)} rows (first at appended row {int(bad[0])}); drop or repair them first"
                 )
             arrays[key] = array
         rows = {len(a) for a in arrays.values()}
@@ -283,24 +283,24 @@ def read_hdf5(path: str | os.PathLike) -> TransitionDataset:
         f = h5py.File(path, "r")
     except OSError as e:
         raise DatasetError(f"{path} is not a readable HDF5 file ({e}); was it fully written?") from e
-    with f:
-        if "data" in f and isinstance(f["data"], h5py.Group) and "observations" not in f:
-            return _read_robomimic(f, path)
-        missing = [k for k in ARRAY_KEYS if k not in f]
-        if missing:
-            raise DatasetError(
-                f"{path} lacks the D4RL key(s) {missing} (has {sorted(f.keys())}); "
-                "expected observations, actions, rewards, next_observations, terminals, timeouts"
-            )
-        try:
+    try:
+        with f:
+            if "data" in f and isinstance(f["data"], h5py.Group) and "observations" not in f:
+                return _read_robomimic(f, path)
+            missing = [k for k in ARRAY_KEYS if k not in f]
+            if missing:
+                raise DatasetError(
+                    f"{path} lacks the D4RL key(s) {missing} (has {sorted(f.keys())}); "
+                    "expected observations, actions, rewards, next_observations, terminals, timeouts"
+                )
             arrays = {k: f[k][()] for k in ARRAY_KEYS}
             raw_attrs = dict(f.attrs)
             _verify_content(f, path, arrays, raw_attrs)
-        except OSError as e:  # HDF5 could not decode a chunk or an attribute
-            raise DatasetIntegrityError(
-                f"{path} is damaged: HDF5 cannot read it ({e}); convert the bags again or restore it from a copy"
-            ) from None
-        attrs = {k: decode_attr(v) for k, v in raw_attrs.items() if k != HASH_ATTR}
+    except (OSError, RuntimeError, KeyError, UnicodeDecodeError) as e:  # h5py on damaged chunks, heaps, headers
+        raise DatasetIntegrityError(
+            f"{path} is damaged: HDF5 cannot read it ({e}); convert the bags again or restore it from a copy"
+        ) from None
+    attrs = {k: decode_attr(v) for k, v in raw_attrs.items() if k != HASH_ATTR}
     feature_names = attrs.pop("feature_names", []) or []
     try:
         return TransitionDataset(**arrays, feature_names=list(feature_names), attrs=attrs)
