@@ -315,6 +315,8 @@ def test_report_json_path_is_checked_before_any_work(clean, tmp_path: Path, caps
     err = capsys.readouterr().err.strip()
     assert rc == 2 and "\n" not in err and "report" in err and str(tmp_path / "file") in err, err
     assert not out.exists()
+    rc = main([str(bag), "--spec", str(spec), "--out", str(out), "--no-progress", "--report-json", str(tmp_path)])
+    assert rc == 2 and "directory" in capsys.readouterr().err and not out.exists()
     assert main([str(bag), "--spec", str(spec), "--out", str(out), "--no-progress",
                  "--report-json", str(tmp_path / "report.json")]) == 0
     assert json.loads((tmp_path / "report.json").read_text())["kept"] > 0

@@ -218,7 +218,6 @@ class _TransitionWriter:
     before it (marked timeout), as the labeller would have done."""
 
     EXTRA = {"episode_ids": np.int64, "stamps_ns": np.int64}
-    FLOATS = ("observations", "actions", "rewards", "next_observations")
 
     def __init__(self, writer: DatasetWriter, stats: LabelStats, feature_names: Sequence[str]) -> None:
         self.writer = writer
@@ -569,6 +568,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     report_tmp: Path | None = None
     if args.report_json:  # refused before any work, and written atomically at the end
         try:
+            if Path(args.report_json).is_dir():
+                raise IsADirectoryError("it is a directory")
             report_tmp = temp_beside(args.report_json, suffix=".tmp")
         except OSError as err:
             print(f"fdq-convert: error: cannot write the report to {args.report_json} ({err}); "
