@@ -148,7 +148,9 @@ class StepAligner:
         # (ns) and how often a step held the same sample as the step before (a slower topic).
         self.ages = [array("q") for _ in self.features]
         self.held = [0] * len(self.features)
-        self._last_sample: list[tuple[int, int]] = [(-1, -1)] * len(self.features)
+        self._last_stamp = [-(2**63)] * len(self.features)  # stamp each stream held at the last step
+        self._streams = list(zip(range(len(self.features)), self.features, self.max_age, strict=True))
+        self._assemble = config.assemble if config.assemble is not None else self._concatenate
         # A held episode index never moves past a step within its episode: waiting for it would only
         # delay every step by the settle window, so it is not a stream the resolution waits on.
         required = [*self.features, self.success] + ([] if config.episode_held else [self.episode])
@@ -157,7 +159,7 @@ class StepAligner:
         if config.step_source == "grid":
             required.append(self.command)
         self._required = required
-        self._blocker = required[0]
+        self.blocker = required[0]  # the stream that held resolution up last (checked first)
         self.pending: deque[_Pending] = deque()
         self.events: list[Step | SegmentEnd] = []
         self.log_now = -(2**63)
@@ -225,11 +227,11 @@ class StepAligner:
             p = pending[0]
             t = p.t
             if self.log_now - p.log < self.cfg.settle_ns:
-                if self._blocker.latest <= t:  # the stream that held us up last time, first
+                if self.blocker.latest <= t:  # the stream that held us up last time, first
                     return
                 for buf in self._required:
                     if buf.latest <= t:
-                        self._blocker = buf
+                        self.blocker = buf
                         return
             pending.popleft()
             self._resolve(p)
@@ -248,32 +250,29 @@ class StepAligner:
         return found[1], found[0]
 
     def _sample_obs(self, t: int, since: int | None) -> tuple[Values | None, str | None]:
+        """The observation at t by the hold rule, or (None, why not). A step's (since None) is also
+        counted in the synchronisation figures; a segment's closing one (since = its last step) must
+        hold a sample newer than that step."""
         parts = []
         fresh = since is None
-        step = since is None  # a step's observation (not a segment's closing one): counted
-        for k, (buf, max_age) in enumerate(zip(self.features, self.max_age, strict=True)):
-            j = buf.at_or_before(t)
-            if j < 0:
+        ages, held, last = self.ages, self.held, self._last_stamp
+        for k, buf, max_age in self._streams:
+            stamps = buf.stamps
+            j = bisect_right(stamps, t, buf.head) - 1
+            if j < buf.head:
                 return None, f"missing:{buf.name}"
-            stamp = buf.stamps[j]
-            if step:
-                self.ages[k].append(t - stamp)
-                if self._last_sample[k] == (stamp, id(buf.values[j])):
-                    self.held[k] += 1
-                self._last_sample[k] = (stamp, id(buf.values[j]))
+            stamp = stamps[j]
+            if since is None:
+                ages[k].append(t - stamp)
+                if last[k] == stamp:
+                    held[k] += 1
+                last[k] = stamp
+            elif stamp > since:
+                fresh = True
             if t - stamp > max_age:
                 return None, f"stale:{buf.name}"
-            if since is not None and stamp > since:
-                fresh = True
             parts.append(buf.values[j])
-        assemble = self.cfg.assemble
-        if assemble is not None:
-            obs = assemble(parts)
-        else:
-            obs = parts[0] if len(parts) == 1 else sum(parts, ())
-            order = self.cfg.obs_order
-            if order is not None:
-                obs = tuple([obs[i] for i in order])
+        obs = self._assemble(parts)
         total = sum(obs)  # NaN/inf anywhere make the sum non-finite
         if total - total != 0.0:
             for i, x in enumerate(obs):
@@ -282,6 +281,12 @@ class StepAligner:
         if not fresh:
             return None, "no_new_observation"
         return obs, None
+
+    def _concatenate(self, parts: list[Values]) -> Values:
+        """The default assembly (no assembler given): the streams concatenated, then obs_order."""
+        obs = parts[0] if len(parts) == 1 else sum(parts, ())
+        order = self.cfg.obs_order
+        return obs if order is None else tuple([obs[i] for i in order])
 
     def _reward_in(self, lo: int, hi: int) -> float | None:
         """Latest reward stamped in (lo, hi]."""

@@ -205,10 +205,12 @@ class _Plan:
                     for sink, offset, length in sinks:
                         sink(stamp, log, value[offset : offset + length])
             if pending:
-                # Only a sample stamped past the oldest pending step (or the settle timeout) can
-                # unblock it: skip the check otherwise, it is the hottest call of the loop.
+                # Only a sample stamped past the oldest pending step, once the stream that held it up
+                # last has also moved past it (or the settle timeout), can unblock it: skip the call
+                # otherwise, it is the hottest of the loop.
                 oldest = pending[0]
-                if stamp > oldest.t or log - oldest.log >= settle:
+                t = oldest.t
+                if (stamp > t and aligner.blocker.latest > t) or log - oldest.log >= settle:
                     advance(log)
 
         return handle

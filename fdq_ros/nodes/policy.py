@@ -6,7 +6,12 @@ spec whose features or dimensions differ from the policy's. Two modes:
 
 - lockstep: a command is published as soon as every observation topic has delivered a message with
   the same, new header stamp (one answer per sim step; the command carries that stamp).
-- timer: at the control rate, the latest message of each observation topic is used.
+- timer: at the control rate, the latest message of each observation topic is used (the mode for a
+  real robot's topics: unstamped types, mixed rates).
+
+The observation is assembled as the converter assembles a step (fdq_ros.spec.observation): the latest
+values of each topic, of each tf chain (composed from /tf and /tf_static by fdq_ros.spec.tf), then
+the derived blocks, so a deployed policy sees exactly the dataset's values.
 
 Safety: a command is never NaN/inf nor out of the spec's bounds (a NaN action is dropped and
 counted, an out-of-bounds one clipped and counted). An observation message of the wrong size, with
