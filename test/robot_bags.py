@@ -14,7 +14,7 @@ Topics (what a real cell publishes, and the quirk each one carries on purpose):
 | `/joint_states` | sensor_msgs/JointState | 20 Hz | 7 arm joints `panda_joint1..7` + 2 fingers `panda_finger_joint1/2`, position + velocity. Header stamp = tick + Gaussian jitter (sigma 2 ms, clipped at 3 sigma): a driver stamps when it samples, never exactly on the control tick. Logged 1 ms + abs(N(0, 0.3 ms)) after its stamp (transport). |
 | `/eef_pose` | geometry_msgs/PoseStamped | 20 Hz | frame `world`; its own jitter (same law), logged 1.5 ms + abs(N(0, 0.3 ms)) late. |
 | `/vision/cube_pose` | geometry_msgs/PoseStamped | **10 Hz** | a camera tracker: its own clock phase (not on the ticks), stamped at capture (sigma 1 ms), logged **30 ms** (+ N(0, 1 ms), clipped at 3 ms) after it (image processing), **3% of captures dropped** (exactly round(3% of the captures), chosen at random). Slower than the control loop, late and lossy: what a vision pipeline is. |
-| `/cmd` | sensor_msgs/JointState | 20 Hz | the 7-D command, axes `dx dy dz dax day daz gripper` in `position[0..6]` in [-1, 1] (as `config/lift.yaml`'s command); stamped exactly at the tick whose state it answers, logged 4 ms + abs(N(0, 0.5 ms)) later (compute time). |
+| `/cmd` | sensor_msgs/JointState | 20 Hz | the 7-D command, axes `dx dy dz dax day daz gripper` in `position[0..6]` in [-1, 1] (as `config/lift.yaml`'s command); stamped exactly at the tick whose state it answers, logged 4 ms + abs(N(0, 0.5 ms)) later (compute time). With `command_rate_hz` (a multiple of 20 Hz, e.g. 100): a teleop-like stream, below. |
 | `/success` | **std_msgs/Bool** | 20 Hz | no header: only the log time (tick + 3 ms + abs(N(0, 0.3 ms))) places it. Published at every tick of an episode, True at the success tick. Task managers publish plain flags. |
 | `/episode` | **std_msgs/UInt32** | once per episode | no header; **published once, at each episode start** (logged 10 ms before tick 0): a counter, not a per-step signal. |
 | `/tf`, `/tf_static` | tf2_msgs/TFMessage | 20 Hz / once per bag | only with `tf=True`: `world -> panda_link0` and `world -> camera_link` static, `panda_link0 -> panda_hand` dynamic, stamped with the joint states' stamp. |
@@ -44,6 +44,19 @@ Success: cube z > 0.86. Joint positions are a fixed linear map of (eef position,
 for the arm's inverse kinematics), velocities its derivative; fingers are (g, g). The command is a
 noisy proportional controller (approach above the cube, descend, close, lift).
 
+Commands faster than the control rate (`command_rate_hz=100`: n = 5 sub-commands per tick).
+The 20 Hz action a_k of tick k (what moves the model over [t_k, t_k+1), and the truth's
+`actions[k]`) is sent as n sub-commands stamped t_k + j * 50 ms / n, j = 0..n-1 (`commands[k, j]`;
+each logged like the 20 Hz command): with `command_kind='absolute'` they scatter around a_k in
++e/-e pairs (the last one is a_k itself for odd n), staying in [-1, 1], so their **mean** is a_k;
+with `command_kind='delta'` they are parts of a_k (about a_k / n each, plus noise) whose **sum** is
+a_k. Exactly, not within rounding: the actions and the sub-commands are then multiples of
+QUANTUM = 2**-20 (the controller's output is rounded to it), so every partial sum in stamp order is
+exact in float64 and n * a_k / n is a_k; float32 holds them exactly too. The sub-commands take
+their own generator, so the other topics' timing is drawn as without the option (the rounded
+actions move the arm by up to 2**-21 of a command per tick, so an episode may end a tick earlier or
+later). A rate of 20 Hz (or None) is the plain 20 Hz stream: the same bytes as without it.
+
 Everything is deterministic per `seed` (numpy's default_rng): same seed, same bytes.
 """
 
@@ -72,6 +85,7 @@ VISION_LATENCY_NS = 30_000_000  # capture -> log
 VISION_LATENCY_JITTER_NS = 1_000_000
 VISION_DROP = 0.03
 EPISODE_LEAD_NS = 10_000_000  # /episode is logged this long before tick 0
+QUANTUM = 2.0**-20  # actions and sub-commands of a faster command stream are multiples of this
 RESET_S = 3.0
 # transport delays (log - stamp): fixed part, sigma of the |Gaussian| part
 DELAY_NS = {
@@ -270,6 +284,9 @@ class EpisodeTruth:
     states: list[_State] = field(repr=False, default_factory=list)  # the cell at each tick
     messages: dict[str, list[Message]] = field(repr=False, default_factory=dict)
     dropped: dict[str, list[int]] = field(default_factory=dict)  # topic -> stamps not published
+    # (commands, n, 7): the n sub-commands sent for each action (command_rate_hz); None: one per tick
+    commands: np.ndarray | None = field(repr=False, default=None)
+    command_kind: str = "absolute"  # how `commands` make an action: absolute (mean) or delta (sum)
 
     @property
     def steps(self) -> int:
@@ -356,9 +373,10 @@ class GroundTruth:
 # -- simulation -----------------------------------------------------------------------------------
 
 
-def _simulate(rng: np.random.Generator, succeed: bool, horizon: int, sigma: float
-              ) -> tuple[list[_State], list[np.ndarray], int | None]:
-    """States at ticks 0..K (success) or 0..H, actions 0..K-1 or 0..H-1, the success tick."""
+def _simulate(rng: np.random.Generator, succeed: bool, horizon: int, sigma: float,
+              quantum: float | None = None) -> tuple[list[_State], list[np.ndarray], int | None]:
+    """States at ticks 0..K (success) or 0..H, actions 0..K-1 or 0..H-1, the success tick.
+    quantum: round every action to a multiple of it (exact sums of sub-commands); None: not."""
     s = _State(
         p=P_REF + rng.uniform(-0.02, 0.02, 3),
         yaw=0.0,
@@ -374,6 +392,8 @@ def _simulate(rng: np.random.Generator, succeed: bool, horizon: int, sigma: floa
         if k == horizon:
             break
         a = _policy(s, not succeed, rng, sigma)
+        if quantum is not None:
+            a = np.round(a / quantum) * quantum
         actions.append(a)
         s = _advance(s, a, DT)
         if not s.attached and _near(s) and s.g <= CUBE_HALF + 1e-4:
@@ -392,6 +412,21 @@ def _state_at(states: list[_State], actions: list[np.ndarray], ticks: np.ndarray
     return _advance(states[k], action, (t - int(ticks[k])) / 1e9)
 
 
+def _split_action(a: np.ndarray, n: int, kind: str, rng: np.random.Generator) -> np.ndarray:
+    """(n, 7) sub-commands whose mean (`absolute`) or sum (`delta`) is exactly `a`, a multiple of
+    QUANTUM: every value is one too, so the float64 sums in stamp order are exact."""
+    if kind == "absolute":  # pairs a + e, a - e (and a itself for odd n), within [-1, 1]
+        subs = np.repeat(a[None, :], n, axis=0)
+        room = 1.0 - np.abs(a)
+        for j in range(0, n - 1, 2):
+            e = np.floor(rng.uniform(0.0, 1.0, a.shape) * room / QUANTUM) * QUANTUM
+            subs[j] += e
+            subs[j + 1] -= e
+        return subs
+    parts = np.round((a / n + rng.normal(0.0, 0.02, (n - 1, a.size))) / QUANTUM) * QUANTUM
+    return np.vstack([parts, a - parts.sum(axis=0)])
+
+
 def _jitter(rng: np.random.Generator, sigma: int) -> int:
     return int(round(float(np.clip(rng.normal(), -JITTER_CLIP, JITTER_CLIP)) * sigma))
 
@@ -403,7 +438,7 @@ def _delay(rng: np.random.Generator, topic: str) -> int:
 
 def _episode_messages(rng: np.random.Generator, ep: EpisodeTruth, states: list[_State],
                       actions: list[np.ndarray], tf: bool, task_state: bool, camera_phase_ns: int,
-                      sensor_lead_ns: int = 0) -> None:
+                      sensor_lead_ns: int = 0, crng: np.random.Generator | None = None) -> None:
     ticks = ep.ticks_ns
     last_obs = ep.last_observed_tick
     msgs: dict[str, list[Message]] = {t: [] for t in ["/episode", "/joint_states", "/eef_pose", "/cmd",
@@ -430,8 +465,15 @@ def _episode_messages(rng: np.random.Generator, ep: EpisodeTruth, states: list[_
                 msgs[topic].append(Message(topic, stamp, stamp + _delay(rng, topic), _values(topic, s), i))
                 if tf and topic == "/joint_states":
                     msgs["/tf"].append(Message("/tf", stamp, stamp + _delay(rng, "/tf"), _values("/tf", s), i))
-        if k < len(actions):
+        if k < len(actions) and ep.commands is None:
             msgs["/cmd"].append(Message("/cmd", t, t + _delay(rng, "/cmd"), np.asarray(actions[k]), i))
+        elif k < len(actions):  # n sub-commands; the first takes the 20 Hz command's draw, the rest crng's
+            assert crng is not None
+            n = ep.commands.shape[1]
+            for j, sub in enumerate(ep.commands[k]):
+                stamp = t + j * PERIOD_NS // n
+                delay = _delay(rng if j == 0 else crng, "/cmd")
+                msgs["/cmd"].append(Message("/cmd", stamp, stamp + delay, sub.copy(), i))
         log = t + _delay(rng, "/success")
         msgs["/success"].append(Message("/success", None, log, np.array([float(ep.success_step == k)]), i))
         if task_state:
@@ -581,6 +623,8 @@ def write_robot_bag(
     reset_s: float = RESET_S,
     first_episode_id: int = 0,
     sensor_lead_s: float = 0.0,
+    command_rate_hz: float | None = None,
+    command_kind: str = "absolute",
 ) -> GroundTruth:
     """Write a real-cell-like recording (module docstring) and return its ground truth.
 
@@ -591,6 +635,9 @@ def write_robot_bag(
     sensor_lead_s: the sensors (joint states, eef pose, camera) are logged from this long before an
     episode's first tick, as a logger that starts recording before the first command does; 0: from
     the first tick on (then the first steps of an episode have no fresh camera frame yet).
+    command_rate_hz: send each tick's action as command_rate_hz / 20 sub-commands (a multiple of
+    20 Hz) whose mean (`command_kind='absolute'`) or sum (`'delta'`) is exactly the action (module
+    docstring); None or 20: one command per tick.
     """
     if layout not in ("single", "per_episode"):
         raise ValueError(f"layout must be 'single' or 'per_episode', got {layout!r}")
@@ -598,6 +645,13 @@ def write_robot_bag(
     outcomes = list(outcomes) if outcomes is not None else [i % 3 != 2 for i in range(episodes)]
     if len(outcomes) != episodes:
         raise ValueError(f"{len(outcomes)} outcomes for {episodes} episodes")
+    if command_kind not in ("absolute", "delta"):
+        raise ValueError(f"command_kind must be 'absolute' or 'delta', got {command_kind!r}")
+    n_sub = 1 if command_rate_hz is None else int(round(command_rate_hz / RATE_HZ))
+    if command_rate_hz is not None and (n_sub < 1 or abs(n_sub * RATE_HZ - command_rate_hz) > 1e-9):
+        raise ValueError(f"command_rate_hz must be a multiple of {RATE_HZ:g} Hz, got {command_rate_hz}")
+    quantum = QUANTUM if n_sub > 1 else None
+    crng = np.random.default_rng([seed, 100]) if n_sub > 1 else None  # the sub-commands' own draws
     rng = np.random.default_rng(seed)
     topics = dict(TOPICS, **(TF_TOPICS if tf else {}), **(TASK_STATE_TOPICS if task_state else {}))
     camera_phase = int(rng.integers(0, VISION_PERIOD_NS))
@@ -607,15 +661,19 @@ def write_robot_bag(
     sims = []
     t = T0_NS + EPISODE_LEAD_NS
     for i in range(episodes):
-        states, actions, k_success = _simulate(rng, outcomes[i], horizon, noise)
+        states, actions, k_success = _simulate(rng, outcomes[i], horizon, noise, quantum)
         ticks = t + PERIOD_NS * np.arange(len(states), dtype=np.int64)
         ep = EpisodeTruth(i, first_episode_id + i, path, ticks, np.array(actions).reshape(-1, 7),
-                          k_success is not None, k_success, states)
+                          k_success is not None, k_success, states, command_kind=command_kind)
+        if crng is not None:
+            ep.commands = np.array([_split_action(a, n_sub, command_kind, crng) for a in actions]
+                                   ).reshape(-1, n_sub, 7)
         eps.append(ep)
         sims.append((states, actions))
         t = int(ticks[-1]) + int(round(reset_s * 1e9))
     for ep, (states, actions) in zip(eps, sims, strict=True):
-        _episode_messages(rng, ep, states, actions, tf, task_state, camera_phase, round(sensor_lead_s * 1e9))
+        _episode_messages(rng, ep, states, actions, tf, task_state, camera_phase, round(sensor_lead_s * 1e9),
+                          crng)
 
     # 3% of all captures dropped (exactly), chosen at random over the whole recording.
     captured = [(e.index, j) for e in eps for j in range(len(e.messages["/vision/cube_pose"]))]

@@ -365,13 +365,15 @@ def test_grid_steps_match_command_steps_on_lockstep_data(tmp_path: Path) -> None
     out = tmp_path / "out.hdf5"
     report = convert_bags([bag], spec, out)
     _assert_expected(out, bb.expected_standard())
-    # Two grid points fall after the success (terminal state, reset): not data.
-    assert report.steps == 10
-    assert report.dropped == {"after_terminal": 2, "next_stale:/eef": 1, "stale:/eef": 1}
+    # The commands pause for two periods at the reset (longer than gap_s): the grid has no steps
+    # there and starts again at the next episode's first command.
+    assert report.steps == 8
+    assert report.dropped == {"next_stale:/eef": 1, "stale:/eef": 1}
 
 
 def test_grid_step_without_a_fresh_command_is_dropped(tmp_path: Path) -> None:
-    spec = bb.write_spec(tmp_path, bb.TINY_SPEC.replace("step_source: command", "step_source: grid"))
+    # gap_s above two periods: one lost command is a hole in the grid, not a pause that ends the episode
+    spec = bb.write_spec(tmp_path, bb.TINY_SPEC.replace("step_source: command", "step_source: grid, gap_s: 0.25"))
     bag = _make_bag(tmp_path, "mcap", bb.recording([bb.Episode(states=6, commands=5, drop={("/cmd", 2)})]))
     out = tmp_path / "out.hdf5"
     report = convert_bags([bag], spec, out)
@@ -380,6 +382,19 @@ def test_grid_step_without_a_fresh_command_is_dropped(tmp_path: Path) -> None:
     np.testing.assert_array_equal(got["next_observations"][:, 0], [1.0, 2.0, 4.0, 5.0])
     np.testing.assert_array_equal(got["timeouts"], [False, False, False, True])
     assert report.dropped == {"stale:command": 1} and report.bags[0].gaps == 0
+
+
+def test_grid_ends_the_episode_where_the_commands_pause_longer_than_gap_s(tmp_path: Path) -> None:
+    # default gap_s (one period + tolerance): a lost command is a pause, as with step_source: command
+    spec = bb.write_spec(tmp_path, bb.TINY_SPEC.replace("step_source: command", "step_source: grid"))
+    bag = _make_bag(tmp_path, "mcap", bb.recording([bb.Episode(states=6, commands=5, drop={("/cmd", 2)})]))
+    out = tmp_path / "out.hdf5"
+    report = convert_bags([bag], spec, out)
+    got = _read(out)
+    np.testing.assert_array_equal(got["observations"][:, 0], [0.0, 1.0, 3.0, 4.0])
+    np.testing.assert_array_equal(got["next_observations"][:, 0], [1.0, 2.0, 4.0, 5.0])
+    np.testing.assert_array_equal(got["timeouts"], [False, True, False, True])
+    assert report.dropped == {} and report.bags[0].gaps == 1
 
 
 def test_log_time_alignment(tmp_path: Path) -> None:

@@ -14,13 +14,22 @@ Segments (the dataset's episodes) end where the episode index changes, where con
 further apart than the gap (default: one period plus the tolerance), and at the end of the bag. For the last
 step of a segment the next observation is sampled one period later (or just before the next
 episode starts, whichever is first) with the same tolerance rule.
+
+Grid steps (`step_source: grid`) sit at t0 + k * period from the first command t0; where the
+commands pause for longer than the gap the grid stops after the last window holding a command and
+starts again at the next command (its phase may have moved; the segment ends there). A grid step at
+t covers [t, t + period): its action is the command in force at t (`latest`: the newest stamped at
+or before t, no older than the command topic's max_age), or the mean or the sum of the commands
+stamped in [t, t + period) (`mean`, `sum`: a command stream faster than the control rate). Such a
+step is only queued once a command stamped at or after t + period has arrived (or at a pause, or at
+the end of input), so its window is complete when it resolves.
 """
 
 from __future__ import annotations
 
 import math
 from array import array
-from bisect import bisect_right, insort
+from bisect import bisect_left, bisect_right, insort
 from collections import deque
 from dataclasses import dataclass, field
 
@@ -89,6 +98,8 @@ class AlignConfig:
     max_age_ns: list[int] | None = None  # per observation topic (in `topics` order); None: tolerance_ns
     episode_held: bool = False  # the episode index is published once per episode (held until it changes)
     gap_ns: int | None = None  # steps further apart than this split a segment; None: period + tolerance
+    command_aggregate: str = "latest"  # grid: the command in force at t ("latest"), or "mean" / "sum" over [t, t + period)
+    command_max_age_ns: int | None = None  # grid + latest: how old the command in force may be; None: tolerance_ns
 
 
 @dataclass(slots=True)
@@ -138,7 +149,15 @@ class StepAligner:
         self.episode_changes: deque[tuple[int, float]] = deque()
         self.max_age = list(config.max_age_ns) if config.max_age_ns is not None else \
             [config.tolerance_ns] * len(self.features)
-        self._oldest_needed = max([config.tolerance_ns, *self.max_age])
+        self.command_max_age = config.command_max_age_ns if config.command_max_age_ns is not None \
+            else config.tolerance_ns
+        self._oldest_needed = max([config.tolerance_ns, self.command_max_age, *self.max_age])
+        if config.command_aggregate not in ("latest", "mean", "sum"):
+            raise ValueError(f"command_aggregate must be latest, mean or sum, got {config.command_aggregate!r}")
+        if config.command_aggregate != "latest" and config.step_source != "grid":
+            raise ValueError("command_aggregate mean/sum needs step_source grid")
+        self._window = config.command_aggregate != "latest"  # grid steps aggregate over [t, t + period)
+        self._mean = config.command_aggregate == "mean"
         self.gap_ns = config.gap_ns if config.gap_ns is not None else config.period_ns + config.tolerance_ns
         # Synchronisation figures per observation topic, over the steps: the age of the held sample
         # (ns) and how often a step held the same sample as the step before (a slower topic).
@@ -160,6 +179,7 @@ class StepAligner:
         self.last_t: int | None = None  # stamp of the last resolved step
         self.last_episode: float | None = None
         self.late_commands = 0
+        self.fast_steps = 0  # step_source command: steps less than half a period after the previous one
         self.duplicate_commands = 0
         self.grid_next: int | None = None
         self.steps = 0
@@ -183,12 +203,7 @@ class StepAligner:
 
     def add_command(self, stamp: int, log: int, value: Values) -> None:
         if self.cfg.step_source == "grid":
-            self.command.add(stamp, log, value)
-            if self.grid_next is None:
-                self.grid_next = stamp
-            while self.grid_next <= stamp:
-                self.pending.append(_Pending(self.grid_next, log, None))
-                self.grid_next += self.cfg.period_ns
+            self._grid_command(stamp, log, value)
         else:
             if self.last_t is not None and stamp <= self.last_t:
                 self.late_commands += 1  # its step was already resolved: cannot be placed
@@ -203,8 +218,39 @@ class StepAligner:
             else:
                 self.pending.append(_Pending(stamp, log, value))
 
+    def _grid_command(self, stamp: int, log: int, value: Values) -> None:
+        """A command of a grid-stepped stream: queue the grid steps it completes."""
+        buf = self.command
+        newest = buf.latest
+        period = self.cfg.period_ns
+        if self.grid_next is None:
+            self.grid_next = stamp  # the grid's phase: the first command
+        elif stamp > newest and stamp - newest > self.gap_ns:
+            # The commands paused (a reset, an outage): no steps in the pause. The old grid ends with
+            # the last window holding a command; the next starts at this command, in its phase.
+            self._queue_grid(newest, log)
+            self.grid_next = stamp
+        elif self._window and self.last_t is not None and stamp < self.last_t + period:
+            self.late_commands += 1  # its step's window was already resolved: cannot be counted in
+        buf.add(stamp, log, value)
+        # A window [t, t + period) is complete once a command stamped at or after its end is in.
+        self._queue_grid(stamp - period if self._window else stamp, log)
+
+    def _queue_grid(self, until: int, log: int) -> None:
+        """Queue the grid steps stamped at or before `until`."""
+        t = self.grid_next
+        assert t is not None
+        period = self.cfg.period_ns
+        pending = self.pending
+        while t <= until:
+            pending.append(_Pending(t, log, None))
+            t += period
+        self.grid_next = t
+
     def finish(self) -> None:
         """End of input: resolve what is pending and close the last segment."""
+        if self.grid_next is not None:  # the last windows holding a command
+            self._queue_grid(self.command.latest, self.log_now)
         while self.pending:
             self._resolve(self.pending.popleft())
         if self.last_t is not None:
@@ -312,15 +358,20 @@ class StepAligner:
             new_segment = True
         obs, obs_problem = self._sample_obs(t, since=None)
         if cfg.step_source == "grid":
-            j = self.command.at_or_before(t)
-            if j < 0:
-                action, action_problem = None, "missing:command"
-            elif t - self.command.stamps[j] > cfg.tolerance_ns:
-                action, action_problem = None, "stale:command"
+            if self._window:
+                action, action_problem = self._window_action(t)
             else:
-                action, action_problem = self.command.values[j], None
+                j = self.command.at_or_before(t)
+                if j < 0:
+                    action, action_problem = None, "missing:command"
+                elif t - self.command.stamps[j] > self.command_max_age:
+                    action, action_problem = None, "stale:command"
+                else:
+                    action, action_problem = self.command.values[j], None
         else:
             action, action_problem = p.action, None
+            if self.last_t is not None and 2 * (t - self.last_t) < cfg.period_ns:
+                self.fast_steps += 1  # commands faster than the control rate (the converter warns)
         # NaN/inf commands are caught with the bounds check in TransitionLabeler (one pass).
         reward = (
             self._reward_in(self.last_t, t)
@@ -338,6 +389,22 @@ class StepAligner:
         self.last_episode = episode
         if self.steps % PRUNE_EVERY == 0:
             self._prune(t)
+
+    def _window_action(self, t: int) -> tuple[Values | None, str | None]:
+        """The mean or sum of the commands stamped in [t, t + period), summed in stamp order."""
+        buf = self.command
+        stamps = buf.stamps
+        lo = bisect_left(stamps, t, buf.head)
+        hi = bisect_left(stamps, t + self.cfg.period_ns, lo)
+        if lo == hi:
+            return None, "missing:command"
+        if hi - lo == 1:
+            return buf.values[lo], None
+        total = [sum(column) for column in zip(*buf.values[lo:hi])]
+        if self._mean:
+            n = hi - lo
+            return tuple([x / n for x in total]), None
+        return tuple(total), None
 
     def _prune(self, t: int) -> None:
         keep = t - self._oldest_needed - 1

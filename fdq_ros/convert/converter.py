@@ -196,6 +196,8 @@ def _align_config(spec: TaskSpec, settle_s: float) -> AlignConfig:
         max_age_ns=[round(spec.timing(topic).max_age_s * 1e9) for topic in spec.observation_layout],
         episode_held=spec.episode_held,
         gap_ns=round(spec.alignment.gap_s * 1e9) if spec.alignment.gap_s is not None else None,
+        command_aggregate=spec.command.aggregate,
+        command_max_age_ns=round(spec.timing(spec.command.topic).max_age_s * 1e9),
     )
 
 
@@ -426,6 +428,12 @@ def _convert_one(  # one bag through reader -> aligner -> labeler -> writer; ret
     bag_report.out_of_order = aligner.out_of_order_counts()
     bag_report.sync = aligner.sync_figures()
     bag_report.late_commands = aligner.late_commands
+    if aligner.fast_steps * 10 > aligner.steps:
+        bag_report.warnings.append(
+            f"{task.command.topic}: {aligner.fast_steps} of {aligner.steps} commands came less than half a "
+            f"control period after the previous one: the stream is faster than control_rate_hz "
+            f"({task.control_rate_hz:g} Hz) and each of its commands became a step; set alignment.step_source: "
+            "grid and command.aggregate (latest, mean or sum; docs/task_spec.md)")
     bag_report.duplicate_commands = aligner.duplicate_commands
     bag_report.steps = aligner.steps
     bag_report.gaps = aligner.gaps

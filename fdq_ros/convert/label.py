@@ -165,7 +165,13 @@ class TransitionLabeler:
         )
 
     def _within_bounds(self, action: Values) -> bool:
-        """False for out-of-bounds or non-finite values."""
+        """False for out-of-bounds or non-finite values.
+
+        `action` is the step's action at the control rate: with `command.aggregate` mean or sum the
+        aggregate, never its sub-commands. The bounds are those of what the policy outputs per step,
+        so a sum of in-bounds deltas beyond them is clipped (and counted) like any other command: the
+        policy could not have output more. Many clipped steps mean the bounds are too tight for the
+        control rate (n deltas within +-b sum to up to +-n*b)."""
         if not math.isfinite(sum(action)):
             return False
         if self._uniform is not None:

@@ -58,6 +58,7 @@ _NUMERIC_BASE_TYPES = {
 _PATH_STEP = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)(?:\[(\d+)\])?$")
 _STAMP_MODES = ("header", "log")
 _STEP_SOURCES = ("command", "grid")
+_AGGREGATES = ("latest", "mean", "sum")
 _REWARD_SOURCES = ("topic", "success")
 
 
@@ -183,15 +184,20 @@ class TopicLayout:
 
 @dataclass(frozen=True, eq=False)
 class CommandSpec:
-    """The action: one stamped message per control step, bounds per axis."""
+    """The action: one stamped message per control step (or a faster stream aggregated over each
+    step, `aggregate`), bounds per axis (of the action at the control rate)."""
 
-    topic: str
-    type: str
-    fields: tuple[str, ...]
-    names: tuple[str, ...] | None
-    low: np.ndarray
-    high: np.ndarray
-    safe_command: np.ndarray
+    topic: str  # the command topic
+    type: str  # its message type
+    fields: tuple[str, ...]  # field paths, one per action axis
+    names: tuple[str, ...] | None  # expected msg.name[i] per axis, if the type has names
+    low: np.ndarray  # per-axis lower bound of the action the policy outputs at the control rate
+    high: np.ndarray  # per-axis upper bound (same)
+    safe_command: np.ndarray  # what the policy node sends when it cannot trust its input
+    # How the commands of one control step become its action: `latest` (the command in force at the
+    # step), `mean` (of the commands stamped in [t, t + period): absolute commands faster than the
+    # control rate) or `sum` (of those: delta commands); mean and sum need alignment.step_source grid.
+    aggregate: str = "latest"
 
     @property
     def dim(self) -> int:
@@ -200,7 +206,8 @@ class CommandSpec:
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, CommandSpec):
             return NotImplemented
-        return (self.topic, self.type, self.fields, self.names) == (other.topic, other.type, other.fields, other.names) \
+        return (self.topic, self.type, self.fields, self.names, self.aggregate) == \
+            (other.topic, other.type, other.fields, other.names, other.aggregate) \
             and all(np.array_equal(a, b) for a, b in ((self.low, other.low), (self.high, other.high),
                                                        (self.safe_command, other.safe_command)))
 
@@ -345,6 +352,8 @@ class TaskSpec:
                         self.command.low.tolist(), self.command.high.tolist()],
             "control_rate_hz": self.control_rate_hz,
         }
+        if self.command.aggregate != "latest":  # a mean and a sum of one stream are different actions
+            contract["command_aggregate"] = self.command.aggregate
         return hashlib.sha256(json.dumps(contract, sort_keys=True).encode()).hexdigest()
 
 
@@ -617,6 +626,9 @@ def parse_task_spec(data: Any, source: str = "<dict>") -> TaskSpec:
         features.append(FeatureSpec(fname, topic, msgtype, tuple(fields), _names_for(ctx, f, fields, entry)))
 
     c = ctx.get(data, "command", "", dict)
+    extra = set(c) - {"topic", "type", "fields", "names", "dim", "low", "high", "safe_command", "aggregate"}
+    if extra:
+        raise ctx.fail("command", f"unknown key(s) {sorted(extra)}", "remove them (see docs/task_spec.md)")
     ctopic = ctx.topic(ctx.get(c, "topic", "command", str), "command.topic")
     ctype = ctx.msgtype(ctx.get(c, "type", "command", str), "command.type")
     if ctopic in {f.topic for f in features}:
@@ -639,7 +651,15 @@ def parse_task_spec(data: Any, source: str = "<dict>") -> TaskSpec:
     if np.any(safe < low) or np.any(safe > high):
         raise ctx.fail("command.safe_command", f"{safe.tolist()} is outside [low, high]",
                        "pick a safe command within the bounds")
-    command = CommandSpec(ctopic, ctype, tuple(cfields), _names_for(ctx, c, cfields, "command"), low, high, safe)
+    aggregate = ctx.get(c, "aggregate", "command", str, "latest")
+    if aggregate not in _AGGREGATES:
+        raise ctx.fail("command.aggregate", f"is {aggregate!r}", f"use one of {_AGGREGATES}")
+    if aggregate != "latest" and alignment.step_source != "grid":
+        raise ctx.fail("command.aggregate", f"{aggregate} needs alignment.step_source: grid (with "
+                       f"step_source: {alignment.step_source} every command is a step of its own)",
+                       "set alignment.step_source: grid, or command.aggregate: latest")
+    command = CommandSpec(ctopic, ctype, tuple(cfields), _names_for(ctx, c, cfields, "command"), low, high, safe,
+                          aggregate)
 
     r = ctx.get(data, "reward", "", dict)
     rsource = ctx.get(r, "source", "reward", str, "topic")
