@@ -50,7 +50,8 @@ The 20 Hz action a_k of tick k (what moves the model over [t_k, t_k+1), and the 
 each logged like the 20 Hz command): with `command_kind='absolute'` they scatter around a_k in
 +e/-e pairs (the last one is a_k itself for odd n), staying in [-1, 1], so their **mean** is a_k;
 with `command_kind='delta'` they are parts of a_k (about a_k / n each, plus noise) whose **sum** is
-a_k. Exactly, not within rounding: the actions and the sub-commands are then multiples of
+a_k; a list of 7 kinds mixes them per axis (a teleop device: delta arm axes, an absolute gripper
+button). Exactly, not within rounding: the actions and the sub-commands are then multiples of
 QUANTUM = 2**-20 (the controller's output is rounded to it), so every partial sum in stamp order is
 exact in float64 and n * a_k / n is a_k; float32 holds them exactly too. The sub-commands take
 their own generator, so the other topics' timing is drawn as without the option (the rounded
@@ -286,7 +287,7 @@ class EpisodeTruth:
     dropped: dict[str, list[int]] = field(default_factory=dict)  # topic -> stamps not published
     # (commands, n, 7): the n sub-commands sent for each action (command_rate_hz); None: one per tick
     commands: np.ndarray | None = field(repr=False, default=None)
-    command_kind: str = "absolute"  # how `commands` make an action: absolute (mean) or delta (sum)
+    command_kind: str | tuple[str, ...] = "absolute"  # how `commands` make an action: absolute (mean), delta (sum), per axis
 
     @property
     def steps(self) -> int:
@@ -412,19 +413,24 @@ def _state_at(states: list[_State], actions: list[np.ndarray], ticks: np.ndarray
     return _advance(states[k], action, (t - int(ticks[k])) / 1e9)
 
 
-def _split_action(a: np.ndarray, n: int, kind: str, rng: np.random.Generator) -> np.ndarray:
-    """(n, 7) sub-commands whose mean (`absolute`) or sum (`delta`) is exactly `a`, a multiple of
-    QUANTUM: every value is one too, so the float64 sums in stamp order are exact."""
-    if kind == "absolute":  # pairs a + e, a - e (and a itself for odd n), within [-1, 1]
+def _split_action(a: np.ndarray, n: int, kind: str | tuple[str, ...], rng: np.random.Generator) -> np.ndarray:
+    """(n, 7) sub-commands whose mean (`absolute`) or sum (`delta`) is exactly `a` (per axis for a
+    tuple of kinds), a multiple of QUANTUM: every value is one too, so the float64 sums in stamp
+    order are exact."""
+    kinds = [kind] * a.size if isinstance(kind, str) else list(kind)
+    out = {}
+    if "absolute" in kinds:  # pairs a + e, a - e (and a itself for odd n), within [-1, 1]
         subs = np.repeat(a[None, :], n, axis=0)
         room = 1.0 - np.abs(a)
         for j in range(0, n - 1, 2):
             e = np.floor(rng.uniform(0.0, 1.0, a.shape) * room / QUANTUM) * QUANTUM
             subs[j] += e
             subs[j + 1] -= e
-        return subs
-    parts = np.round((a / n + rng.normal(0.0, 0.02, (n - 1, a.size))) / QUANTUM) * QUANTUM
-    return np.vstack([parts, a - parts.sum(axis=0)])
+        out["absolute"] = subs
+    if "delta" in kinds:
+        parts = np.round((a / n + rng.normal(0.0, 0.02, (n - 1, a.size))) / QUANTUM) * QUANTUM
+        out["delta"] = np.vstack([parts, a - parts.sum(axis=0)])
+    return np.stack([out[k][:, i] for i, k in enumerate(kinds)], axis=1)
 
 
 def _jitter(rng: np.random.Generator, sigma: int) -> int:
@@ -624,7 +630,7 @@ def write_robot_bag(
     first_episode_id: int = 0,
     sensor_lead_s: float = 0.0,
     command_rate_hz: float | None = None,
-    command_kind: str = "absolute",
+    command_kind: str | Sequence[str] = "absolute",
 ) -> GroundTruth:
     """Write a real-cell-like recording (module docstring) and return its ground truth.
 
@@ -637,7 +643,7 @@ def write_robot_bag(
     the first tick on (then the first steps of an episode have no fresh camera frame yet).
     command_rate_hz: send each tick's action as command_rate_hz / 20 sub-commands (a multiple of
     20 Hz) whose mean (`command_kind='absolute'`) or sum (`'delta'`) is exactly the action (module
-    docstring); None or 20: one command per tick.
+    docstring; a list of 7 kinds: per axis); None or 20: one command per tick.
     """
     if layout not in ("single", "per_episode"):
         raise ValueError(f"layout must be 'single' or 'per_episode', got {layout!r}")
@@ -645,8 +651,10 @@ def write_robot_bag(
     outcomes = list(outcomes) if outcomes is not None else [i % 3 != 2 for i in range(episodes)]
     if len(outcomes) != episodes:
         raise ValueError(f"{len(outcomes)} outcomes for {episodes} episodes")
-    if command_kind not in ("absolute", "delta"):
-        raise ValueError(f"command_kind must be 'absolute' or 'delta', got {command_kind!r}")
+    kinds = [command_kind] if isinstance(command_kind, str) else list(command_kind)
+    if not set(kinds) <= {"absolute", "delta"} or len(kinds) not in (1, len(COMMAND_NAMES)):
+        raise ValueError(f"command_kind must be 'absolute', 'delta' or one of them per axis, got {command_kind!r}")
+    command_kind = command_kind if isinstance(command_kind, str) else tuple(command_kind)
     n_sub = 1 if command_rate_hz is None else int(round(command_rate_hz / RATE_HZ))
     if command_rate_hz is not None and (n_sub < 1 or abs(n_sub * RATE_HZ - command_rate_hz) > 1e-9):
         raise ValueError(f"command_rate_hz must be a multiple of {RATE_HZ:g} Hz, got {command_rate_hz}")

@@ -82,19 +82,23 @@ def expected_observation(ep: rb.EpisodeTruth, k: int) -> np.ndarray:
     return np.concatenate(cols).astype(np.float32)
 
 
+TELEOP = ("delta",) * 6 + ("absolute",)  # a teleop device: arm deltas, an absolute gripper button
+
+
 @pytest.fixture(scope="module")
 def bags(tmp_path_factory):
-    """The same cell, its 20 Hz actions sent at 100 Hz: absolute commands (mean) and deltas (sum)."""
+    """The same cell, its 20 Hz actions sent at 100 Hz: absolute commands (mean), deltas (sum), and
+    both (arm deltas, absolute gripper)."""
     d = tmp_path_factory.mktemp("teleop")
-    return {kind: rb.write_robot_bag(d / kind, episodes=12, seed=3, sensor_lead_s=0.2, command_rate_hz=100,
+    return {kind: rb.write_robot_bag(d / (kind if isinstance(kind, str) else "teleop"), episodes=12, seed=3, sensor_lead_s=0.2, command_rate_hz=100,
                                      command_kind=kind)
-            for kind in ("absolute", "delta")}
+            for kind in ("absolute", "delta", TELEOP)}
 
 
 # -- the bags ----------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("kind", ["absolute", "delta"])
+@pytest.mark.parametrize("kind", ["absolute", "delta", TELEOP])
 def test_the_bag_sends_five_sub_commands_per_tick_that_aggregate_to_the_action_exactly(bags, kind):
     gt = bags[kind]
     msgs = gt.messages("/cmd")
@@ -108,12 +112,12 @@ def test_the_bag_sends_five_sub_commands_per_tick_that_aggregate_to_the_action_e
         total = sub[:, 0]
         for j in range(1, 5):  # in stamp order, as the converter sums
             total = total + sub[:, j]
-        aggregate = total / 5 if kind == "absolute" else total
+        kinds = [kind] * 7 if isinstance(kind, str) else kind
+        aggregate = np.where(np.array(kinds) == "absolute", total / 5, total)
         np.testing.assert_array_equal(aggregate, ep.actions)  # exactly, not within rounding
         np.testing.assert_array_equal(ep.actions.astype(np.float32), ep.actions)  # float32 holds it
         assert not np.array_equal(sub[:, 0], ep.actions)  # the first sub-command is not the action
-        if kind == "absolute":
-            assert np.abs(sub).max() <= 1.0
+        assert np.abs(sub[:, :, np.array(kinds) == "absolute"]).max(initial=0.0) <= 1.0
 
 
 def test_a_20_hz_command_rate_writes_the_default_bytes_and_bad_rates_are_refused(tmp_path):
@@ -130,6 +134,7 @@ def test_a_20_hz_command_rate_writes_the_default_bytes_and_bad_rates_are_refused
 
 
 @pytest.mark.parametrize(("kind", "aggregate"), [("absolute", "mean"), ("delta", "sum"),
+                                                 (TELEOP, ["sum"] * 6 + ["mean"]),
                                                  ("absolute", "latest"), ("delta", "latest")])
 def test_converted_actions_equal_the_truths_aggregated_actions(bags, tmp_path, kind, aggregate):
     gt = bags[kind]
@@ -236,6 +241,9 @@ def test_a_command_for_a_resolved_window_is_counted_late_and_changes_no_step():
     (dict(aggregate="sum", step_source="command"), "set alignment.step_source: grid, or command.aggregate: latest"),
     (dict(aggregate="median"), "command.aggregate: is 'median' -> use one of ('latest', 'mean', 'sum')"),
     (dict(aggregate=None, agregate="mean"), "command: unknown key(s) ['agregate']"),
+    (dict(aggregate=["sum"] * 6), "command.aggregate: has 6 entries but the command has 7 fields"),
+    (dict(aggregate=["sum"] * 6 + ["latest"]), "mixes latest with mean / sum"),
+    (dict(aggregate=["sum"] * 6 + ["mean"], step_source="command"), "mean / sum needs alignment.step_source: grid"),
 ])
 def test_bad_aggregations_are_refused_in_one_line(change, message):
     with pytest.raises(TaskSpecError) as err:
@@ -246,6 +254,9 @@ def test_bad_aggregations_are_refused_in_one_line(change, message):
 
 def test_the_aggregate_is_part_of_the_contract():
     prints = {a: spec(a).fingerprint() for a in ("latest", "mean", "sum")}
-    assert len(set(prints.values())) == 3
+    prints["per axis"] = spec(["sum"] * 6 + ["mean"]).fingerprint()
+    assert len(set(prints.values())) == 4
     assert spec(None).fingerprint() == prints["latest"]  # specs without the key keep their fingerprint
     assert spec(None).command.aggregate == "latest" and spec("sum").command.aggregate == "sum"
+    assert spec(["mean"] * 7) == spec("mean")  # one mode for every axis is that mode
+    assert spec(["sum"] * 6 + ["mean"]).command.aggregate == ("sum",) * 6 + ("mean",)

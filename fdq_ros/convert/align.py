@@ -31,6 +31,7 @@ import math
 from array import array
 from bisect import bisect_left, bisect_right, insort
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 Values = tuple[float, ...]
@@ -98,7 +99,9 @@ class AlignConfig:
     max_age_ns: list[int] | None = None  # per observation topic (in `topics` order); None: tolerance_ns
     episode_held: bool = False  # the episode index is published once per episode (held until it changes)
     gap_ns: int | None = None  # steps further apart than this split a segment; None: period + tolerance
-    command_aggregate: str = "latest"  # grid: the command in force at t ("latest"), or "mean" / "sum" over [t, t + period)
+    # grid: the command in force at t ("latest"), or "mean" / "sum" over [t, t + period), or one of
+    # those two per axis
+    command_aggregate: str | Sequence[str] = "latest"
     command_max_age_ns: int | None = None  # grid + latest: how old the command in force may be; None: tolerance_ns
 
 
@@ -152,12 +155,16 @@ class StepAligner:
         self.command_max_age = config.command_max_age_ns if config.command_max_age_ns is not None \
             else config.tolerance_ns
         self._oldest_needed = max([config.tolerance_ns, self.command_max_age, *self.max_age])
-        if config.command_aggregate not in ("latest", "mean", "sum"):
-            raise ValueError(f"command_aggregate must be latest, mean or sum, got {config.command_aggregate!r}")
-        if config.command_aggregate != "latest" and config.step_source != "grid":
+        agg = config.command_aggregate
+        modes = (agg,) if isinstance(agg, str) else tuple(agg)
+        if not set(modes) <= {"latest", "mean", "sum"} or (len(modes) > 1 and "latest" in modes):
+            raise ValueError(f"command_aggregate must be latest, mean, sum or mean/sum per axis, got {agg!r}")
+        self._window = modes != ("latest",)  # grid steps aggregate over [t, t + period)
+        if self._window and config.step_source != "grid":
             raise ValueError("command_aggregate mean/sum needs step_source grid")
-        self._window = config.command_aggregate != "latest"  # grid steps aggregate over [t, t + period)
-        self._mean = config.command_aggregate == "mean"
+        # which axes are divided by the count: None (all summed), True (all), or per axis
+        self._mean: bool | tuple[bool, ...] | None = (
+            None if set(modes) == {"sum"} else True if set(modes) == {"mean"} else tuple(m == "mean" for m in modes))
         self.gap_ns = config.gap_ns if config.gap_ns is not None else config.period_ns + config.tolerance_ns
         # Synchronisation figures per observation topic, over the steps: the age of the held sample
         # (ns) and how often a step held the same sample as the step before (a slower topic).
@@ -400,11 +407,14 @@ class StepAligner:
             return None, "missing:command"
         if hi - lo == 1:
             return buf.values[lo], None
-        total = [sum(column) for column in zip(*buf.values[lo:hi])]
-        if self._mean:
-            n = hi - lo
+        total = [sum(column) for column in zip(*buf.values[lo:hi], strict=True)]
+        mean = self._mean
+        if mean is None:
+            return tuple(total), None
+        n = hi - lo
+        if mean is True:
             return tuple([x / n for x in total]), None
-        return tuple(total), None
+        return tuple([x / n if m else x for x, m in zip(total, mean, strict=True)]), None
 
     def _prune(self, t: int) -> None:
         keep = t - self._oldest_needed - 1

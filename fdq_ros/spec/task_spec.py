@@ -196,8 +196,9 @@ class CommandSpec:
     safe_command: np.ndarray  # what the policy node sends when it cannot trust its input
     # How the commands of one control step become its action: `latest` (the command in force at the
     # step), `mean` (of the commands stamped in [t, t + period): absolute commands faster than the
-    # control rate) or `sum` (of those: delta commands); mean and sum need alignment.step_source grid.
-    aggregate: str = "latest"
+    # control rate) or `sum` (of those: delta commands), or one of mean / sum per axis (a tuple: delta
+    # arm axes with an absolute gripper); mean and sum need alignment.step_source grid.
+    aggregate: str | tuple[str, ...] = "latest"
 
     @property
     def dim(self) -> int:
@@ -353,7 +354,7 @@ class TaskSpec:
             "control_rate_hz": self.control_rate_hz,
         }
         if self.command.aggregate != "latest":  # a mean and a sum of one stream are different actions
-            contract["command_aggregate"] = self.command.aggregate
+            contract["command_aggregate"] = self.command.aggregate  # a tuple: a list in the JSON
         return hashlib.sha256(json.dumps(contract, sort_keys=True).encode()).hexdigest()
 
 
@@ -528,6 +529,22 @@ def _names_for(ctx: _Ctx, d: dict, fields: list[str], entry: str) -> tuple[str, 
     return tuple(names)
 
 
+def _aggregate(ctx: _Ctx, value: str | list, dim: int) -> str | tuple[str, ...]:
+    """`command.aggregate`: one mode for the whole command, or mean / sum per axis (a list of `dim`)."""
+    modes = [value] if isinstance(value, str) else value
+    if isinstance(value, list) and len(value) != dim:
+        raise ctx.fail("command.aggregate", f"has {len(value)} entries but the command has {dim} fields",
+                       f"give one of {_AGGREGATES}, or one of mean / sum per field")
+    for m in modes:
+        if m not in _AGGREGATES:
+            raise ctx.fail("command.aggregate", f"is {m!r}", f"use one of {_AGGREGATES}")
+    if len(set(modes)) > 1 and "latest" in modes:
+        raise ctx.fail("command.aggregate", f"{modes} mixes latest with mean / sum: latest takes a whole command "
+                       "(the one in force at the step)", "per axis give mean or sum (e.g. sum for delta axes, "
+                       "mean for an absolute gripper)")
+    return modes[0] if len(set(modes)) == 1 else tuple(modes)
+
+
 def _signal(ctx: _Ctx, d: Any, entry: str) -> SignalSpec:
     topic = ctx.topic(ctx.get(d, "topic", entry, str), f"{entry}.topic")
     msgtype = ctx.msgtype(ctx.get(d, "type", entry, str), f"{entry}.type")
@@ -651,13 +668,11 @@ def parse_task_spec(data: Any, source: str = "<dict>") -> TaskSpec:
     if np.any(safe < low) or np.any(safe > high):
         raise ctx.fail("command.safe_command", f"{safe.tolist()} is outside [low, high]",
                        "pick a safe command within the bounds")
-    aggregate = ctx.get(c, "aggregate", "command", str, "latest")
-    if aggregate not in _AGGREGATES:
-        raise ctx.fail("command.aggregate", f"is {aggregate!r}", f"use one of {_AGGREGATES}")
+    aggregate = _aggregate(ctx, ctx.get(c, "aggregate", "command", (str, list), "latest"), cdim)
     if aggregate != "latest" and alignment.step_source != "grid":
-        raise ctx.fail("command.aggregate", f"{aggregate} needs alignment.step_source: grid (with "
-                       f"step_source: {alignment.step_source} every command is a step of its own)",
-                       "set alignment.step_source: grid, or command.aggregate: latest")
+        raise ctx.fail("command.aggregate", f"{aggregate if isinstance(aggregate, str) else 'mean / sum'} needs "
+                       f"alignment.step_source: grid (with step_source: {alignment.step_source} every command "
+                       "is a step of its own)", "set alignment.step_source: grid, or command.aggregate: latest")
     command = CommandSpec(ctopic, ctype, tuple(cfields), _names_for(ctx, c, cfields, "command"), low, high, safe,
                           aggregate)
 
