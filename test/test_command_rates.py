@@ -154,6 +154,15 @@ def test_converted_actions_equal_the_truths_aggregated_actions(bags, tmp_path, k
     assert report.steps == steps  # the grid makes no steps in the resets between episodes
 
 
+def test_one_sqlite3_bag_per_episode_sums_the_same(tmp_path):
+    gt = rb.write_robot_bag(tmp_path / "eps", episodes=4, seed=11, layout="per_episode", storage="sqlite3",
+                            sensor_lead_s=0.2, command_rate_hz=100, command_kind="delta")
+    report, data = convert(gt, spec("sum"), tmp_path / "out.hdf5")
+    assert report.kept == sum(ep.steps for ep in gt.episodes), report.format()
+    want = np.array([ep.actions[k] for ep, k in located(gt, data)], dtype=np.float32)
+    np.testing.assert_array_equal(data["actions"], want)
+
+
 def test_the_grid_restarts_in_each_episodes_phase(tmp_path):
     # resets of 3.025 s: every episode's ticks sit half a period off the previous episode's grid
     gt = rb.write_robot_bag(tmp_path / "phase", episodes=6, seed=5, sensor_lead_s=0.2, command_rate_hz=100,
