@@ -412,9 +412,9 @@ class StepAligner:
         if mean is None:
             return tuple(total), None
         n = hi - lo
-        if mean is True:
-            return tuple([x / n for x in total]), None
-        return tuple([x / n if m else x for x, m in zip(total, mean, strict=True)]), None
+        if isinstance(mean, tuple):
+            return tuple([x / n if m else x for x, m in zip(total, mean, strict=True)]), None
+        return tuple([x / n for x in total]), None
 
     def _prune(self, t: int) -> None:
         keep = t - self._oldest_needed - 1
