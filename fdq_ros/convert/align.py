@@ -232,13 +232,13 @@ class StepAligner:
         period = self.cfg.period_ns
         if self.grid_next is None:
             self.grid_next = stamp  # the grid's phase: the first command
-        elif stamp > newest and stamp - newest > self.gap_ns:
+        elif stamp - newest > self.gap_ns:
             # The commands paused (a reset, an outage): no steps in the pause. The old grid ends with
             # the last window holding a command; the next starts at this command, in its phase.
             self._queue_grid(newest, log)
             self.grid_next = stamp
         elif self._window and self.last_t is not None and stamp < self.last_t + period:
-            self.late_commands += 1  # its step's window was already resolved: cannot be counted in
+            self.late_commands += 1  # its step's window was already resolved: it is left out
         buf.add(stamp, log, value)
         # A window [t, t + period) is complete once a command stamped at or after its end is in.
         self._queue_grid(stamp - period if self._window else stamp, log)
