@@ -7,7 +7,7 @@ import json
 import signal
 import sys
 from collections.abc import Sequence
-from pathlib import Path
+from types import FrameType
 from typing import Any
 
 import numpy as np
@@ -16,10 +16,12 @@ import yaml
 
 from fdq_core.algos import ALGORITHMS
 from fdq_core.algos.base import DYNAMICS_TARGETS
+from fdq_core.atomic import atomic_write_text
 from fdq_core.config_cli import add_config_arguments, config_from_args
 from fdq_core.data.dataset import DatasetError, Normalizer
 from fdq_core.data.hdf5 import read_hdf5
 from fdq_core.metrics import feature_rank
+from fdq_core.shutdown import exit_status, interrupt_on_signals, interrupted, raise_interrupt
 from fdq_core.training import ACTOR_LR_SCHEDULES, CheckpointError, TrainConfig, Trainer, load_run
 
 EVALUATORS = ("none", "pendulum")
@@ -76,21 +78,20 @@ def train_main(argv: Sequence[str] | None = None) -> int:
                    help="frozen-trunk variant (App. G): after pretraining, train only the linear Q head")
     p.add_argument("--dynamics-target", choices=DYNAMICS_TARGETS, help="what pretraining predicts: s' or s' - s")
     args = p.parse_args(argv)
-    # One shutdown rule (as fdq-evaluate): SIGINT and SIGTERM stop cleanly, exit status 128 + the
-    # signal's number. While loading, nothing is written yet: stop at once. While training: save a
-    # checkpoint and stop; a rerun of the same command resumes.
+    # The shutdown rule (fdq_core.shutdown), with one difference: while training, a signal asks for a
+    # checkpoint and a stop instead of raising, so a rerun of the same command resumes. While
+    # loading nothing is written yet: stop at once.
     trainer: Trainer | None = None
     received: list[int] = []
 
-    def stop(signum, _frame):
+    def stop(signum: int, frame: FrameType | None) -> None:
         received.append(signum)
         if trainer is None:
-            raise KeyboardInterrupt(signal.Signals(signum).name)
+            raise_interrupt(signum, frame)
         print(f"\nfdq-train: {signal.Signals(signum).name}: saving a checkpoint and stopping", file=sys.stderr)
         trainer.request_stop()
 
-    previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
+    with interrupt_on_signals(stop):
         try:
             dataset = read_hdf5(args.dataset)
             config = config_from_args(TrainConfig, args,
@@ -102,21 +103,18 @@ def train_main(argv: Sequence[str] | None = None) -> int:
         except (DatasetError, ValueError, TypeError) as e:
             print(f"fdq-train: error: {e}", file=sys.stderr)
             return 2
-        except KeyboardInterrupt:
-            name = signal.Signals(received[-1]).name if received else "SIGINT"
-            print(f"fdq-train: {name} while loading; nothing written", file=sys.stderr)
-            return 128 + (received[-1] if received else signal.SIGINT)
+        except KeyboardInterrupt as exc:
+            return interrupted("fdq-train", exc, "nothing written")
         try:
             result = trainer.run()
         except CheckpointError as e:
             print(f"fdq-train: error: {e}", file=sys.stderr)
             return 2
-    finally:
-        for s, handler in previous.items():
-            signal.signal(s, handler)
     if not result.finished:
-        print(f"fdq-train: stopped at step {result.step}; run the same command again to resume", file=sys.stderr)
-        return 128 + (received[-1] if received else signal.SIGINT)
+        signum = received[-1] if received else signal.SIGINT
+        print(f"fdq-train: interrupted ({signal.Signals(signum).name}); checkpoint at step {result.step} kept: "
+              "run the same command again to resume", file=sys.stderr)
+        return exit_status(signum)
     print(json.dumps({"out": str(result.out_dir), "step": result.step, **result.final_metrics}, indent=2))
     return 0
 
@@ -152,19 +150,22 @@ def rank_main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", help="also write the table as JSON here")
     args = p.parse_args(argv)
-    try:
-        rows = rank_table(args.dataset, args.run, args.samples, args.seed)
-    except (DatasetError, CheckpointError, ValueError) as e:
-        print(f"fdq-rank: error: {e}", file=sys.stderr)
-        return 2
-    header = f"{'run':<40} {'algo':<8} {'pretrain':>8} {'step':>8} {'rank':>6} {'srank':>6} {'max':>5}"
-    print(header)
-    print("-" * len(header))
-    for r in rows:
-        print(f"{r['run'][-40:]:<40} {r['algo']:<8} {r['pretrain_rate']:>8} {r['step']:>8} "
-              f"{r['rank']:>6} {r['srank']:>6} {r['max_rank']:>5}")
-    if args.json:
-        Path(args.json).write_text(json.dumps(rows, indent=2))
+    with interrupt_on_signals():  # the shutdown rule (fdq_core.shutdown); --json is written atomically
+        try:
+            rows = rank_table(args.dataset, args.run, args.samples, args.seed)
+            header = f"{'run':<40} {'algo':<8} {'pretrain':>8} {'step':>8} {'rank':>6} {'srank':>6} {'max':>5}"
+            print(header)
+            print("-" * len(header))
+            for r in rows:
+                print(f"{r['run'][-40:]:<40} {r['algo']:<8} {r['pretrain_rate']:>8} {r['step']:>8} "
+                      f"{r['rank']:>6} {r['srank']:>6} {r['max_rank']:>5}")
+            if args.json:
+                atomic_write_text(args.json, json.dumps(rows, indent=2))
+        except (DatasetError, CheckpointError, ValueError) as e:
+            print(f"fdq-rank: error: {e}", file=sys.stderr)
+            return 2
+        except KeyboardInterrupt as exc:
+            return interrupted("fdq-rank", exc, "nothing written")
     return 0
 
 

@@ -13,13 +13,10 @@ from __future__ import annotations
 
 import argparse
 import sys
-import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from signal import SIGTERM, Signals
-from signal import signal as set_signal_handler
 from typing import Any
 
 import numpy as np
@@ -28,6 +25,7 @@ from fdq_core.atomic import publish, temp_beside
 from fdq_core.data.hdf5 import DatasetWriteError, DatasetWriter
 from fdq_core.errors import FdqError
 from fdq_core.progress import progress_bar
+from fdq_core.shutdown import interrupt_on_signals, interrupted
 from fdq_ros.convert.align import AlignConfig, StepAligner
 from fdq_ros.convert.label import LabelStats, Transition, TransitionLabeler
 from fdq_ros.convert.reader import BagReader, BagReadError
@@ -609,61 +607,51 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _raise_interrupt(signum: int, _frame: object) -> None:
-    raise KeyboardInterrupt(Signals(signum).name)
+def _report_temp(path: str) -> Path:
+    """The report's temp file, made before any work so an unwritable --report-json is refused first."""
+    try:
+        if Path(path).is_dir():
+            raise IsADirectoryError("it is a directory")
+        return temp_beside(path, suffix=".tmp")
+    except OSError as err:
+        raise ConvertError(f"cannot write the report to {path} ({err}); choose another --report-json path") from None
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """fdq-convert. SIGTERM (what `timeout`, systemd and `docker stop` send) stops like Ctrl-C: the
-    dataset's temp file is removed and nothing is published (exit 143, 130 for SIGINT)."""
+    """fdq-convert. SIGINT and SIGTERM follow the shutdown rule (fdq_core.shutdown): the dataset's
+    temp file is removed and nothing is published (exit 130 / 143)."""
     args = build_parser().parse_args(strip_ros_args(sys.argv[1:] if argv is None else argv))
-    try:
-        spec = load_task_spec(args.spec)
-        if args.reward_signal:
-            spec = with_reward_signal(spec, args.reward_signal)
-    except TaskSpecError as err:
-        print(f"fdq-convert: error: {err}", file=sys.stderr)
-        return 2
     report_tmp: Path | None = None
-    if args.report_json:  # refused before any work, and written atomically at the end
-        try:
-            if Path(args.report_json).is_dir():
-                raise IsADirectoryError("it is a directory")
-            report_tmp = temp_beside(args.report_json, suffix=".tmp")
-        except OSError as err:
-            print(f"fdq-convert: error: cannot write the report to {args.report_json} ({err}); "
-                  "choose another --report-json path", file=sys.stderr)
-            return 2
-    main_thread = threading.current_thread() is threading.main_thread()
-    previous = set_signal_handler(SIGTERM, _raise_interrupt) if main_thread else None
     report: ConversionReport | None = None
-    try:
-        report = convert_bags(
-            args.bags, spec, args.out, strict=args.strict, salvage=args.salvage,
-            progress=not args.no_progress, settle_s=args.settle_s,
-        )
-        print(report.format())
-        if report_tmp is not None:
-            try:
-                report_tmp.write_text(report.to_json())
-                publish(report_tmp, args.report_json)
-            except OSError as err:
-                print(f"fdq-convert: error: {args.out} was written, but not its report {args.report_json} "
-                      f"({err})", file=sys.stderr)
-                return 2
-    except ConvertError as err:
-        print(f"fdq-convert: error: {err}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt as err:
-        name = str(err) or "SIGINT"
-        done = f"{args.out} was written, its report was not" if report is not None else "nothing was written"
-        print(f"fdq-convert: interrupted ({name}); {done}", file=sys.stderr)
-        return 143 if name == "SIGTERM" else 130
-    finally:
-        if main_thread and previous is not None:
-            set_signal_handler(SIGTERM, previous)
-        if report_tmp is not None:
-            report_tmp.unlink(missing_ok=True)
+    with interrupt_on_signals():
+        try:
+            spec = load_task_spec(args.spec)
+            if args.reward_signal:
+                spec = with_reward_signal(spec, args.reward_signal)
+            if args.report_json:  # written atomically at the end
+                report_tmp = _report_temp(args.report_json)
+            report = convert_bags(
+                args.bags, spec, args.out, strict=args.strict, salvage=args.salvage,
+                progress=not args.no_progress, settle_s=args.settle_s,
+            )
+            print(report.format())
+            if report_tmp is not None:
+                try:
+                    report_tmp.write_text(report.to_json())
+                    publish(report_tmp, args.report_json)
+                except OSError as err:
+                    print(f"fdq-convert: error: {args.out} was written, but not its report {args.report_json} "
+                          f"({err})", file=sys.stderr)
+                    return 2
+        except (TaskSpecError, ConvertError) as err:
+            print(f"fdq-convert: error: {err}", file=sys.stderr)
+            return 2
+        except KeyboardInterrupt as err:
+            done = f"{args.out} was written, its report was not" if report is not None else "nothing was written"
+            return interrupted("fdq-convert", err, done)
+        finally:
+            if report_tmp is not None:
+                report_tmp.unlink(missing_ok=True)
     return 0
 
 

@@ -51,6 +51,7 @@ from typing import Any
 import numpy as np
 
 from fdq_core.errors import FdqError
+from fdq_core.shutdown import interrupt_on_signals, interrupted
 from fdq_ros.convert.reader import BagReader, BagReadError
 from fdq_ros.convert.sources import BagInput, BagInputError, resolve_bags
 from fdq_ros.spec.task_spec import TF_STATIC_TOPIC, TF_TOPIC, TF_TYPE
@@ -1635,21 +1636,26 @@ def _write(path: str, text: str) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """fdq-inspect. SIGINT and SIGTERM follow the shutdown rule (fdq_core.shutdown): the files are
+    written atomically, so an interrupted run leaves those it finished and no part of any other."""
     args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
-    try:
-        summary = inspect_bags(args.bags, command=args.command, salvage=args.salvage)
-        print(summary.format())
-        if args.json:
-            _write(args.json, summary.to_json() + "\n")
-        if args.spec_out:
-            _write(args.spec_out, summary.draft_spec(args.name or Path(args.bags[0]).resolve().stem))
-            print(f"draft task spec: {args.spec_out} (check every GUESS and NOTE before converting)")
-    except InspectError as err:
-        print(f"fdq-inspect: error: {err}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("fdq-inspect: interrupted", file=sys.stderr)
-        return 130
+    written: list[str] = []
+    with interrupt_on_signals():
+        try:
+            summary = inspect_bags(args.bags, command=args.command, salvage=args.salvage)
+            print(summary.format())
+            if args.json:
+                _write(args.json, summary.to_json() + "\n")
+                written.append(args.json)
+            if args.spec_out:
+                _write(args.spec_out, summary.draft_spec(args.name or Path(args.bags[0]).resolve().stem))
+                written.append(args.spec_out)
+                print(f"draft task spec: {args.spec_out} (check every GUESS and NOTE before converting)")
+        except InspectError as err:
+            print(f"fdq-inspect: error: {err}", file=sys.stderr)
+            return 2
+        except KeyboardInterrupt as exc:
+            return interrupted("fdq-inspect", exc, f"{' and '.join(written)} written" if written else "nothing written")
     return 0
 
 

@@ -4,10 +4,10 @@ bad input), the executor they spin on, and `NodeGraph` for running several nodes
 from __future__ import annotations
 
 import os
-import signal
 import sys
 import time
 from collections.abc import Callable
+from contextlib import AbstractContextManager
 from pathlib import Path
 from typing import Any
 
@@ -15,6 +15,8 @@ import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
+
+from fdq_core import shutdown
 
 EXECUTOR_ENV = "FDQ_EXECUTOR"
 EXECUTORS = ("events", "single")
@@ -109,19 +111,15 @@ def spin_until(executor, done: Callable[[], bool], timeout_s: float = 30.0, step
     return True
 
 
-def interrupt_on_signals() -> None:
-    """Make SIGINT and SIGTERM raise KeyboardInterrupt in a tool that runs nodes on its own Context.
+def interrupt_on_signals() -> AbstractContextManager[None]:
+    """`with interrupt_on_signals():` the shutdown rule (fdq_core.shutdown) in a tool that runs nodes
+    on its own Context: SIGINT and SIGTERM raise KeyboardInterrupt naming the signal.
 
     rclpy's handler only shuts down the default context and then defers to the previous handler;
     when a tool was started with SIGINT ignored (a background job of a non-interactive shell) or is
-    stopped with SIGTERM, nothing would stop it. Call before rclpy.init so rclpy chains to this.
+    stopped with SIGTERM, nothing would stop it. Enter it before rclpy.init so rclpy chains to it.
     """
-
-    def raise_interrupt(signum: int, _frame: object) -> None:
-        raise KeyboardInterrupt(signal.Signals(signum).name)
-
-    signal.signal(signal.SIGINT, raise_interrupt)
-    signal.signal(signal.SIGTERM, raise_interrupt)
+    return shutdown.interrupt_on_signals()
 
 
 def close_nodes(executor, nodes, context=None) -> None:

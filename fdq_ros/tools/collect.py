@@ -22,11 +22,12 @@ from typing import Any
 
 from rclpy.parameter import Parameter
 
-from fdq_core.atomic import atomic_dir
+from fdq_core.atomic import atomic_dir, atomic_write_text
 from fdq_core.progress import progress_bar
+from fdq_core.shutdown import interrupted
 from fdq_ros.nodes.behavior import BehaviorNode
 from fdq_ros.nodes.recorder import RecorderError, RecorderNode
-from fdq_ros.nodes.runtime import NodeGraph
+from fdq_ros.nodes.runtime import NodeGraph, interrupt_on_signals
 from fdq_ros.nodes.sim_arm import SimArmNode
 from fdq_ros.sim.experts import DEFAULT_LEVELS, level_of
 from fdq_ros.spec.task_spec import TaskSpecError, load_task_spec
@@ -162,24 +163,27 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError:
         parser.error(f"--levels must be comma-separated numbers, got {args.levels!r}")
 
-    try:
-        res = collect(args.task, args.episodes_per_level, args.out, levels=levels, seed=args.seed,
-                      epsilon=args.epsilon, horizon=args.horizon, compress=not args.no_compress,
-                      progress=not args.quiet)
-    except (TaskSpecError, RecorderError, ValueError, RuntimeError) as exc:
-        print(f"fdq-collect: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("fdq-collect: interrupted; nothing written to --out", file=sys.stderr)
-        return 130
-    size = sum(f.stat().st_size for f in res.path.iterdir()) / 1e6
-    print(res.format_table())
-    print(f"{len(res.episodes)} episodes, {res.steps} steps, {sum(res.recorded.values())} messages, "
-          f"{size:.1f} MB -> {res.path} in {res.seconds:.1f} s ({res.steps / res.seconds:.0f} steps/s)")
-    if args.json:
-        summary = {"path": str(res.path), "seconds": res.seconds, "steps": res.steps, "size_mb": size,
-                   "table": res.success_table(), "recorded": res.recorded}
-        Path(args.json).write_text(json.dumps(summary, indent=1) + "\n")
+    res: CollectResult | None = None
+    with interrupt_on_signals():  # the shutdown rule (fdq_core.shutdown): exit 130 / 143
+        try:
+            res = collect(args.task, args.episodes_per_level, args.out, levels=levels, seed=args.seed,
+                          epsilon=args.epsilon, horizon=args.horizon, compress=not args.no_compress,
+                          progress=not args.quiet)
+            size = sum(f.stat().st_size for f in res.path.iterdir()) / 1e6
+            print(res.format_table())
+            print(f"{len(res.episodes)} episodes, {res.steps} steps, {sum(res.recorded.values())} messages, "
+                  f"{size:.1f} MB -> {res.path} in {res.seconds:.1f} s ({res.steps / res.seconds:.0f} steps/s)")
+            if args.json:
+                summary = {"path": str(res.path), "seconds": res.seconds, "steps": res.steps, "size_mb": size,
+                           "table": res.success_table(), "recorded": res.recorded}
+                atomic_write_text(args.json, json.dumps(summary, indent=1) + "\n")
+        except (TaskSpecError, RecorderError, ValueError, RuntimeError, OSError) as exc:
+            print(f"fdq-collect: {exc}", file=sys.stderr)
+            return 2
+        except KeyboardInterrupt as exc:
+            kept = (f"nothing written to {args.out}" if res is None
+                    else f"{res.path} written" + (f", not {args.json}" if args.json else ""))
+            return interrupted("fdq-collect", exc, kept)
     return 0
 
 

@@ -50,6 +50,7 @@ from fdq_core.errors import FdqError
 from fdq_core.export import load_policy
 from fdq_core.plots import save_figure
 from fdq_core.progress import progress_bar
+from fdq_core.shutdown import interrupted
 from fdq_ros.nodes.params import declare_config, reject_unknown_parameters
 from fdq_ros.nodes.policy import PolicyNode
 from fdq_ros.nodes.recorder import RecorderNode
@@ -448,19 +449,15 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if not config.out:
         config.out = str(Path(config.policy).resolve().parent / "eval")
-    interrupt_on_signals()
-    try:
-        info = evaluate_policy(config)
-    except (FileNotFoundError, FileExistsError, TaskSpecError, PolicyMismatchError, ValueError,
-            EvaluationError, FdqError) as exc:  # FdqError: e.g. a damaged policy file (PolicyFileError)
-        print(f"evaluate: {exc}", file=sys.stderr)
-        return 2
-    except (KeyboardInterrupt, ExternalShutdownException) as exc:
-        # One shutdown rule (as fdq-train): SIGINT and SIGTERM stop cleanly, exit 128 + the signal's number.
-        name = exc.args[0] if isinstance(exc, KeyboardInterrupt) and exc.args else "SIGINT"
-        signum = signal.Signals[name] if name in signal.Signals.__members__ else signal.SIGINT
-        print(f"evaluate: interrupted by {signal.Signals(signum).name}; nothing written", file=sys.stderr)
-        return 128 + signum
+    with interrupt_on_signals():  # the shutdown rule (fdq_core.shutdown): exit 130 / 143, nothing written
+        try:
+            info = evaluate_policy(config)
+        except (FileNotFoundError, FileExistsError, TaskSpecError, PolicyMismatchError, ValueError,
+                EvaluationError, FdqError) as exc:  # FdqError: e.g. a damaged policy file (PolicyFileError)
+            print(f"evaluate: {exc}", file=sys.stderr)
+            return 2
+        except (KeyboardInterrupt, ExternalShutdownException) as exc:
+            return interrupted("evaluate", exc, "nothing written")
     out = config.out
     agg = info["aggregated"]
     print(f"{info['task']}: success rate {100 * agg['success_rate']:.1f}% ({agg['successes']}/{agg['episodes']}), "

@@ -40,11 +40,12 @@ from fdq_core.data.hdf5 import read_hdf5
 from fdq_core.metrics import read_metrics, wilson_interval
 from fdq_core.plots import save_figure
 from fdq_core.progress import LINE_INTERVAL_S, is_terminal
+from fdq_core.shutdown import interrupted
 from fdq_core.training import TrainConfig, Trainer
 from fdq_ros.convert.converter import ConvertError, convert_bags
 from fdq_ros.nodes.runtime import interrupt_on_signals
 from fdq_ros.sim.rollout import make_sim_evaluator
-from fdq_ros.spec.task_spec import TaskSpecError, load_task_spec, with_reward_signal
+from fdq_ros.spec.task_spec import TaskSpec, TaskSpecError, load_task_spec, with_reward_signal
 from fdq_ros.tools.evaluate import EvalConfig, evaluate_policy
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -127,13 +128,15 @@ def _run_one(config: MainConfig, run: str, index: int, dataset_path: str, events
     import torch
 
     torch.set_num_threads(1)  # one process per core
-    try:
-        events.put(("done", run, train_and_evaluate(config, run, index, dataset_path, events)))
-    except KeyboardInterrupt:
-        events.put(("error", run, "interrupted"))
-    except BaseException as exc:  # noqa: BLE001 - reported to the parent, which prints it and fails
-        events.put(("error", run, f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=6)}"))
-        raise SystemExit(1) from None
+    # The parent stops a run with SIGTERM (Process.terminate): cleanly too, its temp files removed.
+    with interrupt_on_signals():
+        try:
+            events.put(("done", run, train_and_evaluate(config, run, index, dataset_path, events)))
+        except KeyboardInterrupt:
+            events.put(("error", run, "interrupted"))
+        except BaseException as exc:  # noqa: BLE001 - reported to the parent, which prints it and fails
+            events.put(("error", run, f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=6)}"))
+            raise SystemExit(1) from None
 
 
 def train_and_evaluate(config: MainConfig, run: str, index: int, dataset_path: str, events: Any = None) -> dict:
@@ -372,31 +375,37 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as e:
         print(f"fdq-main: error: {e}", file=sys.stderr)
         return 2
-    interrupt_on_signals()
     out = Path(config.out)
+    created = not out.exists()
     t_job = time.perf_counter()
-    try:
-        spec = load_task_spec(config.task)
-        if config.reward == "shaped":
-            spec = with_reward_signal(spec, "shaped_reward")
-        out.mkdir(parents=True, exist_ok=True)
-        t0 = time.perf_counter()
-        dataset_path = out / "dataset.hdf5"
-        report = convert_bags(config.bags, spec, dataset_path, progress=config.progress)
-        convert_s = time.perf_counter() - t0
-        print(report.format(), flush=True)
-        print(f"fdq-main: training vanilla and pretrained ({config.algo}, {config.steps} steps, seed {config.seed}) "
-              "side by side, then evaluating both over topics", flush=True)
-        rows, errors = run_both(config, dataset_path)
-    except (ConvertError, TaskSpecError, ValueError, OSError) as e:
-        print(f"fdq-main: error: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("fdq-main: interrupted; run the same command again to resume from the last checkpoints",
-              file=sys.stderr)
-        return 130
-    wall_s = time.perf_counter() - t_job
+    with interrupt_on_signals():  # the shutdown rule (fdq_core.shutdown): exit 130 / 143
+        try:
+            spec = load_task_spec(config.task)
+            if config.reward == "shaped":
+                spec = with_reward_signal(spec, "shaped_reward")
+            out.mkdir(parents=True, exist_ok=True)
+            t0 = time.perf_counter()
+            dataset_path = out / "dataset.hdf5"
+            report = convert_bags(config.bags, spec, dataset_path, progress=config.progress)
+            convert_s = time.perf_counter() - t0
+            print(report.format(), flush=True)
+            print(f"fdq-main: training vanilla and pretrained ({config.algo}, {config.steps} steps, "
+                  f"seed {config.seed}) side by side, then evaluating both over topics", flush=True)
+            rows, errors = run_both(config, dataset_path)
+            return _summarise(config, spec, out, dataset_path, rows, errors, convert_s, time.perf_counter() - t_job)
+        except (ConvertError, TaskSpecError, ValueError, OSError) as e:
+            _remove_if_empty(out, created)
+            print(f"fdq-main: error: {e}", file=sys.stderr)
+            return 2
+        except KeyboardInterrupt as exc:
+            kept = ("nothing written" if _remove_if_empty(out, created) else
+                    f"what is in {out} kept: run the same command again to resume from its checkpoints")
+            return interrupted("fdq-main", exc, kept)
 
+
+def _summarise(config: MainConfig, spec: TaskSpec, out: Path, dataset_path: Path, rows: dict[str, dict],
+               errors: dict[str, str], convert_s: float, wall_s: float) -> int:
+    """The table, main_job.json and the figure of both runs; 0, or 1 if a run failed."""
     for run, why in errors.items():
         print(f"fdq-main: the {run} run failed: {why}", file=sys.stderr)
     transitions = _transitions(dataset_path)
@@ -424,6 +433,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"figure: {plot}")
     print(f"summary: {out / 'main_job.json'}")
     return 1 if errors else 0
+
+
+def _remove_if_empty(out: Path, created: bool) -> bool:
+    """True when `out` holds nothing; then it is removed if this job created it (no empty output
+    folder is left behind)."""
+    if not out.exists():
+        return True
+    if any(out.iterdir()):
+        return False
+    if created:
+        out.rmdir()
+    return True
 
 
 def _transitions(dataset_path: Path) -> int:

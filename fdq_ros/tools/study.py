@@ -32,6 +32,7 @@ from fdq_core.config_cli import add_config_arguments, config_from_args
 from fdq_core.data.hdf5 import read_hdf5
 from fdq_core.metrics import read_metrics
 from fdq_core.plots import save_figure
+from fdq_core.shutdown import interrupt_on_signals, interrupted
 from fdq_core.sweep import BACKENDS, Cell, cell_dir, load_results, pending, run_sweep
 from fdq_core.training import TrainConfig, Trainer
 from fdq_ros.sim.rollout import make_sim_evaluator
@@ -285,11 +286,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = p.parse_args(argv)
 
     if args.command == "report":
-        try:
-            rep = report(args.root, args.out)
-        except FileNotFoundError as e:
-            print(f"fdq-study: error: {e}", file=sys.stderr)
-            return 2
+        with interrupt_on_signals():
+            try:
+                rep = report(args.root, args.out)
+            except FileNotFoundError as e:
+                print(f"fdq-study: error: {e}", file=sys.stderr)
+                return 2
+            except KeyboardInterrupt as exc:  # its files are written atomically
+                return interrupted("fdq-study", exc, f"no partial file in {args.out}")
         print(rep["table"])
         print("plots: " + ", ".join(rep["plots"]))
         return 0
@@ -314,14 +318,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         c = result["cell"]
         print(f"done {Cell(**c).key}: best {result['best_success_rate']}, final {result['final']}", flush=True)
 
-    try:
-        run_sweep(cells, run_cell, args.out, workers=config.workers, backend=config.backend,
-                  address=config.address or None, on_result=show, datasets=datasets, config=config)
-    except KeyboardInterrupt:
-        print("fdq-study: interrupted; finished runs are stored, run the same command again to resume",
-              file=sys.stderr)
-        return 130
-    rep = report(args.out, Path(args.out) / "report")
+    with interrupt_on_signals():  # the shutdown rule: exit 130 / 143; results and checkpoints are atomic
+        try:
+            run_sweep(cells, run_cell, args.out, workers=config.workers, backend=config.backend,
+                      address=config.address or None, on_result=show, datasets=datasets, config=config)
+            rep = report(args.out, Path(args.out) / "report")
+        except KeyboardInterrupt as exc:
+            return interrupted("fdq-study", exc, "finished runs and checkpoints kept: run the same command "
+                               "again to resume")
     print(rep["table"])
     return 0
 

@@ -1,0 +1,76 @@
+"""The one shutdown rule of every fdq tool.
+
+SIGINT (Ctrl-C) and SIGTERM (what `kill`, `timeout`, systemd and `docker stop` send) both stop a
+tool the same way: whatever it was writing is dropped (outputs go through `fdq_core.atomic`, so
+nothing is half-written), one line on stderr says what was kept, and the exit status is 128 + the
+signal's number (130 SIGINT, 143 SIGTERM), what a shell reports for a process the signal killed.
+
+    with interrupt_on_signals():
+        try:
+            work()
+        except KeyboardInterrupt as exc:
+            return interrupted("fdq-x", exc, "nothing written")
+
+Why a handler of our own: Python turns only SIGINT into KeyboardInterrupt, and not even that when
+the process started with SIGINT ignored (a background job of a non-interactive shell); SIGTERM
+would end the process at once, with no `finally` run and its temp files left behind.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from types import FrameType
+from typing import NoReturn
+
+SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+Handler = Callable[[int, FrameType | None], object]
+
+
+def raise_interrupt(signum: int, _frame: FrameType | None) -> NoReturn:
+    """The handler: raise KeyboardInterrupt carrying the signal's name, so the status can follow it."""
+    raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
+def signal_of(exc: BaseException) -> signal.Signals:
+    """The signal an interrupt came from; SIGINT for a bare KeyboardInterrupt (Python's own Ctrl-C
+    handler) or anything else that stopped a tool from outside (rclpy's ExternalShutdownException)."""
+    name = exc.args[0] if isinstance(exc, KeyboardInterrupt) and exc.args else None
+    if isinstance(name, str) and name in signal.Signals.__members__:
+        return signal.Signals[name]
+    return signal.SIGINT
+
+
+def exit_status(stop: int | BaseException) -> int:
+    """128 + the signal's number, for a signal number or the exception it raised."""
+    signum = signal_of(stop) if isinstance(stop, BaseException) else stop
+    return 128 + int(signum)
+
+
+def interrupted(prog: str, exc: BaseException, kept: str) -> int:
+    """Print the rule's one line, `prog: interrupted (SIGTERM); kept`, and return the exit status."""
+    print(f"{prog}: interrupted ({signal_of(exc).name}); {kept}", file=sys.stderr)
+    return exit_status(exc)
+
+
+@contextmanager
+def interrupt_on_signals(handler: Handler = raise_interrupt) -> Iterator[None]:
+    """Run the block with `handler` on SIGINT and SIGTERM, then put the previous handlers back.
+
+    Only the main thread may set handlers: elsewhere (a tool's main called from a worker thread)
+    the block runs under whatever is installed. A previous handler not set from Python (None) is
+    restored as the default.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {s: signal.signal(s, handler) for s in SIGNALS}
+    try:
+        yield
+    finally:
+        for s, old in previous.items():
+            signal.signal(s, old if old is not None else signal.SIG_DFL)
