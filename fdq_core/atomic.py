@@ -66,6 +66,26 @@ def remove_stale(path: str | os.PathLike, suffix: str) -> list[Path]:
     return removed
 
 
+def _make_parents(folder: Path) -> list[Path]:
+    """mkdir -p `folder`; the folders it created, deepest first (to remove again if the write fails)."""
+    missing = []
+    while not folder.exists() and folder != folder.parent:
+        missing.append(folder)
+        folder = folder.parent
+    for made in reversed(missing):
+        made.mkdir(exist_ok=True)
+    return missing
+
+
+def _remove_empty(folders: list[Path]) -> None:
+    """A failed or interrupted write leaves no empty folder it made."""
+    for folder in folders:
+        try:
+            folder.rmdir()
+        except OSError:  # not empty (another writer), or gone
+            return
+
+
 def temp_beside(path: str | os.PathLike, suffix: str = ".tmp") -> Path:
     """An empty temp file in `path`'s folder (created if missing), hidden by a leading dot; stale
     temp files of the same target and suffix are removed first."""
@@ -86,31 +106,38 @@ def publish(tmp: str | os.PathLike, path: str | os.PathLike) -> Path:
 
 @contextmanager
 def atomic_path(path: str | os.PathLike, suffix: str = ".tmp") -> Iterator[Path]:
-    """`with atomic_path(p) as tmp: write(tmp)` -> `p` appears complete, or not at all on error."""
+    """`with atomic_path(p) as tmp: write(tmp)` -> `p` appears complete, or not at all on error
+    (nor the folders made for it)."""
+    made = _make_parents(Path(path).parent)
     tmp = temp_beside(path, suffix)
     try:
         yield tmp
         publish(tmp, path)
+        made = []
     finally:
         tmp.unlink(missing_ok=True)
+        _remove_empty(made)
 
 
 @contextmanager
 def atomic_dir(path: str | os.PathLike) -> Iterator[Path]:
     """`with atomic_dir(d) as tmp: write into tmp` -> directory `d` appears complete, or not at all.
     `tmp` is named like `d` inside a hidden `.<name>.*.partial` folder beside it (for tools such as
-    rosbags' writer that insist on creating the directory themselves: `tmp` does not exist yet)."""
+    rosbags' writer that insist on creating the directory themselves: `tmp` does not exist yet). A
+    failed or interrupted write leaves no empty folder it made."""
     path = Path(path)
     if path.exists():
         raise FileExistsError(f"{path} exists already: choose another path or delete it")
-    path.parent.mkdir(parents=True, exist_ok=True)
+    made = _make_parents(path.parent)
     remove_stale(path, ".partial")
     stage = Path(tempfile.mkdtemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".partial", dir=path.parent))
     try:
         yield stage / path.name
         os.replace(stage / path.name, path)
+        made = []
     finally:
         shutil.rmtree(stage, ignore_errors=True)
+        _remove_empty(made)
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:

@@ -91,25 +91,26 @@ def train_main(argv: Sequence[str] | None = None) -> int:
         print(f"\nfdq-train: {signal.Signals(signum).name}: saving a checkpoint and stopping", file=sys.stderr)
         trainer.request_stop()
 
-    with interrupt_on_signals(stop):
-        try:
-            dataset = read_hdf5(args.dataset)
-            config = config_from_args(TrainConfig, args,
-                                      algo_params={**parse_overrides(args.set), **variant_overrides(args)})
-            trainer = Trainer(
-                config, dataset, args.out, evaluator=make_evaluator(args.eval, args.eval_episodes),
-                metadata={"dataset": str(args.dataset)},
-            )
-        except (DatasetError, ValueError, TypeError) as e:
-            print(f"fdq-train: error: {e}", file=sys.stderr)
-            return 2
-        except KeyboardInterrupt as exc:
-            return interrupted("fdq-train", exc, "nothing written")
-        try:
-            result = trainer.run()
-        except CheckpointError as e:
-            print(f"fdq-train: error: {e}", file=sys.stderr)
-            return 2
+    try:
+        with interrupt_on_signals(stop):
+            try:
+                dataset = read_hdf5(args.dataset)
+                config = config_from_args(TrainConfig, args,
+                                          algo_params={**parse_overrides(args.set), **variant_overrides(args)})
+                trainer = Trainer(
+                    config, dataset, args.out, evaluator=make_evaluator(args.eval, args.eval_episodes),
+                    metadata={"dataset": str(args.dataset)},
+                )
+            except (DatasetError, ValueError, TypeError) as e:
+                print(f"fdq-train: error: {e}", file=sys.stderr)
+                return 2
+            try:
+                result = trainer.run()
+            except CheckpointError as e:
+                print(f"fdq-train: error: {e}", file=sys.stderr)
+                return 2
+    except KeyboardInterrupt as exc:  # only while loading: `stop` raises nothing once training runs
+        return interrupted("fdq-train", exc, "nothing written")
     if not result.finished:
         signum = received[-1] if received else signal.SIGINT
         print(f"fdq-train: interrupted ({signal.Signals(signum).name}); checkpoint at step {result.step} kept: "
@@ -150,8 +151,8 @@ def rank_main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", help="also write the table as JSON here")
     args = p.parse_args(argv)
-    with interrupt_on_signals():  # the shutdown rule (fdq_core.shutdown); --json is written atomically
-        try:
+    try:
+        with interrupt_on_signals():  # the shutdown rule (fdq_core.shutdown); --json is written atomically
             rows = rank_table(args.dataset, args.run, args.samples, args.seed)
             header = f"{'run':<40} {'algo':<8} {'pretrain':>8} {'step':>8} {'rank':>6} {'srank':>6} {'max':>5}"
             print(header)
@@ -161,11 +162,11 @@ def rank_main(argv: Sequence[str] | None = None) -> int:
                       f"{r['rank']:>6} {r['srank']:>6} {r['max_rank']:>5}")
             if args.json:
                 atomic_write_text(args.json, json.dumps(rows, indent=2))
-        except (DatasetError, CheckpointError, ValueError) as e:
-            print(f"fdq-rank: error: {e}", file=sys.stderr)
-            return 2
-        except KeyboardInterrupt as exc:
-            return interrupted("fdq-rank", exc, "nothing written")
+    except (DatasetError, CheckpointError, ValueError) as e:
+        print(f"fdq-rank: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt as exc:
+        return interrupted("fdq-rank", exc, "nothing written")
     return 0
 
 

@@ -5,11 +5,11 @@ tool the same way: whatever it was writing is dropped (outputs go through `fdq_c
 nothing is half-written), one line on stderr says what was kept, and the exit status is 128 + the
 signal's number (130 SIGINT, 143 SIGTERM), what a shell reports for a process the signal killed.
 
-    with interrupt_on_signals():
-        try:
+    try:
+        with interrupt_on_signals():
             work()
-        except KeyboardInterrupt as exc:
-            return interrupted("fdq-x", exc, "nothing written")
+    except KeyboardInterrupt as exc:
+        return interrupted("fdq-x", exc, "nothing written")
 
 Why a handler of our own: Python turns only SIGINT into KeyboardInterrupt, and not even that when
 the process started with SIGINT ignored (a background job of a non-interactive shell); SIGTERM
@@ -57,20 +57,39 @@ def interrupted(prog: str, exc: BaseException, kept: str) -> int:
     return exit_status(exc)
 
 
+def interrupt_in(exc: BaseException) -> KeyboardInterrupt | None:
+    """The KeyboardInterrupt `exc` is or was raised from, if any. A C extension that calls back into
+    Python can wrap the handler's exception in its own (numba: SystemError "returned a result with
+    an exception set", seen when SIGTERM reached robosuite's controller)."""
+    seen: set[int] = set()
+    cause: BaseException | None = exc
+    while cause is not None and id(cause) not in seen:
+        if isinstance(cause, KeyboardInterrupt):
+            return cause
+        seen.add(id(cause))
+        cause = cause.__cause__ or cause.__context__
+    return None
+
+
 @contextmanager
 def interrupt_on_signals(handler: Handler = raise_interrupt) -> Iterator[None]:
-    """Run the block with `handler` on SIGINT and SIGTERM, then put the previous handlers back.
+    """Run the block with `handler` on SIGINT and SIGTERM, then put the previous handlers back. An
+    exception leaving the block that a signal's KeyboardInterrupt caused leaves it as a
+    KeyboardInterrupt again, so a tool catches every interrupt with one `except` around the block.
 
     Only the main thread may set handlers: elsewhere (a tool's main called from a worker thread)
     the block runs under whatever is installed. A previous handler not set from Python (None) is
     restored as the default.
     """
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    previous = {s: signal.signal(s, handler) for s in SIGNALS}
+    main = threading.current_thread() is threading.main_thread()
+    previous = {s: signal.signal(s, handler) for s in SIGNALS} if main else {}
     try:
         yield
+    except Exception as exc:
+        interrupt = interrupt_in(exc)
+        if interrupt is None:
+            raise
+        raise KeyboardInterrupt(*interrupt.args) from exc
     finally:
         for s, old in previous.items():
             signal.signal(s, old if old is not None else signal.SIG_DFL)

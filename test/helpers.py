@@ -1,8 +1,11 @@
-"""Small synthetic data for fast tests."""
+"""Small synthetic data for fast tests, and a way to hold a tool mid-run (a FIFO it blocks on)."""
 
 from __future__ import annotations
 
 import os
+import subprocess
+import time
+from pathlib import Path
 
 import numpy as np
 
@@ -71,3 +74,27 @@ def weights(module):
     import torch
 
     return torch.cat([p.detach().flatten() for p in module.parameters()])
+
+
+def blocking_bag(directory: Path) -> Path:
+    """A rosbag2 directory whose storage file is a FIFO: reading it blocks until a writer opens it,
+    which holds a tool mid-run (converter, inspector) where a signal can reach it."""
+    bag = directory / "blocking"
+    bag.mkdir()
+    (bag / "metadata.yaml").write_text(
+        "rosbag2_bagfile_information:\n  storage_identifier: mcap\n  relative_file_paths: [blocking.mcap]\n")
+    os.mkfifo(bag / "blocking.mcap")
+    return bag
+
+
+def wait_for_reader(proc: subprocess.Popen, fifo: Path, what: str, timeout_s: float = 120.0) -> int:
+    """Wait until `proc` holds `fifo` open for reading (it is blocked on it); the write end's fd,
+    for the caller to close once done (closing it lets the reader go on)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        assert proc.poll() is None, f"{what} exited first: {proc.communicate()}"
+        assert time.monotonic() < deadline, f"{what} never reached {fifo.name}"
+        try:
+            return os.open(fifo, os.O_WRONLY | os.O_NONBLOCK)
+        except OSError:  # no reader yet
+            time.sleep(0.05)

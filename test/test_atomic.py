@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fdq_core.atomic import atomic_path, atomic_write_text
+from fdq_core.atomic import atomic_dir, atomic_path, atomic_write_text
 from fdq_core.data import TransitionDataset
 from fdq_core.data.hdf5 import read_hdf5, write_hdf5
 
@@ -45,6 +45,20 @@ def test_failure_leaves_the_old_file_and_no_temp(tmp_path: Path) -> None:
         raise RuntimeError("boom")
     assert target.read_text() == "old"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out.txt"]
+
+
+def test_an_interrupted_write_leaves_no_folder_it_made(tmp_path: Path) -> None:
+    for writer in (atomic_path, atomic_dir):
+        with pytest.raises(KeyboardInterrupt), writer(tmp_path / "new" / "deeper" / "out") as tmp:
+            assert tmp.parent.exists()
+            raise KeyboardInterrupt("SIGTERM")
+        assert list(tmp_path.iterdir()) == [], writer.__name__
+    (tmp_path / "kept").mkdir()  # a folder that was there before stays, and so does a finished output
+    with pytest.raises(KeyboardInterrupt), atomic_path(tmp_path / "kept" / "out"):
+        raise KeyboardInterrupt("SIGINT")
+    with atomic_dir(tmp_path / "made" / "bag") as tmp:
+        tmp.mkdir()
+    assert sorted(str(p.relative_to(tmp_path)) for p in tmp_path.rglob("*")) == ["kept", "made", "made/bag"]
 
 
 def test_stale_temp_leftovers_are_removed_live_ones_kept(tmp_path):

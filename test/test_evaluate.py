@@ -175,7 +175,7 @@ def test_evaluate_stops_cleanly_on_sigint_and_sigterm_and_writes_nothing(policy_
             proc.communicate()
     output = "".join(lines) + rest
     assert proc.returncode == 128 + sig, output
-    assert f"interrupted by {sig.name}" in output and "Traceback" not in output, output
+    assert f"evaluate: interrupted ({sig.name}); nothing written" in output and "Traceback" not in output, output
     assert not out.exists(), "an interrupted evaluation left its output folder"
     assert not processes or len(children) == 2, output
     assert all(not Path(f"/proc/{c}").exists() or "zombie" in Path(f"/proc/{c}/status").read_text()

@@ -11,7 +11,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import time
 import warnings
 from pathlib import Path
 
@@ -22,6 +21,7 @@ import pytest
 
 from fdq_ros.convert.converter import ConvertError, convert_bags, main
 from fdq_ros.nodes.runtime import child_env
+from helpers import blocking_bag, wait_for_reader
 
 pytest.importorskip("rclpy")  # the recorder's module is a ROS node module
 
@@ -245,21 +245,10 @@ def test_dataset_writer_refuses_values_that_are_not_finite_as_stored(tmp_path: P
 # -- fdq-convert: signals, leftovers, the report path --------------------------------------------
 
 
-def _blocking_bag(directory: Path) -> Path:
-    """A rosbag2 directory whose storage file is a FIFO: reading it blocks until a writer opens it,
-    which holds a conversion mid-run (its dataset temp file created, the first bag converted)."""
-    bag = directory / "blocking"
-    bag.mkdir()
-    (bag / "metadata.yaml").write_text(
-        "rosbag2_bagfile_information:\n  storage_identifier: mcap\n  relative_file_paths: [blocking.mcap]\n")
-    os.mkfifo(bag / "blocking.mcap")
-    return bag
-
-
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
 def test_signal_mid_conversion_leaves_nothing(clean, tmp_path: Path, signum: int) -> None:
     spec, bag, _data = clean
-    blocking = _blocking_bag(tmp_path)
+    blocking = blocking_bag(tmp_path)
     out = tmp_path / "out" / "data.hdf5"
     out.parent.mkdir()
     proc = subprocess.Popen(
@@ -270,14 +259,7 @@ def test_signal_mid_conversion_leaves_nothing(clean, tmp_path: Path, signum: int
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     writer_fd = None
     try:
-        deadline = time.monotonic() + 120
-        while writer_fd is None:  # the FIFO has a reader: the converter is blocked on it
-            assert proc.poll() is None, proc.communicate()
-            assert time.monotonic() < deadline, "the converter never reached the second bag"
-            try:
-                writer_fd = os.open(blocking / "blocking.mcap", os.O_WRONLY | os.O_NONBLOCK)
-            except OSError:
-                time.sleep(0.05)
+        writer_fd = wait_for_reader(proc, blocking / "blocking.mcap", "the converter")
         assert [p.name for p in out.parent.iterdir() if p.name.endswith(".partial")], "no temp file yet"
         proc.send_signal(signum)
         stdout, stderr = proc.communicate(timeout=60)

@@ -131,9 +131,10 @@ def test_cli_sigint_and_sigterm_save_and_rerun_resumes(tmp_path, sig):
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 128 + sig, err
-    assert sig.name in err and "run the same command again to resume" in err and "Traceback" not in err
-    assert not [p.name for p in out.iterdir() if p.name.startswith(".")], "a temp file was left behind"
     step = torch.load(out / "checkpoint.pt", weights_only=True)["step"]
+    assert err.strip().endswith(f"fdq-train: interrupted ({sig.name}); checkpoint at step {step} kept: run the same "
+                                "command again to resume") and "Traceback" not in err, err
+    assert not [p.name for p in out.iterdir() if p.name.startswith(".")], "a temp file was left behind"
     assert 0 < step < 100000
     args[args.index("100000")] = str(step + 20)
     proc = cli(*args)

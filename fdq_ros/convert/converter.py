@@ -623,8 +623,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(strip_ros_args(sys.argv[1:] if argv is None else argv))
     report_tmp: Path | None = None
     report: ConversionReport | None = None
-    with interrupt_on_signals():
-        try:
+    try:
+        with interrupt_on_signals():
             spec = load_task_spec(args.spec)
             if args.reward_signal:
                 spec = with_reward_signal(spec, args.reward_signal)
@@ -643,15 +643,15 @@ def main(argv: Sequence[str] | None = None) -> int:
                     print(f"fdq-convert: error: {args.out} was written, but not its report {args.report_json} "
                           f"({err})", file=sys.stderr)
                     return 2
-        except (TaskSpecError, ConvertError) as err:
-            print(f"fdq-convert: error: {err}", file=sys.stderr)
-            return 2
-        except KeyboardInterrupt as err:
-            done = f"{args.out} was written, its report was not" if report is not None else "nothing was written"
-            return interrupted("fdq-convert", err, done)
-        finally:
-            if report_tmp is not None:
-                report_tmp.unlink(missing_ok=True)
+    except (TaskSpecError, ConvertError) as err:
+        print(f"fdq-convert: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt as err:
+        done = f"{args.out} was written, its report was not" if report is not None else "nothing was written"
+        return interrupted("fdq-convert", err, done)
+    finally:
+        if report_tmp is not None:
+            report_tmp.unlink(missing_ok=True)
     return 0
 
 

@@ -1640,8 +1640,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     written atomically, so an interrupted run leaves those it finished and no part of any other."""
     args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
     written: list[str] = []
-    with interrupt_on_signals():
-        try:
+    try:
+        with interrupt_on_signals():
             summary = inspect_bags(args.bags, command=args.command, salvage=args.salvage)
             print(summary.format())
             if args.json:
@@ -1651,11 +1651,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                 _write(args.spec_out, summary.draft_spec(args.name or Path(args.bags[0]).resolve().stem))
                 written.append(args.spec_out)
                 print(f"draft task spec: {args.spec_out} (check every GUESS and NOTE before converting)")
-        except InspectError as err:
-            print(f"fdq-inspect: error: {err}", file=sys.stderr)
-            return 2
-        except KeyboardInterrupt as exc:
-            return interrupted("fdq-inspect", exc, f"{' and '.join(written)} written" if written else "nothing written")
+    except InspectError as err:
+        print(f"fdq-inspect: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt as exc:
+        return interrupted("fdq-inspect", exc, f"{' and '.join(written)} written" if written else "nothing written")
     return 0
 
 

@@ -164,8 +164,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--levels must be comma-separated numbers, got {args.levels!r}")
 
     res: CollectResult | None = None
-    with interrupt_on_signals():  # the shutdown rule (fdq_core.shutdown): exit 130 / 143
-        try:
+    try:
+        with interrupt_on_signals():  # the shutdown rule (fdq_core.shutdown): exit 130 / 143
             res = collect(args.task, args.episodes_per_level, args.out, levels=levels, seed=args.seed,
                           epsilon=args.epsilon, horizon=args.horizon, compress=not args.no_compress,
                           progress=not args.quiet)
@@ -177,13 +177,13 @@ def main(argv: list[str] | None = None) -> int:
                 summary = {"path": str(res.path), "seconds": res.seconds, "steps": res.steps, "size_mb": size,
                            "table": res.success_table(), "recorded": res.recorded}
                 atomic_write_text(args.json, json.dumps(summary, indent=1) + "\n")
-        except (TaskSpecError, RecorderError, ValueError, RuntimeError, OSError) as exc:
-            print(f"fdq-collect: {exc}", file=sys.stderr)
-            return 2
-        except KeyboardInterrupt as exc:
-            kept = (f"nothing written to {args.out}" if res is None
-                    else f"{res.path} written" + (f", not {args.json}" if args.json else ""))
-            return interrupted("fdq-collect", exc, kept)
+    except (TaskSpecError, RecorderError, ValueError, RuntimeError, OSError) as exc:
+        print(f"fdq-collect: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt as exc:
+        kept = (f"nothing written to {args.out}" if res is None
+                else f"{res.path} written" + (f", not {args.json}" if args.json else ""))
+        return interrupted("fdq-collect", exc, kept)
     return 0
 
 

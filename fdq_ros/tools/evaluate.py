@@ -449,15 +449,15 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if not config.out:
         config.out = str(Path(config.policy).resolve().parent / "eval")
-    with interrupt_on_signals():  # the shutdown rule (fdq_core.shutdown): exit 130 / 143, nothing written
-        try:
+    try:
+        with interrupt_on_signals():  # the shutdown rule (fdq_core.shutdown): exit 130 / 143, nothing written
             info = evaluate_policy(config)
-        except (FileNotFoundError, FileExistsError, TaskSpecError, PolicyMismatchError, ValueError,
-                EvaluationError, FdqError) as exc:  # FdqError: e.g. a damaged policy file (PolicyFileError)
-            print(f"evaluate: {exc}", file=sys.stderr)
-            return 2
-        except (KeyboardInterrupt, ExternalShutdownException) as exc:
-            return interrupted("evaluate", exc, "nothing written")
+    except (FileNotFoundError, FileExistsError, TaskSpecError, PolicyMismatchError, ValueError,
+            EvaluationError, FdqError) as exc:  # FdqError: e.g. a damaged policy file (PolicyFileError)
+        print(f"evaluate: {exc}", file=sys.stderr)
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException) as exc:
+        return interrupted("evaluate", exc, "nothing written")
     out = config.out
     agg = info["aggregated"]
     print(f"{info['task']}: success rate {100 * agg['success_rate']:.1f}% ({agg['successes']}/{agg['episodes']}), "

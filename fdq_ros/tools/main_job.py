@@ -129,14 +129,14 @@ def _run_one(config: MainConfig, run: str, index: int, dataset_path: str, events
 
     torch.set_num_threads(1)  # one process per core
     # The parent stops a run with SIGTERM (Process.terminate): cleanly too, its temp files removed.
-    with interrupt_on_signals():
-        try:
+    try:
+        with interrupt_on_signals():
             events.put(("done", run, train_and_evaluate(config, run, index, dataset_path, events)))
-        except KeyboardInterrupt:
-            events.put(("error", run, "interrupted"))
-        except BaseException as exc:  # noqa: BLE001 - reported to the parent, which prints it and fails
-            events.put(("error", run, f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=6)}"))
-            raise SystemExit(1) from None
+    except KeyboardInterrupt:
+        events.put(("error", run, "interrupted"))
+    except BaseException as exc:  # noqa: BLE001 - reported to the parent, which prints it and fails
+        events.put(("error", run, f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=6)}"))
+        raise SystemExit(1) from None
 
 
 def train_and_evaluate(config: MainConfig, run: str, index: int, dataset_path: str, events: Any = None) -> dict:
@@ -378,8 +378,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     out = Path(config.out)
     created = not out.exists()
     t_job = time.perf_counter()
-    with interrupt_on_signals():  # the shutdown rule (fdq_core.shutdown): exit 130 / 143
-        try:
+    try:
+        with interrupt_on_signals():  # the shutdown rule (fdq_core.shutdown): exit 130 / 143
             spec = load_task_spec(config.task)
             if config.reward == "shaped":
                 spec = with_reward_signal(spec, "shaped_reward")
@@ -393,14 +393,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                   f"seed {config.seed}) side by side, then evaluating both over topics", flush=True)
             rows, errors = run_both(config, dataset_path)
             return _summarise(config, spec, out, dataset_path, rows, errors, convert_s, time.perf_counter() - t_job)
-        except (ConvertError, TaskSpecError, ValueError, OSError) as e:
-            _remove_if_empty(out, created)
-            print(f"fdq-main: error: {e}", file=sys.stderr)
-            return 2
-        except KeyboardInterrupt as exc:
-            kept = ("nothing written" if _remove_if_empty(out, created) else
-                    f"what is in {out} kept: run the same command again to resume from its checkpoints")
-            return interrupted("fdq-main", exc, kept)
+    except (ConvertError, TaskSpecError, ValueError, OSError) as e:
+        _remove_if_empty(out, created)
+        print(f"fdq-main: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt as exc:
+        kept = ("nothing written" if _remove_if_empty(out, created) else
+                f"what is in {out} kept: run the same command again to resume from its checkpoints")
+        return interrupted("fdq-main", exc, kept)
 
 
 def _summarise(config: MainConfig, spec: TaskSpec, out: Path, dataset_path: Path, rows: dict[str, dict],

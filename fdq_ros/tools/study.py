@@ -286,14 +286,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = p.parse_args(argv)
 
     if args.command == "report":
-        with interrupt_on_signals():
-            try:
+        try:
+            with interrupt_on_signals():
                 rep = report(args.root, args.out)
-            except FileNotFoundError as e:
-                print(f"fdq-study: error: {e}", file=sys.stderr)
-                return 2
-            except KeyboardInterrupt as exc:  # its files are written atomically
-                return interrupted("fdq-study", exc, f"no partial file in {args.out}")
+        except FileNotFoundError as e:
+            print(f"fdq-study: error: {e}", file=sys.stderr)
+            return 2
+        except KeyboardInterrupt as exc:  # its files are written atomically
+            return interrupted("fdq-study", exc, f"no partial file in {args.out}")
         print(rep["table"])
         print("plots: " + ", ".join(rep["plots"]))
         return 0
@@ -318,14 +318,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         c = result["cell"]
         print(f"done {Cell(**c).key}: best {result['best_success_rate']}, final {result['final']}", flush=True)
 
-    with interrupt_on_signals():  # the shutdown rule: exit 130 / 143; results and checkpoints are atomic
-        try:
+    try:
+        with interrupt_on_signals():  # the shutdown rule: exit 130 / 143; results and checkpoints are atomic
             run_sweep(cells, run_cell, args.out, workers=config.workers, backend=config.backend,
                       address=config.address or None, on_result=show, datasets=datasets, config=config)
             rep = report(args.out, Path(args.out) / "report")
-        except KeyboardInterrupt as exc:
-            return interrupted("fdq-study", exc, "finished runs and checkpoints kept: run the same command "
-                               "again to resume")
+    except KeyboardInterrupt as exc:
+        return interrupted("fdq-study", exc, "finished runs and checkpoints kept: run the same command "
+                           "again to resume")
     print(rep["table"])
     return 0
 

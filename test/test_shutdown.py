@@ -1,0 +1,163 @@
+"""The one shutdown rule (fdq_core.shutdown): SIGINT and SIGTERM raise KeyboardInterrupt naming the
+signal, only inside the block, and a tool exits 128 + the signal's number; every tool stopped with
+SIGTERM says so in one line, with no traceback and no temp file or empty folder left behind.
+
+fdq-train, fdq-convert and fdq-evaluate have their own signal tests (test_training.py,
+test_integrity_bags.py, test_evaluate.py); this file holds the rule and the other tools."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import pytest
+
+from fdq_core.shutdown import (
+    exit_status,
+    interrupt_on_signals,
+    interrupted,
+    raise_interrupt,
+    signal_of,
+)
+from fdq_ros.nodes.runtime import child_env
+from helpers import blocking_bag, wait_for_reader
+
+# -- the module ------------------------------------------------------------------------------------
+
+
+def test_the_status_is_128_plus_the_signal() -> None:
+    assert exit_status(signal.SIGINT) == 130 and exit_status(signal.SIGTERM) == 143
+    with pytest.raises(KeyboardInterrupt) as caught:
+        raise_interrupt(signal.SIGTERM, None)
+    assert caught.value.args == ("SIGTERM",) and signal_of(caught.value) is signal.SIGTERM
+    assert exit_status(caught.value) == 143
+    # Python's own Ctrl-C handler raises a bare KeyboardInterrupt; anything else that stops a tool from
+    # outside (rclpy's ExternalShutdownException) counts as SIGINT too
+    assert exit_status(KeyboardInterrupt()) == 130 and exit_status(RuntimeError("SIGTERM")) == 130
+    assert exit_status(KeyboardInterrupt("not a signal")) == 130
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_both_signals_raise_inside_the_block_and_the_old_handlers_come_back(signum: int) -> None:
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    with pytest.raises(KeyboardInterrupt) as caught, interrupt_on_signals():
+        assert signal.getsignal(signal.SIGTERM) is raise_interrupt
+        signal.raise_signal(signum)  # runs the handler before it returns
+    assert signal_of(caught.value) == signum
+    assert {s: signal.getsignal(s) for s in before} == before
+
+
+def test_an_interrupt_a_c_extension_wrapped_leaves_the_block_as_an_interrupt() -> None:
+    """numba turns an exception raised in a callback into SystemError "returned a result with an
+    exception set" (seen when SIGTERM reached robosuite's controller during fdq-collect)."""
+    with pytest.raises(KeyboardInterrupt) as caught, interrupt_on_signals():
+        try:
+            raise_interrupt(signal.SIGTERM, None)
+        except KeyboardInterrupt as exc:
+            raise SystemError("returned a result with an exception set") from exc
+    assert signal_of(caught.value) is signal.SIGTERM and isinstance(caught.value.__cause__, SystemError)
+    with pytest.raises(ValueError, match="not an interrupt"), interrupt_on_signals():
+        raise ValueError("not an interrupt")
+
+
+def test_a_handler_of_the_tools_own_is_installed_for_both() -> None:
+    seen: list[int] = []
+    with interrupt_on_signals(lambda signum, _frame: seen.append(signum)):
+        signal.raise_signal(signal.SIGTERM)
+        signal.raise_signal(signal.SIGINT)
+    assert sorted(seen) == [signal.SIGINT, signal.SIGTERM]
+
+
+def test_outside_the_main_thread_nothing_is_installed() -> None:
+    before = signal.getsignal(signal.SIGTERM)
+    errors: list[BaseException] = []
+
+    def body() -> None:
+        try:
+            with interrupt_on_signals():
+                assert signal.getsignal(signal.SIGTERM) is before
+        except BaseException as exc:  # noqa: BLE001 - reported by the assertion below
+            errors.append(exc)
+
+    thread = threading.Thread(target=body)
+    thread.start()
+    thread.join()
+    assert errors == []
+
+
+def test_interrupted_prints_the_rules_one_line(capsys: pytest.CaptureFixture[str]) -> None:
+    assert interrupted("fdq-x", KeyboardInterrupt("SIGTERM"), "nothing written") == 143
+    captured = capsys.readouterr()
+    assert captured.err == "fdq-x: interrupted (SIGTERM); nothing written\n" and captured.out == ""
+
+
+# -- the tools -------------------------------------------------------------------------------------
+
+
+def _leftovers(root: Path) -> list[str]:
+    """Hidden temp files and folders (fdq_core.atomic's `.NAME.PID.*`) anywhere under root."""
+    return [str(p.relative_to(root)) for p in root.rglob(".*")]
+
+
+def _tool(tmp_path: Path, tool: str) -> tuple[list[str], Path, Path | None, Path]:
+    """(command, its output, the FIFO it blocks on or None, the folder to check) of a tool set up to
+    be held mid-run: reading a FIFO bag or dataset, or (fdq-collect) with its staged bag made."""
+    work = tmp_path / "work"
+    work.mkdir()
+    if tool == "collect":
+        out = work / "bag"
+        return (["-m", "fdq_ros.tools.collect", "--task", "lift", "--episodes-per-level", "1000", "--out", str(out),
+                 "--quiet", "--json", str(work / "collect.json")], out, None, work)
+    if tool == "study":
+        fifo = tmp_path / "dataset.hdf5"
+        os.mkfifo(fifo)
+        out = work / "sweep"
+        return (["-m", "fdq_ros.tools.study", "run", "--dataset", f"sparse={fifo}", "--algos", "td3_bc", "--rates",
+                 "0", "--fractions", "1", "--seeds", "0,1", "--workers", "2", "--steps", "10", "--out", str(out)],
+                out, fifo, work)
+    bag = blocking_bag(tmp_path)
+    fifo = bag / "blocking.mcap"
+    if tool == "inspect":
+        out = work / "draft.yaml"
+        return (["-m", "fdq_ros.convert.inspect", str(bag), "--spec-out", str(out), "--json", str(work / "s.json")],
+                out, fifo, work)
+    out = work / "main"  # the main job, held in its conversion
+    return (["-m", "fdq_ros.tools.main_job", "--bags", str(bag), "--steps", "10", "--no-progress", "--out", str(out)],
+            out, fifo, work)
+
+
+@pytest.mark.parametrize("tool", ["inspect", "collect", "main_job", "study"])
+def test_sigterm_stops_every_tool_in_one_line_and_leaves_nothing(tmp_path: Path, tool: str) -> None:
+    command, out, fifo, work = _tool(tmp_path, tool)
+    env = {**child_env(), "RCUTILS_LOGGING_USE_STDOUT": "1"}  # the nodes' log lines are not the tool's word
+    proc = subprocess.Popen([sys.executable, *command], env=env, cwd=tmp_path, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    writer_fd = None
+    try:
+        if fifo is not None:
+            writer_fd = wait_for_reader(proc, fifo, f"fdq {tool}")
+        else:  # collect: its bag is staged in a hidden folder beside --out, the nodes are being made
+            import time
+
+            deadline = time.monotonic() + 120
+            while not _leftovers(work):
+                assert proc.poll() is None, proc.communicate()
+                assert time.monotonic() < deadline, "fdq-collect never staged its bag"
+                time.sleep(0.05)
+        proc.send_signal(signal.SIGTERM)
+        _, stderr = proc.communicate(timeout=120)
+    finally:
+        if writer_fd is not None:
+            os.close(writer_fd)
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    lines = stderr.strip().splitlines()
+    assert proc.returncode == 143, stderr
+    assert len(lines) == 1 and "interrupted (SIGTERM); " in lines[0] and "Traceback" not in stderr, stderr
+    assert not out.exists() and _leftovers(work) == [], "an interrupted tool left something behind"
+    assert list(work.iterdir()) == [], "an empty output folder was left"
