@@ -133,7 +133,7 @@ def _tool(tmp_path: Path, tool: str) -> tuple[list[str], Path, Path | None, Path
 @pytest.mark.parametrize("tool", ["inspect", "collect", "main_job", "study"])
 def test_sigterm_stops_every_tool_in_one_line_and_leaves_nothing(tmp_path: Path, tool: str) -> None:
     command, out, fifo, work = _tool(tmp_path, tool)
-    env = {**child_env(), "RCUTILS_LOGGING_USE_STDOUT": "1"}  # the nodes' log lines are not the tool's word
+    env = {**child_env(), "RCUTILS_LOGGING_USE_STDOUT": "1"}  # the nodes' INFO lines at start are not the tool's word
     proc = subprocess.Popen([sys.executable, *command], env=env, cwd=tmp_path, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     writer_fd = None
