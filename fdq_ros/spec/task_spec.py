@@ -51,6 +51,8 @@ __all__ = [
 ]
 
 PACKAGE = "fdq_ros"
+# libyaml's safe loader where PyYAML has it (the same objects, ~10x faster: a spec is loaded per conversion)
+_YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 SCHEMA_VERSION = 1
 _NUMERIC_BASE_TYPES = {
     "bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16",
@@ -978,7 +980,7 @@ def load_task_spec(path_or_name: str | os.PathLike) -> TaskSpec:
     """Load and validate a task spec from a file path or a task name; raises TaskSpecError."""
     path = find_task_spec(path_or_name)
     try:
-        data = yaml.safe_load(path.read_text())
+        data = yaml.load(path.read_text(), Loader=_YAML_LOADER)
     except yaml.YAMLError as exc:
         raise TaskSpecError(f"task spec {path}: not valid YAML: {exc} -> fix the syntax") from None
     except OSError as exc:
