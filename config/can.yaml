@@ -1,5 +1,6 @@
 # Task spec: robosuite PickPlaceCan (Panda, OSC_POSE), 23-D observation = robomimic low-dim
-# [robot0_eef_pos, robot0_eef_quat, robot0_gripper_qpos, object] (object = robosuite object-state order). Schema: docs/task_spec.md.
+# [robot0_eef_pos, robot0_eef_quat, robot0_gripper_qpos, object] (object in robosuite 1.5's order; robomimic's
+# files: see `robomimic` below). Schema: docs/task_spec.md.
 schema_version: 1
 name: can
 description: Pick the can and place it in its bin (robosuite PickPlaceCan, Panda, OSC_POSE delta commands).
@@ -31,19 +32,19 @@ observation:                    # concatenated in this order -> the policy's fea
     type: sensor_msgs/msg/JointState
     fields: ["position[7]", "position[8]"]
     names: [gripper0_right_finger_joint1, gripper0_right_finger_joint2]
-  - name: Can_to_robot0_eef_pos   # object[0:3]: can position in the end-effector frame
+  - name: Can_to_robot0_eef_pos   # robomimic object[7:10]: can position in the end-effector frame
     topic: /fdq/object_in_eef
     type: geometry_msgs/msg/PoseStamped
     fields: [pose.position.x, pose.position.y, pose.position.z]
-  - name: Can_to_robot0_eef_quat  # object[3:7]: can orientation in the end-effector frame
+  - name: Can_to_robot0_eef_quat  # robomimic object[10:14]: can orientation in the end-effector frame
     topic: /fdq/object_in_eef
     type: geometry_msgs/msg/PoseStamped
     fields: [pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w]
-  - name: Can_pos                 # object[7:10]
+  - name: Can_pos                 # robomimic object[0:3]
     topic: /fdq/object_pose
     type: geometry_msgs/msg/PoseStamped
     fields: [pose.position.x, pose.position.y, pose.position.z]
-  - name: Can_quat                # object[10:14]
+  - name: Can_quat                # robomimic object[3:7]
     topic: /fdq/object_pose
     type: geometry_msgs/msg/PoseStamped
     fields: [pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w]
@@ -80,3 +81,13 @@ signals:
   truncated: {topic: /fdq/task_state, type: sensor_msgs/msg/JointState, field: "position[6]", name: truncated}
 extra_topics:
   - {topic: /clock, type: rosgraph_msgs/msg/Clock}
+
+# robomimic's low-dim keys -> this observation's features (fdq-train on a robomimic file). Each key's
+# width is split into the features listed, in that order, and placed where the spec puts them.
+# robomimic's Can files were made with robosuite <= 1.4, whose PickPlace object-state is pos, quat,
+# to_eef_pos, to_eef_quat; robosuite 1.5 (this spec's order, the sim's) puts the eef-relative pair first.
+robomimic:
+  robot0_eef_pos: [robot0_eef_pos]
+  robot0_eef_quat: [robot0_eef_quat]
+  robot0_gripper_qpos: [robot0_gripper_qpos]
+  object: [Can_pos, Can_quat, Can_to_robot0_eef_pos, Can_to_robot0_eef_quat]

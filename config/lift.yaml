@@ -76,3 +76,11 @@ signals:
   truncated: {topic: /fdq/task_state, type: sensor_msgs/msg/JointState, field: "position[6]", name: truncated}
 extra_topics:
   - {topic: /clock, type: rosgraph_msgs/msg/Clock}
+
+# robomimic's low-dim keys -> this observation's features (fdq-train on a robomimic file). Each key's
+# width is split into the features listed, in that order, and placed where the spec puts them.
+robomimic:
+  robot0_eef_pos: [robot0_eef_pos]
+  robot0_eef_quat: [robot0_eef_quat]
+  robot0_gripper_qpos: [robot0_gripper_qpos]
+  object: [cube_pos, cube_quat, gripper_to_cube_pos]   # robosuite Lift object-state order

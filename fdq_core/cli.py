@@ -20,6 +20,7 @@ from fdq_core.atomic import atomic_write_text
 from fdq_core.config_cli import add_config_arguments, config_from_args
 from fdq_core.data.dataset import DatasetError, Normalizer
 from fdq_core.data.hdf5 import read_hdf5
+from fdq_core.data.robomimic_spec import read_with_spec
 from fdq_core.metrics import feature_rank
 from fdq_core.shutdown import exit_status, interrupt_on_signals, interrupted, raise_interrupt
 from fdq_core.training import ACTOR_LR_SCHEDULES, CheckpointError, TrainConfig, Trainer, load_run
@@ -66,6 +67,9 @@ def train_main(argv: Sequence[str] | None = None) -> int:
     """Train (or resume) a run: forward-dynamics pretraining, then an offline-RL algorithm."""
     p = argparse.ArgumentParser(prog="fdq-train", description=train_main.__doc__)
     p.add_argument("--dataset", required=True, help="HDF5 dataset (fdq/D4RL keys, or a robomimic file)")
+    p.add_argument("--spec", metavar="TASK|YAML",
+                   help="robomimic file: the task spec to read its keys onto (default: the spec of the robosuite "
+                   "env the file names, if one is known; 'none': keep robomimic's names, no spec)")
     p.add_argument("--out", required=True, help="run directory; an existing checkpoint there is resumed")
     add_config_arguments(p, TrainConfig, skip=("algo_params",), choices=TRAIN_CHOICES, aliases=TRAIN_ALIASES)
     p.add_argument("--eval", choices=EVALUATORS, default="none", help="evaluation environment")
@@ -94,7 +98,9 @@ def train_main(argv: Sequence[str] | None = None) -> int:
     try:
         with interrupt_on_signals(stop):
             try:
-                dataset = read_hdf5(args.dataset)
+                dataset, spec_note = read_with_spec(args.dataset, args.spec)
+                if spec_note:
+                    print(f"fdq-train: {spec_note}", file=sys.stderr)
                 config = config_from_args(TrainConfig, args,
                                           algo_params={**parse_overrides(args.set), **variant_overrides(args)})
                 trainer = Trainer(

@@ -134,6 +134,17 @@ def contract_action_bounds(attrs: dict[str, Any]) -> tuple[float, float] | None:
     return float(low), float(high)
 
 
+def dataset_source(path: Any) -> dict[str, str]:
+    """The dataset file a run trains on, for config.yaml and summary.json: its path and content hash
+    (fdq_core.data.hdf5.dataset_content_sha256). Why: a run's record must name its data, not only the
+    exported policy. Empty when no file is named (an in-memory dataset)."""
+    if not path or not Path(str(path)).is_file():
+        return {}
+    from fdq_core.data.hdf5 import dataset_content_sha256
+
+    return {"path": str(path), "content_sha256": dataset_content_sha256(str(path))}
+
+
 def seed_everything(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed)
@@ -162,6 +173,7 @@ class Trainer:
         self.action_bounds = action_bounds or contract_action_bounds(dataset.attrs) or (-1.0, 1.0)
         # The dataset's task contract goes into every exported policy; the caller's metadata wins.
         self.metadata = {**dataset_contract(dataset.attrs), **(metadata or {})}
+        self.dataset_source = dataset_source(self.metadata.get("dataset"))  # path + content hash, if a file
         self.on_progress = on_progress
         self._stop = threading.Event()
         self._checkpoint_now = threading.Event()
@@ -218,6 +230,7 @@ class Trainer:
                 "obs_dim": self.dataset.obs_dim,
                 "act_dim": self.dataset.act_dim,
                 "feature_names": list(self.dataset.feature_names),
+                **self.dataset_source,
             },
         }
 
@@ -264,7 +277,11 @@ class Trainer:
         )
         if saved["algo"] != current["algo"]:
             diffs.append("algo settings")
-        if saved["dataset"] != current["dataset"]:
+        # The file may move (path not compared); its content hash only where both runs recorded one.
+        both = "content_sha256" in saved["dataset"] and "content_sha256" in current["dataset"]
+        saved_data, current_data = ({k: v for k, v in d.items() if k != "path" and (k != "content_sha256" or both)}
+                                    for d in (saved["dataset"], current["dataset"]))
+        if saved_data != current_data:
             diffs.append("dataset")
         if diffs:
             raise CheckpointError(
@@ -417,6 +434,7 @@ class Trainer:
             "total_steps": self.config.total_steps,
             "dataset_fraction": self.config.dataset_fraction,
             "transitions": len(self.dataset),
+            "dataset": {"transitions": len(self.full_dataset), **self.dataset_source},
             "final_metrics": result.final_metrics,
             "best_eval": result.best_eval,
             "eval_metric": self.config.eval_metric,

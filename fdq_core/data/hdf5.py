@@ -390,3 +390,25 @@ def read_robomimic(path: str | os.PathLike, obs_keys: Sequence[str] | None = Non
     """Read a robomimic file with a chosen list of low-dim observation keys."""
     with h5py.File(path, "r") as f:
         return _read_robomimic(f, Path(path), obs_keys)
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    """sha256 of a file's bytes (what `sha256sum` prints), streamed."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def dataset_content_sha256(path: str | os.PathLike) -> str:
+    """One hash naming a dataset file's content, for a run's config: a file that carries fdq's
+    `content_sha256` attribute (per-column hashes, verified on every read): the sha256 of that
+    attribute's text as stored, so it stays what it is when only the compression changes; any other
+    file (robomimic, older fdq files): the sha256 of its bytes (what `sha256sum` prints)."""
+    with h5py.File(path, "r") as f:
+        stored = f.attrs.get(HASH_ATTR)
+    if stored is not None:
+        text = stored.encode() if isinstance(stored, str) else bytes(stored)
+        return hashlib.sha256(text).hexdigest()
+    return file_sha256(path)

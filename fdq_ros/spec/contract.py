@@ -39,8 +39,12 @@ def check_policy_matches_spec(meta: dict[str, Any], spec: TaskSpec, policy_path:
         first = f"; first difference at [{diff[0][0]}]: policy {diff[0][1]!r} vs spec {diff[0][2]!r}" if diff else ""
         problems.append(f"feature names differ (policy: {len(names)}, spec: {len(spec.feature_names)}){first}")
     fp = meta.get("task_spec_fingerprint")
+    trained = _embedded_spec(meta, policy_path)
+    if not fp and trained is not None:
+        # A spec embedded without its fingerprint (fdq-train reading a robomimic file onto a spec:
+        # fdq_core does not parse specs): the spec is the policy's record, so its fingerprint is.
+        fp = trained.fingerprint()
     if fp and not problems and fp != spec.fingerprint():
-        trained = _embedded_spec(meta, policy_path)
         # The same contract under today's fingerprint rule (a fingerprint written by an older
         # release): the embedded spec is the policy's own record, and it matches.
         if trained is None or trained.fingerprint() != spec.fingerprint():

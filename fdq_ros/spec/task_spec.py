@@ -17,7 +17,6 @@ import hashlib
 import json
 import os
 import re
-import sys
 from dataclasses import dataclass, field
 from functools import cached_property, lru_cache
 from pathlib import Path
@@ -28,6 +27,7 @@ import yaml
 from rosbags.interfaces import Nodetype
 from rosbags.typesys import Stores, get_typestore
 
+from fdq_core.data.robomimic_spec import spec_dirs
 from fdq_core.errors import FdqError
 
 __all__ = [
@@ -654,7 +654,7 @@ def parse_task_spec(data: Any, source: str = "<dict>") -> TaskSpec:
                        "the file must be a YAML mapping (see docs/task_spec.md)")
     known = {"schema_version", "name", "description", "env", "control_rate_hz", "horizon", "alignment",
              "observation", "command", "reward", "success", "episode", "signals", "extra_topics",
-             "success_ends_episode"}
+             "success_ends_episode", "robomimic"}
     unknown = sorted(set(data) - known)
     if unknown:
         raise ctx.fail(", ".join(unknown), "unknown key(s)", f"remove them; known keys: {', '.join(sorted(known))}")
@@ -748,6 +748,7 @@ def parse_task_spec(data: Any, source: str = "<dict>") -> TaskSpec:
         names = _names_for(ctx, f, fields, entry) if tf_frames is None else None
         features.append(FeatureSpec(fname, topic, msgtype, tuple(fields), names, tf=tf_frames))
     _check_differences(ctx, features)
+    _check_robomimic(ctx, data.get("robomimic"), [f.name for f in features])
 
     c = ctx.get(data, "command", "", dict)
     extra = set(c) - {"topic", "type", "fields", "names", "dim", "low", "high", "safe_command", "aggregate"}
@@ -822,6 +823,22 @@ def parse_task_spec(data: Any, source: str = "<dict>") -> TaskSpec:
         success_ends_episode=ctx.get(data, "success_ends_episode", "", bool, True),
         raw=json.loads(json.dumps(data)), source=source, episode_held=episode_held,
     )
+
+
+def _check_robomimic(ctx: _Ctx, block: Any, names: list[str]) -> None:
+    """The optional `robomimic` block (robomimic low-dim key -> the features it holds, in order; read by
+    fdq_core.data.robomimic_spec): each feature named once, and only features of this spec."""
+    if block is None:
+        return
+    if not isinstance(block, dict) or not all(isinstance(v, list) and v for v in block.values()):
+        raise ctx.fail("robomimic", "must map each robomimic key to a list of feature names",
+                       "e.g. object: [cube_pos, cube_quat, gripper_to_cube_pos]")
+    listed = [str(n) for v in block.values() for n in v]
+    unknown = [n for n in listed if n not in names]
+    twice = sorted({n for n in listed if listed.count(n) > 1})
+    if unknown or twice:
+        raise ctx.fail("robomimic", f"names {unknown} (not features of this spec)" if unknown
+                       else f"names {twice} more than once", f"use each of {names} once")
 
 
 def _tf_frames(ctx: _Ctx, f: dict[str, Any], entry: str) -> tuple[str, str]:
@@ -929,19 +946,7 @@ def config_dirs() -> list[Path]:
     which installs no data_files), then share/fdq_ros/config under each ament prefix and under
     sys.prefix (colcon / wheel installs).
     """
-    dirs: list[Path] = []
-    if os.environ.get("FDQ_CONFIG_DIR"):
-        dirs.append(Path(os.environ["FDQ_CONFIG_DIR"]))
-    package = Path(__file__).resolve().parents[1]  # fdq_ros/
-    dirs += [package.parent / "config", package / "config"]
-    prefixes = [p for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
-    prefixes.append(sys.prefix)
-    dirs += [Path(p) / "share" / PACKAGE / "config" for p in prefixes]
-    out: list[Path] = []
-    for d in dirs:
-        if d not in out:
-            out.append(d)
-    return out
+    return spec_dirs()  # one list, kept in fdq_core so fdq-train finds specs without ROS
 
 
 def find_task_spec(path_or_name: str | os.PathLike) -> Path:
