@@ -15,7 +15,7 @@ from fdq_core.cli import train_main
 from fdq_core.data.hdf5 import file_sha256
 from fdq_core.export import load_policy
 from fdq_ros.spec.contract import PolicyMismatchError, check_policy_matches_spec, spec_from_metadata
-from fdq_ros.spec.task_spec import load_task_spec
+from fdq_ros.spec.task_spec import load_task_spec, parse_task_spec
 
 # robomimic Lift low-dim keys and widths (object = cube_pos, cube_quat, gripper_to_cube_pos).
 LIFT_KEYS = {"robot0_eef_pos": 3, "robot0_eef_quat": 4, "robot0_gripper_qpos": 2, "object": 10}
@@ -55,6 +55,12 @@ def test_policy_from_robomimic_file_deploys_on_lift_without_task(tmp_path, capsy
     assert embedded is not None and embedded.fingerprint() == lift.fingerprint()
     check_policy_matches_spec(meta, embedded, "policy.pt2")  # what the policy node does without `task`
     check_policy_matches_spec(meta, lift, "policy.pt2")  # and with task=lift
+    # The embedded spec stands for its fingerprint: the same names on other topics are refused.
+    moved = lift.to_dict()
+    moved["observation"][3]["topic"] = "/elsewhere/object_pose"
+    moved["observation"][4]["topic"] = "/elsewhere/object_pose"
+    with pytest.raises(PolicyMismatchError, match="fingerprint differs"):
+        check_policy_matches_spec(meta, parse_task_spec(moved, "moved.yaml"), "policy.pt2")
 
 
 def test_object_block_lands_on_the_spec_features(tmp_path):
