@@ -1,12 +1,14 @@
-"""Plain command-line tools (no ROS needed): `fdq-train` and `fdq-rank`."""
+"""Plain command-line tools (no ROS needed): `fdq-train`, `fdq-export` and `fdq-rank`."""
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import signal
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 from types import FrameType
 from typing import Any
 
@@ -20,11 +22,19 @@ from fdq_core.atomic import atomic_write_text
 from fdq_core.config_cli import add_config_arguments, config_from_args
 from fdq_core.data.dataset import DatasetError, Normalizer
 from fdq_core.data.hdf5 import read_hdf5
+from fdq_core.evaluators import EvaluatorError, find_evaluator
+from fdq_core.export import PolicyFileError
 from fdq_core.metrics import feature_rank
 from fdq_core.shutdown import exit_status, interrupt_on_signals, interrupted, raise_interrupt
-from fdq_core.training import ACTOR_LR_SCHEDULES, CheckpointError, TrainConfig, Trainer, load_run
+from fdq_core.training import (
+    ACTOR_LR_SCHEDULES,
+    CheckpointError,
+    TrainConfig,
+    Trainer,
+    export_checkpoint,
+    load_run,
+)
 
-EVALUATORS = ("none", "pendulum")
 # fdq-train's flags are TrainConfig's fields (fdq_core.config_cli); these add choices and keep the
 # short spellings of earlier releases working.
 TRAIN_CHOICES = {"algo": sorted(ALGORITHMS), "actor_lr_schedule": list(ACTOR_LR_SCHEDULES)}
@@ -54,12 +64,30 @@ def variant_overrides(args: argparse.Namespace) -> dict[str, Any]:
     return out
 
 
-def make_evaluator(name: str, episodes: int):
-    if name == "pendulum":
-        from fdq_core.envs.pendulum import make_evaluator as pendulum_evaluator
+@dataclasses.dataclass
+class EvalOptions:
+    """fdq-train's evaluation during training (in-process; fdq_core.evaluators names the environments)."""
 
-        return pendulum_evaluator(episodes)
-    return None
+    eval: str = "none"  # evaluation environment: none, pendulum, or a task spec with a sim (lift, can)
+    eval_episodes: int = 10  # episodes per evaluation (the same seeded episodes every time)
+    eval_seed: int = 1000  # seed of the evaluation episodes (never the training seed)
+    eval_horizon: int = 0  # control steps per sim episode (0: the task spec's horizon)
+
+
+def make_evaluator(options: EvalOptions, config: TrainConfig, obs_dim: int, act_dim: int):
+    """The evaluator `options` name, and the config with its metric as eval_metric unless one was
+    given (a sim task's "best" is its success rate); (None, config) for --eval none."""
+    found = find_evaluator(options.eval)
+    if found is None:
+        return None, config
+    if options.eval_seed == config.seed:
+        raise EvaluatorError(f"--eval-seed {options.eval_seed} equals the training --seed: evaluate on other "
+                             "episodes than the ones that seeded training (e.g. --eval-seed 1000)")
+    evaluator = found.make(episodes=options.eval_episodes, seed=options.eval_seed, horizon=options.eval_horizon,
+                           obs_dim=obs_dim, act_dim=act_dim)
+    if not config.eval_metric:
+        config = dataclasses.replace(config, eval_metric=found.metric)
+    return evaluator, config
 
 
 def train_main(argv: Sequence[str] | None = None) -> int:
@@ -68,8 +96,8 @@ def train_main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--dataset", required=True, help="HDF5 dataset (fdq/D4RL keys, or a robomimic file)")
     p.add_argument("--out", required=True, help="run directory; an existing checkpoint there is resumed")
     add_config_arguments(p, TrainConfig, skip=("algo_params",), choices=TRAIN_CHOICES, aliases=TRAIN_ALIASES)
-    p.add_argument("--eval", choices=EVALUATORS, default="none", help="evaluation environment")
-    p.add_argument("--eval-episodes", type=int, default=10, help="episodes per evaluation")
+    add_config_arguments(p, EvalOptions)
+    p.set_defaults(eval_metric="")  # empty: the evaluator's own metric (make_evaluator)
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="algorithm setting")
     p.add_argument("--joint-loss-weight", type=float, metavar="W",
                    help="joint-loss variant (App. B): add W * dynamics loss to the critic loss throughout "
@@ -97,10 +125,12 @@ def train_main(argv: Sequence[str] | None = None) -> int:
                 dataset = read_hdf5(args.dataset)
                 config = config_from_args(TrainConfig, args,
                                           algo_params={**parse_overrides(args.set), **variant_overrides(args)})
-                trainer = Trainer(
-                    config, dataset, args.out, evaluator=make_evaluator(args.eval, args.eval_episodes),
-                    metadata={"dataset": str(args.dataset)},
-                )
+                evaluator, config = make_evaluator(config_from_args(EvalOptions, args), config,
+                                                   dataset.obs_dim, dataset.act_dim)
+                if not config.eval_metric:
+                    config = dataclasses.replace(config, eval_metric=TrainConfig.eval_metric)
+                trainer = Trainer(config, dataset, args.out, evaluator=evaluator,
+                                  metadata={"dataset": str(args.dataset)})
             except (DatasetError, ValueError, TypeError) as e:
                 print(f"fdq-train: error: {e}", file=sys.stderr)
                 return 2
@@ -117,6 +147,44 @@ def train_main(argv: Sequence[str] | None = None) -> int:
               "run the same command again to resume", file=sys.stderr)
         return exit_status(signum)
     print(json.dumps({"out": str(result.out_dir), "step": result.step, **result.final_metrics}, indent=2))
+    return 0
+
+
+def export_main(argv: Sequence[str] | None = None) -> int:
+    """Export the policy of a run's checkpoint (the latest, or one kept with --keep-checkpoints),
+    identical to what the run exports at that step."""
+    p = argparse.ArgumentParser(prog="fdq-export", description=export_main.__doc__)
+    p.add_argument("run", metavar="RUN", help="training run directory")
+    which = p.add_mutually_exclusive_group()
+    which.add_argument("--checkpoint", metavar="PATH", help="checkpoint file (default: RUN/checkpoint.pt); "
+                       "a relative path not found as given is looked up in RUN")
+    which.add_argument("--step", type=int, help="the checkpoint kept at this step (RUN/checkpoints/step_<N>.pt)")
+    p.add_argument("--out", required=True, help="policy file to write (.pt2)")
+    args = p.parse_args(argv)
+    run = Path(args.run)
+    if args.step is not None:
+        checkpoint = run / "checkpoints" / f"step_{args.step}.pt"
+    elif args.checkpoint:
+        checkpoint = Path(args.checkpoint)
+        if not checkpoint.exists() and not checkpoint.is_absolute() and (run / checkpoint).exists():
+            checkpoint = run / checkpoint
+    else:
+        checkpoint = run / "checkpoint.pt"
+    try:
+        with interrupt_on_signals():  # the shutdown rule (fdq_core.shutdown); the policy is written atomically
+            if not run.is_dir():
+                raise CheckpointError(f"run directory {run} not found")
+            if args.step is not None and not checkpoint.exists():
+                kept = sorted(int(c.stem.split("_")[-1]) for c in (run / "checkpoints").glob("step_*.pt"))
+                raise CheckpointError(f"{run} kept no checkpoint at step {args.step} (kept: {kept or 'none'}); "
+                                      "train with --keep-checkpoints to keep one")
+            path = export_checkpoint(checkpoint, args.out)
+    except (CheckpointError, PolicyFileError, OSError) as e:
+        print(f"fdq-export: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt as exc:
+        return interrupted("fdq-export", exc, "nothing written")
+    print(json.dumps({"policy": str(path), "checkpoint": str(checkpoint)}))
     return 0
 
 

@@ -2,7 +2,8 @@
 offline-RL algorithm; metrics, evaluation, atomic checkpoints and exact resume.
 
 A run is a directory: config.yaml, checkpoint.pt (latest), metrics.csv, policy.pt2 (final export),
-policy_best.pt2 (best evaluation, when an evaluator is given), summary.json, learning_curve.png.
+policy_best.pt2 (best evaluation, when an evaluator is given), summary.json, learning_curve.png, and
+checkpoints/step_<N>.pt for each step in keep_checkpoints (`fdq-export` exports any of them).
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import pickle
 import random
 import threading
 import time
@@ -36,7 +38,7 @@ CHECKPOINT_FORMAT = 1
 ACTOR_LR_SCHEDULES = ("constant", "cosine")
 # Settings that do not change what is learned, so a resumed run may differ in them.
 RESUMABLE_DIFFERENCES = ("log_interval", "checkpoint_interval", "eval_interval", "eval_at_end", "num_threads",
-                         "progress")
+                         "progress", "keep_checkpoints")
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
 Evaluator = Callable[[PolicyFn], dict[str, float]]
@@ -65,6 +67,8 @@ class TrainConfig:
     eval_at_end: bool = True  # also evaluate the final policy; False when the caller evaluates it itself
     # (the main job measures the final policy over ROS topics, so an in-process copy would be wasted time)
     checkpoint_interval: int = 10_000  # steps between checkpoints (also written at the end and on stop)
+    keep_checkpoints: list[int] = field(default_factory=list)  # steps whose checkpoint is also kept, as
+    # checkpoints/step_<N>.pt (checkpoint.pt is overwritten), e.g. to export an intermediate policy with fdq-export
     num_threads: int = 1  # torch intra-op threads (0: torch's default). 1: these small nets gain little from
     # more, and 2 threads collapse on shared cores (measured under load 9: 0.7 steps/s vs 159 with 1)
     device: str = "cpu"  # torch device
@@ -81,6 +85,8 @@ class TrainConfig:
         if self.total_steps < 1 or self.batch_size < 1:
             raise ValueError("total_steps and batch_size must be positive")
         algorithm_class(self.algo)  # unknown algorithm: fail now
+        if any(int(s) < 1 for s in self.keep_checkpoints):
+            raise ValueError(f"keep_checkpoints are steps >= 1, got {self.keep_checkpoints}")
         if self.actor_lr_schedule not in ACTOR_LR_SCHEDULES:
             raise ValueError(f"actor_lr_schedule must be one of {ACTOR_LR_SCHEDULES}, got {self.actor_lr_schedule!r}")
 
@@ -196,6 +202,7 @@ class Trainer:
         )
         self.step = 0
         self.best_eval: float | None = None
+        self.best_eval_step: int | None = None
         # The open log interval's running sums and step count: checkpointed, so a resumed run's
         # metric rows equal an uninterrupted run's (timings aside).
         self._log_sums: dict[str, float] = {}
@@ -235,11 +242,19 @@ class Trainer:
             "torch_rng": torch.get_rng_state(),
             "normalizer": self.normalizer.state_dict(),
             "best_eval": self.best_eval,
+            "best_eval_step": self.best_eval_step,
+            # What export() adds to the weights, so fdq-export reproduces the run's policy file exactly.
+            "export": {"metadata": self.metadata, "action_bounds": list(self.action_bounds)},
             "log_sums": dict(self._log_sums),
             "log_count": self._log_count,
         }
         with atomic_path(self.checkpoint_path) as tmp:
             torch.save(state, tmp)
+        if self.step in self.config.keep_checkpoints:
+            kept = self.out_dir / "checkpoints" / f"step_{self.step}.pt"
+            kept.parent.mkdir(exist_ok=True)
+            with atomic_path(kept) as tmp:
+                torch.save(state, tmp)
         self._dump_config()
         return self.checkpoint_path
 
@@ -276,6 +291,7 @@ class Trainer:
         torch.set_rng_state(state["torch_rng"])
         self.normalizer = Normalizer.from_state_dict(state["normalizer"])
         self.best_eval = state["best_eval"]
+        self.best_eval_step = state.get("best_eval_step")
         self.step = int(state["step"])
         # Checkpoints written before these keys: the interval restarts (rows then differ in that interval only).
         self._log_sums = {str(k): float(v) for k, v in state.get("log_sums", {}).items()}
@@ -293,15 +309,8 @@ class Trainer:
         return act
 
     def export(self, path: Path) -> Path:
-        meta = {
-            **self.metadata,
-            "algo": self.config.algo,
-            "step": self.step,
-            "feature_names": list(self.dataset.feature_names),
-            "act_dim": self.dataset.act_dim,
-            "config": self.config_dict(),
-        }
-        return export_policy(self.algo.actor, self.normalizer, path, meta, *self.action_bounds)
+        return export_run_policy(self.algo, self.normalizer, self.config_dict(), self.step, self.metadata,
+                                 self.action_bounds, path)
 
     # --- the loop --------------------------------------------------------------------------------
     def _schedule_actor_lr(self) -> None:
@@ -323,7 +332,7 @@ class Trainer:
         metrics = self.evaluator(self.policy_fn())
         score = metrics.get(self.config.eval_metric)
         if score is not None and (self.best_eval is None or score > self.best_eval):
-            self.best_eval = float(score)
+            self.best_eval, self.best_eval_step = float(score), self.step
             self.export(self.out_dir / "policy_best.pt2")
         return metrics
 
@@ -385,7 +394,8 @@ class Trainer:
                     bar.set_postfix({k.split("/")[-1]: f"{v:.3g}" for k, v in row.items() if "loss" in k})
                     self._log_sums, self._log_count = {}, 0
                     interval_start, timed = time.perf_counter(), 0
-                if self.step % cfg.checkpoint_interval == 0 or self._checkpoint_now.is_set():
+                if self.step % cfg.checkpoint_interval == 0 or self._checkpoint_now.is_set() \
+                        or self.step in cfg.keep_checkpoints:
                     self._checkpoint_now.clear()
                     self.save_checkpoint()
             finished = self.step >= cfg.total_steps
@@ -408,6 +418,12 @@ class Trainer:
             self._write_summary(result)
         return result
 
+    @property
+    def dynamics_trained(self) -> bool:
+        """Whether the dynamics head learned in this run (pretraining, or the joint-loss variant); if
+        not, its held-out MSE measures an untrained head and is not plotted."""
+        return self.config.pretrain_steps > 0 or self.algo_config.joint_loss_weight > 0
+
     def _write_summary(self, result: TrainResult) -> None:
         summary = {
             "algo": self.config.algo,
@@ -419,6 +435,9 @@ class Trainer:
             "transitions": len(self.dataset),
             "final_metrics": result.final_metrics,
             "best_eval": result.best_eval,
+            "best_eval_step": self.best_eval_step,
+            # the final policy's score (policy.pt2), beside the best one's (policy_best.pt2)
+            "final_eval": result.final_metrics.get(self.config.eval_metric) if self.evaluator else None,
             "eval_metric": self.config.eval_metric,
         }
         text = json.dumps(summary, indent=2)
@@ -426,9 +445,65 @@ class Trainer:
         try:
             from fdq_core.plots import plot_learning_curve
 
-            plot_learning_curve(self.out_dir / "metrics.csv", self.out_dir / "learning_curve.png", self.config.pretrain_steps)
+            plot_learning_curve(self.out_dir / "metrics.csv", self.out_dir / "learning_curve.png", self.config.pretrain_steps,
+                                dynamics_trained=self.dynamics_trained)
         except ImportError:  # matplotlib is optional for training itself
             pass
+
+
+def policy_metadata(contract: dict[str, Any], config: dict[str, Any], step: int) -> dict[str, Any]:
+    """The metadata of a run's exported policy: the run's task contract, then what the weights came
+    from (one place, so the run's own export and fdq-export write the same file)."""
+    return {
+        **contract,
+        "algo": config["train"]["algo"],
+        "step": step,
+        "feature_names": list(config["dataset"]["feature_names"]),
+        "act_dim": config["dataset"]["act_dim"],
+        "config": config,
+    }
+
+
+def export_run_policy(algo: OfflineAlgorithm, normalizer: Normalizer, config: dict[str, Any], step: int,
+                      contract: dict[str, Any], action_bounds: tuple[float, float] | list[float],
+                      path: str | os.PathLike) -> Path:
+    """Export a run's actor at `step` to `path` (.pt2)."""
+    low, high = action_bounds
+    return export_policy(algo.actor, normalizer, path, policy_metadata(contract, config, step), low, high)
+
+
+def export_checkpoint(checkpoint: str | os.PathLike, out: str | os.PathLike) -> Path:
+    """Export the policy of one checkpoint (checkpoint.pt or checkpoints/step_<N>.pt) exactly as its
+    run exported at that step."""
+    path = Path(checkpoint)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {path} not found: give a run directory's checkpoint.pt or "
+                              "checkpoints/step_<N>.pt (kept with --keep-checkpoints)")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError) as exc:
+        raise CheckpointError(f"{path}: not a readable training checkpoint ({type(exc).__name__}): "
+                              "give a checkpoint written by fdq-train, the trainer node or a job's run") from exc
+    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{path}: not an fdq training checkpoint (format {state.get('format')!r})"
+                              if isinstance(state, dict) else f"{path}: not an fdq training checkpoint")
+    if "export" not in state:
+        raise CheckpointError(f"{path} was written before checkpoints recorded their export settings: "
+                              "use the run's policy.pt2, or resume the run with this version to write a new one")
+    algo = _algo_of(state, "cpu")
+    export = state["export"]
+    return export_run_policy(algo, Normalizer.from_state_dict(state["normalizer"]), state["config"], int(state["step"]),
+                             export["metadata"], export["action_bounds"], out)
+
+
+def _algo_of(state: dict[str, Any], device: str) -> OfflineAlgorithm:
+    config = state["config"]
+    algo_name = config["train"]["algo"]
+    algo_config = make_algo_config(algo_name, config["algo"])
+    dims = config["dataset"]
+    algo = algorithm_class(algo_name)(dims["obs_dim"], dims["act_dim"], algo_config, device=device)
+    algo.load_state_dict(state["algo"])
+    return algo
 
 
 def load_run(out_dir: str | os.PathLike, device: str = "cpu") -> tuple[OfflineAlgorithm, Normalizer, dict[str, Any]]:
@@ -437,10 +512,5 @@ def load_run(out_dir: str | os.PathLike, device: str = "cpu") -> tuple[OfflineAl
     if not path.exists():
         raise CheckpointError(f"no checkpoint.pt in {out_dir}: is it a training run's output directory?")
     state = torch.load(path, map_location=device, weights_only=True)
-    config = state["config"]
-    algo_name = config["train"]["algo"]
-    algo_config = make_algo_config(algo_name, config["algo"])
-    dims = config["dataset"]
-    algo = algorithm_class(algo_name)(dims["obs_dim"], dims["act_dim"], algo_config, device=device)
-    algo.load_state_dict(state["algo"])
-    return algo, Normalizer.from_state_dict(state["normalizer"]), {**config, "step": state["step"]}
+    algo = _algo_of(state, device)
+    return algo, Normalizer.from_state_dict(state["normalizer"]), {**state["config"], "step": state["step"]}

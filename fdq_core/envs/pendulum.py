@@ -94,6 +94,23 @@ def make_evaluator(episodes: int = 10, seed: int = 10_000) -> Callable[[Callable
     return lambda policy: evaluate(policy, episodes=episodes, seed=seed)
 
 
+def _cli_evaluator(*, episodes: int, seed: int, horizon: int, obs_dim: int, act_dim: int) -> Callable:
+    """`fdq-train --eval pendulum` (Pendulum-v1 has its own 200-step horizon; `horizon` is not used)."""
+    from fdq_core.evaluators import EvaluatorError
+
+    if (obs_dim, act_dim) != (len(FEATURE_NAMES), 1):
+        raise EvaluatorError(f"--eval pendulum: Pendulum-v1 has {len(FEATURE_NAMES)} observations and 1 action, "
+                             f"the dataset {obs_dim} and {act_dim}: evaluate on the dataset's own task")
+    return make_evaluator(episodes, seed)
+
+
+def evaluators() -> dict:
+    """This module's evaluators for fdq-train (fdq_core.evaluators)."""
+    from fdq_core.evaluators import EvaluatorSpec
+
+    return {"pendulum": EvaluatorSpec(_cli_evaluator, "eval/return_mean", "gymnasium Pendulum-v1")}
+
+
 def dataset_main(argv: Sequence[str] | None = None) -> int:
     """`fdq-pendulum-data --out data/pendulum.hdf5`: write the Pendulum dataset."""
     from fdq_core.data.hdf5 import write_hdf5

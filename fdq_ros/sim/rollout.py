@@ -10,16 +10,18 @@ without discovery or start-up cost per call; per step the simulator dominates ei
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 
-from fdq_ros.sim.arm import TASK_STATE, RobosuiteArm, episode_seed, state_messages
+from fdq_core.evaluators import EvaluatorError, EvaluatorSpec
+from fdq_ros.sim.arm import OBJECT_PREFIX, TASK_STATE, RobosuiteArm, episode_seed, state_messages
 from fdq_ros.spec import codec as cv
 from fdq_ros.spec.codec import extract_signal
-from fdq_ros.spec.task_spec import TaskSpec, load_task_spec
+from fdq_ros.spec.task_spec import TaskSpec, TaskSpecError, load_task_spec, task_spec_names
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
 
@@ -162,4 +164,34 @@ def make_sim_evaluator(task: str | TaskSpec, episodes: int = 5, seed: int = 0,
 
 
 make_trainer_evaluator = make_sim_evaluator  # the name the trainer node uses
+
+
+def has_sim(spec: TaskSpec) -> bool:
+    """Whether the sim arm runs this spec's environment."""
+    return spec.env.suite == "robosuite" and spec.env.name in OBJECT_PREFIX and spec.env.controller == "OSC_POSE"
+
+
+def _cli_evaluator(task: str, *, episodes: int, seed: int, horizon: int, obs_dim: int,
+                   act_dim: int) -> Callable[[PolicyFn], dict[str, float]]:
+    """`fdq-train --eval TASK`; the sizes are checked here so a mismatch stops before training."""
+    spec = load_task_spec(task)
+    if (spec.obs_dim, spec.act_dim) != (obs_dim, act_dim):
+        raise EvaluatorError(f"--eval {task}: the task spec has {spec.obs_dim} observations and {spec.act_dim} "
+                             f"command axes, the dataset {obs_dim} and {act_dim}: evaluate on the dataset's own task")
+    return make_sim_evaluator(spec, episodes=episodes, seed=seed, horizon=horizon)
+
+
+def evaluators() -> dict[str, EvaluatorSpec]:
+    """fdq-train's --eval names (fdq_core.evaluators): every task spec found by name whose
+    environment the sim arm runs, evaluated in-process."""
+    out: dict[str, EvaluatorSpec] = {}
+    for name in task_spec_names():
+        try:
+            spec = load_task_spec(name)
+        except TaskSpecError:  # an invalid spec is reported when it is used, not when listing
+            continue
+        if has_sim(spec):
+            out[name] = EvaluatorSpec(functools.partial(_cli_evaluator, name), "eval/success_rate",
+                                      f"{spec.env.name} in the sim arm, in-process")
+    return out
 

@@ -960,10 +960,14 @@ def find_task_spec(path_or_name: str | os.PathLike) -> Path:
             tried.append(str(cand))
             if cand.is_file():
                 return cand
-    available = sorted({c.stem for d in config_dirs() if d.is_dir() for c in d.glob("*.yaml")
-                        if _looks_like_task_spec(c)})
+    available = task_spec_names()
     raise TaskSpecError(f"task spec {str(path_or_name)!r}: no such task; looked in {', '.join(tried[::2])}"
                         f" -> use one of {available or '(none found)'} or give a path to a .yaml file")
+
+
+def task_spec_names() -> list[str]:
+    """The task names `load_task_spec` finds (the .yaml specs in config_dirs()), sorted."""
+    return sorted({c.stem for d in config_dirs() if d.is_dir() for c in d.glob("*.yaml") if _looks_like_task_spec(c)})
 
 
 def _looks_like_task_spec(path: Path) -> bool:
