@@ -85,7 +85,8 @@ class TrainConfig:
         if self.total_steps < 1 or self.batch_size < 1:
             raise ValueError("total_steps and batch_size must be positive")
         algorithm_class(self.algo)  # unknown algorithm: fail now
-        if any(int(s) < 1 for s in self.keep_checkpoints):
+        self.keep_checkpoints = sorted({int(s) for s in self.keep_checkpoints})  # from YAML or ROS as well
+        if any(s < 1 for s in self.keep_checkpoints):
             raise ValueError(f"keep_checkpoints are steps >= 1, got {self.keep_checkpoints}")
         if self.actor_lr_schedule not in ACTOR_LR_SCHEDULES:
             raise ValueError(f"actor_lr_schedule must be one of {ACTOR_LR_SCHEDULES}, got {self.actor_lr_schedule!r}")

@@ -95,3 +95,16 @@ def test_a_dict_field_must_be_skipped(ros_context):
 def test_train_config_fields_all_have_help():
     helps = field_help(TrainConfig)
     assert [f.name for f in dataclasses.fields(TrainConfig) if not helps.get(f.name)] == []
+
+
+def test_train_config_is_declared_as_ros_parameters_with_integer_lists(ros_context):
+    """The trainer node's keep_checkpoints (an empty list by default) is an integer array, so
+    `-p keep_checkpoints:=[1000,2000]` keeps those steps (a string array would match no step)."""
+    node = Node("train_settings_test", context=ros_context,
+                parameter_overrides=[Parameter("keep_checkpoints", value=[20, 10])])
+    try:
+        values = declare_config(node, TrainConfig, skip=("algo_params",))
+        assert values["keep_checkpoints"] == [20, 10]
+        assert TrainConfig(**values).keep_checkpoints == [10, 20]
+    finally:
+        node.destroy_node()

@@ -8,6 +8,7 @@ float parameters with dynamic typing and converting here accepts both.
 from __future__ import annotations
 
 import dataclasses
+import typing
 from collections.abc import Sequence
 from typing import Any
 
@@ -53,6 +54,12 @@ def declare_str_list(node: Node, name: str, default: Sequence[str], description:
     return [str(v) for v in (value or [])]
 
 
+def declare_int_list(node: Node, name: str, default: Sequence[int], description: str) -> list[int]:
+    desc = ParameterDescriptor(description=description)
+    value = node.declare_parameter(name, Parameter.Type.INTEGER_ARRAY if not default else list(default), desc).value
+    return [int(v) for v in (value or [])]
+
+
 def declare_config(node: Node, cls: type, skip: tuple[str, ...] = (),
                    choices: dict[str, Sequence[str]] | None = None) -> dict[str, Any]:
     """One parameter per field of the dataclass `cls`, named as the field, described by its comment,
@@ -74,6 +81,8 @@ def declare_config(node: Node, cls: type, skip: tuple[str, ...] = (),
             out[f.name] = declare_float(node, f.name, default, desc)
         elif tp is str:
             out[f.name] = declare_str(node, f.name, default, desc, choices=options)
+        elif isinstance(default, (list, tuple)) and typing.get_args(tp)[:1] == (int,):
+            out[f.name] = declare_int_list(node, f.name, default, desc)
         elif isinstance(default, (list, tuple)) and all(isinstance(v, str) for v in default):
             out[f.name] = declare_str_list(node, f.name, default, desc)
         else:
