@@ -63,7 +63,8 @@ class TrainConfig:
     reward_scale: float = 1.0  # rewards are multiplied by this before training
     log_interval: int = 1000  # steps between metric rows (losses averaged over the interval)
     eval_interval: int = 0  # steps between evaluations (0: only at the end); needs an evaluator
-    eval_metric: str = "eval/return_mean"  # what "best" means for policy_best.pt2
+    eval_metric: str = "eval/return_mean"  # what "best" means for policy_best.pt2 (fdq-train: the --eval
+    # environment's own metric unless given, eval/success_rate for a sim task)
     eval_at_end: bool = True  # also evaluate the final policy; False when the caller evaluates it itself
     # (the main job measures the final policy over ROS topics, so an in-process copy would be wasted time)
     checkpoint_interval: int = 10_000  # steps between checkpoints (also written at the end and on stop)
