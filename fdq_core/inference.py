@@ -8,6 +8,7 @@ call ~25 us instead of ~150 us.
 from __future__ import annotations
 
 import functools
+import operator
 import os
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -40,6 +41,27 @@ def _np_clamp(x: Any, lo: float | None = None, hi: float | None = None) -> Any:
     return np.clip(x, -np.inf if lo is None else lo, np.inf if hi is None else hi).astype(x.dtype, copy=False)
 
 
+def _np_slice(x: Any, dim: int = 0, start: int | None = None, end: int | None = None, step: int = 1) -> Any:
+    """aten.slice (the SAC/CQL actor's mean half of its output); Python slicing clips like torch's."""
+    return x[(slice(None),) * (dim % x.ndim) + (slice(start, end, step),)]
+
+
+def _np_gather(x: Any, dim: int, index: Any) -> Any:
+    """torch.gather: reads x only within index's extent in the other dimensions (no broadcasting)."""
+    dim %= x.ndim
+    window = tuple(slice(None) if d == dim else slice(0, s) for d, s in enumerate(index.shape))
+    return np.take_along_axis(x[window], index, axis=dim)
+
+
+def _np_argmax(x: Any, dim: int | None = None, keepdim: bool = False) -> Any:
+    """torch.argmax: the first maximum, as int64 (numpy's argmax also takes the first)."""
+    return np.argmax(x, axis=dim, keepdims=keepdim).astype(np.int64, copy=False)
+
+
+# Shape arithmetic a batch-polymorphic export traces as Python operators on symbolic sizes (BCQ's
+# policy: latents x batch rows); the same functions on the concrete ints in both backends.
+_SHAPE_OPS: dict[Any, Callable[..., Any]] = {f: f for f in (operator.mul, operator.add, operator.sub, operator.floordiv)}
+
 # aten op (as exported by torch.export for an MLP policy) -> numpy equivalent, default arguments only.
 _NUMPY_OPS: dict[str, Callable[..., Any]] = {
     "aten.sub.Tensor": np.subtract, "aten.add.Tensor": np.add, "aten.mul.Tensor": np.multiply,
@@ -55,12 +77,51 @@ _NUMPY_OPS: dict[str, Callable[..., Any]] = {
     "aten.sigmoid.default": lambda x: 1 / (1 + np.exp(-x)),
     "aten.select.int": lambda x, dim, i: x[(slice(None),) * (dim % x.ndim) + (i,)],
     "aten.clamp.default": _np_clamp, "aten.view.default": np.reshape, "aten.reshape.default": np.reshape,
-    "aten.squeeze.dim": np.squeeze,
+    "aten.squeeze.dim": np.squeeze, "aten.slice.Tensor": _np_slice,
+    # BCQ's policy: a decoder over a latent set, the perturbation actor, then the argmax of Q.
+    "aten.sym_size.int": lambda x, d: x.shape[d], "aten.cat.default": lambda xs, dim=0: np.concatenate(xs, axis=dim),
+    "aten.argmax.default": _np_argmax, "aten.gather.default": _np_gather,
 }
 
 
-def flat_program(gm: Any, backend: str = "torch") -> Callable[[Any], Any] | None:
-    """The exported program's graph as one flat Python function of a (1, obs_dim) input, or None.
+_PRODUCTS = ("aten.baddbmm.default", "aten.addmm.default", "aten.mm.default", "aten.bmm.default",
+             "aten.matmul.default", "aten.linear.default")
+# Above this many multiply-adds per action einsum's own loops lose to torch's GEMM: BCQ's policy at
+# (256, 256) (~22M: 100 latents through decoder, perturbation actor and critic) runs ~3x slower in
+# numpy than in the torch graph; a default MLP actor (~70k) runs faster in numpy.
+NUMPY_MAX_MACS = 1_000_000
+
+
+def product_macs(gm: Any, obs_dim: int) -> int | None:
+    """Multiply-adds of the graph's products for one observation (None: no numpy graph). Why: auto
+    picks numpy or torch by this count, a property of the graph, not a timing, so the same file
+    always runs on the same backend."""
+    count = [0]
+
+    def counted(name: str) -> Callable[..., Any]:
+        op = _NUMPY_OPS[name]
+
+        def run(*args: Any) -> Any:
+            out = op(*args)
+            x = args[0] if name in ("aten.linear.default", "aten.mm.default", "aten.bmm.default",
+                                    "aten.matmul.default") else args[1]
+            count[0] += int(np.prod(np.shape(out))) * int(np.shape(x)[-1])
+            return out
+        return run
+
+    fast = flat_program(gm, "numpy", ops={**_NUMPY_OPS, **{name: counted(name) for name in _PRODUCTS}})
+    if fast is None:
+        return None
+    try:
+        fast(np.zeros((1, obs_dim), dtype=np.float32))
+    except Exception:  # noqa: BLE001 - a graph the numpy ops cannot run: no count
+        return None
+    return count[0]
+
+
+def flat_program(gm: Any, backend: str = "torch", ops: dict[str, Callable[..., Any]] | None = None) \
+        -> Callable[[Any], Any] | None:
+    """The exported program's graph as one flat Python function of a (B, obs_dim) input, or None.
 
     Why: calling the unlifted `torch.export` module costs 3-4x the arithmetic of a small MLP (pytree
     flattening, input guards, module attribute lookups per call). This compiles the same aten ops, in
@@ -70,7 +131,9 @@ def flat_program(gm: Any, backend: str = "torch") -> Callable[[Any], Any] | None
     input; lower per-op overhead than torch for a small MLP); only the ops in _NUMPY_OPS with
     default arguments are known, anything else returns None. LoadedPolicy accepts it only within
     float32 rounding of the exported module (matmuls sum in another order: not bit-identical).
+    `ops` replaces the numpy op table (product_macs counts the products through it).
     """
+    numpy_ops = _NUMPY_OPS if ops is None else ops
 
     env: dict[str, Any] = {}
     names: dict[Any, str] = {}
@@ -110,8 +173,11 @@ def flat_program(gm: Any, backend: str = "torch") -> Callable[[Any], Any] | None
                     return None
                 names[node] = const(None)
             elif node.op == "call_function":
-                if backend == "numpy":
-                    fn = _NUMPY_OPS.get(str(node.target))
+                fn: Callable[..., Any] | None
+                if node.target in _SHAPE_OPS:
+                    fn = _SHAPE_OPS[node.target]
+                elif backend == "numpy":
+                    fn = numpy_ops.get(str(node.target))
                     if node.kwargs or str(node.target) in ("aten.sub.Tensor", "aten.add.Tensor") and len(node.args) > 2:
                         return None  # alpha / out / memory-format arguments: not mapped
                 else:
@@ -172,8 +238,12 @@ class LoadedPolicy:
         self._forward: Callable[[], Any] = lambda: self.module(self._obs_t)
         self.backend = "module"
         # auto: the numpy graph (~25 us for the default MLP, products via einsum, no BLAS threads), else the
-        # torch graph (~35 us, bit-identical), else the exported module as loaded (~120-200 us).
+        # torch graph (~35 us, bit-identical), else the exported module as loaded (~120-200 us). A graph
+        # with more than NUMPY_MAX_MACS of products (BCQ's) tries torch first: its GEMMs beat einsum.
         order = {"auto": ("numpy", "torch"), "numpy": ("numpy",), "torch": ("torch",), "module": ()}[backend]
+        self.product_macs = product_macs(self.module, self.obs_dim) if backend == "auto" else None
+        if self.product_macs is not None and self.product_macs > NUMPY_MAX_MACS:
+            order = ("torch", "numpy")
         for name in order:
             fast = flat_program(self.module, name)
             if fast is not None and self._agrees(fast, name):

@@ -5,14 +5,19 @@
   "Q of every critic, [0], loss.backward()" step.
 - Reduced precision (AlgoConfig.bf16): same seed, same batches, N updates with and without; losses and
   weights must stay close, and bf16 runs stay deterministic.
+- Inference (fdq_core.inference): every algorithm's exported policy loads on a flat fast path (not the
+  exported module) that reproduces the module: bit-identical in torch, float32 rounding in numpy.
 """
 
+import numpy as np
 import pytest
 import torch
 
 from fdq_core.algos import ALGORITHMS, algorithm_class, make_algo_config
 from fdq_core.batch import TensorBatchSampler
 from fdq_core.data import Normalizer
+from fdq_core.export import export_policy
+from fdq_core.inference import NUMPY_MAX_MACS, LoadedPolicy, flat_program
 from fdq_core.networks import SharedQNetwork
 from helpers import linear_system_dataset
 
@@ -105,3 +110,68 @@ def test_bf16_is_deterministic(name, dataset):
     b, _ = run(name, dataset, n_updates=6, bf16=True)
     assert torch.equal(weights(a.critic), weights(b.critic))
     assert torch.equal(weights(a.actor), weights(b.actor))
+
+
+@pytest.fixture(scope="module")
+def exported(dataset, tmp_path_factory):
+    """name -> a toy policy file of each algorithm (untrained: the graph, not the weights, decides the path)."""
+    out = tmp_path_factory.mktemp("policies")
+    paths = {}
+    for name in ALGOS:
+        algo, _ = make(name, dataset)
+        paths[name] = export_policy(algo.actor, Normalizer.fit(dataset.observations), out / f"{name}.pt2",
+                                    {"act_dim": dataset.act_dim})
+    return paths
+
+
+def edge_observations(dataset, n=24):
+    """Random, in-distribution, all-zero and extreme (saturating) observations, float32."""
+    rng = np.random.default_rng(7)
+    mean, std = dataset.observations.mean(0), dataset.observations.std(0)
+    rows = [rng.normal(size=(n, dataset.obs_dim)), mean + std * rng.normal(size=(n, dataset.obs_dim)),
+            np.zeros((1, dataset.obs_dim)), 1e4 * rng.normal(size=(4, dataset.obs_dim)),
+            np.full((1, dataset.obs_dim), -1e6)]
+    return np.concatenate(rows).astype(np.float32)
+
+
+def module_actions(policy, x):
+    with torch.inference_mode():  # one row at a time, as the node calls it (batched GEMMs round differently)
+        return np.stack([policy.module(torch.as_tensor(row[None])).numpy()[0] for row in x]).astype(np.float64)
+
+
+def assert_reproduces(backend, got, ref, scale):
+    if backend == "torch":  # the same aten kernels in the same order
+        np.testing.assert_array_equal(got, ref)
+    else:  # numpy sums the products in another order: float32 rounding (LoadedPolicy's load check)
+        np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-5 * scale)
+
+
+@pytest.mark.parametrize("name", ALGOS)
+def test_auto_backend_is_a_fast_path_that_reproduces_the_module(name, exported, dataset):
+    policy = LoadedPolicy(exported[name])
+    assert policy.fast_path and policy.backend in ("numpy", "torch"), policy.backend
+    # BCQ's policy runs 100 latents through three networks: torch's GEMMs, not numpy's einsum loops.
+    assert policy.backend == ("torch" if policy.product_macs > NUMPY_MAX_MACS else "numpy")
+    assert (policy.backend == "torch") == (name == "bcq")
+    x = edge_observations(dataset)
+    got = np.stack([policy(row) for row in x])
+    assert got.shape == (len(x), dataset.act_dim) and np.isfinite(got).all()
+    for part, scale in ((slice(0, -5), 1.0), (slice(-5, None), 1e6)):
+        assert_reproduces(policy.backend, got[part], module_actions(policy, x[part]), scale)
+
+
+@pytest.mark.parametrize("backend", ["numpy", "torch"])
+@pytest.mark.parametrize("name", ALGOS)
+def test_each_flat_backend_reproduces_the_module_on_batches(name, backend, exported, dataset):
+    """Both flat programs exist for every algorithm; batched input (the graph is batch-polymorphic) too."""
+    policy = LoadedPolicy(exported[name], backend=backend)
+    assert policy.backend == backend
+    x = edge_observations(dataset)[:-5]
+    got = np.stack([policy(row) for row in x])
+    assert_reproduces(backend, got, module_actions(policy, x), 1.0)
+    batch = x[:7]
+    run = flat_program(policy.module, backend)
+    with torch.inference_mode():
+        ref = policy.module(torch.as_tensor(batch)).numpy()
+        flat = run(batch if backend == "numpy" else torch.as_tensor(batch))
+    assert_reproduces(backend, np.asarray(flat, dtype=np.float64), ref.astype(np.float64), 1.0)
