@@ -29,6 +29,7 @@ QUICK_ARGS: dict[str, list[str]] = {
     "bench_converter": ["--steps", "500", "--rounds", "1"],
     "bench_sim_arm": ["--steps", "20", "--rounds", "1", "--horizon", "20"],
     "bench_policy_latency": ["--rounds", "1", "--iters", "30"],
+    "bench_inference_backends": ["--rounds", "1", "--calls", "5"],
     "bench_ensemble": ["--rounds", "1", "--steps", "5"],
     "bench_updates": ["--rounds", "1", "--seconds", "0.2"],
 }
