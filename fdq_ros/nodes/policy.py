@@ -98,7 +98,8 @@ class PolicyNode(Node):
         backend = declare_str(self, "inference_backend", "auto", "numpy: the exported graph as flat numpy code (float32 "
                               "rounding of the module, checked at load); torch: as flat torch code (bit-identical); "
                               "module: the exported module as loaded; auto: the first of numpy, torch, module that "
-                              "reproduces the module at load",
+                              "reproduces the module at load (torch first for graphs of over 1M multiply-adds "
+                              "per action: BCQ's)",
                               LoadedPolicy.BACKENDS)
         qos_depth = declare_int(self, "qos_depth", 10, "queue depth of the observation subscriptions and the "
                                 "command publisher (reliable, volatile)")
