@@ -74,24 +74,33 @@ def export_policy(
     batch = torch.export.Dim("batch", min=1, max=65536)
     program = torch.export.export(module, example, dynamic_shapes=({0: batch},))
     meta = {**metadata, "obs_dim": obs_dim, "action_low": low, "action_high": high, "format": "fdq-policy-1"}
+    return save_program(program, path, meta)
+
+
+def save_program(program: torch.export.ExportedProgram, path: str | os.PathLike, meta: dict[str, Any],
+                 kind: str = "policy") -> Path:
+    """Write `program` with `meta` (plus its content hash) to `path` atomically, verified. Shared by
+    the policy and the deployment monitor, so both files carry the same integrity checks."""
+    path = Path(path)
+    meta = dict(meta)
     meta.pop(HASH_KEY, None)
     with atomic_path(path, suffix=".tmp.pt2") as tmp:
         # Twice: the hash covers the members the first save wrote (serialisation is deterministic;
         # the check below refuses to publish a file whose second save differs).
         torch.export.save(program, str(tmp), extra_files={METADATA_FILE: json.dumps(meta)})
-        meta[HASH_KEY] = _content_hash(_read_members(tmp, str(path)))
+        meta[HASH_KEY] = _content_hash(_read_members(tmp, str(path), kind))
         torch.export.save(program, str(tmp), extra_files={METADATA_FILE: json.dumps(meta)})
-        verify_policy_file(tmp)
+        verify_policy_file(tmp, kind)
     return path
 
 
-def _read_members(path: str | os.PathLike, name: str) -> dict[str, bytes]:
+def _read_members(path: str | os.PathLike, name: str, kind: str = "policy") -> dict[str, bytes]:
     """Every member of the archive by its name below the archive's top folder, each read through
     its CRC-32; PolicyFileError naming `name` (and the member) if any of it is unreadable."""
-    where = f"policy file {name}"
+    where = f"{kind} file {name}"
     size = os.path.getsize(path)
     if size == 0:
-        raise PolicyFileError(f"{where} is empty (0 bytes): export it again (policy.pt2 of a training run)")
+        raise PolicyFileError(f"{where} is empty (0 bytes): export it again ({kind}.pt2 of a training run)")
     members: dict[str, bytes] = {}
     rel = ""
     try:
@@ -126,14 +135,14 @@ def _content_hash(members: dict[str, bytes]) -> str:
     return digest.hexdigest()
 
 
-def verify_policy_file(path: str | os.PathLike) -> dict[str, Any]:
-    """The metadata of an intact fdq policy file; PolicyFileError (naming the file) for an empty,
-    truncated or damaged one, or a file that is not an fdq export."""
-    where = f"policy file {path}"
-    members = _read_members(path, str(path))
+def verify_policy_file(path: str | os.PathLike, kind: str = "policy") -> dict[str, Any]:
+    """The metadata of an intact fdq policy (or monitor: `kind`) file; PolicyFileError (naming the
+    file) for an empty, truncated or damaged one, or a file that is not an fdq export."""
+    where = f"{kind} file {path}"
+    members = _read_members(path, str(path), kind)
     raw = members.get(f"extra/{METADATA_FILE}")
     if raw is None:
-        raise PolicyFileError(f"{where} has no readable extra/{METADATA_FILE}: it is damaged, or not a policy "
+        raise PolicyFileError(f"{where} has no readable extra/{METADATA_FILE}: it is damaged, or not a {kind} "
                               "exported by fdq: export it again (fdq-train or the trainer node)")
     try:
         meta = json.loads(raw)
@@ -151,11 +160,16 @@ def verify_policy_file(path: str | os.PathLike) -> dict[str, Any]:
 def load_policy(path: str | os.PathLike) -> tuple[nn.Module, dict[str, Any]]:
     """(callable module, metadata) of a verified policy file (see the module docstring); the load
     itself is exactly what a deployment without fdq would do."""
-    meta = verify_policy_file(path)
+    return load_program(path)
+
+
+def load_program(path: str | os.PathLike, kind: str = "policy") -> tuple[nn.Module, dict[str, Any]]:
+    """(callable module, metadata) of a verified fdq .pt2 file (a policy, or a monitor: `kind`)."""
+    meta = verify_policy_file(path, kind)
     extra = {METADATA_FILE: ""}
     try:
         program = torch.export.load(str(path), extra_files=extra)
     except (RuntimeError, ValueError, KeyError, OSError) as exc:  # intact zip, but not a program torch reads
-        raise PolicyFileError(f"policy file {path} passed its checksums but torch {torch.__version__} cannot load "
+        raise PolicyFileError(f"{kind} file {path} passed its checksums but torch {torch.__version__} cannot load "
                               f"it ({_one_line(exc)}): export it again with this version") from exc
     return program.module(), meta

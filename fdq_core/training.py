@@ -2,7 +2,7 @@
 offline-RL algorithm; metrics, evaluation, atomic checkpoints and exact resume.
 
 A run is a directory: config.yaml, checkpoint.pt (latest), metrics.csv, policy.pt2 (final export),
-policy_best.pt2 (best evaluation, when an evaluator is given), summary.json, learning_curve.png, and
+monitor.pt2 (the deployment monitor, fdq_core/monitor.py), policy_best.pt2 (best evaluation, when an evaluator is given), summary.json, learning_curve.png, and
 checkpoints/step_<N>.pt for each step in keep_checkpoints (`fdq-export` exports any of them).
 """
 
@@ -38,7 +38,7 @@ CHECKPOINT_FORMAT = 1
 ACTOR_LR_SCHEDULES = ("constant", "cosine")
 # Settings that do not change what is learned, so a resumed run may differ in them.
 RESUMABLE_DIFFERENCES = ("log_interval", "checkpoint_interval", "eval_interval", "eval_at_end", "num_threads",
-                         "progress", "keep_checkpoints")
+                         "progress", "keep_checkpoints", "monitor")
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
 Evaluator = Callable[[PolicyFn], dict[str, float]]
@@ -79,6 +79,9 @@ class TrainConfig:
     actor_lr_schedule: str = "constant"
     progress: bool = True  # show progress (a bar on a terminal, a line every few seconds otherwise)
     algo_params: dict[str, Any] = field(default_factory=dict)  # overrides of the algorithm's settings
+    # At the end: refit the next-state head on the final trunk by least squares, calibrate its per-step
+    # error on the held-out transitions and write monitor.pt2 beside policy.pt2 (docs/monitor.md).
+    monitor: bool = True
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.pretrain_rate < 1.0:
@@ -221,6 +224,7 @@ class Trainer:
         # metric rows equal an uninterrupted run's (timings aside).
         self._log_sums: dict[str, float] = {}
         self._log_count = 0
+        self.monitor_report: dict[str, Any] | None = None  # write_monitor()'s, for summary.json
 
     # --- requests from other threads ------------------------------------------------------------
     def request_stop(self) -> None:
@@ -428,6 +432,8 @@ class Trainer:
                     logger.log(self.step, eval_metrics)
                     final = {**final, **eval_metrics}
                 policy_path = self.export(self.out_dir / "policy.pt2")
+                if cfg.monitor:
+                    logger.log(self.step, self.write_monitor())
             self.save_checkpoint()
         finally:
             bar.close()
@@ -436,6 +442,28 @@ class Trainer:
         if finished:
             self._write_summary(result)
         return result
+
+    def write_monitor(self) -> dict[str, float]:
+        """Refit the next-state head on the current trunk, write monitor.pt2 and return its metrics.
+        Fit on the transitions pretraining used (a seeded subsample when large), calibrated on the
+        held-out ones. Also for a finished run: `write_run_monitor`."""
+        from fdq_core.monitor import MAX_FIT_ROWS, export_monitor, fit_monitor
+
+        pool = self.pretrain_pool
+        if len(pool) > MAX_FIT_ROWS:
+            pick = np.random.default_rng(self.config.seed + 2).choice(len(pool), MAX_FIT_ROWS, replace=False)
+            pool = pool[torch.as_tensor(np.sort(pick))]
+        module, report = fit_monitor(self.algo.critic, self.normalizer, self.sampler.take(pool.to(self.sampler.device)),
+                                     self.heldout_batch, self.algo_config.dynamics_target == "delta")
+        trained = self.algo_config.joint_loss_weight > 0
+        report["network_head"] = "joint-trained" if trained else "pretrained (stale after RL)" \
+            if self.config.pretrain_steps > 0 else "untrained"
+        path = export_monitor(module, self.out_dir / "monitor.pt2",
+                              policy_metadata(self.metadata, self.config_dict(), self.step), report["calibration"])
+        self.monitor_report = {**report, "path": path.name}
+        return {"monitor/network_head_heldout_mse": report["network_head_heldout_mse"],
+                "monitor/refit_head_heldout_mse": report["refit_head_heldout_mse"],
+                **{f"monitor/score_q{q}": v for q, v in report["calibration"]["quantiles"].items()}}
 
     @property
     def dynamics_trained(self) -> bool:
@@ -459,6 +487,7 @@ class Trainer:
             # the final policy's score (policy.pt2), beside the best one's (policy_best.pt2)
             "final_eval": result.final_metrics.get(self.config.eval_metric) if self.evaluator else None,
             "eval_metric": self.config.eval_metric,
+            "monitor": self.monitor_report,  # held-out errors of the stale and refit heads, calibration
         }
         text = json.dumps(summary, indent=2)
         atomic_write_text(self.out_dir / "summary.json", text)
@@ -534,3 +563,19 @@ def load_run(out_dir: str | os.PathLike, device: str = "cpu") -> tuple[OfflineAl
     state = torch.load(path, map_location=device, weights_only=True)
     algo = _algo_of(state, device)
     return algo, Normalizer.from_state_dict(state["normalizer"]), {**state["config"], "step": state["step"]}
+
+
+def write_run_monitor(out_dir: str | os.PathLike, dataset: TransitionDataset) -> dict[str, Any]:
+    """Write monitor.pt2 for a run directory from its latest checkpoint and the dataset it trained on
+    (the same split, fit and calibration as at the end of its run); returns the monitor's report."""
+    path = Path(out_dir) / "checkpoint.pt"
+    if not path.exists():
+        raise CheckpointError(f"no checkpoint.pt in {out_dir}: is it a training run's output directory?")
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    train = {**state["config"]["train"], "progress": False}
+    export = state.get("export", {})
+    trainer = Trainer(TrainConfig(**train), dataset, out_dir, metadata=export.get("metadata"),
+                      action_bounds=tuple(export["action_bounds"]) if "action_bounds" in export else None)
+    trainer.load_checkpoint(path)
+    trainer.write_monitor()
+    return trainer.monitor_report or {}
