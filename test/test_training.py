@@ -196,7 +196,7 @@ def test_metrics_csv_is_long_format_with_namespaced_names(tmp_path):
         rows = list(csv.DictReader(f))
     names = {r["metric"] for r in rows}
     assert {"pretrain/dynamics_loss", "pretrain/heldout_dynamics_mse", "losses/critic_loss", "losses/actor_loss"} <= names
-    assert all(n.split("/")[0] in {"pretrain", "losses", "charts", "eval"} for n in names)
+    assert all(n.split("/")[0] in {"pretrain", "losses", "charts", "eval", "monitor"} for n in names)
 
 
 def test_cosine_actor_schedule_decays_over_the_rl_phase_and_resumes_exactly(tmp_path):
