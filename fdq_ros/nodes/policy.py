@@ -19,6 +19,12 @@ wrong joint names or with NaN/inf is skipped and counted. A watchdog checks the 
 observation; after `stale_timeout_s` it either stops commanding or sends the spec's safe command
 (`on_stale`), and reports it. Diagnostics go to /diagnostics (diagnostic_msgs/DiagnosticArray).
 
+Dynamics monitor (`monitor`, off by default): each transition the node served (the observation it
+acted on, the command it sent, the next assembled observation) is scored by the monitor exported with
+the policy; the score, its running mean and a level (OK/WARN/ERROR from calibrated quantiles) go to
+~/dynamics_score and /diagnostics, and with `monitor_stop_after` the node sends the safe command from
+then on (fdq_ros.nodes.monitoring).
+
     ros2 run fdq_ros policy --ros-args -p policy:=runs/lift/policy.pt2 -p mode:=lockstep
 """
 
@@ -31,11 +37,19 @@ from typing import Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Vector3Stamped
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from fdq_core.errors import FdqError
 from fdq_core.inference import LoadedPolicy
+from fdq_ros.nodes.monitoring import (
+    LEVELS,
+    DynamicsMonitor,
+    TransitionMonitor,
+    load_monitor,
+    resolve_monitor_path,
+)
 from fdq_ros.nodes.params import declare_float, declare_int, declare_str
 from fdq_ros.nodes.runtime import run_node
 from fdq_ros.spec import codec as cv
@@ -54,6 +68,7 @@ from fdq_ros.spec.task_spec import (
 from fdq_ros.spec.tf import TfChains
 
 DIAGNOSTICS_TOPIC = "/diagnostics"
+SCORE_TOPIC = "~/dynamics_score"  # geometry_msgs/Vector3Stamped: x step score, y running mean, z level (0/1/2)
 MODES = ("lockstep", "timer")
 ON_STALE = ("stop", "safe_command")
 
@@ -78,7 +93,8 @@ class _Stats:
 class PolicyNode(Node):
     """Observation topics in, one command per control step out; watchdog and /diagnostics."""
 
-    def __init__(self, spec: TaskSpec | None = None, policy: LoadedPolicy | None = None, **kwargs: Any) -> None:
+    def __init__(self, spec: TaskSpec | None = None, policy: LoadedPolicy | None = None,
+                 monitor: DynamicsMonitor | None = None, **kwargs: Any) -> None:
         super().__init__("policy", **kwargs)
 
         policy_path = declare_str(self, "policy", "", "exported policy file (.pt2) to serve")
@@ -104,6 +120,16 @@ class PolicyNode(Node):
         qos_depth = declare_int(self, "qos_depth", 10, "queue depth of the observation subscriptions and the "
                                 "command publisher (reliable, volatile)")
         self.log_throttle_s = declare_float(self, "log_throttle_s", 2.0, "minimum seconds between repeated warnings")
+        monitor_param = declare_str(self, "monitor", "", "dynamics monitor file (monitor.pt2) scoring each transition; "
+                                    "auto: monitor.pt2 beside the policy if there is one; empty: off")
+        monitor_window = declare_int(self, "monitor_window", 10, "steps in the monitor's running mean (the level is "
+                                     "the mean's)")
+        warn_q = declare_float(self, "monitor_warn_quantile", 0.99, "calibration quantile of the score above which "
+                               "the running mean is WARN")
+        error_q = declare_float(self, "monitor_error_quantile", 0.999, "calibration quantile of the score above "
+                                "which the running mean is ERROR")
+        stop_after = declare_int(self, "monitor_stop_after", 0, "after this many consecutive ERROR steps send the "
+                                 "spec's safe command instead of the policy's until restarted (0: never)")
         if rate < 0 or self.stale_timeout_s <= 0 or self.diagnostics_period_s < 0 or qos_depth < 1:
             raise ValueError("policy: control_rate_hz must be >= 0, stale_timeout_s > 0, diagnostics_period_s >= 0, "
                              "qos_depth >= 1")
@@ -121,6 +147,10 @@ class PolicyNode(Node):
         check_policy_matches_spec(policy.metadata, spec, policy.path)
         self.spec = spec
         self.rate_hz = rate or spec.control_rate_hz
+        if monitor is None and (monitor_path := resolve_monitor_path(monitor_param, policy.path)) is not None:
+            monitor = load_monitor(monitor_path)
+        self.monitor = None if monitor is None else TransitionMonitor(
+            monitor, monitor_window, warn_q, error_q, stop_after, str(getattr(monitor, "path", monitor_param)))
         self._cv = cv
 
         # Per input stream (spec.observation_streams: the observation topics, then one per tf chain): its
@@ -168,6 +198,7 @@ class PolicyNode(Node):
             self.create_subscription(tf_cls, TF_TOPIC, self._make_tf_callback(False), qos)
             self.create_subscription(tf_cls, TF_STATIC_TOPIC, self._make_tf_callback(True), static_qos)
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
+        self.score_pub = None if self.monitor is None else self.create_publisher(Vector3Stamped, SCORE_TOPIC, qos)
 
         self.counts = {"observations": 0, "skipped_observations": 0, "skipped_wrong_size": 0, "skipped_nonfinite": 0,
                        "commands": 0, "safe_commands": 0, "clipped_actions": 0, "dropped_nonfinite_actions": 0,
@@ -189,6 +220,12 @@ class PolicyNode(Node):
             f"policy {policy.path} ({meta.get('algo', '?')}, step {meta.get('step', '?')}) on task {spec.name}: "
             f"{spec.obs_dim}-D observation from {len(self.topics)} topics -> {spec.command.topic}, mode {self.mode}, "
             f"{self.rate_hz:g} Hz, stale after {self.stale_timeout_s:g} s ({self.on_stale})")
+        if self.monitor is not None:
+            m = self.monitor
+            self.get_logger().info(
+                f"dynamics monitor {m.source or '(given)'}: mean of {m.window} steps, WARN above {m.warn:.4g} "
+                f"({m.quantiles[0]:g} quantile), ERROR above {m.error:.4g} ({m.quantiles[1]:g} quantile)"
+                + (f", safe command after {m.stop_after} ERROR steps" if m.stop_after else ""))
 
     # -- observations -------------------------------------------------------------------------
 
@@ -274,7 +311,12 @@ class PolicyNode(Node):
 
     def _act(self, stamp: int) -> None:
         t0 = time.perf_counter()
-        self.observation()
+        obs = self.observation()
+        if self.monitor is not None:  # its time stays out of the inference statistics
+            t1 = time.perf_counter()
+            if self._monitor_step(obs, stamp):
+                return
+            t0 += time.perf_counter() - t1
         action = self.policy.infer()
         self.stats.add(time.perf_counter() - t0)
         if not np.isfinite(action).all():
@@ -283,6 +325,8 @@ class PolicyNode(Node):
             self.get_logger().error(f"policy returned a non-finite action {action.tolist()}: not published "
                                     f"({self.counts['dropped_nonfinite_actions']} so far)",
                                     throttle_duration_sec=self.log_throttle_s)
+            if self.monitor is not None:
+                self.monitor.interrupt()
             return
         if (action < self.low).any() or (action > self.high).any():
             action = np.clip(action, self.low, self.high)
@@ -290,9 +334,32 @@ class PolicyNode(Node):
         self.pub.publish(self._build_command(action, stamp))
         self.counts["commands"] += 1
         self.last_action_finite = True
+        if self.monitor is not None:
+            self.monitor.sent(obs, action)
 
-    def _publish_safe(self) -> None:
-        stamp = max(self.get_clock().now().nanoseconds, 0)
+    def _monitor_step(self, obs: np.ndarray, stamp: int) -> bool:
+        """Score the last transition (before acting, so a stop applies to this step); True: stopped, the
+        safe command went out instead of the policy's."""
+        m = self.monitor
+        assert m is not None and self.score_pub is not None
+        step = m.observe(obs)
+        if step is not None:
+            msg = Vector3Stamped()
+            msg.header.stamp = self._cv.ns_to_stamp(stamp)
+            msg.vector.x, msg.vector.y, msg.vector.z = step.score, step.mean, float(step.level)
+            self.score_pub.publish(msg)
+            if step.tripped:
+                self.get_logger().error(
+                    f"dynamics monitor: {m.consecutive_errors} consecutive ERROR steps (running mean {step.mean:.4g} "
+                    f"> {m.error:.4g}): sending the safe command instead of the policy's until the node restarts")
+        if not m.stopped:
+            return False
+        self._publish_safe(stamp)
+        m.sent(obs, self.spec.command.safe_command)  # still scored: the world's answer to the safe command
+        return True
+
+    def _publish_safe(self, stamp: int | None = None) -> None:
+        stamp = max(self.get_clock().now().nanoseconds, 0) if stamp is None else stamp
         self.pub.publish(self._build_command(self.spec.command.safe_command, stamp))
         self.counts["safe_commands"] += 1
 
@@ -319,6 +386,8 @@ class PolicyNode(Node):
                 self.stale = True
                 self._stale_since = now
                 self.counts["stale_periods"] += 1
+                if self.monitor is not None:  # the next observation is not one step after the last
+                    self.monitor.interrupt()
                 what = "publishing the safe command" if self.on_stale == "safe_command" else "stopped commanding"
                 late = ", ".join(self.stale_topics(now)) or f"{age:.2f} s > {self.stale_timeout_s:g} s"
                 self.get_logger().warning(f"observations stale ({late}): {what}")
@@ -376,9 +445,28 @@ class PolicyNode(Node):
             status.level = DiagnosticStatus.OK
             status.message = f"commanding ({dropped} non-finite actions dropped earlier)" if dropped else "commanding"
         status.values = [KeyValue(key=k, value=(f"{v:.4g}" if isinstance(v, float) else str(v))) for k, v in d.items()]
-        arr = DiagnosticArray(status=[status])
+        arr = DiagnosticArray(status=[status] if self.monitor is None else [status, self._monitor_status()])
         arr.header.stamp = self.get_clock().now().to_msg()
         self.diag_pub.publish(arr)
+
+
+    def _monitor_status(self) -> DiagnosticStatus:
+        """The "fdq dynamics monitor" status: the running mean's level, thresholds and counts."""
+        m = self.monitor
+        assert m is not None
+        status = DiagnosticStatus(name="fdq dynamics monitor", hardware_id=self.get_fully_qualified_name())
+        status.level = bytes([m.last.level])
+        if m.stopped:
+            status.level = DiagnosticStatus.ERROR
+            status.message = f"stopped after {m.stop_after} consecutive ERROR steps: sending the safe command"
+        elif not m.counts["scored"]:
+            status.message = "no transition scored yet"
+        else:
+            status.message = f"{LEVELS[m.last.level]}: running mean {m.last.mean:.4g} (WARN > {m.warn:.4g}, " \
+                             f"ERROR > {m.error:.4g})"
+        status.values = [KeyValue(key=k, value=(f"{v:.4g}" if isinstance(v, float) else str(v)))
+                         for k, v in m.diagnostics().items()]
+        return status
 
 
 def main(args: list[str] | None = None) -> None:
