@@ -209,6 +209,25 @@ def test_off_by_default_no_score_topic(ros_context, spec):
         rig.close()
 
 
+def test_timer_mode_scores_each_tick_against_the_next(ros_context, spec):
+    """Timer mode: the transition closes at the next tick, with whatever observation is held then."""
+    stub = StubMonitor([1.0] * 1000)
+    rig = Rig(ros_context, spec, stub, mode="timer", control_rate_hz=50.0, stale_timeout_s=2.0)
+    try:
+        obs = _observations(spec, 2)
+        rig.step(obs[0], 1)
+        assert spin_until(rig.ex, lambda: len(rig.scores) >= 2)
+        rig.step(obs[1], 2)
+        assert spin_until(rig.ex, lambda: any(cv.header_stamp_ns(m) == 2 * DT for m in rig.scores))
+        first = obs[0].astype(np.float32)
+        assert all(np.allclose(c[0], first) for c in stub.calls[:2])  # a held observation scores against itself
+        changed = [k for k, c in enumerate(stub.calls) if np.allclose(c[2], obs[1].astype(np.float32))]
+        k = changed[0]
+        np.testing.assert_allclose(stub.calls[k][0], first)  # the tick before the new one acted on the old one
+    finally:
+        rig.close()
+
+
 def test_stale_observations_break_the_transition(ros_context, spec):
     """After a stale period the next observation is not one step after the last command: not scored."""
     stub = StubMonitor([1.0, 1.0, 1.0])
