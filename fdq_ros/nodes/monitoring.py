@@ -39,7 +39,7 @@ def resolve_monitor_path(value: str, policy_path: str | Path) -> Path | None:
         return beside if beside.is_file() else None
     path = Path(value)
     if not path.is_file():
-        raise FileNotFoundError(f"policy: monitor file {path} does not exist -> set `monitor` to the monitor.pt2 "
+        raise FileNotFoundError(f"monitor file {path} does not exist -> set `monitor` to the monitor.pt2 "
                                 "exported with the policy, \"auto\" for the one beside it, or \"\" for none")
     return path
 
@@ -57,7 +57,7 @@ def calibrated_threshold(calibration: dict[str, Any], quantile: float) -> float:
     for key, value in quantiles.items():
         if math.isclose(float(key), quantile, rel_tol=0, abs_tol=1e-9):
             return float(value)
-    raise ValueError(f"policy: the monitor's calibration has no {quantile:g} quantile -> set monitor_warn_quantile "
+    raise ValueError(f"the monitor's calibration has no {quantile:g} quantile -> set monitor_warn_quantile "
                      f"and monitor_error_quantile to some of {sorted(float(k) for k in quantiles)}")
 
 
@@ -77,14 +77,14 @@ class TransitionMonitor:
     def __init__(self, monitor: DynamicsMonitor, window: int, warn_quantile: float, error_quantile: float,
                  stop_after: int = 0, source: str = "") -> None:
         if window < 1 or stop_after < 0 or not 0 < warn_quantile < error_quantile < 1:
-            raise ValueError("policy: monitor_window must be >= 1, monitor_stop_after >= 0 and "
+            raise ValueError("monitor_window must be >= 1, monitor_stop_after >= 0 and "
                              "0 < monitor_warn_quantile < monitor_error_quantile < 1")
         self.monitor = monitor
         self.source = source
         self.warn = calibrated_threshold(monitor.calibration, warn_quantile)
         self.error = calibrated_threshold(monitor.calibration, error_quantile)
         if not self.warn <= self.error:
-            raise ValueError(f"policy: the monitor's calibration is not increasing ({warn_quantile:g} quantile "
+            raise ValueError(f"the monitor's calibration is not increasing ({warn_quantile:g} quantile "
                              f"{self.warn:g} > {error_quantile:g} quantile {self.error:g})")
         self.quantiles = (warn_quantile, error_quantile)
         self.window = window

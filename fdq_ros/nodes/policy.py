@@ -226,6 +226,8 @@ class PolicyNode(Node):
                 f"dynamics monitor {m.source or '(given)'}: mean of {m.window} steps, WARN above {m.warn:.4g} "
                 f"({m.quantiles[0]:g} quantile), ERROR above {m.error:.4g} ({m.quantiles[1]:g} quantile)"
                 + (f", safe command after {m.stop_after} ERROR steps" if m.stop_after else ""))
+        elif monitor_param == "auto":
+            self.get_logger().info("dynamics monitor off: no monitor.pt2 beside the policy (monitor: auto)")
 
     # -- observations -------------------------------------------------------------------------
 
