@@ -267,3 +267,49 @@ def test_monitor_parameter_resolves_to_a_file(tmp_path):
     assert resolve_monitor_path("auto", policy) == tmp_path / "monitor.pt2"
     with pytest.raises(FileNotFoundError, match=r"nope\.pt2 does not exist"):
         resolve_monitor_path(str(tmp_path / "nope.pt2"), policy)
+
+
+def test_a_trained_runs_monitor_is_served_with_auto(ros_context, spec, tmp_path):
+    """End to end: a run writes monitor.pt2 beside policy.pt2; the policy node started with
+    `monitor:=auto` loads it (fdq_core.monitor.LoadedMonitor) and publishes its score of each
+    transition, equal to the monitor's own score of (observation, command, next observation)."""
+    from geometry_msgs.msg import Vector3Stamped
+    from policy_helpers import train_tiny_policy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from test_policy_node import Peer
+
+    from fdq_core.monitor import LoadedMonitor
+    from fdq_ros.nodes.policy import PolicyNode
+
+    policy_path = train_tiny_policy(spec, tmp_path / "run", steps=20)
+    assert (policy_path.parent / "monitor.pt2").is_file()
+    node = PolicyNode(context=ros_context, parameter_overrides=[
+        Parameter("policy", value=str(policy_path)), Parameter("monitor", value="auto"),
+        Parameter("monitor_window", value=1), Parameter("diagnostics_period_s", value=0.0)])
+    peer = Peer(spec, ros_context)
+    scores: list = []
+    peer.node.create_subscription(Vector3Stamped, SCORE_TOPIC, scores.append,
+                                  QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(node)
+    ex.add_node(peer.node)
+    try:
+        assert spin_until(ex, lambda: peer.connected(node) and node.score_pub.get_subscription_count() >= 1)
+        obs = _observations(spec, 3)
+        for k in range(3):
+            peer.publish(obs[k], (k + 1) * DT)
+            assert spin_until(ex, lambda k=k: len(peer.commands) == k + 1), f"no command for observation {k}"
+        assert spin_until(ex, lambda: len(scores) == 2)
+        monitor = LoadedMonitor(policy_path.parent / "monitor.pt2")
+        for k, msg in enumerate(scores):
+            action = cv.command_to_array(peer.commands[k], spec)
+            expected = monitor.score(obs[k].astype(np.float32), action.astype(np.float32),
+                                     obs[k + 1].astype(np.float32))
+            assert np.isfinite(msg.vector.x)
+            np.testing.assert_allclose(msg.vector.x, expected, rtol=1e-4)
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        peer.node.destroy_node()
