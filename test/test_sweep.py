@@ -73,7 +73,10 @@ def test_workers_leave_when_the_sweep_is_killed(tmp_path, signum):
         "run_sweep(cells, slow_run, sys.argv[2], workers=2, pid_dir=sys.argv[3])\n"
     )
     test_dir = str(Path(__file__).parent)
-    proc = subprocess.Popen([sys.executable, "-c", script, test_dir, str(tmp_path / "sweep"), str(pids)])
+    # SIGINT as a terminal delivers it: a test run started as a background job (SIGINT ignored, which
+    # children inherit) must not make the sweep deaf to it
+    proc = subprocess.Popen([sys.executable, "-c", script, test_dir, str(tmp_path / "sweep"), str(pids)],
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 120
         while len(list(pids.iterdir())) < 2 and time.monotonic() < deadline:
