@@ -10,52 +10,16 @@ import numpy as np
 import pytest
 import robot_bags as rb
 import yaml
+from test_real_logs import CELL_SPEC, expected_observations
 
 from fdq_ros.convert.align import AlignConfig, Step, StepAligner
 from fdq_ros.convert.converter import convert_bags
 from fdq_ros.spec.task_spec import TaskSpecError, parse_task_spec
 
-SPEC = """
-schema_version: 1
-name: teleop_lift
-env: {suite: none, name: CellLift}
-control_rate_hz: 20.0
-horizon: 80
-alignment:
-  stamp: header
-  tolerance_s: 0.025
-  step_source: grid
-  topics:
-    /joint_states: {max_age_s: 0.06}
-    /eef_pose: {max_age_s: 0.06}
-    /vision/cube_pose: {delay_s: 0.03, max_age_s: 0.25}
-    /success: {delay_s: -0.01}
-observation:
-  - {name: eef_pos, topic: /eef_pose, type: geometry_msgs/msg/PoseStamped,
-     fields: [pose.position.x, pose.position.y, pose.position.z]}
-  - {name: gripper_qpos, topic: /joint_states, type: sensor_msgs/msg/JointState,
-     fields: ["position[7]", "position[8]"], names: [panda_finger_joint1, panda_finger_joint2]}
-  - {name: cube_pos, topic: /vision/cube_pose, type: geometry_msgs/msg/PoseStamped,
-     fields: [pose.position.x, pose.position.y, pose.position.z]}
-command:
-  topic: /cmd
-  type: sensor_msgs/msg/JointState
-  fields: ["position[0]", "position[1]", "position[2]", "position[3]", "position[4]", "position[5]", "position[6]"]
-  names: [dx, dy, dz, dax, day, daz, gripper]
-  low: -1.0
-  high: 1.0
-reward: {source: success}
-success: {topic: /success, type: std_msgs/msg/Bool, field: data}
-episode: {topic: /episode, type: std_msgs/msg/UInt32, field: data, held: true}
-"""
-# (topic, field paths, delay) of the observation's blocks, in spec order
-BLOCKS = [("/eef_pose", ["pose.position.x", "pose.position.y", "pose.position.z"], 0),
-          ("/joint_states", ["position[7]", "position[8]"], 0),
-          ("/vision/cube_pose", ["pose.position.x", "pose.position.y", "pose.position.z"], 30_000_000)]
-
 
 def spec(aggregate: str | None = None, step_source: str = "grid", **command):
-    data = yaml.safe_load(SPEC)
+    data = yaml.safe_load(CELL_SPEC)  # the real cell of test_real_logs, its commands at 100 Hz
+    data["name"] = "teleop_lift"
     data["alignment"]["step_source"] = step_source
     if aggregate is not None:
         data["command"]["aggregate"] = aggregate
@@ -73,13 +37,6 @@ def located(gt: rb.GroundTruth, data: dict) -> list[tuple[rb.EpisodeTruth, int]]
     """(episode, tick) of every converted transition: its stamp must be one of the truth's ticks."""
     by_tick = {int(t): (ep, k) for ep in gt.episodes for k, t in enumerate(ep.ticks_ns.tolist())}
     return [by_tick[int(s)] for s in data["stamps_ns"].tolist()]
-
-
-def expected_observation(ep: rb.EpisodeTruth, k: int) -> np.ndarray:
-    """The hold rule at tick k from the messages as written (latest with stamp + delay <= tick)."""
-    cols = [ep.zoh(topic, lag_ns=-delay)[k, [rb.FIELDS[topic].index(p) for p in paths]]
-            for topic, paths, delay in BLOCKS]
-    return np.concatenate(cols).astype(np.float32)
 
 
 TELEOP = ("delta",) * 6 + ("absolute",)  # a teleop device: arm deltas, an absolute gripper button
@@ -148,7 +105,7 @@ def test_converted_actions_equal_the_truths_aggregated_actions(bags, tmp_path, k
         # sub-command (stamped at the tick), not the action
         want = ep.actions[k] if aggregate != "latest" else ep.commands[k, 0]
         np.testing.assert_array_equal(data["actions"][i], want.astype(np.float32))
-        np.testing.assert_array_equal(data["observations"][i], expected_observation(ep, k))
+        np.testing.assert_array_equal(data["observations"][i], expected_observations(ep)[k])
     assert report.clipped_actions == 0
     assert int(data["terminals"].sum()) == sum(gt.successes) == report.successes
     assert report.steps == steps  # the grid makes no steps in the resets between episodes

@@ -211,8 +211,7 @@ def test_the_policy_node_composes_tf_and_derived_blocks_bit_for_bit(tf_bag, tmp_
     """Deployment parity with tf and a derived block: the bag's messages (tf included) delivered to the
     policy node's subscriptions in arrival order leave the converter's observation at every step."""
     from rclpy.parameter import Parameter
-    from rosbags.highlevel import AnyReader
-    from test_real_logs import _RecordingPolicy
+    from test_real_logs import _RecordingPolicy, replay_to_node
 
     from fdq_ros.nodes.policy import PolicyNode
 
@@ -224,29 +223,8 @@ def test_the_policy_node_composes_tf_and_derived_blocks_bit_for_bit(tf_bag, tmp_
     node = PolicyNode(spec, policy=_RecordingPolicy(spec), context=ros_context, parameter_overrides=[
         Parameter("mode", value="timer"), Parameter("diagnostics_period_s", value=0.0)])
     try:
-        deliver = {s.topic_name: s.callback for s in node.subscriptions}
-        assert {"/tf", "/tf_static"} <= set(deliver)
-        events = []
-        with AnyReader(tf_bag.bags) as reader:
-            for conn, log, raw in reader.messages():
-                if conn.topic not in deliver and conn.topic != spec.command.topic:
-                    continue
-                msg = reader.deserialize(raw, conn.msgtype)
-                if conn.topic == "/tf_static":
-                    arrives = log  # latched: there before the first step
-                else:
-                    st = (msg.transforms[0] if conn.topic == "/tf" else msg).header.stamp
-                    arrives = st.sec * 1_000_000_000 + st.nanosec + round(spec.timing(conn.topic).delay_s * 1e9)
-                events.append((arrives, conn.topic != spec.command.topic, conn.topic, msg))
-        events.sort(key=lambda e: (e[0], not e[1]))
-        checked = 0
-        for t, is_obs, topic, msg in events:
-            if is_obs:
-                deliver[topic](msg)
-            elif t in converted:
-                np.testing.assert_array_equal(node.observation(), converted[t])
-                checked += 1
-        assert checked == len(converted) > 0
+        assert {"/tf", "/tf_static"} <= {s.topic_name for s in node.subscriptions}
+        assert replay_to_node(node, tf_bag.bags, spec, converted) == len(converted) > 0
         assert node.counts["skipped_observations"] == 0
     finally:
         node.destroy_node()

@@ -179,12 +179,42 @@ class _RecordingPolicy:
         return self.action
 
 
+def replay_to_node(node, bags, spec, converted: dict) -> int:
+    """Deliver the bags' messages to the policy node's subscriptions in the order a live node would
+    receive them (each at its stamp + the topic's declared delay; /tf at its transforms' stamp,
+    /tf_static latched, there from the start) and check, at every converted step, that the node
+    holds exactly the converter's observation. Returns the steps checked."""
+    from rosbags.highlevel import AnyReader
+
+    deliver = {s.topic_name: s.callback for s in node.subscriptions}
+    events = []
+    with AnyReader(bags) as reader:
+        for conn, log, raw in reader.messages():
+            if conn.topic not in deliver and conn.topic != spec.command.topic:
+                continue
+            msg = reader.deserialize(raw, conn.msgtype)
+            if conn.topic == "/tf_static":
+                arrives = log
+            else:
+                st = (msg.transforms[0] if conn.topic == "/tf" else msg).header.stamp
+                arrives = st.sec * 1_000_000_000 + st.nanosec + round(spec.timing(conn.topic).delay_s * 1e9)
+            events.append((arrives, conn.topic != spec.command.topic, conn.topic, msg))
+    events.sort(key=lambda e: (e[0], not e[1]))  # at equal times a message arrives before the step
+    checked = 0
+    for t, is_obs, topic, msg in events:
+        if is_obs:
+            deliver[topic](msg)
+        elif t in converted:
+            np.testing.assert_array_equal(node.observation(), converted[t])
+            checked += 1
+    return checked
+
+
 def test_the_policy_node_assembles_the_converters_observations_bit_for_bit(tmp_path, ros_context):
     """Deployment parity: the bag's messages delivered to the policy node in the order a live node
     would receive them (each at its stamp + the topic's declared delay) leave, at every converted
     step, exactly the converter's observation in the policy's input buffer."""
     from rclpy.parameter import Parameter
-    from rosbags.highlevel import AnyReader
 
     from fdq_ros.nodes.policy import PolicyNode
 
@@ -198,25 +228,7 @@ def test_the_policy_node_assembles_the_converters_observations_bit_for_bit(tmp_p
     node = PolicyNode(spec, policy=policy, context=ros_context, parameter_overrides=[
         Parameter("mode", value="timer"), Parameter("diagnostics_period_s", value=0.0)])
     try:
-        deliver = {s.topic_name: s.callback for s in node.subscriptions}
-        events = []
-        with AnyReader(gt.bags) as reader:
-            for conn, _log, raw in reader.messages():
-                if conn.topic not in deliver and conn.topic != spec.command.topic:
-                    continue
-                msg = reader.deserialize(raw, conn.msgtype)
-                stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-                arrives = stamp + round(spec.timing(conn.topic).delay_s * 1e9)
-                events.append((arrives, conn.topic != spec.command.topic, conn.topic, msg))
-        events.sort(key=lambda e: (e[0], not e[1]))  # at equal times a message arrives before the step
-        checked = 0
-        for t, is_obs, topic, msg in events:
-            if is_obs:
-                deliver[topic](msg)
-            elif t in converted:
-                np.testing.assert_array_equal(node.observation(), converted[t])
-                checked += 1
-        assert checked == len(converted) > 0
+        assert replay_to_node(node, gt.bags, spec, converted) == len(converted) > 0
         assert node.counts["skipped_observations"] == 0
     finally:
         node.destroy_node()
