@@ -155,3 +155,40 @@ def test_fdq_file_hash_is_its_stored_content_hash(tmp_path):
     assert dataset_content_sha256(a) == dataset_content_sha256(b)
     ds.rewards[3] += 1.0
     assert dataset_content_sha256(write_hdf5(tmp_path / "c.hdf5", ds)) != dataset_content_sha256(a)
+
+
+@pytest.mark.parametrize(("task", "env_name", "object_width"), [("lift", "Lift", 10), ("can", "PickPlaceCan", 14)])
+def test_fdq_writes_robomimic_layout_that_reads_back_onto_the_spec(tmp_path, task, env_name, object_width):
+    """write_robomimic is read_with_spec's inverse: the same transitions come back in the spec's order,
+    one demo per episode, dones = terminals, masks of successful and failed demos, the env named."""
+    from fdq_core.data.robomimic_spec import load_spec_layout, read_with_spec
+    from fdq_core.data.robomimic_spec import write_robomimic as write_fdq
+
+    source = tmp_path / "source.hdf5"
+    write_robomimic(source, {**LIFT_KEYS, "object": object_width}, env_name=env_name, lengths=(6, 5, 4))
+    original, _ = read_with_spec(source, task)
+    original.terminals[14], original.timeouts[14] = False, True  # the last demo: a failure (timeout)
+    path = write_fdq(tmp_path / "out.hdf5", original, load_spec_layout(task))
+    back, note = read_with_spec(path, None)
+    assert f"task spec {task}" in note and back.feature_names == original.feature_names
+    for key in ("observations", "next_observations", "actions", "rewards", "terminals", "timeouts"):
+        np.testing.assert_array_equal(getattr(back, key), getattr(original, key), err_msg=key)
+    with h5py.File(path) as f:
+        assert sorted(f["data"]) == ["demo_0", "demo_1", "demo_2"]
+        assert [f["data"][f"demo_{i}"].attrs["num_samples"] for i in range(3)] == [6, 5, 4]
+        assert f["data"].attrs["total"] == 15
+        assert json.loads(f["data"].attrs["env_args"])["env_name"] == env_name
+        assert [m.decode() for m in f["mask/successful"][()]] == ["demo_0", "demo_1"]
+        assert [m.decode() for m in f["mask/failed"][()]] == ["demo_2"]
+        assert f["data/demo_0/obs/object"].shape == (6, object_width)
+
+
+def test_write_robomimic_refuses_a_dataset_of_another_width(tmp_path):
+    from fdq_core.data import DatasetError
+    from fdq_core.data.robomimic_spec import load_spec_layout
+    from fdq_core.data.robomimic_spec import write_robomimic as write_fdq
+    from helpers import linear_system_dataset
+
+    with pytest.raises(DatasetError, match="5 wide"):
+        write_fdq(tmp_path / "out.hdf5", linear_system_dataset(100), load_spec_layout("lift"))
+    assert not (tmp_path / "out.hdf5").exists()

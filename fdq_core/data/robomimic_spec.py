@@ -234,3 +234,57 @@ def read_with_spec(path: str | os.PathLike, spec: str | None) -> tuple[Transitio
     dataset = map_onto_spec(read_robomimic(path, list(widths)), widths, layout, path)
     return dataset, f"read robomimic keys {list(widths)} onto task spec {layout.name} ({layout.source}; {why})"
 
+
+
+def write_robomimic(path: str | os.PathLike, dataset: TransitionDataset, layout: SpecLayout,
+                    env_args: dict[str, Any] | None = None) -> Path:
+    """`dataset` (in the spec's feature order) written in robomimic's layout, the inverse of
+    read_with_spec: one data/demo_N group per episode (episodes end at terminals or timeouts) with
+    obs/<key> and next_obs/<key> per robomimic key of the spec's block, actions, rewards and dones
+    (the terminals), data.attrs env_args (JSON; default: the spec's robosuite env) and total, and
+    mask/successful and mask/failed (robomimic's filter keys: which demos end in a terminal). So one
+    file trains robomimic and fdq alike, for side-by-side runs on the same transitions."""
+    from fdq_core.atomic import atomic_path
+
+    spec_width = dict(layout.features)
+    check_fit({k: sum(spec_width.get(n, 0) for n in names) for k, names in layout.robomimic.items()}, layout, path)
+    if dataset.obs_dim != sum(spec_width.values()):
+        raise DatasetError(f"{path}: the dataset's observations are {dataset.obs_dim} wide, task spec "
+                           f"{layout.name}'s features {sum(spec_width.values())}")
+    starts, offset = {}, 0
+    for name, width in layout.features:
+        starts[name], offset = offset, offset + width
+    columns = {key: np.concatenate([np.arange(starts[n], starts[n] + spec_width[n]) for n in names])
+               for key, names in layout.robomimic.items()}
+    ends = np.nonzero(dataset.terminals | dataset.timeouts)[0]
+    if len(ends) == 0 or ends[-1] != len(dataset) - 1:
+        ends = np.append(ends, len(dataset) - 1)  # an open last episode: a demo cut at its end
+    if env_args is None:
+        env = layout.data.get("env") or {}
+        env_args = {"env_name": layout.env_name, "type": 1,  # robomimic's EnvType.ROBOSUITE_TYPE
+                    "env_kwargs": {"robots": env.get("robot"), "control_freq": layout.data.get("control_rate_hz"),
+                                   "horizon": layout.data.get("horizon"), "reward_shaping": False}}
+    success: list[str] = []
+    failed: list[str] = []
+    with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
+        data = f.create_group("data")
+        start = 0
+        for i, end in enumerate(ends):
+            rows = slice(start, int(end) + 1)
+            demo = data.create_group(f"demo_{i}")
+            for group, array in (("obs", dataset.observations), ("next_obs", dataset.next_observations)):
+                g = demo.create_group(group)
+                for key, cols in columns.items():
+                    g.create_dataset(key, data=array[rows][:, cols])
+            demo.create_dataset("actions", data=dataset.actions[rows])
+            demo.create_dataset("rewards", data=dataset.rewards[rows])
+            demo.create_dataset("dones", data=dataset.terminals[rows].astype(np.int64))
+            demo.attrs["num_samples"] = int(end) + 1 - start
+            (success if dataset.terminals[end] else failed).append(f"demo_{i}")
+            start = int(end) + 1
+        data.attrs["total"] = len(dataset)
+        data.attrs["env_args"] = json.dumps(env_args)
+        mask = f.create_group("mask")
+        for name, demos in (("successful", success), ("failed", failed)):
+            mask.create_dataset(name, data=np.array(demos, dtype="S"))
+    return Path(path)
