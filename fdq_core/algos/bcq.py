@@ -1,11 +1,14 @@
 """BCQ (Fujimoto et al., 2019), continuous: a conditional VAE models the behaviour policy, a
-perturbation actor nudges its samples by at most `phi`, and twin critics regress on the best of
-`n_action_samples` perturbed samples at s' (soft clipped double-Q with weight `lmbda`).
+perturbation actor nudges its samples by at most `phi` (phi = 0: none, robomimic's template), and
+twin critics regress on the best of `n_action_samples` decoded samples at s' (soft clipped double-Q
+with weight `lmbda`).
 
-Acting is argmax-Q over perturbed decoder samples. So that the deployed policy is a deterministic
-function of the observation (and exports with torch.export), it decodes a fixed latent set (z = 0
-and `policy_samples` - 1 draws of BCQ's clipped N(0, 1), stored with the weights), not fresh noise.
-The VAE and perturbation nets use `hidden_sizes` like the critics (BCQ's paper used 750-750/400-300).
+Acting is argmax-Q over decoded (and perturbed) samples of the prior. `policy_latents` picks how the
+deployed policy draws them: "fixed" decodes a latent set stored with the weights (z = 0 and
+`policy_samples` - 1 draws; a deterministic function of the observation), "fresh" draws new latents
+at every call, as robomimic's and BCQ's reference code act (a stochastic policy; the exported program
+carries the random draw). The VAE and perturbation nets use `hidden_sizes` like the critics (BCQ's
+paper used 750-750/400-300, robomimic 300-400).
 """
 
 from __future__ import annotations
@@ -20,15 +23,16 @@ from fdq_core.algos.base import AlgoConfig, OfflineAlgorithm, make_optimizer
 from fdq_core.batch import Batch
 from fdq_core.networks import EnsembleMLP, SharedQNetwork
 
-LATENT_CLIP = 0.5  # BCQ decodes z ~ N(0, 1) clipped to +-0.5: the high-density latent region
+POLICY_LATENTS = ("fixed", "fresh")
 
 
 class ConditionalVAE(nn.Module):
     """q(z | s, a) and p(a | s, z) with a tanh-bounded decoder; latent size 2 * act_dim (BCQ)."""
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int]) -> None:
+    def __init__(self, obs_dim: int, act_dim: int, hidden_sizes: Sequence[int], latent_clip: float = 0.0) -> None:
         super().__init__()
         self.latent_dim = 2 * act_dim
+        self.latent_clip = float(latent_clip)
         self.encoder = EnsembleMLP(1, obs_dim + act_dim, hidden_sizes, 2 * self.latent_dim)
         self.decoder = EnsembleMLP(1, obs_dim + self.latent_dim, hidden_sizes, act_dim)
 
@@ -39,9 +43,15 @@ class ConditionalVAE(nn.Module):
         z = mean + std * torch.randn_like(std)
         return self.decode(obs, z), mean, std
 
+    def prior_sample(self, n: int, device: torch.device, generator: torch.Generator | None = None) -> torch.Tensor:
+        """n latents of the prior N(0, 1), clipped to +-latent_clip when that is > 0 (BCQ's reference
+        clips at 0.5, the high-density region; robomimic does not clip)."""
+        z = torch.randn(n, self.latent_dim, generator=generator, device=device)
+        return z.clamp(-self.latent_clip, self.latent_clip) if self.latent_clip > 0 else z
+
     def decode(self, obs: torch.Tensor, z: torch.Tensor | None = None) -> torch.Tensor:
         if z is None:
-            z = torch.randn(obs.shape[0], self.latent_dim, device=obs.device).clamp(-LATENT_CLIP, LATENT_CLIP)
+            z = self.prior_sample(obs.shape[0], obs.device)
         return torch.tanh(self.decoder(torch.cat([obs, z], dim=-1))[0])
 
 
@@ -54,13 +64,15 @@ class PerturbationActor(nn.Module):
         self.phi = phi
 
     def forward(self, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+        if self.phi == 0:  # no perturbation: the VAE's samples as they are
+            return act
         perturbation = self.phi * torch.tanh(self.net(torch.cat([obs, act], dim=-1))[0])
         return (act + perturbation).clamp(-1.0, 1.0)
 
 
 class BCQPolicy(nn.Module):
-    """The deployed BCQ policy: the best, by the first critic, of the perturbed decodings of a fixed
-    latent set. Shares the VAE and perturbation actor with the algorithm; holds a snapshot of the
+    """The deployed BCQ policy: the best, by the first critic, of the perturbed decodings of
+    `n_samples` latents (a fixed set, or fresh draws per call). Shares the VAE and perturbation actor with the algorithm; holds a snapshot of the
     first critic that the algorithm refreshes after every update (so pretraining leaves the policy
     untouched and the exported program carries one critic, not the ensemble)."""
 
@@ -74,6 +86,7 @@ class BCQPolicy(nn.Module):
         hidden_sizes: Sequence[int],
         n_samples: int,
         seed: int = 0,
+        fresh: bool = False,
     ) -> None:
         super().__init__()
         self.vae, self.perturbation = vae, perturbation
@@ -81,10 +94,10 @@ class BCQPolicy(nn.Module):
         self.critic = SharedQNetwork(critic.obs_dim, critic.act_dim, hidden_sizes, 1).to(device)
         self.critic.requires_grad_(False)
         self.sync_critic(critic)
-        generator = torch.Generator().manual_seed(seed)
-        latents = torch.randn(n_samples, vae.latent_dim, generator=generator).clamp(-LATENT_CLIP, LATENT_CLIP)
+        self.fresh = fresh
+        latents = vae.prior_sample(n_samples, torch.device("cpu"), torch.Generator().manual_seed(seed))
         latents[0] = 0.0
-        self.register_buffer("latents", latents.to(device))
+        self.register_buffer("latents", latents.to(device))  # fresh: only their number and width are used
 
     @torch.no_grad()
     def sync_critic(self, critic: SharedQNetwork) -> None:
@@ -95,7 +108,12 @@ class BCQPolicy(nn.Module):
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         k, (b, d) = self.latents.shape[0], obs.shape
         obs_rep = obs.unsqueeze(0).expand(k, b, d).reshape(k * b, d)
-        z = self.latents.unsqueeze(1).expand(k, b, self.latents.shape[1]).reshape(k * b, -1)
+        if self.fresh:  # randn_like: exports with a symbolic batch size, unlike randn(k * b, ...)
+            z = torch.randn_like(obs_rep[:, :1].expand(-1, self.latents.shape[1]))
+            if self.vae.latent_clip > 0:
+                z = z.clamp(-self.vae.latent_clip, self.vae.latent_clip)
+        else:
+            z = self.latents.unsqueeze(1).expand(k, b, self.latents.shape[1]).reshape(k * b, -1)
         actions = self.perturbation(obs_rep, self.vae.decode(obs_rep, z))
         q = self.critic(obs_rep, actions)[0].reshape(k, b)
         best = q.argmax(dim=0).reshape(1, b, 1).expand(1, b, actions.shape[-1])
@@ -104,14 +122,26 @@ class BCQPolicy(nn.Module):
 
 @dataclass
 class BCQConfig(AlgoConfig):
-    phi: float = 0.05  # largest perturbation of a decoded action (action units, actions in [-1, 1])
+    phi: float = 0.05  # largest perturbation of a decoded action (action units, actions in [-1, 1]); 0: no actor
     lmbda: float = 0.75  # weight of min over max in the soft clipped double-Q target
     n_action_samples: int = 10  # decoded actions per state in the TD target
-    policy_samples: int = 100  # fixed latents the deployed policy picks the best of (BCQ acts with 100)
+    policy_samples: int = 100  # latents the deployed policy picks the best of (BCQ acts with 100)
+    policy_latents: str = "fixed"  # "fixed": a stored latent set (deterministic); "fresh": new draws per call
+    latent_clip: float = 0.5  # prior samples clipped to +-this (BCQ's reference: 0.5); 0: unclipped (robomimic)
     critic_lr: float = 1e-3  # BCQ's learning rates (Adam's default in the reference code)
     actor_lr: float = 1e-3
     vae_lr: float = 1e-3  # Adam learning rate of the VAE
-    kl_weight: float = 0.5  # weight of the KL term of the VAE loss
+    # Weight of the VAE's KL term, the KL summed over latent dimensions per transition (the ELBO's,
+    # robomimic's: weight 1). BCQ's reference code averages it over dimensions with weight 0.5, which is
+    # 0.5 / latent_dim here (0.036 for a 7-D action).
+    kl_weight: float = 0.5
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.policy_latents not in POLICY_LATENTS:
+            raise ValueError(f"policy_latents must be one of {POLICY_LATENTS}, got {self.policy_latents!r}")
+        if self.phi < 0 or self.latent_clip < 0:
+            raise ValueError(f"phi and latent_clip must be >= 0, got phi={self.phi}, latent_clip={self.latent_clip}")
 
 
 class BCQ(OfflineAlgorithm):
@@ -122,10 +152,11 @@ class BCQ(OfflineAlgorithm):
 
     def build(self) -> None:
         cfg, hidden = self.config, self.config.hidden_sizes
-        self.vae = ConditionalVAE(self.obs_dim, self.act_dim, hidden).to(self.device)
+        self.vae = ConditionalVAE(self.obs_dim, self.act_dim, hidden, cfg.latent_clip).to(self.device)
         self.perturbation = PerturbationActor(self.obs_dim, self.act_dim, hidden, cfg.phi).to(self.device)
         self.perturbation_target = self.target_network(self.perturbation)
-        self.actor = BCQPolicy(self.vae, self.perturbation, self.critic, hidden, cfg.policy_samples)
+        self.actor = BCQPolicy(self.vae, self.perturbation, self.critic, hidden, cfg.policy_samples,
+                               fresh=cfg.policy_latents == "fresh")
         self.vae_optimizer = make_optimizer(self.vae.parameters(), cfg.vae_lr, cfg.fused_optimizer)
         self.actor_optimizer = make_optimizer(self.perturbation.parameters(), cfg.actor_lr, cfg.fused_optimizer)
         self.register(
@@ -139,8 +170,11 @@ class BCQ(OfflineAlgorithm):
         self.actor.sync_critic(self.critic)  # act with the pretrained critic from the first step
 
     def update_step(self, batch: Batch) -> dict[str, float]:
-        """The VAE's step, then the critics' and the perturbation actor's."""
+        """The VAE's step, then the critics' and (phi > 0) the perturbation actor's."""
         metrics = self.update_vae(batch)
+        if self.config.phi == 0:
+            metrics.update(self.update_critic(batch))
+            return metrics
         metrics.update(super().update_step(batch))
         return metrics
 
@@ -151,7 +185,7 @@ class BCQ(OfflineAlgorithm):
     def update_vae(self, batch: Batch) -> dict[str, float]:
         reconstruction, mean, std = self.vae(batch.observations, batch.actions)
         reconstruction_loss = ((reconstruction - batch.actions) ** 2).mean()
-        kl = -0.5 * (1.0 + torch.log(std**2) - mean**2 - std**2).mean()
+        kl = -0.5 * (1.0 + torch.log(std**2) - mean**2 - std**2).sum(dim=-1).mean()
         loss = reconstruction_loss + self.config.kl_weight * kl
         self.optimizer_step(self.vae_optimizer, loss)
         return {"losses/vae_loss": loss.item(), "losses/vae_reconstruction": reconstruction_loss.item()}
