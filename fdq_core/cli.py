@@ -16,7 +16,7 @@ import numpy as np
 import torch
 import yaml
 
-from fdq_core.algos import ALGORITHMS
+from fdq_core.algos import ALGORITHMS, algorithm_class
 from fdq_core.algos.base import DYNAMICS_TARGETS
 from fdq_core.atomic import atomic_write_text
 from fdq_core.config_cli import add_config_arguments, config_from_args
@@ -29,6 +29,7 @@ from fdq_core.metrics import feature_rank
 from fdq_core.shutdown import exit_status, interrupt_on_signals, interrupted, raise_interrupt
 from fdq_core.training import (
     ACTOR_LR_SCHEDULES,
+    EPISODE_FILTERS,
     CheckpointError,
     TrainConfig,
     Trainer,
@@ -38,8 +39,10 @@ from fdq_core.training import (
 
 # fdq-train's flags are TrainConfig's fields (fdq_core.config_cli); these add choices and keep the
 # short spellings of earlier releases working.
-TRAIN_CHOICES = {"algo": sorted(ALGORITHMS), "actor_lr_schedule": list(ACTOR_LR_SCHEDULES)}
-TRAIN_ALIASES = {"total_steps": ["--steps"], "dataset_fraction": ["--fraction"], "num_threads": ["--threads"]}
+TRAIN_CHOICES = {"algo": sorted(ALGORITHMS), "actor_lr_schedule": list(ACTOR_LR_SCHEDULES),
+                 "episode_filter": [f for f in EPISODE_FILTERS if f]}
+TRAIN_ALIASES = {"total_steps": ["--steps"], "dataset_fraction": ["--fraction"], "num_threads": ["--threads"],
+                 "episode_filter": ["--filter"]}
 
 
 def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
@@ -102,6 +105,7 @@ def train_main(argv: Sequence[str] | None = None) -> int:
     add_config_arguments(p, TrainConfig, skip=("algo_params",), choices=TRAIN_CHOICES, aliases=TRAIN_ALIASES)
     add_config_arguments(p, EvalOptions)
     p.set_defaults(eval_metric="")  # empty: the evaluator's own metric (make_evaluator)
+    p.set_defaults(pretrain_rate=None)  # not given: TrainConfig's, or 0 for an algorithm without a Q-network
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="algorithm setting")
     p.add_argument("--joint-loss-weight", type=float, metavar="W",
                    help="joint-loss variant (App. B): add W * dynamics loss to the critic loss throughout "
@@ -129,6 +133,8 @@ def train_main(argv: Sequence[str] | None = None) -> int:
                 dataset, spec_note = read_with_spec(args.dataset, args.spec)
                 if spec_note:
                     print(f"fdq-train: {spec_note}", file=sys.stderr)
+                if args.pretrain_rate is None:
+                    args.pretrain_rate = TrainConfig.pretrain_rate if algorithm_class(args.algo).uses_q_network else 0.0
                 config = config_from_args(TrainConfig, args,
                                           algo_params={**parse_overrides(args.set), **variant_overrides(args)})
                 evaluator, config = make_evaluator(config_from_args(EvalOptions, args), config,
@@ -201,6 +207,8 @@ def rank_table(dataset_path: str, run_dirs: Sequence[str], samples: int = 512, s
     rows = []
     for run in run_dirs:
         algo, normalizer, config = load_run(run)
+        if not algo.uses_q_network:
+            raise CheckpointError(f"{run} is a {algo.name} run: it trains no Q-network, so its trunk has no rank")
         if config["dataset"]["obs_dim"] != dataset.obs_dim or config["dataset"]["act_dim"] != dataset.act_dim:
             raise CheckpointError(f"{run} was trained on other observation/action sizes than {dataset_path}")
         rows.append({"run": str(run), **_rank_row(algo, normalizer, dataset, index, config)})

@@ -36,6 +36,7 @@ from fdq_core.progress import progress_bar
 
 CHECKPOINT_FORMAT = 1
 ACTOR_LR_SCHEDULES = ("constant", "cosine")
+EPISODE_FILTERS = ("", "all", "success")
 # Settings that do not change what is learned, so a resumed run may differ in them.
 RESUMABLE_DIFFERENCES = ("log_interval", "checkpoint_interval", "eval_interval", "eval_at_end", "num_threads",
                          "progress", "keep_checkpoints", "monitor")
@@ -55,9 +56,14 @@ class TrainConfig:
     algo: str = "td3_bc"  # algorithm name (fdq_core.algos.ALGORITHMS)
     total_steps: int = 100_000  # gradient-step budget, pretraining included
     pretrain_rate: float = 0.1  # share of total_steps spent on forward-dynamics pretraining; 0 = vanilla
+    # (fdq-train: 0 when not given for bc, which has no Q-network to pretrain)
     batch_size: int = 256  # transitions per gradient step (both phases)
     seed: int = 0  # seeds weights, batch sampling, noise, the dataset fraction and the held-out split
     dataset_fraction: float = 1.0  # uniform share of the dataset's transitions to train on
+    # "all" episodes, or "success": only those ending in a terminal (a task end; success in the Lift/Can
+    # specs), before the fraction is drawn (bc on them: filtered BC, robomimic's "BC on the good data");
+    # "": the algorithm's own (success for filtered_bc, all for the others)
+    episode_filter: str = ""
     heldout_fraction: float = 0.05  # share kept out of pretraining to measure held-out dynamics MSE
     normalize_states: bool = True  # standardise states with dataset statistics (TD3+BC's recipe)
     reward_scale: float = 1.0  # rewards are multiplied by this before training
@@ -88,7 +94,12 @@ class TrainConfig:
             raise ValueError(f"pretrain_rate must be in [0, 1), got {self.pretrain_rate}")
         if self.total_steps < 1 or self.batch_size < 1:
             raise ValueError("total_steps and batch_size must be positive")
-        algorithm_class(self.algo)  # unknown algorithm: fail now
+        algo = algorithm_class(self.algo)  # unknown algorithm: fail now
+        if not algo.uses_q_network and (self.pretrain_rate > 0 or self.algo_params.get("joint_loss_weight", 0)):
+            raise ValueError(f"{self.algo} trains no Q-network, so forward-dynamics pretraining does not apply: "
+                             "use pretrain_rate 0 and no joint loss with it")
+        if self.episode_filter not in EPISODE_FILTERS:
+            raise ValueError(f"episode_filter must be one of {EPISODE_FILTERS}, got {self.episode_filter!r}")
         self.keep_checkpoints = sorted({int(s) for s in self.keep_checkpoints})  # from YAML or ROS as well
         if any(s < 1 for s in self.keep_checkpoints):
             raise ValueError(f"keep_checkpoints are steps >= 1, got {self.keep_checkpoints}")
@@ -194,7 +205,9 @@ class Trainer:
         keep_freed_memory()  # large activations (CQL) reuse the heap instead of fresh pages per update
         seed_everything(config.seed)
         self.full_dataset = dataset
-        self.dataset = dataset.fraction(config.dataset_fraction, seed=config.seed)
+        episodes = config.episode_filter or algorithm_class(config.algo).episode_filter
+        kept = dataset.successful_episodes() if episodes == "success" else dataset
+        self.dataset = kept.fraction(config.dataset_fraction, seed=config.seed)
         # A fraction that leaves less than one batch would train on a handful of transitions drawn over
         # and over (0.00001 of the Lift data: one). A whole dataset that small still trains (tests, smoke runs).
         if config.dataset_fraction < 1.0 and len(self.dataset) < config.batch_size:
@@ -360,7 +373,7 @@ class Trainer:
         return metrics
 
     def _heldout_metrics(self) -> dict[str, float]:
-        if self.heldout_batch is None:
+        if self.heldout_batch is None or not self.algo.uses_q_network:  # BC: no dynamics head is trained
             return {}
         return {"pretrain/heldout_dynamics_mse": self.algo.dynamics_mse(self.heldout_batch)}
 
@@ -432,7 +445,7 @@ class Trainer:
                     logger.log(self.step, eval_metrics)
                     final = {**final, **eval_metrics}
                 policy_path = self.export(self.out_dir / "policy.pt2")
-                if cfg.monitor:
+                if cfg.monitor and self.algo.uses_q_network:  # BC has no trained trunk to monitor with
                     logger.log(self.step, self.write_monitor())
             self.save_checkpoint()
         finally:
@@ -479,6 +492,7 @@ class Trainer:
             "pretrain_steps": self.config.pretrain_steps,
             "total_steps": self.config.total_steps,
             "dataset_fraction": self.config.dataset_fraction,
+            "episode_filter": self.dataset.attrs.get("episode_filter", "all"),
             "transitions": len(self.dataset),
             "dataset": {"transitions": len(self.full_dataset), **self.dataset_source},
             "final_metrics": result.final_metrics,

@@ -15,6 +15,7 @@ from fdq_core.training import TrainConfig, Trainer
 from helpers import SMALL_NETS, linear_system_dataset, make_algo, weights
 
 ALGOS = sorted(ALGORITHMS)
+Q_ALGOS = [name for name in ALGOS if ALGORITHMS[name].uses_q_network]  # pretraining applies to these
 SMALL = SMALL_NETS
 
 
@@ -53,7 +54,7 @@ def dataset():
 
 # --- variants, on every algorithm ----------------------------------------------------------------
 
-@pytest.mark.parametrize("name", ALGOS)
+@pytest.mark.parametrize("name", Q_ALGOS)
 def test_frozen_trunk_trains_only_the_heads(name, dataset):
     algo, sampler = make_algo(name, dataset, freeze_trunk=True)
     for _ in range(5):
@@ -68,7 +69,7 @@ def test_frozen_trunk_trains_only_the_heads(name, dataset):
     assert not torch.equal(weights(algo.critic.q_head), q_head)
 
 
-@pytest.mark.parametrize("name", ALGOS)
+@pytest.mark.parametrize("name", Q_ALGOS)
 def test_frozen_trunk_survives_a_state_dict_round_trip(name, dataset):
     algo, sampler = make_algo(name, dataset, freeze_trunk=True)
     algo.start_training()
@@ -79,7 +80,7 @@ def test_frozen_trunk_survives_a_state_dict_round_trip(name, dataset):
     assert torch.equal(weights(copy_algo.critic.trunk), trunk)
 
 
-@pytest.mark.parametrize("name", ALGOS)
+@pytest.mark.parametrize("name", Q_ALGOS)
 def test_joint_loss_makes_the_dynamics_loss_fall(name, dataset):
     algo, sampler = make_algo(name, dataset, joint_loss_weight=1.0)
     algo.start_training()  # no pretraining phase: the joint loss alone trains the dynamics head
@@ -259,6 +260,73 @@ def test_bcq_policy_is_deterministic_and_stays_near_decoded_actions(dataset):
     assert (distance <= algo.config.phi + 1e-6).all()
     # The policy's critic is the algorithm's first critic after every update.
     torch.testing.assert_close(algo.actor.critic(obs, first)[0], algo.critic(obs, first)[0])
+
+
+def test_bcq_without_perturbation_acts_with_a_decoded_sample_and_trains_no_actor(dataset):
+    """phi = 0 (robomimic's template): the policy picks one of the VAE's decodings as it is."""
+    algo, sampler = make_algo("bcq", dataset, phi=0.0, policy_latents="fixed")
+    algo.start_training()
+    perturbation = weights(algo.perturbation)
+    metrics = [algo.update(sampler.sample(64)) for _ in range(3)]
+    assert torch.equal(weights(algo.perturbation), perturbation)
+    assert all("losses/actor_loss" not in m and "losses/critic_loss" in m for m in metrics)
+    obs = sampler.sample(16).observations
+    action = algo.act(obs)
+    with torch.no_grad():
+        k = algo.actor.latents.shape[0]
+        candidates = algo.vae.decode(obs.repeat(k, 1), algo.actor.latents.repeat_interleave(16, 0)).reshape(k, 16, -1)
+    assert ((action.unsqueeze(0) - candidates).abs().amax(-1).min(0).values < 1e-6).all()
+
+
+def test_bcq_fresh_latents_draw_anew_at_every_call_and_export(dataset, tmp_path):
+    config = TrainConfig(algo="bcq", total_steps=10, pretrain_rate=0.0, batch_size=32, progress=False,
+                         algo_params={**SMALL, "policy_latents": "fresh", "latent_clip": 0.0})
+    trainer = Trainer(config, dataset, tmp_path)
+    assert trainer.run().finished
+    obs = torch.as_tensor(trainer.normalizer(dataset.observations[:8]), dtype=torch.float32)
+    assert not torch.equal(trainer.algo.act(obs), trainer.algo.act(obs))
+    torch.manual_seed(3)
+    first = trainer.algo.act(obs)
+    torch.manual_seed(3)
+    assert torch.equal(trainer.algo.act(obs), first)  # random only through torch's generator
+    from fdq_core.inference import LoadedPolicy
+
+    policy = LoadedPolicy(tmp_path / "policy.pt2")
+    policy.obs[:] = dataset.observations[0]
+    first_action = policy.infer().copy()
+    assert np.abs(first_action).max() <= 1.0 and not np.array_equal(first_action, policy.infer())
+
+
+@pytest.mark.parametrize(("clip", "bound"), [(0.5, 0.5), (0.0, None)])
+def test_bcq_latent_clip_bounds_the_prior_samples(clip, bound):
+    algo, _ = make_algo("bcq", linear_system_dataset(100), latent_clip=clip)
+    z = algo.vae.prior_sample(4000, torch.device("cpu"))
+    if bound is None:
+        assert z.abs().max() > 2.0  # N(0, 1) as drawn
+    else:
+        assert z.abs().max() <= bound and (z.abs() == bound).any()
+
+
+def test_bcq_a_larger_kl_weight_keeps_the_posterior_near_the_prior():
+    """The KL is summed over latent dimensions (robomimic's, the ELBO's): weight 1 keeps the encoder's
+    means near N(0, 1)'s, BCQ's reference 0.5 / latent_dim lets them spread (decoding prior samples
+    then reaches actions the data does not hold)."""
+    data = bandit_dataset(act_dim=2)  # actions independent of the state: only z can carry them
+    spread = {}
+    for weight in (0.5 / 4, 1.0):
+        algo, sampler = make_algo("bcq", data, hidden_sizes=(64, 64), vae_lr=1e-3, kl_weight=weight)
+        for _ in range(300):
+            algo.update_vae(sampler.sample(128))
+        batch = sampler.sample(512)
+        with torch.no_grad():
+            _, mean, _ = algo.vae(batch.observations, batch.actions)
+        spread[weight] = mean.pow(2).sum(-1).mean().item()
+    assert spread[1.0] < 0.5 * spread[0.5 / 4]
+
+
+def test_bcq_unknown_policy_latents_is_an_error():
+    with pytest.raises(ValueError, match="policy_latents"):
+        make_algo_config("bcq", {"policy_latents": "random"})
 
 
 # --- all three on a one-step bandit: they must prefer the best dataset action ----------------------

@@ -16,12 +16,17 @@ from fdq_core.training import TrainConfig, Trainer
 from helpers import SMALL_NETS, linear_system_dataset, make_algo, weights
 
 ALGOS = sorted(ALGORITHMS)
+Q_ALGOS = [name for name in ALGOS if ALGORITHMS[name].uses_q_network]  # not the BC baselines
 SMALL = SMALL_NETS
 
 
 @pytest.fixture(scope="module")
 def dataset():
-    return linear_system_dataset(1000)
+    """Every other episode ends in a terminal (a task end), so filtered BC has episodes to keep."""
+    data = linear_system_dataset(1000)
+    ends = np.nonzero(data.timeouts)[0][::2]
+    data.terminals[ends], data.timeouts[ends] = True, False
+    return data
 
 
 @pytest.mark.parametrize("name", ALGOS)
@@ -33,13 +38,14 @@ def test_update_returns_finite_namespaced_metrics_and_moves_weights(name, datase
         metrics = algo.update(sampler.sample(64))
     assert metrics and all(k.split("/")[0] in {"losses", "charts"} for k in metrics)
     assert all(np.isfinite(v) for v in metrics.values())
-    assert not torch.equal(weights(algo.critic), critic_before)
+    # BC trains its actor only: the base's Q-network stays as built.
+    assert torch.equal(weights(algo.critic), critic_before) != algo.uses_q_network
     assert not torch.equal(weights(algo.actor), actor_before)
     a = algo.act(sampler.sample(16).observations)
     assert a.shape == (16, dataset.act_dim) and a.abs().max() <= 1.0
 
 
-@pytest.mark.parametrize("name", ALGOS)
+@pytest.mark.parametrize("name", Q_ALGOS)
 def test_pretraining_updates_only_trunk_and_dynamics_head(name, dataset):
     algo, sampler = make_algo(name, dataset)
     q_head, actor = weights(algo.critic.q_head), weights(algo.actor)
@@ -94,7 +100,8 @@ def test_state_dict_round_trip_continues_identically(name, dataset):
 
 
 def run_trainer(name, dataset, out, steps=60, seed=0, **kw):
-    cfg = TrainConfig(algo=name, total_steps=steps, pretrain_rate=0.25, batch_size=32, seed=seed,
+    rate = 0.25 if ALGORITHMS[name].uses_q_network else 0.0  # BC: nothing to pretrain
+    cfg = TrainConfig(algo=name, total_steps=steps, pretrain_rate=rate, batch_size=32, seed=seed,
                       log_interval=10, checkpoint_interval=20, progress=False, algo_params=SMALL, **kw)
     return Trainer(cfg, dataset, out)
 

@@ -87,6 +87,12 @@ class OfflineAlgorithm:
     # True: the actor steps on gradients of its own parameters only (`actor_step`), for actor losses
     # that run through the critics, whose weight gradients would be wasted work.
     actor_grads_only: ClassVar[bool] = False
+    # False: the algorithm trains no Q-network (behaviour cloning), so forward-dynamics pretraining,
+    # the joint loss, the deployment monitor and the feature rank do not apply to it.
+    uses_q_network: ClassVar[bool] = True
+    # The episodes it trains on unless TrainConfig.episode_filter says otherwise: "all", or "success"
+    # (filtered behaviour cloning).
+    episode_filter: ClassVar[str] = "all"
 
     actor: nn.Module  # created by build(): deterministic forward in [-1, 1], the deployed policy
     actor_optimizer: torch.optim.Optimizer  # created by build(), used by the base's `update_actor`

@@ -107,6 +107,23 @@ class TransitionDataset:
         out.attrs["fraction_seed"] = seed
         return out
 
+    def successful_episodes(self) -> TransitionDataset:
+        """The episodes that end in a terminal (a task end: success in the Lift and Can specs, whose
+        converter ends an episode at success), for filtered behaviour cloning; episodes cut by a
+        timeout, and an open last one, are left out."""
+        ends = np.nonzero(self.terminals | self.timeouts)[0]
+        starts = np.concatenate([[0], ends[:-1] + 1]) if len(ends) else np.zeros(0, dtype=np.int64)
+        keep = np.zeros(len(self), dtype=bool)
+        for start, end in zip(starts, ends, strict=True):
+            if self.terminals[end]:
+                keep[start:end + 1] = True
+        if not keep.any():
+            raise DatasetError("no episode of the dataset ends in a terminal (a task end): nothing for the "
+                               "success filter to keep; train on all episodes (episode_filter 'all')")
+        out = self.subset(np.nonzero(keep)[0])
+        out.attrs["episode_filter"] = "success"
+        return out
+
     def episode_returns(self) -> np.ndarray:
         """Sum of rewards per episode, episodes ending at terminals or timeouts (the last may be open)."""
         ends = np.nonzero(self.terminals | self.timeouts)[0]

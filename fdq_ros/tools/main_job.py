@@ -32,7 +32,7 @@ from typing import Any
 
 import h5py
 
-from fdq_core.algos import ALGORITHMS, make_algo_config
+from fdq_core.algos import ALGORITHMS, algorithm_class, make_algo_config
 from fdq_core.atomic import atomic_write_text
 from fdq_core.cli import parse_overrides
 from fdq_core.config_cli import add_config_arguments, config_from_args
@@ -107,6 +107,9 @@ class MainConfig:
                 raise ValueError(f"--set expects KEY=VALUE, got {item!r}")
 
         make_algo_config(self.algo, self.algo_params())  # an unknown setting fails here, not in a run
+        if not algorithm_class(self.algo).uses_q_network:
+            raise ValueError(f"--algo {self.algo} trains no Q-network: the main job compares vanilla with "
+                             "pretrained, which needs one (train baselines with fdq-train or fdq-study)")
 
     def first_domain(self) -> int:
         return self.domain_id if self.domain_id >= 0 else int(os.environ.get("ROS_DOMAIN_ID", "0") or 0)

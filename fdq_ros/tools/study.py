@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from fdq_core.algos import algorithm_class
 from fdq_core.atomic import atomic_write_text
 from fdq_core.cli import rank_table
 from fdq_core.config_cli import add_config_arguments, config_from_args
@@ -218,8 +219,8 @@ def rank_rows(root: str | Path, results: Sequence[dict[str, Any]], samples: int 
     mean and std over seeds per cell."""
 
     by_dataset: dict[str, list[dict[str, Any]]] = defaultdict(list)
-    for r in results:
-        if r.get("dataset") and Path(r["dataset"]).exists():
+    for r in results:  # the baselines without a Q-network (bc) have no trained trunk to rank
+        if r.get("dataset") and Path(r["dataset"]).exists() and algorithm_class(r["cell"]["algo"]).uses_q_network:
             by_dataset[r["dataset"]].append(r)
     groups: dict[tuple, list[dict[str, Any]]] = defaultdict(list)
     for dataset, rs in by_dataset.items():
@@ -307,10 +308,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         datasets[condition] = path
     config = config_from_args(StudyConfig, args)
     # Seed-major: a sweep stopped part-way has whole replicates of the protocol, not some cells x all seeds.
+    # An algorithm without a Q-network (bc, filtered_bc: the baselines) runs at rate 0 only.
+    try:
+        algos = {a: algorithm_class(a) for a in config.algos.split(",")}
+    except ValueError as e:
+        print(f"fdq-study: error: --algos: {e}", file=sys.stderr)
+        return 2
     cells = [
         Cell(algo, rate, fraction, seed, condition)
         for seed in (int(s) for s in config.seeds.split(",")) for condition in datasets
-        for algo in config.algos.split(",") for rate in _floats(config.rates) for fraction in _floats(config.fractions)
+        for algo, cls in algos.items() for rate in _floats(config.rates) for fraction in _floats(config.fractions)
+        if cls.uses_q_network or rate == 0
     ]
     print(f"fdq-study: {len(cells)} runs in {args.out}, {len(pending(cells, args.out))} runs to do", flush=True)
 
