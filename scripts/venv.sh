@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
 # Creates (or reuses) .venv from the pinned requirements, then runs the given command inside it.
 # A venv is rebuilt whenever its requirements change, so a stale one is never used.
-#   scripts/venv.sh [--with-d3rlpy] COMMAND...
+#   scripts/venv.sh [--with-d3rlpy] [--with-robomimic] COMMAND...
 # --with-d3rlpy also sets up .venv-d3rlpy (benchmarks/requirements-bench.txt: the training benchmark's
 # anchor, which pins other numpy/gym versions than fdq) and points FDQ_D3RLPY_PYTHON at it, unless
-# that is set already.
+# that is set already. --with-robomimic likewise sets up .venv-robomimic (robomimic 0.3.0 for the
+# side-by-side benchmark, benchmarks/robomimic/) and FDQ_ROBOMIMIC_PYTHON.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 python="${PYTHON:-python3}"
@@ -25,10 +26,11 @@ ensure_venv() {
 }
 
 with_d3rlpy=0
-if [ "${1:-}" = "--with-d3rlpy" ]; then
-    with_d3rlpy=1
+with_robomimic=0
+while [ "${1:-}" = "--with-d3rlpy" ] || [ "${1:-}" = "--with-robomimic" ]; do
+    if [ "$1" = "--with-d3rlpy" ]; then with_d3rlpy=1; else with_robomimic=1; fi
     shift
-fi
+done
 
 venv="${FDQ_VENV:-$root/.venv}"
 ensure_venv "$venv" "$(cat "$root"/requirements*.txt "$root/setup.py" | sha256sum | cut -d' ' -f1)" \
@@ -40,6 +42,16 @@ if [ "$with_d3rlpy" = 1 ] && [ -z "${FDQ_D3RLPY_PYTHON:-}" ]; then
     ensure_venv "$bench_venv" "$(sha256sum "$root/benchmarks/requirements-bench.txt" | cut -d' ' -f1)" \
         "$bench_venv/bin/python" -m pip install --quiet -r "$root/benchmarks/requirements-bench.txt"
     export FDQ_D3RLPY_PYTHON="$bench_venv/bin/python"
+fi
+
+if [ "$with_robomimic" = 1 ] && [ -z "${FDQ_ROBOMIMIC_PYTHON:-}" ]; then
+    rm_venv="$root/.venv-robomimic"
+    rm_reqs="$root/benchmarks/robomimic/requirements-robomimic.txt"
+    # robomimic itself without its install_requires (torchvision, egl_probe: unused by low-dim runs).
+    ensure_venv "$rm_venv" "$(sha256sum "$rm_reqs" | cut -d' ' -f1)" \
+        sh -c '"$1/bin/python" -m pip install --quiet -r "$2" &&
+               "$1/bin/python" -m pip install --quiet --no-deps robomimic==0.3.0' _ "$rm_venv" "$rm_reqs"
+    export FDQ_ROBOMIMIC_PYTHON="$rm_venv/bin/python"
 fi
 
 # ROS 2 hygiene: discovery on this host only, the only RMW the pip wheels ship, and the venv as the
