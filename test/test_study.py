@@ -24,12 +24,14 @@ def _lift_sized_dataset(path: Path, spec, n: int = 600) -> Path:
 def test_study_runs_resumes_and_reports(tmp_path: Path, spec, capsys) -> None:
     data = _lift_sized_dataset(tmp_path / "lift.hdf5", spec)
     out = tmp_path / "study"
-    argv = ["run", "--dataset", f"sparse={data}", "--task", "lift", "--algos", "td3_bc", "--rates", "0,0.5",
+    # bc (no Q-network) runs at rate 0 only, beside both of td3_bc's rates.
+    argv = ["run", "--dataset", f"sparse={data}", "--task", "lift", "--algos", "td3_bc,bc", "--rates", "0,0.5",
             "--fractions", "0.5", "--seeds", "0", "--steps", "20", "--eval-episodes", "1",
             "--eval-interval", "10", "--workers", "1", "--out", str(out)]
     assert main(argv) == 0
     results = sorted(out.rglob("result.json"))
-    assert len(results) == 2
+    assert sorted((json.loads(p.read_text())["cell"]["algo"], json.loads(p.read_text())["cell"]["pretrain_rate"])
+                  for p in results) == [("bc", 0.0), ("td3_bc", 0.0), ("td3_bc", 0.5)]
     stamps = [p.stat().st_mtime_ns for p in results]
     for p in results:
         r = json.loads(p.read_text())
@@ -46,12 +48,16 @@ def test_study_runs_resumes_and_reports(tmp_path: Path, spec, capsys) -> None:
     assert [p.stat().st_mtime_ns for p in results] == stamps
 
     report = json.loads((out / "report" / "results.json").read_text())
-    assert {(r["pretrain_rate"], r["fraction"]) for r in report["rows"]} == {(0, 0.5), (0.5, 0.5)}
-    assert len(report["rank_rows"]) == 2 and all(0 < r["rank_mean"] <= r["max_rank"] for r in report["rank_rows"])
-    assert len(report["runs"]) == 2
-    assert [(r["pretrain_rate"], r["seeds"]) for r in report["paired"]] == [(0.5, 1)]
+    assert {(r["algo"], r["pretrain_rate"], r["fraction"]) for r in report["rows"]} == {
+        ("td3_bc", 0, 0.5), ("td3_bc", 0.5, 0.5), ("bc", 0, 0.5)}
+    # the baseline has no trained trunk to rank, and no pretrained run to pair with
+    assert [r["algo"] for r in report["rank_rows"]] == ["td3_bc", "td3_bc"]
+    assert all(0 < r["rank_mean"] <= r["max_rank"] for r in report["rank_rows"])
+    assert len(report["runs"]) == 3
+    assert [(r["algo"], r["pretrain_rate"], r["seeds"]) for r in report["paired"]] == [("td3_bc", 0.5, 1)]
     text = (out / "report" / "results.md").read_text()
-    assert "| sparse | td3_bc | 0.5 | 50% | 300 | 1 |" in text and "rank" in text
+    assert "| sparse | td3_bc | 0.5 | 50% | 300 | 1 |" in text and "| sparse | bc | 0 | 50% | 300 | 1 |" in text
+    assert "rank" in text
     for name in ("success_vs_fraction.png", "learning_curves.png"):
         assert (out / "report" / name).stat().st_size > 1000
 
