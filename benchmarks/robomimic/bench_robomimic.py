@@ -116,7 +116,8 @@ def run_dir(root: Path, lib: str, algo: str, variant: str, seed: int) -> Path:
 
 
 def train_fdq(data: Path, out: Path, algo: str, seed: int, steps: int, batch: int, extra: list[str]) -> float:
-    cmd = ["fdq-train", "--dataset", str(data), "--out", str(out / "run"), "--algo", algo, "--steps", str(steps),
+    beside = Path(sys.executable).with_name("fdq-train")  # this venv's, activated or not
+    cmd = [str(beside) if beside.exists() else "fdq-train", "--dataset", str(data), "--out", str(out / "run"), "--algo", algo, "--steps", str(steps),
            "--batch-size", str(batch), "--seed", str(seed), "--pretrain-rate", "0", "--num-threads", "1",
            "--no-progress", "--no-monitor", "--log-interval", "1000", *extra]
     t0 = time.perf_counter()
