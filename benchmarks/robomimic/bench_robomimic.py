@@ -178,6 +178,54 @@ def one_run(args: argparse.Namespace, lib: str, algo: str, seed: int) -> dict[st
     return result
 
 
+def cmd_deploy(args: argparse.Namespace) -> int:
+    """A trained fdq BCQ run deployed another way, without retraining: its latents fixed or fresh,
+    and how many. These settings act only at deployment (training decodes fresh prior samples either
+    way), so the weights are the run's own and only the policy's sampling differs. The result goes
+    beside the run's as variant <variant>+<tag>."""
+    import torch
+
+    from fdq_core.data import Normalizer
+    from fdq_core.inference import LoadedPolicy
+    from fdq_core.training import _algo_of, export_run_policy
+
+    root, source = Path(args.root), run_dir(Path(args.root), "fdq", "bcq", args.variant, args.seed)
+    out = run_dir(root, "fdq", "bcq", f"{args.variant}+{args.tag}", args.seed)
+    if (out / "result.json").exists():
+        return 0
+    state = torch.load(source / "run" / "checkpoint.pt", map_location="cpu", weights_only=True)
+    algo = _algo_of(state, "cpu")
+    actor = algo.actor
+    actor.fresh = args.latents == "fresh"
+    latents = algo.vae.prior_sample(args.samples, torch.device("cpu"), torch.Generator().manual_seed(0))
+    latents[0] = 0.0
+    actor.latents = latents
+    config = {**state["config"], "algo": {**state["config"]["algo"], "policy_latents": args.latents,
+                                          "policy_samples": args.samples}}
+    out.mkdir(parents=True, exist_ok=True)
+    policy = export_run_policy(algo, Normalizer.from_state_dict(state["normalizer"]), config, int(state["step"]), state["export"]["metadata"],
+                               state["export"]["action_bounds"], out / "policy.pt2")
+    loaded = LoadedPolicy(policy, num_threads=1)
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        loaded.obs[:] = obs
+        return loaded.infer().copy()
+
+    t0 = time.perf_counter()
+    result = evaluate(act, args.episodes)
+    source_result = json.loads((source / "result.json").read_text()) if (source / "result.json").exists() else {}
+    result.update(lib="fdq", algo="bcq", variant=f"{args.variant}+{args.tag}", seed=args.seed,
+                  steps=source_result.get("steps"), batch=source_result.get("batch"),
+                  fdq_args=f"{source_result.get('fdq_args', '')} (deployed: latents {args.latents}, {args.samples})",
+                  train_seconds=None, eval_seconds=round(time.perf_counter() - t0, 1), cpu=cpu_model(),
+                  data=source_result.get("data"))
+    tmp = out / "result.tmp"
+    tmp.write_text(json.dumps(result, indent=1) + "\n")
+    os.replace(tmp, out / "result.json")
+    print(f"[side-by-side] fdq bcq {args.variant}+{args.tag} seed {args.seed}: {result['successes']}/{result['episodes']}")
+    return 0
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     if args.variant and args.libs != "fdq":
         raise SystemExit("--variant names an fdq setting: use it with --libs fdq")
@@ -242,6 +290,15 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--variant", default="", help="name of an fdq variant (its runs go to <algo>-<variant>)")
     r.add_argument("--fdq-args", default="", help="extra fdq-train arguments of the variant")
     r.set_defaults(func=cmd_run)
+    d = sub.add_parser("deploy", help="evaluate a trained fdq BCQ run with other deployment latents")
+    d.add_argument("--root", required=True)
+    d.add_argument("--variant", required=True, help="the trained run's variant")
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--latents", choices=("fixed", "fresh"), required=True)
+    d.add_argument("--samples", type=int, default=100)
+    d.add_argument("--tag", required=True, help="name of this deployment (the result's variant: <variant>+<tag>)")
+    d.add_argument("--episodes", type=int, default=30)
+    d.set_defaults(func=cmd_deploy)
     s = sub.add_parser("report")
     s.add_argument("--root", required=True)
     s.add_argument("--out", required=True)
