@@ -235,6 +235,23 @@ def test_refuses_a_task_spec_that_does_not_match_the_policy(ros_context, spec, p
                    parameter_overrides=[Parameter("policy", value=str(policy_path))])
 
 
+def test_topics_timed_by_receive_time_are_refused_in_lockstep_and_served_in_timer_mode(ros_context, spec, policy_path):
+    """The node times each topic as the spec told the converter to: a stamped topic the spec times by
+    `log` counts by its receive time, which lockstep cannot match across topics."""
+    from rclpy.parameter import Parameter
+
+    from fdq_ros.nodes.policy import PolicyNode
+
+    data = spec.to_dict()
+    data["alignment"]["stamp"] = "log"
+    by_receive = parse_task_spec(data, source="log.yaml")
+    policy = Parameter("policy", value=str(policy_path))
+    with pytest.raises(ValueError, match=r"lockstep .*receive time.*-> use mode timer"):
+        PolicyNode(by_receive, context=ros_context, parameter_overrides=[policy])
+    node = PolicyNode(by_receive, context=ros_context, parameter_overrides=[policy, Parameter("mode", value="timer")])
+    node.destroy_node()
+
+
 @pytest.mark.parametrize("backend", ["torch", "numpy"])
 def test_flat_inference_paths_reproduce_the_exported_module(spec, policy_path, backend):
     import torch

@@ -62,7 +62,6 @@ from fdq_ros.spec.task_spec import (
     TF_TYPE,
     TaskSpec,
     TaskSpecError,
-    has_header,
     load_task_spec,
 )
 from fdq_ros.spec.tf import TfChains
@@ -158,6 +157,11 @@ class PolicyNode(Node):
         # (fdq_ros.spec.observation) when a command is computed. Topics are read with the converter's
         # per-topic reader (fdq_ros.spec.extractor.topic_reader), tf chains composed by fdq_ros.spec.tf.
         self.topics: list[str] = spec.observation_streams
+        by_receive = [t for t in spec.observation_layout if spec.timing(t).stamp != "header"]
+        if self.mode == "lockstep" and by_receive:
+            raise ValueError(f"policy: mode lockstep answers each header stamp that every observation topic shares, "
+                             f"but the task spec times {by_receive} by receive time (stamp log, or a type without "
+                             "header) -> use mode timer")
         self._readers = {t: topic_reader(spec, t, what=f"{t} ({layout.type})").extract
                          for t, layout in spec.observation_layout.items()}
         self._assemble = observation_assembler(spec)
@@ -235,7 +239,9 @@ class PolicyNode(Node):
         read = self._readers[topic]
         conv_error = self._cv.ConversionError
         isfinite = math.isfinite
-        stamped = has_header(self.spec.observation_topics[topic])
+        # The spec's timing of the topic, as the converter placed its messages: header stamps, or the
+        # receive time (an unstamped type, or a stamped one the spec times by `log`).
+        stamped = self.spec.timing(topic).stamp == "header"
         update = self._update
 
         def on_message(msg: Any) -> None:
