@@ -331,15 +331,31 @@ def test_bcq_unknown_policy_latents_is_an_error():
 
 # --- all three on a one-step bandit: they must prefer the best dataset action ----------------------
 
-@pytest.mark.parametrize("name", ["cql", "awac", "bcq"])
-def test_prefers_the_best_dataset_action_on_a_bandit(name):
+# BCQ's reference settings: a weak KL keeps the action in the latent (0.5 x mean over the 2 latent dims).
+BCQ_REFERENCE = {"kl_weight": 0.25, "phi": 0.05, "latent_clip": 0.5}
+
+
+@pytest.mark.parametrize(("name", "overrides"), [("cql", {}), ("awac", {}), ("bcq", BCQ_REFERENCE)])
+def test_prefers_the_best_dataset_action_on_a_bandit(name, overrides):
     data = bandit_dataset()
-    algo, sampler = make_algo(name, data, hidden_sizes=(64, 64), actor_lr=1e-3, critic_lr=1e-3)
+    algo, sampler = make_algo(name, data, hidden_sizes=(64, 64), actor_lr=1e-3, critic_lr=1e-3, **overrides)
     algo.start_training()
     for _ in range(400):
         algo.update(sampler.sample(128))
     actions = algo.act(sampler.sample(256).observations)
     assert (actions - 0.5).abs().mean() < 0.3, actions.mean()  # behaviour cloning: about 0.5
+
+
+def test_bcq_default_kl_weight_clones_the_mean_action_where_actions_do_not_depend_on_the_state():
+    """The price of the default (robomimic's KL weight 1, best on Lift-MG): on a bandit whose actions
+    are uniform whatever the state, the posterior collapses, every latent decodes to about the mean
+    action, and the argmax has no better candidate to pick."""
+    algo, sampler = make_algo("bcq", bandit_dataset(), hidden_sizes=(64, 64), actor_lr=1e-3, critic_lr=1e-3)
+    algo.start_training()
+    for _ in range(400):
+        algo.update(sampler.sample(128))
+    actions = algo.act(sampler.sample(256).observations)
+    assert actions.abs().mean() < 0.15, actions.mean()  # the behaviour mean, not the best action (0.5)
 
 
 @pytest.mark.parametrize("overrides", [{"importance_sample": False}, {"lagrange": True}, {"backup_entropy": True}])

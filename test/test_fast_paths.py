@@ -118,7 +118,9 @@ def exported(dataset, tmp_path_factory):
     out = tmp_path_factory.mktemp("policies")
     paths = {}
     for name in ALGOS:
-        algo, _ = make(name, dataset)
+        # BCQ with its perturbation actor: 100 latents through three networks, over NUMPY_MAX_MACS at
+        # these widths, so auto's torch branch is exercised too.
+        algo, _ = make(name, dataset, **({"phi": 0.05} if name == "bcq" else {}))
         paths[name] = export_policy(algo.actor, Normalizer.fit(dataset.observations), out / f"{name}.pt2",
                                     {"act_dim": dataset.act_dim})
     return paths

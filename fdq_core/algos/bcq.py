@@ -122,19 +122,25 @@ class BCQPolicy(nn.Module):
 
 @dataclass
 class BCQConfig(AlgoConfig):
-    phi: float = 0.05  # largest perturbation of a decoded action (action units, actions in [-1, 1]); 0: no actor
+    # Defaults: robomimic's BCQ template (no perturbation actor, KL weight 1, unclipped prior), which on
+    # Lift-MG at 20k steps took fdq's BCQ from 5/30 to 25-28/30 successes (benchmarks/robomimic/README.md);
+    # BCQ's reference code: phi 0.05, kl_weight 0.5 / latent_dim, latent_clip 0.5.
+    phi: float = 0.0  # largest perturbation of a decoded action (action units, actions in [-1, 1]); 0: no actor
     lmbda: float = 0.75  # weight of min over max in the soft clipped double-Q target
     n_action_samples: int = 10  # decoded actions per state in the TD target
     policy_samples: int = 100  # latents the deployed policy picks the best of (BCQ acts with 100)
     policy_latents: str = "fixed"  # "fixed": a stored latent set (deterministic); "fresh": new draws per call
-    latent_clip: float = 0.5  # prior samples clipped to +-this (BCQ's reference: 0.5); 0: unclipped (robomimic)
+    latent_clip: float = 0.0  # prior samples clipped to +-this (BCQ's reference: 0.5); 0: unclipped (robomimic)
     critic_lr: float = 1e-3  # BCQ's learning rates (Adam's default in the reference code)
     actor_lr: float = 1e-3
     vae_lr: float = 1e-3  # Adam learning rate of the VAE
     # Weight of the VAE's KL term, the KL summed over latent dimensions per transition (the ELBO's,
     # robomimic's: weight 1). BCQ's reference code averages it over dimensions with weight 0.5, which is
-    # 0.5 / latent_dim here (0.036 for a 7-D action).
-    kl_weight: float = 0.5
+    # 0.5 / latent_dim here (0.036 for a 7-D action). At 1 the posterior collapses on Lift-MG (KL ~ 0):
+    # the decoder gives about the state's mean action and Q picks among near-identical candidates,
+    # which measured best there; where the best action is one mode among several, a smaller weight
+    # keeps the modes apart in the latent (test_prefers_the_best_dataset_action_on_a_bandit).
+    kl_weight: float = 1.0
 
     def __post_init__(self) -> None:
         super().__post_init__()
