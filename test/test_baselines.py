@@ -15,14 +15,6 @@ from fdq_core.training import TrainConfig, Trainer
 from helpers import make_algo
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 def two_behaviours(episodes=40, length=10, obs_dim=3, seed=0):
     """Even episodes succeed (end in a terminal) with action +0.5, odd ones time out with -0.5, on
     the same state distribution: BC learns the mean (0), filtered BC the successful action."""
