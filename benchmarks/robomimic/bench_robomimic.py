@@ -111,6 +111,14 @@ def evaluate(policy_fn: Callable[[np.ndarray], np.ndarray], episodes: int, reset
             "length_mean": float(np.mean([e["length"] for e in per_episode])), "eval_seed": EVAL_SEED}
 
 
+def data_hash(path: str | Path) -> str:
+    """The dataset file's sha256: runs of one table must share it (a dataset regenerated on another
+    CPU model can differ slightly: robosuite's trajectories are not bit-stable across machines)."""
+    from fdq_core.data.hdf5 import file_sha256
+
+    return file_sha256(path)
+
+
 def run_dir(root: Path, lib: str, algo: str, variant: str, seed: int) -> Path:
     return root / lib / (f"{algo}-{variant}" if variant else algo) / f"seed{seed}"
 
@@ -169,7 +177,8 @@ def one_run(args: argparse.Namespace, lib: str, algo: str, seed: int) -> dict[st
             served.close()
     result.update(lib=lib, algo=algo, variant=args.variant, seed=seed, steps=args.steps, batch=args.batch,
                   fdq_args=args.fdq_args if lib == "fdq" else "", train_seconds=train_s,
-                  eval_seconds=round(time.perf_counter() - t0, 1), cpu=cpu_model(), data=str(args.data))
+                  eval_seconds=round(time.perf_counter() - t0, 1), cpu=cpu_model(), data=str(args.data),
+                  data_sha256=data_hash(args.data))
     tmp = result_path.with_suffix(".tmp")
     tmp.write_text(json.dumps(result, indent=1) + "\n")
     os.replace(tmp, result_path)
@@ -218,7 +227,7 @@ def cmd_deploy(args: argparse.Namespace) -> int:
                   steps=source_result.get("steps"), batch=source_result.get("batch"),
                   fdq_args=f"{source_result.get('fdq_args', '')} (deployed: latents {args.latents}, {args.samples})",
                   train_seconds=None, eval_seconds=round(time.perf_counter() - t0, 1), cpu=cpu_model(),
-                  data=source_result.get("data"))
+                  data=source_result.get("data"), data_sha256=source_result.get("data_sha256", ""))
     tmp = out / "result.tmp"
     tmp.write_text(json.dumps(result, indent=1) + "\n")
     os.replace(tmp, out / "result.json")
@@ -258,8 +267,9 @@ def cmd_report(args: argparse.Namespace) -> int:
                      "train_seconds_mean": float(np.mean([r["train_seconds"] or np.nan for r in rs]))})
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    meta = {"cpu": results[0]["cpu"] if results else "", "steps": sorted({r["steps"] for r in results}),
-            "batch": sorted({r["batch"] for r in results}), "eval_seed": EVAL_SEED}
+    meta = {"cpu": sorted({r["cpu"] for r in results}), "steps": sorted({r["steps"] for r in results if r["steps"]}),
+            "data_sha256": sorted({r.get("data_sha256", "") for r in results}),
+            "batch": sorted({r["batch"] for r in results if r["batch"]}), "eval_seed": EVAL_SEED}
     (out / "results.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1) + "\n")
     lines = ["| algorithm | library | variant | seeds | success per seed | mean ± std (%) | pooled, 95% Wilson | "
              "train s/run |", "|---|---|---|---|---|---|---|---|"]
@@ -269,8 +279,9 @@ def cmd_report(args: argparse.Namespace) -> int:
                      f"{r['pooled']} [{100 * r['wilson95'][0]:.0f}, {100 * r['wilson95'][1]:.0f}] | "
                      f"{r['train_seconds_mean']:.0f} |")
     table = "\n".join(lines) + "\n"
-    (out / "results.md").write_text(f"CPU: {meta['cpu']}; steps {meta['steps']}, batch {meta['batch']}, "
-                                    f"evaluation seed {EVAL_SEED}\n\n{table}")
+    (out / "results.md").write_text(f"CPU: {', '.join(meta['cpu'])}; steps {meta['steps']}, batch {meta['batch']}, "
+                                    f"evaluation seed {EVAL_SEED}; dataset sha256 {', '.join(meta['data_sha256'])}"
+                                    f"\n\n{table}")
     print(table)
     return 0
 
