@@ -264,7 +264,9 @@ def cmd_report(args: argparse.Namespace) -> int:
                      "seeds": [r["seed"] for r in rs], "per_seed": [f"{r['successes']}/{r['episodes']}" for r in rs],
                      "mean": float(rates.mean()), "std": float(rates.std()), "pooled": f"{k}/{n}",
                      "wilson95": [lo, hi],
-                     "train_seconds_mean": float(np.mean([r["train_seconds"] or np.nan for r in rs]))})
+                     # None for a deployment-only variant (its weights are another run's)
+                     "train_seconds_mean": (float(np.mean([r["train_seconds"] for r in rs]))
+                                            if all(r["train_seconds"] for r in rs) else None)})
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     meta = {"cpu": sorted({r["cpu"] for r in results}), "steps": sorted({r["steps"] for r in results if r["steps"]}),
@@ -277,7 +279,7 @@ def cmd_report(args: argparse.Namespace) -> int:
         lines.append(f"| {r['algo']} | {r['lib']} | {r['variant'] or '-'} | {len(r['seeds'])} | "
                      f"{', '.join(r['per_seed'])} | {100 * r['mean']:.1f} ± {100 * r['std']:.1f} | "
                      f"{r['pooled']} [{100 * r['wilson95'][0]:.0f}, {100 * r['wilson95'][1]:.0f}] | "
-                     f"{r['train_seconds_mean']:.0f} |")
+                     + ("- (deployment only) |" if r["train_seconds_mean"] is None else f"{r['train_seconds_mean']:.0f} |"))
     table = "\n".join(lines) + "\n"
     (out / "results.md").write_text(f"CPU: {', '.join(meta['cpu'])}; steps {meta['steps']}, batch {meta['batch']}, "
                                     f"evaluation seed {EVAL_SEED}; dataset sha256 {', '.join(meta['data_sha256'])}"
