@@ -27,9 +27,14 @@ def data():
     return dataset, random_level, expert_level
 
 
+# Plain TD3 is not an offline algorithm; filtered BC needs successful episodes, which Pendulum's
+# time-limited ones are not; the BC baselines have no Q-network to pretrain (rate 0 only).
+CASES = [(name, rate) for name in sorted(set(ALGORITHMS) - {"td3", "filtered_bc"}) for rate in (0.0, 0.1)
+         if ALGORITHMS[name].uses_q_network or rate == 0.0]
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("pretrain_rate", [0.0, 0.1])
-@pytest.mark.parametrize("name", sorted(set(ALGORITHMS) - {"td3"}))  # plain TD3 is not an offline algorithm
+@pytest.mark.parametrize(("name", "pretrain_rate"), CASES)
 def test_offline_learning_beats_random_policy_clearly(name, pretrain_rate, data, tmp_path):
     dataset, random_level, expert_level = data
     assert expert_level > random_level + 500  # the task separates good from random behaviour
