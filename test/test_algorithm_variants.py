@@ -297,6 +297,24 @@ def test_bcq_fresh_latents_draw_anew_at_every_call_and_export(dataset, tmp_path)
     assert np.abs(first_action).max() <= 1.0 and not np.array_equal(first_action, policy.infer())
 
 
+def test_bcq_policy_redeploys_with_other_latents_without_retraining(dataset):
+    """resample changes only how the trained policy draws latents: a fixed set of the asked size (z = 0
+    first, the same set for the same seed) or fresh draws, with the weights untouched."""
+    algo, sampler = make_algo("bcq", dataset, policy_latents="fixed", policy_samples=10)
+    algo.start_training()
+    algo.update(sampler.sample(32))
+    obs, before = sampler.sample(8).observations, weights(algo.actor)
+    algo.actor.resample(25, fresh=False, seed=4)
+    assert algo.actor.latents.shape == (25, algo.vae.latent_dim) and not algo.actor.latents[0].any()
+    fixed = algo.act(obs)
+    assert torch.equal(algo.act(obs), fixed)
+    algo.actor.resample(25, fresh=False, seed=4)
+    assert torch.equal(algo.act(obs), fixed)
+    algo.actor.resample(25, fresh=True)
+    assert not torch.equal(algo.act(obs), algo.act(obs))
+    assert torch.equal(weights(algo.actor), before)  # parameters only: the latents are a buffer
+
+
 @pytest.mark.parametrize(("clip", "bound"), [(0.5, 0.5), (0.0, None)])
 def test_bcq_latent_clip_bounds_the_prior_samples(clip, bound):
     algo, _ = make_algo("bcq", linear_system_dataset(100), latent_clip=clip)

@@ -68,7 +68,7 @@ def test_driver_trains_evaluates_and_reports_an_fdq_run_and_skips_it_on_a_rerun(
 @pytest.mark.skipif(not ROBOMIMIC_PYTHON.exists(), reason="robomimic's venv: scripts/venv.sh --with-robomimic")
 def test_robomimic_side_trains_and_serves_its_policy(tiny_mg, tmp_path):
     side_by_side("run", "--data", str(tiny_mg), "--root", str(tmp_path / "runs"), "--libs", "robomimic",
-                 "--algos", "bc", "--seeds", "0", "--steps", "100", "--episodes", "1")
+                 "--algos", "bc", "--seeds", "0", "--steps", "100", "--batch", "32", "--episodes", "1")
     result = json.loads((tmp_path / "runs" / "robomimic" / "bc" / "seed0" / "result.json").read_text())
     assert result["lib"] == "robomimic" and result["episodes"] == 1
     assert (tmp_path / "runs" / "robomimic" / "bc" / "seed0" / "run" / "model.pth").exists()

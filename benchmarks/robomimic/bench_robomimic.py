@@ -56,12 +56,7 @@ class RobomimicPolicy:
     def __init__(self, checkpoint: Path, seed: int, task: str = "lift") -> None:
         from fdq_core.data.robomimic_spec import load_spec_layout
 
-        layout = load_spec_layout(task)
-        width, starts, offset = dict(layout.features), {}, 0
-        for name, w in layout.features:
-            starts[name], offset = offset, offset + w
-        self.columns = {key: np.concatenate([np.arange(starts[n], starts[n] + width[n]) for n in names])
-                        for key, names in layout.robomimic.items()}
+        self.columns = load_spec_layout(task).robomimic_columns
         self.proc = subprocess.Popen(
             [ROBOMIMIC_PYTHON, str(HERE / "robomimic_worker.py"), "serve", "--checkpoint", str(checkpoint),
              "--seed", str(seed)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
@@ -204,11 +199,7 @@ def cmd_deploy(args: argparse.Namespace) -> int:
         return 0
     state = torch.load(source / "run" / "checkpoint.pt", map_location="cpu", weights_only=True)
     algo = _algo_of(state, "cpu")
-    actor = algo.actor
-    actor.fresh = args.latents == "fresh"
-    latents = algo.vae.prior_sample(args.samples, torch.device("cpu"), torch.Generator().manual_seed(0))
-    latents[0] = 0.0
-    actor.latents = latents
+    algo.actor.resample(args.samples, fresh=args.latents == "fresh")
     config = {**state["config"], "algo": {**state["config"]["algo"], "policy_latents": args.latents,
                                           "policy_samples": args.samples}}
     out.mkdir(parents=True, exist_ok=True)

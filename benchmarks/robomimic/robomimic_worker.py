@@ -88,6 +88,9 @@ def train(args: argparse.Namespace) -> int:
                          ac_dim=shape_meta["ac_dim"], device=torch.device("cpu"))
     trainset, _ = TrainUtils.load_data_for_training(config, obs_keys=shape_meta["all_obs_keys"])
     stats = trainset.get_obs_normalization_stats() if config.train.hdf5_normalize_obs else None
+    if len(trainset) < config.train.batch_size:  # robomimic's loader drops the last short batch: none left
+        raise SystemExit(f"robomimic_worker: {args.data} holds {len(trainset)} samples, fewer than the batch of "
+                         f"{config.train.batch_size}: use a smaller --batch or a larger dataset")
     sampler = trainset.get_dataset_sampler()
     loader = DataLoader(dataset=trainset, sampler=sampler, batch_size=config.train.batch_size,
                         shuffle=(sampler is None), num_workers=config.train.num_data_workers, drop_last=True)

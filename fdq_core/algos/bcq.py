@@ -94,10 +94,17 @@ class BCQPolicy(nn.Module):
         self.critic = SharedQNetwork(critic.obs_dim, critic.act_dim, hidden_sizes, 1).to(device)
         self.critic.requires_grad_(False)
         self.sync_critic(critic)
+        self.register_buffer("latents", torch.empty(0, vae.latent_dim, device=device))
+        self.resample(n_samples, fresh, seed)
+
+    def resample(self, n_samples: int, fresh: bool, seed: int = 0) -> None:
+        """Set how the policy draws its latents: `n_samples` per call, fresh per call or a fixed set
+        (z = 0 and n_samples - 1 prior draws from `seed`). Only deployment changes: training decodes
+        fresh prior samples either way, so a trained policy can be redeployed with other settings."""
         self.fresh = fresh
-        latents = vae.prior_sample(n_samples, torch.device("cpu"), torch.Generator().manual_seed(seed))
+        latents = self.vae.prior_sample(n_samples, torch.device("cpu"), torch.Generator().manual_seed(seed))
         latents[0] = 0.0
-        self.register_buffer("latents", latents.to(device))  # fresh: only their number and width are used
+        self.latents = latents.to(self.latents.device)  # fresh: only their number and width are used
 
     @torch.no_grad()
     def sync_critic(self, critic: SharedQNetwork) -> None:

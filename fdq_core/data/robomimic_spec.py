@@ -60,6 +60,16 @@ class SpecLayout:
         return out
 
     @property
+    def robomimic_columns(self) -> dict[str, np.ndarray]:
+        """robomimic key -> the columns of the spec's observation it holds, in the block's order (how an
+        observation splits into robomimic's keys, for writing its files or feeding its policies)."""
+        width, starts, offset = dict(self.features), {}, 0
+        for name, w in self.features:
+            starts[name], offset = offset, offset + w
+        return {key: np.concatenate([np.arange(starts[n], starts[n] + width[n]) for n in names]).astype(np.int64)
+                for key, names in self.robomimic.items()}
+
+    @property
     def env_name(self) -> str | None:
         env = self.data.get("env")
         return str(env["name"]) if isinstance(env, dict) and env.get("suite") == "robosuite" and env.get("name") \
@@ -251,11 +261,7 @@ def write_robomimic(path: str | os.PathLike, dataset: TransitionDataset, layout:
     if dataset.obs_dim != sum(spec_width.values()):
         raise DatasetError(f"{path}: the dataset's observations are {dataset.obs_dim} wide, task spec "
                            f"{layout.name}'s features {sum(spec_width.values())}")
-    starts, offset = {}, 0
-    for name, width in layout.features:
-        starts[name], offset = offset, offset + width
-    columns = {key: np.concatenate([np.arange(starts[n], starts[n] + spec_width[n]) for n in names])
-               for key, names in layout.robomimic.items()}
+    columns = layout.robomimic_columns
     ends = np.nonzero(dataset.terminals | dataset.timeouts)[0]
     if len(ends) == 0 or ends[-1] != len(dataset) - 1:
         ends = np.append(ends, len(dataset) - 1)  # an open last episode: a demo cut at its end
