@@ -25,6 +25,7 @@ CONSOLE_SCRIPTS = [
     "fdq-evaluate = fdq_ros.tools.evaluate:main",
     "trainer = fdq_ros.nodes.trainer:main",
     "fdq-study = fdq_ros.tools.study:main",
+    "fdq-monitor-study = fdq_ros.tools.monitor_study:main",
     "fdq-main = fdq_ros.tools.main_job:main",
 ]
 

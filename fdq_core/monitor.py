@@ -184,5 +184,11 @@ class LoadedMonitor:
 
     def score(self, obs: np.ndarray, action: np.ndarray, next_obs: np.ndarray) -> float:
         """The per-step score (SCORE) of one observed transition."""
-        error = (self.predict(obs, action) - np.asarray(next_obs, np.float32).reshape(self.obs_dim)) / self._std
-        return float(np.mean(np.square(error, dtype=np.float64)))
+        return float(self.scores(np.reshape(obs, (1, -1)), np.reshape(action, (1, -1)),
+                                 np.reshape(next_obs, (1, -1)))[0])
+
+    def scores(self, obs: np.ndarray, action: np.ndarray, next_obs: np.ndarray) -> np.ndarray:
+        """The per-step scores of a batch of transitions, (B,) float64 (one program call)."""
+        next_obs = np.asarray(next_obs, np.float32).reshape(-1, self.obs_dim)
+        error = (self.predict(np.reshape(obs, (-1, self.obs_dim)), action) - next_obs) / self._std
+        return np.mean(np.square(error, dtype=np.float64), axis=1)

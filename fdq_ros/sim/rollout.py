@@ -19,11 +19,13 @@ import numpy as np
 
 from fdq_core.evaluators import EvaluatorError, EvaluatorSpec
 from fdq_ros.sim.arm import OBJECT_PREFIX, TASK_STATE, RobosuiteArm, episode_seed, state_messages
+from fdq_ros.sim.perturbations import Perturbation
 from fdq_ros.spec import codec as cv
 from fdq_ros.spec.codec import extract_signal
 from fdq_ros.spec.task_spec import TaskSpec, TaskSpecError, load_task_spec, task_spec_names
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
+PERTURBATION_STREAM = 0x9E7  # second seed word of a perturbation's per-episode random stream
 
 
 # --------------------------------------------------------------------------------------------
@@ -103,10 +105,18 @@ def task_values(spec: TaskSpec, msg: Any) -> tuple[int, int, float, float, float
 # --------------------------------------------------------------------------------------------
 
 
+StepHook = Callable[[int, np.ndarray, "np.ndarray | None"], None]
+
+
 def evaluate_policy_fn(policy_fn: PolicyFn, task: str | TaskSpec, episodes: int = 5, seed: int = 0,
-                       horizon: int = 0, first_episode: int = 0, arm: Any = None) -> dict[str, Any]:
+                       horizon: int = 0, first_episode: int = 0, arm: Any = None,
+                       perturbation: Perturbation | None = None, on_step: StepHook | None = None) -> dict[str, Any]:
     """Run `episodes` episodes in-process (no ROS topics) with the sim arm's seeding and observation
-    assembly; returns {"per_episode": [...], "aggregated": {...}} like evaluate_policy."""
+    assembly; returns {"per_episode": [...], "aggregated": {...}} like evaluate_policy.
+
+    `perturbation` (fdq_ros.sim.perturbations) changes the world unbeknown to the policy; `on_step(episode,
+    obs, action)` sees every observation the policy received and the command it sent (None after the
+    episode's last observation), so a caller can score the transitions a deployed node would see."""
 
     spec = task if isinstance(task, TaskSpec) else load_task_spec(task)
     own_arm = arm is None
@@ -121,17 +131,28 @@ def evaluate_policy_fn(policy_fn: PolicyFn, task: str | TaskSpec, episodes: int 
     try:
         for k in range(first_episode, first_episode + episodes):
             state, step = arm.reset(seed, k), 0
+            if perturbation is not None:  # its own stream, so the arm's seeding stays the nominal one
+                perturbation.after_reset(arm, np.random.default_rng([episode_seed(seed, k), PERTURBATION_STREAM]))
             terminated = truncated = False
             while True:
                 tick += 1
                 msgs = state_messages(state, tick * dt_ns, k, step, terminated, truncated, topics)
-                if tally.add(*task_values(spec, msgs[TASK_STATE])) is not None:
+                ended = tally.add(*task_values(spec, msgs[TASK_STATE])) is not None
+                if ended and on_step is None:
                     break
                 obs = extractor.assemble(msgs).astype(np.float32)
+                if perturbation is not None:
+                    obs = perturbation.observe(obs)
+                if ended:
+                    on_step(k, obs, None)
+                    break
                 action, _problem = cv.validate_command(np.asarray(policy_fn(obs), dtype=np.float64).reshape(-1), spec)
                 if action is None:
                     action = spec.command.safe_command
-                state, step = arm.step(action), step + 1
+                if on_step is not None:
+                    on_step(k, obs, action)
+                executed = action if perturbation is None else perturbation.execute(action)
+                state, step = arm.step(executed), step + 1
                 terminated = state.success and spec.success_ends_episode
                 truncated = (not terminated) and step >= arm.horizon
     finally:
