@@ -66,3 +66,29 @@ def test_study_refuses_a_missing_dataset(tmp_path: Path, capsys) -> None:
     rc = main(["run", "--dataset", f"sparse={tmp_path / 'none.hdf5'}", "--out", str(tmp_path / "s")])
     assert rc == 2 and "none.hdf5" in capsys.readouterr().err
     assert not (tmp_path / "s").exists()
+
+
+def test_report_includes_an_earlier_reports_runs(tmp_path: Path, spec, capsys) -> None:
+    """A study extended later (a baseline added) is reported whole from the earlier report's
+    results.json: its cells, pairs and ranks kept, the new runs beside them, a rerun cell replaced."""
+    data = _lift_sized_dataset(tmp_path / "lift.hdf5", spec)
+    common = ["--dataset", f"sparse={data}", "--task", "lift", "--fractions", "0.5", "--seeds", "0",
+              "--steps", "20", "--eval-episodes", "1", "--eval-interval", "20", "--workers", "1"]
+    assert main(["run", *common, "--algos", "td3_bc", "--rates", "0,0.5", "--out", str(tmp_path / "a")]) == 0
+    earlier = tmp_path / "a" / "report" / "results.json"
+    assert main(["run", *common, "--algos", "bc,td3_bc", "--rates", "0", "--out", str(tmp_path / "b")]) == 0
+    assert main(["report", "--root", str(tmp_path / "b"), "--include", str(earlier), "--out", str(tmp_path / "r")]) == 0
+    merged = json.loads((tmp_path / "r" / "results.json").read_text())
+    assert sorted((r["algo"], r["pretrain_rate"]) for r in merged["rows"]) == [("bc", 0), ("td3_bc", 0), ("td3_bc", 0.5)]
+    assert len(merged["runs"]) == 3  # td3_bc at rate 0 ran in both: the new root's run only
+    new_vanilla = json.loads(next(p for p in (tmp_path / "b").rglob("result.json")
+                                  if json.loads(p.read_text())["cell"]["algo"] == "td3_bc").read_text())
+    vanilla = [r for r in merged["runs"] if r["cell"]["algo"] == "td3_bc" and r["cell"]["pretrain_rate"] == 0]
+    assert vanilla[0]["final"] == new_vanilla["final"]
+    assert [(r["algo"], r["pretrain_rate"]) for r in merged["paired"]] == [("td3_bc", 0.5)]
+    assert [(r["algo"], r["pretrain_rate"]) for r in merged["rank_rows"]] == [("td3_bc", 0), ("td3_bc", 0.5)]
+    assert "Includes the runs of" in (tmp_path / "r" / "results.md").read_text()
+    capsys.readouterr()
+    assert main(["report", "--root", str(tmp_path / "b"), "--include", str(data), "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "not a study report's results.json" in err

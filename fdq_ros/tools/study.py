@@ -245,17 +245,55 @@ def markdown_rank_table(rows: Sequence[dict[str, Any]]) -> str:
                    f"{r['srank_mean']:.1f} ± {r['srank_std']:.1f}", str(r["max_rank"])])
 
 
-def report(root: str | Path, out: str | Path) -> dict[str, Any]:
+def _cell_key(cell: dict[str, Any]) -> tuple:
+    return (cell["condition"], cell["algo"], cell["pretrain_rate"], cell["fraction"])
+
+
+def included_runs(path: str | Path) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """The runs and rank rows of an earlier report's results.json, as results of this report: a study
+    extended later (more algorithms, seeds) is reported whole without keeping the earlier runs'
+    directories. Each run takes its cell's transitions, budget and episodes from the report's rows."""
+    try:
+        data = json.loads(Path(path).read_text())
+        rows = {_cell_key(r): r for r in data["rows"]}
+        results = []
+        for run in data["runs"]:
+            row = rows[_cell_key(run["cell"])]
+            results.append({**run, "transitions": row["transitions"], "total_steps": row["total_steps"],
+                            "eval_episodes": row["eval_episodes"],
+                            "pretrain_steps": int(round(row["total_steps"] * run["cell"]["pretrain_rate"]))})
+        return results, list(data.get("rank_rows", []))
+    except (OSError, ValueError, KeyError, TypeError) as exc:  # ValueError: bad JSON, not text
+        raise FileNotFoundError(f"--include {path}: not a study report's results.json ({type(exc).__name__}: "
+                                f"{exc}) -> give the results.json an earlier `fdq-study report` wrote") from None
+
+
+def report(root: str | Path, out: str | Path, include: Sequence[str | Path] = ()) -> dict[str, Any]:
     results = load_results(root)
+    earlier_ranks: list[dict[str, Any]] = []
+    mine = {json.dumps(r["cell"], sort_keys=True) for r in results}
+    for path in include:  # a run finished under `root` replaces the same cell of an earlier report
+        runs, ranks = included_runs(path)
+        results += [r for r in runs if json.dumps(r["cell"], sort_keys=True) not in mine]
+        mine |= {json.dumps(r["cell"], sort_keys=True) for r in runs}
+        earlier_ranks += ranks
     if not results:
         raise FileNotFoundError(f"no finished runs (result.json) under {root}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rows = aggregate(results)
     ranks = rank_rows(root, results)
+    ranked = {_cell_key(r) for r in ranks}
+    for r in earlier_ranks:  # the earlier report's ranks where this one has no run directory to rank
+        if _cell_key(r) not in ranked:
+            ranks.append(r)
+            ranked.add(_cell_key(r))
+    ranks.sort(key=_cell_key)
     paired = paired_differences(results)
     table = markdown_table(rows)
     text = table + "\n"
+    if include:
+        text += f"\nIncludes the runs of {', '.join(str(p) for p in include)}.\n"
     if paired:
         text += "\nFinal success, pretrained minus vanilla, paired by seed:\n\n" + markdown_paired_table(paired) + "\n"
     if ranks:
@@ -284,12 +322,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     g = sub.add_parser("report", help="tabulate and plot finished runs")
     g.add_argument("--root", required=True)
     g.add_argument("--out", required=True)
+    g.add_argument("--include", action="append", default=[], metavar="RESULTS_JSON",
+                   help="also an earlier report's runs (its results.json), e.g. to add algorithms to a study")
     args = p.parse_args(argv)
 
     if args.command == "report":
         try:
             with interrupt_on_signals():
-                rep = report(args.root, args.out)
+                rep = report(args.root, args.out, args.include)
         except FileNotFoundError as e:
             print(f"fdq-study: error: {e}", file=sys.stderr)
             return 2
