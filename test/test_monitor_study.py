@@ -34,7 +34,9 @@ def test_model_perturbations_scale_the_unperturbed_model_at_every_reset(arm, spe
     model = arm.env.sim.model
     body = model.body_name2id(arm.env.cube.root_body)
     geom = model.geom_name2id(arm.env.cube.contact_geoms[0])
-    mass, friction = float(model.body_mass[body]), float(model.geom_friction[geom, 0])
+    pad = model.geom_name2id("gripper0_right_finger1_pad_collision")  # the larger coefficient of a contact wins
+    mass, friction, pad_friction = (float(model.body_mass[body]), float(model.geom_friction[geom, 0]),
+                                    float(model.geom_friction[pad, 0]))
     kp = np.array(arm.env.robots[0].part_controllers["right"].kp, dtype=np.float64)
     kd = np.array(arm.env.robots[0].part_controllers["right"].kd, dtype=np.float64)
     for _ in range(2):  # scales apply to the model as built, not to an already scaled one
@@ -42,6 +44,7 @@ def test_model_perturbations_scale_the_unperturbed_model_at_every_reset(arm, spe
         _reset(arm, parse_perturbation("friction=0.5", spec))
     assert model.body_mass[body] == pytest.approx(4 * mass)
     assert model.geom_friction[geom, 0] == pytest.approx(0.5 * friction)
+    assert model.geom_friction[pad, 0] == pytest.approx(0.5 * pad_friction)
     _reset(arm, parse_perturbation("gain=0.25", spec))  # the controller is rebuilt at reset: scaled again
     controller = arm.env.robots[0].part_controllers["right"]
     np.testing.assert_allclose(controller.kp, 0.25 * kp)

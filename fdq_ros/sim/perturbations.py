@@ -1,7 +1,7 @@
 """Perturbed worlds for the sim arm: what the deployment monitor should notice (docs/monitor.md).
 
 Each perturbation changes the world the policy acts in without telling it: the simulator's model
-(the object's mass or friction), the arm's controller (its OSC gain), the command as executed (noise
+(the object's mass, the grasp's friction), the arm's controller (its OSC gain), the command as executed (noise
 the policy does not see), or what the sensors report (an offset on spec features). The rollout calls
 `after_reset` after every reset (robosuite reloads its controllers there), `observe` on every
 assembled observation and `execute` on every command before the simulator steps. `Nominal` changes
@@ -56,8 +56,10 @@ class ObjectMass(Perturbation):
 
 
 @dataclass
-class ObjectFriction(Perturbation):
-    """The task object's sliding friction scaled (a slippery cube)."""
+class GraspFriction(Perturbation):
+    """The sliding friction of the task object and of the gripper's contact geoms scaled (a slippery
+    grasp). Both: MuJoCo takes the larger coefficient of two touching geoms, so the object's alone
+    changes nothing while the finger pads' is higher (Panda: 2 against the cube's 1)."""
 
     name: ClassVar[str] = "friction"
     unit: ClassVar[str] = "x"
@@ -66,7 +68,11 @@ class ObjectFriction(Perturbation):
     def after_reset(self, arm: Any, episode_rng: np.random.Generator) -> None:
         model = arm.env.sim.model
         originals = _originals(arm, "geom_friction", model.geom_friction)
-        for geom in _object(arm).contact_geoms:
+        gripper = arm.env.robots[0].gripper
+        geoms = list(_object(arm).contact_geoms)
+        for g in (gripper.values() if isinstance(gripper, dict) else [gripper]):
+            geoms += list(g.contact_geoms)
+        for geom in geoms:
             gid = model.geom_name2id(geom)
             model.geom_friction[gid, 0] = originals[gid, 0] * self.value
 
@@ -121,7 +127,7 @@ class SensorOffset(Perturbation):
 
 
 PERTURBATIONS: dict[str, type[Perturbation]] = {
-    cls.name: cls for cls in (Perturbation, ObjectMass, ObjectFriction, ControllerGain, CommandNoise, SensorOffset)}
+    cls.name: cls for cls in (Perturbation, ObjectMass, GraspFriction, ControllerGain, CommandNoise, SensorOffset)}
 # The object features a SensorOffset shifts, per task spec name (its tracker's reading and what is derived from it).
 OFFSET_FEATURES = {"lift": ("cube_pos", "gripper_to_cube_pos"), "can": ("can_pos", "gripper_to_can_pos")}
 
