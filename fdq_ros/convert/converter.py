@@ -149,9 +149,9 @@ class _Plan:
             for k, stamp, values in add(msg, static, log):
                 streams[k].add(stamp, log, values)
                 newest = max(newest, stamp)
-            if pending:
-                oldest = pending[0]
-                if newest > oldest.t or log - oldest.log >= settle:
+            if pending:  # the same gate as a topic's handler (_handler): advance only when it can progress
+                t = pending[0].t
+                if (newest > t and aligner.blocker.latest > t) or log - pending[0].log >= settle:
                     aligner.advance(log)
 
         return handle
