@@ -38,15 +38,6 @@ def narrow_action_dataset(n=2000, obs_dim=3, act_dim=2, seed=0):
     return TransitionDataset(obs, act, np.zeros(n), obs * 0.9, np.zeros(n, bool), np.zeros(n, bool))
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    """Tiny networks: one intra-op thread is faster, and on a loaded 2-core machine far faster."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 @pytest.fixture(scope="module")
 def dataset():
     return linear_system_dataset(1000)
