@@ -167,7 +167,7 @@ def test_study_reports_every_detector_caches_conditions_and_reruns_only_what_cha
     assert [r["condition"] for r in report["outcome"]] == ["nominal", "gain 0.3x", "sensor_offset 0.05 m"]
     assert all(r["episodes"] == 3 for r in report["outcome"])
     for row in report["detection"]:
-        for det in ("dynamics monitor", "|Q1 - Q2|", "Mahalanobis"):
+        for det in ("dynamics monitor", "twin-critic gap", "Mahalanobis"):
             d = row[det]
             assert 0.0 <= d["auroc"] <= 1.0 and d["auroc95"][0] <= d["auroc95"][1]
             assert d["nominal_false_alarms"] <= 1 / 3 + 1e-9

@@ -313,3 +313,27 @@ def test_a_trained_runs_monitor_is_served_with_auto(ros_context, spec, tmp_path)
         ex.shutdown()
         node.destroy_node()
         peer.node.destroy_node()
+
+
+def test_given_scores_set_the_levels_instead_of_the_quantiles(ros_context, spec):
+    """monitor_warn_score / monitor_error_score: thresholds measured elsewhere (nominal episodes) replace
+    the calibration's quantiles (WARN 4, ERROR 8 here); a WARN above the ERROR is refused."""
+    stub = StubMonitor([0.5, 1.5, 2.5, 0.5])
+    rig = Rig(ros_context, spec, stub, monitor_window=1, monitor_warn_score=1.0, monitor_error_score=2.0)
+    try:
+        obs = _observations(spec, 5)
+        for k in range(5):
+            rig.step(obs[k], k + 1)
+        assert spin_until(rig.ex, lambda: len(rig.scores) == 4)
+        assert [m.vector.z for m in rig.scores] == [0, 1, 2, 0]
+        _status, values = rig.monitor_status(4)
+        assert (values["warn_threshold"], values["warn_from"]) == ("1", "given")
+        assert (values["error_threshold"], values["error_from"]) == ("2", "given")
+    finally:
+        rig.close()
+    half = TransitionMonitor(StubMonitor([]), 10, 0.99, 0.999, warn_score=6.0)  # ERROR stays the quantile's 8
+    assert (half.warn, half.error, half.threshold_sources) == (6.0, 8.0, ("given", "0.999 quantile"))
+    with pytest.raises(ValueError, match="WARN threshold 9 .given. is above the ERROR threshold 8"):
+        TransitionMonitor(StubMonitor([]), 10, 0.99, 0.999, warn_score=9.0)
+    with pytest.raises(ValueError, match=">= 0"):
+        TransitionMonitor(StubMonitor([]), 10, 0.99, 0.999, error_score=float("nan"))

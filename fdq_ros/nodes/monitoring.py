@@ -75,17 +75,27 @@ class TransitionMonitor:
     """(obs, action) remembered at each command; the next observation closes the transition and scores it."""
 
     def __init__(self, monitor: DynamicsMonitor, window: int, warn_quantile: float, error_quantile: float,
-                 stop_after: int = 0, source: str = "") -> None:
+                 stop_after: int = 0, source: str = "", warn_score: float = 0.0, error_score: float = 0.0) -> None:
+        """`warn_score` / `error_score` > 0: that threshold as given (e.g. one measured on nominal
+        deployment episodes, fdq-monitor-study) instead of the calibration's quantile."""
         if window < 1 or stop_after < 0 or not 0 < warn_quantile < error_quantile < 1:
             raise ValueError("monitor_window must be >= 1, monitor_stop_after >= 0 and "
                              "0 < monitor_warn_quantile < monitor_error_quantile < 1")
+        if not (warn_score >= 0 and error_score >= 0):  # also refuses NaN
+            raise ValueError("monitor_warn_score and monitor_error_score must be >= 0 (0: the calibration quantile)")
         self.monitor = monitor
         self.source = source
-        self.warn = calibrated_threshold(monitor.calibration, warn_quantile)
-        self.error = calibrated_threshold(monitor.calibration, error_quantile)
-        if not self.warn <= self.error:
+        self.warn = warn_score if warn_score > 0 else calibrated_threshold(monitor.calibration, warn_quantile)
+        self.error = error_score if error_score > 0 else calibrated_threshold(monitor.calibration, error_quantile)
+        self.threshold_sources = ("given" if warn_score > 0 else f"{warn_quantile:g} quantile",
+                                  "given" if error_score > 0 else f"{error_quantile:g} quantile")
+        if not self.warn <= self.error and not (warn_score or error_score):
             raise ValueError(f"the monitor's calibration is not increasing ({warn_quantile:g} quantile "
                              f"{self.warn:g} > {error_quantile:g} quantile {self.error:g})")
+        if not self.warn <= self.error:
+            raise ValueError(f"the WARN threshold {self.warn:g} ({self.threshold_sources[0]}) is above the ERROR "
+                             f"threshold {self.error:g} ({self.threshold_sources[1]}): set monitor_warn_score "
+                             "and monitor_error_score so that WARN <= ERROR")
         self.quantiles = (warn_quantile, error_quantile)
         self.window = window
         self.stop_after = stop_after
@@ -131,6 +141,7 @@ class TransitionMonitor:
         return {"level": LEVELS[self.last.level], "score": self.last.score, "running_mean": self.last.mean,
                 "window": self.window, "warn_threshold": self.warn, "error_threshold": self.error,
                 "warn_quantile": self.quantiles[0], "error_quantile": self.quantiles[1],
+                "warn_from": self.threshold_sources[0], "error_from": self.threshold_sources[1],
                 "consecutive_error_steps": self.consecutive_errors, "stop_after": self.stop_after,
                 "stopped": self.stopped, "monitor": self.source,
                 "score_definition": str(self.monitor.calibration.get("score", "")), **self.counts}

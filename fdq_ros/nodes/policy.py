@@ -127,6 +127,10 @@ class PolicyNode(Node):
                                "the running mean is WARN")
         error_q = declare_float(self, "monitor_error_quantile", 0.999, "calibration quantile of the score above "
                                 "which the running mean is ERROR")
+        warn_score = declare_float(self, "monitor_warn_score", 0.0, "running-mean score above which the level is "
+                                   "WARN, as given (e.g. measured on nominal episodes); 0: the warn quantile's")
+        error_score = declare_float(self, "monitor_error_score", 0.0, "running-mean score above which the level is "
+                                    "ERROR, as given; 0: the error quantile's")
         stop_after = declare_int(self, "monitor_stop_after", 0, "after this many consecutive ERROR steps send the "
                                  "spec's safe command instead of the policy's until restarted (0: never)")
         if rate < 0 or self.stale_timeout_s <= 0 or self.diagnostics_period_s < 0 or qos_depth < 1:
@@ -149,7 +153,8 @@ class PolicyNode(Node):
         if monitor is None and (monitor_path := resolve_monitor_path(monitor_param, policy.path)) is not None:
             monitor = load_monitor(monitor_path)
         self.monitor = None if monitor is None else TransitionMonitor(
-            monitor, monitor_window, warn_q, error_q, stop_after, str(getattr(monitor, "path", monitor_param)))
+            monitor, monitor_window, warn_q, error_q, stop_after, str(getattr(monitor, "path", monitor_param)),
+            warn_score, error_score)
         self._cv = cv
 
         # Per input stream (spec.observation_streams: the observation topics, then one per tf chain): its
@@ -228,7 +233,7 @@ class PolicyNode(Node):
             m = self.monitor
             self.get_logger().info(
                 f"dynamics monitor {m.source or '(given)'}: mean of {m.window} steps, WARN above {m.warn:.4g} "
-                f"({m.quantiles[0]:g} quantile), ERROR above {m.error:.4g} ({m.quantiles[1]:g} quantile)"
+                f"({m.threshold_sources[0]}), ERROR above {m.error:.4g} ({m.threshold_sources[1]})"
                 + (f", safe command after {m.stop_after} ERROR steps" if m.stop_after else ""))
         elif monitor_param == "auto":
             self.get_logger().info("dynamics monitor off: no monitor.pt2 beside the policy (monitor: auto)")

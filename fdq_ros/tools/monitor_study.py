@@ -10,7 +10,8 @@ perturbed episode starts where its nominal twin did. Per step, each detector sco
 node sees (the observation it acted on, the command it sent, the next observation):
 
 - dynamics monitor: the run's monitor.pt2 (fdq_core.monitor; docs/monitor.md);
-- |Q1 - Q2|: the disagreement of the run's twin critics at (s, a) (std over an ensemble of more);
+- twin-critic gap: |Q1 - Q2|, the disagreement of the run's twin critics at (s, a) (std over an
+  ensemble of more);
 - Mahalanobis: squared distance of s to the training observations (mean, covariance), per dimension.
 
 Per episode, each detector's statistic is the largest running mean over `window` steps (the policy
@@ -41,7 +42,7 @@ from fdq_core.metrics import wilson_interval
 from fdq_core.shutdown import interrupt_on_signals, interrupted
 
 SCORES_DIR = "scores"
-DETECTORS = ("dynamics monitor", "|Q1 - Q2|", "Mahalanobis")
+DETECTORS = ("dynamics monitor", "twin-critic gap", "Mahalanobis")  # the gap: |Q1 - Q2|
 
 
 @dataclass
@@ -150,7 +151,7 @@ class Detectors:
         disagreement = np.abs(q[0] - q[1]) if q.shape[0] == 2 else q.std(0)
         centred = s.astype(np.float64) - self.mean
         mahalanobis = np.einsum("ti,ij,tj->t", centred, self.precision, centred) / s.shape[1]
-        return {"dynamics monitor": self.monitor.scores(s, actions, s_next), "|Q1 - Q2|": disagreement,
+        return {"dynamics monitor": self.monitor.scores(s, actions, s_next), "twin-critic gap": disagreement,
                 "Mahalanobis": mahalanobis}
 
 
