@@ -283,17 +283,19 @@ def markdown(report: dict[str, Any], config: MonitorStudyConfig) -> str:
               f"running mean) against the nominal episodes, whole episode [95% bootstrap] and first "
               f"{config.early_steps} steps; at a threshold with {100 * config.false_alarm_rate:g}% false alarms on "
               "nominal episodes: share of perturbed episodes detected (all / failed / succeeded) and the median "
-              "delay in steps. `length` is the AUROC of episode length alone.", "",
-              "| perturbation | detector | AUROC | [95%] | AUROC early | detected | failed | succeeded | delay |",
-              "|---|---|---|---|---|---|---|---|---|"]
+              "delay in steps (threshold: that score, in the detector's units; for the monitor it is what "
+              "the policy node's monitor_error_score takes). `length` is the AUROC of episode length alone.", "",
+              "| perturbation | detector | AUROC | [95%] | AUROC early | threshold | detected | failed | succeeded "
+              "| delay |", "|---|---|---|---|---|---|---|---|---|---|"]
     for row in report["detection"]:
         for det in DETECTORS:
             d = row[det]
             delay = "-" if d["delay_median"] is None else f"{d['delay_median']:.0f}"
             lines.append(f"| {row['condition']} | {det} | {d['auroc']:.2f} | [{d['auroc95'][0]:.2f}, "
-                         f"{d['auroc95'][1]:.2f}] | {d['auroc_early']:.2f} | {_pct(d['detected'])} | "
+                         f"{d['auroc95'][1]:.2f}] | {d['auroc_early']:.2f} | {d['threshold']:.3g} | "
+                         f"{_pct(d['detected'])} | "
                          f"{_pct(d['detected_failed'])} | {_pct(d['detected_succeeded'])} | {delay} |")
-        lines.append(f"| {row['condition']} | length | {row['length_auroc']:.2f} | | | | | | |")
+        lines.append(f"| {row['condition']} | length | {row['length_auroc']:.2f} | | | | | | | |")
     t = report["thresholds"]
     lines += ["", f"The policy node's calibrated levels (running mean of {config.window} monitor scores against the "
               f"held-out 0.99 quantile {t['warn_q0.99']:.4g}, WARN, and 0.999 quantile {t['error_q0.999']:.4g}, "
