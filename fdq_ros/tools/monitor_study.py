@@ -325,6 +325,9 @@ def plot(conditions: dict[str, dict[str, Any]], labels: dict[str, str], threshol
         ax.plot(perturbed, label=labels[name], color="tab:red")
         ax.axhline(thresholds["warn_q0.99"], color="orange", ls="--", lw=0.8, label="WARN (q0.99)")
         ax.axhline(thresholds["error_q0.999"], color="black", ls="--", lw=0.8, label="ERROR (q0.999)")
+        if "nominal_far" in thresholds:
+            ax.axhline(thresholds["nominal_far"], color="tab:green", ls=":", lw=1.0,
+                       label=f"{100 * config.false_alarm_rate:g}% of nominal episodes")
         ax.set_yscale("log")
         ax.set_title(labels[name], fontsize=9)
         ax.set_xlabel("step")
@@ -370,7 +373,10 @@ def study(config: MonitorStudyConfig) -> dict[str, Any]:
     out = Path(config.out)
     atomic_write_text(out / "detection.json", json.dumps(report, indent=1) + "\n")
     atomic_write_text(out / "detection.md", markdown(report, config))
-    plot(conditions, labels, report["thresholds"], config, out / "score_over_time.png")
+    lines = dict(report["thresholds"])
+    if report["detection"]:  # the same nominal episodes set it for every perturbation
+        lines["nominal_far"] = report["detection"][0]["dynamics monitor"]["threshold"]
+    plot(conditions, labels, lines, config, out / "score_over_time.png")
     return report
 
 
