@@ -93,3 +93,28 @@ def interrupt_on_signals(handler: Handler = raise_interrupt) -> Iterator[None]:
     finally:
         for s, old in previous.items():
             signal.signal(s, old if old is not None else signal.SIG_DFL)
+
+
+@contextmanager
+def signals_deferred() -> Iterator[None]:
+    """Hold SIGINT and SIGTERM back for a short block that must not be cut in two, then act on the
+    first that came, with the handlers of before, once the block is done.
+
+    What it is for: starting a child process and taking note of it. A KeyboardInterrupt raised
+    inside `subprocess.Popen`, after the fork but before the Popen object is returned, leaves a
+    child that the caller never learns of and so never stops (seen in fdq-evaluate --processes).
+    Blocking the signals with `pthread_sigmask` would not do: a child inherits the mask.
+    Outside the main thread the block runs as it is, as `interrupt_on_signals` does.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+    previous = {s: signal.signal(s, lambda signum, _frame: caught.append(signum)) for s in SIGNALS}
+    try:
+        yield
+    finally:
+        for s, old in previous.items():
+            signal.signal(s, old if old is not None else signal.SIG_DFL)
+    if caught:
+        signal.raise_signal(caught[0])  # the previous handler runs now, as if the signal came just now

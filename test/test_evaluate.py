@@ -182,6 +182,33 @@ def test_evaluate_stops_cleanly_on_sigint_and_sigterm_and_writes_nothing(policy_
                for c in children), "a child process outlived the evaluation"
 
 
+def test_a_signal_while_a_child_starts_still_stops_that_child(policy_path, tmp_path, monkeypatch, capfd):
+    """SIGTERM landing inside subprocess.Popen, after the fork: the child must still be noted and stopped
+    (a child started but not yet noted was left running once in CI)."""
+    from fdq_ros.tools.evaluate import main
+
+    started: list[subprocess.Popen] = []
+
+    class SignalledPopen(subprocess.Popen):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            started.append(self)
+            signal.raise_signal(signal.SIGTERM)  # the handler runs here, before the caller has the object
+
+    monkeypatch.setattr(subprocess, "Popen", SignalledPopen)
+    out = tmp_path / "eval"
+    try:
+        code = main(["--policy", str(policy_path), "--episodes", "1", "--processes", "--out", str(out)])
+    finally:
+        leaked = [p for p in started if p.poll() is None]
+        for p in leaked:
+            p.kill()
+            p.wait()
+    assert code == 143, capfd.readouterr().err
+    assert len(started) == 1 and not leaked, "the child started when the signal came outlived the evaluation"
+    assert not out.exists()
+
+
 def test_a_failed_evaluation_leaves_no_output_folder(policy_path, tmp_path, capfd):
     from fdq_ros.tools.evaluate import main
 

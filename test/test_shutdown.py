@@ -22,6 +22,7 @@ from fdq_core.shutdown import (
     interrupted,
     raise_interrupt,
     signal_of,
+    signals_deferred,
 )
 from fdq_ros.nodes.runtime import child_env
 from helpers import blocking_bag, wait_for_reader
@@ -49,6 +50,27 @@ def test_both_signals_raise_inside_the_block_and_the_old_handlers_come_back(sign
         signal.raise_signal(signum)  # runs the handler before it returns
     assert signal_of(caught.value) == signum
     assert {s: signal.getsignal(s) for s in before} == before
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_signal_in_a_deferred_block_interrupts_only_once_the_block_is_done(signum: int) -> None:
+    """What starting a child needs: the block runs to its end, then the first signal acts."""
+    done = []
+    with pytest.raises(KeyboardInterrupt) as caught, interrupt_on_signals():
+        with signals_deferred():
+            signal.raise_signal(signum)
+            signal.raise_signal(signal.SIGINT)  # a second one while held back is the same stop
+            done.append("block")
+        done.append("after")  # never reached: the held signal raised at the block's end
+    assert done == ["block"] and signal_of(caught.value) == signum
+    assert signal.getsignal(signal.SIGTERM) is not raise_interrupt  # both blocks put theirs back
+
+
+def test_a_deferred_block_without_a_signal_changes_nothing() -> None:
+    with interrupt_on_signals():
+        with signals_deferred():
+            pass
+        assert signal.getsignal(signal.SIGTERM) is raise_interrupt and signal.getsignal(signal.SIGINT) is raise_interrupt
 
 
 def test_an_interrupt_a_c_extension_wrapped_leaves_the_block_as_an_interrupt() -> None:

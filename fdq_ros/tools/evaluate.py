@@ -50,7 +50,7 @@ from fdq_core.errors import FdqError
 from fdq_core.export import load_policy
 from fdq_core.plots import save_figure
 from fdq_core.progress import progress_bar
-from fdq_core.shutdown import interrupted
+from fdq_core.shutdown import interrupted, signals_deferred
 from fdq_ros.nodes.params import declare_config, reject_unknown_parameters
 from fdq_ros.nodes.policy import PolicyNode
 from fdq_ros.nodes.recorder import RecorderNode
@@ -254,8 +254,9 @@ def evaluate_policy(config: EvalConfig, spec: TaskSpec | None = None, domain_id:
                 pol_cmd = [sys.executable, "-m", "fdq_ros.nodes.policy", *ros, "-p", f"policy:={policy_path}",
                            "-p", f"task:={spec_file}", "-p", "mode:=lockstep", "-p", "diagnostics_period_s:=0.5"]
                 for name, cmd in (("sim_arm", sim_cmd), ("policy", pol_cmd)):
-                    procs[name] = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                                   text=True, start_new_session=True)
+                    with signals_deferred():  # a child started is a child noted, so the finally stops it
+                        procs[name] = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE,
+                                                       stderr=subprocess.STDOUT, text=True, start_new_session=True)
             else:
                 sim = SimArmNode(spec, context=graph.context, parameter_overrides=[
                     *[P(k, value=v) for k, v in sim_params.items()], P("wait_for_subscribers", value=0)])
