@@ -58,8 +58,38 @@ def test_study_runs_resumes_and_reports(tmp_path: Path, spec, capsys) -> None:
     text = (out / "report" / "results.md").read_text()
     assert "| sparse | td3_bc | 0.5 | 50% | 300 | 1 |" in text and "| sparse | bc | 0 | 50% | 300 | 1 |" in text
     assert "rank" in text
-    for name in ("success_vs_fraction.png", "learning_curves.png"):
+    for name in ("success_vs_fraction.png", "learning_curves.png", "success_by_algorithm.png"):
         assert (out / "report" / name).stat().st_size > 1000
+
+
+def test_screened_best_is_picked_on_other_episodes_and_scored_on_the_finals(tmp_path: Path, spec) -> None:
+    """--screen-episodes: cheap evaluations pick the best policy on episodes the final never sees; the
+    best is then scored on the final's episodes, so best and final are comparable."""
+    from fdq_core.inference import LoadedPolicy
+    from fdq_core.metrics import read_metrics
+    from fdq_ros.sim.rollout import make_sim_evaluator
+
+    data = _lift_sized_dataset(tmp_path / "lift.hdf5", spec)
+    out = tmp_path / "study"
+    assert main(["run", "--dataset", f"sparse={data}", "--task", "lift", "--algos", "td3_bc", "--rates", "0",
+                 "--fractions", "0.5", "--seeds", "0", "--steps", "30", "--eval-episodes", "1", "--screen-episodes",
+                 "1", "--eval-interval", "10", "--workers", "1", "--out", str(out)]) == 0
+    (result_path,) = out.rglob("result.json")
+    r = json.loads(result_path.read_text())
+    series = read_metrics(result_path.parent / "train" / "metrics.csv")
+    assert series["screen/success_rate"][0].tolist() == [10, 20, 30] == r["curve"]["step"]
+    assert series["eval/success_rate"][0].tolist() == [30]  # the full set once, at the end
+    assert r["screen_episodes"] == 1 and r["best_step"] in (10, 20, 30)
+    full = make_sim_evaluator("lift", episodes=1, seed=1000)
+    if r["best_step"] == 30:
+        assert r["best_success_rate"] == r["final"]["eval/success_rate"]
+    else:
+        best = LoadedPolicy(result_path.parent / "train" / "policy_best.pt2")
+        assert r["best_success_rate"] == full(best)["eval/success_rate"]
+    # the screening episode is the one after the final's
+    screen = make_sim_evaluator("lift", episodes=1, seed=1000, first_episode=1)
+    final_policy = LoadedPolicy(result_path.parent / "train" / "policy.pt2")
+    assert screen(final_policy)["eval/return_mean"] == series["screen/return_mean"][1][-1]
 
 
 def test_study_refuses_a_missing_dataset(tmp_path: Path, capsys) -> None:

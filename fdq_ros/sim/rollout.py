@@ -164,11 +164,12 @@ def evaluate_policy_fn(policy_fn: PolicyFn, task: str | TaskSpec, episodes: int 
 
 
 def make_sim_evaluator(task: str | TaskSpec, episodes: int = 5, seed: int = 0,
-                       horizon: int = 0) -> Callable[[PolicyFn], dict[str, float]]:
+                       horizon: int = 0, first_episode: int = 0) -> Callable[[PolicyFn], dict[str, float]]:
     """A `fdq_core.training.Trainer` evaluator: policy_fn -> {"eval/success_rate", "eval/return_mean", ...}.
 
     Runs the simulator in this process without ROS topics (the simulator is built once and reused);
-    the same episodes (seed, 0..episodes-1) every call, so evaluations are comparable across steps.
+    the same episodes (seed, first_episode..first_episode+episodes-1) every call, so evaluations are
+    comparable across steps.
     """
     spec = task if isinstance(task, TaskSpec) else load_task_spec(task)
     holder: dict[str, Any] = {}
@@ -176,7 +177,8 @@ def make_sim_evaluator(task: str | TaskSpec, episodes: int = 5, seed: int = 0,
     def evaluate(policy_fn: PolicyFn) -> dict[str, float]:
         if "arm" not in holder:
             holder["arm"] = RobosuiteArm(spec, horizon=horizon or None, seed=seed)
-        agg = evaluate_policy_fn(policy_fn, spec, episodes, seed, arm=holder["arm"])["aggregated"]
+        agg = evaluate_policy_fn(policy_fn, spec, episodes, seed, arm=holder["arm"],
+                                 first_episode=first_episode)["aggregated"]
         return {f"eval/{k}": float(v) for k, v in agg.items()
                 if k in ("success_rate", "return_mean", "return_std", "sparse_return_mean", "shaped_return_mean",
                          "shaped_return_std", "length_mean")}

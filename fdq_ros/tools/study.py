@@ -31,6 +31,7 @@ from fdq_core.atomic import atomic_write_text
 from fdq_core.cli import rank_table
 from fdq_core.config_cli import add_config_arguments, config_from_args
 from fdq_core.data.hdf5 import read_hdf5
+from fdq_core.inference import LoadedPolicy
 from fdq_core.metrics import read_metrics
 from fdq_core.plots import save_figure
 from fdq_core.shutdown import interrupt_on_signals, interrupted
@@ -54,6 +55,10 @@ class StudyConfig:
     eval_episodes: int = 50  # closed-loop episodes per evaluation
     eval_interval: int = 10_000  # steps between evaluations (the learning curve)
     eval_seed: int = 1000  # evaluation seed (never a training seed)
+    # episodes of each evaluation that picks the best policy (0: every evaluation has eval_episodes);
+    # they come after the final evaluation's episodes, and the policy they pick is evaluated again on
+    # those, so the best is reported on the same episodes as the final and not on those that chose it
+    screen_episodes: int = 0
     workers: int = 0  # parallel runs (0: one per core)
     backend: str = field(default="local", metadata={"choices": BACKENDS})  # where runs execute: local processes or Ray
     address: str = ""  # Ray cluster address (backend ray); empty: a local Ray
@@ -64,28 +69,52 @@ def run_cell(cell: Cell, run_dir: Path, datasets: dict[str, str], config: StudyC
     task, steps, eval_episodes = config.task, config.steps, config.eval_episodes
     eval_interval, eval_seed = config.eval_interval, config.eval_seed
 
+    screen_episodes = config.screen_episodes if eval_interval and eval_interval < steps else 0
+
     started = time.perf_counter()
     dataset = read_hdf5(datasets[cell.condition])
+    full = make_sim_evaluator(task, episodes=eval_episodes, seed=eval_seed)
+    evaluator, metric = full, "eval/success_rate"
+    if screen_episodes:
+        screen = make_sim_evaluator(task, episodes=screen_episodes, seed=eval_seed, first_episode=eval_episodes)
+
+        def evaluator(policy_fn: Any) -> dict[str, float]:
+            """The screening episodes every time; at the last step the full set too (the final)."""
+            out = {k.replace("eval/", "screen/", 1): v for k, v in screen(policy_fn).items()}
+            return {**out, **full(policy_fn)} if trainer.step >= steps else out
+
+        metric = "screen/success_rate"
     config = TrainConfig(
         algo=cell.algo, total_steps=steps, pretrain_rate=cell.pretrain_rate, seed=cell.seed,
-        dataset_fraction=cell.fraction, eval_interval=eval_interval, eval_metric="eval/success_rate",
+        dataset_fraction=cell.fraction, eval_interval=eval_interval, eval_metric=metric,
         log_interval=min(1000, eval_interval or 1000), checkpoint_interval=eval_interval or 10_000,
         progress=False, num_threads=1,
     )
-    trainer = Trainer(config, dataset, run_dir / "train",
-                      evaluator=make_sim_evaluator(task, episodes=eval_episodes, seed=eval_seed))
+    trainer = Trainer(config, dataset, run_dir / "train", evaluator=evaluator)
     result = trainer.run()
     series = read_metrics(run_dir / "train" / "metrics.csv")
-    steps_s, success = series.get("eval/success_rate", (np.array([]), np.array([])))
+    steps_s, success = series.get(metric, (np.array([]), np.array([])))
+    final = {k: result.final_metrics.get(k) for k in EVAL_KEYS}
+    best: float | None = float(success.max()) if len(success) else None
+    picked = {}
+    if screen_episodes:  # the screened best, scored on the final's episodes
+        best_step = trainer.best_eval_step
+        if best_step is None or best_step >= steps:
+            best = final["eval/success_rate"]
+        else:
+            best = full(LoadedPolicy(run_dir / "train" / "policy_best.pt2"))["eval/success_rate"]
+        picked = {"best_step": best_step, "screen_episodes": screen_episodes}
     return {
+        "task": task,
         "dataset": str(Path(datasets[cell.condition]).resolve()),
         "wall_s": time.perf_counter() - started,  # this call only (a resumed run counts its last part)
         "transitions": len(trainer.dataset),
         "pretrain_steps": config.pretrain_steps,
         "total_steps": steps,
         "eval_episodes": eval_episodes,
-        "final": {k: result.final_metrics.get(k) for k in EVAL_KEYS},
-        "best_success_rate": float(success.max()) if len(success) else None,
+        "final": final,
+        "best_success_rate": best,
+        **picked,
         "curve": {"step": steps_s.tolist(), "success_rate": success.tolist()},
     }
 
@@ -211,7 +240,53 @@ def plot_report(results: Sequence[dict[str, Any]], rows: Sequence[dict[str, Any]
             _label(ax, f"{algo}, {100 * largest:g}% data ({condition})", "gradient step", "success rate (%)")
     fig.tight_layout()
     paths.append(save_figure(fig, out / "learning_curves.png", dpi=110))
+    paths.append(plot_by_algorithm(results, out / "success_by_algorithm.png"))
     return paths
+
+
+def plot_by_algorithm(results: Sequence[dict[str, Any]], path: Path) -> Path:
+    """The paper's Fig. 5 shape: per task and reward condition one panel, per algorithm a bar for
+    vanilla and one per pretraining rate (final success on the largest dataset fraction that ran,
+    mean over seeds, error bar one std), the best-of-training mean as a dot over each bar."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = sorted({(r.get("task") or "", r["cell"]["condition"]) for r in results})
+    algos = sorted({r["cell"]["algo"] for r in results})
+    rates = sorted({r["cell"]["pretrain_rate"] for r in results})
+    fig, axes = plt.subplots(1, len(panels), figsize=(1.2 + 1.3 * len(algos) * len(panels), 3.4), squeeze=False)
+    width = 0.8 / len(rates)
+    for ax, (task, condition) in zip(axes[0], panels, strict=True):
+        for k, rate in enumerate(rates):
+            xs, final, spread, best = [], [], [], []
+            for j, algo in enumerate(algos):
+                mine = [r for r in results if (r.get("task") or "", r["cell"]["condition"]) == (task, condition)
+                        and r["cell"]["algo"] == algo]
+                largest = max((r["cell"]["fraction"] for r in mine), default=1.0)
+                sel = [r for r in mine if r["cell"]["fraction"] == largest and r["cell"]["pretrain_rate"] == rate]
+                if not sel:
+                    continue
+                f = np.array([r["final"]["eval/success_rate"] for r in sel], dtype=float)
+                b = np.array([r["best_success_rate"] for r in sel], dtype=float)
+                xs.append(j + (k - (len(rates) - 1) / 2) * width)
+                final.append(100 * f.mean())
+                spread.append(100 * f.std())
+                best.append(100 * b.mean())
+            if not xs:
+                continue
+            label = "w/o pretraining" if rate == 0 else f"w/ pretraining ({rate:g})"
+            bars = ax.bar(xs, final, width, yerr=spread, capsize=3, label=label)
+            ax.plot(xs, best, "o", color=bars.patches[0].get_facecolor(), markeredgecolor="black", markersize=4)
+        ax.set_xticks(range(len(algos)), algos, rotation=20)
+        ax.set_title(f"{task or 'task not recorded'} ({condition} reward)")
+        ax.set_ylabel("final success rate (%); dot: best")
+        ax.set_ylim(0, 100)
+        ax.grid(alpha=0.3, axis="y")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    return save_figure(fig, path, dpi=110)
 
 
 def rank_rows(root: str | Path, results: Sequence[dict[str, Any]], samples: int = 512) -> list[dict[str, Any]]:
@@ -299,7 +374,7 @@ def report(root: str | Path, out: str | Path, include: Sequence[str | Path] = ()
     if ranks:
         text += "\nTrunk-feature rank of the final critic (512 dataset transitions):\n\n" + markdown_rank_table(ranks) + "\n"
     atomic_write_text(out / "results.md", text)
-    runs = [{"cell": r["cell"], **{k: r.get(k) for k in ("final", "best_success_rate", "curve", "wall_s")}}
+    runs = [{"cell": r["cell"], **{k: r.get(k) for k in ("task", "final", "best_success_rate", "curve", "wall_s")}}
             for r in results]
     atomic_write_text(out / "results.json",
                       json.dumps({"rows": rows, "paired": paired, "rank_rows": ranks, "runs": runs}, indent=2))
