@@ -32,6 +32,7 @@ from fdq_core.data.dataset import DatasetError, Normalizer, TransitionDataset
 from fdq_core.errors import FdqError
 from fdq_core.export import export_policy
 from fdq_core.metrics import MetricsLogger
+from fdq_core.precision import check_bf16
 from fdq_core.progress import progress_bar
 
 CHECKPOINT_FORMAT = 1
@@ -189,6 +190,8 @@ class Trainer:
     ) -> None:
         self.config = config
         self.algo_config = make_algo_config(config.algo, config.algo_params)
+        if self.algo_config.bf16:
+            check_bf16(config.device)  # emulated bf16 trains several times slower than float32
         self.out_dir = Path(out_dir)  # created by run(): a run refused here leaves no empty folder
         self.evaluator = evaluator
         # Default: the bounds of the dataset's task spec, else [-1, 1].
