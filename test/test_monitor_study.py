@@ -6,12 +6,16 @@ from __future__ import annotations
 
 import json
 from collections import deque
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from fdq_ros.sim.perturbations import ObjectMass, Perturbation, parse_perturbation, parse_perturbations
+from fdq_ros.sim.perturbations import (
+    ObjectMass,
+    Perturbation,
+    parse_perturbation,
+    parse_perturbations,
+)
 from fdq_ros.tools.monitor_study import auroc, first_crossing, main, running_mean
 
 

@@ -215,7 +215,7 @@ def condition_scores(config: MonitorStudyConfig, perturbation: Any, detectors: D
 def _unpack(f: Any) -> dict[str, Any]:
     bounds = np.concatenate([[0], np.cumsum(f["steps"])])
     return {"success": f["success"].astype(bool), "length": f["length"].astype(int),
-            "scores": {name: [f[f"detector{i}"][a:b].astype(np.float64) for a, b in zip(bounds[:-1], bounds[1:])]
+            "scores": {name: [f[f"detector{i}"][a:b].astype(np.float64) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
                        for i, name in enumerate(DETECTORS)}}
 
 
