@@ -89,6 +89,11 @@ def field_type(cls: type, f: dataclasses.Field) -> Any:
     return typing.get_type_hints(cls).get(f.name, type(field_default(f)))
 
 
+def is_bool(tp: Any, default: Any) -> bool:
+    """A yes/no field: bool, or `bool | None` (None: not given, so the config resolves it itself)."""
+    return tp is bool or isinstance(default, bool) or set(typing.get_args(tp)) == {bool, type(None)}
+
+
 def _item_type(tp: Any, default: Any) -> type:
     args = [a for a in typing.get_args(tp) if a is not Ellipsis]
     if args and isinstance(args[0], type):
@@ -113,7 +118,7 @@ def add_config_arguments(parser: argparse.ArgumentParser, cls: type, skip: tuple
         kw: dict[str, Any] = {"default": default, "dest": f.name, "help": helps.get(f.name, "").replace("%", "%%")}
         if (choices or {}).get(f.name) or f.metadata.get("choices"):
             kw["choices"] = (choices or {}).get(f.name) or f.metadata["choices"]
-        if tp is bool or isinstance(default, bool):
+        if is_bool(tp, default):
             parser.add_argument(*flags, action=argparse.BooleanOptionalAction, **kw)
         elif isinstance(default, (list, tuple)):
             parser.add_argument(*flags, nargs="+", type=_item_type(tp, default), **kw)

@@ -66,7 +66,9 @@ class TrainConfig:
     # "": the algorithm's own (success for filtered_bc, all for the others)
     episode_filter: str = ""
     heldout_fraction: float = 0.05  # share kept out of pretraining to measure held-out dynamics MSE
-    normalize_states: bool = True  # standardise states with dataset statistics (TD3+BC's recipe)
+    # standardise states with dataset statistics (TD3+BC's recipe); not given (None): the algorithm's own,
+    # which is yes for all but bcq (raw states, as robomimic's; measured in benchmarks/robomimic/)
+    normalize_states: bool | None = None
     reward_scale: float = 1.0  # rewards are multiplied by this before training
     log_interval: int = 1000  # steps between metric rows (losses averaged over the interval)
     eval_interval: int = 0  # steps between evaluations (0: only at the end); needs an evaluator
@@ -96,6 +98,8 @@ class TrainConfig:
         if self.total_steps < 1 or self.batch_size < 1:
             raise ValueError("total_steps and batch_size must be positive")
         algo = algorithm_class(self.algo)  # unknown algorithm: fail now
+        if self.normalize_states is None:  # resolved here, so config.yaml records what the run did
+            self.normalize_states = algo.normalize_states
         if not algo.uses_q_network and (self.pretrain_rate > 0 or self.algo_params.get("joint_loss_weight", 0)):
             raise ValueError(f"{self.algo} trains no Q-network, so forward-dynamics pretraining does not apply: "
                              "use pretrain_rate 0 and no joint loss with it")

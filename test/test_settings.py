@@ -108,3 +108,31 @@ def test_train_config_is_declared_as_ros_parameters_with_integer_lists(ros_conte
         assert TrainConfig(**values).keep_checkpoints == [10, 20]
     finally:
         node.destroy_node()
+
+
+@pytest.mark.parametrize("given,bcq,td3_bc", [(None, False, True), (True, True, True), (False, False, False)])
+def test_state_normalisation_not_given_is_the_algorithms_own(ros_context, given, bcq, td3_bc):
+    """normalize_states left out (flag or parameter) takes the algorithm's own: raw states for bcq
+    (as robomimic's, measured better on Lift-MG), standardised for the others; given, it wins."""
+    parser = argparse.ArgumentParser()
+    add_config_arguments(parser, TrainConfig, skip=("algo_params",))
+    flag = [] if given is None else ["--normalize-states" if given else "--no-normalize-states"]
+    overrides = [] if given is None else [Parameter("normalize_states", value=given)]
+    for algo, want in (("bcq", bcq), ("td3_bc", td3_bc)):
+        assert config_from_args(TrainConfig, parser.parse_args(["--algo", algo, *flag])).normalize_states is want
+        node = Node("normalize_states_test", context=ros_context, parameter_overrides=overrides)
+        try:
+            values = declare_config(node, TrainConfig, skip=("algo_params",))
+        finally:
+            node.destroy_node()
+        assert TrainConfig(**{**values, "algo": algo}).normalize_states is want
+
+
+def test_a_yes_no_parameter_that_is_not_true_or_false_is_refused(ros_context):
+    node = Node("normalize_states_bad", context=ros_context,
+                parameter_overrides=[Parameter("normalize_states", value="maybe")])
+    try:
+        with pytest.raises(ValueError, match="normalize_states must be true or false"):
+            declare_config(node, TrainConfig, skip=("algo_params",))
+    finally:
+        node.destroy_node()

@@ -238,3 +238,15 @@ def test_no_final_evaluation_when_the_caller_measures_it(tmp_path):
                       linear_system_dataset(300), tmp_path, evaluator=evaluator)
     assert trainer.run().finished and (tmp_path / "policy.pt2").exists()
     assert steps == [20, 30]
+
+
+@pytest.mark.parametrize("algo,standardised", [("bcq", False), ("td3_bc", True)])
+def test_a_run_trains_on_the_states_its_algorithm_wants_and_records_it(tmp_path, algo, standardised):
+    dataset = linear_system_dataset(300)
+    trainer = Trainer(config(algo=algo, total_steps=10), dataset, tmp_path)
+    moved = not np.allclose(trainer.normalizer(dataset.observations), dataset.observations)
+    assert moved is standardised
+    trainer.run()
+    saved = torch.load(tmp_path / "checkpoint.pt", weights_only=True)["config"]["train"]
+    assert saved["normalize_states"] is standardised  # resolved: the run says what it did
+

@@ -94,6 +94,9 @@ class OfflineAlgorithm:
     # The episodes it trains on unless TrainConfig.episode_filter says otherwise: "all", or "success"
     # (filtered behaviour cloning).
     episode_filter: ClassVar[str] = "all"
+    # Whether it trains on states standardised with the dataset's statistics unless
+    # TrainConfig.normalize_states says otherwise (TD3+BC's recipe, and fdq's default).
+    normalize_states: ClassVar[bool] = True
 
     actor: nn.Module  # created by build(): deterministic forward in [-1, 1], the deployed policy
     actor_optimizer: torch.optim.Optimizer  # created by build(), used by the base's `update_actor`

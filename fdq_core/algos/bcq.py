@@ -160,6 +160,9 @@ class BCQConfig(AlgoConfig):
 class BCQ(OfflineAlgorithm):
     name = "bcq"
     config_class = BCQConfig
+    # Raw states, as robomimic's BCQ: on Lift-MG at 20k steps, 3 seeds x 30 episodes, standardised
+    # states gave 28 / 17 / 12 successes and raw ones 27 / 26 at seeds 1 / 2 (benchmarks/robomimic/README.md)
+    normalize_states = False
     config: BCQConfig
     actor: BCQPolicy
 

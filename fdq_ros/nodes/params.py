@@ -16,7 +16,7 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from fdq_core.config_cli import field_default, field_help, field_type
+from fdq_core.config_cli import field_default, field_help, field_type, is_bool
 
 
 def declare_float(node: Node, name: str, default: float, description: str) -> float:
@@ -37,6 +37,15 @@ def declare_int(node: Node, name: str, default: int, description: str) -> int:
 def declare_bool(node: Node, name: str, default: bool, description: str) -> bool:
     desc = ParameterDescriptor(description=description)
     return bool(node.declare_parameter(name, bool(default), desc).value)
+
+
+def declare_optional_bool(node: Node, name: str, description: str) -> bool | None:
+    """A yes/no parameter whose absence means "the default of what it configures" (None)."""
+    desc = ParameterDescriptor(description=description + " (not set: the default)", dynamic_typing=True)
+    value = node.declare_parameter(name, None, desc).value
+    if value is not None and not isinstance(value, bool):
+        raise ValueError(f"parameter {name} must be true or false (or not set), got {value!r}")
+    return value
 
 
 def declare_str(node: Node, name: str, default: str, description: str,
@@ -73,7 +82,9 @@ def declare_config(node: Node, cls: type, skip: tuple[str, ...] = (),
         default, tp = field_default(f), field_type(cls, f)
         desc = helps.get(f.name, "")
         options = (choices or {}).get(f.name) or f.metadata.get("choices")
-        if tp is bool or isinstance(default, bool):
+        if default is None and is_bool(tp, default):
+            out[f.name] = declare_optional_bool(node, f.name, desc)
+        elif is_bool(tp, default):
             out[f.name] = declare_bool(node, f.name, default, desc)
         elif tp is int:
             out[f.name] = declare_int(node, f.name, default, desc)
