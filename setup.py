@@ -1,6 +1,7 @@
 """ament_python package: `colcon build` installs the nodes to lib/fdq_ros, `pip install -e .` puts them on PATH."""
 
 from glob import glob
+from pathlib import Path
 
 from setuptools import find_packages, setup
 
@@ -29,6 +30,10 @@ CONSOLE_SCRIPTS = [
     "fdq-main = fdq_ros.tools.main_job:main",
 ]
 
+# `pip install -e .[ray]`: fdq-study's Ray backend, pinned in requirements-ray.txt.
+RAY = [line.strip() for line in (Path(__file__).parent / "requirements-ray.txt").read_text().splitlines()
+       if line.strip() and not line.startswith("#")]
+
 setup(
     name=PACKAGE,
     version="0.1.0",
@@ -39,6 +44,7 @@ setup(
         (f"share/{PACKAGE}/config", glob("config/*.yaml")),
     ],
     install_requires=["setuptools"],
+    extras_require={"ray": RAY},
     zip_safe=True,
     maintainer="fdq developers",
     maintainer_email="dev@fdq.invalid",

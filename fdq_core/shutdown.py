@@ -82,13 +82,27 @@ def interrupt_on_signals(handler: Handler = raise_interrupt) -> Iterator[None]:
     restored as the default.
     """
     main = threading.current_thread() is threading.main_thread()
-    previous = {s: signal.signal(s, handler) for s in SIGNALS} if main else {}
+    received: list[int] = []
+
+    def noted(signum: int, frame: FrameType | None) -> object:
+        received.append(signum)
+        return handler(signum, frame)
+
+    previous = {s: signal.signal(s, noted) for s in SIGNALS} if main else {}
     try:
         yield
+    except KeyboardInterrupt as exc:
+        # A C extension that checks for signals itself raises a KeyboardInterrupt of its own, without
+        # the signal's name (Ray's ray.wait, seen with SIGTERM): name the signal that came
+        if received and signal_of(exc) != received[-1]:
+            raise KeyboardInterrupt(signal.Signals(received[-1]).name) from exc
+        raise
     except Exception as exc:
         interrupt = interrupt_in(exc)
         if interrupt is None:
             raise
+        if received and signal_of(interrupt) != received[-1]:
+            raise KeyboardInterrupt(signal.Signals(received[-1]).name) from exc
         raise KeyboardInterrupt(*interrupt.args) from exc
     finally:
         for s, old in previous.items():

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import threading
 import time
 from collections.abc import Callable, Iterable, Sequence
@@ -61,7 +62,7 @@ def write_result(run_dir: Path, result: dict[str, Any]) -> None:
     atomic_write_text(run_dir / RESULT_FILE, json.dumps(result, indent=2))
 
 
-def _exit_with_parent(parent_pid: int) -> None:
+def exit_with_parent(parent_pid: int) -> None:
     """Pool-worker initializer: a sweep killed with SIGTERM (or SIGKILL) takes no signal to its workers,
     which would go on training and writing into the results folder; each worker leaves when its parent
     is gone (a checkpoint or result cut short is never half-written: both are atomic)."""
@@ -111,16 +112,34 @@ def run_sweep(
         try:
             import ray
         except ImportError:
-            raise RuntimeError("backend 'ray' needs Ray: pip install 'ray[default]' (or use backend 'local')") from None
+            raise RuntimeError("backend 'ray' needs Ray: pip install -e '.[ray]' (or use backend 'local')") from None
+        started = not ray.is_initialized()
+        # ray.init replaces the SIGTERM handler (with sys.exit) and adds a C-level one that dumps a stack:
+        # put the caller's back, so a stopped sweep follows the shutdown rule (fdq_core.shutdown)
+        main = threading.current_thread() is threading.main_thread()
+        handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)} if main else {}
         ray.init(address=address, ignore_reinit_error=True)
-        remote = ray.remote(num_cpus=1)(_run_and_store)
+        for signum, handler in handlers.items():
+            if handler is not None:
+                signal.signal(signum, handler)
+        # max_calls=1: a fresh worker process per run, as the local pool does (nothing a run leaves
+        # behind reaches the next one)
+        remote = ray.remote(num_cpus=1, max_calls=1)(_run_and_store)
         refs = [remote.remote(run_fn, cell, root, kwargs) for cell in todo]
-        while refs:
-            done, refs = ray.wait(refs, num_returns=1)
-            result = ray.get(done[0])
-            results.append(result)
-            if on_result:
-                on_result(result)
+        try:
+            while refs:
+                done, refs = ray.wait(refs, num_returns=1)
+                result = ray.get(done[0])
+                results.append(result)
+                if on_result:
+                    on_result(result)
+        except BaseException:  # interrupted (or a run failed): stop the others; checkpoints are atomic
+            for ref in refs:
+                ray.cancel(ref, force=True)
+            raise
+        finally:
+            if started:
+                ray.shutdown()
         return results
     workers = workers or os.cpu_count() or 1
     if workers == 1:
@@ -133,7 +152,7 @@ def run_sweep(
     # A fresh process per run: nothing a run leaves behind (a simulator, allocator growth, torch
     # state) reaches the next one. Seen: reused workers at 1.4 and 2.2 GB RSS after ten Lift runs each.
     with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), max_tasks_per_child=1,
-                             initializer=_exit_with_parent, initargs=(os.getpid(),)) as pool:
+                             initializer=exit_with_parent, initargs=(os.getpid(),)) as pool:
         futures = [pool.submit(_run_and_store, run_fn, cell, root, kwargs) for cell in todo]
         try:
             for future in as_completed(futures):

@@ -46,7 +46,7 @@ def test_the_status_is_128_plus_the_signal() -> None:
 def test_both_signals_raise_inside_the_block_and_the_old_handlers_come_back(signum: int) -> None:
     before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     with pytest.raises(KeyboardInterrupt) as caught, interrupt_on_signals():
-        assert signal.getsignal(signal.SIGTERM) is raise_interrupt
+        assert signal.getsignal(signal.SIGTERM) not in (before[signal.SIGTERM], signal.SIG_DFL)
         signal.raise_signal(signum)  # runs the handler before it returns
     assert signal_of(caught.value) == signum
     assert {s: signal.getsignal(s) for s in before} == before
@@ -56,6 +56,7 @@ def test_both_signals_raise_inside_the_block_and_the_old_handlers_come_back(sign
 def test_a_signal_in_a_deferred_block_interrupts_only_once_the_block_is_done(signum: int) -> None:
     """What starting a child needs: the block runs to its end, then the first signal acts."""
     done = []
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     with pytest.raises(KeyboardInterrupt) as caught, interrupt_on_signals():
         with signals_deferred():
             signal.raise_signal(signum)
@@ -63,14 +64,30 @@ def test_a_signal_in_a_deferred_block_interrupts_only_once_the_block_is_done(sig
             done.append("block")
         done.append("after")  # never reached: the held signal raised at the block's end
     assert done == ["block"] and signal_of(caught.value) == signum
-    assert signal.getsignal(signal.SIGTERM) is not raise_interrupt  # both blocks put theirs back
+    assert {s: signal.getsignal(s) for s in before} == before  # both blocks put theirs back
 
 
 def test_a_deferred_block_without_a_signal_changes_nothing() -> None:
     with interrupt_on_signals():
+        installed = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
         with signals_deferred():
             pass
-        assert signal.getsignal(signal.SIGTERM) is raise_interrupt and signal.getsignal(signal.SIGINT) is raise_interrupt
+        assert {s: signal.getsignal(s) for s in installed} == installed
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_an_extensions_own_bare_interrupt_leaves_the_block_naming_the_signal(signum: int) -> None:
+    """Ray's ray.wait checks for signals in C++ and raises a KeyboardInterrupt of its own, without the
+    name our handler gave: the block still says which signal stopped it (SIGTERM: exit 143)."""
+    with pytest.raises(KeyboardInterrupt) as caught, interrupt_on_signals():
+        try:
+            signal.raise_signal(signum)
+        except KeyboardInterrupt:
+            raise KeyboardInterrupt from None  # what the extension raises instead
+    assert signal_of(caught.value) == signum
+    with pytest.raises(KeyboardInterrupt) as caught, interrupt_on_signals():
+        raise KeyboardInterrupt  # no signal came: Python's own Ctrl-C stays SIGINT
+    assert signal_of(caught.value) == signal.SIGINT
 
 
 def test_an_interrupt_a_c_extension_wrapped_leaves_the_block_as_an_interrupt() -> None:

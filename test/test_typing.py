@@ -1,4 +1,5 @@
-"""fdq_core type-checks clean: mypy with the settings of [tool.mypy] in pyproject.toml."""
+"""The tree checks clean: fdq_core type-checks (mypy, [tool.mypy] in pyproject.toml) and everything
+lints (ruff, [tool.ruff]; `make lint` runs the same)."""
 
 import importlib.util
 import subprocess
@@ -19,3 +20,9 @@ def test_fdq_core_type_checks():
         [sys.executable, "-m", "mypy"], cwd=ROOT, capture_output=True, text=True, timeout=540
     )
     assert proc.returncode == 0, f"mypy found problems:\n{proc.stdout}{proc.stderr}"
+
+
+def test_the_tree_lints_clean():
+    proc = subprocess.run([sys.executable, "-m", "ruff", "check", "."], cwd=ROOT, capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0, f"ruff found problems:\n{proc.stdout}{proc.stderr}"

@@ -161,7 +161,7 @@ class BCQ(OfflineAlgorithm):
     name = "bcq"
     config_class = BCQConfig
     # Raw states, as robomimic's BCQ: on Lift-MG at 20k steps, 3 seeds x 30 episodes, standardised
-    # states gave 28 / 17 / 12 successes and raw ones 27 / 26 at seeds 1 / 2 (benchmarks/robomimic/README.md)
+    # states gave 28 / 17 / 12 successes at seeds 0 / 1 / 2 and raw ones 26 / 27 / 26 (benchmarks/robomimic/README.md)
     normalize_states = False
     config: BCQConfig
     actor: BCQPolicy
