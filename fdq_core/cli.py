@@ -76,6 +76,9 @@ class EvalOptions:
     eval_episodes: int = 10  # episodes per evaluation (the same seeded episodes every time)
     eval_seed: int = 1000  # seed of the evaluation episodes (never the training seed)
     eval_horizon: int = 0  # control steps per sim episode (0: the task spec's horizon)
+    # processes the episodes of a sim task's evaluation are spread over (1: this process); each runs the
+    # exported policy, and the numbers are those of one process
+    eval_workers: int = 1
 
 
 def make_evaluator(options: EvalOptions, config: TrainConfig, obs_dim: int, act_dim: int):
@@ -87,8 +90,11 @@ def make_evaluator(options: EvalOptions, config: TrainConfig, obs_dim: int, act_
     if options.eval_seed == config.seed:
         raise EvaluatorError(f"--eval-seed {options.eval_seed} equals the training --seed: evaluate on other "
                              "episodes than the ones that seeded training (e.g. --eval-seed 1000)")
+    if options.eval_workers < 1:
+        raise EvaluatorError(f"--eval-workers {options.eval_workers}: use 1 (this process) or more")
+    extra = {"workers": options.eval_workers} if options.eval_workers > 1 else {}
     evaluator = found.make(episodes=options.eval_episodes, seed=options.eval_seed, horizon=options.eval_horizon,
-                           obs_dim=obs_dim, act_dim=act_dim)
+                           obs_dim=obs_dim, act_dim=act_dim, **extra)
     if not config.eval_metric:
         config = dataclasses.replace(config, eval_metric=found.metric)
     return evaluator, config

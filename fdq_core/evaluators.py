@@ -34,8 +34,9 @@ class EvaluatorError(FdqError, ValueError):
 class EvaluatorSpec:
     """How to build one named evaluator, and what "best" means for it."""
 
-    # (episodes=, seed=, horizon=, obs_dim=, act_dim=) -> Evaluator; raises EvaluatorError for a
-    # policy of other sizes than the environment's (caught before training, not at the first evaluation)
+    # (episodes=, seed=, horizon=, obs_dim=, act_dim=[, workers=]) -> Evaluator; raises EvaluatorError for
+    # a policy of other sizes than the environment's (caught before training, not at the first evaluation);
+    # `workers` (> 1: episodes over worker processes) is passed only when asked for
     make: Callable[..., Evaluator]
     metric: str  # the metric policy_best.pt2 maximises unless the user names another
     description: str = ""  # one line for --help

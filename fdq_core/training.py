@@ -342,13 +342,15 @@ class Trainer:
 
     # --- policy ----------------------------------------------------------------------------------
     def policy_fn(self) -> PolicyFn:
-        """Raw observations (numpy) -> actions, as the deployed policy computes them."""
+        """Raw observations (numpy) -> actions, as the deployed policy computes them; its `export(path)`
+        writes it as a policy file, for an evaluator that runs it in other processes."""
         low, high = self.action_bounds
 
         def act(obs: np.ndarray) -> np.ndarray:
             x = as_tensor(self.normalizer(np.atleast_2d(obs)), self.config.device)
             return self.algo.act(x).clamp(low, high).cpu().numpy().reshape(np.shape(obs)[:-1] + (-1,))
 
+        act.export = self.export  # type: ignore[attr-defined]
         return act
 
     def export(self, path: Path) -> Path:
@@ -390,6 +392,13 @@ class Trainer:
         resumed = self.checkpoint_path.exists()
         if resumed:
             self.load_checkpoint(self.checkpoint_path)
+            summary = self.out_dir / "summary.json"
+            if self.step >= cfg.total_steps and summary.exists():
+                # finished before: the run as it ended, without exporting, refitting or logging anew (a
+                # sweep stopped after a run finished but before it stored its result runs it again)
+                done = json.loads(summary.read_text())
+                return TrainResult(self.out_dir, self.step, True, dict(done["final_metrics"]), done["best_eval"],
+                                   self.out_dir / "policy.pt2")
         logger = MetricsLogger(self.out_dir, resume_step=self.step if resumed else None)
         self._dump_config()
         if not resumed:

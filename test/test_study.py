@@ -84,11 +84,11 @@ def test_screened_best_is_picked_on_other_episodes_and_scored_on_the_finals(tmp_
     if r["best_step"] == 30:
         assert r["best_success_rate"] == r["final"]["eval/success_rate"]
     else:
-        best = LoadedPolicy(result_path.parent / "train" / "policy_best.pt2")
+        best = LoadedPolicy(result_path.parent / "train" / "policy_best.pt2", backend="torch")
         assert r["best_success_rate"] == full(best)["eval/success_rate"]
     # the screening episode is the one after the final's
     screen = make_sim_evaluator("lift", episodes=1, seed=1000, first_episode=1)
-    final_policy = LoadedPolicy(result_path.parent / "train" / "policy.pt2")
+    final_policy = LoadedPolicy(result_path.parent / "train" / "policy.pt2", backend="torch")
     assert screen(final_policy)["eval/return_mean"] == series["screen/return_mean"][1][-1]
 
 

@@ -157,6 +157,35 @@ def test_train_with_eval_lift_logs_a_success_curve_and_reports_best_and_final(tm
     assert "Success rate" in dict(learning_curve_panels(read_metrics(out / "metrics.csv"), 0))
 
 
+def test_eval_workers_spread_the_episodes_and_give_the_same_numbers(tmp_path):
+    """--eval-workers 2: the episodes run in two worker processes on the exported policy, and every
+    evaluation's numbers equal those of the same run evaluated in this process."""
+    data = write_hdf5(tmp_path / "lift.hdf5", linear_system_dataset(200, obs_dim=19, act_dim=7))
+    series = {}
+    for workers in ("1", "2"):
+        out = tmp_path / f"run{workers}"
+        assert train_main(["--dataset", str(data), "--out", str(out), "--steps", "12", "--pretrain-rate", "0",
+                           "--eval", "lift", "--eval-interval", "6", "--eval-episodes", "3", "--eval-horizon", "15",
+                           "--eval-workers", workers, *TOY]) == 0
+        metrics = read_metrics(out / "metrics.csv")
+        series[workers] = {k: v[1].tolist() for k, v in metrics.items() if k.startswith("eval/")}
+    assert series["1"]["eval/length_mean"] == [15.0, 15.0]
+    assert series["2"] == series["1"]
+
+
+@pytest.mark.parametrize("flags,message", [
+    (["--eval", "pendulum", "--eval-workers", "2"], "--eval-workers 2: pendulum evaluates in this process"),
+    (["--eval", "pendulum", "--eval-workers", "0"], "--eval-workers 0: use 1 (this process) or more"),
+])
+def test_eval_workers_that_cannot_apply_are_refused_before_training(tmp_path, capsys, flags, message):
+    from fdq_core.envs.pendulum import FEATURE_NAMES
+
+    data = write_hdf5(tmp_path / "p.hdf5", linear_system_dataset(100, obs_dim=len(FEATURE_NAMES), act_dim=1))
+    assert train_main(["--dataset", str(data), "--out", str(tmp_path / "o"), *flags, *TOY]) == 2
+    assert message in one_line_error(capsys)
+    assert not (tmp_path / "o").exists()
+
+
 # --- plots show only what was trained ---------------------------------------------------------------
 
 
@@ -172,3 +201,11 @@ def test_the_dynamics_panel_only_for_a_run_that_trained_the_dynamics_head(tmp_pa
     for given in (trainer.dynamics_trained, None):  # the run's own answer, and the one read from its metrics
         assert ("Dynamics MSE" in dict(learning_curve_panels(series, trainer.config.pretrain_steps, given))) is plotted
     assert (tmp_path / "learning_curve.png").stat().st_size > 0
+
+
+def test_a_plain_function_cannot_be_spread_over_workers():
+    from fdq_ros.sim.rollout import make_sim_evaluator
+
+    evaluate = make_sim_evaluator("lift", episodes=2, horizon=3, workers=2)
+    with pytest.raises(TypeError, match="needs a policy file"):
+        evaluate(lambda obs: np.zeros(7))

@@ -250,3 +250,16 @@ def test_a_run_trains_on_the_states_its_algorithm_wants_and_records_it(tmp_path,
     saved = torch.load(tmp_path / "checkpoint.pt", weights_only=True)["config"]["train"]
     assert saved["normalize_states"] is standardised  # resolved: the run says what it did
 
+
+def test_running_a_finished_run_again_changes_nothing_and_returns_how_it_ended(tmp_path):
+    """A sweep stopped after a run finished but before it stored its result runs it again: the run
+    returns its final metrics and best as they were, and logs, exports and refits nothing anew."""
+    dataset = linear_system_dataset(300)
+    evaluator = lambda policy_fn: {"eval/return_mean": float(np.sum(policy_fn(dataset.observations[:4])))}  # noqa: E731
+    first = Trainer(config(eval_interval=20), dataset, tmp_path, evaluator=evaluator).run()
+    files = {p.name: (p.stat().st_mtime_ns, p.read_bytes()) for p in tmp_path.iterdir() if p.is_file()}
+    again = Trainer(config(eval_interval=20), dataset, tmp_path, evaluator=evaluator).run()
+    assert again.finished and again.step == first.step == 40
+    assert again.final_metrics == first.final_metrics and again.best_eval == first.best_eval
+    assert again.policy_path == tmp_path / "policy.pt2"
+    assert {p.name: (p.stat().st_mtime_ns, p.read_bytes()) for p in tmp_path.iterdir() if p.is_file()} == files

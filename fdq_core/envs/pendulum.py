@@ -94,10 +94,14 @@ def make_evaluator(episodes: int = 10, seed: int = 10_000) -> Callable[[Callable
     return lambda policy: evaluate(policy, episodes=episodes, seed=seed)
 
 
-def _cli_evaluator(*, episodes: int, seed: int, horizon: int, obs_dim: int, act_dim: int) -> Callable:
+def _cli_evaluator(*, episodes: int, seed: int, horizon: int, obs_dim: int, act_dim: int,
+                   workers: int = 1) -> Callable:
     """`fdq-train --eval pendulum` (Pendulum-v1 has its own 200-step horizon; `horizon` is not used)."""
     from fdq_core.evaluators import EvaluatorError
 
+    if workers > 1:
+        raise EvaluatorError(f"--eval-workers {workers}: pendulum evaluates in this process (its episodes take "
+                             "milliseconds); leave --eval-workers at 1")
     if (obs_dim, act_dim) != (len(FEATURE_NAMES), 1):
         raise EvaluatorError(f"--eval pendulum: Pendulum-v1 has {len(FEATURE_NAMES)} observations and 1 action, "
                              f"the dataset {obs_dim} and {act_dim}: evaluate on the dataset's own task")

@@ -163,25 +163,118 @@ def evaluate_policy_fn(policy_fn: PolicyFn, task: str | TaskSpec, episodes: int 
     return {"per_episode": tally.finished, "aggregated": agg}
 
 
-def make_sim_evaluator(task: str | TaskSpec, episodes: int = 5, seed: int = 0,
-                       horizon: int = 0, first_episode: int = 0) -> Callable[[PolicyFn], dict[str, float]]:
+# --------------------------------------------------------------------------------------------
+# The same episodes spread over worker processes
+# --------------------------------------------------------------------------------------------
+
+_WORKER: dict[str, Any] = {}  # in an episode worker: its arm and policy, kept between episodes
+
+
+def _episode_worker_init(parent_pid: int) -> None:
+    import signal
+
+    import torch
+
+    from fdq_core.sweep import exit_with_parent
+
+    torch.set_num_threads(1)  # the workers share the cores
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the parent decides
+    exit_with_parent(parent_pid)
+
+
+def _one_episode(policy_path: str, stamp: int, spec: TaskSpec, seed: int, horizon: int, k: int) -> dict[str, Any]:
+    """Episode k in this worker, with an arm built once per (spec, horizon, seed)."""
+    from fdq_core.inference import LoadedPolicy
+
+    key = (spec.fingerprint(), horizon, seed)
+    if _WORKER.get("arm_key") != key:
+        if "arm" in _WORKER:
+            _WORKER["arm"].close()
+        _WORKER["arm"], _WORKER["arm_key"] = RobosuiteArm(spec, horizon=horizon or None, seed=seed), key
+    if _WORKER.get("policy_key") != (policy_path, stamp):
+        # torch: bit-identical to the exported module (numpy's fast path rounds differently), which
+        # computes what the trainer's policy in memory does: the numbers of one process
+        _WORKER["policy"], _WORKER["policy_key"] = LoadedPolicy(policy_path, backend="torch"), (policy_path, stamp)
+    return evaluate_policy_fn(_WORKER["policy"], spec, 1, seed, first_episode=k, arm=_WORKER["arm"])["per_episode"][0]
+
+
+class EpisodePool:
+    """Worker processes that run seeded episodes of an exported policy, one episode per task.
+
+    An episode's outcome depends on its seed alone (the arm is reseeded per episode), so the records
+    are those of the sequential path in one process, whatever worker ran which episode. A policy
+    reaches the workers as a file: `LoadedPolicy`-like (`.path`), or anything with `export(path)` (the
+    trainer's policy), exported once per evaluation.
+    """
+
+    def __init__(self, workers: int) -> None:
+        import os
+        from concurrent.futures import ProcessPoolExecutor
+        from multiprocessing import get_context
+
+        self.workers = int(workers)
+        self.pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=get_context("spawn"),
+                                        initializer=_episode_worker_init, initargs=(os.getpid(),))
+
+    def run(self, policy_fn: Any, spec: TaskSpec, episodes: int, seed: int, horizon: int = 0,
+            first_episode: int = 0) -> dict[str, Any]:
+        """{"per_episode": [...], "aggregated": {...}} as evaluate_policy_fn returns them."""
+        import tempfile
+        from pathlib import Path
+
+        t0 = time.perf_counter()
+        with tempfile.TemporaryDirectory(prefix="fdq-eval-") as tmp:
+            if getattr(policy_fn, "path", None):
+                path = str(policy_fn.path)
+            elif callable(getattr(policy_fn, "export", None)):
+                path = str(policy_fn.export(Path(tmp) / "policy.pt2"))
+            else:
+                raise TypeError("evaluation over worker processes needs a policy file: a LoadedPolicy, or a policy "
+                                "with export(path) (the trainer's); use one worker for a plain function")
+            stamp = time.monotonic_ns()  # a new export at the same path is loaded again
+            futures = [self.pool.submit(_one_episode, path, stamp, spec, seed, horizon, k)
+                       for k in range(first_episode, first_episode + episodes)]
+            try:
+                per_episode = [f.result() for f in futures]
+            except BaseException:
+                self.close()
+                raise
+        agg = aggregate(per_episode)
+        agg["wall_s"] = time.perf_counter() - t0
+        return {"per_episode": per_episode, "aggregated": agg}
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=False, cancel_futures=True)
+
+
+EVAL_KEYS = ("success_rate", "return_mean", "return_std", "sparse_return_mean", "shaped_return_mean",
+             "shaped_return_std", "length_mean")
+
+
+def make_sim_evaluator(task: str | TaskSpec, episodes: int = 5, seed: int = 0, horizon: int = 0,
+                       first_episode: int = 0, workers: int = 1) -> Callable[[PolicyFn], dict[str, float]]:
     """A `fdq_core.training.Trainer` evaluator: policy_fn -> {"eval/success_rate", "eval/return_mean", ...}.
 
-    Runs the simulator in this process without ROS topics (the simulator is built once and reused);
-    the same episodes (seed, first_episode..first_episode+episodes-1) every call, so evaluations are
-    comparable across steps.
+    Runs the simulator without ROS topics, in this process (the simulator is built once and reused)
+    or, with `workers` > 1, over that many worker processes (EpisodePool: the policy goes to them as a
+    file); the same episodes (seed, first_episode..first_episode+episodes-1) every call, so evaluations
+    are comparable across steps, and the same numbers whatever `workers` is.
     """
     spec = task if isinstance(task, TaskSpec) else load_task_spec(task)
+    if workers < 1:
+        raise ValueError(f"evaluation workers must be >= 1, got {workers}")
     holder: dict[str, Any] = {}
 
     def evaluate(policy_fn: PolicyFn) -> dict[str, float]:
-        if "arm" not in holder:
-            holder["arm"] = RobosuiteArm(spec, horizon=horizon or None, seed=seed)
-        agg = evaluate_policy_fn(policy_fn, spec, episodes, seed, arm=holder["arm"],
-                                 first_episode=first_episode)["aggregated"]
-        return {f"eval/{k}": float(v) for k, v in agg.items()
-                if k in ("success_rate", "return_mean", "return_std", "sparse_return_mean", "shaped_return_mean",
-                         "shaped_return_std", "length_mean")}
+        if workers > 1:
+            if "pool" not in holder:
+                holder["pool"] = EpisodePool(workers)
+            out = holder["pool"].run(policy_fn, spec, episodes, seed, horizon, first_episode)
+        else:
+            if "arm" not in holder:
+                holder["arm"] = RobosuiteArm(spec, horizon=horizon or None, seed=seed)
+            out = evaluate_policy_fn(policy_fn, spec, episodes, seed, arm=holder["arm"], first_episode=first_episode)
+        return {f"eval/{k}": float(v) for k, v in out["aggregated"].items() if k in EVAL_KEYS}
 
     return evaluate
 
@@ -195,13 +288,13 @@ def has_sim(spec: TaskSpec) -> bool:
 
 
 def _cli_evaluator(task: str, *, episodes: int, seed: int, horizon: int, obs_dim: int,
-                   act_dim: int) -> Callable[[PolicyFn], dict[str, float]]:
+                   act_dim: int, workers: int = 1) -> Callable[[PolicyFn], dict[str, float]]:
     """`fdq-train --eval TASK`; the sizes are checked here so a mismatch stops before training."""
     spec = load_task_spec(task)
     if (spec.obs_dim, spec.act_dim) != (obs_dim, act_dim):
         raise EvaluatorError(f"--eval {task}: the task spec has {spec.obs_dim} observations and {spec.act_dim} "
                              f"command axes, the dataset {obs_dim} and {act_dim}: evaluate on the dataset's own task")
-    return make_sim_evaluator(spec, episodes=episodes, seed=seed, horizon=horizon)
+    return make_sim_evaluator(spec, episodes=episodes, seed=seed, horizon=horizon, workers=workers)
 
 
 def evaluators() -> dict[str, EvaluatorSpec]:

@@ -54,11 +54,15 @@ class StudyConfig:
     steps: int = 100_000  # gradient-step budget of every run
     eval_episodes: int = 50  # closed-loop episodes per evaluation
     eval_interval: int = 10_000  # steps between evaluations (the learning curve)
+    checkpoint_interval: int = 2000  # steps between a run's checkpoints: the most a stopped sweep loses of a run
     eval_seed: int = 1000  # evaluation seed (never a training seed)
     # episodes of each evaluation that picks the best policy (0: every evaluation has eval_episodes);
     # they come after the final evaluation's episodes, and the policy they pick is evaluated again on
     # those, so the best is reported on the same episodes as the final and not on those that chose it
     screen_episodes: int = 0
+    # processes each evaluation's episodes are spread over (1: the run's own); for cores the runs leave
+    # idle (fewer runs left than workers, a machine with more cores than runs): same numbers either way
+    eval_workers: int = 1
     workers: int = 0  # parallel runs (0: one per core)
     backend: str = field(default="local", metadata={"choices": BACKENDS})  # where runs execute: local processes or Ray
     address: str = ""  # Ray cluster address (backend ray); empty: a local Ray
@@ -73,10 +77,12 @@ def run_cell(cell: Cell, run_dir: Path, datasets: dict[str, str], config: StudyC
 
     started = time.perf_counter()
     dataset = read_hdf5(datasets[cell.condition])
-    full = make_sim_evaluator(task, episodes=eval_episodes, seed=eval_seed)
+    workers = config.eval_workers
+    full = make_sim_evaluator(task, episodes=eval_episodes, seed=eval_seed, workers=workers)
     evaluator, metric = full, "eval/success_rate"
     if screen_episodes:
-        screen = make_sim_evaluator(task, episodes=screen_episodes, seed=eval_seed, first_episode=eval_episodes)
+        screen = make_sim_evaluator(task, episodes=screen_episodes, seed=eval_seed, first_episode=eval_episodes,
+                                    workers=workers)
 
         def evaluator(policy_fn: Any) -> dict[str, float]:
             """The screening episodes every time; at the last step the full set too (the final)."""
@@ -87,7 +93,7 @@ def run_cell(cell: Cell, run_dir: Path, datasets: dict[str, str], config: StudyC
     config = TrainConfig(
         algo=cell.algo, total_steps=steps, pretrain_rate=cell.pretrain_rate, seed=cell.seed,
         dataset_fraction=cell.fraction, eval_interval=eval_interval, eval_metric=metric,
-        log_interval=min(1000, eval_interval or 1000), checkpoint_interval=eval_interval or 10_000,
+        log_interval=min(1000, eval_interval or 1000), checkpoint_interval=config.checkpoint_interval,
         progress=False, num_threads=1,
     )
     trainer = Trainer(config, dataset, run_dir / "train", evaluator=evaluator)
@@ -102,7 +108,8 @@ def run_cell(cell: Cell, run_dir: Path, datasets: dict[str, str], config: StudyC
         if best_step is None or best_step >= steps:
             best = final["eval/success_rate"]
         else:
-            best = full(LoadedPolicy(run_dir / "train" / "policy_best.pt2"))["eval/success_rate"]
+            # the torch backend: what the workers and the trainer's own policy compute, bit for bit
+            best = full(LoadedPolicy(run_dir / "train" / "policy_best.pt2", backend="torch"))["eval/success_rate"]
         picked = {"best_step": best_step, "screen_episodes": screen_episodes}
     return {
         "task": task,
