@@ -91,19 +91,17 @@ def interrupt_on_signals(handler: Handler = raise_interrupt) -> Iterator[None]:
     previous = {s: signal.signal(s, noted) for s in SIGNALS} if main else {}
     try:
         yield
-    except KeyboardInterrupt as exc:
-        # A C extension that checks for signals itself raises a KeyboardInterrupt of its own, without
-        # the signal's name (Ray's ray.wait, seen with SIGTERM): name the signal that came
-        if received and signal_of(exc) != received[-1]:
-            raise KeyboardInterrupt(signal.Signals(received[-1]).name) from exc
-        raise
-    except Exception as exc:
+    except (KeyboardInterrupt, Exception) as exc:
         interrupt = interrupt_in(exc)
         if interrupt is None:
             raise
-        if received and signal_of(interrupt) != received[-1]:
-            raise KeyboardInterrupt(signal.Signals(received[-1]).name) from exc
-        raise KeyboardInterrupt(*interrupt.args) from exc
+        # A C extension that checks for signals itself raises a KeyboardInterrupt of its own, without
+        # the signal's name (Ray's ray.wait, seen with SIGTERM): name the signal that came
+        args = (signal.Signals(received[-1]).name,) if received and signal_of(interrupt) != received[-1] \
+            else interrupt.args
+        if exc is interrupt and args == interrupt.args:
+            raise
+        raise KeyboardInterrupt(*args) from exc
     finally:
         for s, old in previous.items():
             signal.signal(s, old if old is not None else signal.SIG_DFL)
