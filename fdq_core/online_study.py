@@ -215,11 +215,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         datasets = pretrain_datasets(config.pretrain_datasets)
         if "dataset" in variants and set(envs) - set(datasets):
             raise FdqError(f"--variants dataset needs --pretrain-datasets for {sorted(set(envs) - set(datasets))}")
+        algos = _list(config.algos)
+        for algo in algos:  # each setting checked once, before any run
+            for env in envs:
+                OnlineConfig(algo=algo, env=env, total_steps=config.steps, start_steps=config.start_steps,
+                             eval_seed=config.eval_seed)
         cells = [Cell(algo, 0.0, 1.0, int(seed), env, variant) for seed in _list(config.seeds) for env in envs
-                 for algo in _list(config.algos) for variant in variants]
-        for cell in cells[: len(cells) // max(1, len(_list(config.seeds)))]:  # settings checked before any run
-            OnlineConfig(algo=cell.algo, env=cell.condition, total_steps=config.steps, start_steps=config.start_steps,
-                         eval_seed=config.eval_seed)
+                 for algo in algos for variant in variants]
     except (FdqError, ValueError) as e:
         print(f"fdq-online-study: error: {e}", file=sys.stderr)
         return 2

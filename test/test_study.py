@@ -99,6 +99,16 @@ def test_study_refuses_a_missing_dataset(tmp_path: Path, capsys) -> None:
     assert not (tmp_path / "s").exists()
 
 
+def test_a_locomotion_study_refuses_evaluation_workers(tmp_path: Path, capsys) -> None:
+    """A gymnasium task evaluates in each run's process: --eval-workers would be ignored, so it is refused."""
+    data = tmp_path / "hopper.hdf5"
+    data.write_bytes(b"")
+    rc = main(["run", "--dataset", f"medium={data}", "--task", "hopper", "--eval-workers", "2", "--out", str(tmp_path / "s")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and len(err.splitlines()) == 1 and "--eval-workers 2" in err and "hopper" in err
+    assert not (tmp_path / "s").exists()
+
+
 def test_report_includes_an_earlier_reports_runs(tmp_path: Path, spec, capsys) -> None:
     """A study extended later (a baseline added) is reported whole from the earlier report's
     results.json: its cells, pairs and ranks kept, the new runs beside them, a rerun cell replaced."""

@@ -446,7 +446,8 @@ def report(root: str | Path, out: str | Path, include: Sequence[str | Path] = ()
     if include:
         text += f"\nIncludes the runs of {', '.join(str(p) for p in include)}.\n"
     if paired:
-        text += "\nFinal success, pretrained minus vanilla, paired by seed:\n\n" + markdown_paired_table(paired) + "\n"
+        label = SCORES[score_of(results[0])][1]
+        text += f"\nFinal {label}, pretrained minus vanilla, paired by seed:\n\n" + markdown_paired_table(paired) + "\n"
     if ranks:
         text += "\nTrunk-feature rank of the final critic (512 dataset transitions):\n\n" + markdown_rank_table(ranks) + "\n"
     atomic_write_text(out / "results.md", text)
@@ -499,6 +500,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 2
         datasets[condition] = path
     config = config_from_args(StudyConfig, args)
+    from fdq_core.envs.gym_tasks import TASKS
+
+    if config.task in TASKS and config.eval_workers != 1:
+        print(f"fdq-study: error: --eval-workers {config.eval_workers}: {config.task} evaluates in each run's own "
+              "process; leave --eval-workers at 1 and use --workers for parallel runs", file=sys.stderr)
+        return 2
     # Seed-major: a sweep stopped part-way has whole replicates of the protocol, not some cells x all seeds.
     # An algorithm without a Q-network (bc, filtered_bc: the baselines) runs at rate 0 only.
     try:
