@@ -175,9 +175,15 @@ class ReplayBuffer:
                 **{k: v[: self.size].cpu().clone() for k, v in self.data.items()}}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Also into a larger buffer (an extended run): a full one's ring is laid out oldest first, so the
+        next transition goes after the newest instead of over the oldest."""
         self.size, self.ptr = int(state["size"]), int(state["ptr"])
+        grown = self.capacity > self.size and self.ptr != self.size
+        order = (torch.arange(self.size) + self.ptr) % self.size if grown else slice(None)
         for k in self.COLUMNS:
-            self.data[k][: self.size] = state[k].to(self.device)
+            self.data[k][: self.size] = state[k][order].to(self.device)
+        if grown:
+            self.ptr = self.size
         self.generator.set_state(state["generator"])
 
 
@@ -263,8 +269,11 @@ class OnlineTrainer:
         if state.get("format") != CHECKPOINT_FORMAT or state.get("kind") != "online":
             raise OnlineError(f"{path} is not an online run's checkpoint: use a new output directory")
         saved, current = state["config"], self.config_dict()
-        diffs = sorted(k for k in current["online"]
-                       if k not in RESUMABLE_DIFFERENCES and saved["online"].get(k) != current["online"][k])
+        diffs = sorted(k for k in current["online"] if k not in (*RESUMABLE_DIFFERENCES, "total_steps")
+                       and saved["online"].get(k) != current["online"][k])
+        saved_total, step = int(saved["online"]["total_steps"]), int(state["step"])
+        if self.config.total_steps < max(saved_total, step):
+            diffs.append(f"total_steps (it ran to {saved_total}; a run can be extended, not shortened)")
         if with_added_defaults(saved["algo"], type(self.algo_config)) != current["algo"]:
             diffs.append("algo settings")
         if saved["env"] != current["env"]:
@@ -285,6 +294,18 @@ class OnlineTrainer:
         self._log_count = int(state["log_count"])
         # checkpoints written before this key: the open interval's episode returns start empty
         self._episode_returns = [float(r) for r in state.get("episode_returns", [])]
+        if self.config.total_steps > saved_total and self.step == saved_total:
+            self._extend_finished_run()
+
+    def _extend_finished_run(self) -> None:
+        """A finished run given more steps goes on from its last step. Its final checkpoint may sit inside
+        an episode, which cannot be resumed (a reset seed is the environment's whole state at episode
+        starts only): that episode ends there as a timeout, and the next one starts. So an extended run
+        equals one trained with the longer budget up to that cut, not after it."""
+        last = (self.buffer.ptr - 1) % self.buffer.capacity
+        if len(self.buffer) and not (self.buffer.data["terminals"][last] or self.buffer.data["timeouts"][last]):
+            self.buffer.data["timeouts"][last] = 1.0
+            self.episode += 1
 
     # --- policy -------------------------------------------------------------------------------------
     def policy_fn(self) -> Callable[[np.ndarray], np.ndarray]:

@@ -149,6 +149,25 @@ def test_a_checkpoint_of_other_settings_is_refused(tmp_path):
         OnlineTrainer(tiny(batch_size=64), tmp_path).run()
 
 
+def test_a_finished_run_given_more_steps_goes_on_from_its_end(tmp_path):
+    """The expert runs' case: a run that ended too weak is extended, not redone. Its buffer (full at the
+    old budget) keeps every transition in order, the episode open at the old end is cut there as a
+    timeout, and the metrics go on; a shorter budget is refused."""
+    OnlineTrainer(tiny(total_steps=500), tmp_path / "short").run()
+    before = read_hdf5(tmp_path / "short" / "replay.hdf5")
+    short_rows = rows(tmp_path / "short" / "metrics.csv")
+    extended = OnlineTrainer(tiny(total_steps=700), tmp_path / "short").run()
+    assert extended.finished and extended.step == 700
+    after = read_hdf5(tmp_path / "short" / "replay.hdf5")
+    assert len(after) == 700 and np.array_equal(after.observations[:500], before.observations)
+    assert list(np.nonzero(after.timeouts)[0]) == [199, 399, 499, 699]
+    assert rows(tmp_path / "short" / "metrics.csv")[: len(short_rows)] == short_rows
+    assert max(int(r["step"]) for r in rows(tmp_path / "short" / "metrics.csv")) == 700
+    assert json.loads((tmp_path / "short" / "summary.json").read_text())["total_steps"] == 700
+    with pytest.raises(OnlineError, match="extended, not shortened"):
+        OnlineTrainer(tiny(total_steps=600), tmp_path / "short").run()
+
+
 def cli(*args):
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([os.getcwd(), *sys.path])}
     code = "import sys; from fdq_core.cli import train_online_main; sys.exit(train_online_main())"
