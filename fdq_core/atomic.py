@@ -10,6 +10,7 @@ pile up, while a temp file of a live writer (another process converting to the s
 
 from __future__ import annotations
 
+import fcntl
 import os
 import re
 import shutil
@@ -17,6 +18,8 @@ import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+
+from fdq_core.errors import FdqError
 
 
 def _umask() -> int:
@@ -144,3 +147,37 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     with atomic_path(path) as tmp:
         tmp.write_text(text)
     return Path(path)
+
+
+class RunDirBusyError(FdqError, RuntimeError):
+    """Another process is training in the same run directory."""
+
+
+@contextmanager
+def hold_run_dir(folder: str | os.PathLike) -> Iterator[Path]:
+    """An exclusive claim on a run directory for as long as one process trains in it: two processes
+    resuming one checkpoint would each overwrite the other's metrics and checkpoints. The claim is an
+    flock on `.lock` inside it (so a killed process never leaves it held), removed when released; a
+    claim on a file that was removed meanwhile is taken again on the new one."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / ".lock"
+    while True:
+        handle = open(path, "a")
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.close()
+            raise RunDirBusyError(f"{folder}: another process is training in this run directory; wait for it "
+                                  "to end or stop it, or use another output directory") from None
+        try:
+            if os.stat(path).st_ino == os.fstat(handle.fileno()).st_ino:
+                break
+        except FileNotFoundError:
+            pass
+        handle.close()  # its holder removed it between our open and flock
+    try:
+        yield folder
+    finally:
+        path.unlink(missing_ok=True)
+        handle.close()

@@ -19,7 +19,7 @@ import yaml
 
 from fdq_core.algos import ALGORITHMS, algorithm_class
 from fdq_core.algos.base import DYNAMICS_TARGETS
-from fdq_core.atomic import atomic_write_text
+from fdq_core.atomic import RunDirBusyError, atomic_write_text
 from fdq_core.config_cli import add_config_arguments, config_from_args
 from fdq_core.data.dataset import DatasetError, Normalizer
 from fdq_core.data.hdf5 import read_hdf5
@@ -149,7 +149,7 @@ def train_main(argv: Sequence[str] | None = None) -> int:
                 return 2
             try:
                 result = trainer.run()
-            except CheckpointError as e:
+            except (CheckpointError, RunDirBusyError) as e:
                 print(f"fdq-train: error: {e}", file=sys.stderr)
                 return 2
     except KeyboardInterrupt as exc:  # only while loading: `stop` raises nothing once training runs

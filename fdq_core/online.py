@@ -37,7 +37,7 @@ import yaml
 from fdq_core.algos import AlgoConfig, OfflineAlgorithm
 from fdq_core.algos.sac import OnlineSAC
 from fdq_core.algos.td3 import TD3
-from fdq_core.atomic import atomic_path, atomic_write_text
+from fdq_core.atomic import atomic_path, atomic_write_text, hold_run_dir
 from fdq_core.batch import Batch, TensorBatchSampler, as_tensor
 from fdq_core.data.dataset import DatasetError, Normalizer, TransitionDataset
 from fdq_core.envs.gym_tasks import TaskEnv, find_task
@@ -356,8 +356,11 @@ class OnlineTrainer:
         self._log_count += 1
 
     def run(self) -> TrainResult:
+        with hold_run_dir(self.out_dir):
+            return self._run()
+
+    def _run(self) -> TrainResult:
         cfg = self.config
-        self.out_dir.mkdir(parents=True, exist_ok=True)
         resumed = self.checkpoint_path.exists()
         if resumed:
             self.load_checkpoint()

@@ -26,7 +26,7 @@ import yaml
 
 from fdq_core.algos import OfflineAlgorithm, algorithm_class, make_algo_config
 from fdq_core.allocator import keep_freed_memory
-from fdq_core.atomic import atomic_path, atomic_write_text
+from fdq_core.atomic import atomic_path, atomic_write_text, hold_run_dir
 from fdq_core.batch import TensorBatchSampler, as_tensor
 from fdq_core.data.dataset import DatasetError, Normalizer, TransitionDataset
 from fdq_core.errors import FdqError
@@ -406,8 +406,11 @@ class Trainer:
         return {"pretrain/heldout_dynamics_mse": self.algo.dynamics_mse(self.heldout_batch)}
 
     def run(self) -> TrainResult:
+        with hold_run_dir(self.out_dir):
+            return self._run()
+
+    def _run(self) -> TrainResult:
         cfg = self.config
-        self.out_dir.mkdir(parents=True, exist_ok=True)
         resumed = self.checkpoint_path.exists()
         if resumed:
             self.load_checkpoint(self.checkpoint_path)

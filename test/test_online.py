@@ -168,6 +168,14 @@ def test_a_finished_run_given_more_steps_goes_on_from_its_end(tmp_path):
         OnlineTrainer(tiny(total_steps=600), tmp_path / "short").run()
 
 
+def test_an_online_run_directory_another_process_trains_in_is_refused(tmp_path):
+    from fdq_core.atomic import RunDirBusyError, hold_run_dir
+
+    with hold_run_dir(tmp_path), pytest.raises(RunDirBusyError, match="another process is training"):
+        OnlineTrainer(tiny(), tmp_path).run()
+    assert not (tmp_path / "checkpoint.pt").exists()
+
+
 def cli(*args):
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([os.getcwd(), *sys.path])}
     code = "import sys; from fdq_core.cli import train_online_main; sys.exit(train_online_main())"

@@ -110,6 +110,20 @@ def test_keep_checkpoints_may_change_on_resume_and_are_steps(tmp_path):
         TrainConfig(keep_checkpoints=[0])
 
 
+def test_a_run_directory_another_process_trains_in_is_refused_and_left_alone(tmp_path, capsys):
+    """Two processes resuming one checkpoint would overwrite each other's metrics and checkpoints."""
+    from fdq_core.atomic import hold_run_dir
+
+    data = write_hdf5(tmp_path / "d.hdf5", linear_system_dataset(100))
+    args = ["--dataset", str(data), "--out", str(tmp_path / "o"), "--steps", "10", *TOY]
+    with hold_run_dir(tmp_path / "o"):  # as the other process would (an flock on its own open file)
+        assert train_main(args) == 2
+        assert "another process is training" in one_line_error(capsys)
+        assert sorted(p.name for p in (tmp_path / "o").iterdir()) == [".lock"]
+    assert train_main(args) == 0  # the claim ends with the process that held it
+    assert not (tmp_path / "o" / ".lock").exists()
+
+
 # --- evaluation by name -----------------------------------------------------------------------------
 
 
