@@ -45,8 +45,10 @@ class GymTask:
 TASKS: dict[str, GymTask] = {
     task.name: task
     for task in (
-        GymTask("halfcheetah", "HalfCheetah-v5"),
-        GymTask("hopper", "Hopper-v5"),
+        # references: fdq-d4rl-data on the 150k-step SAC expert runs, 100 evaluation episodes (seeds
+        # 1000-1099) each of uniform random actions and of the expert (results/locomotion/README.md)
+        GymTask("halfcheetah", "HalfCheetah-v5", random_return=-294.2, expert_return=4980.8),
+        GymTask("hopper", "Hopper-v5", random_return=17.7, expert_return=893.3),
         GymTask("walker2d", "Walker2d-v5"),
         GymTask("pendulum", "Pendulum-v1"),
     )
