@@ -489,5 +489,6 @@ class OnlineTrainer:
         atomic_write_text(self.out_dir / "summary.json", json.dumps(summary, indent=2))
         shaded = cfg.start_steps if cfg.pretrain == "random" else 0
         plot_learning_curve(self.out_dir / "metrics.csv", self.out_dir / "learning_curve.png", shaded,
-                            dynamics_trained=cfg.pretrain != "none" or self.algo_config.joint_loss_weight > 0)
+                            dynamics_trained=cfg.pretrain != "none" or self.algo_config.joint_loss_weight > 0,
+                            x_label="environment step")
 

@@ -44,9 +44,9 @@ def learning_curve_panels(series: dict, pretrain_steps: int,
 
 
 def plot_learning_curve(metrics_csv: str | os.PathLike, out_png: str | os.PathLike, pretrain_steps: int,
-                        dynamics_trained: bool | None = None) -> Path:
-    """Losses and evaluation against gradient steps, the pretraining phase shaded (panels:
-    learning_curve_panels)."""
+                        dynamics_trained: bool | None = None, x_label: str = "gradient step") -> Path:
+    """Losses and evaluation against the metrics' step (gradient steps offline, environment steps
+    online), the pretraining phase shaded (panels: learning_curve_panels)."""
     series = read_metrics(metrics_csv)
     panels = learning_curve_panels(series, pretrain_steps, dynamics_trained)
     fig, axes = plt.subplots(len(panels), 1, figsize=(7, 2.6 * max(1, len(panels))), sharex=True, squeeze=False)
@@ -62,6 +62,6 @@ def plot_learning_curve(metrics_csv: str | os.PathLike, out_png: str | os.PathLi
         ax.set_title(title)
         ax.legend(fontsize=7, loc="best")
         ax.grid(alpha=0.3)
-    axes[-1, 0].set_xlabel("gradient step")
+    axes[-1, 0].set_xlabel(x_label)
     fig.tight_layout()
     return save_figure(fig, out_png, dpi=110)
