@@ -159,6 +159,8 @@ def test_a_locomotion_study_is_scored_by_the_tasks_return(tmp_path: Path, capsys
     assert gym_tasks.evaluate("hopper", policy, episodes=2, seed=1000)[expected] == r["final"][expected]
     label = "normalised score" if expected == "eval/normalized_score" else "return"
     assert f"| best {label} | final {label} |" in (out / "report" / "results.md").read_text()
+    for name in ("score_vs_fraction.png", "score_by_algorithm.png"):  # not success_*: no success rate here
+        assert (out / "report" / name).stat().st_size > 1000
 
 
 def test_a_report_reads_results_written_before_scores_were_named(tmp_path: Path) -> None:

@@ -229,6 +229,11 @@ def _label_of(rows: Sequence[dict[str, Any]]) -> str:
     return " / ".join(labels) or SCORES[LEGACY_SCORE][1]
 
 
+def _file_prefix(rows: Sequence[dict[str, Any]]) -> str:
+    """The figures' names: success_* for success rates (the sim tasks), score_* otherwise."""
+    return "success" if all(r.get("score", LEGACY_SCORE) == LEGACY_SCORE for r in rows) else "score"
+
+
 def markdown_paired_table(rows: Sequence[dict[str, Any]]) -> str:
     def cells(r: dict[str, Any]) -> list[str]:
         k = SCORES[r.get("score", LEGACY_SCORE)][0]
@@ -277,14 +282,17 @@ def plot_report(results: Sequence[dict[str, Any]], rows: Sequence[dict[str, Any]
                 if not sel:
                     continue
                 x = [100 * r["fraction"] for r in sel]
-                y = [shown(r.get("score", LEGACY_SCORE), r["best_mean"]) for r in sel]
-                e = [shown(r.get("score", LEGACY_SCORE), r["best_std"]) for r in sel]
-                ax.errorbar(x, y, yerr=e, marker="o", capsize=3,
-                            label="vanilla" if rate == 0 else f"pretrained ({rate:g})")
+                name = "vanilla" if rate == 0 else f"pretrained ({rate:g})"
+                final = ax.errorbar(x, [shown(r.get("score", LEGACY_SCORE), r["final_mean"]) for r in sel],
+                                    yerr=[shown(r.get("score", LEGACY_SCORE), r["final_std"]) for r in sel],
+                                    marker="o", capsize=3, label=f"{name}, final")
+                ax.plot(x, [shown(r.get("score", LEGACY_SCORE), r["best_mean"]) for r in sel], marker="x", ls="--",
+                        color=final.lines[0].get_color(), alpha=0.7, label=f"{name}, best")
             ax.set_xscale("log")
-            _label(ax, f"{algo} ({condition})", "dataset fraction (%)", f"best {_label_of(rows)}")
+            _label(ax, f"{algo} ({condition})", "dataset fraction (%)", f"{_label_of(rows)} (final ± std; best mean)")
     fig.tight_layout()
-    paths.append(save_figure(fig, out / "success_vs_fraction.png", dpi=110))
+    prefix = _file_prefix(rows)
+    paths.append(save_figure(fig, out / f"{prefix}_vs_fraction.png", dpi=110))
 
     fig, axes = plt.subplots(len(conditions), len(algos), figsize=(4 * len(algos), 3.2 * len(conditions)),
                              squeeze=False)
@@ -312,7 +320,7 @@ def plot_report(results: Sequence[dict[str, Any]], rows: Sequence[dict[str, Any]
             _label(ax, f"{algo}, {100 * largest:g}% data ({condition})", "gradient step", _label_of(rows))
     fig.tight_layout()
     paths.append(save_figure(fig, out / "learning_curves.png", dpi=110))
-    paths.append(plot_by_algorithm(results, out / "success_by_algorithm.png"))
+    paths.append(plot_by_algorithm(results, out / f"{prefix}_by_algorithm.png"))
     return paths
 
 
