@@ -85,15 +85,15 @@ def run_cell(cell: Cell, run_dir: Path, config: OnlineStudyConfig) -> dict[str, 
                           seed=cell.seed, eval_interval=config.eval_interval, eval_episodes=config.eval_episodes,
                           eval_seed=config.eval_seed, checkpoint_interval=config.checkpoint_interval,
                           keep_policies=False, save_buffer=False, progress=False, algo_params=params, **extra)
-    result = OnlineTrainer(online, run_dir / "train").run()
+    trainer = OnlineTrainer(online, run_dir / "train")
+    result = trainer.run()
     steps, returns = read_metrics(run_dir / "train" / "metrics.csv").get("eval/return_mean", (np.array([]),) * 2)
     task = find_task(cell.condition)
     final = result.final_metrics.get("eval/return_mean")
     return {
         "task": task.name, "env_id": task.env_id, "wall_s": time.perf_counter() - started,
         "total_steps": config.steps, "start_steps": config.start_steps,
-        "pretrain_steps": config.pretrain_steps if variant == "dataset" else
-        (config.start_steps if variant == "random" else 0),
+        "pretrain_steps": trainer.pretrain_done,  # Alg. 2: one per random step once the buffer holds a batch
         "pretrain_dataset": extra.get("pretrain_dataset"), "eval_episodes": config.eval_episodes,
         "final_return": final, "best_return": result.best_eval, "best_step": int(steps[np.argmax(returns)]) if len(returns) else None,
         "final_normalized": task.normalized_score(final) if final is not None else None,

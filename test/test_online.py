@@ -303,7 +303,7 @@ def test_the_online_study_runs_every_variant_resumes_and_reports(tmp_path, capsy
                json.loads(p.read_text()) for p in out.rglob("result.json")}
     assert sorted(results) == sorted((v, s) for v in ("vanilla", "random", "dataset", "joint") for s in (0, 1))
     assert {v: r["pretrain_steps"] for (v, _), r in results.items()} == {
-        "vanilla": 0, "random": 300, "dataset": 50, "joint": 0}
+        "vanilla": 0, "random": 300 - 256 + 1, "dataset": 50, "joint": 0}  # Alg. 2: once the buffer holds a batch
     for r in results.values():
         assert r["curve"]["step"] == [250, 500] and r["final_return"] == r["curve"]["return"][-1]
         assert r["best_return"] == max(r["curve"]["return"])
