@@ -3,13 +3,13 @@
 # (DATA_DIR/expert_<task>, resumed if it was stopped), then DATA_DIR/<task>/<task>-<kind>.hdf5 and
 # recipe.json from it (skipped once recipe.json exists). Rerun the same command after an interruption.
 #
-#   scripts/venv.sh scripts/locomotion_data.sh hopper /data/fdq 60000 100000
+#   scripts/venv.sh scripts/locomotion_data.sh hopper /data/fdq 150000 100000
 #
 # The run takes one core (--threads 1), so two tasks' runs share a 2-core machine.
 set -euo pipefail
 task="${1:?usage: locomotion_data.sh TASK DATA_DIR [SAC_STEPS] [DATASET_SIZE]}"
 data="${2:?usage: locomotion_data.sh TASK DATA_DIR [SAC_STEPS] [DATASET_SIZE]}"
-steps="${3:-60000}"
+steps="${3:-150000}"
 size="${4:-100000}"
 mkdir -p "$data"
 fdq-train-online --env "$task" --algo sac --steps "$steps" --start-steps 5000 --eval-interval 5000 \
