@@ -271,8 +271,8 @@ class OnlineTrainer:
         saved, current = state["config"], self.config_dict()
         diffs = sorted(k for k in current["online"] if k not in (*RESUMABLE_DIFFERENCES, "total_steps")
                        and saved["online"].get(k) != current["online"][k])
-        saved_total, step = int(saved["online"]["total_steps"]), int(state["step"])
-        if self.config.total_steps < max(saved_total, step):
+        saved_total = int(saved["online"]["total_steps"])  # a run never steps past its own total
+        if self.config.total_steps < saved_total:
             diffs.append(f"total_steps (it ran to {saved_total}; a run can be extended, not shortened)")
         if with_added_defaults(saved["algo"], type(self.algo_config)) != current["algo"]:
             diffs.append("algo settings")

@@ -231,7 +231,7 @@ def _label_of(rows: Sequence[dict[str, Any]]) -> str:
 
 def _file_prefix(rows: Sequence[dict[str, Any]]) -> str:
     """The figures' names: success_* for success rates (the sim tasks), score_* otherwise."""
-    return "success" if all(r.get("score", LEGACY_SCORE) == LEGACY_SCORE for r in rows) else "score"
+    return "success" if all(score_of(r) == LEGACY_SCORE for r in rows) else "score"
 
 
 def markdown_paired_table(rows: Sequence[dict[str, Any]]) -> str:
@@ -283,10 +283,10 @@ def plot_report(results: Sequence[dict[str, Any]], rows: Sequence[dict[str, Any]
                     continue
                 x = [100 * r["fraction"] for r in sel]
                 name = "vanilla" if rate == 0 else f"pretrained ({rate:g})"
-                final = ax.errorbar(x, [shown(r.get("score", LEGACY_SCORE), r["final_mean"]) for r in sel],
-                                    yerr=[shown(r.get("score", LEGACY_SCORE), r["final_std"]) for r in sel],
+                final = ax.errorbar(x, [shown(score_of(r), r["final_mean"]) for r in sel],
+                                    yerr=[shown(score_of(r), r["final_std"]) for r in sel],
                                     marker="o", capsize=3, label=f"{name}, final")
-                ax.plot(x, [shown(r.get("score", LEGACY_SCORE), r["best_mean"]) for r in sel], marker="x", ls="--",
+                ax.plot(x, [shown(score_of(r), r["best_mean"]) for r in sel], marker="x", ls="--",
                         color=final.lines[0].get_color(), alpha=0.7, label=f"{name}, best")
             ax.set_xscale("log")
             _label(ax, f"{algo} ({condition})", "dataset fraction (%)", f"{_label_of(rows)} (final ± std; best mean)")
