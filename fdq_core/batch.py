@@ -1,8 +1,8 @@
 """The one place numpy data becomes torch tensors.
 
 The whole (normalised) dataset is moved to the device once; each batch is an index into it drawn
-with a dedicated, checkpointed generator, so sampling is cheap and a resumed run draws exactly the
-batches an uninterrupted one would.
+on the device with a dedicated, checkpointed generator, so sampling is cheap (on a GPU, no host
+round trip) and a resumed run draws exactly the batches an uninterrupted one would.
 """
 
 from __future__ import annotations
@@ -48,15 +48,17 @@ class TensorBatchSampler:
         self.next_observations = as_tensor(normalizer(dataset.next_observations), device)
         self.dones = as_tensor(dataset.terminals.astype(np.float32), device)
         self.size = len(dataset)
-        self.generator = torch.Generator(device="cpu").manual_seed(seed)
+        # On the data's device, so that drawing a batch on a GPU copies nothing from the host and waits
+        # for nothing there (a checkpoint's generator state therefore resumes on the same device type).
+        self.generator = torch.Generator(device=self.device).manual_seed(seed)
 
     def sample(self, batch_size: int, pool: torch.Tensor | None = None) -> Batch:
-        """Draw `batch_size` transitions, from `pool` (row indices) when given."""
+        """Draw `batch_size` transitions, from `pool` (row indices, best kept on the device) when given."""
         if pool is None:
-            index = torch.randint(self.size, (batch_size,), generator=self.generator)
+            index = torch.randint(self.size, (batch_size,), generator=self.generator, device=self.device)
         else:
-            index = pool[torch.randint(len(pool), (batch_size,), generator=self.generator)]
-        index = index.to(self.device)
+            draw = torch.randint(len(pool), (batch_size,), generator=self.generator, device=self.device)
+            index = pool.to(self.device)[draw]
         return self.take(index)
 
     def take(self, index: torch.Tensor) -> Batch:

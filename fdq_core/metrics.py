@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import os
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +13,27 @@ import torch
 from fdq_core.atomic import atomic_path
 
 CSV_FIELDS = ("step", "metric", "value")
+
+# The open log interval's sums of each metric: tensors on the training device (floats once restored
+# from a checkpoint).
+MetricSums = dict[str, torch.Tensor | float]
+
+
+def add_metrics(sums: MetricSums, metrics: Mapping[str, torch.Tensor]) -> None:
+    """Add one update's metrics (0-d tensors) to the interval's sums, where they are and in float64
+    (what Python floats summed them in before): the host waits for none of it until `interval_means`."""
+    for k, v in metrics.items():
+        sums[k] = sums.get(k, 0.0) + v.double()
+
+
+def interval_means(sums: MetricSums, count: int) -> dict[str, float]:
+    """The interval's mean of each metric, read back to the host (once per log interval)."""
+    return {k: float(v) / max(count, 1) for k, v in sums.items()}
+
+
+def host_sums(sums: MetricSums) -> dict[str, float]:
+    """The sums as floats, for a checkpoint (which then loads on any device)."""
+    return {k: float(v) for k, v in sums.items()}
 
 
 class MetricsLogger:

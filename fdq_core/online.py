@@ -35,6 +35,7 @@ import torch
 import yaml
 
 from fdq_core.algos import AlgoConfig, OfflineAlgorithm
+from fdq_core.algos.base import Metrics
 from fdq_core.algos.sac import OnlineSAC
 from fdq_core.algos.td3 import TD3
 from fdq_core.atomic import atomic_path, atomic_write_text, hold_run_dir
@@ -43,7 +44,8 @@ from fdq_core.data.dataset import DatasetError, Normalizer, TransitionDataset
 from fdq_core.envs.gym_tasks import TaskEnv, find_task
 from fdq_core.errors import FdqError
 from fdq_core.export import export_policy
-from fdq_core.metrics import MetricsLogger
+from fdq_core.metrics import MetricsLogger, MetricSums, add_metrics, host_sums, interval_means
+from fdq_core.precision import check_device
 from fdq_core.progress import progress_bar
 from fdq_core.training import TrainResult, finished_run, seed_everything, with_added_defaults
 
@@ -194,6 +196,7 @@ class OnlineTrainer:
                  on_progress: Callable[[dict[str, Any]], None] | None = None) -> None:
         self.config = config
         self.algo_config = make_online_algo_config(config.algo, config.algo_params)
+        check_device(config.device)  # before the environment and the buffer are built
         self.out_dir = Path(out_dir)
         self.on_progress = on_progress
         self._stop = threading.Event()
@@ -213,7 +216,7 @@ class OnlineTrainer:
         self.episode = 0  # training episodes started
         self.best_eval: float | None = None
         self.best_eval_step: int | None = None
-        self._log_sums: dict[str, float] = {}
+        self._log_sums: MetricSums = {}
         self._log_count = 0
         self._episode_returns: list[float] = []  # returns of the episodes that ended in the open log interval
 
@@ -256,7 +259,7 @@ class OnlineTrainer:
             "action_rng": self.rng.bit_generator.state,
             "pretrain_sampler": self.pretrain_data.state_dict() if self.pretrain_data else None,
             "best_eval": self.best_eval, "best_eval_step": self.best_eval_step,
-            "log_sums": dict(self._log_sums), "log_count": self._log_count,
+            "log_sums": host_sums(self._log_sums), "log_count": self._log_count,
             "episode_returns": list(self._episode_returns),
         }
         with atomic_path(self.checkpoint_path) as tmp:
@@ -347,12 +350,11 @@ class OnlineTrainer:
             bar.update(1)
         bar.close()
         if self.pretrain_done >= cfg.pretrain_steps:
-            logger.log(0, {"pretrain/dynamics_loss": float(np.mean(losses[-1000:])) if losses else float("nan"),
+            logger.log(0, {"pretrain/dynamics_loss": float(torch.stack(losses[-1000:]).double().mean()) if losses else float("nan"),
                            "pretrain/dataset_steps": float(self.pretrain_done)})
 
-    def _add(self, metrics: dict[str, float]) -> None:
-        for k, v in metrics.items():
-            self._log_sums[k] = self._log_sums.get(k, 0.0) + v
+    def _add(self, metrics: Metrics) -> None:
+        add_metrics(self._log_sums, metrics)
         self._log_count += 1
 
     def run(self) -> TrainResult:
@@ -437,7 +439,7 @@ class OnlineTrainer:
                     obs = next_obs
                 evaluate_now = bool(cfg.eval_interval) and self.step % cfg.eval_interval == 0
                 if self.step % cfg.log_interval == 0 or evaluate_now or self.step == cfg.total_steps:
-                    row = {k: v / max(self._log_count, 1) for k, v in self._log_sums.items()}
+                    row = interval_means(self._log_sums, self._log_count)
                     row["charts/steps_per_s"] = timed / max(time.perf_counter() - interval_start, 1e-9)
                     row["charts/phase_is_random"] = float(random_phase)
                     if returns:

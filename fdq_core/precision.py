@@ -1,4 +1,5 @@
-"""Whether bfloat16 autocast (AlgoConfig.bf16) pays on this device, and the refusal where it does not.
+"""What the training device can do: whether it exists here at all (`check_device`), and whether
+bfloat16 autocast (AlgoConfig.bf16) pays on it, with the refusal where it does not (`check_bf16`).
 
 On a CPU without native bf16 instructions, autocast still runs but emulates every bf16 matmul:
 measured on an AVX2-only AMD EPYC, TD3+BC did 5.4 updates/s with bf16 against 41 in float32, 8x
@@ -21,6 +22,32 @@ NATIVE_CPU_FLAGS = frozenset({"avx512_bf16", "amx_bf16", "bf16"})  # x86 flags /
 
 class PrecisionError(FdqError, ValueError):
     """bf16 asked for on a device without native bf16."""
+
+
+class DeviceError(FdqError, ValueError):
+    """A torch device that is not one, or that this machine does not have."""
+
+
+def check_device(device: str | torch.device) -> torch.device:
+    """The device, or DeviceError saying why this machine cannot train on it (before anything is built,
+    so a run refused here writes nothing)."""
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError) as e:
+        raise DeviceError(f"device {device!r} is not a torch device ({e}): use cpu, cuda or cuda:N") from None
+    if dev.type == "cuda":
+        count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+        if count == 0:
+            why = "this torch is built without CUDA" if torch.version.cuda is None else "no GPU is visible"
+            raise DeviceError(f"device {str(device)!r}: {why} (torch {torch.__version__}); use --device cpu, "
+                              "or a torch with CUDA on a machine with a GPU")
+        if dev.index is not None and dev.index >= count:
+            raise DeviceError(f"device {str(device)!r}: this machine has {count} GPU(s) (cuda:0..cuda:{count - 1})")
+    elif dev.type == "mps" and not torch.backends.mps.is_available():
+        raise DeviceError(f"device {str(device)!r}: no Apple GPU (MPS) here; use --device cpu")
+    elif dev.type not in ("cpu", "cuda", "mps"):
+        raise DeviceError(f"device {str(device)!r}: fdq trains on cpu, cuda or mps")
+    return dev
 
 
 @functools.lru_cache(maxsize=1)

@@ -31,8 +31,8 @@ from fdq_core.batch import TensorBatchSampler, as_tensor
 from fdq_core.data.dataset import DatasetError, Normalizer, TransitionDataset
 from fdq_core.errors import FdqError
 from fdq_core.export import export_policy
-from fdq_core.metrics import MetricsLogger
-from fdq_core.precision import check_bf16
+from fdq_core.metrics import MetricsLogger, MetricSums, add_metrics, host_sums, interval_means
+from fdq_core.precision import check_bf16, check_device
 from fdq_core.progress import progress_bar
 
 CHECKPOINT_FORMAT = 1
@@ -213,6 +213,7 @@ class Trainer:
     ) -> None:
         self.config = config
         self.algo_config = make_algo_config(config.algo, config.algo_params)
+        check_device(config.device)
         if self.algo_config.bf16:
             check_bf16(config.device)  # emulated bf16 trains several times slower than float32
         self.out_dir = Path(out_dir)  # created by run(): a run refused here leaves no empty folder
@@ -252,7 +253,7 @@ class Trainer:
         n_heldout = int(round(config.heldout_fraction * len(self.dataset))) if len(self.dataset) >= 20 else 0
         order = np.random.default_rng(config.seed + 1).permutation(len(self.dataset))
         self.heldout_batch = self.sampler.take(torch.as_tensor(order[:n_heldout])) if n_heldout else None
-        self.pretrain_pool = torch.as_tensor(np.sort(order[n_heldout:]))
+        self.pretrain_pool = torch.as_tensor(np.sort(order[n_heldout:]), device=self.sampler.device)
         self.algo: OfflineAlgorithm = algorithm_class(config.algo)(
             self.dataset.obs_dim, self.dataset.act_dim, self.algo_config, device=config.device
         )
@@ -261,7 +262,7 @@ class Trainer:
         self.best_eval_step: int | None = None
         # The open log interval's running sums and step count: checkpointed, so a resumed run's
         # metric rows equal an uninterrupted run's (timings aside).
-        self._log_sums: dict[str, float] = {}
+        self._log_sums: MetricSums = {}
         self._log_count = 0
         self.monitor_report: dict[str, Any] | None = None  # write_monitor()'s, for summary.json
 
@@ -303,7 +304,7 @@ class Trainer:
             "best_eval_step": self.best_eval_step,
             # What export() adds to the weights, so fdq-export reproduces the run's policy file exactly.
             "export": {"metadata": self.metadata, "action_bounds": list(self.action_bounds)},
-            "log_sums": dict(self._log_sums),
+            "log_sums": host_sums(self._log_sums),
             "log_count": self._log_count,
         }
         with atomic_path(self.checkpoint_path) as tmp:
@@ -440,18 +441,15 @@ class Trainer:
                     metrics = self.algo.update(self.sampler.sample(cfg.batch_size))
                 self.step += 1
                 bar.update(1)
-                sums = self._log_sums
-                for k, v in metrics.items():
-                    sums[k] = sums.get(k, 0.0) + v
+                add_metrics(self._log_sums, metrics)
                 self._log_count += 1
-                count = self._log_count
                 timed += 1
                 boundary = self.step == pretrain_steps or self.step == cfg.total_steps
                 evaluate_now = bool(cfg.eval_interval) and self.step % cfg.eval_interval == 0 \
                     and self.step > pretrain_steps and (cfg.eval_at_end or self.step < cfg.total_steps)
                 if self.step % cfg.log_interval == 0 or boundary or evaluate_now:
                     elapsed = time.perf_counter() - interval_start
-                    row = {k: v / count for k, v in sums.items()}
+                    row = interval_means(self._log_sums, self._log_count)
                     row.update(self._heldout_metrics())
                     row["charts/steps_per_s"] = timed / max(elapsed, 1e-9)
                     row["charts/phase_is_pretrain"] = float(self.step <= pretrain_steps and pretrain_steps > 0)

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import torch
 
-from fdq_core.algos.base import AlgoConfig, OfflineAlgorithm, make_optimizer
+from fdq_core.algos.base import AlgoConfig, Metrics, OfflineAlgorithm, make_optimizer
 from fdq_core.batch import Batch
 from fdq_core.networks import GaussianActor
 
@@ -43,7 +43,7 @@ class AWAC(OfflineAlgorithm):
         next_actions = self.sample_actions(batch.next_observations)
         return self.critic_target(batch.next_observations, next_actions).min(dim=0).values
 
-    def actor_loss(self, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
+    def actor_loss(self, batch: Batch) -> tuple[torch.Tensor, Metrics]:
         """Advantage-weighted log-likelihood of the dataset actions (the weights without gradients)."""
         with torch.no_grad():
             # Q(s, a_data) and V(s) ~ Q(s, a_pi) in one critic pass over the 2B rows.
@@ -53,4 +53,4 @@ class AWAC(OfflineAlgorithm):
             advantage = q - v
             weights = torch.exp(advantage / self.config.awac_lambda).clamp(max=self.config.max_weight)
         loss = -(weights * self.actor.log_prob(batch.observations, batch.actions)).mean()
-        return loss, {"charts/advantage_mean": advantage.mean().item()}
+        return loss, {"charts/advantage_mean": advantage.mean().detach()}

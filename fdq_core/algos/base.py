@@ -38,6 +38,10 @@ _BASE_STATE = (
 )
 
 ModuleT = TypeVar("ModuleT", bound=nn.Module)
+# What an update returns: detached 0-d tensors, left on the device. The trainer sums them there and
+# reads them (one host sync) at its log interval; a float per metric per step would stall a GPU
+# update on the host 4-8 times a step.
+Metrics = dict[str, torch.Tensor]
 
 
 @dataclass
@@ -119,7 +123,7 @@ class OfflineAlgorithm:
 
     # --- the update template --------------------------------------------------------------------
     @final
-    def update(self, batch: Batch) -> dict[str, float]:
+    def update(self, batch: Batch) -> Metrics:
         """One RL update. The gradient steps and the target updates run in one `precision()` context,
         so AlgoConfig.bf16 covers every algorithm without any of them having to remember it (one
         context, not one per phase: autocast's cache of bf16 weight copies lives as long as it does,
@@ -147,11 +151,11 @@ class OfflineAlgorithm:
         gradients. What distinguishes the algorithms' critics; `td_target` does the rest."""
         raise NotImplementedError
 
-    def actor_loss(self, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
+    def actor_loss(self, batch: Batch) -> tuple[torch.Tensor, Metrics]:
         """The actor's loss and any metrics of its own; `update_actor` steps on it."""
         raise NotImplementedError
 
-    def update_step(self, batch: Batch) -> dict[str, float]:
+    def update_step(self, batch: Batch) -> Metrics:
         """The gradient steps of one update, with their metrics; by default the critics', then the
         actor's. Algorithms with more phases (IQL's V, BCQ's VAE) or delays (TD3) override it."""
         metrics = self.update_critic(batch)
@@ -182,24 +186,24 @@ class OfflineAlgorithm:
             return q, self.config.joint_loss_weight * self.dynamics_loss(prediction, batch)
         return self.critic(batch.observations, batch.actions), None
 
-    def critic_loss(self, batch: Batch, q: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
+    def critic_loss(self, batch: Batch, q: torch.Tensor) -> tuple[torch.Tensor, Metrics]:
         """TD loss of the critics' `q`, summed over critics, and any metrics of its own. CQL adds its
         conservative penalty here."""
         target = self.td_target(batch)
         return ((q - target) ** 2).mean(dim=1).sum(), {}
 
-    def update_critic(self, batch: Batch) -> dict[str, float]:
+    def update_critic(self, batch: Batch) -> Metrics:
         """One step of every critic on `critic_loss` (plus the joint-loss dynamics term when it is on)."""
         q, dynamics = self.critic_values(batch)
         loss, extra = self.critic_loss(batch, q)
         metrics = self.critic_step(loss, dynamics)
-        metrics["charts/q_mean"] = q.mean().item()
+        metrics["charts/q_mean"] = q.mean().detach()
         return {**metrics, **extra}
 
-    def critic_step(self, loss: torch.Tensor, dynamics: torch.Tensor | None) -> dict[str, float]:
-        metrics = {"losses/critic_loss": loss.item()}
+    def critic_step(self, loss: torch.Tensor, dynamics: torch.Tensor | None) -> Metrics:
+        metrics = {"losses/critic_loss": loss.detach()}
         if dynamics is not None:
-            metrics["losses/dynamics_loss"] = dynamics.item() / (
+            metrics["losses/dynamics_loss"] = dynamics.detach() / (
                 self.config.joint_loss_weight * self.config.n_critics
             )
             loss = loss + dynamics
@@ -207,14 +211,14 @@ class OfflineAlgorithm:
         return metrics
 
     # --- the actor and the optimiser steps ----------------------------------------------------------
-    def update_actor(self, batch: Batch) -> dict[str, float]:
+    def update_actor(self, batch: Batch) -> Metrics:
         """One step of the actor on `actor_loss`."""
         loss, metrics = self.actor_loss(batch)
         if self.actor_grads_only:
             self.actor_step(loss, self.actor_optimizer)
         else:
             self.optimizer_step(self.actor_optimizer, loss)
-        return {"losses/actor_loss": loss.item(), **metrics}
+        return {"losses/actor_loss": loss.detach(), **metrics}
 
     @staticmethod
     def optimizer_step(optimizer: torch.optim.Optimizer, loss: torch.Tensor) -> None:
@@ -280,12 +284,12 @@ class OfflineAlgorithm:
         """Mean squared error of g_psi(h_phi(s, a)) against s' (normalised), summed over critics."""
         return ((prediction - self.dynamics_target(batch)) ** 2).mean(dim=(1, 2)).sum()
 
-    def pretrain_update(self, batch: Batch) -> dict[str, float]:
+    def pretrain_update(self, batch: Batch) -> Metrics:
         """Algorithm 1: one step on the dynamics loss, updating the trunks (phi) and next-state heads (psi)."""
         with self.precision():
             loss = self.dynamics_loss(self.critic.predict_next(batch.observations, batch.actions), batch)
         self.optimizer_step(self.dynamics_optimizer, loss)
-        return {"pretrain/dynamics_loss": loss.item() / self.config.n_critics}
+        return {"pretrain/dynamics_loss": loss.detach() / self.config.n_critics}
 
     @torch.no_grad()
     def dynamics_mse(self, batch: Batch) -> float:

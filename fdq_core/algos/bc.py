@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import torch
 
-from fdq_core.algos.base import AlgoConfig, OfflineAlgorithm, make_optimizer
+from fdq_core.algos.base import AlgoConfig, Metrics, OfflineAlgorithm, make_optimizer
 from fdq_core.batch import Batch
 from fdq_core.networks import DeterministicActor, GaussianActor
 
@@ -45,14 +45,14 @@ class BC(OfflineAlgorithm):
         self.actor_optimizer = make_optimizer(self.actor.parameters(), self.config.actor_lr, self.config.fused_optimizer)
         self.register(actor_optimizer=self.actor_optimizer)
 
-    def update_step(self, batch: Batch) -> dict[str, float]:
+    def update_step(self, batch: Batch) -> Metrics:
         """The actor's step only: no critic to train."""
         return self.update_actor(batch)
 
     def update_targets(self) -> None:
         """Nothing to average: the base's critic target follows a critic BC never trains."""
 
-    def actor_loss(self, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
+    def actor_loss(self, batch: Batch) -> tuple[torch.Tensor, Metrics]:
         if isinstance(self.actor, GaussianActor):
             return -self.actor.log_prob(batch.observations, batch.actions).mean(), {}
         return ((self.actor(batch.observations) - batch.actions) ** 2).mean(), {}

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from fdq_core.algos.base import AlgoConfig, OfflineAlgorithm, make_optimizer
+from fdq_core.algos.base import AlgoConfig, Metrics, OfflineAlgorithm, make_optimizer
 from fdq_core.batch import Batch
 from fdq_core.networks import EnsembleMLP, SharedQNetwork
 
@@ -185,7 +185,7 @@ class BCQ(OfflineAlgorithm):
         super().start_training()
         self.actor.sync_critic(self.critic)  # act with the pretrained critic from the first step
 
-    def update_step(self, batch: Batch) -> dict[str, float]:
+    def update_step(self, batch: Batch) -> Metrics:
         """The VAE's step, then the critics' and (phi > 0) the perturbation actor's."""
         metrics = self.update_vae(batch)
         if self.config.phi == 0:
@@ -198,13 +198,13 @@ class BCQ(OfflineAlgorithm):
         super().update_targets()
         self.actor.sync_critic(self.critic)  # the deployed policy acts with the updated critic
 
-    def update_vae(self, batch: Batch) -> dict[str, float]:
+    def update_vae(self, batch: Batch) -> Metrics:
         reconstruction, mean, std = self.vae(batch.observations, batch.actions)
         reconstruction_loss = ((reconstruction - batch.actions) ** 2).mean()
         kl = -0.5 * (1.0 + torch.log(std**2) - mean**2 - std**2).sum(dim=-1).mean()
         loss = reconstruction_loss + self.config.kl_weight * kl
         self.optimizer_step(self.vae_optimizer, loss)
-        return {"losses/vae_loss": loss.item(), "losses/vae_reconstruction": reconstruction_loss.item()}
+        return {"losses/vae_loss": loss.detach(), "losses/vae_reconstruction": reconstruction_loss.detach()}
 
     def next_value(self, batch: Batch) -> torch.Tensor:
         """The best of `n_action_samples` perturbed decodings at s', by soft clipped double-Q."""
@@ -215,7 +215,7 @@ class BCQ(OfflineAlgorithm):
         q = self.config.lmbda * q.min(dim=0).values + (1.0 - self.config.lmbda) * q.max(dim=0).values
         return q.reshape(n, b).max(dim=0).values
 
-    def actor_loss(self, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
+    def actor_loss(self, batch: Batch) -> tuple[torch.Tensor, Metrics]:
         """-Q_1 of the perturbed decodings: the perturbation net learns to improve on the VAE's samples."""
         with torch.no_grad():
             sampled = self.vae.decode(batch.observations)

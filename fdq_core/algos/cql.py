@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from fdq_core.algos.base import make_optimizer
+from fdq_core.algos.base import Metrics, make_optimizer
 from fdq_core.algos.sac import SAC, SACConfig
 from fdq_core.batch import Batch
 
@@ -74,7 +74,7 @@ class CQL(SAC):
         temp = self.config.cql_temperature
         return (torch.logsumexp(logits / temp, dim=1) * temp - q).mean(dim=1)
 
-    def critic_loss(self, batch: Batch, q: torch.Tensor) -> tuple[torch.Tensor, dict[str, float]]:
+    def critic_loss(self, batch: Batch, q: torch.Tensor) -> tuple[torch.Tensor, Metrics]:
         td_loss, metrics = super().critic_loss(batch, q)
         gap = self.conservative_gap(batch, q)
         if self.config.lagrange:
@@ -84,8 +84,8 @@ class CQL(SAC):
             alpha_prime_loss = -(alpha_prime * cfg.cql_alpha * (gap.detach() - cfg.target_action_gap)).mean()
             self.optimizer_step(self.alpha_prime_optimizer, alpha_prime_loss)
             penalty = (alpha_prime.detach() * cfg.cql_alpha * (gap - cfg.target_action_gap)).sum()
-            metrics["charts/alpha_prime"] = alpha_prime.item()
+            metrics["charts/alpha_prime"] = alpha_prime.detach()
         else:
             penalty = self.config.cql_alpha * gap.sum()
-        metrics.update({"losses/td_loss": td_loss.item(), "losses/cql_gap": gap.mean().item()})
+        metrics.update({"losses/td_loss": td_loss.detach(), "losses/cql_gap": gap.mean().detach()})
         return td_loss + penalty, metrics

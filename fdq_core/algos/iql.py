@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import torch
 
-from fdq_core.algos.base import AlgoConfig, OfflineAlgorithm, make_optimizer
+from fdq_core.algos.base import AlgoConfig, Metrics, OfflineAlgorithm, make_optimizer
 from fdq_core.batch import Batch
 from fdq_core.networks import GaussianActor, ValueNetwork
 
@@ -35,29 +35,29 @@ class IQL(OfflineAlgorithm):
         self.value_optimizer = make_optimizer(self.value.parameters(), self.config.value_lr, fused)
         self.register(value=self.value, actor_optimizer=self.actor_optimizer, value_optimizer=self.value_optimizer)
 
-    def update_step(self, batch: Batch) -> dict[str, float]:
+    def update_step(self, batch: Batch) -> Metrics:
         """V's expectile step first: its advantages Q_target(s, a) - V(s) weight the actor's regression."""
         metrics, advantage = self.update_value(batch)
         metrics.update(self.update_critic(batch))
         metrics.update(self.update_weighted_actor(batch, advantage))
         return metrics
 
-    def update_value(self, batch: Batch) -> tuple[dict[str, float], torch.Tensor]:
+    def update_value(self, batch: Batch) -> tuple[Metrics, torch.Tensor]:
         with torch.no_grad():
             target_q = self.critic_target(batch.observations, batch.actions).min(dim=0).values
         advantage = target_q - self.value(batch.observations)
         weight = torch.abs(self.config.expectile - (advantage < 0).float())
         loss = (weight * advantage**2).mean()
         self.optimizer_step(self.value_optimizer, loss)
-        return {"losses/value_loss": loss.item()}, advantage.detach()
+        return {"losses/value_loss": loss.detach()}, advantage.detach()
 
     def next_value(self, batch: Batch) -> torch.Tensor:
         """V(s'): IQL never queries Q at actions outside the dataset."""
         return self.value(batch.next_observations)
 
-    def update_weighted_actor(self, batch: Batch, advantage: torch.Tensor) -> dict[str, float]:
+    def update_weighted_actor(self, batch: Batch, advantage: torch.Tensor) -> Metrics:
         """AWR on dataset actions, weighted by exp(beta * advantage) of this update's value step."""
         weights = torch.exp(self.config.temperature * advantage).clamp(max=self.config.max_weight)
         loss = -(weights * self.actor.log_prob(batch.observations, batch.actions)).mean()
         self.optimizer_step(self.actor_optimizer, loss)
-        return {"losses/actor_loss": loss.item()}
+        return {"losses/actor_loss": loss.detach()}

@@ -16,7 +16,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from fdq_core.algos.base import AlgoConfig, OfflineAlgorithm, make_optimizer
+from fdq_core.algos.base import AlgoConfig, Metrics, OfflineAlgorithm, make_optimizer
 from fdq_core.batch import Batch
 from fdq_core.networks import EnsembleMLP
 
@@ -93,7 +93,7 @@ class SAC(OfflineAlgorithm):
             next_q = next_q - self.alpha * next_log_prob
         return next_q
 
-    def update_actor(self, batch: Batch) -> dict[str, float]:
+    def update_actor(self, batch: Batch) -> Metrics:
         """The actor's step, then the temperature's on the same sampled actions' log-probabilities."""
         actions, log_prob = self.actor.sample(batch.observations)
         q = self.critic(batch.observations, actions).min(dim=0).values
@@ -102,10 +102,10 @@ class SAC(OfflineAlgorithm):
         temperature_loss = -(self.log_alpha * (log_prob.detach() + self.target_entropy)).mean()
         self.optimizer_step(self.temperature_optimizer, temperature_loss)
         return {
-            "losses/actor_loss": actor_loss.item(),
-            "losses/temperature_loss": temperature_loss.item(),
-            "charts/alpha": self.alpha.item(),
-            "charts/entropy": -log_prob.mean().item(),
+            "losses/actor_loss": actor_loss.detach(),
+            "losses/temperature_loss": temperature_loss.detach(),
+            "charts/alpha": self.alpha.detach(),
+            "charts/entropy": -log_prob.mean().detach(),
         }
 
     @torch.no_grad()

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import torch
 
-from fdq_core.algos.base import AlgoConfig, OfflineAlgorithm, make_optimizer
+from fdq_core.algos.base import AlgoConfig, Metrics, OfflineAlgorithm, make_optimizer
 from fdq_core.batch import Batch
 from fdq_core.networks import DeterministicActor
 
@@ -38,7 +38,7 @@ class TD3(OfflineAlgorithm):
         """Whether this update also steps the actor and the targets: every `policy_freq`-th (delayed)."""
         return self.num_updates % self.config.policy_freq == 0
 
-    def update_step(self, batch: Batch) -> dict[str, float]:
+    def update_step(self, batch: Batch) -> Metrics:
         metrics = self.update_critic(batch)
         if self.policy_update_due():
             metrics.update(self.update_actor(batch))
@@ -62,6 +62,6 @@ class TD3(OfflineAlgorithm):
         action = self.actor(observations)
         return (action + self.config.exploration_noise * torch.randn_like(action)).clamp(-1.0, 1.0)
 
-    def actor_loss(self, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
+    def actor_loss(self, batch: Batch) -> tuple[torch.Tensor, Metrics]:
         q = self.critic(batch.observations, self.actor(batch.observations), members=1)[0]  # Q_1 only
         return -q.mean(), {}

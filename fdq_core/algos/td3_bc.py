@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import torch
 
+from fdq_core.algos.base import Metrics
 from fdq_core.algos.td3 import TD3, TD3Config
 from fdq_core.batch import Batch
 
@@ -21,9 +22,9 @@ class TD3BC(TD3):
     config_class = TD3BCConfig
     config: TD3BCConfig
 
-    def actor_loss(self, batch: Batch) -> tuple[torch.Tensor, dict[str, float]]:
+    def actor_loss(self, batch: Batch) -> tuple[torch.Tensor, Metrics]:
         actions = self.actor(batch.observations)
         q = self.critic(batch.observations, actions, members=1)[0]  # Q_1 only
         lmbda = self.config.alpha / q.abs().mean().detach()
         bc_loss = ((actions - batch.actions) ** 2).mean()
-        return -lmbda * q.mean() + bc_loss, {"losses/bc_loss": bc_loss.item()}
+        return -lmbda * q.mean() + bc_loss, {"losses/bc_loss": bc_loss.detach()}
