@@ -7,12 +7,14 @@ leading seed dimension (per-seed BC weighting, per-seed losses summed, which kee
 gradients apart; one fused Adam over the stacked weights). Rounds interleave fdq's TD3BC and every
 K, float32 and bf16 autocast, one thread:
 
-    python -m benchmarks.bench_seed_batching [--seeds 1,4,8,16] [--rounds 5] [--seconds 2]
+    python -m benchmarks.bench_seed_batching [--seeds 1,4,8,16] [--rounds 5] [--seconds 2] [--device cuda]
 
 Per K: batched steps/s (= updates/s of each seed), aggregate seed-updates/s (K x that), and the
 aggregate over fdq's single-seed TD3BC rate of the same precision in the same round (paired median).
 With a d3rlpy environment (as for bench_training: FDQ_D3RLPY_PYTHON or .venv-d3rlpy/), d3rlpy's
 TD3PlusBC runs in the same rounds on the same data, and both rates are also given as x d3rlpy.
+`--device cuda` runs every side on the GPU (seed_batching_cuda.json; the issue's goal there: K = 16
+at >= 50x one d3rlpy run's updates/s in aggregate); without a CUDA GPU it says so and exits 0.
 """
 
 from __future__ import annotations
@@ -29,8 +31,9 @@ from pathlib import Path
 
 import torch
 
-from benchmarks.bench_training import SETUP_HINT, D3rlpyWorker, find_d3rlpy_python
-from benchmarks.bench_updates import make_step, rate, synthetic_dataset
+from benchmarks.bench_training import SETUP_HINT, D3rlpyWorker, device_name, find_d3rlpy_python
+from benchmarks.bench_training import rate as rate_on
+from benchmarks.bench_updates import make_step, synthetic_dataset
 from fdq_core.algos import make_algo_config
 from fdq_core.algos.base import soft_update
 from fdq_core.allocator import keep_freed_memory
@@ -46,9 +49,10 @@ def batched_td3_bc_step(sampler: TensorBatchSampler, seeds: int, obs_dim: int, a
                         hidden: tuple[int, ...], bf16: bool) -> Callable[[], None]:
     """One TD3+BC update of `seeds` independent seeds (TD3BCConfig's defaults) as one computation."""
     cfg = make_algo_config("td3_bc", {})
-    critic = SharedQNetwork(obs_dim, act_dim, hidden, ensemble_size=2 * seeds)  # members: critic-major
+    device = sampler.device
+    critic = SharedQNetwork(obs_dim, act_dim, hidden, ensemble_size=2 * seeds).to(device)  # members: critic-major
     critic_target = copy.deepcopy(critic).requires_grad_(False)
-    actor = EnsembleMLP(seeds, obs_dim, hidden, act_dim)
+    actor = EnsembleMLP(seeds, obs_dim, hidden, act_dim).to(device)
     actor_target = copy.deepcopy(actor).requires_grad_(False)
     critic_opt = torch.optim.Adam(critic.parameters(), lr=cfg.critic_lr, fused=True)
     actor_opt = torch.optim.Adam(actor.parameters(), lr=cfg.actor_lr, fused=True)
@@ -60,9 +64,9 @@ def batched_td3_bc_step(sampler: TensorBatchSampler, seeds: int, obs_dim: int, a
 
     def step() -> None:
         nonlocal updates
-        index = torch.randint(sampler.size, (seeds, batch), generator=sampler.generator)
+        index = torch.randint(sampler.size, (seeds, batch), generator=sampler.generator, device=device)
         b = sampler.take(index)  # every field (K, B, ...)
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
             with torch.no_grad():
                 noise = (torch.randn_like(b.actions) * cfg.policy_noise).clamp(-cfg.noise_clip, cfg.noise_clip)
                 next_actions = (torch.tanh(actor_target(b.next_observations)) + noise).clamp(-1.0, 1.0)
@@ -100,8 +104,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--d3rlpy-python", default=None, help="python of the d3rlpy venv (or FDQ_D3RLPY_PYTHON)")
     p.add_argument("--no-d3rlpy", action="store_true", help="fdq only")
     p.add_argument("--quick", action="store_true", help="smoke run: 1 round, short timings, small nets")
-    p.add_argument("--out", default=str(RESULTS))
+    p.add_argument("--device", default="cpu", help="cpu, or cuda: every side on the GPU (skipped without one)")
+    p.add_argument("--out", default=None, help="results JSON (default: results/seed_batching.json, "
+                   "seed_batching_cuda.json with --device cuda)")
     args = p.parse_args(argv)
+    device = torch.device(args.device)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        print(f"bench_seed_batching: skipped: --device {args.device} needs a CUDA GPU, and torch "
+              f"{torch.__version__} sees none here")
+        return 0
+    args.out = args.out or str(RESULTS.with_name("seed_batching_cuda.json") if device.type == "cuda" else RESULTS)
     if args.quick:
         args.rounds, args.seconds, args.hidden, args.seeds = 1, 0.05, "16,16", "1,2"
     torch.set_num_threads(args.threads)
@@ -111,12 +123,15 @@ def main(argv: list[str] | None = None) -> int:
     hidden = tuple(int(h) for h in args.hidden.split(","))
     ks = [int(k) for k in args.seeds.split(",") if k]
     data = synthetic_dataset(obs_dim, act_dim, 5_000 if args.quick else 100_000)
-    sampler = TensorBatchSampler(data, Normalizer.fit(data.observations), seed=0)
+    sampler = TensorBatchSampler(data, Normalizer.fit(data.observations), seed=0, device=device)
     precisions = {"float32": False, "bf16": True}
     steps = {(prec, k): batched_td3_bc_step(sampler, k, obs_dim, act_dim, batch, hidden, bf16)
              for prec, bf16 in precisions.items() for k in ks}
-    steps.update({(prec, "fdq"): make_step("td3_bc", sampler, obs_dim, act_dim, batch, hidden, "cpu",
+    steps.update({(prec, "fdq"): make_step("td3_bc", sampler, obs_dim, act_dim, batch, hidden, str(device),
                                            {"bf16": bf16}) for prec, bf16 in precisions.items()})
+    def timed(step: Callable[[], None], seconds: float) -> float:
+        return rate_on(step, seconds, device)[0]  # wall-clock updates/s, synchronised on a GPU
+
     python = None if args.no_d3rlpy else find_d3rlpy_python(args.d3rlpy_python)
     rates: dict[tuple[str, int | str], list[float]] = {key: [] for key in steps}
     d3: list[float] = []
@@ -128,12 +143,12 @@ def main(argv: list[str] | None = None) -> int:
             print(SETUP_HINT, file=sys.stderr)
         try:
             for step in steps.values():  # warm-up: allocator, kernels
-                rate(step, min(args.seconds, 0.5))
+                timed(step, min(args.seconds, 0.5))
             if worker:
                 worker.rate("td3_bc", min(args.seconds, 0.5))
             for r in range(args.rounds):
                 for key in list(steps) if r % 2 == 0 else list(steps)[::-1]:
-                    rates[key].append(rate(steps[key], args.seconds))
+                    rates[key].append(timed(steps[key], args.seconds))
                 if worker:
                     d3.append(worker.rate("td3_bc", args.seconds)[0])
         finally:
@@ -176,6 +191,7 @@ def main(argv: list[str] | None = None) -> int:
     atomic_write_text(out, json.dumps({"benchmark": "seed_batching", "settings": {
         "seeds": ks, "rounds": args.rounds, "seconds": args.seconds, "hidden": list(hidden), "batch": batch,
         "threads": args.threads, "torch": torch.__version__, "load_average": os.getloadavg(),
+        "device": device_name(device),
         "d3rlpy": worker.info if worker else None},
         "results": table}, indent=2) + "\n")
     print(f"wrote {out}")

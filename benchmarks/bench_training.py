@@ -28,6 +28,12 @@ fdq / d3rlpy ratio on this machine. Last, a profile of each fdq update splits it
 and the rest, beside the time per update each speed goal allows.
 
     python -m benchmarks.bench_training [--rounds 5] [--seconds 2] [--threads 1] [--quick]
+
+On a GPU, `--device cuda` runs both sides there (d3rlpy with device "cuda:0"; results to
+training_cuda.json, the GPU's name recorded): the data and batches on the GPU, every timed window
+closed by a synchronize, so only finished updates count; the roofline's peak is the GPU's 256^3 GEMM
+(a launch-bound figure, not its FLOP peak) and the CPU profile is left out. Without a CUDA GPU that
+flag prints why and exits 0, so a script can run it everywhere.
 """
 
 from __future__ import annotations
@@ -60,7 +66,8 @@ RESULTS = Path(__file__).parent / "results" / "training.json"
 WORKER = Path(__file__).parent / "d3rlpy_worker.py"
 ALGOS = ("td3_bc", "iql", "cql", "awac", "bcq")
 VARIANTS = {"fdq": {}, "fdq_bf16": {"bf16": True}}  # fdq configurations timed side by side
-GOALS = {"td3_bc": 3.0, "cql": 10.0, "bcq": 10.0}  # the speed goals, fdq / d3rlpy updates/s
+GOALS = {"td3_bc": 3.0, "cql": 10.0, "bcq": 10.0}  # the speed goals, fdq / d3rlpy updates/s (CPU)
+GPU_GOALS = {"td3_bc": 10.0, "iql": 10.0}  # the same on one GPU, both sides on it
 PRETRAIN_STEPS = 10  # Alg. 1 steps before switching each fdq algorithm to RL
 SETUP_HINT = (
     "d3rlpy side skipped: no d3rlpy environment. Run the benchmark through\n"
@@ -82,35 +89,44 @@ def parse_value(text: str) -> Any:
 
 
 def fdq_steps(names: Sequence[str], sampler: TensorBatchSampler, obs_dim: int, act_dim: int, batch_size: int,
-              hidden: tuple[int, ...], overrides: dict[str, Any]) -> dict[str, Callable[[], None]]:
+              hidden: tuple[int, ...], overrides: dict[str, Any]) -> dict[str, Callable[[], Any]]:
     """One Trainer step (batch included) of each algorithm after a short pretraining, and 'pretrain':
     one step of Alg. 1 (on TD3+BC's critics)."""
     keep_freed_memory()  # as the Trainer does
-    steps: dict[str, Callable[[], None]] = {}
+    steps: dict[str, Callable[[], Any]] = {}
+    device = sampler.device
     for name in names:
         cls = algorithm_class(name)
         known = set(cls.config_class.__dataclass_fields__)
         config = make_algo_config(name, {"hidden_sizes": hidden, **{k: v for k, v in overrides.items() if k in known}})
-        algo = cls(obs_dim, act_dim, config)
+        algo = cls(obs_dim, act_dim, config, device=device)
         for _ in range(PRETRAIN_STEPS):
             algo.pretrain_update(sampler.sample(batch_size))
         algo.start_training()
         steps[name] = (lambda a: lambda: a.update(sampler.sample(batch_size)))(algo)
     pretrainer = algorithm_class("td3_bc")(obs_dim, act_dim, make_algo_config(
         "td3_bc", {"hidden_sizes": hidden, **{k: v for k, v in overrides.items()
-                                               if k in algorithm_class("td3_bc").config_class.__dataclass_fields__}}))
+                                               if k in algorithm_class("td3_bc").config_class.__dataclass_fields__}}),
+        device=device)
     steps["pretrain"] = lambda: pretrainer.pretrain_update(sampler.sample(batch_size))
     return steps
 
 
-def rate(step: Callable[[], None], seconds: float) -> tuple[float, float]:
-    """(updates per wall-clock second, updates per CPU second of this process)."""
+def rate(step: Callable[[], Any], seconds: float, device: torch.device | str = "cpu") -> tuple[float, float]:
+    """(updates per wall-clock second, updates per CPU second of this process). On a GPU the host runs
+    ahead of the device: the window closes with a synchronize, so only finished updates count."""
+    on_gpu = torch.device(device).type == "cuda"
+    if on_gpu:
+        torch.cuda.synchronize()
     n, start, cpu_start = 0, time.perf_counter(), time.process_time()
     while True:
         step()
         n += 1
         elapsed = time.perf_counter() - start
         if elapsed >= seconds and n >= 3:
+            if on_gpu:
+                torch.cuda.synchronize()
+                elapsed = time.perf_counter() - start
             return n / elapsed, n / max(time.process_time() - cpu_start, 1e-9)
 
 
@@ -118,7 +134,7 @@ class D3rlpyWorker:
     """The d3rlpy child process: one JSON request/answer per line."""
 
     def __init__(self, python: str, data: Path, names: Sequence[str], threads: int, batch_size: int,
-                 hidden: str) -> None:
+                 hidden: str, device: str = "cpu:0") -> None:
         env = dict(os.environ)
         # The ROS wheels' bootstrapper re-execs Python with its LD_LIBRARY_PATH; a child in another
         # venv must start clean or it loads this venv's libraries.
@@ -127,7 +143,7 @@ class D3rlpyWorker:
         env["OMP_NUM_THREADS"] = str(threads)
         self.proc = subprocess.Popen(
             [python, str(WORKER), "--data", str(data), "--algos", ",".join(names), "--threads", str(threads),
-             "--batch-size", str(batch_size), "--hidden", hidden],
+             "--batch-size", str(batch_size), "--hidden", hidden, "--device", device],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
         )
         self.info = self._read()
@@ -136,12 +152,13 @@ class D3rlpyWorker:
     def on_sampler(cls, python: str, sampler: TensorBatchSampler, folder: Path, names: Sequence[str],
                    threads: int, batch_size: int, hidden: str) -> D3rlpyWorker:
         """A worker that trains on exactly the normalised arrays `sampler` draws fdq's batches from
-        (written to `folder`)."""
+        (written to `folder`), on the sampler's device type."""
         data = folder / "data.npz"
-        np.savez(data, observations=sampler.observations.numpy(), actions=sampler.actions.numpy(),
-                 rewards=sampler.rewards.numpy(), next_observations=sampler.next_observations.numpy(),
-                 terminals=sampler.dones.numpy())
-        return cls(python, data, names, threads, batch_size, hidden)
+        np.savez(data, observations=sampler.observations.cpu().numpy(), actions=sampler.actions.cpu().numpy(),
+                 rewards=sampler.rewards.cpu().numpy(), next_observations=sampler.next_observations.cpu().numpy(),
+                 terminals=sampler.dones.cpu().numpy())
+        device = "cuda:0" if sampler.device.type == "cuda" else "cpu:0"
+        return cls(python, data, names, threads, batch_size, hidden, device)
 
     def _read(self) -> dict[str, Any]:
         assert self.proc.stdout is not None
@@ -174,17 +191,21 @@ class D3rlpyWorker:
             self.proc.wait()
 
 
-def gemm_peak_gflops(dtype: torch.dtype, size: int = 256, reps: int = 20, tries: int = 7) -> float:
-    """Best GFLOP/s of a size x size x size matmul on this thread count: the arithmetic ceiling of
-    an update made of 256-wide layers."""
-    a, b = torch.randn(size, size, dtype=dtype), torch.randn(size, size, dtype=dtype)
+def gemm_peak_gflops(dtype: torch.dtype, size: int = 256, reps: int = 20, tries: int = 7,
+                     device: torch.device | str = "cpu") -> float:
+    """Best GFLOP/s of a size x size x size matmul on this thread count (or GPU): the arithmetic
+    ceiling of an update made of 256-wide layers."""
+    a, b = torch.randn(size, size, dtype=dtype, device=device), torch.randn(size, size, dtype=dtype, device=device)
+    sync = torch.cuda.synchronize if torch.device(device).type == "cuda" else (lambda: None)
     for _ in range(5):
         a @ b
     best = float("inf")
     for _ in range(tries):
+        sync()
         start = time.perf_counter()
         for _ in range(reps):
             a @ b
+        sync()
         best = min(best, (time.perf_counter() - start) / reps)
     return 2 * size**3 / best / 1e9
 
@@ -192,7 +213,7 @@ def gemm_peak_gflops(dtype: torch.dtype, size: int = 256, reps: int = 20, tries:
 MATMUL_OPS = ("aten::bmm", "aten::baddbmm", "aten::mm", "aten::addmm")  # the GEMMs the roofline counts
 
 
-def time_split(step: Callable[[], None], updates: int = 20) -> dict[str, float]:
+def time_split(step: Callable[[], Any], updates: int = 20) -> dict[str, float]:
     """Milliseconds per update, profiled, and how many of them the GEMMs take (their self time).
 
     Against a goal this says how much of the update anything but the arithmetic could still give
@@ -219,6 +240,13 @@ def find_d3rlpy_python(flag: str | None) -> str | None:
     return str(default) if default.exists() else None
 
 
+def device_name(device: torch.device) -> str:
+    """The GPU's name, or the CPU model: what every figure of a results file was measured on."""
+    from fdq_core.precision import cpu_name
+
+    return torch.cuda.get_device_name(device) if device.type == "cuda" else cpu_name()
+
+
 def summarize(values: Sequence[float]) -> dict[str, float]:
     return {"median": statistics.median(values), "min": min(values), "max": max(values)}
 
@@ -242,8 +270,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--d3rlpy-python", default=None, help="python of the d3rlpy venv (or FDQ_D3RLPY_PYTHON)")
     p.add_argument("--no-d3rlpy", action="store_true", help="fdq side only")
     p.add_argument("--quick", action="store_true", help="smoke run: 1 round, short timings, small data")
-    p.add_argument("--out", default=str(RESULTS))
+    p.add_argument("--device", default="cpu", help="cpu, or cuda: both sides on the GPU (skipped without one)")
+    p.add_argument("--out", default=None, help="results JSON (default: results/training.json, "
+                   "training_cuda.json with --device cuda)")
     args = p.parse_args(argv)
+    device = torch.device(args.device)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        print(f"bench_training: skipped: --device {args.device} needs a CUDA GPU, and torch "
+              f"{torch.__version__} sees none here")
+        return 0
+    on_gpu = device.type == "cuda"
+    args.out = args.out or str(RESULTS.with_name("training_cuda.json") if on_gpu else RESULTS)
+    goals = GPU_GOALS if on_gpu else GOALS
     if args.quick:
         args.rounds, args.seconds, args.size = 1, min(args.seconds, 0.2), min(args.size, 5_000)
     torch.set_num_threads(args.threads)
@@ -259,7 +297,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.obs_dim, args.act_dim = dataset.obs_dim, dataset.act_dim
     else:
         dataset = synthetic_dataset(args.obs_dim, args.act_dim, args.size)
-    sampler = TensorBatchSampler(dataset, Normalizer.fit(dataset.observations), seed=0)
+    sampler = TensorBatchSampler(dataset, Normalizer.fit(dataset.observations), seed=0, device=device)
     variants = [v for v in args.variants.split(",") if v]
     steps = {v: fdq_steps(names, sampler, args.obs_dim, args.act_dim, args.batch_size, hidden,
                           {**VARIANTS[v], **overrides}) for v in variants}
@@ -294,17 +332,20 @@ def main(argv: Sequence[str] | None = None) -> int:
                     sides = [*variants, "d3rlpy"]
                     for side in sides if r % 2 == 0 else sides[::-1]:
                         if side != "d3rlpy":
-                            record(fdq[side][n], fdq_cpu[side][n], rate(steps[side][n], args.seconds))
+                            record(fdq[side][n], fdq_cpu[side][n], rate(steps[side][n], args.seconds, device))
                         elif worker:
                             record(d3[n], d3_cpu[n], worker.rate(n, args.seconds))
                 for v in variants:
-                    record(fdq[v]["pretrain"], fdq_cpu[v]["pretrain"], rate(steps[v]["pretrain"], args.seconds))
+                    record(fdq[v]["pretrain"], fdq_cpu[v]["pretrain"], rate(steps[v]["pretrain"], args.seconds, device))
             # Roofline: FLOPs per update of both sides, and this core's GEMM peak.
             flops = {"fdq": {n: gflop_per_update(steps[variants[0]][n]) for n in names}}
             if worker:
                 flops["d3rlpy"] = {n: worker.gflop_per_update(n) for n in names}
-            peak = {"float32": gemm_peak_gflops(torch.float32), "bfloat16": gemm_peak_gflops(torch.bfloat16)}
-            split = {v: {n: time_split(steps[v][n], updates=2 if args.quick else 20) for n in names} for v in variants}
+            peak = {"float32": gemm_peak_gflops(torch.float32, device=device),
+                    "bfloat16": gemm_peak_gflops(torch.bfloat16, device=device)}
+            # The CPU profile's self times say nothing of GPU kernels: left out there.
+            split = {} if on_gpu else \
+                {v: {n: time_split(steps[v][n], updates=2 if args.quick else 20) for n in names} for v in variants}
         finally:
             if worker:
                 worker.close()
@@ -359,12 +400,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"roofline: 256^3 GEMM peak {peak['float32']:.0f} GFLOP/s float32, {peak['bfloat16']:.0f} bfloat16 "
           f"({threads} thread(s)); ceiling = peak / GFLOP per update")
     print(f"{'algorithm':<10} {'GFLOP/upd':>9} {'d3rlpy':>7} {'fdq GFLOP/s':>11} {'ceiling/s':>9} "
-          f"{'ceil x d3rlpy':>13} {'bf16 ceil x':>11}")
+          f"{'ceil x d3rlpy':>13} {'bf16 ceil x':>11} {'fdq/ceil':>8}")
     for n in names:
         g = flops["fdq"][n]
         entry = {"gflop_per_update": g, "fdq_gflop_per_s": g * rows[n][variants[0]]["median"],
                  "ceiling_updates_per_s_float32": peak["float32"] / g,
                  "ceiling_updates_per_s_bfloat16": peak["bfloat16"] / g}
+        # fdq's float32 rate as a share of the float32 ceiling (the CPU goal: >= 85%)
+        entry["fdq_of_ceiling_float32"] = rows[n][variants[0]]["median"] / entry["ceiling_updates_per_s_float32"]
         d3_text = "-"
         if "d3rlpy" in flops:
             entry["d3rlpy_gflop_per_update"] = flops["d3rlpy"][n]
@@ -376,22 +419,30 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{n:<10} {g:>9.2f} {d3_text:>7} {entry['fdq_gflop_per_s']:>11.1f} "
               f"{entry['ceiling_updates_per_s_float32']:>9.1f} "
               f"{entry.get('ceiling_vs_d3rlpy_float32', float('nan')):>12.2f}x "
-              f"{entry.get('ceiling_vs_d3rlpy_bfloat16', float('nan')):>10.2f}x")
+              f"{entry.get('ceiling_vs_d3rlpy_bfloat16', float('nan')):>10.2f}x "
+              f"{entry['fdq_of_ceiling_float32']:>8.0%}")
 
-    # Where an update's time goes, against the time per update each goal allows (GOALS x d3rlpy's rate).
-    print("time per update, profiled: GEMMs (bmm/baddbmm/mm/addmm self time) and the rest, against the goal's budget")
-    print(f"{'algorithm':<10} {'variant':<9} {'ms/upd':>7} {'GEMM ms':>8} {'rest ms':>8} {'goal':>5} {'budget ms':>9}")
+    # Where an update's time goes, against the time per update each goal allows (goal x d3rlpy's rate).
+    if split:
+        print("time per update, profiled: GEMMs (bmm/baddbmm/mm/addmm self time) and the rest, against the goal's budget")
+        print(f"{'algorithm':<10} {'variant':<9} {'ms/upd':>7} {'GEMM ms':>8} {'rest ms':>8} {'goal':>5} {'budget ms':>9}")
     for n in names:
-        for v in variants:
+        for v in variants if split else []:
             entry = split[v][n]
             entry["rest_ms_per_update"] = entry["ms_per_update"] - entry["matmul_ms_per_update"]
             budget = float("nan")
-            if n in GOALS and "d3rlpy" in rows[n]:
-                budget = 1e3 / (GOALS[n] * rows[n]["d3rlpy"]["median"])
-                entry.update({"goal_vs_d3rlpy": GOALS[n], "goal_budget_ms_per_update": budget})
-            goal = f"{GOALS[n]:g}x" if n in GOALS else "-"
+            if n in goals and "d3rlpy" in rows[n]:
+                budget = 1e3 / (goals[n] * rows[n]["d3rlpy"]["median"])
+                entry.update({"goal_vs_d3rlpy": goals[n], "goal_budget_ms_per_update": budget})
+            goal = f"{goals[n]:g}x" if n in goals else "-"
             print(f"{n:<10} {v:<9} {entry['ms_per_update']:>7.2f} {entry['matmul_ms_per_update']:>8.2f} "
                   f"{entry['rest_ms_per_update']:>8.2f} {goal:>5} {budget:>9.2f}")
+    # Each goal in one line: the measured ratio (median of rounds) over the target.
+    for n in names:
+        ratio = rows[n].get(f"{variants[0]}_vs_d3rlpy")
+        if n in goals and ratio:
+            print(f"goal {n}: {variants[0]} {ratio['median']:.2f}x d3rlpy on {device_name(device)}, target "
+                  f"{goals[n]:g}x: {ratio['median'] / goals[n]:.0%} of it")
 
     out = Path(args.out)
     atomic_write_text(out, json.dumps({
@@ -404,7 +455,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                      "dataset": Path(args.dataset).name if args.dataset else f"synthetic ({args.size} transitions)",
                      "threads_used": threads,
                      "fdq_overrides": overrides, "variants": {v: {**VARIANTS[v], **overrides} for v in variants}, "torch": torch.__version__, "python": platform.python_version(),
-                     "machine": platform.machine(), "cpus": os.cpu_count(),
+                     "machine": platform.machine(), "cpus": os.cpu_count(), "device": device_name(device),
                      "load_average": os.getloadavg(), "d3rlpy": worker.info if worker else None},
         "algorithms": rows,
         "pretrain_steps_per_s": pretrain,

@@ -11,7 +11,7 @@ each side keeps its models, allocator and caches warm. Imports only d3rlpy, torc
         ->  {"algo": "td3_bc", "gflop_per_update": 0.33}   (torch's FLOP counter over 2 updates)
 
 Each update is d3rlpy's own `impl.update(TorchMiniBatch, grad_step)` on batches drawn up front from
-the same dataset (d3rlpy's replay-buffer sampling and numpy -> torch conversion are left out, which
+the same dataset and placed on `--device` (cpu:0, or cuda:0 for the GPU benchmark) (d3rlpy's replay-buffer sampling and numpy -> torch conversion are left out, which
 favours d3rlpy; fdq's timed step includes its batch sampling).
 """
 
@@ -72,7 +72,9 @@ def main() -> int:
     p.add_argument("--batch-size", type=int, default=256)
     p.add_argument("--hidden", default="256,256")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", default="cpu:0", help="d3rlpy's device string (cpu:0, cuda:0)")
     args = p.parse_args()
+    on_gpu = args.device.startswith("cuda")
     torch.set_num_threads(args.threads)
     import d3rlpy
     from d3rlpy.torch_utility import TorchMiniBatch
@@ -90,18 +92,19 @@ def main() -> int:
             observations=t(obs), actions=t(act), rewards=col(data["rewards"]),
             next_observations=t(data["next_observations"]), next_actions=t(act),
             returns_to_go=col(data["rewards"]), terminals=col(data["terminals"]),
-            intervals=torch.ones(args.batch_size, 1), device="cpu:0",
+            intervals=torch.ones(args.batch_size, 1), device=args.device,
         )
 
     pool = [minibatch() for _ in range(POOL)]
     all_configs = configs(args.batch_size, [int(h) for h in args.hidden.split(",")])
     algos = {}
     for name in args.algos.split(","):
-        algo = all_configs[name].create(device="cpu:0")
+        algo = all_configs[name].create(device=args.device)
         algo.create_impl((obs.shape[1],), act.shape[1])
         algos[name] = [algo, 0]
     print(json.dumps({"ready": True, "d3rlpy": d3rlpy.__version__, "torch": torch.__version__,
-                      "threads": torch.get_num_threads()}), flush=True)
+                      "threads": torch.get_num_threads(), "device": args.device,
+                      "gpu": torch.cuda.get_device_name() if on_gpu else None}), flush=True)
     for line in sys.stdin:
         request = json.loads(line)
         entry = algos[request["algo"]]
@@ -124,6 +127,9 @@ def main() -> int:
             n += 1
             elapsed = time.perf_counter() - start
             if elapsed >= seconds and n >= min_updates:
+                if on_gpu:  # count only finished work (d3rlpy reads its losses back each update anyway)
+                    torch.cuda.synchronize()
+                    elapsed = time.perf_counter() - start
                 break
         cpu = max(time.process_time() - cpu_start, 1e-9)
         print(json.dumps({"algo": request["algo"], "updates_per_s": n / elapsed, "updates_per_cpu_s": n / cpu,

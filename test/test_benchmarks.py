@@ -7,6 +7,7 @@ import os
 import subprocess
 
 import pytest
+import torch
 
 from benchmarks import bench_training, run_all
 
@@ -27,6 +28,27 @@ def test_bench_training_tiny_run_writes_well_formed_json(tmp_path):
     for variant in bench_training.VARIANTS:
         for split in result["time_split"][variant].values():
             assert 0 < split["matmul_ms_per_update"] < split["ms_per_update"]
+    for entry in result["roofline"].values():
+        assert 0 < entry["fdq_of_ceiling_float32"] < 1  # no implementation beats its GEMM ceiling
+    assert result["settings"]["device"]  # the CPU model every figure was measured on
+
+
+def test_bench_training_on_cuda_without_a_gpu_skips_and_writes_nothing(monkeypatch, tmp_path, capsys):
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    out = tmp_path / "training_cuda.json"
+    assert bench_training.main(["--quick", "--device", "cuda", "--out", str(out)]) == 0
+    assert "skipped: --device cuda needs a CUDA GPU" in capsys.readouterr().out
+    assert not out.exists()
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
+def test_bench_training_on_cuda_runs_on_the_gpu(tmp_path):
+    out = tmp_path / "training_cuda.json"
+    assert bench_training.main(["--quick", "--no-d3rlpy", "--device", "cuda", "--algos", "td3_bc,iql",
+                                "--seconds", "0.05", "--out", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert result["settings"]["device"] == torch.cuda.get_device_name()
+    assert result["time_split"] == {} and result["gemm_peak_gflops"]["float32"] > 0
 
 
 def test_run_all_finds_every_benchmark_script(capsys):
