@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from fdq_core.data import TransitionDataset
 from fdq_core.data.hdf5 import write_hdf5
@@ -57,7 +58,7 @@ def test_study_runs_resumes_and_reports(tmp_path: Path, spec, capsys) -> None:
     assert len(report["runs"]) == 3
     assert [(r["algo"], r["pretrain_rate"], r["seeds"]) for r in report["paired"]] == [("td3_bc", 0.5, 1)]
     text = (out / "report" / "results.md").read_text()
-    assert "| sparse | td3_bc | 0.5 | 50% | 300 | 1 |" in text and "| sparse | bc | 0 | 50% | 300 | 1 |" in text
+    assert "| lift | sparse | td3_bc | 0.5 | 50% | 300 | 1 |" in text and "| lift | sparse | bc | 0 | 50% | 300 | 1 |" in text
     assert "rank" in text
     for name in ("success_vs_fraction.png", "learning_curves.png", "success_by_algorithm.png"):
         assert (out / "report" / name).stat().st_size > 1000
@@ -175,6 +176,43 @@ def test_a_report_reads_results_written_before_scores_were_named(tmp_path: Path)
         "total_steps": 20, "pretrain_steps": 0, "eval_episodes": 5, "curve": {"step": [20], "success_rate": [0.4]}}))
     rep = report(tmp_path / "root", tmp_path / "out")
     assert rep["rows"][0]["best_mean"] == 0.5 and rep["rows"][0]["final_mean"] == 0.4
-    assert "| sparse | iql | 0 | 100% | 10 | 1 | 50.0 ± 0.0 | 40.0 ± 0.0 |" in rep["table"]
+    assert "| lift | sparse | iql | 0 | 100% | 10 | 1 | 50.0 ± 0.0 | 40.0 ± 0.0 |" in rep["table"]
     saved = json.loads((tmp_path / "out" / "results.json").read_text())["runs"][0]
     assert saved["best_score"] == 0.5 and saved["curve"]["score"] == [0.4] and saved["score"] == "eval/success_rate"
+
+
+def _stored_run(root: Path, task: str, rate: float, seed: int, final: float) -> None:
+    """A finished run's result.json, as `fdq-study run` stores it (no training: the report reads only these)."""
+    cell = {"algo": "td3_bc", "pretrain_rate": rate, "fraction": 1.0, "seed": seed, "condition": "sparse"}
+    run = root / f"{task}{rate}{seed}"
+    run.mkdir(parents=True)
+    (run / "result.json").write_text(json.dumps({
+        "cell": cell, "task": task, "score": "eval/success_rate", "final": {"eval/success_rate": final},
+        "best_score": final, "transitions": 10, "total_steps": 20, "pretrain_steps": int(20 * rate),
+        "eval_episodes": 5, "curve": {"step": [20], "score": [final]}}))
+
+
+def test_two_tasks_studies_reported_together_stay_apart(tmp_path: Path) -> None:
+    """Lift's and Can's studies share condition and cell names; merged with --include (Fig. 5's two
+    panels) every row, pair and figure panel is still one task's, also from a report written before
+    rows named their task."""
+    from fdq_ros.tools.study import report
+
+    for seed, (v, p) in enumerate([(0.2, 0.6), (0.4, 0.6)]):
+        _stored_run(tmp_path / "lift", "lift", 0.0, seed, v)
+        _stored_run(tmp_path / "lift", "lift", 0.1, seed, p)
+    _stored_run(tmp_path / "can", "can", 0.0, 0, 0.0)
+    _stored_run(tmp_path / "can", "can", 0.1, 0, 0.1)
+    report(tmp_path / "lift", tmp_path / "lift_report")
+    earlier = tmp_path / "lift_report" / "results.json"
+    data = json.loads(earlier.read_text())
+    for row in [*data["rows"], *data["paired"]]:  # as an earlier version wrote it
+        del row["task"]
+    earlier.write_text(json.dumps(data))
+
+    rep = report(tmp_path / "can", tmp_path / "both", include=[earlier])
+    assert [(r["task"], r["pretrain_rate"], r["seeds"], round(r["final_mean"], 6)) for r in rep["rows"]] == [
+        ("can", 0.0, 1, 0.0), ("can", 0.1, 1, 0.1), ("lift", 0.0, 2, 0.3), ("lift", 0.1, 2, 0.6)]
+    assert [(r["task"], r["diffs"]) for r in rep["paired"]] == [("can", [0.1]), ("lift", pytest.approx([0.4, 0.2]))]
+    assert "| can | sparse | td3_bc | 0.1 | 100% | 10 | 1 |" in rep["table"]
+    assert "| lift | sparse | td3_bc | 0.1 | 100% | 10 | 2 |" in rep["table"]

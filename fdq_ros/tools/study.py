@@ -67,6 +67,22 @@ def make_evaluator(task: str, episodes: int, seed: int, first_episode: int = 0, 
     return make_sim_evaluator(task, episodes=episodes, seed=seed, first_episode=first_episode, workers=workers)
 
 
+def task_of(result: dict[str, Any]) -> str:
+    """The task a run (or a report row) was scored on; "" where an early result did not record it."""
+    return result.get("task") or ""
+
+
+def row_key(row: dict[str, Any]) -> tuple:
+    """A report row's cell: the task first, so that two tasks' studies reported together stay apart."""
+    return (task_of(row), row["condition"], row["algo"], row["pretrain_rate"], row["fraction"])
+
+
+def run_key(result: dict[str, Any]) -> tuple:
+    """The report row a run belongs to (its cell less the seed, with its task)."""
+    c = result["cell"]
+    return (task_of(result), c["condition"], c["algo"], c["pretrain_rate"], c["fraction"])
+
+
 def score_of(result: dict[str, Any]) -> str:
     return result.get("score", LEGACY_SCORE)
 
@@ -178,17 +194,16 @@ def run_cell(cell: Cell, run_dir: Path, datasets: dict[str, str], config: StudyC
 
 
 def aggregate(results: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Mean and std over seeds per (condition, algo, pretrain_rate, fraction)."""
+    """Mean and std over seeds per (task, condition, algo, pretrain_rate, fraction)."""
     groups: dict[tuple, list[dict[str, Any]]] = defaultdict(list)
     for r in results:
-        c = r["cell"]
-        groups[(c["condition"], c["algo"], c["pretrain_rate"], c["fraction"])].append(r)
+        groups[run_key(r)].append(r)
     rows = []
-    for (condition, algo, rate, fraction), rs in sorted(groups.items()):
+    for (task, condition, algo, rate, fraction), rs in sorted(groups.items()):
         best = np.array([best_score(r) for r in rs], dtype=float)
         final = np.array([final_score(r) for r in rs], dtype=float)
         rows.append({
-            "condition": condition, "algo": algo, "pretrain_rate": rate, "fraction": fraction, "score": score_of(rs[0]),
+            "task": task, "condition": condition, "algo": algo, "pretrain_rate": rate, "fraction": fraction, "score": score_of(rs[0]),
             "seeds": len(rs), "best_mean": float(best.mean()), "best_std": float(best.std()),
             "final_mean": float(final.mean()), "final_std": float(final.std()),
             "transitions": rs[0]["transitions"], "total_steps": rs[0]["total_steps"],
@@ -199,27 +214,26 @@ def aggregate(results: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
 
 def paired_differences(results: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     """Pretrained minus vanilla final success, paired by seed (the same seed draws the same dataset
-    fraction and evaluation episodes), per (condition, algo, pretraining rate, fraction)."""
-    final = {(r["cell"]["condition"], r["cell"]["algo"], r["cell"]["pretrain_rate"], r["cell"]["fraction"],
-              r["cell"]["seed"]): final_score(r) for r in results}
-    scores = {r["cell"]["condition"]: score_of(r) for r in results}
+    fraction and evaluation episodes), per (task, condition, algo, pretraining rate, fraction)."""
+    final = {(*run_key(r), r["cell"]["seed"]): final_score(r) for r in results}
+    scores = {(task_of(r), r["cell"]["condition"]): score_of(r) for r in results}
     groups: dict[tuple, list[float]] = defaultdict(list)
-    for (condition, algo, rate, fraction, seed), value in sorted(final.items()):
-        vanilla = final.get((condition, algo, 0.0, fraction, seed))
+    for (task, condition, algo, rate, fraction, seed), value in sorted(final.items()):
+        vanilla = final.get((task, condition, algo, 0.0, fraction, seed))
         if rate > 0 and vanilla is not None:
-            groups[(condition, algo, rate, fraction)].append(value - vanilla)
-    return [{"condition": c, "algo": a, "pretrain_rate": r, "fraction": f, "score": scores[c], "seeds": len(d),
-             "diff_mean": float(np.mean(d)), "diff_std": float(np.std(d)), "diffs": d,
+            groups[(task, condition, algo, rate, fraction)].append(value - vanilla)
+    return [{"task": t, "condition": c, "algo": a, "pretrain_rate": r, "fraction": f, "score": scores[(t, c)],
+             "seeds": len(d), "diff_mean": float(np.mean(d)), "diff_std": float(np.std(d)), "diffs": d,
              "pretrained_better": sum(x > 0 for x in d), "vanilla_better": sum(x < 0 for x in d)}
-            for (c, a, r, f), d in sorted(groups.items())]
+            for (t, c, a, r, f), d in sorted(groups.items())]
 
 
 def _markdown(columns: Sequence[str], rows: Sequence[dict[str, Any]], cells: Any) -> str:
-    """A table keyed like the study's cells: condition, algorithm, pretraining, fraction, then `columns`."""
-    head = ["condition", "algorithm", "pretraining", "fraction", *columns]
+    """A table keyed like the study's cells: task, condition, algorithm, pretraining, fraction, then `columns`."""
+    head = ["task", "condition", "algorithm", "pretraining", "fraction", *columns]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
-        key = [r["condition"], r["algo"], f"{r['pretrain_rate']:g}", f"{100 * r['fraction']:g}%"]
+        key = [task_of(r) or "-", r["condition"], r["algo"], f"{r['pretrain_rate']:g}", f"{100 * r['fraction']:g}%"]
         lines.append("| " + " | ".join([*key, *cells(r)]) + " |")
     return "\n".join(lines)
 
@@ -263,6 +277,10 @@ def _label(ax: Any, title: str, xlabel: str, ylabel: str) -> None:
         ax.legend(fontsize=7)
 
 
+def _panel_name(task: str, condition: str) -> str:
+    return f"{task}, {condition}" if task else condition
+
+
 def plot_report(results: Sequence[dict[str, Any]], rows: Sequence[dict[str, Any]], out: Path) -> list[Path]:
     import matplotlib
 
@@ -270,15 +288,16 @@ def plot_report(results: Sequence[dict[str, Any]], rows: Sequence[dict[str, Any]
     import matplotlib.pyplot as plt
 
     paths = []
-    conditions = sorted({r["condition"] for r in rows})
+    panels = sorted({(task_of(r), r["condition"]) for r in rows})  # a row of panels per task and condition
     algos = sorted({r["algo"] for r in rows})
-    fig, axes = plt.subplots(len(conditions), len(algos), figsize=(4 * len(algos), 3.2 * len(conditions)),
+    fig, axes = plt.subplots(len(panels), len(algos), figsize=(4 * len(algos), 3.2 * len(panels)),
                              squeeze=False)
-    for i, condition in enumerate(conditions):
+    for i, (task, condition) in enumerate(panels):
         for j, algo in enumerate(algos):
             ax = axes[i, j]
             for rate in sorted({r["pretrain_rate"] for r in rows}):
-                sel = [r for r in rows if r["condition"] == condition and r["algo"] == algo and r["pretrain_rate"] == rate]
+                sel = [r for r in rows if (task_of(r), r["condition"]) == (task, condition) and r["algo"] == algo
+                       and r["pretrain_rate"] == rate]
                 if not sel:
                     continue
                 x = [100 * r["fraction"] for r in sel]
@@ -289,17 +308,18 @@ def plot_report(results: Sequence[dict[str, Any]], rows: Sequence[dict[str, Any]
                 ax.plot(x, [shown(score_of(r), r["best_mean"]) for r in sel], marker="x", ls="--",
                         color=final.lines[0].get_color(), alpha=0.7, label=f"{name}, best")
             ax.set_xscale("log")
-            _label(ax, f"{algo} ({condition})", "dataset fraction (%)", f"{_label_of(rows)} (final ± std; best mean)")
+            _label(ax, f"{algo} ({_panel_name(task, condition)})", "dataset fraction (%)", f"{_label_of(rows)} (final ± std; best mean)")
     fig.tight_layout()
     prefix = _file_prefix(rows)
     paths.append(save_figure(fig, out / f"{prefix}_vs_fraction.png", dpi=110))
 
-    fig, axes = plt.subplots(len(conditions), len(algos), figsize=(4 * len(algos), 3.2 * len(conditions)),
+    fig, axes = plt.subplots(len(panels), len(algos), figsize=(4 * len(algos), 3.2 * len(panels)),
                              squeeze=False)
-    for i, condition in enumerate(conditions):
+    for i, (task, condition) in enumerate(panels):
         for j, algo in enumerate(algos):
             ax = axes[i, j]
-            mine = [r for r in results if r["cell"]["condition"] == condition and r["cell"]["algo"] == algo]
+            mine = [r for r in results if (task_of(r), r["cell"]["condition"]) == (task, condition)
+                    and r["cell"]["algo"] == algo]
             largest = max((r["cell"]["fraction"] for r in mine), default=1.0)  # the full dataset when it ran
             sel = [r for r in mine if r["cell"]["fraction"] == largest]
             by_rate: dict[float, list] = defaultdict(list)
@@ -317,7 +337,8 @@ def plot_report(results: Sequence[dict[str, Any]], rows: Sequence[dict[str, Any]
                                 color=line.get_color())
                 if rate > 0:
                     ax.axvspan(0, rs[0]["pretrain_steps"], color="tab:orange", alpha=0.1)
-            _label(ax, f"{algo}, {100 * largest:g}% data ({condition})", "gradient step", _label_of(rows))
+            _label(ax, f"{algo}, {100 * largest:g}% data ({_panel_name(task, condition)})", "gradient step",
+                   _label_of(rows))
     fig.tight_layout()
     paths.append(save_figure(fig, out / "learning_curves.png", dpi=110))
     paths.append(plot_by_algorithm(results, out / f"{prefix}_by_algorithm.png"))
@@ -333,7 +354,7 @@ def plot_by_algorithm(results: Sequence[dict[str, Any]], path: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    panels = sorted({(r.get("task") or "", r["cell"]["condition"]) for r in results})
+    panels = sorted({(task_of(r), r["cell"]["condition"]) for r in results})
     algos = sorted({r["cell"]["algo"] for r in results})
     rates = sorted({r["cell"]["pretrain_rate"] for r in results})
     fig, axes = plt.subplots(1, len(panels), figsize=(1.2 + 1.3 * len(algos) * len(panels), 3.4), squeeze=False)
@@ -342,7 +363,7 @@ def plot_by_algorithm(results: Sequence[dict[str, Any]], path: Path) -> Path:
         for k, rate in enumerate(rates):
             xs, final, spread, best = [], [], [], []
             for j, algo in enumerate(algos):
-                mine = [r for r in results if (r.get("task") or "", r["cell"]["condition"]) == (task, condition)
+                mine = [r for r in results if (task_of(r), r["cell"]["condition"]) == (task, condition)
                         and r["cell"]["algo"] == algo]
                 largest = max((r["cell"]["fraction"] for r in mine), default=1.0)
                 sel = [r for r in mine if r["cell"]["fraction"] == largest and r["cell"]["pretrain_rate"] == rate]
@@ -361,7 +382,7 @@ def plot_by_algorithm(results: Sequence[dict[str, Any]], path: Path) -> Path:
             ax.plot(xs, best, "o", color=bars.patches[0].get_facecolor(), markeredgecolor="black", markersize=4)
         ax.set_xticks(range(len(algos)), algos, rotation=20)
         ax.set_title(f"{task or 'task not recorded'} ({condition})")
-        mine = [r for r in results if (r.get("task") or "", r["cell"]["condition"]) == (task, condition)]
+        mine = [r for r in results if (task_of(r), r["cell"]["condition"]) == (task, condition)]
         score = score_of(mine[0])
         ax.set_ylabel(f"final {SCORES[score][1]}; dot: best")
         if score == "eval/success_rate":
@@ -385,12 +406,11 @@ def rank_rows(root: str | Path, results: Sequence[dict[str, Any]], samples: int 
     for dataset, rs in by_dataset.items():
         runs = [str(cell_dir(root, Cell(**r["cell"])) / "train") for r in rs]
         for r, rank in zip(rs, rank_table(dataset, runs, samples=samples), strict=True):
-            c = r["cell"]
-            groups[(c["condition"], c["algo"], c["pretrain_rate"], c["fraction"])].append(rank)
+            groups[run_key(r)].append(rank)
     rows = []
-    for (condition, algo, rate, fraction), ranks in sorted(groups.items()):
+    for (task, condition, algo, rate, fraction), ranks in sorted(groups.items()):
         rank, srank = (np.array([x[k] for x in ranks], dtype=float) for k in ("rank", "srank"))
-        rows.append({"condition": condition, "algo": algo, "pretrain_rate": rate, "fraction": fraction,
+        rows.append({"task": task, "condition": condition, "algo": algo, "pretrain_rate": rate, "fraction": fraction,
                      "seeds": len(ranks), "rank_mean": float(rank.mean()), "rank_std": float(rank.std()),
                      "srank_mean": float(srank.mean()), "srank_std": float(srank.std()),
                      "max_rank": ranks[0]["max_rank"]})
@@ -404,20 +424,21 @@ def markdown_rank_table(rows: Sequence[dict[str, Any]]) -> str:
                    f"{r['srank_mean']:.1f} ± {r['srank_std']:.1f}", str(r["max_rank"])])
 
 
-def _cell_key(cell: dict[str, Any]) -> tuple:
-    return (cell["condition"], cell["algo"], cell["pretrain_rate"], cell["fraction"])
-
-
 def included_runs(path: str | Path) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """The runs and rank rows of an earlier report's results.json, as results of this report: a study
     extended later (more algorithms, seeds) is reported whole without keeping the earlier runs'
-    directories. Each run takes its cell's transitions, budget and episodes from the report's rows."""
+    directories. Each run takes its cell's transitions, budget and episodes from the report's rows.
+    A report written before rows named their task (one task per report) gives its rows its runs' task."""
     try:
         data = json.loads(Path(path).read_text())
-        rows = {_cell_key(r): r for r in data["rows"]}
+        tasks = {task_of(run) for run in data["runs"]}
+        for r in [*data["rows"], *data.get("rank_rows", [])]:
+            if "task" not in r and len(tasks) == 1:
+                r["task"] = next(iter(tasks))
+        rows = {row_key(r): r for r in data["rows"]}
         results = []
         for run in data["runs"]:
-            row = rows[_cell_key(run["cell"])]
+            row = rows[run_key(run)]
             results.append({**run, "transitions": row["transitions"], "total_steps": row["total_steps"],
                             "eval_episodes": row["eval_episodes"],
                             "pretrain_steps": int(round(row["total_steps"] * run["cell"]["pretrain_rate"]))})
@@ -430,11 +451,14 @@ def included_runs(path: str | Path) -> tuple[list[dict[str, Any]], list[dict[str
 def report(root: str | Path, out: str | Path, include: Sequence[str | Path] = ()) -> dict[str, Any]:
     results = load_results(root)
     earlier_ranks: list[dict[str, Any]] = []
-    mine = {json.dumps(r["cell"], sort_keys=True) for r in results}
+    def run_id(r: dict[str, Any]) -> str:
+        return json.dumps([task_of(r), r["cell"]], sort_keys=True)
+
+    mine = {run_id(r) for r in results}
     for path in include:  # a run finished under `root` replaces the same cell of an earlier report
         runs, ranks = included_runs(path)
-        results += [r for r in runs if json.dumps(r["cell"], sort_keys=True) not in mine]
-        mine |= {json.dumps(r["cell"], sort_keys=True) for r in runs}
+        results += [r for r in runs if run_id(r) not in mine]
+        mine |= {run_id(r) for r in runs}
         earlier_ranks += ranks
     if not results:
         raise FileNotFoundError(f"no finished runs (result.json) under {root}")
@@ -442,12 +466,12 @@ def report(root: str | Path, out: str | Path, include: Sequence[str | Path] = ()
     out.mkdir(parents=True, exist_ok=True)
     rows = aggregate(results)
     ranks = rank_rows(root, results)
-    ranked = {_cell_key(r) for r in ranks}
+    ranked = {row_key(r) for r in ranks}
     for r in earlier_ranks:  # the earlier report's ranks where this one has no run directory to rank
-        if _cell_key(r) not in ranked:
+        if row_key(r) not in ranked:
             ranks.append(r)
-            ranked.add(_cell_key(r))
-    ranks.sort(key=_cell_key)
+            ranked.add(row_key(r))
+    ranks.sort(key=row_key)
     paired = paired_differences(results)
     table = markdown_table(rows)
     text = table + "\n"
