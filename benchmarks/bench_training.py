@@ -60,12 +60,15 @@ from fdq_core.allocator import keep_freed_memory
 from fdq_core.atomic import atomic_write_text
 from fdq_core.batch import TensorBatchSampler
 from fdq_core.data.dataset import Normalizer
+from fdq_core.graphs import CudaGraphReplayer
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = Path(__file__).parent / "results" / "training.json"
 WORKER = Path(__file__).parent / "d3rlpy_worker.py"
 ALGOS = ("td3_bc", "iql", "cql", "awac", "bcq")
-VARIANTS = {"fdq": {}, "fdq_bf16": {"bf16": True}}  # fdq configurations timed side by side
+# fdq configurations timed side by side; fdq_graphs (each update replayed as a CUDA graph) on a GPU only
+VARIANTS = {"fdq": {}, "fdq_bf16": {"bf16": True}, "fdq_graphs": {"cuda_graphs": True}}
+DEFAULT_VARIANTS = {"cpu": "fdq,fdq_bf16", "cuda": "fdq,fdq_graphs,fdq_bf16"}
 GOALS = {"td3_bc": 3.0, "cql": 10.0, "bcq": 10.0}  # the speed goals, fdq / d3rlpy updates/s (CPU)
 GPU_GOALS = {"td3_bc": 10.0, "iql": 10.0}  # the same on one GPU, both sides on it
 PRETRAIN_STEPS = 10  # Alg. 1 steps before switching each fdq algorithm to RL
@@ -91,23 +94,27 @@ def parse_value(text: str) -> Any:
 def fdq_steps(names: Sequence[str], sampler: TensorBatchSampler, obs_dim: int, act_dim: int, batch_size: int,
               hidden: tuple[int, ...], overrides: dict[str, Any]) -> dict[str, Callable[[], Any]]:
     """One Trainer step (batch included) of each algorithm after a short pretraining, and 'pretrain':
-    one step of Alg. 1 (on TD3+BC's critics)."""
+    one step of Alg. 1 (on TD3+BC's critics). `cuda_graphs` in `overrides`: the updates replayed as
+    CUDA graphs, as TrainConfig.cuda_graphs does (their captures happen in the callers' warm-up)."""
     keep_freed_memory()  # as the Trainer does
     steps: dict[str, Callable[[], Any]] = {}
     device = sampler.device
-    for name in names:
+    graphed = bool(overrides.get("cuda_graphs"))
+
+    def build(name: str) -> tuple[Any, Any]:
         cls = algorithm_class(name)
         known = set(cls.config_class.__dataclass_fields__)
         config = make_algo_config(name, {"hidden_sizes": hidden, **{k: v for k, v in overrides.items() if k in known}})
         algo = cls(obs_dim, act_dim, config, device=device)
+        return algo, CudaGraphReplayer(algo) if graphed else algo
+
+    for name in names:
+        algo, updates = build(name)
         for _ in range(PRETRAIN_STEPS):
-            algo.pretrain_update(sampler.sample(batch_size))
+            updates.pretrain_update(sampler.sample(batch_size))
         algo.start_training()
-        steps[name] = (lambda a: lambda: a.update(sampler.sample(batch_size)))(algo)
-    pretrainer = algorithm_class("td3_bc")(obs_dim, act_dim, make_algo_config(
-        "td3_bc", {"hidden_sizes": hidden, **{k: v for k, v in overrides.items()
-                                               if k in algorithm_class("td3_bc").config_class.__dataclass_fields__}}),
-        device=device)
+        steps[name] = (lambda u: lambda: u.update(sampler.sample(batch_size)))(updates)
+    _, pretrainer = build("td3_bc")
     steps["pretrain"] = lambda: pretrainer.pretrain_update(sampler.sample(batch_size))
     return steps
 
@@ -264,7 +271,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--size", type=int, default=100_000, help="transitions in the synthetic dataset")
     p.add_argument("--dataset", default="", help="an fdq HDF5 dataset (e.g. from fdq-convert) instead of "
                    "synthetic data; obs/act dims come from it")
-    p.add_argument("--variants", default=",".join(VARIANTS), help=f"fdq variants, of {sorted(VARIANTS)}")
+    p.add_argument("--variants", default="", help=f"fdq variants, of {sorted(VARIANTS)} (default: "
+                   f"{DEFAULT_VARIANTS['cpu']} on the CPU, {DEFAULT_VARIANTS['cuda']} on a GPU)")
     p.add_argument("--fdq-set", action="append", default=[], metavar="KEY=VALUE",
                    help="AlgoConfig override for every fdq algorithm (repeatable)")
     p.add_argument("--d3rlpy-python", default=None, help="python of the d3rlpy venv (or FDQ_D3RLPY_PYTHON)")
@@ -298,7 +306,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     else:
         dataset = synthetic_dataset(args.obs_dim, args.act_dim, args.size)
     sampler = TensorBatchSampler(dataset, Normalizer.fit(dataset.observations), seed=0, device=device)
-    variants = [v for v in args.variants.split(",") if v]
+    variants = [v for v in (args.variants or DEFAULT_VARIANTS["cuda" if on_gpu else "cpu"]).split(",") if v]
+    unknown = [v for v in variants if v not in VARIANTS]
+    if unknown or ("fdq_graphs" in variants and not on_gpu):
+        why = f"unknown {unknown}, of {sorted(VARIANTS)}" if unknown else "fdq_graphs needs --device cuda"
+        print(f"bench_training: error: --variants: {why}", file=sys.stderr)
+        return 2
     steps = {v: fdq_steps(names, sampler, args.obs_dim, args.act_dim, args.batch_size, hidden,
                           {**VARIANTS[v], **overrides}) for v in variants}
 
@@ -311,9 +324,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         elif not args.no_d3rlpy:
             print(SETUP_HINT, file=sys.stderr)
         try:
-            for variant_steps in steps.values():  # warm-up: allocator, kernels
+            for variant_steps in steps.values():  # warm-up: allocator, kernels, the graphs' captures
                 for step in variant_steps.values():
-                    for _ in range(3):
+                    for _ in range(8):
                         step()
             if worker:
                 for n in names:
@@ -439,10 +452,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                   f"{entry['rest_ms_per_update']:>8.2f} {goal:>5} {budget:>9.2f}")
     # Each goal in one line: the measured ratio (median of rounds) over the target.
     for n in names:
-        ratio = rows[n].get(f"{variants[0]}_vs_d3rlpy")
-        if n in goals and ratio:
-            print(f"goal {n}: {variants[0]} {ratio['median']:.2f}x d3rlpy on {device_name(device)}, target "
-                  f"{goals[n]:g}x: {ratio['median'] / goals[n]:.0%} of it")
+        for v in variants:
+            ratio = rows[n].get(f"{v}_vs_d3rlpy")
+            if n in goals and ratio:
+                print(f"goal {n}: {v} {ratio['median']:.2f}x d3rlpy on {device_name(device)}, target "
+                      f"{goals[n]:g}x: {ratio['median'] / goals[n]:.0%} of it")
 
     out = Path(args.out)
     atomic_write_text(out, json.dumps({

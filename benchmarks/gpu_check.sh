@@ -4,8 +4,8 @@
 #   1. the GPU's name and torch's view of it             -> OUT/gpu.json
 #   2. the tests that need a GPU (sync-free updates of every algorithm, exact resume, a CPU policy
 #      exported from a GPU run; the GPU benchmark smoke run)   -> OUT/gpu_tests.log
-#   3. bench_training on the GPU: fdq vs d3rlpy, same data and config, rounds interleaved
-#                                                        -> OUT/training_cuda.json
+#   3. bench_training on the GPU: fdq (eager, as CUDA graphs, bf16) vs d3rlpy, same data and config,
+#      rounds interleaved                                -> OUT/training_cuda.json
 #   4. bench_seed_batching on the GPU: K seeds as one batched model -> OUT/seed_batching_cuda.json
 #
 #   benchmarks/gpu_check.sh OUT_DIR
@@ -68,8 +68,17 @@ fi
 status=0
 "$python" -m pytest -q -p no:cacheprovider test/test_device.py test/test_benchmarks.py -k "gpu or cuda or device" \
     2>&1 | tee "$out/gpu_tests.log" || status=$?
-"$python" -m benchmarks.bench_training --device "$device" "${quick[@]}" "${d3rlpy[@]}" \
-    --out "$out/training_$device.json" || status=$?
+# On a GPU fdq runs eagerly, as CUDA graphs (fdq_graphs) and in bf16; should the capture fail there,
+# the eager figures are measured again without it, so that one failure does not cost them too.
+if ! "$python" -m benchmarks.bench_training --device "$device" "${quick[@]}" "${d3rlpy[@]}" \
+    --out "$out/training_$device.json"; then
+    status=1
+    if [ "$device" = cuda ]; then
+        echo "gpu_check: bench_training failed; again without captured graphs" >&2
+        "$python" -m benchmarks.bench_training --device "$device" --variants fdq,fdq_bf16 "${quick[@]}" \
+            "${d3rlpy[@]}" --out "$out/training_${device}_eager.json" || true
+    fi
+fi
 "$python" -m benchmarks.bench_seed_batching --device "$device" "${seeds[@]}" "${d3rlpy[@]}" \
     --out "$out/seed_batching_$device.json" || status=$?
 echo "gpu_check: done (exit $status); results in $out"

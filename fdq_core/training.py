@@ -31,6 +31,7 @@ from fdq_core.batch import TensorBatchSampler, as_tensor
 from fdq_core.data.dataset import DatasetError, Normalizer, TransitionDataset
 from fdq_core.errors import FdqError
 from fdq_core.export import export_policy
+from fdq_core.graphs import CudaGraphReplayer, graph_refusal
 from fdq_core.metrics import MetricsLogger, MetricSums, add_metrics, host_sums, interval_means
 from fdq_core.precision import check_bf16, check_device
 from fdq_core.progress import progress_bar
@@ -40,7 +41,7 @@ ACTOR_LR_SCHEDULES = ("constant", "cosine")
 EPISODE_FILTERS = ("", "all", "success")
 # Settings that do not change what is learned, so a resumed run may differ in them.
 RESUMABLE_DIFFERENCES = ("log_interval", "checkpoint_interval", "eval_interval", "eval_at_end", "num_threads",
-                         "progress", "keep_checkpoints", "monitor")
+                         "progress", "keep_checkpoints", "monitor", "cuda_graphs")
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
 Evaluator = Callable[[PolicyFn], dict[str, float]]
@@ -82,6 +83,9 @@ class TrainConfig:
     num_threads: int = 1  # torch intra-op threads (0: torch's default). 1: these small nets gain little from
     # more, and 2 threads collapse on shared cores (measured under load 9: 0.7 steps/s vs 159 with 1)
     device: str = "cpu"  # torch device
+    # Replay each update as one captured CUDA graph (fdq_core/graphs.py; device cuda only): on a GPU these
+    # small updates are bound by kernel launches. Same maths; needs a constant learning rate and float32.
+    cuda_graphs: bool = False
     # Actor learning rate over the RL phase: "constant", or "cosine" (decayed to 0 at the end, as the
     # IQL authors' implementation does: the exported final policy is then a settled one, not a snapshot
     # of an actor still moving with the critic).
@@ -110,6 +114,9 @@ class TrainConfig:
             raise ValueError(f"keep_checkpoints are steps >= 1, got {self.keep_checkpoints}")
         if self.actor_lr_schedule not in ACTOR_LR_SCHEDULES:
             raise ValueError(f"actor_lr_schedule must be one of {ACTOR_LR_SCHEDULES}, got {self.actor_lr_schedule!r}")
+        if self.cuda_graphs and not str(self.device).startswith("cuda"):
+            raise ValueError(f"cuda_graphs captures updates on a CUDA GPU, not on device {self.device!r}: "
+                             "use device cuda, or leave cuda_graphs off")
 
     @property
     def pretrain_steps(self) -> int:
@@ -216,6 +223,9 @@ class Trainer:
         check_device(config.device)
         if self.algo_config.bf16:
             check_bf16(config.device)  # emulated bf16 trains several times slower than float32
+        refusal = graph_refusal(self.algo_config, config.actor_lr_schedule) if config.cuda_graphs else None
+        if refusal:
+            raise ValueError(f"cuda_graphs: {refusal}")
         self.out_dir = Path(out_dir)  # created by run(): a run refused here leaves no empty folder
         self.evaluator = evaluator
         # Default: the bounds of the dataset's task spec, else [-1, 1].
@@ -257,6 +267,9 @@ class Trainer:
         self.algo: OfflineAlgorithm = algorithm_class(config.algo)(
             self.dataset.obs_dim, self.dataset.act_dim, self.algo_config, device=config.device
         )
+        # What runs the updates: the algorithm itself, or its updates replayed as CUDA graphs (made at
+        # the start of `run`, after a checkpoint has replaced the optimisers' state tensors).
+        self.updates: OfflineAlgorithm | CudaGraphReplayer = self.algo
         self.step = 0
         self.best_eval: float | None = None
         self.best_eval_step: int | None = None
@@ -426,19 +439,20 @@ class Trainer:
         if self.step >= pretrain_steps and self.algo.phase == "pretrain":
             self.algo.start_training()
         scheduled = cfg.actor_lr_schedule != "constant"
+        updates = self.updates = CudaGraphReplayer(self.algo) if cfg.cuda_graphs else self.algo
         interval_start, timed = time.perf_counter(), 0  # steps_per_s: the steps this process timed
         final: dict[str, float] = {}
         bar = progress_bar(cfg.total_steps, f"{cfg.algo}", "step", enabled=cfg.progress, initial=self.step)
         try:
             while self.step < cfg.total_steps and not self._stop.is_set():
                 if self.step < pretrain_steps:
-                    metrics = self.algo.pretrain_update(self.sampler.sample(cfg.batch_size, self.pretrain_pool))
+                    metrics = updates.pretrain_update(self.sampler.sample(cfg.batch_size, self.pretrain_pool))
                 else:
                     if self.algo.phase == "pretrain":
                         self.algo.start_training()
                     if scheduled:
                         self._schedule_actor_lr()
-                    metrics = self.algo.update(self.sampler.sample(cfg.batch_size))
+                    metrics = updates.update(self.sampler.sample(cfg.batch_size))
                 self.step += 1
                 bar.update(1)
                 add_metrics(self._log_sums, metrics)

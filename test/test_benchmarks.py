@@ -20,17 +20,26 @@ def test_bench_training_tiny_run_writes_well_formed_json(tmp_path):
     result = json.loads(out.read_text())
     assert result["benchmark"] == "training"
     assert set(result["algorithms"]) == {"td3_bc", "cql"}
+    cpu_variants = bench_training.DEFAULT_VARIANTS["cpu"].split(",")
     for row in result["algorithms"].values():
-        for variant in bench_training.VARIANTS:
+        for variant in cpu_variants:
             assert math.isfinite(row[variant]["median"]) and row[variant]["median"] > 0
-    assert set(result["pretrain_steps_per_s"]) == set(bench_training.VARIANTS)
+    assert set(result["pretrain_steps_per_s"]) == set(cpu_variants)
     assert result["settings"]["threads_used"] == 1
-    for variant in bench_training.VARIANTS:
+    for variant in cpu_variants:
         for split in result["time_split"][variant].values():
             assert 0 < split["matmul_ms_per_update"] < split["ms_per_update"]
     for entry in result["roofline"].values():
         assert 0 < entry["fdq_of_ceiling_float32"] < 1  # no implementation beats its GEMM ceiling
     assert result["settings"]["device"]  # the CPU model every figure was measured on
+
+
+def test_bench_training_refuses_captured_graphs_on_the_cpu(tmp_path, capsys):
+    out = tmp_path / "training.json"
+    assert bench_training.main(["--quick", "--no-d3rlpy", "--variants", "fdq,fdq_graphs", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "fdq_graphs needs --device cuda" in err
+    assert not out.exists()
 
 
 def test_bench_training_on_cuda_without_a_gpu_skips_and_writes_nothing(monkeypatch, tmp_path, capsys):
@@ -49,6 +58,8 @@ def test_bench_training_on_cuda_runs_on_the_gpu(tmp_path):
     result = json.loads(out.read_text())
     assert result["settings"]["device"] == torch.cuda.get_device_name()
     assert result["time_split"] == {} and result["gemm_peak_gflops"]["float32"] > 0
+    for row in result["algorithms"].values():  # eager and captured updates, side by side
+        assert row["fdq"]["median"] > 0 and row["fdq_graphs"]["median"] > 0
 
 
 def test_run_all_finds_every_benchmark_script(capsys):

@@ -124,3 +124,67 @@ def test_a_gpu_run_resumes_exactly_and_exports_a_cpu_policy(tmp_path):
     obs = dataset.observations[:8]
     on_cpu = policy(torch.as_tensor(obs)).numpy()
     np.testing.assert_allclose(on_cpu, whole.policy_fn()(obs), atol=1e-5)
+
+
+def _graph_run(name: str, graphed: bool, steps: int = 12):
+    """Pretraining, then `steps` RL updates of `name` on the GPU, eagerly or replayed as CUDA graphs."""
+    from fdq_core.graphs import CudaGraphReplayer
+
+    dataset = linear_system_dataset(2000)
+    torch.manual_seed(0)
+    sampler = TensorBatchSampler(dataset, Normalizer.fit(dataset.observations), seed=0, device="cuda")
+    algo = ALGORITHMS[name](dataset.obs_dim, dataset.act_dim, make_algo_config(name, {"hidden_sizes": [32, 32]}),
+                            device="cuda")
+    updates = CudaGraphReplayer(algo) if graphed else algo
+    for _ in range(4):
+        updates.pretrain_update(sampler.sample(64))
+    algo.start_training()
+    losses = []
+    for _ in range(steps):
+        losses.append({k: float(v) for k, v in updates.update(sampler.sample(64)).items()})
+    return algo, updates, losses
+
+
+@cuda
+@pytest.mark.parametrize("name", sorted(n for n in ALGORITHMS if ALGORITHMS[n].uses_q_network))
+def test_updates_replayed_as_cuda_graphs_are_the_eager_updates(name):
+    """The same kernels on the same inputs and random numbers: a graphed run's losses and weights are
+    an eager run's (to float32 rounding), and its replays wait for the host nowhere."""
+    eager, _, eager_losses = _graph_run(name, graphed=False)
+    algo, replayer, losses = _graph_run(name, graphed=True)
+    assert replayer.graphs  # captured, not only warmed up
+    for a, b in zip(eager_losses, losses, strict=True):
+        assert a.keys() == b.keys()
+        np.testing.assert_allclose([b[k] for k in a], [a[k] for k in a], rtol=1e-4, atol=1e-5)
+    for key, module in eager.modules().items():
+        for a, b in zip(module.parameters(), algo.modules()[key].parameters(), strict=True):
+            torch.testing.assert_close(b, a, rtol=1e-4, atol=1e-5)
+    sampler = TensorBatchSampler(linear_system_dataset(2000), Normalizer.identity(5), seed=1, device="cuda")
+    torch.cuda.synchronize()
+    torch.cuda.set_sync_debug_mode("error")
+    try:
+        for _ in range(4):
+            replayer.update(sampler.sample(64))
+    finally:
+        torch.cuda.set_sync_debug_mode("default")
+
+
+@cuda
+def test_a_graphed_gpu_run_resumes_and_exports_a_cpu_policy(tmp_path):
+    dataset = linear_system_dataset(2000)
+    eager = Trainer(_cuda_config(), dataset, tmp_path / "eager")
+    eager.run()
+    whole = Trainer(_cuda_config(cuda_graphs=True), dataset, tmp_path / "whole")
+    whole.run()
+    for a, b in zip(eager.algo.actor.parameters(), whole.algo.actor.parameters(), strict=True):
+        torch.testing.assert_close(b, a, rtol=1e-3, atol=1e-4)
+    stopped = Trainer(_cuda_config(cuda_graphs=True), dataset, tmp_path / "cut")
+    stopped.on_progress = lambda row: stopped.request_stop() if row["step"] >= 200 else None
+    assert not stopped.run().finished
+    resumed = Trainer(_cuda_config(cuda_graphs=True), dataset, tmp_path / "cut")
+    assert resumed.run().finished
+    for a, b in zip(whole.algo.actor.parameters(), resumed.algo.actor.parameters(), strict=True):
+        torch.testing.assert_close(b, a, rtol=1e-3, atol=1e-4)
+    policy, _ = load_policy(tmp_path / "whole" / "policy.pt2")
+    obs = dataset.observations[:8]
+    np.testing.assert_allclose(policy(torch.as_tensor(obs)).numpy(), whole.policy_fn()(obs), atol=1e-5)

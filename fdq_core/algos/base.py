@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
-from collections.abc import Iterable
+from collections.abc import Hashable, Iterable
 from dataclasses import dataclass
 from typing import Any, ClassVar, TypeVar, final
 
@@ -128,11 +128,22 @@ class OfflineAlgorithm:
         so AlgoConfig.bf16 covers every algorithm without any of them having to remember it (one
         context, not one per phase: autocast's cache of bf16 weight copies lives as long as it does,
         and the numbers depend on that). Override the hooks, not this."""
+        metrics = self.update_body(batch)
+        self.num_updates += 1
+        return metrics
+
+    @final
+    def update_body(self, batch: Batch) -> Metrics:
+        """An update's tensor work without its counter: what a CUDA graph captures (fdq_core/graphs.py)."""
         with self.precision():
             metrics = self.update_step(batch)
             self.update_targets()
-        self.num_updates += 1
         return metrics
+
+    def update_variant(self) -> Hashable:
+        """What of the coming update's Python control flow changes from one update to the next (TD3's
+        delayed actor step); a captured update is one CUDA graph per variant. Nothing, by default."""
+        return None
 
     def precision(self) -> contextlib.AbstractContextManager[Any]:
         """bf16 autocast when AlgoConfig.bf16 is on, else nothing."""

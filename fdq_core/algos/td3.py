@@ -38,6 +38,9 @@ class TD3(OfflineAlgorithm):
         """Whether this update also steps the actor and the targets: every `policy_freq`-th (delayed)."""
         return self.num_updates % self.config.policy_freq == 0
 
+    def update_variant(self) -> bool:
+        return self.policy_update_due()
+
     def update_step(self, batch: Batch) -> Metrics:
         metrics = self.update_critic(batch)
         if self.policy_update_due():
