@@ -1,4 +1,5 @@
-"""Small synthetic data for fast tests, and a way to hold a tool mid-run (a FIFO it blocks on)."""
+"""Small synthetic data for fast tests, a way to hold a tool mid-run (a FIFO it blocks on), and the
+marker of the tests that need a CUDA GPU."""
 
 from __future__ import annotations
 
@@ -8,8 +9,13 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
+import torch
 
 from fdq_core.data import TransitionDataset
+
+# The tests that need a CUDA GPU (benchmarks/gpu_check.sh runs them where there is one).
+cuda = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
 
 
 def linear_system_dataset(n: int = 2000, obs_dim: int = 5, act_dim: int = 2, seed: int = 0) -> TransitionDataset:

@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from benchmarks import bench_training, run_all
+from helpers import cuda
 
 
 def test_bench_training_tiny_run_writes_well_formed_json(tmp_path):
@@ -50,7 +51,7 @@ def test_bench_training_on_cuda_without_a_gpu_skips_and_writes_nothing(monkeypat
     assert not out.exists()
 
 
-@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
+@cuda
 def test_bench_training_on_cuda_runs_on_the_gpu(tmp_path):
     out = tmp_path / "training_cuda.json"
     assert bench_training.main(["--quick", "--no-d3rlpy", "--device", "cuda", "--algos", "td3_bc,iql",

@@ -17,9 +17,7 @@ from fdq_core.data.dataset import Normalizer
 from fdq_core.export import load_policy
 from fdq_core.metrics import read_metrics
 from fdq_core.training import TrainConfig, Trainer
-from helpers import linear_system_dataset
-
-cuda = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
+from helpers import cuda, linear_system_dataset
 
 
 @pytest.mark.parametrize("device,message", [("gpu", "is not a torch device"), ("xla", "trains on cpu, cuda or mps")])
