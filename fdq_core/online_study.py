@@ -114,8 +114,13 @@ def aggregate(results: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         vanilla = {r["cell"]["seed"]: r["final_return"] for r in groups.get((task, algo, "vanilla"), [])}
         diffs = [r["final_return"] - vanilla[r["cell"]["seed"]] for r in rs
                  if variant != "vanilla" and r["cell"]["seed"] in vanilla]
+        # D4RL's normalised final score, where the task has reference returns (None for every run otherwise)
+        normalized = [r.get("final_normalized") for r in rs]
+        known = all(x is not None for x in normalized)
         rows.append({"task": task, "algo": algo, "variant": variant, "seeds": len(rs),
                      "final_mean": float(final.mean()), "final_std": float(final.std()),
+                     "final_normalized_mean": float(np.mean(normalized)) if known else None,
+                     "final_normalized_std": float(np.std(normalized)) if known else None,
                      "best_mean": float(best.mean()), "best_std": float(best.std()),
                      "diffs": diffs, "better": sum(d > 0 for d in diffs), "worse": sum(d < 0 for d in diffs),
                      "total_steps": rs[0]["total_steps"], "eval_episodes": rs[0]["eval_episodes"],
@@ -124,16 +129,18 @@ def aggregate(results: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 def markdown_table(rows: Sequence[dict[str, Any]]) -> str:
-    head = ["task", "algorithm", "variant", "steps", "seeds", "final return", "best return", "- vanilla per seed",
-            "better / worse"]
+    head = ["task", "algorithm", "variant", "steps", "seeds", "final return", "final normalised", "best return",
+            "- vanilla per seed", "better / worse"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         pretrained = r["variant"] != "vanilla"
         paired = ", ".join(f"{d:+.0f}" for d in r["diffs"]) if pretrained else ""
         counts = f"{r['better']} / {r['worse']}" if pretrained else ""
+        normalized = "-" if r.get("final_normalized_mean") is None else \
+            f"{r['final_normalized_mean']:.1f} ± {r['final_normalized_std']:.1f}"
         lines.append(f"| {r['task']} | {r['algo']} | {r['variant']} | {r['total_steps']} | {r['seeds']} | "
-                     f"{r['final_mean']:.0f} ± {r['final_std']:.0f} | {r['best_mean']:.0f} ± {r['best_std']:.0f} | "
-                     f"{paired} | {counts} |")
+                     f"{r['final_mean']:.0f} ± {r['final_std']:.0f} | {normalized} | "
+                     f"{r['best_mean']:.0f} ± {r['best_std']:.0f} | {paired} | {counts} |")
     return "\n".join(lines)
 
 

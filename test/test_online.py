@@ -322,3 +322,20 @@ def test_the_online_study_runs_every_variant_resumes_and_reports(tmp_path, capsy
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and message in err, err
         assert not (tmp_path / "bad").exists()
+
+
+def test_the_online_report_shows_the_normalised_score_where_the_task_has_references():
+    from fdq_core.online_study import aggregate, markdown_table
+
+    def run(task: str, variant: str, seed: int, final: float, normalized: float | None) -> dict:
+        return {"cell": {"condition": task, "algo": "sac", "variant": variant, "seed": seed}, "final_return": final,
+                "best_return": final, "final_normalized": normalized, "total_steps": 100, "eval_episodes": 1,
+                "wall_s": 1.0}
+
+    rows = aggregate([run("hopper", "vanilla", 0, 100.0, 3.0), run("hopper", "vanilla", 1, 300.0, 9.0),
+                      run("pendulum", "vanilla", 0, -900.0, None)])
+    assert [(r["task"], r["final_normalized_mean"], r["final_normalized_std"]) for r in rows] == [
+        ("hopper", 6.0, 3.0), ("pendulum", None, None)]
+    table = markdown_table(rows)
+    assert "| hopper | sac | vanilla | 100 | 2 | 200 ± 100 | 6.0 ± 3.0 |" in table
+    assert "| pendulum | sac | vanilla | 100 | 1 | -900 ± 0 | - |" in table
