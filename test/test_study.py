@@ -216,3 +216,4 @@ def test_two_tasks_studies_reported_together_stay_apart(tmp_path: Path) -> None:
     assert [(r["task"], r["diffs"]) for r in rep["paired"]] == [("can", [0.1]), ("lift", pytest.approx([0.4, 0.2]))]
     assert "| can | sparse | td3_bc | 0.1 | 100% | 10 | 1 |" in rep["table"]
     assert "| lift | sparse | td3_bc | 0.1 | 100% | 10 | 2 |" in rep["table"]
+    assert (tmp_path / "both" / "success_by_algorithm.png").stat().st_size > 1000  # Fig. 5: a panel per task

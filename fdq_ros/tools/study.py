@@ -346,25 +346,30 @@ def plot_report(results: Sequence[dict[str, Any]], rows: Sequence[dict[str, Any]
 
 
 def plot_by_algorithm(results: Sequence[dict[str, Any]], path: Path) -> Path:
-    """The paper's Fig. 5 shape: per task and reward condition one panel, per algorithm a bar for
-    vanilla and one per pretraining rate (final success on the largest dataset fraction that ran,
-    mean over seeds, error bar one std), the best-of-training mean as a dot over each bar."""
+    """The paper's Fig. 5 shape: per task one panel, per algorithm a bar for vanilla and one per
+    pretraining rate (final success on the largest dataset fraction that ran, mean over seeds, error
+    bar one std), the best-of-training mean as a dot over each bar. Where a task's runs are on
+    several datasets (reward conditions), each algorithm's bars name theirs."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    panels = sorted({(task_of(r), r["cell"]["condition"]) for r in results})
-    algos = sorted({r["cell"]["algo"] for r in results})
+    tasks = sorted({task_of(r) for r in results})
+    groups = {t: sorted({(r["cell"]["algo"], r["cell"]["condition"]) for r in results if task_of(r) == t})
+              for t in tasks}
     rates = sorted({r["cell"]["pretrain_rate"] for r in results})
-    fig, axes = plt.subplots(1, len(panels), figsize=(1.2 + 1.3 * len(algos) * len(panels), 3.4), squeeze=False)
+    fig, axes = plt.subplots(1, len(tasks), figsize=(1.2 + 1.3 * sum(len(g) for g in groups.values()), 3.6),
+                             squeeze=False, gridspec_kw={"width_ratios": [max(1, len(groups[t])) for t in tasks]})
     width = 0.8 / len(rates)
-    for ax, (task, condition) in zip(axes[0], panels, strict=True):
+    colors = {rate: f"C{k}" for k, rate in enumerate(rates)}  # one colour per rate in every panel
+    for ax, task in zip(axes[0], tasks, strict=True):
+        conditions = {c for _, c in groups[task]}
         for k, rate in enumerate(rates):
             xs, final, spread, best = [], [], [], []
-            for j, algo in enumerate(algos):
-                mine = [r for r in results if (task_of(r), r["cell"]["condition"]) == (task, condition)
-                        and r["cell"]["algo"] == algo]
+            for j, (algo, condition) in enumerate(groups[task]):
+                mine = [r for r in results if (task_of(r), r["cell"]["condition"], r["cell"]["algo"])
+                        == (task, condition, algo)]
                 largest = max((r["cell"]["fraction"] for r in mine), default=1.0)
                 sel = [r for r in mine if r["cell"]["fraction"] == largest and r["cell"]["pretrain_rate"] == rate]
                 if not sel:
@@ -378,11 +383,13 @@ def plot_by_algorithm(results: Sequence[dict[str, Any]], path: Path) -> Path:
             if not xs:
                 continue
             label = "w/o pretraining" if rate == 0 else f"w/ pretraining ({rate:g})"
-            bars = ax.bar(xs, final, width, yerr=spread, capsize=3, label=label)
-            ax.plot(xs, best, "o", color=bars.patches[0].get_facecolor(), markeredgecolor="black", markersize=4)
-        ax.set_xticks(range(len(algos)), algos, rotation=20)
-        ax.set_title(f"{task or 'task not recorded'} ({condition})")
-        mine = [r for r in results if (task_of(r), r["cell"]["condition"]) == (task, condition)]
+            ax.bar(xs, final, width, yerr=spread, capsize=3, label=label, color=colors[rate])
+            ax.plot(xs, best, "o", color=colors[rate], markeredgecolor="black", markersize=4)
+        names = [algo if len(conditions) == 1 else f"{algo}\n({condition})" for algo, condition in groups[task]]
+        ax.set_xticks(range(len(names)), names, rotation=20, fontsize=8)
+        ax.set_title(task or "task not recorded" if len(conditions) > 1 else f"{task or 'task not recorded'} "
+                     f"({next(iter(conditions))})")
+        mine = [r for r in results if task_of(r) == task]
         score = score_of(mine[0])
         ax.set_ylabel(f"final {SCORES[score][1]}; dot: best")
         if score == "eval/success_rate":
