@@ -115,12 +115,12 @@ def aggregate(results: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         diffs = [r["final_return"] - vanilla[r["cell"]["seed"]] for r in rs
                  if variant != "vanilla" and r["cell"]["seed"] in vanilla]
         # D4RL's normalised final score, where the task has reference returns (None for every run otherwise)
-        normalized = [r.get("final_normalized") for r in rs]
-        known = all(x is not None for x in normalized)
+        known = all(r.get("final_normalized") is not None for r in rs)
+        normalized = np.array([r["final_normalized"] for r in rs], float) if known else np.array([])
         rows.append({"task": task, "algo": algo, "variant": variant, "seeds": len(rs),
                      "final_mean": float(final.mean()), "final_std": float(final.std()),
-                     "final_normalized_mean": float(np.mean(normalized)) if known else None,
-                     "final_normalized_std": float(np.std(normalized)) if known else None,
+                     "final_normalized_mean": float(normalized.mean()) if known else None,
+                     "final_normalized_std": float(normalized.std()) if known else None,
                      "best_mean": float(best.mean()), "best_std": float(best.std()),
                      "diffs": diffs, "better": sum(d > 0 for d in diffs), "worse": sum(d < 0 for d in diffs),
                      "total_steps": rs[0]["total_steps"], "eval_episodes": rs[0]["eval_episodes"],
