@@ -81,6 +81,17 @@ def _cuda_config(**kw) -> TrainConfig:
                           "monitor": False, "algo_params": {"hidden_sizes": [32, 32]}, **kw})
 
 
+def _updates_without_host_sync(updates, sampler: TensorBatchSampler, n: int = 4) -> None:
+    """`n` RL updates under torch's sync debug mode, which raises at any host synchronisation."""
+    torch.cuda.synchronize()
+    torch.cuda.set_sync_debug_mode("error")
+    try:
+        for _ in range(n):
+            updates.update(sampler.sample(64))
+    finally:
+        torch.cuda.set_sync_debug_mode("default")
+
+
 @cuda
 @pytest.mark.parametrize("name", sorted(ALGORITHMS))
 def test_an_update_on_the_gpu_waits_for_the_host_nowhere(name):
@@ -95,13 +106,7 @@ def test_an_update_on_the_gpu_waits_for_the_host_nowhere(name):
     algo.start_training()
     for _ in range(3):
         algo.update(sampler.sample(64))
-    torch.cuda.synchronize()
-    torch.cuda.set_sync_debug_mode("error")
-    try:
-        for _ in range(4):
-            algo.update(sampler.sample(64))
-    finally:
-        torch.cuda.set_sync_debug_mode("default")
+    _updates_without_host_sync(algo, sampler)
 
 
 @cuda
@@ -158,13 +163,7 @@ def test_updates_replayed_as_cuda_graphs_are_the_eager_updates(name):
         for a, b in zip(module.parameters(), algo.modules()[key].parameters(), strict=True):
             torch.testing.assert_close(b, a, rtol=1e-4, atol=1e-5)
     sampler = TensorBatchSampler(linear_system_dataset(2000), Normalizer.identity(5), seed=1, device="cuda")
-    torch.cuda.synchronize()
-    torch.cuda.set_sync_debug_mode("error")
-    try:
-        for _ in range(4):
-            replayer.update(sampler.sample(64))
-    finally:
-        torch.cuda.set_sync_debug_mode("default")
+    _updates_without_host_sync(replayer, sampler)
 
 
 @cuda
