@@ -267,9 +267,6 @@ class Trainer:
         self.algo: OfflineAlgorithm = algorithm_class(config.algo)(
             self.dataset.obs_dim, self.dataset.act_dim, self.algo_config, device=config.device
         )
-        # What runs the updates: the algorithm itself, or its updates replayed as CUDA graphs (made at
-        # the start of `run`, after a checkpoint has replaced the optimisers' state tensors).
-        self.updates: OfflineAlgorithm | CudaGraphReplayer = self.algo
         self.step = 0
         self.best_eval: float | None = None
         self.best_eval_step: int | None = None
@@ -439,7 +436,9 @@ class Trainer:
         if self.step >= pretrain_steps and self.algo.phase == "pretrain":
             self.algo.start_training()
         scheduled = cfg.actor_lr_schedule != "constant"
-        updates = self.updates = CudaGraphReplayer(self.algo) if cfg.cuda_graphs else self.algo
+        # What runs the updates: the algorithm itself, or its updates replayed as CUDA graphs (made here,
+        # after a checkpoint has replaced the optimisers' state tensors).
+        updates: OfflineAlgorithm | CudaGraphReplayer = CudaGraphReplayer(self.algo) if cfg.cuda_graphs else self.algo
         interval_start, timed = time.perf_counter(), 0  # steps_per_s: the steps this process timed
         final: dict[str, float] = {}
         bar = progress_bar(cfg.total_steps, f"{cfg.algo}", "step", enabled=cfg.progress, initial=self.step)
