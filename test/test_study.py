@@ -217,3 +217,26 @@ def test_two_tasks_studies_reported_together_stay_apart(tmp_path: Path) -> None:
     assert "| can | sparse | td3_bc | 0.1 | 100% | 10 | 1 |" in rep["table"]
     assert "| lift | sparse | td3_bc | 0.1 | 100% | 10 | 2 |" in rep["table"]
     assert (tmp_path / "both" / "success_by_algorithm.png").stat().st_size > 1000  # Fig. 5: a panel per task
+
+
+def test_a_cell_run_at_three_rates_gets_the_rate_figure(tmp_path: Path) -> None:
+    """The paper's Fig. 4 question (one cell, several pretraining rates): its figure is written when a
+    cell ran at three or more rates, and not for the vanilla-vs-pretrained pairs of Fig. 5."""
+    from fdq_ros.tools.study import rate_groups, report
+
+    for seed in (0, 1):
+        for rate, final in ((0.0, 0.2), (0.03, 0.4), (0.1, 0.6)):
+            _stored_run(tmp_path / "rates", "lift", rate, seed, final)
+    _stored_run(tmp_path / "pair", "lift", 0.0, 0, 0.2)
+    _stored_run(tmp_path / "pair", "lift", 0.1, 0, 0.6)
+    rep = report(tmp_path / "rates", tmp_path / "rates_report")
+    assert str(tmp_path / "rates_report" / "success_vs_rate.png") in rep["plots"]
+    assert (tmp_path / "rates_report" / "success_vs_rate.png").stat().st_size > 1000
+    assert [(r["pretrain_rate"], r["diffs"]) for r in rep["paired"]] == [
+        (0.03, pytest.approx([0.2, 0.2])), (0.1, pytest.approx([0.4, 0.4]))]
+    assert report(tmp_path / "pair", tmp_path / "pair_report")["plots"] == [
+        str(tmp_path / "pair_report" / n) for n in ("success_vs_fraction.png", "learning_curves.png",
+                                                      "success_by_algorithm.png")]
+    assert not (tmp_path / "pair_report" / "success_vs_rate.png").exists()
+    results = [json.loads(p.read_text()) for p in sorted((tmp_path / "rates").glob("*/result.json"))]
+    assert [(k, len(rs)) for k, rs in rate_groups(results).items()] == [(("lift", "sparse", "td3_bc", 1.0), 6)]

@@ -342,7 +342,58 @@ def plot_report(results: Sequence[dict[str, Any]], rows: Sequence[dict[str, Any]
     fig.tight_layout()
     paths.append(save_figure(fig, out / "learning_curves.png", dpi=110))
     paths.append(plot_by_algorithm(results, out / f"{prefix}_by_algorithm.png"))
+    rate_figure = plot_by_rate(results, out / f"{prefix}_vs_rate.png")
+    if rate_figure is not None:
+        paths.append(rate_figure)
     return paths
+
+
+def rate_groups(results: Sequence[dict[str, Any]]) -> dict[tuple, list[dict[str, Any]]]:
+    """The runs of each (task, condition, algorithm, fraction) that ran at three or more pretraining
+    rates (vanilla counted as rate 0): the cells that ask the paper's Fig. 4 question."""
+    groups: dict[tuple, list[dict[str, Any]]] = defaultdict(list)
+    for r in results:
+        c = r["cell"]
+        groups[(task_of(r), c["condition"], c["algo"], c["fraction"])].append(r)
+    return {k: rs for k, rs in sorted(groups.items()) if len({r["cell"]["pretrain_rate"] for r in rs}) >= 3}
+
+
+def plot_by_rate(results: Sequence[dict[str, Any]], path: Path) -> Path | None:
+    """The paper's Fig. 4 shape: final success against the share of the budget spent pretraining, one
+    line per cell of `rate_groups` (mean over seeds, error bar one std, each seed a dot, the best of
+    training dashed). None where no cell ran at three rates: two rates are Fig. 5's bars."""
+    groups = rate_groups(results)
+    if not groups:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rates = sorted({r["cell"]["pretrain_rate"] for rs in groups.values() for r in rs})
+    fig, ax = plt.subplots(figsize=(4.8, 3.6))
+    for k, ((task, condition, algo, fraction), rs) in enumerate(groups.items()):
+        color, score = f"C{k}", score_of(rs[0])
+        xs, final, spread, best = [], [], [], []
+        for i, rate in enumerate(rates):
+            sel = [r for r in rs if r["cell"]["pretrain_rate"] == rate]
+            if not sel:
+                continue
+            f = np.array([shown(score, final_score(r)) for r in sel], dtype=float)
+            ax.plot([i] * len(f), f, ".", color=color, alpha=0.5)
+            xs.append(i)
+            final.append(f.mean())
+            spread.append(f.std())
+            best.append(np.mean([shown(score, best_score(r)) for r in sel]))
+        seeds = len({r["cell"]["seed"] for r in rs})
+        ax.errorbar(xs, final, yerr=spread, marker="o", capsize=3, color=color,
+                    label=f"{algo}, {100 * fraction:g}% data ({_panel_name(task, condition)}), {seeds} seeds, final")
+        ax.plot(xs, best, marker="x", ls="--", color=color, alpha=0.7, label="best of training")
+    ax.set_xticks(range(len(rates)), [f"{100 * r:g}%" for r in rates])
+    _label(ax, "pretraining rate", "share of the budget on forward dynamics (0%: vanilla)",
+           f"{_label_of([r for rs in groups.values() for r in rs])} (final ± std)")
+    fig.tight_layout()
+    return save_figure(fig, path, dpi=110)
 
 
 def plot_by_algorithm(results: Sequence[dict[str, Any]], path: Path) -> Path:
