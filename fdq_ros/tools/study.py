@@ -388,7 +388,7 @@ def plot_by_rate(results: Sequence[dict[str, Any]], path: Path) -> Path | None:
         seeds = len({r["cell"]["seed"] for r in rs})
         ax.errorbar(xs, final, yerr=spread, marker="o", capsize=3, color=color,
                     label=f"{algo}, {100 * fraction:g}% data ({_panel_name(task, condition)}), {seeds} seeds, final")
-        ax.plot(xs, best, marker="x", ls="--", color=color, alpha=0.7, label="best of training")
+        ax.plot(xs, best, marker="x", ls="--", color=color, alpha=0.7, label=f"{algo}, best of training")
     ax.set_xticks(range(len(rates)), [f"{100 * r:g}%" for r in rates])
     _label(ax, "pretraining rate", "share of the budget on forward dynamics (0%: vanilla)",
            f"{_label_of([r for rs in groups.values() for r in rs])} (final ± std)")
