@@ -342,7 +342,7 @@ def plot_report(results: Sequence[dict[str, Any]], rows: Sequence[dict[str, Any]
     fig.tight_layout()
     paths.append(save_figure(fig, out / "learning_curves.png", dpi=110))
     paths.append(plot_by_algorithm(results, out / f"{prefix}_by_algorithm.png"))
-    rate_figure = plot_by_rate(results, out / f"{prefix}_vs_rate.png")
+    rate_figure = plot_by_rate(results, rows, out / f"{prefix}_vs_rate.png")
     if rate_figure is not None:
         paths.append(rate_figure)
     return paths
@@ -358,11 +358,12 @@ def rate_groups(results: Sequence[dict[str, Any]]) -> dict[tuple, list[dict[str,
     return {k: rs for k, rs in sorted(groups.items()) if len({r["cell"]["pretrain_rate"] for r in rs}) >= 3}
 
 
-def plot_by_rate(results: Sequence[dict[str, Any]], path: Path) -> Path | None:
+def plot_by_rate(results: Sequence[dict[str, Any]], rows: Sequence[dict[str, Any]], path: Path) -> Path | None:
     """The paper's Fig. 4 shape: final success against the share of the budget spent pretraining, one
-    line per cell of `rate_groups` (mean over seeds, error bar one std, each seed a dot, the best of
-    training dashed). None where no cell ran at three rates: two rates are Fig. 5's bars."""
+    line per cell of `rate_groups` (its `aggregate` rows: mean over seeds, error bar one std, the best of
+    training dashed; each seed a dot). None where no cell ran at three rates: two rates are Fig. 5's bars."""
     groups = rate_groups(results)
+    by_key = {row_key(r): r for r in rows}
     if not groups:
         return None
     import matplotlib
@@ -374,17 +375,18 @@ def plot_by_rate(results: Sequence[dict[str, Any]], path: Path) -> Path | None:
     fig, ax = plt.subplots(figsize=(4.8, 3.6))
     for k, ((task, condition, algo, fraction), rs) in enumerate(groups.items()):
         color, score = f"C{k}", score_of(rs[0])
-        xs, final, spread, best = [], [], [], []
+        xs, cell_rows = [], []
         for i, rate in enumerate(rates):
-            sel = [r for r in rs if r["cell"]["pretrain_rate"] == rate]
-            if not sel:
+            row = by_key.get((task, condition, algo, rate, fraction))
+            if row is None:
                 continue
-            f = np.array([shown(score, final_score(r)) for r in sel], dtype=float)
-            ax.plot([i] * len(f), f, ".", color=color, alpha=0.5)
+            seeds_final = [shown(score, final_score(r)) for r in rs if r["cell"]["pretrain_rate"] == rate]
+            ax.plot([i] * len(seeds_final), seeds_final, ".", color=color, alpha=0.5)
             xs.append(i)
-            final.append(f.mean())
-            spread.append(f.std())
-            best.append(np.mean([shown(score, best_score(r)) for r in sel]))
+            cell_rows.append(row)
+        final = [shown(score, r["final_mean"]) for r in cell_rows]
+        spread = [shown(score, r["final_std"]) for r in cell_rows]
+        best = [shown(score, r["best_mean"]) for r in cell_rows]
         seeds = len({r["cell"]["seed"] for r in rs})
         ax.errorbar(xs, final, yerr=spread, marker="o", capsize=3, color=color,
                     label=f"{algo}, {100 * fraction:g}% data ({_panel_name(task, condition)}), {seeds} seeds, final")
