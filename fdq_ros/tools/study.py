@@ -341,7 +341,7 @@ def plot_report(results: Sequence[dict[str, Any]], rows: Sequence[dict[str, Any]
                    _label_of(rows))
     fig.tight_layout()
     paths.append(save_figure(fig, out / "learning_curves.png", dpi=110))
-    paths.append(plot_by_algorithm(results, out / f"{prefix}_by_algorithm.png"))
+    paths.append(plot_by_algorithm(rows, out / f"{prefix}_by_algorithm.png"))
     rate_figure = plot_by_rate(results, rows, out / f"{prefix}_vs_rate.png")
     if rate_figure is not None:
         paths.append(rate_figure)
@@ -398,20 +398,19 @@ def plot_by_rate(results: Sequence[dict[str, Any]], rows: Sequence[dict[str, Any
     return save_figure(fig, path, dpi=110)
 
 
-def plot_by_algorithm(results: Sequence[dict[str, Any]], path: Path) -> Path:
+def plot_by_algorithm(rows: Sequence[dict[str, Any]], path: Path) -> Path:
     """The paper's Fig. 5 shape: per task one panel, per algorithm a bar for vanilla and one per
-    pretraining rate (final success on the largest dataset fraction that ran, mean over seeds, error
-    bar one std), the best-of-training mean as a dot over each bar. Where a task's runs are on
-    several datasets (reward conditions), each algorithm's bars name theirs."""
+    pretraining rate (final success on the largest dataset fraction that ran, from `aggregate`'s rows:
+    mean over seeds, error bar one std), the best-of-training mean as a dot over each bar. Where a
+    task's runs are on several datasets (reward conditions), each algorithm's bars name theirs."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    tasks = sorted({task_of(r) for r in results})
-    groups = {t: sorted({(r["cell"]["algo"], r["cell"]["condition"]) for r in results if task_of(r) == t})
-              for t in tasks}
-    rates = sorted({r["cell"]["pretrain_rate"] for r in results})
+    tasks = sorted({task_of(r) for r in rows})
+    groups = {t: sorted({(r["algo"], r["condition"]) for r in rows if task_of(r) == t}) for t in tasks}
+    rates = sorted({r["pretrain_rate"] for r in rows})
     fig, axes = plt.subplots(1, len(tasks), figsize=(1.2 + 1.3 * sum(len(g) for g in groups.values()), 3.6),
                              squeeze=False, gridspec_kw={"width_ratios": [max(1, len(groups[t])) for t in tasks]})
     width = 0.8 / len(rates)
@@ -421,18 +420,16 @@ def plot_by_algorithm(results: Sequence[dict[str, Any]], path: Path) -> Path:
         for k, rate in enumerate(rates):
             xs, final, spread, best = [], [], [], []
             for j, (algo, condition) in enumerate(groups[task]):
-                mine = [r for r in results if (task_of(r), r["cell"]["condition"], r["cell"]["algo"])
-                        == (task, condition, algo)]
-                largest = max((r["cell"]["fraction"] for r in mine), default=1.0)
-                sel = [r for r in mine if r["cell"]["fraction"] == largest and r["cell"]["pretrain_rate"] == rate]
-                if not sel:
+                mine = [r for r in rows if (task_of(r), r["condition"], r["algo"]) == (task, condition, algo)]
+                largest = max((r["fraction"] for r in mine), default=1.0)
+                row = next((r for r in mine if r["fraction"] == largest and r["pretrain_rate"] == rate), None)
+                if row is None:
                     continue
-                f = np.array([final_score(r) for r in sel], dtype=float)
-                b = np.array([best_score(r) for r in sel], dtype=float)
+                score = score_of(row)
                 xs.append(j + (k - (len(rates) - 1) / 2) * width)
-                final.append(shown(score_of(sel[0]), f.mean()))
-                spread.append(shown(score_of(sel[0]), f.std()))
-                best.append(shown(score_of(sel[0]), b.mean()))
+                final.append(shown(score, row["final_mean"]))
+                spread.append(shown(score, row["final_std"]))
+                best.append(shown(score, row["best_mean"]))
             if not xs:
                 continue
             label = "w/o pretraining" if rate == 0 else f"w/ pretraining ({rate:g})"
@@ -442,8 +439,7 @@ def plot_by_algorithm(results: Sequence[dict[str, Any]], path: Path) -> Path:
         ax.set_xticks(range(len(names)), names, rotation=20, fontsize=8)
         ax.set_title(task or "task not recorded" if len(conditions) > 1 else f"{task or 'task not recorded'} "
                      f"({next(iter(conditions))})")
-        mine = [r for r in results if task_of(r) == task]
-        score = score_of(mine[0])
+        score = score_of(next(r for r in rows if task_of(r) == task))
         ax.set_ylabel(f"final {SCORES[score][1]}; dot: best")
         if score == "eval/success_rate":
             ax.set_ylim(0, 100)
