@@ -156,13 +156,13 @@ def run_cell(cell: Cell, run_dir: Path, datasets: dict[str, str], config: StudyC
             return {**out, **full(policy_fn)} if trainer.step >= steps else out
 
         metric = score.replace("eval/", "screen/", 1)
-    config = TrainConfig(
+    train_config = TrainConfig(
         algo=cell.algo, total_steps=steps, pretrain_rate=cell.pretrain_rate, seed=cell.seed,
         dataset_fraction=cell.fraction, eval_interval=eval_interval, eval_metric=metric,
         log_interval=min(1000, eval_interval or 1000), checkpoint_interval=config.checkpoint_interval,
         progress=False, num_threads=1,
     )
-    trainer = Trainer(config, dataset, run_dir / "train", evaluator=evaluator)
+    trainer = Trainer(train_config, dataset, run_dir / "train", evaluator=evaluator)
     result = trainer.run()
     series = read_metrics(run_dir / "train" / "metrics.csv")
     steps_s, success = series.get(metric, (np.array([]), np.array([])))
@@ -183,7 +183,7 @@ def run_cell(cell: Cell, run_dir: Path, datasets: dict[str, str], config: StudyC
         "dataset": str(Path(datasets[cell.condition]).resolve()),
         "wall_s": time.perf_counter() - started,  # this call only (a resumed run counts its last part)
         "transitions": len(trainer.dataset),
-        "pretrain_steps": config.pretrain_steps,
+        "pretrain_steps": train_config.pretrain_steps,
         "total_steps": steps,
         "eval_episodes": eval_episodes,
         "final": final,
@@ -461,8 +461,8 @@ def rank_rows(root: str | Path, results: Sequence[dict[str, Any]], samples: int 
     groups: dict[tuple, list[dict[str, Any]]] = defaultdict(list)
     for dataset, rs in by_dataset.items():
         runs = [str(cell_dir(root, Cell(**r["cell"])) / "train") for r in rs]
-        for r, rank in zip(rs, rank_table(dataset, runs, samples=samples), strict=True):
-            groups[run_key(r)].append(rank)
+        for r, run_rank in zip(rs, rank_table(dataset, runs, samples=samples), strict=True):
+            groups[run_key(r)].append(run_rank)
     rows = []
     for (task, condition, algo, rate, fraction), ranks in sorted(groups.items()):
         rank, srank = (np.array([x[k] for x in ranks], dtype=float) for k in ("rank", "srank"))
