@@ -20,6 +20,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from fdq_core.errors import FdqError
+from fdq_core.shutdown import raise_pending
 
 
 def _umask() -> int:
@@ -101,7 +102,9 @@ def temp_beside(path: str | os.PathLike, suffix: str = ".tmp") -> Path:
 
 
 def publish(tmp: str | os.PathLike, path: str | os.PathLike) -> Path:
-    """Give `tmp` ordinary permissions and rename it onto `path`."""
+    """Give `tmp` ordinary permissions and rename it onto `path`; never after a signal asked the tool
+    to stop (fdq_core.shutdown.raise_pending), even one whose interrupt a callback dropped."""
+    raise_pending()
     os.chmod(tmp, 0o666 & ~_umask())
     os.replace(tmp, path)
     return Path(path)
@@ -136,6 +139,7 @@ def atomic_dir(path: str | os.PathLike) -> Iterator[Path]:
     stage = Path(tempfile.mkdtemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".partial", dir=path.parent))
     try:
         yield stage / path.name
+        raise_pending()
         os.replace(stage / path.name, path)
         made = []
     finally:

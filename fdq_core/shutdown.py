@@ -30,10 +30,29 @@ SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 Handler = Callable[[int, FrameType | None], object]
 
+# Signals whose KeyboardInterrupt has not yet reached an `interrupt_on_signals` block. Python runs a
+# signal handler in whatever frame is current, and a KeyboardInterrupt raised inside a callback that
+# Python calls for itself (a weakref's, a __del__, a finaliser) is printed as "Exception ignored"
+# and dropped: the work would run on, publish its output and exit 0 (seen in fdq-convert, 5 of 70
+# randomly timed signals). So the signal is also noted here and raised again where it cannot be
+# dropped: before any output is published (`fdq_core.atomic`) and when the block ends.
+_undelivered: list[int] = []
+_depth = [0]  # open interrupt_on_signals blocks of the main thread: the outermost starts with none noted
+
 
 def raise_interrupt(signum: int, _frame: FrameType | None) -> NoReturn:
-    """The handler: raise KeyboardInterrupt carrying the signal's name, so the status can follow it."""
+    """The handler: raise KeyboardInterrupt carrying the signal's name, so the status can follow it
+    (and note the signal, in case the frame it is raised in drops it)."""
+    _undelivered.append(signum)
     raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
+def raise_pending() -> None:
+    """Raise the KeyboardInterrupt of a signal whose first raise was dropped by a callback; nothing
+    if every signal so far reached its block, or outside any block. Called before an output is
+    published."""
+    if _undelivered and _depth[0] > 0:
+        raise KeyboardInterrupt(signal.Signals(_undelivered[-1]).name)
 
 
 def signal_of(exc: BaseException) -> signal.Signals:
@@ -88,13 +107,18 @@ def interrupt_on_signals(handler: Handler = raise_interrupt) -> Iterator[None]:
         received.append(signum)
         return handler(signum, frame)
 
+    if main and _depth[0] == 0:
+        _undelivered.clear()  # a signal noted before (caught outside any block) is no part of this work
     previous = {s: signal.signal(s, noted) for s in SIGNALS} if main else {}
+    _depth[0] += main
     try:
         yield
+        raise_pending()  # a signal that came in the block, but whose interrupt a callback dropped
     except (KeyboardInterrupt, Exception) as exc:
         interrupt = interrupt_in(exc)
         if interrupt is None:
             raise
+        _undelivered.clear()  # it reached the block: the tool acts on it now
         # A C extension that checks for signals itself raises a KeyboardInterrupt of its own, without
         # the signal's name (Ray's ray.wait, seen with SIGTERM): name the signal that came
         args = (signal.Signals(received[-1]).name,) if received and signal_of(interrupt) != received[-1] \
@@ -103,6 +127,7 @@ def interrupt_on_signals(handler: Handler = raise_interrupt) -> Iterator[None]:
             raise
         raise KeyboardInterrupt(*args) from exc
     finally:
+        _depth[0] -= main
         for s, old in previous.items():
             signal.signal(s, old if old is not None else signal.SIG_DFL)
 

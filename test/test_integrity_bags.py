@@ -274,6 +274,64 @@ def test_signal_mid_conversion_leaves_nothing(clean, tmp_path: Path, signum: int
     assert list(out.parent.iterdir()) == []
 
 
+# Runs fdq-convert's main N times in one process, each with SIGTERM raised at a random moment of it
+# (a SIGALRM timer): one JSON line per run, whether the signal came while its handler was installed, the exit status, what stderr said.
+_SWEEP = """
+import contextlib, io, json, os, random, signal, sys, time
+from pathlib import Path
+from fdq_ros.convert.converter import main
+bag, spec, out, n, seed = sys.argv[1], sys.argv[2], Path(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5])
+rng = random.Random(seed)
+fired = []
+signal.signal(signal.SIGALRM, lambda *_: (fired.append("alarm"), signal.raise_signal(signal.SIGTERM)))
+signal.signal(signal.SIGTERM, lambda *_: fired.append("outside"))  # outside fdq-convert's block: it missed
+
+def convert(target, delay):
+    fired.clear()
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        signal.setitimer(signal.ITIMER_REAL, delay)
+        code = main([bag, "--spec", spec, "--out", str(target), "--no-progress"])
+        signal.setitimer(signal.ITIMER_REAL, 0)
+    return {"fired": fired == ["alarm"], "code": code, "out": target.exists(), "stderr": err.getvalue()}
+
+print(json.dumps(convert(out / "warm.hdf5", 0)))  # no signal (a delay of 0 disarms the timer)
+start = time.perf_counter()
+print(json.dumps(convert(out / "timed.hdf5", 0)))
+span = 1.5 * (time.perf_counter() - start)  # signals over the whole of a run and a little after
+for i in range(n):
+    print(json.dumps(convert(out / f"{i}.hdf5", rng.uniform(1e-6, span))))
+# What is tested is main's status per run. The process itself may end by SIGINT: CPython marks an interrupt
+# raised inside string-exec'd code (generated message classes) as unhandled even once it was caught.
+sys.stdout.flush()
+os._exit(0)
+"""
+
+
+def test_randomly_timed_sigterm_never_ends_in_a_published_dataset_and_exit_0(clean, tmp_path: Path) -> None:
+    """The property behind the shutdown rule: whenever SIGTERM comes during a conversion, the tool
+    exits 143 with its one line and publishes nothing, wherever in the work the handler ran (a
+    callback that drops the interrupt included); a run the signal missed converts as usual."""
+    spec, bag, data = clean
+    out = tmp_path / "out"
+    out.mkdir()
+    proc = subprocess.run([sys.executable, "-c", _SWEEP, str(bag), str(spec), str(out), "24", "7"],
+                          env=child_env(), capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    runs = [json.loads(line) for line in proc.stdout.splitlines() if line.startswith("{")]
+    assert len(runs) == 26
+    for run in runs:
+        if run["fired"]:
+            assert run["code"] == 143 and not run["out"], run
+            assert run["stderr"].strip().splitlines()[-1] == "fdq-convert: interrupted (SIGTERM); nothing was written"
+        else:
+            assert run["code"] == 0 and run["out"], run
+    assert sum(r["fired"] for r in runs) >= 1, "no signal came during a conversion: the sweep tested nothing"
+    for path in out.glob("*.hdf5"):
+        assert _same(_read(path), data)
+    assert not [p for p in out.iterdir() if p.name.startswith(".")], "temp files left behind"
+
+
 def test_stale_temp_files_of_the_target_are_removed(clean, tmp_path: Path) -> None:
     spec, bag, _data = clean
     dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],

@@ -67,6 +67,38 @@ def test_a_signal_in_a_deferred_block_interrupts_only_once_the_block_is_done(sig
     assert {s: signal.getsignal(s) for s in before} == before  # both blocks put theirs back
 
 
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_an_interrupt_a_callback_dropped_still_stops_the_block_and_publishes_nothing(
+        tmp_path: Path, signum: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A signal whose handler runs inside a callback Python calls for itself (here a weakref finaliser;
+    in fdq-convert a WeakValueDictionary's) has its KeyboardInterrupt printed as "Exception ignored"
+    and dropped. The work runs on, but nothing is published and the block still ends interrupted."""
+    import weakref
+
+    from fdq_core.atomic import atomic_path
+
+    class Held:
+        pass
+
+    dropped: list[type] = []  # what Python reports as "Exception ignored in ..."
+    monkeypatch.setattr(sys, "unraisablehook", lambda report: dropped.append(report.exc_type))
+    target = tmp_path / "out.txt"
+    after = []
+    with pytest.raises(KeyboardInterrupt) as caught, interrupt_on_signals():
+        held = Held()
+        weakref.finalize(held, signal.raise_signal, signum)
+        del held  # the finaliser runs the handler; Python drops its KeyboardInterrupt
+        after.append("ran on")
+        with atomic_path(target) as tmp:
+            tmp.write_text("complete")
+        after.append("published")
+    assert after == ["ran on"] and signal_of(caught.value) == signum
+    assert list(tmp_path.iterdir()) == [], "an output was published after a signal"
+    assert dropped == [KeyboardInterrupt]  # the case this is about: Python dropped the handler's interrupt
+    with interrupt_on_signals():  # the next block starts clean
+        pass
+
+
 def test_a_deferred_block_without_a_signal_changes_nothing() -> None:
     with interrupt_on_signals():
         installed = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
