@@ -4,11 +4,16 @@ fdq import, and carries its metadata (feature names, dims, bounds, task spec) in
 
 Integrity: a damaged policy must never be served (a few flipped bytes in the weights give finite
 but different commands). The file is a zip; `load_policy` reads every member through its CRC-32
-and, for files that carry one, checks `content_sha256` in the metadata: sha256 over every member
-but the metadata itself and torch's archive id (relative name, size and bytes, sorted by name),
-written at export. Files
-exported before the hash existed still load, their zip CRCs checked: the CRCs catch accidental
-damage just as well, and refusing them would strand every existing run's policy.
+and checks `content_sha256` in the metadata: sha256 over every member but the metadata itself and
+torch's archive id (relative name, size and bytes, sorted by name), then over the metadata's own
+content without the hash (canonical JSON), written at export. The metadata is covered because it is
+what the node deploys by (the embedded task spec, its fingerprint, the bounds).
+
+Formats: files of the formats written now (`fdq-policy-2`, the monitor's `fdq-monitor-2`) must carry
+the hash: one without it was altered and is refused. `fdq-policy-1` files (exported before the
+metadata was hashed) still load with their members' hash checked, and files from before any hash
+with their zip CRCs checked: the CRCs catch accidental damage just as well, and refusing them would
+strand every existing run's policy.
 """
 
 from __future__ import annotations
@@ -33,6 +38,9 @@ HASH_KEY = "content_sha256"
 # Members the content hash leaves out: the metadata that holds it, and torch's id of the archive,
 # which torch derives from every record, the metadata included (both still CRC-checked).
 UNHASHED = (f"extra/{METADATA_FILE}", ".data/serialization_id")
+POLICY_FORMAT = "fdq-policy-2"
+# Formats whose content hash is required and covers the metadata too (the files this version writes).
+HASH_REQUIRED = (POLICY_FORMAT, "fdq-monitor-2")
 
 
 class PolicyFileError(FdqError, ValueError):
@@ -73,7 +81,7 @@ def export_policy(
     example = (torch.zeros(2, obs_dim),)
     batch = torch.export.Dim("batch", min=1, max=65536)
     program = torch.export.export(module, example, dynamic_shapes=({0: batch},))
-    meta = {**metadata, "obs_dim": obs_dim, "action_low": low, "action_high": high, "format": "fdq-policy-1"}
+    meta = {**metadata, "obs_dim": obs_dim, "action_low": low, "action_high": high, "format": POLICY_FORMAT}
     return save_program(program, path, meta)
 
 
@@ -87,8 +95,10 @@ def save_program(program: torch.export.ExportedProgram, path: str | os.PathLike,
     with atomic_path(path, suffix=".tmp.pt2") as tmp:
         # Twice: the hash covers the members the first save wrote (serialisation is deterministic;
         # the check below refuses to publish a file whose second save differs).
+        if meta.get("format") not in HASH_REQUIRED:
+            raise ValueError(f"save_program writes the formats {HASH_REQUIRED}, got {meta.get('format')!r}")
         torch.export.save(program, str(tmp), extra_files={METADATA_FILE: json.dumps(meta)})
-        meta[HASH_KEY] = _content_hash(_read_members(tmp, str(path), kind))
+        meta[HASH_KEY] = _content_hash(_read_members(tmp, str(path), kind), meta)
         torch.export.save(program, str(tmp), extra_files={METADATA_FILE: json.dumps(meta)})
         verify_policy_file(tmp, kind)
     return path
@@ -123,8 +133,9 @@ def _one_line(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
 
 
-def _content_hash(members: dict[str, bytes]) -> str:
-    """sha256 over (name, size, bytes) of every member but UNHASHED, in name order."""
+def _content_hash(members: dict[str, bytes], meta: dict[str, Any] | None) -> str:
+    """sha256 over (name, size, bytes) of every member but UNHASHED, in name order, then over `meta`
+    without its hash as canonical JSON (None: the members only, the rule of `fdq-policy-1`)."""
     digest = hashlib.sha256()
     for rel in sorted(members):
         if rel in UNHASHED:
@@ -132,6 +143,9 @@ def _content_hash(members: dict[str, bytes]) -> str:
         data = members[rel]
         digest.update(rel.encode() + b"\0" + len(data).to_bytes(8, "little"))
         digest.update(data)
+    if meta is not None:
+        covered = {k: v for k, v in meta.items() if k != HASH_KEY}
+        digest.update(b"metadata\0" + json.dumps(covered, sort_keys=True, separators=(",", ":")).encode())
     return digest.hexdigest()
 
 
@@ -151,7 +165,11 @@ def verify_policy_file(path: str | os.PathLike, kind: str = "policy") -> dict[st
     if not isinstance(meta, dict):
         raise PolicyFileError(f"{where}: its {METADATA_FILE} is not a JSON object: export it again")
     expected = meta.get(HASH_KEY)
-    if expected is not None and _content_hash(members) != expected:
+    hashed_format = meta.get("format") in HASH_REQUIRED
+    if expected is None and hashed_format:
+        raise PolicyFileError(f"{where} has no {HASH_KEY}, which its format {meta.get('format')} requires: it was "
+                              "altered or damaged after export; do not serve it; export it again or restore a copy")
+    if expected is not None and _content_hash(members, meta if hashed_format else None) != expected:
         raise PolicyFileError(f"{where} is damaged: its content hash differs from the one written at export "
                               f"({str(expected)[:12]}...): do not serve it; export it again or restore a copy")
     return meta

@@ -31,7 +31,8 @@ from fdq_core.data.dataset import Normalizer
 from fdq_core.export import PolicyFileError, load_program, save_program
 from fdq_core.networks import EnsembleLinear, EnsembleMLP, SharedQNetwork
 
-FORMAT = "fdq-monitor-1"
+FORMAT = "fdq-monitor-2"  # fdq-monitor-1: before its metadata was inside the content hash
+READABLE_FORMATS = ("fdq-monitor-1", FORMAT)
 QUANTILES = (0.5, 0.9, 0.95, 0.99, 0.999)
 SCORE = "mean over state dims of ((predicted s' - observed s') / normaliser std)^2"
 RIDGE = 1e-4  # ridge strength relative to the features' mean squared norm: keeps dead ReLU units solvable
@@ -165,7 +166,7 @@ class LoadedMonitor:
                                     "(monitor.pt2 beside policy.pt2 in the run's output directory)")
         self.module, self.metadata = load_program(self.path, kind="monitor")
         try:
-            if self.metadata.get("format") != FORMAT:
+            if self.metadata.get("format") not in READABLE_FORMATS:
                 raise ValueError(f"format {self.metadata.get('format')!r}, expected {FORMAT!r}")
             self.obs_dim, self.act_dim = int(self.metadata["obs_dim"]), int(self.metadata["act_dim"])
             self.calibration: dict[str, Any] = dict(self.metadata["calibration"])

@@ -35,6 +35,7 @@ from fdq_core.graphs import CudaGraphReplayer, graph_refusal
 from fdq_core.metrics import MetricsLogger, MetricSums, add_metrics, host_sums, interval_means
 from fdq_core.precision import check_bf16, check_device
 from fdq_core.progress import progress_bar
+from fdq_core.safe_yaml import load_yaml
 
 CHECKPOINT_FORMAT = 1
 ACTOR_LR_SCHEDULES = ("constant", "cosine")
@@ -150,9 +151,7 @@ def dataset_contract(attrs: dict[str, Any]) -> dict[str, Any]:
     and rate its data came from, and the policy node refuses any other spec by this fingerprint.
     Plain data here (fdq_core knows no ROS); fdq_ros.spec.contract parses and checks it. Empty for a
     dataset without a spec (D4RL or robomimic files)."""
-    spec = attrs.get("task_spec_dict") or attrs.get("task_spec")
-    if isinstance(spec, str):
-        spec = yaml.safe_load(spec)
+    spec = _attrs_spec(attrs)
     if not isinstance(spec, dict):
         return {}
     out: dict[str, Any] = {"task_spec": yaml.safe_dump(spec, sort_keys=False)}
@@ -163,12 +162,17 @@ def dataset_contract(attrs: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def _attrs_spec(attrs: dict[str, Any]) -> Any:
+    """The task spec a dataset's attributes carry, as plain data (YAML text parsed within the budget
+    of fdq_core.safe_yaml: a dataset is somebody else's file)."""
+    spec = attrs.get("task_spec_dict") or attrs.get("task_spec")
+    return load_yaml(spec, "the dataset's task spec") if isinstance(spec, str) else spec
+
+
 def contract_action_bounds(attrs: dict[str, Any]) -> tuple[float, float] | None:
     """(lowest, highest) command bound of the dataset's task spec, as the trainer node exports with;
     None without a spec or bounds."""
-    spec = attrs.get("task_spec_dict") or attrs.get("task_spec")
-    if isinstance(spec, str):
-        spec = yaml.safe_load(spec)
+    spec = _attrs_spec(attrs)
     command = spec.get("command") if isinstance(spec, dict) else None
     if not isinstance(command, dict) or "low" not in command or "high" not in command:
         return None

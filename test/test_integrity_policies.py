@@ -96,11 +96,56 @@ def test_export_carries_a_content_hash_that_catches_a_rewritten_archive(clean, t
         load_policy(tampered)
 
 
+def _rewritten(clean: Path, out: Path, edit) -> Path:
+    """`clean` rebuilt with its metadata changed by `edit(meta)`, every zip CRC valid again."""
+    with zipfile.ZipFile(clean) as src, zipfile.ZipFile(out, "w", zipfile.ZIP_STORED) as dst:
+        for info in src.infolist():
+            data = src.read(info)
+            if info.filename.endswith(f"extra/{METADATA_FILE}"):
+                meta = json.loads(data)
+                edit(meta)
+                data = json.dumps(meta).encode()
+            dst.writestr(info.filename, data)
+    return out
+
+
+def test_the_metadata_is_inside_the_hash(clean, tmp_path):
+    """What the node deploys by (the embedded spec, fingerprint, bounds) cannot be edited under valid CRCs."""
+    edited = _rewritten(clean, tmp_path / "edited.pt2", lambda m: m.update(action_high=5.0))
+    with pytest.raises(PolicyFileError, match=r"edited\.pt2 is damaged: its content hash differs"):
+        load_policy(edited)
+
+
+def test_a_policy_of_this_format_without_its_hash_is_refused(clean, tmp_path):
+    """A renamed or deleted hash key is no way back to the rules of older files."""
+    renamed = _rewritten(clean, tmp_path / "renamed.pt2", lambda m: m.update(content_sha257=m.pop(HASH_KEY)))
+    with pytest.raises(PolicyFileError, match=r"renamed\.pt2 has no content_sha256, which its format fdq-policy-2 "
+                       "requires: it was altered"):
+        load_policy(renamed)
+
+
+def test_a_policy_1_file_loads_with_its_members_hash_checked(clean, tmp_path):
+    """fdq-policy-1 (before the metadata was hashed): its hash over the members alone still holds."""
+    from fdq_core.export import _content_hash, _read_members
+
+    members = _read_members(clean, "clean")
+    old = _rewritten(clean, tmp_path / "old.pt2",
+                     lambda m: m.update(format="fdq-policy-1", content_sha256=_content_hash(members, None)))
+    assert np.array_equal(outputs(old)[0], outputs(clean)[0])
+    weights = tmp_path / "old_weights.pt2"
+    with zipfile.ZipFile(old) as src, zipfile.ZipFile(weights, "w", zipfile.ZIP_STORED) as dst:
+        for info in src.infolist():
+            data = src.read(info)
+            dst.writestr(info.filename, bytes([data[0] ^ 1]) + data[1:] if info.filename.endswith("weight_0") else data)
+    with pytest.raises(PolicyFileError, match="content hash differs"):
+        load_policy(weights)
+
+
 def test_a_policy_exported_before_the_hash_still_loads_with_its_crcs_checked(clean, tmp_path):
     module, meta = load_policy(clean)
     legacy = tmp_path / "legacy.pt2"
     program = torch.export.load(str(clean))
-    old_meta = {k: v for k, v in meta.items() if k != HASH_KEY}
+    old_meta = {**{k: v for k, v in meta.items() if k != HASH_KEY}, "format": "fdq-policy-1"}
     torch.export.save(program, str(legacy), extra_files={METADATA_FILE: json.dumps(old_meta)})
     got, got_meta = outputs(legacy)
     assert np.array_equal(got, outputs(clean)[0]) and HASH_KEY not in got_meta
@@ -132,3 +177,31 @@ def test_policy_node_and_evaluate_exit_2_in_one_line_on_a_truncated_policy(clean
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and str(bad) in err[0] and "damaged or truncated" in err[0], err
     assert not out.exists()
+
+
+def test_an_alias_bomb_in_a_policys_embedded_spec_is_refused_at_load(tmp_path):
+    """A policy file carrying a 'billion laughs' task spec: before, the policy node was still loading after
+    200 s at 4.5 GB. Now the spec is refused in one line before it expands, and the node exits 2."""
+    import yaml
+
+    from fdq_core.safe_yaml import YamlBudgetError
+    from fdq_ros.nodes.runtime import child_env
+    from fdq_ros.spec.contract import spec_from_metadata
+    from fdq_ros.spec.task_spec import load_task_spec
+    from test_task_spec import yaml_bomb
+
+    lift = load_task_spec("lift")
+    torch.manual_seed(0)
+    actor = torch.nn.Sequential(torch.nn.Linear(lift.obs_dim, 8), torch.nn.Tanh(), torch.nn.Linear(8, lift.act_dim))
+    normalizer = Normalizer.identity(lift.obs_dim)
+    spec_text = yaml.safe_dump(lift.raw, sort_keys=False) + yaml_bomb(9)  # 10^9 leaves
+    path = export_policy(actor, normalizer, tmp_path / "bomb.pt2",
+                         {"act_dim": lift.act_dim, "feature_names": lift.feature_names, "task_spec": spec_text})
+    meta = load_policy(path)[1]
+    with pytest.raises(YamlBudgetError, match="aliases expand to more than"):
+        spec_from_metadata(meta, str(path))
+    proc = subprocess.run([sys.executable, "-m", "fdq_ros.nodes.policy", "--ros-args", "-p", f"policy:={path}"],
+                          env=child_env(), capture_output=True, text=True, timeout=120)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1, proc.stderr
+    assert "bomb.pt2" in lines[0] and "aliases expand" in lines[0], proc.stderr

@@ -100,6 +100,8 @@ def test_int_accepted_where_float_expected(tmp_path):
     (lambda d: d["command"].__setitem__("names", ["a", "b"]), "2 names for 7 fields"),
     (lambda d: d["command"].__setitem__("topic", "/fdq/eef_pose"), "also an observation topic"),
     (lambda d: d.pop("horizon"), "horizon: missing"),
+    (lambda d: d.__setitem__("name", "../../evil"), "is not a task name"),
+    (lambda d: d.__setitem__("name", ".hidden"), "is not a task name"),
     (lambda d: d.__setitem__("horizon", 0), "must be >= 1"),
     (lambda d: d.__setitem__("horzion", 10), "unknown key"),
     # An unstamped signal is placed by its receive time; asking for its header stamp is the error.
@@ -135,6 +137,43 @@ def test_missing_file_and_bad_yaml(tmp_path):
     bad.write_text("name: [unclosed\n")
     with pytest.raises(TaskSpecError, match="bad.yaml: not valid YAML"):
         load_task_spec(bad)
+
+
+def yaml_bomb(levels: int, width: int = 10) -> str:
+    """A 'billion laughs' document: `levels` anchors, each `width` aliases of the one before, so a few
+    hundred bytes stand for width**levels leaves."""
+    lines = ["l0: &l0 [" + ", ".join(["lol"] * width) + "]"]
+    lines += [f"l{k}: &l{k} [" + ", ".join([f"*l{k - 1}"] * width) + "]" for k in range(1, levels)]
+    return "\n".join(lines) + "\n"
+
+
+def test_an_alias_bomb_in_a_spec_file_is_refused_before_it_expands(tmp_path):
+    """10^6 leaves in 400 bytes: refused in one line (before, the conversion expanded it: 29 s and a
+    35 MB dataset; at 10^9 leaves a MemoryError at 7.6 GB)."""
+    text = yaml.safe_dump(_raw(), sort_keys=False) + yaml_bomb(6)
+    assert len(text) < 8000
+    path = tmp_path / "bomb.yaml"
+    path.write_text(text)
+    with pytest.raises(TaskSpecError) as err:
+        load_task_spec(path)
+    assert "bomb.yaml" in str(err.value) and "aliases expand to more than" in str(err.value)
+    assert "\n" not in str(err.value)
+    # a spec using a few anchors (shared bounds) is still a spec
+    data = _raw()
+    shared = yaml.safe_dump(data, sort_keys=False).replace("low:", "low: &bound", 1)
+    assert "&bound" in shared
+    (tmp_path / "anchored.yaml").write_text(shared)
+    assert load_task_spec(tmp_path / "anchored.yaml").name == data["name"]
+
+
+def test_a_recursive_or_huge_yaml_is_refused(tmp_path):
+    from fdq_core.safe_yaml import YamlBudgetError, load_yaml
+
+    with pytest.raises(YamlBudgetError, match="refers to itself"):
+        load_yaml("a: &a [*a]\n", "loop.yaml")
+    with pytest.raises(YamlBudgetError, match="more than the 1,048,576 a configuration may have"):
+        load_yaml("a: " + "x" * (1 << 20) + "\n", "big.yaml")
+    assert load_yaml("a: &x [1, 2]\nb: *x\n", "ok.yaml") == {"a": [1, 2], "b": [1, 2]}
 
 
 def test_validate_field_path_against_definitions():

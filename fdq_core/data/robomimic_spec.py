@@ -23,6 +23,7 @@ import numpy as np
 import yaml
 
 from fdq_core.data.dataset import DatasetError, TransitionDataset
+from fdq_core.safe_yaml import YamlBudgetError, load_yaml
 
 ROBOMIMIC_BLOCK = "robomimic"  # the spec's key holding the mapping
 SPEC_PACKAGE = "fdq_ros"  # whose share/<package>/config holds installed specs
@@ -97,8 +98,8 @@ def spec_dirs() -> list[Path]:
 
 def _load(path: Path) -> SpecLayout:
     try:
-        data = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as e:
+        data = load_yaml(path.read_text(), f"task spec {path}")
+    except (OSError, yaml.YAMLError, YamlBudgetError) as e:
         raise DatasetError(f"task spec {path}: cannot read it ({str(e).splitlines()[0]})") from None
     return SpecLayout.from_data(data, str(path))
 

@@ -8,6 +8,7 @@ import numpy as np
 import yaml
 
 from fdq_core.errors import FdqError
+from fdq_core.safe_yaml import load_yaml
 from fdq_ros.spec.task_spec import TaskSpec, parse_task_spec
 
 
@@ -21,7 +22,7 @@ def spec_from_metadata(meta: dict[str, Any], source: str) -> TaskSpec | None:
     if not text:
         return None
 
-    data = yaml.safe_load(text) if isinstance(text, str) else text
+    data = load_yaml(text, f"{source}: its embedded task spec") if isinstance(text, str) else text
     return parse_task_spec(data, source=f"{source} (embedded task spec)")
 
 

@@ -29,6 +29,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from fdq_core.data.robomimic_spec import spec_dirs
 from fdq_core.errors import FdqError
+from fdq_core.safe_yaml import YamlBudgetError, load_yaml
 
 __all__ = [
     "AlignmentSpec",
@@ -58,6 +59,7 @@ _NUMERIC_BASE_TYPES = {
     "bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16",
     "int32", "uint32", "int64", "uint64",
 }
+_TASK_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,127}")
 _PATH_STEP = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)(?:\[(\d+)\])?$")
 _STAMP_MODES = ("header", "log")
 _STEP_SOURCES = ("command", "grid")
@@ -665,6 +667,10 @@ def parse_task_spec(data: Any, source: str = "<dict>") -> TaskSpec:
         raise ctx.fail("schema_version", f"is {version}, this code reads {SCHEMA_VERSION}")
 
     name = ctx.get(data, "name", "", str)
+    if not _TASK_NAME.fullmatch(name):
+        # The name becomes file names (the evaluator's per-worker spec files, run folders): never a path
+        raise ctx.fail("name", f"{name!r} is not a task name",
+                       "use letters, digits, '_', '-' and '.', starting with a letter or digit (no '/')")
     e = ctx.get(data, "env", "", dict)
     env = EnvSpec(
         suite=ctx.get(e, "suite", "env", str),
@@ -979,7 +985,7 @@ def task_spec_names() -> list[str]:
 
 def _looks_like_task_spec(path: Path) -> bool:
     try:
-        data = yaml.safe_load(path.read_text())
+        data = load_yaml(path.read_text(), str(path))
     except Exception:  # noqa: BLE001 - just for listing
         return False
     return isinstance(data, dict) and "observation" in data and "command" in data
@@ -989,7 +995,9 @@ def load_task_spec(path_or_name: str | os.PathLike) -> TaskSpec:
     """Load and validate a task spec from a file path or a task name; raises TaskSpecError."""
     path = find_task_spec(path_or_name)
     try:
-        data = yaml.load(path.read_text(), Loader=_YAML_LOADER)
+        data = load_yaml(path.read_text(), f"task spec {path}")
+    except YamlBudgetError as exc:
+        raise TaskSpecError(str(exc)) from None
     except yaml.YAMLError as exc:
         raise TaskSpecError(f"task spec {path}: not valid YAML: {exc} -> fix the syntax") from None
     except OSError as exc:
