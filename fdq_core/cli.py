@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import re
 import signal
 import sys
@@ -19,11 +20,12 @@ import yaml
 
 from fdq_core.algos import ALGORITHMS, algorithm_class
 from fdq_core.algos.base import DYNAMICS_TARGETS
-from fdq_core.atomic import RunDirBusyError, atomic_write_text
+from fdq_core.atomic import atomic_write_text
 from fdq_core.config_cli import add_config_arguments, config_from_args
 from fdq_core.data.dataset import DatasetError, Normalizer
 from fdq_core.data.hdf5 import read_hdf5
 from fdq_core.data.robomimic_spec import read_with_spec
+from fdq_core.errors import FdqError
 from fdq_core.evaluators import EvaluatorError, find_evaluator
 from fdq_core.export import PolicyFileError
 from fdq_core.metrics import feature_rank
@@ -107,6 +109,18 @@ def make_evaluator(options: EvalOptions, config: TrainConfig, obs_dim: int, act_
     return evaluator, config
 
 
+def disk_full(exc: OSError) -> str:
+    """The one line for an OSError that says the disk (or a file size limit) is full, else ''. The
+    checkpoint being written was a temp file, so the previous one is still whole."""
+    import errno
+
+    if exc.errno not in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG):
+        return ""
+    where = f" writing {exc.filename}" if exc.filename else ""
+    return (f"{os.strerror(exc.errno)}{where}: the last complete checkpoint is kept; free some space and run the "
+            "same command again to resume")
+
+
 def train_main(argv: Sequence[str] | None = None) -> int:
     """Train (or resume) a run: forward-dynamics pretraining, then an offline-RL algorithm."""
     p = argparse.ArgumentParser(prog="fdq-train", description=train_main.__doc__)
@@ -149,8 +163,13 @@ def train_main(argv: Sequence[str] | None = None) -> int:
                 return 2
             try:
                 result = trainer.run()
-            except (CheckpointError, RunDirBusyError) as e:
+            except FdqError as e:  # a damaged or foreign checkpoint, a busy run folder, a diverged run
                 print(f"fdq-train: error: {e}", file=sys.stderr)
+                return 2
+            except OSError as e:
+                if not disk_full(e):
+                    raise
+                print(f"fdq-train: error: {disk_full(e)}", file=sys.stderr)
                 return 2
     except KeyboardInterrupt as exc:  # only while loading: `stop` raises nothing once training runs
         return interrupted("fdq-train", exc, "nothing written")

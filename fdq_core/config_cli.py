@@ -27,6 +27,17 @@ if TYPE_CHECKING:
 T = TypeVar("T", bound="DataclassInstance")
 
 
+def check_finite(config: Any) -> None:
+    """ValueError naming the first float setting of a dataclass config that is NaN or infinite: such a
+    value (`--reward-scale nan`) trains a NaN policy, so a config refuses it when it is made."""
+    import math
+
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ValueError(f"{f.name} is {value}: give a finite number")
+
+
 def field_default(f: dataclasses.Field) -> Any:
     """A field's default value (a fresh one for default_factory fields)."""
     if f.default is not dataclasses.MISSING:

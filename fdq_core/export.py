@@ -26,6 +26,7 @@ import zlib
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -45,6 +46,10 @@ HASH_REQUIRED = (POLICY_FORMAT, "fdq-monitor-2")
 
 class PolicyFileError(FdqError, ValueError):
     """A policy file that is empty, truncated, damaged or not an fdq export: never served."""
+
+
+class NonFinitePolicyError(FdqError, ValueError):
+    """A policy whose weights or commands are NaN or infinite: never written (a diverged run)."""
 
 
 class DeployablePolicy(nn.Module):
@@ -71,18 +76,37 @@ def export_policy(
     metadata: dict[str, Any],
     low: float = -1.0,
     high: float = 1.0,
+    probe: np.ndarray | None = None,
 ) -> Path:
-    """Export to `path` (.pt2) atomically. `metadata` must be JSON-serialisable."""
+    """Export to `path` (.pt2) atomically. `metadata` must be JSON-serialisable. The policy's commands
+    on `probe` states (raw, (N, obs_dim); default: the normaliser's mean and +-2 std) must be finite,
+    and so must its weights: NonFinitePolicyError otherwise, and nothing is written."""
     import copy
 
     path = Path(path)
     module = DeployablePolicy(copy.deepcopy(actor).cpu().eval(), normalizer, low, high).eval()
+    check_finite_policy(module, normalizer, probe)
     obs_dim = int(normalizer.mean.shape[0])
     example = (torch.zeros(2, obs_dim),)
     batch = torch.export.Dim("batch", min=1, max=65536)
     program = torch.export.export(module, example, dynamic_shapes=({0: batch},))
     meta = {**metadata, "obs_dim": obs_dim, "action_low": low, "action_high": high, "format": POLICY_FORMAT}
     return save_program(program, path, meta)
+
+
+def check_finite_policy(module: DeployablePolicy, normalizer: Normalizer, probe: np.ndarray | None) -> None:
+    """NonFinitePolicyError unless every weight, and every command on `probe`, is finite."""
+    if not all(bool(torch.isfinite(p).all()) for p in module.parameters()):
+        raise NonFinitePolicyError("the policy to export holds NaN or infinite weights (a diverged run?): not exported")
+    if probe is None:
+        mean, std = np.asarray(normalizer.mean, np.float32), np.asarray(normalizer.std, np.float32)
+        probe = np.stack([mean - 2 * std, mean, mean + 2 * std])
+    with torch.no_grad():
+        commands = module(torch.as_tensor(np.asarray(probe, np.float32)))
+    bad = int((~torch.isfinite(commands)).any(dim=-1).sum())
+    if bad:
+        raise NonFinitePolicyError(f"the policy to export commands NaN or infinite values for {bad} of {len(commands)} "
+                                   "checked states (a diverged run?): not exported")
 
 
 def save_program(program: torch.export.ExportedProgram, path: str | os.PathLike, meta: dict[str, Any],

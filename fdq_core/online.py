@@ -38,8 +38,9 @@ from fdq_core.algos import AlgoConfig, OfflineAlgorithm
 from fdq_core.algos.base import Metrics
 from fdq_core.algos.sac import OnlineSAC
 from fdq_core.algos.td3 import TD3
-from fdq_core.atomic import atomic_path, atomic_write_text, hold_run_dir
+from fdq_core.atomic import atomic_write_text, hold_run_dir
 from fdq_core.batch import Batch, TensorBatchSampler, as_tensor
+from fdq_core.checkpoints import read_checkpoint, write_checkpoint
 from fdq_core.data.dataset import DatasetError, Normalizer, TransitionDataset
 from fdq_core.envs.gym_tasks import TaskEnv, find_task
 from fdq_core.errors import FdqError
@@ -262,13 +263,12 @@ class OnlineTrainer:
             "log_sums": host_sums(self._log_sums), "log_count": self._log_count,
             "episode_returns": list(self._episode_returns),
         }
-        with atomic_path(self.checkpoint_path) as tmp:
-            torch.save(state, tmp)
+        write_checkpoint(state, self.checkpoint_path)
         atomic_write_text(self.out_dir / "config.yaml", yaml.safe_dump(self.config_dict(), sort_keys=False))
 
     def load_checkpoint(self) -> None:
         path = self.checkpoint_path
-        state = torch.load(path, map_location=self.config.device, weights_only=True)
+        state = read_checkpoint(path, self.config.device)
         if state.get("format") != CHECKPOINT_FORMAT or state.get("kind") != "online":
             raise OnlineError(f"{path} is not an online run's checkpoint: use a new output directory")
         saved, current = state["config"], self.config_dict()

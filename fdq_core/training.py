@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import pickle
 import random
 import threading
 import time
@@ -26,8 +25,10 @@ import yaml
 
 from fdq_core.algos import OfflineAlgorithm, algorithm_class, make_algo_config
 from fdq_core.allocator import keep_freed_memory
-from fdq_core.atomic import atomic_path, atomic_write_text, hold_run_dir
+from fdq_core.atomic import atomic_write_text, hold_run_dir
 from fdq_core.batch import TensorBatchSampler, as_tensor
+from fdq_core.checkpoints import CheckpointError, read_checkpoint, write_checkpoint
+from fdq_core.config_cli import check_finite
 from fdq_core.data.dataset import DatasetError, Normalizer, TransitionDataset
 from fdq_core.errors import FdqError
 from fdq_core.export import export_policy
@@ -48,8 +49,9 @@ PolicyFn = Callable[[np.ndarray], np.ndarray]
 Evaluator = Callable[[PolicyFn], dict[str, float]]
 
 
-class CheckpointError(FdqError, RuntimeError):
-    """A checkpoint that does not belong to this run (other config, task or sizes)."""
+class DivergenceError(FdqError, RuntimeError):
+    """Training produced a NaN or infinite loss or weight: the run stops, its last finite checkpoint
+    is kept, and nothing non-finite is checkpointed or exported."""
 
 
 @dataclass
@@ -98,10 +100,18 @@ class TrainConfig:
     monitor: bool = True
 
     def __post_init__(self) -> None:
+        check_finite(self)
         if not 0.0 <= self.pretrain_rate < 1.0:
             raise ValueError(f"pretrain_rate must be in [0, 1), got {self.pretrain_rate}")
-        if self.total_steps < 1 or self.batch_size < 1:
-            raise ValueError("total_steps and batch_size must be positive")
+        for name in ("total_steps", "batch_size", "log_interval", "checkpoint_interval"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} is {getattr(self, name)}: it must be 1 or more")
+        if self.eval_interval < 0:
+            raise ValueError(f"eval_interval is {self.eval_interval}: use 0 (only at the end) or a positive step count")
+        if not 0.0 <= self.heldout_fraction < 1.0:
+            raise ValueError(f"heldout_fraction is {self.heldout_fraction}: it must be in [0, 1)")
+        if not 0.0 < self.dataset_fraction <= 1.0:
+            raise ValueError(f"dataset_fraction is {self.dataset_fraction}: it must be in (0, 1]")
         algo = algorithm_class(self.algo)  # unknown algorithm: fail now
         if self.normalize_states is None:  # resolved here, so config.yaml records what the run did
             self.normalize_states = algo.normalize_states
@@ -268,6 +278,8 @@ class Trainer:
         order = np.random.default_rng(config.seed + 1).permutation(len(self.dataset))
         self.heldout_batch = self.sampler.take(torch.as_tensor(order[:n_heldout])) if n_heldout else None
         self.pretrain_pool = torch.as_tensor(np.sort(order[n_heldout:]), device=self.sampler.device)
+        # States every export's commands are checked on (finite, or nothing is written): a seeded 256
+        self.probe_states = self.dataset.observations[np.sort(order[:256])]
         self.algo: OfflineAlgorithm = algorithm_class(config.algo)(
             self.dataset.obs_dim, self.dataset.act_dim, self.algo_config, device=config.device
         )
@@ -305,7 +317,27 @@ class Trainer:
     def checkpoint_path(self) -> Path:
         return self.out_dir / "checkpoint.pt"
 
+    def _kept_step(self) -> str:
+        """What the divergence message says is kept."""
+        if not self.checkpoint_path.exists():
+            return "no checkpoint was written yet"
+        return f"the last finite checkpoint (step {int(read_checkpoint(self.checkpoint_path)['step'])}) is kept"
+
+    def _check_finite(self, row: dict[str, float]) -> None:
+        """Stop a diverged run at the log interval where a loss went NaN or infinite."""
+        bad = sorted(k for k, v in row.items() if k.startswith(("losses/", "pretrain/")) and not math.isfinite(v))
+        if bad:
+            raise DivergenceError(
+                f"training diverged by step {self.step}: {bad[0]} is {row[bad[0]]}; {self._kept_step()}, nothing "
+                "is exported -> lower the learning rates (--set critic_lr=..., actor_lr=...) or check the dataset's "
+                "rewards and --reward-scale, in a new output directory")
+
     def save_checkpoint(self) -> Path:
+        bad = self.algo.nonfinite_weights()
+        if bad:
+            raise DivergenceError(f"training diverged by step {self.step}: {', '.join(bad)} hold NaN or infinite "
+                                  f"weights; {self._kept_step()}, nothing is exported -> lower the learning rates "
+                                  "or check the dataset's rewards, in a new output directory")
         state = {
             "format": CHECKPOINT_FORMAT,
             "step": self.step,
@@ -321,13 +353,11 @@ class Trainer:
             "log_sums": host_sums(self._log_sums),
             "log_count": self._log_count,
         }
-        with atomic_path(self.checkpoint_path) as tmp:
-            torch.save(state, tmp)
+        write_checkpoint(state, self.checkpoint_path)
         if self.step in self.config.keep_checkpoints:
             kept = self.out_dir / "checkpoints" / f"step_{self.step}.pt"
             kept.parent.mkdir(exist_ok=True)
-            with atomic_path(kept) as tmp:
-                torch.save(state, tmp)
+            write_checkpoint(state, kept)
         self._dump_config()
         return self.checkpoint_path
 
@@ -336,9 +366,10 @@ class Trainer:
         atomic_write_text(self.out_dir / "config.yaml", text)
 
     def load_checkpoint(self, path: Path) -> None:
-        state = torch.load(path, map_location=self.config.device, weights_only=True)
-        if state.get("format") != CHECKPOINT_FORMAT:
-            raise CheckpointError(f"{path}: unknown checkpoint format {state.get('format')!r}")
+        state = read_checkpoint(path, self.config.device)
+        if state.get("format") != CHECKPOINT_FORMAT or "config" not in state:
+            raise CheckpointError(f"{path}: not an offline training run's checkpoint (format {state.get('format')!r}): "
+                                  "use a new output directory, or delete it to start the run over")
         saved, current = state["config"], self.config_dict()
         for key in ("obs_dim", "act_dim"):
             if saved["dataset"][key] != current["dataset"][key]:
@@ -389,7 +420,7 @@ class Trainer:
 
     def export(self, path: Path) -> Path:
         return export_run_policy(self.algo, self.normalizer, self.config_dict(), self.step, self.metadata,
-                                 self.action_bounds, path)
+                                 self.action_bounds, path, self.probe_states)
 
     # --- the loop --------------------------------------------------------------------------------
     def _schedule_actor_lr(self) -> None:
@@ -467,6 +498,7 @@ class Trainer:
                 if self.step % cfg.log_interval == 0 or boundary or evaluate_now:
                     elapsed = time.perf_counter() - interval_start
                     row = interval_means(self._log_sums, self._log_count)
+                    self._check_finite(row)
                     row.update(self._heldout_metrics())
                     row["charts/steps_per_s"] = timed / max(elapsed, 1e-9)
                     row["charts/phase_is_pretrain"] = float(self.step <= pretrain_steps and pretrain_steps > 0)
@@ -578,27 +610,20 @@ def policy_metadata(contract: dict[str, Any], config: dict[str, Any], step: int)
 
 def export_run_policy(algo: OfflineAlgorithm, normalizer: Normalizer, config: dict[str, Any], step: int,
                       contract: dict[str, Any], action_bounds: tuple[float, float] | list[float],
-                      path: str | os.PathLike) -> Path:
-    """Export a run's actor at `step` to `path` (.pt2)."""
+                      path: str | os.PathLike, probe: np.ndarray | None = None) -> Path:
+    """Export a run's actor at `step` to `path` (.pt2); its commands on `probe` (dataset states) must be
+    finite (fdq_core.export.check_finite_policy)."""
     low, high = action_bounds
-    return export_policy(algo.actor, normalizer, path, policy_metadata(contract, config, step), low, high)
+    return export_policy(algo.actor, normalizer, path, policy_metadata(contract, config, step), low, high, probe)
 
 
 def export_checkpoint(checkpoint: str | os.PathLike, out: str | os.PathLike) -> Path:
     """Export the policy of one checkpoint (checkpoint.pt or checkpoints/step_<N>.pt) exactly as its
     run exported at that step."""
     path = Path(checkpoint)
-    if not path.is_file():
-        raise CheckpointError(f"checkpoint {path} not found: give a run directory's checkpoint.pt or "
-                              "checkpoints/step_<N>.pt (kept with --keep-checkpoints)")
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError) as exc:
-        raise CheckpointError(f"{path}: not a readable training checkpoint ({type(exc).__name__}): "
-                              "give a checkpoint written by fdq-train, the trainer node or a job's run") from exc
-    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
-        raise CheckpointError(f"{path}: not an fdq training checkpoint (format {state.get('format')!r})"
-                              if isinstance(state, dict) else f"{path}: not an fdq training checkpoint")
+    state = read_checkpoint(path)
+    if state.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"{path}: not an fdq training checkpoint (format {state.get('format')!r})")
     if "export" not in state:
         raise CheckpointError(f"{path} was written before checkpoints recorded their export settings: "
                               "use the run's policy.pt2, or resume the run with this version to write a new one")
@@ -623,7 +648,9 @@ def load_run(out_dir: str | os.PathLike, device: str = "cpu") -> tuple[OfflineAl
     path = Path(out_dir) / "checkpoint.pt"
     if not path.exists():
         raise CheckpointError(f"no checkpoint.pt in {out_dir}: is it a training run's output directory?")
-    state = torch.load(path, map_location=device, weights_only=True)
+    state = read_checkpoint(path, device)
+    if state.get("format") != CHECKPOINT_FORMAT or "config" not in state:
+        raise CheckpointError(f"{path}: not an offline training run's checkpoint")
     algo = _algo_of(state, device)
     return algo, Normalizer.from_state_dict(state["normalizer"]), {**state["config"], "step": state["step"]}
 
@@ -634,7 +661,7 @@ def write_run_monitor(out_dir: str | os.PathLike, dataset: TransitionDataset) ->
     path = Path(out_dir) / "checkpoint.pt"
     if not path.exists():
         raise CheckpointError(f"no checkpoint.pt in {out_dir}: is it a training run's output directory?")
-    state = torch.load(path, map_location="cpu", weights_only=True)
+    state = read_checkpoint(path)
     train = {**state["config"]["train"], "progress": False}
     export = state.get("export", {})
     trainer = Trainer(TrainConfig(**train), dataset, out_dir, metadata=export.get("metadata"),

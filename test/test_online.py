@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import torch
 
+from fdq_core.checkpoints import read_checkpoint
 from fdq_core.data.hdf5 import read_hdf5, write_hdf5
 from fdq_core.envs import gym_tasks, pendulum
 from fdq_core.inference import LoadedPolicy
@@ -37,7 +38,7 @@ def rows(path):
 
 
 def actor_weights(run):
-    return torch.load(run / "checkpoint.pt", weights_only=True)["algo"]["actor"]
+    return read_checkpoint(run / "checkpoint.pt")["algo"]["actor"]
 
 
 @pytest.mark.parametrize(("algo", "pretrain", "start_steps", "stop_at"), [
@@ -57,7 +58,7 @@ def test_a_resumed_run_equals_an_uninterrupted_one(tmp_path, algo, pretrain, sta
 
     holder["trainer"] = OnlineTrainer(config, tmp_path / "cut", on_progress=stop_at_step)
     cut = holder["trainer"].run()
-    kept = torch.load(tmp_path / "cut" / "checkpoint.pt", weights_only=True)["step"]
+    kept = read_checkpoint(tmp_path / "cut" / "checkpoint.pt")["step"]
     assert not cut.finished and cut.step == kept and kept < stop_at  # checkpoints are taken at episode ends
     assert kept % 200 == 0
     resumed = OnlineTrainer(config, tmp_path / "cut").run()
@@ -215,7 +216,7 @@ def test_cli_a_signal_keeps_the_last_checkpoint_and_a_rerun_finishes(tmp_path, s
     time.sleep(0.5)
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)
-    step = torch.load(out / "checkpoint.pt", weights_only=True)["step"]
+    step = read_checkpoint(out / "checkpoint.pt")["step"]
     assert proc.returncode == 128 + sig and "Traceback" not in err, err
     assert err.strip().endswith(f"fdq-train-online: interrupted ({sig.name}); checkpoint at step {step} kept: run "
                                 "the same command again to resume"), err

@@ -3,6 +3,8 @@ scoring path (observation -> command -> next observation), over real topics in o
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from policy_helpers import observation_messages
@@ -337,3 +339,23 @@ def test_given_scores_set_the_levels_instead_of_the_quantiles(ros_context, spec)
         TransitionMonitor(StubMonitor([]), 10, 0.99, 0.999, warn_score=9.0)
     with pytest.raises(ValueError, match=">= 0"):
         TransitionMonitor(StubMonitor([]), 10, 0.99, 0.999, error_score=float("nan"))
+
+
+def test_a_monitor_of_another_observation_is_refused_at_start(ros_context, spec, tmp_path):
+    """Before: a 16-D monitor beside a 19-D policy was accepted, and the node crashed at its second
+    observation ("cannot reshape array"). Now the node refuses it in one line when it starts."""
+    from policy_helpers import train_tiny_policy
+    from rclpy.parameter import Parameter
+
+    from fdq_core.training import TrainConfig, Trainer
+    from fdq_ros.nodes.policy import PolicyNode
+    from helpers import linear_system_dataset
+
+    policy_path = train_tiny_policy(spec, tmp_path / "run", steps=20)
+    other = Trainer(TrainConfig(total_steps=20, batch_size=32, log_interval=20, checkpoint_interval=20, progress=False),
+                    linear_system_dataset(200), tmp_path / "other").run()
+    foreign = Path(other.out_dir) / "monitor.pt2"
+    assert foreign.is_file()
+    with pytest.raises(ValueError, match=r"monitor .*monitor\.pt2 does not fit the policy: it scores \d+-D observations"):
+        PolicyNode(context=ros_context, parameter_overrides=[
+            Parameter("policy", value=str(policy_path)), Parameter("monitor", value=str(foreign))])

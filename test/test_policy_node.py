@@ -434,3 +434,40 @@ def test_an_fdq_train_policy_deploys_without_task_and_refuses_a_changed_spec(ros
     for message, edit in cases.items():
         with pytest.raises(PolicyMismatchError, match=re.escape(message)):
             PolicyNode(changed(edit), context=ros_context, parameter_overrides=params)
+
+
+def test_lockstep_answers_each_stamp_once_whatever_order_it_comes_in(ros_context, spec, policy_path):
+    """Out-of-order and repeated stamps (1, 2, 1, 2, 3, 1) get one command each: 3, not 6."""
+    node, peer, ex = _setup(ros_context, spec, policy_path)
+    try:
+        for k, stamp in enumerate((1, 2, 1, 2, 3, 1)):
+            peer.publish(_random_obs(spec, k), stamp * DT)
+            spin_until(ex, lambda: False, 0.15)
+        spin_until(ex, lambda: False, 0.3)
+        assert [cv.header_stamp_ns(c) // DT for c in peer.commands] == [1, 2, 3]
+    finally:
+        _teardown(node, peer, ex)
+
+
+@pytest.mark.parametrize("sec", [-1, 0], ids=["negative", "zero"])
+def test_timer_mode_keeps_commanding_after_an_observation_with_a_negative_or_zero_stamp(
+        ros_context, spec, policy_path, sec):
+    """Before: one negative header stamp was taken for the -1 "never received" sentinel, the node
+    counted a stream twice and stopped commanding for good while /diagnostics said OK."""
+    node, peer, ex = _setup(ros_context, spec, policy_path, mode="timer", stale_timeout_s=5.0)
+    try:
+        peer.publish(_random_obs(spec, 0), DT)
+        assert spin_until(ex, lambda: len(peer.commands) >= 2), "timer mode never commanded"
+        for topic, msg in observation_messages(spec, _random_obs(spec, 1), 0).items():
+            if hasattr(msg, "header"):
+                msg.header.stamp.sec = sec  # a clock step, or a driver that stamps before its clock is set
+            peer.pubs[topic].publish(msg)
+        spin_until(ex, lambda: False, 0.2)
+        peer.publish(_random_obs(spec, 2), 2 * DT)
+        spin_until(ex, lambda: False, 0.2)
+        seen = len(peer.commands)
+        assert spin_until(ex, lambda: len(peer.commands) >= seen + 3), "the node stopped commanding"
+        assert node.counts["skipped_bad_stamp"] == (len(spec.observation_topics) if sec < 0 else 0)
+        assert all(cv.header_stamp_ns(c) >= 0 for c in peer.commands)
+    finally:
+        _teardown(node, peer, ex)

@@ -20,6 +20,8 @@ from pathlib import Path
 
 import pytest
 
+from fdq_core.checkpoints import read_checkpoint
+
 pytest.importorskip("ray")
 
 from test_study import _lift_sized_dataset  # noqa: E402
@@ -65,9 +67,8 @@ def _rows(run: Path, upto: int | None = None) -> list[tuple[int, str, str]]:
 
 
 def _checkpoint_step(run: Path) -> int:
-    import torch
 
-    return int(torch.load(run / "train" / "checkpoint.pt", weights_only=True)["step"])
+    return int(read_checkpoint(run / "train" / "checkpoint.pt")["step"])
 
 
 def test_a_ray_sweep_stopped_and_resumed_runs_every_cell_once(tmp_path, spec, ray_head):

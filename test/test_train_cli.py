@@ -9,6 +9,7 @@ import torch
 import yaml
 
 from fdq_core import evaluators
+from fdq_core.checkpoints import read_checkpoint
 from fdq_core.cli import export_main, train_main
 from fdq_core.data import write_hdf5
 from fdq_core.export import _read_members, load_policy
@@ -89,7 +90,7 @@ def test_export_errors_are_one_line_and_write_nothing(toy_run, tmp_path, capsys)
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
     assert export_main([str(run), "--checkpoint", str(tmp_path / "junk.pt"), "--out", str(out)]) == 2
     assert "not a readable training checkpoint" in one_line_error(capsys)
-    old = torch.load(run / "checkpoint.pt", weights_only=True)
+    old = read_checkpoint(run / "checkpoint.pt")
     del old["export"]  # a checkpoint of an earlier version
     torch.save(old, tmp_path / "old.pt")
     assert export_main([str(run), "--checkpoint", str(tmp_path / "old.pt"), "--out", str(out)]) == 2

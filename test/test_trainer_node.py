@@ -7,12 +7,12 @@ import sys
 import time
 
 import pytest
-import torch
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from std_srvs.srv import Trigger
 
+from fdq_core.checkpoints import read_checkpoint
 from fdq_core.data import write_hdf5
 from fdq_ros.nodes.runtime import spin_until
 from fdq_ros.nodes.trainer import TrainerNode
@@ -83,7 +83,7 @@ def test_save_and_stop_services(ros_context, dataset_path, tmp_path):
         assert response.success and "stopping" in response.message
         assert spin_until(executor, lambda: node.done, 120.0)
         assert node.error is None and not node.result.finished
-        saved = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=True)
+        saved = read_checkpoint(tmp_path / "run" / "checkpoint.pt")
         assert saved["step"] == node.result.step  # stop saves the step it stopped at
         assert not (tmp_path / "run" / "policy.pt2").exists()
     finally:
@@ -123,7 +123,7 @@ def test_console_script_params_file_sigint_saves_and_resumes(dataset_path, tmp_p
         _, err = proc.communicate(timeout=60)
         assert proc.returncode == 0, err
         assert "stopped (rerun to resume)" in err
-        return torch.load(out / "checkpoint.pt", weights_only=True)["step"]
+        return read_checkpoint(out / "checkpoint.pt")["step"]
 
     def logged_steps():
         if not (out / "metrics.csv").exists():

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 
+from fdq_core.checkpoints import read_checkpoint, write_checkpoint
 from fdq_core.data import write_hdf5
 from fdq_core.metrics import feature_rank, read_metrics
 from fdq_core.training import CheckpointError, TrainConfig, Trainer
@@ -106,9 +107,9 @@ def test_a_checkpoint_from_before_a_setting_was_added_resumes_with_it_at_its_def
     inner = stopped.algo.update
     stopped.algo.update = lambda b: (stopped.request_stop() if stopped.step + 1 >= 25 else None, inner(b))[1]
     stopped.run()
-    state = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
+    state = read_checkpoint(tmp_path / "checkpoint.pt")
     del state["config"]["algo"]["exploration_noise"]  # as written before the setting existed
-    torch.save(state, tmp_path / "checkpoint.pt")
+    write_checkpoint(state, tmp_path / "checkpoint.pt")
     with pytest.raises(CheckpointError, match="algo settings"):
         Trainer(config(algo="td3_bc", algo_params={**SMALL, "exploration_noise": 0.3}), linear_system_dataset(300),
                 tmp_path).run()
@@ -117,7 +118,7 @@ def test_a_checkpoint_from_before_a_setting_was_added_resumes_with_it_at_its_def
 
 def test_checkpoint_is_data_not_code(tmp_path):
     Trainer(config(), linear_system_dataset(300), tmp_path).run()
-    state = torch.load(tmp_path / "checkpoint.pt", weights_only=True)  # raises if it held pickled code
+    state = read_checkpoint(tmp_path / "checkpoint.pt")  # raises if it held pickled code
     assert state["step"] == 40 and state["config"]["train"]["algo"] == "td3_bc"
     assert (tmp_path / "config.yaml").exists() and (tmp_path / "learning_curve.png").stat().st_size > 0
 
@@ -148,7 +149,7 @@ def test_cli_sigint_and_sigterm_save_and_rerun_resumes(tmp_path, sig):
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 128 + sig, err
-    step = torch.load(out / "checkpoint.pt", weights_only=True)["step"]
+    step = read_checkpoint(out / "checkpoint.pt")["step"]
     assert err.strip().endswith(f"fdq-train: interrupted ({sig.name}); checkpoint at step {step} kept: run the same "
                                 "command again to resume") and "Traceback" not in err, err
     assert not [p.name for p in out.iterdir() if p.name.startswith(".")], "a temp file was left behind"
@@ -264,7 +265,7 @@ def test_a_run_trains_on_the_states_its_algorithm_wants_and_records_it(tmp_path,
     moved = not np.allclose(trainer.normalizer(dataset.observations), dataset.observations)
     assert moved is standardised
     trainer.run()
-    saved = torch.load(tmp_path / "checkpoint.pt", weights_only=True)["config"]["train"]
+    saved = read_checkpoint(tmp_path / "checkpoint.pt")["config"]["train"]
     assert saved["normalize_states"] is standardised  # resolved: the run says what it did
 
 

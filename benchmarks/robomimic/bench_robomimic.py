@@ -178,8 +178,8 @@ def cmd_deploy(args: argparse.Namespace) -> int:
     and how many. These settings act only at deployment (training decodes fresh prior samples either
     way), so the weights are the run's own and only the policy's sampling differs. The result goes
     beside the run's as variant <variant>+<tag>."""
-    import torch
 
+    from fdq_core.checkpoints import read_checkpoint
     from fdq_core.data import Normalizer
     from fdq_core.inference import LoadedPolicy
     from fdq_core.training import _algo_of, export_run_policy
@@ -188,7 +188,7 @@ def cmd_deploy(args: argparse.Namespace) -> int:
     out = run_dir(root, "fdq", "bcq", f"{args.variant}+{args.tag}", args.seed)
     if (out / "result.json").exists():
         return 0
-    state = torch.load(source / "run" / "checkpoint.pt", map_location="cpu", weights_only=True)
+    state = read_checkpoint(source / "run" / "checkpoint.pt")
     algo = _algo_of(state, "cpu")
     algo.actor.resample(args.samples, fresh=args.latents == "fresh")
     config = {**state["config"], "algo": {**state["config"]["algo"], "policy_latents": args.latents,

@@ -29,6 +29,7 @@ import torch
 from torch import nn
 
 from fdq_core.batch import Batch
+from fdq_core.config_cli import check_finite
 from fdq_core.networks import SharedQNetwork
 
 DYNAMICS_TARGETS = ("next_state", "delta")
@@ -66,6 +67,7 @@ class AlgoConfig:
     bf16: bool = False
 
     def __post_init__(self) -> None:
+        check_finite(self)  # a NaN or infinite learning rate or weight trains a NaN policy
         self.hidden_sizes = tuple(int(h) for h in self.hidden_sizes)
         if self.dynamics_target not in DYNAMICS_TARGETS:
             raise ValueError(f"dynamics_target must be one of {DYNAMICS_TARGETS}, got {self.dynamics_target!r}")
@@ -276,6 +278,12 @@ class OfflineAlgorithm:
         """Everything with weights, by name, for checkpoints."""
         base = {"critic": self.critic, "critic_target": self.critic_target, "actor": self.actor}
         return {**base, **self._extra_modules}
+
+    def nonfinite_weights(self) -> list[str]:
+        """The networks holding a NaN or infinite weight (a diverged run: none may be checkpointed or
+        exported). One host sync per network: call it at checkpoints, not per update."""
+        return [name for name, module in self.modules().items()
+                if not all(bool(torch.isfinite(p).all()) for p in module.parameters())]
 
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
         """Every optimiser, by name, for checkpoints (and the trainer's actor learning-rate schedule)."""

@@ -44,11 +44,24 @@ def resolve_monitor_path(value: str, policy_path: str | Path) -> Path | None:
     return path
 
 
-def load_monitor(path: Path) -> DynamicsMonitor:
-    """Import the monitor loader only when a file is named (the node runs without it otherwise)."""
+def load_monitor(path: Path, obs_dim: int, act_dim: int, feature_names: list[str] | None = None) -> DynamicsMonitor:
+    """The monitor file at `path`, checked against the policy it is to watch: a monitor of another
+    observation or action (16-D beside a 19-D policy) is refused at start, not at the first transition
+    it scores. Imports the loader only when a file is named (the node runs without it otherwise)."""
     from fdq_core.monitor import LoadedMonitor
 
-    return LoadedMonitor(path)
+    monitor = LoadedMonitor(path)
+    problems = []
+    if (monitor.obs_dim, monitor.act_dim) != (obs_dim, act_dim):
+        problems.append(f"it scores {monitor.obs_dim}-D observations and {monitor.act_dim}-D commands, the policy "
+                        f"serves {obs_dim}-D and {act_dim}-D")
+    names = monitor.metadata.get("feature_names")
+    if not problems and feature_names is not None and names is not None and list(names) != list(feature_names):
+        problems.append("its feature names differ from the policy's")
+    if problems:
+        raise ValueError(f"monitor {path} does not fit the policy: {'; '.join(problems)} -> use the monitor.pt2 of "
+                         "the same run as the policy")
+    return monitor
 
 
 def calibrated_threshold(calibration: dict[str, Any], quantile: float) -> float:

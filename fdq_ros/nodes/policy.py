@@ -89,6 +89,8 @@ class _Stats:
         return self.infer[: min(self.count, self.n)]
 
 
+ANSWERED_KEPT = 64  # lockstep: how many recent stamps are remembered as answered
+
 class PolicyNode(Node):
     """Observation topics in, one command per control step out; watchdog and /diagnostics."""
 
@@ -151,7 +153,7 @@ class PolicyNode(Node):
         self.spec = spec
         self.rate_hz = rate or spec.control_rate_hz
         if monitor is None and (monitor_path := resolve_monitor_path(monitor_param, policy.path)) is not None:
-            monitor = load_monitor(monitor_path)
+            monitor = load_monitor(monitor_path, spec.obs_dim, spec.act_dim, spec.feature_names)
         self.monitor = None if monitor is None else TransitionMonitor(
             monitor, monitor_window, warn_q, error_q, stop_after, str(getattr(monitor, "path", monitor_param)),
             warn_score, error_score)
@@ -173,7 +175,9 @@ class PolicyNode(Node):
         self._parts: list[tuple[float, ...] | None] = [None] * len(self.topics)
         self._tf = TfChains.for_spec(spec) if spec.tf_layout else None
         self._build_command = cv.CommandBuilder(spec, reuse=True)
-        self._stamp = {t: -1 for t in self.topics}  # stamp of the latest valid message per stream
+        # stamp of the latest valid message per stream; None: never one (a stamp may be any integer, even
+        # negative: a sentinel value would be taken for "never" and the node would stop commanding for good)
+        self._stamp: dict[str, int | None] = {t: None for t in self.topics}
         self._recv = {t: 0.0 for t in self.topics}  # monotonic receive time of it
         # The converter's hold window per stream (alignment.topics.<topic>.max_age_s; /tf's for the tf
         # chains) where the spec sets one: a held input older than that live is stale, as the converter
@@ -183,7 +187,8 @@ class PolicyNode(Node):
         for chain in spec.tf_layout.values():
             self.max_age_s[chain.stream] = window.get(TF_TOPIC, self.stale_timeout_s)
         self._have = 0  # topics with at least one valid message
-        self._last_answered = -1
+        # lockstep: the stamps answered lately (insertion order), so a repeated or re-sent stamp is answered once
+        self._answered: dict[int, None] = {}
         self._last_obs_time: float | None = None
         self.low, self.high = spec.command.low, spec.command.high
 
@@ -210,6 +215,7 @@ class PolicyNode(Node):
         self.score_pub = None if self.monitor is None else self.create_publisher(Vector3Stamped, SCORE_TOPIC, qos)
 
         self.counts = {"observations": 0, "skipped_observations": 0, "skipped_wrong_size": 0, "skipped_nonfinite": 0,
+                       "skipped_bad_stamp": 0,
                        "commands": 0, "safe_commands": 0, "clipped_actions": 0, "dropped_nonfinite_actions": 0,
                        "stale_periods": 0}
         self.last_action_finite = True  # the diagnostics level: the current state (the counts keep the history)
@@ -263,6 +269,9 @@ class PolicyNode(Node):
             if stamped:
                 st = msg.header.stamp
                 stamp = st.sec * 1_000_000_000 + st.nanosec
+                if stamp < 0:  # before the epoch: a driver whose clock is not set; no command can carry it
+                    self._skip("skipped_bad_stamp", f"{topic}: negative header stamp {stamp} ns")
+                    return
             else:  # an unstamped type: its receive time on the node's clock
                 stamp = self.get_clock().now().nanoseconds
             update(k, topic, values, stamp)
@@ -292,17 +301,19 @@ class PolicyNode(Node):
         """Stream k has new values: hold them; in lockstep mode, act once every stream has this stamp."""
         self._parts[k] = values
         stamps = self._stamp
-        if stamps[stream] < 0:
+        if stamps[stream] is None:
             self._have += 1
         stamps[stream] = stamp
         now = time.monotonic()
         self._recv[stream] = now
-        if self.mode != "lockstep" or self._have < len(stamps) or stamp == self._last_answered:
+        if self.mode != "lockstep" or self._have < len(stamps) or stamp in self._answered:
             return
         for s in stamps.values():
             if s != stamp:
                 return
-        self._last_answered = stamp
+        self._answered[stamp] = None
+        if len(self._answered) > ANSWERED_KEPT:
+            del self._answered[next(iter(self._answered))]
         self._last_obs_time = now
         if self.stale:
             self._leave_stale()
@@ -419,7 +430,7 @@ class PolicyNode(Node):
         if stale and self.on_stale == "safe_command":
             self._publish_safe()
         elif not stale and self.mode == "timer" and self._have == len(self.topics):
-            self._act(max(self._stamp.values()))
+            self._act(max(s for s in self._stamp.values() if s is not None))
         if self.diagnostics_period_s > 0 and now >= self._next_diag:
             self._next_diag = now + self.diagnostics_period_s
             self.publish_diagnostics()
