@@ -57,3 +57,20 @@ def _names_for(fields: list[str], names: list[str]) -> list[str]:
     return list(names) + [""] * (len(fields) - len(names))
 
 
+
+
+def nan_policy_file(spec: TaskSpec, good: Path, out: Path) -> Path:
+    """A verified policy file whose every command is NaN, with `good`'s metadata: what an older
+    release, or a run that diverged before training checked for it, could have exported (fdq's own
+    export now refuses to write one)."""
+    import torch
+
+    from fdq_core.export import load_policy, save_program
+
+    class NanActor(torch.nn.Module):
+        def forward(self, obs: torch.Tensor) -> torch.Tensor:
+            return obs[:, : spec.act_dim] * float("nan")
+
+    batch = torch.export.Dim("batch", min=1, max=65536)
+    program = torch.export.export(NanActor(), (torch.zeros(2, spec.obs_dim),), dynamic_shapes=({0: batch},))
+    return save_program(program, out, load_policy(good)[1])

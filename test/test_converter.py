@@ -69,7 +69,7 @@ def test_attributes_and_core_reader(tmp_path: Path, spec: Path) -> None:
     assert len(ds) == 6 and ds.obs_dim == 4 and ds.act_dim == 2
     assert ds.feature_names == ["pos[0]", "pos[1]", "grip", "quat_w"]
     assert ds.attrs["control_rate_hz"] == 10.0
-    assert ds.attrs["fdq_format_version"] == 1
+    assert ds.attrs["fdq_format_version"] == 2
     assert ds.attrs["converter_version"]
     assert "name: tiny" in ds.attrs["task_spec"]
     (source,) = ds.attrs["source_bags"]

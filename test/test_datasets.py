@@ -22,7 +22,7 @@ def test_hdf5_round_trip_keeps_arrays_and_attributes(tmp_path):
     assert back.feature_names == ds.feature_names
     assert back.attrs["control_rate_hz"] == 20.0
     assert back.attrs["source_bags"] == [{"path": "a", "sha256": "x"}]
-    assert back.attrs["fdq_format_version"] == 1
+    assert back.attrs["fdq_format_version"] == 2
     with h5py.File(path) as f:  # D4RL keys at the root, readable by any D4RL loader
         assert set(f.keys()) == {"observations", "actions", "rewards", "next_observations", "terminals", "timeouts"}
 
@@ -234,6 +234,19 @@ def test_content_hash_is_written_streaming_and_verified(tmp_path):
         assert set(hashes) == {*ARRAY_KEYS, "@attrs"}
         assert hashes == json.loads(b.attrs[HASH_ATTR])  # by content, not by how it was appended
     assert HASH_ATTR not in read_hdf5(whole).attrs
+
+
+def test_a_version_2_file_without_its_hash_is_refused(tmp_path):
+    """Deleting the hash attribute is no way back to the rule of files written before it."""
+    from fdq_core.data.hdf5 import DatasetIntegrityError
+
+    path = write_hdf5(tmp_path / "d.hdf5", linear_system_dataset(200), {"task_name": "lift"})
+    with h5py.File(path, "r+") as f:
+        del f.attrs["content_sha256"]
+        f["actions"][17, 0] += 1e-3
+    with pytest.raises(DatasetIntegrityError, match=r"d\.hdf5 has no 'content_sha256' attribute, which its format "
+                       "version 2 requires"):
+        read_hdf5(path)
 
 
 @pytest.mark.parametrize("edit", ["value", "attribute", "hash"])

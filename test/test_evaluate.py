@@ -238,3 +238,20 @@ def test_a_successful_episode_is_tallied_as_success_with_sparse_return_one(spec)
     assert ep["sparse_return"] == 1.0 and ep["return"] == 1.0 and 10 < ep["length"] < 150
     assert res["aggregated"]["success_rate"] == 1.0
 
+
+
+@pytest.mark.parametrize("processes", [False, True], ids=["one_process", "processes"])
+def test_a_policy_that_commands_nan_is_named_at_once_not_after_a_stall(spec, policy_path, tmp_path, capfd, processes):
+    """Before: the policy node dropped every NaN command, and fdq-evaluate reported a stalled loop only
+    after its timeout. Now the first dropped command ends the evaluation in one line, exit 2."""
+    from policy_helpers import nan_policy_file
+
+    from fdq_ros.tools.evaluate import main
+
+    bad = nan_policy_file(spec, policy_path, tmp_path / "nan.pt2")
+    out = tmp_path / "eval"
+    argv = ["--policy", str(bad), "--episodes", "2", "--horizon", "20", "--stall-timeout-s", "300", "--out", str(out)]
+    assert main(argv + (["--processes"] if processes else [])) == 2
+    err = capfd.readouterr().err
+    assert f"evaluate: policy {bad} commanded NaN or infinite values" in err, err
+    assert "stalled" not in err and not out.exists()

@@ -32,7 +32,8 @@ from fdq_core.atomic import publish, temp_beside
 from fdq_core.data.dataset import ARRAY_KEYS, DatasetError, TransitionDataset
 from fdq_core.errors import FdqError
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: `content_sha256` is required (1: written before it was)
+HASH_REQUIRED_FROM = 2
 # Attributes stored as JSON text so any HDF5 tool shows them readably.
 JSON_ATTRS = ("feature_names", "source_bags", "task_spec_dict", "extra", "content_sha256")
 HASH_ATTR = "content_sha256"
@@ -311,8 +312,18 @@ def read_hdf5(path: str | os.PathLike) -> TransitionDataset:
 def _verify_content(f: h5py.File, path: Path, loaded: Mapping[str, np.ndarray], attrs: Mapping[str, Any]) -> None:
     """Recompute `content_sha256` (columns already `loaded` from memory, the others streamed by
     block) and raise DatasetIntegrityError naming the first mismatch. Files written before the hash
-    existed carry none and are accepted as they are."""
+    existed (format version 1, or no fdq version: D4RL's) carry none and are accepted as they are; a
+    file of a version that requires it and lacks it was changed (a deleted attribute is no way back
+    to the older rule)."""
     if HASH_ATTR not in attrs:
+        try:
+            version = int(decode_attr(attrs.get("fdq_format_version", 0)))
+        except (TypeError, ValueError):
+            version = HASH_REQUIRED_FROM  # an unreadable version: the strict rule
+        if version >= HASH_REQUIRED_FROM:
+            raise DatasetIntegrityError(
+                f"{path} has no '{HASH_ATTR}' attribute, which its format version {version} requires: it was "
+                "changed after it was written; convert the bags again or restore it from a copy")
         return
     damaged = (f"{path} is damaged or was changed after it was written: {{what}} does not match the "
                "content hash stored in the file; convert the bags again or restore it from a copy")

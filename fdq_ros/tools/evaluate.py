@@ -307,6 +307,13 @@ def evaluate_policy(config: EvalConfig, spec: TaskSpec | None = None, domain_id:
                     if on_episode is not None:
                         on_episode(done, successes)
                 _check_alive(procs)
+                dropped = policy.counts["dropped_nonfinite_actions"] if policy is not None \
+                    else int(monitor.policy_diagnostics.get("dropped_nonfinite_actions", "0"))
+                if dropped:  # the node publishes nothing for such an action: the loop would stall
+                    raise EvaluationError(
+                        f"policy {policy_path} commanded NaN or infinite values ({dropped} action(s) dropped by the "
+                        f"policy node, in episode {done + 1} of {episodes}): it cannot be evaluated; export another "
+                        "checkpoint or train again")
                 if time.monotonic() - monitor.last_progress > c.stall_timeout_s:
                     raise EvaluationError(
                         f"no task state for {c.stall_timeout_s:g} s after {monitor.task_messages} messages "
