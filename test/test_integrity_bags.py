@@ -86,6 +86,38 @@ def test_recorded_bag_carries_every_crc_and_converts_like_a_rosbags_bag(clean, t
     assert _same(_read(tmp_path / "ref.hdf5"), data)
 
 
+def test_a_bag_without_crcs_is_reported_and_a_rewrite_adds_them_with_the_same_data(clean, tmp_path: Path) -> None:
+    """rosbags' own MCAP storage leaves every CRC at 0: the report says that damage there cannot be
+    detected (the recorder's bags: no such line); scripts/bag_add_crcs.py rewrites such a bag with
+    every CRC, and it converts to the same columns without the warning."""
+    import importlib.util
+
+    from fdq_ros.convert.reader import mcap_carries_crcs
+
+    spec, bag, data = clean
+    plain = bb.write_rosbags(tmp_path / "plain", _recording())
+    (plain_mcap,) = plain.glob("*.mcap")
+    assert not mcap_carries_crcs(plain_mcap) and mcap_carries_crcs(next(bag.glob("*.mcap")))
+    report = convert_bags([plain], spec, tmp_path / "plain.hdf5")
+    assert report.bags[0].unchecked == [plain_mcap.name]
+    assert f"no CRCs in {plain_mcap.name}: damage inside it cannot be detected" in report.format()
+    assert convert_bags([bag], spec, tmp_path / "recorded.hdf5").bags[0].unchecked == []
+    assert "no CRCs" not in convert_bags([bag], spec, tmp_path / "recorded2.hdf5").format()
+
+    script = Path(__file__).resolve().parent.parent / "scripts" / "bag_add_crcs.py"
+    module_spec = importlib.util.spec_from_file_location("bag_add_crcs", script)
+    assert module_spec is not None and module_spec.loader is not None
+    tool = importlib.util.module_from_spec(module_spec)
+    module_spec.loader.exec_module(tool)
+    assert tool.main([str(plain), str(tmp_path / "fixed")]) == 0
+    fixed = tmp_path / "fixed"
+    assert mcap_carries_crcs(fixed / plain_mcap.name)
+    assert sorted(p.name for p in fixed.iterdir()) == sorted(p.name for p in plain.iterdir())
+    report = convert_bags([fixed], spec, tmp_path / "fixed.hdf5")
+    assert report.bags[0].unchecked == [] and _same(_read(tmp_path / "fixed.hdf5"), data)
+    assert tool.main([str(plain), str(fixed)]) == 2  # never over an existing bag
+
+
 def _cases(size: int) -> list[tuple[str, int]]:
     rng = np.random.default_rng(17)
     offsets = sorted({int(x) for x in rng.integers(0, size - DAMAGE_BYTES, 16)})

@@ -538,6 +538,7 @@ def _convert_one(  # one bag through reader -> aligner -> labeler -> writer; ret
             }
             bag_report.warnings.extend(info.damage)
         bag_report.warnings.extend(reader.crc_problems)  # only with --salvage (else they raised)
+        bag_report.unchecked = list(reader.unchecked)
         if integrity:
             if not salvage:
                 raise ConvertError(

@@ -79,6 +79,29 @@ def _footer(stream: Any, size: int) -> tuple[int, int] | None:
     return summary_start, summary_crc
 
 
+def _data_end_crc(stream: Any, data_end_at: int) -> int | None:
+    """The data-section CRC of the DataEnd record at `data_end_at` (0: not computed); None if no
+    DataEnd record is there."""
+    stream.seek(data_end_at)
+    record = stream.read(_DATA_END)
+    if len(record) == _DATA_END and record[0] == 0x0F and struct.unpack_from("<Q", record, 1)[0] == 4:
+        return int(struct.unpack_from("<I", record, 9)[0])
+    return None
+
+
+def mcap_carries_crcs(path: Path) -> bool:
+    """Whether the writer computed the file's CRCs (summary or data section; 0 means "not computed",
+    what rosbags' own MCAP storage writes). Without them damage inside a chunk cannot be detected."""
+    size = path.stat().st_size
+    with path.open("rb") as stream:
+        footer = _footer(stream, size)
+        if footer is None:
+            return False
+        summary_start, summary_crc = footer
+        data_end_at = (summary_start or size - _FOOTER) - _DATA_END
+        return bool(summary_crc) or bool(data_end_at > 0 and _data_end_crc(stream, data_end_at))
+
+
 def summary_crc_present(path: Path) -> bool:
     """The file has a summary guarded by a CRC (which `mcap_crc_problems` verifies)."""
     with path.open("rb") as stream:
@@ -110,10 +133,8 @@ def mcap_crc_problems(path: Path) -> list[str]:
                 problems.append(f"the summary section fails its CRC check (stored {summary_crc:#010x}, "
                                 f"computed {computed:#010x})")
         data_end_at = (summary_start or footer_at) - _DATA_END
-        stream.seek(data_end_at)
-        record = stream.read(_DATA_END)
-        if record[0] == 0x0F and struct.unpack_from("<Q", record, 1)[0] == 4:
-            data_crc = struct.unpack_from("<I", record, 9)[0]
+        data_crc = _data_end_crc(stream, data_end_at)
+        if data_crc is not None:
             if data_crc:
                 computed = _crc_of(stream, 0, data_end_at)
                 if computed != data_crc:
@@ -149,12 +170,18 @@ class BagReader:
         self.counts: dict[str, TopicCounts] = {}
         self.salvaged: SalvageInfo | None = None
         self.crc_problems: list[str] = []  # with salvage: the file-level CRC mismatches found
+        self.unchecked: list[str] = []  # files whose damage no reader can detect (no CRCs, or sqlite3)
         self._summary_ok = False  # the first file's summary passed its CRC check (the salvager may use it)
         self._reader: AnyReader | None = None
         self._salvage_reader: McapSalvager | None = None
 
     # -- opening -------------------------------------------------------------------------------
     def __enter__(self) -> BagReader:
+        try:
+            self.unchecked = [f.name for f in self.bag.files
+                              if self.bag.storage != "mcap" or not mcap_carries_crcs(f)]
+        except OSError as err:
+            raise BagReadError(f"{self.bag.label}: cannot read it ({err})") from None
         if self.bag.storage == "mcap" and self._check_crcs():
             self._scan_salvage_topics()  # the summary (index, counts) is damaged: read record by record
             return self

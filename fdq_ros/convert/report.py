@@ -31,6 +31,8 @@ class BagReport:
     first_errors: list[str] = field(default_factory=list)
     salvage: dict[str, Any] | None = None
     warnings: list[str] = field(default_factory=list)
+    # files of the bag that carry no checksums (MCAP written without CRCs, sqlite3): their damage is undetectable
+    unchecked: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -96,6 +98,10 @@ class ConversionReport:
         for bag in self.bags:
             lines.append(f"  {bag.path} [{bag.storage}] sha256 {bag.sha256[:12]}: {bag.messages} messages, "
                          f"{bag.steps} steps, {bag.gaps} gaps")
+            if bag.unchecked:
+                lines.append(f"    no CRCs in {', '.join(bag.unchecked)}: damage inside "
+                             f"{'them' if len(bag.unchecked) > 1 else 'it'} cannot be detected (record with "
+                             "fdq's recorder, or rewrite an MCAP with scripts/bag_add_crcs.py)")
             for topic, c in bag.topics.items():
                 expected = "?" if c["expected"] is None else c["expected"]
                 lines.append(f"    {topic:<28} {c['type']:<30} read {c['read']} / {expected}")
