@@ -39,6 +39,9 @@ HASH_KEY = "content_sha256"
 # Members the content hash leaves out: the metadata that holds it, and torch's id of the archive,
 # which torch derives from every record, the metadata included (both still CRC-checked).
 UNHASHED = (f"extra/{METADATA_FILE}", ".data/serialization_id")
+# What a policy or monitor file may expand to (their members are stored uncompressed by torch, a few
+# MB at most; BCQ's is the largest): a zip bomb's declared sizes are refused before anything is read.
+MAX_UNPACKED_BYTES = 256 << 20
 POLICY_FORMAT = "fdq-policy-2"
 # Formats whose content hash is required and covers the metadata too (the files this version writes).
 HASH_REQUIRED = (POLICY_FORMAT, "fdq-monitor-2")
@@ -139,7 +142,12 @@ def _read_members(path: str | os.PathLike, name: str, kind: str = "policy") -> d
     rel = ""
     try:
         with zipfile.ZipFile(path) as archive:
-            for info in archive.infolist():
+            infos = archive.infolist()
+            unpacked = sum(info.file_size for info in infos)
+            if unpacked > MAX_UNPACKED_BYTES:
+                raise PolicyFileError(f"{where} would expand to {unpacked:,} bytes, more than the {MAX_UNPACKED_BYTES:,} "
+                                      "a policy may have (a zip bomb?): refused unread; export it again")
+            for info in infos:
                 rel = info.filename.split("/", 1)[-1]
                 if rel in members:
                     raise zipfile.BadZipFile("a member appears twice")

@@ -205,3 +205,16 @@ def test_an_alias_bomb_in_a_policys_embedded_spec_is_refused_at_load(tmp_path):
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode == 2 and len(lines) == 1, proc.stderr
     assert "bomb.pt2" in lines[0] and "aliases expand" in lines[0], proc.stderr
+
+
+def test_a_zip_bomb_posing_as_a_policy_is_refused_unread(tmp_path):
+    """A .pt2 whose member deflates to 300 MB (from about 300 KB): refused from its declared sizes,
+    before a byte of it is expanded."""
+    bomb = tmp_path / "bomb.pt2"
+    block = bytes(1 << 20)
+    with zipfile.ZipFile(bomb, "w", zipfile.ZIP_DEFLATED) as archive, archive.open("bomb/data/0", "w") as member:
+        for _ in range(300):
+            member.write(block)
+    assert bomb.stat().st_size < 2_000_000
+    with pytest.raises(PolicyFileError, match=r"bomb\.pt2 would expand to 314,572,800 bytes.*zip bomb"):
+        load_policy(bomb)
