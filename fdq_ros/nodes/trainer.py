@@ -29,8 +29,9 @@ from std_srvs.srv import Trigger
 from fdq_core.algos import ALGORITHMS
 from fdq_core.cli import parse_overrides
 from fdq_core.data.hdf5 import read_hdf5
+from fdq_core.errors import FdqError
 from fdq_core.training import ACTOR_LR_SCHEDULES, TrainConfig, Trainer, TrainResult
-from fdq_ros.convert.converter import ConvertError, convert_bags
+from fdq_ros.convert.converter import convert_bags
 from fdq_ros.nodes.params import declare_config, reject_unknown_parameters
 from fdq_ros.nodes.runtime import spin_once_unless_shut_down
 from fdq_ros.sim.rollout import make_trainer_evaluator
@@ -197,7 +198,7 @@ def main(args: list[str] | None = None) -> None:
             spin_once_unless_shut_down(lambda: rclpy.spin_once(node, timeout_sec=0.2), rclpy.ok)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except (ValueError, OSError, ConvertError) as e:  # bad parameters, dataset, bags or spec
+    except (ValueError, OSError, FdqError) as e:  # bad parameters, dataset, bags or spec
         print(f"trainer: error: {e}", file=sys.stderr)
         code = 2
     finally:
@@ -205,7 +206,8 @@ def main(args: list[str] | None = None) -> None:
             node.stop_and_wait()
             if node.error is not None:
                 print(f"trainer: error: {node.error}", file=sys.stderr)
-                code = 1
+                # a fault it detected (a damaged checkpoint, a diverged run): 2, as every tool; a crash: 1
+                code = 2 if isinstance(node.error, FdqError) else 1
             elif node.result is not None:
                 r = node.result
                 state = "finished" if r.finished else "stopped (rerun to resume)"
