@@ -255,3 +255,20 @@ def test_a_policy_that_commands_nan_is_named_at_once_not_after_a_stall(spec, pol
     err = capfd.readouterr().err
     assert f"evaluate: policy {bad} commanded NaN or infinite values" in err, err
     assert "stalled" not in err and not out.exists()
+
+
+def test_a_spec_name_that_is_a_path_is_refused_before_anything_is_written(policy_path, tmp_path, capfd):
+    """Before: a spec named '../x' made `--processes` write `<name>_task_spec.yaml` outside its temp folder."""
+    from fdq_ros.spec.task_spec import load_task_spec
+    from fdq_ros.tools.evaluate import main
+
+    raw = dict(load_task_spec("lift").raw, name="../../escaped")
+    spec_file = tmp_path / "spec" / "hostile.yaml"
+    spec_file.parent.mkdir()
+    spec_file.write_text(yaml.safe_dump(raw, sort_keys=False))
+    before = sorted(p.name for p in tmp_path.iterdir())
+    assert main(["--policy", str(policy_path), "--task", str(spec_file), "--episodes", "1", "--processes",
+                 "--out", str(tmp_path / "eval")]) == 2
+    err = capfd.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "name: '../../escaped' is not a task name" in err[0], err
+    assert sorted(p.name for p in tmp_path.iterdir()) == before

@@ -449,8 +449,8 @@ def test_lockstep_answers_each_stamp_once_whatever_order_it_comes_in(ros_context
         _teardown(node, peer, ex)
 
 
-@pytest.mark.parametrize("sec", [-1, 0], ids=["negative", "zero"])
-def test_timer_mode_keeps_commanding_after_an_observation_with_a_negative_or_zero_stamp(
+@pytest.mark.parametrize("sec", [-1, 0, 2**31 - 1], ids=["negative", "zero", "future"])
+def test_timer_mode_keeps_commanding_after_an_observation_with_a_negative_zero_or_future_stamp(
         ros_context, spec, policy_path, sec):
     """Before: one negative header stamp was taken for the -1 "never received" sentinel, the node
     counted a stream twice and stopped commanding for good while /diagnostics said OK."""
