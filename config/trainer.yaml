@@ -16,6 +16,8 @@ fdq_trainer:
     checkpoint_interval: 5000
     log_interval: 500
     eval_interval: 0
+    eval_horizon: 0                 # control steps per evaluation episode (0: the spec's horizon)
+    eval_workers: 1
     eval_episodes: 10
     eval_seed: 1000
     progress_bar: true

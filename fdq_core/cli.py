@@ -294,7 +294,7 @@ def rank_table(dataset_path: str, run_dirs: Sequence[str], samples: int = 512, s
             raise CheckpointError(f"{run} is a {algo.name} run: it trains no Q-network, so its trunk has no rank")
         if config["dataset"]["obs_dim"] != dataset.obs_dim or config["dataset"]["act_dim"] != dataset.act_dim:
             raise CheckpointError(f"{run} was trained on other observation/action sizes than {dataset_path}")
-        rows.append({"run": str(run), **_rank_row(algo, normalizer, dataset, index, config)})
+        rows.append({"run": str(run), "samples": len(index), **_rank_row(algo, normalizer, dataset, index, config)})
     return rows
 
 

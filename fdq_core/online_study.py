@@ -44,7 +44,9 @@ class OnlineStudyConfig:
 
     envs: str = "halfcheetah,hopper"  # comma-separated gymnasium tasks
     algos: str = "sac,td3"  # comma-separated online algorithms
-    variants: str = "vanilla,random,dataset"  # comma-separated: vanilla, random (Alg. 2), dataset (Alg. 3), joint
+    # comma-separated: vanilla, random (Alg. 2), dataset (Alg. 3), joint; empty: vanilla and random, and
+    # dataset too when --pretrain-datasets names a dataset for every env
+    variants: str = ""
     seeds: str = "0,1,2"  # comma-separated training seeds
     steps: int = 100_000  # environment steps of every run
     start_steps: int = 10_000  # uniformly random actions first (every variant; Alg. 2 pretrains on them)
@@ -190,6 +192,14 @@ def _list(text: str) -> list[str]:
     return [x.strip() for x in text.split(",") if x.strip()]
 
 
+def study_variants(given: str, envs: list[str], datasets: dict[str, str]) -> list[str]:
+    """The variants asked for; by default vanilla and random, and dataset (Alg. 3) where every env has a
+    pretraining dataset (so `fdq-online-study run --envs hopper` runs as printed, with no dataset)."""
+    if given:
+        return _list(given)
+    return ["vanilla", "random", *(["dataset"] if datasets and not set(envs) - set(datasets) else [])]
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="fdq-online-study", description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -213,13 +223,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     config = config_from_args(OnlineStudyConfig, args)
     try:
-        envs, variants = _list(config.envs), _list(config.variants)
+        envs = _list(config.envs)
         for env in envs:
             find_task(env)
+        datasets = pretrain_datasets(config.pretrain_datasets)
+        variants = study_variants(config.variants, envs, datasets)
         unknown = sorted(set(variants) - set(VARIANTS))
         if unknown:
             raise FdqError(f"--variants: unknown {unknown}; use some of {list(VARIANTS)}")
-        datasets = pretrain_datasets(config.pretrain_datasets)
         if "dataset" in variants and set(envs) - set(datasets):
             raise FdqError(f"--variants dataset needs --pretrain-datasets for {sorted(set(envs) - set(datasets))}")
         algos = _list(config.algos)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterable, Sequence
@@ -21,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from fdq_core.atomic import atomic_write_text
+from fdq_core.errors import FdqError
 
 RESULT_FILE = "result.json"
 BACKENDS = ("local", "ray")
@@ -168,9 +170,9 @@ def run_sweep(
                 results.append(result)
                 if on_result:
                     on_result(result)
-        except KeyboardInterrupt:
+        except (KeyboardInterrupt, FdqError):
             # Leaving the `with` would wait for the running cells to finish: stop them instead (their
-            # checkpoints are atomic, so a rerun resumes them).
+            # checkpoints are atomic, so a rerun resumes them); a run's refusal stops the sweep.
             pool.shutdown(wait=False, cancel_futures=True)
             for worker in active_children():
                 worker.terminate()
@@ -193,5 +195,8 @@ def run_and_report(prog: str, cells: Sequence[Cell], run_fn: Callable[..., dict[
             rep = report(Path(root), Path(root) / "report")
     except KeyboardInterrupt as exc:
         return interrupted(prog, exc, "finished runs and checkpoints kept: run the same command again to resume")
+    except FdqError as exc:  # a run refused its input (a dataset, a setting): one line, as every tool
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 2
     print(rep["table"])
     return 0

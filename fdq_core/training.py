@@ -212,6 +212,20 @@ def with_added_defaults(saved: dict[str, Any], config_class: type) -> dict[str, 
     return {**saved, **added}
 
 
+def batch_shortfall(total: int, filtered: int, kept: int, fraction: float, batch_size: int) -> str:
+    """The one-line refusal of a dataset that leaves `kept` < `batch_size` transitions to train on
+    (after the episode filter left `filtered` of `total`, and `fraction` of those), else ''."""
+    if kept >= batch_size:
+        return ""
+    if fraction < 1.0:
+        return (f"dataset_fraction {fraction:g} leaves {kept} of the dataset's {total} transitions, fewer than one "
+                f"batch ({batch_size}): use a larger fraction or a smaller batch_size (--batch-size)")
+    which = f"its successful episodes hold {kept} of its {total} transitions" if filtered < total \
+        else f"it has {kept} transitions"
+    return f"the dataset is smaller than one batch: {which}, fewer than batch_size {batch_size}: use a smaller " \
+           "batch_size (--batch-size)"
+
+
 def seed_everything(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed)
@@ -259,13 +273,12 @@ class Trainer:
         episodes = config.episode_filter or algorithm_class(config.algo).episode_filter
         kept = dataset.successful_episodes() if episodes == "success" else dataset
         self.dataset = kept.fraction(config.dataset_fraction, seed=config.seed)
-        # A fraction that leaves less than one batch would train on a handful of transitions drawn over
-        # and over (0.00001 of the Lift data: one). A whole dataset that small still trains (tests, smoke runs).
-        if config.dataset_fraction < 1.0 and len(self.dataset) < config.batch_size:
-            raise DatasetError(
-                f"dataset_fraction {config.dataset_fraction:g} leaves {len(self.dataset)} of the dataset's "
-                f"{len(dataset)} transitions, fewer than one batch ({config.batch_size}): use a larger fraction "
-                "or a smaller batch_size")
+        # Fewer transitions than one batch would train on a handful drawn over and over (0.00001 of the
+        # Lift data: one), whether a fraction, the episode filter or the file itself left so few.
+        shortfall = batch_shortfall(len(dataset), len(kept), len(self.dataset), config.dataset_fraction,
+                                    config.batch_size)
+        if shortfall:
+            raise DatasetError(shortfall)
         self.normalizer = (
             Normalizer.fit(self.dataset.observations)
             if config.normalize_states

@@ -340,3 +340,14 @@ def test_the_online_report_shows_the_normalised_score_where_the_task_has_referen
     table = markdown_table(rows)
     assert "| hopper | sac | vanilla | 100 | 2 | 200 ± 100 | 6.0 ± 3.0 |" in table
     assert "| pendulum | sac | vanilla | 100 | 1 | -900 ± 0 | - |" in table
+
+
+def test_the_online_studys_default_variants_need_no_dataset(tmp_path):
+    """`fdq-online-study run --envs hopper --out runs/online` (the README's row) exited 2 asking for
+    --pretrain-datasets: by default Alg. 3 joins only where every env has its dataset."""
+    from fdq_core.online_study import study_variants
+
+    assert study_variants("", ["hopper"], {}) == ["vanilla", "random"]
+    assert study_variants("", ["hopper", "halfcheetah"], {"hopper": "h.hdf5"}) == ["vanilla", "random"]
+    assert study_variants("", ["hopper"], {"hopper": "h.hdf5"}) == ["vanilla", "random", "dataset"]
+    assert study_variants("vanilla,joint", ["hopper"], {}) == ["vanilla", "joint"]

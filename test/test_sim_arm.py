@@ -318,3 +318,38 @@ def test_sim_starts_once_the_spec_topics_have_listeners(ros_context):
         ex.shutdown()
         sim.destroy_node()
         peer.destroy_node()
+
+
+def test_the_console_node_ends_once_max_episodes_are_done(ros_context):
+    """`sim_arm -p max_episodes:=2` finished its episodes, then idled until killed; now it exits 0."""
+    import subprocess
+    import sys
+
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from std_srvs.srv import Trigger
+
+    from fdq_ros.nodes.runtime import child_env
+    from fdq_ros.sim.arm import RESET_SERVICE
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "fdq_ros.nodes.sim_arm", "--ros-args", "-p", "task:=lift", "-p", "mode:=realtime",
+         "-p", "max_episodes:=2", "-p", "horizon:=5", "-p", "wait_for_subscribers:=0"],
+        env=child_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    peer = Node("starter", context=ros_context)
+    client = peer.create_client(Trigger, RESET_SERVICE)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(peer)
+    try:
+        assert spin_until(ex, client.service_is_ready, 120.0), "the sim arm's reset service never appeared"
+        fut = client.call_async(Trigger.Request())
+        assert spin_until(ex, fut.done, 60.0) and fut.result().success
+        _, stderr = proc.communicate(timeout=120)
+    finally:
+        ex.shutdown()
+        peer.destroy_node()
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0, stderr
+    assert "sim_arm: 2 episodes done (0 successes)" in stderr

@@ -240,3 +240,25 @@ def test_a_cell_run_at_three_rates_gets_the_rate_figure(tmp_path: Path) -> None:
     assert not (tmp_path / "pair_report" / "success_vs_rate.png").exists()
     results = [json.loads(p.read_text()) for p in sorted((tmp_path / "rates").glob("*/result.json"))]
     assert [(k, len(rs)) for k, rs in rate_groups(results).items()] == [(("lift", "sparse", "td3_bc", 1.0), 6)]
+
+
+def test_a_toy_study_sets_its_batch_and_horizon_and_a_short_fraction_is_one_line(tmp_path: Path, spec, capsys) -> None:
+    """A fraction that leaves less than one batch was a 21-line traceback (exit 1); a toy study had no
+    batch-size or horizon flag (full 400-step episodes), and its rank table said 512 transitions of 100."""
+    data = _lift_sized_dataset(tmp_path / "lift.hdf5", spec, n=100)
+    out = tmp_path / "study"
+    base = ["run", "--dataset", f"sparse={data}", "--task", "lift", "--algos", "td3_bc", "--rates", "0",
+            "--seeds", "0", "--steps", "10", "--eval-episodes", "1", "--eval-interval", "10", "--workers", "1",
+            "--out", str(out)]
+    assert main([*base, "--fractions", "0.5"]) == 2  # 50 transitions, batch 256
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "dataset_fraction 0.5 leaves 50 of the dataset's 100 transitions" in err
+    assert not out.exists()
+    assert main([*base, "--fractions", "1", "--batch-size", "32", "--eval-horizon", "5"]) == 0
+    (result,) = [json.loads(p.read_text()) for p in out.rglob("result.json")]
+    assert result["transitions"] == 100
+    assert "(100 dataset transitions)" in (out / "report" / "results.md").read_text()
+    from fdq_core.metrics import read_metrics  # evaluated on 5-step episodes
+
+    (metrics,) = list(out.rglob("metrics.csv"))
+    assert read_metrics(metrics)["eval/length_mean"][1][-1] <= 5

@@ -142,3 +142,21 @@ def test_console_script_params_file_sigint_saves_and_resumes(dataset_path, tmp_p
     proc = start_console_script(bad)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 2 and "absent.hdf5" in err
+
+
+def test_the_node_takes_the_evaluation_and_variant_settings_fdq_train_has(ros_context, dataset_path, tmp_path):
+    """eval_horizon, eval_workers, eval_metric, joint_loss_weight and freeze_trunk, as fdq-train's flags."""
+    os.link(dataset_path, tmp_path / "d.hdf5")
+    node = make_node(ros_context, tmp_path / "run", steps=20, joint_loss_weight=0.5, freeze_trunk=True,
+                     eval_metric="eval/return_mean", eval_horizon=7, eval_workers=1)
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    try:
+        assert node.trainer.algo_config.joint_loss_weight == 0.5 and node.trainer.algo_config.freeze_trunk
+        assert node.trainer.config.eval_metric == "eval/return_mean" and node.eval_horizon == 7
+        assert spin_until(executor, lambda: node.done, 120.0) and node.error is None
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+    with pytest.raises(ValueError, match="eval_workers is 0"):
+        make_node(ros_context, tmp_path / "run2", steps=20, eval_workers=0)

@@ -17,6 +17,11 @@ class DatasetError(FdqError, ValueError):
     """A dataset that cannot be trained on; the message names the key and what to do."""
 
 
+def fraction_size(n: int, fraction: float) -> int:
+    """How many of `n` transitions `TransitionDataset.fraction(fraction)` keeps."""
+    return n if fraction >= 1.0 else max(1, int(round(fraction * n)))
+
+
 @dataclass
 class TransitionDataset:
     """Transitions (s, a, r, s', terminal, timeout) as flat arrays, D4RL style.
@@ -110,7 +115,7 @@ class TransitionDataset:
             raise DatasetError(f"dataset fraction must be in (0, 1], got {fraction}")
         if fraction == 1.0:
             return self
-        n_keep = max(1, int(round(fraction * len(self))))
+        n_keep = fraction_size(len(self), fraction)
         index = np.sort(np.random.default_rng(seed).choice(len(self), size=n_keep, replace=False))
         out = self.subset(index)
         out.attrs["fraction"] = fraction

@@ -75,12 +75,14 @@ def spin_once_unless_shut_down(spin_once: Callable[[], None], ok: Callable[[], b
 
 def run_node(make_node: Callable[[], Node], name: str, args: list[str] | None = None,
              input_errors: tuple[type[BaseException], ...] = (ValueError,),
-             on_exit: Callable[[Any], None] | None = None) -> None:
+             on_exit: Callable[[Any], None] | None = None,
+             done: Callable[[Any], bool] | None = None) -> None:
     """`rclpy.init(args)`, spin the node until Ctrl-C/SIGTERM/shutdown, destroy it, shut down.
 
     `input_errors` raised while building the node (bad parameter, spec or file) are printed as one
     line naming the node and exit with status 2 instead of a traceback. `on_exit(node)` runs after
-    the node is destroyed (e.g. to say what it wrote).
+    the node is destroyed (e.g. to say what it wrote). With `done(node)`, the node also ends (exit 0)
+    once that is true, a last second spun first so that what it published last is delivered.
     """
 
     rclpy.init(args=args)
@@ -90,7 +92,14 @@ def run_node(make_node: Callable[[], Node], name: str, args: list[str] | None = 
         executor = make_executor()
         node = make_node()
         executor.add_node(node)
-        spin(executor)
+        if done is None:
+            spin(executor)
+        else:
+            while executor.context.ok() and not done(node):
+                spin_once_unless_shut_down(lambda: executor.spin_once(timeout_sec=0.1), executor.context.ok)
+            flush_until = time.monotonic() + 1.0
+            while executor.context.ok() and time.monotonic() < flush_until:
+                spin_once_unless_shut_down(lambda: executor.spin_once(timeout_sec=0.1), executor.context.ok)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except input_errors as exc:

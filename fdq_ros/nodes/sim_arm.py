@@ -14,6 +14,7 @@ docs/task_spec.md. The simulator itself, without ROS, is `fdq_ros.sim.arm.Robosu
 
 from __future__ import annotations
 
+import sys
 import time
 from typing import Any
 
@@ -90,6 +91,8 @@ class SimArmNode(Node):
         rate = declare_float(self, "control_rate_hz", 0.0, "control rate in Hz (0: the spec's rate)")
         self.auto_reset = declare_bool(self, "auto_reset", True, "reset automatically when an episode ends")
         self.max_episodes = declare_int(self, "max_episodes", 0, "stop after this many episodes (0: never)")
+        self.exit_when_done = declare_bool(self, "exit_when_done", True, "run as a program (`ros2 run`): end the "
+                                           "node once max_episodes are done; false: stay up, idle, until stopped")
         self.wait_for_subscribers = declare_int(
             self, "wait_for_subscribers", 1, "publish the first state once every state topic of the spec has this many "
             "subscribers (so nothing is lost at start); 0: wait for the reset service / start()")
@@ -306,7 +309,10 @@ class SimArmNode(Node):
 def main(args: list[str] | None = None) -> None:
     """`ros2 run fdq_ros sim_arm --ros-args -p task:=lift -p mode:=realtime`."""
 
-    run_node(SimArmNode, "sim_arm", args)  # ValueError covers bad parameters and TaskSpecError
+    # ValueError covers bad parameters and TaskSpecError; with max_episodes the node ends after them
+    run_node(SimArmNode, "sim_arm", args, done=lambda node: node.finished and node.exit_when_done,
+             on_exit=lambda node: print(f"sim_arm: {node.episodes_done} episodes done ({node.successes} successes)",
+                                        file=sys.stderr) if node.finished else None)
 
 
 if __name__ == "__main__":

@@ -52,6 +52,15 @@ class TrainerNodeConfig:
     pretrain_lr: float = 0.0  # pretraining learning rate (0: the algorithm's default)
     eval_episodes: int = 0  # sim episodes per evaluation (0: no evaluation)
     eval_seed: int = 1000  # seed of the first evaluation episode (never a training seed)
+    eval_horizon: int = 0  # control steps per evaluation episode (0: the task spec's horizon)
+    # processes an evaluation's episodes are spread over (1: the training process); same numbers either way
+    eval_workers: int = 1
+    # what "best" means for policy_best.pt2; empty: eval/success_rate with evaluation, else eval/return_mean
+    eval_metric: str = ""
+    # joint-loss variant (App. B): this weight times the dynamics loss added to the critic loss throughout
+    # (0: the algorithm's default, off; the paper pairs it with pretrain_rate 0)
+    joint_loss_weight: float = 0.0
+    freeze_trunk: bool = False  # frozen-trunk variant (App. G): after pretraining, train only the linear Q head
     progress_bar: bool = True  # the earlier name of `progress`: false also turns progress off
     exit_when_done: bool = True  # shut the node down once training has finished
 
@@ -69,11 +78,18 @@ class TrainerNode(Node):
         self.eval_seed = p["eval_seed"]
         dataset_path = self._dataset_path(p)
         dataset = read_hdf5(dataset_path)
-        algo_params: dict[str, Any] = {key: p[key] for key in ("actor_lr", "critic_lr", "pretrain_lr") if p[key] > 0}
+        algo_params: dict[str, Any] = {key: p[key] for key in ("actor_lr", "critic_lr", "pretrain_lr",
+                                                               "joint_loss_weight") if p[key] > 0}
+        if p["freeze_trunk"]:
+            algo_params["freeze_trunk"] = True
         algo_params.update(parse_overrides(p["algo_settings"]))
+        self.eval_horizon, self.eval_workers = p["eval_horizon"], p["eval_workers"]
+        if self.eval_workers < 1:
+            raise ValueError(f"trainer: eval_workers is {self.eval_workers}: use 1 (the training process) or more")
         train = {f.name: p[f.name] for f in dataclasses.fields(TrainConfig) if f.name in p}
         config = TrainConfig(**{**train, "progress": p["progress"] and p["progress_bar"], "algo_params": algo_params,
-                                "eval_metric": "eval/success_rate" if self.eval_episodes > 0 else "eval/return_mean"})
+                                "eval_metric": p["eval_metric"] or ("eval/success_rate" if self.eval_episodes > 0
+                                                                    else "eval/return_mean")})
         metadata: dict[str, Any] = {"dataset": str(dataset_path)}
         spec = self._task_spec()
         if spec is not None:
@@ -135,7 +151,8 @@ class TrainerNode(Node):
         if self.eval_episodes <= 0 or spec is None:
             return None
 
-        return make_trainer_evaluator(spec, episodes=self.eval_episodes, seed=self.eval_seed)
+        return make_trainer_evaluator(spec, episodes=self.eval_episodes, seed=self.eval_seed,
+                                      horizon=self.eval_horizon, workers=self.eval_workers)
 
     # --- training thread --------------------------------------------------------------------------
     def _train(self) -> None:

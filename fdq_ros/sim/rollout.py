@@ -67,12 +67,15 @@ class EpisodeTally:
 
 
 def aggregate(per_episode: Sequence[dict[str, Any]]) -> dict[str, float]:
-    """Success rate and mean/std/min/max of returns and lengths over episodes."""
+    """Success rate with its 95% Wilson interval, and mean/std/min/max of returns and lengths over episodes."""
+    from fdq_core.metrics import wilson_interval
+
     out: dict[str, float] = {"episodes": len(per_episode)}
     if not per_episode:
         return out
     out["success_rate"] = float(np.mean([e["success"] for e in per_episode]))
     out["successes"] = int(sum(e["success"] for e in per_episode))
+    out["success_ci95_low"], out["success_ci95_high"] = wilson_interval(out["successes"], len(per_episode))
     for key in ("return", "sparse_return", "shaped_return", "length"):
         v = np.asarray([e[key] for e in per_episode], dtype=np.float64)
         out[f"{key}_mean"], out[f"{key}_std"] = float(v.mean()), float(v.std())

@@ -74,7 +74,9 @@ class EvalConfig:
     policy: str = ""  # exported policy (.pt2)
     task: str = ""  # task name or spec path (empty: the spec embedded in the policy)
     episodes: int = 10  # number of episodes
-    seed: int = 0  # run seed: episode k of seed s starts from the same state every time
+    # run seed: episode k of seed s starts from the same state every time. 1000, not 0: evaluate on other
+    # episodes than the ones the data was collected and trained with (fdq-collect and fdq-train use 0)
+    seed: int = 1000
     first_episode: int = 0  # index of the first episode
     horizon: int = 0  # steps per episode (0: the spec's horizon)
     # output directory for eval_info.json and eval.png (empty: <policy dir>/eval from the command
@@ -250,7 +252,7 @@ def evaluate_policy(config: EvalConfig, spec: TaskSpec | None = None, domain_id:
                 ros = ["--ros-args", "--log-level", "warn"]
                 sim_cmd = [sys.executable, "-m", "fdq_ros.nodes.sim_arm", *ros, "-p", f"task:={spec_file}",
                            *[a for k, v in sim_params.items() for a in ("-p", f"{k}:={v}")],
-                           "-p", "wait_for_subscribers:=0"]
+                           "-p", "wait_for_subscribers:=0", "-p", "exit_when_done:=false"]  # stopped by us
                 pol_cmd = [sys.executable, "-m", "fdq_ros.nodes.policy", *ros, "-p", f"policy:={policy_path}",
                            "-p", f"task:={spec_file}", "-p", "mode:=lockstep", "-p", "diagnostics_period_s:=0.5"]
                 for name, cmd in (("sim_arm", sim_cmd), ("policy", pol_cmd)):
@@ -468,7 +470,8 @@ def main(argv: list[str] | None = None) -> int:
         return interrupted("evaluate", exc, "nothing written")
     out = config.out
     agg = info["aggregated"]
-    print(f"{info['task']}: success rate {100 * agg['success_rate']:.1f}% ({agg['successes']}/{agg['episodes']}), "
+    print(f"{info['task']}: success rate {100 * agg['success_rate']:.1f}% ({agg['successes']}/{agg['episodes']}, 95% "
+          f"Wilson interval [{100 * agg['success_ci95_low']:.0f}, {100 * agg['success_ci95_high']:.0f}]%), "
           f"return {agg['return_mean']:.3f} +- {agg['return_std']:.3f}, shaped return {agg['shaped_return_mean']:.2f}, "
           f"length {agg['length_mean']:.1f}; {agg['steps']} steps in {agg['loop_s']:.1f} s "
           f"({agg['steps_per_s']:.0f} steps/s, {info['mode']})")

@@ -3,7 +3,7 @@ policy in the sim, scored per step by the monitor and by two simple baselines, p
 AUROC, detection rate and delay at a fixed false-alarm rate, and the success rate under it.
 
     fdq-monitor-study --run runs/lift_bcq --dataset data/lift.hdf5 --task lift --episodes 30 \
-        --out results/monitor
+        --out runs/monitor
 
 Every condition runs the same seeded episodes (evaluation seed, never a training seed), so a
 perturbed episode starts where its nominal twin did. Per step, each detector scores what a deployed
@@ -62,7 +62,7 @@ class MonitorStudyConfig:
     early_steps: int = 50  # the early statistic looks at the first this many steps of an episode
     false_alarm_rate: float = 0.05  # share of nominal episodes allowed above a detector's threshold
     bootstrap: int = 1000  # resamples of the AUROC's 95% interval
-    out: str = "results/monitor"  # where the table, plot and score cache go
+    out: str = "runs/monitor"  # where the table, plot and score cache go (results/monitor holds the shipped study)
 
 
 class MonitorStudyError(FdqError, ValueError):

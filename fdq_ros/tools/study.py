@@ -32,13 +32,14 @@ from fdq_core.algos import algorithm_class
 from fdq_core.atomic import atomic_write_text
 from fdq_core.cli import rank_table
 from fdq_core.config_cli import add_config_arguments, config_from_args
+from fdq_core.data.dataset import DatasetError, fraction_size
 from fdq_core.data.hdf5 import read_hdf5
 from fdq_core.inference import LoadedPolicy
 from fdq_core.metrics import read_metrics
 from fdq_core.plots import save_figure
 from fdq_core.shutdown import interrupt_on_signals, interrupted
 from fdq_core.sweep import BACKENDS, Cell, cell_dir, load_results, run_and_report
-from fdq_core.training import TrainConfig, Trainer
+from fdq_core.training import TrainConfig, Trainer, batch_shortfall
 from fdq_ros.sim.rollout import make_sim_evaluator
 
 EVAL_KEYS = ("eval/success_rate", "eval/return_mean", "eval/normalized_score")
@@ -58,13 +59,15 @@ def score_metric(task: str) -> str:
     return "eval/success_rate"
 
 
-def make_evaluator(task: str, episodes: int, seed: int, first_episode: int = 0, workers: int = 1) -> Any:
+def make_evaluator(task: str, episodes: int, seed: int, first_episode: int = 0, workers: int = 1,
+                   horizon: int = 0) -> Any:
     """The closed-loop evaluator of `task`: the sim arm in-process, or a gymnasium task in this process."""
     from fdq_core.envs import gym_tasks
 
     if task in gym_tasks.TASKS:
         return lambda policy_fn: gym_tasks.evaluate(task, policy_fn, episodes=episodes, seed=seed + first_episode)
-    return make_sim_evaluator(task, episodes=episodes, seed=seed, first_episode=first_episode, workers=workers)
+    return make_sim_evaluator(task, episodes=episodes, seed=seed, first_episode=first_episode, workers=workers,
+                              horizon=horizon)
 
 
 def task_of(result: dict[str, Any]) -> str:
@@ -117,10 +120,12 @@ class StudyConfig:
     fractions: str = "0.1,0.3,1"  # comma-separated dataset fractions
     seeds: str = "0,1,2"  # comma-separated training seeds
     steps: int = 100_000  # gradient-step budget of every run
+    batch_size: int = 256  # transitions per gradient step of every run
     eval_episodes: int = 50  # closed-loop episodes per evaluation
     eval_interval: int = 10_000  # steps between evaluations (the learning curve)
     checkpoint_interval: int = 2000  # steps between a run's checkpoints: the most a stopped sweep loses of a run
     eval_seed: int = 1000  # evaluation seed (never a training seed)
+    eval_horizon: int = 0  # control steps per sim episode (0: the task spec's horizon); sim tasks only
     # episodes of each evaluation that picks the best policy (0: every evaluation has eval_episodes);
     # they come after the final evaluation's episodes, and the policy they pick is evaluated again on
     # those, so the best is reported on the same episodes as the final and not on those that chose it
@@ -144,11 +149,11 @@ def run_cell(cell: Cell, run_dir: Path, datasets: dict[str, str], config: StudyC
     dataset = read_hdf5(datasets[cell.condition])
     workers = config.eval_workers
     score = score_metric(task)
-    full = make_evaluator(task, episodes=eval_episodes, seed=eval_seed, workers=workers)
+    full = make_evaluator(task, episodes=eval_episodes, seed=eval_seed, workers=workers, horizon=config.eval_horizon)
     evaluator, metric = full, score
     if screen_episodes:
         screen = make_evaluator(task, episodes=screen_episodes, seed=eval_seed, first_episode=eval_episodes,
-                                workers=workers)
+                                workers=workers, horizon=config.eval_horizon)
 
         def evaluator(policy_fn: Any) -> dict[str, float]:
             """The screening episodes every time; at the last step the full set too (the final)."""
@@ -157,7 +162,7 @@ def run_cell(cell: Cell, run_dir: Path, datasets: dict[str, str], config: StudyC
 
         metric = score.replace("eval/", "screen/", 1)
     train_config = TrainConfig(
-        algo=cell.algo, total_steps=steps, pretrain_rate=cell.pretrain_rate, seed=cell.seed,
+        algo=cell.algo, total_steps=steps, pretrain_rate=cell.pretrain_rate, seed=cell.seed, batch_size=config.batch_size,
         dataset_fraction=cell.fraction, eval_interval=eval_interval, eval_metric=metric,
         log_interval=min(1000, eval_interval or 1000), checkpoint_interval=config.checkpoint_interval,
         progress=False, num_threads=1,
@@ -469,7 +474,7 @@ def rank_rows(root: str | Path, results: Sequence[dict[str, Any]], samples: int 
         rows.append({"task": task, "condition": condition, "algo": algo, "pretrain_rate": rate, "fraction": fraction,
                      "seeds": len(ranks), "rank_mean": float(rank.mean()), "rank_std": float(rank.std()),
                      "srank_mean": float(srank.mean()), "srank_std": float(srank.std()),
-                     "max_rank": ranks[0]["max_rank"]})
+                     "max_rank": ranks[0]["max_rank"], "samples": ranks[0]["samples"]})
     return rows
 
 
@@ -537,7 +542,10 @@ def report(root: str | Path, out: str | Path, include: Sequence[str | Path] = ()
         label = SCORES[score_of(results[0])][1]
         text += f"\nFinal {label}, pretrained minus vanilla, paired by seed:\n\n" + markdown_paired_table(paired) + "\n"
     if ranks:
-        text += "\nTrunk-feature rank of the final critic (512 dataset transitions):\n\n" + markdown_rank_table(ranks) + "\n"
+        # the rows of a report written before they recorded it: rank_rows' default of 512
+        samples = " / ".join(f"{n:,}" for n in sorted({int(r.get("samples", 512)) for r in ranks}))
+        text += f"\nTrunk-feature rank of the final critic ({samples} dataset transitions):\n\n" \
+            + markdown_rank_table(ranks) + "\n"
     atomic_write_text(out / "results.md", text)
     runs = [{"cell": r["cell"], "score": score_of(r), "best_score": best_score(r),
              "curve": {"step": r["curve"]["step"], "score": curve_scores(r)},
@@ -590,6 +598,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     config = config_from_args(StudyConfig, args)
     from fdq_core.envs.gym_tasks import TASKS
 
+    if config.task in TASKS and config.eval_horizon:
+        print(f"fdq-study: error: --eval-horizon {config.eval_horizon}: {config.task}'s episodes have the "
+              "environment's own length; it applies to sim tasks (lift, can)", file=sys.stderr)
+        return 2
     if config.task in TASKS and config.eval_workers != 1:
         print(f"fdq-study: error: --eval-workers {config.eval_workers}: {config.task} evaluates in each run's own "
               "process; leave --eval-workers at 1 and use --workers for parallel runs", file=sys.stderr)
@@ -601,6 +613,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as e:
         print(f"fdq-study: error: --algos: {e}", file=sys.stderr)
         return 2
+    for condition, path in datasets.items():  # every fraction must leave one batch, before any run starts
+        try:
+            n = len(read_hdf5(path))
+        except DatasetError as e:
+            print(f"fdq-study: error: {e}", file=sys.stderr)
+            return 2
+        for fraction in _floats(config.fractions):
+            if not 0.0 < fraction <= 1.0:
+                print(f"fdq-study: error: --fractions: {fraction:g} is not in (0, 1]", file=sys.stderr)
+                return 2
+            shortfall = batch_shortfall(n, n, fraction_size(n, fraction), fraction, config.batch_size)
+            if shortfall:
+                print(f"fdq-study: error: {condition}={path}: {shortfall}", file=sys.stderr)
+                return 2
     cells = [
         Cell(algo, rate, fraction, seed, condition)
         for seed in (int(s) for s in config.seeds.split(",")) for condition in datasets
