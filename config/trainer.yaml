@@ -1,4 +1,5 @@
-# Parameters of the trainer node:
+# Parameters of the trainer node. Relative paths (bags, out_dir) are taken from the working directory:
+# run it from the repository root, or give absolute paths.
 #   ros2 run fdq_ros trainer --ros-args --params-file config/trainer.yaml
 # Every parameter is described by `ros2 param describe /fdq_trainer <name>`.
 fdq_trainer:

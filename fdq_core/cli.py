@@ -175,6 +175,9 @@ def train_main(argv: Sequence[str] | None = None) -> int:
         return interrupted("fdq-train", exc, "nothing written")
     if not result.finished:
         return stop.stopped(f"checkpoint at step {result.step} kept")
+    if result.already_finished:
+        print(f"fdq-train: {result.out_dir} finished at step {result.step} already: nothing trained or written (its "
+              "summary below); give another --out to train again", file=sys.stderr)
     print(json.dumps({"out": str(result.out_dir), "step": result.step, **result.final_metrics}, indent=2))
     return 0
 
@@ -307,14 +310,21 @@ def _rank_row(algo, normalizer: Normalizer, dataset, index, config) -> dict[str,
     return {"algo": train["algo"], "pretrain_rate": train["pretrain_rate"], "step": config["step"], **ranks}
 
 
+RANK_LEGEND = ("rank: numerical rank of the first critic's trunk features h(s, a) over {samples} dataset "
+               "transitions (the paper's Table 1); srank: effective rank, the fewest singular values holding 99% of "
+               "their sum; max: the largest possible rank, min(transitions, trunk width)")
+
+
 def rank_main(argv: Sequence[str] | None = None) -> int:
     """Print the trunk-feature rank of runs (e.g. vanilla vs pretrained) on one dataset."""
     p = argparse.ArgumentParser(prog="fdq-rank", description=rank_main.__doc__)
-    p.add_argument("--dataset", required=True)
+    p.add_argument("--dataset", required=True, help="HDF5 dataset the features are computed on (the runs' own)")
     p.add_argument("--run", action="append", required=True, help="run directory (repeat)")
-    p.add_argument("--samples", type=int, default=512)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--samples", type=int, default=512,
+                   help="dataset transitions in the feature matrix, drawn uniformly (default: %(default)s)")
+    p.add_argument("--seed", type=int, default=0, help="seed of that draw (default: %(default)s)")
     p.add_argument("--json", help="also write the table as JSON here")
+    p.epilog = RANK_LEGEND.format(samples="--samples")
     args = p.parse_args(argv)
     try:
         with interrupt_on_signals():  # the shutdown rule (fdq_core.shutdown); --json is written atomically
@@ -325,6 +335,7 @@ def rank_main(argv: Sequence[str] | None = None) -> int:
             for r in rows:
                 print(f"{r['run'][-40:]:<40} {r['algo']:<8} {r['pretrain_rate']:>8} {r['step']:>8} "
                       f"{r['rank']:>6} {r['srank']:>6} {r['max_rank']:>5}")
+            print(RANK_LEGEND.format(samples=rows[0]["samples"] if rows else args.samples))
             if args.json:
                 atomic_write_text(args.json, json.dumps(rows, indent=2))
     except (DatasetError, CheckpointError, ValueError) as e:

@@ -136,7 +136,8 @@ def add_config_arguments(parser: argparse.ArgumentParser, cls: type, skip: tuple
         elif isinstance(default, dict):
             raise TypeError(f"config field {f.name} is a dict: skip it and give it its own flag")
         else:
-            kw["help"] += f" (default: {default})" if kw["help"] else f"default: {default}"
+            if default != "":  # %(default)s: what the parser holds, after a tool's own set_defaults too
+                kw["help"] += " (default: %(default)s)" if kw["help"] else "default: %(default)s"
             parser.add_argument(*flags, type=tp if tp in (int, float, str) else type(default), **kw)
 
 

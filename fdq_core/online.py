@@ -114,7 +114,7 @@ class OnlineConfig:
             raise OnlineError(f"start_steps must be in [0, total_steps), got {self.start_steps}")
         if self.pretrain == "random" and self.start_steps < self.batch_size:
             raise OnlineError(f"pretrain 'random' pretrains during the {self.start_steps} random steps, fewer than "
-                              f"one batch ({self.batch_size}): raise start_steps")
+                              f"one batch ({self.batch_size}): raise start_steps (fdq-train-online --start-steps)")
         if self.eval_seed == self.seed or self.eval_seed + self.eval_episodes > TRAIN_SEED_BASE:
             raise OnlineError(f"eval_seed {self.eval_seed}: evaluate on other episodes than training's (the "
                               f"training seed, and reset seeds from {TRAIN_SEED_BASE} on), e.g. 1000")

@@ -117,7 +117,7 @@ class TrainConfig:
             self.normalize_states = algo.normalize_states
         if not algo.uses_q_network and (self.pretrain_rate > 0 or self.algo_params.get("joint_loss_weight", 0)):
             raise ValueError(f"{self.algo} trains no Q-network, so forward-dynamics pretraining does not apply: "
-                             "use pretrain_rate 0 and no joint loss with it")
+                             "use pretrain_rate 0 (fdq-train --pretrain-rate 0) and no joint loss with it")
         if self.episode_filter not in EPISODE_FILTERS:
             raise ValueError(f"episode_filter must be one of {EPISODE_FILTERS}, got {self.episode_filter!r}")
         self.keep_checkpoints = sorted({int(s) for s in self.keep_checkpoints})  # from YAML or ROS as well
@@ -142,6 +142,7 @@ class TrainResult:
     final_metrics: dict[str, float]
     best_eval: float | None
     policy_path: Path | None
+    already_finished: bool = False  # the run had finished before this call: nothing was trained or written
 
 
 def finished_run(out_dir: Path, step: int, total_steps: int) -> TrainResult | None:
@@ -152,7 +153,8 @@ def finished_run(out_dir: Path, step: int, total_steps: int) -> TrainResult | No
     if step < total_steps or not summary.exists():
         return None
     done = json.loads(summary.read_text())
-    return TrainResult(out_dir, step, True, dict(done["final_metrics"]), done["best_eval"], out_dir / "policy.pt2")
+    return TrainResult(out_dir, step, True, dict(done["final_metrics"]), done["best_eval"], out_dir / "policy.pt2",
+                       already_finished=True)
 
 
 def dataset_contract(attrs: dict[str, Any]) -> dict[str, Any]:

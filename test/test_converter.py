@@ -514,3 +514,25 @@ def test_cli_reward_signal_relabels_rewards(tmp_path: Path, capsys) -> None:
     err = capsys.readouterr().err
     assert rc == 2 and "'dense'" in err and "success_as_reward" in err
     assert not (tmp_path / "x.hdf5").exists()
+
+
+def test_bag_to_dataset_takes_ros_parameters(tmp_path, capsys):
+    """`ros2 run fdq_ros bag_to_dataset --ros-args -p ...` exited 2 asking for positional arguments: its
+    settings are ConvertConfig's fields, as flags (fdq-convert) and as ROS parameters."""
+    from fdq_core.data.hdf5 import read_hdf5
+    from fdq_ros.tools.bag_to_dataset import main as bag_to_dataset
+
+    spec = bb.write_spec(tmp_path)
+    bag = bb.write_rosbags(tmp_path / "bag", bb.standard_recording())
+    out = tmp_path / "d.hdf5"
+    assert bag_to_dataset(["--ros-args", "-p", f"bags:=[{bag}]", "-p", f"spec:={spec}", "-p", f"out:={out}",
+                           "-p", "progress:=false"]) == 0
+    data = read_hdf5(out)
+    assert len(data) == len(bb.expected_standard()["actions"])
+    capsys.readouterr()
+    assert bag_to_dataset(["--ros-args", "-p", f"spec:={spec}"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.splitlines() == ["bag_to_dataset: error: set the parameters bags, out (-p bags:=\"[a, b]\" -p "
+                                "spec:=lift -p out:=data.hdf5, or a --params-file)"]
+    assert bag_to_dataset(["--ros-args", "-p", "bagz:=[x]"]) == 2
+    assert "bagz" in capsys.readouterr().err

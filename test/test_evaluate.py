@@ -134,7 +134,7 @@ def test_evaluate_console_script_with_params_file(policy_path, tmp_path):
     proc = subprocess.run([sys.executable, "-m", "fdq_ros.tools.evaluate", "--ros-args", "--params-file", str(params)],
                           env=child_env(), cwd=tmp_path, capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert "success rate 0.0% (0/1)" in proc.stdout
+    assert "success rate 0.0% (0/1, 95% Wilson interval [0, 79]%)" in proc.stdout
     info = json.loads((out / "eval_info.json").read_text())
     assert info["per_episode"][0]["length"] == 3 and info["seed"] == SEED
 

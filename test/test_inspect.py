@@ -511,3 +511,18 @@ def test_unwritable_output_exits_2(single, tmp_path, capsys):
 def test_entry_point_registered():
     setup = (Path(__file__).resolve().parents[1] / "setup.py").read_text()
     assert '"fdq-inspect = fdq_ros.convert.inspect:main"' in setup
+
+
+def test_stamps_on_another_clock_are_one_note_not_one_per_topic(tmp_path):
+    """A healthy bag stamped in sim time (receive times are wall time) warned once per topic that its
+    clocks differ; now one note names every such topic (and says /clock, if recorded, explains it)."""
+    from dataclasses import replace
+
+    offset = 1_700_000_000 * 10**9  # the receive clock runs 54 years ahead of the stamps
+    records = [replace(r, log=r.log + offset) for r in bb.standard_recording()]
+    bag = bb.write_rosbags(tmp_path / "simtime", records)
+    notes = inspect_bags([bag]).notes
+    clock_notes = [n for n in notes if "different clocks" in n]
+    assert len(clock_notes) == 1, notes
+    assert all(t in clock_notes[0] for t in ("/eef", "/js")), clock_notes
+    assert "sim time, or an unsynchronised machine" in clock_notes[0]

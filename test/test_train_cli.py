@@ -235,3 +235,28 @@ def test_set_reads_numbers_as_numbers_however_they_are_written(tmp_path):
                        "--set", "critic_lr=1e-3", "--set", "actor_lr=2E-4", "--set", "dynamics_target=delta"]) == 0
     recorded = yaml.safe_load((tmp_path / "run" / "config.yaml").read_text())["algo"]
     assert recorded["critic_lr"] == 0.001 and recorded["actor_lr"] == 0.0002 and recorded["dynamics_target"] == "delta"
+
+
+def test_rerunning_a_finished_run_says_so_and_rank_explains_its_columns(tmp_path, capsys):
+    from fdq_core.cli import rank_main
+
+    data = tmp_path / "d.hdf5"
+    write_hdf5(data, linear_system_dataset(300))
+    argv = ["--dataset", str(data), "--out", str(tmp_path / "run"), "--steps", "20", "--batch-size", "32",
+            "--no-progress", "--no-monitor", "--set", "hidden_sizes=[16, 16]"]
+    assert train_main(argv) == 0
+    capsys.readouterr()
+    assert train_main(argv) == 0
+    assert "finished at step 20 already: nothing trained or written" in capsys.readouterr().err
+    assert rank_main(["--dataset", str(data), "--run", str(tmp_path / "run"), "--samples", "100"]) == 0
+    out = capsys.readouterr().out
+    assert "srank: effective rank" in out and "over 100 dataset transitions" in out
+
+
+def test_help_shows_the_default_a_tool_sets(capsys):
+    """fdq-train's --eval-metric said (default: eval/return_mean) while runs use the evaluator's metric."""
+    with pytest.raises(SystemExit):
+        train_main(["--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "eval/success_rate for a sim task)" in text and "(default: eval/return_mean)" not in text
+    assert "--steps TOTAL_STEPS" in text or "--total-steps TOTAL_STEPS" in text

@@ -15,13 +15,14 @@ import argparse
 import sys
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from fdq_core.atomic import publish, temp_beside
+from fdq_core.config_cli import add_config_arguments, config_from_args, field_help
 from fdq_core.data.hdf5 import DatasetWriteError, DatasetWriter
 from fdq_core.errors import FdqError
 from fdq_core.progress import progress_bar
@@ -589,22 +590,34 @@ def strip_ros_args(argv: Sequence[str]) -> list[str]:
     return out
 
 
+@dataclass
+class ConvertConfig:
+    """One conversion. The fields are fdq-convert's flags (`bags` positional) and the ROS parameters of
+    `ros2 run fdq_ros bag_to_dataset` (fdq_ros/tools/bag_to_dataset.py), declared once here."""
+
+    bags: list[str] = field(default_factory=list)  # rosbag2 directories, .mcap/.db3 files, or folders of bags
+    spec: str = ""  # task spec: a YAML path or a task name (lift, can)
+    out: str = ""  # output .hdf5 path (written atomically)
+    # label rewards with this named signal of the spec (e.g. shaped_reward) instead of its reward
+    reward_signal: str = ""
+    strict: bool = False  # fail instead of dropping any step
+    salvage: bool = False  # convert the readable part of damaged bags
+    report_json: str = ""  # also write the report as JSON to this path
+    progress: bool = True  # a progress bar
+    settle_s: float = 2.0  # log-time seconds to wait for late messages before resolving a step
+
+    def missing(self) -> list[str]:
+        """The settings a conversion cannot do without, by flag, that are not given."""
+        return [name for name, value in (("BAG", self.bags), ("--spec", self.spec), ("--out", self.out)) if not value]
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="fdq-convert",
         description="Convert rosbag2 (MCAP/sqlite3) or bare .mcap/.db3 bags into an fdq HDF5 dataset.",
     )
-    parser.add_argument("bags", nargs="+", help="rosbag2 directories, .mcap/.db3 files, or folders of bags")
-    parser.add_argument("--spec", required=True, help="task spec: a YAML path or a task name (lift, can)")
-    parser.add_argument("--out", required=True, help="output .hdf5 path (written atomically)")
-    parser.add_argument("--reward-signal", default="",
-                        help="label rewards with this named signal of the spec (e.g. shaped_reward) instead of its reward")
-    parser.add_argument("--strict", action="store_true", help="fail instead of dropping any step")
-    parser.add_argument("--salvage", action="store_true", help="convert the readable part of damaged bags")
-    parser.add_argument("--report-json", help="also write the report as JSON to this path")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-    parser.add_argument("--settle-s", type=float, default=2.0,
-                        help="log-time seconds to wait for late messages before resolving a step")
+    parser.add_argument("bags", nargs="*", metavar="BAG", help=field_help(ConvertConfig)["bags"])
+    add_config_arguments(parser, ConvertConfig, skip=("bags",))
     return parser
 
 
@@ -621,7 +634,15 @@ def _report_temp(path: str) -> Path:
 def main(argv: Sequence[str] | None = None) -> int:
     """fdq-convert. SIGINT and SIGTERM follow the shutdown rule (fdq_core.shutdown): the dataset's
     temp file is removed and nothing is published (exit 130 / 143)."""
-    args = build_parser().parse_args(strip_ros_args(sys.argv[1:] if argv is None else argv))
+    parser = build_parser()
+    config = config_from_args(ConvertConfig, parser.parse_args(strip_ros_args(sys.argv[1:] if argv is None else argv)))
+    if config.missing():
+        parser.error(f"the following arguments are required: {', '.join(config.missing())}")
+    return convert_main(config)
+
+
+def convert_main(args: ConvertConfig, prog: str = "fdq-convert") -> int:
+    """Run one conversion as a tool: the report printed, one line and exit 2 for bad input."""
     report_tmp: Path | None = None
     report: ConversionReport | None = None
     try:
@@ -633,7 +654,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 report_tmp = _report_temp(args.report_json)
             report = convert_bags(
                 args.bags, spec, args.out, strict=args.strict, salvage=args.salvage,
-                progress=not args.no_progress, settle_s=args.settle_s,
+                progress=args.progress, settle_s=args.settle_s,
             )
             print(report.format())
             if report_tmp is not None:
@@ -641,15 +662,15 @@ def main(argv: Sequence[str] | None = None) -> int:
                     report_tmp.write_text(report.to_json())
                     publish(report_tmp, args.report_json)
                 except OSError as err:
-                    print(f"fdq-convert: error: {args.out} was written, but not its report {args.report_json} "
+                    print(f"{prog}: error: {args.out} was written, but not its report {args.report_json} "
                           f"({err})", file=sys.stderr)
                     return 2
     except (TaskSpecError, ConvertError) as err:
-        print(f"fdq-convert: error: {err}", file=sys.stderr)
+        print(f"{prog}: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as err:
         done = f"{args.out} was written, its report was not" if report is not None else "nothing was written"
-        return interrupted("fdq-convert", err, done)
+        return interrupted(prog, err, done)
     finally:
         if report_tmp is not None:
             report_tmp.unlink(missing_ok=True)

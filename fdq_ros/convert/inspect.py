@@ -1039,6 +1039,14 @@ def _notes(summary: BagSummary) -> list[str]:
     unstamped = [t for t, s in totals.items() if not _has_stamps(s)]
     if unstamped:
         notes.append(f"no header stamp (only the receive time places them): {', '.join(unstamped)}")
+    other = {t: s.latency_ms / 1000 for t, s in totals.items() if s.other_clock and s.latency_ms is not None}
+    if other:  # one note: with sim time every stamped topic differs from the wall-clock receive times
+        offsets = sorted(other.values())
+        why = "sim time: /clock is recorded, so this is expected; align on header stamps" if "/clock" in totals \
+            else "sim time, or an unsynchronised machine"
+        notes.append(f"stamps and receive times come from different clocks ({offsets[0]:.1f}"
+                     + (f"-{offsets[-1]:.1f}" if offsets[-1] - offsets[0] >= 0.1 else "")
+                     + f" s apart) on {', '.join(other)}: {why}")
     for t, s in totals.items():
         if s.zero_stamps:
             notes.append(f"{t}: {s.zero_stamps} messages have a zero header stamp (the publisher does not "
@@ -1046,10 +1054,7 @@ def _notes(summary: BagSummary) -> list[str]:
         if not s.periodic and s.period_s:
             notes.append(f"{t}: irregular ({s.count} messages, median period {s.period_s:.3g} s): events, "
                          "not a stream at a rate")
-        if s.other_clock:
-            notes.append(f"{t}: stamps and receive times differ by {s.latency_ms / 1000:.1f} s: they come "
-                         "from different clocks (sim time, or an unsynchronised machine)")
-        elif s.stamped and s.latency_ms is not None and rate and s.latency_ms > 0.25e3 / rate:
+        if not s.other_clock and s.stamped and s.latency_ms is not None and rate and s.latency_ms > 0.25e3 / rate:
             notes.append(f"{t}: arrives {s.latency_ms:.0f} ms after its stamp (p95 {s.latency_p95_ms:.0f} ms): "
                          "align on header stamps, not receive time")
         if rate and s.periodic and s.rate_hz < 0.9 * rate and t != summary.guess.command:

@@ -69,7 +69,9 @@ def _bare(file: Path) -> BagInput:
 
 def _resolve_one(path: Path) -> list[BagInput]:
     if not path.exists():
-        raise BagInputError(f"{path}: no such file or directory")
+        where = f" (relative to the working directory {Path.cwd()}: run from the folder the path is relative to, " \
+            "or give an absolute path)" if not path.is_absolute() else ""
+        raise BagInputError(f"{path}: no such file or directory{where}")
     if path.is_file():
         if path.suffix not in STORAGE_SUFFIXES:
             raise BagInputError(

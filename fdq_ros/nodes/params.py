@@ -111,3 +111,23 @@ def reject_unknown_parameters(node: Node, renamed: dict[str, str] | None = None)
         declared = sorted(n for n in node.list_parameters([], 0).names if n != "use_sim_time")
         raise ValueError(f"node {node.get_name()}: unknown parameter(s) {', '.join(hints or unknown)} -> "
                          f"use one of {', '.join(declared)}")
+
+
+def config_from_ros_args(cls: type, name: str, argv: Sequence[str]) -> Any:
+    """The dataclass `cls` from `--ros-args -p k:=v / --params-file F` (what `ros2 run` passes a tool that
+    runs once rather than as a node): declared on a throw-away node named `name` in a private context,
+    unknown parameters refused. ValueError / TypeError for a bad value."""
+    import rclpy
+
+    ctx = rclpy.context.Context()
+    rclpy.init(args=[name, *argv], context=ctx)
+    try:
+        node = Node(name, context=ctx)
+        try:
+            values = declare_config(node, cls)
+            reject_unknown_parameters(node)
+        finally:
+            node.destroy_node()
+        return cls(**values)
+    finally:
+        ctx.try_shutdown()

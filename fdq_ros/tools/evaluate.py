@@ -36,7 +36,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -51,7 +50,7 @@ from fdq_core.export import load_policy
 from fdq_core.plots import save_figure
 from fdq_core.progress import progress_bar
 from fdq_core.shutdown import interrupted, signals_deferred
-from fdq_ros.nodes.params import declare_config, reject_unknown_parameters
+from fdq_ros.nodes.params import config_from_ros_args
 from fdq_ros.nodes.policy import PolicyNode
 from fdq_ros.nodes.recorder import RecorderNode
 from fdq_ros.nodes.runtime import NodeGraph, child_env, executor_kind, interrupt_on_signals
@@ -424,28 +423,12 @@ def _stop(procs: dict[str, subprocess.Popen]) -> dict[str, int]:
 # Command line: plain flags, or `--ros-args -p ...` / `--params-file` (ros2 run fdq_ros evaluate)
 # --------------------------------------------------------------------------------------------
 
-def _ros_parameters(argv: list[str]) -> EvalConfig:
-    """EvalConfig from `--ros-args -p ... / --params-file` (`ros2 run fdq_ros evaluate`)."""
-    ctx = rclpy.context.Context()
-    rclpy.init(args=["fdq-evaluate", *argv], context=ctx)
-    try:
-        node = Node("evaluate", context=ctx)
-        try:
-            values = declare_config(node, EvalConfig)
-            reject_unknown_parameters(node)
-        finally:
-            node.destroy_node()
-        return EvalConfig(**values)
-    finally:
-        ctx.try_shutdown()
-
-
 def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
         if "--ros-args" in argv:
-            config = _ros_parameters(argv)
+            config = config_from_ros_args(EvalConfig, "evaluate", argv)  # `ros2 run fdq_ros evaluate`
         else:
             parser = argparse.ArgumentParser(prog="fdq-evaluate", description=__doc__.split("\n\n")[0],
                                              formatter_class=argparse.RawDescriptionHelpFormatter)
