@@ -14,6 +14,7 @@ import os
 import random
 import threading
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -47,6 +48,10 @@ RESUMABLE_DIFFERENCES = ("log_interval", "checkpoint_interval", "eval_interval",
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
 Evaluator = Callable[[PolicyFn], dict[str, float]]
+
+
+class SmallDatasetWarning(UserWarning):
+    """The whole dataset (or its successful episodes) holds fewer transitions than one batch."""
 
 
 class DivergenceError(FdqError, RuntimeError):
@@ -215,8 +220,9 @@ def with_added_defaults(saved: dict[str, Any], config_class: type) -> dict[str, 
 
 
 def batch_shortfall(total: int, filtered: int, kept: int, fraction: float, batch_size: int) -> str:
-    """The one-line refusal of a dataset that leaves `kept` < `batch_size` transitions to train on
-    (after the episode filter left `filtered` of `total`, and `fraction` of those), else ''."""
+    """The one line saying that a dataset leaves `kept` < `batch_size` transitions to train on (after
+    the episode filter left `filtered` of `total`, and `fraction` of those), else ''. A fraction that
+    does is refused (fdq-train, fdq-study); a whole dataset that does trains with a warning."""
     if kept >= batch_size:
         return ""
     if fraction < 1.0:
@@ -275,12 +281,16 @@ class Trainer:
         episodes = config.episode_filter or algorithm_class(config.algo).episode_filter
         kept = dataset.successful_episodes() if episodes == "success" else dataset
         self.dataset = kept.fraction(config.dataset_fraction, seed=config.seed)
-        # Fewer transitions than one batch would train on a handful drawn over and over (0.00001 of the
-        # Lift data: one), whether a fraction, the episode filter or the file itself left so few.
+        # Fewer transitions than one batch train on a handful drawn over and over (0.00001 of the Lift
+        # data: one): a fraction that leaves so few is refused; a file (or its successful episodes) that
+        # small still trains, as tests and smoke runs do, but not silently.
         shortfall = batch_shortfall(len(dataset), len(kept), len(self.dataset), config.dataset_fraction,
                                     config.batch_size)
-        if shortfall:
+        if shortfall and config.dataset_fraction < 1.0:
             raise DatasetError(shortfall)
+        if shortfall:
+            warnings.warn(f"{shortfall.split(': use')[0]}: each batch draws transitions more than once",
+                          SmallDatasetWarning, stacklevel=2)
         self.normalizer = (
             Normalizer.fit(self.dataset.observations)
             if config.normalize_states

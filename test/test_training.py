@@ -281,3 +281,14 @@ def test_running_a_finished_run_again_changes_nothing_and_returns_how_it_ended(t
     assert again.final_metrics == first.final_metrics and again.best_eval == first.best_eval
     assert again.policy_path == tmp_path / "policy.pt2"
     assert {p.name: (p.stat().st_mtime_ns, p.read_bytes()) for p in tmp_path.iterdir() if p.is_file()} == files
+
+
+def test_a_dataset_smaller_than_one_batch_trains_with_a_warning_and_a_short_fraction_is_refused(tmp_path):
+    """A whole dataset under one batch trained silently while a fraction leaving the same was refused."""
+    from fdq_core.data.dataset import DatasetError
+    from fdq_core.training import SmallDatasetWarning
+
+    with pytest.warns(SmallDatasetWarning, match="it has 100 transitions, fewer than batch_size 256"):
+        Trainer(config(batch_size=256), linear_system_dataset(100), tmp_path / "a")
+    with pytest.raises(DatasetError, match="dataset_fraction 0.5 leaves 150 of the dataset's 300 transitions"):
+        Trainer(config(batch_size=256, dataset_fraction=0.5), linear_system_dataset(300), tmp_path / "b")

@@ -560,6 +560,24 @@ def _floats(text: str) -> list[float]:
     return [float(x) for x in text.split(",") if x]
 
 
+def _protocol_refusal(datasets: dict[str, str], config: StudyConfig) -> str:
+    """Why the sweep cannot run as asked ('' if it can): an unreadable dataset, a fraction outside (0, 1]
+    or one that leaves less than one batch. Checked before any run starts, so it is one line, not a
+    traceback from a worker."""
+    for condition, path in datasets.items():
+        try:
+            n = len(read_hdf5(path))
+        except DatasetError as e:
+            return str(e)
+        for fraction in _floats(config.fractions):
+            if not 0.0 < fraction <= 1.0:
+                return f"--fractions: {fraction:g} is not in (0, 1]"
+            shortfall = batch_shortfall(n, n, fraction_size(n, fraction), fraction, config.batch_size)
+            if shortfall and fraction < 1.0:
+                return f"{condition}={path}: {shortfall}"
+    return ""
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="fdq-study", description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -613,20 +631,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as e:
         print(f"fdq-study: error: --algos: {e}", file=sys.stderr)
         return 2
-    for condition, path in datasets.items():  # every fraction must leave one batch, before any run starts
-        try:
-            n = len(read_hdf5(path))
-        except DatasetError as e:
-            print(f"fdq-study: error: {e}", file=sys.stderr)
-            return 2
-        for fraction in _floats(config.fractions):
-            if not 0.0 < fraction <= 1.0:
-                print(f"fdq-study: error: --fractions: {fraction:g} is not in (0, 1]", file=sys.stderr)
-                return 2
-            shortfall = batch_shortfall(n, n, fraction_size(n, fraction), fraction, config.batch_size)
-            if shortfall:
-                print(f"fdq-study: error: {condition}={path}: {shortfall}", file=sys.stderr)
-                return 2
+    try:
+        with interrupt_on_signals():  # reading a dataset can take a while: the shutdown rule holds here too
+            refusal = _protocol_refusal(datasets, config)
+    except KeyboardInterrupt as exc:
+        return interrupted("fdq-study", exc, "nothing written")
+    if refusal:
+        print(f"fdq-study: error: {refusal}", file=sys.stderr)
+        return 2
     cells = [
         Cell(algo, rate, fraction, seed, condition)
         for seed in (int(s) for s in config.seeds.split(",")) for condition in datasets
