@@ -50,10 +50,6 @@ PolicyFn = Callable[[np.ndarray], np.ndarray]
 Evaluator = Callable[[PolicyFn], dict[str, float]]
 
 
-class SmallDatasetWarning(UserWarning):
-    """The whole dataset (or its successful episodes) holds fewer transitions than one batch."""
-
-
 class DivergenceError(FdqError, RuntimeError):
     """Training produced a NaN or infinite loss or weight: the run stops, its last finite checkpoint
     is kept, and nothing non-finite is checkpointed or exported."""
@@ -290,7 +286,7 @@ class Trainer:
             raise DatasetError(shortfall)
         if shortfall:
             warnings.warn(f"{shortfall.split(': use')[0]}: each batch draws transitions more than once",
-                          SmallDatasetWarning, stacklevel=2)
+                          stacklevel=2)
         self.normalizer = (
             Normalizer.fit(self.dataset.observations)
             if config.normalize_states

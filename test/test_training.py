@@ -286,9 +286,8 @@ def test_running_a_finished_run_again_changes_nothing_and_returns_how_it_ended(t
 def test_a_dataset_smaller_than_one_batch_trains_with_a_warning_and_a_short_fraction_is_refused(tmp_path):
     """A whole dataset under one batch trained silently while a fraction leaving the same was refused."""
     from fdq_core.data.dataset import DatasetError
-    from fdq_core.training import SmallDatasetWarning
 
-    with pytest.warns(SmallDatasetWarning, match="it has 100 transitions, fewer than batch_size 256"):
+    with pytest.warns(UserWarning, match="it has 100 transitions, fewer than batch_size 256"):
         Trainer(config(batch_size=256), linear_system_dataset(100), tmp_path / "a")
     with pytest.raises(DatasetError, match="dataset_fraction 0.5 leaves 150 of the dataset's 300 transitions"):
         Trainer(config(batch_size=256, dataset_fraction=0.5), linear_system_dataset(300), tmp_path / "b")
