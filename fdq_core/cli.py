@@ -29,6 +29,7 @@ from fdq_core.errors import FdqError
 from fdq_core.evaluators import EvaluatorError, find_evaluator
 from fdq_core.export import PolicyFileError
 from fdq_core.metrics import feature_rank
+from fdq_core.safe_yaml import load_yaml
 from fdq_core.shutdown import exit_status, interrupt_on_signals, interrupted, raise_interrupt
 from fdq_core.training import (
     ACTOR_LR_SCHEDULES,
@@ -121,14 +122,53 @@ def disk_full(exc: OSError) -> str:
             "same command again to resume")
 
 
+def run_config_file(path: str) -> tuple[dict[str, Any], dict[str, Any]]:
+    """(fdq-train settings, algorithm settings) of a run config file: a flat YAML mapping of fdq-train's
+    settings (flag names with underscores; `algo_params`: a mapping of algorithm settings), or a run
+    directory's own config.yaml (its `train` and `algo` sections and its dataset's path), so a file is
+    the whole description of a run and a finished run's settings train another. ValueError if unusable."""
+    try:
+        text = Path(path).read_text()
+    except OSError as exc:
+        raise ValueError(f"--config {path}: cannot read it ({exc.strerror or exc})") from None
+    try:
+        data = load_yaml(text, f"run config {path}")
+    except yaml.YAMLError as exc:
+        raise ValueError(f"run config {path}: not valid YAML ({str(exc).splitlines()[0]}) -> fix the syntax") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"run config {path}: expected a mapping of settings, got {type(data).__name__}")
+    if isinstance(data.get("train"), dict):  # a run directory's config.yaml
+        settings = {k: v for k, v in data["train"].items() if k != "algo_params"}
+        algo = dict(data.get("algo") or {})
+        dataset = data.get("dataset") or {}
+        if isinstance(dataset, dict) and dataset.get("path"):
+            settings["dataset"] = dataset["path"]
+        return settings, algo
+    settings = dict(data)
+    algo = settings.pop("algo_params", None) or {}
+    if not isinstance(algo, dict):
+        raise ValueError(f"run config {path}: algo_params must be a mapping of algorithm settings")
+    return settings, algo
+
+
+def _config_flag(argv: Sequence[str] | None) -> str:
+    """The --config value of a command line, read before the full parse (its file sets the defaults)."""
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--config", default="")
+    return pre.parse_known_args(argv)[0].config
+
+
 def train_main(argv: Sequence[str] | None = None) -> int:
     """Train (or resume) a run: forward-dynamics pretraining, then an offline-RL algorithm."""
     p = argparse.ArgumentParser(prog="fdq-train", description=train_main.__doc__)
-    p.add_argument("--dataset", required=True, help="HDF5 dataset (fdq/D4RL keys, or a robomimic file)")
+    p.add_argument("--config", metavar="YAML",
+                   help="the run's settings from a YAML file (fdq-train's settings by name, algo_params a mapping; "
+                   "or a run directory's config.yaml); flags given as well override it")
+    p.add_argument("--dataset", help="HDF5 dataset (fdq/D4RL keys, or a robomimic file)")
     p.add_argument("--spec", metavar="TASK|YAML",
                    help="robomimic file: the task spec to read its keys onto (default: the spec of the robosuite "
                    "env the file names, if one is known; 'none': keep robomimic's names, no spec)")
-    p.add_argument("--out", required=True, help="run directory; an existing checkpoint there is resumed")
+    p.add_argument("--out", help="run directory; an existing checkpoint there is resumed")
     add_config_arguments(p, TrainConfig, skip=("algo_params",), choices=TRAIN_CHOICES, aliases=TRAIN_ALIASES)
     add_config_arguments(p, EvalOptions)
     p.set_defaults(eval_metric="")  # empty: the evaluator's own metric (make_evaluator)
@@ -140,7 +180,24 @@ def train_main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--freeze-trunk", action="store_true",
                    help="frozen-trunk variant (App. G): after pretraining, train only the linear Q head")
     p.add_argument("--dynamics-target", choices=DYNAMICS_TARGETS, help="what pretraining predicts: s' or s' - s")
+    file_algo: dict[str, Any] = {}
+    config_path = _config_flag(argv)
+    if config_path:
+        try:
+            settings, file_algo = run_config_file(config_path)
+        except ValueError as e:
+            print(f"fdq-train: error: {e}", file=sys.stderr)
+            return 2
+        unknown = sorted(set(settings) - {a.dest for a in p._actions} - {"config", "set", "help"})
+        if unknown:
+            print(f"fdq-train: error: run config {config_path}: unknown setting(s) {', '.join(unknown)} -> use "
+                  "fdq-train's flag names with underscores (fdq-train --help)", file=sys.stderr)
+            return 2
+        p.set_defaults(**settings)
     args = p.parse_args(argv)
+    missing = [flag for flag, value in (("--dataset", args.dataset), ("--out", args.out)) if not value]
+    if missing:
+        p.error(f"the following arguments are required: {', '.join(missing)} (as flags or in --config)")
     stop = StopOnSignal("fdq-train", "saving a checkpoint and stopping")
     try:
         with interrupt_on_signals(stop):
@@ -150,8 +207,8 @@ def train_main(argv: Sequence[str] | None = None) -> int:
                     print(f"fdq-train: {spec_note}", file=sys.stderr)
                 if args.pretrain_rate is None:
                     args.pretrain_rate = TrainConfig.pretrain_rate if algorithm_class(args.algo).uses_q_network else 0.0
-                config = config_from_args(TrainConfig, args,
-                                          algo_params={**parse_overrides(args.set), **variant_overrides(args)})
+                config = config_from_args(TrainConfig, args, algo_params={
+                    **file_algo, **parse_overrides(args.set), **variant_overrides(args)})
                 evaluator, config = make_evaluator(config_from_args(EvalOptions, args), config,
                                                    dataset.obs_dim, dataset.act_dim)
                 if not config.eval_metric:

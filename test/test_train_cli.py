@@ -260,3 +260,35 @@ def test_help_shows_the_default_a_tool_sets(capsys):
     text = " ".join(capsys.readouterr().out.split())
     assert "eval/success_rate for a sim task)" in text and "(default: eval/return_mean)" not in text
     assert "--steps TOTAL_STEPS" in text or "--total-steps TOTAL_STEPS" in text
+
+
+def test_a_config_file_describes_a_run_whole_and_flags_override_it(tmp_path, capsys):
+    """robomimic's habit: one file is the run. A flat file of fdq-train's settings trains; flags override
+    it; a run directory's own config.yaml trains another run with the same settings; mistakes are one line."""
+    data = tmp_path / "d.hdf5"
+    write_hdf5(data, linear_system_dataset(300))
+    cfg = tmp_path / "run.yaml"
+    cfg.write_text(yaml.safe_dump({"dataset": str(data), "algo": "iql", "total_steps": 20, "batch_size": 32,
+                                   "pretrain_rate": 0.25, "progress": False, "monitor": False,
+                                   "algo_params": {"hidden_sizes": [16, 16], "temperature": 5.0}}))
+    assert train_main(["--config", str(cfg), "--out", str(tmp_path / "a")]) == 0
+    saved = yaml.safe_load((tmp_path / "a" / "config.yaml").read_text())
+    assert saved["train"]["algo"] == "iql" and saved["train"]["total_steps"] == 20
+    assert saved["algo"]["hidden_sizes"] == [16, 16] and saved["algo"]["temperature"] == 5.0
+    assert train_main(["--config", str(cfg), "--out", str(tmp_path / "b"), "--steps", "24",
+                       "--set", "temperature=3"]) == 0
+    saved_b = yaml.safe_load((tmp_path / "b" / "config.yaml").read_text())
+    assert saved_b["train"]["total_steps"] == 24 and saved_b["algo"]["temperature"] == 3.0
+    # the run's own config.yaml: the same settings again (dataset included), in a new directory
+    assert train_main(["--config", str(tmp_path / "a" / "config.yaml"), "--out", str(tmp_path / "c")]) == 0
+    saved_c = yaml.safe_load((tmp_path / "c" / "config.yaml").read_text())
+    assert saved_c["algo"] == saved["algo"]  # every algorithm setting pinned, so its algo_params lists them all
+    assert {k: v for k, v in saved_c["train"].items() if k != "algo_params"} == \
+        {k: v for k, v in saved["train"].items() if k != "algo_params"}
+    capsys.readouterr()
+    (tmp_path / "bad.yaml").write_text("totl_steps: 5\n")
+    assert train_main(["--config", str(tmp_path / "bad.yaml"), "--dataset", str(data), "--out", str(tmp_path / "d")]) == 2
+    assert "unknown setting(s) totl_steps" in one_line_error(capsys)
+    assert train_main(["--config", str(tmp_path / "none.yaml"), "--out", str(tmp_path / "d")]) == 2
+    assert "cannot read it" in one_line_error(capsys)
+    assert not (tmp_path / "d").exists()
