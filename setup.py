@@ -31,6 +31,7 @@ CONSOLE_SCRIPTS = [
     "fdq-study = fdq_ros.tools.study:main",
     "fdq-monitor-study = fdq_ros.tools.monitor_study:main",
     "fdq-main = fdq_ros.tools.main_job:main",
+    "bringup = fdq_ros.nodes.bringup:main",
 ]
 
 # `pip install -e .[ray]`: fdq-study's Ray backend, pinned in requirements-ray.txt.

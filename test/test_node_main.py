@@ -81,3 +81,35 @@ def test_a_bad_executor_setting_stops_the_tools_before_they_create_anything(
     assert not (tmp_path / "eval").exists()
     assert not (tmp_path / "bags").exists() or not any((tmp_path / "bags").iterdir())
     assert not any((tmp_path / "tmp").iterdir()), "a temporary folder was left behind"
+
+
+def test_bringup_runs_sim_arm_policy_and_recorder_from_one_params_file(policy_path, tmp_path):
+    """The launch-free bring-up: one process, one params file with a section per node; it ends once the
+    sim arm's max_episodes are done, the recorder having written the closed loop to its bag."""
+    import subprocess
+    import sys
+
+    import yaml
+    from bag_check import metadata
+
+    from fdq_ros.nodes.runtime import child_env
+
+    bag = tmp_path / "bag"
+    params = tmp_path / "bringup.yaml"
+    params.write_text(yaml.safe_dump({
+        "/**": {"ros__parameters": {"task": "lift"}},
+        "sim_arm": {"ros__parameters": {"mode": "lockstep", "seed": 1000, "max_episodes": 1, "horizon": 5}},
+        "policy": {"ros__parameters": {"policy": str(policy_path), "mode": "lockstep"}},
+        "recorder": {"ros__parameters": {"out": str(bag)}},
+    }))
+    proc = subprocess.run([sys.executable, "-m", "fdq_ros.nodes.bringup", "sim_arm", "policy", "recorder",
+                           "--ros-args", "--params-file", str(params), "--log-level", "warn"],
+                          env=child_env(), capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stderr
+    assert "sim_arm: 1 episodes done" in proc.stderr and "recorder: wrote" in proc.stderr, proc.stderr
+    counts = {t["topic_metadata"]["name"]: t["message_count"] for t in metadata(bag)["topics_with_message_count"]}
+    # 6 states (the first and one per step); the policy answers each, the last answer the sim arm ignores
+    assert counts["/fdq/task_state"] == 6 and counts["/fdq/command"] == 6, counts
+    bad = subprocess.run([sys.executable, "-m", "fdq_ros.nodes.bringup", "sim_arm", "planner"], env=child_env(),
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "unknown node(s) ['planner']" in bad.stderr

@@ -257,9 +257,12 @@ class RecorderNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """`ros2 run fdq_ros recorder --ros-args -p task:=lift -p out:=bags/run1`; Ctrl-C or SIGTERM closes the bag."""
-    run_node(RecorderNode, "recorder", args, input_errors=(RecorderError, ValueError),
-             on_exit=lambda node: print(f"recorder: wrote {sum(node.counts.values())} messages to {node.path}",
-                                        file=sys.stderr))
+    run_node(RecorderNode, "recorder", args, input_errors=(RecorderError, ValueError), on_exit=say_written)
+
+
+def say_written(node: RecorderNode) -> None:
+    print(f"recorder: wrote {sum(node.counts.values())} messages to {node.path}", file=sys.stderr)
+
 
 if __name__ == "__main__":
     main()

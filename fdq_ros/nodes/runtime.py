@@ -6,7 +6,7 @@ from __future__ import annotations
 import os
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from contextlib import AbstractContextManager
 from pathlib import Path
 from typing import Any
@@ -84,18 +84,36 @@ def run_node(make_node: Callable[[], Node], name: str, args: list[str] | None = 
     the node is destroyed (e.g. to say what it wrote). With `done(node)`, the node also ends (exit 0)
     once that is true, a last second spun first so that what it published last is delivered.
     """
+    run_nodes([(name, make_node, on_exit, done)], name, args, input_errors)
 
+
+NodeEntry = tuple[str, Callable[[], Node], Callable[[Any], None] | None, Callable[[Any], bool] | None]
+
+
+def run_nodes(entries: Sequence[NodeEntry], prog: str, args: list[str] | None = None,
+              input_errors: tuple[type[BaseException], ...] = (ValueError,)) -> None:
+    """`run_node` for several nodes in one process on one executor (the launch-free bring-up):
+    entries (name, make_node, on_exit, done) are built in order, each node reading its parameters by
+    its name (a params file's section); the process ends on Ctrl-C/SIGTERM, or once every node that
+    has a `done` is done. A node that cannot be built is one line naming it, exit 2; those built
+    before it are destroyed, in reverse order, as at every end."""
     rclpy.init(args=args)
-    node = None
+    built: list[tuple[Node, NodeEntry]] = []
     code = 0
+    current = prog
     try:
         executor = make_executor()
-        node = make_node()
-        executor.add_node(node)
-        if done is None:
+        for entry in entries:
+            current = entry[0]
+            node = entry[1]()
+            built.append((node, entry))
+            executor.add_node(node)
+        current = prog
+        ends = [(node, entry[3]) for node, entry in built if entry[3] is not None]
+        if not ends:
             spin(executor)
         else:
-            while executor.context.ok() and not done(node):
+            while executor.context.ok() and not all(is_done(node) for node, is_done in ends):
                 spin_once_unless_shut_down(lambda: executor.spin_once(timeout_sec=0.1), executor.context.ok)
             flush_until = time.monotonic() + 1.0
             while executor.context.ok() and time.monotonic() < flush_until:
@@ -103,13 +121,13 @@ def run_node(make_node: Callable[[], Node], name: str, args: list[str] | None = 
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except input_errors as exc:
-        print(f"{name}: {exc}", file=sys.stderr)
+        print(f"{current}: {exc}", file=sys.stderr)
         code = 2
     finally:
-        if node is not None:
+        for node, entry in reversed(built):
             node.destroy_node()
-            if on_exit is not None:
-                on_exit(node)
+            if entry[2] is not None:
+                entry[2](node)
         rclpy.try_shutdown()
     if code:
         sys.exit(code)

@@ -310,9 +310,17 @@ def main(args: list[str] | None = None) -> None:
     """`ros2 run fdq_ros sim_arm --ros-args -p task:=lift -p mode:=realtime`."""
 
     # ValueError covers bad parameters and TaskSpecError; with max_episodes the node ends after them
-    run_node(SimArmNode, "sim_arm", args, done=lambda node: node.finished and node.exit_when_done,
-             on_exit=lambda node: print(f"sim_arm: {node.episodes_done} episodes done ({node.successes} successes)",
-                                        file=sys.stderr) if node.finished else None)
+    run_node(SimArmNode, "sim_arm", args, done=episodes_done, on_exit=say_episodes)
+
+
+def episodes_done(node: SimArmNode) -> bool:
+    """Whether a node run as a program ends: its max_episodes are done (and exit_when_done)."""
+    return node.finished and node.exit_when_done
+
+
+def say_episodes(node: SimArmNode) -> None:
+    if node.finished:
+        print(f"sim_arm: {node.episodes_done} episodes done ({node.successes} successes)", file=sys.stderr)
 
 
 if __name__ == "__main__":
