@@ -52,8 +52,6 @@ __all__ = [
 ]
 
 PACKAGE = "fdq_ros"
-# libyaml's safe loader where PyYAML has it (the same objects, ~10x faster: a spec is loaded per conversion)
-_YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 SCHEMA_VERSION = 1
 _NUMERIC_BASE_TYPES = {
     "bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16",
