@@ -216,18 +216,20 @@ def with_added_defaults(saved: dict[str, Any], config_class: type) -> dict[str, 
 
 
 def batch_shortfall(total: int, filtered: int, kept: int, fraction: float, batch_size: int) -> str:
-    """The one line saying that a dataset leaves `kept` < `batch_size` transitions to train on (after
-    the episode filter left `filtered` of `total`, and `fraction` of those), else ''. A fraction that
-    does is refused (fdq-train, fdq-study); a whole dataset that does trains with a warning."""
+    """What is short when a dataset leaves `kept` < `batch_size` transitions to train on (after the
+    episode filter left `filtered` of `total`, and `fraction` of those), else ''. A fraction that does
+    is refused with FRACTION_FIX (fdq-train, fdq-study); a whole dataset that does trains with a warning."""
     if kept >= batch_size:
         return ""
     if fraction < 1.0:
         return (f"dataset_fraction {fraction:g} leaves {kept} of the dataset's {total} transitions, fewer than one "
-                f"batch ({batch_size}): use a larger fraction or a smaller batch_size (--batch-size)")
+                f"batch ({batch_size})")
     which = f"its successful episodes hold {kept} of its {total} transitions" if filtered < total \
         else f"it has {kept} transitions"
-    return f"the dataset is smaller than one batch: {which}, fewer than batch_size {batch_size}: use a smaller " \
-           "batch_size (--batch-size)"
+    return f"the dataset is smaller than one batch: {which}, fewer than batch_size {batch_size}"
+
+
+FRACTION_FIX = ": use a larger fraction or a smaller batch_size (--batch-size)"
 
 
 def seed_everything(seed: int) -> None:
@@ -283,10 +285,9 @@ class Trainer:
         shortfall = batch_shortfall(len(dataset), len(kept), len(self.dataset), config.dataset_fraction,
                                     config.batch_size)
         if shortfall and config.dataset_fraction < 1.0:
-            raise DatasetError(shortfall)
+            raise DatasetError(shortfall + FRACTION_FIX)
         if shortfall:
-            warnings.warn(f"{shortfall.split(': use')[0]}: each batch draws transitions more than once",
-                          stacklevel=2)
+            warnings.warn(f"{shortfall}: each batch draws transitions more than once", stacklevel=2)
         self.normalizer = (
             Normalizer.fit(self.dataset.observations)
             if config.normalize_states

@@ -39,7 +39,7 @@ from fdq_core.metrics import read_metrics
 from fdq_core.plots import save_figure
 from fdq_core.shutdown import interrupt_on_signals, interrupted
 from fdq_core.sweep import BACKENDS, Cell, cell_dir, load_results, run_and_report
-from fdq_core.training import TrainConfig, Trainer, batch_shortfall
+from fdq_core.training import FRACTION_FIX, TrainConfig, Trainer, batch_shortfall
 from fdq_ros.sim.rollout import make_sim_evaluator
 
 EVAL_KEYS = ("eval/success_rate", "eval/return_mean", "eval/normalized_score")
@@ -574,7 +574,7 @@ def _protocol_refusal(datasets: dict[str, str], config: StudyConfig) -> str:
                 return f"--fractions: {fraction:g} is not in (0, 1]"
             shortfall = batch_shortfall(n, n, fraction_size(n, fraction), fraction, config.batch_size)
             if shortfall and fraction < 1.0:
-                return f"{condition}={path}: {shortfall}"
+                return f"{condition}={path}: {shortfall}{FRACTION_FIX}"
     return ""
 
 
