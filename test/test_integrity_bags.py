@@ -354,8 +354,12 @@ def test_randomly_timed_sigterm_never_ends_in_a_published_dataset_and_exit_0(cle
     assert len(runs) == 26
     for run in runs:
         if run["fired"]:
-            assert run["code"] == 143 and not run["out"], run
-            assert run["stderr"].strip().splitlines()[-1] == "fdq-convert: interrupted (SIGTERM); nothing was written"
+            last = run["stderr"].strip().splitlines()[-1]
+            assert run["code"] == 143, run
+            if run["out"]:  # the signal came after the dataset was published: said so, and it is complete
+                assert last.startswith("fdq-convert: interrupted (SIGTERM); ") and "was written" in last, run
+            else:
+                assert last == "fdq-convert: interrupted (SIGTERM); nothing was written", run
         else:
             assert run["code"] == 0 and run["out"], run
     assert sum(r["fired"] for r in runs) >= 1, "no signal came during a conversion: the sweep tested nothing"
