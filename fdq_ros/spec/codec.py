@@ -327,8 +327,8 @@ class CommandReader:
         self.cmd = cmd
         steps = [parse_field_path(p) for p in cmd.fields]
         # array attribute -> the length the spec's indices need
-        self._lengths = {a: 1 + max(s[0][1] for s in steps if len(s) == 1 and s[0][0] == a)
-                         for a in {s[0][0] for s in steps if len(s) == 1 and s[0][1] is not None}}
+        indexed = [(s[0][0], s[0][1]) for s in steps if len(s) == 1 and s[0][1] is not None]
+        self._lengths = {a: 1 + max(i for n, i in indexed if n == a) for a in {n for n, _i in indexed}}
         self._names = list(cmd.names) if cmd.names is not None else None
         self._extract = FieldExtractor(cmd.fields, None, what=cmd.topic)
 
@@ -432,10 +432,10 @@ def build_message(msgtype: str, fields: Sequence[str], values: Iterable[float], 
 def make_command(spec: TaskSpec | CommandSpec, action: Sequence[float], stamp_ns: int) -> Any:
     """The command message for an action vector, stamped with the observation it answers."""
     cmd = spec.command if isinstance(spec, TaskSpec) else spec
-    action = np.asarray(action, dtype=np.float64).reshape(-1)
-    if action.shape[0] != cmd.dim:
-        raise ValueError(f"action has {action.shape[0]} values, the command has {cmd.dim} fields")
-    return build_message(cmd.type, cmd.fields, action, stamp_ns, cmd.names)
+    values = np.asarray(action, dtype=np.float64).reshape(-1)
+    if values.shape[0] != cmd.dim:
+        raise ValueError(f"action has {values.shape[0]} values, the command has {cmd.dim} fields")
+    return build_message(cmd.type, cmd.fields, values, stamp_ns, cmd.names)
 
 
 class CommandBuilder:
@@ -491,7 +491,8 @@ def make_signals_message(spec: TaskSpec, topic: str, values: Mapping[str, float]
     if spec.reward.signal is not None:
         sigs["reward"] = spec.reward.signal
     sigs["success"] = spec.success
-    sigs["episode"] = spec.episode
+    if spec.episode is not None:  # None: one bag is one episode, no episode signal
+        sigs["episode"] = spec.episode
     sigs.update(spec.signals)
     mine = {k: s for k, s in sigs.items() if s.topic == topic}
     if not mine:

@@ -83,11 +83,11 @@ def contract_differences(trained: TaskSpec, spec: TaskSpec) -> list[str]:
                    f"[{b.low.min():g}, {b.high.max():g}] in the spec")
     obs_a = [(f.topic, f.type, list(f.fields)) for f in trained.observation]
     obs_b = [(f.topic, f.type, list(f.fields)) for f in spec.observation]
-    for i, (x, y) in enumerate(zip(obs_a, obs_b, strict=False)):
-        if x != y:
-            what = "topic" if x[0] != y[0] else "type" if x[1] != y[1] else "fields"
+    for i, (fa, fb) in enumerate(zip(obs_a, obs_b, strict=False)):
+        if fa != fb:
+            what = "topic" if fa[0] != fb[0] else "type" if fa[1] != fb[1] else "fields"
             k = {"topic": 0, "type": 1, "fields": 2}[what]
-            out.append(f"observation feature {i} {what} {x[k]} in the policy, {y[k]} in the spec")
+            out.append(f"observation feature {i} {what} {fa[k]} in the policy, {fb[k]} in the spec")
             break
     if len(obs_a) != len(obs_b):
         out.append(f"{len(obs_a)} observation features in the policy, {len(obs_b)} in the spec")

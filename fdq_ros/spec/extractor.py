@@ -55,7 +55,7 @@ class TopicExtractor:
         checked = [i for i, n in enumerate(names) if n is not None and i in indexed]
         self._name_index = [steps[i][0][1] for i in checked]
         self._names = [names[i] for i in checked]
-        self.extract: Callable[[Any], np.ndarray] = self._compile()
+        self.extract: Callable[[Any], tuple[float, ...]] = self._compile()
 
     @property
     def dim(self) -> int:

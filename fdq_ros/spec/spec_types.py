@@ -1,0 +1,413 @@
+"""The task spec as data: the frozen dataclasses `parse_task_spec` builds (TaskSpec and its parts)
+and TaskSpecError. The checks that build them are in spec_parser."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Any
+
+import numpy as np
+import yaml
+
+from fdq_core.errors import FdqError
+from fdq_ros.spec.message_defs import (
+    TF_STATIC_TOPIC,
+    TF_TOPIC,
+    TF_TYPE,
+    TRANSFORM_FIELDS,
+    has_stamps,
+)
+
+__all__ = [
+    "AlignmentSpec",
+    "CommandSpec",
+    "EnvSpec",
+    "FeatureSpec",
+    "RewardSpec",
+    "SignalSpec",
+    "TaskSpec",
+    "TaskSpecError",
+    "TfLayout",
+    "TopicLayout",
+    "TopicSpec",
+    "TopicTiming",
+]
+
+
+class TaskSpecError(FdqError, ValueError):
+    """A task spec that cannot be used; the message names the file, the entry and the fix."""
+
+
+# --------------------------------------------------------------------------------------------
+# Dataclasses
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TopicSpec:
+    """A topic and its ROS 2 message type (`pkg/msg/Name`)."""
+
+    topic: str
+    type: str
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    """Which simulator builds this task (only the sim arm node reads it)."""
+
+    suite: str
+    name: str
+    robot: str
+    controller: str
+    reward_shaping: bool = True
+    options: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class TopicTiming:
+    """How one topic's messages are placed in time (`alignment.topics.<topic>` in the YAML).
+
+    stamp: `header` (header.stamp) or `log` (the bag's receive time; the only choice for unstamped
+        types such as std_msgs/msg/Bool). delay_s: added to that time. For an observation topic a
+        known latency (>= 0): a message counts only from when it would have been available, so a
+        step never uses what a live policy could not have seen yet. For a signal (success, reward,
+        episode) it may be negative: a flag logged a few ms after the tick it reports. max_age_s: the freshness window of the
+        zero-order hold: at a step the latest message stamped at or before it is used while it is no
+        older than this.
+    """
+
+    stamp: str
+    max_age_s: float
+    delay_s: float = 0.0  # observations: >= 0; a signal may move back (< 0) to the tick it reports
+
+
+@dataclass(frozen=True)
+class AlignmentSpec:
+    """How the converter turns topics into transitions.
+
+    stamp: `header` aligns on header.stamp (the sim clock), `log` on the bag's receive time; a topic
+        whose type has no header is always placed by its receive time.
+    tolerance_s: how far a message's stamp may be from the step stamp and still count (the default
+        freshness window of every topic; below one control period).
+    step_source: `command` makes one transition per command message (lock-step data),
+        `grid` one per control period (real-time data).
+    topics: per-topic overrides of stamp, max_age_s and delay_s (mixed rates, latency).
+    gap_s: steps further apart than this start a new episode (default: one period + tolerance_s).
+    """
+
+    stamp: str = "header"
+    tolerance_s: float = 0.025
+    step_source: str = "command"
+    topics: dict[str, TopicTiming] = field(default_factory=dict)
+    gap_s: float | None = None
+
+
+@dataclass(frozen=True)
+class FeatureSpec:
+    """One named block of the observation vector.
+
+    Three kinds (`kind`): read from one topic by field paths (`topic`); a transform looked up in tf
+    (`tf` = (parent, child) frames; `fields` are paths of geometry_msgs/msg/Transform, read from the
+    composition of the chain's /tf and /tf_static transforms); or derived, the difference of two
+    other blocks (`difference` = (a, b): a - b, computed in float64 from the blocks as read).
+    """
+
+    name: str
+    topic: str  # the topic read; TF_TOPIC for a tf feature, "" for a derived one
+    type: str  # its message type ("" for a derived feature)
+    fields: tuple[str, ...]
+    names: tuple[str, ...] | None = None  # expected msg.name[i] for each `x[i]` field, if any
+    tf: tuple[str, str] | None = None  # (parent frame, child frame): the pose of child in parent
+    difference: tuple[str, str] | None = None  # (a, b): this block is feature a minus feature b
+
+    @property
+    def kind(self) -> str:
+        """`topic`, `tf` or `difference`."""
+        return "tf" if self.tf is not None else "difference" if self.difference is not None else "topic"
+
+    @property
+    def dim(self) -> int:
+        return len(self.fields)
+
+    @property
+    def feature_names(self) -> list[str]:
+        if self.dim == 1:
+            return [self.name]
+        return [f"{self.name}[{i}]" for i in range(self.dim)]
+
+
+@dataclass(frozen=True)
+class TopicLayout:
+    """One observation topic's part of the observation vector (see `TaskSpec.observation_layout`).
+
+    A reader of the topic reads the fields of `features` in this order (spec order); value k of
+    that read goes to position `index[k]` of the observation vector.
+    """
+
+    topic: str
+    type: str
+    features: tuple[FeatureSpec, ...]
+    index: tuple[int, ...]
+
+    @property
+    def dim(self) -> int:
+        return len(self.index)
+
+    @property
+    def groups(self) -> list[tuple[tuple[str, ...], tuple[str, ...] | None]]:
+        """(fields, names) per feature, in read order: what a per-topic reader is built from."""
+        return [(f.fields, f.names) for f in self.features]
+
+    @property
+    def dest(self) -> slice | np.ndarray:
+        """Where the read values go: a slice when `index` is contiguous, else the index array."""
+        index = list(self.index)
+        if index == list(range(index[0], index[-1] + 1)):
+            return slice(index[0], index[-1] + 1)
+        return np.asarray(index)
+
+
+@dataclass(frozen=True)
+class TfLayout:
+    """One tf chain's part of the observation vector (see `TaskSpec.tf_layout`).
+
+    The chain's composed transform is a 7-tuple in TRANSFORM_FIELDS order; value `pick[k]` of it goes
+    to position `index[k]` of the observation vector.
+    """
+
+    parent: str
+    child: str
+    features: tuple[FeatureSpec, ...]
+    pick: tuple[int, ...]
+    index: tuple[int, ...]
+
+    @property
+    def stream(self) -> str:
+        """The chain's name in reports and errors, e.g. `tf:world->panda_hand`."""
+        return f"tf:{self.parent}->{self.child}"
+
+    @property
+    def dim(self) -> int:
+        return len(self.index)
+
+
+@dataclass(frozen=True, eq=False)
+class CommandSpec:
+    """The action: one stamped message per control step (or a faster stream aggregated over each
+    step, `aggregate`), bounds per axis (of the action at the control rate)."""
+
+    topic: str  # the command topic
+    type: str  # its message type
+    fields: tuple[str, ...]  # field paths, one per action axis
+    names: tuple[str, ...] | None  # expected msg.name[i] per axis, if the type has names
+    low: np.ndarray  # per-axis lower bound of the action the policy outputs at the control rate
+    high: np.ndarray  # per-axis upper bound (same)
+    safe_command: np.ndarray  # what the policy node sends when it cannot trust its input
+    # How the commands of one control step become its action: `latest` (the command in force at the
+    # step), `mean` (of the commands stamped in [t, t + period): absolute commands faster than the
+    # control rate) or `sum` (of those: delta commands), or one of mean / sum per axis (a tuple: delta
+    # arm axes with an absolute gripper); mean and sum need alignment.step_source grid.
+    aggregate: str | tuple[str, ...] = "latest"
+
+    @property
+    def dim(self) -> int:
+        return len(self.fields)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, CommandSpec):
+            return NotImplemented
+        return (self.topic, self.type, self.fields, self.names, self.aggregate) == \
+            (other.topic, other.type, other.fields, other.names, other.aggregate) \
+            and all(np.array_equal(a, b) for a, b in ((self.low, other.low), (self.high, other.high),
+                                                       (self.safe_command, other.safe_command)))
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def clip(self, action: np.ndarray) -> np.ndarray:
+        return np.clip(np.asarray(action, dtype=np.float64), self.low, self.high)
+
+
+@dataclass(frozen=True)
+class SignalSpec:
+    """A scalar signal (reward, success, episode index, ...) read from one field of a topic."""
+
+    topic: str
+    type: str
+    field: str
+    name: str | None = None  # expected msg.name[i] when `field` indexes a named array
+
+
+@dataclass(frozen=True)
+class RewardSpec:
+    """Where the reward comes from: a topic field, or 1.0 when the success signal is set."""
+
+    source: str
+    signal: SignalSpec | None  # None when source == "success"
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """A validated task spec. Build it with `load_task_spec` or `parse_task_spec`."""
+
+    name: str
+    env: EnvSpec
+    control_rate_hz: float
+    horizon: int
+    alignment: AlignmentSpec
+    observation: tuple[FeatureSpec, ...]
+    command: CommandSpec
+    reward: RewardSpec
+    success: SignalSpec
+    episode: SignalSpec | None  # None: one bag is one episode (`episode: {source: bag}`)
+    signals: dict[str, SignalSpec]
+    extra_topics: tuple[TopicSpec, ...]
+    success_ends_episode: bool
+    raw: dict[str, Any] = field(repr=False, compare=False, default_factory=dict)
+    source: str = field(compare=False, default="<dict>")
+    episode_held: bool = False  # the episode signal is published once per episode, held until it changes
+
+    def timing(self, topic: str) -> TopicTiming:
+        """Where `topic`'s messages sit in time: its `alignment.topics` entry, else the defaults
+        (alignment.stamp, or `log` for a type without header; tolerance_s; no delay)."""
+        given = self.alignment.topics.get(topic)
+        if given is not None:
+            return given
+        stamped = has_stamps(self.topics().get(topic, ""))
+        return TopicTiming(self.alignment.stamp if stamped else "log", self.alignment.tolerance_s, 0.0)
+
+    @property
+    def obs_dim(self) -> int:
+        return sum(f.dim for f in self.observation)
+
+    @property
+    def act_dim(self) -> int:
+        return self.command.dim
+
+    @property
+    def dt(self) -> float:
+        """Control period in seconds."""
+        return 1.0 / self.control_rate_hz
+
+    @property
+    def feature_names(self) -> list[str]:
+        """One name per scalar of the observation vector, e.g. `robot0_eef_pos[0]`."""
+        return [n for f in self.observation for n in f.feature_names]
+
+    @property
+    def action_names(self) -> list[str]:
+        if self.command.names is not None:
+            return list(self.command.names)
+        return [f"action[{i}]" for i in range(self.act_dim)]
+
+    @cached_property
+    def feature_slices(self) -> dict[str, slice]:
+        """Feature name -> its slice of the observation vector (features concatenated in spec order).
+
+        The one place the offsets are computed; computed once per spec (treat the dict as read-only).
+        """
+        out: dict[str, slice] = {}
+        start = 0
+        for f in self.observation:
+            out[f.name] = slice(start, start + f.dim)
+            start += f.dim
+        return out
+
+    @cached_property
+    def observation_layout(self) -> dict[str, TopicLayout]:
+        """Observation topic -> its features and their positions in the observation vector, topics
+        in first-use order (as `observation_topics`; tf and derived features are not read from a
+        topic of their own: `tf_layout`, `differences`). Computed once per spec (treat as read-only)."""
+        features: dict[str, list[FeatureSpec]] = {}
+        for f in self.observation:
+            if f.kind == "topic":
+                features.setdefault(f.topic, []).append(f)
+        slices = self.feature_slices
+        return {
+            topic: TopicLayout(topic, feats[0].type, tuple(feats),
+                               tuple(i for f in feats for i in range(slices[f.name].start, slices[f.name].stop)))
+            for topic, feats in features.items()
+        }
+
+    @cached_property
+    def tf_layout(self) -> dict[tuple[str, str], TfLayout]:
+        """(parent, child) -> the tf features of that chain and their positions, chains in first-use
+        order. Computed once per spec (treat as read-only)."""
+        features: dict[tuple[str, str], list[FeatureSpec]] = {}
+        for f in self.observation:
+            if f.tf is not None:
+                features.setdefault(f.tf, []).append(f)
+        slices = self.feature_slices
+        return {
+            frames: TfLayout(frames[0], frames[1], tuple(feats),
+                             tuple(TRANSFORM_FIELDS.index(p) for f in feats for p in f.fields),
+                             tuple(i for f in feats for i in range(slices[f.name].start, slices[f.name].stop)))
+            for frames, feats in features.items()
+        }
+
+    @cached_property
+    def differences(self) -> tuple[tuple[slice, slice, slice], ...]:
+        """(this block, a, b) slices of each derived `difference: [a, b]` block, in spec order."""
+        slices = self.feature_slices
+        return tuple((slices[f.name], slices[f.difference[0]], slices[f.difference[1]])
+                     for f in self.observation if f.difference is not None)
+
+    @property
+    def observation_streams(self) -> list[str]:
+        """The observation's input streams, in the order the converter and the policy node hold them:
+        the observation topics (`observation_layout`), then one stream per tf chain (`tf_layout`)."""
+        return [*self.observation_layout, *(chain.stream for chain in self.tf_layout.values())]
+
+    @property
+    def observation_topics(self) -> dict[str, str]:
+        """Topic -> type of the topics observation features are read from, in first-use order (tf
+        features come from `tf_topics`, derived ones from other features)."""
+        out: dict[str, str] = {}
+        for f in self.observation:
+            if f.kind == "topic":
+                out.setdefault(f.topic, f.type)
+        return out
+
+    @property
+    def tf_topics(self) -> dict[str, str]:
+        """/tf and /tf_static -> their type when a feature is a tf lookup, else empty."""
+        return {TF_TOPIC: TF_TYPE, TF_STATIC_TOPIC: TF_TYPE} if self.tf_layout else {}
+
+    def topics(self) -> dict[str, str]:
+        """Every topic the spec names (what the recorder records): topic -> type."""
+        out = dict(self.observation_topics)
+        out.update(self.tf_topics)
+        out.setdefault(self.command.topic, self.command.type)
+        sigs = [self.success, *([self.episode] if self.episode is not None else []), *self.signals.values()]
+        if self.reward.signal is not None:
+            sigs.insert(0, self.reward.signal)
+        for s in sigs:
+            out.setdefault(s.topic, s.type)
+        for t in self.extra_topics:
+            out.setdefault(t.topic, t.type)
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        """The spec as loaded (plain data), e.g. to embed in a dataset's attributes."""
+        return json.loads(json.dumps(self.raw))
+
+    def to_yaml(self) -> str:
+        return yaml.safe_dump(self.to_dict(), sort_keys=False)
+
+    def fingerprint(self) -> str:
+        """sha256 of the contract part (features, command, rate): equal specs, equal policies."""
+        contract = {
+            # tf frames / difference operands only where set: older specs keep their fingerprints
+            "observation": [[f.topic, f.type, list(f.fields)]
+                            + ([list(f.tf)] if f.tf is not None else [])
+                            + ([list(f.difference)] if f.difference is not None else [])
+                            for f in self.observation],
+            "command": [self.command.topic, self.command.type, list(self.command.fields),
+                        self.command.low.tolist(), self.command.high.tolist()],
+            "control_rate_hz": self.control_rate_hz,
+        }
+        if self.command.aggregate != "latest":  # a mean and a sum of one stream are different actions
+            contract["command_aggregate"] = self.command.aggregate  # a tuple: a list in the JSON
+        return hashlib.sha256(json.dumps(contract, sort_keys=True).encode()).hexdigest()
