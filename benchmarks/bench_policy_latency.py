@@ -135,7 +135,6 @@ class Setup:
     """One server kind in one placement, on its own DDS domain."""
 
     def __init__(self, kind: str, placement: str, executor: str, spec: Any, policy_path: str, domain: int) -> None:
-        from rclpy.parameter import Parameter
 
         from fdq_ros.nodes.runtime import EXECUTOR_ENV, NodeGraph, child_env
 
@@ -148,10 +147,9 @@ class Setup:
             if kind == "bare":
                 server = make_bare_server(spec, self.context)
             else:
-                from fdq_ros.nodes.policy import PolicyNode
+                from fdq_ros.nodes.policy import PolicyNode, PolicyNodeConfig
 
-                server = PolicyNode(spec, context=self.context, parameter_overrides=[
-                    Parameter("policy", value=policy_path), Parameter("qos_depth", value=10)])
+                server = PolicyNode(spec, config=PolicyNodeConfig(policy=policy_path, qos_depth=10), context=self.context)
             self.nodes.append(server)
             server_pub = server.pub
         else:
@@ -238,9 +236,8 @@ def node_cpu_per_step(spec: Any, policy_path: str, steps: int = 2000) -> dict[st
     publisher stubbed out: the four observation callbacks, and for the policy node inference + command."""
     import numpy as np
     import rclpy
-    from rclpy.parameter import Parameter
 
-    from fdq_ros.nodes.policy import PolicyNode
+    from fdq_ros.nodes.policy import PolicyNode, PolicyNodeConfig
 
     sys.path.insert(0, str(REPO / "test"))
     from policy_helpers import observation_messages
@@ -254,7 +251,7 @@ def node_cpu_per_step(spec: Any, policy_path: str, steps: int = 2000) -> dict[st
     out: dict[str, float] = {}
     try:
         bare = make_bare_server(spec, ctx)
-        pol = PolicyNode(spec, context=ctx, parameter_overrides=[Parameter("policy", value=policy_path)])
+        pol = PolicyNode(spec, config=PolicyNodeConfig(policy=policy_path), context=ctx)
         msgs = observation_messages(spec, np.random.default_rng(0).normal(size=spec.obs_dim) * 0.1, 1)
         for name, node in (("bare", bare), ("policy", pol)):
             cbs = {t: s.callback for s in node.subscriptions for t in [s.topic_name] if t in msgs}

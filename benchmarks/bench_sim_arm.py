@@ -43,26 +43,23 @@ def _bare(arm, policy, steps: int, horizon: int, state) -> tuple[float, object]:
 class _RosSetup:
     def __init__(self, task: str, domain_id: int, record: bool, horizon: int, tmp: Path, sigma: float,
                  executor: str) -> None:
-        from rclpy.parameter import Parameter as P
 
-        from fdq_ros.nodes.behavior import BehaviorNode
-        from fdq_ros.nodes.recorder import RecorderNode
+        from fdq_ros.nodes.behavior import BehaviorConfig, BehaviorNode
+        from fdq_ros.nodes.recorder import RecorderConfig, RecorderNode
         from fdq_ros.nodes.runtime import NodeGraph
-        from fdq_ros.nodes.sim_arm import SimArmNode
+        from fdq_ros.nodes.sim_arm import SimArmConfig, SimArmNode
         from fdq_ros.spec.task_spec import load_task_spec
         from fdq_ros.tools.collect import _all_connected
 
         spec = load_task_spec(task)
         self.graph = NodeGraph(domain_id=domain_id, kind=executor)
         self.context, self.executor = self.graph.context, self.graph.executor
-        self.sim = SimArmNode(spec, context=self.context, parameter_overrides=[
-            P("horizon", value=horizon), P("wait_for_subscribers", value=0)])
-        self.behavior = BehaviorNode(spec, context=self.context, parameter_overrides=[P("noise_sigma", value=sigma)])
+        self.sim = SimArmNode(spec, SimArmConfig(horizon=horizon, wait_for_subscribers=0), context=self.context)
+        self.behavior = BehaviorNode(spec, BehaviorConfig(noise_sigma=sigma), context=self.context)
         self.nodes = [self.sim, self.behavior]
         self.recorder = None
         if record:
-            self.recorder = RecorderNode(spec, context=self.context, parameter_overrides=[
-                P("out", value=str(tmp / f"bag_{domain_id}"))])
+            self.recorder = RecorderNode(spec, RecorderConfig(out=str(tmp / f"bag_{domain_id}")), context=self.context)
             self.nodes.append(self.recorder)
         for n in self.nodes:
             self.graph.add(n)

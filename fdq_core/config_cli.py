@@ -3,8 +3,9 @@
 A field's help text is its comment in the class source (`total_steps: int = 100_000  # gradient-step
 budget`), or `field(metadata={"help": ...})` where it needs more room; choices come from metadata
 "choices". The flag is the field name with dashes (`pretrain_rate` -> `--pretrain-rate`) unless metadata
-"flag" names it; metadata "aliases" adds older spellings that keep working. Type and default are the
-field's. Booleans get `--x / --no-x`, lists take one or more values. The ROS side derives node
+"flag" names it; metadata "aliases" adds older spellings that keep working; metadata "required" makes
+the flag required. Type and default are the field's. Booleans get `--x / --no-x`, lists take one or more
+values (numbers also comma-separated). The ROS side derives node
 parameters from the same fields (fdq_ros.nodes.params.declare_config), under the field's own name.
 """
 
@@ -112,6 +113,25 @@ def _item_type(tp: Any, default: Any) -> type:
     return type(default[0]) if default else str
 
 
+class _NumberList(argparse.Action):
+    """A list of numbers given space- or comma-separated (`--levels 2 1 0.6` or `--levels 2,1,0.6`)."""
+
+    def __init__(self, *args: Any, item: type = float, **kwargs: Any) -> None:
+        self.item = item
+        super().__init__(*args, **kwargs)
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any,
+                 option_string: str | None = None) -> None:
+        out = []
+        for token in values:
+            for part in str(token).split(","):
+                try:
+                    out.append(self.item(part))
+                except ValueError:
+                    parser.error(f"{option_string}: {part!r} is not a number (give them space- or comma-separated)")
+        setattr(namespace, self.dest, out)
+
+
 def add_config_arguments(parser: argparse.ArgumentParser, cls: type, skip: tuple[str, ...] = (),
                          choices: dict[str, list[Any]] | None = None,
                          aliases: dict[str, list[str]] | None = None) -> None:
@@ -129,8 +149,12 @@ def add_config_arguments(parser: argparse.ArgumentParser, cls: type, skip: tuple
         kw: dict[str, Any] = {"default": default, "dest": f.name, "help": helps.get(f.name, "").replace("%", "%%")}
         if (choices or {}).get(f.name) or f.metadata.get("choices"):
             kw["choices"] = (choices or {}).get(f.name) or f.metadata["choices"]
+        if f.metadata.get("required"):
+            kw["required"] = True
         if is_bool(tp, default):
             parser.add_argument(*flags, action=argparse.BooleanOptionalAction, **kw)
+        elif isinstance(default, (list, tuple)) and _item_type(tp, default) in (int, float):
+            parser.add_argument(*flags, nargs="+", action=_NumberList, item=_item_type(tp, default), **kw)
         elif isinstance(default, (list, tuple)):
             parser.add_argument(*flags, nargs="+", type=_item_type(tp, default), **kw)
         elif isinstance(default, dict):
@@ -146,3 +170,32 @@ def config_from_args(cls: type[T], args: argparse.Namespace, **overrides: Any) -
     values = {f.name: getattr(args, f.name) for f in dataclasses.fields(cls) if hasattr(args, f.name)}
     values.update(overrides)
     return cls(**values)
+
+
+def _markdown_value(value: Any) -> str:
+    """A default as a ROS parameter file spells it."""
+    if value is None:
+        return "not set"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_markdown_value(v) for v in value) + "]"
+    if value == "":
+        return '""'
+    return str(value)
+
+
+def markdown_table(cls: type, skip: tuple[str, ...] = ()) -> str:
+    """The settings of the dataclass `cls` as a Markdown table (name, default, meaning): what the docs
+    show, generated from the fields so that it cannot drift (test/test_docs_parameters.py)."""
+    helps = field_help(cls)
+    lines = ["| parameter | default | meaning |", "|---|---|---|"]
+    for f in dataclasses.fields(cls):
+        if f.name in skip:
+            continue
+        meaning = helps.get(f.name, "").replace("|", "\\|")
+        choices = f.metadata.get("choices")
+        if choices and not all(c in meaning for c in choices):
+            meaning += f" (one of: {', '.join(map(str, choices))})"
+        lines.append(f"| {f.name} | {_markdown_value(field_default(f))} | {meaning} |")
+    return "\n".join(lines)

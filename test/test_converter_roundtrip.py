@@ -24,11 +24,11 @@ LOW_DIM_KEYS = ["robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "obj
 
 @pytest.fixture(scope="module")
 def lift_dataset(tmp_path_factory):
-    from fdq_ros.tools.collect import collect
+    from fdq_ros.tools.collect import CollectConfig, collect
 
     root = tmp_path_factory.mktemp("roundtrip")
-    res = collect(task="lift", episodes_per_level=1, levels=LEVELS, seed=SEED, horizon=HORIZON,
-                  out=root / "bag", progress=False, domain_id=int(os.environ["ROS_DOMAIN_ID"]))
+    res = collect(CollectConfig(task="lift", episodes_per_level=1, levels=LEVELS, seed=SEED, horizon=HORIZON,
+                                out=str(root / "bag"), quiet=True), domain_id=int(os.environ["ROS_DOMAIN_ID"]))
     out = root / "lift.hdf5"
     report = convert_bags([res.path], "lift", out)
     with h5py.File(out, "r") as f:

@@ -210,18 +210,17 @@ def test_the_policy_node_refuses_a_tf_spec_without_tf2_msgs_in_one_line(ros_cont
 def test_the_policy_node_composes_tf_and_derived_blocks_bit_for_bit(tf_bag, tmp_path, ros_context, monkeypatch):
     """Deployment parity with tf and a derived block: the bag's messages (tf included) delivered to the
     policy node's subscriptions in arrival order leave the converter's observation at every step."""
-    from rclpy.parameter import Parameter
     from test_real_logs import _RecordingPolicy, replay_to_node
 
-    from fdq_ros.nodes.policy import PolicyNode
+    from fdq_ros.nodes.policy import PolicyNode, PolicyNodeConfig
 
     _stand_in_for_tf2_msgs(monkeypatch)
     spec = parse_task_spec(tf_spec(), "tf (test)")
     convert_bags(tf_bag.bags, spec, tmp_path / "tf.hdf5")
     data = read(tmp_path / "tf.hdf5")
     converted = dict(zip(data["stamps_ns"].tolist(), data["observations"], strict=True))
-    node = PolicyNode(spec, policy=_RecordingPolicy(spec), context=ros_context, parameter_overrides=[
-        Parameter("mode", value="timer"), Parameter("diagnostics_period_s", value=0.0)])
+    node = PolicyNode(spec, policy=_RecordingPolicy(spec), context=ros_context,
+                      config=PolicyNodeConfig(mode="timer", diagnostics_period_s=0.0))
     try:
         assert {"/tf", "/tf_static"} <= {s.topic_name for s in node.subscriptions}
         assert replay_to_node(node, tf_bag.bags, spec, converted) == len(converted) > 0

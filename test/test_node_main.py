@@ -67,7 +67,7 @@ def test_a_bad_executor_setting_stops_the_tools_before_they_create_anything(
         monkeypatch, tmp_path, policy_path):
     import tempfile
 
-    from fdq_ros.tools.collect import collect
+    from fdq_ros.tools.collect import CollectConfig, collect
     from fdq_ros.tools.evaluate import EvalConfig, evaluate_policy
 
     monkeypatch.setenv(EXECUTOR_ENV, "bogus")
@@ -77,7 +77,7 @@ def test_a_bad_executor_setting_stops_the_tools_before_they_create_anything(
         evaluate_policy(EvalConfig(str(policy_path), episodes=1, out=str(tmp_path / "eval"),
                                    record_bag=str(tmp_path / "bags" / "eval")))
     with pytest.raises(ValueError, match=EXECUTOR_ENV):
-        collect("lift", 1, tmp_path / "bags" / "collected", progress=False)
+        collect(CollectConfig(task="lift", episodes_per_level=1, out=str(tmp_path / "bags" / "collected"), quiet=True))
     assert not (tmp_path / "eval").exists()
     assert not (tmp_path / "bags").exists() or not any((tmp_path / "bags").iterdir())
     assert not any((tmp_path / "tmp").iterdir()), "a temporary folder was left behind"

@@ -55,16 +55,14 @@ class Rig:
         from geometry_msgs.msg import Vector3Stamped
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.node import Node
-        from rclpy.parameter import Parameter
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import JointState
 
-        from fdq_ros.nodes.policy import PolicyNode
+        from fdq_ros.nodes.policy import PolicyNode, PolicyNodeConfig
 
-        overrides = [Parameter("diagnostics_period_s", value=0.1)] + [Parameter(k, value=v) for k, v in params.items()]
         self.spec = spec
         self.node = PolicyNode(spec, policy=FakePolicy(spec), monitor=monitor, context=ros_context,
-                               parameter_overrides=overrides)
+                               config=PolicyNodeConfig(**{"diagnostics_period_s": 0.1, **params}))
         self.peer = Node("peer", context=ros_context)
         qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
         self.pubs = {t: self.peer.create_publisher(cv.message_class(ty), t, qos)
@@ -278,18 +276,16 @@ def test_a_trained_runs_monitor_is_served_with_auto(ros_context, spec, tmp_path)
     from geometry_msgs.msg import Vector3Stamped
     from policy_helpers import train_tiny_policy
     from rclpy.executors import SingleThreadedExecutor
-    from rclpy.parameter import Parameter
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from test_policy_node import Peer
 
     from fdq_core.monitor import LoadedMonitor
-    from fdq_ros.nodes.policy import PolicyNode
+    from fdq_ros.nodes.policy import PolicyNode, PolicyNodeConfig
 
     policy_path = train_tiny_policy(spec, tmp_path / "run", steps=20)
     assert (policy_path.parent / "monitor.pt2").is_file()
-    node = PolicyNode(context=ros_context, parameter_overrides=[
-        Parameter("policy", value=str(policy_path)), Parameter("monitor", value="auto"),
-        Parameter("monitor_window", value=1), Parameter("diagnostics_period_s", value=0.0)])
+    node = PolicyNode(config=PolicyNodeConfig(policy=str(policy_path), monitor="auto", monitor_window=1,
+                                              diagnostics_period_s=0.0), context=ros_context)
     peer = Peer(spec, ros_context)
     scores: list = []
     peer.node.create_subscription(Vector3Stamped, SCORE_TOPIC, scores.append,
@@ -345,10 +341,9 @@ def test_a_monitor_of_another_observation_is_refused_at_start(ros_context, spec,
     """Before: a 16-D monitor beside a 19-D policy was accepted, and the node crashed at its second
     observation ("cannot reshape array"). Now the node refuses it in one line when it starts."""
     from policy_helpers import train_tiny_policy
-    from rclpy.parameter import Parameter
 
     from fdq_core.training import TrainConfig, Trainer
-    from fdq_ros.nodes.policy import PolicyNode
+    from fdq_ros.nodes.policy import PolicyNode, PolicyNodeConfig
     from helpers import linear_system_dataset
 
     policy_path = train_tiny_policy(spec, tmp_path / "run", steps=20)
@@ -357,5 +352,4 @@ def test_a_monitor_of_another_observation_is_refused_at_start(ros_context, spec,
     foreign = Path(other.out_dir) / "monitor.pt2"
     assert foreign.is_file()
     with pytest.raises(ValueError, match=r"monitor .*monitor\.pt2 does not fit the policy: it scores \d+-D observations"):
-        PolicyNode(context=ros_context, parameter_overrides=[
-            Parameter("policy", value=str(policy_path)), Parameter("monitor", value=str(foreign))])
+        PolicyNode(config=PolicyNodeConfig(policy=str(policy_path), monitor=str(foreign)), context=ros_context)

@@ -57,13 +57,11 @@ class Peer:
 
 def _setup(ros_context, spec, policy_path, **params):
     from rclpy.executors import SingleThreadedExecutor
-    from rclpy.parameter import Parameter
 
-    from fdq_ros.nodes.policy import PolicyNode
+    from fdq_ros.nodes.policy import PolicyNode, PolicyNodeConfig
 
-    overrides = [Parameter("policy", value=str(policy_path)), Parameter("diagnostics_period_s", value=0.2)]
-    overrides += [Parameter(k, value=v) for k, v in params.items()]
-    node = PolicyNode(context=ros_context, parameter_overrides=overrides)
+    node = PolicyNode(config=PolicyNodeConfig(**{"policy": str(policy_path), "diagnostics_period_s": 0.2, **params}),
+                      context=ros_context)
     peer = Peer(spec, ros_context)
     ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(node)
@@ -213,42 +211,38 @@ def test_never_publishes_nan_or_out_of_bounds_commands(ros_context, spec, kind):
 
 
 def test_refuses_a_task_spec_that_does_not_match_the_policy(ros_context, spec, policy_path):
-    from rclpy.parameter import Parameter
 
-    from fdq_ros.nodes.policy import PolicyNode
+    from fdq_ros.nodes.policy import PolicyNode, PolicyNodeConfig
     from fdq_ros.spec.contract import PolicyMismatchError
 
     with pytest.raises(PolicyMismatchError, match=r"(?s)policy .*policy\.pt2.*task spec .*can\.yaml.*23 in the spec"):
-        PolicyNode(context=ros_context, parameter_overrides=[Parameter("policy", value=str(policy_path)),
-                                                             Parameter("task", value="can")])
+        PolicyNode(config=PolicyNodeConfig(policy=str(policy_path), task="can"), context=ros_context)
     # Same sizes, features reordered: the names differ.
     data = spec.to_dict()
     data["observation"] = [data["observation"][1], data["observation"][0], *data["observation"][2:]]
     swapped = parse_task_spec(data, source="swapped.yaml")
     with pytest.raises(PolicyMismatchError, match=r"feature names differ.*robot0_eef_pos\[0\].*robot0_eef_quat\[0\]"):
-        PolicyNode(swapped, context=ros_context, parameter_overrides=[Parameter("policy", value=str(policy_path))])
+        PolicyNode(swapped, config=PolicyNodeConfig(policy=str(policy_path)), context=ros_context)
     # Same features, another control rate: the fingerprint differs.
     data = spec.to_dict()
     data["control_rate_hz"] = 10.0
     with pytest.raises(PolicyMismatchError, match="fingerprint"):
-        PolicyNode(parse_task_spec(data, source="slow.yaml"), context=ros_context,
-                   parameter_overrides=[Parameter("policy", value=str(policy_path))])
+        PolicyNode(parse_task_spec(data, source="slow.yaml"), config=PolicyNodeConfig(policy=str(policy_path)),
+                   context=ros_context)
 
 
 def test_topics_timed_by_receive_time_are_refused_in_lockstep_and_served_in_timer_mode(ros_context, spec, policy_path):
     """The node times each topic as the spec told the converter to: a stamped topic the spec times by
     `log` counts by its receive time, which lockstep cannot match across topics."""
-    from rclpy.parameter import Parameter
 
-    from fdq_ros.nodes.policy import PolicyNode
+    from fdq_ros.nodes.policy import PolicyNode, PolicyNodeConfig
 
     data = spec.to_dict()
     data["alignment"]["stamp"] = "log"
     by_receive = parse_task_spec(data, source="log.yaml")
-    policy = Parameter("policy", value=str(policy_path))
     with pytest.raises(ValueError, match=r"lockstep .*receive time.*-> use mode timer"):
-        PolicyNode(by_receive, context=ros_context, parameter_overrides=[policy])
-    node = PolicyNode(by_receive, context=ros_context, parameter_overrides=[policy, Parameter("mode", value="timer")])
+        PolicyNode(by_receive, config=PolicyNodeConfig(policy=str(policy_path)), context=ros_context)
+    node = PolicyNode(by_receive, config=PolicyNodeConfig(policy=str(policy_path), mode="timer"), context=ros_context)
     node.destroy_node()
 
 
@@ -354,13 +348,11 @@ def test_diagnostics_recover_to_ok_after_a_dropped_nonfinite_action(ros_context,
     again); the counters keep the history."""
     from diagnostic_msgs.msg import DiagnosticStatus
     from rclpy.executors import SingleThreadedExecutor
-    from rclpy.parameter import Parameter
 
-    from fdq_ros.nodes.policy import PolicyNode
+    from fdq_ros.nodes.policy import PolicyNode, PolicyNodeConfig
 
     policy = _FakePolicy(spec, np.full(spec.act_dim, np.nan))  # its action is changed below
-    node = PolicyNode(spec, policy=policy, context=ros_context,
-                      parameter_overrides=[Parameter("diagnostics_period_s", value=0.1)])
+    node = PolicyNode(spec, policy=policy, config=PolicyNodeConfig(diagnostics_period_s=0.1), context=ros_context)
     peer = Peer(spec, ros_context)
     ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(node)
@@ -406,13 +398,12 @@ def fdq_train_policy(spec, tmp_path_factory):
 
 
 def test_an_fdq_train_policy_deploys_without_task_and_refuses_a_changed_spec(ros_context, spec, fdq_train_policy):
-    from rclpy.parameter import Parameter
 
-    from fdq_ros.nodes.policy import PolicyNode
+    from fdq_ros.nodes.policy import PolicyNode, PolicyNodeConfig
     from fdq_ros.spec.contract import PolicyMismatchError
 
-    params = [Parameter("policy", value=str(fdq_train_policy))]
-    node = PolicyNode(context=ros_context, parameter_overrides=params)  # no `task`: the embedded spec
+    params = PolicyNodeConfig(policy=str(fdq_train_policy))
+    node = PolicyNode(config=params, context=ros_context)  # no `task`: the embedded spec
     try:
         assert node.spec.name == spec.name and node.spec.fingerprint() == spec.fingerprint()
         assert node.policy.metadata["task_spec_fingerprint"] == spec.fingerprint()
@@ -433,7 +424,7 @@ def test_an_fdq_train_policy_deploys_without_task_and_refuses_a_changed_spec(ros
     }
     for message, edit in cases.items():
         with pytest.raises(PolicyMismatchError, match=re.escape(message)):
-            PolicyNode(changed(edit), context=ros_context, parameter_overrides=params)
+            PolicyNode(changed(edit), config=params, context=ros_context)
 
 
 def test_lockstep_answers_each_stamp_once_whatever_order_it_comes_in(ros_context, spec, policy_path):

@@ -214,9 +214,8 @@ def test_the_policy_node_assembles_the_converters_observations_bit_for_bit(tmp_p
     """Deployment parity: the bag's messages delivered to the policy node in the order a live node
     would receive them (each at its stamp + the topic's declared delay) leave, at every converted
     step, exactly the converter's observation in the policy's input buffer."""
-    from rclpy.parameter import Parameter
 
-    from fdq_ros.nodes.policy import PolicyNode
+    from fdq_ros.nodes.policy import PolicyNode, PolicyNodeConfig
 
     gt = rb.write_robot_bag(tmp_path / "cell", episodes=6, seed=3, sensor_lead_s=0.2)
     spec = cell_spec()
@@ -225,8 +224,8 @@ def test_the_policy_node_assembles_the_converters_observations_bit_for_bit(tmp_p
     converted = dict(zip(data["stamps_ns"].tolist(), data["observations"], strict=True))
 
     policy = _RecordingPolicy(spec)
-    node = PolicyNode(spec, policy=policy, context=ros_context, parameter_overrides=[
-        Parameter("mode", value="timer"), Parameter("diagnostics_period_s", value=0.0)])
+    node = PolicyNode(spec, policy=policy, context=ros_context,
+                      config=PolicyNodeConfig(mode="timer", diagnostics_period_s=0.0))
     try:
         assert replay_to_node(node, gt.bags, spec, converted) == len(converted) > 0
         assert node.counts["skipped_observations"] == 0
@@ -237,13 +236,12 @@ def test_the_policy_node_assembles_the_converters_observations_bit_for_bit(tmp_p
 def test_the_policy_node_watchdog_uses_each_topics_hold_window(ros_context):
     """Live, a held input older than its max_age_s is stale (the converter would drop that step);
     topics the spec gives no window keep the node's stale_timeout_s."""
-    from rclpy.parameter import Parameter
 
-    from fdq_ros.nodes.policy import PolicyNode
+    from fdq_ros.nodes.policy import PolicyNode, PolicyNodeConfig
 
     spec = cell_spec()
-    node = PolicyNode(spec, policy=_RecordingPolicy(spec), context=ros_context, parameter_overrides=[
-        Parameter("mode", value="timer"), Parameter("diagnostics_period_s", value=0.0)])
+    node = PolicyNode(spec, policy=_RecordingPolicy(spec), context=ros_context,
+                      config=PolicyNodeConfig(mode="timer", diagnostics_period_s=0.0))
     try:
         assert node.max_age_s == {"/eef_pose": 0.06, "/joint_states": 0.06, "/vision/cube_pose": 0.25}
         node._have = len(node.topics)
@@ -263,11 +261,10 @@ def test_the_policy_node_deploys_on_the_cell_spec_over_topics(tmp_path, ros_cont
     from policy_helpers import train_tiny_policy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
-    from rclpy.parameter import Parameter
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
 
-    from fdq_ros.nodes.policy import PolicyNode
+    from fdq_ros.nodes.policy import PolicyNode, PolicyNodeConfig
     from fdq_ros.nodes.runtime import spin_until
     from fdq_ros.spec import codec as cv
 
@@ -278,9 +275,8 @@ def test_the_policy_node_deploys_on_the_cell_spec_over_topics(tmp_path, ros_cont
     converted = dict(zip(data["stamps_ns"].tolist(), data["observations"], strict=True))
     policy_path = train_tiny_policy(spec, tmp_path / "run")
 
-    node = PolicyNode(context=ros_context, parameter_overrides=[
-        Parameter("policy", value=str(policy_path)), Parameter("mode", value="timer"),
-        Parameter("control_rate_hz", value=100.0), Parameter("diagnostics_period_s", value=0.0)])
+    node = PolicyNode(config=PolicyNodeConfig(policy=str(policy_path), mode="timer", control_rate_hz=100.0,
+                                              diagnostics_period_s=0.0), context=ros_context)
     peer = Node("cell", context=ros_context)
     qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
     topics = list(spec.observation_topics)

@@ -23,11 +23,10 @@ def test_recorder_writes_what_was_published_with_matching_qos(ros_context, tmp_p
     from geometry_msgs.msg import PoseStamped
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
-    from rclpy.parameter import Parameter
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
 
-    from fdq_ros.nodes.recorder import RecorderNode
+    from fdq_ros.nodes.recorder import RecorderConfig, RecorderNode
 
     peer = Node("peer", context=ros_context)
     reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -37,8 +36,7 @@ def test_recorder_writes_what_was_published_with_matching_qos(ros_context, tmp_p
     ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(peer)
     assert spin_until(ex, lambda: peer.count_publishers("/fdq/joint_states") == 1)
-    rec = RecorderNode(context=ros_context, parameter_overrides=[
-        Parameter("task", value="lift"), Parameter("out", value=str(tmp_path / "bag"))])
+    rec = RecorderNode(config=RecorderConfig(task="lift", out=str(tmp_path / "bag")), context=ros_context)
     ex.add_node(rec)
     try:
         assert rec._qos["/fdq/joint_states"].reliability == ReliabilityPolicy.BEST_EFFORT

@@ -20,12 +20,11 @@ LEVELS = [0.1, 2.0]
 
 
 def _collect(out: Path, **kw):
-    from fdq_ros.tools.collect import collect
+    from fdq_ros.tools.collect import CollectConfig, collect
 
-    args = dict(task="lift", episodes_per_level=1, levels=LEVELS, seed=SEED, horizon=HORIZON, progress=False,
-                domain_id=int(os.environ["ROS_DOMAIN_ID"]))
+    args = dict(task="lift", episodes_per_level=1, levels=LEVELS, seed=SEED, horizon=HORIZON, quiet=True)
     args.update(kw)
-    return collect(out=out, **args)
+    return collect(CollectConfig(out=str(out), **args), domain_id=int(os.environ["ROS_DOMAIN_ID"]))
 
 
 @pytest.fixture(scope="module")
@@ -160,13 +159,11 @@ def _sim_with_commander(ros_context, spec, horizon):
     """A lock-step sim arm and a peer node that publishes commands and collects task states."""
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
-    from rclpy.parameter import Parameter
     from sensor_msgs.msg import JointState
 
-    from fdq_ros.nodes.sim_arm import SimArmNode
+    from fdq_ros.nodes.sim_arm import SimArmConfig, SimArmNode
 
-    sim = SimArmNode(spec, context=ros_context, parameter_overrides=[
-        Parameter("horizon", value=horizon), Parameter("wait_for_subscribers", value=0)])
+    sim = SimArmNode(spec, SimArmConfig(horizon=horizon, wait_for_subscribers=0), context=ros_context)
     peer = Node("peer", context=ros_context)
     pub = peer.create_publisher(JointState, spec.command.topic, sim.qos)
     states = []

@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from fdq_ros.nodes.params import declare_float, declare_int, declare_str
+from fdq_core.config_cli import check_finite
+from fdq_ros.nodes.params import load_config, node_kwargs
 from fdq_ros.nodes.runtime import run_node
 from fdq_ros.sim.arm import TASK_STATE
 from fdq_ros.sim.experts import NoisyPolicy, behaviour_rng, level_of, make_expert
@@ -18,26 +19,36 @@ from fdq_ros.spec import codec as cv
 from fdq_ros.spec.task_spec import TaskSpec, load_task_spec
 
 
+@dataclass
+class BehaviorConfig:
+    """The behaviour node's parameters (`ros2 run fdq_ros behavior --ros-args -p name:=value`)."""
+
+    task: str = "lift"  # task name (config/<task>.yaml) or path to a task spec
+    seed: int = 0  # noise seed; episode k's noise depends only on (seed, k)
+    noise_sigma: float = 0.0  # Gaussian action noise std (used without noise_levels)
+    epsilon: float = 0.0  # probability of a uniform random action per step
+    # noise levels (sigma) run in order, episodes_per_level episodes each; [0.0] with episodes_per_level 0
+    # means noise_sigma throughout
+    noise_levels: list[float] = field(default_factory=lambda: [0.0])
+    episodes_per_level: int = 0  # episodes per noise level (0: always noise_sigma)
+    first_episode: int = 0  # episode index of the first level's first episode
+
+    def __post_init__(self) -> None:
+        check_finite(self)
+        if self.noise_sigma < 0 or any(v < 0 for v in self.noise_levels) or not (0 <= self.epsilon <= 1):
+            raise ValueError("behavior: noise_sigma / noise_levels must be >= 0 and epsilon in [0, 1]")
+
+
 class BehaviorNode(Node):
     """Runs a scripted (noisy) policy: observation topics in, one stamped command per state out."""
 
-    def __init__(self, spec: TaskSpec | None = None, **kwargs: Any) -> None:
-        super().__init__("behavior", **kwargs)
-
-        task = declare_str(self, "task", "lift", "task name (config/<task>.yaml) or path to a task spec")
-        self.seed = declare_int(self, "seed", 0, "noise seed; episode k's noise depends only on (seed, k)")
-        self.sigma = declare_float(self, "noise_sigma", 0.0, "Gaussian action noise std (used without noise_levels)")
-        self.epsilon = declare_float(self, "epsilon", 0.0, "probability of a uniform random action per step")
-        node_levels = self.declare_parameter(
-            "noise_levels", [0.0], _descriptor("noise levels (sigma) run in order, episodes_per_level episodes each; "
-                                                "[0.0] with episodes_per_level 0 means noise_sigma throughout")).value
-        self.episodes_per_level = declare_int(self, "episodes_per_level", 0,
-                                              "episodes per noise level (0: always noise_sigma)")
-        self.first_episode = declare_int(self, "first_episode", 0, "episode index of the first level's first episode")
-        self.levels = [float(v) for v in node_levels]
-        if self.sigma < 0 or any(v < 0 for v in self.levels) or not (0 <= self.epsilon <= 1):
-            raise ValueError("behavior: noise_sigma / noise_levels must be >= 0 and epsilon in [0, 1]")
-        self.spec = spec if spec is not None else load_task_spec(task)
+    def __init__(self, spec: TaskSpec | None = None, config: BehaviorConfig | None = None, **kwargs: Any) -> None:
+        super().__init__("behavior", **node_kwargs(config, kwargs))
+        self.config = c = load_config(self, BehaviorConfig)
+        self.seed, self.sigma, self.epsilon = c.seed, c.noise_sigma, c.epsilon
+        self.levels = [float(v) for v in c.noise_levels]
+        self.episodes_per_level, self.first_episode = c.episodes_per_level, c.first_episode
+        self.spec = spec if spec is not None else load_task_spec(c.task)
         self.policy = NoisyPolicy(make_expert(self.spec), self.spec.command.low, self.spec.command.high,
                                   self.sigma, self.epsilon)
         self.assembler = cv.ObservationAssembler(self.spec)
@@ -107,10 +118,6 @@ class BehaviorNode(Node):
         self.level_results[key] = (done + 1, ok + int(success))
         table = ", ".join(f"sigma {k:g}: {o}/{d}" for k, (d, o) in sorted(self.level_results.items(), reverse=True))
         self.get_logger().info(f"episode {self.episode} {'success' if success else 'failure'}; {table}")
-
-
-def _descriptor(text: str) -> Any:
-    return ParameterDescriptor(description=text)
 
 
 def main(args: list[str] | None = None) -> None:

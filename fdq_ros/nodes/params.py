@@ -10,13 +10,15 @@ from __future__ import annotations
 import dataclasses
 import typing
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, TypeVar
 
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from fdq_core.config_cli import field_default, field_help, field_type, is_bool
+
+C = TypeVar("C")
 
 
 def declare_float(node: Node, name: str, default: float, description: str) -> float:
@@ -63,6 +65,17 @@ def declare_str_list(node: Node, name: str, default: Sequence[str], description:
     return [str(v) for v in (value or [])]
 
 
+def declare_float_list(node: Node, name: str, default: Sequence[float], description: str) -> list[float]:
+    """A list of floats that also accepts ints (`-p noise_levels:="[0, 0.5]"` is an integer array)."""
+    desc = ParameterDescriptor(description=description, dynamic_typing=True)
+    value = node.declare_parameter(name, Parameter.Type.DOUBLE_ARRAY if not default else [float(v) for v in default],
+                                   desc).value
+    values = list(value or [])
+    if any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in values):
+        raise ValueError(f"parameter {name!r} must be a list of numbers, got {value!r}")
+    return [float(v) for v in values]
+
+
 def declare_int_list(node: Node, name: str, default: Sequence[int], description: str) -> list[int]:
     desc = ParameterDescriptor(description=description)
     value = node.declare_parameter(name, Parameter.Type.INTEGER_ARRAY if not default else list(default), desc).value
@@ -94,10 +107,50 @@ def declare_config(node: Node, cls: type, skip: tuple[str, ...] = (),
             out[f.name] = declare_str(node, f.name, default, desc, choices=options)
         elif isinstance(default, (list, tuple)) and typing.get_args(tp)[:1] == (int,):
             out[f.name] = declare_int_list(node, f.name, default, desc)
+        elif isinstance(default, (list, tuple)) and typing.get_args(tp)[:1] == (float,):
+            out[f.name] = declare_float_list(node, f.name, default, desc)
         elif isinstance(default, (list, tuple)) and all(isinstance(v, str) for v in default):
             out[f.name] = declare_str_list(node, f.name, default, desc)
         else:
             raise TypeError(f"config field {cls.__name__}.{f.name} ({tp}) has no ROS parameter type: skip it")
+    return out
+
+
+def load_config(node: Node, cls: type[C], renamed: dict[str, str] | None = None) -> C:
+    """The node's config: one parameter per field of `cls` (declare_config), unknown parameters refused,
+    the dataclass built (its own checks raise ValueError naming the field)."""
+    values = declare_config(node, cls)
+    reject_unknown_parameters(node, renamed)
+    return cls(**values)
+
+
+def node_kwargs(config: Any, kwargs: dict[str, Any]) -> dict[str, Any]:
+    """Node() keyword arguments with a typed `config` (None: none) given as parameter overrides, so that a
+    node built in-process reads its settings the one way a launched node does (declare_config). The
+    fields left at their defaults are not passed."""
+    if config is None:
+        return kwargs
+    given = [Parameter(name, value=value) for name, value in changed_fields(config).items()]
+    return {**kwargs, "parameter_overrides": [*kwargs.get("parameter_overrides", []), *given]}
+
+
+def changed_fields(config: Any) -> dict[str, Any]:
+    """{field: value} of a dataclass config's fields that differ from their defaults."""
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        if value != field_default(f):
+            out[f.name] = list(value) if isinstance(value, tuple) else value
+    return out
+
+
+def ros_arguments(config: Any) -> list[str]:
+    """`--ros-args -p k:=v ...` for a node started as a process with a typed config (changed fields only)."""
+    out = ["--ros-args"]
+    for name, value in changed_fields(config).items():
+        text = ("true" if value else "false") if isinstance(value, bool) else \
+            "[" + ", ".join(map(str, value)) + "]" if isinstance(value, list) else str(value)
+        out += ["-p", f"{name}:={text}"]
     return out
 
 

@@ -33,6 +33,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -41,6 +42,7 @@ from geometry_msgs.msg import Vector3Stamped
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from fdq_core.config_cli import check_finite
 from fdq_core.errors import FdqError
 from fdq_core.inference import LoadedPolicy
 from fdq_ros.nodes.monitoring import (
@@ -50,7 +52,7 @@ from fdq_ros.nodes.monitoring import (
     load_monitor,
     resolve_monitor_path,
 )
-from fdq_ros.nodes.params import declare_float, declare_int, declare_str
+from fdq_ros.nodes.params import load_config, node_kwargs
 from fdq_ros.nodes.runtime import run_node
 from fdq_ros.spec import codec as cv
 from fdq_ros.spec.contract import check_policy_matches_spec, spec_from_metadata
@@ -91,78 +93,112 @@ class _Stats:
 
 ANSWERED_KEPT = 64  # lockstep: how many recent stamps are remembered as answered
 
+@dataclass
+class PolicyNodeConfig:
+    """The policy node's parameters (`ros2 run fdq_ros policy --ros-args -p name:=value`)."""
+
+    policy: str = ""  # exported policy file (.pt2) to serve (required)
+    task: str = ""  # task name (config/<task>.yaml) or spec path; empty: the spec embedded in the policy file
+    # lockstep: answer each complete new observation stamp; timer: command at the control rate from the
+    # latest message of each topic (each topic timed as the spec times it for the converter)
+    mode: str = field(default="lockstep", metadata={"choices": MODES})
+    control_rate_hz: float = 0.0  # timer mode: command rate in Hz (0: the spec's rate)
+    # observations older than this are stale: the watchdog stops commanding or sends the safe command
+    stale_timeout_s: float = 0.5
+    # what to do while observations are stale: stop (publish nothing) or safe_command (the spec's safe
+    # command at the control rate)
+    on_stale: str = field(default="stop", metadata={"choices": ON_STALE})
+    diagnostics_period_s: float = 1.0  # seconds between /diagnostics reports (0: none)
+    num_threads: int = 1  # torch intra-op threads for inference (process-wide)
+    # numpy: the exported graph as flat numpy code (float32 rounding of the module, checked at load);
+    # torch: as flat torch code (bit-identical); module: the exported module as loaded; auto: the first of
+    # numpy, torch, module that reproduces the module at load (torch first for graphs of over 1M
+    # multiply-adds per action: BCQ's)
+    inference_backend: str = field(default="auto", metadata={"choices": LoadedPolicy.BACKENDS})
+    # queue depth of the observation subscriptions and the command publisher (reliable, volatile)
+    qos_depth: int = 10
+    log_throttle_s: float = 2.0  # minimum seconds between repeated warnings
+    # dynamics monitor file (monitor.pt2) scoring each transition; auto: monitor.pt2 beside the policy if
+    # there is one; empty: off
+    monitor: str = ""
+    monitor_window: int = 10  # steps in the monitor's running mean (the level is the mean's)
+    monitor_warn_quantile: float = 0.99  # calibration quantile of the score above which the running mean is WARN
+    monitor_error_quantile: float = 0.999  # calibration quantile of the score above which the running mean is ERROR
+    # running-mean score above which the level is WARN, as given (e.g. measured on nominal episodes with
+    # fdq-monitor-study); 0: the warn quantile's
+    monitor_warn_score: float = 0.0
+    monitor_error_score: float = 0.0  # running-mean score above which the level is ERROR, as given; 0: the error quantile's
+    # after this many consecutive ERROR steps send the spec's safe command instead of the policy's until
+    # restarted (0: never)
+    monitor_stop_after: int = 0
+
+    def __post_init__(self) -> None:
+        check_finite(self)
+        if self.control_rate_hz < 0 or self.stale_timeout_s <= 0 or self.diagnostics_period_s < 0 or self.qos_depth < 1:
+            raise ValueError("policy: control_rate_hz must be >= 0, stale_timeout_s > 0, diagnostics_period_s >= 0, "
+                             "qos_depth >= 1")
+
+
 class PolicyNode(Node):
     """Observation topics in, one command per control step out; watchdog and /diagnostics."""
 
     def __init__(self, spec: TaskSpec | None = None, policy: LoadedPolicy | None = None,
-                 monitor: DynamicsMonitor | None = None, **kwargs: Any) -> None:
-        super().__init__("policy", **kwargs)
-
-        policy_path = declare_str(self, "policy", "", "exported policy file (.pt2) to serve")
-        task = declare_str(self, "task", "", "task name (config/<task>.yaml) or spec path; empty: the spec embedded "
-                           "in the policy file")
-        self.mode = declare_str(self, "mode", "lockstep", "lockstep: answer each complete new observation stamp; "
-                                "timer: command at the control rate from the latest observations", MODES)
-        rate = declare_float(self, "control_rate_hz", 0.0, "timer mode: command rate in Hz (0: the spec's rate)")
-        self.stale_timeout_s = declare_float(self, "stale_timeout_s", 0.5, "observations older than this are "
-                                             "stale: the watchdog stops commanding or sends the safe command")
-        self.on_stale = declare_str(self, "on_stale", "stop", "what to do while observations are stale: stop "
-                                    "(publish nothing) or safe_command (the spec's safe command at the control "
-                                    "rate)", ON_STALE)
-        self.diagnostics_period_s = declare_float(self, "diagnostics_period_s", 1.0,
-                                                  "seconds between /diagnostics reports (0: none)")
-        num_threads = declare_int(self, "num_threads", 1, "torch intra-op threads for inference")
-        backend = declare_str(self, "inference_backend", "auto", "numpy: the exported graph as flat numpy code (float32 "
-                              "rounding of the module, checked at load); torch: as flat torch code (bit-identical); "
-                              "module: the exported module as loaded; auto: the first of numpy, torch, module that "
-                              "reproduces the module at load (torch first for graphs of over 1M multiply-adds "
-                              "per action: BCQ's)",
-                              LoadedPolicy.BACKENDS)
-        qos_depth = declare_int(self, "qos_depth", 10, "queue depth of the observation subscriptions and the "
-                                "command publisher (reliable, volatile)")
-        self.log_throttle_s = declare_float(self, "log_throttle_s", 2.0, "minimum seconds between repeated warnings")
-        monitor_param = declare_str(self, "monitor", "", "dynamics monitor file (monitor.pt2) scoring each transition; "
-                                    "auto: monitor.pt2 beside the policy if there is one; empty: off")
-        monitor_window = declare_int(self, "monitor_window", 10, "steps in the monitor's running mean (the level is "
-                                     "the mean's)")
-        warn_q = declare_float(self, "monitor_warn_quantile", 0.99, "calibration quantile of the score above which "
-                               "the running mean is WARN")
-        error_q = declare_float(self, "monitor_error_quantile", 0.999, "calibration quantile of the score above "
-                                "which the running mean is ERROR")
-        warn_score = declare_float(self, "monitor_warn_score", 0.0, "running-mean score above which the level is "
-                                   "WARN, as given (e.g. measured on nominal episodes); 0: the warn quantile's")
-        error_score = declare_float(self, "monitor_error_score", 0.0, "running-mean score above which the level is "
-                                    "ERROR, as given; 0: the error quantile's")
-        stop_after = declare_int(self, "monitor_stop_after", 0, "after this many consecutive ERROR steps send the "
-                                 "spec's safe command instead of the policy's until restarted (0: never)")
-        if rate < 0 or self.stale_timeout_s <= 0 or self.diagnostics_period_s < 0 or qos_depth < 1:
-            raise ValueError("policy: control_rate_hz must be >= 0, stale_timeout_s > 0, diagnostics_period_s >= 0, "
-                             "qos_depth >= 1")
-
-        if policy is None:
-            if not policy_path:
-                raise ValueError("policy: set the `policy` parameter to an exported .pt2 file")
-            policy = LoadedPolicy(policy_path, num_threads=num_threads, backend=backend)
-        self.policy = policy
-        if spec is None:
-            spec = load_task_spec(task) if task else spec_from_metadata(policy.metadata, policy.path)
-            if spec is None:
-                raise ValueError(f"policy: {policy.path} carries no task spec; set the `task` parameter to the spec "
-                                 "it was trained with")
+                 monitor: DynamicsMonitor | None = None, config: PolicyNodeConfig | None = None,
+                 **kwargs: Any) -> None:
+        super().__init__("policy", **node_kwargs(config, kwargs))
+        self.config = c = load_config(self, PolicyNodeConfig)
+        self.mode, self.on_stale, self.log_throttle_s = c.mode, c.on_stale, c.log_throttle_s
+        self.stale_timeout_s, self.diagnostics_period_s = c.stale_timeout_s, c.diagnostics_period_s
+        self.policy = policy = policy if policy is not None else self._load_policy(c)
+        self.spec = spec = spec if spec is not None else self._load_spec(c, policy)
         check_policy_matches_spec(policy.metadata, spec, policy.path)
-        self.spec = spec
-        self.rate_hz = rate or spec.control_rate_hz
-        if monitor is None and (monitor_path := resolve_monitor_path(monitor_param, policy.path)) is not None:
+        self.rate_hz = c.control_rate_hz or spec.control_rate_hz
+        if monitor is None and (monitor_path := resolve_monitor_path(c.monitor, policy.path)) is not None:
             monitor = load_monitor(monitor_path, spec.obs_dim, spec.act_dim, spec.feature_names)
         self.monitor = None if monitor is None else TransitionMonitor(
-            monitor, monitor_window, warn_q, error_q, stop_after, str(getattr(monitor, "path", monitor_param)),
-            warn_score, error_score)
+            monitor, c.monitor_window, c.monitor_warn_quantile, c.monitor_error_quantile, c.monitor_stop_after,
+            str(getattr(monitor, "path", c.monitor)), c.monitor_warn_score, c.monitor_error_score)
         self._cv = cv
+        self._setup_observation(spec)
+        self.low, self.high = spec.command.low, spec.command.high
+        self._setup_topics(spec, c.qos_depth)
+        self.counts = {"observations": 0, "skipped_observations": 0, "skipped_wrong_size": 0, "skipped_nonfinite": 0,
+                       "skipped_bad_stamp": 0,
+                       "commands": 0, "safe_commands": 0, "clipped_actions": 0, "dropped_nonfinite_actions": 0,
+                       "stale_periods": 0}
+        self.last_action_finite = True  # the diagnostics level: the current state (the counts keep the history)
+        self.stats = _Stats()
+        self.stale = False
+        self._stale_since = 0.0
+        self._diag_last_time = time.monotonic()
+        self._diag_last_commands = 0
+        period = 1.0 / self.rate_hz
+        # One timer does the watchdog (and, in timer mode, the control step) and the diagnostics:
+        # fewer entities in the wait set keep the executor's per-message cost down.
+        self._tick_s = period if self.mode == "timer" else min(period, self.stale_timeout_s / 2)
+        self._next_diag = time.monotonic() + self.diagnostics_period_s
+        self.create_timer(self._tick_s, self._on_tick)
+        self._log_start()
 
-        # Per input stream (spec.observation_streams: the observation topics, then one per tf chain): its
-        # latest values, assembled into the observation by the converter's own function
-        # (fdq_ros.spec.observation) when a command is computed. Topics are read with the converter's
-        # per-topic reader (fdq_ros.spec.extractor.topic_reader), tf chains composed by fdq_ros.spec.tf.
+    @staticmethod
+    def _load_policy(c: PolicyNodeConfig) -> LoadedPolicy:
+        if not c.policy:
+            raise ValueError("policy: set the `policy` parameter to an exported .pt2 file")
+        return LoadedPolicy(c.policy, num_threads=c.num_threads, backend=c.inference_backend)
+
+    @staticmethod
+    def _load_spec(c: PolicyNodeConfig, policy: LoadedPolicy) -> TaskSpec:
+        spec = load_task_spec(c.task) if c.task else spec_from_metadata(policy.metadata, policy.path)
+        if spec is None:
+            raise ValueError(f"policy: {policy.path} carries no task spec; set the `task` parameter to the spec "
+                             "it was trained with")
+        return spec
+
+    def _setup_observation(self, spec: TaskSpec) -> None:
+        """Per input stream (spec.observation_streams: the observation topics, then one per tf chain): its
+        latest values, assembled into the observation by the converter's own function
+        (fdq_ros.spec.observation) when a command is computed. Topics are read with the converter's
+        per-topic reader (fdq_ros.spec.extractor.topic_reader), tf chains composed by fdq_ros.spec.tf."""
         self.topics: list[str] = spec.observation_streams
         by_receive = [t for t in spec.observation_layout if spec.timing(t).stamp != "header"]
         if self.mode == "lockstep" and by_receive:
@@ -190,12 +226,12 @@ class PolicyNode(Node):
         # lockstep: the stamps answered lately (insertion order), so a repeated or re-sent stamp is answered once
         self._answered: dict[int, None] = {}
         self._last_obs_time: float | None = None
-        self.low, self.high = spec.command.low, spec.command.high
 
+    def _setup_topics(self, spec: TaskSpec, qos_depth: int) -> None:
+        """The command publisher, one subscription per observation topic (and /tf, /tf_static), diagnostics."""
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=qos_depth, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
-        cmd_cls = cv.message_class(spec.command.type)
-        self.pub = self.create_publisher(cmd_cls, spec.command.topic, qos)
+        self.pub = self.create_publisher(cv.message_class(spec.command.type), spec.command.topic, qos)
         for k, topic in enumerate(spec.observation_layout):
             self.create_subscription(cv.message_class(spec.observation_topics[topic]), topic,
                                      self._make_callback(k, topic), qos)
@@ -214,25 +250,10 @@ class PolicyNode(Node):
         self.diag_pub = self.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, 10)
         self.score_pub = None if self.monitor is None else self.create_publisher(Vector3Stamped, SCORE_TOPIC, qos)
 
-        self.counts = {"observations": 0, "skipped_observations": 0, "skipped_wrong_size": 0, "skipped_nonfinite": 0,
-                       "skipped_bad_stamp": 0,
-                       "commands": 0, "safe_commands": 0, "clipped_actions": 0, "dropped_nonfinite_actions": 0,
-                       "stale_periods": 0}
-        self.last_action_finite = True  # the diagnostics level: the current state (the counts keep the history)
-        self.stats = _Stats()
-        self.stale = False
-        self._stale_since = 0.0
-        self._diag_last_time = time.monotonic()
-        self._diag_last_commands = 0
-        period = 1.0 / self.rate_hz
-        # One timer does the watchdog (and, in timer mode, the control step) and the diagnostics:
-        # fewer entities in the wait set keep the executor's per-message cost down.
-        self._tick_s = period if self.mode == "timer" else min(period, self.stale_timeout_s / 2)
-        self._next_diag = time.monotonic() + self.diagnostics_period_s
-        self.create_timer(self._tick_s, self._on_tick)
-        meta = policy.metadata
+    def _log_start(self) -> None:
+        spec, meta = self.spec, self.policy.metadata
         self.get_logger().info(
-            f"policy {policy.path} ({meta.get('algo', '?')}, step {meta.get('step', '?')}) on task {spec.name}: "
+            f"policy {self.policy.path} ({meta.get('algo', '?')}, step {meta.get('step', '?')}) on task {spec.name}: "
             f"{spec.obs_dim}-D observation from {len(self.topics)} topics -> {spec.command.topic}, mode {self.mode}, "
             f"{self.rate_hz:g} Hz, stale after {self.stale_timeout_s:g} s ({self.on_stale})")
         if self.monitor is not None:
@@ -241,7 +262,7 @@ class PolicyNode(Node):
                 f"dynamics monitor {m.source or '(given)'}: mean of {m.window} steps, WARN above {m.warn:.4g} "
                 f"({m.threshold_sources[0]}), ERROR above {m.error:.4g} ({m.threshold_sources[1]})"
                 + (f", safe command after {m.stop_after} ERROR steps" if m.stop_after else ""))
-        elif monitor_param == "auto":
+        elif self.config.monitor == "auto":
             self.get_logger().info("dynamics monitor off: no monitor.pt2 beside the policy (monitor: auto)")
 
     # -- observations -------------------------------------------------------------------------

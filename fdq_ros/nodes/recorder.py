@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import sys
 import time
+from dataclasses import dataclass, field
 from functools import partial
 from importlib.metadata import version
 from pathlib import Path
@@ -32,7 +33,7 @@ from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, W
 from rosbags.typesys import Stores, get_typestore
 
 from fdq_core.errors import FdqError
-from fdq_ros.nodes.params import declare_bool, declare_int, declare_str, declare_str_list
+from fdq_ros.nodes.params import load_config, node_kwargs
 from fdq_ros.nodes.runtime import run_node
 from fdq_ros.spec.codec import message_class
 from fdq_ros.spec.task_spec import TaskSpec, load_task_spec
@@ -163,22 +164,34 @@ class BagWriter:
             self._writer.close()
 
 
+@dataclass
+class RecorderConfig:
+    """The recorder node's parameters (`ros2 run fdq_ros recorder --ros-args -p name:=value`)."""
+
+    task: str = "lift"  # task name or spec path: its topics are recorded
+    out: str = ""  # output bag directory (must not exist); default bags/<task>_<time>
+    compress: bool = True  # zstd-compress the MCAP chunks
+    qos_depth: int = 1000  # subscription queue depth (nothing lost at the control rate)
+    extra_topics: list[str] = field(default_factory=list)  # more topics to record, as topic:pkg/msg/Type
+
+    def __post_init__(self) -> None:
+        if self.qos_depth < 1:
+            raise ValueError(f"recorder: qos_depth is {self.qos_depth}: use 1 or more")
+        for item in self.extra_topics:
+            if ":" not in item:
+                raise ValueError(f"recorder: extra_topics entry {item!r} must be topic:pkg/msg/Type")
+
+
 class RecorderNode(Node):
     """Records the topics of a task spec (plus `extra_topics`) into a rosbag2 MCAP directory."""
 
-    def __init__(self, spec: TaskSpec | None = None, **kwargs: Any) -> None:
-        super().__init__("recorder", **kwargs)
-
-        task = declare_str(self, "task", "lift", "task name or spec path: its topics are recorded")
-        out = declare_str(self, "out", "", "output bag directory (must not exist); default bags/<task>_<time>")
-        self.compress = declare_bool(self, "compress", True, "zstd-compress the MCAP chunks")
-        self.depth = declare_int(self, "qos_depth", 1000, "subscription queue depth (nothing lost at the control rate)")
-        extra = declare_str_list(self, "extra_topics", [], "more topics to record, as topic:pkg/msg/Type")
-        self.spec = spec if spec is not None else load_task_spec(task)
+    def __init__(self, spec: TaskSpec | None = None, config: RecorderConfig | None = None, **kwargs: Any) -> None:
+        super().__init__("recorder", **node_kwargs(config, kwargs))
+        self.config = c = load_config(self, RecorderConfig)
+        out, self.compress, self.depth, extra = c.out, c.compress, c.qos_depth, c.extra_topics
+        self.spec = spec if spec is not None else load_task_spec(c.task)
         topics = dict(self.spec.topics())
         for item in extra:
-            if ":" not in item:
-                raise ValueError(f"recorder: extra_topics entry {item!r} must be topic:pkg/msg/Type")
             t, ty = item.split(":", 1)
             topics[t] = ty
         if not out:

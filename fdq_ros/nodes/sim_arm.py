@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import sys
 import time
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -26,7 +27,8 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from fdq_ros.nodes.params import declare_bool, declare_float, declare_int, declare_str
+from fdq_core.config_cli import check_finite
+from fdq_ros.nodes.params import load_config, node_kwargs
 from fdq_ros.nodes.runtime import run_node
 from fdq_ros.sim.arm import (
     CLOCK,
@@ -76,36 +78,52 @@ def _check_spec_against_sim(spec: TaskSpec) -> None:
                              "in position[0..6]") from None
 
 
+@dataclass
+class SimArmConfig:
+    """The sim arm node's parameters (`ros2 run fdq_ros sim_arm --ros-args -p name:=value`)."""
+
+    task: str = "lift"  # task name (config/<task>.yaml) or path to a task spec
+    # lockstep: one step per command; realtime: wall-clock timer at the control rate holding the last command
+    mode: str = field(default="lockstep", metadata={"choices": ("lockstep", "realtime")})
+    # run seed: builds the model (Lift's cube size is random) and seeds each episode; episode k of seed s
+    # is reproducible on its own
+    seed: int = 0
+    first_episode: int = 0  # index of the first episode
+    horizon: int = 0  # steps per episode before truncation (0: the spec's horizon)
+    control_rate_hz: float = 0.0  # control rate in Hz (0: the spec's rate)
+    auto_reset: bool = True  # reset automatically when an episode ends (success or horizon)
+    max_episodes: int = 0  # stop after this many episodes (0: never)
+    # run as a program (`ros2 run`): end the node (exit 0) once max_episodes are done; false: stay up,
+    # idle, until stopped
+    exit_when_done: bool = True
+    # publish the first state once every state topic of the spec has this many subscribers (so nothing is
+    # lost at start); 0: wait for the reset service (/fdq/reset) or start()
+    wait_for_subscribers: int = 1
+    out_of_bounds: str = field(default="clip", metadata={"choices": ("clip", "reject")})  # what to do with an out-of-bounds command
+    stale_command_s: float = 0.5  # realtime: a command older than this is stale (the safe command is used)
+    log_throttle_s: float = 2.0  # minimum seconds between repeated warnings
+    reset_on_success: bool | None = None  # success terminates the episode (not set: the spec's success_ends_episode)
+
+    def __post_init__(self) -> None:
+        check_finite(self)
+        if self.max_episodes < 0 or self.horizon < 0 or self.control_rate_hz < 0 or self.wait_for_subscribers < 0:
+            raise ValueError("sim_arm: max_episodes, horizon, control_rate_hz and wait_for_subscribers must be >= 0")
+
+
 class SimArmNode(Node):
     """The sim arm: publishes arm/object state + task state, takes commands, resets, reports success."""
 
-    def __init__(self, spec: TaskSpec | None = None, **kwargs: Any) -> None:
-        super().__init__("sim_arm", **kwargs)
-
-        task = declare_str(self, "task", "lift", "task name (config/<task>.yaml) or path to a task spec")
-        self.mode = declare_str(self, "mode", "lockstep", "lockstep: one step per command; realtime: timer at "
-                                "the control rate holding the last command", ("lockstep", "realtime"))
-        self.seed = declare_int(self, "seed", 0, "run seed; episode k of seed s is reproducible on its own")
-        self.first_episode = declare_int(self, "first_episode", 0, "index of the first episode")
-        horizon = declare_int(self, "horizon", 0, "steps per episode before truncation (0: the spec's horizon)")
-        rate = declare_float(self, "control_rate_hz", 0.0, "control rate in Hz (0: the spec's rate)")
-        self.auto_reset = declare_bool(self, "auto_reset", True, "reset automatically when an episode ends")
-        self.max_episodes = declare_int(self, "max_episodes", 0, "stop after this many episodes (0: never)")
-        self.exit_when_done = declare_bool(self, "exit_when_done", True, "run as a program (`ros2 run`): end the "
-                                           "node once max_episodes are done; false: stay up, idle, until stopped")
-        self.wait_for_subscribers = declare_int(
-            self, "wait_for_subscribers", 1, "publish the first state once every state topic of the spec has this many "
-            "subscribers (so nothing is lost at start); 0: wait for the reset service / start()")
-        self.out_of_bounds = declare_str(self, "out_of_bounds", "clip", "what to do with an out-of-bounds command",
-                                         ("clip", "reject"))
-        self.stale_command_s = declare_float(self, "stale_command_s", 0.5,
-                                             "realtime: a command older than this is stale (safe command used)")
-        self.log_throttle_s = declare_float(self, "log_throttle_s", 2.0, "minimum seconds between repeated warnings")
-        self.spec = spec if spec is not None else load_task_spec(task)
-        self.reset_on_success = declare_bool(self, "reset_on_success", self.spec.success_ends_episode,
-                                             "success terminates the episode (default: the spec's success_ends_episode)")
-        if self.max_episodes < 0 or horizon < 0 or rate < 0 or self.wait_for_subscribers < 0:
-            raise ValueError("sim_arm: max_episodes, horizon, control_rate_hz and wait_for_subscribers must be >= 0")
+    def __init__(self, spec: TaskSpec | None = None, config: SimArmConfig | None = None, **kwargs: Any) -> None:
+        super().__init__("sim_arm", **node_kwargs(config, kwargs))
+        self.config = c = load_config(self, SimArmConfig)
+        self.mode, self.seed, self.first_episode, self.auto_reset = c.mode, c.seed, c.first_episode, c.auto_reset
+        self.max_episodes, self.exit_when_done, self.wait_for_subscribers = \
+            c.max_episodes, c.exit_when_done, c.wait_for_subscribers
+        self.out_of_bounds, self.stale_command_s, self.log_throttle_s = \
+            c.out_of_bounds, c.stale_command_s, c.log_throttle_s
+        horizon, rate = c.horizon, c.control_rate_hz
+        self.spec = spec if spec is not None else load_task_spec(c.task)
+        self.reset_on_success = self.spec.success_ends_episode if c.reset_on_success is None else c.reset_on_success
         _check_spec_against_sim(self.spec)
 
         self.arm = RobosuiteArm(self.spec, horizon=horizon or None, control_rate_hz=rate or None, seed=self.seed)

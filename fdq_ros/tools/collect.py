@@ -16,19 +16,18 @@ import json
 import os
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from rclpy.parameter import Parameter
-
 from fdq_core.atomic import atomic_dir, atomic_write_text
+from fdq_core.config_cli import add_config_arguments, check_finite, config_from_args
 from fdq_core.progress import progress_bar
 from fdq_core.shutdown import interrupted
-from fdq_ros.nodes.behavior import BehaviorNode
-from fdq_ros.nodes.recorder import RecorderError, RecorderNode
+from fdq_ros.nodes.behavior import BehaviorConfig, BehaviorNode
+from fdq_ros.nodes.recorder import RecorderConfig, RecorderError, RecorderNode
 from fdq_ros.nodes.runtime import NodeGraph, interrupt_on_signals
-from fdq_ros.nodes.sim_arm import SimArmNode
+from fdq_ros.nodes.sim_arm import SimArmConfig, SimArmNode
 from fdq_ros.sim.experts import DEFAULT_LEVELS, level_of
 from fdq_ros.spec.task_spec import TaskSpecError, load_task_spec
 
@@ -63,36 +62,58 @@ class CollectResult:
         return "\n".join(lines)
 
 
-def collect(task: str, episodes_per_level: int, out: str | Path, levels: list[float] | None = None,
-            seed: int = 0, epsilon: float = 0.0, horizon: int = 0, compress: bool = True,
-            progress: bool = True, domain_id: int | None = None, context: Any = None) -> CollectResult:
+@dataclass
+class CollectConfig:
+    """One collection run (fdq-collect's flags)."""
+
+    out: str = field(default="", metadata={"required": True})  # output bag directory (must not exist)
+    task: str = "lift"  # task name (config/<task>.yaml) or spec path
+    episodes_per_level: int = 8  # episodes per noise level
+    # noise sigmas, run in order (empty: the task's; lift 2 1 0.6 0.3 0.1, can 1 0.8 0.6 0.45 0.3 0.1);
+    # the flag also takes them comma-separated (--levels 2,1,0.6)
+    levels: list[float] = field(default_factory=list)
+    epsilon: float = 0.0  # probability of a uniform random action
+    seed: int = 0  # run seed (episode k of seed s is reproducible)
+    horizon: int = 0  # override the spec's horizon (0: keep)
+    compress: bool = True  # zstd-compress the MCAP chunks (--no-compress: uncompressed)
+    json: str = ""  # also write the result summary to this JSON file
+    quiet: bool = False  # no progress bar
+
+    def __post_init__(self) -> None:
+        check_finite(self)
+        if self.episodes_per_level < 1:
+            raise ValueError(f"--episodes-per-level must be >= 1, got {self.episodes_per_level}")
+        if not (0 <= self.epsilon <= 1) or any(v < 0 for v in self.levels) or self.horizon < 0:
+            raise ValueError("--levels must be >= 0, --epsilon in [0, 1] and --horizon >= 0")
+
+
+def collect(config: CollectConfig, domain_id: int | None = None, context: Any = None) -> CollectResult:
     """Run the collection in this process and return what was recorded (raises on any problem)."""
 
-    spec = load_task_spec(task)
-    levels = list(levels) if levels else list(DEFAULT_LEVELS.get(spec.name, (0.0,)))
-    if episodes_per_level < 1:
-        raise ValueError(f"--episodes-per-level must be >= 1, got {episodes_per_level}")
-    out = Path(out)
+    c = config
+    spec = load_task_spec(c.task)
+    levels = list(c.levels) if c.levels else list(DEFAULT_LEVELS.get(spec.name, (0.0,)))
+    episodes_per_level, seed, epsilon = c.episodes_per_level, c.seed, c.epsilon
+    out = Path(c.out)
     if out.exists():
         raise RecorderError(f"{out} exists already: choose another --out or delete it")
     n_episodes = episodes_per_level * len(levels)
     t0 = time.monotonic()
-    P = Parameter
     with NodeGraph(context, domain_id) as graph, atomic_dir(out) as tmp_bag:
-        sim = graph.add(SimArmNode(spec, context=graph.context, parameter_overrides=[
-            P("mode", value="lockstep"), P("seed", value=seed), P("max_episodes", value=n_episodes),
-            P("horizon", value=int(horizon)), P("wait_for_subscribers", value=0)]))
-        behavior = graph.add(BehaviorNode(spec, context=graph.context, parameter_overrides=[
-            P("seed", value=seed), P("noise_levels", value=[float(v) for v in levels]),
-            P("episodes_per_level", value=episodes_per_level), P("epsilon", value=float(epsilon))]))
-        recorder = graph.add(RecorderNode(spec, context=graph.context, parameter_overrides=[
-            P("out", value=str(tmp_bag)), P("compress", value=compress)]))
+        sim = graph.add(SimArmNode(spec, SimArmConfig(mode="lockstep", seed=seed, max_episodes=n_episodes,
+                                                      horizon=c.horizon, wait_for_subscribers=0),
+                                   context=graph.context))
+        behavior = graph.add(BehaviorNode(spec, BehaviorConfig(seed=seed, noise_levels=levels, epsilon=epsilon,
+                                                               episodes_per_level=episodes_per_level),
+                                          context=graph.context))
+        recorder = graph.add(RecorderNode(spec, RecorderConfig(out=str(tmp_bag), compress=c.compress),
+                                          context=graph.context))
         try:  # the recorder is closed before the staged bag is renamed or removed
             graph.wait_for(lambda: _all_connected(sim, behavior, recorder), 20.0,
                            "nodes did not discover each other (is ROS_DOMAIN_ID shared with another run? is "
                            "ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST set?)")
             sim.start()
-            bar = progress_bar(n_episodes, f"collect {spec.name}", "ep", enabled=progress)
+            bar = progress_bar(n_episodes, f"collect {spec.name}", "ep", enabled=not c.quiet)
             done_seen = 0
             while not sim.finished:
                 graph.spin_once(1.0)
@@ -146,29 +167,18 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     parser = argparse.ArgumentParser(prog="fdq-collect", description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--task", default="lift", help="task name (config/<task>.yaml) or spec path")
-    parser.add_argument("--episodes-per-level", type=int, default=8, help="episodes per noise level")
-    parser.add_argument("--levels", type=str, default="",
-                        help="comma-separated noise sigmas (default: lift 2,1,0.6,0.3,0.1; can 1,0.8,0.6,0.45,0.3,0.1)")
-    parser.add_argument("--epsilon", type=float, default=0.0, help="probability of a uniform random action")
-    parser.add_argument("--seed", type=int, default=0, help="run seed (episode k of seed s is reproducible)")
-    parser.add_argument("--horizon", type=int, default=0, help="override the spec's horizon (0: keep)")
-    parser.add_argument("--out", required=True, help="output bag directory (must not exist)")
-    parser.add_argument("--no-compress", action="store_true", help="write uncompressed MCAP chunks")
-    parser.add_argument("--json", default="", help="also write the result summary to this JSON file")
-    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_config_arguments(parser, CollectConfig)
     args = parser.parse_args(argv)
     try:
-        levels = [float(v) for v in args.levels.split(",")] if args.levels else None
-    except ValueError:
-        parser.error(f"--levels must be comma-separated numbers, got {args.levels!r}")
+        config = config_from_args(CollectConfig, args)
+    except ValueError as exc:
+        print(f"fdq-collect: {exc}", file=sys.stderr)
+        return 2
 
     res: CollectResult | None = None
     try:
         with interrupt_on_signals():  # the shutdown rule (fdq_core.shutdown): exit 130 / 143
-            res = collect(args.task, args.episodes_per_level, args.out, levels=levels, seed=args.seed,
-                          epsilon=args.epsilon, horizon=args.horizon, compress=not args.no_compress,
-                          progress=not args.quiet)
+            res = collect(config)
             size = sum(f.stat().st_size for f in res.path.iterdir()) / 1e6
             print(res.format_table())
             print(f"{len(res.episodes)} episodes, {res.steps} steps, {sum(res.recorded.values())} messages, "

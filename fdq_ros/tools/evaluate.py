@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import math
 import os
@@ -39,7 +40,6 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.parameter import Parameter as P
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
@@ -50,11 +50,11 @@ from fdq_core.export import load_policy
 from fdq_core.plots import save_figure
 from fdq_core.progress import progress_bar
 from fdq_core.shutdown import interrupted, signals_deferred
-from fdq_ros.nodes.params import config_from_ros_args
-from fdq_ros.nodes.policy import PolicyNode
-from fdq_ros.nodes.recorder import RecorderNode
+from fdq_ros.nodes.params import config_from_ros_args, ros_arguments
+from fdq_ros.nodes.policy import PolicyNode, PolicyNodeConfig
+from fdq_ros.nodes.recorder import RecorderConfig, RecorderNode
 from fdq_ros.nodes.runtime import NodeGraph, child_env, executor_kind, interrupt_on_signals
-from fdq_ros.nodes.sim_arm import SimArmNode
+from fdq_ros.nodes.sim_arm import SimArmConfig, SimArmNode
 from fdq_ros.sim.arm import RESET_SERVICE
 from fdq_ros.sim.rollout import EpisodeTally, aggregate, task_values
 from fdq_ros.spec.codec import message_class
@@ -218,140 +218,42 @@ def evaluate_policy(config: EvalConfig, spec: TaskSpec | None = None, domain_id:
 
     torch_threads = torch.get_num_threads()  # the in-process policy node sets 1 thread: restored at the end
     c = config
-    policy_path, episodes, seed, first_episode, horizon = c.policy, c.episodes, c.seed, c.first_episode, c.horizon
     executor_kind()  # a bad FDQ_EXECUTOR fails here, before anything is created
-    spec, meta = _resolve_spec(policy_path, spec or c.task or None)
+    spec, meta = _resolve_spec(c.policy, spec or c.task or None)
     out = Path(c.out) if c.out else None
     if out is not None:  # created only when the results are written: a failed run leaves no empty folder
         _check_writable(out)
     bag_final = Path(c.record_bag) if c.record_bag else None
     if bag_final is not None and bag_final.exists():
         raise FileExistsError(f"{bag_final} exists already: choose another --record-bag or delete it")
-    procs: dict[str, subprocess.Popen] = {}
-    sim = policy = recorder = None
     t0 = time.monotonic()
     # Closed in reverse: the staged bag is renamed into place (or removed on error), then the nodes go.
     with contextlib.ExitStack() as stack:
         work = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix=".fdq_eval.")))
         graph = stack.enter_context(NodeGraph(context, domain_id))
         bag_tmp = stack.enter_context(atomic_dir(bag_final)) if bag_final is not None else None
+        run = _Evaluation(c, spec, graph)
         try:
-            monitor = EpisodeMonitor(spec, seed, context=graph.context)
-            graph.add(monitor)
-            if bag_final is not None:
-                recorder = RecorderNode(spec, context=graph.context, parameter_overrides=[
-                    P("out", value=str(bag_tmp)), P("compress", value=True)])
-                graph.add(recorder)
-            sim_params = {"seed": int(seed), "first_episode": int(first_episode), "max_episodes": int(episodes),
-                          "horizon": int(horizon), "mode": "lockstep"}
-            if c.processes:
-                spec_file = work / f"{spec.name}_task_spec.yaml"
-                spec_file.write_text(spec.to_yaml())
-                env = child_env(graph.domain_id)
-                ros = ["--ros-args", "--log-level", "warn"]
-                sim_cmd = [sys.executable, "-m", "fdq_ros.nodes.sim_arm", *ros, "-p", f"task:={spec_file}",
-                           *[a for k, v in sim_params.items() for a in ("-p", f"{k}:={v}")],
-                           "-p", "wait_for_subscribers:=0", "-p", "exit_when_done:=false"]  # stopped by us
-                pol_cmd = [sys.executable, "-m", "fdq_ros.nodes.policy", *ros, "-p", f"policy:={policy_path}",
-                           "-p", f"task:={spec_file}", "-p", "mode:=lockstep", "-p", "diagnostics_period_s:=0.5"]
-                for name, cmd in (("sim_arm", sim_cmd), ("policy", pol_cmd)):
-                    with signals_deferred():  # a child started is a child noted, so the finally stops it
-                        procs[name] = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE,
-                                                       stderr=subprocess.STDOUT, text=True, start_new_session=True)
-            else:
-                sim = SimArmNode(spec, context=graph.context, parameter_overrides=[
-                    *[P(k, value=v) for k, v in sim_params.items()], P("wait_for_subscribers", value=0)])
-                policy = PolicyNode(spec, context=graph.context, parameter_overrides=[
-                    P("policy", value=policy_path), P("mode", value="lockstep")])
-                graph.add(sim)
-                graph.add(policy)
-
-            rec_topics = set(recorder.topics) if recorder is not None else set()
-            obs_topics = list(spec.observation_topics)
-
-            def connected() -> bool:
-                _check_alive(procs)
-                if sim is not None:  # one process: the publishers' matched counts are exact
-                    for topic, pub in sim._pubs.items():
-                        want = (topic in obs_topics) + (topic == monitor.task_topic) + (topic in rec_topics)
-                        if pub.get_subscription_count() < want:
-                            return False
-                    return policy.pub.get_subscription_count() >= 1 + (spec.command.topic in rec_topics)
-                m = monitor
-                return (all(_node_on(m, t, "policy", "sub") and _node_on(m, t, "sim_arm", "pub") for t in obs_topics)
-                        and _node_on(m, spec.command.topic, "sim_arm", "sub")
-                        and _node_on(m, spec.command.topic, "policy", "pub")
-                        and _node_on(m, monitor.task_topic, "sim_arm", "pub")
-                        and all(m.count_publishers(t) >= 1 for t in rec_topics))
-
-            if not graph.spin_until(connected, c.connect_timeout_s):
-                raise EvaluationError(f"sim arm, policy node and monitor did not connect within {c.connect_timeout_s:g} s "
-                                      "(ROS_DOMAIN_ID shared with another run? ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST?)"
-                                      + _outputs(procs))
-            if sim is not None:
-                sim.start()
-            else:  # start the first episode through the sim's reset service once everything is matched
-                graph.spin_until(lambda: False, 0.5)  # let the far ends finish matching what we see
-                _call_reset(graph, monitor, c.connect_timeout_s, procs)
-            monitor.last_progress = t_loop = time.monotonic()
-            setup_s = t_loop - t0
-            bar = progress_bar(episodes, f"evaluate {spec.name}", "ep", enabled=not c.quiet)
-            done = 0
-            while len(monitor.tally.finished) < episodes:
-                graph.spin_until(lambda: True, 0.0)  # raises once Ctrl-C has shut the context down
-                graph.spin_once(0.1)
-                if len(monitor.tally.finished) != done:
-                    bar.update(len(monitor.tally.finished) - done)
-                    done = len(monitor.tally.finished)
-                    successes = sum(e["success"] for e in monitor.tally.finished)
-                    bar.set_postfix(success=f"{successes}/{done}")
-                    if on_episode is not None:
-                        on_episode(done, successes)
-                _check_alive(procs)
-                dropped = policy.counts["dropped_nonfinite_actions"] if policy is not None \
-                    else int(monitor.policy_diagnostics.get("dropped_nonfinite_actions", "0"))
-                if dropped:  # the node publishes nothing for such an action: the loop would stall
-                    raise EvaluationError(
-                        f"policy {policy_path} commanded NaN or infinite values ({dropped} action(s) dropped by the "
-                        f"policy node, in episode {done + 1} of {episodes}): it cannot be evaluated; export another "
-                        "checkpoint or train again")
-                if time.monotonic() - monitor.last_progress > c.stall_timeout_s:
-                    raise EvaluationError(
-                        f"no task state for {c.stall_timeout_s:g} s after {monitor.task_messages} messages "
-                        f"({done}/{episodes} episodes done): the lock-step loop stalled with policy {policy_path} (policy diagnostics: "
-                        f"{monitor.policy_diagnostics or (policy.diagnostics() if policy else 'none')})" + _outputs(procs))
-            bar.close()
-            loop_s = time.monotonic() - t_loop
-            if policy is not None:
-                policy_diag = {k: v for k, v in policy.diagnostics().items()}
-            else:
-                n0 = monitor.diagnostics_received
-                graph.spin_until(lambda: monitor.diagnostics_received > n0 + 1, 3.0)
-                policy_diag = dict(monitor.policy_diagnostics)
-            if recorder is not None:
-                expected = {monitor.task_topic: monitor.task_messages}
-                if sim is not None:
-                    expected = {t: n for t, n in sim.published.items() if t in rec_topics}
-                if not graph.spin_until(lambda: not recorder.missing(expected), 30.0):
-                    raise EvaluationError(f"recorder missed messages: recorded {recorder.counts}, expected {expected}")
-                recorder.writer.set_custom_data("fdq.evaluate", json.dumps(
-                    {"policy": policy_path, "seed": seed, "episodes": episodes, "first_episode": first_episode}))
-            sim_counts = dict(sim.counts) if sim is not None else None
+            run.start(work, bag_tmp)
+            run.connect()
+            setup_s = time.monotonic() - t0
+            loop_s = run.episodes(on_episode)
+            policy_diag, sim_counts = run.finish()
         finally:
-                if recorder is not None:
-                    recorder.close()
-                exit_codes = _stop(procs)
-                torch.set_num_threads(torch_threads)
+            if run.recorder is not None:
+                run.recorder.close()
+            exit_codes = _stop(run.procs)
+            torch.set_num_threads(torch_threads)
 
-    per_episode = sorted(monitor.tally.finished, key=lambda e: e["episode"])
+    per_episode = sorted(run.monitor.tally.finished, key=lambda e: e["episode"])
     agg = aggregate(per_episode)
-    agg.update(setup_s=setup_s, loop_s=loop_s, wall_s=time.monotonic() - t0, steps=monitor.tally.steps,
-               steps_per_s=monitor.tally.steps / max(loop_s, 1e-9))
+    agg.update(setup_s=setup_s, loop_s=loop_s, wall_s=time.monotonic() - t0, steps=run.monitor.tally.steps,
+               steps_per_s=run.monitor.tally.steps / max(loop_s, 1e-9))
     info: dict[str, Any] = {
-        "policy": policy_path, "task": spec.name, "task_spec_fingerprint": spec.fingerprint(),
-        "algo": meta.get("algo"), "policy_step": meta.get("step"), "seed": int(seed),
-        "first_episode": int(first_episode), "episodes": int(episodes),
-        "horizon": int(horizon) or spec.horizon, "mode": "processes" if c.processes else "one_process",
+        "policy": c.policy, "task": spec.name, "task_spec_fingerprint": spec.fingerprint(),
+        "algo": meta.get("algo"), "policy_step": meta.get("step"), "seed": int(c.seed),
+        "first_episode": int(c.first_episode), "episodes": int(c.episodes),
+        "horizon": int(c.horizon) or spec.horizon, "mode": "processes" if c.processes else "one_process",
         "reward": "spec reward signal" if spec.reward.signal is not None else "success",
         "record_bag": str(bag_final) if bag_final is not None else None,
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
@@ -359,11 +261,139 @@ def evaluate_policy(config: EvalConfig, spec: TaskSpec | None = None, domain_id:
         "sim_counts": sim_counts, "exit_codes": exit_codes or None,
     }
     if out is not None:
-        info["plot"] = EVAL_PLOT
-        out.mkdir(parents=True, exist_ok=True)
-        plot_evaluation(info, out / EVAL_PLOT)
-        atomic_write_text(out / EVAL_INFO, json.dumps(info, indent=1, default=_json_default) + "\n")
+        _write_results(info, out)
     return info
+
+
+def _write_results(info: dict[str, Any], out: Path) -> None:
+    """eval_info.json and its plot into `out` (the JSON last, atomically: it is what marks a finished run)."""
+    info["plot"] = EVAL_PLOT
+    out.mkdir(parents=True, exist_ok=True)
+    plot_evaluation(info, out / EVAL_PLOT)
+    atomic_write_text(out / EVAL_INFO, json.dumps(info, indent=1, default=_json_default) + "\n")
+
+
+class _Evaluation:
+    """One evaluation's nodes (in this process, or the sim arm and policy node as child processes) and
+    its phases: start them, wait until they are connected, run the episodes, collect what they report."""
+
+    def __init__(self, config: EvalConfig, spec: TaskSpec, graph: NodeGraph) -> None:
+        self.c, self.spec, self.graph = config, spec, graph
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.sim: SimArmNode | None = None
+        self.policy: PolicyNode | None = None
+        self.recorder: RecorderNode | None = None
+        self.monitor = EpisodeMonitor(spec, config.seed, context=graph.context)
+        graph.add(self.monitor)
+
+    def start(self, work: Path, bag_tmp: Path | None) -> None:
+        c, spec, graph = self.c, self.spec, self.graph
+        if bag_tmp is not None:
+            self.recorder = RecorderNode(spec, RecorderConfig(out=str(bag_tmp), compress=True), context=graph.context)
+            graph.add(self.recorder)
+        sim_config = SimArmConfig(seed=int(c.seed), first_episode=int(c.first_episode), max_episodes=int(c.episodes),
+                                  horizon=int(c.horizon), mode="lockstep", wait_for_subscribers=0)
+        if not c.processes:
+            self.sim = graph.add(SimArmNode(spec, sim_config, context=graph.context))
+            self.policy = graph.add(PolicyNode(spec, config=PolicyNodeConfig(policy=str(c.policy), mode="lockstep"),
+                                               context=graph.context))
+            return
+        spec_file = work / f"{spec.name}_task_spec.yaml"
+        spec_file.write_text(spec.to_yaml())
+        env = child_env(graph.domain_id)
+        log = ["--log-level", "warn"]
+        sim_cmd = [sys.executable, "-m", "fdq_ros.nodes.sim_arm", *ros_arguments(dataclasses.replace(
+            sim_config, task=str(spec_file), exit_when_done=False)), *log]  # stopped by us
+        pol_cmd = [sys.executable, "-m", "fdq_ros.nodes.policy", *ros_arguments(PolicyNodeConfig(
+            policy=str(c.policy), task=str(spec_file), mode="lockstep", diagnostics_period_s=0.5)), *log]
+        for name, cmd in (("sim_arm", sim_cmd), ("policy", pol_cmd)):
+            with signals_deferred():  # a child started is a child noted, so the finally stops it
+                self.procs[name] = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE,
+                                                    stderr=subprocess.STDOUT, text=True, start_new_session=True)
+
+    @property
+    def rec_topics(self) -> set[str]:
+        return set(self.recorder.topics) if self.recorder is not None else set()
+
+    def connected(self) -> bool:
+        _check_alive(self.procs)
+        spec, m, rec_topics = self.spec, self.monitor, self.rec_topics
+        obs_topics = list(spec.observation_topics)
+        if self.sim is not None and self.policy is not None:  # one process: the publishers' matched counts are exact
+            for topic, pub in self.sim._pubs.items():
+                want = (topic in obs_topics) + (topic == m.task_topic) + (topic in rec_topics)
+                if pub.get_subscription_count() < want:
+                    return False
+            return self.policy.pub.get_subscription_count() >= 1 + (spec.command.topic in rec_topics)
+        return (all(_node_on(m, t, "policy", "sub") and _node_on(m, t, "sim_arm", "pub") for t in obs_topics)
+                and _node_on(m, spec.command.topic, "sim_arm", "sub")
+                and _node_on(m, spec.command.topic, "policy", "pub")
+                and _node_on(m, m.task_topic, "sim_arm", "pub")
+                and all(m.count_publishers(t) >= 1 for t in rec_topics))
+
+    def connect(self) -> None:
+        """Wait until every node sees the others, then start the first episode."""
+        c, graph = self.c, self.graph
+        if not graph.spin_until(self.connected, c.connect_timeout_s):
+            raise EvaluationError(f"sim arm, policy node and monitor did not connect within {c.connect_timeout_s:g} s "
+                                  "(ROS_DOMAIN_ID shared with another run? ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST?)"
+                                  + _outputs(self.procs))
+        if self.sim is not None:
+            self.sim.start()
+        else:  # start the first episode through the sim's reset service once everything is matched
+            graph.spin_until(lambda: False, 0.5)  # let the far ends finish matching what we see
+            _call_reset(graph, self.monitor, c.connect_timeout_s, self.procs)
+
+    def episodes(self, on_episode: Callable[[int, int], None] | None) -> float:
+        """Spin until every episode has ended; the seconds it took. A stalled loop or a NaN policy raises."""
+        c, monitor, policy, episodes = self.c, self.monitor, self.policy, self.c.episodes
+        monitor.last_progress = t_loop = time.monotonic()
+        bar = progress_bar(episodes, f"evaluate {self.spec.name}", "ep", enabled=not c.quiet)
+        done = 0
+        while len(monitor.tally.finished) < episodes:
+            self.graph.spin_until(lambda: True, 0.0)  # raises once Ctrl-C has shut the context down
+            self.graph.spin_once(0.1)
+            if len(monitor.tally.finished) != done:
+                bar.update(len(monitor.tally.finished) - done)
+                done = len(monitor.tally.finished)
+                successes = sum(e["success"] for e in monitor.tally.finished)
+                bar.set_postfix(success=f"{successes}/{done}")
+                if on_episode is not None:
+                    on_episode(done, successes)
+            _check_alive(self.procs)
+            dropped = policy.counts["dropped_nonfinite_actions"] if policy is not None \
+                else int(monitor.policy_diagnostics.get("dropped_nonfinite_actions", "0"))
+            if dropped:  # the node publishes nothing for such an action: the loop would stall
+                raise EvaluationError(
+                    f"policy {c.policy} commanded NaN or infinite values ({dropped} action(s) dropped by the "
+                    f"policy node, in episode {done + 1} of {episodes}): it cannot be evaluated; export another "
+                    "checkpoint or train again")
+            if time.monotonic() - monitor.last_progress > c.stall_timeout_s:
+                raise EvaluationError(
+                    f"no task state for {c.stall_timeout_s:g} s after {monitor.task_messages} messages "
+                    f"({done}/{episodes} episodes done): the lock-step loop stalled with policy {c.policy} (policy diagnostics: "
+                    f"{monitor.policy_diagnostics or (policy.diagnostics() if policy else 'none')})" + _outputs(self.procs))
+        bar.close()
+        return time.monotonic() - t_loop
+
+    def finish(self) -> tuple[dict[str, Any], dict[str, int] | None]:
+        """The policy node's last diagnostics and the sim's counts; the recorded bag checked complete."""
+        c, monitor, graph, recorder = self.c, self.monitor, self.graph, self.recorder
+        if self.policy is not None:
+            policy_diag = dict(self.policy.diagnostics().items())
+        else:
+            n0 = monitor.diagnostics_received
+            graph.spin_until(lambda: monitor.diagnostics_received > n0 + 1, 3.0)
+            policy_diag = dict(monitor.policy_diagnostics)
+        if recorder is not None:
+            expected = {monitor.task_topic: monitor.task_messages}
+            if self.sim is not None:
+                expected = {t: n for t, n in self.sim.published.items() if t in self.rec_topics}
+            if not graph.spin_until(lambda: not recorder.missing(expected), 30.0):
+                raise EvaluationError(f"recorder missed messages: recorded {recorder.counts}, expected {expected}")
+            recorder.writer.set_custom_data("fdq.evaluate", json.dumps(
+                {"policy": c.policy, "seed": c.seed, "episodes": c.episodes, "first_episode": c.first_episode}))
+        return policy_diag, (dict(self.sim.counts) if self.sim is not None else None)
 
 
 def _check_writable(out: Path) -> None:
