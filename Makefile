@@ -3,7 +3,7 @@
 
 # The main job: the whole loop on the default data, printing the result and where the plots are.
 main:
-	scripts/venv.sh python -m fdq_ros.tools.main_job
+	scripts/venv.sh python -m fdq_experiments.main_job
 
 # The test suite (what CI runs).
 test:

@@ -12,11 +12,11 @@ PACKAGE = "fdq_ros"
 CONSOLE_SCRIPTS = [
     "fdq-train = fdq_core.cli:train_main",
     "fdq-train-online = fdq_core.cli:train_online_main",
-    "fdq-online-study = fdq_core.online_study:main",
+    "fdq-online-study = fdq_experiments.online_study:main",
     "fdq-export = fdq_core.cli:export_main",
     "fdq-rank = fdq_core.cli:rank_main",
     "fdq-pendulum-data = fdq_core.envs.pendulum:dataset_main",
-    "fdq-d4rl-data = fdq_core.envs.d4rl_recipe:main",
+    "fdq-d4rl-data = fdq_experiments.d4rl_recipe:main",
     "bag_to_dataset = fdq_ros.tools.bag_to_dataset:main",
     "fdq-convert = fdq_ros.convert.converter:main",
     "fdq-inspect = fdq_ros.convert.inspect:main",
@@ -28,9 +28,9 @@ CONSOLE_SCRIPTS = [
     "evaluate = fdq_ros.tools.evaluate:main",
     "fdq-evaluate = fdq_ros.tools.evaluate:main",
     "trainer = fdq_ros.nodes.trainer:main",
-    "fdq-study = fdq_ros.tools.study:main",
-    "fdq-monitor-study = fdq_ros.tools.monitor_study:main",
-    "fdq-main = fdq_ros.tools.main_job:main",
+    "fdq-study = fdq_experiments.study:main",
+    "fdq-monitor-study = fdq_experiments.monitor_study:main",
+    "fdq-main = fdq_experiments.main_job:main",
     "bringup = fdq_ros.nodes.bringup:main",
 ]
 
@@ -41,7 +41,7 @@ RAY = [line.strip() for line in (Path(__file__).parent / "requirements-ray.txt")
 setup(
     name=PACKAGE,
     version="0.1.0",
-    packages=find_packages(include=["fdq_core", "fdq_core.*", "fdq_ros", "fdq_ros.*"]),
+    packages=find_packages(include=["fdq_core", "fdq_core.*", "fdq_ros", "fdq_ros.*", "fdq_experiments"]),
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),

@@ -8,8 +8,8 @@ times), runs/main/main_job.json and one comparison figure (success vs gradient s
 pretraining phase shaded, the final over-topics success marked).
 
     make main                                   # what the README runs
-    python -m fdq_ros.tools.main_job --seed 1 --out runs/main_seed1
-    python -m fdq_ros.tools.main_job --algo td3_bc --steps 40000 --out runs/main_td3bc
+    python -m fdq_experiments.main_job --seed 1 --out runs/main_seed1
+    python -m fdq_experiments.main_job --algo td3_bc --steps 40000 --out runs/main_td3bc
 
 Each run resumes from its checkpoint when the job is run again with the same settings.
 """

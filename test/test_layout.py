@@ -51,3 +51,46 @@ def test_the_block_is_real():
     """The same walk over nodes/ fails: otherwise the test above would prove nothing."""
     proc = _child(IMPORT_ALL, "fdq_ros.nodes")
     assert proc.returncode == 1 and "rclpy is blocked" in proc.stdout
+
+
+ROOT = __import__("pathlib").Path(__file__).resolve().parent.parent
+HARNESS = "fdq_experiments"
+
+
+def _imports_of(path):
+    """The modules a source file imports (absolute imports, at any depth of the file)."""
+    import ast
+
+    names = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            names += [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+            names.append(node.module)
+    return names
+
+
+def _product_files_importing(package):
+    return sorted(f"{path.relative_to(ROOT)}: {name}"
+                  for pkg in ("fdq_core", "fdq_ros") for path in (ROOT / pkg).rglob("*.py")
+                  for name in _imports_of(path) if name == package or name.startswith(package + "."))
+
+
+def test_the_product_never_imports_the_experiment_harness():
+    """fdq_experiments drives the paper's experiments over fdq_core and fdq_ros; the import arrow points
+    one way, so the library and the nodes can ship without it."""
+    assert _product_files_importing(HARNESS) == []
+
+
+def test_the_import_check_sees_an_import_of_the_harness():
+    """Negative control: the same walk finds an import of a package the product does use."""
+    assert any(line.startswith("fdq_ros/") for line in _product_files_importing("fdq_core"))
+
+
+def test_the_experiment_drivers_live_in_the_harness():
+    """The studies, the main job and the D4RL recipe are in fdq_experiments and nowhere else."""
+    drivers = {"main_job.py", "study.py", "online_study.py", "monitor_study.py", "d4rl_recipe.py"}
+    assert drivers <= {p.name for p in (ROOT / HARNESS).glob("*.py")}
+    strays = [str(p.relative_to(ROOT)) for pkg in ("fdq_core", "fdq_ros") for p in (ROOT / pkg).rglob("*.py")
+              if p.name in drivers]
+    assert strays == []

@@ -8,16 +8,16 @@ import os
 
 import pytest
 
-from fdq_ros.tools import main_job
+from fdq_experiments import main_job
 
 
 @pytest.fixture(scope="module")
 def tiny_bag(tmp_path_factory):
-    from fdq_ros.tools.collect import collect
+    from fdq_ros.tools.collect import CollectConfig, collect
 
     root = tmp_path_factory.mktemp("main_job_bag")
-    res = collect(task="lift", episodes_per_level=1, levels=[0.1, 1.0], seed=3, horizon=60, out=root / "bag",
-                  progress=False, domain_id=int(os.environ["ROS_DOMAIN_ID"]))
+    res = collect(CollectConfig(task="lift", episodes_per_level=1, levels=[0.1, 1.0], seed=3, horizon=60,
+                                out=str(root / "bag"), quiet=True), domain_id=int(os.environ["ROS_DOMAIN_ID"]))
     return res.path
 
 

@@ -16,7 +16,7 @@ from fdq_ros.sim.perturbations import (
     parse_perturbation,
     parse_perturbations,
 )
-from fdq_ros.tools.monitor_study import auroc, first_crossing, main, running_mean
+from fdq_experiments.monitor_study import auroc, first_crossing, main, running_mean
 
 
 @pytest.fixture(scope="module")

@@ -269,7 +269,7 @@ def test_online_sac_learns_pendulum_at_a_toy_budget(learned_run):
 
 @pytest.mark.slow
 def test_the_d4rl_recipe_makes_its_five_datasets_from_a_run(learned_run, tmp_path):
-    from fdq_core.envs.d4rl_recipe import KINDS, RecipeConfig, make_datasets
+    from fdq_experiments.d4rl_recipe import KINDS, RecipeConfig, make_datasets
 
     out, _ = learned_run
     record = make_datasets(out, tmp_path, RecipeConfig(size=2000, seed=0, reference_episodes=3))
@@ -291,7 +291,7 @@ def test_the_d4rl_recipe_makes_its_five_datasets_from_a_run(learned_run, tmp_pat
 
 
 def test_the_online_study_runs_every_variant_resumes_and_reports(tmp_path, capsys):
-    from fdq_core.online_study import main as study
+    from fdq_experiments.online_study import main as study
 
     data = write_hdf5(tmp_path / "p.hdf5", pendulum.collect_dataset(episodes_per_level=1, seed=4))
     out = tmp_path / "online"
@@ -326,7 +326,7 @@ def test_the_online_study_runs_every_variant_resumes_and_reports(tmp_path, capsy
 
 
 def test_the_online_report_shows_the_normalised_score_where_the_task_has_references():
-    from fdq_core.online_study import aggregate, markdown_table
+    from fdq_experiments.online_study import aggregate, markdown_table
 
     def run(task: str, variant: str, seed: int, final: float, normalized: float | None) -> dict:
         return {"cell": {"condition": task, "algo": "sac", "variant": variant, "seed": seed}, "final_return": final,
@@ -345,7 +345,7 @@ def test_the_online_report_shows_the_normalised_score_where_the_task_has_referen
 def test_the_online_studys_default_variants_need_no_dataset(tmp_path):
     """`fdq-online-study run --envs hopper --out runs/online` (the README's row) exited 2 asking for
     --pretrain-datasets: by default Alg. 3 joins only where every env has its dataset."""
-    from fdq_core.online_study import study_variants
+    from fdq_experiments.online_study import study_variants
 
     assert study_variants("", ["hopper"], {}) == ["vanilla", "random"]
     assert study_variants("", ["hopper", "halfcheetah"], {"hopper": "h.hdf5"}) == ["vanilla", "random"]

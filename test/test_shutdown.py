@@ -187,7 +187,7 @@ def _tool(tmp_path: Path, tool: str) -> tuple[list[str], Path, Path | None, Path
         fifo = tmp_path / "dataset.hdf5"
         os.mkfifo(fifo)
         out = work / "sweep"
-        return (["-m", "fdq_ros.tools.study", "run", "--dataset", f"sparse={fifo}", "--algos", "td3_bc", "--rates",
+        return (["-m", "fdq_experiments.study", "run", "--dataset", f"sparse={fifo}", "--algos", "td3_bc", "--rates",
                  "0", "--fractions", "1", "--seeds", "0,1", "--workers", "2", "--steps", "10", "--out", str(out)],
                 out, fifo, work)
     bag = blocking_bag(tmp_path)
@@ -197,7 +197,7 @@ def _tool(tmp_path: Path, tool: str) -> tuple[list[str], Path, Path | None, Path
         return (["-m", "fdq_ros.convert.inspect", str(bag), "--spec-out", str(out), "--json", str(work / "s.json")],
                 out, fifo, work)
     out = work / "main"  # the main job, held in its conversion
-    return (["-m", "fdq_ros.tools.main_job", "--bags", str(bag), "--steps", "10", "--no-progress", "--out", str(out)],
+    return (["-m", "fdq_experiments.main_job", "--bags", str(bag), "--steps", "10", "--no-progress", "--out", str(out)],
             out, fifo, work)
 
 

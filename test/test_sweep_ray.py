@@ -75,7 +75,7 @@ def test_a_ray_sweep_stopped_and_resumed_runs_every_cell_once(tmp_path, spec, ra
     address, env = ray_head
     data = _lift_sized_dataset(tmp_path / "lift.hdf5", spec)
     out = tmp_path / "study"
-    argv = [sys.executable, "-m", "fdq_ros.tools.study", "run", "--dataset", f"sparse={data}", "--task", "lift",
+    argv = [sys.executable, "-m", "fdq_experiments.study", "run", "--dataset", f"sparse={data}", "--task", "lift",
             "--algos", "td3_bc", "--rates", "0", "--fractions", "1", "--seeds", ",".join(map(str, SEEDS)),
             "--steps", "1200", "--eval-episodes", "1", "--eval-interval", "400", "--checkpoint-interval", "400", "--backend", "ray",
             "--address", address, "--out", str(out)]

@@ -1,5 +1,5 @@
 """gymnasium continuous-control tasks by name, for online training (fdq_core/online.py), the D4RL-style
-datasets made from it (fdq_core/envs/d4rl_recipe.py) and in-process evaluation of offline runs on them
+datasets made from it (fdq_experiments/d4rl_recipe.py) and in-process evaluation of offline runs on them
 (`fdq-train --eval halfcheetah`).
 
 The MuJoCo locomotion tasks of the paper's D4RL and App. A experiments, in their v5 versions (the
