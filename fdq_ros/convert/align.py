@@ -468,7 +468,7 @@ class StepAligner:
         return out
 
     def out_of_order_counts(self) -> dict[str, int]:
-        counts = {}
+        counts: dict[str, int] = {}
         for buf in [*self.features, self.reward, self.success, self.episode, self.command]:
             if buf.out_of_order:
                 counts[buf.name] = counts.get(buf.name, 0) + buf.out_of_order

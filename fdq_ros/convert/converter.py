@@ -19,8 +19,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from fdq_core.atomic import publish, temp_beside
 from fdq_core.config_cli import add_config_arguments, config_from_args, field_help
 from fdq_core.data.hdf5 import DatasetWriteError, DatasetWriter
@@ -28,10 +26,11 @@ from fdq_core.errors import FdqError
 from fdq_core.progress import progress_bar
 from fdq_core.shutdown import interrupt_on_signals, interrupted
 from fdq_ros.convert.align import AlignConfig, StepAligner
-from fdq_ros.convert.label import LabelStats, Transition, TransitionLabeler
+from fdq_ros.convert.label import TransitionLabeler
 from fdq_ros.convert.reader import BagReader, BagReadError
 from fdq_ros.convert.report import BagReport, ConversionReport
 from fdq_ros.convert.sources import BagInput, BagInputError, resolve_bags, sha256_files
+from fdq_ros.convert.writer import TransitionWriter
 from fdq_ros.spec.codec import ConversionError
 from fdq_ros.spec.extractor import TopicExtractor, topic_reader
 from fdq_ros.spec.observation import observation_assembler
@@ -39,6 +38,7 @@ from fdq_ros.spec.task_spec import (
     TF_STATIC_TOPIC,
     TF_TOPIC,
     TF_TYPE,
+    SignalSpec,
     TaskSpec,
     TaskSpecError,
     load_task_spec,
@@ -92,7 +92,7 @@ class _Plan:
             types[topic], groups[topic], width[topic] = obs.type, [], obs.dim
             sinks[topic] = [(_feature_sink(aligner, index), 0, obs.dim)]
 
-        def part(topic: str, msgtype: str, parts: list[tuple[Sequence[str], Any]], sink: Callable[..., None]) -> None:
+        def part(topic: str, msgtype: str, parts: Sequence[tuple[Sequence[str], Any]], sink: Callable[..., None]) -> None:
             """Read `parts` ((fields, names) groups) from `topic` too, hand their values to `sink`."""
             types.setdefault(topic, msgtype)
             offset, length = width.get(topic, 0), sum(len(f) for f, _n in parts)
@@ -102,7 +102,7 @@ class _Plan:
 
         cmd = spec.command
         part(cmd.topic, cmd.type, [(cmd.fields, None)], aligner.add_command)
-        signals = [(spec.success, aligner.success.add)]
+        signals: list[tuple[SignalSpec, Callable[[int, int, float], None]]] = [(spec.success, aligner.success.add)]
         if spec.episode is not None:  # else one bag is one episode
             signals.append((spec.episode, aligner.add_episode))
         if spec.reward.source == "topic":
@@ -178,13 +178,15 @@ class _Plan:
             problems[key] = problems.get(key, 0) + 1
             problems.setdefault(f"first_error:{topic}", f"{topic}: {err}")
 
-        def read_checked(msg: Any) -> tuple[float, ...]:
-            got = msg.name
-            if len(got) and list(got[: len(command_names)]) != command_names:
-                raise ConversionError(f"command axis names {list(got)} differ from the spec's {command_names}")
-            return read(msg)
+        reader = read
+        if command_names is not None:
+            def read_checked(msg: Any) -> tuple[float, ...]:
+                got = msg.name
+                if len(got) and list(got[: len(command_names)]) != command_names:
+                    raise ConversionError(f"command axis names {list(got)} differ from the spec's {command_names}")
+                return read(msg)
 
-        reader = read_checked if command_names is not None else read
+            reader = read_checked
 
         def handle(log: int, msg: Any) -> None:
             """One message: stamp, extract, hand to the streams, resolve settled steps."""
@@ -251,112 +253,6 @@ def _align_config(spec: TaskSpec, settle_s: float) -> AlignConfig:
     )
 
 
-# -- transitions -> the dataset file --------------------------------------------------------------
-
-
-class _TransitionWriter:
-    """Labelled transitions into the dataset writer (fdq_core.data.hdf5), stacked into its columns
-    a block at a time: one numpy conversion per block, not per event.
-
-    Finiteness is checked here, on the values as stored (float32), not only upstream on float64:
-    a value beyond float32's range (3.4e38) passes the aligner's NaN/inf check but would be stored
-    as inf. Such a transition is dropped and counted like the labeller's `nonfinite:` drops, and the
-    labeller's statistics are corrected. The last kept transition is held back until the next block
-    (or the end), so an episode whose final transition is dropped can still be closed on the one
-    before it (marked timeout), as the labeller would have done."""
-
-    EXTRA = {"episode_ids": np.int64, "stamps_ns": np.int64}
-
-    def __init__(self, writer: DatasetWriter, stats: LabelStats, feature_names: Sequence[str]) -> None:
-        self.writer = writer
-        self.stats = stats
-        self.feature_names = list(feature_names)
-        self._queue: list[Transition] = []
-
-    @property
-    def total(self) -> int:
-        """Transitions so far (written or still queued)."""
-        return self.writer.count + len(self._queue)
-
-    def extend(self, transitions: list[Transition]) -> None:
-        self._queue.extend(transitions)
-        if len(self._queue) >= self.writer.block:
-            self.flush(final=False)
-
-    def flush(self, final: bool = True) -> None:
-        queue = self._queue
-        if not queue:
-            return
-        # float64 first: numpy's float64 path for nested Python floats is the fast one; then the
-        # stored dtype (overflow to inf is what is checked next, so numpy need not warn about it).
-        with np.errstate(over="ignore"):
-            floats = {
-                "observations": np.asarray([t.obs for t in queue], np.float64).astype(np.float32),
-                "actions": np.asarray([t.action for t in queue], np.float64).astype(np.float32),
-                "rewards": np.asarray([t.reward for t in queue], np.float64).astype(np.float32),
-                "next_observations": np.asarray([t.next_obs for t in queue], np.float64).astype(np.float32),
-            }
-        finite = np.isfinite(floats["rewards"])
-        for key in ("observations", "actions"):
-            finite &= np.isfinite(floats[key]).all(axis=1)
-        next_finite = np.isfinite(floats["next_observations"]).all(axis=1)
-        if not next_finite.all():
-            # As the labeller does for a terminal whose next observation is unusable: the task ended
-            # there, the next observation is never bootstrapped from, store a copy of the observation.
-            ended = finite & ~next_finite & np.asarray([t.terminal for t in queue], np.bool_)
-            floats["next_observations"][ended] = floats["observations"][ended]
-            finite &= next_finite | ended
-        keep = np.arange(len(queue))
-        if not finite.all():
-            self._drop(queue, floats, finite)
-            keep = np.flatnonzero(finite)
-        held: list[Transition] = []
-        if not final and len(keep):
-            held = [queue[keep[-1]]]
-            keep = keep[:-1]
-        rows = [queue[i] for i in keep]
-        self.writer.append({
-            **{key: value[keep] for key, value in floats.items()},
-            "terminals": np.asarray([t.terminal for t in rows], np.bool_),
-            "timeouts": np.asarray([t.timeout for t in rows], np.bool_),
-            "episode_ids": np.asarray([t.episode for t in rows], np.int64),
-            "stamps_ns": np.asarray([t.stamp for t in rows], np.int64),
-        })
-        self._queue = held
-
-    def _drop(self, queue: list[Transition], floats: dict[str, np.ndarray], finite: np.ndarray) -> None:
-        """Count the transitions that are not finite as stored, and close their episodes."""
-        stats = self.stats
-        for i in np.flatnonzero(~finite):
-            t = queue[i]
-            stats.dropped[self._reason(floats, i)] += 1
-            stats.kept -= 1
-            stats.terminals -= t.terminal
-            stats.timeouts -= t.timeout
-            stats.successes -= t.terminal  # successes are counted at their (terminal) transition
-            if not (t.terminal or t.timeout):
-                continue
-            before = [j for j in range(i) if finite[j] and queue[j].episode == t.episode]
-            if not before:  # nothing of this episode was kept
-                stats.episodes -= 1
-                stats.empty_episodes += 1
-            elif not (last := queue[before[-1]]).terminal and not last.timeout:
-                last.timeout = True
-                stats.timeouts += 1
-
-    def _reason(self, floats: dict[str, np.ndarray], i: int) -> str:
-        """The labeller's drop reason for the first non-finite value of row i (same precedence)."""
-        obs = np.flatnonzero(~np.isfinite(floats["observations"][i]))
-        if len(obs):
-            return f"nonfinite:{self.feature_names[obs[0]]}"
-        if not np.isfinite(floats["actions"][i]).all():
-            return "nonfinite:command"
-        nxt = np.flatnonzero(~np.isfinite(floats["next_observations"][i]))
-        if len(nxt):
-            return f"next_nonfinite:{self.feature_names[nxt[0]]}"
-        return "nonfinite:reward"
-
-
 # -- checks before reading -----------------------------------------------------------------------
 
 
@@ -407,10 +303,10 @@ def convert_bags(
         high=task.command.high,
     )
     try:
-        writer = DatasetWriter(out, task.obs_dim, task.act_dim, extra=_TransitionWriter.EXTRA)
+        writer = DatasetWriter(out, task.obs_dim, task.act_dim, extra=TransitionWriter.EXTRA)
     except DatasetWriteError as err:
         raise ConvertError(str(err)) from None
-    rows = _TransitionWriter(writer, labeler.stats, task.feature_names)
+    rows = TransitionWriter(writer, labeler.stats, task.feature_names)
     try:
         for bag in inputs:
             report.bags.append(_convert_one(bag, task, labeler, rows, salvage, progress, settle_s))
@@ -462,7 +358,7 @@ def _convert_one(  # one bag through reader -> aligner -> labeler -> writer; ret
     bag: BagInput,
     task: TaskSpec,
     labeler: TransitionLabeler,
-    writer: _TransitionWriter,
+    writer: TransitionWriter,
     salvage: bool,
     progress: bool,
     settle_s: float,
@@ -473,80 +369,102 @@ def _convert_one(  # one bag through reader -> aligner -> labeler -> writer; ret
     bag_report = BagReport(path=str(bag.path), storage=bag.storage, sha256=sha256_files(bag.files))
     with BagReader(bag, salvage=salvage) as reader:
         if not reader.topics or all(c.expected == 0 for c in reader.counts.values()):
-            raise ConvertError(
-                f"{bag.label}: the bag is empty (no messages); record some data or drop this bag"
-            )
+            raise ConvertError(f"{bag.label}: the bag is empty (no messages); record some data or drop this bag")
         _check_topics(bag, reader, plan)
         wanted = [t for t in plan.topics if t in reader.topics]
         # Progress in control steps (one per command in lock-step data), updated as steps resolve.
         total = reader.counts[task.command.topic].expected if task.alignment.step_source == "command" else None
         bar = _progress_bar(progress, total, bag.path.name)
-        dispatch = {t: p.handle for t, p in plan.topics.items()}
-        events = aligner.events
-        feed = labeler.feed
-        out = labeler.out
-        shown = 0
-        try:
-            trim_at = TRIM_EVERY
-            for topic, log_time, msg in reader.messages(wanted):
-                dispatch[topic](log_time, msg)
-                trim_at -= 1
-                if not trim_at:
-                    aligner.trim()
-                    trim_at = TRIM_EVERY
-                if events:
-                    for event in events:
-                        feed(event)
-                    events.clear()
-                    if out:
-                        writer.extend(out)
-                        out.clear()
-                    if bar is not None and aligner.steps - shown >= PROGRESS_EVERY:
-                        bar.update(aligner.steps - shown)
-                        shown = aligner.steps
-            aligner.finish()
-            for event in events:
-                feed(event)
-            events.clear()
-            writer.extend(out)
-            out.clear()
-        finally:
-            if bar is not None:
-                bar.update(aligner.steps - shown)
-                bar.close()
-        count = sum(reader.counts[t].read for t in wanted)
-        bag_report.messages = count
-        if plan.tf is not None:
-            for k, emitted in enumerate(plan.tf.emitted):
-                if not emitted:
-                    raise ConvertError(str(plan.tf.missing_error(k, bag.label)))
-        if count == 0:
-            raise ConvertError(
-                f"{bag.label}: no messages on the spec's topics {wanted}; nothing to convert"
-            )
-        bag_report.topics = {
-            t: {"type": c.msgtype, "expected": c.expected, "read": c.read, "undecodable": c.undecodable}
-            for t, c in sorted(reader.counts.items())
-            if t in plan.topics
+        _stream(reader, wanted, plan, labeler, writer, bar)
+        _report_reading(bag, reader, plan, wanted, salvage, bag_report)
+    _report_alignment(task, aligner, problems, bag_report)
+    return bag_report
+
+
+def _stream(
+    reader: BagReader, wanted: list[str], plan: _Plan, labeler: TransitionLabeler, writer: TransitionWriter,
+    bar: Any,
+) -> None:
+    """Every message of the `wanted` topics to its handler, each resolved step labelled and its
+    transitions written as they come, then the rest once the bag ends; `bar` (if any) is closed."""
+    aligner = plan.aligner
+    dispatch = {t: p.handle for t, p in plan.topics.items()}
+    events = aligner.events
+    feed = labeler.feed
+    out = labeler.out
+    shown = 0
+    try:
+        trim_at = TRIM_EVERY
+        for topic, log_time, msg in reader.messages(wanted):
+            dispatch[topic](log_time, msg)
+            trim_at -= 1
+            if not trim_at:
+                aligner.trim()
+                trim_at = TRIM_EVERY
+            if events:
+                for event in events:
+                    feed(event)
+                events.clear()
+                if out:
+                    writer.extend(out)
+                    out.clear()
+                if bar is not None and aligner.steps - shown >= PROGRESS_EVERY:
+                    bar.update(aligner.steps - shown)
+                    shown = aligner.steps
+        aligner.finish()
+        for event in events:
+            feed(event)
+        events.clear()
+        writer.extend(out)
+        out.clear()
+    finally:
+        if bar is not None:
+            bar.update(aligner.steps - shown)
+            bar.close()
+
+
+def _report_reading(
+    bag: BagInput, reader: BagReader, plan: _Plan, wanted: list[str], salvage: bool, bag_report: BagReport,
+) -> None:
+    """What the bag gave (messages, topics, salvage, integrity) into `bag_report`; raises ConvertError
+    for a bag that gave nothing usable, or lost messages without --salvage."""
+    count = sum(reader.counts[t].read for t in wanted)
+    bag_report.messages = count
+    if plan.tf is not None:
+        for k, emitted in enumerate(plan.tf.emitted):
+            if not emitted:
+                raise ConvertError(str(plan.tf.missing_error(k, bag.label)))
+    if count == 0:
+        raise ConvertError(f"{bag.label}: no messages on the spec's topics {wanted}; nothing to convert")
+    bag_report.topics = {
+        t: {"type": c.msgtype, "expected": c.expected, "read": c.read, "undecodable": c.undecodable}
+        for t, c in sorted(reader.counts.items())
+        if t in plan.topics
+    }
+    integrity = reader.integrity_problems(wanted)
+    if reader.salvaged is not None:
+        info = reader.salvaged
+        bag_report.salvage = {
+            "bytes_total": info.bytes_total, "bytes_read": info.bytes_read,
+            "chunks_read": info.chunks_read, "chunks_skipped": info.chunks_skipped,
+            "stopped_because": info.stopped_because,
         }
-        integrity = reader.integrity_problems(wanted)
-        if reader.salvaged is not None:
-            info = reader.salvaged
-            bag_report.salvage = {
-                "bytes_total": info.bytes_total, "bytes_read": info.bytes_read,
-                "chunks_read": info.chunks_read, "chunks_skipped": info.chunks_skipped,
-                "stopped_because": info.stopped_because,
-            }
-            bag_report.warnings.extend(info.damage)
-        bag_report.warnings.extend(reader.crc_problems)  # only with --salvage (else they raised)
-        bag_report.unchecked = list(reader.unchecked)
-        if integrity:
-            if not salvage:
-                raise ConvertError(
-                    f"{bag.label}: the bag is corrupted, messages are missing: {'; '.join(integrity)}. "
-                    "Rerun with --salvage to convert what is readable."
-                )
-            bag_report.warnings.extend(integrity)
+        bag_report.warnings.extend(info.damage)
+    bag_report.warnings.extend(reader.crc_problems)  # only with --salvage (else they raised)
+    bag_report.unchecked = list(reader.unchecked)
+    if integrity:
+        if not salvage:
+            raise ConvertError(
+                f"{bag.label}: the bag is corrupted, messages are missing: {'; '.join(integrity)}. "
+                "Rerun with --salvage to convert what is readable."
+            )
+        bag_report.warnings.extend(integrity)
+
+
+def _report_alignment(
+    task: TaskSpec, aligner: StepAligner, problems: dict[str, Any], bag_report: BagReport,
+) -> None:
+    """The aligner's figures and the unreadable messages counted by the handlers into `bag_report`."""
     bag_report.out_of_order = aligner.out_of_order_counts()
     bag_report.sync = aligner.sync_figures()
     bag_report.late_commands = aligner.late_commands
@@ -561,13 +479,11 @@ def _convert_one(  # one bag through reader -> aligner -> labeler -> writer; ret
     bag_report.gaps = aligner.gaps
     bag_report.invalid = {k: v for k, v in problems.items() if not k.startswith("first_error:")}
     bag_report.first_errors = [str(v) for k, v in problems.items() if k.startswith("first_error:")]
-    return bag_report
 
 
 def _progress_bar(enabled: bool, total: int | None, name: str) -> Any:
     if not enabled:
         return None
-
     return progress_bar(total, f"convert {name}", "step")
 
 

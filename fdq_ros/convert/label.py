@@ -138,8 +138,7 @@ class TransitionLabeler:
             step.obs_problem
             or step.action_problem
             or (f"next_{next_problem}" if next_problem else None)
-            or ("missing:reward" if reward is None else None)
-            or (None if math.isfinite(reward) else "nonfinite:reward")
+            or ("missing:reward" if reward is None else None if math.isfinite(reward) else "nonfinite:reward")
         )
         clip = False
         if problem is None:
@@ -150,7 +149,7 @@ class TransitionLabeler:
         if problem is not None:
             self.stats.dropped[problem] += 1
             return
-        assert step.obs is not None and action is not None and next_obs is not None
+        assert step.obs is not None and action is not None and next_obs is not None and reward is not None
         if success:  # counted only when its transition is written: successes and terminals agree
             self._succeeded = True
         if clip:
