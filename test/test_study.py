@@ -166,7 +166,7 @@ def test_a_locomotion_study_is_scored_by_the_tasks_return(tmp_path: Path, capsys
 
 def test_a_report_reads_results_written_before_scores_were_named(tmp_path: Path) -> None:
     """result.json files of earlier versions (best_success_rate, curve success_rate) still report."""
-    from fdq_experiments.study import report
+    from fdq_experiments.study_report import report
 
     run = tmp_path / "root" / "sparse" / "iql" / "pre0" / "frac1" / "seed0"
     run.mkdir(parents=True)
@@ -196,7 +196,7 @@ def test_two_tasks_studies_reported_together_stay_apart(tmp_path: Path) -> None:
     """Lift's and Can's studies share condition and cell names; merged with --include (Fig. 5's two
     panels) every row, pair and figure panel is still one task's, also from a report written before
     rows named their task."""
-    from fdq_experiments.study import report
+    from fdq_experiments.study_report import report
 
     for seed, (v, p) in enumerate([(0.2, 0.6), (0.4, 0.6)]):
         _stored_run(tmp_path / "lift", "lift", 0.0, seed, v)
@@ -222,7 +222,7 @@ def test_two_tasks_studies_reported_together_stay_apart(tmp_path: Path) -> None:
 def test_a_cell_run_at_three_rates_gets_the_rate_figure(tmp_path: Path) -> None:
     """The paper's Fig. 4 question (one cell, several pretraining rates): its figure is written when a
     cell ran at three or more rates, and not for the vanilla-vs-pretrained pairs of Fig. 5."""
-    from fdq_experiments.study import rate_groups, report
+    from fdq_experiments.study_report import rate_groups, report
 
     for seed in (0, 1):
         for rate, final in ((0.0, 0.2), (0.03, 0.4), (0.1, 0.6)):

@@ -6,7 +6,12 @@ import signal
 import pytest
 
 from fdq_core.sweep import Cell, load_results, pending, run_sweep
-from fdq_experiments.study import aggregate, markdown_paired_table, markdown_table, paired_differences
+from fdq_experiments.study_report import (
+    aggregate,
+    markdown_paired_table,
+    markdown_table,
+    paired_differences,
+)
 from helpers import fake_run
 
 
