@@ -22,15 +22,14 @@ from fdq_core.algos import ALGORITHMS, algorithm_class
 from fdq_core.algos.base import DYNAMICS_TARGETS
 from fdq_core.atomic import atomic_write_text
 from fdq_core.config_cli import add_config_arguments, config_from_args
-from fdq_core.data.dataset import DatasetError, Normalizer
+from fdq_core.data.dataset import Normalizer
 from fdq_core.data.hdf5 import read_hdf5
 from fdq_core.data.robomimic_spec import read_with_spec
-from fdq_core.errors import FdqError
+from fdq_core.errors import EXPECTED, FdqError, run_tool
 from fdq_core.evaluators import EvaluatorError, find_evaluator
-from fdq_core.export import PolicyFileError
 from fdq_core.metrics import feature_rank
 from fdq_core.safe_yaml import load_yaml
-from fdq_core.shutdown import exit_status, interrupt_on_signals, interrupted, raise_interrupt
+from fdq_core.shutdown import exit_status, interrupt_on_signals, raise_interrupt
 from fdq_core.training import (
     ACTOR_LR_SCHEDULES,
     EPISODE_FILTERS,
@@ -108,6 +107,10 @@ def make_evaluator(options: EvalOptions, config: TrainConfig, obs_dim: int, act_
     if not config.eval_metric:
         config = dataclasses.replace(config, eval_metric=found.metric)
     return evaluator, config
+
+
+class DiskFullError(FdqError, OSError):
+    """Training stopped because the disk (or a file size limit) is full; the last checkpoint is whole."""
 
 
 def disk_full(exc: OSError) -> str:
@@ -199,44 +202,39 @@ def train_main(argv: Sequence[str] | None = None) -> int:
     if missing:
         p.error(f"the following arguments are required: {', '.join(missing)} (as flags or in --config)")
     stop = StopOnSignal("fdq-train", "saving a checkpoint and stopping")
-    try:
+
+    def body() -> int:
         with interrupt_on_signals(stop):
-            try:
-                dataset, spec_note = read_with_spec(args.dataset, args.spec)
-                if spec_note:
-                    print(f"fdq-train: {spec_note}", file=sys.stderr)
-                if args.pretrain_rate is None:
-                    args.pretrain_rate = TrainConfig.pretrain_rate if algorithm_class(args.algo).uses_q_network else 0.0
-                config = config_from_args(TrainConfig, args, algo_params={
-                    **file_algo, **parse_overrides(args.set), **variant_overrides(args)})
-                evaluator, config = make_evaluator(config_from_args(EvalOptions, args), config,
-                                                   dataset.obs_dim, dataset.act_dim)
-                if not config.eval_metric:
-                    config = dataclasses.replace(config, eval_metric=TrainConfig.eval_metric)
-                trainer = stop.trainer = Trainer(config, dataset, args.out, evaluator=evaluator,
-                                                 metadata={"dataset": str(args.dataset)})
-            except (DatasetError, ValueError, TypeError) as e:
-                print(f"fdq-train: error: {e}", file=sys.stderr)
-                return 2
-            try:
+            dataset, spec_note = read_with_spec(args.dataset, args.spec)
+            if spec_note:
+                print(f"fdq-train: {spec_note}", file=sys.stderr)
+            if args.pretrain_rate is None:
+                args.pretrain_rate = TrainConfig.pretrain_rate if algorithm_class(args.algo).uses_q_network else 0.0
+            config = config_from_args(TrainConfig, args, algo_params={
+                **file_algo, **parse_overrides(args.set), **variant_overrides(args)})
+            evaluator, config = make_evaluator(config_from_args(EvalOptions, args), config,
+                                               dataset.obs_dim, dataset.act_dim)
+            if not config.eval_metric:
+                config = dataclasses.replace(config, eval_metric=TrainConfig.eval_metric)
+            trainer = stop.trainer = Trainer(config, dataset, args.out, evaluator=evaluator,
+                                             metadata={"dataset": str(args.dataset)})
+            try:  # a damaged or foreign checkpoint, a busy run folder, a diverged run: FdqError, one line
                 result = trainer.run()
-            except FdqError as e:  # a damaged or foreign checkpoint, a busy run folder, a diverged run
-                print(f"fdq-train: error: {e}", file=sys.stderr)
-                return 2
             except OSError as e:
-                if not disk_full(e):
-                    raise
-                print(f"fdq-train: error: {disk_full(e)}", file=sys.stderr)
-                return 2
-    except KeyboardInterrupt as exc:  # only while loading: `stop` raises nothing once training runs
-        return interrupted("fdq-train", exc, "nothing written")
-    if not result.finished:
-        return stop.stopped(f"checkpoint at step {result.step} kept")
-    if result.already_finished:
-        print(f"fdq-train: {result.out_dir} finished at step {result.step} already: nothing trained or written (its "
-              "summary below); give another --out to train again", file=sys.stderr)
-    print(json.dumps({"out": str(result.out_dir), "step": result.step, **result.final_metrics}, indent=2))
-    return 0
+                if disk_full(e):
+                    raise DiskFullError(disk_full(e)) from e
+                raise
+        # an interrupt raises only while loading: `stop` raises nothing once training runs
+        if not result.finished:
+            return stop.stopped(f"checkpoint at step {result.step} kept")
+        if result.already_finished:
+            print(f"fdq-train: {result.out_dir} finished at step {result.step} already: nothing trained or written "
+                  "(its summary below); give another --out to train again", file=sys.stderr)
+        print(json.dumps({"out": str(result.out_dir), "step": result.step, **result.final_metrics}, indent=2))
+        return 0
+
+    # TypeError: an algorithm setting of the wrong type (make_algo_config)
+    return run_tool("fdq-train", body, expected=(*EXPECTED, TypeError))
 
 
 class StopOnSignal:
@@ -268,7 +266,6 @@ def train_online_main(argv: Sequence[str] | None = None) -> int:
     """Train (or resume) an online SAC or TD3 run in a gymnasium task, vanilla or with forward-dynamics
     pretraining (App. A: Algorithm 2 on random-action data, Algorithm 3 on a dataset, the joint loss)."""
     from fdq_core.envs.gym_tasks import TASKS
-    from fdq_core.errors import FdqError
     from fdq_core.online import ONLINE_ALGORITHMS, PRETRAIN_MODES, OnlineConfig, OnlineTrainer
 
     p = argparse.ArgumentParser(prog="fdq-train-online", description=train_online_main.__doc__)
@@ -282,27 +279,24 @@ def train_online_main(argv: Sequence[str] | None = None) -> int:
                    help="joint-loss variant (Table 5): add W * dynamics loss to the critic loss throughout")
     args = p.parse_args(argv)
     stop = StopOnSignal("fdq-train-online", "stopping (the last checkpoint is kept)")
-    try:
-        with interrupt_on_signals(stop):
-            try:
-                overrides = parse_overrides(args.set)
-                if args.joint_loss_weight is not None:
-                    overrides["joint_loss_weight"] = args.joint_loss_weight
-                config = config_from_args(OnlineConfig, args, algo_params=overrides)
-                trainer = stop.trainer = OnlineTrainer(config, args.out)
-                result = trainer.run()
-            except (FdqError, ValueError, TypeError) as e:
-                print(f"fdq-train-online: error: {e}", file=sys.stderr)
-                return 2
-    except KeyboardInterrupt as exc:  # only before the trainer exists
-        return interrupted("fdq-train-online", exc, "nothing written")
-    if not result.finished:
-        kept = f"checkpoint at step {result.step} kept" if (Path(args.out) / "checkpoint.pt").exists() \
-            else "no checkpoint yet (the run starts over)"
-        return stop.stopped(kept)
-    print(json.dumps({"out": str(result.out_dir), "step": result.step, "best_eval": result.best_eval,
-                      **result.final_metrics}, indent=2))
-    return 0
+
+    def body() -> int:
+        with interrupt_on_signals(stop):  # an interrupt raises only before the trainer exists
+            overrides = parse_overrides(args.set)
+            if args.joint_loss_weight is not None:
+                overrides["joint_loss_weight"] = args.joint_loss_weight
+            config = config_from_args(OnlineConfig, args, algo_params=overrides)
+            trainer = stop.trainer = OnlineTrainer(config, args.out)
+            result = trainer.run()
+        if not result.finished:
+            kept = f"checkpoint at step {result.step} kept" if (Path(args.out) / "checkpoint.pt").exists() \
+                else "no checkpoint yet (the run starts over)"
+            return stop.stopped(kept)
+        print(json.dumps({"out": str(result.out_dir), "step": result.step, "best_eval": result.best_eval,
+                          **result.final_metrics}, indent=2))
+        return 0
+
+    return run_tool("fdq-train-online", body, expected=(*EXPECTED, TypeError))
 
 
 def export_main(argv: Sequence[str] | None = None) -> int:
@@ -325,7 +319,7 @@ def export_main(argv: Sequence[str] | None = None) -> int:
             checkpoint = run / checkpoint
     else:
         checkpoint = run / "checkpoint.pt"
-    try:
+    def body() -> int:
         with interrupt_on_signals():  # the shutdown rule (fdq_core.shutdown); the policy is written atomically
             if not run.is_dir():
                 raise CheckpointError(f"run directory {run} not found")
@@ -334,13 +328,10 @@ def export_main(argv: Sequence[str] | None = None) -> int:
                 raise CheckpointError(f"{run} kept no checkpoint at step {args.step} (kept: {kept or 'none'}); "
                                       "train with --keep-checkpoints to keep one")
             path = export_checkpoint(checkpoint, args.out)
-    except (CheckpointError, PolicyFileError, OSError) as e:
-        print(f"fdq-export: error: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt as exc:
-        return interrupted("fdq-export", exc, "nothing written")
-    print(json.dumps({"policy": str(path), "checkpoint": str(checkpoint)}))
-    return 0
+        print(json.dumps({"policy": str(path), "checkpoint": str(checkpoint)}))
+        return 0
+
+    return run_tool("fdq-export", body, expected=(OSError,))
 
 
 def rank_table(dataset_path: str, run_dirs: Sequence[str], samples: int = 512, seed: int = 0) -> list[dict[str, Any]]:
@@ -383,7 +374,8 @@ def rank_main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--json", help="also write the table as JSON here")
     p.epilog = RANK_LEGEND.format(samples="--samples")
     args = p.parse_args(argv)
-    try:
+
+    def body() -> int:
         with interrupt_on_signals():  # the shutdown rule (fdq_core.shutdown); --json is written atomically
             rows = rank_table(args.dataset, args.run, args.samples, args.seed)
             header = f"{'run':<40} {'algo':<8} {'pretrain':>8} {'step':>8} {'rank':>6} {'srank':>6} {'max':>5}"
@@ -395,12 +387,9 @@ def rank_main(argv: Sequence[str] | None = None) -> int:
             print(RANK_LEGEND.format(samples=rows[0]["samples"] if rows else args.samples))
             if args.json:
                 atomic_write_text(args.json, json.dumps(rows, indent=2))
-    except (DatasetError, CheckpointError, ValueError) as e:
-        print(f"fdq-rank: error: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt as exc:
-        return interrupted("fdq-rank", exc, "nothing written")
-    return 0
+        return 0
+
+    return run_tool("fdq-rank", body)
 
 
 if __name__ == "__main__":

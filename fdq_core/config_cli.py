@@ -4,7 +4,8 @@ A field's help text is its comment in the class source (`total_steps: int = 100_
 budget`), or `field(metadata={"help": ...})` where it needs more room; choices come from metadata
 "choices". The flag is the field name with dashes (`pretrain_rate` -> `--pretrain-rate`) unless metadata
 "flag" names it; metadata "aliases" adds older spellings that keep working; metadata "required" makes
-the flag required. Type and default are the field's. Booleans get `--x / --no-x`, lists take one or more
+the flag required; metadata "positional" makes it a positional argument (metadata "metavar" names
+it, "nargs" overrides how many it takes: "+" for at least one). Type and default are the field's. Booleans get `--x / --no-x`, lists take one or more
 values (numbers also comma-separated). The ROS side derives node
 parameters from the same fields (fdq_ros.nodes.params.declare_config), under the field's own name.
 """
@@ -147,6 +148,12 @@ def add_config_arguments(parser: argparse.ArgumentParser, cls: type, skip: tuple
         flags = [f.metadata.get("flag") or "--" + f.name.replace("_", "-"), *f.metadata.get("aliases", ()),
                  *(aliases or {}).get(f.name, ())]
         kw: dict[str, Any] = {"default": default, "dest": f.name, "help": helps.get(f.name, "").replace("%", "%%")}
+        if f.metadata.get("positional"):  # a positional argument (a list: any number of them)
+            kw.pop("dest")
+            nargs = f.metadata.get("nargs", "*" if isinstance(default, (list, tuple)) else None)
+            parser.add_argument(f.name, nargs=nargs,
+                                metavar=f.metadata.get("metavar", f.name.upper()), **kw)
+            continue
         if (choices or {}).get(f.name) or f.metadata.get("choices"):
             kw["choices"] = (choices or {}).get(f.name) or f.metadata["choices"]
         if f.metadata.get("required"):

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from fdq_core.atomic import atomic_write_text
-from fdq_core.data.dataset import ARRAY_KEYS, DatasetError, TransitionDataset
+from fdq_core.data.dataset import ARRAY_KEYS, TransitionDataset
 from fdq_core.envs.gym_tasks import TaskEnv, find_task
 from fdq_core.errors import FdqError
 
@@ -194,21 +194,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     """`fdq-d4rl-data --run RUN --out DIR`: D4RL-style datasets (random, medium, medium-replay, expert,
     medium-expert) from one finished online SAC run."""
     from fdq_core.config_cli import add_config_arguments, config_from_args
-    from fdq_core.shutdown import interrupt_on_signals, interrupted
+    from fdq_core.errors import run_tool
+    from fdq_core.shutdown import interrupt_on_signals
 
     p = argparse.ArgumentParser(prog="fdq-d4rl-data", description=main.__doc__)
     p.add_argument("--run", required=True, help="finished fdq-train-online run directory (the expert run)")
     p.add_argument("--out", required=True, help="folder for <task>-<kind>.hdf5 and recipe.json")
     add_config_arguments(p, RecipeConfig)
     args = p.parse_args(argv)
-    try:
+
+    def body() -> int:
         with interrupt_on_signals():  # the shutdown rule (fdq_core.shutdown); each file is written atomically
             record = make_datasets(args.run, args.out, config_from_args(RecipeConfig, args),
                                    progress=lambda line: print(f"fdq-d4rl-data: {line}", file=sys.stderr))
-    except (FdqError, DatasetError, FileNotFoundError) as exc:
-        print(f"fdq-d4rl-data: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt as exc:
-        return interrupted("fdq-d4rl-data", exc, "the files already written are complete")
-    print(json.dumps(record["datasets"], indent=2))
-    return 0
+        print(json.dumps(record["datasets"], indent=2))
+        return 0
+
+    return run_tool("fdq-d4rl-data", body, "the files already written are complete")

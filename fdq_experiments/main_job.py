@@ -37,15 +37,15 @@ from fdq_core.atomic import atomic_write_text
 from fdq_core.cli import parse_overrides
 from fdq_core.config_cli import add_config_arguments, config_from_args
 from fdq_core.data.hdf5 import read_hdf5
+from fdq_core.errors import run_tool
 from fdq_core.metrics import read_metrics, wilson_interval
 from fdq_core.plots import save_figure
 from fdq_core.progress import LINE_INTERVAL_S, is_terminal
-from fdq_core.shutdown import interrupted
 from fdq_core.training import TrainConfig, Trainer
-from fdq_ros.convert.converter import ConvertError, convert_bags
+from fdq_ros.convert.converter import convert_bags
 from fdq_ros.nodes.runtime import interrupt_on_signals
 from fdq_ros.sim.rollout import make_sim_evaluator
-from fdq_ros.spec.task_spec import TaskSpec, TaskSpecError, load_task_spec, with_reward_signal
+from fdq_ros.spec.task_spec import TaskSpec, load_task_spec, with_reward_signal
 from fdq_ros.tools.evaluate import EvalConfig, evaluate_policy
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -189,7 +189,7 @@ def train_and_evaluate(config: MainConfig, run: str, index: int, dataset_path: s
     agg = info["aggregated"]
     lo, hi = wilson_interval(int(agg["successes"]), int(agg["episodes"]))
     steps, success = read_metrics(run_dir / "train" / "metrics.csv").get("eval/success_rate", ([], []))
-    curve = {"step": [int(s) for s in steps], "success_rate": [float(v) for v in success]}
+    curve: dict[str, list[Any]] = {"step": [int(s) for s in steps], "success_rate": [float(v) for v in success]}
     return {
         "run": run, "algo": config.algo, "pretrain_rate": train_config.pretrain_rate,
         "pretrain_steps": train_config.pretrain_steps, "total_steps": config.steps, "seed": config.seed,
@@ -373,37 +373,38 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    try:
+    removed: list[bool] = []  # set when a run that stopped early took its empty output folder with it
+
+    def body() -> int:
         config = config_from_args(MainConfig, args)
-    except ValueError as e:
-        print(f"fdq-main: error: {e}", file=sys.stderr)
-        return 2
-    out = Path(config.out)
-    created = not out.exists()
-    t_job = time.perf_counter()
-    try:
-        with interrupt_on_signals():  # the shutdown rule (fdq_core.shutdown): exit 130 / 143
-            spec = load_task_spec(config.task)
-            if config.reward == "shaped":
-                spec = with_reward_signal(spec, "shaped_reward")
-            out.mkdir(parents=True, exist_ok=True)
-            t0 = time.perf_counter()
-            dataset_path = out / "dataset.hdf5"
-            report = convert_bags(config.bags, spec, dataset_path, progress=config.progress)
-            convert_s = time.perf_counter() - t0
-            print(report.format(), flush=True)
-            print(f"fdq-main: training vanilla and pretrained ({config.algo}, {config.steps} steps, "
-                  f"seed {config.seed}) side by side, then evaluating both over topics", flush=True)
-            rows, errors = run_both(config, dataset_path)
-            return _summarise(config, spec, out, dataset_path, rows, errors, convert_s, time.perf_counter() - t_job)
-    except (ConvertError, TaskSpecError, ValueError, OSError) as e:
-        _remove_if_empty(out, created)
-        print(f"fdq-main: error: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt as exc:
-        kept = ("nothing written" if _remove_if_empty(out, created) else
-                f"what is in {out} kept: run the same command again to resume from its checkpoints")
-        return interrupted("fdq-main", exc, kept)
+        out = Path(config.out)
+        created = not out.exists()
+        t_job = time.perf_counter()
+        try:
+            with interrupt_on_signals():  # the shutdown rule (fdq_core.shutdown): exit 130 / 143
+                spec = load_task_spec(config.task)
+                if config.reward == "shaped":
+                    spec = with_reward_signal(spec, "shaped_reward")
+                out.mkdir(parents=True, exist_ok=True)
+                t0 = time.perf_counter()
+                dataset_path = out / "dataset.hdf5"
+                report = convert_bags(config.bags, spec, dataset_path, progress=config.progress)
+                convert_s = time.perf_counter() - t0
+                print(report.format(), flush=True)
+                print(f"fdq-main: training vanilla and pretrained ({config.algo}, {config.steps} steps, "
+                      f"seed {config.seed}) side by side, then evaluating both over topics", flush=True)
+                rows, errors = run_both(config, dataset_path)
+                return _summarise(config, spec, out, dataset_path, rows, errors, convert_s,
+                                  time.perf_counter() - t_job)
+        except BaseException:
+            removed.append(_remove_if_empty(out, created))
+            raise
+
+    def kept() -> str:
+        return ("nothing written" if not removed or removed[0] else
+                f"what is in {args.out} kept: run the same command again to resume from its checkpoints")
+
+    return run_tool("fdq-main", body, kept)
 
 
 def _summarise(config: MainConfig, spec: TaskSpec, out: Path, dataset_path: Path, rows: dict[str, dict],

@@ -37,9 +37,9 @@ import numpy as np
 
 from fdq_core.atomic import atomic_path, atomic_write_text
 from fdq_core.config_cli import add_config_arguments, config_from_args
-from fdq_core.errors import FdqError
+from fdq_core.errors import FdqError, run_tool
 from fdq_core.metrics import wilson_interval
-from fdq_core.shutdown import interrupt_on_signals, interrupted
+from fdq_core.shutdown import interrupt_on_signals
 
 SCORES_DIR = "scores"
 DETECTORS = ("dynamics monitor", "twin-critic gap", "Mahalanobis")  # the gap: |Q1 - Q2|
@@ -82,7 +82,7 @@ def running_mean(scores: np.ndarray, window: int) -> np.ndarray:
     return (c[t] - c[lo]) / (t - lo)
 
 
-def auroc(positive: Sequence[float], negative: Sequence[float]) -> float:
+def auroc(positive: Sequence[float] | np.ndarray, negative: Sequence[float] | np.ndarray) -> float:
     """P(a perturbed episode's statistic > a nominal one's), ties counted half (Mann-Whitney U)."""
     from scipy.stats import mannwhitneyu
 
@@ -90,7 +90,7 @@ def auroc(positive: Sequence[float], negative: Sequence[float]) -> float:
     return float(mannwhitneyu(pos, neg, alternative="two-sided").statistic / (len(pos) * len(neg)))
 
 
-def auroc_interval(positive: Sequence[float], negative: Sequence[float], resamples: int,
+def auroc_interval(positive: Sequence[float] | np.ndarray, negative: Sequence[float] | np.ndarray, resamples: int,
                    seed: int = 0) -> tuple[float, float]:
     """95% percentile-bootstrap interval of the AUROC, episodes resampled within each group."""
     rng = np.random.default_rng(seed)
@@ -383,17 +383,17 @@ def study(config: MonitorStudyConfig) -> dict[str, Any]:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="fdq-monitor-study", description=__doc__.split("\n\n")[0])
     add_config_arguments(parser, MonitorStudyConfig)
-    config = config_from_args(MonitorStudyConfig, parser.parse_args(argv))
-    try:
+    args = parser.parse_args(argv)
+
+    def body() -> int:
+        config = config_from_args(MonitorStudyConfig, args)
         with interrupt_on_signals():
             study(config)
-    except (MonitorStudyError, FdqError, FileNotFoundError, ValueError) as exc:
-        print(f"fdq-monitor-study: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt as exc:  # every file is written atomically: finished conditions stay cached
-        return interrupted("fdq-monitor-study", exc, "finished conditions kept in the score cache")
-    print((Path(config.out) / "detection.md").read_text())
-    return 0
+        print((Path(config.out) / "detection.md").read_text())
+        return 0
+
+    # every file is written atomically: finished conditions stay cached
+    return run_tool("fdq-monitor-study", body, "finished conditions kept in the score cache")
 
 
 if __name__ == "__main__":

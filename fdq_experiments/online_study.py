@@ -29,10 +29,10 @@ import numpy as np
 from fdq_core.atomic import atomic_write_text
 from fdq_core.config_cli import add_config_arguments, config_from_args
 from fdq_core.envs.gym_tasks import find_task
-from fdq_core.errors import FdqError
+from fdq_core.errors import FdqError, run_tool
 from fdq_core.metrics import read_metrics
 from fdq_core.online import OnlineConfig, OnlineTrainer
-from fdq_core.shutdown import interrupt_on_signals, interrupted
+from fdq_core.shutdown import interrupt_on_signals
 from fdq_core.sweep import BACKENDS, Cell, load_results, run_and_report
 
 VARIANTS = ("vanilla", "random", "dataset", "joint")  # joint: the joint dynamics loss throughout (Table 5)
@@ -211,38 +211,36 @@ def main(argv: Sequence[str] | None = None) -> int:
     g.add_argument("--out", required=True)
     args = p.parse_args(argv)
     if args.command == "report":
-        try:
-            with interrupt_on_signals():
-                rep = report(args.root, args.out)
-        except FileNotFoundError as e:
-            print(f"fdq-online-study: error: {e}", file=sys.stderr)
-            return 2
-        except KeyboardInterrupt as exc:
-            return interrupted("fdq-online-study", exc, f"no partial file in {args.out}")
-        print(rep["table"])
-        return 0
+        return run_tool("fdq-online-study", lambda: _report_command(args), f"no partial file in {args.out}")
+    return run_tool("fdq-online-study", lambda: _run_command(args))
+
+
+def _report_command(args: argparse.Namespace) -> int:
+    with interrupt_on_signals():
+        rep = report(args.root, args.out)
+    print(rep["table"])
+    return 0
+
+
+def _run_command(args: argparse.Namespace) -> int:
     config = config_from_args(OnlineStudyConfig, args)
-    try:
-        envs = _list(config.envs)
+    envs = _list(config.envs)
+    for env in envs:
+        find_task(env)
+    datasets = pretrain_datasets(config.pretrain_datasets)
+    variants = study_variants(config.variants, envs, datasets)
+    unknown = sorted(set(variants) - set(VARIANTS))
+    if unknown:
+        raise FdqError(f"--variants: unknown {unknown}; use some of {list(VARIANTS)}")
+    if "dataset" in variants and set(envs) - set(datasets):
+        raise FdqError(f"--variants dataset needs --pretrain-datasets for {sorted(set(envs) - set(datasets))}")
+    algos = _list(config.algos)
+    for algo in algos:  # each setting checked once, before any run
         for env in envs:
-            find_task(env)
-        datasets = pretrain_datasets(config.pretrain_datasets)
-        variants = study_variants(config.variants, envs, datasets)
-        unknown = sorted(set(variants) - set(VARIANTS))
-        if unknown:
-            raise FdqError(f"--variants: unknown {unknown}; use some of {list(VARIANTS)}")
-        if "dataset" in variants and set(envs) - set(datasets):
-            raise FdqError(f"--variants dataset needs --pretrain-datasets for {sorted(set(envs) - set(datasets))}")
-        algos = _list(config.algos)
-        for algo in algos:  # each setting checked once, before any run
-            for env in envs:
-                OnlineConfig(algo=algo, env=env, total_steps=config.steps, start_steps=config.start_steps,
-                             eval_seed=config.eval_seed)
-        cells = [Cell(algo, 0.0, 1.0, int(seed), env, variant) for seed in _list(config.seeds) for env in envs
-                 for algo in algos for variant in variants]
-    except (FdqError, ValueError) as e:
-        print(f"fdq-online-study: error: {e}", file=sys.stderr)
-        return 2
+            OnlineConfig(algo=algo, env=env, total_steps=config.steps, start_steps=config.start_steps,
+                         eval_seed=config.eval_seed)
+    cells = [Cell(algo, 0.0, 1.0, int(seed), env, variant) for seed in _list(config.seeds) for env in envs
+             for algo in algos for variant in variants]
 
     def show(result: dict[str, Any]) -> None:
         print(f"done {Cell(**result['cell']).key}: final {result['final_return']:.1f}, best {result['best_return']:.1f}",
@@ -250,6 +248,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     return run_and_report("fdq-online-study", cells, run_cell, args.out, report, show, workers=config.workers,
                           backend=config.backend, address=config.address or None, config=config)
+
 
 if __name__ == "__main__":
     sys.exit(main())

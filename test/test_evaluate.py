@@ -253,7 +253,7 @@ def test_a_policy_that_commands_nan_is_named_at_once_not_after_a_stall(spec, pol
     argv = ["--policy", str(bad), "--episodes", "2", "--horizon", "20", "--stall-timeout-s", "300", "--out", str(out)]
     assert main(argv + (["--processes"] if processes else [])) == 2
     err = capfd.readouterr().err
-    assert f"evaluate: policy {bad} commanded NaN or infinite values" in err, err
+    assert f"evaluate: error: policy {bad} commanded NaN or infinite values" in err, err
     assert "stalled" not in err and not out.exists()
 
 

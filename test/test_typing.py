@@ -1,5 +1,5 @@
-"""The tree checks clean: fdq_core type-checks (mypy, [tool.mypy] in pyproject.toml) and everything
-lints (ruff, [tool.ruff]; `make lint` runs the same)."""
+"""The tree checks clean: fdq_core, fdq_ros and fdq_experiments type-check at one strictness (mypy,
+[tool.mypy] in pyproject.toml) and everything lints (ruff, [tool.ruff]; `make lint` runs the same)."""
 
 import importlib.util
 import subprocess
@@ -15,7 +15,7 @@ ROOT = Path(__file__).resolve().parent.parent
     importlib.util.find_spec("mypy") is None,
     reason="mypy is not installed (it is pinned in requirements-dev.txt)",
 )
-def test_fdq_core_type_checks():
+def test_every_package_type_checks():
     proc = subprocess.run(
         [sys.executable, "-m", "mypy"], cwd=ROOT, capture_output=True, text=True, timeout=540
     )

@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from fdq_core.atomic import publish, temp_beside
-from fdq_core.config_cli import add_config_arguments, config_from_args, field_help
+from fdq_core.config_cli import add_config_arguments, config_from_args
 from fdq_core.data.hdf5 import DatasetWriteError, DatasetWriter
 from fdq_core.errors import FdqError
 from fdq_core.progress import progress_bar
@@ -511,7 +511,8 @@ class ConvertConfig:
     """One conversion. The fields are fdq-convert's flags (`bags` positional) and the ROS parameters of
     `ros2 run fdq_ros bag_to_dataset` (fdq_ros/tools/bag_to_dataset.py), declared once here."""
 
-    bags: list[str] = field(default_factory=list)  # rosbag2 directories, .mcap/.db3 files, or folders of bags
+    # rosbag2 directories, .mcap/.db3 files, or folders of bags
+    bags: list[str] = field(default_factory=list, metadata={"positional": True, "metavar": "BAG"})
     spec: str = ""  # task spec: a YAML path or a task name (lift, can)
     out: str = ""  # output .hdf5 path (written atomically)
     # label rewards with this named signal of the spec (e.g. shaped_reward) instead of its reward
@@ -532,8 +533,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="fdq-convert",
         description="Convert rosbag2 (MCAP/sqlite3) or bare .mcap/.db3 bags into an fdq HDF5 dataset.",
     )
-    parser.add_argument("bags", nargs="*", metavar="BAG", help=field_help(ConvertConfig)["bags"])
-    add_config_arguments(parser, ConvertConfig, skip=("bags",))
+    add_config_arguments(parser, ConvertConfig)
     return parser
 
 

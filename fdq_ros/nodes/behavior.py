@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -58,8 +59,12 @@ class BehaviorNode(Node):
         self.topics = list(self.assembler.topics)
         for topic in self.topics:
             msg_cls = cv.message_class(self.spec.observation_topics[topic])
-            self.create_subscription(msg_cls, topic, lambda m, t=topic: self._on_obs(t, m), qos)
-        self.task_topic = self.spec.episode.topic
+            self.create_subscription(msg_cls, topic, partial(self._on_obs, topic), qos)
+        if self.spec.episode is None:
+            raise ValueError(f"behavior: task spec {self.spec.source} has no episode signal; the scripted "
+                             "expert needs it to follow the episodes")
+        self.episode_signal = self.spec.episode
+        self.task_topic = self.episode_signal.topic
         if self.task_topic != TASK_STATE:
             self.get_logger().warning(f"episode signal on {self.task_topic}, not {TASK_STATE}")
         self.create_subscription(JointState, self.task_topic, self._on_task_state, qos)
@@ -93,7 +98,7 @@ class BehaviorNode(Node):
             for k in [k for k in d if k < stamp]:
                 del d[k]
         spec = self.spec
-        episode = int(self._cv.extract_signal(task, spec.episode))
+        episode = int(self._cv.extract_signal(task, self.episode_signal))
         ended = any(self._cv.extract_signal(task, spec.signals[k]) > 0.5
                     for k in ("terminated", "truncated") if k in spec.signals)
         if episode != self.episode:

@@ -16,7 +16,6 @@ from __future__ import annotations
 import sys
 from collections.abc import Sequence
 
-from fdq_core.errors import FdqError
 from fdq_ros.nodes.runtime import NodeEntry, run_nodes
 
 
@@ -44,8 +43,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         print(f"bringup: {what}: give some of {', '.join(entries)} (each once), then --ros-args --params-file FILE",
               file=sys.stderr)
         sys.exit(2)
-    run_nodes([entries[n] for n in names], "bringup", ["bringup", *ros_args],
-              input_errors=(ValueError, FileNotFoundError, FdqError))
+    run_nodes([entries[n] for n in names], "bringup", ["bringup", *ros_args])
 
 
 if __name__ == "__main__":

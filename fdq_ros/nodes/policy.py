@@ -43,7 +43,6 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from fdq_core.config_cli import check_finite
-from fdq_core.errors import FdqError
 from fdq_core.inference import LoadedPolicy
 from fdq_ros.nodes.monitoring import (
     LEVELS,
@@ -63,7 +62,6 @@ from fdq_ros.spec.task_spec import (
     TF_TOPIC,
     TF_TYPE,
     TaskSpec,
-    TaskSpecError,
     load_task_spec,
 )
 from fdq_ros.spec.tf import TfChains
@@ -518,7 +516,7 @@ def main(args: list[str] | None = None) -> None:
     """`ros2 run fdq_ros policy --ros-args -p policy:=run/policy.pt2 [-p task:=lift] [-p mode:=timer]`."""
 
     # bad parameter, spec or policy file (missing, damaged, of another task): one line and exit 2
-    run_node(PolicyNode, "policy", args, input_errors=(ValueError, FileNotFoundError, TaskSpecError, FdqError))
+    run_node(PolicyNode, "policy", args)
 
 
 if __name__ == "__main__":

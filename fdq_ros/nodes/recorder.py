@@ -118,7 +118,8 @@ class _CrcWriter(Writer):
 
     def __init__(self, path: Path, chunk_size: int) -> None:
         super().__init__(path, version=9, storage_plugin=StoragePlugin.MCAP)
-        self.STORAGE_PLUGINS = {StoragePlugin.MCAP: partial(McapCrcStorage, chunk_size=chunk_size)}  # type: ignore[misc]
+        factory = partial(McapCrcStorage, chunk_size=chunk_size)  # rosbags calls it as it calls a storage class
+        self.STORAGE_PLUGINS = {StoragePlugin.MCAP: factory}  # type: ignore[dict-item]
 
 
 class BagWriter:
@@ -233,7 +234,7 @@ class RecorderNode(Node):
     def _subscribe(self, topic: str, qos: QoSProfile) -> None:
         self._qos[topic] = qos
         self._subs[topic] = self.create_subscription(
-            self._classes[topic], topic, lambda data, t=topic: self._on_message(t, data), qos, raw=True)
+            self._classes[topic], topic, partial(self._on_message, topic), qos, raw=True)
 
     def _check_qos(self) -> None:
         """A best-effort publisher that appears later cannot reach a reliable subscription: re-subscribe."""
@@ -270,7 +271,7 @@ class RecorderNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """`ros2 run fdq_ros recorder --ros-args -p task:=lift -p out:=bags/run1`; Ctrl-C or SIGTERM closes the bag."""
-    run_node(RecorderNode, "recorder", args, input_errors=(RecorderError, ValueError), on_exit=say_written)
+    run_node(RecorderNode, "recorder", args, on_exit=say_written)
 
 
 def say_written(node: RecorderNode) -> None:

@@ -17,6 +17,7 @@ from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 
 from fdq_core import shutdown
+from fdq_core.errors import EXPECTED, FdqError, error_exit
 
 EXECUTOR_ENV = "FDQ_EXECUTOR"
 EXECUTORS = ("events", "single")
@@ -74,13 +75,14 @@ def spin_once_unless_shut_down(spin_once: Callable[[], None], ok: Callable[[], b
 
 
 def run_node(make_node: Callable[[], Node], name: str, args: list[str] | None = None,
-             input_errors: tuple[type[BaseException], ...] = (ValueError,),
+             input_errors: tuple[type[BaseException], ...] = EXPECTED,
              on_exit: Callable[[Any], None] | None = None,
              done: Callable[[Any], bool] | None = None) -> None:
     """`rclpy.init(args)`, spin the node until Ctrl-C/SIGTERM/shutdown, destroy it, shut down.
 
-    `input_errors` raised while building the node (bad parameter, spec or file) are printed as one
-    line naming the node and exit with status 2 instead of a traceback. `on_exit(node)` runs after
+    FdqError and `input_errors` raised while building the node (bad parameter, spec or file) are
+    printed as one line naming the node (fdq_core.errors.error_exit) and exit with status 2 instead
+    of a traceback. `on_exit(node)` runs after
     the node is destroyed (e.g. to say what it wrote). With `done(node)`, the node also ends (exit 0)
     once that is true, a last second spun first so that what it published last is delivered.
     """
@@ -91,7 +93,7 @@ NodeEntry = tuple[str, Callable[[], Node], Callable[[Any], None] | None, Callabl
 
 
 def run_nodes(entries: Sequence[NodeEntry], prog: str, args: list[str] | None = None,
-              input_errors: tuple[type[BaseException], ...] = (ValueError,)) -> None:
+              input_errors: tuple[type[BaseException], ...] = EXPECTED) -> None:
     """`run_node` for several nodes in one process on one executor (the launch-free bring-up):
     entries (name, make_node, on_exit, done) are built in order, each node reading its parameters by
     its name (a params file's section); the process ends on Ctrl-C/SIGTERM, or once every node that
@@ -120,9 +122,8 @@ def run_nodes(entries: Sequence[NodeEntry], prog: str, args: list[str] | None = 
                 spin_once_unless_shut_down(lambda: executor.spin_once(timeout_sec=0.1), executor.context.ok)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except input_errors as exc:
-        print(f"{current}: {exc}", file=sys.stderr)
-        code = 2
+    except (FdqError,) + input_errors as exc:
+        code = error_exit(current, exc)
     finally:
         for node, entry in reversed(built):
             node.destroy_node()

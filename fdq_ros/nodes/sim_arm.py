@@ -23,6 +23,7 @@ import numpy as np
 from geometry_msgs.msg import PoseStamped, Vector3Stamped
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.timer import Timer
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
@@ -63,7 +64,10 @@ def _check_spec_against_sim(spec: TaskSpec) -> None:
         if SIM_TOPICS.get(topic) != msgtype:
             raise ValueError(f"task spec {spec.source}: observation topic {topic} ({msgtype}) is not published "
                              f"by the sim arm; it publishes {SIM_TOPICS}")
-    probe = make_joint_state(0, TASK_STATE_NAMES, np.arange(len(TASK_STATE_NAMES)))
+    probe = make_joint_state(0, TASK_STATE_NAMES, np.arange(len(TASK_STATE_NAMES), dtype=float))
+    if spec.episode is None:
+        raise ValueError(f"task spec {spec.source}: the sim arm publishes an episode signal on {TASK_STATE}; "
+                         "give the spec one (episode: {topic: ..., field: ...})")
     sigs = {"success": spec.success, "episode": spec.episode, **spec.signals}
     if spec.reward.signal is not None:
         sigs["reward"] = spec.reward.signal
@@ -171,7 +175,7 @@ class SimArmNode(Node):
         self._latest_cmd: np.ndarray | None = None
         self._latest_cmd_time = 0.0
         self._start_timer = self.create_timer(0.02, self._maybe_start)
-        self._rt_timer = None
+        self._rt_timer: Timer | None = None
         self.get_logger().info(
             f"sim arm: task {self.spec.name} ({self.spec.env.name}), mode {self.mode}, seed {self.seed}, "
             f"horizon {self.horizon}, {self.arm.control_rate_hz:g} Hz")

@@ -29,7 +29,7 @@ from std_srvs.srv import Trigger
 from fdq_core.algos import ALGORITHMS
 from fdq_core.cli import parse_overrides
 from fdq_core.data.hdf5 import read_hdf5
-from fdq_core.errors import FdqError
+from fdq_core.errors import EXPECTED, FdqError, error_exit
 from fdq_core.training import ACTOR_LR_SCHEDULES, TrainConfig, Trainer, TrainResult
 from fdq_ros.convert.converter import convert_bags
 from fdq_ros.nodes.params import declare_config, reject_unknown_parameters
@@ -215,16 +215,16 @@ def main(args: list[str] | None = None) -> None:
             spin_once_unless_shut_down(lambda: rclpy.spin_once(node, timeout_sec=0.2), rclpy.ok)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except (ValueError, OSError, FdqError) as e:  # bad parameters, dataset, bags or spec
-        print(f"trainer: error: {e}", file=sys.stderr)
-        code = 2
+    except (FdqError, *EXPECTED) as e:  # bad parameters, dataset, bags or spec
+        code = error_exit("trainer", e)
     finally:
         if node is not None:
             node.stop_and_wait()
             if node.error is not None:
-                print(f"trainer: error: {node.error}", file=sys.stderr)
                 # a fault it detected (a damaged checkpoint, a diverged run): 2, as every tool; a crash: 1
-                code = 2 if isinstance(node.error, FdqError) else 1
+                code = error_exit("trainer", node.error) if isinstance(node.error, FdqError) else 1
+                if code == 1:
+                    print(f"trainer: error: {node.error}", file=sys.stderr)
             elif node.result is not None:
                 r = node.result
                 state = "finished" if r.finished else "stopped (rerun to resume)"

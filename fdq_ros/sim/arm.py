@@ -84,7 +84,7 @@ def _quiet_robosuite() -> None:
         locations = list(found.submodule_search_locations or []) if found else []
         if found and not any((Path(loc) / "macros_private.py").exists() for loc in locations):
             stand_in = types.ModuleType("robosuite.macros_private")
-            stand_in.CONSOLE_LOGGING_LEVEL = "ERROR"
+            setattr(stand_in, "CONSOLE_LOGGING_LEVEL", "ERROR")  # noqa: B010 (a module built at run time)
             sys.modules["robosuite.macros_private"] = stand_in
     for name in ("robosuite_logs", "robosuite"):
         logging.getLogger(name).setLevel(logging.ERROR)

@@ -75,7 +75,8 @@ def aggregate(per_episode: Sequence[dict[str, Any]]) -> dict[str, float]:
         return out
     out["success_rate"] = float(np.mean([e["success"] for e in per_episode]))
     out["successes"] = int(sum(e["success"] for e in per_episode))
-    out["success_ci95_low"], out["success_ci95_high"] = wilson_interval(out["successes"], len(per_episode))
+    successes = int(sum(e["success"] for e in per_episode))
+    out["success_ci95_low"], out["success_ci95_high"] = wilson_interval(successes, len(per_episode))
     for key in ("return", "sparse_return", "shaped_return", "length"):
         v = np.asarray([e[key] for e in per_episode], dtype=np.float64)
         out[f"{key}_mean"], out[f"{key}_std"] = float(v.mean()), float(v.std())
@@ -100,6 +101,8 @@ def task_values(spec: TaskSpec, msg: Any) -> tuple[int, int, float, float, float
     step = int(extract_signal(msg, step_sig)) if step_sig is not None else 1
     term = extract_signal(msg, term_sig) > 0.5 if term_sig is not None else False
     trunc = extract_signal(msg, trunc_sig) > 0.5 if trunc_sig is not None else False
+    if spec.episode is None:
+        raise ValueError(f"task spec {spec.source} has no episode signal: the sim's task state carries one")
     return int(extract_signal(msg, spec.episode)), step, reward, sparse, shaped, success, term, trunc
 
 
@@ -147,7 +150,8 @@ def evaluate_policy_fn(policy_fn: PolicyFn, task: str | TaskSpec, episodes: int 
                 if perturbation is not None:
                     obs = perturbation.observe(obs)
                 if ended:
-                    on_step(k, obs, None)
+                    if on_step is not None:
+                        on_step(k, obs, None)
                     break
                 action, _problem = cv.validate_command(np.asarray(policy_fn(obs), dtype=np.float64).reshape(-1), spec)
                 if action is None:

@@ -60,6 +60,8 @@ __all__ = [
 ]
 
 
+Floats = Sequence[float] | np.ndarray  # numbers for a message: a list, a tuple or a numpy array
+
 class ConversionError(FdqError, ValueError):
     """A message does not have what the spec says (missing field, short array, wrong name).
 
@@ -429,7 +431,7 @@ def build_message(msgtype: str, fields: Sequence[str], values: Iterable[float], 
     return msg
 
 
-def make_command(spec: TaskSpec | CommandSpec, action: Sequence[float], stamp_ns: int) -> Any:
+def make_command(spec: TaskSpec | CommandSpec, action: Floats, stamp_ns: int) -> Any:
     """The command message for an action vector, stamped with the observation it answers."""
     cmd = spec.command if isinstance(spec, TaskSpec) else spec
     values = np.asarray(action, dtype=np.float64).reshape(-1)
@@ -520,7 +522,7 @@ def _floats(values: Any) -> list[float]:
     return [float(v) for v in values]
 
 
-def make_pose_stamped(stamp_ns: int, frame_id: str, position: Sequence[float], quat_xyzw: Sequence[float],
+def make_pose_stamped(stamp_ns: int, frame_id: str, position: Floats, quat_xyzw: Floats,
                       out: Any = None) -> Any:
     from geometry_msgs.msg import PoseStamped
 
@@ -532,7 +534,7 @@ def make_pose_stamped(stamp_ns: int, frame_id: str, position: Sequence[float], q
     return msg
 
 
-def make_vector3_stamped(stamp_ns: int, frame_id: str, vector: Sequence[float], out: Any = None) -> Any:
+def make_vector3_stamped(stamp_ns: int, frame_id: str, vector: Floats, out: Any = None) -> Any:
     from geometry_msgs.msg import Vector3Stamped
 
     msg = out if out is not None else Vector3Stamped()
@@ -541,8 +543,8 @@ def make_vector3_stamped(stamp_ns: int, frame_id: str, vector: Sequence[float], 
     return msg
 
 
-def make_joint_state(stamp_ns: int, names: Sequence[str], position: Sequence[float],
-                     velocity: Sequence[float] | None = None, effort: Sequence[float] | None = None,
+def make_joint_state(stamp_ns: int, names: Sequence[str], position: Floats,
+                     velocity: Floats | None = None, effort: Floats | None = None,
                      frame_id: str = "", out: Any = None) -> Any:
     from sensor_msgs.msg import JointState
 

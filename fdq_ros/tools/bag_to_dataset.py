@@ -13,6 +13,7 @@ from __future__ import annotations
 import sys
 from collections.abc import Sequence
 
+from fdq_core.errors import run_tool
 from fdq_ros.convert.converter import ConvertConfig, convert_main
 from fdq_ros.convert.converter import main as convert_cli
 from fdq_ros.nodes.params import config_from_ros_args
@@ -24,17 +25,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     if "--ros-args" not in args:
         return convert_cli(args)
-    try:
+
+    def body() -> int:
         config = config_from_ros_args(ConvertConfig, PROG, args)
-    except (ValueError, TypeError) as exc:  # a bad parameter value or type, an unknown parameter
-        print(f"{PROG}: error: {exc}", file=sys.stderr)
-        return 2
-    if config.missing():
-        names = {"BAG": "bags", "--spec": "spec", "--out": "out"}
-        print(f"{PROG}: error: set the parameters {', '.join(names[m] for m in config.missing())} "
-              f"(-p bags:=\"[a, b]\" -p spec:=lift -p out:=data.hdf5, or a --params-file)", file=sys.stderr)
-        return 2
-    return convert_main(config, prog=PROG)
+        if config.missing():
+            names = {"BAG": "bags", "--spec": "spec", "--out": "out"}
+            raise ValueError(f"set the parameters {', '.join(names[m] for m in config.missing())} "
+                             f"(-p bags:=\"[a, b]\" -p spec:=lift -p out:=data.hdf5, or a --params-file)")
+        return convert_main(config, prog=PROG)
+
+    # TypeError: a parameter of the wrong type; an unknown parameter is a ValueError
+    return run_tool(PROG, body, expected=(ValueError, TypeError))
 
 
 if __name__ == "__main__":

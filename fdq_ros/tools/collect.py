@@ -22,14 +22,14 @@ from typing import Any
 
 from fdq_core.atomic import atomic_dir, atomic_write_text
 from fdq_core.config_cli import add_config_arguments, check_finite, config_from_args
+from fdq_core.errors import run_tool
 from fdq_core.progress import progress_bar
-from fdq_core.shutdown import interrupted
 from fdq_ros.nodes.behavior import BehaviorConfig, BehaviorNode
 from fdq_ros.nodes.recorder import RecorderConfig, RecorderError, RecorderNode
 from fdq_ros.nodes.runtime import NodeGraph, interrupt_on_signals
 from fdq_ros.nodes.sim_arm import SimArmConfig, SimArmNode
 from fdq_ros.sim.experts import DEFAULT_LEVELS, level_of
-from fdq_ros.spec.task_spec import TaskSpecError, load_task_spec
+from fdq_ros.spec.task_spec import load_task_spec
 
 
 @dataclass
@@ -123,11 +123,11 @@ def collect(config: CollectConfig, domain_id: int | None = None, context: Any = 
                     ok = sim.successes
                     bar.set_postfix(level=level_of(sim.episode, levels, episodes_per_level), success=f"{ok}/{done_seen}")
                 if time.monotonic() - t0 > 3600 * 6:
-                    raise RuntimeError("collection made no end within 6 h")
+                    raise RecorderError("collection made no end within 6 h")
             bar.close()
             expected = _expected_counts(sim, behavior, recorder)  # every published message must be in the bag
             if not graph.spin_until(lambda: not recorder.missing(expected), 30.0):
-                raise RuntimeError(f"recorder missed messages: {recorder.missing(expected)}")
+                raise RecorderError(f"recorder missed messages: {recorder.missing(expected)}")
             episodes = []
             for e in sim.episode_results:
                 lv = level_of(e["episode"], levels, episodes_per_level)
@@ -169,33 +169,28 @@ def main(argv: list[str] | None = None) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     add_config_arguments(parser, CollectConfig)
     args = parser.parse_args(argv)
-    try:
-        config = config_from_args(CollectConfig, args)
-    except ValueError as exc:
-        print(f"fdq-collect: {exc}", file=sys.stderr)
-        return 2
-
     res: CollectResult | None = None
-    try:
+
+    def body() -> int:
+        nonlocal res
+        config = config_from_args(CollectConfig, args)
         with interrupt_on_signals():  # the shutdown rule (fdq_core.shutdown): exit 130 / 143
             res = collect(config)
             size = sum(f.stat().st_size for f in res.path.iterdir()) / 1e6
             print(res.format_table())
             print(f"{len(res.episodes)} episodes, {res.steps} steps, {sum(res.recorded.values())} messages, "
                   f"{size:.1f} MB -> {res.path} in {res.seconds:.1f} s ({res.steps / res.seconds:.0f} steps/s)")
-            if args.json:
+            if config.json:
                 summary = {"path": str(res.path), "seconds": res.seconds, "steps": res.steps, "size_mb": size,
                            "table": res.success_table(), "recorded": res.recorded}
-                atomic_write_text(args.json, json.dumps(summary, indent=1) + "\n")
-    except (TaskSpecError, RecorderError, ValueError, RuntimeError, OSError) as exc:
-        print(f"fdq-collect: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt as exc:
-        kept = (f"nothing written to {args.out}" if res is None
-                else f"{res.path} written" + (f", not {args.json}" if args.json else ""))
-        return interrupted("fdq-collect", exc, kept)
-    return 0
+                atomic_write_text(config.json, json.dumps(summary, indent=1) + "\n")
+        return 0
 
+    def kept() -> str:
+        return (f"nothing written to {args.out}" if res is None
+                else f"{res.path} written" + (f", not {args.json}" if args.json else ""))
+
+    return run_tool("fdq-collect", body, kept)
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -45,11 +45,11 @@ from std_srvs.srv import Trigger
 
 from fdq_core.atomic import atomic_dir, atomic_write_text
 from fdq_core.config_cli import add_config_arguments, config_from_args
-from fdq_core.errors import FdqError
+from fdq_core.errors import EXPECTED, FdqError, run_tool
 from fdq_core.export import load_policy
 from fdq_core.plots import save_figure
 from fdq_core.progress import progress_bar
-from fdq_core.shutdown import interrupted, signals_deferred
+from fdq_core.shutdown import signals_deferred
 from fdq_ros.nodes.params import config_from_ros_args, ros_arguments
 from fdq_ros.nodes.policy import PolicyNode, PolicyNodeConfig
 from fdq_ros.nodes.recorder import RecorderConfig, RecorderNode
@@ -58,8 +58,8 @@ from fdq_ros.nodes.sim_arm import SimArmConfig, SimArmNode
 from fdq_ros.sim.arm import RESET_SERVICE
 from fdq_ros.sim.rollout import EpisodeTally, aggregate, task_values
 from fdq_ros.spec.codec import message_class
-from fdq_ros.spec.contract import PolicyMismatchError, check_policy_matches_spec, spec_from_metadata
-from fdq_ros.spec.task_spec import TaskSpec, TaskSpecError, load_task_spec
+from fdq_ros.spec.contract import check_policy_matches_spec, spec_from_metadata
+from fdq_ros.spec.task_spec import TaskSpec, load_task_spec
 
 EVAL_INFO = "eval_info.json"
 EVAL_PLOT = "eval.png"
@@ -106,8 +106,12 @@ class EpisodeMonitor(Node):
         self.tally = EpisodeTally(run_seed)
         self.qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
                               durability=DurabilityPolicy.VOLATILE)
+        if spec.episode is None:
+            raise EvaluationError(f"task spec {spec.source} has no episode signal: an evaluation over topics "
+                                  "counts episodes by it")
+        self.episode_signal = spec.episode
         self.task_topic = spec.episode.topic
-        self._task_sub = None
+        self._task_sub: Any = None
         if subscribe_now:
             self.subscribe_task_state()
         self.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 10)
@@ -118,7 +122,7 @@ class EpisodeMonitor(Node):
 
     def subscribe_task_state(self) -> None:
         if self._task_sub is None:
-            self._task_sub = self.create_subscription(message_class(self.spec.episode.type), self.task_topic,
+            self._task_sub = self.create_subscription(message_class(self.episode_signal.type), self.task_topic,
                                                       self._on_task_state, self.qos)
 
     def _on_task_state(self, msg: Any) -> None:
@@ -190,16 +194,17 @@ def _resolve_spec(policy_path: str, task: str | TaskSpec | None) -> tuple[TaskSp
     if not os.path.isfile(policy_path):
         raise FileNotFoundError(f"policy file {policy_path} does not exist")
     _module, meta = load_policy(policy_path)
+    found: TaskSpec | None
     if isinstance(task, TaskSpec):
-        spec = task
+        found = task
     elif task:
-        spec = load_task_spec(task)
+        found = load_task_spec(task)
     else:
-        spec = spec_from_metadata(meta, policy_path)
-        if spec is None:
+        found = spec_from_metadata(meta, policy_path)
+        if found is None:
             raise ValueError(f"{policy_path} carries no task spec: give --task")
-    check_policy_matches_spec(meta, spec, policy_path)
-    return spec, meta
+    check_policy_matches_spec(meta, found, policy_path)
+    return found, meta
 
 
 def evaluate_policy(config: EvalConfig, spec: TaskSpec | None = None, domain_id: int | None = None,
@@ -456,7 +461,8 @@ def _stop(procs: dict[str, subprocess.Popen]) -> dict[str, int]:
 def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     argv = list(sys.argv[1:] if argv is None else argv)
-    try:
+
+    def body() -> int:
         if "--ros-args" in argv:
             config = config_from_ros_args(EvalConfig, "evaluate", argv)  # `ros2 run fdq_ros evaluate`
         else:
@@ -464,33 +470,26 @@ def main(argv: list[str] | None = None) -> int:
                                              formatter_class=argparse.RawDescriptionHelpFormatter)
             add_config_arguments(parser, EvalConfig)
             config = config_from_args(EvalConfig, parser.parse_args(argv))
-    except (ValueError, TypeError) as exc:  # bad parameter value/type
-        print(f"evaluate: {exc}", file=sys.stderr)
-        return 2
-    if not config.policy:
-        print("evaluate: set the policy (--policy or -p policy:=...)", file=sys.stderr)
-        return 2
-    if not config.out:
-        config.out = str(Path(config.policy).resolve().parent / "eval")
-    try:
+        if not config.policy:
+            raise EvaluationError("set the policy (--policy or -p policy:=...)")
+        if not config.out:
+            config.out = str(Path(config.policy).resolve().parent / "eval")
         with interrupt_on_signals():  # the shutdown rule (fdq_core.shutdown): exit 130 / 143, nothing written
             info = evaluate_policy(config)
-    except (FileNotFoundError, FileExistsError, TaskSpecError, PolicyMismatchError, ValueError,
-            EvaluationError, FdqError) as exc:  # FdqError: e.g. a damaged policy file (PolicyFileError)
-        print(f"evaluate: {exc}", file=sys.stderr)
-        return 2
-    except (KeyboardInterrupt, ExternalShutdownException) as exc:
-        return interrupted("evaluate", exc, "nothing written")
-    out = config.out
-    agg = info["aggregated"]
-    print(f"{info['task']}: success rate {100 * agg['success_rate']:.1f}% ({agg['successes']}/{agg['episodes']}, 95% "
-          f"Wilson interval [{100 * agg['success_ci95_low']:.0f}, {100 * agg['success_ci95_high']:.0f}]%), "
-          f"return {agg['return_mean']:.3f} +- {agg['return_std']:.3f}, shaped return {agg['shaped_return_mean']:.2f}, "
-          f"length {agg['length_mean']:.1f}; {agg['steps']} steps in {agg['loop_s']:.1f} s "
-          f"({agg['steps_per_s']:.0f} steps/s, {info['mode']})")
-    print(f"wrote {Path(out) / EVAL_INFO} and {Path(out) / EVAL_PLOT}"
-          + (f"; bag {info['record_bag']}" if info["record_bag"] else ""))
-    return 0 if not math.isnan(agg.get("success_rate", float("nan"))) else 1
+        out = config.out
+        agg = info["aggregated"]
+        print(f"{info['task']}: success rate {100 * agg['success_rate']:.1f}% ({agg['successes']}/{agg['episodes']}, 95% "
+              f"Wilson interval [{100 * agg['success_ci95_low']:.0f}, {100 * agg['success_ci95_high']:.0f}]%), "
+              f"return {agg['return_mean']:.3f} +- {agg['return_std']:.3f}, shaped return {agg['shaped_return_mean']:.2f}, "
+              f"length {agg['length_mean']:.1f}; {agg['steps']} steps in {agg['loop_s']:.1f} s "
+              f"({agg['steps_per_s']:.0f} steps/s, {info['mode']})")
+        print(f"wrote {Path(out) / EVAL_INFO} and {Path(out) / EVAL_PLOT}"
+              + (f"; bag {info['record_bag']}" if info["record_bag"] else ""))
+        return 0 if not math.isnan(agg.get("success_rate", float("nan"))) else 1
+
+    # TypeError: a parameter of the wrong type (config_from_ros_args)
+    return run_tool("evaluate", body, expected=(*EXPECTED, TypeError),
+                    interrupts=(KeyboardInterrupt, ExternalShutdownException))
 
 
 if __name__ == "__main__":
