@@ -12,7 +12,7 @@ import h5py
 import numpy as np
 import pytest
 
-from fdq_ros.convert.converter import ConvertError, convert_bags, main, strip_ros_args
+from fdq_ros.convert.converter import BagConversionError, convert_bags, main, strip_ros_args
 
 KEYS = ("observations", "actions", "rewards", "next_observations", "terminals", "timeouts", "episode_ids")
 
@@ -121,7 +121,7 @@ def test_truncated_mcap_fails_then_salvages_prefix(tmp_path: Path, spec: Path) -
     data = bag.read_bytes()
     bag.write_bytes(data[: int(len(data) * 0.6)])
     out = tmp_path / "out.hdf5"
-    with pytest.raises(ConvertError, match=r"truncated.*--salvage"):
+    with pytest.raises(BagConversionError, match=r"truncated.*--salvage"):
         convert_bags([bag], spec, out)
     assert not out.exists()
     report = convert_bags([bag], spec, out, salvage=True)
@@ -140,7 +140,7 @@ def test_truncated_rosbags_mcap_message_names_the_file(tmp_path: Path, spec: Pat
     bag = _make_bag(tmp_path, "mcap", bb.standard_recording())
     file = next(bag.glob("*.mcap"))
     file.write_bytes(file.read_bytes()[:-200])
-    with pytest.raises(ConvertError, match=r"bag_mcap.*truncated.*--salvage"):
+    with pytest.raises(BagConversionError, match=r"bag_mcap.*truncated.*--salvage"):
         convert_bags([bag], spec, tmp_path / "out.hdf5")
 
 
@@ -177,7 +177,7 @@ def test_corrupted_chunk_detected_by_counts(tmp_path: Path, spec: Path) -> None:
     data[offsets[10]] = 0x7F  # an unknown opcode: every reader silently skips that message
     file.write_bytes(bytes(data))
     out = tmp_path / "out.hdf5"
-    with pytest.raises(ConvertError, match=r"corrupted.*messages in the bag's index, \d+ read.*--salvage"):
+    with pytest.raises(BagConversionError, match=r"corrupted.*messages in the bag's index, \d+ read.*--salvage"):
         convert_bags([bag], spec, out)
     assert not out.exists()
     report = convert_bags([bag], spec, out, salvage=True)
@@ -193,7 +193,7 @@ def test_corrupted_compressed_chunk_is_skipped_with_salvage(tmp_path: Path, spec
     data[middle : middle + 16] = b"\xab" * 16
     bag.write_bytes(bytes(data))
     out = tmp_path / "out.hdf5"
-    with pytest.raises(ConvertError, match=r"corrupt|damaged|missing"):
+    with pytest.raises(BagConversionError, match=r"corrupt|damaged|missing"):
         convert_bags([bag], spec, out)
     assert not out.exists()
     report = convert_bags([bag], spec, out, salvage=True)
@@ -206,7 +206,7 @@ def test_corrupted_compressed_chunk_is_skipped_with_salvage(tmp_path: Path, spec
 
 def test_empty_bag(tmp_path: Path, spec: Path) -> None:
     bag = _make_bag(tmp_path, "mcap", [])
-    with pytest.raises(ConvertError, match="empty"):
+    with pytest.raises(BagConversionError, match="empty"):
         convert_bags([bag], spec, tmp_path / "out.hdf5")
 
 
@@ -214,7 +214,7 @@ def test_absent_topic_lists_topics_present(tmp_path: Path, spec: Path) -> None:
     types = {k: v for k, v in bb.TYPES.items() if k != "/js"}
     records = [r for r in bb.standard_recording() if r.topic != "/js"]
     bag = _make_bag(tmp_path, "sqlite3", records, types=types)
-    with pytest.raises(ConvertError, match=r"needs topic\(s\) \['/js'\].*Topics in the bag: /cmd \(sensor_msgs/msg/JointState\), /eef"):
+    with pytest.raises(BagConversionError, match=r"needs topic\(s\) \['/js'\].*Topics in the bag: /cmd \(sensor_msgs/msg/JointState\), /eef"):
         convert_bags([bag], spec, tmp_path / "out.hdf5")
 
 
@@ -229,7 +229,7 @@ def test_wrong_message_type(tmp_path: Path, spec: Path) -> None:
                 header=r.msg.header, point=ts["geometry_msgs/msg/Point"](x=1.0, y=2.0, z=3.0)))
         records.append(r)
     bag = _make_bag(tmp_path, "mcap", records, types=types)
-    with pytest.raises(ConvertError, match=r"wrong message type: /eef is geometry_msgs/msg/PointStamped.*expects geometry_msgs/msg/PoseStamped"):
+    with pytest.raises(BagConversionError, match=r"wrong message type: /eef is geometry_msgs/msg/PointStamped.*expects geometry_msgs/msg/PoseStamped"):
         convert_bags([bag], spec, tmp_path / "out.hdf5")
 
 
@@ -242,7 +242,7 @@ def test_nan_steps_are_dropped_and_counted(tmp_path: Path, spec: Path) -> None:
     got = _read(out)
     assert np.isfinite(got["observations"]).all() and np.isfinite(got["next_observations"]).all()
     np.testing.assert_array_equal(got["observations"][:, 0], [0.0, 3.0])
-    with pytest.raises(ConvertError, match=r"--strict: 2 step\(s\) would be dropped"):
+    with pytest.raises(BagConversionError, match=r"--strict: 2 step\(s\) would be dropped"):
         convert_bags([bag], spec, tmp_path / "strict.hdf5", strict=True)
     assert not (tmp_path / "strict.hdf5").exists()
 
@@ -314,7 +314,7 @@ def test_failed_conversion_leaves_no_file(tmp_path: Path, spec: Path) -> None:
     out = tmp_path / "out.hdf5"
     out.write_bytes(b"previous")
     bag = _make_bag(tmp_path, "mcap", [])
-    with pytest.raises(ConvertError):
+    with pytest.raises(BagConversionError):
         convert_bags([bag], spec, out)
     assert out.read_bytes() == b"previous"
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".out.hdf5")] == []
@@ -350,11 +350,11 @@ def test_cli_bad_spec(tmp_path: Path, capsys) -> None:
 
 def test_not_a_bag(tmp_path: Path, spec: Path) -> None:
     (tmp_path / "notes.txt").write_text("hello")
-    with pytest.raises(ConvertError, match="not a bag"):
+    with pytest.raises(BagConversionError, match="not a bag"):
         convert_bags([tmp_path / "notes.txt"], spec, tmp_path / "o.hdf5")
     empty = tmp_path / "empty_dir"
     empty.mkdir()
-    with pytest.raises(ConvertError, match="no bag found"):
+    with pytest.raises(BagConversionError, match="no bag found"):
         convert_bags([empty], spec, tmp_path / "o.hdf5")
     shutil.rmtree(empty)
 
@@ -413,7 +413,7 @@ def test_reordered_joint_names_are_not_silently_misread(tmp_path: Path, spec: Pa
             r = bb.Record(r.log, r.topic, bb.joint_state(bb.T0, ["finger", "arm"], r.msg.position[::-1]))
         records.append(r)
     bag = _make_bag(tmp_path, "mcap", records)
-    with pytest.raises(ConvertError, match=r"unreadable messages: /js: .*expected name\[1\] == 'finger', got 'arm'"):
+    with pytest.raises(BagConversionError, match=r"unreadable messages: /js: .*expected name\[1\] == 'finger', got 'arm'"):
         convert_bags([bag], spec, tmp_path / "out.hdf5")
 
 

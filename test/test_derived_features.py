@@ -16,7 +16,7 @@ import robot_bags as rb
 import yaml
 from test_real_logs import CELL_SPEC, expected_observations
 
-from fdq_ros.convert.converter import ConvertError, convert_bags
+from fdq_ros.convert.converter import BagConversionError, convert_bags
 from fdq_ros.spec.task_spec import TaskSpecError, parse_task_spec
 
 POS = ["translation.x", "translation.y", "translation.z"]
@@ -112,7 +112,7 @@ def test_tf_in_one_bag_per_episode(tmp_path):
 
 def test_a_frame_tf_never_has_is_named_with_the_frames_it_has(tf_bag, tmp_path):
     spec = parse_task_spec(tf_spec(child="panda_gripper"), "tf typo (test)")
-    with pytest.raises(ConvertError, match=r"never connects 'world' and 'panda_gripper'.*frames seen: "
+    with pytest.raises(BagConversionError, match=r"never connects 'world' and 'panda_gripper'.*frames seen: "
                                            r"camera_link, panda_hand, panda_link0, world"):
         convert_bags(tf_bag.bags, spec, tmp_path / "bad.hdf5")
     assert not (tmp_path / "bad.hdf5").exists()
@@ -120,14 +120,14 @@ def test_a_frame_tf_never_has_is_named_with_the_frames_it_has(tf_bag, tmp_path):
 
 def test_a_static_only_chain_is_refused(tf_bag, tmp_path):
     spec = parse_task_spec(tf_spec(parent="world", child="camera_link"), "tf static (test)")
-    with pytest.raises(ConvertError, match=r"tf:world->camera_link is made of /tf_static transforms only"):
+    with pytest.raises(BagConversionError, match=r"tf:world->camera_link is made of /tf_static transforms only"):
         convert_bags(tf_bag.bags, spec, tmp_path / "static.hdf5")
 
 
 def test_a_bag_without_tf_is_refused_by_name(tmp_path):
     gt = rb.write_robot_bag(tmp_path / "notf", episodes=2, seed=1, sensor_lead_s=0.2)
     spec = parse_task_spec(tf_spec(), "tf (test)")
-    with pytest.raises(ConvertError, match=r"needs topic\(s\) \['/tf'\]"):
+    with pytest.raises(BagConversionError, match=r"needs topic\(s\) \['/tf'\]"):
         convert_bags(gt.bags, spec, tmp_path / "notf.hdf5")
 
 

@@ -45,8 +45,8 @@ CLASSES = _exception_classes()
 def test_the_walk_finds_the_known_classes() -> None:
     names = {qualified.rsplit(".", 1)[1] for qualified in CLASSES}
     expected = {
-        "CheckpointError", "DatasetError", "DatasetWriteError", "ConversionError", "InvalidCommand",
-        "PolicyMismatchError", "TaskSpecError", "ConvertError", "StrictModeError", "BagInputError",
+        "CheckpointError", "DatasetError", "DatasetWriteError", "MessageFieldError", "InvalidCommand",
+        "PolicyMismatchError", "TaskSpecError", "BagConversionError", "StrictModeError", "BagInputError",
         "BagReadError", "TruncatedBagError", "CorruptBagError", "ChecksumBagError", "DatasetIntegrityError",
     }
     if HAVE_RCLPY:
@@ -62,14 +62,14 @@ def test_every_exception_class_derives_from_fdq_error(qualified: str) -> None:
 def test_standard_bases_are_kept() -> None:
     from fdq_core.data import DatasetError
     from fdq_core.training import CheckpointError
-    from fdq_ros.convert.converter import ConvertError, StrictModeError
-    from fdq_ros.spec.codec import ConversionError, InvalidCommand
+    from fdq_ros.convert.converter import BagConversionError, StrictModeError
+    from fdq_ros.spec.codec import InvalidCommand, MessageFieldError
     from fdq_ros.spec.contract import PolicyMismatchError
     from fdq_ros.spec.task_spec import TaskSpecError
 
-    for cls in (DatasetError, ConversionError, InvalidCommand, PolicyMismatchError, TaskSpecError):
+    for cls in (DatasetError, MessageFieldError, InvalidCommand, PolicyMismatchError, TaskSpecError):
         assert issubclass(cls, ValueError), cls
     assert issubclass(CheckpointError, RuntimeError)
-    assert issubclass(StrictModeError, ConvertError)
+    assert issubclass(StrictModeError, BagConversionError)
     with pytest.raises(FdqError, match="one line"):
         raise TaskSpecError("one line")

@@ -14,7 +14,7 @@ import pytest
 import robot_bags as rb
 import yaml
 
-from fdq_ros.convert.converter import ConvertError, convert_bags
+from fdq_ros.convert.converter import BagConversionError, convert_bags
 from fdq_ros.convert.inspect import PLACEHOLDER_TOPIC, inspect_bags, main
 from fdq_ros.spec.task_spec import TopicTiming, load_task_spec, parse_task_spec
 
@@ -372,7 +372,7 @@ def test_draft_without_signal_topics(tmp_path):
     assert spec.success.topic == PLACEHOLDER_TOPIC and "# PLACEHOLDER: no success-like topic" in text
     path = tmp_path / "draft.yaml"
     path.write_text(text)
-    with pytest.raises(ConvertError, match=r"needs topic\(s\) \['/REPLACE_ME/task_state'\]"):
+    with pytest.raises(BagConversionError, match=r"needs topic\(s\) \['/REPLACE_ME/task_state'\]"):
         convert_bags([bag], path, tmp_path / "x.hdf5")
     assert not (tmp_path / "x.hdf5").exists()
     bags = [_bag_without_signals(tmp_path / f"ep{i}", eps[:1]) for i in range(2)]

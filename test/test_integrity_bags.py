@@ -19,7 +19,7 @@ import h5py
 import numpy as np
 import pytest
 
-from fdq_ros.convert.converter import ConvertError, convert_bags, main
+from fdq_ros.convert.converter import BagConversionError, convert_bags, main
 from fdq_ros.nodes.runtime import child_env
 from helpers import blocking_bag, wait_for_reader
 
@@ -203,7 +203,7 @@ def test_a_chunk_crc_mismatch_is_named_and_skipped_with_salvage(clean, tmp_path:
     data_end = raw.rindex(b"\x0f\x04\x00\x00\x00\x00\x00\x00\x00")
     raw[data_end + 9 : data_end + 13] = zlib.crc32(bytes(raw[:data_end])).to_bytes(4, "little")
     file.write_bytes(bytes(raw))
-    with pytest.raises(ConvertError, match=r"bag.*(CRC|damaged).*--salvage"):
+    with pytest.raises(BagConversionError, match=r"bag.*(CRC|damaged).*--salvage"):
         convert_bags([tmp_path / "bag"], spec, tmp_path / "out.hdf5")
     report = convert_bags([tmp_path / "bag"], spec, tmp_path / "out.hdf5", salvage=True)
     assert report.bags[0].salvage["chunks_skipped"] == 1

@@ -10,13 +10,13 @@ from collections import deque
 import numpy as np
 import pytest
 
+from fdq_experiments.monitor_study import auroc, first_crossing, main, running_mean
 from fdq_ros.sim.perturbations import (
     ObjectMass,
     Perturbation,
     parse_perturbation,
     parse_perturbations,
 )
-from fdq_experiments.monitor_study import auroc, first_crossing, main, running_mean
 
 
 @pytest.fixture(scope="module")

@@ -266,10 +266,10 @@ def test_named_array_order_is_checked():
     spec = load_task_spec("lift")
     msgs = _state_messages(5)
     msgs["/fdq/joint_states"].name = list(reversed(msgs["/fdq/joint_states"].name))
-    with pytest.raises(cv.ConversionError, match="expected name\\[7\\] == 'gripper0_right_finger_joint1'"):
+    with pytest.raises(cv.MessageFieldError, match="expected name\\[7\\] == 'gripper0_right_finger_joint1'"):
         cv.ObservationExtractor(spec).assemble(msgs)
     short = cv.make_joint_state(5, ["robot0_joint1"], [0.0])
-    with pytest.raises(cv.ConversionError):
+    with pytest.raises(cv.MessageFieldError):
         cv.ObservationExtractor(spec).extract_topic("/fdq/joint_states", short)
 
 

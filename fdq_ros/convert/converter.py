@@ -31,7 +31,7 @@ from fdq_ros.convert.reader import BagReader, BagReadError
 from fdq_ros.convert.report import BagReport, ConversionReport
 from fdq_ros.convert.sources import BagInput, BagInputError, resolve_bags, sha256_files
 from fdq_ros.convert.writer import TransitionWriter
-from fdq_ros.spec.codec import ConversionError
+from fdq_ros.spec.codec import MessageFieldError
 from fdq_ros.spec.extractor import TopicExtractor, topic_reader
 from fdq_ros.spec.observation import observation_assembler
 from fdq_ros.spec.task_spec import (
@@ -51,15 +51,15 @@ PROGRESS_EVERY = 64  # steps
 TRIM_EVERY = 4096  # messages: bounds the aligner's buffers through stretches without commands
 
 
-class ConvertError(FdqError):
+class BagConversionError(FdqError):
     """The conversion cannot produce a trustworthy dataset; the message says what and what to do.
 
     The bag -> dataset conversion failing as a whole (nothing is written). Not
-    `fdq_ros.spec.codec.ConversionError`, which is one message lacking a field the spec names (the
+    `fdq_ros.spec.codec.MessageFieldError`, which is one message lacking a field the spec names (the
     converter counts those and goes on)."""
 
 
-class StrictModeError(ConvertError):
+class StrictModeError(BagConversionError):
     """--strict was given and some steps would have been dropped."""
 
 
@@ -129,7 +129,7 @@ class _Plan:
         if spec.tf_layout:
             clash = sorted(set(spec.tf_topics) & set(self.topics))
             if clash:
-                raise ConvertError(f"task spec {spec.source}: {clash} are read both as tf and as plain topics -> "
+                raise BagConversionError(f"task spec {spec.source}: {clash} are read both as tf and as plain topics -> "
                                    "take the poses from tf features only")
             self.tf = TfChains.for_spec(spec)
             first = len(spec.observation_layout)
@@ -183,7 +183,7 @@ class _Plan:
             def read_checked(msg: Any) -> tuple[float, ...]:
                 got = msg.name
                 if len(got) and list(got[: len(command_names)]) != command_names:
-                    raise ConversionError(f"command axis names {list(got)} differ from the spec's {command_names}")
+                    raise MessageFieldError(f"command axis names {list(got)} differ from the spec's {command_names}")
                 return read(msg)
 
             reader = read_checked
@@ -197,7 +197,7 @@ class _Plan:
                 stamp = log + delay
             try:
                 value = reader(msg)
-            except (ConversionError, TypeError, ValueError) as err:
+            except (MessageFieldError, TypeError, ValueError) as err:
                 invalid(err)
             else:
                 if whole:
@@ -261,7 +261,7 @@ def _check_topics(bag: BagInput, reader: BagReader, plan: _Plan) -> None:
     missing = [t for t in plan.topics if t not in present and t not in plan.optional]
     if missing:
         listing = ", ".join(f"{t} ({present[t]})" for t in sorted(present)) or "none"
-        raise ConvertError(
+        raise BagConversionError(
             f"{bag.label}: the task spec needs topic(s) {missing} but the bag has none of them. "
             f"Topics in the bag: {listing}. Record them, or use the spec the bag was recorded with."
         )
@@ -271,7 +271,7 @@ def _check_topics(bag: BagInput, reader: BagReader, plan: _Plan) -> None:
         if t in present and present[t] != p.msgtype
     ]
     if wrong:
-        raise ConvertError(f"{bag.label}: wrong message type: {'; '.join(wrong)}. Fix the spec or the recorder.")
+        raise BagConversionError(f"{bag.label}: wrong message type: {'; '.join(wrong)}. Fix the spec or the recorder.")
 
 
 # -- the conversion ------------------------------------------------------------------------------
@@ -287,13 +287,13 @@ def convert_bags(
     progress: bool = False,
     settle_s: float = 2.0,
 ) -> ConversionReport:
-    """Convert bags to one HDF5 dataset at `out`; raises ConvertError (nothing written) on failure."""
+    """Convert bags to one HDF5 dataset at `out`; raises BagConversionError (nothing written) on failure."""
     started = time.perf_counter()
     try:
         task = spec if isinstance(spec, TaskSpec) else load_task_spec(spec)
         inputs = resolve_bags(bags)
     except (TaskSpecError, BagInputError) as err:
-        raise ConvertError(str(err)) from None
+        raise BagConversionError(str(err)) from None
     report = ConversionReport(output=str(out), task=task.name)
     labeler = TransitionLabeler(
         horizon=task.horizon,
@@ -305,7 +305,7 @@ def convert_bags(
     try:
         writer = DatasetWriter(out, task.obs_dim, task.act_dim, extra=TransitionWriter.EXTRA)
     except DatasetWriteError as err:
-        raise ConvertError(str(err)) from None
+        raise BagConversionError(str(err)) from None
     rows = TransitionWriter(writer, labeler.stats, task.feature_names)
     try:
         for bag in inputs:
@@ -319,7 +319,7 @@ def convert_bags(
             )
         if rows.total == 0:
             errors = [e for b in report.bags for e in b.first_errors]
-            raise ConvertError(
+            raise BagConversionError(
                 f"no transition could be built from {[b.label for b in inputs]} "
                 f"(dropped: {report.dropped_summary() or 'none'}; steps: {report.steps})"
                 + (f"; unreadable messages: {'; '.join(errors)}" if errors else "")
@@ -327,12 +327,12 @@ def convert_bags(
             )
         report.seconds = time.perf_counter() - started
         writer.commit(_attrs(task, report))
-    except ConvertError:
+    except BagConversionError:
         writer.abort()
         raise
     except (BagReadError, DatasetWriteError) as err:
         writer.abort()
-        raise ConvertError(str(err)) from None
+        raise BagConversionError(str(err)) from None
     except BaseException:
         writer.abort()
         raise
@@ -369,7 +369,7 @@ def _convert_one(  # one bag through reader -> aligner -> labeler -> writer; ret
     bag_report = BagReport(path=str(bag.path), storage=bag.storage, sha256=sha256_files(bag.files))
     with BagReader(bag, salvage=salvage) as reader:
         if not reader.topics or all(c.expected == 0 for c in reader.counts.values()):
-            raise ConvertError(f"{bag.label}: the bag is empty (no messages); record some data or drop this bag")
+            raise BagConversionError(f"{bag.label}: the bag is empty (no messages); record some data or drop this bag")
         _check_topics(bag, reader, plan)
         wanted = [t for t in plan.topics if t in reader.topics]
         # Progress in control steps (one per command in lock-step data), updated as steps resolve.
@@ -426,16 +426,16 @@ def _stream(
 def _report_reading(
     bag: BagInput, reader: BagReader, plan: _Plan, wanted: list[str], salvage: bool, bag_report: BagReport,
 ) -> None:
-    """What the bag gave (messages, topics, salvage, integrity) into `bag_report`; raises ConvertError
+    """What the bag gave (messages, topics, salvage, integrity) into `bag_report`; raises BagConversionError
     for a bag that gave nothing usable, or lost messages without --salvage."""
     count = sum(reader.counts[t].read for t in wanted)
     bag_report.messages = count
     if plan.tf is not None:
         for k, emitted in enumerate(plan.tf.emitted):
             if not emitted:
-                raise ConvertError(str(plan.tf.missing_error(k, bag.label)))
+                raise BagConversionError(str(plan.tf.missing_error(k, bag.label)))
     if count == 0:
-        raise ConvertError(f"{bag.label}: no messages on the spec's topics {wanted}; nothing to convert")
+        raise BagConversionError(f"{bag.label}: no messages on the spec's topics {wanted}; nothing to convert")
     bag_report.topics = {
         t: {"type": c.msgtype, "expected": c.expected, "read": c.read, "undecodable": c.undecodable}
         for t, c in sorted(reader.counts.items())
@@ -454,7 +454,7 @@ def _report_reading(
     bag_report.unchecked = list(reader.unchecked)
     if integrity:
         if not salvage:
-            raise ConvertError(
+            raise BagConversionError(
                 f"{bag.label}: the bag is corrupted, messages are missing: {'; '.join(integrity)}. "
                 "Rerun with --salvage to convert what is readable."
             )
@@ -544,7 +544,7 @@ def _report_temp(path: str) -> Path:
             raise IsADirectoryError("it is a directory")
         return temp_beside(path, suffix=".tmp")
     except OSError as err:
-        raise ConvertError(f"cannot write the report to {path} ({err}); choose another --report-json path") from None
+        raise BagConversionError(f"cannot write the report to {path} ({err}); choose another --report-json path") from None
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -581,7 +581,7 @@ def convert_main(args: ConvertConfig, prog: str = "fdq-convert") -> int:
                     print(f"{prog}: error: {args.out} was written, but not its report {args.report_json} "
                           f"({err})", file=sys.stderr)
                     return 2
-    except (TaskSpecError, ConvertError) as err:
+    except (TaskSpecError, BagConversionError) as err:
         print(f"{prog}: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as err:

@@ -267,7 +267,7 @@ class PolicyNode(Node):
 
     def _make_callback(self, k: int, topic: str) -> Callable[[Any], None]:
         read = self._readers[topic]
-        conv_error = self._cv.ConversionError
+        conv_error = self._cv.MessageFieldError
         isfinite = math.isfinite
         # The spec's timing of the topic, as the converter placed its messages: header stamps, or the
         # receive time (an unstamped type, or a stamped one the spec times by `log`).

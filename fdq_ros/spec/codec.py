@@ -37,7 +37,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "CommandBuilder",
-    "ConversionError",
+    "MessageFieldError",
     "FieldExtractor",
     "InvalidCommand",
     "ObservationAssembler",
@@ -62,12 +62,14 @@ __all__ = [
 
 Floats = Sequence[float] | np.ndarray  # numbers for a message: a list, a tuple or a numpy array
 
-class ConversionError(FdqError, ValueError):
+
+class MessageFieldError(FdqError, ValueError):
     """A message does not have what the spec says (missing field, short array, wrong name).
 
     One message's fields, not a whole conversion: the converter counts such messages as invalid and
-    goes on, the policy node skips them. Not `fdq_ros.convert.converter.ConvertError`, which is the
-    bag -> dataset conversion failing as a whole."""
+    goes on, the policy node skips them. Raised by the codec, per message; not
+    `fdq_ros.convert.converter.BagConversionError`, which is the bag -> dataset conversion failing as a
+    whole."""
 
 
 class InvalidCommand(FdqError, ValueError):
@@ -114,7 +116,7 @@ def compile_field_path(path: str) -> Callable[[Any], float]:
             try:
                 obj = getattr(obj, name)
             except AttributeError:
-                raise ConversionError(
+                raise MessageFieldError(
                     f"{type(msg).__name__} message has no field {name!r} (path {path!r}): "
                     "the message type does not match the task spec") from None
             if index is not None:
@@ -122,7 +124,7 @@ def compile_field_path(path: str) -> Callable[[Any], float]:
                     obj = obj[index]
                 except (IndexError, TypeError):
                     n = len(obj) if hasattr(obj, "__len__") else "?"
-                    raise ConversionError(
+                    raise MessageFieldError(
                         f"{path}: index {index} out of range, the message's {name} has {n} "
                         "entries; the publisher does not fill what the task spec expects") from None
         return float(obj)
@@ -165,11 +167,11 @@ class FieldExtractor:
             return
         got = getattr(msg, "name", None)
         if got is None:
-            raise ConversionError(f"{self.what}: message has no `name` array to check against")
+            raise MessageFieldError(f"{self.what}: message has no `name` array to check against")
         for _attr, i, expected in self._checks:
             actual = got[i] if i < len(got) else None
             if actual != expected:
-                raise ConversionError(
+                raise MessageFieldError(
                     f"{self.what}: expected name[{i}] == {expected!r}, got {actual!r}: the publisher's "
                     "joint/axis order differs from the task spec")
 
@@ -209,7 +211,7 @@ class ObservationExtractor:
 
     def __init__(self, spec: TaskSpec) -> None:
         if spec.tf_layout:
-            raise ConversionError(
+            raise MessageFieldError(
                 f"task {spec.name}: its tf features ({', '.join(c.stream for c in spec.tf_layout.values())}) are "
                 "composed by the converter and the policy node; the simulator's nodes publish no tf -> use a spec "
                 "that reads the poses from topics for simulation")
@@ -239,7 +241,7 @@ class ObservationExtractor:
         """Full feature vector from one message per observation topic."""
         missing = [t for t in self.topics if t not in msgs]
         if missing:
-            raise ConversionError(f"no message for observation topic(s) {missing}")
+            raise MessageFieldError(f"no message for observation topic(s) {missing}")
         out = np.empty(self.obs_dim, dtype=np.float64)
         for t in self.topics:
             self.extract_topic(t, msgs[t], out)
@@ -346,7 +348,7 @@ class CommandReader:
                 raise InvalidCommand(f"command axis names {list(names)} differ from the spec's {self._names}")
         try:
             arr = self._extract(msg)
-        except ConversionError as exc:
+        except MessageFieldError as exc:
             raise InvalidCommand(str(exc)) from None
         if not np.all(np.isfinite(arr)):
             raise InvalidCommand(f"command contains NaN/inf: {arr.tolist()}")

@@ -6,7 +6,7 @@ gives, so they assemble the same observation from the same message.
 
 The field-path language and its error messages stay those of `fdq_ros.spec.codec` (the one
 numpy <-> message module): paths are parsed by `parse_field_path`, and whenever the fast getter
-fails on a message, `conversions.FieldExtractor` re-reads it to raise the same `ConversionError`
+fails on a message, `conversions.FieldExtractor` re-reads it to raise the same `MessageFieldError`
 the nodes would raise. What differs is only speed: `operator.attrgetter` over dotted paths and one
 fancy index per array field run ~4x faster than a Python loop per field, which is what keeps the
 converter near rosbags' own deserialisation speed.
@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from fdq_ros.spec.codec import ConversionError, FieldExtractor, parse_field_path
+from fdq_ros.spec.codec import FieldExtractor, MessageFieldError, parse_field_path
 from fdq_ros.spec.task_spec import TaskSpec
 
 Group = tuple[Sequence[str], Sequence[str] | None]  # (field paths, expected names or None)
@@ -62,15 +62,15 @@ class TopicExtractor:
         return len(self.fields)
 
     def _slow(self, msg: Any) -> np.ndarray:
-        """The reference reading (raises ConversionError naming the problem)."""
+        """The reference reading (raises MessageFieldError naming the problem)."""
         return np.concatenate([ex(msg) for ex in self._reference])
 
     def __call__(self, msg: Any) -> tuple[float, ...]:
         return self.extract(msg)
 
-    def _failed(self, msg: Any) -> ConversionError:
-        value = self._slow(msg)  # raises ConversionError with the precise reason
-        return ConversionError(f"{self.what}: unreadable message (reads {list(value)})")
+    def _failed(self, msg: Any) -> MessageFieldError:
+        value = self._slow(msg)  # raises MessageFieldError with the precise reason
+        return MessageFieldError(f"{self.what}: unreadable message (reads {list(value)})")
 
     def _slow_tuple(self, msg: Any) -> tuple[float, ...]:
         return tuple(self._slow(msg).tolist())
