@@ -11,6 +11,7 @@ from bag_check import metadata, read_mcap, read_rosbags
 
 from fdq_ros.nodes.runtime import spin_until
 from fdq_ros.spec import codec as cv
+from fdq_ros.spec.observation import ObservationReader
 from fdq_ros.spec.task_spec import load_task_spec
 
 LOW_DIM_KEYS = ["robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object-state"]
@@ -110,7 +111,7 @@ def test_bag_values_match_the_simulator_state(lift_run):
 
     res, (msgs, _), _ = lift_run
     spec = load_task_spec("lift")
-    ex = cv.ObservationExtractor(spec)
+    ex = ObservationReader(spec)
     state_at = {t: _by_stamp(msgs[t]) for t in ex.topics}
     task_at = _by_stamp(msgs["/fdq/task_state"])
     commands = sorted(msgs["/fdq/command"], key=lambda tm: cv.header_stamp_ns(tm[1]))

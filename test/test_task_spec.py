@@ -10,6 +10,7 @@ import pytest
 import yaml
 
 from fdq_ros.spec import codec as cv
+from fdq_ros.spec.observation import ObservationReader, StampedObservations
 from fdq_ros.spec.task_spec import (
     TaskSpecError,
     load_task_spec,
@@ -234,7 +235,7 @@ def test_observation_from_rclpy_and_rosbags_messages_is_identical():
     spec = load_task_spec("lift")
     types = spec.observation_topics
     msgs = _state_messages(1_500_000_000)
-    ex = cv.ObservationExtractor(spec)
+    ex = ObservationReader(spec)
     a = ex.assemble(msgs)
     b = ex.assemble({t: _to_rosbags(m, types[t]) for t, m in msgs.items()})
     expected = [0.1, 0.2, 0.3, 0.0, 0.0, 0.6, 0.8, 0.7, 0.8, 1.0, 2.0, 3.0, 1.0, 0.0, 0.0, 0.0, 0.9, 1.8, 2.7]
@@ -243,9 +244,9 @@ def test_observation_from_rclpy_and_rosbags_messages_is_identical():
     assert cv.header_stamp_ns(_to_rosbags(msgs["/fdq/eef_pose"], types["/fdq/eef_pose"])) == 1_500_000_000
 
 
-def test_topic_readers_fill_the_layout_like_the_observation_extractor():
+def test_topic_readers_fill_the_layout_like_the_observation_reader():
     """topic_reader (the converter's and the policy node's reader) + observation_layout give the
-    ObservationExtractor's vector, also when a topic's features are not adjacent in it."""
+    ObservationReader's vector, also when a topic's features are not adjacent in it."""
     from fdq_ros.spec.extractor import topic_reader
 
     raw = _raw()
@@ -259,7 +260,7 @@ def test_topic_readers_fill_the_layout_like_the_observation_extractor():
             out = np.full(spec.obs_dim, np.nan)
             for topic, layout in spec.observation_layout.items():
                 out[layout.dest] = topic_reader(spec, topic, what=topic).extract(m[topic])
-            np.testing.assert_array_equal(out, cv.ObservationExtractor(spec).assemble(m))
+            np.testing.assert_array_equal(out, ObservationReader(spec).assemble(m))
 
 
 def test_named_array_order_is_checked():
@@ -267,10 +268,10 @@ def test_named_array_order_is_checked():
     msgs = _state_messages(5)
     msgs["/fdq/joint_states"].name = list(reversed(msgs["/fdq/joint_states"].name))
     with pytest.raises(cv.MessageFieldError, match="expected name\\[7\\] == 'gripper0_right_finger_joint1'"):
-        cv.ObservationExtractor(spec).assemble(msgs)
+        ObservationReader(spec).assemble(msgs)
     short = cv.make_joint_state(5, ["robot0_joint1"], [0.0])
     with pytest.raises(cv.MessageFieldError):
-        cv.ObservationExtractor(spec).extract_topic("/fdq/joint_states", short)
+        ObservationReader(spec).read("/fdq/joint_states", short)
 
 
 def test_command_roundtrip_and_validation():
@@ -348,7 +349,7 @@ def test_signals_message_and_extraction():
 
 def test_assembler_joins_topics_on_stamp():
     spec = load_task_spec("lift")
-    asm = cv.ObservationAssembler(spec)
+    asm = StampedObservations(spec)
     first, second = _state_messages(100), _state_messages(200)
     results = []
     for topic in asm.topics[:-1]:
@@ -363,7 +364,7 @@ def test_assembler_joins_topics_on_stamp():
 
 
 def test_a_derived_block_is_the_same_on_the_sim_path_and_the_converters():
-    """ObservationExtractor (behaviour policies, in-process evaluation) and the converter's / policy
+    """ObservationReader (behaviour policies, in-process evaluation) and the converter's / policy
     node's assembler (fdq_ros.spec.observation) compute a `difference` block identically, in order."""
     from fdq_ros.spec.extractor import topic_reader
     from fdq_ros.spec.observation import observation_assembler
@@ -374,7 +375,7 @@ def test_a_derived_block_is_the_same_on_the_sim_path_and_the_converters():
     msgs = _state_messages(9)
     parts = [topic_reader(spec, t, what=t).extract(msgs[t]) for t in spec.observation_layout]
     assembled = np.asarray(observation_assembler(spec)(parts))
-    sim = cv.ObservationExtractor(spec).assemble(msgs)
+    sim = ObservationReader(spec).assemble(msgs)
     np.testing.assert_array_equal(assembled, sim)
     got = spec.feature_slices
     np.testing.assert_array_equal(sim[got["eef_minus_cube"]], sim[got["robot0_eef_pos"]] - sim[got["cube_pos"]])

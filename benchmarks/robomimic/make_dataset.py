@@ -32,12 +32,12 @@ def collect(task: str, levels: tuple[float, ...], per_level: int, seed: int) -> 
     """Roll the noisy expert out; returns the transitions and a per-level table."""
     from fdq_ros.sim.arm import TASK_STATE, RobosuiteArm, state_messages
     from fdq_ros.sim.experts import NoisyPolicy, behaviour_rng, level_of, make_expert
-    from fdq_ros.spec import codec as cv
+    from fdq_ros.spec.observation import ObservationReader
     from fdq_ros.spec.task_spec import load_task_spec
 
     spec = load_task_spec(task)
     arm = RobosuiteArm(spec, seed=seed)
-    extractor = cv.ObservationExtractor(spec)
+    extractor = ObservationReader(spec)
     topics = (*spec.observation_topics, TASK_STATE)
     slices = list(spec.feature_slices.items())
     policy = NoisyPolicy(make_expert(spec), spec.command.low, spec.command.high)

@@ -17,6 +17,7 @@ from fdq_ros.nodes.runtime import run_node
 from fdq_ros.sim.arm import TASK_STATE
 from fdq_ros.sim.experts import NoisyPolicy, behaviour_rng, level_of, make_expert
 from fdq_ros.spec import codec as cv
+from fdq_ros.spec.observation import StampedObservations
 from fdq_ros.spec.task_spec import TaskSpec, load_task_spec
 
 
@@ -52,7 +53,7 @@ class BehaviorNode(Node):
         self.spec = spec if spec is not None else load_task_spec(c.task)
         self.policy = NoisyPolicy(make_expert(self.spec), self.spec.command.low, self.spec.command.high,
                                   self.sigma, self.epsilon)
-        self.assembler = cv.ObservationAssembler(self.spec)
+        self.assembler = StampedObservations(self.spec)
         self._cv = cv
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)

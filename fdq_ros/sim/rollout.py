@@ -22,6 +22,7 @@ from fdq_ros.sim.arm import OBJECT_PREFIX, TASK_STATE, RobosuiteArm, episode_see
 from fdq_ros.sim.perturbations import Perturbation
 from fdq_ros.spec import codec as cv
 from fdq_ros.spec.codec import extract_signal
+from fdq_ros.spec.observation import ObservationReader
 from fdq_ros.spec.task_spec import TaskSpec, TaskSpecError, load_task_spec, task_spec_names
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
@@ -128,7 +129,7 @@ def evaluate_policy_fn(policy_fn: PolicyFn, task: str | TaskSpec, episodes: int 
     own_arm = arm is None
     if own_arm:
         arm = RobosuiteArm(spec, horizon=horizon or None, seed=seed)
-    extractor = cv.ObservationExtractor(spec)
+    extractor = ObservationReader(spec)
     topics = (*spec.observation_topics, TASK_STATE)
     tally = EpisodeTally(seed)
     dt_ns = int(round(1e9 / arm.control_rate_hz))

@@ -10,8 +10,6 @@ rclpy's generated classes, imported lazily so that extraction works without a RO
 Main API:
     compile_field_path(path)            -> callable(msg) -> float
     FieldExtractor(fields, names)       -> callable(msg) -> np.ndarray
-    ObservationExtractor(spec)          -> per-topic slices and the full feature vector
-    ObservationAssembler(spec)          -> feed (topic, msg); get (stamp_ns, obs) once all topics agree
     extract_signal(msg, signal)         -> float (reward / success / episode ...)
     command_to_array(msg, spec)         -> np.ndarray, raises InvalidCommand
     validate_command(values, spec)      -> (clipped array, problem or None)
@@ -19,6 +17,9 @@ Main API:
     CommandBuilder(spec)(action, stamp_ns)  -> make_command's message, built fast
     make_pose_stamped / make_vector3_stamped / make_joint_state / make_clock / build_message
     stamp_to_ns(stamp), ns_to_stamp(ns), header_stamp_ns(msg)
+
+Messages -> the observation vector is fdq_ros.spec.observation's (with fdq_ros.spec.extractor's
+per-topic readers), built on this module's field paths.
 """
 
 from __future__ import annotations
@@ -40,8 +41,6 @@ __all__ = [
     "MessageFieldError",
     "FieldExtractor",
     "InvalidCommand",
-    "ObservationAssembler",
-    "ObservationExtractor",
     "build_message",
     "command_to_array",
     "compile_field_path",
@@ -200,99 +199,6 @@ def _signal_extractor(signal: SignalSpec) -> FieldExtractor:
         ex = FieldExtractor([signal.field], names, what=f"{signal.topic} {signal.field}")
         _SIGNAL_CACHE[signal] = ex
     return ex
-
-
-class ObservationExtractor:
-    """Turns the observation topics' messages into the spec's feature vector.
-
-    `slices[topic]` lists (slice into the full vector, FieldExtractor) for the features of that
-    topic; `extract_topic` fills just that topic's part, `assemble` the whole vector.
-    """
-
-    def __init__(self, spec: TaskSpec) -> None:
-        if spec.tf_layout:
-            raise MessageFieldError(
-                f"task {spec.name}: its tf features ({', '.join(c.stream for c in spec.tf_layout.values())}) are "
-                "composed by the converter and the policy node; the simulator's nodes publish no tf -> use a spec "
-                "that reads the poses from topics for simulation")
-        self.spec = spec
-        self.differences = spec.differences
-        self.obs_dim = spec.obs_dim
-        where = spec.feature_slices
-        self.slices: dict[str, list[tuple[slice, FieldExtractor]]] = {
-            topic: [(where[f.name], FieldExtractor(f.fields, f.names, what=f"{f.topic} ({f.name})"))
-                    for f in layout.features]
-            for topic, layout in spec.observation_layout.items()
-        }
-        self.topics = list(self.slices)
-
-    def extract_topic(self, topic: str, msg: Any, out: np.ndarray | None = None) -> np.ndarray:
-        """Write the features of `topic` into `out` (full-length vector) and return it."""
-        if out is None:
-            out = np.full(self.obs_dim, np.nan)
-        for sl, ex in self.slices[topic]:
-            ex(msg, out[sl])
-        return out
-
-    def topic_values(self, topic: str, msg: Any) -> list[tuple[slice, np.ndarray]]:
-        return [(sl, ex(msg)) for sl, ex in self.slices[topic]]
-
-    def assemble(self, msgs: Mapping[str, Any]) -> np.ndarray:
-        """Full feature vector from one message per observation topic."""
-        missing = [t for t in self.topics if t not in msgs]
-        if missing:
-            raise MessageFieldError(f"no message for observation topic(s) {missing}")
-        out = np.empty(self.obs_dim, dtype=np.float64)
-        for t in self.topics:
-            self.extract_topic(t, msgs[t], out)
-        return self.derive(out)
-
-    def derive(self, out: np.ndarray) -> np.ndarray:
-        """Fill the derived blocks (`difference: [a, b]`) of a float64 vector from its read blocks, in
-        place: the float64 a - b that fdq_ros.spec.observation computes for the converter."""
-        for dest, a, b in self.differences:
-            np.subtract(out[a], out[b], out=out[dest])
-        return out
-
-
-class ObservationAssembler:
-    """Collects observation messages as they arrive; yields the vector once every topic has a
-    message with the same header stamp (what the sim publishes per step).
-
-    Used by the behaviour policies and the policy node: the same feature vector the converter
-    builds from the bag.
-    """
-
-    def __init__(self, spec: TaskSpec, tolerance_ns: int = 0) -> None:
-        self.extractor = ObservationExtractor(spec)
-        self.tolerance_ns = int(tolerance_ns)
-        self._latest: dict[str, tuple[int, list[tuple[slice, np.ndarray]]]] = {}
-        self.last_stamp_ns: int | None = None
-
-    @property
-    def topics(self) -> list[str]:
-        return self.extractor.topics
-
-    def reset(self) -> None:
-        self._latest.clear()
-        self.last_stamp_ns = None
-
-    def add(self, topic: str, msg: Any) -> tuple[int, np.ndarray] | None:
-        """Feed one message; returns (stamp_ns, obs) when all topics agree on a new stamp."""
-        stamp = header_stamp_ns(msg)
-        self._latest[topic] = (stamp, self.extractor.topic_values(topic, msg))
-        if len(self._latest) < len(self.extractor.topics):
-            return None
-        if any(abs(s - stamp) > self.tolerance_ns for s, _ in self._latest.values()):
-            return None
-        if self.last_stamp_ns is not None and stamp == self.last_stamp_ns:
-            return None
-        out = np.empty(self.extractor.obs_dim, dtype=np.float64)
-        for _s, parts in self._latest.values():
-            for sl, vals in parts:
-                out[sl] = vals
-        self.last_stamp_ns = stamp
-        return stamp, self.extractor.derive(out)
 
 
 # --------------------------------------------------------------------------------------------
