@@ -19,7 +19,7 @@ import torch
 import yaml
 
 from fdq_core.algos import ALGORITHMS, algorithm_class
-from fdq_core.algos.base import DYNAMICS_TARGETS
+from fdq_core.algos.base import DYNAMICS_TARGETS, AlgoConfig
 from fdq_core.atomic import atomic_write_text
 from fdq_core.config_cli import add_config_arguments, config_from_args
 from fdq_core.data.dataset import Normalizer
@@ -65,16 +65,22 @@ def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
     return out
 
 
-def variant_overrides(args: argparse.Namespace) -> dict[str, Any]:
-    """The method's variant flags as algorithm settings (only those given, so defaults stay in one place)."""
-    out: dict[str, Any] = {}
-    if args.joint_loss_weight is not None:
-        out["joint_loss_weight"] = args.joint_loss_weight
-    if args.freeze_trunk:
-        out["freeze_trunk"] = True
-    if args.dynamics_target is not None:
-        out["dynamics_target"] = args.dynamics_target
-    return out
+VARIANTS = ("joint_loss_weight", "freeze_trunk", "dynamics_target")  # the method's variants: AlgoConfig fields
+
+
+def add_variant_arguments(parser: argparse.ArgumentParser, names: Sequence[str] = VARIANTS) -> None:
+    """Flags for the method's variants (the joint loss, App. B; the frozen trunk, App. G; the dynamics
+    target), derived from their AlgoConfig fields like every other setting."""
+    skip = tuple(f.name for f in dataclasses.fields(AlgoConfig) if f.name not in names)
+    add_config_arguments(parser, AlgoConfig, skip=skip, choices={"dynamics_target": list(DYNAMICS_TARGETS)})
+
+
+def variant_overrides(args: argparse.Namespace, names: Sequence[str] = VARIANTS) -> dict[str, Any]:
+    """The method's variant flags as algorithm settings: only those set to other than AlgoConfig's
+    default, so that an algorithm's own settings (--set, a config file) are not overridden by a default."""
+    defaults = {f.name: f.default for f in dataclasses.fields(AlgoConfig)}
+    return {name: getattr(args, name) for name in names
+            if hasattr(args, name) and getattr(args, name) != defaults[name]}
 
 
 @dataclasses.dataclass
@@ -177,12 +183,7 @@ def train_main(argv: Sequence[str] | None = None) -> int:
     p.set_defaults(eval_metric="")  # empty: the evaluator's own metric (make_evaluator)
     p.set_defaults(pretrain_rate=None)  # not given: TrainConfig's, or 0 for an algorithm without a Q-network
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="algorithm setting")
-    p.add_argument("--joint-loss-weight", type=float, metavar="W",
-                   help="joint-loss variant (App. B): add W * dynamics loss to the critic loss throughout "
-                   "(the paper pairs it with --pretrain-rate 0)")
-    p.add_argument("--freeze-trunk", action="store_true",
-                   help="frozen-trunk variant (App. G): after pretraining, train only the linear Q head")
-    p.add_argument("--dynamics-target", choices=DYNAMICS_TARGETS, help="what pretraining predicts: s' or s' - s")
+    add_variant_arguments(p)
     file_algo: dict[str, Any] = {}
     config_path = _config_flag(argv)
     if config_path:
@@ -275,16 +276,13 @@ def train_online_main(argv: Sequence[str] | None = None) -> int:
                                   "pretrain": list(PRETRAIN_MODES)},
                          aliases={"total_steps": ["--steps"], "num_threads": ["--threads"]})
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="algorithm setting")
-    p.add_argument("--joint-loss-weight", type=float, metavar="W",
-                   help="joint-loss variant (Table 5): add W * dynamics loss to the critic loss throughout")
+    add_variant_arguments(p, ("joint_loss_weight",))
     args = p.parse_args(argv)
     stop = StopOnSignal("fdq-train-online", "stopping (the last checkpoint is kept)")
 
     def body() -> int:
         with interrupt_on_signals(stop):  # an interrupt raises only before the trainer exists
-            overrides = parse_overrides(args.set)
-            if args.joint_loss_weight is not None:
-                overrides["joint_loss_weight"] = args.joint_loss_weight
+            overrides = {**parse_overrides(args.set), **variant_overrides(args, ("joint_loss_weight",))}
             config = config_from_args(OnlineConfig, args, algo_params=overrides)
             trainer = stop.trainer = OnlineTrainer(config, args.out)
             result = trainer.run()
