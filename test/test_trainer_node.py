@@ -1,5 +1,6 @@
 """Trainer node: trains off the executor thread, reports progress, services, params files, SIGINT."""
 
+import dataclasses
 import os
 import signal
 import subprocess
@@ -9,13 +10,13 @@ import time
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
-from rclpy.parameter import Parameter
 from std_srvs.srv import Trigger
 
 from fdq_core.checkpoints import read_checkpoint
 from fdq_core.data import write_hdf5
+from fdq_core.training import TrainConfig
 from fdq_ros.nodes.runtime import spin_until
-from fdq_ros.nodes.trainer import TrainerNode
+from fdq_ros.nodes.trainer import TrainerNode, TrainerNodeConfig
 from helpers import linear_system_dataset
 
 
@@ -25,9 +26,13 @@ def dataset_path(tmp_path_factory):
 
 
 def make_node(ctx, out, steps, **extra):
-    params = {"dataset": str(out.parent / "d.hdf5"), "out_dir": str(out), "total_steps": steps,
-              "log_interval": 10, "checkpoint_interval": 10**6, "progress_bar": False, "batch_size": 32, **extra}
-    return TrainerNode(context=ctx, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+    """A trainer node from typed configs: `extra` goes to the node's own settings or the run's, by name."""
+    own = {f.name for f in dataclasses.fields(TrainerNodeConfig)}
+    node = TrainerNodeConfig(dataset=str(out.parent / "d.hdf5"), out_dir=str(out), progress_bar=False,
+                             **{k: v for k, v in extra.items() if k in own})
+    train = TrainConfig(total_steps=steps, log_interval=10, checkpoint_interval=10**6, batch_size=32,
+                        **{k: v for k, v in extra.items() if k not in own})
+    return TrainerNode(node, train, context=ctx)
 
 
 

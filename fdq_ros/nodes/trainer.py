@@ -32,7 +32,7 @@ from fdq_core.data.hdf5 import read_hdf5
 from fdq_core.errors import EXPECTED, FdqError, error_exit
 from fdq_core.training import ACTOR_LR_SCHEDULES, TrainConfig, Trainer, TrainResult
 from fdq_ros.convert.converter import convert_bags
-from fdq_ros.nodes.params import declare_config, reject_unknown_parameters
+from fdq_ros.nodes.params import declare_config, node_kwargs, reject_unknown_parameters
 from fdq_ros.nodes.runtime import spin_once_unless_shut_down
 from fdq_ros.sim.rollout import make_trainer_evaluator
 from fdq_ros.spec.task_spec import load_task_spec
@@ -68,8 +68,14 @@ class TrainerNodeConfig:
 class TrainerNode(Node):
     """Owns one `Trainer`; the ROS side only starts it, reports on it and forwards requests."""
 
-    def __init__(self, **node_kwargs: Any) -> None:
-        super().__init__("fdq_trainer", **node_kwargs)
+    def __init__(self, config: TrainerNodeConfig | None = None, train: TrainConfig | None = None,
+                 **kwargs: Any) -> None:
+        """`config` / `train`: typed settings for a node built in-process (the node's own and the run's;
+        the run's algorithm settings go in config.algo_settings), read as parameters like any others."""
+        if train is not None and train.algo_params:
+            raise ValueError("trainer: give algorithm settings as TrainerNodeConfig.algo_settings (KEY=VALUE), "
+                             "not TrainConfig.algo_params")
+        super().__init__("fdq_trainer", **node_kwargs(config, node_kwargs(train, kwargs)))
         p = self._declare_parameters()
         self.out_dir = Path(p["out_dir"])
         self.out_dir.mkdir(parents=True, exist_ok=True)
