@@ -119,6 +119,18 @@ def product_macs(gm: Any, obs_dim: int) -> int | None:
     return count[0]
 
 
+def _node_function(node: Any, backend: str, numpy_ops: dict[str, Callable[..., Any]]) -> Callable[..., Any] | None:
+    """What the flat program calls for a call_function node: a shape op, the aten op itself, or
+    (backend "numpy") its numpy equivalent; None for an op or arguments it does not map."""
+    if node.target in _SHAPE_OPS:
+        return _SHAPE_OPS[node.target]
+    if backend != "numpy":
+        return getattr(node.target, "_op", None)
+    if node.kwargs or str(node.target) in ("aten.sub.Tensor", "aten.add.Tensor") and len(node.args) > 2:
+        return None  # alpha / out / memory-format arguments: not mapped
+    return numpy_ops.get(str(node.target))
+
+
 def flat_program(gm: Any, backend: str = "torch", ops: dict[str, Callable[..., Any]] | None = None) \
         -> Callable[[Any], Any] | None:
     """The exported program's graph as one flat Python function of a (B, obs_dim) input, or None.
@@ -162,9 +174,7 @@ def flat_program(gm: Any, backend: str = "torch", ops: dict[str, Callable[..., A
                     return None
                 placeholder = names[node] = "x"
             elif node.op == "get_attr":
-                obj = gm
-                for part in str(node.target).split("."):
-                    obj = getattr(obj, part)
+                obj = functools.reduce(getattr, str(node.target).split("."), gm)
                 if not isinstance(obj, torch.Tensor):
                     return None
                 names[node] = const(obj.detach().cpu().numpy().copy() if backend == "numpy" else obj)
@@ -173,15 +183,7 @@ def flat_program(gm: Any, backend: str = "torch", ops: dict[str, Callable[..., A
                     return None
                 names[node] = const(None)
             elif node.op == "call_function":
-                fn: Callable[..., Any] | None
-                if node.target in _SHAPE_OPS:
-                    fn = _SHAPE_OPS[node.target]
-                elif backend == "numpy":
-                    fn = numpy_ops.get(str(node.target))
-                    if node.kwargs or str(node.target) in ("aten.sub.Tensor", "aten.add.Tensor") and len(node.args) > 2:
-                        return None  # alpha / out / memory-format arguments: not mapped
-                else:
-                    fn = getattr(node.target, "_op", None)
+                fn = _node_function(node, backend, numpy_ops)
                 if fn is None:
                     return None
                 args = [arg(a) for a in node.args] + [f"{k}={arg(v)}" for k, v in node.kwargs.items()]

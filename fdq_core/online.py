@@ -21,10 +21,7 @@ episode's reset seed, so a resumed run equals an uninterrupted one. A stop keeps
 
 from __future__ import annotations
 
-import json
 import os
-import threading
-import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -32,23 +29,19 @@ from typing import Any
 
 import numpy as np
 import torch
-import yaml
 
 from fdq_core.algos import AlgoConfig, OfflineAlgorithm
-from fdq_core.algos.base import Metrics
 from fdq_core.algos.sac import OnlineSAC
 from fdq_core.algos.td3 import TD3
-from fdq_core.atomic import atomic_write_text, hold_run_dir
 from fdq_core.batch import Batch, TensorBatchSampler, as_tensor
-from fdq_core.checkpoints import read_checkpoint, write_checkpoint
 from fdq_core.data.dataset import DatasetError, Normalizer, TransitionDataset
 from fdq_core.envs.gym_tasks import TaskEnv, find_task
 from fdq_core.errors import FdqError
 from fdq_core.export import export_policy
-from fdq_core.metrics import MetricsLogger, MetricSums, add_metrics, host_sums, interval_means
+from fdq_core.metrics import MetricsLogger
 from fdq_core.precision import check_device
 from fdq_core.progress import progress_bar
-from fdq_core.training import TrainResult, finished_run, seed_everything, with_added_defaults
+from fdq_core.run_loop import RunLoop, TrainResult
 
 ONLINE_ALGORITHMS: dict[str, type[OfflineAlgorithm]] = {"sac": OnlineSAC, "td3": TD3}
 PRETRAIN_MODES = ("none", "random", "dataset")
@@ -190,20 +183,23 @@ class ReplayBuffer:
         self.generator.set_state(state["generator"])
 
 
-class OnlineTrainer:
-    """Runs (or resumes) one online run in `out_dir`; `request_stop` (thread-safe) ends it at the next step."""
+class OnlineTrainer(RunLoop):
+    """Runs (or resumes) one online run in `out_dir`; `request_stop` (thread-safe) ends it at the next step.
+    The run skeleton is RunLoop's (fdq_core/run_loop.py); this fills in collection, its checkpoint
+    and its final files."""
+
+    config_section = "online"
+    resumable_differences = (*RESUMABLE_DIFFERENCES, "total_steps")  # total_steps: _budget_differences
+    resume_error = OnlineError
+    checkpoint_on_stop = False  # a stop keeps the last checkpoint, taken at an episode end
+    postfix_metric, postfix_format = "return", ".4g"
 
     def __init__(self, config: OnlineConfig, out_dir: str | os.PathLike,
                  on_progress: Callable[[dict[str, Any]], None] | None = None) -> None:
         self.config = config
         self.algo_config = make_online_algo_config(config.algo, config.algo_params)
         check_device(config.device)  # before the environment and the buffer are built
-        self.out_dir = Path(out_dir)
-        self.on_progress = on_progress
-        self._stop = threading.Event()
-        if config.num_threads > 0:
-            torch.set_num_threads(config.num_threads)
-        seed_everything(config.seed)
+        super().__init__(out_dir, on_progress, config.num_threads, config.seed)
         self.task = find_task(config.env)
         self.env = TaskEnv(self.task)
         self.obs_dim, self.act_dim = self.env.obs_dim, self.env.act_dim
@@ -212,17 +208,9 @@ class OnlineTrainer:
         self.buffer = ReplayBuffer(self.obs_dim, self.act_dim, config.capacity, config.seed, config.device)
         self.rng = np.random.default_rng(config.seed)  # the random-action phase's actions
         self.normalizer = Normalizer.identity(self.obs_dim)  # online: raw states, as SAC and TD3 are run
-        self.step = 0  # environment steps taken
-        self.pretrain_done = 0  # dynamics steps taken (Algorithm 2 or 3)
+        self.pretrain_done = 0  # dynamics steps taken (Algorithm 2 or 3); self.step: environment steps taken
         self.episode = 0  # training episodes started
-        self.best_eval: float | None = None
-        self.best_eval_step: int | None = None
-        self._log_sums: MetricSums = {}
-        self._log_count = 0
         self._episode_returns: list[float] = []  # returns of the episodes that ended in the open log interval
-
-    def request_stop(self) -> None:
-        self._stop.set()
 
     def _pretrain_sampler(self) -> TensorBatchSampler:
         from fdq_core.data.hdf5 import read_hdf5
@@ -248,55 +236,40 @@ class OnlineTrainer:
                     "act_dim": self.act_dim, "horizon": self.env.horizon},
         }
 
-    @property
-    def checkpoint_path(self) -> Path:
-        return self.out_dir / "checkpoint.pt"
-
-    def save_checkpoint(self) -> None:
-        state = {
+    def _checkpoint_state(self) -> dict[str, Any]:
+        return {
             "format": CHECKPOINT_FORMAT, "kind": "online", "step": self.step, "episode": self.episode,
             "pretrain_done": self.pretrain_done, "config": self.config_dict(), "algo": self.algo.state_dict(),
             "buffer": self.buffer.state_dict(), "torch_rng": torch.get_rng_state(),
             "action_rng": self.rng.bit_generator.state,
             "pretrain_sampler": self.pretrain_data.state_dict() if self.pretrain_data else None,
-            "best_eval": self.best_eval, "best_eval_step": self.best_eval_step,
-            "log_sums": host_sums(self._log_sums), "log_count": self._log_count,
+            **self._best_state(), **self._interval_state(),
             "episode_returns": list(self._episode_returns),
         }
-        write_checkpoint(state, self.checkpoint_path)
-        atomic_write_text(self.out_dir / "config.yaml", yaml.safe_dump(self.config_dict(), sort_keys=False))
 
-    def load_checkpoint(self) -> None:
-        path = self.checkpoint_path
-        state = read_checkpoint(path, self.config.device)
+    def _check_format(self, path: Path, state: dict[str, Any]) -> None:
         if state.get("format") != CHECKPOINT_FORMAT or state.get("kind") != "online":
             raise OnlineError(f"{path} is not an online run's checkpoint: use a new output directory")
-        saved, current = state["config"], self.config_dict()
-        diffs = sorted(k for k in current["online"] if k not in (*RESUMABLE_DIFFERENCES, "total_steps")
-                       and saved["online"].get(k) != current["online"][k])
+
+    def _budget_differences(self, saved: dict[str, Any]) -> list[str]:
         saved_total = int(saved["online"]["total_steps"])  # a run never steps past its own total
         if self.config.total_steps < saved_total:
-            diffs.append(f"total_steps (it ran to {saved_total}; a run can be extended, not shortened)")
-        if with_added_defaults(saved["algo"], type(self.algo_config)) != current["algo"]:
-            diffs.append("algo settings")
-        if saved["env"] != current["env"]:
-            diffs.append("environment")
-        if diffs:
-            raise OnlineError(f"{path} belongs to a run with different {', '.join(diffs)}; resume with the same "
-                              "settings, or use a new output directory")
-        self.algo.load_state_dict(state["algo"])
+            return [f"total_steps (it ran to {saved_total}; a run can be extended, not shortened)"]
+        return []
+
+    def _data_differences(self, path: Path, saved: dict[str, Any], current: dict[str, Any]) -> list[str]:
+        return ["environment"] if saved["env"] != current["env"] else []
+
+    def _restore(self, state: dict[str, Any]) -> None:
         self.buffer.load_state_dict(state["buffer"])
-        torch.set_rng_state(state["torch_rng"])
         self.rng.bit_generator.state = state["action_rng"]
         if self.pretrain_data is not None:
             self.pretrain_data.load_state_dict(state["pretrain_sampler"])
-        self.step, self.episode = int(state["step"]), int(state["episode"])
+        self.episode = int(state["episode"])
         self.pretrain_done = int(state["pretrain_done"])
-        self.best_eval, self.best_eval_step = state["best_eval"], state["best_eval_step"]
-        self._log_sums = {str(k): float(v) for k, v in state["log_sums"].items()}
-        self._log_count = int(state["log_count"])
         # checkpoints written before this key: the open interval's episode returns start empty
         self._episode_returns = [float(r) for r in state.get("episode_returns", [])]
+        saved_total = int(state["config"]["online"]["total_steps"])
         if self.config.total_steps > saved_total and self.step == saved_total:
             self._extend_finished_run()
 
@@ -324,18 +297,15 @@ class OnlineTrainer:
                     "act_dim": self.act_dim, "config": self.config_dict()}
         return export_policy(self.algo.actor, self.normalizer, path, metadata, -1.0, 1.0)
 
-    def _evaluate(self) -> dict[str, float]:
+    def _run_evaluation(self) -> dict[str, float]:
         from fdq_core.envs.gym_tasks import evaluate
 
         cfg = self.config
-        metrics = evaluate(self.task, self.policy_fn(), episodes=cfg.eval_episodes, seed=cfg.eval_seed)
-        score = metrics["eval/return_mean"]
-        if cfg.keep_policies:
+        return evaluate(self.task, self.policy_fn(), episodes=cfg.eval_episodes, seed=cfg.eval_seed)
+
+    def _evaluated(self, metrics: dict[str, float]) -> None:
+        if self.config.keep_policies:
             self.export(self.out_dir / f"policy_step_{self.step}.pt2")
-        if self.best_eval is None or score > self.best_eval:
-            self.best_eval, self.best_eval_step = score, self.step
-            self.export(self.out_dir / "policy_best.pt2")
-        return metrics
 
     # --- the loop -----------------------------------------------------------------------------------
     def _pretrain_on_dataset(self, logger: MetricsLogger) -> None:
@@ -353,60 +323,24 @@ class OnlineTrainer:
             logger.log(0, {"pretrain/dynamics_loss": float(torch.stack(losses[-1000:]).double().mean()) if losses else float("nan"),
                            "pretrain/dataset_steps": float(self.pretrain_done)})
 
-    def _add(self, metrics: Metrics) -> None:
-        add_metrics(self._log_sums, metrics)
-        self._log_count += 1
-
-    def run(self) -> TrainResult:
-        with hold_run_dir(self.out_dir):
-            return self._run()
-
-    def _run(self) -> TrainResult:
+    def _train(self, logger: MetricsLogger, resumed: bool) -> dict[str, float]:
         cfg = self.config
-        resumed = self.checkpoint_path.exists()
-        if resumed:
-            self.load_checkpoint()
-            done = finished_run(self.out_dir, self.step, cfg.total_steps)
-            if done is not None:
-                return done
-        logger = MetricsLogger(self.out_dir, resume_step=self.step if resumed else None)
-        atomic_write_text(self.out_dir / "config.yaml", yaml.safe_dump(self.config_dict(), sort_keys=False))
-        final: dict[str, float] = {}
-        try:
-            if self.pretrain_data is not None and self.pretrain_done < cfg.pretrain_steps:
-                self._pretrain_on_dataset(logger)  # a stop during it left no checkpoint: it starts again
-                if self.pretrain_done < cfg.pretrain_steps:
-                    return TrainResult(self.out_dir, 0, False, {}, None, None)
-                self.save_checkpoint()
-            if self.step >= cfg.start_steps and self.algo.phase == "pretrain":
-                self.algo.start_training()
-            final = self._collect_and_train(logger)
-            finished = self.step >= cfg.total_steps
-            if finished:
-                if not (cfg.eval_interval and self.step % cfg.eval_interval == 0):
-                    metrics = self._evaluate()
-                    logger.log(self.step, metrics)
-                    final = {**final, **metrics}
-                self.export(self.out_dir / "policy.pt2")
-                if cfg.save_buffer:
-                    self.write_buffer(self.out_dir / "replay.hdf5")
-                self.save_checkpoint()
-        finally:
-            logger.close()
-            self.env.close()
-        result = TrainResult(self.out_dir, self.step, finished, final, self.best_eval,
-                             self.out_dir / "policy.pt2" if finished else None)
-        if finished:
-            self._write_summary(result)
-        return result
+        if self.pretrain_data is not None and self.pretrain_done < cfg.pretrain_steps:
+            self._pretrain_on_dataset(logger)  # a stop during it left no checkpoint: it starts again
+            if self.pretrain_done < cfg.pretrain_steps:
+                return {}
+            self.save_checkpoint()
+        if self.step >= cfg.start_steps and self.algo.phase == "pretrain":
+            self.algo.start_training()
+        return self._collect_and_train(logger)
 
     def _collect_and_train(self, logger: MetricsLogger) -> dict[str, float]:
         cfg = self.config
         final: dict[str, float] = {}
         bar = progress_bar(cfg.total_steps, f"{cfg.algo} {cfg.env}", "step", enabled=cfg.progress, initial=self.step)
         obs = self.env.reset(seed=train_episode_seed(cfg.seed, self.episode))
-        episode_return, returns = 0.0, self._episode_returns
-        last_checkpoint, interval_start, timed = self.step, time.perf_counter(), 0
+        episode_return, last_checkpoint = 0.0, self.step
+        self._start_clock()
         try:
             while self.step < cfg.total_steps and not self._stop.is_set():
                 random_phase = self.step < cfg.start_steps
@@ -417,43 +351,27 @@ class OnlineTrainer:
                     action = self.algo.explore(x)[0].cpu().numpy()
                 next_obs, reward, terminated, truncated = self.env.step(action)
                 self.buffer.add(obs, action, reward, next_obs, terminated, truncated)
-                self.step += 1
-                timed += 1
+                self._stepped(bar)
                 episode_return += reward
-                bar.update(1)
                 if random_phase:
                     if cfg.pretrain == "random" and len(self.buffer) >= cfg.batch_size:
-                        self._add(self.algo.pretrain_update(self.buffer.sample(cfg.batch_size)))
+                        self._accumulate(self.algo.pretrain_update(self.buffer.sample(cfg.batch_size)))
                         self.pretrain_done += 1
                     if self.step == cfg.start_steps:
                         self.algo.start_training()  # targets start from the (pretrained) critics
                 else:
                     for _ in range(cfg.updates_per_step):
-                        self._add(self.algo.update(self.buffer.sample(cfg.batch_size)))
+                        self._accumulate(self.algo.update(self.buffer.sample(cfg.batch_size)))
                 ended = terminated or truncated
                 if ended:
-                    returns.append(episode_return)
+                    self._episode_returns.append(episode_return)
                     self.episode += 1
                     obs, episode_return = self.env.reset(seed=train_episode_seed(cfg.seed, self.episode)), 0.0
                 else:
                     obs = next_obs
                 evaluate_now = bool(cfg.eval_interval) and self.step % cfg.eval_interval == 0
                 if self.step % cfg.log_interval == 0 or evaluate_now or self.step == cfg.total_steps:
-                    row = interval_means(self._log_sums, self._log_count)
-                    row["charts/steps_per_s"] = timed / max(time.perf_counter() - interval_start, 1e-9)
-                    row["charts/phase_is_random"] = float(random_phase)
-                    if returns:
-                        row["train/episode_return"] = float(np.mean(returns))
-                    if evaluate_now:
-                        row.update(self._evaluate())
-                    logger.log(self.step, row)
-                    final = row
-                    if self.on_progress is not None:
-                        self.on_progress({"step": self.step, **row})
-                    bar.set_postfix({k.split("/")[-1]: f"{v:.4g}" for k, v in row.items() if "return" in k})
-                    self._log_sums, self._log_count = {}, 0
-                    returns.clear()
-                    interval_start, timed = time.perf_counter(), 0
+                    final = self._log_interval(logger, bar, evaluate_now)
                 if ended and self.step - last_checkpoint >= cfg.checkpoint_interval and self.step < cfg.total_steps:
                     self.save_checkpoint()
                     last_checkpoint = self.step
@@ -462,6 +380,25 @@ class OnlineTrainer:
         if self._stop.is_set() and self.step < cfg.total_steps:
             self.step = last_checkpoint  # what the kept checkpoint holds: the step a rerun resumes from
         return final
+
+    def _interval_metrics(self, row: dict[str, float], steps_per_s: float) -> None:
+        row["charts/steps_per_s"] = steps_per_s
+        row["charts/phase_is_random"] = float(self.step <= self.config.start_steps)  # the step just taken's
+        if self._episode_returns:
+            row["train/episode_return"] = float(np.mean(self._episode_returns))
+
+    def _new_interval(self) -> None:
+        super()._new_interval()
+        self._episode_returns.clear()
+
+    # --- the end of the run -------------------------------------------------------------------------
+    def _write_final_files(self, logger: MetricsLogger) -> None:
+        if self.config.save_buffer:
+            self.write_buffer(self.out_dir / "replay.hdf5")
+
+    def _close(self, logger: MetricsLogger) -> None:
+        super()._close(logger)
+        self.env.close()
 
     def write_buffer(self, path: Path) -> Path:
         """The replay buffer as an HDF5 dataset (D4RL keys), oldest transition first; the open last
@@ -475,11 +412,9 @@ class OnlineTrainer:
                                            "seed": self.config.seed, "steps": self.step})
         return write_hdf5(path, dataset)
 
-    def _write_summary(self, result: TrainResult) -> None:
-        from fdq_core.plots import plot_learning_curve
-
+    def _summary(self, result: TrainResult) -> dict[str, Any]:
         cfg = self.config
-        summary = {
+        return {
             "algo": cfg.algo, "env": cfg.env, "env_id": self.task.env_id, "seed": cfg.seed,
             "pretrain": cfg.pretrain, "pretrain_steps": self.pretrain_done,
             "joint_loss_weight": self.algo_config.joint_loss_weight, "total_steps": cfg.total_steps,
@@ -488,9 +423,12 @@ class OnlineTrainer:
             "best_eval": result.best_eval, "best_eval_step": self.best_eval_step,
             "eval_metric": "eval/return_mean",
         }
-        atomic_write_text(self.out_dir / "summary.json", json.dumps(summary, indent=2))
+
+    def _plot_learning_curve(self) -> None:
+        from fdq_core.plots import plot_learning_curve
+
+        cfg = self.config
         shaded = cfg.start_steps if cfg.pretrain == "random" else 0
         plot_learning_curve(self.out_dir / "metrics.csv", self.out_dir / "learning_curve.png", shaded,
                             dynamics_trained=cfg.pretrain != "none" or self.algo_config.joint_loss_weight > 0,
                             x_label="environment step")
-

@@ -95,6 +95,44 @@ def _run_and_store(run_fn: Callable[..., dict[str, Any]], cell: Cell, root: str,
     return result
 
 
+def _run_on_ray(todo: Sequence[Cell], run_fn: Callable[..., dict[str, Any]], root: str, address: str | None,
+                on_result: Callable[[dict[str, Any]], None] | None, kwargs: dict[str, Any]) -> list[dict[str, Any]]:
+    """run_sweep's cells on a Ray cluster (backend "ray"), one fresh worker process per run."""
+    results: list[dict[str, Any]] = []
+    try:
+        import ray
+    except ImportError:
+        raise RuntimeError("backend 'ray' needs Ray: pip install -e '.[ray]' (or use backend 'local')") from None
+    started = not ray.is_initialized()
+    # ray.init replaces the SIGTERM handler (with sys.exit) and adds a C-level one that dumps a stack:
+    # put the caller's back, so a stopped sweep follows the shutdown rule (fdq_core.shutdown)
+    main = threading.current_thread() is threading.main_thread()
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)} if main else {}
+    ray.init(address=address, ignore_reinit_error=True)
+    for signum, handler in handlers.items():
+        if handler is not None:
+            signal.signal(signum, handler)
+    # max_calls=1: a fresh worker process per run, as the local pool does (nothing a run leaves
+    # behind reaches the next one)
+    remote = ray.remote(num_cpus=1, max_calls=1)(_run_and_store)
+    refs = [remote.remote(run_fn, cell, root, kwargs) for cell in todo]
+    try:
+        while refs:
+            done, refs = ray.wait(refs, num_returns=1)
+            result = ray.get(done[0])
+            results.append(result)
+            if on_result:
+                on_result(result)
+    except BaseException:  # interrupted (or a run failed): stop the others; checkpoints are atomic
+        for ref in refs:
+            ray.cancel(ref, force=True)
+        raise
+    finally:
+        if started:
+            ray.shutdown()
+    return results
+
+
 def run_sweep(
     cells: Sequence[Cell],
     run_fn: Callable[..., dict[str, Any]],
@@ -119,38 +157,7 @@ def run_sweep(
         return results
     root = str(root)
     if backend == "ray":
-        try:
-            import ray
-        except ImportError:
-            raise RuntimeError("backend 'ray' needs Ray: pip install -e '.[ray]' (or use backend 'local')") from None
-        started = not ray.is_initialized()
-        # ray.init replaces the SIGTERM handler (with sys.exit) and adds a C-level one that dumps a stack:
-        # put the caller's back, so a stopped sweep follows the shutdown rule (fdq_core.shutdown)
-        main = threading.current_thread() is threading.main_thread()
-        handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)} if main else {}
-        ray.init(address=address, ignore_reinit_error=True)
-        for signum, handler in handlers.items():
-            if handler is not None:
-                signal.signal(signum, handler)
-        # max_calls=1: a fresh worker process per run, as the local pool does (nothing a run leaves
-        # behind reaches the next one)
-        remote = ray.remote(num_cpus=1, max_calls=1)(_run_and_store)
-        refs = [remote.remote(run_fn, cell, root, kwargs) for cell in todo]
-        try:
-            while refs:
-                done, refs = ray.wait(refs, num_returns=1)
-                result = ray.get(done[0])
-                results.append(result)
-                if on_result:
-                    on_result(result)
-        except BaseException:  # interrupted (or a run failed): stop the others; checkpoints are atomic
-            for ref in refs:
-                ray.cancel(ref, force=True)
-            raise
-        finally:
-            if started:
-                ray.shutdown()
-        return results
+        return _run_on_ray(todo, run_fn, root, address, on_result, kwargs)
     workers = workers or os.cpu_count() or 1
     if workers == 1:
         for cell in todo:

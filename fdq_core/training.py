@@ -1,5 +1,6 @@
 """The training loop: forward-dynamics pretraining for `pretrain_rate` of the step budget, then the
-offline-RL algorithm; metrics, evaluation, atomic checkpoints and exact resume.
+offline-RL algorithm; metrics, evaluation, atomic checkpoints and exact resume (the run skeleton it
+shares with the online trainer is fdq_core/run_loop.py's).
 
 A run is a directory: config.yaml, checkpoint.pt (latest), metrics.csv, policy.pt2 (final export),
 monitor.pt2 (the deployment monitor, fdq_core/monitor.py), policy_best.pt2 (best evaluation, when an evaluator is given), summary.json, learning_curve.png, and
@@ -8,36 +9,35 @@ checkpoints/step_<N>.pt for each step in keep_checkpoints (`fdq-export` exports 
 
 from __future__ import annotations
 
-import json
 import math
 import os
-import random
 import threading
-import time
 import warnings
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
-import yaml
 
 from fdq_core.algos import OfflineAlgorithm, algorithm_class, make_algo_config
 from fdq_core.allocator import keep_freed_memory
-from fdq_core.atomic import atomic_write_text, hold_run_dir
 from fdq_core.batch import TensorBatchSampler, as_tensor
 from fdq_core.checkpoints import CheckpointError, read_checkpoint, write_checkpoint
 from fdq_core.config_cli import check_finite
 from fdq_core.data.dataset import DatasetError, Normalizer, TransitionDataset
+from fdq_core.data_contract import contract_action_bounds, dataset_contract, dataset_source
 from fdq_core.errors import FdqError
 from fdq_core.export import export_policy
 from fdq_core.graphs import CudaGraphReplayer, graph_refusal
-from fdq_core.metrics import MetricsLogger, MetricSums, add_metrics, host_sums, interval_means
+from fdq_core.metrics import MetricsLogger
 from fdq_core.precision import check_bf16, check_device
 from fdq_core.progress import progress_bar
-from fdq_core.safe_yaml import load_yaml
+from fdq_core.run_loop import RunLoop, TrainResult
+from fdq_core.run_loop import finished_run as finished_run  # re-exported: imported from here
+from fdq_core.run_loop import seed_everything as seed_everything
+from fdq_core.run_loop import with_added_defaults as with_added_defaults
 
 CHECKPOINT_FORMAT = 1
 ACTOR_LR_SCHEDULES = ("constant", "cosine")
@@ -135,86 +135,6 @@ class TrainConfig:
         return int(round(self.pretrain_rate * self.total_steps))
 
 
-@dataclass
-class TrainResult:
-    out_dir: Path
-    step: int
-    finished: bool
-    final_metrics: dict[str, float]
-    best_eval: float | None
-    policy_path: Path | None
-    already_finished: bool = False  # the run had finished before this call: nothing was trained or written
-
-
-def finished_run(out_dir: Path, step: int, total_steps: int) -> TrainResult | None:
-    """A run resumed after it finished, as it ended (from its summary.json), so that it is not exported,
-    refitted or logged anew; None if it has not finished. Why: a sweep stopped after a run finished but
-    before it stored its result runs that run again."""
-    summary = out_dir / "summary.json"
-    if step < total_steps or not summary.exists():
-        return None
-    done = json.loads(summary.read_text())
-    return TrainResult(out_dir, step, True, dict(done["final_metrics"]), done["best_eval"], out_dir / "policy.pt2",
-                       already_finished=True)
-
-
-def dataset_contract(attrs: dict[str, Any]) -> dict[str, Any]:
-    """The task contract a converted dataset carries, as policy metadata: the task name, its spec (YAML
-    text) and the spec's fingerprint. Why: a policy must deploy on exactly the topics, fields, bounds
-    and rate its data came from, and the policy node refuses any other spec by this fingerprint.
-    Plain data here (fdq_core knows no ROS); fdq_ros.spec.contract parses and checks it. Empty for a
-    dataset without a spec (D4RL or robomimic files)."""
-    spec = _attrs_spec(attrs)
-    if not isinstance(spec, dict):
-        return {}
-    out: dict[str, Any] = {"task_spec": yaml.safe_dump(spec, sort_keys=False)}
-    if spec.get("name"):
-        out["task"] = str(spec["name"])
-    if attrs.get("task_fingerprint"):
-        out["task_spec_fingerprint"] = str(attrs["task_fingerprint"])
-    return out
-
-
-def _attrs_spec(attrs: dict[str, Any]) -> Any:
-    """The task spec a dataset's attributes carry, as plain data (YAML text parsed within the budget
-    of fdq_core.safe_yaml: a dataset is somebody else's file)."""
-    spec = attrs.get("task_spec_dict") or attrs.get("task_spec")
-    return load_yaml(spec, "the dataset's task spec") if isinstance(spec, str) else spec
-
-
-def contract_action_bounds(attrs: dict[str, Any]) -> tuple[float, float] | None:
-    """(lowest, highest) command bound of the dataset's task spec, as the trainer node exports with;
-    None without a spec or bounds."""
-    spec = _attrs_spec(attrs)
-    command = spec.get("command") if isinstance(spec, dict) else None
-    if not isinstance(command, dict) or "low" not in command or "high" not in command:
-        return None
-    try:
-        low, high = np.min(np.asarray(command["low"], float)), np.max(np.asarray(command["high"], float))
-    except (TypeError, ValueError):
-        return None
-    return float(low), float(high)
-
-
-def dataset_source(path: Any) -> dict[str, str]:
-    """The dataset file a run trains on, for config.yaml and summary.json: its path and content hash
-    (fdq_core.data.hdf5.dataset_content_sha256). Why: a run's record must name its data, not only the
-    exported policy. Empty when no file is named (an in-memory dataset)."""
-    if not path or not Path(str(path)).is_file():
-        return {}
-    from fdq_core.data.hdf5 import dataset_content_sha256
-
-    return {"path": str(path), "content_sha256": dataset_content_sha256(str(path))}
-
-
-def with_added_defaults(saved: dict[str, Any], config_class: type) -> dict[str, Any]:
-    """A checkpoint's algorithm settings, with the settings added to `config_class` since it was written
-    at their defaults (so that a new setting, e.g. TD3's online exploration noise, does not stop older
-    runs from resuming: they ran with what the default does)."""
-    added = {f.name: getattr(config_class(), f.name) for f in fields(config_class) if f.name not in saved}
-    return {**saved, **added}
-
-
 def batch_shortfall(total: int, filtered: int, kept: int, fraction: float, batch_size: int) -> str:
     """What is short when a dataset leaves `kept` < `batch_size` transitions to train on (after the
     episode filter left `filtered` of `total`, and `fraction` of those), else ''. A fraction that does
@@ -232,15 +152,16 @@ def batch_shortfall(total: int, filtered: int, kept: int, fraction: float, batch
 FRACTION_FIX = ": use a larger fraction or a smaller batch_size (--batch-size)"
 
 
-def seed_everything(seed: int) -> None:
-    random.seed(seed)
-    np.random.seed(seed)
-    torch.manual_seed(seed)
-
-
-class Trainer:
+class Trainer(RunLoop):
     """Runs (or resumes) one training run in `out_dir`. Thread-safe stop/checkpoint requests let a
-    ROS node or a signal handler drive it while it trains."""
+    ROS node or a signal handler drive it while it trains. The run skeleton is RunLoop's
+    (fdq_core/run_loop.py); this fills in the offline loop, its checkpoint and its final files."""
+
+    config_section = "train"
+    resumable_differences = RESUMABLE_DIFFERENCES
+    resume_error = CheckpointError
+    checkpoint_on_stop = True  # checkpoint.pt is written at the end and on stop
+    postfix_metric, postfix_format = "loss", ".3g"
 
     def __init__(
         self,
@@ -260,21 +181,15 @@ class Trainer:
         refusal = graph_refusal(self.algo_config, config.actor_lr_schedule) if config.cuda_graphs else None
         if refusal:
             raise ValueError(f"cuda_graphs: {refusal}")
-        self.out_dir = Path(out_dir)  # created by run(): a run refused here leaves no empty folder
         self.evaluator = evaluator
         # Default: the bounds of the dataset's task spec, else [-1, 1].
         self.action_bounds = action_bounds or contract_action_bounds(dataset.attrs) or (-1.0, 1.0)
         # The dataset's task contract goes into every exported policy; the caller's metadata wins.
         self.metadata = {**dataset_contract(dataset.attrs), **(metadata or {})}
         self.dataset_source = dataset_source(self.metadata.get("dataset"))  # path + content hash, if a file
-        self.on_progress = on_progress
-        self._stop = threading.Event()
         self._checkpoint_now = threading.Event()
-
-        if config.num_threads > 0:
-            torch.set_num_threads(config.num_threads)
         keep_freed_memory()  # large activations (CQL) reuse the heap instead of fresh pages per update
-        seed_everything(config.seed)
+        super().__init__(out_dir, on_progress, config.num_threads, config.seed)
         self.full_dataset = dataset
         episodes = config.episode_filter or algorithm_class(config.algo).episode_filter
         kept = dataset.successful_episodes() if episodes == "success" else dataset
@@ -305,19 +220,10 @@ class Trainer:
         self.algo: OfflineAlgorithm = algorithm_class(config.algo)(
             self.dataset.obs_dim, self.dataset.act_dim, self.algo_config, device=config.device
         )
-        self.step = 0
-        self.best_eval: float | None = None
-        self.best_eval_step: int | None = None
-        # The open log interval's running sums and step count: checkpointed, so a resumed run's
-        # metric rows equal an uninterrupted run's (timings aside).
-        self._log_sums: MetricSums = {}
-        self._log_count = 0
         self.monitor_report: dict[str, Any] | None = None  # write_monitor()'s, for summary.json
+        self._bar: Any = None  # the run's progress bar, open until the run's files are written
 
     # --- requests from other threads ------------------------------------------------------------
-    def request_stop(self) -> None:
-        self._stop.set()
-
     def request_checkpoint(self) -> None:
         self._checkpoint_now.set()
 
@@ -334,10 +240,6 @@ class Trainer:
                 **self.dataset_source,
             },
         }
-
-    @property
-    def checkpoint_path(self) -> Path:
-        return self.out_dir / "checkpoint.pt"
 
     def _kept_step(self) -> str:
         """What the divergence message says is kept."""
@@ -360,7 +262,10 @@ class Trainer:
             raise DivergenceError(f"training diverged by step {self.step}: {', '.join(bad)} hold NaN or infinite "
                                   f"weights; {self._kept_step()}, nothing is exported -> lower the learning rates "
                                   "or check the dataset's rewards, in a new output directory")
-        state = {
+        return super().save_checkpoint()
+
+    def _checkpoint_state(self) -> dict[str, Any]:
+        return {
             "format": CHECKPOINT_FORMAT,
             "step": self.step,
             "config": self.config_dict(),
@@ -368,64 +273,39 @@ class Trainer:
             "sampler": self.sampler.state_dict(),
             "torch_rng": torch.get_rng_state(),
             "normalizer": self.normalizer.state_dict(),
-            "best_eval": self.best_eval,
-            "best_eval_step": self.best_eval_step,
+            **self._best_state(),
             # What export() adds to the weights, so fdq-export reproduces the run's policy file exactly.
             "export": {"metadata": self.metadata, "action_bounds": list(self.action_bounds)},
-            "log_sums": host_sums(self._log_sums),
-            "log_count": self._log_count,
+            **self._interval_state(),
         }
-        write_checkpoint(state, self.checkpoint_path)
+
+    def _checkpoint_written(self, state: dict[str, Any]) -> None:
         if self.step in self.config.keep_checkpoints:
             kept = self.out_dir / "checkpoints" / f"step_{self.step}.pt"
             kept.parent.mkdir(exist_ok=True)
             write_checkpoint(state, kept)
-        self._dump_config()
-        return self.checkpoint_path
 
-    def _dump_config(self) -> None:
-        text = yaml.safe_dump(self.config_dict(), sort_keys=False)
-        atomic_write_text(self.out_dir / "config.yaml", text)
-
-    def load_checkpoint(self, path: Path) -> None:
-        state = read_checkpoint(path, self.config.device)
+    def _check_format(self, path: Path, state: dict[str, Any]) -> None:
         if state.get("format") != CHECKPOINT_FORMAT or "config" not in state:
             raise CheckpointError(f"{path}: not an offline training run's checkpoint (format {state.get('format')!r}): "
                                   "use a new output directory, or delete it to start the run over")
-        saved, current = state["config"], self.config_dict()
+
+    def _data_differences(self, path: Path, saved: dict[str, Any], current: dict[str, Any]) -> list[str]:
         for key in ("obs_dim", "act_dim"):
             if saved["dataset"][key] != current["dataset"][key]:
                 raise CheckpointError(
                     f"{path} was trained with {key}={saved['dataset'][key]}, this dataset has "
                     f"{key}={current['dataset'][key]}: use a new output directory for this dataset"
                 )
-        diffs = sorted(
-            k for k in current["train"]
-            if k not in RESUMABLE_DIFFERENCES and saved["train"].get(k) != current["train"][k]
-        )
-        if with_added_defaults(saved["algo"], type(self.algo_config)) != current["algo"]:
-            diffs.append("algo settings")
         # The file may move (path not compared); its content hash only where both runs recorded one.
         both = "content_sha256" in saved["dataset"] and "content_sha256" in current["dataset"]
         saved_data, current_data = ({k: v for k, v in d.items() if k != "path" and (k != "content_sha256" or both)}
                                     for d in (saved["dataset"], current["dataset"]))
-        if saved_data != current_data:
-            diffs.append("dataset")
-        if diffs:
-            raise CheckpointError(
-                f"{path} belongs to a run with different {', '.join(diffs)}; resume with the same "
-                "settings, or use a new output directory"
-            )
-        self.algo.load_state_dict(state["algo"])
+        return ["dataset"] if saved_data != current_data else []
+
+    def _restore(self, state: dict[str, Any]) -> None:
         self.sampler.load_state_dict(state["sampler"])
-        torch.set_rng_state(state["torch_rng"])
         self.normalizer = Normalizer.from_state_dict(state["normalizer"])
-        self.best_eval = state["best_eval"]
-        self.best_eval_step = state.get("best_eval_step")
-        self.step = int(state["step"])
-        # Checkpoints written before these keys: the interval restarts (rows then differ in that interval only).
-        self._log_sums = {str(k): float(v) for k, v in state.get("log_sums", {}).items()}
-        self._log_count = int(state.get("log_count", 0))
 
     # --- policy ----------------------------------------------------------------------------------
     def policy_fn(self) -> PolicyFn:
@@ -444,6 +324,13 @@ class Trainer:
         return export_run_policy(self.algo, self.normalizer, self.config_dict(), self.step, self.metadata,
                                  self.action_bounds, path, self.probe_states)
 
+    @property
+    def eval_metric(self) -> str:
+        return self.config.eval_metric
+
+    def _run_evaluation(self) -> dict[str, float]:
+        return {} if self.evaluator is None else self.evaluator(self.policy_fn())
+
     # --- the loop --------------------------------------------------------------------------------
     def _schedule_actor_lr(self) -> None:
         """Set the actor's learning rate for the coming RL step (a function of the step alone, so a
@@ -458,35 +345,13 @@ class Trainer:
         for group in optimizer.param_groups:
             group["lr"] = lr
 
-    def _evaluate(self) -> dict[str, float]:
-        if self.evaluator is None:
-            return {}
-        metrics = self.evaluator(self.policy_fn())
-        score = metrics.get(self.config.eval_metric)
-        if score is not None and (self.best_eval is None or score > self.best_eval):
-            self.best_eval, self.best_eval_step = float(score), self.step
-            self.export(self.out_dir / "policy_best.pt2")
-        return metrics
-
     def _heldout_metrics(self) -> dict[str, float]:
         if self.heldout_batch is None or not self.algo.uses_q_network:  # BC: no dynamics head is trained
             return {}
         return {"pretrain/heldout_dynamics_mse": self.algo.dynamics_mse(self.heldout_batch)}
 
-    def run(self) -> TrainResult:
-        with hold_run_dir(self.out_dir):
-            return self._run()
-
-    def _run(self) -> TrainResult:
+    def _train(self, logger: MetricsLogger, resumed: bool) -> dict[str, float]:
         cfg = self.config
-        resumed = self.checkpoint_path.exists()
-        if resumed:
-            self.load_checkpoint(self.checkpoint_path)
-            done = finished_run(self.out_dir, self.step, cfg.total_steps)
-            if done is not None:
-                return done
-        logger = MetricsLogger(self.out_dir, resume_step=self.step if resumed else None)
-        self._dump_config()
         if not resumed:
             logger.log(0, self._heldout_metrics())
         pretrain_steps = cfg.pretrain_steps
@@ -496,68 +361,58 @@ class Trainer:
         # What runs the updates: the algorithm itself, or its updates replayed as CUDA graphs (made here,
         # after a checkpoint has replaced the optimisers' state tensors).
         updates: OfflineAlgorithm | CudaGraphReplayer = CudaGraphReplayer(self.algo) if cfg.cuda_graphs else self.algo
-        interval_start, timed = time.perf_counter(), 0  # steps_per_s: the steps this process timed
+        self._start_clock()
         final: dict[str, float] = {}
-        bar = progress_bar(cfg.total_steps, f"{cfg.algo}", "step", enabled=cfg.progress, initial=self.step)
-        try:
-            while self.step < cfg.total_steps and not self._stop.is_set():
-                if self.step < pretrain_steps:
-                    metrics = updates.pretrain_update(self.sampler.sample(cfg.batch_size, self.pretrain_pool))
-                else:
-                    if self.algo.phase == "pretrain":
-                        self.algo.start_training()
-                    if scheduled:
-                        self._schedule_actor_lr()
-                    metrics = updates.update(self.sampler.sample(cfg.batch_size))
-                self.step += 1
-                bar.update(1)
-                add_metrics(self._log_sums, metrics)
-                self._log_count += 1
-                timed += 1
-                boundary = self.step == pretrain_steps or self.step == cfg.total_steps
-                evaluate_now = bool(cfg.eval_interval) and self.step % cfg.eval_interval == 0 \
-                    and self.step > pretrain_steps and (cfg.eval_at_end or self.step < cfg.total_steps)
-                if self.step % cfg.log_interval == 0 or boundary or evaluate_now:
-                    elapsed = time.perf_counter() - interval_start
-                    row = interval_means(self._log_sums, self._log_count)
-                    self._check_finite(row)
-                    row.update(self._heldout_metrics())
-                    row["charts/steps_per_s"] = timed / max(elapsed, 1e-9)
-                    row["charts/phase_is_pretrain"] = float(self.step <= pretrain_steps and pretrain_steps > 0)
-                    if evaluate_now:
-                        row.update(self._evaluate())
-                    logger.log(self.step, row)
-                    final = row
-                    if self.on_progress is not None:
-                        self.on_progress({"step": self.step, "phase": self.algo.phase, **row})
-                    bar.set_postfix({k.split("/")[-1]: f"{v:.3g}" for k, v in row.items() if "loss" in k})
-                    self._log_sums, self._log_count = {}, 0
-                    interval_start, timed = time.perf_counter(), 0
-                if self.step % cfg.checkpoint_interval == 0 or self._checkpoint_now.is_set() \
-                        or self.step in cfg.keep_checkpoints:
-                    self._checkpoint_now.clear()
-                    self.save_checkpoint()
-            finished = self.step >= cfg.total_steps
-            policy_path = None
-            if finished:
+        bar = self._bar = progress_bar(cfg.total_steps, f"{cfg.algo}", "step", enabled=cfg.progress, initial=self.step)
+        while self.step < cfg.total_steps and not self._stop.is_set():
+            if self.step < pretrain_steps:
+                metrics = updates.pretrain_update(self.sampler.sample(cfg.batch_size, self.pretrain_pool))
+            else:
                 if self.algo.phase == "pretrain":
-                    self.algo.start_training()  # a pretraining-only budget still exports an actor
-                evaluated = cfg.eval_interval and self.step % cfg.eval_interval == 0
-                eval_metrics = self._evaluate() if cfg.eval_at_end and not evaluated else {}
-                if eval_metrics:
-                    logger.log(self.step, eval_metrics)
-                    final = {**final, **eval_metrics}
-                policy_path = self.export(self.out_dir / "policy.pt2")
-                if cfg.monitor and self.algo.uses_q_network:  # BC has no trained trunk to monitor with
-                    logger.log(self.step, self.write_monitor())
-            self.save_checkpoint()
-        finally:
-            bar.close()
-            logger.close()
-        result = TrainResult(self.out_dir, self.step, finished, final, self.best_eval, policy_path)
-        if finished:
-            self._write_summary(result)
-        return result
+                    self.algo.start_training()
+                if scheduled:
+                    self._schedule_actor_lr()
+                metrics = updates.update(self.sampler.sample(cfg.batch_size))
+            self._stepped(bar)
+            self._accumulate(metrics)
+            boundary = self.step == pretrain_steps or self.step == cfg.total_steps
+            evaluate_now = bool(cfg.eval_interval) and self.step % cfg.eval_interval == 0 \
+                and self.step > pretrain_steps and (cfg.eval_at_end or self.step < cfg.total_steps)
+            if self.step % cfg.log_interval == 0 or boundary or evaluate_now:
+                final = self._log_interval(logger, bar, evaluate_now)
+            if self.step % cfg.checkpoint_interval == 0 or self._checkpoint_now.is_set() \
+                    or self.step in cfg.keep_checkpoints:
+                self._checkpoint_now.clear()
+                self.save_checkpoint()
+        return final
+
+    def _interval_metrics(self, row: dict[str, float], steps_per_s: float) -> None:
+        self._check_finite(row)
+        row.update(self._heldout_metrics())
+        row["charts/steps_per_s"] = steps_per_s
+        pretrain_steps = self.config.pretrain_steps
+        row["charts/phase_is_pretrain"] = float(self.step <= pretrain_steps and pretrain_steps > 0)
+
+    def _progress_fields(self) -> dict[str, Any]:
+        return {"phase": self.algo.phase}
+
+    # --- the end of the run ------------------------------------------------------------------------
+    def _before_final_evaluation(self) -> None:
+        if self.algo.phase == "pretrain":
+            self.algo.start_training()  # a pretraining-only budget still exports an actor
+
+    @property
+    def _evaluates_at_end(self) -> bool:
+        return self.config.eval_at_end
+
+    def _write_final_files(self, logger: MetricsLogger) -> None:
+        if self.config.monitor and self.algo.uses_q_network:  # BC has no trained trunk to monitor with
+            logger.log(self.step, self.write_monitor())
+
+    def _close(self, logger: MetricsLogger) -> None:
+        if self._bar is not None:
+            self._bar.close()
+        super()._close(logger)
 
     def write_monitor(self) -> dict[str, float]:
         """Refit the next-state head on the current trunk, write monitor.pt2 and return its metrics.
@@ -587,8 +442,8 @@ class Trainer:
         not, its held-out MSE measures an untrained head and is not plotted."""
         return self.config.pretrain_steps > 0 or self.algo_config.joint_loss_weight > 0
 
-    def _write_summary(self, result: TrainResult) -> None:
-        summary = {
+    def _summary(self, result: TrainResult) -> dict[str, Any]:
+        return {
             "algo": self.config.algo,
             "seed": self.config.seed,
             "pretrain_rate": self.config.pretrain_rate,
@@ -606,8 +461,8 @@ class Trainer:
             "eval_metric": self.config.eval_metric,
             "monitor": self.monitor_report,  # held-out errors of the stale and refit heads, calibration
         }
-        text = json.dumps(summary, indent=2)
-        atomic_write_text(self.out_dir / "summary.json", text)
+
+    def _plot_learning_curve(self) -> None:
         try:
             from fdq_core.plots import plot_learning_curve
 

@@ -68,14 +68,14 @@ class TrainerNodeConfig:
 class TrainerNode(Node):
     """Owns one `Trainer`; the ROS side only starts it, reports on it and forwards requests."""
 
-    def __init__(self, config: TrainerNodeConfig | None = None, train: TrainConfig | None = None,
+    def __init__(self, node_config: TrainerNodeConfig | None = None, train_config: TrainConfig | None = None,
                  **kwargs: Any) -> None:
-        """`config` / `train`: typed settings for a node built in-process (the node's own and the run's;
-        the run's algorithm settings go in config.algo_settings), read as parameters like any others."""
-        if train is not None and train.algo_params:
+        """`node_config` / `train_config`: typed settings for a node built in-process (the node's own and the
+        run's; the run's algorithm settings go in algo_settings), read as parameters like any others."""
+        if train_config is not None and train_config.algo_params:
             raise ValueError("trainer: give algorithm settings as TrainerNodeConfig.algo_settings (KEY=VALUE), "
                              "not TrainConfig.algo_params")
-        super().__init__("fdq_trainer", **node_kwargs(config, node_kwargs(train, kwargs)))
+        super().__init__("fdq_trainer", **node_kwargs(node_config, node_kwargs(train_config, kwargs)))
         p = self._declare_parameters()
         self.out_dir = Path(p["out_dir"])
         self.out_dir.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,63 @@
+"""What a training run records of the dataset it trains on: the task contract its exported policies
+carry, the command bounds they export with, and the dataset file (path and content hash). Used by
+fdq_core/training.py (and importable from there, as before).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from fdq_core.safe_yaml import load_yaml
+
+
+def dataset_contract(attrs: dict[str, Any]) -> dict[str, Any]:
+    """The task contract a converted dataset carries, as policy metadata: the task name, its spec (YAML
+    text) and the spec's fingerprint. Why: a policy must deploy on exactly the topics, fields, bounds
+    and rate its data came from, and the policy node refuses any other spec by this fingerprint.
+    Plain data here (fdq_core knows no ROS); fdq_ros.spec.contract parses and checks it. Empty for a
+    dataset without a spec (D4RL or robomimic files)."""
+    spec = _attrs_spec(attrs)
+    if not isinstance(spec, dict):
+        return {}
+    out: dict[str, Any] = {"task_spec": yaml.safe_dump(spec, sort_keys=False)}
+    if spec.get("name"):
+        out["task"] = str(spec["name"])
+    if attrs.get("task_fingerprint"):
+        out["task_spec_fingerprint"] = str(attrs["task_fingerprint"])
+    return out
+
+
+def _attrs_spec(attrs: dict[str, Any]) -> Any:
+    """The task spec a dataset's attributes carry, as plain data (YAML text parsed within the budget
+    of fdq_core.safe_yaml: a dataset is somebody else's file)."""
+    spec = attrs.get("task_spec_dict") or attrs.get("task_spec")
+    return load_yaml(spec, "the dataset's task spec") if isinstance(spec, str) else spec
+
+
+def contract_action_bounds(attrs: dict[str, Any]) -> tuple[float, float] | None:
+    """(lowest, highest) command bound of the dataset's task spec, as the trainer node exports with;
+    None without a spec or bounds."""
+    spec = _attrs_spec(attrs)
+    command = spec.get("command") if isinstance(spec, dict) else None
+    if not isinstance(command, dict) or "low" not in command or "high" not in command:
+        return None
+    try:
+        low, high = np.min(np.asarray(command["low"], float)), np.max(np.asarray(command["high"], float))
+    except (TypeError, ValueError):
+        return None
+    return float(low), float(high)
+
+
+def dataset_source(path: Any) -> dict[str, str]:
+    """The dataset file a run trains on, for config.yaml and summary.json: its path and content hash
+    (fdq_core.data.hdf5.dataset_content_sha256). Why: a run's record must name its data, not only the
+    exported policy. Empty when no file is named (an in-memory dataset)."""
+    if not path or not Path(str(path)).is_file():
+        return {}
+    from fdq_core.data.hdf5 import dataset_content_sha256
+
+    return {"path": str(path), "content_sha256": dataset_content_sha256(str(path))}
