@@ -18,7 +18,7 @@ steadier figure on a busy machine. fdq's algorithms are
 pretrained (Alg. 1) for a few steps and switched to RL first, as the Trainer runs them; every fdq
 step includes drawing its batch. fdq runs as two variants in the same rounds: `fdq` (the defaults:
 float32) and `fdq_bf16` (AlgoConfig.bf16: bf16 hidden-layer matmuls, which changes results within
-the tolerance test/test_fast_paths.py checks). `--fdq-set key=value` applies an AlgoConfig override
+the tolerance test/core/test_fast_paths.py checks). `--fdq-set key=value` applies an AlgoConfig override
 to every fdq variant (e.g. `--fdq-set fused_optimizer=false`); `--variants fdq` runs one only.
 
 A roofline follows the table: matrix-multiply GFLOP per update of each side (torch's FLOP counter),

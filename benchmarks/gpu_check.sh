@@ -66,7 +66,7 @@ else
     seeds=(--quick)
 fi
 status=0
-"$python" -m pytest -q -p no:cacheprovider test/test_device.py test/test_benchmarks.py -k "gpu or cuda or device" \
+"$python" -m pytest -q -p no:cacheprovider test/core/test_device.py test/project/test_benchmarks.py -k "gpu or cuda or device" \
     2>&1 | tee "$out/gpu_tests.log" || status=$?
 # On a GPU fdq runs eagerly, as CUDA graphs (fdq_graphs) and in bf16; should the capture fail there,
 # the eager figures are measured again without it, so that one failure does not cost them too.

@@ -194,7 +194,7 @@ def _markdown_value(value: Any) -> str:
 
 def markdown_table(cls: type, skip: tuple[str, ...] = ()) -> str:
     """The settings of the dataclass `cls` as a Markdown table (name, default, meaning): what the docs
-    show, generated from the fields so that it cannot drift (test/test_docs_parameters.py)."""
+    show, generated from the fields so that it cannot drift (test/project/test_docs_parameters.py)."""
     helps = field_help(cls)
     lines = ["| parameter | default | meaning |", "|---|---|---|"]
     for f in dataclasses.fields(cls):

@@ -5,7 +5,7 @@ Every exception class fdq defines derives from `FdqError`, so a tool can catch a
 and exit 2, while programming errors (a TypeError, a KeyError, an assertion) still raise with
 their traceback. Classes keep their other standard bases (`class TaskSpecError(FdqError,
 ValueError)`), so existing `except ValueError` / `except RuntimeError` sites keep working.
-test/test_errors.py checks that every exception class in fdq_core and fdq_ros has this base.
+test/project/test_errors.py checks that every exception class in fdq_core and fdq_ros has this base.
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ On a GPU an update of fdq's 256-wide MLPs is bound by kernel launches, not by ar
 hundred launches of a few microseconds of host work each, for kernels that finish sooner. A CUDA
 graph records them once and then launches them all with one call, so the host no longer paces the
 GPU. What a capture needs, and where fdq provides it:
-- no host synchronisation inside an update (every algorithm's update is sync-free, test/test_device.py);
+- no host synchronisation inside an update (every algorithm's update is sync-free, test/core/test_device.py);
 - the same Python control flow at every replay: the update's `update_variant()` (TD3's delayed actor
   step) picks one graph per variant;
 - static inputs: each batch is copied into the graph's own tensors before a replay;

@@ -5,5 +5,5 @@ the nodes and their tools). What only reproduces or extends the paper's measurem
 main job (`make main`: vanilla and pretrained side by side over topics), the offline study and its
 tables (`fdq-study`), the online study (`fdq-online-study`), the D4RL-style dataset recipe
 (`fdq-d4rl-data`) and the dynamics-monitor study (`fdq-monitor-study`). Imports point one way: these
-modules use fdq_core and fdq_ros, never the reverse (test/test_layout.py).
+modules use fdq_core and fdq_ros, never the reverse (test/project/test_layout.py).
 """

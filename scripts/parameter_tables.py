@@ -3,7 +3,7 @@
 
 A table sits between `<!-- parameters: module:Class -->` and `<!-- end parameters -->`; this script
 replaces what is between them with fdq_core.config_cli.markdown_table(Class). `--check` changes nothing
-and exits 1 naming each table that differs (test/test_docs_parameters.py runs it).
+and exits 1 naming each table that differs (test/project/test_docs_parameters.py runs it).
 
     python scripts/parameter_tables.py [--check]
 """

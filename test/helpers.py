@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from fdq_core.data import TransitionDataset
+from fdq_core.data import TransitionDataset, write_hdf5
 
 # The tests that need a CUDA GPU (benchmarks/gpu_check.sh runs them where there is one).
 cuda = pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
@@ -104,3 +104,20 @@ def wait_for_reader(proc: subprocess.Popen, fifo: Path, what: str, timeout_s: fl
             return os.open(fifo, os.O_WRONLY | os.O_NONBLOCK)
         except OSError:  # no reader yet
             time.sleep(0.05)
+
+
+def yaml_bomb(levels: int, width: int = 10) -> str:
+    """A 'billion laughs' document: `levels` anchors, each `width` aliases of the one before, so a few
+    hundred bytes stand for width**levels leaves."""
+    lines = ["l0: &l0 [" + ", ".join(["lol"] * width) + "]"]
+    lines += [f"l{k}: &l{k} [" + ", ".join([f"*l{k - 1}"] * width) + "]" for k in range(1, levels)]
+    return "\n".join(lines) + "\n"
+
+
+def lift_sized_dataset(path: Path, spec, n: int = 600) -> Path:
+    """A random dataset of the task spec's sizes and feature names (n transitions, episodes of 100)."""
+    rng = np.random.default_rng(0)
+    ds = TransitionDataset(rng.normal(size=(n, spec.obs_dim)), rng.uniform(-1, 1, (n, spec.act_dim)),
+                           (rng.random(n) < 0.05).astype(np.float32), rng.normal(size=(n, spec.obs_dim)),
+                           np.zeros(n, bool), np.arange(n) % 100 == 99, feature_names=spec.feature_names)
+    return write_hdf5(path, ds)

@@ -74,3 +74,36 @@ def nan_policy_file(spec: TaskSpec, good: Path, out: Path) -> Path:
     batch = torch.export.Dim("batch", min=1, max=65536)
     program = torch.export.export(NanActor(), (torch.zeros(2, spec.obs_dim),), dynamic_shapes=({0: batch},))
     return save_program(program, out, load_policy(good)[1])
+
+
+class Peer:
+    """The sim's side: publishes observations, collects commands and diagnostics."""
+
+    def __init__(self, spec, context):
+        from diagnostic_msgs.msg import DiagnosticArray
+        from rclpy.node import Node
+        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from sensor_msgs.msg import JointState
+
+        self.spec = spec
+        self.node = Node("peer", context=context)
+        qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        self.pubs = {t: self.node.create_publisher(cv.message_class(ty), t, qos)
+                     for t, ty in spec.observation_topics.items()}
+        self.commands = []
+        self.diagnostics = []
+        self.node.create_subscription(JointState, spec.command.topic, self.commands.append, qos)
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", self.diagnostics.append, 10)
+
+    def publish(self, obs, stamp, only=None):
+        for topic, msg in observation_messages(self.spec, obs, stamp).items():
+            if only is None or topic in only:
+                self.pubs[topic].publish(msg)
+
+    def connected(self, policy_node):
+        return all(p.get_subscription_count() >= 1 for p in self.pubs.values()) \
+            and policy_node.pub.get_subscription_count() >= 1
+
+    def last_status(self):
+        s = self.diagnostics[-1].status[0]
+        return s, {kv.key: kv.value for kv in s.values}

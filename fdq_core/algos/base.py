@@ -61,7 +61,7 @@ class AlgoConfig:
     freeze_trunk: bool = False  # after pretraining, train only the linear Q head (App. G)
     fused_optimizer: bool = True  # fused Adam kernels: same maths, fewer operator launches
     # Hidden-layer matmuls in bfloat16 (autocast; float32 weights, optimiser state, output layers and
-    # losses). CHANGES the numbers at bf16 rounding (test/test_fast_paths.py bounds how far they move);
+    # losses). CHANGES the numbers at bf16 rounding (test/core/test_fast_paths.py bounds how far they move);
     # about 1.3x (TD3+BC) to 2.5x (CQL) faster on CPUs with AVX512-BF16/AMX; refused on a device
     # without native bf16 (fdq_core/precision.py), where it is slower. Off: plain float32.
     bf16: bool = False

@@ -12,18 +12,11 @@ import pytest
 from fdq_core.data import TransitionDataset
 from fdq_core.data.hdf5 import write_hdf5
 from fdq_experiments.study import main
-
-
-def _lift_sized_dataset(path: Path, spec, n: int = 600) -> Path:
-    rng = np.random.default_rng(0)
-    ds = TransitionDataset(rng.normal(size=(n, spec.obs_dim)), rng.uniform(-1, 1, (n, spec.act_dim)),
-                           (rng.random(n) < 0.05).astype(np.float32), rng.normal(size=(n, spec.obs_dim)),
-                           np.zeros(n, bool), np.arange(n) % 100 == 99, feature_names=spec.feature_names)
-    return write_hdf5(path, ds)
+from helpers import lift_sized_dataset
 
 
 def test_study_runs_resumes_and_reports(tmp_path: Path, spec, capsys) -> None:
-    data = _lift_sized_dataset(tmp_path / "lift.hdf5", spec)
+    data = lift_sized_dataset(tmp_path / "lift.hdf5", spec)
     out = tmp_path / "study"
     # bc (no Q-network) runs at rate 0 only, beside both of td3_bc's rates.
     argv = ["run", "--dataset", f"sparse={data}", "--task", "lift", "--algos", "td3_bc,bc", "--rates", "0,0.5",
@@ -71,7 +64,7 @@ def test_screened_best_is_picked_on_other_episodes_and_scored_on_the_finals(tmp_
     from fdq_core.metrics import read_metrics
     from fdq_ros.sim.rollout import make_sim_evaluator
 
-    data = _lift_sized_dataset(tmp_path / "lift.hdf5", spec)
+    data = lift_sized_dataset(tmp_path / "lift.hdf5", spec)
     out = tmp_path / "study"
     assert main(["run", "--dataset", f"sparse={data}", "--task", "lift", "--algos", "td3_bc", "--rates", "0",
                  "--fractions", "0.5", "--seeds", "0", "--steps", "30", "--eval-episodes", "1", "--screen-episodes",
@@ -113,7 +106,7 @@ def test_a_locomotion_study_refuses_evaluation_workers(tmp_path: Path, capsys) -
 def test_report_includes_an_earlier_reports_runs(tmp_path: Path, spec, capsys) -> None:
     """A study extended later (a baseline added) is reported whole from the earlier report's
     results.json: its cells, pairs and ranks kept, the new runs beside them, a rerun cell replaced."""
-    data = _lift_sized_dataset(tmp_path / "lift.hdf5", spec)
+    data = lift_sized_dataset(tmp_path / "lift.hdf5", spec)
     common = ["--dataset", f"sparse={data}", "--task", "lift", "--fractions", "0.5", "--seeds", "0",
               "--steps", "20", "--eval-episodes", "1", "--eval-interval", "20", "--workers", "1"]
     assert main(["run", *common, "--algos", "td3_bc", "--rates", "0,0.5", "--out", str(tmp_path / "a")]) == 0
@@ -245,7 +238,7 @@ def test_a_cell_run_at_three_rates_gets_the_rate_figure(tmp_path: Path) -> None:
 def test_a_toy_study_sets_its_batch_and_horizon_and_a_short_fraction_is_one_line(tmp_path: Path, spec, capsys) -> None:
     """A fraction that leaves less than one batch was a 21-line traceback (exit 1); a toy study had no
     batch-size or horizon flag (full 400-step episodes), and its rank table said 512 transitions of 100."""
-    data = _lift_sized_dataset(tmp_path / "lift.hdf5", spec, n=100)
+    data = lift_sized_dataset(tmp_path / "lift.hdf5", spec, n=100)
     out = tmp_path / "study"
     base = ["run", "--dataset", f"sparse={data}", "--task", "lift", "--algos", "td3_bc", "--rates", "0",
             "--seeds", "0", "--steps", "10", "--eval-episodes", "1", "--eval-interval", "10", "--workers", "1",

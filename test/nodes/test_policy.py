@@ -12,47 +12,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from policy_helpers import observation_messages
+from policy_helpers import Peer, observation_messages
 
 from fdq_ros.nodes.runtime import child_env, spin_until
 from fdq_ros.spec import codec as cv
 from fdq_ros.spec.task_spec import load_task_spec, parse_task_spec
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 DT = 50_000_000
-
-
-class Peer:
-    """The sim's side: publishes observations, collects commands and diagnostics."""
-
-    def __init__(self, spec, context):
-        from diagnostic_msgs.msg import DiagnosticArray
-        from rclpy.node import Node
-        from rclpy.qos import QoSProfile, ReliabilityPolicy
-        from sensor_msgs.msg import JointState
-
-        self.spec = spec
-        self.node = Node("peer", context=context)
-        qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-        self.pubs = {t: self.node.create_publisher(cv.message_class(ty), t, qos)
-                     for t, ty in spec.observation_topics.items()}
-        self.commands = []
-        self.diagnostics = []
-        self.node.create_subscription(JointState, spec.command.topic, self.commands.append, qos)
-        self.node.create_subscription(DiagnosticArray, "/diagnostics", self.diagnostics.append, 10)
-
-    def publish(self, obs, stamp, only=None):
-        for topic, msg in observation_messages(self.spec, obs, stamp).items():
-            if only is None or topic in only:
-                self.pubs[topic].publish(msg)
-
-    def connected(self, policy_node):
-        return all(p.get_subscription_count() >= 1 for p in self.pubs.values()) \
-            and policy_node.pub.get_subscription_count() >= 1
-
-    def last_status(self):
-        s = self.diagnostics[-1].status[0]
-        return s, {kv.key: kv.value for kv in s.values}
 
 
 def _setup(ros_context, spec, policy_path, **params):
@@ -263,8 +230,6 @@ def test_flat_inference_paths_reproduce_the_exported_module(spec, policy_path, b
     else:  # numpy sums the matmuls in another order: float32 rounding only
         np.testing.assert_allclose(got, ref, rtol=1e-5, atol=1e-5)
     assert LoadedPolicy(policy_path).backend == "numpy"  # auto: the fastest one that reproduces the module
-
-
 
 
 def test_console_script_with_params_file_answers_and_stops_on_sigint(ros_context, spec, policy_path, tmp_path):

@@ -14,7 +14,7 @@ from bag_check import metadata, read_mcap, read_rosbags
 from fdq_ros.nodes.runtime import child_env, spin_until
 from fdq_ros.spec import codec as cv
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 
 
 

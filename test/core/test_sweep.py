@@ -77,7 +77,7 @@ def test_workers_leave_when_the_sweep_is_killed(tmp_path, signum):
         "cells = [Cell('td3_bc', 0.0, 1.0, s) for s in (0, 1)]\n"
         "run_sweep(cells, slow_run, sys.argv[2], workers=2, pid_dir=sys.argv[3])\n"
     )
-    test_dir = str(Path(__file__).parent)
+    test_dir = str(Path(__file__).resolve().parents[1])
     # SIGINT as a terminal delivers it: a test run started as a background job (SIGINT ignored, which
     # children inherit) must not make the sweep deaf to it
     proc = subprocess.Popen([sys.executable, "-c", script, test_dir, str(tmp_path / "sweep"), str(pids)],

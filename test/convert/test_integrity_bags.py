@@ -104,7 +104,7 @@ def test_a_bag_without_crcs_is_reported_and_a_rewrite_adds_them_with_the_same_da
     assert convert_bags([bag], spec, tmp_path / "recorded.hdf5").bags[0].unchecked == []
     assert "no CRCs" not in convert_bags([bag], spec, tmp_path / "recorded2.hdf5").format()
 
-    script = Path(__file__).resolve().parent.parent / "scripts" / "bag_add_crcs.py"
+    script = Path(__file__).resolve().parents[2] / "scripts" / "bag_add_crcs.py"
     module_spec = importlib.util.spec_from_file_location("bag_add_crcs", script)
     assert module_spec is not None and module_spec.loader is not None
     tool = importlib.util.module_from_spec(module_spec)

@@ -14,7 +14,7 @@ from pathlib import Path
 import h5py
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 SCRIPTS = ROOT / "benchmarks" / "robomimic"
 ROBOMIMIC_PYTHON = Path(os.environ.get("FDQ_ROBOMIMIC_PYTHON", ROOT / ".venv-robomimic" / "bin" / "python"))
 

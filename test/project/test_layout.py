@@ -53,7 +53,7 @@ def test_the_block_is_real():
     assert proc.returncode == 1 and "rclpy is blocked" in proc.stdout
 
 
-ROOT = __import__("pathlib").Path(__file__).resolve().parent.parent
+ROOT = __import__("pathlib").Path(__file__).resolve().parents[2]
 HARNESS = "fdq_experiments"
 
 

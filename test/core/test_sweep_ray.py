@@ -24,9 +24,8 @@ from fdq_core.checkpoints import read_checkpoint
 
 pytest.importorskip("ray")
 
-from test_study import _lift_sized_dataset  # noqa: E402
-
 from fdq_ros.nodes.runtime import child_env  # noqa: E402
+from helpers import lift_sized_dataset  # noqa: E402
 
 SEEDS = (0, 1, 2)
 
@@ -73,7 +72,7 @@ def _checkpoint_step(run: Path) -> int:
 
 def test_a_ray_sweep_stopped_and_resumed_runs_every_cell_once(tmp_path, spec, ray_head):
     address, env = ray_head
-    data = _lift_sized_dataset(tmp_path / "lift.hdf5", spec)
+    data = lift_sized_dataset(tmp_path / "lift.hdf5", spec)
     out = tmp_path / "study"
     argv = [sys.executable, "-m", "fdq_experiments.study", "run", "--dataset", f"sparse={data}", "--task", "lift",
             "--algos", "td3_bc", "--rates", "0", "--fractions", "1", "--seeds", ",".join(map(str, SEEDS)),

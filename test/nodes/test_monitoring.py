@@ -274,10 +274,9 @@ def test_a_trained_runs_monitor_is_served_with_auto(ros_context, spec, tmp_path)
     `monitor:=auto` loads it (fdq_core.monitor.LoadedMonitor) and publishes its score of each
     transition, equal to the monitor's own score of (observation, command, next observation)."""
     from geometry_msgs.msg import Vector3Stamped
-    from policy_helpers import train_tiny_policy
+    from policy_helpers import Peer, train_tiny_policy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import QoSProfile, ReliabilityPolicy
-    from test_policy_node import Peer
 
     from fdq_core.monitor import LoadedMonitor
     from fdq_ros.nodes.policy import PolicyNode, PolicyNodeConfig

@@ -17,8 +17,9 @@ from fdq_ros.spec.task_spec import (
     parse_task_spec,
     validate_field_path,
 )
+from helpers import yaml_bomb
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 
 
 def _raw(name: str = "lift") -> dict:
@@ -138,14 +139,6 @@ def test_missing_file_and_bad_yaml(tmp_path):
     bad.write_text("name: [unclosed\n")
     with pytest.raises(TaskSpecError, match="bad.yaml: not valid YAML"):
         load_task_spec(bad)
-
-
-def yaml_bomb(levels: int, width: int = 10) -> str:
-    """A 'billion laughs' document: `levels` anchors, each `width` aliases of the one before, so a few
-    hundred bytes stand for width**levels leaves."""
-    lines = ["l0: &l0 [" + ", ".join(["lol"] * width) + "]"]
-    lines += [f"l{k}: &l{k} [" + ", ".join([f"*l{k - 1}"] * width) + "]" for k in range(1, levels)]
-    return "\n".join(lines) + "\n"
 
 
 def test_an_alias_bomb_in_a_spec_file_is_refused_before_it_expands(tmp_path):

@@ -9,67 +9,14 @@ import h5py
 import numpy as np
 import pytest
 import robot_bags as rb
-import yaml
+from real_cell import (
+    RecordingPolicy,
+    cell_spec,
+    expected_observations,
+    replay_to_node,
+)
 
 from fdq_ros.convert.converter import convert_bags
-from fdq_ros.spec.task_spec import parse_task_spec
-
-CELL_SPEC = """
-schema_version: 1
-name: cell_lift
-env: {suite: none, name: CellLift}
-control_rate_hz: 20.0
-horizon: 80
-success_ends_episode: true
-alignment:
-  stamp: header
-  tolerance_s: 0.025
-  step_source: command
-  topics:
-    /joint_states: {max_age_s: 0.06}                    # 2 ms jitter: the previous sample may be held
-    /eef_pose: {max_age_s: 0.06}
-    /vision/cube_pose: {delay_s: 0.03, max_age_s: 0.25} # 10 Hz, 30 ms late, 3% dropped
-    /success: {delay_s: -0.01}                          # unstamped, logged ~3 ms after its tick
-observation:
-  - {name: eef_pos, topic: /eef_pose, type: geometry_msgs/msg/PoseStamped,
-     fields: [pose.position.x, pose.position.y, pose.position.z]}
-  - {name: gripper_qpos, topic: /joint_states, type: sensor_msgs/msg/JointState,
-     fields: ["position[7]", "position[8]"], names: [panda_finger_joint1, panda_finger_joint2]}
-  - {name: cube_pos, topic: /vision/cube_pose, type: geometry_msgs/msg/PoseStamped,
-     fields: [pose.position.x, pose.position.y, pose.position.z]}
-command:
-  topic: /cmd
-  type: sensor_msgs/msg/JointState
-  fields: ["position[0]", "position[1]", "position[2]", "position[3]", "position[4]", "position[5]", "position[6]"]
-  names: [dx, dy, dz, dax, day, daz, gripper]
-  low: -1.0
-  high: 1.0
-reward: {source: success}
-success: {topic: /success, type: std_msgs/msg/Bool, field: data}
-episode: {topic: /episode, type: std_msgs/msg/UInt32, field: data, held: true}
-"""
-
-# (topic, the spec's field paths, the topic's delay): the observation's blocks in order.
-BLOCKS = [("/eef_pose", ["pose.position.x", "pose.position.y", "pose.position.z"], 0),
-          ("/joint_states", ["position[7]", "position[8]"], 0),
-          ("/vision/cube_pose", ["pose.position.x", "pose.position.y", "pose.position.z"], 30_000_000)]
-
-
-def cell_spec(**episode):
-    data = yaml.safe_load(CELL_SPEC)
-    if episode:
-        data["episode"] = episode
-    return parse_task_spec(data, "cell_lift (test)")
-
-
-def expected_observations(ep: rb.EpisodeTruth) -> np.ndarray:
-    """(ticks, 8): what the hold rule must give at each tick, from the messages as written: the latest
-    message of each topic with stamp + delay <= tick (a live policy would have had nothing newer)."""
-    cols = []
-    for topic, paths, delay in BLOCKS:
-        held = ep.zoh(topic, lag_ns=-delay)
-        cols.append(held[:, [rb.FIELDS[topic].index(p) for p in paths]])
-    return np.concatenate(cols, axis=1).astype(np.float32)
 
 
 def read(path):
@@ -165,51 +112,6 @@ def test_a_step_never_uses_a_message_from_after_it(tmp_path):
     assert used_future == 0
 
 
-class _RecordingPolicy:
-    """Stands in for a loaded policy: the policy node writes observations into `obs`."""
-
-    path, backend = "stub", "stub"
-
-    def __init__(self, spec):
-        self.metadata = {"obs_dim": spec.obs_dim, "act_dim": spec.act_dim, "feature_names": spec.feature_names}
-        self.obs = np.zeros(spec.obs_dim, dtype=np.float32)
-        self.action = np.zeros(spec.act_dim)
-
-    def infer(self):
-        return self.action
-
-
-def replay_to_node(node, bags, spec, converted: dict) -> int:
-    """Deliver the bags' messages to the policy node's subscriptions in the order a live node would
-    receive them (each at its stamp + the topic's declared delay; /tf at its transforms' stamp,
-    /tf_static latched, there from the start) and check, at every converted step, that the node
-    holds exactly the converter's observation. Returns the steps checked."""
-    from rosbags.highlevel import AnyReader
-
-    deliver = {s.topic_name: s.callback for s in node.subscriptions}
-    events = []
-    with AnyReader(bags) as reader:
-        for conn, log, raw in reader.messages():
-            if conn.topic not in deliver and conn.topic != spec.command.topic:
-                continue
-            msg = reader.deserialize(raw, conn.msgtype)
-            if conn.topic == "/tf_static":
-                arrives = log
-            else:
-                st = (msg.transforms[0] if conn.topic == "/tf" else msg).header.stamp
-                arrives = st.sec * 1_000_000_000 + st.nanosec + round(spec.timing(conn.topic).delay_s * 1e9)
-            events.append((arrives, conn.topic != spec.command.topic, conn.topic, msg))
-    events.sort(key=lambda e: (e[0], not e[1]))  # at equal times a message arrives before the step
-    checked = 0
-    for t, is_obs, topic, msg in events:
-        if is_obs:
-            deliver[topic](msg)
-        elif t in converted:
-            np.testing.assert_array_equal(node.observation(), converted[t])
-            checked += 1
-    return checked
-
-
 def test_the_policy_node_assembles_the_converters_observations_bit_for_bit(tmp_path, ros_context):
     """Deployment parity: the bag's messages delivered to the policy node in the order a live node
     would receive them (each at its stamp + the topic's declared delay) leave, at every converted
@@ -223,7 +125,7 @@ def test_the_policy_node_assembles_the_converters_observations_bit_for_bit(tmp_p
     data = read(tmp_path / "cell.hdf5")
     converted = dict(zip(data["stamps_ns"].tolist(), data["observations"], strict=True))
 
-    policy = _RecordingPolicy(spec)
+    policy = RecordingPolicy(spec)
     node = PolicyNode(spec, policy=policy, context=ros_context,
                       config=PolicyNodeConfig(mode="timer", diagnostics_period_s=0.0))
     try:
@@ -240,7 +142,7 @@ def test_the_policy_node_watchdog_uses_each_topics_hold_window(ros_context):
     from fdq_ros.nodes.policy import PolicyNode, PolicyNodeConfig
 
     spec = cell_spec()
-    node = PolicyNode(spec, policy=_RecordingPolicy(spec), context=ros_context,
+    node = PolicyNode(spec, policy=RecordingPolicy(spec), context=ros_context,
                       config=PolicyNodeConfig(mode="timer", diagnostics_period_s=0.0))
     try:
         assert node.max_age_s == {"/eef_pose": 0.06, "/joint_states": 0.06, "/vision/cube_pose": 0.25}

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import robot_bags as rb
 import yaml
-from test_real_logs import CELL_SPEC, expected_observations
+from real_cell import CELL_SPEC, expected_observations
 
 from fdq_ros.convert.align import AlignConfig, Step, StepAligner
 from fdq_ros.convert.converter import convert_bags

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from fdq_ros.nodes.runtime import child_env
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 BUDGETS = {"total_steps=20_000": "total_steps=20", "eval_interval=5_000": "eval_interval=10",
            "episodes=10": "episodes=1"}
 

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import robot_bags as rb
 import yaml
-from test_real_logs import CELL_SPEC, expected_observations
+from real_cell import CELL_SPEC, quat_matrix, truth_by_tick
 
 from fdq_ros.convert.converter import BagConversionError, convert_bags
 from fdq_ros.spec.task_spec import TaskSpecError, parse_task_spec
@@ -40,26 +40,6 @@ def read(path):
         return {k: f[k][()] for k in f}
 
 
-def _quat_matrix(q: np.ndarray) -> np.ndarray:
-    """Rotation matrix of an (x, y, z, w) unit quaternion, written out (independent of scipy)."""
-    x, y, z, w = q
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
-
-
-def truth_by_tick(gt: rb.GroundTruth) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """tick -> (the 8 topic columns of test_real_logs, world hand position, world hand rotation matrix)
-    as the hold rule must give them (float64, from the messages as written)."""
-    out = {}
-    for ep in gt.episodes:
-        base = expected_observations(ep)
-        tf = ep.zoh("/tf")  # panda_link0 -> panda_hand, (x y z qx qy qz qw)
-        for k, t in enumerate(ep.ticks_ns.tolist()):
-            out[t] = (base[k], tf[k, :3] + rb.BASE_POS, _quat_matrix(tf[k, 3:]))
-    return out
-
-
 @pytest.fixture(scope="module")
 def tf_bag(tmp_path_factory):
     return rb.write_robot_bag(tmp_path_factory.mktemp("tf") / "cell", episodes=8, seed=5, tf=True,
@@ -79,7 +59,7 @@ def test_a_tf_pose_and_a_difference_convert_equal_to_the_truth(tf_bag, tmp_path)
         obs = data["observations"][i]
         np.testing.assert_array_equal(obs[:8], base)  # the topic blocks are untouched by tf
         errors.append(np.abs(obs[8:11] - hand).max())
-        np.testing.assert_allclose(_quat_matrix(obs[11:15].astype(np.float64)), rot, atol=1e-6)
+        np.testing.assert_allclose(quat_matrix(obs[11:15].astype(np.float64)), rot, atol=1e-6)
         # the derived block: cube minus hand, from the float64 values as read (then stored as float32)
         np.testing.assert_allclose(obs[15:18], base[5:8].astype(np.float64) - hand, atol=2e-7)
     assert max(errors) < 1e-6  # composition rounding only (world -> base -> hand)
@@ -91,12 +71,12 @@ def test_a_chain_walked_up_and_down_the_tree(tf_bag, tmp_path):
     convert_bags(tf_bag.bags, spec, tmp_path / "cam.hdf5")
     data = read(tmp_path / "cam.hdf5")
     truth = truth_by_tick(tf_bag)
-    cam_rot = _quat_matrix(np.array([1.0, 0.0, 0.0, 0.0]))  # robot_bags' world -> camera_link
+    cam_rot = quat_matrix(np.array([1.0, 0.0, 0.0, 0.0]))  # robot_bags' world -> camera_link
     for i, t in enumerate(data["stamps_ns"].tolist()):
         _base, hand, rot = truth[t]
         obs = data["observations"][i]
         np.testing.assert_allclose(obs[8:11], cam_rot.T @ (hand - rb.CAMERA_POS), atol=1e-6)
-        np.testing.assert_allclose(_quat_matrix(obs[11:15].astype(np.float64)), cam_rot.T @ rot, atol=1e-6)
+        np.testing.assert_allclose(quat_matrix(obs[11:15].astype(np.float64)), cam_rot.T @ rot, atol=1e-6)
 
 
 def test_tf_in_one_bag_per_episode(tmp_path):
@@ -192,7 +172,7 @@ def _stand_in_for_tf2_msgs(monkeypatch):
 
 
 def test_the_policy_node_refuses_a_tf_spec_without_tf2_msgs_in_one_line(ros_context):
-    from test_real_logs import _RecordingPolicy
+    from real_cell import RecordingPolicy
 
     from fdq_ros.nodes.policy import PolicyNode
     from fdq_ros.spec import codec
@@ -204,13 +184,13 @@ def test_the_policy_node_refuses_a_tf_spec_without_tf2_msgs_in_one_line(ros_cont
     except ValueError:
         pass
     with pytest.raises(ValueError, match=r"tf features \(tf:world->panda_hand\) need tf2_msgs/msg/TFMessage"):
-        PolicyNode(spec, policy=_RecordingPolicy(spec), context=ros_context)
+        PolicyNode(spec, policy=RecordingPolicy(spec), context=ros_context)
 
 
 def test_the_policy_node_composes_tf_and_derived_blocks_bit_for_bit(tf_bag, tmp_path, ros_context, monkeypatch):
     """Deployment parity with tf and a derived block: the bag's messages (tf included) delivered to the
     policy node's subscriptions in arrival order leave the converter's observation at every step."""
-    from test_real_logs import _RecordingPolicy, replay_to_node
+    from real_cell import RecordingPolicy, replay_to_node
 
     from fdq_ros.nodes.policy import PolicyNode, PolicyNodeConfig
 
@@ -219,7 +199,7 @@ def test_the_policy_node_composes_tf_and_derived_blocks_bit_for_bit(tf_bag, tmp_
     convert_bags(tf_bag.bags, spec, tmp_path / "tf.hdf5")
     data = read(tmp_path / "tf.hdf5")
     converted = dict(zip(data["stamps_ns"].tolist(), data["observations"], strict=True))
-    node = PolicyNode(spec, policy=_RecordingPolicy(spec), context=ros_context,
+    node = PolicyNode(spec, policy=RecordingPolicy(spec), context=ros_context,
                       config=PolicyNodeConfig(mode="timer", diagnostics_period_s=0.0))
     try:
         assert {"/tf", "/tf_static"} <= {s.topic_name for s in node.subscriptions}

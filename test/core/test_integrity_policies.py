@@ -183,12 +183,12 @@ def test_an_alias_bomb_in_a_policys_embedded_spec_is_refused_at_load(tmp_path):
     """A policy file carrying a 'billion laughs' task spec: before, the policy node was still loading after
     200 s at 4.5 GB. Now the spec is refused in one line before it expands, and the node exits 2."""
     import yaml
-    from test_task_spec import yaml_bomb
 
     from fdq_core.safe_yaml import YamlBudgetError
     from fdq_ros.nodes.runtime import child_env
     from fdq_ros.spec.contract import spec_from_metadata
     from fdq_ros.spec.task_spec import load_task_spec
+    from helpers import yaml_bomb
 
     lift = load_task_spec("lift")
     torch.manual_seed(0)

@@ -2,7 +2,7 @@
 the refusals, and the replayer's bookkeeping (one graph per phase and update variant, warm-up updates
 that count, batches copied into the graph's inputs) with a stand-in graph that behaves like a captured
 one: its capture leaves no trace and each replay does the captured work once. On a GPU,
-test/test_device.py runs the real capture."""
+test/core/test_device.py runs the real capture."""
 
 from __future__ import annotations
 

@@ -241,7 +241,7 @@ def test_the_unedited_draft_converts_tf_poses_equal_to_the_truth(tmp_path):
     root (world -> panda_link0 static, panda_link0 -> panda_hand dynamic), times /tf by the rule of the
     other observation topics, and converts as written to the composed truth; its commented-out
     difference example, taken in, converts to cube minus hand."""
-    from test_derived_features import _quat_matrix, truth_by_tick
+    from real_cell import quat_matrix, truth_by_tick
 
     gt = rb.write_robot_bag(tmp_path / "cell", episodes=8, seed=5, tf=True, sensor_lead_s=0.2)
     text = inspect_bags(gt.bags).draft_spec()
@@ -269,7 +269,7 @@ def test_the_unedited_draft_converts_tf_poses_equal_to_the_truth(tmp_path):
     errors = [np.abs(obs[i][sl["panda_hand_pos"]] - truth[t][1]).max() for i, t in enumerate(stamps.tolist())]
     assert max(errors) < 1e-6
     for i, t in enumerate(stamps.tolist()):
-        np.testing.assert_allclose(_quat_matrix(obs[i][sl["panda_hand_quat"]].astype(np.float64)), truth[t][2],
+        np.testing.assert_allclose(quat_matrix(obs[i][sl["panda_hand_quat"]].astype(np.float64)), truth[t][2],
                                    atol=1e-6)
 
     taken = tmp_path / "with_difference.yaml"
@@ -292,7 +292,7 @@ def _arm_tf_bag(path: Path, steps: int = 60) -> tuple[Path, dict[int, tuple[np.n
     base -> link1 and link1 -> hand moving, both in one TFMessage per tick (stamped 2 ms before it);
     a command and an unstamped success flag per tick. Returns the bag and, per tick, the hand's
     world position and rotation matrix composed by hand (written-out matrices, not scipy)."""
-    from test_derived_features import _quat_matrix
+    from real_cell import quat_matrix
 
     def about(axis: int, angle: float) -> np.ndarray:
         q = np.zeros(4)
@@ -312,8 +312,8 @@ def _arm_tf_bag(path: Path, steps: int = 60) -> tuple[Path, dict[int, tuple[np.n
         stamp = tick - 2_000_000
         records.append((stamp + 1_000_000, "/tf", {"transforms": [rb._transform(stamp, "base", "link1", p1, q1),
                                                                   rb._transform(stamp, "link1", "hand", ph, qh)]}))
-        r_wb, r1 = _quat_matrix(q_wb), _quat_matrix(q1)
-        truth[tick] = (r_wb @ (r1 @ ph + p1) + p_wb, r_wb @ r1 @ _quat_matrix(qh))
+        r_wb, r1 = quat_matrix(q_wb), quat_matrix(q1)
+        truth[tick] = (r_wb @ (r1 @ ph + p1) + p_wb, r_wb @ r1 @ quat_matrix(qh))
         if k < steps:
             records.append((tick + 4_000_000, "/cmd", {"header": rb._header(tick, ""), "name": ["dx", "dy"],
                                                        "position": [0.5 * math.sin(0.2 * k), 0.1], "velocity": [],
@@ -330,7 +330,7 @@ def _arm_tf_bag(path: Path, steps: int = 60) -> tuple[Path, dict[int, tuple[np.n
 def test_a_frame_with_children_is_not_drafted_and_a_two_link_chain_converts(tmp_path):
     """Only the leaf of the moving chain (hand, not link1) is looked up, from the root (world), over a
     static and two dynamic edges; the draft, unedited, converts to the hand pose composed by hand."""
-    from test_derived_features import _quat_matrix
+    from real_cell import quat_matrix
 
     bag, truth = _arm_tf_bag(tmp_path / "arm.mcap")
     s = inspect_bags([bag])
@@ -350,7 +350,7 @@ def test_a_frame_with_children_is_not_drafted_and_a_two_link_chain_converts(tmp_
     for i, t in enumerate(stamps.tolist()):
         pos, rot = truth[t]
         np.testing.assert_allclose(obs[i][:3], pos, atol=1e-6)
-        np.testing.assert_allclose(_quat_matrix(obs[i][3:7].astype(np.float64)), rot, atol=1e-6)
+        np.testing.assert_allclose(quat_matrix(obs[i][3:7].astype(np.float64)), rot, atol=1e-6)
 
 
 def _bag_without_signals(path: Path, episodes: list[bb.Episode]) -> Path:
@@ -509,7 +509,7 @@ def test_unwritable_output_exits_2(single, tmp_path, capsys):
 
 
 def test_entry_point_registered():
-    setup = (Path(__file__).resolve().parents[1] / "setup.py").read_text()
+    setup = (Path(__file__).resolve().parents[2] / "setup.py").read_text()
     assert '"fdq-inspect = fdq_ros.convert.inspect:main"' in setup
 
 

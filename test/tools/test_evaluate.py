@@ -17,7 +17,7 @@ from bag_check import metadata, read_rosbags
 from fdq_ros.nodes.runtime import child_env
 from fdq_ros.sim.arm import episode_seed
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 SEED = 5
 HORIZON = 12
 
