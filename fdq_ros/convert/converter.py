@@ -22,9 +22,9 @@ from typing import Any
 from fdq_core.atomic import publish, temp_beside
 from fdq_core.config_cli import add_config_arguments, config_from_args
 from fdq_core.data.hdf5 import DatasetWriteError, DatasetWriter
-from fdq_core.errors import FdqError
+from fdq_core.errors import FdqError, run_tool
 from fdq_core.progress import progress_bar
-from fdq_core.shutdown import interrupt_on_signals, interrupted
+from fdq_core.shutdown import interrupt_on_signals
 from fdq_ros.convert.align import AlignConfig, StepAligner
 from fdq_ros.convert.label import TransitionLabeler
 from fdq_ros.convert.reader import BagReader, BagReadError
@@ -561,7 +561,9 @@ def convert_main(args: ConvertConfig, prog: str = "fdq-convert") -> int:
     """Run one conversion as a tool: the report printed, one line and exit 2 for bad input."""
     report_tmp: Path | None = None
     report: ConversionReport | None = None
-    try:
+
+    def body() -> int:
+        nonlocal report_tmp, report
         with interrupt_on_signals():
             spec = load_task_spec(args.spec)
             if args.reward_signal:
@@ -578,19 +580,18 @@ def convert_main(args: ConvertConfig, prog: str = "fdq-convert") -> int:
                     report_tmp.write_text(report.to_json())
                     publish(report_tmp, args.report_json)
                 except OSError as err:
-                    print(f"{prog}: error: {args.out} was written, but not its report {args.report_json} "
-                          f"({err})", file=sys.stderr)
-                    return 2
-    except (TaskSpecError, BagConversionError) as err:
-        print(f"{prog}: error: {err}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt as err:
-        done = f"{args.out} was written, its report was not" if report is not None else "nothing was written"
-        return interrupted(prog, err, done)
+                    raise BagConversionError(f"{args.out} was written, but not its report {args.report_json} "
+                                             f"({err})") from None
+        return 0
+
+    def kept() -> str:
+        return f"{args.out} was written, its report was not" if report is not None else "nothing was written"
+
+    try:
+        return run_tool(prog, body, kept)
     finally:
         if report_tmp is not None:
             report_tmp.unlink(missing_ok=True)
-    return 0
 
 
 if __name__ == "__main__":
