@@ -94,3 +94,36 @@ def test_the_experiment_drivers_live_in_the_harness():
     strays = [str(p.relative_to(ROOT)) for pkg in ("fdq_core", "fdq_ros") for p in (ROOT / pkg).rglob("*.py")
               if p.name in drivers]
     assert strays == []
+
+
+MAX_FILE_LINES = 600  # a product file a reader can hold
+MAX_FUNCTION_LINES = 80  # a function a reader can hold
+
+
+def _oversized(max_file: int = MAX_FILE_LINES, max_function: int = MAX_FUNCTION_LINES):
+    import ast
+
+    files, functions = [], []
+    for pkg in ("fdq_core", "fdq_ros", HARNESS):
+        for path in sorted((ROOT / pkg).rglob("*.py")):
+            src = path.read_text()
+            if src.count("\n") > max_file:
+                files.append(f"{path.relative_to(ROOT)}: {src.count(chr(10))} lines")
+            for node in ast.walk(ast.parse(src)):
+                if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                    length = node.end_lineno - node.lineno + 1
+                    if length > max_function:
+                        functions.append(f"{path.relative_to(ROOT)}:{node.lineno} {node.name}: {length} lines")
+    return files, functions
+
+
+def test_product_files_and_functions_stay_short():
+    """No product file over 600 lines, no function over 80: cut a long one along its seams."""
+    files, functions = _oversized()
+    assert files == [] and functions == [], "\n".join(files + functions)
+
+
+def test_the_size_check_measures_the_sources():
+    """Negative control: at a tenth of the limits, the same walk finds files and functions over them."""
+    files, functions = _oversized(MAX_FILE_LINES // 10, MAX_FUNCTION_LINES // 10)
+    assert files and functions
