@@ -12,6 +12,7 @@ existing checkpoint in the output directory is resumed.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import sys
 import threading
@@ -27,7 +28,8 @@ from rclpy.qos import QoSProfile
 from std_srvs.srv import Trigger
 
 from fdq_core.algos import ALGORITHMS
-from fdq_core.cli import parse_overrides
+from fdq_core.algos.base import DYNAMICS_TARGETS, AlgoConfig
+from fdq_core.cli import VARIANTS, parse_overrides, variant_overrides
 from fdq_core.data.hdf5 import read_hdf5
 from fdq_core.errors import EXPECTED, FdqError, error_exit
 from fdq_core.training import ACTOR_LR_SCHEDULES, TrainConfig, Trainer, TrainResult
@@ -57,10 +59,6 @@ class TrainerNodeConfig:
     eval_workers: int = 1
     # what "best" means for policy_best.pt2; empty: eval/success_rate with evaluation, else eval/return_mean
     eval_metric: str = ""
-    # joint-loss variant (App. B): this weight times the dynamics loss added to the critic loss throughout
-    # (0: the algorithm's default, off; the paper pairs it with pretrain_rate 0)
-    joint_loss_weight: float = 0.0
-    freeze_trunk: bool = False  # frozen-trunk variant (App. G): after pretraining, train only the linear Q head
     progress_bar: bool = True  # the earlier name of `progress`: false also turns progress off
     exit_when_done: bool = True  # shut the node down once training has finished
 
@@ -69,13 +67,15 @@ class TrainerNode(Node):
     """Owns one `Trainer`; the ROS side only starts it, reports on it and forwards requests."""
 
     def __init__(self, node_config: TrainerNodeConfig | None = None, train_config: TrainConfig | None = None,
-                 **kwargs: Any) -> None:
-        """`node_config` / `train_config`: typed settings for a node built in-process (the node's own and the
-        run's; the run's algorithm settings go in algo_settings), read as parameters like any others."""
+                 variants: AlgoConfig | None = None, **kwargs: Any) -> None:
+        """`node_config` / `train_config` / `variants`: typed settings for a node built in-process (the node's
+        own, the run's, the method's variants; other algorithm settings go in algo_settings), read as
+        parameters like any others."""
         if train_config is not None and train_config.algo_params:
             raise ValueError("trainer: give algorithm settings as TrainerNodeConfig.algo_settings (KEY=VALUE), "
                              "not TrainConfig.algo_params")
-        super().__init__("fdq_trainer", **node_kwargs(node_config, node_kwargs(train_config, kwargs)))
+        kwargs = node_kwargs(variants, node_kwargs(train_config, kwargs))  # an AlgoConfig field not a variant is refused
+        super().__init__("fdq_trainer", **node_kwargs(node_config, kwargs))
         p = self._declare_parameters()
         self.out_dir = Path(p["out_dir"])
         self.out_dir.mkdir(parents=True, exist_ok=True)
@@ -84,10 +84,8 @@ class TrainerNode(Node):
         self.eval_seed = p["eval_seed"]
         dataset_path = self._dataset_path(p)
         dataset = read_hdf5(dataset_path)
-        algo_params: dict[str, Any] = {key: p[key] for key in ("actor_lr", "critic_lr", "pretrain_lr",
-                                                               "joint_loss_weight") if p[key] > 0}
-        if p["freeze_trunk"]:
-            algo_params["freeze_trunk"] = True
+        algo_params: dict[str, Any] = {key: p[key] for key in ("actor_lr", "critic_lr", "pretrain_lr") if p[key] > 0}
+        algo_params.update(variant_overrides(argparse.Namespace(**p)))
         algo_params.update(parse_overrides(p["algo_settings"]))
         self.eval_horizon, self.eval_workers = p["eval_horizon"], p["eval_workers"]
         if self.eval_workers < 1:
@@ -130,6 +128,10 @@ class TrainerNode(Node):
         """The node's own settings and the training run's (TrainConfig's fields, same names), declared
         from their dataclasses; a parameter the node does not know is an error, not ignored."""
         p = declare_config(self, TrainerNodeConfig)
+        # the method's variants (joint loss, frozen trunk, dynamics target): AlgoConfig's fields, as fdq-train's
+        p.update(declare_config(self, AlgoConfig, skip=tuple(f.name for f in dataclasses.fields(AlgoConfig)
+                                                             if f.name not in VARIANTS),
+                                choices={"dynamics_target": DYNAMICS_TARGETS}))
         p.update(declare_config(self, TrainConfig, skip=("algo_params", "eval_metric"),
                                 choices={"algo": sorted(ALGORITHMS), "actor_lr_schedule": ACTOR_LR_SCHEDULES}))
         reject_unknown_parameters(self)

@@ -12,7 +12,9 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
 from std_srvs.srv import Trigger
 
+from fdq_core.algos.base import AlgoConfig
 from fdq_core.checkpoints import read_checkpoint
+from fdq_core.cli import VARIANTS
 from fdq_core.data import write_hdf5
 from fdq_core.training import TrainConfig
 from fdq_ros.nodes.runtime import spin_until
@@ -31,8 +33,9 @@ def make_node(ctx, out, steps, **extra):
     node = TrainerNodeConfig(dataset=str(out.parent / "d.hdf5"), out_dir=str(out), progress_bar=False,
                              **{k: v for k, v in extra.items() if k in own})
     train = TrainConfig(total_steps=steps, log_interval=10, checkpoint_interval=10**6, batch_size=32,
-                        **{k: v for k, v in extra.items() if k not in own})
-    return TrainerNode(node, train, context=ctx)
+                        **{k: v for k, v in extra.items() if k not in own and k not in VARIANTS})
+    variants = AlgoConfig(**{k: v for k, v in extra.items() if k in VARIANTS})
+    return TrainerNode(node, train, variants, context=ctx)
 
 
 
@@ -150,14 +153,16 @@ def test_console_script_params_file_sigint_saves_and_resumes(dataset_path, tmp_p
 
 
 def test_the_node_takes_the_evaluation_and_variant_settings_fdq_train_has(ros_context, dataset_path, tmp_path):
-    """eval_horizon, eval_workers, eval_metric, joint_loss_weight and freeze_trunk, as fdq-train's flags."""
+    """eval_horizon, eval_workers, eval_metric and the variants (joint_loss_weight, freeze_trunk, dynamics_target),
+    as fdq-train's flags."""
     os.link(dataset_path, tmp_path / "d.hdf5")
     node = make_node(ros_context, tmp_path / "run", steps=20, joint_loss_weight=0.5, freeze_trunk=True,
-                     eval_metric="eval/return_mean", eval_horizon=7, eval_workers=1)
+                     dynamics_target="delta", eval_metric="eval/return_mean", eval_horizon=7, eval_workers=1)
     executor = SingleThreadedExecutor(context=ros_context)
     executor.add_node(node)
     try:
         assert node.trainer.algo_config.joint_loss_weight == 0.5 and node.trainer.algo_config.freeze_trunk
+        assert node.trainer.algo_config.dynamics_target == "delta"
         assert node.trainer.config.eval_metric == "eval/return_mean" and node.eval_horizon == 7
         assert spin_until(executor, lambda: node.done, 120.0) and node.error is None
     finally:
