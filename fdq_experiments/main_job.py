@@ -48,7 +48,7 @@ from fdq_ros.sim.rollout import make_sim_evaluator
 from fdq_ros.spec.task_spec import TaskSpec, load_task_spec, with_reward_signal
 from fdq_ros.tools.evaluate import EvalConfig, evaluate_policy
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
+REPO_ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_BAGS = [str(REPO_ROOT / "bags" / "lift_mg_a"), str(REPO_ROOT / "bags" / "lift_mg_b")]
 REWARDS = ("spec", "shaped")
 RUN_NAMES = ("vanilla", "pretrained")

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+from pathlib import Path
 
 import pytest
 
@@ -65,3 +66,11 @@ def test_bad_settings_exit_2_without_output(tmp_path, capsys):
     assert "--steps must be >= 1" in capsys.readouterr().err
     assert main_job.main(["--bags", str(tmp_path / "missing"), "--out", str(tmp_path / "y"), "--no-progress"]) == 2
     assert not (tmp_path / "y" / "main_job.json").exists()
+
+
+def test_the_default_bags_are_the_shipped_ones():
+    """`make main` runs with no --bags: the defaults must be the repository's bags/ (a module that moved
+    once resolved them one folder too high)."""
+    root = Path(__file__).resolve().parents[2]
+    assert [Path(b) for b in main_job.DEFAULT_BAGS] == [root / "bags" / "lift_mg_a", root / "bags" / "lift_mg_b"]
+    assert all((Path(b) / "metadata.yaml").is_file() for b in main_job.DEFAULT_BAGS)
