@@ -160,6 +160,16 @@ def run_config_file(path: str) -> tuple[dict[str, Any], dict[str, Any]]:
     return settings, algo
 
 
+def algorithm_settings(algo: str) -> str:
+    """The settings of algorithm `algo` (its config class's fields: the `--set KEY=VALUE` names) with their
+    defaults and meanings, as a Markdown table (what d3rlpy users look up in a config's signature)."""
+    from fdq_core.config_cli import markdown_table
+
+    cls = algorithm_class(algo).config_class
+    return f"{algo} settings ({cls.__name__}; fdq-train --set KEY=VALUE):\n" + markdown_table(cls).replace(
+        "| parameter |", "| setting |", 1)
+
+
 def _config_flag(argv: Sequence[str] | None) -> str:
     """The --config value of a command line, read before the full parse (its file sets the defaults)."""
     pre = argparse.ArgumentParser(add_help=False)
@@ -182,8 +192,11 @@ def train_main(argv: Sequence[str] | None = None) -> int:
     add_config_arguments(p, EvalOptions)
     p.set_defaults(eval_metric="")  # empty: the evaluator's own metric (make_evaluator)
     p.set_defaults(pretrain_rate=None)  # not given: TrainConfig's, or 0 for an algorithm without a Q-network
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="algorithm setting")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="algorithm setting (--list-settings shows them for --algo)")
     add_variant_arguments(p)
+    p.add_argument("--list-settings", action="store_true",
+                   help="print the settings of --algo (its --set KEY names) with their defaults and meanings, then exit")
     file_algo: dict[str, Any] = {}
     config_path = _config_flag(argv)
     if config_path:
@@ -199,6 +212,9 @@ def train_main(argv: Sequence[str] | None = None) -> int:
             return 2
         p.set_defaults(**settings)
     args = p.parse_args(argv)
+    if args.list_settings:
+        print(algorithm_settings(args.algo))
+        return 0
     missing = [flag for flag, value in (("--dataset", args.dataset), ("--out", args.out)) if not value]
     if missing:
         p.error(f"the following arguments are required: {', '.join(missing)} (as flags or in --config)")

@@ -292,3 +292,26 @@ def test_a_config_file_describes_a_run_whole_and_flags_override_it(tmp_path, cap
     assert train_main(["--config", str(tmp_path / "none.yaml"), "--out", str(tmp_path / "d")]) == 2
     assert "cannot read it" in one_line_error(capsys)
     assert not (tmp_path / "d").exists()
+
+
+def test_list_settings_shows_every_setting_of_each_algorithm_with_its_default(capsys):
+    """`fdq-train --algo A --list-settings`: every field of A's config (the --set names), its default as
+    the algorithm uses it, and needs no dataset or output folder."""
+    import dataclasses
+
+    from fdq_core.algos import ALGORITHMS, algorithm_class
+    from fdq_core.cli import train_main
+
+    for algo in sorted(ALGORITHMS):
+        assert train_main(["--algo", algo, "--list-settings"]) == 0
+        out = capsys.readouterr().out
+        cls = algorithm_class(algo).config_class
+        rows = {line.split(" | ")[0].lstrip("| "): line.split(" | ")[1] for line in out.splitlines()[3:]}
+        assert set(rows) == {f.name for f in dataclasses.fields(cls)}, algo
+        defaults = cls()
+        for f in dataclasses.fields(cls):
+            value = getattr(defaults, f.name)
+            shown = rows[f.name]
+            assert shown == ("not set" if value is None else ("true" if value else "false") if isinstance(value, bool) else
+                             "[" + ", ".join(map(str, value)) + "]" if isinstance(value, (list, tuple)) else
+                             '""' if value == "" else str(value)), (algo, f.name, shown)
