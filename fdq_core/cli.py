@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import os
 import re
 import signal
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from types import FrameType
 from typing import Any
@@ -25,7 +26,7 @@ from fdq_core.config_cli import add_config_arguments, config_from_args
 from fdq_core.data.dataset import Normalizer
 from fdq_core.data.hdf5 import read_hdf5
 from fdq_core.data.robomimic_spec import read_with_spec
-from fdq_core.errors import EXPECTED, FdqError, run_tool
+from fdq_core.errors import FdqError, run_tool
 from fdq_core.evaluators import EvaluatorError, find_evaluator
 from fdq_core.metrics import feature_rank
 from fdq_core.safe_yaml import load_yaml
@@ -160,6 +161,17 @@ def run_config_file(path: str) -> tuple[dict[str, Any], dict[str, Any]]:
     return settings, algo
 
 
+@contextlib.contextmanager
+def settings_checked() -> Iterator[None]:
+    """While a run's settings become its config, algorithm and networks, a TypeError is a setting of the
+    wrong type (`--set hidden_sizes=abc`): bad input, reported as a ValueError. Later it is a bug and
+    keeps its traceback."""
+    try:
+        yield
+    except TypeError as exc:
+        raise ValueError(str(exc)) from exc
+
+
 def algorithm_settings(algo: str) -> str:
     """The settings of algorithm `algo` (its config class's fields: the `--set KEY=VALUE` names) with their
     defaults and meanings, as a Markdown table (what d3rlpy users look up in a config's signature)."""
@@ -227,14 +239,15 @@ def train_main(argv: Sequence[str] | None = None) -> int:
                 print(f"fdq-train: {spec_note}", file=sys.stderr)
             if args.pretrain_rate is None:
                 args.pretrain_rate = TrainConfig.pretrain_rate if algorithm_class(args.algo).uses_q_network else 0.0
-            config = config_from_args(TrainConfig, args, algo_params={
-                **file_algo, **parse_overrides(args.set), **variant_overrides(args)})
-            evaluator, config = make_evaluator(config_from_args(EvalOptions, args), config,
-                                               dataset.obs_dim, dataset.act_dim)
-            if not config.eval_metric:
-                config = dataclasses.replace(config, eval_metric=TrainConfig.eval_metric)
-            trainer = stop.trainer = Trainer(config, dataset, args.out, evaluator=evaluator,
-                                             metadata={"dataset": str(args.dataset)})
+            with settings_checked():
+                config = config_from_args(TrainConfig, args, algo_params={
+                    **file_algo, **parse_overrides(args.set), **variant_overrides(args)})
+                evaluator, config = make_evaluator(config_from_args(EvalOptions, args), config,
+                                                   dataset.obs_dim, dataset.act_dim)
+                if not config.eval_metric:
+                    config = dataclasses.replace(config, eval_metric=TrainConfig.eval_metric)
+                trainer = stop.trainer = Trainer(config, dataset, args.out, evaluator=evaluator,
+                                                 metadata={"dataset": str(args.dataset)})
             try:  # a damaged or foreign checkpoint, a busy run folder, a diverged run: FdqError, one line
                 result = trainer.run()
             except OSError as e:
@@ -250,8 +263,7 @@ def train_main(argv: Sequence[str] | None = None) -> int:
         print(json.dumps({"out": str(result.out_dir), "step": result.step, **result.final_metrics}, indent=2))
         return 0
 
-    # TypeError: an algorithm setting of the wrong type (make_algo_config)
-    return run_tool("fdq-train", body, expected=(*EXPECTED, TypeError))
+    return run_tool("fdq-train", body)
 
 
 class StopOnSignal:
@@ -298,9 +310,10 @@ def train_online_main(argv: Sequence[str] | None = None) -> int:
 
     def body() -> int:
         with interrupt_on_signals(stop):  # an interrupt raises only before the trainer exists
-            overrides = {**parse_overrides(args.set), **variant_overrides(args, ("joint_loss_weight",))}
-            config = config_from_args(OnlineConfig, args, algo_params=overrides)
-            trainer = stop.trainer = OnlineTrainer(config, args.out)
+            with settings_checked():
+                overrides = {**parse_overrides(args.set), **variant_overrides(args, ("joint_loss_weight",))}
+                config = config_from_args(OnlineConfig, args, algo_params=overrides)
+                trainer = stop.trainer = OnlineTrainer(config, args.out)
             result = trainer.run()
         if not result.finished:
             kept = f"checkpoint at step {result.step} kept" if (Path(args.out) / "checkpoint.pt").exists() \
@@ -310,7 +323,7 @@ def train_online_main(argv: Sequence[str] | None = None) -> int:
                           **result.final_metrics}, indent=2))
         return 0
 
-    return run_tool("fdq-train-online", body, expected=(*EXPECTED, TypeError))
+    return run_tool("fdq-train-online", body)
 
 
 def export_main(argv: Sequence[str] | None = None) -> int:

@@ -169,7 +169,8 @@ def reject_unknown_parameters(node: Node, renamed: dict[str, str] | None = None)
 def config_from_ros_args(cls: type, name: str, argv: Sequence[str]) -> Any:
     """The dataclass `cls` from `--ros-args -p k:=v / --params-file F` (what `ros2 run` passes a tool that
     runs once rather than as a node): declared on a throw-away node named `name` in a private context,
-    unknown parameters refused. ValueError / TypeError for a bad value."""
+    unknown parameters refused. ValueError for a bad value, also one of the wrong type (rclpy raises a
+    TypeError for it)."""
     import rclpy
 
     ctx = rclpy.context.Context()
@@ -179,6 +180,8 @@ def config_from_ros_args(cls: type, name: str, argv: Sequence[str]) -> Any:
         try:
             values = declare_config(node, cls)
             reject_unknown_parameters(node)
+        except TypeError as exc:
+            raise ValueError(str(exc)) from exc
         finally:
             node.destroy_node()
         return cls(**values)

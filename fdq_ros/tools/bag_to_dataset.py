@@ -34,8 +34,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                              f"(-p bags:=\"[a, b]\" -p spec:=lift -p out:=data.hdf5, or a --params-file)")
         return convert_main(config, prog=PROG)
 
-    # TypeError: a parameter of the wrong type; an unknown parameter is a ValueError
-    return run_tool(PROG, body, expected=(ValueError, TypeError))
+    return run_tool(PROG, body, expected=(ValueError,))
 
 
 if __name__ == "__main__":

@@ -45,7 +45,7 @@ from std_srvs.srv import Trigger
 
 from fdq_core.atomic import atomic_dir, atomic_write_text
 from fdq_core.config_cli import add_config_arguments, config_from_args
-from fdq_core.errors import EXPECTED, FdqError, run_tool
+from fdq_core.errors import FdqError, run_tool
 from fdq_core.export import load_policy
 from fdq_core.plots import save_figure
 from fdq_core.progress import progress_bar
@@ -487,9 +487,7 @@ def main(argv: list[str] | None = None) -> int:
               + (f"; bag {info['record_bag']}" if info["record_bag"] else ""))
         return 0 if not math.isnan(agg.get("success_rate", float("nan"))) else 1
 
-    # TypeError: a parameter of the wrong type (config_from_ros_args)
-    return run_tool("evaluate", body, expected=(*EXPECTED, TypeError),
-                    interrupts=(KeyboardInterrupt, ExternalShutdownException))
+    return run_tool("evaluate", body, interrupts=(KeyboardInterrupt, ExternalShutdownException))
 
 
 if __name__ == "__main__":

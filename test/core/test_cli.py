@@ -315,3 +315,24 @@ def test_list_settings_shows_every_setting_of_each_algorithm_with_its_default(ca
             assert shown == ("not set" if value is None else ("true" if value else "false") if isinstance(value, bool) else
                              "[" + ", ".join(map(str, value)) + "]" if isinstance(value, (list, tuple)) else
                              '""' if value == "" else str(value)), (algo, f.name, shown)
+
+
+def test_a_bug_while_training_keeps_its_traceback(tmp_path, monkeypatch, capsys):
+    """run_tool turns bad input into one line; a TypeError once training runs is a bug, not bad input: it
+    propagates (a TypeError while the settings are being built is a setting of the wrong type: one line)."""
+    data = write_hdf5(tmp_path / "d.hdf5", linear_system_dataset(200))
+
+    def broken(self):
+        raise TypeError("a bug in the training loop")
+
+    monkeypatch.setattr(Trainer, "run", broken)
+    with pytest.raises(TypeError, match="a bug in the training loop"):
+        train_main(["--dataset", str(data), "--out", str(tmp_path / "run"), "--steps", "4", "--no-progress"])
+
+    def bad_setting(self, *args, **kwargs):
+        raise TypeError("hidden_sizes must be a list of ints")
+
+    monkeypatch.setattr(Trainer, "__init__", bad_setting)
+    assert train_main(["--dataset", str(data), "--out", str(tmp_path / "run2"), "--steps", "4", "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == "fdq-train: error: hidden_sizes must be a list of ints"
