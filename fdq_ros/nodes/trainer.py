@@ -230,9 +230,11 @@ def main(args: list[str] | None = None) -> None:
             node.stop_and_wait()
             if node.error is not None:
                 # a fault it detected (a damaged checkpoint, a diverged run): 2, as every tool; a crash: 1
-                code = error_exit("trainer", node.error) if isinstance(node.error, FdqError) else 1
-                if code == 1:
+                if isinstance(node.error, FdqError):
+                    code = error_exit("trainer", node.error)
+                else:
                     print(f"trainer: error: {node.error}", file=sys.stderr)
+                    code = 1
             elif node.result is not None:
                 r = node.result
                 state = "finished" if r.finished else "stopped (rerun to resume)"
