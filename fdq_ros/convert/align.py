@@ -23,6 +23,12 @@ or before t, no older than the command topic's max_age), or the mean or the sum 
 stamped in [t, t + period) (`mean`, `sum`: a command stream faster than the control rate). Such a
 step is only queued once a command stamped at or after t + period has arrived (or at a pause, or at
 the end of input), so its window is complete when it resolves.
+
+A command over several topics (an arm and a gripper, `other_parts`): the step part's messages make the
+steps (or set the grid); every other part is paired with each step. A `latest` part's value at t is
+its latest message stamped at or before t + tolerance (a gripper published a few ms after the arm
+belongs to the same step; the next step's command is a period away), no older than its max_age; a
+mean / sum part aggregates its own window [t, t + period). The action is the parts in spec order.
 """
 
 from __future__ import annotations
@@ -81,6 +87,16 @@ class SampleBuffer:
 
 
 @dataclass
+class PartStream:
+    """A command part other than the step part, paired with each step (module docstring)."""
+
+    name: str  # its topic (drop reasons: missing:<topic>, stale:<topic>)
+    position: int  # its place among the command's parts (spec order)
+    max_age_ns: int  # latest: how old its message may be at the step
+    aggregate: str | Sequence[str] = "latest"  # or mean / sum (one, or one per axis) over [t, t + period)
+
+
+@dataclass
 class AlignConfig:
     """What the aligner needs from the task spec, in plain numbers.
 
@@ -106,6 +122,8 @@ class AlignConfig:
     # those two per axis
     command_aggregate: str | Sequence[str] = "latest"
     command_max_age_ns: int | None = None  # grid + latest: how old the command in force may be; None: tolerance_ns
+    other_parts: Sequence[PartStream] = ()  # the command's other parts (several topics), paired per step
+    step_position: int = 0  # the step part's place among the command's parts
 
 
 @dataclass(slots=True)
@@ -158,16 +176,16 @@ class StepAligner:
         self.command_max_age = config.command_max_age_ns if config.command_max_age_ns is not None \
             else config.tolerance_ns
         self._oldest_needed = max([config.tolerance_ns, self.command_max_age, *self.max_age])
-        agg = config.command_aggregate
-        modes = (agg,) if isinstance(agg, str) else tuple(agg)
-        if not set(modes) <= {"latest", "mean", "sum"} or (len(modes) > 1 and "latest" in modes):
-            raise ValueError(f"command_aggregate must be latest, mean, sum or mean/sum per axis, got {agg!r}")
-        self._window = modes != ("latest",)  # grid steps aggregate over [t, t + period)
-        if self._window and config.step_source != "grid":
-            raise ValueError("command_aggregate mean/sum needs step_source grid")
-        # which axes are divided by the count: None (all summed), True (all), or per axis
-        self._mean: bool | tuple[bool, ...] | None = (
-            None if set(modes) == {"sum"} else True if set(modes) == {"mean"} else tuple(m == "mean" for m in modes))
+        self._window, self._mean = _aggregation(config.command_aggregate, config.step_source)
+        # The other command parts: (buffer, lead, max_age, window, mean); a part's samples are stored
+        # `lead` earlier than stamped, so the hold rule and the wait for a stream to move past a step
+        # apply unchanged (latest: paired up to tolerance after the step; a window: [t, t + period)).
+        self.parts: list[tuple[SampleBuffer, int, int, bool, bool | tuple[bool, ...] | None]] = []
+        for part in config.other_parts:
+            window, mean = _aggregation(part.aggregate, config.step_source)
+            lead = config.period_ns if window else config.tolerance_ns
+            self.parts.append((SampleBuffer(part.name), lead, part.max_age_ns + lead, window, mean))
+        self._oldest_needed = max([self._oldest_needed, *(age + lead for _b, lead, age, _w, _m in self.parts)])
         self.gap_ns = config.gap_ns if config.gap_ns is not None else config.period_ns + config.tolerance_ns
         # Synchronisation figures per observation topic, over the steps: the age of the held sample
         # (ns) and how often a step held the same sample as the step before (a slower topic).
@@ -183,6 +201,7 @@ class StepAligner:
             required.append(self.reward)
         if config.step_source == "grid":
             required.append(self.command)
+        required.extend(buf for buf, *_rest in self.parts)
         self._required = required
         self.blocker = required[0]  # the stream that held resolution up last (checked first)
         self.pending: deque[_Pending] = deque()
@@ -212,6 +231,11 @@ class StepAligner:
         if stamp >= self.episode.latest and (not changes or changes[-1][1] != value):
             changes.append((stamp, value))
         self.episode.add(stamp, log, value)
+
+    def add_part(self, index: int, stamp: int, log: int, value: Values) -> None:
+        """A message of other command part `index` (in `other_parts` order)."""
+        buf, lead = self.parts[index][0], self.parts[index][1]
+        buf.add(stamp - lead, log, value)
 
     def add_command(self, stamp: int, log: int, value: Values) -> None:
         if self.cfg.step_source == "grid":
@@ -391,6 +415,8 @@ class StepAligner:
             action, action_problem = p.action, None
             if self.last_t is not None and 2 * (t - self.last_t) < cfg.period_ns:
                 self.fast_steps += 1  # commands faster than the control rate (the converter warns)
+        if self.parts and action_problem is None:
+            action, action_problem = self._paired(t, action)
         # NaN/inf commands are caught with the bounds check in TransitionLabeler (one pass).
         reward = (
             self._reward_in(self.last_t, t)
@@ -411,22 +437,27 @@ class StepAligner:
 
     def _window_action(self, t: int) -> tuple[Values | None, str | None]:
         """The mean or sum of the commands stamped in [t, t + period), summed in stamp order."""
-        buf = self.command
-        stamps = buf.stamps
-        lo = bisect_left(stamps, t, buf.head)
-        hi = bisect_left(stamps, t + self.cfg.period_ns, lo)
-        if lo == hi:
-            return None, "missing:command"
-        if hi - lo == 1:
-            return buf.values[lo], None
-        total = [sum(column) for column in zip(*buf.values[lo:hi], strict=True)]
-        mean = self._mean
-        if mean is None:
-            return tuple(total), None
-        n = hi - lo
-        if isinstance(mean, tuple):
-            return tuple([x / n if m else x for x, m in zip(total, mean, strict=True)]), None
-        return tuple([x / n for x in total]), None
+        return _window(self.command, t, t + self.cfg.period_ns, self._mean, "missing:command")
+
+    def _paired(self, t: int, step_action: Values | None) -> tuple[Values | None, str | None]:
+        """The whole action at t: the step part's values and every other part's, in spec order."""
+        values: list[Values | None] = [None] * (len(self.parts) + 1)
+        values[self.cfg.step_position] = step_action
+        others = [k for k in range(len(values)) if k != self.cfg.step_position]
+        for k, (buf, lead, max_age, window, mean) in zip(others, self.parts, strict=True):
+            if window:  # stored a period early: [t, t + period) is [t - period, t) here
+                value, problem = _window(buf, t - lead, t, mean, f"missing:{buf.name}")
+                if problem is not None:
+                    return None, problem
+            else:
+                j = buf.at_or_before(t)
+                if j < 0:
+                    return None, f"missing:{buf.name}"
+                if t - buf.stamps[j] > max_age:
+                    return None, f"stale:{buf.name}"
+                value = buf.values[j]
+            values[k] = value
+        return sum(values, ()), None  # type: ignore[arg-type]
 
     def _prune(self, t: int) -> None:
         keep = t - self._oldest_needed - 1
@@ -436,6 +467,8 @@ class StepAligner:
         self.success.prune_before(keep)
         self.episode.prune_before(keep)
         self.command.prune_before(keep)
+        for buf, *_rest in self.parts:
+            buf.prune_before(keep)
         changes = self.episode_changes
         while len(changes) > 1 and changes[1][0] <= t:
             changes.popleft()
@@ -451,7 +484,8 @@ class StepAligner:
         keep = newest - self.cfg.settle_ns - self._oldest_needed
         if self.last_t is not None:
             keep = min(keep, self.last_t - self._oldest_needed - 1)  # the segment end needs these
-        for buf in [*self.features, self.reward, self.success, self.episode, self.command]:
+        for buf in [*self.features, self.reward, self.success, self.episode, self.command,
+                    *(b for b, *_rest in self.parts)]:
             buf.prune_before(keep)
 
     def sync_figures(self) -> dict[str, dict[str, float | int]]:
@@ -469,7 +503,40 @@ class StepAligner:
 
     def out_of_order_counts(self) -> dict[str, int]:
         counts: dict[str, int] = {}
-        for buf in [*self.features, self.reward, self.success, self.episode, self.command]:
+        for buf in [*self.features, self.reward, self.success, self.episode, self.command,
+                    *(b for b, *_rest in self.parts)]:
             if buf.out_of_order:
                 counts[buf.name] = counts.get(buf.name, 0) + buf.out_of_order
         return counts
+
+
+def _aggregation(agg: str | Sequence[str], step_source: str) -> tuple[bool, bool | tuple[bool, ...] | None]:
+    """(whether a step aggregates a window [t, t + period), which axes are divided by the count: None
+    (all summed), True (all) or per axis) of a command part's `aggregate`."""
+    modes = (agg,) if isinstance(agg, str) else tuple(agg)
+    if not set(modes) <= {"latest", "mean", "sum"} or (len(modes) > 1 and "latest" in modes):
+        raise ValueError(f"command_aggregate must be latest, mean, sum or mean/sum per axis, got {agg!r}")
+    window = modes != ("latest",)
+    if window and step_source != "grid":
+        raise ValueError("command_aggregate mean/sum needs step_source grid")
+    mean = None if set(modes) == {"sum"} else True if set(modes) == {"mean"} else tuple(m == "mean" for m in modes)
+    return window, mean
+
+
+def _window(buf: SampleBuffer, lo_t: int, hi_t: int, mean: bool | tuple[bool, ...] | None,
+            missing: str) -> tuple[Values | None, str | None]:
+    """The mean or sum of `buf`'s samples stamped in [lo_t, hi_t), summed in stamp order."""
+    stamps = buf.stamps
+    lo = bisect_left(stamps, lo_t, buf.head)
+    hi = bisect_left(stamps, hi_t, lo)
+    if lo == hi:
+        return None, missing
+    if hi - lo == 1:
+        return buf.values[lo], None
+    total = [sum(column) for column in zip(*buf.values[lo:hi], strict=True)]
+    if mean is None:
+        return tuple(total), None
+    n = hi - lo
+    if isinstance(mean, tuple):
+        return tuple([x / n if m else x for x, m in zip(total, mean, strict=True)]), None
+    return tuple([x / n for x in total]), None

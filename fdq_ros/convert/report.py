@@ -33,6 +33,8 @@ class BagReport:
     warnings: list[str] = field(default_factory=list)
     # files of the bag that carry no checksums (MCAP written without CRCs, sqlite3): their damage is undetectable
     unchecked: list[str] = field(default_factory=list)
+    # per header-stamped topic: messages dropped for a lying stamp (convert/stamps.py)
+    lying_stamps: dict[str, int] = field(default_factory=dict)
 
 
 @dataclass
@@ -50,6 +52,9 @@ class ConversionReport:
     clipped_actions: int = 0
     ended_by: dict[str, int] = field(default_factory=dict)
     seconds: float = 0.0
+    # per header-stamped topic, over all bags: lying stamps, the largest skew, the typical latency, and
+    # whether it was judged (not where stamps and receive times come from different clocks)
+    stamps: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     @property
     def steps(self) -> int:
@@ -107,6 +112,8 @@ class ConversionReport:
                 lines.append(f"    {topic:<28} {c['type']:<30} read {c['read']} / {expected}")
             if bag.out_of_order:
                 lines.append(f"    stamps out of order: {bag.out_of_order}")
+            if bag.lying_stamps:
+                lines.append(f"    lying stamps (messages dropped): {bag.lying_stamps}")
             for topic, s in bag.sync.items():
                 lines.append(f"    hold {topic:<24} age at the steps {s['age_ms_median']:.1f} / {s['age_ms_p95']:.1f} / "
                              f"{s['age_ms_max']:.1f} ms (median / p95 / max), the previous sample held at "
@@ -125,6 +132,14 @@ class ConversionReport:
         lines.append(f"  episodes {self.episodes} (+{self.empty_episodes} with no kept steps), "
                      f"successes {self.successes}, terminals {self.terminals}, timeouts {self.timeouts}, "
                      f"ended by {self.ended_by}")
+        lying = {t: f["lying"] for t, f in self.stamps.items() if f["lying"]}
+        if lying:
+            lines.append(f"  lying stamps (further than alignment.max_stamp_skew_s from the topic's typical latency; "
+                         f"those messages dropped): {lying}")
+        unjudged = [t for t, f in self.stamps.items() if not f["judged"]]
+        if unjudged:
+            lines.append(f"  stamps not checked against receive times (another clock, e.g. sim time): {len(unjudged)} "
+                         "topic(s)")
         if self.clipped_actions:
             lines.append(f"  actions clipped to the spec's bounds: {self.clipped_actions}")
         if self.seconds:

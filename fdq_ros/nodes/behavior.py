@@ -12,6 +12,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import JointState
 
 from fdq_core.config_cli import check_finite
+from fdq_ros.nodes.commands import CommandPublisher
 from fdq_ros.nodes.params import load_config, node_kwargs
 from fdq_ros.nodes.runtime import run_node
 from fdq_ros.sim.arm import TASK_STATE
@@ -69,8 +70,8 @@ class BehaviorNode(Node):
         if self.task_topic != TASK_STATE:
             self.get_logger().warning(f"episode signal on {self.task_topic}, not {TASK_STATE}")
         self.create_subscription(JointState, self.task_topic, self._on_task_state, qos)
-        self.pub = self.create_publisher(JointState, self.spec.command.topic, qos)
-        self._build_command = cv.CommandBuilder(self.spec, reuse=True)  # publish serialises at once
+        self.commands = CommandPublisher(self, self.spec, qos)  # every command part on its own topic
+        self.pub = self.commands.step_publisher
         self._feature_slices = list(self.spec.feature_slices.items())
         self._pending_obs: dict[int, np.ndarray] = {}
         self._pending_task: dict[int, Any] = {}
@@ -114,7 +115,7 @@ class BehaviorNode(Node):
             return  # the sim resets (or waits for a reset); no command for a terminal state
         named = {name: obs[sl] for name, sl in self._feature_slices}
         action = self.policy.act(named)
-        self.pub.publish(self._build_command(action, stamp))
+        self.commands.publish(np.asarray(action, dtype=np.float64), stamp)
         self.published += 1
 
     def _tally(self, success: bool) -> None:

@@ -44,6 +44,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from fdq_core.config_cli import check_finite
 from fdq_core.inference import LoadedPolicy
+from fdq_ros.nodes.commands import CommandPublisher
 from fdq_ros.nodes.monitoring import (
     LEVELS,
     DynamicsMonitor,
@@ -208,7 +209,6 @@ class PolicyNode(Node):
         self._assemble = observation_assembler(spec)
         self._parts: list[tuple[float, ...] | None] = [None] * len(self.topics)
         self._tf = TfChains.for_spec(spec) if spec.tf_layout else None
-        self._build_command = cv.CommandBuilder(spec, reuse=True)
         # stamp of the latest valid message per stream; None: never one (a stamp may be any integer, even
         # negative: a sentinel value would be taken for "never" and the node would stop commanding for good)
         self._stamp: dict[str, int | None] = {t: None for t in self.topics}
@@ -229,7 +229,8 @@ class PolicyNode(Node):
         """The command publisher, one subscription per observation topic (and /tf, /tf_static), diagnostics."""
         qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=qos_depth, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
-        self.pub = self.create_publisher(cv.message_class(spec.command.type), spec.command.topic, qos)
+        self.commands = CommandPublisher(self, spec, qos)  # every command part on its own topic
+        self.pub = self.commands.step_publisher
         for k, topic in enumerate(spec.observation_layout):
             self.create_subscription(cv.message_class(spec.observation_topics[topic]), topic,
                                      self._make_callback(k, topic), qos)
@@ -252,7 +253,7 @@ class PolicyNode(Node):
         spec, meta = self.spec, self.policy.metadata
         self.get_logger().info(
             f"policy {self.policy.path} ({meta.get('algo', '?')}, step {meta.get('step', '?')}) on task {spec.name}: "
-            f"{spec.obs_dim}-D observation from {len(self.topics)} topics -> {spec.command.topic}, mode {self.mode}, "
+            f"{spec.obs_dim}-D observation from {len(self.topics)} topics -> {', '.join(p.topic for p in spec.command.parts)}, mode {self.mode}, "
             f"{self.rate_hz:g} Hz, stale after {self.stale_timeout_s:g} s ({self.on_stale})")
         if self.monitor is not None:
             m = self.monitor
@@ -374,7 +375,7 @@ class PolicyNode(Node):
         if (action < self.low).any() or (action > self.high).any():
             action = np.clip(action, self.low, self.high)
             self.counts["clipped_actions"] += 1
-        self.pub.publish(self._build_command(action, stamp))
+        self.commands.publish(action, stamp)
         self.counts["commands"] += 1
         self.last_action_finite = True
         if self.monitor is not None:
@@ -403,7 +404,7 @@ class PolicyNode(Node):
 
     def _publish_safe(self, stamp: int | None = None) -> None:
         stamp = max(self.get_clock().now().nanoseconds, 0) if stamp is None else stamp
-        self.pub.publish(self._build_command(self.spec.command.safe_command, stamp))
+        self.commands.publish(self.spec.command.safe_command, stamp)
         self.counts["safe_commands"] += 1
 
     def _obs_age(self, now: float) -> float | None:

@@ -14,7 +14,9 @@ Main API:
     command_to_array(msg, spec)         -> np.ndarray, raises InvalidCommand
     validate_command(values, spec)      -> (clipped array, problem or None)
     make_command(spec, action, stamp_ns), make_signals_message(spec, topic, values, stamp_ns)
-    CommandBuilder(spec)(action, stamp_ns)  -> make_command's message, built fast
+    command_messages(spec, action, stamp_ns) -> [(part, message)]: one per command part
+    CommandBuilder(part)(action, stamp_ns)  -> make_command's message, built fast
+    CommandReader(part)(msg)                 -> a part's axes from its message
     make_pose_stamped / make_vector3_stamped / make_joint_state / make_clock / build_message
     stamp_to_ns(stamp), ns_to_stamp(ns), header_stamp_ns(msg)
 
@@ -34,7 +36,7 @@ from fdq_core.errors import FdqError
 from fdq_ros.spec.task_spec import FeatureSpec, SignalSpec, TaskSpec, parse_field_path
 
 if TYPE_CHECKING:
-    from fdq_ros.spec.task_spec import CommandSpec
+    from fdq_ros.spec.task_spec import CommandPart, CommandSpec
 
 __all__ = [
     "CommandBuilder",
@@ -42,6 +44,8 @@ __all__ = [
     "FieldExtractor",
     "InvalidCommand",
     "build_message",
+    "command_messages",
+    "command_part",
     "command_to_array",
     "compile_field_path",
     "extract_signal",
@@ -224,16 +228,33 @@ def validate_command(values: Any, spec: TaskSpec | CommandSpec) -> tuple[np.ndar
     return arr, None
 
 
-class CommandReader:
-    """`reader(msg)` -> the action vector of a command message (not clipped); raises InvalidCommand
-    if unusable. The field paths are parsed once here, not per message (the sim arm's hot path).
+def command_part(spec: TaskSpec | CommandSpec | CommandPart) -> CommandPart:
+    """The one command part of a one-topic spec, or the part given (a multi-part spec raises
+    ValueError: each part has its own topic, reader and builder)."""
+    if isinstance(spec, TaskSpec):
+        spec = spec.command
+    return spec.single if hasattr(spec, "parts") else spec  # type: ignore[union-attr,return-value]
 
-    For JointState-style commands with axis names, a message that carries names must carry the
-    spec's names in the spec's order; an empty name list is accepted (bare arrays).
+
+def name_array(msg_or_cls: Any) -> str | None:
+    """The attribute naming a message's array entries: JointState `name`, JointTrajectory `joint_names`."""
+    for key in ("name", "joint_names"):
+        if hasattr(msg_or_cls, key):
+            return key
+    return None
+
+
+class CommandReader:
+    """`reader(msg)` -> the axes of one command part from its message (not clipped); raises
+    InvalidCommand if unusable. The field paths are parsed once here, not per message (the sim arm's
+    hot path).
+
+    For JointState-style parts with names, a message that carries names must carry the spec's names
+    in the spec's order; an empty name list is accepted (bare arrays).
     """
 
-    def __init__(self, spec: TaskSpec | CommandSpec) -> None:
-        cmd = spec.command if isinstance(spec, TaskSpec) else spec
+    def __init__(self, spec: TaskSpec | CommandSpec | CommandPart) -> None:
+        cmd = command_part(spec)
         self.cmd = cmd
         steps = [parse_field_path(p) for p in cmd.fields]
         # array attribute -> the length the spec's indices need
@@ -247,17 +268,18 @@ class CommandReader:
         for attr, want in self._lengths.items():
             n = len(getattr(msg, attr, ()))
             if n != want:
-                raise InvalidCommand(f"command {attr} has {n} values, expected {want} ({', '.join(cmd.names or [])})")
-        names = getattr(msg, "name", None)
-        if self._names is not None and names is not None and len(names) > 0:
-            if list(names)[: len(self._names)] != self._names:
-                raise InvalidCommand(f"command axis names {list(names)} differ from the spec's {self._names}")
+                raise InvalidCommand(f"{cmd.topic}: {attr} has {n} values, expected {want} ({', '.join(cmd.axes)})")
+        if self._names is not None:
+            attr = name_array(msg)
+            names = getattr(msg, attr) if attr is not None else None
+            if names is not None and len(names) > 0 and list(names)[: len(self._names)] != self._names:
+                raise InvalidCommand(f"{cmd.topic}: axis names {list(names)} differ from the spec's {self._names}")
         try:
             arr = self._extract(msg)
         except MessageFieldError as exc:
             raise InvalidCommand(str(exc)) from None
         if not np.all(np.isfinite(arr)):
-            raise InvalidCommand(f"command contains NaN/inf: {arr.tolist()}")
+            raise InvalidCommand(f"{cmd.topic}: command contains NaN/inf: {arr.tolist()}")
         return arr
 
 
@@ -314,7 +336,7 @@ def build_message(msgtype: str, fields: Sequence[str], values: Iterable[float], 
         for name, index in steps[:-1]:
             obj = getattr(obj, name)
             if index is not None:
-                obj = obj[index]
+                obj = _grown(obj, index)  # a sequence of messages (JointTrajectory.points)
         name, index = steps[-1]
         if index is None:
             current = getattr(obj, name)
@@ -331,36 +353,73 @@ def build_message(msgtype: str, fields: Sequence[str], values: Iterable[float], 
         for i, v in items.items():
             current[i] = v
         setattr(obj, name, current)
-    if name_arr and hasattr(msg, "name"):
+    attr = name_array(msg)
+    if name_arr and attr is not None:
         n = max(name_arr) + 1
-        msg.name = [name_arr.get(i, "") for i in range(n)]
+        setattr(msg, attr, [name_arr.get(i, "") for i in range(n)])
     if stamp_ns is not None and hasattr(msg, "header"):
         _set_header(msg, stamp_ns, frame_id)
     return msg
 
 
-def make_command(spec: TaskSpec | CommandSpec, action: Floats, stamp_ns: int) -> Any:
-    """The command message for an action vector, stamped with the observation it answers."""
-    cmd = spec.command if isinstance(spec, TaskSpec) else spec
+def _grown(seq: Any, index: int) -> Any:
+    """seq[index] of a message sequence, appending default messages until it exists."""
+    if index >= len(seq):
+        element = type(seq[0]) if len(seq) else _element_class(seq)
+        while len(seq) <= index:
+            seq.append(element())
+    return seq[index]
+
+
+def _element_class(seq: Any) -> type:
+    """The message class of an (empty) rclpy message sequence: only JointTrajectory's points are
+    built here (`points[0].positions[i]`), so that is the one known."""
+    from trajectory_msgs.msg import JointTrajectoryPoint
+
+    return JointTrajectoryPoint
+
+
+def make_command(spec: TaskSpec | CommandSpec | CommandPart, action: Floats, stamp_ns: int,
+                 period_s: float | None = None) -> Any:
+    """The command message of a one-topic command (or of one part, given its axes), stamped with the
+    observation it answers. A JointTrajectory's point is due one control period ahead (`period_s`)."""
+    cmd = command_part(spec)
     values = np.asarray(action, dtype=np.float64).reshape(-1)
     if values.shape[0] != cmd.dim:
         raise ValueError(f"action has {values.shape[0]} values, the command has {cmd.dim} fields")
-    return build_message(cmd.type, cmd.fields, values, stamp_ns, cmd.names)
+    msg = build_message(cmd.type, cmd.fields, values, stamp_ns, cmd.names)
+    if period_s is not None and hasattr(msg, "points"):
+        for point in msg.points:
+            sec, nsec = divmod(round(period_s * 1e9), 1_000_000_000)
+            point.time_from_start.sec, point.time_from_start.nanosec = int(sec), int(nsec)
+    return msg
+
+
+def command_messages(spec: TaskSpec, action: Floats, stamp_ns: int) -> list[tuple[CommandPart, Any]]:
+    """One message per command part for a whole action (the parts' axes in spec order), each of its
+    part's type; the stamped ones stamped `stamp_ns`."""
+    values = np.asarray(action, dtype=np.float64).reshape(-1)
+    if values.shape[0] != spec.command.dim:
+        raise ValueError(f"action has {values.shape[0]} values, the command has {spec.command.dim} axes")
+    return [(p, make_command(p, values[p.slice], stamp_ns, spec.dt)) for p in spec.command.parts]
 
 
 class CommandBuilder:
-    """`builder(action, stamp_ns)` -> the same message as `make_command`, built fast (policy node hot path).
+    """`builder(axes, stamp_ns)` -> the same message as `make_command`, built fast (policy node hot path),
+    for one command part (or a one-topic spec).
 
-    When the command's fields are one array's elements 0..n-1 in order (e.g. JointState position[0..6]),
-    the array is assigned in one go and the axis names are set from a prepared list; any other layout
-    goes through `make_command`. reuse=True refills one message object (for a publisher: rclpy
-    serialises on publish, so the object may change right after).
+    When the part's fields are one array's elements 0..n-1 in order (e.g. JointState position[0..6],
+    Float64MultiArray data[0..n-1]), the array is assigned in one go and the axis names are set from a
+    prepared list; any other layout goes through `make_command`. reuse=True refills one message
+    object (for a publisher: rclpy serialises on publish, so the object may change right after).
     """
 
-    def __init__(self, spec: TaskSpec | CommandSpec, reuse: bool = False) -> None:
+    def __init__(self, spec: TaskSpec | CommandSpec | CommandPart, reuse: bool = False,
+                 period_s: float | None = None) -> None:
         self.reuse = bool(reuse)  # return the same message object each call (publish serialises at once)
+        self.period_s = period_s if period_s is not None else (spec.dt if isinstance(spec, TaskSpec) else None)
         self._msg: Any = None
-        self.spec = spec.command if isinstance(spec, TaskSpec) else spec
+        self.spec = command_part(spec)
         cmd = self.spec
         self.cls = message_class(cmd.type)
         steps = [parse_field_path(p) for p in cmd.fields]
@@ -369,23 +428,25 @@ class CommandBuilder:
                 and [st[0][1] for st in steps] == list(range(len(steps)))):
             self.array = steps[0][0][0]
         self.names = list(cmd.names) if cmd.names is not None else None
-        self.has_name = hasattr(self.cls(), "name")
+        self.name_attr = name_array(self.cls())
+        self.stamped = hasattr(self.cls(), "header")
 
     def __call__(self, action: Any, stamp_ns: int) -> Any:
         action = np.asarray(action, dtype=np.float64).reshape(-1)
         if self.array is None:
-            return make_command(self.spec, action, stamp_ns)
+            return make_command(self.spec, action, stamp_ns, self.period_s)
         if action.shape[0] != self.spec.dim:
             raise ValueError(f"action has {action.shape[0]} values, the command has {self.spec.dim} fields")
         msg = self._msg
         if msg is None:
             msg = self.cls()
-            _set_header(msg, stamp_ns, "")
-            if self.names is not None and self.has_name:
-                msg.name = list(self.names)
+            if self.stamped:
+                _set_header(msg, stamp_ns, "")
+            if self.names is not None and self.name_attr is not None:
+                setattr(msg, self.name_attr, list(self.names))
             if self.reuse:
                 self._msg = msg
-        else:
+        elif self.stamped:
             _set_stamp(msg.header.stamp, stamp_ns)
         setattr(msg, self.array, action.tolist())
         return msg

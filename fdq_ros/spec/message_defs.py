@@ -23,6 +23,7 @@ __all__ = [
     "TRANSFORM_TYPE",
     "has_header",
     "has_stamps",
+    "name_array_field",
     "known_message_types",
     "parse_field_path",
     "validate_field_path",
@@ -120,3 +121,13 @@ def has_stamps(msgtype: str) -> bool:
     """A type whose messages carry header stamps: a header, or tf's per-transform headers."""
     return msgtype == TF_TYPE or has_header(msgtype)
 
+
+
+def name_array_field(msgtype: str) -> str | None:
+    """The field of `msgtype` naming its array entries (JointState `name`, JointTrajectory
+    `joint_names`), or None: a spec's `names` can only be checked on such a type."""
+    fields = dict(_typestore().fielddefs[msgtype][1])
+    for key in ("name", "joint_names"):
+        if key in fields:
+            return key
+    return None

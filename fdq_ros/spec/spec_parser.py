@@ -21,10 +21,12 @@ from fdq_ros.spec.message_defs import (
     TRANSFORM_TYPE,
     _typestore,
     has_stamps,
+    name_array_field,
     validate_field_path,
 )
 from fdq_ros.spec.spec_types import (
     AlignmentSpec,
+    CommandPart,
     CommandSpec,
     EnvSpec,
     FeatureSpec,
@@ -130,10 +132,14 @@ def _vector(ctx: _Ctx, value: Any, dim: int, entry: str) -> np.ndarray:
     return arr
 
 
-def _names_for(ctx: _Ctx, d: dict, fields: list[str], entry: str) -> tuple[str, ...] | None:
+def _names_for(ctx: _Ctx, d: dict, fields: list[str], entry: str, msgtype: str | None = None,
+               ) -> tuple[str, ...] | None:
     names = d.get("names")
     if names is None:
         return None
+    if msgtype is not None and name_array_field(msgtype) is None:
+        raise ctx.fail(f"{entry}.names", f"{msgtype} has no name array to check names against",
+                       "drop names (a command part's axis names go in axes:)")
     if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
         raise ctx.fail(f"{entry}.names", f"expected a list of strings, got {names!r}")
     if len(names) != len(fields):
@@ -144,17 +150,17 @@ def _names_for(ctx: _Ctx, d: dict, fields: list[str], entry: str) -> tuple[str, 
     return tuple(names)
 
 
-def _aggregate(ctx: _Ctx, value: str | list, dim: int) -> str | tuple[str, ...]:
+def _aggregate(ctx: _Ctx, value: str | list, dim: int, entry: str = "command.aggregate") -> str | tuple[str, ...]:
     """`command.aggregate`: one mode for the whole command, or mean / sum per axis (a list of `dim`)."""
     modes = [value] if isinstance(value, str) else value
     if isinstance(value, list) and len(value) != dim:
-        raise ctx.fail("command.aggregate", f"has {len(value)} entries but the command has {dim} fields",
+        raise ctx.fail(entry, f"has {len(value)} entries but the command has {dim} fields",
                        f"give one of {_AGGREGATES}, or one of mean / sum per field")
     for m in modes:
         if m not in _AGGREGATES:
-            raise ctx.fail("command.aggregate", f"is {m!r}", f"use one of {_AGGREGATES}")
+            raise ctx.fail(entry, f"is {m!r}", f"use one of {_AGGREGATES}")
     if len(set(modes)) > 1 and "latest" in modes:
-        raise ctx.fail("command.aggregate", f"{modes} mixes latest with mean / sum: latest takes a whole command "
+        raise ctx.fail(entry, f"{modes} mixes latest with mean / sum: latest takes a whole command "
                        "(the one in force at the step)", "per axis give mean or sum (e.g. sum for delta axes, "
                        "mean for an absolute gripper)")
     return modes[0] if len(set(modes)) == 1 else tuple(modes)
@@ -254,7 +260,7 @@ def _parse_horizon(ctx: _Ctx, data: dict[str, Any]) -> int:
 def _parse_alignment(ctx: _Ctx, data: dict[str, Any], rate: float) -> AlignmentSpec:
     """`alignment` but its `topics` (those name topics of every section: `_topic_timings`, last)."""
     a = ctx.get(data, "alignment", "", dict, {})
-    extra = set(a) - {"stamp", "tolerance_s", "step_source", "topics", "gap_s"}
+    extra = set(a) - {"stamp", "tolerance_s", "step_source", "step_part", "topics", "gap_s", "max_stamp_skew_s"}
     if extra:
         raise ctx.fail("alignment", f"unknown key(s) {sorted(extra)}", "remove them (see docs/task_spec.md)")
     gap = ctx.get(a, "gap_s", "alignment", float, None) if a.get("gap_s") is not None else None
@@ -263,7 +269,11 @@ def _parse_alignment(ctx: _Ctx, data: dict[str, Any], rate: float) -> AlignmentS
         tolerance_s=ctx.get(a, "tolerance_s", "alignment", float, 0.5 / rate),
         step_source=ctx.get(a, "step_source", "alignment", str, "command"),
         gap_s=gap,
+        max_stamp_skew_s=ctx.get(a, "max_stamp_skew_s", "alignment", float, 0.25),
     )
+    if not 0.0 < alignment.max_stamp_skew_s <= 3600.0:
+        raise ctx.fail("alignment.max_stamp_skew_s", f"is {alignment.max_stamp_skew_s}, must be in (0, 3600] s",
+                       "a few control periods, e.g. 0.25")
     if gap is not None and not gap > 1.0 / rate:
         raise ctx.fail("alignment.gap_s", f"is {gap}, must be longer than one control period ({1.0 / rate:.4g} s)")
     if alignment.stamp not in _STAMP_MODES:
@@ -323,46 +333,133 @@ def _read_feature(ctx: _Ctx, f: dict[str, Any], fname: str, entry: str) -> Featu
     if extra:
         fix = "a tf feature takes name, tf, fields (the topic is /tf)" if tf_frames is not None else "remove them"
         raise ctx.fail(entry, f"unknown key(s) {sorted(extra)}", fix)
-    names = _names_for(ctx, f, fields, entry) if tf_frames is None else None
+    names = _names_for(ctx, f, fields, entry, msgtype) if tf_frames is None else None
     return FeatureSpec(fname, topic, msgtype, tuple(fields), names, tf=tf_frames)
+
+
+_PART_KEYS = {"name", "topic", "type", "fields", "names", "axes", "dim", "low", "high", "safe_command", "aggregate"}
+_PART_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]{0,63}")
 
 
 def _parse_command(ctx: _Ctx, data: dict[str, Any], features: list[FeatureSpec],
                    alignment: AlignmentSpec) -> CommandSpec:
-    """`command`: the action's topic, type, fields, bounds, safe command and aggregation."""
-    c = ctx.get(data, "command", "", dict)
-    extra = set(c) - {"topic", "type", "fields", "names", "dim", "low", "high", "safe_command", "aggregate"}
+    """`command`: one mapping (the one-topic form) or a list of parts, one per command topic (an arm
+    and a gripper on topics of their own); the action is the parts' fields in list order."""
+    c = data.get("command")
+    if c is None:
+        raise ctx.fail("command", "missing", "add it (see docs/task_spec.md)")
+    legacy = isinstance(c, dict)
+    if not legacy and not isinstance(c, list):
+        raise ctx.fail("command", f"expected a mapping (one command topic) or a list of parts (one per topic), "
+                       f"got {type(c).__name__}", "see docs/task_spec.md, 'Commands over several topics'")
+    blocks = [c] if legacy else c
+    if not blocks:
+        raise ctx.fail("command", "is an empty list", "list one part per command topic")
+    observed = {f.topic for f in features}
+    parts: list[CommandPart] = []
+    for i, block in enumerate(blocks):
+        part = _command_part(ctx, block, "command" if legacy else f"command[{i}]", legacy, sum(p.dim for p in parts),
+                             observed, alignment)
+        if part.name in {p.name for p in parts}:
+            raise ctx.fail(f"command[{i}].name", f"{part.name!r} repeats", "give each part its own name")
+        if part.topic in {p.topic for p in parts}:
+            raise ctx.fail(f"command[{i}].topic", f"{part.topic} is already command[{[p.topic for p in parts].index(part.topic)}]'s",
+                           "one topic per part (list a topic's axes in one part)")
+        parts.append(part)
+    return CommandSpec(tuple(parts), _step_part(ctx, data, parts), legacy)
+
+
+def _step_part(ctx: _Ctx, data: dict[str, Any], parts: list[CommandPart]) -> int:
+    """`alignment.step_part`: the part whose messages make the steps (default: the first)."""
+    a = data.get("alignment") or {}
+    given = a.get("step_part") if isinstance(a, dict) else None
+    if given is None:
+        return 0
+    names = [p.name for p in parts]
+    topics = [p.topic for p in parts]
+    if given in names:
+        return names.index(given)
+    if given in topics:
+        return topics.index(given)
+    raise ctx.fail("alignment.step_part", f"{given!r} is no command part", f"use one of {names}")
+
+
+def _command_part(ctx: _Ctx, c: Any, entry: str, legacy: bool, start: int, observed: set[str],
+                  alignment: AlignmentSpec) -> CommandPart:
+    """One command part: topic, type, fields, bounds, safe command, aggregation, names and axes."""
+    if not isinstance(c, dict):
+        raise ctx.fail(entry, f"expected a mapping (name, topic, type, fields, low, high), got {c!r}")
+    allowed = _PART_KEYS - ({"name"} if legacy else set())
+    extra = set(c) - allowed
     if extra:
-        raise ctx.fail("command", f"unknown key(s) {sorted(extra)}", "remove them (see docs/task_spec.md)")
-    ctopic = ctx.topic(ctx.get(c, "topic", "command", str), "command.topic")
-    ctype = ctx.msgtype(ctx.get(c, "type", "command", str), "command.type")
-    if ctopic in {f.topic for f in features}:
-        raise ctx.fail("command.topic", f"{ctopic} is also an observation topic", "give the command its own topic")
-    ctx.claim(ctopic, ctype, "command.type")
-    cfields = ctx.get(c, "fields", "command", list)
+        raise ctx.fail(entry, f"unknown key(s) {sorted(extra)}", f"a command part takes {', '.join(sorted(allowed))}")
+    name = "command" if legacy else ctx.get(c, "name", entry, str)
+    if not _PART_NAME.fullmatch(name):
+        raise ctx.fail(f"{entry}.name", f"{name!r} is not a part name", "letters, digits and _, e.g. arm, gripper")
+    entry = entry if legacy else f"{entry} ({name})"
+    ctopic = ctx.topic(ctx.get(c, "topic", entry, str), f"{entry}.topic")
+    ctype = ctx.msgtype(ctx.get(c, "type", entry, str), f"{entry}.type")
+    if ctopic in observed:
+        raise ctx.fail(f"{entry}.topic", f"{ctopic} is also an observation topic", "give the command its own topic")
+    ctx.claim(ctopic, ctype, f"{entry}.type")
+    cfields = ctx.get(c, "fields", entry, list)
     if not cfields:
-        raise ctx.fail("command.fields", "is empty")
+        raise ctx.fail(f"{entry}.fields", "is empty", "list one field path per action axis")
     for j, p in enumerate(cfields):
-        ctx.path(ctype, p, f"command.fields[{j}]")
+        ctx.path(ctype, p, f"{entry}.fields[{j}]")
+    if len(set(cfields)) != len(cfields):
+        raise ctx.fail(f"{entry}.fields", f"repeat a field: {cfields}", "one field per axis")
     if "dim" in c and c["dim"] != len(cfields):
-        raise ctx.fail("command.dim", f"says {c['dim']} but {len(cfields)} fields are listed")
+        raise ctx.fail(f"{entry}.dim", f"says {c['dim']} but {len(cfields)} fields are listed")
     cdim = len(cfields)
-    low = _vector(ctx, ctx.get(c, "low", "command", (int, float, list)), cdim, "command.low")
-    high = _vector(ctx, ctx.get(c, "high", "command", (int, float, list)), cdim, "command.high")
+    low = _vector(ctx, ctx.get(c, "low", entry, (int, float, list)), cdim, f"{entry}.low")
+    high = _vector(ctx, ctx.get(c, "high", entry, (int, float, list)), cdim, f"{entry}.high")
     if np.any(low >= high):
-        raise ctx.fail("command.low/high", f"low must be < high on every axis (low={low.tolist()}, "
+        raise ctx.fail(f"{entry}.low/high", f"low must be < high on every axis (low={low.tolist()}, "
                        f"high={high.tolist()})", "swap or fix the bounds")
-    safe = _vector(ctx, ctx.get(c, "safe_command", "command", (int, float, list), 0.0), cdim, "command.safe_command")
+    safe = _vector(ctx, ctx.get(c, "safe_command", entry, (int, float, list), 0.0), cdim, f"{entry}.safe_command")
     if np.any(safe < low) or np.any(safe > high):
-        raise ctx.fail("command.safe_command", f"{safe.tolist()} is outside [low, high]",
+        raise ctx.fail(f"{entry}.safe_command", f"{safe.tolist()} is outside [low, high]",
                        "pick a safe command within the bounds")
-    aggregate = _aggregate(ctx, ctx.get(c, "aggregate", "command", (str, list), "latest"), cdim)
+    aggregate = _aggregate(ctx, ctx.get(c, "aggregate", entry, (str, list), "latest"), cdim, f"{entry}.aggregate")
     if aggregate != "latest" and alignment.step_source != "grid":
-        raise ctx.fail("command.aggregate", f"{aggregate if isinstance(aggregate, str) else 'mean / sum'} needs "
+        raise ctx.fail(f"{entry}.aggregate", f"{aggregate if isinstance(aggregate, str) else 'mean / sum'} needs "
                        f"alignment.step_source: grid (with step_source: {alignment.step_source} every command "
-                       "is a step of its own)", "set alignment.step_source: grid, or command.aggregate: latest")
-    return CommandSpec(ctopic, ctype, tuple(cfields), _names_for(ctx, c, cfields, "command"), low, high, safe,
-                       aggregate)
+                       "is a step of its own)", f"set alignment.step_source: grid, or {entry}.aggregate: latest")
+    names = _names_for(ctx, c, cfields, entry, ctype)
+    axes = _axes(ctx, c, cfields, entry, name, names)
+    return CommandPart(name, ctopic, ctype, tuple(cfields), names, axes, low, high, safe, aggregate, start)
+
+
+def _axes(ctx: _Ctx, c: dict[str, Any], fields: list[str], entry: str, part: str,
+          names: tuple[str, ...] | None) -> tuple[str, ...]:
+    """A part's axis names: `axes`, else its `names`, else from the field paths (`twist.linear.x` ->
+    `linear_x`, a bare `data` -> the part's name, `data[2]` -> `<part>[2]`)."""
+    given = c.get("axes")
+    if given is not None:
+        if not isinstance(given, list) or not all(isinstance(n, str) and n for n in given):
+            raise ctx.fail(f"{entry}.axes", f"expected a list of names, got {given!r}")
+        if len(given) != len(fields):
+            raise ctx.fail(f"{entry}.axes", f"has {len(given)} names for {len(fields)} fields", "one name per field")
+        if len(set(given)) != len(given):
+            raise ctx.fail(f"{entry}.axes", f"names repeat: {given}")
+        return tuple(given)
+    if names is not None:
+        return names
+    out = []
+    for path in fields:
+        steps = path.split(".")
+        last = steps[-1]
+        index = re.fullmatch(r"[A-Za-z_]\w*\[(\d+)\]", last)
+        if index:
+            out.append(f"{part}[{index.group(1)}]")
+        elif len(steps) == 1:
+            out.append(part)
+        else:
+            out.append(f"{steps[-2].split('[')[0]}_{last}")
+    if len(set(out)) != len(out):  # e.g. two paths ending alike: number them
+        out = [f"{part}[{k}]" for k in range(len(fields))]
+    return tuple(out)
 
 
 def _parse_reward(ctx: _Ctx, data: dict[str, Any]) -> RewardSpec:

@@ -23,6 +23,7 @@ from fdq_ros.spec.message_defs import (
 
 __all__ = [
     "AlignmentSpec",
+    "CommandPart",
     "CommandSpec",
     "EnvSpec",
     "FeatureSpec",
@@ -96,6 +97,9 @@ class AlignmentSpec:
         `grid` one per control period (real-time data).
     topics: per-topic overrides of stamp, max_age_s and delay_s (mixed rates, latency).
     gap_s: steps further apart than this start a new episode (default: one period + tolerance_s).
+    max_stamp_skew_s: a header stamp further than this from its topic's typical latency (receive time
+        minus stamp) is a lying stamp (a clock step, a driver's bad clock): counted per topic and the
+        message placed at its receive time instead (where stamps and receive times share a clock).
     """
 
     stamp: str = "header"
@@ -103,6 +107,7 @@ class AlignmentSpec:
     step_source: str = "command"
     topics: dict[str, TopicTiming] = field(default_factory=dict)
     gap_s: float | None = None
+    max_stamp_skew_s: float = 0.25
 
 
 @dataclass(frozen=True)
@@ -195,34 +200,125 @@ class TfLayout:
 
 
 @dataclass(frozen=True, eq=False)
-class CommandSpec:
-    """The action: one stamped message per control step (or a faster stream aggregated over each
-    step, `aggregate`), bounds per axis (of the action at the control rate)."""
+class CommandPart:
+    """One command topic: its axes of the action, their bounds and how its messages become a step's
+    values. A cell commands the arm and the gripper on separate topics, each of its own type: one
+    part each (`command:` as a list in the YAML); the one-topic form is one part."""
 
-    topic: str  # the command topic
+    name: str  # the part's name (reports, default axis names)
+    topic: str  # the topic it is published on
     type: str  # its message type
     fields: tuple[str, ...]  # field paths, one per action axis
-    names: tuple[str, ...] | None  # expected msg.name[i] per axis, if the type has names
+    names: tuple[str, ...] | None  # expected msg name array per axis (JointState name, JointTrajectory joint_names)
+    axes: tuple[str, ...]  # the axes' names (the dataset's action_names)
     low: np.ndarray  # per-axis lower bound of the action the policy outputs at the control rate
     high: np.ndarray  # per-axis upper bound (same)
     safe_command: np.ndarray  # what the policy node sends when it cannot trust its input
-    # How the commands of one control step become its action: `latest` (the command in force at the
+    # How the commands of one control step become its values: `latest` (the command in force at the
     # step), `mean` (of the commands stamped in [t, t + period): absolute commands faster than the
     # control rate) or `sum` (of those: delta commands), or one of mean / sum per axis (a tuple: delta
     # arm axes with an absolute gripper); mean and sum need alignment.step_source grid.
     aggregate: str | tuple[str, ...] = "latest"
+    start: int = 0  # index of its first axis in the action
 
     @property
     def dim(self) -> int:
         return len(self.fields)
 
+    @property
+    def slice(self) -> slice:
+        """Its axes' slice of the action vector."""
+        return slice(self.start, self.start + self.dim)
+
+    @property
+    def stamped(self) -> bool:
+        """Its type carries a header stamp (the policy node stamps it; else it is placed by receive time)."""
+        return has_stamps(self.type)
+
+    def _key(self) -> tuple:
+        return (self.name, self.topic, self.type, self.fields, self.names, self.axes, self.aggregate, self.start)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, CommandPart):
+            return NotImplemented
+        return self._key() == other._key() and all(
+            np.array_equal(a, b) for a, b in ((self.low, other.low), (self.high, other.high),
+                                              (self.safe_command, other.safe_command)))
+
+    __hash__ = None  # type: ignore[assignment]
+
+
+@dataclass(frozen=True, eq=False)
+class CommandSpec:
+    """The action: the command parts concatenated in spec order, bounds per axis (of the action at the
+    control rate). `step_part` is the part whose messages make the steps (or set the grid's phase)."""
+
+    parts: tuple[CommandPart, ...]
+    step_part: int = 0
+    legacy: bool = True  # given as the one-topic mapping (its action names stay `action[i]` without names)
+
+    @property
+    def step(self) -> CommandPart:
+        """The part whose messages make the steps."""
+        return self.parts[self.step_part]
+
+    @property
+    def topic(self) -> str:
+        """The step part's topic."""
+        return self.step.topic
+
+    @property
+    def type(self) -> str:
+        """The step part's message type."""
+        return self.step.type
+
+    @property
+    def single(self) -> CommandPart:
+        """The one part of a one-topic command; a multi-part command raises (the caller must handle parts)."""
+        if len(self.parts) != 1:
+            raise ValueError(f"the command has {len(self.parts)} parts ({', '.join(p.topic for p in self.parts)}): "
+                             "handle each part")
+        return self.parts[0]
+
+    @property
+    def fields(self) -> tuple[str, ...]:
+        return self.single.fields
+
+    @property
+    def names(self) -> tuple[str, ...] | None:
+        return self.single.names
+
+    @property
+    def aggregate(self) -> str | tuple[str, ...]:
+        """One mode for the whole action, or one per axis (parts with different modes)."""
+        modes = [m for p in self.parts for m in ([p.aggregate] * p.dim if isinstance(p.aggregate, str)
+                                                  else list(p.aggregate))]
+        return modes[0] if len(set(modes)) == 1 else tuple(modes)
+
+    @cached_property
+    def low(self) -> np.ndarray:
+        return np.concatenate([p.low for p in self.parts])
+
+    @cached_property
+    def high(self) -> np.ndarray:
+        return np.concatenate([p.high for p in self.parts])
+
+    @cached_property
+    def safe_command(self) -> np.ndarray:
+        return np.concatenate([p.safe_command for p in self.parts])
+
+    @property
+    def dim(self) -> int:
+        return sum(p.dim for p in self.parts)
+
+    @property
+    def axis_names(self) -> list[str]:
+        return [a for p in self.parts for a in p.axes]
+
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, CommandSpec):
             return NotImplemented
-        return (self.topic, self.type, self.fields, self.names, self.aggregate) == \
-            (other.topic, other.type, other.fields, other.names, other.aggregate) \
-            and all(np.array_equal(a, b) for a, b in ((self.low, other.low), (self.high, other.high),
-                                                       (self.safe_command, other.safe_command)))
+        return self.parts == other.parts and self.step_part == other.step_part
 
     __hash__ = None  # type: ignore[assignment]
 
@@ -298,9 +394,11 @@ class TaskSpec:
 
     @property
     def action_names(self) -> list[str]:
-        if self.command.names is not None:
-            return list(self.command.names)
-        return [f"action[{i}]" for i in range(self.act_dim)]
+        """One name per action axis: the parts' axis names (the one-topic form without names: `action[i]`)."""
+        cmd = self.command
+        if cmd.legacy and cmd.parts[0].names is None:
+            return [f"action[{i}]" for i in range(self.act_dim)]
+        return cmd.axis_names
 
     @cached_property
     def feature_slices(self) -> dict[str, slice]:
@@ -379,7 +477,8 @@ class TaskSpec:
         """Every topic the spec names (what the recorder records): topic -> type."""
         out = dict(self.observation_topics)
         out.update(self.tf_topics)
-        out.setdefault(self.command.topic, self.command.type)
+        for part in self.command.parts:
+            out.setdefault(part.topic, part.type)
         sigs = [self.success, *([self.episode] if self.episode is not None else []), *self.signals.values()]
         if self.reward.signal is not None:
             sigs.insert(0, self.reward.signal)
@@ -404,10 +503,16 @@ class TaskSpec:
                             + ([list(f.tf)] if f.tf is not None else [])
                             + ([list(f.difference)] if f.difference is not None else [])
                             for f in self.observation],
-            "command": [self.command.topic, self.command.type, list(self.command.fields),
-                        self.command.low.tolist(), self.command.high.tolist()],
+            "command": _command_contract(self.command.parts[0]) if len(self.command.parts) == 1
+            else [_command_contract(p) for p in self.command.parts],
             "control_rate_hz": self.control_rate_hz,
         }
         if self.command.aggregate != "latest":  # a mean and a sum of one stream are different actions
-            contract["command_aggregate"] = self.command.aggregate  # a tuple: a list in the JSON
+            agg = self.command.aggregate if len(self.command.parts) == 1 else [p.aggregate for p in self.command.parts]
+            contract["command_aggregate"] = agg  # a tuple: a list in the JSON
         return hashlib.sha256(json.dumps(contract, sort_keys=True).encode()).hexdigest()
+
+
+def _command_contract(part: CommandPart) -> list:
+    """A part's share of the fingerprint: what the policy's outputs mean (the one-topic form's entry)."""
+    return [part.topic, part.type, list(part.fields), part.low.tolist(), part.high.tolist()]

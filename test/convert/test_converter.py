@@ -476,12 +476,36 @@ def test_duplicate_and_late_commands_are_dropped(tmp_path: Path, spec: Path) -> 
     records = bb.standard_recording()
     cmds = [r for r in records if r.topic == "/cmd"]
     records.append(bb.Record(cmds[1].log + 1, "/cmd", cmds[1].msg))  # same stamp again, right after
-    records.append(bb.Record(cmds[3].log + 3 * bb.PERIOD, "/cmd", cmds[2].msg))  # long after its step
+    records.append(bb.Record(cmds[2].log + 2 * bb.PERIOD, "/cmd", cmds[2].msg))  # after its step resolved
     bag = _make_bag(tmp_path, "mcap", sorted(records))
     out = tmp_path / "out.hdf5"
     report = convert_bags([bag], spec, out)
     _assert_expected(out, bb.expected_standard())
     assert report.dropped == {"duplicate:command": 1, "late:command": 1, "next_stale:/eef": 1, "stale:/eef": 1}
+    assert not any(f["lying"] for f in report.stamps.values())
+
+
+def test_a_stamp_far_from_its_receive_time_is_a_lying_stamp_and_dropped(tmp_path: Path, spec: Path) -> None:
+    """A command logged a second after its stamp (a clock step, a stuck driver): its step was resolved
+    long ago, and nothing may be placed by a stamp that far from when it arrived; counted per topic."""
+    records = bb.standard_recording()
+    cmds = [r for r in records if r.topic == "/cmd"]
+    eef = [r for r in records if r.topic == "/eef"]
+    records.append(bb.Record(cmds[3].log + 10 * bb.PERIOD, "/cmd", cmds[2].msg))
+    records.append(bb.Record(eef[2].log + 10 * bb.PERIOD, "/eef", eef[1].msg))
+    bag = _make_bag(tmp_path, "mcap", sorted(records))
+    out = tmp_path / "out.hdf5"
+    report = convert_bags([bag], spec, out)
+    _assert_expected(out, bb.expected_standard())
+    assert report.bags[0].lying_stamps == {"/cmd": 1, "/eef": 1}
+    assert report.stamps["/cmd"]["lying"] == 1 and report.stamps["/cmd"]["judged"]
+    assert "lying stamps" in report.format()
+    (tmp_path / "skew").mkdir()
+    loose = bb.write_spec(tmp_path / "skew", bb.TINY_SPEC.replace("step_source: command}",
+                                                                  "step_source: command, max_stamp_skew_s: 2.0}"))
+    report = convert_bags([bag], loose, out)  # the setting moves the line: then the late command is merely late
+    assert report.dropped["late:command"] == 1
+    assert not report.bags[0].lying_stamps
 
 
 def test_strict_error_type(tmp_path: Path, spec: Path) -> None:
