@@ -363,7 +363,8 @@ def _parse_command(ctx: _Ctx, data: dict[str, Any], features: list[FeatureSpec],
         if part.name in {p.name for p in parts}:
             raise ctx.fail(f"command[{i}].name", f"{part.name!r} repeats", "give each part its own name")
         if part.topic in {p.topic for p in parts}:
-            raise ctx.fail(f"command[{i}].topic", f"{part.topic} is already command[{[p.topic for p in parts].index(part.topic)}]'s",
+            raise ctx.fail(f"command[{i}] ({part.name}).topic",
+                           f"{part.topic} is already command[{[p.topic for p in parts].index(part.topic)}]'s",
                            "one topic per part (list a topic's axes in one part)")
         parts.append(part)
     return CommandSpec(tuple(parts), _step_part(ctx, data, parts), legacy)
