@@ -217,6 +217,20 @@ def test_metrics_csv_is_long_format_with_namespaced_names(tmp_path):
     assert all(n.split("/")[0] in {"pretrain", "losses", "charts", "eval", "monitor"} for n in names)
 
 
+def test_the_metrics_are_tensorboard_events_too(tmp_path):
+    """TensorBoard is installed (requirements.txt) and reads the run's scalars back."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    Trainer(config(), linear_system_dataset(300), tmp_path).run()
+    events = EventAccumulator(str(tmp_path / "tensorboard"))
+    events.Reload()
+    tags = set(events.Tags()["scalars"])
+    assert {"pretrain/dynamics_loss", "losses/critic_loss"} <= tags
+    with open(tmp_path / "metrics.csv") as f:
+        logged = [r for r in csv.DictReader(f) if r["metric"] == "losses/critic_loss"]
+    assert [e.step for e in events.Scalars("losses/critic_loss")] == [int(r["step"]) for r in logged]
+
+
 def test_cosine_actor_schedule_decays_over_the_rl_phase_and_resumes_exactly(tmp_path):
     """The actor's learning rate is a function of the step: full at the start of RL, ~0 at the end,
     untouched during pretraining, and a resumed run follows it to the same weights."""
