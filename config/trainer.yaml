@@ -1,7 +1,8 @@
 # Parameters of the trainer node. Relative paths (bags, out_dir) are taken from the working directory:
 # run it from the repository root, or give absolute paths.
 #   ros2 run fdq_ros trainer --ros-args --params-file config/trainer.yaml
-# Every parameter is described by `ros2 param describe /fdq_trainer <name>`.
+# Every parameter is described in docs/data_collection.md (the table of TrainerNodeConfig), and by
+# `ros2 param describe /fdq_trainer <name>` while the node runs, on a full ROS 2 install.
 fdq_trainer:
   ros__parameters:
     bags: ["bags/lift_mg_a", "bags/lift_mg_b"]   # converted with `task` into out_dir/dataset.hdf5 first
