@@ -430,8 +430,9 @@ def test_command_override(single, tmp_path, capsys):
     assert main([str(gt.bags[0]), "--command", "/nope", "--spec-out", str(draft)]) == 2
     err = capsys.readouterr().err
     assert "--command /nope: no such topic" in err and "/cmd" in err
+    # an unstamped command part is fine now (placed at its receive time); a Bool is no command type
     assert main([str(gt.bags[0]), "--command", "/success", "--spec-out", str(draft)]) == 2
-    assert "has no header stamp" in capsys.readouterr().err
+    assert "--command /success: std_msgs/msg/Bool is not a command type" in capsys.readouterr().err
 
 
 def test_sqlite3_bag(tmp_path):

@@ -17,6 +17,7 @@ from fdq_core.config_cli import add_config_arguments, config_from_args
 from fdq_core.errors import run_tool
 from fdq_core.shutdown import interrupt_on_signals
 from fdq_ros.convert.inspect.reading import InspectError
+from fdq_ros.convert.inspect.statistics import MAX_STAMP_SKEW_S
 from fdq_ros.convert.inspect.summary import inspect_bags
 
 
@@ -28,10 +29,14 @@ class InspectConfig:
     # rosbag2 directories, .mcap/.db3 files, or folders of bags
     bags: list[str] = field(default_factory=list, metadata={"positional": True, "nargs": "+", "metavar": "bags"})
     spec_out: str = ""  # write a draft task spec (YAML) to this path
-    command: str = ""  # the command topic for the draft (default: guessed)
+    # the draft's command topics, one per part in action order (the first makes the steps; repeat the flag:
+    # --command /servo_node/delta_twist_cmds --command /gripper/command); default: guessed
+    command: list[str] = field(default_factory=list, metadata={"cli": False})
     name: str = ""  # task name for the draft (default: the first bag's name)
     json: str = ""  # also write the summary as JSON to this path
     salvage: bool = False  # read the readable part of damaged MCAP bags
+    # a stamp further than this (s) from the topic's typical latency is a lying stamp
+    max_stamp_skew: float = MAX_STAMP_SKEW_S
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -42,6 +47,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "draft task spec to start from.",
     )
     add_config_arguments(parser, InspectConfig)
+    parser.add_argument("--command", action="append", default=[], dest="command", metavar="TOPIC",
+                        help="a command topic for the draft, one per part in action order (repeat the flag: "
+                             "--command ARM --command GRIPPER; the first makes the steps); default: guessed")
     return parser
 
 
@@ -65,7 +73,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     def body() -> int:
         config = config_from_args(InspectConfig, args)
         with interrupt_on_signals():
-            summary = inspect_bags(config.bags, command=config.command or None, salvage=config.salvage)
+            summary = inspect_bags(config.bags, command=config.command or None, salvage=config.salvage,
+                                   max_stamp_skew_s=config.max_stamp_skew)
             print(summary.format())
             if config.json:
                 _write(config.json, summary.to_json() + "\n")

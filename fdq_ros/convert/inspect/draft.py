@@ -14,6 +14,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from fdq_ros.convert.inspect.commands import command_entry
 from fdq_ros.convert.inspect.dump import Blank, Comment, Entry, Node, Quoted, Verbatim, dump
 from fdq_ros.convert.inspect.guesses import (
     DEFAULT_HORIZON,
@@ -22,10 +23,9 @@ from fdq_ros.convert.inspect.guesses import (
     feature_base,
     observation_blocks,
     observed,
-    signal_values,
 )
-from fdq_ros.convert.inspect.reading import JOINT_STATE, SCALAR_TYPES, InspectError
-from fdq_ros.convert.inspect.statistics import GAP_FACTOR, TopicSummary
+from fdq_ros.convert.inspect.reading import EMPTY, JOINT_STATE, SCALAR_TYPES, InspectError
+from fdq_ros.convert.inspect.statistics import GAP_FACTOR, MAX_STAMP_SKEW_S, TopicSummary
 from fdq_ros.convert.inspect.table import fmt_or_dash
 from fdq_ros.convert.inspect.timing import TimingGuess
 from fdq_ros.spec.task_spec import TF_STATIC_TOPIC, TF_TOPIC
@@ -42,7 +42,6 @@ OBJECT_TOKENS = {"cube", "object", "obj", "can", "block", "box", "bottle", "cup"
                  "target", "part", "peg", "ball"}
 
 TimingEntry = tuple[str, dict[str, Any], str]  # an alignment.topics entry: (topic, keys, comment)
-Bound = float | list[float]  # a command bound: one for every axis, or per axis
 
 
 def draft_spec(summary: BagSummary, name: str | None = None) -> str:
@@ -56,30 +55,48 @@ def draft_nodes(summary: BagSummary, name: str | None = None) -> list[Node]:
     g = summary.guess
     totals = summary.totals
     if g.command is None or g.control_rate_hz is None:
-        raise InspectError("cannot draft a task spec: no stamped command-like topic (JointState or TwistStamped) "
-                           "in the bag(s) -> name the command topic with --command TOPIC")
+        raise InspectError("cannot draft a task spec: no command-like topic (a Twist / TwistStamped, a Float64 or "
+                           "Float64MultiArray named like a command, a JointState named like a command, a "
+                           "JointTrajectory) in the bag(s) -> name the command topic(s) with --command TOPIC")
     name = name or feature_base(Path(summary.bags[0].path).stem) or "draft"
-    seen = [s for s in totals.values() if observed(s, g.command)]
+    parts = [p.topic for p in g.parts]
+    seen = [s for s in totals.values() if observed(s, parts)]
     if not seen and not g.tf_chains:
         raise InspectError("cannot draft a task spec: no stamped JointState, PoseStamped or Vector3Stamped "
                            "topic and no moving tf frame to observe besides the command -> record the robot's "
                            "state stamped")
-    used: set[str] = {g.command, *(s.topic for s in seen)}
+    used: set[str] = {*parts, *(s.topic for s in seen)}
     tf_timing = g.timing.get(TF_TOPIC) if g.tf_chains else None
     if g.tf_chains:
         used |= {TF_TOPIC, TF_STATIC_TOPIC}  # read by the tf features, recorded for them
     signals, signal_timing = _signals(summary, used)
+    entries = _timing_entries(summary, seen, tf_timing) + _part_entries(summary) + signal_timing
     return [
         *_header(summary, name, g.command, g.control_rate_hz),
-        _alignment(g.control_rate_hz, _timing_entries(summary, seen, tf_timing) + signal_timing),
+        _alignment(summary, g.control_rate_hz, entries),
         Blank(),
         Entry("observation", block=_observation(summary, seen, tf_timing)),
         Blank(),
-        _command(totals[g.command], g.command_why),
+        command_entry(summary, g.parts),
         Blank(),
         *signals,
         *_extra_topics(summary, used),
     ]
+
+
+def _part_entries(summary: BagSummary) -> list[TimingEntry]:
+    """The alignment.topics entries of the command parts besides the step part (an unstamped one:
+    stamp: log, written out)."""
+    g = summary.guess
+    out = []
+    for p in g.parts[1:]:
+        t = g.timing.get(p.topic)
+        if t is None:
+            continue
+        entry = {"stamp": "log", **t.entry(True)} if not p.stamped else t.entry(True)
+        if entry:
+            out.append((p.topic, entry, t.why))
+    return out
 
 
 def _header(summary: BagSummary, name: str, command: str, rate: float) -> list[Node]:
@@ -93,6 +110,11 @@ def _header(summary: BagSummary, name: str, command: str, rate: float) -> list[N
     if g.fresh_at_commands is not None:
         out.append(Comment(f"Preview: with this timing every observation topic has a sample within its window at "
                            f"{100 * g.fresh_at_commands:.1f}% of the {command} stamps."))
+    other = [t for t, s in summary.totals.items() if s.other_clock]
+    if other:
+        out.append(Comment(f"NOTE: the stamps of {', '.join(other)} are on another clock than the receive times "
+                           "(sim time, or an unsynchronised machine): their latency and lying stamps are not judged"))
+    out += [Comment(f"NOTE: {n}") for n in _lying_notes(summary)]
     why = ("GUESS: the longest episode seen, in commands" if g.longest_episode_steps else
            "GUESS: default, no episode seen")
     return out + [
@@ -118,13 +140,29 @@ def _timing_entries(summary: BagSummary, seen: Sequence[TopicSummary],
     return out
 
 
-def _alignment(rate: float, entries: Sequence[TimingEntry]) -> Entry:
+def _lying_notes(summary: BagSummary) -> list[str]:
+    """One line per topic with lying stamps (statistics: further than max_stamp_skew_s from its typical latency)."""
+    skew = summary.max_stamp_skew_s
+    return [f"{t}: {s.lying_stamps} lying stamp(s): receive time - stamp up to {s.lying_max_s:.3g} s from its typical "
+            f"latency ({s.latency_ms:.1f} ms), more than {skew:g} s: the converter would place those messages at "
+            "the wrong time -> fix the publisher's clock, or place it by receive time (stamp: log)"
+            for t, s in summary.totals.items() if s.lying_stamps and s.lying_max_s is not None
+            and s.latency_ms is not None]
+
+
+def _alignment(summary: BagSummary, rate: float, entries: Sequence[TimingEntry]) -> Entry:
+    parts = summary.guess.parts
     block: list[Node] = [
         Entry("stamp", "header", "align on header.stamp (the publishers' clock), not on receive time"),
         Entry("tolerance_s", Verbatim(f"{round(0.5 / rate, 6):g}"),
               "half a control period: the default max_age_s of every topic"),
         Entry("step_source", "command", "one transition per command message; `grid` for one per period"),
     ]
+    if len(parts) > 1:
+        block.append(Entry("step_part", parts[0].name, f"{parts[0].topic}'s messages make the steps (the control "
+                                                        "rate); the other parts are paired with each step"))
+    if summary.max_stamp_skew_s != MAX_STAMP_SKEW_S:
+        block.append(Entry("max_stamp_skew_s", float(summary.max_stamp_skew_s), "as given to fdq-inspect"))
     if entries:
         topics: list[Node] = []
         for topic, entry, comment in entries:
@@ -139,7 +177,6 @@ def _topic_comment(s: TopicSummary, timing: TimingGuess | None) -> list[Node]:
         f"{s.topic}: {fmt_or_dash(s.rate_hz, '.1f')} Hz, {s.count} messages"
         + (f", latency {s.latency_ms:.1f} ms (p95 {s.latency_p95_ms:.1f})"
            if s.latency_ms is not None and not s.other_clock else "")
-        + (", stamps on another clock than the receive times" if s.other_clock else "")
         + (f", ~{s.missed} missing ({100 * s.missed_fraction:.1f}%)" if s.missed else "")
         + (": timing in alignment.topics" if timing is not None and timing.entry(True) else ""))]
     out += [Comment(f"NOTE: {n}") for n in (timing.notes if timing is not None else [])]
@@ -162,6 +199,8 @@ def _observation(summary: BagSummary, seen: Sequence[TopicSummary], tf_timing: T
     positions: list[tuple[str, str | None]] = []  # (feature, frame) of the position blocks read from topics
     for s in seen:
         out += _topic_comment(s, summary.guess.timing.get(s.topic))
+        if s.topic in summary.guess.state:
+            out.append(Comment(f"{s.topic}: {summary.guess.state[s.topic]}"))
         for fname, fields, names, comment in observation_blocks(s):
             fname = _unique(fname, taken)
             block: list[Node] = [Entry("name", fname, comment), Entry("topic", s.topic), Entry("type", s.type),
@@ -223,46 +262,6 @@ def _difference_example(positions: Sequence[tuple[str, str | None]]) -> list[Nod
     out.append(Entry(None, block=[Entry("name", f"{stem(eef[0])}_to_{stem(obj[0])}"),
                                   Entry("difference", [obj[0], eef[0]])], commented_out=True))
     return out
-
-
-def _command_fields(s: TopicSummary) -> tuple[list[str], list[str] | None, list[float] | None, list[float] | None]:
-    if s.type == JOINT_STATE:
-        c = s.content
-        key = "position" if c.get("position") else "velocity" if c.get("velocity") else "effort"
-        n = c.get(key, 0)
-        names = c.get("names") or []
-        return ([f"{key}[{i}]" for i in range(n)], names if len(names) == n and n else None,
-                c.get("min"), c.get("max"))
-    fields = [f"twist.{part}.{axis}" for part in ("linear", "angular") for axis in "xyz"]
-    return fields, None, None, None
-
-
-def _bounds(lo: list[float] | None, hi: list[float] | None, n: int) -> tuple[Bound, Bound, str]:
-    if lo is None or hi is None or len(lo) != n:
-        return -1.0, 1.0, "GUESS: no range seen; set the real bounds"
-    if min(lo) >= -1.0 and max(hi) <= 1.0:
-        return -1.0, 1.0, f"GUESS: every value seen lies in [-1, 1] (min {min(lo):.3g}, max {max(hi):.3g})"
-    low, high = [], []
-    for a, b in zip(lo, hi, strict=True):
-        margin = max(0.05 * (b - a), 1e-3)
-        low.append(round(a - margin, 4))
-        high.append(round(b + margin, 4))
-    return low, high, "GUESS: the range seen plus 5%; set the real bounds"
-
-
-def _command(cmd: TopicSummary, why: str) -> Entry:
-    """The command: its fields, bounds (from the range seen) and a safe command inside them."""
-    fields, names, lo, hi = _command_fields(cmd)
-    low, high, bounds_why = _bounds(lo, hi, len(fields))
-    lows = low if isinstance(low, list) else [low] * len(fields)
-    highs = high if isinstance(high, list) else [high] * len(fields)
-    safe = [0.0 if lo_ <= 0.0 <= hi_ else round((lo_ + hi_) / 2, 4) for lo_, hi_ in zip(lows, highs, strict=True)]
-    block: list[Node] = [Entry("topic", cmd.topic), Entry("type", cmd.type), Entry("fields", fields)]
-    if names:
-        block.append(Entry("names", names))
-    block += [Entry("low", low, bounds_why), Entry("high", high),
-              Entry("safe_command", safe, "GUESS: what the robot may always execute")]
-    return Entry("command", comment=f"{why}; {cmd.rate_hz:.2f} Hz", block=block)
 
 
 def _known_type(msgtype: str) -> bool:
@@ -335,7 +334,8 @@ def _signals(summary: BagSummary, used: set[str]) -> tuple[list[Node], list[Timi
         out += [Comment(f"NOTE: {role} {s.topic}: {n}") for n in t.notes]
         if t.delay_s:
             timing.append((s.topic, {"delay_s": t.delay_s}, t.why))
-    out += [_reward(stamped, scalar), _success(stamped, scalar, rate), _episode(summary, stamped, scalar, rate)]
+    out += [_reward(stamped, scalar), _success(summary, stamped, scalar, rate),
+            _episode(summary, stamped, scalar, rate)]
     more = _more_signals(summary, stamped)
     if more is not None:
         out.append(more)
@@ -364,21 +364,35 @@ def _reward(stamped: dict[str, StampedSignal], scalar: dict[str, TopicSummary]) 
                  block=[Entry("source", "success")])
 
 
-def _success(stamped: dict[str, StampedSignal], scalar: dict[str, TopicSummary], rate: float) -> Entry:
+def _once_per_bag(summary: BagSummary, topic: str) -> bool:
+    """No episode topic, several bags (one episode each), and `topic` at most once in each."""
+    return (summary.guess.episode is None and len(summary.bags) > 1
+            and all(b.topics[topic].count <= 1 for b in summary.bags if topic in b.topics))
+
+
+def _success(summary: BagSummary, stamped: dict[str, StampedSignal], scalar: dict[str, TopicSummary],
+             rate: float) -> Entry:
+    g = summary.guess
     if "success" in stamped:
-        return _stamped_entry("success", "GUESS: by its name", stamped["success"])
+        return _stamped_entry("success", g.success_why or "GUESS: by its name", stamped["success"])
+    notes = [Comment(f"NOTE: {n}") for n in g.role_notes if g.success is not None and n.startswith(g.success)]
     if "success" in scalar:
         s = scalar["success"]
-        v = signal_values(s, "success")
-        block: list[Node] = []
-        if not _at_rate(s, rate):
-            block.append(Comment(f"NOTE: {s.count} messages only: the converter holds its latest value until the "
+        why = f"{g.success_why}; no header stamp: placed by receive time"
+        if _once_per_bag(summary, s.topic):
+            why += "; before its message in a bag (none in a failed episode) the converter reads it as unset"
+        elif not _at_rate(s, rate):
+            notes.append(Comment(f"NOTE: {s.count} messages only: the converter holds its latest value until the "
                                  "next one, so it must also publish the unset value (e.g. at each episode start)"))
-        return Entry("success", comment=f"GUESS: by its name; no header stamp: placed by receive time; set "
-                                        f"{v.get('rises', 0)} time(s) in {s.count} messages",
-                     block=block + _scalar_block(s))
-    return Entry("success", comment="PLACEHOLDER: no success-like topic in the bag (a std_msgs scalar named like "
-                                    "success or goal_reached, or a stamped JointState entry named success)",
+        return Entry("success", comment=why, block=notes + _scalar_block(s))
+    if g.success is not None and summary.totals[g.success].type == EMPTY:
+        return Entry("success", comment=f"PLACEHOLDER: {g.success_why}",
+                     block=[*notes, Comment("-> the converter refuses this placeholder topic"),
+                            Entry("topic", PLACEHOLDER_TOPIC), Entry("type", JOINT_STATE),
+                            Entry("field", Quoted("position[0]")), Entry("name", "success")])
+    return Entry("success", comment="PLACEHOLDER: no success-like topic in the bag (a std_msgs Bool or integer flag "
+                                    "named like success, done, goal or complete, or a stamped JointState entry named "
+                                    "success)",
                  block=[Comment("-> name the topic that says the task succeeded; the converter refuses this "
                                 "placeholder topic"),
                         Entry("topic", PLACEHOLDER_TOPIC), Entry("type", JOINT_STATE),

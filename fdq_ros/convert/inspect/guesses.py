@@ -1,5 +1,6 @@
-"""Guesses: which topic is the command, which are the success / episode / reward signals, which
-topics and tf frames the draft observes, how many episodes there are and how long the longest is.
+"""Guesses: the command parts, the state and the success topic (by role: roles), the episode and
+reward signals, which topics and tf frames the draft observes, how many episodes there are and how
+long the longest is, and every topic's timing against the step part.
 
 Kept apart from the statistics (what was measured) and from the draft (how it is written): every
 choice the draft makes for the user is made here, with the reason the draft prints next to it.
@@ -9,26 +10,36 @@ from __future__ import annotations
 
 import dataclasses
 import re
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from fdq_ros.convert.inspect.reading import (
+    BOOL,
     JOINT_STATE,
     POSE_STAMPED,
     SCALAR_TYPES,
     TF_MESSAGE,
-    TWIST_STAMPED,
     VECTOR3_STAMPED,
-    InspectError,
     TopicRecord,
-    looks_like_signals,
 )
+from fdq_ros.convert.inspect.roles import (
+    EPISODE_NAME,
+    PartGuess,
+    given_parts,
+    guess_parts,
+    guess_success,
+    is_signal_joint_state,
+    state_roles,
+)
+from fdq_ros.convert.inspect.roles import command_candidates as _candidates
 from fdq_ros.convert.inspect.statistics import TopicSummary, nice_rate
 from fdq_ros.convert.inspect.timing import (
     TimingGuess,
     observation_timing,
+    part_timing,
     signal_timing,
     stale_at_commands,
 )
@@ -37,10 +48,7 @@ from fdq_ros.spec.task_spec import TF_TOPIC
 if TYPE_CHECKING:
     from fdq_ros.convert.inspect.summary import BagSummary
 
-COMMAND_HINT = re.compile(r"cmd|command|action|setpoint|target|goal", re.IGNORECASE)
-COMMAND_TYPES = (JOINT_STATE, TWIST_STAMPED)
-SUCCESS_HINT = re.compile(r"success|succeeded|goal_reached|is_success", re.IGNORECASE)
-EPISODE_HINT = re.compile(r"episode|trial|demo_index|rollout", re.IGNORECASE)
+EPISODE_HINT = EPISODE_NAME
 REWARD_HINT = re.compile(r"reward", re.IGNORECASE)
 SIGNAL_ROLES = ("success", "episode", "reward")
 DEFAULT_HORIZON = 400  # the draft's horizon when no episode can be seen
@@ -64,9 +72,14 @@ class TfChainGuess:
 class Guess:
     """What the draft spec would use, and why (each a topic or None)."""
 
-    command: str | None = None
+    command: str | None = None  # the step part's topic (the one of a one-topic command)
     command_why: str = ""
     control_rate_hz: float | None = None
+    parts: list[PartGuess] = field(default_factory=list)  # the command parts, in action order (step part first)
+    state: dict[str, str] = field(default_factory=dict)  # JointState topic -> why it is state, not a command
+    success_why: str = ""
+    # what the roles could not settle: candidates left out, a success topic that does not fit
+    role_notes: list[str] = field(default_factory=list)
     success: str | None = None
     episode: str | None = None
     reward: str | None = None
@@ -94,17 +107,9 @@ def has_stamps(s: TopicSummary) -> bool:
     return s.stamped or s.type == TF_MESSAGE
 
 
-def is_signal_joint_state(s: TopicSummary) -> bool:
-    names = s.content.get("names") or []
-    return s.type == JOINT_STATE and bool(names) and looks_like_signals(names)
-
-
 def command_candidates(summary: BagSummary) -> list[TopicSummary]:
-    """Stamped topics whose type can carry a command, most plausible first: a command-like name
-    (cmd, command, action, ...), then the higher rate."""
-    out = [s for s in summary.totals.values()
-           if s.type in COMMAND_TYPES and s.stamped and not is_signal_joint_state(s) and s.rate_hz]
-    return sorted(out, key=lambda s: (not COMMAND_HINT.search(s.topic), -(s.rate_hz or 0.0), s.topic))
+    """Topics that could be a command part, most plausible first (roles.command_candidates)."""
+    return _candidates(summary.totals)
 
 
 def feature_base(topic: str) -> str:
@@ -135,66 +140,79 @@ def observation_blocks(s: TopicSummary) -> list[tuple[str, list[str], list[str] 
     return []
 
 
-def observed(s: TopicSummary, command: str | None) -> bool:
-    """A topic the draft observes: stamped, of a type it reads, neither the command nor signals."""
-    return s.topic != command and s.stamped and not is_signal_joint_state(s) and bool(observation_blocks(s))
+def observed(s: TopicSummary, commands: Collection[str]) -> bool:
+    """A topic the draft observes: stamped, of a type it reads, neither a command part nor signals."""
+    return s.topic not in commands and s.stamped and not is_signal_joint_state(s) and bool(observation_blocks(s))
 
 
-def make_guess(summary: BagSummary, command: str | None) -> Guess:
-    """Everything the draft chooses for `summary` (`command`: --command, or None to guess it)."""
+def make_guess(summary: BagSummary, command: Sequence[str] | None) -> Guess:
+    """Everything the draft chooses for `summary` (`command`: the --command topics in part order, or
+    None / empty to guess them)."""
     g = Guess()
     totals = summary.totals
-    g.command, g.command_why = _command(summary, command)
-    if g.command is not None:
-        rate = totals[g.command].rate_hz
-        g.control_rate_hz = nice_rate(rate) if rate else None
-    # signals: stamped JointState entries first (usable), then plain std_msgs scalars (not yet)
-    for role, hint in (("success", SUCCESS_HINT), ("episode", EPISODE_HINT), ("reward", REWARD_HINT)):
+    if command:
+        g.parts = given_parts(totals, command)
+    else:
+        g.parts, g.role_notes = guess_parts(totals)
+    if g.parts:
+        step = totals[g.parts[0].topic]
+        g.command, g.command_why = step.topic, g.parts[0].why
+        g.control_rate_hz = nice_rate(step.rate_hz) if step.rate_hz else None
+    g.state = state_roles(totals, g.parts)
+    for role, hint in (("episode", EPISODE_HINT), ("reward", REWARD_HINT)):
         setattr(g, role, _signal_topic(summary, role, hint))
-    if g.success is not None:
-        g.successes = signal_values(totals[g.success], "success").get("rises")
     if g.episode is not None:
         g.episodes = _episode_count(summary, g.episode)
-    if g.command is not None and g.control_rate_hz is not None:  # a command always has a rate (_command)
+    g.success = _signal_topic(summary, "success", None)
+    if g.success is None:
+        g.success, g.success_why, note = guess_success(totals, _episodes_seen(summary, g))
+        g.role_notes += [note] if note else []
+    else:
+        g.success_why = "GUESS: the entry named success of a stamped JointState of named signals"
+    if g.success is not None:
+        v = signal_values(totals[g.success], "success")
+        g.successes = v.get("rises") if v else totals[g.success].count  # an Empty: each message
+    if g.command is not None and g.control_rate_hz is not None:  # a step part always has a rate (roles)
         _alignment(summary, g, g.command, g.control_rate_hz)
     return g
 
 
-def _command(summary: BagSummary, command: str | None) -> tuple[str | None, str]:
-    """The command topic and why: `command` checked, or the likeliest candidate."""
-    totals = summary.totals
-    if command is not None:
-        s = totals.get(command)
-        if s is None:
-            raise InspectError(f"--command {command}: no such topic in the bag(s); topics: "
-                               f"{', '.join(totals)} -> pick one of them")
-        if not s.stamped:
-            raise InspectError(f"--command {command}: {s.type} has no header stamp, and a task spec "
-                               "needs a stamped command -> record it stamped (e.g. sensor_msgs/msg/"
-                               "JointState with named axes)")
-        if not s.rate_hz:
-            raise InspectError(f"--command {command}: no rate can be measured ({s.count} message(s)) "
-                               "-> pick the topic that carries the commands at the control rate")
-        return command, "given with --command"
-    cands = command_candidates(summary)
-    if not cands:
-        return None, ""
-    topic = cands[0].topic
-    hinted = bool(COMMAND_HINT.search(topic))
-    return topic, (f"GUESS: {'its name looks like a command' if hinted else 'highest rate'} "
-                   f"among {', '.join(c.topic for c in cands)}")
+def _episodes_seen(summary: BagSummary, g: Guess) -> int:
+    """How many episodes the bags hold: by the episode topic, else one per bag, else the step part's
+    pauses split the one bag."""
+    if g.episodes:
+        return g.episodes
+    if len(summary.bags) > 1:
+        return len(summary.bags)
+    return (summary.totals[g.command].gaps + 1) if g.command is not None else 1
 
 
-def _signal_topic(summary: BagSummary, role: str, hint: re.Pattern[str]) -> str | None:
-    """The topic of a signal role: a stamped JointState entry by that name, else a std_msgs scalar
-    named like it."""
+def _signal_topic(summary: BagSummary, role: str, hint: re.Pattern[str] | None) -> str | None:
+    """The topic of a signal role: a stamped JointState entry by that name, else (with `hint`) a
+    std_msgs scalar named like it (an episode index is no Bool)."""
     for s in summary.totals.values():
         if is_signal_joint_state(s) and role in [n.lower() for n in s.content["names"]]:
             return s.topic
+    if hint is None:
+        return None
     for s in summary.totals.values():
-        if s.type in SCALAR_TYPES and hint.search(s.topic):
+        if s.type in SCALAR_TYPES and hint.search(s.topic) and not (role == "episode" and s.type == BOOL):
             return s.topic
     return None
+
+
+def episode_starts(totals: dict[str, TopicSummary], records: Sequence[dict[str, TopicRecord]]
+                   ) -> list[list[int]] | None:
+    """Per bag, the receive times where an episode starts by the episode topic the draft would use
+    (None without one): holes in a stream across them are the episodes' ends, not drops."""
+    topic = next((s.topic for s in totals.values()
+                  if is_signal_joint_state(s) and "episode" in [n.lower() for n in s.content["names"]]), None)
+    if topic is None:
+        topic = next((s.topic for s in totals.values()
+                      if s.type in SCALAR_TYPES and s.type != BOOL and EPISODE_HINT.search(s.topic)), None)
+    if topic is None:
+        return None
+    return [_episode_starts(r[topic]) if topic in r else [] for r in records]
 
 
 def _alignment(summary: BagSummary, g: Guess, command: str, rate: float) -> None:
@@ -204,8 +222,11 @@ def _alignment(summary: BagSummary, g: Guess, command: str, rate: float) -> None
     g.tf_chains = tf_chain_guesses(summary)
     g.stale_at_commands = stale_at_commands(summary, command, 0.5 / rate, g.tf_chains)
     horizon = g.longest_episode_steps or DEFAULT_HORIZON
-    seen = [s for s in totals.values() if observed(s, command)]
+    parts = {p.topic for p in g.parts}
+    seen = [s for s in totals.values() if observed(s, parts)]
     g.timing, g.fresh_at_commands = observation_timing(summary, command, seen, rate, horizon, g.tf_chains)
+    for p in g.parts[1:]:
+        g.timing[p.topic] = part_timing(summary, command, totals[p.topic], rate, horizon)
     for role in SIGNAL_ROLES:
         topic = getattr(g, role)
         if topic is not None and topic not in g.timing and not totals[topic].stamped:

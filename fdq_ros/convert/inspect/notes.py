@@ -33,10 +33,15 @@ def make_notes(summary: BagSummary) -> list[str]:
             else "sim time, or an unsynchronised machine"
         notes.append(f"stamps and receive times come from different clocks ({offsets[0]:.1f}"
                      + (f"-{offsets[-1]:.1f}" if offsets[-1] - offsets[0] >= 0.1 else "")
-                     + f" s apart) on {', '.join(other)}: {why}")
+                     + f" s apart) on {', '.join(other)}: {why}; their latency and lying stamps are not judged")
+    ends = {t: s.boundary_holes for t, s in totals.items() if s.boundary_holes}
+    if ends:
+        notes.append(f"holes of {MISSED_FACTOR:g}-{GAP_FACTOR:g} periods at episode starts, the episodes' ends (the "
+                     "last state of an episode has no command; sim time skips a period at a reset), not counted "
+                     f"as missing: {', '.join(f'{t} {n}' for t, n in ends.items())}")
     for s in totals.values():
         notes += _topic_notes(summary, s)
-    notes += _command_notes(summary)
+    notes += _command_notes(summary) + summary.guess.role_notes
     for t in totals:
         types = sorted({b.topics[t].type for b in summary.bags if t in b.topics})
         if len(types) > 1:
@@ -69,6 +74,12 @@ def _topic_notes(summary: BagSummary, s: TopicSummary) -> list[str]:
     if s.missed:
         notes.append(f"{t}: about {s.missed} messages missing ({100 * s.missed_fraction:.1f}%): holes of "
                      f"{MISSED_FACTOR:g}-{GAP_FACTOR:g} periods")
+    if s.lying_stamps and s.lying_max_s is not None and s.latency_ms is not None:
+        notes.append(f"{t}: {s.lying_stamps} lying stamp(s): receive time - stamp up to {s.lying_max_s:.3g} s from "
+                     f"its typical latency ({s.latency_ms:.1f} ms), more than {summary.max_stamp_skew_s:g} s "
+                     "(--max-stamp-skew; left out of its rate, gaps and latency: their places count as "
+                     "missing): those messages are placed at the wrong time -> fix the publisher's stamps, or "
+                     "place the topic by receive time (stamp: log)")
     if s.out_of_order:
         notes.append(f"{t}: {s.out_of_order} header stamps go backwards in receive order")
     if (s.periodic and s.stamped and s.jitter_ms is not None and s.period_s is not None
@@ -119,6 +130,12 @@ def _tf_notes(summary: BagSummary) -> list[str]:
     if other:
         notes.append(f"tf on {', '.join(other)}: a task spec's tf features read {TF_TOPIC} and {TF_STATIC_TOPIC} "
                      "only (remap them when recording)")
+    for e in summary.tf:
+        st = e.stats
+        if st.lying_stamps and st.lying_max_s is not None and st.latency_ms is not None:
+            notes.append(f"tf {e.name} ({e.topic}): {st.lying_stamps} lying stamp(s): receive time - stamp up to "
+                         f"{st.lying_max_s:.3g} s from its typical latency ({st.latency_ms:.1f} ms), more than "
+                         f"{summary.max_stamp_skew_s:g} s (--max-stamp-skew)")
     dynamic = [e for e in tree.parent_edge.values() if not e.static]
     if dynamic and not summary.guess.tf_chains:
         notes.append("tf: no moving leaf frame to look up (every /tf edge has children): name the frames in a "

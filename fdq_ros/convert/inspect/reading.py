@@ -24,11 +24,22 @@ JOINT_STATE = "sensor_msgs/msg/JointState"
 POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
 VECTOR3_STAMPED = "geometry_msgs/msg/Vector3Stamped"
 TWIST_STAMPED = "geometry_msgs/msg/TwistStamped"
+TWIST = "geometry_msgs/msg/Twist"
+FLOAT64 = "std_msgs/msg/Float64"
+FLOAT64_ARRAY = "std_msgs/msg/Float64MultiArray"
+JOINT_TRAJECTORY = "trajectory_msgs/msg/JointTrajectory"
+BOOL = "std_msgs/msg/Bool"
+EMPTY = "std_msgs/msg/Empty"
 TF_MESSAGE = TF_TYPE
 TRANSFORM_STAMPED = "geometry_msgs/msg/TransformStamped"  # one tf edge's transforms (per-transform headers)
 SCALAR_TYPES = {f"std_msgs/msg/{n}" for n in (
     "Bool", "Byte", "Char", "Float32", "Float64", "Int8", "Int16", "Int32", "Int64",
     "UInt8", "UInt16", "UInt32", "UInt64")}
+INTEGER_TYPES = {f"std_msgs/msg/{n}" for n in (
+    "Byte", "Char", "Int8", "Int16", "Int32", "Int64", "UInt8", "UInt16", "UInt32", "UInt64")}
+# the types a command part can be (FORMAT of the task spec's command), and how many values each
+# message of them carries is read by `_command_vector`
+COMMAND_TYPES = (TWIST_STAMPED, TWIST, FLOAT64, FLOAT64_ARRAY, JOINT_STATE, JOINT_TRAJECTORY)
 SIGNAL_NAMES = ("reward", "success", "episode", "step", "terminated", "truncated", "done")
 
 
@@ -47,10 +58,12 @@ class TopicRecord:
         self.zero_stamps = 0
         self.undecodable = 0
         # content (what the draft spec needs)
-        self.names: list[str] | None = None  # JointState: first message's names
+        self.names: list[str] | None = None  # JointState name / JointTrajectory joint_names (first message)
         self.lengths: tuple[int, int, int] | None = None  # JointState: position/velocity/effort
-        self.inconsistent = 0  # JointState messages whose names/lengths differ from the first
-        self.lo: np.ndarray | None = None  # JointState: per-index min/max of the main array
+        self.inconsistent = 0  # messages whose names/lengths differ from the first
+        # per-index min/max of the values a command of this type carries (JointState: its main array;
+        # Twist: linear then angular; Float64MultiArray: data; JointTrajectory: points[0].positions)
+        self.lo: np.ndarray | None = None
         self.hi: np.ndarray | None = None
         self.frame_id: str | None = None
         self.values: dict[str, ValueStats] = {}  # scalar signals: key -> value stats
@@ -83,6 +96,32 @@ class TopicRecord:
                 record.add(log, tr)
         elif self.msgtype in SCALAR_TYPES:
             self.values.setdefault("data", ValueStats()).add(log, float(msg.data))
+        if self.msgtype in COMMAND_TYPES and self.msgtype != JOINT_STATE:
+            self._command(msg)
+
+    def _command(self, msg: Any) -> None:
+        """The range of a command-capable message's values (its names, for a JointTrajectory)."""
+        if self.msgtype == JOINT_TRAJECTORY:
+            names = [str(n) for n in msg.joint_names]
+            if self.names is None:
+                self.names = names
+            if len(msg.points) != 1 or names != self.names:
+                self.inconsistent += 1  # the draft reads points[0]: one point per message
+        values = _command_vector(self.msgtype, msg)
+        if values is None:
+            return
+        if self.lo is not None and len(values) != len(self.lo):
+            self.inconsistent += 1
+            return
+        self._range(values)
+
+    def _range(self, values: Sequence[float] | np.ndarray) -> None:
+        if self.lo is None or self.hi is None:
+            self.lo = np.array(values, dtype=np.float64)
+            self.hi = self.lo.copy()
+        else:
+            np.minimum(self.lo, values, out=self.lo)
+            np.maximum(self.hi, values, out=self.hi)
 
     def _joint_state(self, log: int, msg: Any) -> None:
         position, velocity, effort = msg.position, msg.velocity, msg.effort
@@ -96,15 +135,24 @@ class TopicRecord:
             self.inconsistent += 1
             return
         arr = (position, velocity, effort)[self._main]
-        if self.lo is None or self.hi is None:
-            self.lo = np.array(arr, dtype=np.float64)
-            self.hi = self.lo.copy()
-        else:
-            np.minimum(self.lo, arr, out=self.lo)
-            np.maximum(self.hi, arr, out=self.hi)
+        self._range(arr)
         if self._signals is not None:
             for stats, x in zip(self._signals, np.asarray(arr, dtype=np.float64).tolist(), strict=True):
                 stats.add(log, x)
+
+
+def _command_vector(msgtype: str, msg: Any) -> list[float] | None:
+    """The values a command of `msgtype` carries, in the draft's field order (None: none to read)."""
+    if msgtype in (TWIST, TWIST_STAMPED):
+        t = msg.twist if msgtype == TWIST_STAMPED else msg
+        return [float(v) for v in (t.linear.x, t.linear.y, t.linear.z, t.angular.x, t.angular.y, t.angular.z)]
+    if msgtype == FLOAT64:
+        return [float(msg.data)]
+    if msgtype == FLOAT64_ARRAY:
+        return [float(v) for v in msg.data]
+    if msgtype == JOINT_TRAJECTORY:
+        return [float(v) for v in msg.points[0].positions] if msg.points else None
+    return None
 
 
 class ValueStats:

@@ -25,6 +25,9 @@ PERIODIC_MIN_COUNT = 10
 PERIODIC_SHARE = 0.8
 PERIODIC_JITTER = 0.15
 OTHER_CLOCK_S = 1.0  # |receive time - stamp| beyond this: the stamps come from another clock
+# a stamp whose receive-time offset is further than this from its topic's typical (median) latency is
+# a lying stamp (a publisher that stamps with a stale or wrong time); fdq-inspect --max-stamp-skew
+MAX_STAMP_SKEW_S = 0.25
 
 
 def nice_rate(rate: float) -> float:
@@ -65,6 +68,11 @@ class TopicSummary:
     undecodable: int = 0
     bags: int = 1  # how many bags hold the topic
     hole_periods: int = 1  # the longest drop hole, in median periods (1: none; 2: one message missing)
+    # messages whose receive time - stamp is further than max_skew_s from the typical latency (the
+    # median, per bag); None: not judged (no header stamps, or stamps on another clock)
+    lying_stamps: int | None = None
+    lying_max_s: float | None = None  # the furthest such offset from the typical latency, s
+    boundary_holes: int = 0  # holes across an episode start: the episode's end, not drops
     content: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -82,60 +90,112 @@ class TopicSummary:
         return d
 
 
-def summarise(topic: str, records: list[TopicRecord]) -> TopicSummary:
-    """Statistics over one topic's records (one per bag: periods never span two bags)."""
+def summarise(topic: str, records: list[TopicRecord], *, max_skew_s: float = MAX_STAMP_SKEW_S,
+              boundaries: Sequence[Sequence[int]] | None = None) -> TopicSummary:
+    """Statistics over one topic's records (one per bag: periods never span two bags). `boundaries`:
+    per record, the receive times where an episode starts: a hole across one is the episode's end
+    (the last state has no command, a logger pauses), not a drop. Lying stamps (further than
+    `max_skew_s` from the typical latency) are counted, and left out of the periods and latencies."""
     msgtype = records[0].msgtype
     stamped = any(a.stamped for a in records)
     zero = sum(a.zero_stamps for a in records)
     use_stamps = stamped and zero == 0
-    periods, latencies, out_of_order = [], [], 0
+    periods, ordered_logs, latencies, out_of_order = [], [], [], 0
     first_stamp = last_stamp = None
+    lying: int | None = None
+    lying_max = 0.0
     for a in records:
         logs = np.frombuffer(a.logs, dtype=np.int64)
-        times = np.frombuffer(a.stamps, dtype=np.int64) if use_stamps else logs
-        if len(times) > 1:
-            periods.append(np.diff(np.sort(times)))
+        keep = np.ones(len(logs), dtype=bool)
         if stamped and a.stamps:
             stamps = np.frombuffer(a.stamps, dtype=np.int64)
-            latencies.append(logs - stamps)
+            liars, furthest = _liars(logs, stamps, max_skew_s)
+            if liars is not None:
+                keep, lying = ~liars, (lying or 0) + int(np.count_nonzero(liars))
+                lying_max = max(lying_max, furthest)
+            latencies.append((logs - stamps)[keep])
             out_of_order += int(np.count_nonzero(np.diff(stamps) < 0))
             lo, hi = int(stamps.min()), int(stamps.max())
             first_stamp = lo if first_stamp is None else min(first_stamp, lo)
             last_stamp = hi if last_stamp is None else max(last_stamp, hi)
+        times = np.frombuffer(a.stamps, dtype=np.int64)[keep] if use_stamps else logs
+        order = np.argsort(times, kind="stable")
+        periods.append(np.diff(times[order]))
+        ordered_logs.append((logs[keep] if use_stamps else logs)[order])
     p = np.concatenate(periods) if periods else np.zeros(0, dtype=np.int64)
-    median = float(np.median(p)) if len(p) else None
-    rate = jitter = largest = None
-    gaps = missed = 0
-    periodic = False
-    if median:
-        rate = 1e9 / median
-        normal = p[(p > 0.5 * median) & (p < 1.5 * median)]
-        jitter = float(np.std(normal)) / 1e6 if len(normal) > 1 else 0.0
-        largest = float(p.max()) / 1e9
-        count = sum(len(a.logs) for a in records)
-        periodic = (count >= PERIODIC_MIN_COUNT and len(normal) >= PERIODIC_SHARE * len(p)
-                    and jitter * 1e6 < PERIODIC_JITTER * median)
-    hole_periods = 1
-    if periodic and median:  # periodic implies a median
-        gaps = int(np.count_nonzero(p > GAP_FACTOR * median))
-        holes = p[(p > MISSED_FACTOR * median) & (p <= GAP_FACTOR * median)]
-        missed = int(np.sum(np.rint(holes / median) - 1)) if len(holes) else 0
-        hole_periods = int(np.max(np.rint(holes / median))) if len(holes) else 1
+    margin = 0.5 * float(np.median(p)) if len(p) else 0.0
+    edge = np.concatenate([_across(logs, boundaries[b] if boundaries is not None else (), margin)
+                           for b, logs in enumerate(ordered_logs)]) if ordered_logs else np.zeros(0, dtype=bool)
+    rates = _rates(p, edge, sum(len(a.logs) for a in records))
     lat = np.concatenate(latencies) if latencies else None
+    lat = lat if lat is not None and len(lat) else None
     return TopicSummary(
         topic=topic, type=msgtype, count=sum(len(a.logs) for a in records), stamped=stamped,
-        period_from="header" if use_stamps else "log", periodic=periodic, rate_hz=rate,
-        period_s=None if median is None else median / 1e9, jitter_ms=jitter,
+        period_from="header" if use_stamps else "log", periodic=rates["periodic"], rate_hz=rates["rate"],
+        period_s=rates["period"], jitter_ms=rates["jitter"],
         latency_ms=None if lat is None else _ms(np.median(lat)),
         latency_p95_ms=None if lat is None else _ms(np.percentile(lat, 95)),
         latency_min_ms=None if lat is None else _ms(lat.min()),
-        largest_gap_s=largest, gaps=gaps, missed=missed, out_of_order=out_of_order,
+        largest_gap_s=rates["largest"], gaps=rates["gaps"], missed=rates["missed"], out_of_order=out_of_order,
         zero_stamps=zero, start_ns=min(int(np.min(a.logs)) for a in records),
         end_ns=max(int(np.max(a.logs)) for a in records),
         first_stamp_ns=first_stamp, last_stamp_ns=last_stamp,
-        undecodable=sum(a.undecodable for a in records), bags=len(records), hole_periods=hole_periods,
+        undecodable=sum(a.undecodable for a in records), bags=len(records), hole_periods=rates["holes"],
+        lying_stamps=lying, lying_max_s=lying_max if lying else None, boundary_holes=rates["boundary"],
         content=_content(records),
     )
+
+
+def _across(logs: np.ndarray, starts: Sequence[int], margin: float) -> np.ndarray:
+    """Per period (consecutive messages in stamp order): whether an episode starts between their
+    receive times, widened by `margin` ns each side (the episode signal and a topic's first message of
+    the new episode are logged about together, in either order)."""
+    if not len(starts) or len(logs) < 2:
+        return np.zeros(max(len(logs) - 1, 0), dtype=bool)
+    s = np.sort(np.asarray(starts, dtype=np.int64))
+    lo = np.minimum(logs[:-1], logs[1:]) - int(margin)
+    hi = np.maximum(logs[:-1], logs[1:]) + int(margin)
+    return np.searchsorted(s, hi, side="right") > np.searchsorted(s, lo, side="right")
+
+
+def _rates(p: np.ndarray, edge: np.ndarray, count: int) -> dict[str, Any]:
+    """Rate, jitter, gaps and drop holes from the periods `p` (`edge`: those across an episode start)."""
+    median = float(np.median(p)) if len(p) else None
+    out: dict[str, Any] = {"rate": None, "period": None if median is None else median / 1e9, "jitter": None,
+                           "largest": None, "gaps": 0, "missed": 0, "holes": 1, "boundary": 0, "periodic": False}
+    if not median:
+        return out
+    normal = p[(p > 0.5 * median) & (p < 1.5 * median)]
+    jitter = float(np.std(normal)) / 1e6 if len(normal) > 1 else 0.0
+    out.update(rate=1e9 / median, jitter=jitter, largest=float(p.max()) / 1e9)
+    out["periodic"] = periodic = (count >= PERIODIC_MIN_COUNT and len(normal) >= PERIODIC_SHARE * len(p)
+                                  and jitter * 1e6 < PERIODIC_JITTER * median)
+    if periodic:
+        out["gaps"] = int(np.count_nonzero(p > GAP_FACTOR * median))
+        hole = (p > MISSED_FACTOR * median) & (p <= GAP_FACTOR * median)
+        holes = p[hole & ~edge]
+        out["boundary"] = int(np.count_nonzero(hole & edge))
+        out["missed"] = int(np.sum(np.rint(holes / median) - 1)) if len(holes) else 0
+        out["holes"] = int(np.max(np.rint(holes / median))) if len(holes) else 1
+    return out
+
+
+def _liars(logs: np.ndarray, stamps: np.ndarray, max_skew_s: float) -> tuple[np.ndarray | None, float]:
+    """One bag's lying stamps: the messages whose receive time - stamp is further than `max_skew_s`
+    from the bag's median (zero stamps are counted apart, not here), and the furthest such offset, s;
+    (None, 0) where the stamps are on another clock than the receive times (not judged)."""
+    if len(stamps) != len(logs) or not len(stamps):
+        return None, 0.0
+    lat = logs - stamps
+    set_ = stamps != 0
+    if not set_.any():
+        return None, 0.0
+    typical = float(np.median(lat[set_]))
+    if abs(typical) > OTHER_CLOCK_S * 1e9:
+        return None, 0.0
+    off = np.abs(lat - typical)
+    liars = set_ & (off > max_skew_s * 1e9)
+    return liars, float(off[liars].max()) / 1e9 if liars.any() else 0.0
 
 
 def _content(records: list[TopicRecord]) -> dict[str, Any]:
@@ -144,15 +204,18 @@ def _content(records: list[TopicRecord]) -> dict[str, Any]:
     if a.frame_id:
         out["frame_id"] = a.frame_id
     if a.msgtype == JOINT_STATE and a.lengths is not None:
-        out["names"] = a.names
         out["position"], out["velocity"], out["effort"] = a.lengths
+    if a.names is not None:
+        out["names"] = a.names
+    if a.names is not None or a.lo is not None:
         out["inconsistent"] = sum(x.inconsistent for x in records)
-        shape = a.lo.shape if a.lo is not None else None
-        los = [x.lo for x in records if x.lo is not None and x.lo.shape == shape]
-        his = [x.hi for x in records if x.hi is not None and x.hi.shape == shape]
-        if los:
-            out["min"] = np.min(los, axis=0).tolist()
-            out["max"] = np.max(his, axis=0).tolist()
+    shape = a.lo.shape if a.lo is not None else None
+    los = [x.lo for x in records if x.lo is not None and x.lo.shape == shape]
+    his = [x.hi for x in records if x.hi is not None and x.hi.shape == shape]
+    if los:
+        out["min"] = np.min(los, axis=0).tolist()
+        out["max"] = np.max(his, axis=0).tolist()
+        out["length"] = len(los[0])
     keys = [k for k in a.values]
     if keys:
         merged = {}
@@ -200,7 +263,7 @@ def _is_static_tf(topic: str) -> bool:
     return topic.rstrip("/").endswith("tf_static")
 
 
-def tf_edges(by_topic: dict[str, list[TopicRecord]]) -> list[TfEdge]:
+def tf_edges(by_topic: dict[str, list[TopicRecord]], max_skew_s: float = MAX_STAMP_SKEW_S) -> list[TfEdge]:
     """The edges of every TFMessage topic, summarised over the records given (one per bag)."""
     out = []
     for topic, records in sorted(by_topic.items()):
@@ -208,7 +271,8 @@ def tf_edges(by_topic: dict[str, list[TopicRecord]]) -> list[TfEdge]:
             continue
         for edge in sorted({e for a in records for e in a.edges}):
             parts = [a.edges[edge] for a in records if edge in a.edges]
-            out.append(TfEdge(topic, *edge, _is_static_tf(topic), summarise(f"{edge[0]} -> {edge[1]}", parts)))
+            stats = summarise(f"{edge[0]} -> {edge[1]}", parts, max_skew_s=max_skew_s)
+            out.append(TfEdge(topic, *edge, _is_static_tf(topic), stats))
     return out
 
 
@@ -270,12 +334,13 @@ class BagStats:
         }
 
 
-def bag_stats(bag: BagInput, records: dict[str, TopicRecord], problems: list[str]) -> BagStats:
-    """One bag's summary from its records (read_bag)."""
-    topics = {t: summarise(t, [a]) for t, a in records.items()}
+def bag_stats(bag: BagInput, records: dict[str, TopicRecord], problems: list[str], *,
+              max_skew_s: float = MAX_STAMP_SKEW_S, starts: Sequence[int] = ()) -> BagStats:
+    """One bag's summary from its records (read_bag); `starts`: receive times where episodes start."""
+    topics = {t: summarise(t, [a], max_skew_s=max_skew_s, boundaries=[starts]) for t, a in records.items()}
     return BagStats(
         path=str(bag.path), storage=bag.storage,
         start_ns=min(s.start_ns for s in topics.values()), end_ns=max(s.end_ns for s in topics.values()),
         messages=sum(s.count for s in topics.values()), topics=topics, problems=problems,
-        tf=tf_edges({t: [a] for t, a in records.items()}),
+        tf=tf_edges({t: [a] for t, a in records.items()}, max_skew_s),
     )

@@ -14,10 +14,11 @@ from pathlib import Path
 from typing import Any
 
 from fdq_ros.convert.inspect.draft import draft_spec
-from fdq_ros.convert.inspect.guesses import Guess, make_guess
+from fdq_ros.convert.inspect.guesses import Guess, episode_starts, make_guess
 from fdq_ros.convert.inspect.notes import make_notes
 from fdq_ros.convert.inspect.reading import InspectError, TopicRecord, read_bag, with_hint
 from fdq_ros.convert.inspect.statistics import (
+    MAX_STAMP_SKEW_S,
     BagStats,
     TfEdge,
     TfTree,
@@ -40,6 +41,7 @@ class BagSummary:
     notes: list[str]
     tf: list[TfEdge] = field(default_factory=list)  # the tf edges over all bags
     records: list[dict[str, TopicRecord]] = field(repr=False, default_factory=list)  # per bag, per topic
+    max_stamp_skew_s: float = MAX_STAMP_SKEW_S  # a stamp further than this from its typical latency lies
 
     @property
     def tf_tree(self) -> TfTree:
@@ -62,6 +64,9 @@ class BagSummary:
                       "tf": [e.to_dict() for e in self.tf]},
             "guess": self.guess.to_dict(),
             "notes": self.notes,
+            "settings": {"max_stamp_skew_s": self.max_stamp_skew_s},
+            "lying_stamps": {t: s.lying_stamps for t, s in self.totals.items() if s.lying_stamps is not None},
+            "other_clock": [t for t, s in self.totals.items() if s.other_clock],
         }
 
     def to_json(self) -> str:
@@ -74,24 +79,37 @@ class BagSummary:
         return draft_spec(self, name=name)
 
 
-def inspect_bags(paths: Sequence[str | Path], *, command: str | None = None,
-                 salvage: bool = False) -> BagSummary:
-    """Read every message of the bags behind `paths` (resolve_bags) once; raises InspectError."""
+def inspect_bags(paths: Sequence[str | Path], *, command: str | Sequence[str] | None = None,
+                 salvage: bool = False, max_stamp_skew_s: float = MAX_STAMP_SKEW_S) -> BagSummary:
+    """Read every message of the bags behind `paths` (resolve_bags) once; raises InspectError.
+    `command`: the command topic(s) in part order (the first is the step part), or None to guess."""
+    if not 0.0 < max_stamp_skew_s <= 3600.0:
+        raise InspectError(f"--max-stamp-skew {max_stamp_skew_s:g}: must be in (0, 3600] s -> a few control "
+                           "periods, e.g. 0.25")
     try:
         inputs = resolve_bags(paths)
     except BagInputError as err:
         raise InspectError(with_hint(str(err))) from None
-    bags, records_all = [], []
-    for bag in inputs:
-        records, problems = read_bag(bag, salvage)
-        bags.append(bag_stats(bag, records, problems))
-        records_all.append(records)
+    read = [(bag, *read_bag(bag, salvage)) for bag in inputs]
+    records_all = [records for _bag, records, _problems in read]
     by_topic: dict[str, list[TopicRecord]] = {}
     for records in records_all:
         for topic, record in records.items():
             by_topic.setdefault(topic, []).append(record)
-    totals = {t: summarise(t, a) for t, a in sorted(by_topic.items())}
-    summary = BagSummary(bags, totals, Guess(), [], tf=tf_edges(by_topic), records=records_all)
-    summary.guess = make_guess(summary, command)
+    skew = max_stamp_skew_s
+    totals = {t: summarise(t, a, max_skew_s=skew) for t, a in sorted(by_topic.items())}
+    starts = episode_starts(totals, records_all)
+    if starts is not None:  # holes across an episode start are its end, not drops: summarise again
+        per_topic: dict[str, list[list[int]]] = {}
+        for records, bag_starts in zip(records_all, starts, strict=True):
+            for topic in records:
+                per_topic.setdefault(topic, []).append(bag_starts)
+        totals = {t: summarise(t, a, max_skew_s=skew, boundaries=per_topic[t]) for t, a in sorted(by_topic.items())}
+    bags = [bag_stats(bag, records, problems, max_skew_s=skew, starts=starts[b] if starts is not None else ())
+            for b, (bag, records, problems) in enumerate(read)]
+    summary = BagSummary(bags, totals, Guess(), [], tf=tf_edges(by_topic, skew), records=records_all,
+                         max_stamp_skew_s=skew)
+    topics = [command] if isinstance(command, str) else list(command or [])
+    summary.guess = make_guess(summary, topics or None)
     summary.notes = make_notes(summary)
     return summary

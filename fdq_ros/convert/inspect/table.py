@@ -30,7 +30,7 @@ def fmt_or_dash(x: float | None, fmt: str) -> str:
 
 
 _COLUMNS = ("topic", "type", "msgs", "rate Hz", "jitter ms", "stamp", "latency ms med/p95",
-            "gaps>3x", "largest gap s", "missed")
+            "gaps>3x", "largest gap s", "missed", "lying")
 
 
 def _rows(topics: dict[str, TopicSummary]) -> list[tuple[str, ...]]:
@@ -46,7 +46,7 @@ def _rows(topics: dict[str, TopicSummary]) -> list[tuple[str, ...]]:
         rows.append((
             t, s.type, str(s.count), rate, fmt_or_dash(s.jitter_ms if s.periodic else None, ".1f"),
             "header" if s.stamped else "per tf" if s.type == TF_MESSAGE else "none", latency, str(s.gaps),
-            fmt_or_dash(s.largest_gap_s, ".3f"), str(s.missed),
+            fmt_or_dash(s.largest_gap_s, ".3f"), str(s.missed), "-" if s.lying_stamps is None else str(s.lying_stamps),
         ))
     return rows
 
@@ -54,7 +54,7 @@ def _rows(topics: dict[str, TopicSummary]) -> list[tuple[str, ...]]:
 def _table(topics: dict[str, TopicSummary], indent: str = "  ") -> list[str]:
     rows = [_COLUMNS, *_rows(topics)]
     widths = [max(len(r[i]) for r in rows) for i in range(len(_COLUMNS))]
-    right = {2, 3, 4, 7, 8, 9}
+    right = {2, 3, 4, 7, 8, 9, 10}
     out = []
     for r in rows:
         cells = [c.rjust(w) if i in right else c.ljust(w) for i, (c, w) in enumerate(zip(r, widths, strict=True))]
@@ -106,8 +106,40 @@ def _tf_lines(edges: Sequence[TfEdge]) -> list[str]:
                 what += f", {st.gaps} gap(s) > {GAP_FACTOR:g}x (largest {st.largest_gap_s:.3g} s)"
             if st.missed:
                 what += f", {st.missed} missed"
+            if st.lying_stamps:
+                what += f", {st.lying_stamps} lying stamp(s)"
         out.append(f"  {name.ljust(width)}  {what}")
     return out
+
+
+def _guess_lines(summary: BagSummary) -> list[str]:
+    """What the draft takes for each role, and why: the command parts, the state, the signals."""
+    g = summary.guess
+    lines = ["guess:"]
+    if len(g.parts) == 1:
+        lines.append(f"  command {g.command} at {g.control_rate_hz:g} Hz ({g.command_why})")
+    elif g.parts:
+        lines.append(f"  command: {len(g.parts)} parts at {g.control_rate_hz:g} Hz (the step part's rate)")
+        lines += [f"    {p.name}: {p.topic} ({p.type}): {p.why}" for p in g.parts]
+    else:
+        lines.append("  command: none found (no command-like topic: a Twist / TwistStamped, a JointState or Float64 "
+                     "named like a command, a JointTrajectory) -> name it with --command")
+    lines += [f"  state: {t}: {why}" for t, why in g.state.items()]
+    for role in ("success", "episode", "reward"):
+        topic = getattr(g, role)
+        if topic:
+            extra = ""
+            if role == "success" and g.successes is not None:
+                extra = f", set {g.successes} time(s)"
+            if role == "episode" and g.episodes is not None:
+                extra = f", {g.episodes} episode start(s)"
+            stamp = "" if summary.totals[topic].stamped else ", unstamped"
+            why = f": {g.success_why}" if role == "success" and g.success_why else ""
+            lines.append(f"  {role}: {topic} ({summary.totals[topic].type}{stamp}{extra}){why}")
+    if g.episode is None and g.parts:
+        lines.append("  episode: no episode topic: " + ("one bag is one episode" if len(summary.bags) > 1 else
+                                                        "the bag is one episode, split where the commands pause"))
+    return lines
 
 
 def format_summary(summary: BagSummary) -> str:
@@ -121,22 +153,8 @@ def format_summary(summary: BagSummary) -> str:
         lines.append(f"total: {len(summary.bags)} bags, {summary.duration_s:.2f} s, {summary.messages} messages")
         lines += _table(summary.totals)
     lines += _tf_lines(summary.tf)
+    lines += _guess_lines(summary)
     g = summary.guess
-    lines.append("guess:")
-    if g.command:
-        lines.append(f"  command {g.command} at {g.control_rate_hz:g} Hz ({g.command_why})")
-    else:
-        lines.append("  command: none found (no stamped JointState/TwistStamped topic) -> name it with --command")
-    for role in ("success", "episode", "reward"):
-        topic = getattr(g, role)
-        if topic:
-            extra = ""
-            if role == "success" and g.successes is not None:
-                extra = f", set {g.successes} time(s)"
-            if role == "episode" and g.episodes is not None:
-                extra = f", {g.episodes} episode start(s)"
-            stamp = "" if summary.totals[topic].stamped else ", unstamped"
-            lines.append(f"  {role}: {topic} ({summary.totals[topic].type}{stamp}{extra})")
     if g.longest_episode_steps:
         lines.append(f"  longest episode: {g.longest_episode_steps} commands")
     for c in g.tf_chains:

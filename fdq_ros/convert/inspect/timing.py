@@ -62,6 +62,14 @@ class TimingGuess:
         return out
 
 
+def step_times(cmd: TopicRecord) -> np.ndarray:
+    """The times the step part's messages make steps at: header stamps, or receive times for an
+    unstamped type (or one whose stamps are zero: an unset stamp means "now")."""
+    if cmd.stamped and cmd.stamps and not cmd.zero_stamps:
+        return np.asarray(cmd.stamps, dtype=np.int64)
+    return np.asarray(cmd.logs, dtype=np.int64)
+
+
 def ages_at_commands(summary: BagSummary, command: str, topic: str, stamp: str = "header",
                      delay_ns: int = 0, source: Sequence[TopicRecord | None] | None = None) -> dict[int, np.ndarray]:
     """Per bag (index) holding both topics: at each command stamp, the age of `topic`'s latest
@@ -72,11 +80,11 @@ def ages_at_commands(summary: BagSummary, command: str, topic: str, stamp: str =
     for b, records in enumerate(summary.records):
         cmd = records.get(command)
         rec = records.get(topic) if source is None else source[b]
-        if cmd is None or rec is None or not cmd.stamped or not cmd.stamps:
+        if cmd is None or rec is None or not cmd.logs:
             continue
         if stamp == "header" and (not rec.stamped or rec.zero_stamps or not rec.stamps):
             continue
-        cs = np.asarray(cmd.stamps, dtype=np.int64)
+        cs = step_times(cmd)
         ts = np.sort(np.asarray(rec.stamps if stamp == "header" else rec.logs, dtype=np.int64)) + delay_ns
         idx = np.searchsorted(ts, cs, side="right") - 1
         out[b] = np.where(idx >= 0, cs - ts[np.maximum(idx, 0)], -1)
@@ -155,8 +163,8 @@ class _Fresh:
         self.ok: dict[int, np.ndarray] = {}
         for b, records in enumerate(summary.records):
             cmd = records.get(command)
-            if cmd is not None and cmd.stamped and cmd.stamps:
-                self.ok[b] = np.ones(len(cmd.stamps), dtype=bool)
+            if cmd is not None and cmd.logs:
+                self.ok[b] = np.ones(len(cmd.logs), dtype=bool)
 
     def add(self, ages: dict[int, np.ndarray], window_s: float) -> float | None:
         """AND in one stream under its window; returns its share of missing/stale command stamps."""
@@ -283,9 +291,9 @@ def _command_offsets(summary: BagSummary, command: str, topic: str, period: int)
     offsets = []
     for records in summary.records:
         cmd, rec = records.get(command), records.get(topic)
-        if cmd is None or rec is None or not cmd.stamps or not rec.logs:
+        if cmd is None or rec is None or not cmd.logs or not rec.logs:
             continue
-        cs = np.sort(np.asarray(cmd.stamps, dtype=np.int64))
+        cs = np.sort(step_times(cmd))
         ls = np.asarray(rec.logs, dtype=np.int64)
         if len(cs) == 1:
             near = np.full(len(ls), cs[0])
@@ -325,4 +333,41 @@ def signal_timing(summary: BagSummary, command: str, topic: str, rate: float) ->
     t.delay_s = -delay / 1e3
     t.why = (f"GUESS: no header stamp, logged {med:.1f} ms (up to {hi:.1f}) after the command tick it reports: "
              f"placed {delay} ms earlier, at that tick")
+    return t
+
+
+def part_timing(summary: BagSummary, command: str, s: TopicSummary, rate: float, horizon: int) -> TimingGuess:
+    """A command part besides the step part: its value at a step is its latest message placed at or
+    before the step + tolerance_s, no older than max_age_s. A stamped part is timed like an
+    observation topic; an unstamped one is placed by receive time (stamp: log) with a window that
+    covers its period, jitter and drop holes and the ages measured at the steps; one published on
+    change (irregular) is held up to the longest episode."""
+    if s.stamped and not s.zero_stamps:
+        t, _ages = _stream_timing(summary, command, s, None, rate, horizon)
+        t.why = f"a command part: {_timing_why(s, t, rate)}"
+        return t
+    tol = round(0.5e9 / rate)
+    ages = ages_at_commands(summary, command, s.topic, "log", -tol)  # placed at or before step + tolerance
+    every = np.concatenate(list(ages.values())) - tol if ages else np.zeros(0, dtype=np.int64)
+    seen = every[every >= -tol]
+    longest = horizon / rate
+    t = TimingGuess(s.topic, stamp="log")
+    if s.periodic and s.period_s:
+        measured = float(np.percentile(seen, 99)) / 1e9 if len(seen) else 0.0
+        raw = max(_hold_s(s, summary.totals[command].jitter_ms or 0.0), measured)
+        t.max_age_s = min(round(math.ceil(raw / 0.01 - 1e-6) * 0.01, 3), longest)
+        what = f"{nice_rate(s.rate_hz or 0.0):g} Hz"
+    else:
+        t.max_age_s = round(longest, 3)
+        what = f"published on change ({s.count} messages)"
+    window = round(t.max_age_s * 1e9)
+    n = sum(len(a) for a in ages.values())
+    if n:
+        t.stale = float(np.count_nonzero((every < -tol) | (every > window))) / n
+    t.why = (f"a command part without header stamp: placed at its receive time; {what}: held up to "
+             f"{t.max_age_s * 1e3:.0f} ms" + ("" if s.periodic else " (the longest episode)")
+             + (f"; missing/stale at {100 * t.stale:.1f}% of the steps" if t.stale is not None else ""))
+    if not s.periodic and t.stale:
+        t.notes.append(f"no message yet at {100 * t.stale:.1f}% of the steps (before its first one in an "
+                       "episode): those steps are dropped as missing; publish it at each episode start")
     return t
