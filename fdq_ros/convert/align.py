@@ -457,7 +457,7 @@ class StepAligner:
                     return None, f"stale:{buf.name}"
                 value = buf.values[j]
             values[k] = value
-        return sum(values, ()), None  # type: ignore[arg-type]
+        return tuple(x for v in values if v is not None for x in v), None
 
     def _prune(self, t: int) -> None:
         keep = t - self._oldest_needed - 1

@@ -28,15 +28,19 @@ from __future__ import annotations
 
 import importlib
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from fdq_core.errors import FdqError
-from fdq_ros.spec.task_spec import FeatureSpec, SignalSpec, TaskSpec, parse_field_path
-
-if TYPE_CHECKING:
-    from fdq_ros.spec.task_spec import CommandPart, CommandSpec
+from fdq_ros.spec.task_spec import (
+    CommandPart,
+    CommandSpec,
+    FeatureSpec,
+    SignalSpec,
+    TaskSpec,
+    parse_field_path,
+)
 
 __all__ = [
     "CommandBuilder",
@@ -233,7 +237,7 @@ def command_part(spec: TaskSpec | CommandSpec | CommandPart) -> CommandPart:
     ValueError: each part has its own topic, reader and builder)."""
     if isinstance(spec, TaskSpec):
         spec = spec.command
-    return spec.single if hasattr(spec, "parts") else spec  # type: ignore[union-attr,return-value]
+    return spec.single if isinstance(spec, CommandSpec) else spec
 
 
 def name_array(msg_or_cls: Any) -> str | None:
@@ -270,8 +274,8 @@ class CommandReader:
             if n != want:
                 raise InvalidCommand(f"{cmd.topic}: {attr} has {n} values, expected {want} ({', '.join(cmd.axes)})")
         if self._names is not None:
-            attr = name_array(msg)
-            names = getattr(msg, attr) if attr is not None else None
+            key = name_array(msg)
+            names = getattr(msg, key) if key is not None else None
             if names is not None and len(names) > 0 and list(names)[: len(self._names)] != self._names:
                 raise InvalidCommand(f"{cmd.topic}: axis names {list(names)} differ from the spec's {self._names}")
         try:
@@ -374,7 +378,7 @@ def _grown(seq: Any, index: int) -> Any:
 def _element_class(seq: Any) -> type:
     """The message class of an (empty) rclpy message sequence: only JointTrajectory's points are
     built here (`points[0].positions[i]`), so that is the one known."""
-    from trajectory_msgs.msg import JointTrajectoryPoint
+    from trajectory_msgs.msg import JointTrajectoryPoint  # type: ignore[import-untyped]
 
     return JointTrajectoryPoint
 

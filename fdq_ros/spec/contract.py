@@ -75,9 +75,14 @@ def contract_differences(trained: TaskSpec, spec: TaskSpec) -> list[str]:
     if trained.control_rate_hz != spec.control_rate_hz:
         out.append(f"control rate {trained.control_rate_hz:g} Hz in the policy, {spec.control_rate_hz:g} Hz in the spec")
     a, b = trained.command, spec.command
-    for what, x, y in (("topic", a.topic, b.topic), ("type", a.type, b.type), ("fields", list(a.fields), list(b.fields))):
-        if x != y:
-            out.append(f"command {what} {x} in the policy, {y} in the spec")
+    if len(a.parts) != len(b.parts):
+        out.append(f"command parts {[p.topic for p in a.parts]} in the policy, {[p.topic for p in b.parts]} in the spec")
+    for k, (pa, pb) in enumerate(zip(a.parts, b.parts, strict=False)):
+        name = "command" if len(a.parts) == 1 else f"command part {k} ({pb.name})"
+        for what, x, y in (("topic", pa.topic, pb.topic), ("type", pa.type, pb.type),
+                           ("fields", list(pa.fields), list(pb.fields))):
+            if x != y:
+                out.append(f"{name} {what} {x} in the policy, {y} in the spec")
     if a.low.shape != b.low.shape or not (np.array_equal(a.low, b.low) and np.array_equal(a.high, b.high)):
         out.append(f"command bounds [{a.low.min():g}, {a.high.max():g}] in the policy, "
                    f"[{b.low.min():g}, {b.high.max():g}] in the spec")

@@ -508,7 +508,8 @@ class TaskSpec:
             "control_rate_hz": self.control_rate_hz,
         }
         if self.command.aggregate != "latest":  # a mean and a sum of one stream are different actions
-            agg = self.command.aggregate if len(self.command.parts) == 1 else [p.aggregate for p in self.command.parts]
+            agg: Any = self.command.aggregate if len(self.command.parts) == 1 \
+                else [p.aggregate for p in self.command.parts]
             contract["command_aggregate"] = agg  # a tuple: a list in the JSON
         return hashlib.sha256(json.dumps(contract, sort_keys=True).encode()).hexdigest()
 

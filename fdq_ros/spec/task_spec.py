@@ -35,6 +35,7 @@ from fdq_ros.spec.spec_parser import SCHEMA_VERSION as SCHEMA_VERSION
 from fdq_ros.spec.spec_parser import parse_task_spec
 from fdq_ros.spec.spec_types import (
     AlignmentSpec,
+    CommandPart,
     CommandSpec,
     EnvSpec,
     FeatureSpec,
@@ -50,6 +51,7 @@ from fdq_ros.spec.spec_types import TopicTiming as TopicTiming
 
 __all__ = [
     "AlignmentSpec",
+    "CommandPart",
     "CommandSpec",
     "EnvSpec",
     "FeatureSpec",
