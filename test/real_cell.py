@@ -134,3 +134,21 @@ def truth_by_tick(gt: rb.GroundTruth) -> dict[int, tuple[np.ndarray, np.ndarray,
         for k, t in enumerate(ep.ticks_ns.tolist()):
             out[t] = (base[k], tf[k, :3] + rb.BASE_POS, quat_matrix(tf[k, 3:]))
     return out
+
+
+def stand_in_for_tf2_msgs(monkeypatch):
+    """tf2_msgs is part of every ROS install but not of the pip packages this suite runs on: let the
+    node's /tf subscriptions carry an installed type. The test calls their callbacks with the bag's
+    own TFMessages, so the node's tf code runs unchanged; only the transport type is stood in."""
+    from geometry_msgs.msg import TransformStamped
+
+    from fdq_ros.nodes import policy as policy_module
+    from fdq_ros.spec.task_spec import TF_TYPE
+
+    real = policy_module.cv.message_class
+    try:
+        real(TF_TYPE)
+        return  # a ROS install: the real type
+    except ValueError:
+        pass
+    monkeypatch.setattr(policy_module.cv, "message_class", lambda t: TransformStamped if t == TF_TYPE else real(t))

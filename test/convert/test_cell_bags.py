@@ -16,20 +16,6 @@ from rosbags.highlevel import AnyReader
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def _landed(path: str, marker: str) -> bool:
-    p = ROOT / path
-    return p.exists() and marker in p.read_text()
-
-
-SPEC_LANDED = _landed("fdq_ros/spec/spec_types.py", "class CommandPart")
-# the converter pairs the parts (align.py names the step part: step_part, or its position step_position)
-CONVERTER_LANDED = SPEC_LANDED and (_landed("fdq_ros/convert/align.py", "step_part")
-                                    or _landed("fdq_ros/convert/align.py", "step_position"))
-needs_converter = pytest.mark.skipif(
-    not CONVERTER_LANDED, reason="the multi-part command (FORMAT.md of issue 37) has not landed in "
-    "fdq_ros/spec + fdq_ros/convert yet (no CommandPart / step_part)")
-
-
 def read_bag(path: Path) -> dict[str, dict]:
     """topic -> {'type', 'log', 'stamp' (None: no header; /tf: the transform's), 'msgs'} (AnyReader)."""
     out: dict[str, dict] = {}
@@ -322,7 +308,6 @@ def _check_figures(gt: cb.CellTruth, spec, report, data, lying_placed: str = "dr
     return got
 
 
-@needs_converter
 @pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
 def test_the_cell_converts_by_its_hand_written_spec_equal_to_the_truth(tmp_path, storage):
     gt = cb.write_cell_bags(tmp_path / "bags", episodes=10, seed=11, storage=storage)
@@ -339,7 +324,6 @@ def test_the_cell_converts_by_its_hand_written_spec_equal_to_the_truth(tmp_path,
     assert sync and all(v["age_ms_max"] <= 250 for v in sync.values())
 
 
-@needs_converter
 @pytest.mark.parametrize("lying_topic", [cb.TRACKER, cb.JOINT_STATES])
 def test_lying_stamps_are_counted_and_no_step_uses_a_lying_frame(tmp_path, lying_topic):
     gt = cb.write_cell_bags(tmp_path / "bags", episodes=10, seed=12, storage="mcap", lying_stamps=3,
@@ -366,11 +350,8 @@ def test_lying_stamps_are_counted_and_no_step_uses_a_lying_frame(tmp_path, lying
 
 # -- (c) fdq-inspect's draft of the cell converts as written ---------------------------------------
 
-INSPECT_LANDED = CONVERTER_LANDED and _landed("fdq_ros/convert/inspect/draft.py", "step_part")
 
 
-@pytest.mark.skipif(not INSPECT_LANDED, reason="fdq-inspect does not draft a multi-part command yet "
-                    "(fdq_ros/convert/inspect/draft.py has no step_part)")
 @pytest.mark.parametrize(("storage", "commands", "lying"), [("mcap", False, 0), ("sqlite3", True, 0),
                                                             ("mcap", True, 2), ("sqlite3", False, 2)])
 def test_fdq_inspects_draft_converts_with_the_same_figures(tmp_path, capsys, storage, commands, lying):

@@ -153,24 +153,6 @@ def test_new_feature_kinds_change_the_fingerprint_but_not_older_specs():
     assert one.topics()["/tf_static"] == "tf2_msgs/msg/TFMessage"  # the recorder records it
 
 
-def _stand_in_for_tf2_msgs(monkeypatch):
-    """tf2_msgs is part of every ROS install but not of the pip packages this suite runs on: let the
-    node's /tf subscriptions carry an installed type. The test calls their callbacks with the bag's
-    own TFMessages, so the node's tf code runs unchanged; only the transport type is stood in."""
-    from geometry_msgs.msg import TransformStamped
-
-    from fdq_ros.nodes import policy as policy_module
-    from fdq_ros.spec.task_spec import TF_TYPE
-
-    real = policy_module.cv.message_class
-    try:
-        real(TF_TYPE)
-        return  # a ROS install: the real type
-    except ValueError:
-        pass
-    monkeypatch.setattr(policy_module.cv, "message_class", lambda t: TransformStamped if t == TF_TYPE else real(t))
-
-
 def test_the_policy_node_refuses_a_tf_spec_without_tf2_msgs_in_one_line(ros_context):
     from real_cell import RecordingPolicy
 
@@ -190,11 +172,11 @@ def test_the_policy_node_refuses_a_tf_spec_without_tf2_msgs_in_one_line(ros_cont
 def test_the_policy_node_composes_tf_and_derived_blocks_bit_for_bit(tf_bag, tmp_path, ros_context, monkeypatch):
     """Deployment parity with tf and a derived block: the bag's messages (tf included) delivered to the
     policy node's subscriptions in arrival order leave the converter's observation at every step."""
-    from real_cell import RecordingPolicy, replay_to_node
+    from real_cell import RecordingPolicy, replay_to_node, stand_in_for_tf2_msgs
 
     from fdq_ros.nodes.policy import PolicyNode, PolicyNodeConfig
 
-    _stand_in_for_tf2_msgs(monkeypatch)
+    stand_in_for_tf2_msgs(monkeypatch)
     spec = parse_task_spec(tf_spec(), "tf (test)")
     convert_bags(tf_bag.bags, spec, tmp_path / "tf.hdf5")
     data = read(tmp_path / "tf.hdf5")
