@@ -95,6 +95,9 @@ class EvalOptions:
     # processes the episodes of a sim task's evaluation are spread over (1: this process); each runs the
     # exported policy, and the numbers are those of one process
     eval_workers: int = 1
+    # after training, film the final policy on this many of the evaluation's episodes (MP4s in the run's
+    # videos/; a sim task, and a machine that renders offscreen: checked before training)
+    video: int = 0
 
 
 def make_evaluator(options: EvalOptions, config: TrainConfig, obs_dim: int, act_dim: int):
@@ -108,6 +111,12 @@ def make_evaluator(options: EvalOptions, config: TrainConfig, obs_dim: int, act_
                              "episodes than the ones that seeded training (e.g. --eval-seed 1000)")
     if options.eval_workers < 1:
         raise EvaluatorError(f"--eval-workers {options.eval_workers}: use 1 (this process) or more")
+    if options.video < 0:
+        raise EvaluatorError(f"--video {options.video}: the number of episodes to film, >= 0")
+    if options.video and found.film is None:
+        raise EvaluatorError(f"--video: --eval {options.eval} cannot film; a sim task can (lift, can)")
+    if options.video and found.film is not None:
+        found.film(check=True)  # a machine that cannot render says so now, not after training
     extra = {"workers": options.eval_workers} if options.eval_workers > 1 else {}
     evaluator = found.make(episodes=options.eval_episodes, seed=options.eval_seed, horizon=options.eval_horizon,
                            obs_dim=obs_dim, act_dim=act_dim, **extra)
@@ -261,6 +270,13 @@ def train_main(argv: Sequence[str] | None = None) -> int:
             print(f"fdq-train: {result.out_dir} finished at step {result.step} already: nothing trained or written "
                   "(its summary below); give another --out to train again", file=sys.stderr)
         print(json.dumps({"out": str(result.out_dir), "step": result.step, **result.final_metrics}, indent=2))
+        options = config_from_args(EvalOptions, args)
+        if options.video and result.policy_path is not None:
+            found = find_evaluator(options.eval)
+            assert found is not None and found.film is not None  # make_evaluator checked both
+            for path in found.film(result.policy_path, Path(result.out_dir) / "videos", episodes=options.video,
+                                   seed=options.eval_seed, horizon=options.eval_horizon):
+                print(f"fdq-train: video {path}", file=sys.stderr)
         return 0
 
     return run_tool("fdq-train", body)

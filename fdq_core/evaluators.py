@@ -40,6 +40,9 @@ class EvaluatorSpec:
     make: Callable[..., Evaluator]
     metric: str  # the metric policy_best.pt2 maximises unless the user names another
     description: str = ""  # one line for --help
+    # (policy, out, episodes=, seed=, horizon=) -> the MP4s written, for `--video` (None: cannot film);
+    # with check=True only whether this machine can render (raises an FdqError saying why not)
+    film: Callable[..., list] | None = None
 
 
 def available_evaluators() -> dict[str, EvaluatorSpec]:

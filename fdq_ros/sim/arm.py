@@ -98,7 +98,7 @@ class RobosuiteArm:
     """
 
     def __init__(self, spec: TaskSpec, horizon: int | None = None, control_rate_hz: float | None = None,
-                 seed: int = 0) -> None:
+                 seed: int = 0, render: bool = False) -> None:
         if spec.env.suite != "robosuite":
             raise ValueError(f"task {spec.name}: env.suite is {spec.env.suite!r}; the sim arm runs robosuite only")
         if spec.env.name not in OBJECT_PREFIX:
@@ -116,7 +116,7 @@ class RobosuiteArm:
         self.control_rate_hz = float(control_rate_hz or spec.control_rate_hz)
         cfg = load_composite_controller_config(controller="BASIC", robot=spec.env.robot)
         kwargs = dict(
-            robots=spec.env.robot, controller_configs=cfg, has_renderer=False, has_offscreen_renderer=False,
+            robots=spec.env.robot, controller_configs=cfg, has_renderer=False, has_offscreen_renderer=render,
             use_camera_obs=False, use_object_obs=True, reward_shaping=spec.env.reward_shaping,
             control_freq=self.control_rate_hz, horizon=self.horizon, hard_reset=False,
             ignore_done=True,  # the node counts the horizon itself
@@ -177,6 +177,11 @@ class RobosuiteArm:
             reward=float(reward), shaped_reward=float(shaped_reward),
             success=bool(self.env._check_success()), obs=dict(o),
         )
+
+    def frame(self, width: int, height: int, camera: str = "frontview") -> np.ndarray:
+        """The scene as an RGB image, upright (needs render=True: fdq_ros/sim/video.py)."""
+        image = self.env.sim.render(width=width, height=height, camera_name=camera)
+        return np.ascontiguousarray(np.flipud(image))
 
     def close(self) -> None:
         self.env.close()

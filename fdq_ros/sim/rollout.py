@@ -316,6 +316,17 @@ def evaluators() -> dict[str, EvaluatorSpec]:
             continue
         if has_sim(spec):
             out[name] = EvaluatorSpec(functools.partial(_cli_evaluator, name), "eval/success_rate",
-                                      f"{spec.env.name} in the sim arm, in-process")
+                                      f"{spec.env.name} in the sim arm, in-process",
+                                      film=functools.partial(_film, name))
     return out
 
+
+def _film(task: str, policy: Any = None, out: Any = None, episodes: int = 0, seed: int = 1000, horizon: int = 0,
+          check: bool = False) -> list:
+    """fdq-train's --video for a sim task (fdq_ros.sim.video, in a process of its own)."""
+    from fdq_ros.sim import video
+
+    if check:
+        video.check_in_child()
+        return []
+    return video.film(policy, task, out, episodes, seed, horizon)
