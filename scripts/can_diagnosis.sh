@@ -51,14 +51,14 @@ run bc_ph_10k "$ph" bc 10000
 run bc_ph_50k "$ph" bc 50000
 run bc_mg_50k "$mg" bc 50000
 run filtered_bc_mg_50k "$mg" filtered_bc 50000
-run bcq_mg_50k "$mg" bcq 50000
 
 # The protocol that follows (issue 38, step 2): BCQ, the one offline-RL learner that scores on all the MG
-# data, at 50,000 steps, vanilla against pretrained (the study's rate, 0.1: the first 5,000 steps on
-# forward dynamics), seeds 0-2; vanilla seed 0 is bcq_mg_50k above.
+# data, at 50,000 steps, vanilla (--pretrain-rate 0: fdq-train's default for a Q-network algorithm is 0.1)
+# against pretrained (the study's rate, 0.1: the first 5,000 steps on forward dynamics), seeds 0-2.
 run bcq_pre_mg_50k_s0 "$mg" bcq 50000 --pretrain-rate 0.1
+run bcq_mg_50k "$mg" bcq 50000 --pretrain-rate 0
 for seed in 1 2; do
-    run "bcq_mg_50k_s$seed" "$mg" bcq 50000 --seed "$seed"
+    run "bcq_mg_50k_s$seed" "$mg" bcq 50000 --pretrain-rate 0 --seed "$seed"
     run "bcq_pre_mg_50k_s$seed" "$mg" bcq 50000 --pretrain-rate 0.1 --seed "$seed"
 done
 
