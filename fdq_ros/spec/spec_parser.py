@@ -1,7 +1,8 @@
 """Parsing a task spec: plain data (a YAML mapping, a dataset's embedded spec) -> a validated TaskSpec.
 
 One parser per top-level section of the spec (`_parse_env`, `_parse_alignment`,
-`_parse_observation`, `_parse_command`, ...); `parse_task_spec` runs them in the order their errors
+`_parse_observation`, `command_parser.parse_command`, ...; the shared checks: spec_context.Ctx);
+`parse_task_spec` runs them in the order their errors
 are reported. Every error is a TaskSpecError naming the file, the entry and the fix.
 """
 
@@ -14,26 +15,22 @@ from typing import Any
 
 import numpy as np
 
+from fdq_ros.spec.command_parser import parse_command
 from fdq_ros.spec.message_defs import (
     TF_STATIC_TOPIC,
     TF_TOPIC,
     TF_TYPE,
     TRANSFORM_TYPE,
-    _typestore,
     has_stamps,
-    name_array_field,
-    validate_field_path,
 )
+from fdq_ros.spec.spec_context import Ctx, names_for, short
 from fdq_ros.spec.spec_types import (
     AlignmentSpec,
-    CommandPart,
-    CommandSpec,
     EnvSpec,
     FeatureSpec,
     RewardSpec,
     SignalSpec,
     TaskSpec,
-    TaskSpecError,
     TopicSpec,
     TopicTiming,
 )
@@ -47,126 +44,12 @@ _TOP_LEVEL_KEYS = {"schema_version", "name", "description", "env", "control_rate
 _TASK_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,127}")
 _STAMP_MODES = ("header", "log")
 _STEP_SOURCES = ("command", "grid")
-_AGGREGATES = ("latest", "mean", "sum")
 _REWARD_SOURCES = ("topic", "success")
+_MAX_HORIZON = 1_000_000_000  # steps
 
 
-class _Ctx:
-    """Builds error messages that name the file and the entry, and remembers each topic's type."""
-
-    def __init__(self, source: str) -> None:
-        self.source = source
-        self.topic_types: dict[str, str] = {}  # every topic named so far -> its type
-
-    def fail(self, entry: str, problem: str, fix: str = "") -> TaskSpecError:
-        msg = f"task spec {self.source}: {entry}: {problem}"
-        if fix:
-            msg += f" -> {fix}"
-        return TaskSpecError(msg)
-
-    def get(self, d: Any, key: str, entry: str, kind: type | tuple[type, ...], default: Any = ...) -> Any:
-        if not isinstance(d, dict):
-            raise self.fail(entry, f"expected a mapping, got {type(d).__name__}")
-        if key not in d:
-            if default is ...:
-                raise self.fail(f"{entry}.{key}" if entry else key, "missing", "add it (see docs/task_spec.md)")
-            return default
-        value = d[key]
-        if kind is float and isinstance(value, int) and not isinstance(value, bool):
-            value = float(value)  # accept int where a float is expected
-        if not isinstance(value, kind) or (kind is not bool and isinstance(value, bool) and kind in (int, float)):
-            want = kind.__name__ if isinstance(kind, type) else "/".join(k.__name__ for k in kind)
-            raise self.fail(f"{entry}.{key}" if entry else key,
-                            f"expected {want}, got {value!r}")
-        return value
-
-    def msgtype(self, value: Any, entry: str) -> str:
-        if not isinstance(value, str):
-            raise self.fail(entry, f"message type must be a string, got {value!r}")
-        store = _typestore()
-        if value not in store.fielddefs:
-            # Accept the ROS 1 / short form `pkg/Name` with a hint.
-            parts = value.split("/")
-            guess = f"{parts[0]}/msg/{parts[-1]}" if len(parts) == 2 else None
-            if guess and guess in store.fielddefs:
-                raise self.fail(entry, f"message type {value!r} must be spelled {guess!r}",
-                                f"write type: {guess}")
-            close = [t for t in store.fielddefs if t.split("/")[-1].lower() == parts[-1].lower()]
-            hint = f"did you mean {close[0]!r}?" if close else (
-                "use a standard ROS 2 Jazzy type from common_interfaces, e.g. sensor_msgs/msg/JointState")
-            raise self.fail(entry, f"unknown message type {value!r}", hint)
-        return value
-
-    def path(self, msgtype: str, path: Any, entry: str) -> str:
-        try:
-            validate_field_path(msgtype, path)
-        except ValueError as exc:
-            raise self.fail(entry, str(exc), "fix the field path to a numeric field of the type") from None
-        return path
-
-    def claim(self, topic: str, msgtype: str, entry: str) -> None:
-        """Record `topic`'s type; a topic given two types is an error."""
-        if self.topic_types.setdefault(topic, msgtype) != msgtype:
-            raise self.fail(entry, f"topic {topic} is given type {msgtype} here but {self.topic_types[topic]} "
-                            "elsewhere", "one topic has one type")
-
-    def topic(self, value: Any, entry: str) -> str:
-        if not isinstance(value, str) or not re.match(r"^/?[A-Za-z_][A-Za-z0-9_/]*$", value) or "//" in value \
-                or value.endswith("/"):
-            raise self.fail(entry, f"bad topic name {value!r}", "use a ROS topic name like /fdq/eef_pose")
-        return value if value.startswith("/") else "/" + value
-
-
-def _vector(ctx: _Ctx, value: Any, dim: int, entry: str) -> np.ndarray:
-    if isinstance(value, (int, float)) and not isinstance(value, bool):
-        arr = np.full(dim, float(value))
-    elif isinstance(value, list) and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
-        if len(value) != dim:
-            raise ctx.fail(entry, f"has {len(value)} values but the command has {dim} fields",
-                           f"give one number or {dim} numbers")
-        arr = np.asarray(value, dtype=np.float64)
-    else:
-        raise ctx.fail(entry, f"expected a number or a list of {dim} numbers, got {value!r}")
-    if not np.all(np.isfinite(arr)):
-        raise ctx.fail(entry, f"must be finite, got {value!r}")
-    return arr
-
-
-def _names_for(ctx: _Ctx, d: dict, fields: list[str], entry: str, msgtype: str | None = None,
-               ) -> tuple[str, ...] | None:
-    names = d.get("names")
-    if names is None:
-        return None
-    if msgtype is not None and name_array_field(msgtype) is None:
-        raise ctx.fail(f"{entry}.names", f"{msgtype} has no name array to check names against",
-                       "drop names (a command part's axis names go in axes:)")
-    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
-        raise ctx.fail(f"{entry}.names", f"expected a list of strings, got {names!r}")
-    if len(names) != len(fields):
-        raise ctx.fail(f"{entry}.names", f"has {len(names)} names for {len(fields)} fields",
-                       "give one name per field")
-    if len(set(names)) != len(names):
-        raise ctx.fail(f"{entry}.names", f"names repeat: {names}")
-    return tuple(names)
-
-
-def _aggregate(ctx: _Ctx, value: str | list, dim: int, entry: str = "command.aggregate") -> str | tuple[str, ...]:
-    """`command.aggregate`: one mode for the whole command, or mean / sum per axis (a list of `dim`)."""
-    modes = [value] if isinstance(value, str) else value
-    if isinstance(value, list) and len(value) != dim:
-        raise ctx.fail(entry, f"has {len(value)} entries but the command has {dim} fields",
-                       f"give one of {_AGGREGATES}, or one of mean / sum per field")
-    for m in modes:
-        if m not in _AGGREGATES:
-            raise ctx.fail(entry, f"is {m!r}", f"use one of {_AGGREGATES}")
-    if len(set(modes)) > 1 and "latest" in modes:
-        raise ctx.fail(entry, f"{modes} mixes latest with mean / sum: latest takes a whole command "
-                       "(the one in force at the step)", "per axis give mean or sum (e.g. sum for delta axes, "
-                       "mean for an absolute gripper)")
-    return modes[0] if len(set(modes)) == 1 else tuple(modes)
-
-
-def _signal(ctx: _Ctx, d: Any, entry: str) -> SignalSpec:
+def _signal(ctx: Ctx, d: Any, entry: str, more: tuple[str, ...] = ()) -> SignalSpec:
+    _known_keys(ctx, d, entry, ("topic", "type", "field", "name", *more))
     topic = ctx.topic(ctx.get(d, "topic", entry, str), f"{entry}.topic")
     msgtype = ctx.msgtype(ctx.get(d, "type", entry, str), f"{entry}.type")
     path = ctx.path(msgtype, ctx.get(d, "field", entry, str), f"{entry}.field")
@@ -174,9 +57,15 @@ def _signal(ctx: _Ctx, d: Any, entry: str) -> SignalSpec:
     return SignalSpec(topic, msgtype, path, name)
 
 
+def _known_keys(ctx: Ctx, d: Any, entry: str, known: tuple[str, ...]) -> None:
+    """A mapping entry holds only the keys it takes."""
+    if isinstance(d, dict) and set(d) - set(known):
+        raise ctx.fail(entry, f"unknown key(s) {sorted(map(str, set(d) - set(known)))}", f"it takes {', '.join(known)}")
+
+
 def parse_task_spec(data: Any, source: str = "<dict>") -> TaskSpec:
     """Validate a spec given as plain data (e.g. from a dataset's attributes); raises TaskSpecError."""
-    ctx = _Ctx(source)
+    ctx = Ctx(source)
     _check_top_level(ctx, data)
     name = _parse_name(ctx, data)
     env = _parse_env(ctx, data)
@@ -185,7 +74,7 @@ def parse_task_spec(data: Any, source: str = "<dict>") -> TaskSpec:
     alignment = _parse_alignment(ctx, data, rate)
     features = _parse_observation(ctx, data)
     _check_robomimic(ctx, data.get("robomimic"), [f.name for f in features])
-    command = _parse_command(ctx, data, features, alignment)
+    command = parse_command(ctx, data, features, alignment)
     reward = _parse_reward(ctx, data)
     success = _parse_success(ctx, data)
     episode, episode_held = _parse_episode(ctx, data)
@@ -200,11 +89,11 @@ def parse_task_spec(data: Any, source: str = "<dict>") -> TaskSpec:
         observation=tuple(features), command=command, reward=reward, success=success, episode=episode,
         signals=signals, extra_topics=extras,
         success_ends_episode=ctx.get(data, "success_ends_episode", "", bool, True),
-        raw=json.loads(json.dumps(data)), source=source, episode_held=episode_held,
+        raw=json.loads(json.dumps(data, default=str)), source=source, episode_held=episode_held,
     )
 
 
-def _check_top_level(ctx: _Ctx, data: Any) -> None:
+def _check_top_level(ctx: Ctx, data: Any) -> None:
     """The file is a mapping of known sections, of the schema version this code reads."""
     if not isinstance(data, dict):
         raise ctx.fail("top level", f"expected a mapping, got {type(data).__name__}",
@@ -218,7 +107,7 @@ def _check_top_level(ctx: _Ctx, data: Any) -> None:
         raise ctx.fail("schema_version", f"is {version}, this code reads {SCHEMA_VERSION}")
 
 
-def _parse_name(ctx: _Ctx, data: dict[str, Any]) -> str:
+def _parse_name(ctx: Ctx, data: dict[str, Any]) -> str:
     """`name`: the task name."""
     name: str = ctx.get(data, "name", "", str)
     if not _TASK_NAME.fullmatch(name):
@@ -228,9 +117,10 @@ def _parse_name(ctx: _Ctx, data: dict[str, Any]) -> str:
     return name
 
 
-def _parse_env(ctx: _Ctx, data: dict[str, Any]) -> EnvSpec:
+def _parse_env(ctx: Ctx, data: dict[str, Any]) -> EnvSpec:
     """`env`: which simulator builds the task."""
     e = ctx.get(data, "env", "", dict)
+    _known_keys(ctx, e, "env", ("suite", "name", "robot", "controller", "reward_shaping", "options"))
     return EnvSpec(
         suite=ctx.get(e, "suite", "env", str),
         name=ctx.get(e, "name", "env", str),
@@ -241,7 +131,7 @@ def _parse_env(ctx: _Ctx, data: dict[str, Any]) -> EnvSpec:
     )
 
 
-def _parse_control_rate(ctx: _Ctx, data: dict[str, Any]) -> float:
+def _parse_control_rate(ctx: Ctx, data: dict[str, Any]) -> float:
     """`control_rate_hz`: steps per second."""
     rate: float = ctx.get(data, "control_rate_hz", "", float)
     if not (np.isfinite(rate) and 0.0 < rate <= 10000.0):
@@ -249,15 +139,17 @@ def _parse_control_rate(ctx: _Ctx, data: dict[str, Any]) -> float:
     return rate
 
 
-def _parse_horizon(ctx: _Ctx, data: dict[str, Any]) -> int:
+def _parse_horizon(ctx: Ctx, data: dict[str, Any]) -> int:
     """`horizon`: the longest episode, in steps."""
     horizon: int = ctx.get(data, "horizon", "", int)
     if horizon < 1:
-        raise ctx.fail("horizon", f"must be >= 1, got {horizon}")
+        raise ctx.fail("horizon", f"must be >= 1, got {short(horizon)}")
+    if horizon > _MAX_HORIZON:  # horizon / control_rate_hz would overflow a float
+        raise ctx.fail("horizon", f"must be at most {_MAX_HORIZON} steps, got {short(horizon)}")
     return horizon
 
 
-def _parse_alignment(ctx: _Ctx, data: dict[str, Any], rate: float) -> AlignmentSpec:
+def _parse_alignment(ctx: Ctx, data: dict[str, Any], rate: float) -> AlignmentSpec:
     """`alignment` but its `topics` (those name topics of every section: `_topic_timings`, last)."""
     a = ctx.get(data, "alignment", "", dict, {})
     extra = set(a) - {"stamp", "tolerance_s", "step_source", "step_part", "topics", "gap_s", "max_stamp_skew_s"}
@@ -274,8 +166,8 @@ def _parse_alignment(ctx: _Ctx, data: dict[str, Any], rate: float) -> AlignmentS
     if not 0.0 < alignment.max_stamp_skew_s <= 3600.0:
         raise ctx.fail("alignment.max_stamp_skew_s", f"is {alignment.max_stamp_skew_s}, must be in (0, 3600] s",
                        "a few control periods, e.g. 0.25")
-    if gap is not None and not gap > 1.0 / rate:
-        raise ctx.fail("alignment.gap_s", f"is {gap}, must be longer than one control period ({1.0 / rate:.4g} s)")
+    if gap is not None and not 1.0 / rate < gap < np.inf:
+        raise ctx.fail("alignment.gap_s", f"is {gap}, must be finite and longer than one control period ({1.0 / rate:.4g} s)")
     if alignment.stamp not in _STAMP_MODES:
         raise ctx.fail("alignment.stamp", f"is {alignment.stamp!r}", f"use one of {_STAMP_MODES}")
     if alignment.step_source not in _STEP_SOURCES:
@@ -286,7 +178,7 @@ def _parse_alignment(ctx: _Ctx, data: dict[str, Any], rate: float) -> AlignmentS
     return alignment
 
 
-def _parse_observation(ctx: _Ctx, data: dict[str, Any]) -> list[FeatureSpec]:
+def _parse_observation(ctx: Ctx, data: dict[str, Any]) -> list[FeatureSpec]:
     """`observation`: the features, in the order they make the observation vector."""
     obs_list = ctx.get(data, "observation", "", list)
     if not obs_list:
@@ -296,6 +188,8 @@ def _parse_observation(ctx: _Ctx, data: dict[str, Any]) -> list[FeatureSpec]:
     for i, f in enumerate(obs_list):
         entry = f"observation[{i}]"
         fname = ctx.get(f, "name", entry, str)
+        if not fname.strip():
+            raise ctx.fail(f"{entry}.name", f"{fname!r} is empty", "name the feature (its values are named after it)")
         entry = f"observation[{i}] ({fname})"
         if fname in seen_names:
             raise ctx.fail(entry, f"feature name {fname!r} repeats", "feature names must be unique")
@@ -308,7 +202,7 @@ def _parse_observation(ctx: _Ctx, data: dict[str, Any]) -> list[FeatureSpec]:
     return features
 
 
-def _read_feature(ctx: _Ctx, f: dict[str, Any], fname: str, entry: str) -> FeatureSpec:
+def _read_feature(ctx: Ctx, f: dict[str, Any], fname: str, entry: str) -> FeatureSpec:
     """An observation feature read by field paths: from one topic, or from tf (`tf: {parent, child}`)."""
     tf_frames = _tf_frames(ctx, f, entry) if "tf" in f else None
     if tf_frames is not None:
@@ -333,166 +227,43 @@ def _read_feature(ctx: _Ctx, f: dict[str, Any], fname: str, entry: str) -> Featu
     if extra:
         fix = "a tf feature takes name, tf, fields (the topic is /tf)" if tf_frames is not None else "remove them"
         raise ctx.fail(entry, f"unknown key(s) {sorted(extra)}", fix)
-    names = _names_for(ctx, f, fields, entry, msgtype) if tf_frames is None else None
+    names = names_for(ctx, f, fields, entry, msgtype) if tf_frames is None else None
     return FeatureSpec(fname, topic, msgtype, tuple(fields), names, tf=tf_frames)
 
 
-_PART_KEYS = {"name", "topic", "type", "fields", "names", "axes", "dim", "low", "high", "safe_command", "aggregate"}
-_PART_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]{0,63}")
-
-
-def _parse_command(ctx: _Ctx, data: dict[str, Any], features: list[FeatureSpec],
-                   alignment: AlignmentSpec) -> CommandSpec:
-    """`command`: one mapping (the one-topic form) or a list of parts, one per command topic (an arm
-    and a gripper on topics of their own); the action is the parts' fields in list order."""
-    c = data.get("command")
-    if c is None:
-        raise ctx.fail("command", "missing", "add it (see docs/task_spec.md)")
-    legacy = isinstance(c, dict)
-    if not legacy and not isinstance(c, list):
-        raise ctx.fail("command", f"expected a mapping (one command topic) or a list of parts (one per topic), "
-                       f"got {type(c).__name__}", "see docs/task_spec.md, 'Commands over several topics'")
-    blocks = [c] if legacy else c
-    if not blocks:
-        raise ctx.fail("command", "is an empty list", "list one part per command topic")
-    observed = {f.topic for f in features}
-    parts: list[CommandPart] = []
-    for i, block in enumerate(blocks):
-        part = _command_part(ctx, block, "command" if legacy else f"command[{i}]", legacy, sum(p.dim for p in parts),
-                             observed, alignment)
-        if part.name in {p.name for p in parts}:
-            raise ctx.fail(f"command[{i}].name", f"{part.name!r} repeats", "give each part its own name")
-        if part.topic in {p.topic for p in parts}:
-            raise ctx.fail(f"command[{i}] ({part.name}).topic",
-                           f"{part.topic} is already command[{[p.topic for p in parts].index(part.topic)}]'s",
-                           "one topic per part (list a topic's axes in one part)")
-        parts.append(part)
-    return CommandSpec(tuple(parts), _step_part(ctx, data, parts), legacy)
-
-
-def _step_part(ctx: _Ctx, data: dict[str, Any], parts: list[CommandPart]) -> int:
-    """`alignment.step_part`: the part whose messages make the steps (default: the first)."""
-    a = data.get("alignment") or {}
-    given = a.get("step_part") if isinstance(a, dict) else None
-    if given is None:
-        return 0
-    names = [p.name for p in parts]
-    topics = [p.topic for p in parts]
-    if given in names:
-        return names.index(given)
-    if given in topics:
-        return topics.index(given)
-    raise ctx.fail("alignment.step_part", f"{given!r} is no command part", f"use one of {names}")
-
-
-def _command_part(ctx: _Ctx, c: Any, entry: str, legacy: bool, start: int, observed: set[str],
-                  alignment: AlignmentSpec) -> CommandPart:
-    """One command part: topic, type, fields, bounds, safe command, aggregation, names and axes."""
-    if not isinstance(c, dict):
-        raise ctx.fail(entry, f"expected a mapping (name, topic, type, fields, low, high), got {c!r}")
-    allowed = _PART_KEYS - ({"name"} if legacy else set())
-    extra = set(c) - allowed
-    if extra:
-        raise ctx.fail(entry, f"unknown key(s) {sorted(extra)}", f"a command part takes {', '.join(sorted(allowed))}")
-    name = "command" if legacy else ctx.get(c, "name", entry, str)
-    if not _PART_NAME.fullmatch(name):
-        raise ctx.fail(f"{entry}.name", f"{name!r} is not a part name", "letters, digits and _, e.g. arm, gripper")
-    entry = entry if legacy else f"{entry} ({name})"
-    ctopic = ctx.topic(ctx.get(c, "topic", entry, str), f"{entry}.topic")
-    ctype = ctx.msgtype(ctx.get(c, "type", entry, str), f"{entry}.type")
-    if ctopic in observed:
-        raise ctx.fail(f"{entry}.topic", f"{ctopic} is also an observation topic", "give the command its own topic")
-    ctx.claim(ctopic, ctype, f"{entry}.type")
-    cfields = ctx.get(c, "fields", entry, list)
-    if not cfields:
-        raise ctx.fail(f"{entry}.fields", "is empty", "list one field path per action axis")
-    for j, p in enumerate(cfields):
-        ctx.path(ctype, p, f"{entry}.fields[{j}]")
-    if len(set(cfields)) != len(cfields):
-        raise ctx.fail(f"{entry}.fields", f"repeat a field: {cfields}", "one field per axis")
-    if "dim" in c and c["dim"] != len(cfields):
-        raise ctx.fail(f"{entry}.dim", f"says {c['dim']} but {len(cfields)} fields are listed")
-    cdim = len(cfields)
-    low = _vector(ctx, ctx.get(c, "low", entry, (int, float, list)), cdim, f"{entry}.low")
-    high = _vector(ctx, ctx.get(c, "high", entry, (int, float, list)), cdim, f"{entry}.high")
-    if np.any(low >= high):
-        raise ctx.fail(f"{entry}.low/high", f"low must be < high on every axis (low={low.tolist()}, "
-                       f"high={high.tolist()})", "swap or fix the bounds")
-    safe = _vector(ctx, ctx.get(c, "safe_command", entry, (int, float, list), 0.0), cdim, f"{entry}.safe_command")
-    if np.any(safe < low) or np.any(safe > high):
-        raise ctx.fail(f"{entry}.safe_command", f"{safe.tolist()} is outside [low, high]",
-                       "pick a safe command within the bounds")
-    aggregate = _aggregate(ctx, ctx.get(c, "aggregate", entry, (str, list), "latest"), cdim, f"{entry}.aggregate")
-    if aggregate != "latest" and alignment.step_source != "grid":
-        raise ctx.fail(f"{entry}.aggregate", f"{aggregate if isinstance(aggregate, str) else 'mean / sum'} needs "
-                       f"alignment.step_source: grid (with step_source: {alignment.step_source} every command "
-                       "is a step of its own)", f"set alignment.step_source: grid, or {entry}.aggregate: latest")
-    names = _names_for(ctx, c, cfields, entry, ctype)
-    axes = _axes(ctx, c, cfields, entry, name, names)
-    return CommandPart(name, ctopic, ctype, tuple(cfields), names, axes, low, high, safe, aggregate, start)
-
-
-def _axes(ctx: _Ctx, c: dict[str, Any], fields: list[str], entry: str, part: str,
-          names: tuple[str, ...] | None) -> tuple[str, ...]:
-    """A part's axis names: `axes`, else its `names`, else from the field paths (`twist.linear.x` ->
-    `linear_x`, a bare `data` -> the part's name, `data[2]` -> `<part>[2]`)."""
-    given = c.get("axes")
-    if given is not None:
-        if not isinstance(given, list) or not all(isinstance(n, str) and n for n in given):
-            raise ctx.fail(f"{entry}.axes", f"expected a list of names, got {given!r}")
-        if len(given) != len(fields):
-            raise ctx.fail(f"{entry}.axes", f"has {len(given)} names for {len(fields)} fields", "one name per field")
-        if len(set(given)) != len(given):
-            raise ctx.fail(f"{entry}.axes", f"names repeat: {given}")
-        return tuple(given)
-    if names is not None:
-        return names
-    out = []
-    for path in fields:
-        steps = path.split(".")
-        last = steps[-1]
-        index = re.fullmatch(r"[A-Za-z_]\w*\[(\d+)\]", last)
-        if index:
-            out.append(f"{part}[{index.group(1)}]")
-        elif len(steps) == 1:
-            out.append(part)
-        else:
-            out.append(f"{steps[-2].split('[')[0]}_{last}")
-    if len(set(out)) != len(out):  # e.g. two paths ending alike: number them
-        out = [f"{part}[{k}]" for k in range(len(fields))]
-    return tuple(out)
-
-
-def _parse_reward(ctx: _Ctx, data: dict[str, Any]) -> RewardSpec:
+def _parse_reward(ctx: Ctx, data: dict[str, Any]) -> RewardSpec:
     """`reward`: a topic field (`source: topic`, the default) or the success signal (`source: success`)."""
     r = ctx.get(data, "reward", "", dict)
     rsource = ctx.get(r, "source", "reward", str, "topic")
     if rsource not in _REWARD_SOURCES:
         raise ctx.fail("reward.source", f"is {rsource!r}", f"use one of {_REWARD_SOURCES}")
-    return RewardSpec(rsource, _signal(ctx, r, "reward") if rsource == "topic" else None)
+    if rsource == "success":
+        _known_keys(ctx, r, "reward", ("source",))  # source: success reads no topic
+    return RewardSpec(rsource, _signal(ctx, r, "reward", ("source",)) if rsource == "topic" else None)
 
 
-def _parse_success(ctx: _Ctx, data: dict[str, Any]) -> SignalSpec:
+def _parse_success(ctx: Ctx, data: dict[str, Any]) -> SignalSpec:
     """`success`: the signal that says the task is done."""
     return _signal(ctx, ctx.get(data, "success", "", dict), "success")
 
 
-def _parse_episode(ctx: _Ctx, data: dict[str, Any]) -> tuple[SignalSpec | None, bool]:
+def _parse_episode(ctx: Ctx, data: dict[str, Any]) -> tuple[SignalSpec | None, bool]:
     """`episode`: (the episode index signal or None for `source: bag`, whether it is held)."""
     e_raw = ctx.get(data, "episode", "", dict)
     e_source = ctx.get(e_raw, "source", "episode", str, "topic")
     if e_source not in ("topic", "bag"):
         raise ctx.fail("episode.source", f"is {e_source!r}", "use topic (an episode index signal) or bag "
                        "(one bag is one episode)")
-    episode = _signal(ctx, {k: v for k, v in e_raw.items() if k != "source"}, "episode") \
+    episode = _signal(ctx, {k: v for k, v in e_raw.items() if k != "source"}, "episode", ("held",)) \
         if e_source == "topic" else None
     if e_source == "bag" and set(e_raw) - {"source"}:
-        raise ctx.fail("episode", "source: bag takes no other keys", "remove them")
+        raise ctx.fail("episode", f"source: bag takes no other keys, got {sorted(map(str, set(e_raw) - {'source'}))}",
+                       "remove them")
     episode_held: bool = ctx.get(e_raw, "held", "episode", bool, False) if episode is not None else True
     return episode, episode_held
 
 
-def _parse_signals(ctx: _Ctx, data: dict[str, Any]) -> dict[str, SignalSpec]:
+def _parse_signals(ctx: Ctx, data: dict[str, Any]) -> dict[str, SignalSpec]:
     """`signals`: further named scalar signals (e.g. the simulator's shaped reward)."""
     signals = {}
     for key, s in ctx.get(data, "signals", "", dict, {}).items():
@@ -500,7 +271,7 @@ def _parse_signals(ctx: _Ctx, data: dict[str, Any]) -> dict[str, SignalSpec]:
     return signals
 
 
-def _claim_signal_topics(ctx: _Ctx, reward: RewardSpec, success: SignalSpec, episode: SignalSpec | None,
+def _claim_signal_topics(ctx: Ctx, reward: RewardSpec, success: SignalSpec, episode: SignalSpec | None,
                          signals: dict[str, SignalSpec]) -> None:
     """Each signal's topic keeps one type across the spec."""
     for sname, s in [("reward", reward.signal), ("success", success), ("episode", episode), *signals.items()]:
@@ -508,10 +279,11 @@ def _claim_signal_topics(ctx: _Ctx, reward: RewardSpec, success: SignalSpec, epi
             ctx.claim(s.topic, s.type, f"{sname}.type")
 
 
-def _parse_extra_topics(ctx: _Ctx, data: dict[str, Any]) -> tuple[TopicSpec, ...]:
+def _parse_extra_topics(ctx: Ctx, data: dict[str, Any]) -> tuple[TopicSpec, ...]:
     """`extra_topics`: topics recorded but not read."""
     extras = []
     for i, t in enumerate(ctx.get(data, "extra_topics", "", list, [])):
+        _known_keys(ctx, t, f"extra_topics[{i}]", ("topic", "type"))
         topic = ctx.topic(ctx.get(t, "topic", f"extra_topics[{i}]", str), f"extra_topics[{i}].topic")
         msgtype = ctx.msgtype(ctx.get(t, "type", f"extra_topics[{i}]", str), f"extra_topics[{i}].type")
         ctx.claim(topic, msgtype, f"extra_topics[{i}].type")
@@ -519,13 +291,14 @@ def _parse_extra_topics(ctx: _Ctx, data: dict[str, Any]) -> tuple[TopicSpec, ...
     return tuple(extras)
 
 
-def _check_robomimic(ctx: _Ctx, block: Any, names: list[str]) -> None:
+def _check_robomimic(ctx: Ctx, block: Any, names: list[str]) -> None:
     """The optional `robomimic` block (robomimic low-dim key -> the features it holds, in order; read by
     fdq_core.data.robomimic_spec): each feature named once, and only features of this spec."""
     if block is None:
         return
     if not isinstance(block, dict) or not all(isinstance(v, list) and v for v in block.values()):
-        raise ctx.fail("robomimic", "must map each robomimic key to a list of feature names",
+        bad = [k for k, v in block.items() if not (isinstance(v, list) and v)] if isinstance(block, dict) else []
+        raise ctx.fail(f"robomimic.{bad[0]}" if bad else "robomimic", "must map each robomimic key to a list of feature names",
                        "e.g. object: [cube_pos, cube_quat, gripper_to_cube_pos]")
     listed = [str(n) for v in block.values() for n in v]
     unknown = [n for n in listed if n not in names]
@@ -535,7 +308,7 @@ def _check_robomimic(ctx: _Ctx, block: Any, names: list[str]) -> None:
                        else f"names {twice} more than once", f"use each of {names} once")
 
 
-def _tf_frames(ctx: _Ctx, f: dict[str, Any], entry: str) -> tuple[str, str]:
+def _tf_frames(ctx: Ctx, f: dict[str, Any], entry: str) -> tuple[str, str]:
     """`tf: {parent: P, child: C}` -> (P, C): the pose of frame C in frame P, looked up in tf."""
     t = ctx.get(f, "tf", entry, dict)
     extra = set(t) - {"parent", "child"}
@@ -552,7 +325,7 @@ def _tf_frames(ctx: _Ctx, f: dict[str, Any], entry: str) -> tuple[str, str]:
     return parent, child
 
 
-def _difference_feature(ctx: _Ctx, f: dict[str, Any], fname: str, entry: str) -> FeatureSpec:
+def _difference_feature(ctx: Ctx, f: dict[str, Any], fname: str, entry: str) -> FeatureSpec:
     """`difference: [a, b]`: a derived block, feature a minus feature b (checked once all are read)."""
     pair = ctx.get(f, "difference", entry, list)
     if len(pair) != 2 or not all(isinstance(x, str) for x in pair):
@@ -564,7 +337,7 @@ def _difference_feature(ctx: _Ctx, f: dict[str, Any], fname: str, entry: str) ->
     return FeatureSpec(fname, "", "", (), None, difference=(pair[0], pair[1]))
 
 
-def _check_differences(ctx: _Ctx, features: list[FeatureSpec]) -> None:
+def _check_differences(ctx: Ctx, features: list[FeatureSpec]) -> None:
     """Resolve each `difference: [a, b]` against the features read from topics or tf (in place)."""
     by_name = {f.name: f for f in features}
     for i, f in enumerate(features):
@@ -589,7 +362,7 @@ def _check_differences(ctx: _Ctx, features: list[FeatureSpec]) -> None:
         features[i] = dataclasses.replace(f, fields=fields)
 
 
-def _topic_timings(ctx: _Ctx, data: dict[str, Any], alignment: AlignmentSpec, rate: float, horizon: int,
+def _topic_timings(ctx: Ctx, data: dict[str, Any], alignment: AlignmentSpec, rate: float, horizon: int,
                    observation_topics: set[str]) -> dict[str, TopicTiming]:
     """`alignment.topics`: per-topic stamp source, freshness window and delay, checked against the
     topics the spec names and their types (`ctx.topic_types`: read once every section is)."""
