@@ -43,17 +43,17 @@ class StampCheck:
         self.other_clock = False  # stamps and receive times from different clocks: not judged
 
     def place(self, stamp: int, log: int) -> int | None:
+        if self.other_clock:  # nothing to judge against (the converter's hot path: return at once)
+            return stamp
         latency = log - stamp
         typical = self.typical
         if typical is None:
             return self._learn(stamp, latency)
         skew = latency - typical
         if skew > self.max_skew_ns or skew < -self.max_skew_ns:
-            if not self.other_clock:
-                self.lying += 1
-                self.largest_ns = max(self.largest_ns, abs(skew))
-                return None
-            return stamp
+            self.lying += 1
+            self.largest_ns = max(self.largest_ns, abs(skew))
+            return None
         self.recent.append(latency)
         self.since_refresh += 1
         if self.since_refresh >= REFRESH:
@@ -65,8 +65,6 @@ class StampCheck:
         if len(self.recent) >= WARMUP:
             self._refresh()
             self.other_clock = abs(self.typical or 0) > SAME_CLOCK_S * 1e9
-            if self.other_clock:
-                self.max_skew_ns = 2**62  # nothing to judge against
         return stamp
 
     def _refresh(self) -> None:
