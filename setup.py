@@ -31,6 +31,7 @@ CONSOLE_SCRIPTS = [
     "fdq-study = fdq_experiments.study:main",
     "fdq-monitor-study = fdq_experiments.monitor_study:main",
     "fdq-main = fdq_experiments.main_job:main",
+    "fdq-cell = fdq_experiments.cell_job:main",
     "bringup = fdq_ros.nodes.bringup:main",
 ]
 

@@ -270,16 +270,21 @@ def train_main(argv: Sequence[str] | None = None) -> int:
             print(f"fdq-train: {result.out_dir} finished at step {result.step} already: nothing trained or written "
                   "(its summary below); give another --out to train again", file=sys.stderr)
         print(json.dumps({"out": str(result.out_dir), "step": result.step, **result.final_metrics}, indent=2))
-        options = config_from_args(EvalOptions, args)
-        if options.video and result.policy_path is not None:
-            found = find_evaluator(options.eval)
-            assert found is not None and found.film is not None  # make_evaluator checked both
-            for path in found.film(result.policy_path, Path(result.out_dir) / "videos", episodes=options.video,
-                                   seed=options.eval_seed, horizon=options.eval_horizon):
-                print(f"fdq-train: video {path}", file=sys.stderr)
+        _film_final(config_from_args(EvalOptions, args), result.policy_path, Path(result.out_dir))
         return 0
 
     return run_tool("fdq-train", body)
+
+
+def _film_final(options: EvalOptions, policy: Path | None, out_dir: Path) -> None:
+    """`--video N`: the final policy on the evaluation's first N episodes, into out_dir/videos."""
+    if not options.video or policy is None:
+        return
+    found = find_evaluator(options.eval)
+    assert found is not None and found.film is not None  # make_evaluator checked both
+    for path in found.film(policy, out_dir / "videos", episodes=options.video, seed=options.eval_seed,
+                           horizon=options.eval_horizon):
+        print(f"fdq-train: video {path}", file=sys.stderr)
 
 
 class StopOnSignal:

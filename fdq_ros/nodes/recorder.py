@@ -19,13 +19,14 @@ from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import partial
 from importlib.metadata import version
 from pathlib import Path
 from typing import IO, Any
 
-from mcap.writer import CompressionType
+from mcap.writer import CompressionType, IndexType
 from mcap.writer import Writer as McapFileWriter
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -37,6 +38,11 @@ from fdq_ros.nodes.params import load_config, node_kwargs
 from fdq_ros.nodes.runtime import run_node
 from fdq_ros.spec.codec import message_class
 from fdq_ros.spec.task_spec import TaskSpec, load_task_spec
+
+
+def _has_header(cls: Any) -> bool:
+    """Whether a message class starts with a std_msgs/Header (its CDR then starts with the stamp)."""
+    return next(iter(cls.get_fields_and_field_types()), "") == "header"
 
 
 class RecorderError(FdqError, RuntimeError):
@@ -74,13 +80,15 @@ class McapCrcStorage:
     the ones rosbags writes (ros2 profile, one schema per type, channels with their offered QoS,
     the rosbag2 metadata record), so rosbags, mcap readers and `ros2 bag` read it unchanged."""
 
-    def __init__(self, path: Path, compression: CompressionMode, chunk_size: int = CHUNK_SIZE) -> None:
+    def __init__(self, path: Path, compression: CompressionMode, chunk_size: int = CHUNK_SIZE,
+                 index: bool = True) -> None:
         self.path = path / f"{path.name}.mcap"
         self._stream: IO[bytes] = self.path.open("xb")
         zstd = compression == CompressionMode.STORAGE
         self._mcap = McapFileWriter(
             self._stream, chunk_size=chunk_size,
             compression=CompressionType.ZSTD if zstd else CompressionType.NONE,
+            index_types=IndexType.ALL if index else IndexType.NONE,
             enable_crcs=True, enable_data_crcs=True,
         )
         self._mcap.start(profile="ros2", library=f"fdq recorder, mcap {version('mcap')}")
@@ -116,22 +124,25 @@ class McapCrcStorage:
 class _CrcWriter(Writer):
     """rosbags' rosbag2 writer with `McapCrcStorage` as its MCAP storage."""
 
-    def __init__(self, path: Path, chunk_size: int) -> None:
+    def __init__(self, path: Path, chunk_size: int, index: bool = True) -> None:
         super().__init__(path, version=9, storage_plugin=StoragePlugin.MCAP)
-        factory = partial(McapCrcStorage, chunk_size=chunk_size)  # rosbags calls it as it calls a storage class
+        factory = partial(McapCrcStorage, chunk_size=chunk_size, index=index)  # rosbags calls it as it calls a storage class
         self.STORAGE_PLUGINS = {StoragePlugin.MCAP: factory}  # type: ignore[dict-item]
 
 
 class BagWriter:
     """A rosbag2 (MCAP storage) writer over rosbags, one connection per topic; no ROS needed."""
 
-    def __init__(self, path: str | Path, compress: bool = True, chunk_size: int = CHUNK_SIZE) -> None:
+    def __init__(self, path: str | Path, compress: bool = True, chunk_size: int = CHUNK_SIZE,
+                 index: bool = True) -> None:
+        """`index` False: no chunk or message indexes (an unindexed MCAP, as some rosbag2 presets write):
+        readers scan the file, and 16 bytes a message are saved (about 45% of a 100 Hz cell's bag)."""
         self.path = Path(path)
         if self.path.exists():
             raise RecorderError(f"bag {self.path} exists already: choose another output path or delete it")
         if not self.path.parent.is_dir():
             raise RecorderError(f"bag {self.path}: parent directory {self.path.parent} does not exist")
-        self._writer = _CrcWriter(self.path, chunk_size)
+        self._writer = _CrcWriter(self.path, chunk_size, index)
         if compress:  # zstd MCAP chunks: readers decompress transparently
             self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
         self._writer.open()
@@ -174,6 +185,12 @@ class RecorderConfig:
     compress: bool = True  # zstd-compress the MCAP chunks
     qos_depth: int = 1000  # subscription queue depth (nothing lost at the control rate)
     extra_topics: list[str] = field(default_factory=list)  # more topics to record, as topic:pkg/msg/Type
+    # one bag per episode: `out` is a folder of bags episode_000000, ...; an episode starts at each
+    # split(t_ns) call (in-process: the collect tool passes the sim arm's resets) and a message goes to
+    # the episode its header stamp (its receive time, if it has no header) falls in
+    episode_bags: bool = False
+    # MCAP chunk and message indexes; false: none (readers scan the file; about 45% smaller at 100 Hz)
+    index: bool = True
 
     def __post_init__(self) -> None:
         if self.qos_depth < 1:
@@ -197,27 +214,81 @@ class RecorderNode(Node):
             topics[t] = ty
         if not out:
             out = f"bags/{self.spec.name}_{time.strftime('%Y%m%d_%H%M%S')}"
-        self.writer = BagWriter(out, compress=self.compress)
-        self.writer.set_custom_data("fdq.task", self.spec.name)
-        self.writer.set_custom_data("fdq.task_spec", self.spec.to_yaml())
+        self.episode_bags = c.episode_bags
+        self.folder = Path(out)
+        self._counts: dict[str, int] = {t: 0 for t in topics}
+        self._bags: list[tuple[int, BagWriter]] = []  # episode bags still open: (start ns, writer), oldest first
+        self.bag_paths: list[Path] = []
+        # called after each message is written (a lock-step sim waiting for the recorder re-checks then)
+        self.message_hooks: list[Callable[[], None]] = []
+        self._stamped = {t: _has_header(message_class(ty))
+                         for t, ty in topics.items()}
         self.topics = topics
         self._subs: dict[str, Any] = {}
         self._qos: dict[str, QoSProfile] = {}
         self._classes = {t: message_class(ty) for t, ty in topics.items()}
-        for topic, msgtype in topics.items():
-            qos = self._matching_qos(topic)
-            self.writer.add_topic(topic, msgtype, qos)
-            self._subscribe(topic, qos)
+        for topic in topics:
+            self._subscribe(topic, self._matching_qos(topic))
+        self.writer: BagWriter | None = None  # the one bag (episode_bags: None, see split)
+        if self.episode_bags:
+            if self.folder.exists() and any(self.folder.iterdir()):
+                raise RecorderError(f"{self.folder} exists and is not empty: choose another output folder")
+            self.folder.mkdir(parents=True, exist_ok=True)
+        else:
+            self.writer = self._new_bag(self.folder)
         self._qos_timer = self.create_timer(1.0, self._check_qos)
-        self.get_logger().info(f"recording {len(topics)} topics to {self.writer.path}")
+        self.get_logger().info(f"recording {len(topics)} topics to {self.folder}"
+                               + (" (one bag per episode)" if self.episode_bags else ""))
+
+    def _new_bag(self, path: Path) -> BagWriter:
+        writer = BagWriter(path, compress=self.compress, index=self.config.index)
+        writer.set_custom_data("fdq.task", self.spec.name)
+        if not self.episode_bags:  # one bag per episode: the caller keeps the spec once for the folder
+            writer.set_custom_data("fdq.task_spec", self.spec.to_yaml())
+        for topic, msgtype in self.topics.items():
+            writer.add_topic(topic, msgtype, self._qos.get(topic))
+        return writer
 
     @property
     def counts(self) -> dict[str, int]:
-        return self.writer.counts
+        return self._counts
 
     @property
     def path(self) -> Path:
-        return self.writer.path
+        return self.folder
+
+    def split(self, start_ns: int, name: str = "") -> Path:
+        """Episode bags: the next episode starts at sim time `start_ns` (its bag, `name` or
+        episode_<n>, opens now)."""
+        if not self.episode_bags:
+            raise RecorderError("split(): the recorder was not started with episode_bags")
+        if self._bags and start_ns <= self._bags[-1][0]:
+            raise RecorderError(f"split at {start_ns} ns is not after the current episode's start")
+        path = self.folder / (name or f"episode_{len(self.bag_paths):06d}")
+        self._bags.append((int(start_ns), self._new_bag(path)))
+        self.bag_paths.append(path)
+        return path
+
+    def set_episode_data(self, start_ns: int, key: str, value: str) -> None:
+        """Custom data (metadata.yaml) of the open episode bag that starts at `start_ns`."""
+        for t0, writer in self._bags:
+            if t0 == start_ns:
+                writer.set_custom_data(key, value)
+
+    def _episode_writer(self, topic: str, data: bytes, now_ns: int) -> BagWriter | None:
+        """The open bag of the episode this message belongs to; bags two seconds behind the newest close."""
+        if not self._bags:
+            return None
+        when = now_ns
+        if self._stamped[topic] and len(data) >= 12:  # CDR: 4-byte encapsulation, header.stamp sec, nanosec
+            when = int.from_bytes(data[4:8], "little", signed=True) * 1_000_000_000 + \
+                int.from_bytes(data[8:12], "little")
+        while len(self._bags) > 1 and now_ns > self._bags[1][0] + 2_000_000_000:
+            self._bags.pop(0)[1].close()
+        for t0, writer in reversed(self._bags):
+            if when >= t0:
+                return writer
+        return self._bags[0][1]
 
     def _matching_qos(self, topic: str) -> QoSProfile:
         """Reliable unless a publisher only offers best effort; transient-local if all publishers are."""
@@ -248,7 +319,14 @@ class RecorderNode(Node):
                 self._subscribe(topic, self._matching_qos(topic))
 
     def _on_message(self, topic: str, data: bytes) -> None:
-        self.writer.write(topic, self.get_clock().now().nanoseconds, data)
+        now = self.get_clock().now().nanoseconds  # sim time under use_sim_time (ros2 bag record --use-sim-time)
+        writer = self.writer if not self.episode_bags else self._episode_writer(topic, data, now)
+        if writer is None:
+            return  # before the first episode
+        writer.write(topic, now, data)
+        self._counts[topic] += 1
+        for hook in self.message_hooks:
+            hook()
 
     def missing(self, expected: dict[str, int]) -> dict[str, int]:
         """Messages still to arrive, by topic, of the `expected` counts (empty: everything is in)."""
@@ -260,7 +338,10 @@ class RecorderNode(Node):
         for sub in self._subs.values():
             self.destroy_subscription(sub)
         self._subs.clear()
-        self.writer.close()
+        if self.writer is not None:
+            self.writer.close()
+        while self._bags:
+            self._bags.pop(0)[1].close()
 
     def destroy_node(self) -> None:
         try:

@@ -104,12 +104,26 @@ class SimArmConfig:
     # lost at start); 0: wait for the reset service (/fdq/reset) or start()
     wait_for_subscribers: int = 1
     out_of_bounds: str = field(default="clip", metadata={"choices": ("clip", "reject")})  # what to do with an out-of-bounds command
-    stale_command_s: float = 0.5  # realtime: a command older than this is stale (the safe command is used)
+    # realtime: a command older than this is stale (the safe command is used); cell profile, lockstep: how
+    # long a control instant waits for its command before the last one is held (counted late)
+    stale_command_s: float = 0.5
     log_throttle_s: float = 2.0  # minimum seconds between repeated warnings
     reset_on_success: bool | None = None  # success terminates the episode (not set: the spec's success_ends_episode)
+    # fdq: the /fdq/* topics; cell: a real cell's interfaces (fdq_ros/nodes/sim_cell.py: 100 Hz driver,
+    # late tracker, split command); auto: cell when the spec's command has several parts
+    profile: str = field(default="auto", metadata={"choices": ("auto", "fdq", "cell")})
+    realtime_factor: float = 1.0  # cell profile, realtime: sim seconds per wall second (faster than real time > 1)
+    driver_rate_hz: float = 100.0  # cell profile: rate of /joint_states, the eef pose and /clock (sim time)
+    tracker_rate_hz: float = 15.0  # cell profile: object tracker frame rate
+    tracker_latency_s: float = 0.04  # cell profile: tracker frames are published this long after their capture stamp
+    tracker_drop: float = 0.05  # cell profile: share of tracker frames dropped (seeded per episode)
 
     def __post_init__(self) -> None:
         check_finite(self)
+        if self.realtime_factor <= 0 or self.driver_rate_hz <= 0 or self.tracker_rate_hz <= 0 \
+                or self.tracker_latency_s < 0 or not 0 <= self.tracker_drop < 1:
+            raise ValueError("sim_arm: realtime_factor, driver_rate_hz, tracker_rate_hz must be > 0, "
+                             "tracker_latency_s >= 0 and tracker_drop in [0, 1)")
         if self.max_episodes < 0 or self.horizon < 0 or self.control_rate_hz < 0 or self.wait_for_subscribers < 0:
             raise ValueError("sim_arm: max_episodes, horizon, control_rate_hz and wait_for_subscribers must be >= 0")
 
@@ -328,19 +342,46 @@ class SimArmNode(Node):
             super().destroy_node()
 
 
+def uses_cell_profile(spec: TaskSpec, config: SimArmConfig | None) -> bool:
+    """Whether the sim arm speaks a cell's interfaces for this spec (SimArmConfig.profile)."""
+    profile = config.profile if config is not None else "auto"
+    return profile == "cell" or (profile == "auto" and len(spec.command.parts) > 1)
+
+
+def make_sim_node(spec: TaskSpec | None = None, config: SimArmConfig | None = None, **kwargs: Any) -> Node:
+    """The sim arm for a spec: SimArmNode (/fdq/* topics) or, in the cell profile, SimCellNode."""
+    from fdq_ros.nodes.sim_cell import SimCellNode
+
+    resolved = spec if spec is not None else load_task_spec((config or SimArmConfig()).task)
+    if uses_cell_profile(resolved, config):
+        return SimCellNode(resolved, config, **kwargs)
+    return SimArmNode(resolved, config, **kwargs)
+
+
+def _node_from_parameters() -> Node:
+    """`ros2 run`: the profile is read from the parameters, so a probe node reads them first."""
+    probe = Node("sim_arm")  # the same name: reads this node's -p parameters
+    try:
+        config = load_config(probe, SimArmConfig)
+    finally:
+        probe.destroy_node()
+    spec = load_task_spec(config.task)
+    return make_sim_node(spec) if not uses_cell_profile(spec, config) else make_sim_node(spec, config)
+
+
 def main(args: list[str] | None = None) -> None:
     """`ros2 run fdq_ros sim_arm --ros-args -p task:=lift -p mode:=realtime`."""
 
     # ValueError covers bad parameters and TaskSpecError; with max_episodes the node ends after them
-    run_node(SimArmNode, "sim_arm", args, done=episodes_done, on_exit=say_episodes)
+    run_node(_node_from_parameters, "sim_arm", args, done=episodes_done, on_exit=say_episodes)
 
 
-def episodes_done(node: SimArmNode) -> bool:
+def episodes_done(node: Any) -> bool:
     """Whether a node run as a program ends: its max_episodes are done (and exit_when_done)."""
     return node.finished and node.exit_when_done
 
 
-def say_episodes(node: SimArmNode) -> None:
+def say_episodes(node: Any) -> None:
     if node.finished:
         print(f"sim_arm: {node.episodes_done} episodes done ({node.successes} successes)", file=sys.stderr)
 

@@ -14,6 +14,11 @@ One process (default): sim arm, policy node and an episode monitor on one execut
 `--processes`: the sim arm and the policy node each run as their own process (`python -m
 fdq_ros.nodes.sim_arm --ros-args -p ...`), this process only watches /fdq/task_state (and records).
 
+A cell spec (a command of several parts, e.g. config/cell_lift.yaml) is evaluated on the sim arm's
+cell profile (fdq_ros.nodes.sim_cell), in one process: the lock-step cell is the clock, the policy
+node runs on sim time in timer mode and publishes every command part on its own topic, and the
+episodes are the cell's own results (`fdq-evaluate --policy P --task cell_lift --episodes 50`).
+
 Python API: `evaluate_policy(EvalConfig(...)) -> dict` (the eval_info.json content). The in-process evaluator
 without topics (for the trainer) is fdq_ros.sim.rollout.make_sim_evaluator.
 """
@@ -54,8 +59,9 @@ from fdq_ros.nodes.params import config_from_ros_args, ros_arguments
 from fdq_ros.nodes.policy import PolicyNode, PolicyNodeConfig
 from fdq_ros.nodes.recorder import RecorderConfig, RecorderNode
 from fdq_ros.nodes.runtime import NodeGraph, child_env, executor_kind, interrupt_on_signals
-from fdq_ros.nodes.sim_arm import SimArmConfig, SimArmNode
-from fdq_ros.sim.arm import RESET_SERVICE
+from fdq_ros.nodes.sim_arm import SimArmConfig, SimArmNode, uses_cell_profile
+from fdq_ros.nodes.sim_cell import cell_connected, cell_nodes
+from fdq_ros.sim.arm import RESET_SERVICE, episode_seed
 from fdq_ros.sim.rollout import EpisodeTally, aggregate, task_values
 from fdq_ros.spec.codec import message_class
 from fdq_ros.spec.contract import check_policy_matches_spec, spec_from_metadata
@@ -237,7 +243,8 @@ def evaluate_policy(config: EvalConfig, spec: TaskSpec | None = None, domain_id:
         work = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix=".fdq_eval.")))
         graph = stack.enter_context(NodeGraph(context, domain_id))
         bag_tmp = stack.enter_context(atomic_dir(bag_final)) if bag_final is not None else None
-        run = _Evaluation(c, spec, graph)
+        run: _Evaluation | _CellEvaluation = (_CellEvaluation if uses_cell_profile(spec, None) else _Evaluation)(
+            c, spec, graph)
         try:
             run.start(work, bag_tmp)
             run.connect()
@@ -250,15 +257,16 @@ def evaluate_policy(config: EvalConfig, spec: TaskSpec | None = None, domain_id:
             exit_codes = _stop(run.procs)
             torch.set_num_threads(torch_threads)
 
-    per_episode = sorted(run.monitor.tally.finished, key=lambda e: e["episode"])
+    per_episode = sorted(run.finished, key=lambda e: e["episode"])
     agg = aggregate(per_episode)
-    agg.update(setup_s=setup_s, loop_s=loop_s, wall_s=time.monotonic() - t0, steps=run.monitor.tally.steps,
-               steps_per_s=run.monitor.tally.steps / max(loop_s, 1e-9))
+    agg.update(setup_s=setup_s, loop_s=loop_s, wall_s=time.monotonic() - t0, steps=run.steps,
+               steps_per_s=run.steps / max(loop_s, 1e-9))
     info: dict[str, Any] = {
         "policy": c.policy, "task": spec.name, "task_spec_fingerprint": spec.fingerprint(),
         "algo": meta.get("algo"), "policy_step": meta.get("step"), "seed": int(c.seed),
         "first_episode": int(c.first_episode), "episodes": int(c.episodes),
         "horizon": int(c.horizon) or spec.horizon, "mode": "processes" if c.processes else "one_process",
+        "profile": "cell" if isinstance(run, _CellEvaluation) else "fdq",
         "reward": "spec reward signal" if spec.reward.signal is not None else "success",
         "record_bag": str(bag_final) if bag_final is not None else None,
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
@@ -315,6 +323,14 @@ class _Evaluation:
             with signals_deferred():  # a child started is a child noted, so the finally stops it
                 self.procs[name] = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE,
                                                     stderr=subprocess.STDOUT, text=True, start_new_session=True)
+
+    @property
+    def finished(self) -> list[dict[str, Any]]:
+        return self.monitor.tally.finished
+
+    @property
+    def steps(self) -> int:
+        return self.monitor.tally.steps
 
     @property
     def rec_topics(self) -> set[str]:
@@ -396,9 +412,92 @@ class _Evaluation:
                 expected = {t: n for t, n in self.sim.published.items() if t in self.rec_topics}
             if not graph.spin_until(lambda: not recorder.missing(expected), 30.0):
                 raise EvaluationError(f"recorder missed messages: recorded {recorder.counts}, expected {expected}")
-            recorder.writer.set_custom_data("fdq.evaluate", json.dumps(
-                {"policy": c.policy, "seed": c.seed, "episodes": c.episodes, "first_episode": c.first_episode}))
+            if recorder.writer is not None:
+                recorder.writer.set_custom_data("fdq.evaluate", json.dumps(
+                    {"policy": c.policy, "seed": c.seed, "episodes": c.episodes, "first_episode": c.first_episode}))
         return policy_diag, (dict(self.sim.counts) if self.sim is not None else None)
+
+
+class _CellEvaluation:
+    """The evaluation in the cell profile (one process; fdq_ros.nodes.sim_cell): the lock-step cell is
+    the clock, the policy node on sim time publishes every command part, and the episodes are tallied
+    from the cell's own results (a cell spec has no episode topic, and /task/done only says success)."""
+
+    def __init__(self, config: EvalConfig, spec: TaskSpec, graph: NodeGraph) -> None:
+        if config.processes:
+            raise EvaluationError("--processes: the cell profile is evaluated in one process (its clock and episode "
+                                  "results are the sim's own); drop --processes")
+        self.c, self.spec, self.graph = config, spec, graph
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.recorder: Any = None
+        self.finished: list[dict[str, Any]] = []
+        self._last_progress = time.monotonic()
+
+    @property
+    def steps(self) -> int:
+        return int(self.sim.counts["steps"])
+
+    def start(self, work: Path, bag_tmp: Path | None) -> None:
+        """The cell, the policy node (timer mode, sim time) and, with --record-bag, one bag per episode."""
+        from fdq_core.inference import LoadedPolicy
+
+        c = self.c
+        sim_config = SimArmConfig(seed=int(c.seed), first_episode=int(c.first_episode), max_episodes=int(c.episodes),
+                                  horizon=int(c.horizon), mode="lockstep", wait_for_subscribers=0, profile="cell")
+        recording = RecorderConfig(out=str(bag_tmp), episode_bags=True) if bag_tmp is not None else None
+        self.sim, self.policy, self.recorder = cell_nodes(self.spec, self.graph, sim_config,
+                                                          LoadedPolicy(c.policy, num_threads=1), recording)
+        self.sim.episode_hooks.append(self._ended)
+
+    def _ended(self, rec: dict[str, Any]) -> None:
+        ep = int(rec["episode"])
+        self.finished.append({
+            "episode": ep, "seed": episode_seed(int(self.c.seed), ep), "run_seed": int(self.c.seed),
+            "success": bool(rec["success"]), "return": float(rec["return"]), "sparse_return": float(rec["return"]),
+            "shaped_return": float(rec["shaped_return"]), "length": int(rec["steps"]),
+            "terminated": bool(rec["success"]), "truncated": not rec["success"]})
+        self._last_progress = time.monotonic()
+
+    def connect(self) -> None:
+        if not self.graph.spin_until(lambda: cell_connected(self.sim, self.policy, self.recorder),
+                                     self.c.connect_timeout_s):
+            raise EvaluationError(f"the sim cell and the policy node did not connect within {self.c.connect_timeout_s:g} s "
+                                  "(ROS_DOMAIN_ID shared with another run? ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST?)")
+        self.sim.start()
+
+    def episodes(self, on_episode: Callable[[int, int], None] | None) -> float:
+        """Spin until the cell has run every episode; the seconds it took. A stall or a NaN policy raises."""
+        c, t_loop = self.c, time.monotonic()
+        bar = progress_bar(c.episodes, f"evaluate {self.spec.name} (cell)", "ep", enabled=not c.quiet)
+        done, steps = 0, 0
+        while len(self.finished) < c.episodes:
+            self.graph.spin_until(lambda: True, 0.0)  # raises once Ctrl-C has shut the context down
+            self.graph.spin_once(0.1)
+            if len(self.finished) != done:
+                done = len(self.finished)
+                successes = sum(e["success"] for e in self.finished)
+                bar.update(done - bar.n)
+                bar.set_postfix(success=f"{successes}/{done}")
+                if on_episode is not None:
+                    on_episode(done, successes)
+            if self.policy.counts["dropped_nonfinite_actions"]:
+                raise EvaluationError(f"policy {c.policy} commanded NaN or infinite values (episode {done + 1} of "
+                                      f"{c.episodes}): it cannot be evaluated; export another checkpoint or train again")
+            if self.steps != steps:
+                steps, self._last_progress = self.steps, time.monotonic()
+            elif time.monotonic() - self._last_progress > c.stall_timeout_s:
+                raise EvaluationError(f"the sim cell made no step for {c.stall_timeout_s:g} s ({done}/{c.episodes} "
+                                      f"episodes done; cell {self.sim.counts}, policy {self.policy.diagnostics()})")
+        bar.close()
+        return time.monotonic() - t_loop
+
+    def finish(self) -> tuple[dict[str, Any], dict[str, int] | None]:
+        """The policy node's diagnostics and the cell's counts; a recording checked complete."""
+        if self.recorder is not None:
+            expected = {t: n for t, n in self.sim.published.items() if t in self.recorder.topics}
+            if not self.graph.spin_until(lambda: not self.recorder.missing(expected), 30.0):
+                raise EvaluationError(f"recorder missed messages: recorded {self.recorder.counts}, expected {expected}")
+        return dict(self.policy.diagnostics().items()), dict(self.sim.counts)
 
 
 def _check_writable(out: Path) -> None:
