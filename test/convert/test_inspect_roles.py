@@ -120,11 +120,8 @@ def cell(tmp_path_factory):
 
 
 def _parse(text: str):
-    from fdq_ros.spec import spec_types
     from fdq_ros.spec.task_spec import parse_task_spec
 
-    if not hasattr(spec_types, "CommandPart"):
-        pytest.skip("the task-spec parser does not read multi-part commands yet")
     return parse_task_spec(yaml.safe_load(text), source="draft")
 
 
