@@ -24,8 +24,6 @@ topics have no in-process stand-in, and main_job builds its curve evaluator from
 from __future__ import annotations
 
 import json
-import multiprocessing
-import queue
 import subprocess
 import sys
 import time
@@ -42,7 +40,6 @@ from fdq_experiments import main_job
 from fdq_experiments.main_job import (
     RUN_NAMES,
     MainConfig,
-    RunDisplay,
     format_table,
     plot_comparison,
 )
@@ -187,41 +184,6 @@ def _run_cell_one(config: MainConfig, run: str, index: int, dataset_path: str, e
     main_job._run_one(config, run, index, dataset_path, _CpuTimes(events))
 
 
-def run_pair(config: MainConfig, dataset_path: Path) -> tuple[dict[str, dict], dict[str, str]]:
-    """Both runs at once, one process each (main_job.run_both's loop); (rows by run, errors by run)."""
-    ctx = multiprocessing.get_context("spawn")
-    events = ctx.Queue()
-    procs = {run: ctx.Process(target=_run_cell_one, args=(config, run, i, str(dataset_path), events),
-                              name=f"fdq-cell-{run}") for i, run in enumerate(RUN_NAMES)}
-    display = RunDisplay(RUN_NAMES, config.progress)
-    rows: dict[str, dict] = {}
-    errors: dict[str, str] = {}
-    try:
-        for p in procs.values():
-            p.start()
-        while len(rows) + len(errors) < len(procs):
-            try:
-                kind, run, payload = events.get(timeout=1.0)
-            except queue.Empty:
-                for run, p in procs.items():
-                    if not p.is_alive() and run not in rows and run not in errors:
-                        try:
-                            kind, r, payload = events.get(timeout=2.0)
-                        except queue.Empty:
-                            errors[run] = f"the process exited with code {p.exitcode} without a result"
-                            continue
-                        main_job._take(kind, r, payload, rows, errors, display)
-                continue
-            main_job._take(kind, run, payload, rows, errors, display)
-    finally:
-        display.close()
-        for p in procs.values():
-            if p.is_alive():
-                p.terminate()
-            p.join(timeout=30)
-    return rows, errors
-
-
 def run_job(c: CellConfig) -> int:
     """Collect what is missing, inspect beside the conversion, train and deploy both runs, tabulate."""
     t_job = time.perf_counter()
@@ -251,7 +213,7 @@ def run_job(c: CellConfig) -> int:
               f"{out / 'draft.yaml'}): " + json.dumps(roles), flush=True)
     print(f"fdq-cell: training vanilla and pretrained (iql, {c.steps} steps, seed {c.seed}) side by side, then "
           f"deploying both on the sim cell over the split topics", flush=True)
-    rows, errors = run_pair(mc, out / "dataset.hdf5")
+    rows, errors = main_job.run_both(mc, out / "dataset.hdf5", _run_cell_one, prefix="fdq-cell")
     timings["wall_s"] = time.perf_counter() - t_job
     return _summarise(c, mc, spec, out, report, roles, rows, errors, timings)
 

@@ -25,7 +25,7 @@ import queue
 import sys
 import time
 import traceback
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -260,11 +260,14 @@ class RunDisplay:
         self.bars.clear()
 
 
-def run_both(config: MainConfig, dataset_path: Path) -> tuple[dict[str, dict], dict[str, str]]:
-    """Both runs at once, one process each; (rows by run, errors by run)."""
+def run_both(config: MainConfig, dataset_path: Path, target: Callable[..., None] | None = None,
+             prefix: str = "fdq") -> tuple[dict[str, dict], dict[str, str]]:
+    """Both runs at once, one process each; (rows by run, errors by run). `target(config, run, index,
+    dataset, events)` is each child's body (default: this job's `_run_one`; the cell job passes its own)."""
     ctx = multiprocessing.get_context("spawn")
     events = ctx.Queue()
-    procs = {run: ctx.Process(target=_run_one, args=(config, run, i, str(dataset_path), events), name=f"fdq-{run}")
+    body = target if target is not None else _run_one
+    procs = {run: ctx.Process(target=body, args=(config, run, i, str(dataset_path), events), name=f"{prefix}-{run}")
              for i, run in enumerate(RUN_NAMES)}
     display = RunDisplay(RUN_NAMES, config.progress)
     rows: dict[str, dict] = {}
