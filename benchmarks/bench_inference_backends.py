@@ -3,10 +3,12 @@
     python -m benchmarks.bench_inference_backends [--rounds 5 --calls 200] [--baseline OLD_INFERENCE.py]
 
 Each algorithm's actor (default config: (256, 256) networks, Lift's 19-D observation and 7-D action)
-is exported with `export_policy` and loaded with `LoadedPolicy` once per backend (auto, numpy, torch,
-module), one thread. Rounds interleave every (algorithm, backend); each round times `calls` calls of
-`infer()` after a warm-up, and the table shows the median over rounds of each round's p50 and p95,
-and the p50 relative to TD3+BC's numpy path (the anchor: the smallest graph on the fastest backend).
+is exported with `export_policy` as .pt2 and as .onnx and loaded with `LoadedPolicy` once per backend
+(auto, numpy, torch, module on the .pt2; onnxruntime on the .onnx), one thread. Rounds interleave
+every (algorithm, backend); each round times `calls` calls of `infer()` after a warm-up, and the
+table shows the median over rounds of each round's p50 and p95, the p50 relative to TD3+BC's numpy
+path (the anchor: the smallest graph on the fastest backend) and relative to the same algorithm's
+onnxruntime path (above 1: slower than ONNX Runtime).
 
 `--baseline FILE` loads another version of fdq_core/inference.py (e.g. the one before a change,
 `git show REV:fdq_core/inference.py > old.py`) as its own module and times its auto choice in the
@@ -35,7 +37,7 @@ from fdq_core.atomic import atomic_write_text
 from fdq_core.precision import cpu_name
 
 RESULTS = Path(__file__).resolve().parent / "results" / "inference_backends.json"
-BACKENDS = ("auto", "numpy", "torch", "module")
+BACKENDS = ("auto", "numpy", "torch", "module", "onnxruntime")
 OBS_DIM, ACT_DIM = 19, 7  # Lift's task spec (config/lift.yaml)
 
 
@@ -49,8 +51,9 @@ def load_baseline(path: str) -> ModuleType:
     return module
 
 
-def export_toy_policies(out: Path, seed: int = 0) -> dict[str, Path]:
-    """name -> policy file of each registered algorithm, untrained (the graph sets the cost, not the weights)."""
+def export_toy_policies(out: Path, seed: int = 0, suffix: str = ".pt2") -> dict[str, Path]:
+    """name -> policy file (`suffix`: .pt2 or .onnx) of each registered algorithm, untrained (the graph
+    sets the cost, not the weights)."""
     import torch
 
     from fdq_core.algos import ALGORITHMS, algorithm_class, make_algo_config
@@ -62,8 +65,15 @@ def export_toy_policies(out: Path, seed: int = 0) -> dict[str, Path]:
     for name in sorted(ALGORITHMS):
         torch.manual_seed(seed)
         algo = algorithm_class(name)(OBS_DIM, ACT_DIM, make_algo_config(name, {}))
-        paths[name] = export_policy(algo.actor, Normalizer.fit(obs), out / f"{name}.pt2", {"act_dim": ACT_DIM})
+        paths[name] = export_policy(algo.actor, Normalizer.fit(obs), out / f"{name}{suffix}", {"act_dim": ACT_DIM})
     return paths
+
+
+def versions() -> dict[str, str]:
+    import onnxruntime
+    import torch
+
+    return {"torch": torch.__version__, "numpy": np.__version__, "onnxruntime": onnxruntime.__version__}
 
 
 def time_calls(policy: Any, calls: int, warmup: int = 20) -> list[float]:
@@ -90,10 +100,12 @@ def main(argv: list[str] | None = None) -> int:
     baseline = load_baseline(args.baseline) if args.baseline else None
     with tempfile.TemporaryDirectory() as tmp:
         paths = export_toy_policies(Path(tmp))
+        onnx_paths = export_toy_policies(Path(tmp), suffix=".onnx")
         policies: dict[tuple[str, str], Any] = {}
         for name, path in paths.items():
             for backend in BACKENDS:
-                policies[name, backend] = LoadedPolicy(path, num_threads=1, backend=backend)
+                file = onnx_paths[name] if backend == "onnxruntime" else path
+                policies[name, backend] = LoadedPolicy(file, num_threads=1, backend=backend)
             if baseline is not None:
                 policies[name, "before"] = baseline.LoadedPolicy(path, num_threads=1, backend="auto")
         load_before = os.getloadavg()
@@ -104,20 +116,26 @@ def main(argv: list[str] | None = None) -> int:
                 per_round[key].append((float(np.percentile(ts, 50)), float(np.percentile(ts, 95))))
         load_after = os.getloadavg()
 
-    anchor = statistics.median(p50 for p50, _ in per_round["td3_bc", "numpy"])
+    def median_p50(key: tuple[str, str]) -> float:
+        return statistics.median(p50 for p50, _ in per_round[key])
+
+    anchor = median_p50(("td3_bc", "numpy"))
     rows = []
     for (name, backend), rounds in per_round.items():
         p50 = statistics.median(r[0] for r in rounds)
         p95 = statistics.median(r[1] for r in rounds)
         policy = policies[name, backend]
         rows.append({"algo": name, "backend": backend, "ran_on": policy.backend, "p50_ms": p50, "p95_ms": p95,
-                     "p50_vs_td3_bc_numpy": p50 / anchor, "product_macs": getattr(policy, "product_macs", None)})
+                     "p50_vs_td3_bc_numpy": p50 / anchor, "p50_vs_onnxruntime": p50 / median_p50((name, "onnxruntime")),
+                     "product_macs": getattr(policy, "product_macs", None)})
     print(f"CPU: {cpu_name()} ({os.cpu_count()} cores); load average {load_before[0]:.2f} -> {load_after[0]:.2f}")
-    print(f"{'algo':8} {'backend':8} {'ran on':7} {'p50 ms':>8} {'p95 ms':>8} {'p50 / td3_bc numpy':>19}")
+    print(f"{'algo':11} {'backend':11} {'ran on':11} {'p50 ms':>8} {'p95 ms':>8} {'p50 / td3_bc numpy':>19} "
+          f"{'p50 / onnxruntime':>18}")
     for r in rows:
-        print(f"{r['algo']:8} {r['backend']:8} {r['ran_on']:7} {r['p50_ms']:8.3f} {r['p95_ms']:8.3f} "
-              f"{r['p50_vs_td3_bc_numpy']:18.1f}x")
+        print(f"{r['algo']:11} {r['backend']:11} {r['ran_on']:11} {r['p50_ms']:8.3f} {r['p95_ms']:8.3f} "
+              f"{r['p50_vs_td3_bc_numpy']:18.2f}x {r['p50_vs_onnxruntime']:17.2f}x")
     result = {"rows": rows, "rounds": args.rounds, "calls": args.calls, "obs_dim": OBS_DIM, "act_dim": ACT_DIM,
+              "anchor": "td3_bc numpy", "versions": versions(),
               "machine": {"cpu": cpu_name(), "cpus": os.cpu_count(), "python": platform.python_version(),
                           "loadavg_1min_before_after": [load_before[0], load_after[0]]},
               "baseline": bool(baseline), "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}

@@ -349,15 +349,21 @@ def train_online_main(argv: Sequence[str] | None = None) -> int:
 
 def export_main(argv: Sequence[str] | None = None) -> int:
     """Export the policy of a run's checkpoint (the latest, or one kept with --keep-checkpoints),
-    identical to what the run exports at that step."""
+    identical to what the run exports at that step: a torch.export .pt2, or the same program as an
+    ONNX model (--format onnx) that the policy node serves on onnxruntime."""
     p = argparse.ArgumentParser(prog="fdq-export", description=export_main.__doc__)
     p.add_argument("run", metavar="RUN", help="training run directory")
     which = p.add_mutually_exclusive_group()
     which.add_argument("--checkpoint", metavar="PATH", help="checkpoint file (default: RUN/checkpoint.pt); "
                        "a relative path not found as given is looked up in RUN")
     which.add_argument("--step", type=int, help="the checkpoint kept at this step (RUN/checkpoints/step_<N>.pt)")
-    p.add_argument("--out", required=True, help="policy file to write (.pt2)")
+    p.add_argument("--out", required=True, help="policy file to write (.pt2, or .onnx with --format onnx)")
+    p.add_argument("--format", choices=("pt2", "onnx"), help="pt2: a torch.export program; onnx: an ONNX model of "
+                   "the same program, normalisation, clipping and metadata inside (default: --out's suffix)")
     args = p.parse_args(argv)
+    onnx_out = Path(args.out).suffix.lower() == ".onnx"  # what the export writes (fdq_core.export.is_onnx_path)
+    if args.format and (args.format == "onnx") != onnx_out:
+        p.error(f"--format {args.format} and --out {args.out}: name the file policy.{args.format}")
     run = Path(args.run)
     if args.step is not None:
         checkpoint = run / "checkpoints" / f"step_{args.step}.pt"

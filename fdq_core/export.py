@@ -14,13 +14,28 @@ the hash: one without it was altered and is refused. `fdq-policy-1` files (expor
 metadata was hashed) still load with their members' hash checked, and files from before any hash
 with their zip CRCs checked: the CRCs catch accidental damage just as well, and refusing them would
 strand every existing run's policy.
+
+ONNX (`export_policy` to a path ending in .onnx; `fdq-export --format onnx`): the same torch.export
+program converted by torch's dynamo-based ONNX exporter (onnxscript), opset ONNX_OPSET, one input
+`obs` (batch, obs_dim) and one output `action` (batch, act_dim), normalisation and clipping inside.
+The metadata is the .pt2's (format `fdq-policy-onnx-1`), one metadata_props entry per top-level key,
+its value as JSON, so any ONNX tool shows it. Integrity: the file is the model's bytes, then one more
+metadata_props entry, `content_sha256` = sha256 of every byte before it (protobuf merges a repeated
+field written twice, so ONNX readers see an ordinary model). The reader checks it on the raw bytes,
+before any parser sees them, with no onnx package: a truncated, damaged or edited file is refused.
+At export the .onnx is run by ONNX Runtime on probe states and must give the torch program's actions
+to float32 rounding, or nothing is written. A graph that draws random numbers (BCQ with
+policy_latents=fresh) is not exported: ONNX Runtime's generator is not torch's.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
+import logging
 import os
+import warnings
 import zipfile
 import zlib
 from pathlib import Path
@@ -55,6 +70,33 @@ class NonFinitePolicyError(FdqError, ValueError):
     """A policy whose weights or commands are NaN or infinite: never written (a diverged run)."""
 
 
+class OnnxExportError(FdqError, ValueError):
+    """A policy that cannot be written as an ONNX model that reproduces its .pt2: nothing written."""
+
+
+ONNX_FORMAT = "fdq-policy-onnx-1"
+ONNX_SUFFIX = ".onnx"
+# Opset 18: what torch's exporter emits natively for these graphs, and what ONNX Runtime has run since
+# 1.14 (robots' runtimes lag behind).
+ONNX_OPSET = 18
+ONNX_INPUT, ONNX_OUTPUT = "obs", "action"
+# The last bytes of an fdq .onnx: ModelProto field 14 (metadata_props, length-delimited: tag 0x72), an
+# 82-byte StringStringEntryProto {1: key "content_sha256" (14 bytes), 2: value (64 hex digits)}.
+_ONNX_TRAILER_PREFIX = b"\x72\x52\x0a\x0e" + HASH_KEY.encode() + b"\x12\x40"
+_ONNX_TRAILER_LEN = len(_ONNX_TRAILER_PREFIX) + 64
+# "Float32 rounding" as LoadedPolicy's numpy check has it: |onnx - torch| <= atol + rtol * |torch|.
+ONNX_RTOL = ONNX_ATOL = 1e-5
+# A graph that picks its action by an argmax (BCQ: over the Q of its candidates) may pick another
+# candidate where two Q values are within float32 rounding: up to this share of the probe states may
+# differ there; an exporter bug shows on most of them.
+ARGMAX_FLIP_SHARE = 1 / 8
+
+
+def is_onnx_path(path: str | os.PathLike) -> bool:
+    """Whether a policy path names an ONNX model (by its suffix, as export_policy writes it)."""
+    return Path(path).suffix.lower() == ONNX_SUFFIX
+
+
 class DeployablePolicy(nn.Module):
     """obs (B, obs_dim) -> clip(actor((obs - mean) / std), low, high)."""
 
@@ -81,7 +123,8 @@ def export_policy(
     high: float = 1.0,
     probe: np.ndarray | None = None,
 ) -> Path:
-    """Export to `path` (.pt2) atomically. `metadata` must be JSON-serialisable. The policy's commands
+    """Export to `path` atomically: a .pt2, or (a path ending in .onnx) an ONNX model of the same
+    program (see the module docstring). `metadata` must be JSON-serialisable. The policy's commands
     on `probe` states (raw, (N, obs_dim); default: the normaliser's mean and +-2 std) must be finite,
     and so must its weights: NonFinitePolicyError otherwise, and nothing is written."""
     import copy
@@ -94,6 +137,9 @@ def export_policy(
     batch = torch.export.Dim("batch", min=1, max=65536)
     program = torch.export.export(module, example, dynamic_shapes=({0: batch},))
     meta = {**metadata, "obs_dim": obs_dim, "action_low": low, "action_high": high, "format": POLICY_FORMAT}
+    if is_onnx_path(path):
+        states = onnx_check_states(normalizer, probe)
+        return save_onnx_policy(program, path, {**meta, "format": ONNX_FORMAT}, states)
     return save_program(program, path, meta)
 
 
@@ -223,3 +269,178 @@ def load_program(path: str | os.PathLike, kind: str = "policy") -> tuple[nn.Modu
         raise PolicyFileError(f"{kind} file {path} passed its checksums but torch {torch.__version__} cannot load "
                               f"it ({_one_line(exc)}): export it again with this version") from exc
     return program.module(), meta
+
+
+# --- ONNX -----------------------------------------------------------------------------------------
+
+
+def onnx_check_states(normalizer: Normalizer, probe: np.ndarray | None = None, n: int = 64,
+                      max_probe: int = 256) -> np.ndarray:
+    """Raw states the export checks ONNX Runtime against the torch program on: the first `max_probe`
+    of `probe` (if any), the normaliser's mean and +-2 std, `n` seeded draws of mean + std * N(0, 1),
+    and +-10 std (clipped commands) (float32, (N, obs_dim))."""
+    mean, std = np.asarray(normalizer.mean, np.float32), np.asarray(normalizer.std, np.float32)
+    draws = mean + std * np.random.default_rng(0).standard_normal((n, mean.shape[0]), dtype=np.float32)
+    parts = [] if probe is None else [np.asarray(probe, np.float32).reshape(-1, mean.shape[0])[:max_probe]]
+    parts += [np.stack([mean - 2 * std, mean, mean + 2 * std, mean - 10 * std, mean + 10 * std]), draws]
+    return np.concatenate(parts).astype(np.float32)
+
+
+def save_onnx_policy(program: torch.export.ExportedProgram, path: str | os.PathLike, meta: dict[str, Any],
+                     states: np.ndarray) -> Path:
+    """Write `program` as an ONNX model with `meta` (plus its content hash) to `path` atomically, after
+    checking that ONNX Runtime runs it to the program's actions on `states` (float32 rounding)."""
+    path = Path(path)
+    meta = {k: v for k, v in meta.items() if k != HASH_KEY}
+    if meta.get("format") != ONNX_FORMAT:
+        raise ValueError(f"save_onnx_policy writes the format {ONNX_FORMAT}, got {meta.get('format')!r}")
+    random_ops = sorted({str(node.target) for node in program.graph.nodes if node.op == "call_function"
+                         and torch.Tag.nondeterministic_seeded in getattr(node.target, "tags", ())})
+    if random_ops:
+        raise OnnxExportError(f"the policy draws random numbers in its graph ({', '.join(random_ops)}; e.g. BCQ "
+                              "with policy_latents=fresh): ONNX Runtime's generator is not torch's, so an .onnx would "
+                              "command other actions than the .pt2: serve the .pt2, or train with "
+                              "policy_latents=fixed (the default)")
+    try:
+        import onnx
+        import onnxscript  # noqa: F401 - torch's dynamo exporter needs it
+    except ImportError as exc:
+        raise OnnxExportError(f"ONNX export needs the onnx and onnxscript packages ({_one_line(exc)}): "
+                              "pip install -r requirements.txt") from exc
+    model = _onnx_model(program)
+    model.metadata_props.clear()
+    for key in sorted(meta):
+        model.metadata_props.add(key=key, value=json.dumps(meta[key], sort_keys=True))
+    body = model.SerializeToString()
+    trailer = onnx.ModelProto(metadata_props=[onnx.StringStringEntryProto(
+        key=HASH_KEY, value=hashlib.sha256(body).hexdigest())]).SerializeToString()
+    if len(trailer) != _ONNX_TRAILER_LEN or not trailer.startswith(_ONNX_TRAILER_PREFIX):
+        raise OnnxExportError(f"protobuf {getattr(onnx, '__version__', '?')} wrote the content hash entry as "
+                              f"{trailer[:8]!r}...: not the layout fdq reads; nothing written")
+    with atomic_path(path, suffix=".tmp.onnx") as tmp:
+        tmp.write_bytes(body + trailer)
+        session, written = load_onnx_policy(tmp)
+        if {k: v for k, v in written.items() if k != HASH_KEY} != json.loads(json.dumps(meta)):
+            raise OnnxExportError(f"{path}: the metadata read back differs from the metadata written; nothing written")
+        _check_onnx_agrees(session, program, states, path)
+    return path
+
+
+@contextlib.contextmanager
+def _quiet_exporter() -> Any:
+    """torch's ONNX exporter logs a warning per missing optional package (torchvision) and warns about
+    its own deprecations: none of it is the user's to act on."""
+    logger = logging.getLogger("torch.onnx")
+    level = logger.level
+    logger.setLevel(logging.ERROR)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            yield
+    finally:
+        logger.setLevel(level)
+
+
+def _onnx_model(program: torch.export.ExportedProgram) -> Any:
+    """The ONNX ModelProto of `program` (torch's dynamo exporter; the batch dimension named `batch`)."""
+    try:
+        with _quiet_exporter():
+            exported = torch.onnx.export(program, dynamo=True, input_names=[ONNX_INPUT], output_names=[ONNX_OUTPUT],
+                                         opset_version=ONNX_OPSET, optimize=True, verbose=False)
+    except Exception as exc:  # noqa: BLE001 - the exporter raises many kinds; all mean "not exportable"
+        raise OnnxExportError(f"torch {torch.__version__}'s ONNX exporter cannot convert the policy "
+                              f"({_one_line(exc)}); nothing written") from exc
+    if exported is None:
+        raise OnnxExportError("torch's ONNX exporter returned no model; nothing written")
+    model = exported.model_proto
+    graph = model.graph
+    if [i.name for i in graph.input] != [ONNX_INPUT] or [o.name for o in graph.output] != [ONNX_OUTPUT]:
+        raise OnnxExportError(f"torch's ONNX exporter named the inputs {[i.name for i in graph.input]} and the "
+                              f"outputs {[o.name for o in graph.output]}, not [{ONNX_INPUT!r}] and [{ONNX_OUTPUT!r}]")
+    batch = graph.input[0].type.tensor_type.shape.dim[0].dim_param
+    if batch:  # the exporter's symbol (s0, s79, ...): one name a user can read
+        for value in (*graph.input, *graph.output, *graph.value_info):
+            for dim in value.type.tensor_type.shape.dim:
+                if dim.dim_param == batch:
+                    dim.dim_param = "batch"
+    return model
+
+
+def _check_onnx_agrees(session: Any, program: torch.export.ExportedProgram, states: np.ndarray,
+                       path: Path) -> None:
+    """OnnxExportError unless ONNX Runtime's actions on `states` (one at a time, as the node runs
+    them) equal the torch program's to float32 rounding (ARGMAX_FLIP_SHARE aside for an argmax)."""
+    module = program.module()
+    with torch.inference_mode():
+        ref = np.concatenate([module(torch.from_numpy(row[None].copy())).numpy() for row in states])
+    got = np.concatenate([session.run(None, {ONNX_INPUT: row[None]})[0] for row in states])
+    if got.shape != ref.shape:
+        raise OnnxExportError(f"{path}: ONNX Runtime's actions have shape {got.shape[1:]}, the program's "
+                              f"{ref.shape[1:]}; nothing written")
+    close = np.isclose(got, ref, rtol=ONNX_RTOL, atol=ONNX_ATOL).all(axis=1)
+    argmax = any(node.op == "call_function" and str(node.target).startswith(("aten.argmax", "aten.argmin"))
+                 for node in program.graph.nodes)
+    allowed = int(ARGMAX_FLIP_SHARE * len(states)) if argmax else 0
+    if int((~close).sum()) > allowed:
+        worst = float(np.nanmax(np.abs(got - ref)))
+        raise OnnxExportError(f"{path}: ONNX Runtime's actions differ from the torch program's on "
+                              f"{int((~close).sum())} of {len(states)} checked states (by up to {worst:.3g}): "
+                              "the exporter mistranslated the graph; nothing written, serve the .pt2")
+
+
+def verify_onnx_policy_file(path: str | os.PathLike) -> bytes:
+    """The bytes of an intact fdq ONNX policy, checked against the content hash at their end before
+    any parser reads them; PolicyFileError (naming the file) for an empty, truncated, damaged or
+    edited file, or one not exported by fdq. Needs no onnx package."""
+    where = f"policy file {path}"
+    size = os.path.getsize(path)
+    if size == 0:
+        raise PolicyFileError(f"{where} is empty (0 bytes): export it again (fdq-export RUN --format onnx)")
+    if size > MAX_UNPACKED_BYTES:
+        raise PolicyFileError(f"{where} is {size:,} bytes, more than the {MAX_UNPACKED_BYTES:,} a policy may have: "
+                              "refused unread; export it again")
+    with open(path, "rb") as f:
+        data = f.read()
+    tail = data[-_ONNX_TRAILER_LEN:]
+    if len(data) < _ONNX_TRAILER_LEN or not tail.startswith(_ONNX_TRAILER_PREFIX):
+        raise PolicyFileError(f"{where} does not end in fdq's {HASH_KEY} entry ({size} bytes): it is truncated, "
+                              "was edited by another tool, or is not an ONNX policy exported by fdq; do not serve "
+                              "it; export it again (fdq-export RUN --format onnx) or restore a copy")
+    expected = tail[len(_ONNX_TRAILER_PREFIX):].decode("ascii", "replace")
+    if hashlib.sha256(data[:-_ONNX_TRAILER_LEN]).hexdigest() != expected:
+        raise PolicyFileError(f"{where} is damaged: its content hash differs from the one written at export "
+                              f"({expected[:12]}...): do not serve it; export it again or restore a copy")
+    return data
+
+
+def load_onnx_policy(path: str | os.PathLike, num_threads: int = 1) -> tuple[Any, dict[str, Any]]:
+    """(onnxruntime.InferenceSession, metadata) of a verified fdq ONNX policy (see the module
+    docstring). The session runs on the CPU with `num_threads` intra-op threads (0: onnxruntime's
+    default), sequentially, its threads not spinning between calls (cores shared with the executor)."""
+    data = verify_onnx_policy_file(path)
+    try:
+        import onnxruntime as ort  # type: ignore[import-untyped]  # no type information
+    except ImportError as exc:
+        raise PolicyFileError(f"policy file {path} is an ONNX model: serving it needs onnxruntime "
+                              f"({_one_line(exc)}): pip install -r requirements.txt") from exc
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = max(0, int(num_threads))
+    options.inter_op_num_threads = 1
+    options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    options.log_severity_level = 3  # errors only: its warnings are about graph rewrites
+    options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    try:
+        session = ort.InferenceSession(data, options, providers=["CPUExecutionProvider"])
+        props = session.get_modelmeta().custom_metadata_map
+    except Exception as exc:  # noqa: BLE001 - onnxruntime's own exception types (InvalidGraph, Fail, ...)
+        raise PolicyFileError(f"policy file {path} passed its checksum but onnxruntime {ort.__version__} cannot "
+                              f"load it ({_one_line(exc)}): export it again with this version") from exc
+    try:
+        meta = {k: v if k == HASH_KEY else json.loads(v) for k, v in props.items()}
+    except ValueError as exc:
+        raise PolicyFileError(f"policy file {path}: a metadata entry is not JSON ({_one_line(exc)}): it was not "
+                              "exported by fdq; export it again") from exc
+    if meta.get("format") != ONNX_FORMAT:
+        raise PolicyFileError(f"policy file {path} has the format {meta.get('format')!r}, not {ONNX_FORMAT}: "
+                              "export it again with this version (fdq-export RUN --format onnx)")
+    return session, meta

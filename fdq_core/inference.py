@@ -1,8 +1,9 @@
-"""An exported policy (.pt2) ready for single-observation inference, without ROS.
+"""An exported policy (.pt2, or .onnx) ready for single-observation inference, without ROS.
 
 Why its own module: the policy node, the in-process evaluators and the latency benchmark all run the
 same loaded policy; the flat numpy/torch programs traced from the exported graph are what make one
-call ~25 us instead of ~150 us.
+call ~25 us instead of ~150 us. An .onnx policy (fdq-export --format onnx) runs on ONNX Runtime, its
+input and output bound once to the same preallocated buffers.
 """
 
 from __future__ import annotations
@@ -16,7 +17,14 @@ from typing import Any
 import numpy as np
 import torch
 
-from fdq_core.export import PolicyFileError, load_policy
+from fdq_core.export import (
+    ONNX_INPUT,
+    ONNX_OUTPUT,
+    PolicyFileError,
+    is_onnx_path,
+    load_onnx_policy,
+    load_policy,
+)
 
 
 def _np_expand(x: Any, sizes: Sequence[int]) -> Any:
@@ -212,26 +220,38 @@ class LoadedPolicy:
 
     `obs` is a preallocated float32 numpy view of the input tensor: write the observation into it,
     call `infer()`, read the float64 action.
+
+    The backend follows the file: a .pt2 runs on numpy, torch or module (auto: see below); an .onnx
+    (fdq-export --format onnx) on onnxruntime, the only backend for it (auto picks it).
     """
 
-    BACKENDS = ("auto", "numpy", "torch", "module")
+    BACKENDS = ("auto", "numpy", "torch", "module", "onnxruntime")
+    PT2_BACKENDS = ("numpy", "torch", "module")
+    module: Any  # the exported torch module as loaded (None for an .onnx policy)
+    metadata: dict[str, Any]
 
     def __init__(self, path: str | os.PathLike, num_threads: int = 1, backend: str = "auto") -> None:
         if backend not in self.BACKENDS:
             raise ValueError(f"inference backend {backend!r}: use one of {self.BACKENDS}")
-        if num_threads > 0:
-            torch.set_num_threads(int(num_threads))
         self.path = str(path)
+        onnx = is_onnx_path(self.path)
+        if onnx and backend in self.PT2_BACKENDS:
+            raise ValueError(f"inference backend {backend!r} runs .pt2 programs; {self.path} is an ONNX model: "
+                             "use onnxruntime (or auto)")
+        if not onnx and backend == "onnxruntime":
+            raise ValueError(f"inference backend onnxruntime serves .onnx policies, not {self.path}: export one "
+                             "with `fdq-export RUN --format onnx --out policy.onnx` and serve that file")
+        if num_threads > 0 and not onnx:
+            torch.set_num_threads(int(num_threads))
         if not os.path.isfile(self.path):
             raise FileNotFoundError(f"policy file {self.path} does not exist: export one with the trainer "
-                                    "(policy.pt2 in its output directory)")
+                                    "(policy.pt2 in its output directory) or fdq-export")
+        self.product_macs: int | None = None
+        if onnx:
+            self._load_onnx(num_threads)
+            return
         self.module, self.metadata = load_policy(self.path)  # verified: PolicyFileError if damaged
-        try:
-            self.obs_dim = int(self.metadata["obs_dim"])
-            self.act_dim = int(self.metadata["act_dim"])
-        except (KeyError, TypeError, ValueError) as exc:
-            raise PolicyFileError(f"policy file {self.path}: its metadata has no valid obs_dim/act_dim ({exc!r}): "
-                                  "export it again with fdq-train or the trainer node") from exc
+        self.obs_dim, self.act_dim = self._dims()
         self._torch = torch
         self._obs_t = torch.zeros(1, self.obs_dim, dtype=torch.float32)
         self._obs_np = self._obs_t.numpy()  # shares memory with the tensor
@@ -255,6 +275,41 @@ class LoadedPolicy:
                 break
         self.fast_path = self.backend != "module"
         self.infer()  # warm up (first call of an exported program is slower)
+
+    def _dims(self) -> tuple[int, int]:
+        try:
+            return int(self.metadata["obs_dim"]), int(self.metadata["act_dim"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise PolicyFileError(f"policy file {self.path}: its metadata has no valid obs_dim/act_dim ({exc!r}): "
+                                  "export it again with fdq-train or the trainer node") from exc
+
+    def _load_onnx(self, num_threads: int) -> None:
+        """An .onnx policy on ONNX Runtime: input and output bound once to preallocated buffers
+        (`run_with_iobinding`: ~17 us of overhead per call for the default MLP against ~25 us for
+        `run` with a feed dict, which allocates its outputs)."""
+        import onnxruntime as ort  # type: ignore[import-untyped]  # no type information
+
+        session, self.metadata = load_onnx_policy(self.path, num_threads)  # verified: PolicyFileError if damaged
+        self.obs_dim, self.act_dim = self._dims()
+        inputs, outputs = session.get_inputs(), session.get_outputs()
+        shapes = [(i.name, i.shape[1:]) for i in inputs], [(o.name, o.shape[1:]) for o in outputs]
+        if shapes != ([(ONNX_INPUT, [self.obs_dim])], [(ONNX_OUTPUT, [self.act_dim])]):
+            raise PolicyFileError(f"policy file {self.path}: its graph takes {shapes[0]} and returns {shapes[1]}, "
+                                  f"not {ONNX_INPUT} (batch, {self.obs_dim}) -> {ONNX_OUTPUT} (batch, {self.act_dim}) "
+                                  "as its metadata says: export it again")
+        self.module = None  # no torch program: the model is the file
+        self.session = session
+        self._obs_np = np.zeros((1, self.obs_dim), dtype=np.float32)
+        self.obs = self._obs_np[0]
+        self._out_np = np.zeros((1, self.act_dim), dtype=np.float32)
+        self.action = np.zeros(self.act_dim, dtype=np.float64)
+        binding = session.io_binding()  # OrtValues over the numpy buffers: no copy, no allocation per call
+        binding.bind_ortvalue_input(ONNX_INPUT, ort.OrtValue.ortvalue_from_numpy(self._obs_np))
+        binding.bind_ortvalue_output(ONNX_OUTPUT, ort.OrtValue.ortvalue_from_numpy(self._out_np))
+        self._forward = functools.partial(session.run_with_iobinding, binding)
+        self.backend = "onnxruntime"
+        self.fast_path = True
+        self.infer()  # warm up
 
     def _agrees(self, fast: Callable[[Any], Any], backend: str) -> bool:
         """The flat program gives the exported module's outputs (bit-identical for torch, float32
@@ -289,6 +344,10 @@ class LoadedPolicy:
         """Action for the observation in `self.obs` (float64, reused buffer)."""
         if self.backend == "numpy":
             self.action[:] = self._forward()[0]
+            return self.action
+        if self.backend == "onnxruntime":
+            self._forward()
+            self.action[:] = self._out_np[0]
             return self.action
         with self._torch.inference_mode():
             out = self._forward()

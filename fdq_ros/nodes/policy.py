@@ -17,7 +17,9 @@ Safety: a command is never NaN/inf nor out of the spec's bounds (a NaN action is
 counted, an out-of-bounds one clipped and counted). An observation message of the wrong size, with
 wrong joint names or with NaN/inf is skipped and counted. A watchdog checks the age of the newest
 observation; after `stale_timeout_s` it either stops commanding or sends the spec's safe command
-(`on_stale`), and reports it. Diagnostics go to /diagnostics (diagnostic_msgs/DiagnosticArray).
+(`on_stale`), and reports it. Ages are measured on the node's clock (ROS time: the wall clock, or
+/clock with `use_sim_time`), so a lock-step simulator that stands still while its machine is busy
+does not trip the watchdog, and a real cell's node ages its inputs in wall seconds. Diagnostics go to /diagnostics (diagnostic_msgs/DiagnosticArray).
 
 Dynamics monitor (`monitor`, off by default): each transition the node served (the observation it
 acted on, the command it sent, the next assembled observation) is scored by the monitor exported with
@@ -31,6 +33,7 @@ then on (fdq_ros.nodes.monitoring).
 from __future__ import annotations
 
 import math
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -96,7 +99,7 @@ ANSWERED_KEPT = 64  # lockstep: how many recent stamps are remembered as answere
 class PolicyNodeConfig:
     """The policy node's parameters (`ros2 run fdq_ros policy --ros-args -p name:=value`)."""
 
-    policy: str = ""  # exported policy file (.pt2) to serve (required)
+    policy: str = ""  # exported policy file to serve (required): .pt2, or .onnx (fdq-export --format onnx)
     task: str = ""  # task name (config/<task>.yaml) or spec path; empty: the spec embedded in the policy file
     # lockstep: answer each complete new observation stamp; timer: command at the control rate from the
     # latest message of each topic (each topic timed as the spec times it for the converter)
@@ -112,7 +115,8 @@ class PolicyNodeConfig:
     # numpy: the exported graph as flat numpy code (float32 rounding of the module, checked at load);
     # torch: as flat torch code (bit-identical); module: the exported module as loaded; auto: the first of
     # numpy, torch, module that reproduces the module at load (torch first for graphs of over 1M
-    # multiply-adds per action: BCQ's)
+    # multiply-adds per action: BCQ's); onnxruntime: an .onnx policy on ONNX Runtime (the only backend
+    # for one, and auto's choice)
     inference_backend: str = field(default="auto", metadata={"choices": LoadedPolicy.BACKENDS})
     # queue depth of the observation subscriptions and the command publisher (reliable, volatile)
     qos_depth: int = 10
@@ -130,6 +134,11 @@ class PolicyNodeConfig:
     # after this many consecutive ERROR steps send the spec's safe command instead of the policy's until
     # restarted (0: never)
     monitor_stop_after: int = 0
+    # a managed (lifecycle) node: configure loads the policy, activate starts commanding, deactivate sends
+    # the safe command (fdq_ros.nodes.managed_policy); false: commands as soon as it runs
+    managed: bool = False
+    # managed: setting `policy` while active swaps it at once (false: refused until deactivated)
+    swap_while_active: bool = False
 
     def __post_init__(self) -> None:
         check_finite(self)
@@ -145,7 +154,15 @@ class PolicyNode(Node):
                  monitor: DynamicsMonitor | None = None, config: PolicyNodeConfig | None = None,
                  **kwargs: Any) -> None:
         super().__init__("policy", **node_kwargs(config, kwargs))
-        self.config = c = load_config(self, PolicyNodeConfig)
+        self.config = load_config(self, PolicyNodeConfig)
+        self._serve(spec, policy, monitor)
+
+    # commanding; a managed node (fdq_ros.nodes.managed_policy) is not until activated
+    active: bool = True
+
+    def _serve(self, spec: TaskSpec | None, policy: LoadedPolicy | None, monitor: DynamicsMonitor | None) -> None:
+        """Load and check the policy and the spec, subscribe, publish, start the watchdog's timer."""
+        c = self.config
         self.mode, self.on_stale, self.log_throttle_s = c.mode, c.on_stale, c.log_throttle_s
         self.stale_timeout_s, self.diagnostics_period_s = c.stale_timeout_s, c.diagnostics_period_s
         self.policy = policy = policy if policy is not None else self._load_policy(c)
@@ -169,20 +186,20 @@ class PolicyNode(Node):
         self.stats = _Stats()
         self.stale = False
         self._stale_since = 0.0
-        self._diag_last_time = time.monotonic()
+        self._diag_last_time = self._now()
         self._diag_last_commands = 0
         period = 1.0 / self.rate_hz
         # One timer does the watchdog (and, in timer mode, the control step) and the diagnostics:
         # fewer entities in the wait set keep the executor's per-message cost down.
         self._tick_s = period if self.mode == "timer" else min(period, self.stale_timeout_s / 2)
-        self._next_diag = time.monotonic() + self.diagnostics_period_s
+        self._next_diag = self._now() + self.diagnostics_period_s
         self.create_timer(self._tick_s, self._on_tick)
         self._log_start()
 
     @staticmethod
     def _load_policy(c: PolicyNodeConfig) -> LoadedPolicy:
         if not c.policy:
-            raise ValueError("policy: set the `policy` parameter to an exported .pt2 file")
+            raise ValueError("policy: set the `policy` parameter to an exported .pt2 or .onnx file")
         return LoadedPolicy(c.policy, num_threads=c.num_threads, backend=c.inference_backend)
 
     @staticmethod
@@ -192,6 +209,10 @@ class PolicyNode(Node):
             raise ValueError(f"policy: {policy.path} carries no task spec; set the `task` parameter to the spec "
                              "it was trained with")
         return spec
+
+    def _now(self) -> float:
+        """Seconds on the node's clock (ROS time: /clock under use_sim_time), what the watchdog ages on."""
+        return self.get_clock().now().nanoseconds * 1e-9
 
     def _setup_observation(self, spec: TaskSpec) -> None:
         """Per input stream (spec.observation_streams: the observation topics, then one per tf chain): its
@@ -212,7 +233,8 @@ class PolicyNode(Node):
         # stamp of the latest valid message per stream; None: never one (a stamp may be any integer, even
         # negative: a sentinel value would be taken for "never" and the node would stop commanding for good)
         self._stamp: dict[str, int | None] = {t: None for t in self.topics}
-        self._recv = {t: 0.0 for t in self.topics}  # monotonic receive time of it
+        self._recv = {t: 0.0 for t in self.topics}  # receive time of it on the node's clock (s)
+        self._clock_started = False  # the node's clock has read more than 0 (under use_sim_time: a /clock came)
         # The converter's hold window per stream (alignment.topics.<topic>.max_age_s; /tf's for the tf
         # chains) where the spec sets one: a held input older than that live is stale, as the converter
         # would drop that step. Elsewhere the node's own stale_timeout_s.
@@ -324,7 +346,7 @@ class PolicyNode(Node):
         if stamps[stream] is None:
             self._have += 1
         stamps[stream] = stamp
-        now = time.monotonic()
+        now = self._now()
         self._recv[stream] = now
         if self.mode != "lockstep" or self._have < len(stamps) or stamp in self._answered:
             return
@@ -354,6 +376,8 @@ class PolicyNode(Node):
     # -- acting -------------------------------------------------------------------------------
 
     def _act(self, stamp: int) -> None:
+        if not self.active:
+            return
         t0 = time.perf_counter()
         obs = self.observation()
         if self.monitor is not None:  # its time stays out of the inference statistics
@@ -403,6 +427,8 @@ class PolicyNode(Node):
         return True
 
     def _publish_safe(self, stamp: int | None = None) -> None:
+        if not self.active:
+            return
         stamp = max(self.get_clock().now().nanoseconds, 0) if stamp is None else stamp
         self.commands.publish(self.spec.command.safe_command, stamp)
         self.counts["safe_commands"] += 1
@@ -422,6 +448,13 @@ class PolicyNode(Node):
         return [t for t in self.topics if now - self._recv[t] > self.max_age_s[t]]
 
     def _check_stale(self, now: float) -> bool:
+        if not self._clock_started:  # sim time before its first /clock reads 0: what came then, came at its start
+            if now <= 0.0:
+                return False
+            self._clock_started = True
+            self._recv = {t: now if r <= 0.0 else r for t, r in self._recv.items()}
+            if self._last_obs_time is not None and self._last_obs_time <= 0.0:
+                self._last_obs_time = now
         age = self._obs_age(now)
         if age is None:
             return False  # nothing received yet: waiting, not stale
@@ -442,10 +475,10 @@ class PolicyNode(Node):
 
     def _leave_stale(self) -> None:
         self.stale = False
-        self.get_logger().info(f"observations fresh again after {time.monotonic() - self._stale_since:.2f} s stale")
+        self.get_logger().info(f"observations fresh again after {self._now() - self._stale_since:.2f} s stale")
 
     def _on_tick(self) -> None:
-        now = time.monotonic()
+        now = self._now()
         stale = self._check_stale(now)
         if stale and self.on_stale == "safe_command":
             self._publish_safe()
@@ -459,13 +492,13 @@ class PolicyNode(Node):
 
     def diagnostics(self) -> dict[str, Any]:
         """What /diagnostics reports, as plain values."""
-        now = time.monotonic()
+        now = self._now()
         elapsed = max(now - self._diag_last_time, 1e-9)
         rate = (self.counts["commands"] - self._diag_last_commands) / elapsed
         inf = self.stats.recent()
         age = self._obs_age(now)
         out: dict[str, Any] = {
-            "mode": self.mode, "stale": self.stale, "inference_backend": getattr(self.policy, "backend", "custom"), "command_rate_hz": rate,
+            "policy": str(self.policy.path), "mode": self.mode, "stale": self.stale, "inference_backend": getattr(self.policy, "backend", "custom"), "command_rate_hz": rate,
             "inference_ms_p50": float(np.median(inf) * 1e3) if inf.size else float("nan"),
             "inference_ms_max": float(inf.max() * 1e3) if inf.size else float("nan"),
             "last_observation_age_s": float("nan") if age is None else age,
@@ -475,10 +508,12 @@ class PolicyNode(Node):
 
     def publish_diagnostics(self) -> None:
         d = self.diagnostics()
-        self._diag_last_time = time.monotonic()
+        self._diag_last_time = self._now()
         self._diag_last_commands = self.counts["commands"]
         status = DiagnosticStatus(name=f"fdq policy: {self.spec.name}", hardware_id=self.get_fully_qualified_name())
-        if self.stale:
+        if not self.active:
+            status.level, status.message = DiagnosticStatus.OK, "inactive: not commanding (activate it)"
+        elif self.stale:
             status.level, status.message = DiagnosticStatus.WARN, f"observations stale ({self.on_stale})"
         elif self._have < len(self.topics):
             status.level, status.message = DiagnosticStatus.OK, "waiting for observations"
@@ -517,7 +552,20 @@ def main(args: list[str] | None = None) -> None:
     """`ros2 run fdq_ros policy --ros-args -p policy:=run/policy.pt2 [-p task:=lift] [-p mode:=timer]`."""
 
     # bad parameter, spec or policy file (missing, damaged, of another task): one line and exit 2
-    run_node(PolicyNode, "policy", args)
+    run_node(lambda: make_policy_node(args), "policy", args)
+
+
+def make_policy_node(args: list[str] | None = None) -> Node:
+    """The node `main` runs: PolicyNode, or with `-p managed:=true` the lifecycle node, which comes up
+    unconfigured and waits for its transitions (fdq_ros.nodes.managed_policy)."""
+    from fdq_ros.nodes.params import config_from_ros_args
+
+    argv = list(sys.argv[1:] if args is None else args)
+    if "--ros-args" in argv and config_from_ros_args(PolicyNodeConfig, "policy", argv).managed:
+        from fdq_ros.nodes.managed_policy import ManagedPolicyNode
+
+        return ManagedPolicyNode()
+    return PolicyNode()
 
 
 if __name__ == "__main__":

@@ -152,9 +152,10 @@ def assert_reproduces(backend, got, ref, scale):
 def test_auto_backend_is_a_fast_path_that_reproduces_the_module(name, exported, dataset):
     policy = LoadedPolicy(exported[name])
     assert policy.fast_path and policy.backend in ("numpy", "torch"), policy.backend
-    # BCQ's policy runs 100 latents through three networks: torch's GEMMs, not numpy's einsum loops.
+    # BCQ's policy runs 100 latents through three networks, IRIS's 100 subgoals x 10 actions through its
+    # value: torch's GEMMs, not numpy's einsum loops.
     assert policy.backend == ("torch" if policy.product_macs > NUMPY_MAX_MACS else "numpy")
-    assert (policy.backend == "torch") == (name == "bcq")
+    assert (policy.backend == "torch") == (name in ("bcq", "iris"))
     x = edge_observations(dataset)
     got = np.stack([policy(row) for row in x])
     assert got.shape == (len(x), dataset.act_dim) and np.isfinite(got).all()

@@ -292,6 +292,44 @@ def test_timer_mode_commands_at_the_control_rate_from_the_latest_observation(ros
         _teardown(node, peer, ex)
 
 
+def test_the_watchdog_ages_inputs_on_the_nodes_clock_sim_time_included(ros_context, spec, policy_path):
+    """Under use_sim_time the watchdog ages on /clock: inputs that came before the first /clock are as old
+    as the clock's start, a clock standing still (a lock-step sim on a busy machine) ages nothing however
+    long the wall clock runs, and sim time moving on past stale_timeout_s makes them stale."""
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from rosgraph_msgs.msg import Clock
+
+    from fdq_ros.nodes.policy import PolicyNode, PolicyNodeConfig
+
+    node = PolicyNode(config=PolicyNodeConfig(policy=str(policy_path), stale_timeout_s=0.3, diagnostics_period_s=0.0),
+                      context=ros_context, parameter_overrides=[Parameter("use_sim_time", value=True)])
+    peer = Peer(spec, ros_context)
+    clock = peer.node.create_publisher(Clock, "/clock", 10)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(node)
+    ex.add_node(peer.node)
+
+    def tick(t_s: float) -> None:
+        clock.publish(Clock(clock=cv.ns_to_stamp(int(t_s * 1e9))))
+        spin_until(ex, lambda: node.get_clock().now().nanoseconds == int(t_s * 1e9), 5.0)
+
+    try:
+        assert spin_until(ex, lambda: peer.connected(node) and clock.get_subscription_count() >= 1)
+        peer.publish(_random_obs(spec), DT)  # before any /clock: the node's clock reads 0
+        assert spin_until(ex, lambda: len(peer.commands) == 1)
+        tick(100.0)
+        spin_until(ex, lambda: False, 1.0)  # one wall second, sim time standing at 100 s
+        assert not node.stale and node.counts["stale_periods"] == 0
+        tick(100.2)
+        spin_until(ex, lambda: False, 0.2)
+        assert not node.stale  # 0.2 sim seconds: within stale_timeout_s
+        tick(100.5)
+        assert spin_until(ex, lambda: node.stale, 5.0), "0.5 sim seconds without an observation did not trip it"
+    finally:
+        _teardown(node, peer, ex)
+
+
 @pytest.mark.parametrize("task", ["lift", "can"])
 def test_command_builder_builds_make_commands_message(task):
     s = load_task_spec(task)
@@ -427,3 +465,47 @@ def test_timer_mode_keeps_commanding_after_an_observation_with_a_negative_zero_o
         assert all(cv.header_stamp_ns(c) >= 0 for c in peer.commands)
     finally:
         _teardown(node, peer, ex)
+
+
+@pytest.fixture(scope="module")
+def onnx_policy_path(policy_path, tmp_path_factory):
+    """The tiny run's policy as ONNX (`fdq-export RUN --format onnx`)."""
+    from fdq_core.cli import export_main
+
+    out = tmp_path_factory.mktemp("onnx") / "policy.onnx"
+    assert export_main([str(policy_path.parent), "--format", "onnx", "--out", str(out)]) == 0
+    return out
+
+
+def test_serves_an_onnx_policy_with_the_pt2s_commands(ros_context, spec, policy_path, onnx_policy_path):
+    """`-p policy:=run/policy.onnx`: onnxruntime (auto's only choice for an .onnx), the embedded spec,
+    the .pt2's commands to float32 rounding."""
+    from fdq_core.inference import LoadedPolicy
+
+    ref = LoadedPolicy(policy_path)
+    node, peer, ex = _setup(ros_context, spec, onnx_policy_path)
+    try:
+        assert node.policy.backend == "onnxruntime" and node.spec.fingerprint() == spec.fingerprint()
+        for k in range(3):
+            obs = _random_obs(spec, k) * (1 if k < 2 else 50)  # the last one far out of range
+            peer.publish(obs, (k + 1) * DT)
+            assert spin_until(ex, lambda k=k: len(peer.commands) == k + 1), f"no command for observation {k}"
+            np.testing.assert_allclose(cv.command_to_array(peer.commands[-1], spec), ref(obs.astype(np.float32)),
+                                       rtol=1e-5, atol=1e-5)
+        assert spin_until(ex, lambda: len(peer.diagnostics) > 0, 3.0), "no /diagnostics"
+        status, values = peer.last_status()
+        assert status.message == "commanding" and values["inference_backend"] == "onnxruntime"
+    finally:
+        _teardown(node, peer, ex)
+
+
+def test_console_script_exits_2_on_a_damaged_onnx_policy(onnx_policy_path, tmp_path):
+    data = bytearray(onnx_policy_path.read_bytes())
+    data[len(data) // 2] ^= 0xFF  # one flipped byte in the weights
+    bad = tmp_path / "policy.onnx"
+    bad.write_bytes(bytes(data))
+    proc = subprocess.run([sys.executable, "-m", "fdq_ros.nodes.policy", "--ros-args", "-p", f"policy:={bad}"],
+                          env=child_env(), capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    assert f"{bad} is damaged" in proc.stderr and "Traceback" not in proc.stderr
+    assert len([line for line in proc.stderr.splitlines() if "damaged" in line]) == 1
