@@ -341,9 +341,9 @@ class ConvertConfig:
         return [name for name, value in (("BAG", self.bags), ("--spec", self.spec), ("--out", self.out)) if not value]
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(prog: str = "fdq-convert", epilog: str | None = None) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="fdq-convert",
+        prog=prog, epilog=epilog,
         description="Convert rosbag2 (MCAP/sqlite3) or bare .mcap/.db3 bags into an fdq HDF5 dataset.",
     )
     add_config_arguments(parser, ConvertConfig)
@@ -360,14 +360,14 @@ def _report_temp(path: str) -> Path:
         raise BagConversionError(f"cannot write the report to {path} ({err}); choose another --report-json path") from None
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """fdq-convert. SIGINT and SIGTERM follow the shutdown rule (fdq_core.shutdown): the dataset's
-    temp file is removed and nothing is published (exit 130 / 143)."""
-    parser = build_parser()
+def main(argv: Sequence[str] | None = None, prog: str = "fdq-convert", epilog: str | None = None) -> int:
+    """fdq-convert (or another command's flags, under its `prog`). SIGINT and SIGTERM follow the shutdown
+    rule (fdq_core.shutdown): the dataset's temp file is removed and nothing is published (exit 130 / 143)."""
+    parser = build_parser(prog, epilog)
     config = config_from_args(ConvertConfig, parser.parse_args(strip_ros_args(sys.argv[1:] if argv is None else argv)))
     if config.missing():
         parser.error(f"the following arguments are required: {', '.join(config.missing())}")
-    return convert_main(config)
+    return convert_main(config, prog=prog)
 
 
 def convert_main(args: ConvertConfig, prog: str = "fdq-convert") -> int:

@@ -100,9 +100,12 @@ class SimArmConfig:
     # run as a program (`ros2 run`): end the node (exit 0) once max_episodes are done; false: stay up,
     # idle, until stopped
     exit_when_done: bool = True
-    # publish the first state once every state topic of the spec has this many subscribers (so nothing is
-    # lost at start); 0: wait for the reset service (/fdq/reset) or start()
+    # as a program: publish the first state once every observation topic of the spec has this many
+    # subscribers, a node publishes every command topic, and no subscriber or publisher has joined for
+    # start_settle_s (so a controller or recorder started in any order misses nothing); 0: wait for the
+    # reset service (/fdq/reset) or start()
     wait_for_subscribers: int = 1
+    start_settle_s: float = 1.0  # seconds the graph must stay unchanged before the first state (see above)
     out_of_bounds: str = field(default="clip", metadata={"choices": ("clip", "reject")})  # what to do with an out-of-bounds command
     # realtime: a command older than this is stale (the safe command is used); cell profile, lockstep: how
     # long a control instant waits for its command before the last one is held (counted late)
@@ -124,8 +127,10 @@ class SimArmConfig:
                 or self.tracker_latency_s < 0 or not 0 <= self.tracker_drop < 1:
             raise ValueError("sim_arm: realtime_factor, driver_rate_hz, tracker_rate_hz must be > 0, "
                              "tracker_latency_s >= 0 and tracker_drop in [0, 1)")
-        if self.max_episodes < 0 or self.horizon < 0 or self.control_rate_hz < 0 or self.wait_for_subscribers < 0:
-            raise ValueError("sim_arm: max_episodes, horizon, control_rate_hz and wait_for_subscribers must be >= 0")
+        if self.max_episodes < 0 or self.horizon < 0 or self.control_rate_hz < 0 or self.wait_for_subscribers < 0 \
+                or self.start_settle_s < 0:
+            raise ValueError("sim_arm: max_episodes, horizon, control_rate_hz, wait_for_subscribers and "
+                             "start_settle_s must be >= 0")
 
 
 class SimArmNode(Node):
@@ -160,8 +165,7 @@ class SimArmNode(Node):
             OBJECT_IN_EEF: self.create_publisher(PoseStamped, OBJECT_IN_EEF, qos),
             TASK_STATE: self.create_publisher(JointState, TASK_STATE, qos),
         }
-        # Start once the topics the task spec uses have listeners (/clock listeners are optional).
-        self._start_topics = [t for t in self._pubs if t in self.spec.topics() and t != CLOCK]
+        self._start_gate = StartGate(self, self._pubs, self.spec, c.wait_for_subscribers, c.start_settle_s)
 
         self._read_command = CommandReader(self.spec)  # field paths parsed once, not per command
         self._messages: dict[str, Any] = {}  # the last published message per topic, refilled each step
@@ -197,11 +201,8 @@ class SimArmNode(Node):
     # -- start / reset ------------------------------------------------------------------------
 
     def _maybe_start(self) -> None:
-        if self.started or self.wait_for_subscribers == 0:
-            return
-        if min(self._pubs[t].get_subscription_count() for t in self._start_topics) < self.wait_for_subscribers:
-            return
-        self.start()
+        if not self.started and self.wait_for_subscribers and self._start_gate.ready():
+            self.start()
 
     def start(self) -> None:
         """Reset to the first episode and publish its state (called once subscribers are there)."""
@@ -340,6 +341,37 @@ class SimArmNode(Node):
             self.arm.close()
         finally:
             super().destroy_node()
+
+
+class StartGate:
+    """When a sim run as a program (no one calls its reset service) publishes its first state.
+
+    A lock-step sim whose first state is missed never starts (every step answers a state), and a
+    recorder that misses it loses the episode's start. So the first state waits until every
+    observation topic of the spec has `wait` subscribers, every command topic has a publisher (a
+    controller is up), and the graph has stayed unchanged for `settle_s`: a node's subscriptions are
+    matched moments after its publisher, so a change still coming in is waited for. The episode
+    topic's and /clock's listeners are not required (a policy node reads neither) but count as changes."""
+
+    def __init__(self, node: Node, pubs: dict[str, Any], spec: TaskSpec, wait: int, settle_s: float) -> None:
+        self.node, self.wait, self.settle_s = node, wait, settle_s
+        self.needed = [pubs[t] for t in spec.observation_topics if t in pubs]
+        self.watched = list(pubs.values())
+        self.command_topics = [p.topic for p in spec.command.parts]
+        self._graph: tuple[int, ...] | None = None
+        self._since = 0.0
+
+    def ready(self) -> bool:
+        graph = (*(p.get_subscription_count() for p in self.watched),
+                 *(self.node.count_publishers(t) for t in self.command_topics))
+        now = time.monotonic()
+        if graph != self._graph:
+            self._graph, self._since = graph, now
+        if min((p.get_subscription_count() for p in self.needed), default=self.wait) < self.wait:
+            return False
+        if min(graph[len(self.watched):], default=1) < 1:
+            return False
+        return now - self._since >= self.settle_s
 
 
 def uses_cell_profile(spec: TaskSpec, config: SimArmConfig | None) -> bool:

@@ -35,7 +35,6 @@ instant: no instant falls between the end and the first complete observation of 
 
 from __future__ import annotations
 
-import functools
 import time
 from collections.abc import Callable
 from typing import Any, NamedTuple
@@ -95,7 +94,7 @@ class SimCellNode(Node):
     """The sim arm in the cell profile: driver, tracker and task manager out, split command in."""
 
     def __init__(self, spec: TaskSpec | None = None, config: Any = None, **kwargs: Any) -> None:
-        from fdq_ros.nodes.sim_arm import SimArmConfig
+        from fdq_ros.nodes.sim_arm import SimArmConfig, StartGate
 
         super().__init__("sim_arm", **node_kwargs(config, kwargs))
         self.config = c = load_config(self, SimArmConfig)
@@ -136,7 +135,8 @@ class SimCellNode(Node):
         self.episode_results: list[dict[str, Any]] = []
         self.started = self.finished = False
         self._init_run_state()
-        # as a program (`ros2 run`): start once every topic the spec reads has its listeners
+        # as a program (`ros2 run`): start once the controller and the listeners are up (StartGate)
+        self._start_gate = StartGate(self, self._pubs, self.spec, c.wait_for_subscribers, c.start_settle_s)
         self._start_timer = self.create_timer(0.02, self._maybe_start) if c.wait_for_subscribers else None
         self.get_logger().info(
             f"sim arm (cell profile): task {self.spec.name}, mode {self.mode}, seed {self.seed}, horizon "
@@ -183,8 +183,7 @@ class SimCellNode(Node):
         self._on_timer()
 
     def _maybe_start(self) -> None:
-        needed = [self._pubs[t] for t in self.spec.observation_topics] + [self._pubs[CLOCK]]
-        if not self.started and min(p.get_subscription_count() for p in needed) >= self.config.wait_for_subscribers:
+        if not self.started and self._start_gate.ready():
             self.start()
 
     def poke(self) -> None:
@@ -405,12 +404,12 @@ def cell_nodes(spec: TaskSpec, graph: Any, sim_config: Any, policy: Any,
     for at each instant (`recorder_gate`) and which starts a bag at each reset when it records episode bags."""
     from rclpy.parameter import Parameter
 
-    from fdq_ros.nodes.policy import PolicyNodeConfig
+    from fdq_ros.nodes.policy import PolicyNode, PolicyNodeConfig
     from fdq_ros.nodes.recorder import RecorderNode
 
     sim_time = [Parameter("use_sim_time", value=True)]
     sim = graph.add(SimCellNode(spec, sim_config, context=graph.context))
-    controller = graph.add(sim_time_policy_class()(
+    controller = graph.add(PolicyNode(
         spec, policy=policy, config=PolicyNodeConfig(mode="timer", diagnostics_period_s=0.0), context=graph.context,
         parameter_overrides=sim_time))
     recorder = None if recorder_config is None else graph.add(
@@ -448,31 +447,3 @@ def cell_connected(sim: Any, controller: Any, recorder: Any) -> bool:
         if pub.get_subscription_count() < (topic in wanted) + (topic in rec) + (topic == "/clock") * (1 + bool(rec)):
             return False
     return all(p.get_subscription_count() >= 1 + (t in rec) for t, p in controller.commands.publishers.items())
-
-
-@functools.cache
-def sim_time_policy_class() -> type:
-    """PolicyNode with its watchdog on sim time, for a controller on a lock-step cell's clock.
-
-    PolicyNode ages each input in wall seconds against the spec's hold windows (25 ms for the
-    driver): right on a real cell, but a lock-step clock stands still while the machine is busy, so a
-    descheduled process tripped the watchdog (no command, a held step) without any sim time passing.
-    Here an input's age is sim time since its stamp (less the spec's delay_s, as the converter places
-    it), against the same windows: stale where the converter would call that step's input stale."""
-    from fdq_ros.nodes.policy import PolicyNode
-
-    class SimTimePolicyNode(PolicyNode):
-        def stale_topics(self, now: float) -> list[str]:
-            if self._have < len(self.topics):
-                return []
-            t = self.get_clock().now().nanoseconds
-            layout = self.spec.observation_layout
-            late = []
-            for stream in self.topics:
-                stamp = self._stamp[stream]
-                delay = self.spec.timing(stream).delay_s if stream in layout else 0.0
-                if stamp is not None and t - stamp - delay * 1e9 > self.max_age_s[stream] * 1e9:
-                    late.append(stream)
-            return late
-
-    return SimTimePolicyNode

@@ -295,7 +295,7 @@ def has_sim(spec: TaskSpec) -> bool:
     return spec.env.suite == "robosuite" and spec.env.name in OBJECT_PREFIX and spec.env.controller == "OSC_POSE"
 
 
-def _in_process(spec: TaskSpec) -> bool:
+def in_process(spec: TaskSpec) -> bool:
     """Whether this process's rollout can assemble the spec's observation: it reads the sim arm's own
     state topics (a cell profile's driver, tracker and tf topics exist only over ROS: fdq-evaluate)."""
     from fdq_ros.sim.arm import EEF_POSE, EEF_TO_OBJECT, JOINT_STATES, OBJECT_IN_EEF, OBJECT_POSE
@@ -323,7 +323,7 @@ def evaluators() -> dict[str, EvaluatorSpec]:
             spec = load_task_spec(name)
         except TaskSpecError:  # an invalid spec is reported when it is used, not when listing
             continue
-        if has_sim(spec) and _in_process(spec):
+        if has_sim(spec) and in_process(spec):
             out[name] = EvaluatorSpec(functools.partial(_cli_evaluator, name), "eval/success_rate",
                                       f"{spec.env.name} in the sim arm, in-process",
                                       film=functools.partial(_film, name))

@@ -27,6 +27,7 @@ OFFSCREEN_ENV = {"MUJOCO_GL": "egl", "PYOPENGL_PLATFORM": "egl", "EGL_PLATFORM":
 FPS = 20.0  # the control rate of the sim tasks: one frame per control step
 SIZE = 256  # pixels (square)
 CAMERA = "frontview"
+PROG = "fdq-video"
 
 
 class VideoError(FdqError, RuntimeError):
@@ -34,16 +35,16 @@ class VideoError(FdqError, RuntimeError):
 
 
 def film(policy: str | Path, task: str, out: str | Path, episodes: int, seed: int, horizon: int = 0,
-         timeout_s: float = 3600.0) -> list[Path]:
-    """Write `episodes` MP4s (episode_<k>.mp4) into `out`, in a child process; raises VideoError (one
-    line) where that process cannot render or write them."""
+         timeout_s: float = 3600.0, first_episode: int = 0) -> list[Path]:
+    """Write `episodes` MP4s (episode_<k>.mp4, k from first_episode) into `out`, in a child process;
+    raises VideoError (one line) where that process cannot render or write them."""
     cmd = [sys.executable, "-m", "fdq_ros.sim.video", "--policy", str(policy), "--task", task,
-           "--episodes", str(episodes), "--seed", str(seed), "--horizon", str(horizon), "--out", str(out)]
+           "--episodes", str(episodes), "--seed", str(seed), "--horizon", str(horizon), "--out", str(out),
+           "--first-episode", str(first_episode)]
     proc = subprocess.run(cmd, env={**OFFSCREEN_ENV, **os.environ}, capture_output=True, text=True,
                           timeout=timeout_s)
     if proc.returncode != 0:
-        lines = [line for line in proc.stderr.splitlines() if line.strip()]
-        raise VideoError(lines[-1] if lines else f"filming exited with status {proc.returncode}")
+        raise _child_error(proc, "filming")
     return [Path(line) for line in proc.stdout.splitlines() if line.endswith(".mp4")]
 
 
@@ -52,8 +53,15 @@ def check_in_child(timeout_s: float = 120.0) -> None:
     proc = subprocess.run([sys.executable, "-m", "fdq_ros.sim.video", "--check"], env={**OFFSCREEN_ENV, **os.environ},
                           capture_output=True, text=True, timeout=timeout_s)
     if proc.returncode != 0:
-        lines = [line for line in proc.stderr.splitlines() if line.strip()]
-        raise VideoError(lines[-1] if lines else f"the render check exited with status {proc.returncode}")
+        raise _child_error(proc, "the render check")
+
+
+def _child_error(proc: subprocess.CompletedProcess, what: str) -> VideoError:
+    """The filming process's one-line error, without its own `fdq-video: error: ` (the caller adds its name)."""
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    if not lines:
+        return VideoError(f"{what} exited with status {proc.returncode}")
+    return VideoError(lines[-1].removeprefix(f"{PROG}: error: "))
 
 
 def check_offscreen() -> None:
@@ -70,7 +78,8 @@ def check_offscreen() -> None:
     renderer.close()
 
 
-def _film_here(policy: str, task: str, out: Path, episodes: int, seed: int, horizon: int) -> list[Path]:
+def _film_here(policy: str, task: str, out: Path, episodes: int, seed: int, horizon: int,
+               first_episode: int = 0) -> list[Path]:
     import cv2
     import numpy as np
 
@@ -91,7 +100,7 @@ def _film_here(policy: str, task: str, out: Path, episodes: int, seed: int, hori
 
     try:
         evaluate_policy_fn(lambda o: loaded(np.asarray(o, dtype=np.float32)), spec, episodes=episodes, seed=seed,
-                           horizon=horizon, arm=arm, on_step=on_step)
+                           horizon=horizon, first_episode=first_episode, arm=arm, on_step=on_step)
     finally:
         arm.close()
     written = []
@@ -110,13 +119,14 @@ def _film_here(policy: str, task: str, out: Path, episodes: int, seed: int, hori
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="fdq-video", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
     parser.add_argument("--check", action="store_true", help="only check that this machine renders offscreen")
     parser.add_argument("--policy", help="an exported policy (.pt2)")
     parser.add_argument("--task", help="a task spec with a sim (lift, can)")
     parser.add_argument("--episodes", type=int, default=2, help="episodes to film (the first of the seed's)")
     parser.add_argument("--seed", type=int, default=1000, help="evaluation seed (as the evaluation's)")
     parser.add_argument("--horizon", type=int, default=0, help="control steps per episode (0: the spec's)")
+    parser.add_argument("--first-episode", type=int, default=0, help="index of the first episode filmed")
     parser.add_argument("--out", help="folder for episode_<k>.mp4")
     args = parser.parse_args(argv)
     if not args.check and not (args.policy and args.task and args.out):
@@ -128,11 +138,12 @@ def main(argv: list[str] | None = None) -> int:
         if args.check:
             check_offscreen()
             return 0
-        for path in _film_here(args.policy, args.task, Path(args.out), args.episodes, args.seed, args.horizon):
+        for path in _film_here(args.policy, args.task, Path(args.out), args.episodes, args.seed, args.horizon,
+                               args.first_episode):
             print(path)
         return 0
 
-    return run_tool("fdq-video", body, expected=(VideoError, ValueError, OSError))
+    return run_tool(PROG, body, expected=(VideoError, ValueError, OSError))
 
 
 if __name__ == "__main__":

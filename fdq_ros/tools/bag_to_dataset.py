@@ -19,12 +19,14 @@ from fdq_ros.convert.converter import main as convert_cli
 from fdq_ros.nodes.params import config_from_ros_args
 
 PROG = "bag_to_dataset"
+EPILOG = ("As ROS parameters, the same settings under their field names: bag_to_dataset --ros-args "
+          "-p bags:=\"[bags/lift_mg_a, bags/lift_mg_b]\" -p spec:=lift -p out:=data/lift.hdf5 (or --params-file FILE)")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     if "--ros-args" not in args:
-        return convert_cli(args)
+        return convert_cli(args, prog=PROG, epilog=EPILOG)
 
     def body() -> int:
         config = config_from_ros_args(ConvertConfig, PROG, args)

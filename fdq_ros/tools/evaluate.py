@@ -15,7 +15,7 @@ One process (default): sim arm, policy node and an episode monitor on one execut
 fdq_ros.nodes.sim_arm --ros-args -p ...`), this process only watches /fdq/task_state (and records).
 
 A cell spec (a command of several parts, e.g. config/cell_lift.yaml) is evaluated on the sim arm's
-cell profile (fdq_ros.nodes.sim_cell), in one process: the lock-step cell is the clock, the policy
+cell profile (fdq_ros.nodes.sim_cell; the run's phases in fdq_ros.tools.evaluate_cell), in one process: the lock-step cell is the clock, the policy
 node runs on sim time in timer mode and publishes every command part on its own topic, and the
 episodes are the cell's own results (`fdq-evaluate --policy P --task cell_lift --episodes 50`).
 
@@ -60,8 +60,7 @@ from fdq_ros.nodes.policy import PolicyNode, PolicyNodeConfig
 from fdq_ros.nodes.recorder import RecorderConfig, RecorderNode
 from fdq_ros.nodes.runtime import NodeGraph, child_env, executor_kind, interrupt_on_signals
 from fdq_ros.nodes.sim_arm import SimArmConfig, SimArmNode, uses_cell_profile
-from fdq_ros.nodes.sim_cell import cell_connected, cell_nodes
-from fdq_ros.sim.arm import RESET_SERVICE, episode_seed
+from fdq_ros.sim.arm import RESET_SERVICE
 from fdq_ros.sim.rollout import EpisodeTally, aggregate, task_values
 from fdq_ros.spec.codec import message_class
 from fdq_ros.spec.contract import check_policy_matches_spec, spec_from_metadata
@@ -69,6 +68,7 @@ from fdq_ros.spec.task_spec import TaskSpec, load_task_spec
 
 EVAL_INFO = "eval_info.json"
 EVAL_PLOT = "eval.png"
+VIDEOS = "videos"  # <out>/videos/episode_<k>.mp4 (--video)
 
 
 @dataclass
@@ -92,10 +92,16 @@ class EvalConfig:
     stall_timeout_s: float = 60.0  # fail when no task state arrives for this long
     connect_timeout_s: float = 120.0  # fail when the nodes have not connected after this long
     quiet: bool = False  # no progress bar
+    # film the first N of these episodes again, in-process, as MP4s into <out>/videos (a task with an
+    # in-process sim, e.g. lift or can, and a machine that renders offscreen: both checked before the
+    # evaluation starts); 0: no videos
+    video: int = 0
 
     def __post_init__(self) -> None:
         if self.episodes < 1:
             raise ValueError(f"episodes must be >= 1, got {self.episodes}")
+        if not 0 <= self.video <= self.episodes:
+            raise ValueError(f"video must be between 0 and episodes ({self.episodes}), got {self.video}")
 
 
 class EvaluationError(FdqError, RuntimeError):
@@ -227,6 +233,9 @@ def evaluate_policy(config: EvalConfig, spec: TaskSpec | None = None, domain_id:
     """
     import torch
 
+    # (imported here: it builds on this module's config and errors)
+    from fdq_ros.tools.evaluate_cell import CellEvaluation
+
     torch_threads = torch.get_num_threads()  # the in-process policy node sets 1 thread: restored at the end
     c = config
     executor_kind()  # a bad FDQ_EXECUTOR fails here, before anything is created
@@ -234,6 +243,7 @@ def evaluate_policy(config: EvalConfig, spec: TaskSpec | None = None, domain_id:
     out = Path(c.out) if c.out else None
     if out is not None:  # created only when the results are written: a failed run leaves no empty folder
         _check_writable(out)
+    film_task = _film_task(c, spec, out) if c.video else None
     bag_final = Path(c.record_bag) if c.record_bag else None
     if bag_final is not None and bag_final.exists():
         raise FileExistsError(f"{bag_final} exists already: choose another --record-bag or delete it")
@@ -243,7 +253,7 @@ def evaluate_policy(config: EvalConfig, spec: TaskSpec | None = None, domain_id:
         work = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix=".fdq_eval.")))
         graph = stack.enter_context(NodeGraph(context, domain_id))
         bag_tmp = stack.enter_context(atomic_dir(bag_final)) if bag_final is not None else None
-        run: _Evaluation | _CellEvaluation = (_CellEvaluation if uses_cell_profile(spec, None) else _Evaluation)(
+        run: _Evaluation | CellEvaluation = (CellEvaluation if uses_cell_profile(spec, None) else _Evaluation)(
             c, spec, graph)
         try:
             run.start(work, bag_tmp)
@@ -266,16 +276,41 @@ def evaluate_policy(config: EvalConfig, spec: TaskSpec | None = None, domain_id:
         "algo": meta.get("algo"), "policy_step": meta.get("step"), "seed": int(c.seed),
         "first_episode": int(c.first_episode), "episodes": int(c.episodes),
         "horizon": int(c.horizon) or spec.horizon, "mode": "processes" if c.processes else "one_process",
-        "profile": "cell" if isinstance(run, _CellEvaluation) else "fdq",
+        "profile": "cell" if isinstance(run, CellEvaluation) else "fdq",
         "reward": "spec reward signal" if spec.reward.signal is not None else "success",
         "record_bag": str(bag_final) if bag_final is not None else None,
         "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "per_episode": per_episode, "aggregated": agg, "policy_diagnostics": policy_diag,
         "sim_counts": sim_counts, "exit_codes": exit_codes or None,
     }
+    if film_task is not None and out is not None:  # before eval_info.json, which marks a finished run
+        from fdq_ros.sim import video
+
+        paths = video.film(c.policy, film_task, out / VIDEOS, c.video, c.seed,
+                           c.horizon, first_episode=c.first_episode)
+        info["videos"] = [str(p.relative_to(out)) for p in paths]
     if out is not None:
         _write_results(info, out)
     return info
+
+
+def _film_task(c: EvalConfig, spec: TaskSpec, out: Path | None) -> str:
+    """The task the in-process filming loads (`--video`), checked before the evaluation runs: a sim
+    task this process can roll out, the evaluated spec itself, and a machine that renders."""
+    from fdq_ros.sim import video
+    from fdq_ros.sim.rollout import has_sim, in_process
+
+    if out is None:
+        raise ValueError("video: set out (the videos go to <out>/videos)")
+    if not (has_sim(spec) and in_process(spec)):
+        raise ValueError(f"--video: task {spec.name} cannot be filmed: its observation exists only over ROS "
+                         "(a cell profile) or it has no sim; film a sim task (lift, can), or drop --video")
+    task = c.task or spec.name
+    if load_task_spec(task).fingerprint() != spec.fingerprint():
+        raise ValueError(f"--video: the policy's embedded spec is not config/{task}.yaml's: give --task with "
+                         "the spec it was trained on")
+    video.check_in_child()
+    return task
 
 
 def _write_results(info: dict[str, Any], out: Path) -> None:
@@ -418,88 +453,6 @@ class _Evaluation:
         return policy_diag, (dict(self.sim.counts) if self.sim is not None else None)
 
 
-class _CellEvaluation:
-    """The evaluation in the cell profile (one process; fdq_ros.nodes.sim_cell): the lock-step cell is
-    the clock, the policy node on sim time publishes every command part, and the episodes are tallied
-    from the cell's own results (a cell spec has no episode topic, and /task/done only says success)."""
-
-    def __init__(self, config: EvalConfig, spec: TaskSpec, graph: NodeGraph) -> None:
-        if config.processes:
-            raise EvaluationError("--processes: the cell profile is evaluated in one process (its clock and episode "
-                                  "results are the sim's own); drop --processes")
-        self.c, self.spec, self.graph = config, spec, graph
-        self.procs: dict[str, subprocess.Popen] = {}
-        self.recorder: Any = None
-        self.finished: list[dict[str, Any]] = []
-        self._last_progress = time.monotonic()
-
-    @property
-    def steps(self) -> int:
-        return int(self.sim.counts["steps"])
-
-    def start(self, work: Path, bag_tmp: Path | None) -> None:
-        """The cell, the policy node (timer mode, sim time) and, with --record-bag, one bag per episode."""
-        from fdq_core.inference import LoadedPolicy
-
-        c = self.c
-        sim_config = SimArmConfig(seed=int(c.seed), first_episode=int(c.first_episode), max_episodes=int(c.episodes),
-                                  horizon=int(c.horizon), mode="lockstep", wait_for_subscribers=0, profile="cell")
-        recording = RecorderConfig(out=str(bag_tmp), episode_bags=True) if bag_tmp is not None else None
-        self.sim, self.policy, self.recorder = cell_nodes(self.spec, self.graph, sim_config,
-                                                          LoadedPolicy(c.policy, num_threads=1), recording)
-        self.sim.episode_hooks.append(self._ended)
-
-    def _ended(self, rec: dict[str, Any]) -> None:
-        ep = int(rec["episode"])
-        self.finished.append({
-            "episode": ep, "seed": episode_seed(int(self.c.seed), ep), "run_seed": int(self.c.seed),
-            "success": bool(rec["success"]), "return": float(rec["return"]), "sparse_return": float(rec["return"]),
-            "shaped_return": float(rec["shaped_return"]), "length": int(rec["steps"]),
-            "terminated": bool(rec["success"]), "truncated": not rec["success"]})
-        self._last_progress = time.monotonic()
-
-    def connect(self) -> None:
-        if not self.graph.spin_until(lambda: cell_connected(self.sim, self.policy, self.recorder),
-                                     self.c.connect_timeout_s):
-            raise EvaluationError(f"the sim cell and the policy node did not connect within {self.c.connect_timeout_s:g} s "
-                                  "(ROS_DOMAIN_ID shared with another run? ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST?)")
-        self.sim.start()
-
-    def episodes(self, on_episode: Callable[[int, int], None] | None) -> float:
-        """Spin until the cell has run every episode; the seconds it took. A stall or a NaN policy raises."""
-        c, t_loop = self.c, time.monotonic()
-        bar = progress_bar(c.episodes, f"evaluate {self.spec.name} (cell)", "ep", enabled=not c.quiet)
-        done, steps = 0, 0
-        while len(self.finished) < c.episodes:
-            self.graph.spin_until(lambda: True, 0.0)  # raises once Ctrl-C has shut the context down
-            self.graph.spin_once(0.1)
-            if len(self.finished) != done:
-                done = len(self.finished)
-                successes = sum(e["success"] for e in self.finished)
-                bar.update(done - bar.n)
-                bar.set_postfix(success=f"{successes}/{done}")
-                if on_episode is not None:
-                    on_episode(done, successes)
-            if self.policy.counts["dropped_nonfinite_actions"]:
-                raise EvaluationError(f"policy {c.policy} commanded NaN or infinite values (episode {done + 1} of "
-                                      f"{c.episodes}): it cannot be evaluated; export another checkpoint or train again")
-            if self.steps != steps:
-                steps, self._last_progress = self.steps, time.monotonic()
-            elif time.monotonic() - self._last_progress > c.stall_timeout_s:
-                raise EvaluationError(f"the sim cell made no step for {c.stall_timeout_s:g} s ({done}/{c.episodes} "
-                                      f"episodes done; cell {self.sim.counts}, policy {self.policy.diagnostics()})")
-        bar.close()
-        return time.monotonic() - t_loop
-
-    def finish(self) -> tuple[dict[str, Any], dict[str, int] | None]:
-        """The policy node's diagnostics and the cell's counts; a recording checked complete."""
-        if self.recorder is not None:
-            expected = {t: n for t, n in self.sim.published.items() if t in self.recorder.topics}
-            if not self.graph.spin_until(lambda: not self.recorder.missing(expected), 30.0):
-                raise EvaluationError(f"recorder missed messages: recorded {self.recorder.counts}, expected {expected}")
-        return dict(self.policy.diagnostics().items()), dict(self.sim.counts)
-
-
 def _check_writable(out: Path) -> None:
     """Fail before the evaluation, not after it, when `out` could not be created or written."""
     if out.exists() and not out.is_dir():
@@ -583,7 +536,8 @@ def main(argv: list[str] | None = None) -> int:
               f"length {agg['length_mean']:.1f}; {agg['steps']} steps in {agg['loop_s']:.1f} s "
               f"({agg['steps_per_s']:.0f} steps/s, {info['mode']})")
         print(f"wrote {Path(out) / EVAL_INFO} and {Path(out) / EVAL_PLOT}"
-              + (f"; bag {info['record_bag']}" if info["record_bag"] else ""))
+              + (f"; bag {info['record_bag']}" if info["record_bag"] else "")
+              + (f"; {len(info['videos'])} video(s) in {Path(out) / VIDEOS}" if info.get("videos") else ""))
         return 0 if not math.isnan(agg.get("success_rate", float("nan"))) else 1
 
     return run_tool("evaluate", body, interrupts=(KeyboardInterrupt, ExternalShutdownException))

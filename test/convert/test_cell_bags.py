@@ -364,6 +364,8 @@ def test_fdq_inspects_draft_converts_with_the_same_figures(tmp_path, capsys, sto
     draft = tmp_path / "draft.yaml"
     argv = [str(gt.folder), "--spec-out", str(draft)] + (["--command", cb.ARM, "--command", cb.GRIPPER] if commands else [])
     assert main(argv) == 0, capsys.readouterr().err
+    first = draft.read_text().splitlines()[0]  # the sources said in a line, not one path per episode
+    assert first.startswith(f"# DRAFT task spec written by fdq-inspect from {len(gt.bags)} bags (") and len(first) < 400
     spec = load_task_spec(draft)
     assert [p.topic for p in spec.command.parts] == [cb.ARM, cb.GRIPPER] and spec.command.step_part == 0
     assert spec.command.axis_names == cb.ACTION_NAMES

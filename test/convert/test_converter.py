@@ -560,3 +560,21 @@ def test_bag_to_dataset_takes_ros_parameters(tmp_path, capsys):
                                 "spec:=lift -p out:=data.hdf5, or a --params-file)"]
     assert bag_to_dataset(["--ros-args", "-p", "bagz:=[x]"]) == 2
     assert "bagz" in capsys.readouterr().err
+
+
+def test_bag_to_dataset_speaks_under_its_own_name(capsys):
+    """Its --help and errors said `usage: fdq-convert`: a user of `ros2 run fdq_ros bag_to_dataset` is told
+    its own command, and how to give the settings as ROS parameters."""
+    from fdq_ros.tools.bag_to_dataset import main as bag_to_dataset
+
+    with pytest.raises(SystemExit) as done:
+        bag_to_dataset(["--help"])
+    assert done.value.code == 0
+    help_text = capsys.readouterr().out
+    assert help_text.startswith("usage: bag_to_dataset ") and "fdq-convert" not in help_text
+    assert "--ros-args -p bags:=" in help_text
+    with pytest.raises(SystemExit) as done:
+        bag_to_dataset([])
+    assert done.value.code == 2
+    assert capsys.readouterr().err.strip().splitlines()[-1] == (
+        "bag_to_dataset: error: the following arguments are required: BAG, --spec, --out")

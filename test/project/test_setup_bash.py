@@ -33,7 +33,7 @@ def test_setup_bash_gives_the_venv_the_dds_settings_and_ros2_run(tmp_path):
     assert proc.returncode == 0, proc.stderr
     first, *rest = proc.stdout.splitlines()
     assert first == "LOCALHOST unset"
-    assert any(line.startswith("usage: fdq-convert") for line in rest)
+    assert any(line.startswith("usage: bag_to_dataset") for line in rest)  # it speaks under its own name
 
 
 def test_other_ros2_verbs_and_unknown_executables_are_one_line_exit_2(tmp_path):

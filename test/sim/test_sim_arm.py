@@ -291,14 +291,19 @@ def test_sim_refuses_a_spec_it_cannot_serve(ros_context, tmp_path):
         SimArmNode(spec, context=ros_context)
 
 
-def test_sim_starts_once_the_spec_topics_have_listeners(ros_context):
+def test_sim_starts_once_a_controller_and_the_listeners_are_up(ros_context):
+    """Run as a program, the sim waited for a listener on every state topic, /fdq/task_state included,
+    which a policy node never subscribes to: sim arm and policy alone never started. Now: every
+    observation topic listened to, every command topic published, and the graph unchanged for
+    start_settle_s; the first state then reaches every listener."""
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
+    from sensor_msgs.msg import JointState
 
-    from fdq_ros.nodes.sim_arm import SimArmNode
+    from fdq_ros.nodes.sim_arm import SimArmConfig, SimArmNode
 
     spec = load_task_spec("lift")
-    sim = SimArmNode(spec, context=ros_context)  # wait_for_subscribers: 1 (default)
+    sim = SimArmNode(spec, SimArmConfig(start_settle_s=0.3), context=ros_context)  # wait_for_subscribers: 1
     peer = Node("peer", context=ros_context)
     ex = SingleThreadedExecutor(context=ros_context)
     ex.add_node(sim)
@@ -307,15 +312,51 @@ def test_sim_starts_once_the_spec_topics_have_listeners(ros_context):
     try:
         spin_until(ex, lambda: False, timeout_s=0.5)
         assert not sim.started  # nobody listens yet
-        topics = [t for t in spec.topics() if t not in ("/clock", spec.command.topic)]
-        for t in topics:  # no /clock listener: not needed to start
+        for t in spec.observation_topics:  # what a policy node reads: not /fdq/task_state, not /clock
             peer.create_subscription(cv.message_class(spec.topics()[t]), t, got.append, sim.qos)
-        assert spin_until(ex, lambda: sim.started and len(got) == len(topics))
+        spin_until(ex, lambda: False, timeout_s=1.0)
+        assert not sim.started and not got  # listeners, but no controller: a first state would go unanswered
+        peer.create_publisher(JointState, spec.command.topic, sim.qos)
+        assert spin_until(ex, lambda: sim.started and len(got) == len(spec.observation_topics))
         assert {cv.header_stamp_ns(m) for m in got} == {sim.stamp_ns}
     finally:
         ex.shutdown()
         sim.destroy_node()
         peer.destroy_node()
+
+
+@pytest.mark.parametrize("sim_first", [True, False])
+def test_sim_arm_and_policy_node_as_two_programs_run_the_loop(policy_path, sim_first):
+    """`ros2 run fdq_ros sim_arm` and `ros2 run fdq_ros policy` in two terminals, in either order: the
+    loop runs its episodes and the sim arm ends; the policy node stops on SIGINT with exit 0."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from fdq_ros.nodes.runtime import child_env
+
+    sim = [sys.executable, "-m", "fdq_ros.nodes.sim_arm", "--ros-args", "-p", "task:=lift", "-p", "max_episodes:=1",
+           "-p", "horizon:=6", "-p", "start_settle_s:=0.5"]
+    policy = [sys.executable, "-m", "fdq_ros.nodes.policy", "--ros-args", "-p", f"policy:={policy_path}"]
+    first, second = (sim, policy) if sim_first else (policy, sim)
+    procs = [subprocess.Popen(first, env=child_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)]
+    time.sleep(2.0)  # the second started a while after the first, as by hand
+    procs.append(subprocess.Popen(second, env=child_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                  text=True))
+    sim_proc, policy_proc = procs if sim_first else procs[::-1]
+    try:
+        sim_out, _ = sim_proc.communicate(timeout=180)
+        policy_proc.send_signal(signal.SIGINT)
+        policy_out, _ = policy_proc.communicate(timeout=60)
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.communicate()
+    assert sim_proc.returncode == 0, sim_out
+    assert "sim_arm: 1 episodes done" in sim_out, sim_out
+    assert policy_proc.returncode == 0, policy_out
 
 
 def test_the_console_node_ends_once_max_episodes_are_done(ros_context):

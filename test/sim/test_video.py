@@ -59,5 +59,36 @@ def test_a_machine_that_cannot_render_says_why_in_one_line(tmp_path, capsys, mon
     assert train_main(["--dataset", str(data), "--out", str(tmp_path / "o"), "--steps", "6", "--eval", "lift",
                        "--video", "1", *TOY]) == 2
     err = capsys.readouterr().err.strip()
-    assert err.startswith("fdq-train: error: ") and "\n" not in err and "MUJOCO_GL" in err, err
+    assert err.startswith("fdq-train: error: --video: this machine cannot render offscreen") and "\n" not in err, err
+    assert "MUJOCO_GL" in err and "fdq-video" not in err, err  # the cause, under the one tool name
     assert not (tmp_path / "o").exists()
+
+
+def test_fdq_evaluate_films_the_first_episodes_it_scored(policy_path, tmp_path, capfd):
+    from fdq_ros.tools.evaluate import main
+
+    out = tmp_path / "eval"
+    assert main(["--policy", str(policy_path), "--task", "lift", "--episodes", "2", "--first-episode", "3",
+                 "--horizon", "6", "--video", "1", "--out", str(out), "--quiet"]) == 0
+    assert "1 video(s) in" in capfd.readouterr().out
+    info = json.loads((out / "eval_info.json").read_text())
+    assert info["videos"] == ["videos/episode_003.mp4"]  # the first evaluated episode, by its index
+    frames = _frames(out / "videos" / "episode_003.mp4")
+    assert len(frames) == 7 and frames[0].std() > 10  # the first state and after each of the 6 steps
+    assert sorted(p.name for p in (out / "videos").iterdir()) == ["episode_003.mp4"]  # no temporary left
+
+
+def test_fdq_evaluate_refuses_a_video_it_cannot_film_before_evaluating(policy_path, tmp_path, capfd,
+                                                                       monkeypatch):
+    from fdq_ros.tools.evaluate import main
+
+    monkeypatch.setenv("MUJOCO_GL", "nonsense")
+    out = tmp_path / "eval"
+    assert main(["--policy", str(policy_path), "--task", "lift", "--episodes", "1", "--horizon", "4",
+                 "--video", "1", "--out", str(out), "--quiet"]) == 2
+    err = capfd.readouterr().err.strip()
+    assert err.startswith("evaluate: error: --video: this machine cannot render offscreen") and "\n" not in err, err
+    assert not out.exists()
+    assert main(["--policy", str(policy_path), "--task", "lift", "--episodes", "1", "--video", "2",
+                 "--out", str(out), "--quiet"]) == 2
+    assert "video must be between 0 and episodes (1), got 2" in capfd.readouterr().err

@@ -99,11 +99,20 @@ def _part_entries(summary: BagSummary) -> list[TimingEntry]:
     return out
 
 
+def _sources(paths: Sequence[str], listed: int = 3) -> str:
+    """The bags a draft was written from: all of a few; of a folder of per-episode bags, how many in which folders."""
+    if len(paths) <= listed:
+        return ", ".join(paths)
+    folders = list(dict.fromkeys(str(Path(p).parent) for p in paths))
+    where = ", ".join(folders[:listed]) + (f" and {len(folders) - listed} more" if len(folders) > listed else "")
+    return f"{len(paths)} bags ({paths[0]} ... {paths[-1]}) in {len(folders)} folder(s): {where}"
+
+
 def _header(summary: BagSummary, name: str, command: str, rate: float) -> list[Node]:
     """The comment that says what this is, and the spec's top-level scalars."""
     g = summary.guess
     out: list[Node] = [
-        Comment(f"DRAFT task spec written by fdq-inspect from {', '.join(b.path for b in summary.bags)}."),
+        Comment(f"DRAFT task spec written by fdq-inspect from {_sources([b.path for b in summary.bags])}."),
         Comment("GUESS marks what was guessed from the bag, NOTE what it could not decide. Check every entry,"),
         Comment("then: fdq-convert BAG... --spec THIS_FILE --out data.hdf5"),
     ]
