@@ -220,6 +220,7 @@ class Trainer(RunLoop):
         self.algo: OfflineAlgorithm = algorithm_class(config.algo)(
             self.dataset.obs_dim, self.dataset.act_dim, self.algo_config, device=config.device
         )
+        self.algo.attach_dataset(self.dataset, self.sampler)  # IRIS indexes its subgoals here
         self.monitor_report: dict[str, Any] | None = None  # write_monitor()'s, for summary.json
         self._bar: Any = None  # the run's progress bar, open until the run's files are written
 

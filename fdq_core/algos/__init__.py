@@ -10,10 +10,11 @@ from fdq_core.algos.bc import BC, FilteredBC
 from fdq_core.algos.bcq import BCQ
 from fdq_core.algos.cql import CQL
 from fdq_core.algos.iql import IQL
+from fdq_core.algos.iris import IRIS
 from fdq_core.algos.td3 import TD3
 from fdq_core.algos.td3_bc import TD3BC
 
-ALGORITHMS: dict[str, type[OfflineAlgorithm]] = {cls.name: cls for cls in (TD3BC, IQL, TD3, CQL, AWAC, BCQ, BC, FilteredBC)}
+ALGORITHMS: dict[str, type[OfflineAlgorithm]] = {cls.name: cls for cls in (TD3BC, IQL, TD3, CQL, AWAC, BCQ, IRIS, BC, FilteredBC)}
 
 
 def algorithm_class(name: str) -> type[OfflineAlgorithm]:

@@ -28,8 +28,9 @@ from typing import Any, ClassVar, TypeVar, final
 import torch
 from torch import nn
 
-from fdq_core.batch import Batch
+from fdq_core.batch import Batch, TensorBatchSampler
 from fdq_core.config_cli import check_finite
+from fdq_core.data.dataset import TransitionDataset
 from fdq_core.networks import SharedQNetwork
 
 DYNAMICS_TARGETS = ("next_state", "delta")
@@ -180,6 +181,12 @@ class OfflineAlgorithm:
         creation order. TD3 delays this; BCQ also refreshes its policy's critic snapshot here."""
         for target, source in self._targets:
             soft_update(target, source, self.config.tau)
+
+    def attach_dataset(self, dataset: TransitionDataset, sampler: TensorBatchSampler) -> None:
+        """Before the first update, the trainer hands over the transitions it trains on: `dataset`'s rows,
+        as `sampler` holds them (normalised, on the device). For an algorithm that learns from more than
+        one transition at a time (IRIS: the state k steps later in the same episode); the others need
+        nothing but their batches."""
 
     # --- the critic ---------------------------------------------------------------------------------
     def bellman_backup(self, batch: Batch, next_value: torch.Tensor) -> torch.Tensor:

@@ -11,9 +11,14 @@ from fdq_core.training import TrainConfig, Trainer
 
 STEPS = 3000
 EVAL_EPISODES = 10
-# CQL (30 extra critic passes per state) and BCQ (VAE + 10 samples) cost 7-20x a TD3+BC update at
-# 256-256; at 64-64 the same 3000-step budget fits CI and still separates learning from not.
-HIDDEN = {"cql": [64, 64], "bcq": [64, 64]}
+# CQL (30 extra critic passes per state), BCQ (VAE + 10 samples) and IRIS (BCQ, a goal VAE and a
+# goal-conditioned policy) cost 7-20x a TD3+BC update at 256-256; at 64-64 the same 3000-step budget
+# fits CI and still separates learning from not.
+HIDDEN = {"cql": [64, 64], "bcq": [64, 64], "iris": [64, 64]}
+# IRIS's planner and low-level policy learn at robomimic's 1e-4, set for 100x this budget: at 3000
+# steps they underfit (return -1051 against a threshold of -703, actor loss 0.23); BCQ's 1e-3,
+# which its value already uses, fits the budget (-218).
+BUDGET_PARAMS = {"iris": {"actor_lr": 1e-3, "goal_lr": 1e-3}}
 
 
 @pytest.fixture(scope="module")
@@ -40,7 +45,8 @@ def test_offline_learning_beats_random_policy_clearly(name, pretrain_rate, data,
     assert expert_level > random_level + 500  # the task separates good from random behaviour
     config = TrainConfig(algo=name, total_steps=STEPS, pretrain_rate=pretrain_rate, log_interval=500,
                          checkpoint_interval=10**9, progress=False, seed=0,
-                         algo_params={"hidden_sizes": HIDDEN[name]} if name in HIDDEN else {})
+                         algo_params={**({"hidden_sizes": HIDDEN[name]} if name in HIDDEN else {}),
+                                      **BUDGET_PARAMS.get(name, {})})
     result = Trainer(config, dataset, tmp_path, evaluator=pendulum.make_evaluator(EVAL_EPISODES)).run()
     score = result.final_metrics["eval/return_mean"]
     threshold = random_level + 0.4 * (expert_level - random_level)
