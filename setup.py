@@ -17,6 +17,7 @@ CONSOLE_SCRIPTS = [
     "fdq-rank = fdq_core.cli:rank_main",
     "fdq-pendulum-data = fdq_core.envs.pendulum:dataset_main",
     "fdq-d4rl-data = fdq_experiments.d4rl_recipe:main",
+    "fdq-minari = fdq_core.data.minari:save_main",
     "bag_to_dataset = fdq_ros.tools.bag_to_dataset:main",
     "fdq-convert = fdq_ros.convert.converter:main",
     "fdq-inspect = fdq_ros.convert.inspect:main",

@@ -24,8 +24,7 @@ from fdq_core.algos.base import DYNAMICS_TARGETS, AlgoConfig
 from fdq_core.atomic import atomic_write_text
 from fdq_core.config_cli import add_config_arguments, config_from_args
 from fdq_core.data.dataset import Normalizer
-from fdq_core.data.hdf5 import read_hdf5
-from fdq_core.data.robomimic_spec import read_with_spec
+from fdq_core.data.formats import read_dataset
 from fdq_core.errors import FdqError, run_tool
 from fdq_core.evaluators import EvaluatorError, find_evaluator
 from fdq_core.metrics import feature_rank
@@ -44,7 +43,7 @@ from fdq_core.training import (
 # fdq-train's flags are TrainConfig's fields (fdq_core.config_cli); these add choices and keep the
 # short spellings of earlier releases working.
 TRAIN_CHOICES = {"algo": sorted(ALGORITHMS), "actor_lr_schedule": list(ACTOR_LR_SCHEDULES),
-                 "episode_filter": [f for f in EPISODE_FILTERS if f]}
+                 "episode_filter": [f for f in EPISODE_FILTERS if f], "fraction_order": ["random", "front"]}
 TRAIN_ALIASES = {"total_steps": ["--steps"], "dataset_fraction": ["--fraction"], "num_threads": ["--threads"],
                  "episode_filter": ["--filter"]}
 
@@ -88,10 +87,12 @@ def variant_overrides(args: argparse.Namespace, names: Sequence[str] = VARIANTS)
 class EvalOptions:
     """fdq-train's evaluation during training (in-process; fdq_core.evaluators names the environments)."""
 
-    eval: str = "none"  # evaluation environment: none, pendulum, or a task spec with a sim (lift, can)
+    # evaluation environment: none, pendulum, a locomotion task, a task spec with a sim (lift, can), or
+    # dataset (the env the dataset records: a Minari dataset's env spec)
+    eval: str = "none"
     eval_episodes: int = 10  # episodes per evaluation (the same seeded episodes every time)
     eval_seed: int = 1000  # seed of the evaluation episodes (never the training seed)
-    eval_horizon: int = 0  # control steps per sim episode (0: the task spec's horizon)
+    eval_horizon: int = 0  # control steps per evaluation episode (0: the task spec's horizon, or the env's time limit)
     # processes the episodes of a sim task's evaluation are spread over (1: this process); each runs the
     # exported policy, and the numbers are those of one process
     eval_workers: int = 1
@@ -100,10 +101,14 @@ class EvalOptions:
     video: int = 0
 
 
-def make_evaluator(options: EvalOptions, config: TrainConfig, obs_dim: int, act_dim: int):
+def make_evaluator(options: EvalOptions, config: TrainConfig, obs_dim: int, act_dim: int,
+                   dataset_attrs: dict | None = None):
     """The evaluator `options` name, and the config with its metric as eval_metric unless one was
-    given (a sim task's "best" is its success rate); (None, config) for --eval none."""
-    found = find_evaluator(options.eval)
+    given (a sim task's "best" is its success rate); (None, config) for --eval none. `dataset_attrs`:
+    where `--eval dataset` finds the env the dataset records."""
+    from fdq_core.envs.gym_tasks import dataset_evaluator
+
+    found = dataset_evaluator(dict(dataset_attrs or {})) if options.eval == "dataset" else find_evaluator(options.eval)
     if found is None:
         return None, config
     if options.eval_seed == config.seed:
@@ -204,10 +209,13 @@ def train_main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--config", metavar="YAML",
                    help="the run's settings from a YAML file (fdq-train's settings by name, algo_params a mapping; "
                    "or a run directory's config.yaml); flags given as well override it")
-    p.add_argument("--dataset", help="HDF5 dataset (fdq/D4RL keys, or a robomimic file)")
+    p.add_argument("--dataset", help="dataset: HDF5 (fdq/D4RL keys, or a robomimic file) or a Minari dataset (its folder, or its id)")
     p.add_argument("--spec", metavar="TASK|YAML",
                    help="robomimic file: the task spec to read its keys onto (default: the spec of the robosuite "
                    "env the file names, if one is known; 'none': keep robomimic's names, no spec)")
+    p.add_argument("--reward-task", metavar="DOMAIN_TASK", default=None,
+                   help="ExoRL episode folder: relabel its rewards for this DeepMind Control task from the stored "
+                   "physics, as ExoRL does (e.g. walker_walk); default: the rewards in the files")
     p.add_argument("--out", help="run directory; an existing checkpoint there is resumed")
     add_config_arguments(p, TrainConfig, skip=("algo_params",), choices=TRAIN_CHOICES, aliases=TRAIN_ALIASES)
     add_config_arguments(p, EvalOptions)
@@ -243,7 +251,7 @@ def train_main(argv: Sequence[str] | None = None) -> int:
 
     def body() -> int:
         with interrupt_on_signals(stop):
-            dataset, spec_note = read_with_spec(args.dataset, args.spec)
+            dataset, spec_note = read_dataset(args.dataset, args.spec, reward_task=args.reward_task)
             if spec_note:
                 print(f"fdq-train: {spec_note}", file=sys.stderr)
             if args.pretrain_rate is None:
@@ -252,7 +260,7 @@ def train_main(argv: Sequence[str] | None = None) -> int:
                 config = config_from_args(TrainConfig, args, algo_params={
                     **file_algo, **parse_overrides(args.set), **variant_overrides(args)})
                 evaluator, config = make_evaluator(config_from_args(EvalOptions, args), config,
-                                                   dataset.obs_dim, dataset.act_dim)
+                                                   dataset.obs_dim, dataset.act_dim, dataset.attrs)
                 if not config.eval_metric:
                     config = dataclasses.replace(config, eval_metric=TrainConfig.eval_metric)
                 trainer = stop.trainer = Trainer(config, dataset, args.out, evaluator=evaluator,
@@ -390,7 +398,7 @@ def export_main(argv: Sequence[str] | None = None) -> int:
 
 def rank_table(dataset_path: str, run_dirs: Sequence[str], samples: int = 512, seed: int = 0) -> list[dict[str, Any]]:
     """Feature rank of each run's first critic over the same `samples` transitions (Table 1)."""
-    dataset = read_hdf5(dataset_path)
+    dataset = read_dataset(dataset_path)[0]  # any dataset fdq-train reads (rewards play no part)
     index = np.random.default_rng(seed).choice(len(dataset), size=min(samples, len(dataset)), replace=False)
     rows = []
     for run in run_dirs:

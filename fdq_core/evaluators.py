@@ -23,7 +23,7 @@ from fdq_core.errors import FdqError
 PolicyFn = Callable[[np.ndarray], np.ndarray]
 Evaluator = Callable[[PolicyFn], dict[str, float]]
 # Modules that provide evaluators, in lookup order (a later one cannot shadow an earlier name).
-PROVIDERS = ("fdq_core.envs.pendulum", "fdq_core.envs.gym_tasks", "fdq_ros.sim.rollout")
+PROVIDERS = ("fdq_core.envs.pendulum", "fdq_core.envs.gym_tasks", "fdq_core.envs.dmc", "fdq_ros.sim.rollout")
 
 
 class EvaluatorError(FdqError, ValueError):
@@ -67,5 +67,5 @@ def find_evaluator(name: str) -> EvaluatorSpec | None:
         return None
     found = available_evaluators()
     if name not in found:
-        raise EvaluatorError(f"--eval {name!r}: no such evaluator; use one of {['none', *sorted(found)]}")
+        raise EvaluatorError(f"--eval {name!r}: no such evaluator; use one of {['none', 'dataset', *sorted(found)]}")
     return found[name]

@@ -213,11 +213,11 @@ class OnlineTrainer(RunLoop):
         self._episode_returns: list[float] = []  # returns of the episodes that ended in the open log interval
 
     def _pretrain_sampler(self) -> TensorBatchSampler:
-        from fdq_core.data.hdf5 import read_hdf5
+        from fdq_core.data.formats import read_dataset
 
         cfg = self.config
         try:
-            dataset = read_hdf5(cfg.pretrain_dataset)
+            dataset = read_dataset(cfg.pretrain_dataset)[0]  # any format fdq-train reads (a Minari dataset too)
         except DatasetError as exc:
             raise OnlineError(f"pretrain_dataset: {exc}") from None
         if (dataset.obs_dim, dataset.act_dim) != (self.obs_dim, self.act_dim):

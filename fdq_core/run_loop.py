@@ -290,7 +290,9 @@ class RunLoop:
         self._check_format(path, state)
         saved, current = state["config"], self.config_dict()
         section = self.config_section
-        diffs = changed_settings(saved[section], current[section], self.resumable_differences)
+        # a setting added since the checkpoint was written counts at its default (what the run did)
+        diffs = changed_settings(with_added_defaults(saved[section], type(self.config)), current[section],
+                                 self.resumable_differences)
         diffs += self._budget_differences(saved)
         if with_added_defaults(saved["algo"], type(self.algo_config)) != current["algo"]:
             diffs.append("algo settings")

@@ -65,7 +65,10 @@ class TrainConfig:
     # (fdq-train: 0 when not given for bc, which has no Q-network to pretrain)
     batch_size: int = 256  # transitions per gradient step (both phases)
     seed: int = 0  # seeds weights, batch sampling, noise, the dataset fraction and the held-out split
-    dataset_fraction: float = 1.0  # uniform share of the dataset's transitions to train on
+    dataset_fraction: float = 1.0  # share of the dataset's transitions to train on
+    # which share: "random", a uniform draw by seed (the paper's D4RL and Robomimic protocol), or "front",
+    # the first transitions in the dataset's order (ExoRL's: what an exploration agent collected first)
+    fraction_order: str = "random"
     # "all" episodes, or "success": only those ending in a terminal (a task end; success in the Lift/Can
     # specs), before the fraction is drawn (bc on them: filtered BC, robomimic's "BC on the good data");
     # "": the algorithm's own (success for filtered_bc, all for the others)
@@ -113,6 +116,8 @@ class TrainConfig:
             raise ValueError(f"heldout_fraction is {self.heldout_fraction}: it must be in [0, 1)")
         if not 0.0 < self.dataset_fraction <= 1.0:
             raise ValueError(f"dataset_fraction is {self.dataset_fraction}: it must be in (0, 1]")
+        if self.fraction_order not in ("random", "front"):
+            raise ValueError(f"fraction_order is {self.fraction_order!r}: use random or front")
         algo = algorithm_class(self.algo)  # unknown algorithm: fail now
         if self.normalize_states is None:  # resolved here, so config.yaml records what the run did
             self.normalize_states = algo.normalize_states
@@ -193,7 +198,7 @@ class Trainer(RunLoop):
         self.full_dataset = dataset
         episodes = config.episode_filter or algorithm_class(config.algo).episode_filter
         kept = dataset.successful_episodes() if episodes == "success" else dataset
-        self.dataset = kept.fraction(config.dataset_fraction, seed=config.seed)
+        self.dataset = kept.fraction(config.dataset_fraction, seed=config.seed, order=config.fraction_order)
         # Fewer transitions than one batch train on a handful drawn over and over (0.00001 of the Lift
         # data: one): a fraction that leaves so few is refused; a file (or its successful episodes) that
         # small still trains, as tests and smoke runs do, but not silently.
@@ -451,6 +456,7 @@ class Trainer(RunLoop):
             "pretrain_steps": self.config.pretrain_steps,
             "total_steps": self.config.total_steps,
             "dataset_fraction": self.config.dataset_fraction,
+            "fraction_order": self.config.fraction_order,
             "episode_filter": self.dataset.attrs.get("episode_filter", "all"),
             "transitions": len(self.dataset),
             "dataset": {"transitions": len(self.full_dataset), **self.dataset_source},

@@ -124,14 +124,14 @@ class Detectors:
     def __init__(self, run: Path, dataset: str, obs_dim: int) -> None:
         import torch
 
-        from fdq_core.data.robomimic_spec import read_with_spec
+        from fdq_core.data.formats import read_dataset
         from fdq_core.monitor import LoadedMonitor
         from fdq_core.training import load_run
 
         self.torch = torch
         self.monitor = LoadedMonitor(run / "monitor.pt2")
         self.algo, self.normalizer, _ = load_run(run)
-        data, _note = read_with_spec(dataset, None)
+        data, _note = read_dataset(dataset)
         if data.obs_dim != obs_dim:
             raise MonitorStudyError(f"--dataset {dataset} has {data.obs_dim} observations, the run's policy "
                                     f"{obs_dim}: give the dataset the run trained on")

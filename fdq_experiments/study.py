@@ -28,8 +28,9 @@ import numpy as np
 
 from fdq_core.algos import algorithm_class
 from fdq_core.config_cli import add_config_arguments, config_from_args
+from fdq_core.data import minari
 from fdq_core.data.dataset import DatasetError, fraction_size
-from fdq_core.data.hdf5 import read_hdf5
+from fdq_core.data.formats import read_dataset
 from fdq_core.errors import FdqError, run_tool
 from fdq_core.inference import LoadedPolicy
 from fdq_core.metrics import read_metrics
@@ -47,15 +48,24 @@ from fdq_ros.sim.rollout import make_sim_evaluator
 
 def make_evaluator(task: str, episodes: int, seed: int, first_episode: int = 0, workers: int = 1,
                    horizon: int = 0) -> Any:
-    """The closed-loop evaluator of `task`: the sim arm in-process, or a gymnasium task in this process."""
-    from fdq_core.envs import gym_tasks
+    """The closed-loop evaluator of `task`: the sim arm in-process, or a gymnasium or DeepMind Control
+    task in this process."""
+    from fdq_core.envs import dmc, gym_tasks
 
     if task in gym_tasks.TASKS:
         return lambda policy_fn: gym_tasks.evaluate(task, policy_fn, episodes=episodes, seed=seed + first_episode)
+    if task in dmc.EVALUATORS:
+        return lambda policy_fn: dmc.evaluate(task, policy_fn, episodes=episodes, seed=seed + first_episode)
     return make_sim_evaluator(task, episodes=episodes, seed=seed, first_episode=first_episode, workers=workers,
                               horizon=horizon)
 
 
+
+
+def condition_dataset(path: str, config: StudyConfig) -> Any:
+    """A condition's dataset as fdq-train reads it: fdq/D4RL/robomimic HDF5, a Minari dataset, an ExoRL
+    folder (its rewards relabelled for config.reward_task where one is set)."""
+    return read_dataset(path, reward_task=config.reward_task or None)[0]
 
 
 class StudyError(FdqError, ValueError):
@@ -65,12 +75,17 @@ class StudyError(FdqError, ValueError):
 class StudyConfig:
     """The protocol of a sweep (`fdq-study run`); the fields are its flags (fdq_core.config_cli)."""
 
-    # the closed-loop evaluations' task: a task spec (name or YAML path) with a sim, or a gymnasium
-    # locomotion task (halfcheetah, hopper, walker2d)
+    # the closed-loop evaluations' task: a task spec (name or YAML path) with a sim, a gymnasium
+    # locomotion task (halfcheetah, hopper, walker2d) or a DeepMind Control task of ExoRL's (walker_walk)
     task: str = "lift"
     algos: str = "td3_bc,iql"  # comma-separated algorithms
     rates: str = "0,0.1"  # comma-separated pretraining rates (0: vanilla)
     fractions: str = "0.1,0.3,1"  # comma-separated dataset fractions
+    # which share a fraction keeps: random (a uniform draw by seed) or front (the first transitions in the
+    # dataset's order: ExoRL's protocol)
+    fraction_order: str = field(default="random", metadata={"choices": ("random", "front")})
+    # ExoRL episode folders: relabel their rewards for this DeepMind Control task (e.g. walker_walk); "": as stored
+    reward_task: str = ""
     seeds: str = "0,1,2"  # comma-separated training seeds
     steps: int = 100_000  # gradient-step budget of every run
     batch_size: int = 256  # transitions per gradient step of every run
@@ -99,7 +114,7 @@ def run_cell(cell: Cell, run_dir: Path, datasets: dict[str, str], config: StudyC
     screen_episodes = config.screen_episodes if eval_interval and eval_interval < steps else 0
 
     started = time.perf_counter()
-    dataset = read_hdf5(datasets[cell.condition])
+    dataset = condition_dataset(datasets[cell.condition], config)
     workers = config.eval_workers
     score = score_metric(task)
     full = make_evaluator(task, episodes=eval_episodes, seed=eval_seed, workers=workers, horizon=config.eval_horizon)
@@ -116,7 +131,8 @@ def run_cell(cell: Cell, run_dir: Path, datasets: dict[str, str], config: StudyC
         metric = score.replace("eval/", "screen/", 1)
     train_config = TrainConfig(
         algo=cell.algo, total_steps=steps, pretrain_rate=cell.pretrain_rate, seed=cell.seed, batch_size=config.batch_size,
-        dataset_fraction=cell.fraction, eval_interval=eval_interval, eval_metric=metric,
+        dataset_fraction=cell.fraction, fraction_order=config.fraction_order, eval_interval=eval_interval,
+        eval_metric=metric,
         log_interval=min(1000, eval_interval or 1000), checkpoint_interval=config.checkpoint_interval,
         progress=False, num_threads=1,
     )
@@ -161,7 +177,7 @@ def _protocol_refusal(datasets: dict[str, str], config: StudyConfig) -> str:
     traceback from a worker."""
     for condition, path in datasets.items():
         try:
-            n = len(read_hdf5(path))
+            n = len(condition_dataset(path, config))
         except DatasetError as e:
             return str(e)
         for fraction in _floats(config.fractions):
@@ -204,16 +220,18 @@ def _run_command(args: argparse.Namespace) -> int:
     datasets = {}
     for item in args.dataset:
         condition, sep, path = item.partition("=")
-        if not sep or not Path(path).exists():
-            raise StudyError(f"--dataset wants CONDITION=PATH of an existing file, got {item!r}")
+        if not sep or not (Path(path).exists() or minari.is_minari(path)):
+            raise StudyError(f"--dataset wants CONDITION=PATH of an existing file or folder (or a Minari dataset "
+                             f"id), got {item!r}")
         datasets[condition] = path
     config = config_from_args(StudyConfig, args)
-    from fdq_core.envs.gym_tasks import TASKS
+    from fdq_core.envs import dmc, gym_tasks
 
-    if config.task in TASKS and config.eval_horizon:
+    in_process = set(gym_tasks.TASKS) | set(dmc.EVALUATORS)  # the tasks evaluated in each run's own process
+    if config.task in in_process and config.eval_horizon:
         raise StudyError(f"--eval-horizon {config.eval_horizon}: {config.task}'s episodes have the environment's "
                          "own length; it applies to sim tasks (lift, can)")
-    if config.task in TASKS and config.eval_workers != 1:
+    if config.task in in_process and config.eval_workers != 1:
         raise StudyError(f"--eval-workers {config.eval_workers}: {config.task} evaluates in each run's own process; "
                          "leave --eval-workers at 1 and use --workers for parallel runs")
     # Seed-major: a sweep stopped part-way has whole replicates of the protocol, not some cells x all seeds.

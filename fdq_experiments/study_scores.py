@@ -16,11 +16,12 @@ LEGACY_SCORE = "eval/success_rate"
 def score_metric(task: str) -> str:
     """The score a study of `task` reports: a sim task's success rate, a locomotion task's normalised
     score (its return where no reference returns are known)."""
+    from fdq_core.envs.dmc import EVALUATORS
     from fdq_core.envs.gym_tasks import TASKS
 
     if task in TASKS:
         return "eval/normalized_score" if TASKS[task].normalized_score(0.0) is not None else "eval/return_mean"
-    return "eval/success_rate"
+    return "eval/return_mean" if task in EVALUATORS else "eval/success_rate"
 
 
 

@@ -1,11 +1,13 @@
 #!/usr/bin/env bash
 # Creates (or reuses) .venv from the pinned requirements, then runs the given command inside it.
 # A venv is rebuilt whenever its requirements change, so a stale one is never used.
-#   scripts/venv.sh [--with-d3rlpy] [--with-robomimic] COMMAND...
+#   scripts/venv.sh [--with-d3rlpy] [--with-robomimic] [--with-minari] COMMAND...
 # --with-d3rlpy also sets up .venv-d3rlpy (benchmarks/requirements-bench.txt: the training benchmark's
 # anchor, which pins other numpy/gym versions than fdq) and points FDQ_D3RLPY_PYTHON at it, unless
 # that is set already. --with-robomimic likewise sets up .venv-robomimic (robomimic 0.3.0 for the
-# side-by-side benchmark, benchmarks/robomimic/) and FDQ_ROBOMIMIC_PYTHON.
+# side-by-side benchmark, benchmarks/robomimic/) and FDQ_ROBOMIMIC_PYTHON. --with-minari sets up
+# .venv-minari (test/requirements-minari.txt: Minari's own package, which needs numpy 2, for the test
+# that checks fdq's Minari files against it) and FDQ_MINARI_PYTHON.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 python="${PYTHON:-python3}"
@@ -27,8 +29,14 @@ ensure_venv() {
 
 with_d3rlpy=0
 with_robomimic=0
-while [ "${1:-}" = "--with-d3rlpy" ] || [ "${1:-}" = "--with-robomimic" ]; do
-    if [ "$1" = "--with-d3rlpy" ]; then with_d3rlpy=1; else with_robomimic=1; fi
+with_minari=0
+while true; do
+    case "${1:-}" in
+        --with-d3rlpy) with_d3rlpy=1 ;;
+        --with-robomimic) with_robomimic=1 ;;
+        --with-minari) with_minari=1 ;;
+        *) break ;;
+    esac
     shift
 done
 
@@ -52,6 +60,14 @@ if [ "$with_robomimic" = 1 ] && [ -z "${FDQ_ROBOMIMIC_PYTHON:-}" ]; then
         sh -c '"$1/bin/python" -m pip install --quiet -r "$2" &&
                "$1/bin/python" -m pip install --quiet --no-deps robomimic==0.3.0' _ "$rm_venv" "$rm_reqs"
     export FDQ_ROBOMIMIC_PYTHON="$rm_venv/bin/python"
+fi
+
+if [ "$with_minari" = 1 ] && [ -z "${FDQ_MINARI_PYTHON:-}" ]; then
+    mn_venv="$root/.venv-minari"
+    mn_reqs="$root/test/requirements-minari.txt"
+    ensure_venv "$mn_venv" "$(sha256sum "$mn_reqs" | cut -d' ' -f1)" \
+        "$mn_venv/bin/python" -m pip install --quiet -r "$mn_reqs"
+    export FDQ_MINARI_PYTHON="$mn_venv/bin/python"
 fi
 
 # ROS 2 hygiene: discovery on this host only, the only RMW the pip wheels ship, and the venv as the

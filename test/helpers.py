@@ -121,3 +121,31 @@ def lift_sized_dataset(path: Path, spec, n: int = 600) -> Path:
                            (rng.random(n) < 0.05).astype(np.float32), rng.normal(size=(n, spec.obs_dim)),
                            np.zeros(n, bool), np.arange(n) % 100 == 99, feature_names=spec.feature_names)
     return write_hdf5(path, ds)
+
+
+def write_walker_episodes(folder: Path, episodes: int = 1, steps: int = 40, seed: int = 3) -> list[np.ndarray]:
+    """ExoRL episode files of `steps` random actions each on walker walk (row 0: the reset, a zero action,
+    reward 0, discount 1, as ExoRL's ExtendedTimeStepWrapper writes it), with every step's physics
+    state; the stored rewards are 0 everywhere, so only a relabel gives the env's. Returns each
+    episode's env rewards (row 0 included)."""
+    from fdq_core.envs import dmc
+
+    env = dmc.DMCEnv("walker_walk", seed=seed)
+    rng = np.random.default_rng(seed)
+    folder.mkdir(parents=True)
+    out = []
+    for index in range(episodes):
+        obs, actions = [env.reset(seed + index)], [np.zeros(6, np.float32)]
+        physics, rewards = [env.env.physics.state()], [0.0]
+        for _ in range(steps):
+            a = rng.uniform(-1, 1, 6).astype(np.float32)
+            o, r, _, _ = env.step(a)
+            obs.append(o)
+            actions.append(a)
+            physics.append(env.env.physics.state())
+            rewards.append(r)
+        np.savez_compressed(folder / f"20220103T0000{index:02d}_{index}_{steps}.npz", observation=np.array(obs),
+                            action=np.array(actions), reward=np.zeros((steps + 1, 1), np.float32),
+                            discount=np.ones((steps + 1, 1), np.float32), physics=np.array(physics))
+        out.append(np.array(rewards, np.float32))
+    return out

@@ -109,17 +109,26 @@ class TransitionDataset:
             attrs=dict(self.attrs),
         )
 
-    def fraction(self, fraction: float, seed: int) -> TransitionDataset:
-        """A uniform random share of the transitions (the paper's 1/3/10/30/100%), reproducible by seed."""
+    def fraction(self, fraction: float, seed: int, order: str = "random") -> TransitionDataset:
+        """A share of the transitions (the paper's 1/3/10/30/100%): `order` "random", a uniform draw
+        reproducible by seed (its D4RL and Robomimic protocol); "front", the first rows in the
+        dataset's order (ExoRL's protocol: the data an exploration agent collected first), the last kept
+        row then ending its episode (a timeout unless terminal)."""
         if not 0.0 < fraction <= 1.0:
             raise DatasetError(f"dataset fraction must be in (0, 1], got {fraction}")
+        if order not in ("random", "front"):
+            raise DatasetError(f"fraction order {order!r}: use random or front")
         if fraction == 1.0:
             return self
         n_keep = fraction_size(len(self), fraction)
-        index = np.sort(np.random.default_rng(seed).choice(len(self), size=n_keep, replace=False))
-        out = self.subset(index)
+        if order == "front":
+            out = self.subset(np.arange(n_keep))
+            out.timeouts[-1] = not out.terminals[-1]
+            out.attrs["fraction_order"] = "front"
+        else:
+            out = self.subset(np.sort(np.random.default_rng(seed).choice(len(self), size=n_keep, replace=False)))
+            out.attrs["fraction_seed"] = seed
         out.attrs["fraction"] = fraction
-        out.attrs["fraction_seed"] = seed
         return out
 
     def successful_episodes(self) -> TransitionDataset:

@@ -276,7 +276,7 @@ def write_hdf5(path: str | os.PathLike, dataset: TransitionDataset, attrs: dict[
 
 
 def read_hdf5(path: str | os.PathLike) -> TransitionDataset:
-    """Read our format, or robomimic's (detected by its `data/demo_*` groups)."""
+    """Read our format, D4RL's (no next_observations: `_read_d4rl`) or robomimic's (its `data/demo_*` groups)."""
     path = Path(path)
     if not path.exists():
         raise DatasetError(f"dataset file not found: {path}")
@@ -289,6 +289,8 @@ def read_hdf5(path: str | os.PathLike) -> TransitionDataset:
             if "data" in f and isinstance(f["data"], h5py.Group) and "observations" not in f:
                 return _read_robomimic(f, path)
             missing = [k for k in ARRAY_KEYS if k not in f]
+            if missing == ["next_observations"]:
+                return _read_d4rl(f, path)
             if missing:
                 raise DatasetError(
                     f"{path} lacks the D4RL key(s) {missing} (has {sorted(f.keys())}); "
@@ -395,6 +397,29 @@ def _read_robomimic(f: h5py.File, path: Path, obs_keys: Sequence[str] | None = N
         return TransitionDataset(**arrays, feature_names=feature_names, attrs=attrs)
     except DatasetError as e:
         raise DatasetError(f"{path}: {e}") from None
+
+
+def _read_d4rl(f: h5py.File, path: Path) -> TransitionDataset:
+    """D4RL's own files (observations, actions, rewards, terminals, timeouts; no next_observations),
+    as d4rl.qlearning_dataset reads them: s' = the next row's s, and a step that times out is dropped
+    (its s' is the next episode's start), as is the file's last step. The step before a dropped one is
+    kept as a timeout, so fdq still sees where each episode ends."""
+    obs = np.asarray(f["observations"][()])
+    n = len(obs)
+    timeouts = np.asarray(f["timeouts"][()]).reshape(-1).astype(bool)
+    terminals = np.asarray(f["terminals"][()]).reshape(-1).astype(bool)
+    if n < 2 or not len(timeouts) == len(terminals) == n:
+        raise DatasetError(f"{path}: a D4RL file needs at least 2 rows and one terminal and timeout per row")
+    keep = ~timeouts
+    keep[-1] = False
+    index = np.flatnonzero(keep)
+    ends = np.zeros(n, bool)
+    ends[:-1] = ~keep[1:]  # the step before a dropped one ends its episode
+    attrs = {k: decode_attr(v) for k, v in f.attrs.items()}
+    attrs.update(source=str(path), source_format="d4rl")
+    return TransitionDataset(observations=obs[index], actions=np.asarray(f["actions"][()])[index],
+                             rewards=np.asarray(f["rewards"][()]).reshape(-1)[index], next_observations=obs[index + 1],
+                             terminals=terminals[index], timeouts=(ends & ~terminals)[index], attrs=attrs)
 
 
 def read_robomimic(path: str | os.PathLike, obs_keys: Sequence[str] | None = None) -> TransitionDataset:

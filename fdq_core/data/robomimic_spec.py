@@ -218,7 +218,8 @@ def is_robomimic_file(path: str | os.PathLike) -> bool:
 
 
 def read_with_spec(path: str | os.PathLike, spec: str | None) -> tuple[TransitionDataset, str]:
-    """The dataset `fdq-train` trains on, and a line saying which spec it was read onto ("" if none).
+    """An HDF5 dataset as `fdq-train` trains on it, and a line saying which spec it was read onto ("" if
+    none); fdq_core.data.formats.read_dataset adds the other formats.
 
     `spec`: a task name or spec file for a robomimic file; None: the spec of the robosuite env the
     file names in data.attrs['env_args'], if a known spec maps it; "none": robomimic's own key names,

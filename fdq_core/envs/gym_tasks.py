@@ -11,11 +11,15 @@ bounds. No ROS: these tasks have no topics.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from fdq_core.errors import FdqError
+
+if TYPE_CHECKING:  # fdq_core.evaluators imports this module's evaluators lazily, by name
+    from fdq_core.evaluators import EvaluatorSpec
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
 
@@ -35,6 +39,9 @@ class GymTask:
     # D4RL's own references are for v2 and do not carry over.
     random_return: float | None = None
     expert_return: float | None = None
+    # the gymnasium EnvSpec as JSON (EnvSpec.to_json), where a dataset records the exact env that made
+    # it (a Minari dataset's env_spec: its kwargs and time limit included); None: gym.make(env_id)
+    env_spec: str | None = None
 
     def normalized_score(self, episode_return: float) -> float | None:
         if self.random_return is None or self.expert_return is None:
@@ -71,7 +78,11 @@ class TaskEnv:
         import gymnasium as gym
 
         self.task = find_task(task) if isinstance(task, str) else task
-        self.env = gym.make(self.task.env_id)
+        try:
+            self.env = gym.make(_spec_from_json(self.task.env_spec) if self.task.env_spec else self.task.env_id)
+        except (gym.error.Error, ImportError, ModuleNotFoundError) as e:  # an id or entry point this install lacks
+            raise TaskError(f"{self.task.env_id}: gymnasium cannot make it here ({e}); install the package that "
+                            "registers it") from None
         space = self.env.action_space
         if not isinstance(space, gym.spaces.Box):
             raise TaskError(f"{self.task.env_id}: its actions are not continuous (a Box); fdq's policies act in [-1, 1]")
@@ -94,6 +105,48 @@ class TaskEnv:
         self.env.close()
 
 
+def _spec_from_json(text: str):
+    """gymnasium's EnvSpec from its JSON, with the keys gymnasium 1.0 dropped removed (as Minari does
+    for datasets recorded under gymnasium 0.x)."""
+    from gymnasium.envs.registration import EnvSpec
+
+    for old in ('"order_enforce": true,', '"apply_api_compatibility": false,', '"autoreset": false, '):
+        text = text.replace(old, "")
+    return EnvSpec.from_json(text)
+
+
+def task_for_env_spec(env_spec: str) -> GymTask:
+    """The task of a recorded EnvSpec: fdq's own task of that gymnasium id where there is one (with its
+    normalised-score references), else a task named by the id; the recorded spec is what is made."""
+    import gymnasium as gym
+
+    try:
+        env_id = _spec_from_json(env_spec).id
+    except (ValueError, TypeError, KeyError, gym.error.Error) as e:
+        raise TaskError(f"the dataset's recorded env spec cannot be read by this gymnasium ({e})") from None
+    known = [task for task in TASKS.values() if task.env_id == env_id]
+    return replace(known[0] if known else GymTask(env_id, env_id), env_spec=env_spec)
+
+
+def dataset_evaluator(attrs: dict) -> EvaluatorSpec:
+    """`--eval dataset`: the env the dataset records: a Minari dataset's env_spec, or the gymnasium id
+    of fdq's D4RL-style datasets (their env_id attribute)."""
+    from fdq_core.evaluators import EvaluatorError, EvaluatorSpec
+
+    try:
+        if attrs.get("env_spec"):
+            task = task_for_env_spec(attrs["env_spec"])
+        elif attrs.get("env_id"):
+            known = [t for t in TASKS.values() if t.env_id == attrs["env_id"]]
+            task = known[0] if known else GymTask(attrs["env_id"], attrs["env_id"])
+        else:
+            raise EvaluatorError(f"--eval dataset: {attrs.get('source', 'the dataset')} records no environment (a "
+                                 "Minari dataset's env_spec, an env_id); name the evaluator instead (--eval hopper, lift, ...)")
+    except TaskError as e:
+        raise EvaluatorError(f"--eval dataset: {e}") from None
+    return EvaluatorSpec(_cli_evaluator(task), "eval/return_mean", f"gymnasium {task.env_id}, as the dataset records it")
+
+
 def check_sizes(task: GymTask, obs_dim: int, act_dim: int) -> None:
     env = TaskEnv(task)
     sizes = (env.obs_dim, env.act_dim)
@@ -103,19 +156,30 @@ def check_sizes(task: GymTask, obs_dim: int, act_dim: int) -> None:
                         f"the dataset {obs_dim} and {act_dim}: evaluate on the dataset's own task")
 
 
-def evaluate(task: GymTask | str, policy: PolicyFn, episodes: int = 10, seed: int = 1000) -> dict[str, float]:
-    """Return of `policy` (observation -> action in [-1, 1], deterministic) over `episodes` episodes
-    seeded seed, seed + 1, ...: mean, std, and the normalised score where the task has references."""
-    env = TaskEnv(task)
+def run_episodes(env: Any, policy: PolicyFn, episodes: int, seed: int, horizon: int = 0) -> tuple[list[float], list[int]]:
+    """The return and length of each of `episodes` episodes of `policy` on `env` (anything with
+    reset(seed) -> obs and step(action) -> (obs, reward, terminated, truncated)), seeded seed, seed + 1,
+    ...; `horizon` > 0 cuts each at that many steps."""
     returns, lengths = [], []
+    for episode in range(episodes):
+        obs, total, steps, done = env.reset(seed + episode), 0.0, 0, False
+        while not done:
+            obs, reward, terminated, truncated = env.step(policy(obs))
+            total, steps = total + reward, steps + 1
+            done = terminated or truncated or 0 < horizon <= steps
+        returns.append(total)
+        lengths.append(steps)
+    return returns, lengths
+
+
+def evaluate(task: GymTask | str, policy: PolicyFn, episodes: int = 10, seed: int = 1000,
+             horizon: int = 0) -> dict[str, float]:
+    """Return of `policy` (observation -> action in [-1, 1], deterministic) over `episodes` episodes
+    seeded seed, seed + 1, ...: mean, std, and the normalised score where the task has references.
+    `horizon` > 0 cuts each episode at that many steps (before the env's own time limit)."""
+    env = TaskEnv(task)
     try:
-        for episode in range(episodes):
-            obs, total, steps, done = env.reset(seed + episode), 0.0, 0, False
-            while not done:
-                obs, reward, terminated, truncated = env.step(policy(obs))
-                total, steps, done = total + reward, steps + 1, terminated or truncated
-            returns.append(total)
-            lengths.append(steps)
+        returns, lengths = run_episodes(env, policy, episodes, seed, horizon)
     finally:
         env.close()
     metrics = {"eval/return_mean": float(np.mean(returns)), "eval/return_std": float(np.std(returns)),
@@ -137,7 +201,7 @@ def _cli_evaluator(task: GymTask) -> Callable[..., Callable[[PolicyFn], dict[str
             check_sizes(task, obs_dim, act_dim)
         except TaskError as exc:
             raise EvaluatorError(str(exc)) from None
-        return lambda policy: evaluate(task, policy, episodes=episodes, seed=seed)
+        return lambda policy: evaluate(task, policy, episodes=episodes, seed=seed, horizon=horizon)
 
     return make
 

@@ -131,8 +131,9 @@ def test_a_run_directory_another_process_trains_in_is_refused_and_left_alone(tmp
 def test_unknown_evaluator_lists_the_available_ones(tmp_path, capsys):
     with pytest.raises(evaluators.EvaluatorError) as info:
         evaluators.find_evaluator("lfit")
-    assert str(info.value) == ("--eval 'lfit': no such evaluator; use one of ['none', 'can', 'halfcheetah', "
-                               "'hopper', 'lift', 'pendulum', 'walker2d']")
+    assert str(info.value) == ("--eval 'lfit': no such evaluator; use one of ['none', 'dataset', 'can', 'cheetah_run', "
+                               "'halfcheetah', 'hopper', 'lift', 'pendulum', 'quadruped_walk', 'walker2d', "
+                               "'walker_run', 'walker_stand', 'walker_walk']")
     data = write_hdf5(tmp_path / "d.hdf5", linear_system_dataset(100))
     assert train_main(["--dataset", str(data), "--out", str(tmp_path / "o"), "--eval", "lfit", *TOY]) == 2
     assert "no such evaluator" in one_line_error(capsys)

@@ -303,3 +303,22 @@ def test_fdq_train_refuses_a_damaged_dataset_in_one_line(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert err.startswith("fdq-train: error: ") and str(path) in err and "\n" not in err
     assert not (tmp_path / "run").exists()
+
+
+def test_a_d4rl_file_reads_as_d4rl_qlearning_dataset_does(tmp_path):
+    """D4RL's own layout (no next_observations, as its Adroit and MuJoCo files ship): s' is the next
+    row's s, a timed-out step and the file's last step are dropped, and the step before each dropped
+    one ends its episode (a timeout), so episode returns stay per episode."""
+    obs = np.arange(8, dtype=np.float32).reshape(8, 1)
+    terminals = np.array([0, 0, 1, 0, 0, 0, 0, 0], bool)  # episode 1 ends in a terminal at row 2
+    timeouts = np.array([0, 0, 0, 0, 0, 1, 0, 0], bool)  # episode 2 times out at row 5; episode 3 is open
+    with h5py.File(tmp_path / "door-human.hdf5", "w") as f:
+        f["observations"], f["actions"] = obs, np.zeros((8, 2), np.float32)
+        f["rewards"], f["terminals"], f["timeouts"] = np.arange(8.0), terminals, timeouts
+        f["infos/qpos"] = np.zeros((8, 3))
+    ds = read_hdf5(tmp_path / "door-human.hdf5")
+    assert ds.observations[:, 0].tolist() == [0, 1, 2, 3, 4, 6]  # rows 5 (timeout) and 7 (last) dropped
+    assert ds.next_observations[:, 0].tolist() == [1, 2, 3, 4, 5, 7]
+    assert ds.terminals.tolist() == [False, False, True, False, False, False]
+    assert ds.timeouts.tolist() == [False, False, False, False, True, True]
+    assert ds.episode_returns().tolist() == [3.0, 7.0, 6.0] and ds.attrs["source_format"] == "d4rl"

@@ -1,6 +1,7 @@
 """The training loop: the pretraining phase, checkpoints and what they refuse, the CLI."""
 
 import csv
+import dataclasses
 import os
 import signal
 import subprocess
@@ -100,8 +101,8 @@ def test_checkpoint_of_other_settings_is_refused(tmp_path):
 
 
 def test_a_checkpoint_from_before_a_setting_was_added_resumes_with_it_at_its_default(tmp_path):
-    """TD3's online exploration noise came after TD3+BC runs existed: their checkpoints still resume (and
-    a run that sets the new setting to another value than its default is a different run)."""
+    """TD3's online exploration noise and the fraction order came after runs existed: their checkpoints
+    still resume (and a run that sets a new setting to another value than its default is a different run)."""
     cfg = config(algo="td3_bc")
     stopped = Trainer(cfg, linear_system_dataset(300), tmp_path)
     inner = stopped.algo.update
@@ -109,10 +110,13 @@ def test_a_checkpoint_from_before_a_setting_was_added_resumes_with_it_at_its_def
     stopped.run()
     state = read_checkpoint(tmp_path / "checkpoint.pt")
     del state["config"]["algo"]["exploration_noise"]  # as written before the setting existed
+    del state["config"]["train"]["fraction_order"]  # a run setting added later (ExoRL's front fractions)
     write_checkpoint(state, tmp_path / "checkpoint.pt")
     with pytest.raises(CheckpointError, match="algo settings"):
         Trainer(config(algo="td3_bc", algo_params={**SMALL, "exploration_noise": 0.3}), linear_system_dataset(300),
                 tmp_path).run()
+    with pytest.raises(CheckpointError, match="fraction_order"):
+        Trainer(dataclasses.replace(cfg, fraction_order="front"), linear_system_dataset(300), tmp_path).run()
     assert Trainer(cfg, linear_system_dataset(300), tmp_path).run().finished
 
 

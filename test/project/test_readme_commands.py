@@ -77,6 +77,8 @@ CELLS = {
              "`fdq-study report --root runs/study --out results/x`",
     "train_online": "`fdq-train-online --env hopper --algo sac --pretrain random --steps 100000 --out runs/h`",
     "d4rl": "`fdq-d4rl-data --run runs/h --out data/hopper`",
+    "minari": "`fdq-minari save data/hopper/hopper-medium.hdf5 --id fdq/hopper/medium-v0`, then "
+              "`fdq-train --dataset fdq/hopper/medium-v0 --algo iql --eval dataset --out runs/m`",
     "online_study": "`fdq-online-study run --envs hopper --out runs/online`",
     "monitor": "`fdq-monitor-study --run runs/x --dataset data/lift.hdf5 --task lift --out runs/monitor`",
 }
@@ -112,8 +114,8 @@ BUDGETS: dict[str, dict[str, str | tuple[str, str]]] = {
 }
 # The tools run with no budget: their work is bounded by their input (a bag, a dataset, a run), or they
 # are nodes that run until stopped.
-NO_BUDGET = ("fdq-inspect", "fdq-convert", "bag_to_dataset", "fdq-rank", "fdq-study report", "policy")
-SUBCOMMAND_TOOLS = ("fdq-study", "fdq-online-study")
+NO_BUDGET = ("fdq-inspect", "fdq-convert", "bag_to_dataset", "fdq-rank", "fdq-minari save", "fdq-study report", "policy")
+SUBCOMMAND_TOOLS = ("fdq-study", "fdq-online-study", "fdq-minari")
 
 
 @functools.cache
@@ -242,8 +244,8 @@ def vanilla_config(workdir: Path, _output: str) -> str | None:
 
 def collection_nodes(step: Step, workdir: Path) -> tuple[list[list[str]], str | None]:
     """sim_arm, behavior and recorder as three processes (three `ros2 run`s): the recorder and the
-    behaviour node first; the sim arm, started last, waits for both (wait_for_subscribers:=2, or the
-    one that subscribes second misses the first state and lock-step never starts), runs its budget
+    behaviour node first; the sim arm, started last, waits for both (wait_for_subscribers:=2: a
+    listener on every observation topic from each), runs its budget
     and ends; the other two are stopped with SIGINT and must exit 0; the recorder's bag must be there."""
     before = set((workdir / "bags").iterdir())
     sim = realise(step, "sim_arm") + ["-p", "wait_for_subscribers:=2"]
@@ -257,9 +259,8 @@ def collection_nodes(step: Step, workdir: Path) -> tuple[list[list[str]], str | 
 
 def policy_node(step: Step, workdir: Path) -> tuple[list[list[str]], str | None]:
     """The policy node alone, briefly: it must load runs/x's policy and say what it serves, then stop on
-    SIGINT with exit 0. Not beside a lone sim arm: the sim arm starts its first episode once every state
-    topic has a subscriber, /fdq/task_state included, which the policy node does not subscribe to, so
-    the two alone never start (the bring-up rows run the closed loop, with the recorder)."""
+    SIGINT with exit 0 (beside a sim arm, as two programs: test/sim/test_sim_arm.py; the bring-up rows
+    run the closed loop with the recorder)."""
     policy = realise(step, "policy", ("--ros-args", "-p", "policy:=runs/x/policy.pt2"))
     logs = workdir / "logs"
     logs.mkdir(exist_ok=True)
@@ -329,6 +330,10 @@ STEPS = [
          expect=("data/hopper/recipe.json",) + tuple(f"data/hopper/hopper-{k}.hdf5" for k in
                                                      ("random", "medium", "medium-replay", "expert", "medium-expert"))),
     Step("online_study", (("online_study", 0),), expect=("runs/online/report/results.json",)),
+    # Minari's datasets folder is the working directory's minari/ ($MINARI_DATASETS_PATH, set by `start`)
+    Step("minari_save", (("minari", 0),), needs=("d4rl",), expect=("minari/fdq/hopper/medium-v0/data/metadata.json",)),
+    Step("minari_train", (("minari", 1),), needs=("minari_save",), expect=("runs/m/policy.pt2",),
+         check=says("read Minari dataset fdq/hopper/medium-v0", '"eval/return_mean"')),
 ]
 BY_NAME = {s.name: s for s in STEPS}
 
@@ -430,8 +435,9 @@ def argv_of(words: list[str]) -> list[str]:
 
 
 def start(words: list[str], workdir: Path, **kwargs) -> subprocess.Popen:
-    proc = subprocess.Popen(argv_of(words), cwd=workdir, env=child_env(), stdin=subprocess.DEVNULL, text=True,
-                            **kwargs)
+    # a Minari dataset a row saves goes to the working directory, never the user's ~/.minari
+    env = {**child_env(), "MINARI_DATASETS_PATH": str(workdir / "minari")}
+    proc = subprocess.Popen(argv_of(words), cwd=workdir, env=env, stdin=subprocess.DEVNULL, text=True, **kwargs)
     with LIVE_LOCK:
         LIVE.add(proc)
     return proc

@@ -1,0 +1,77 @@
+"""ExoRL's own episode files (issue 39): a folder of `<stamp>_<index>_<length>.npz` files written here
+in ExoRL's layout (observation, action, reward, discount, physics; one row more than steps, row 0
+the reset with a dummy action) reads as ExoRL's OfflineReplayBuffer samples it, trains with
+fdq-train, and its 1/10/100% "from the front" protocol keeps the first transitions."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from fdq_core.cli import train_main
+from fdq_core.data.dataset import DatasetError
+from fdq_core.data.exorl import read_exorl
+
+TOY = ["--steps", "4", "--batch-size", "8", "--log-interval", "2", "--no-progress"]
+
+
+def write_exorl(folder, lengths=(5, 4, 6), obs_dim=3, act_dim=2) -> list[dict[str, np.ndarray]]:
+    """ExoRL's buffer/ folder: one compressed .npz per episode, named by stamp, index and length."""
+    folder.mkdir(parents=True)
+    rng = np.random.default_rng(0)
+    episodes = []
+    for index, length in enumerate(lengths):
+        episode = {"observation": rng.normal(size=(length + 1, obs_dim)).astype(np.float32),
+                   "action": rng.uniform(-1, 1, (length + 1, act_dim)).astype(np.float32),
+                   "reward": rng.uniform(0, 1, (length + 1, 1)).astype(np.float32),
+                   "discount": np.ones((length + 1, 1), np.float32),
+                   "physics": rng.normal(size=(length + 1, 4))}
+        episode["action"][0] = 0.0  # the reset row's dummy action
+        np.savez_compressed(folder / f"20220103T0000{index:02d}_{index}_{length}.npz", **episode)
+        episodes.append(episode)
+    return episodes
+
+
+def test_exorl_episodes_read_as_its_replay_buffer_samples_them(tmp_path):
+    episodes = write_exorl(tmp_path / "walker" / "rnd" / "buffer")
+    ds = read_exorl(tmp_path / "walker" / "rnd")  # the agent's folder: its buffer/ is found
+    assert len(ds) == 15 and ds.attrs["exorl_episodes"] == 3 and not ds.terminals.any()
+    assert np.flatnonzero(ds.timeouts).tolist() == [4, 8, 14]  # DMC never ends: every episode times out
+    first = episodes[0]
+    # transition i: (observation[i], action[i + 1], reward[i + 1], observation[i + 1])
+    np.testing.assert_array_equal(ds.observations[:5], first["observation"][:-1])
+    np.testing.assert_array_equal(ds.actions[:5], first["action"][1:])
+    np.testing.assert_array_equal(ds.rewards[:5], first["reward"][1:, 0])
+    np.testing.assert_array_equal(ds.next_observations[:5], first["observation"][1:])
+    np.testing.assert_array_equal(ds.observations[5:9], episodes[1]["observation"][:-1])
+
+
+def test_max_transitions_keeps_episodes_from_the_front_as_exorl_does(tmp_path):
+    write_exorl(tmp_path / "buffer")
+    # ExoRL stops loading once its size passes the limit: 5 <= 5 goes on, 9 > 5 stops
+    assert len(read_exorl(tmp_path, max_transitions=5)) == 9
+    assert len(read_exorl(tmp_path, max_transitions=4)) == 5
+
+
+def test_a_terminal_discount_and_a_damaged_file_are_read_and_refused(tmp_path):
+    episodes = write_exorl(tmp_path / "buffer", lengths=(3,))
+    episodes[0]["discount"][-1] = 0.0
+    np.savez(tmp_path / "buffer" / "20220103T000000_0_3.npz", **episodes[0])
+    assert read_exorl(tmp_path).terminals.tolist() == [False, False, True]
+    (tmp_path / "buffer" / "20220103T000001_1_3.npz").write_bytes(b"not a zip")
+    with pytest.raises(DatasetError, match="not a readable .npz"):
+        read_exorl(tmp_path)
+    with pytest.raises(DatasetError, match="no ExoRL episode files"):
+        read_exorl(tmp_path / "buffer" / "missing")
+
+
+def test_fdq_train_takes_the_folder_and_a_fraction_from_the_front(tmp_path, capsys):
+    write_exorl(tmp_path / "rnd" / "buffer", lengths=(40, 40, 40))
+    assert train_main(["--dataset", str(tmp_path / "rnd"), "--algo", "td3_bc", "--fraction", "0.1",
+                       "--fraction-order", "front", "--out", str(tmp_path / "run"), *TOY]) == 0
+    captured = capsys.readouterr()
+    assert "read ExoRL episodes" in captured.err and "3 episodes, 120 transitions" in captured.err
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["transitions"] == 12 and summary["fraction_order"] == "front"
