@@ -12,7 +12,7 @@ cell:
 
 # The test suite (what CI runs).
 test:
-	scripts/venv.sh --with-minari python -m pytest -q
+	scripts/venv.sh --with-minari --with-lerobot python -m pytest -q
 
 bench:
 	scripts/venv.sh --with-d3rlpy python -m benchmarks.run_all

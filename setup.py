@@ -18,6 +18,7 @@ CONSOLE_SCRIPTS = [
     "fdq-pendulum-data = fdq_core.envs.pendulum:dataset_main",
     "fdq-d4rl-data = fdq_experiments.d4rl_recipe:main",
     "fdq-minari = fdq_core.data.minari:save_main",
+    "fdq-lerobot = fdq_core.data.lerobot:main",
     "bag_to_dataset = fdq_ros.tools.bag_to_dataset:main",
     "fdq-convert = fdq_ros.convert.converter:main",
     "fdq-inspect = fdq_ros.convert.inspect:main",

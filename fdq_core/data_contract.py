@@ -55,11 +55,14 @@ def contract_action_bounds(attrs: dict[str, Any]) -> tuple[float, float] | None:
 def dataset_source(path: Any) -> dict[str, str]:
     """The dataset file a run trains on, for config.yaml and summary.json: its path and content hash
     (fdq_core.data.hdf5.dataset_content_sha256). Why: a run's record must name its data, not only the
-    exported policy. A Minari dataset: its folder, and the sha256 of its main_data.hdf5. Empty when
+    exported policy. A Minari dataset: its folder, and the sha256 of its main_data.hdf5; a LeRobot
+    dataset: its folder, and the sha256 of its data files in order. Empty when
     no file is named (an in-memory dataset)."""
-    from fdq_core.data import minari
+    from fdq_core.data import lerobot, minari
     from fdq_core.data.hdf5 import dataset_content_sha256, file_sha256
 
+    if path and lerobot.is_lerobot(path):
+        return {"path": str(path), "content_sha256": lerobot.content_sha256(path)}
     data = minari.data_dir(path) if path else None
     if data is not None:
         return {"path": str(data.parent), "content_sha256": file_sha256(data / minari.MAIN_FILE)}

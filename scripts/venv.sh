@@ -1,13 +1,15 @@
 #!/usr/bin/env bash
 # Creates (or reuses) .venv from the pinned requirements, then runs the given command inside it.
 # A venv is rebuilt whenever its requirements change, so a stale one is never used.
-#   scripts/venv.sh [--with-d3rlpy] [--with-robomimic] [--with-minari] COMMAND...
+#   scripts/venv.sh [--with-d3rlpy] [--with-robomimic] [--with-minari] [--with-lerobot] COMMAND...
 # --with-d3rlpy also sets up .venv-d3rlpy (benchmarks/requirements-bench.txt: the training benchmark's
 # anchor, which pins other numpy/gym versions than fdq) and points FDQ_D3RLPY_PYTHON at it, unless
 # that is set already. --with-robomimic likewise sets up .venv-robomimic (robomimic 0.3.0 for the
 # side-by-side benchmark, benchmarks/robomimic/) and FDQ_ROBOMIMIC_PYTHON. --with-minari sets up
 # .venv-minari (test/requirements-minari.txt: Minari's own package, which needs numpy 2, for the test
-# that checks fdq's Minari files against it) and FDQ_MINARI_PYTHON.
+# that checks fdq's Minari files against it) and FDQ_MINARI_PYTHON. --with-lerobot sets up .venv-lerobot
+# (test/requirements-lerobot.txt, then lerobot 0.4.4 without its pins, for the test that checks fdq's
+# LeRobot files against it) and FDQ_LEROBOT_PYTHON.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 python="${PYTHON:-python3}"
@@ -30,11 +32,13 @@ ensure_venv() {
 with_d3rlpy=0
 with_robomimic=0
 with_minari=0
+with_lerobot=0
 while true; do
     case "${1:-}" in
         --with-d3rlpy) with_d3rlpy=1 ;;
         --with-robomimic) with_robomimic=1 ;;
         --with-minari) with_minari=1 ;;
+        --with-lerobot) with_lerobot=1 ;;
         *) break ;;
     esac
     shift
@@ -68,6 +72,16 @@ if [ "$with_minari" = 1 ] && [ -z "${FDQ_MINARI_PYTHON:-}" ]; then
     ensure_venv "$mn_venv" "$(sha256sum "$mn_reqs" | cut -d' ' -f1)" \
         "$mn_venv/bin/python" -m pip install --quiet -r "$mn_reqs"
     export FDQ_MINARI_PYTHON="$mn_venv/bin/python"
+fi
+
+if [ "$with_lerobot" = 1 ] && [ -z "${FDQ_LEROBOT_PYTHON:-}" ]; then
+    lr_venv="$root/.venv-lerobot"
+    lr_reqs="$root/test/requirements-lerobot.txt"
+    lr_pin="lerobot==0.4.4"  # without its install_requires (see the requirements file)
+    ensure_venv "$lr_venv" "$( (echo "$lr_pin"; cat "$lr_reqs") | sha256sum | cut -d' ' -f1)" \
+        sh -c '"$1/bin/python" -m pip install --quiet -r "$2" &&
+               "$1/bin/python" -m pip install --quiet --no-deps "$3"' _ "$lr_venv" "$lr_reqs" "$lr_pin"
+    export FDQ_LEROBOT_PYTHON="$lr_venv/bin/python"
 fi
 
 # ROS 2 hygiene: discovery on this host only, the only RMW the pip wheels ship, and the venv as the

@@ -1,12 +1,13 @@
 """The one entry to every dataset format fdq trains on, by what the path is: an ExoRL episode folder
-(fdq_core.data.exorl), a Minari dataset folder or id (fdq_core.data.minari), else an HDF5 file: fdq's
-own, D4RL's or robomimic's (fdq_core.data.robomimic_spec.read_with_spec)."""
+(fdq_core.data.exorl), a LeRobot dataset folder (fdq_core.data.lerobot), a Minari dataset folder or id
+(fdq_core.data.minari), else an HDF5 file: fdq's own, D4RL's or robomimic's
+(fdq_core.data.robomimic_spec.read_with_spec)."""
 
 from __future__ import annotations
 
 import os
 
-from fdq_core.data import exorl, minari
+from fdq_core.data import exorl, lerobot, minari
 from fdq_core.data.dataset import DatasetError, TransitionDataset
 from fdq_core.data.robomimic_spec import read_with_spec
 
@@ -24,6 +25,12 @@ def read_dataset(path: str | os.PathLike, spec: str | None = None,
                          f"transitions, {rewards})")
     if reward_task:
         raise DatasetError(f"--reward-task relabels ExoRL episode folders; {path} is not one: drop --reward-task")
+    if lerobot.is_lerobot(path):
+        _only_for(spec, path, "a LeRobot dataset")
+        dataset = lerobot.read_lerobot(path)
+        scaled = "; actions rescaled into [-1, 1] from their range" if "action_low" in dataset.attrs else ""
+        return dataset, (f"read LeRobot dataset {path} ({len(dataset)} transitions, {int(dataset.terminals.sum())} "
+                         f"terminals; rewards: {dataset.attrs['reward_rule']}{scaled})")
     if minari.is_minari(path):
         _only_for(spec, path, "a Minari dataset")
         dataset = minari.read_minari(path)

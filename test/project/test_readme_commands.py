@@ -79,6 +79,8 @@ CELLS = {
     "d4rl": "`fdq-d4rl-data --run runs/h --out data/hopper`",
     "minari": "`fdq-minari save data/hopper/hopper-medium.hdf5 --id fdq/hopper/medium-v0`, then "
               "`fdq-train --dataset fdq/hopper/medium-v0 --algo iql --eval dataset --out runs/m`",
+    "lerobot": "`fdq-lerobot save data/lift.hdf5 --out data/lift_lerobot`, then "
+               "`fdq-train --dataset data/lift_lerobot --algo iql --eval lift --out runs/lr`",
     "online_study": "`fdq-online-study run --envs hopper --out runs/online`",
     "monitor": "`fdq-monitor-study --run runs/x --dataset data/lift.hdf5 --task lift --out runs/monitor`",
 }
@@ -114,8 +116,9 @@ BUDGETS: dict[str, dict[str, str | tuple[str, str]]] = {
 }
 # The tools run with no budget: their work is bounded by their input (a bag, a dataset, a run), or they
 # are nodes that run until stopped.
-NO_BUDGET = ("fdq-inspect", "fdq-convert", "bag_to_dataset", "fdq-rank", "fdq-minari save", "fdq-study report", "policy")
-SUBCOMMAND_TOOLS = ("fdq-study", "fdq-online-study", "fdq-minari")
+NO_BUDGET = ("fdq-inspect", "fdq-convert", "bag_to_dataset", "fdq-rank", "fdq-minari save", "fdq-lerobot save",
+             "fdq-study report", "policy")
+SUBCOMMAND_TOOLS = ("fdq-study", "fdq-online-study", "fdq-minari", "fdq-lerobot")
 
 
 @functools.cache
@@ -334,6 +337,9 @@ STEPS = [
     Step("minari_save", (("minari", 0),), needs=("d4rl",), expect=("minari/fdq/hopper/medium-v0/data/metadata.json",)),
     Step("minari_train", (("minari", 1),), needs=("minari_save",), expect=("runs/m/policy.pt2",),
          check=says("read Minari dataset fdq/hopper/medium-v0", '"eval/return_mean"')),
+    Step("lerobot_save", (("lerobot", 0),), needs=("convert",), expect=("data/lift_lerobot/meta/info.json",)),
+    Step("lerobot_train", (("lerobot", 1),), needs=("lerobot_save",), expect=("runs/lr/policy.pt2",),
+         check=says("read LeRobot dataset data/lift_lerobot", '"eval/success_rate"')),
 ]
 BY_NAME = {s.name: s for s in STEPS}
 
