@@ -28,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent / "stubs"))
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-ALGOS = ("bc", "filtered_bc", "bcq", "td3_bc", "iql")  # filtered_bc: bc.json on the file's mask/successful demos
+ALGOS = ("bc", "filtered_bc", "bcq", "td3_bc", "iql", "iris")  # filtered_bc: bc.json on the file's mask/successful demos
 LOW_DIM_KEYS = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos", "object")  # bcq.json's
 
 
@@ -44,7 +44,8 @@ def template_config(algo: str, data: str, steps: int, batch: int, seed: int, out
         config.update(json.loads(template.read_text()))
         config.train.data = str(data)
         # td3_bc's template is written for D4RL's single "flat" key; every run reads Lift's low-dim keys.
-        config.observation.modalities.obs.low_dim = list(LOW_DIM_KEYS)
+        for modalities in _modalities(config.observation):
+            modalities.low_dim = list(LOW_DIM_KEYS)
         config.train.output_dir = str(out)
         config.train.batch_size = batch
         config.train.seed = seed
@@ -63,6 +64,16 @@ def template_config(algo: str, data: str, steps: int, batch: int, seed: int, out
         config.experiment.save.enabled = False
     config.lock()
     return config
+
+
+def _modalities(observation):
+    """The observation key groups of a config: `modalities.obs` for one network; IRIS's planner
+    (obs and subgoal), value and actor each have their own (its template names Lift's keys in each;
+    the actor's goal keys are the planner's subgoal keys, set by robomimic's IRIS itself)."""
+    if "modalities" in observation:
+        return [observation.modalities.obs]
+    return [observation.value_planner.planner.modalities.obs, observation.value_planner.planner.modalities.subgoal,
+            observation.value_planner.value.modalities.obs, observation.actor.modalities.obs]
 
 
 def train(args: argparse.Namespace) -> int:

@@ -66,9 +66,10 @@ def test_driver_trains_evaluates_and_reports_an_fdq_run_and_skips_it_on_a_rerun(
 
 
 @pytest.mark.skipif(not ROBOMIMIC_PYTHON.exists(), reason="robomimic's venv: scripts/venv.sh --with-robomimic")
-def test_robomimic_side_trains_and_serves_its_policy(tiny_mg, tmp_path):
+@pytest.mark.parametrize("algo", ["bc", "iris"])  # iris: its planner, value and actor each read Lift's keys
+def test_robomimic_side_trains_and_serves_its_policy(tiny_mg, tmp_path, algo):
     side_by_side("run", "--data", str(tiny_mg), "--root", str(tmp_path / "runs"), "--libs", "robomimic",
-                 "--algos", "bc", "--seeds", "0", "--steps", "100", "--batch", "32", "--episodes", "1")
-    result = json.loads((tmp_path / "runs" / "robomimic" / "bc" / "seed0" / "result.json").read_text())
+                 "--algos", algo, "--seeds", "0", "--steps", "100", "--batch", "32", "--episodes", "1")
+    result = json.loads((tmp_path / "runs" / "robomimic" / algo / "seed0" / "result.json").read_text())
     assert result["lib"] == "robomimic" and result["episodes"] == 1
-    assert (tmp_path / "runs" / "robomimic" / "bc" / "seed0" / "run" / "model.pth").exists()
+    assert (tmp_path / "runs" / "robomimic" / algo / "seed0" / "run" / "model.pth").exists()
