@@ -6,6 +6,8 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
+from typing import Any
 
 from fdq_core.data import exorl, lerobot, minari
 from fdq_core.data.dataset import DatasetError, TransitionDataset
@@ -25,19 +27,31 @@ def read_dataset(path: str | os.PathLike, spec: str | None = None,
                          f"transitions, {rewards})")
     if reward_task:
         raise DatasetError(f"--reward-task relabels ExoRL episode folders; {path} is not one: drop --reward-task")
-    if lerobot.is_lerobot(path):
-        _only_for(spec, path, "a LeRobot dataset")
-        dataset = lerobot.read_lerobot(path)
-        scaled = "; actions rescaled into [-1, 1] from their range" if "action_low" in dataset.attrs else ""
-        return dataset, (f"read LeRobot dataset {path} ({len(dataset)} transitions, {int(dataset.terminals.sum())} "
-                         f"terminals; rewards: {dataset.attrs['reward_rule']}{scaled})")
-    if minari.is_minari(path):
-        _only_for(spec, path, "a Minari dataset")
-        dataset = minari.read_minari(path)
-        recorded = "its env recorded: --eval dataset evaluates on it" if "env_spec" in dataset.attrs else "no env recorded"
-        return dataset, (f"read Minari dataset {dataset.attrs['minari_dataset_id']} ({len(dataset)} transitions; "
-                         f"{recorded})")
+    for is_format, read, what, describe in FOLDER_FORMATS:
+        if is_format(path):
+            _only_for(spec, path, what)
+            dataset = read(path)
+            return dataset, describe(path, dataset)
     return read_with_spec(path, spec)
+
+
+def _lerobot_line(path: str | os.PathLike, dataset: TransitionDataset) -> str:
+    scaled = "; actions rescaled into [-1, 1] from their range" if "action_low" in dataset.attrs else ""
+    return (f"read LeRobot dataset {path} ({len(dataset)} transitions, {int(dataset.terminals.sum())} terminals; "
+            f"rewards: {dataset.attrs['reward_rule']}{scaled})")
+
+
+def _minari_line(_path: str | os.PathLike, dataset: TransitionDataset) -> str:
+    recorded = "its env recorded: --eval dataset evaluates on it" if "env_spec" in dataset.attrs else "no env recorded"
+    return f"read Minari dataset {dataset.attrs['minari_dataset_id']} ({len(dataset)} transitions; {recorded})"
+
+
+# The dataset folders read by their own module, in lookup order: (detect, read, what it is, the line said).
+FOLDER_FORMATS: tuple[tuple[Callable[[Any], bool], Callable[[Any], TransitionDataset], str,
+                            Callable[[Any, TransitionDataset], str]], ...] = (
+    (lerobot.is_lerobot, lerobot.read_lerobot, "a LeRobot dataset", _lerobot_line),
+    (minari.is_minari, minari.read_minari, "a Minari dataset", _minari_line),
+)
 
 
 def _only_for(spec: str | None, path: str | os.PathLike, what: str) -> None:
