@@ -280,10 +280,14 @@ def read_hdf5(path: str | os.PathLike) -> TransitionDataset:
     path = Path(path)
     if not path.exists():
         raise DatasetError(f"dataset file not found: {path}")
+    if path.is_dir():
+        raise DatasetError(f"{path} is a folder, not an HDF5 file: give a dataset file, or a LeRobot, Minari or ExoRL "
+                           "dataset folder")
     try:
         f = h5py.File(path, "r")
     except OSError as e:
-        raise DatasetError(f"{path} is not a readable HDF5 file ({e}); was it fully written?") from e
+        reason = " ".join(str(e).split())  # h5py's message spans lines: the error is one
+        raise DatasetError(f"{path} is not a readable HDF5 file ({reason}); was it fully written?") from e
     try:
         with f:
             if "data" in f and isinstance(f["data"], h5py.Group) and "observations" not in f:

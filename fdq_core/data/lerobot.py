@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from fdq_core.data.dataset import DatasetError, TransitionDataset
-from fdq_core.data.hdf5 import decode_attr, encode_attr, read_hdf5
+from fdq_core.data.hdf5 import decode_attr, encode_attr
 from fdq_core.data.minari import _json_safe, episode_bounds
 
 CODEBASE_VERSION = "v3.0"  # the LeRobot format fdq writes and reads (lerobot >= 0.4)
@@ -331,12 +331,14 @@ def main(argv: list[str] | None = None) -> int:
     import argparse
     import sys
 
+    from fdq_core.data.formats import read_dataset
     from fdq_core.errors import run_tool
 
     p = argparse.ArgumentParser(prog="fdq-lerobot", description=main.__doc__)
     sub = p.add_subparsers(dest="command", required=True)
     s = sub.add_parser("save", help="an fdq dataset -> a LeRobot v3.0 dataset folder")
-    s.add_argument("dataset", help="the fdq dataset (HDF5: fdq-convert's, fdq-d4rl-data's, robomimic's)")
+    s.add_argument("dataset", help="the dataset: HDF5 (fdq-convert's, fdq-d4rl-data's, robomimic's, D4RL's), or any "
+                   "folder fdq-train reads (Minari, ExoRL)")
     s.add_argument("--out", required=True, help="the LeRobot dataset folder to write (must not exist)")
     s.add_argument("--fps", type=float, default=None, help="frames per second (default: the dataset's control rate)")
     s.add_argument("--task", default="", help="the task's text (default: the dataset's task name)")
@@ -353,9 +355,7 @@ def main(argv: list[str] | None = None) -> int:
                               "terminals": int(ds.terminals.sum()), "fps": ds.attrs.get("lerobot_fps"),
                               "rewards": ds.attrs["reward_rule"]}, indent=2))
             return 0
-        if not is_lerobot(args.dataset) and not Path(args.dataset).is_file():
-            raise DatasetError(f"dataset file not found: {args.dataset}")
-        ds = read_hdf5(args.dataset)
+        ds = read_dataset(args.dataset)[0]  # any dataset fdq-train reads; a missing or foreign one: one line
         out = write_lerobot(ds, args.out, fps=args.fps, task=args.task, robot_type=args.robot_type)
         print(f"fdq-lerobot: {len(ds)} transitions -> {out}", file=sys.stderr)
         print(json.dumps({"path": str(out), "frames": len(ds)}))

@@ -155,6 +155,12 @@ def test_fdq_lerobot_save_writes_from_an_hdf5_dataset_and_refuses_a_rate_lerobot
     assert lerobot.main(["save", str(tmp_path / "d.hdf5"), "--out", str(tmp_path / "lr2"), "--fps", "12.5"]) == 2
     assert "whole number of frames per second" in capsys.readouterr().err
     assert not (tmp_path / "lr2").exists()
+    (tmp_path / "folder").mkdir()
+    (tmp_path / "bad.hdf5").write_text("not HDF5")
+    for bad in ("folder", "bad.hdf5"):  # h5py's own message spans lines: the error is still one
+        assert lerobot.main(["save", str(tmp_path / bad), "--out", str(tmp_path / "lr3")]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and err.startswith("fdq-lerobot: error: ") and not (tmp_path / "lr3").exists()
 
 
 @needs_lerobot
