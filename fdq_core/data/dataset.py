@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -185,3 +185,16 @@ class Normalizer:
     @classmethod
     def from_state_dict(cls, state: dict[str, Any]) -> Normalizer:
         return cls(np.asarray(state["mean"], np.float32), np.asarray(state["std"], np.float32))
+
+
+def episode_bounds(dataset: TransitionDataset) -> Iterator[tuple[int, int]]:
+    """[start, end) of each episode as the formats that store each observation once write them (Minari,
+    LeRobot): fdq's episodes (ending at a terminal or timeout, the last one open), cut also where s' is
+    not the next row's s (a random fraction of a dataset, a gap)."""
+    cut = dataset.terminals | dataset.timeouts
+    cut[:-1] |= np.any(dataset.next_observations[:-1] != dataset.observations[1:], axis=1)
+    cut[-1] = True
+    start = 0
+    for end in np.nonzero(cut)[0]:
+        yield start, int(end) + 1
+        start = int(end) + 1

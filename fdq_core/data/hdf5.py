@@ -452,3 +452,12 @@ def dataset_content_sha256(path: str | os.PathLike) -> str:
         text = stored.encode() if isinstance(stored, str) else bytes(stored)
         return hashlib.sha256(text).hexdigest()
     return file_sha256(path)
+
+
+def json_safe(value: Any) -> bool:
+    """Whether an attribute value survives JSON (the attrs a JSON-metadata format can carry)."""
+    try:
+        json.dumps(value)
+    except (TypeError, ValueError):
+        return False
+    return True

@@ -40,9 +40,8 @@ from typing import Any
 
 import numpy as np
 
-from fdq_core.data.dataset import DatasetError, TransitionDataset
-from fdq_core.data.hdf5 import decode_attr, encode_attr
-from fdq_core.data.minari import _json_safe, episode_bounds
+from fdq_core.data.dataset import DatasetError, TransitionDataset, episode_bounds
+from fdq_core.data.hdf5 import decode_attr, encode_attr, json_safe
 
 CODEBASE_VERSION = "v3.0"  # the LeRobot format fdq writes and reads (lerobot >= 0.4)
 INFO_PATH = "meta/info.json"
@@ -314,7 +313,7 @@ def write_lerobot(dataset: TransitionDataset, out: str | os.PathLike, fps: float
             "total_frames": len(dataset), "total_tasks": 1, "chunks_size": 1000, "data_files_size_in_mb": 100,
             "video_files_size_in_mb": 200, "fps": rate, "splits": {"train": f"0:{int(frames['episode_index'][-1]) + 1}"},
             "data_path": DATA_PATTERN, "video_path": None, "features": features,
-            FDQ_KEY: {k: encode_attr(k, v) for k, v in dataset.attrs.items() if _json_safe(v)}}
+            FDQ_KEY: {k: encode_attr(k, v) for k, v in dataset.attrs.items() if json_safe(v)}}
     with atomic_dir(out) as stage:
         (stage / "data" / "chunk-000").mkdir(parents=True)
         (stage / "meta" / "episodes" / "chunk-000").mkdir(parents=True)

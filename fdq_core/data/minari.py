@@ -21,15 +21,15 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import h5py
 import numpy as np
 
-from fdq_core.data.dataset import DatasetError, TransitionDataset
-from fdq_core.data.hdf5 import decode_attr, encode_attr, read_hdf5
+from fdq_core.data.dataset import DatasetError, TransitionDataset, episode_bounds
+from fdq_core.data.hdf5 import decode_attr, encode_attr, json_safe, read_hdf5
 
 MAIN_FILE = "main_data.hdf5"
 METADATA_FILE = "metadata.json"
@@ -160,19 +160,6 @@ def _read_attrs(meta: Mapping[str, Any], data: Path) -> dict[str, Any]:
 
 # --- writing ----------------------------------------------------------------------------------------
 
-def episode_bounds(dataset: TransitionDataset) -> Iterator[tuple[int, int]]:
-    """[start, end) of each Minari episode: fdq's episodes (ending at a terminal or timeout, the last
-    one open), cut also where s' is not the next row's s (a random fraction of a dataset, a gap), since
-    a Minari episode stores each observation once."""
-    cut = dataset.terminals | dataset.timeouts
-    cut[:-1] |= np.any(dataset.next_observations[:-1] != dataset.observations[1:], axis=1)
-    cut[-1] = True
-    start = 0
-    for end in np.nonzero(cut)[0]:
-        yield start, int(end) + 1
-        start = int(end) + 1
-
-
 def _space(low: np.ndarray, high: np.ndarray) -> str:
     return json.dumps({"type": "Box", "dtype": "float32", "shape": [len(low)],
                        "low": [float(v) for v in low], "high": [float(v) for v in high]})
@@ -263,7 +250,7 @@ def _metadata(dataset: TransitionDataset, dataset_id: str, episodes: int, env_sp
               description: str, obs_bounds: tuple[np.ndarray, np.ndarray],
               act_bounds: tuple[np.ndarray, np.ndarray]) -> dict[str, Any]:
     fdq = {k: encode_attr(k, v) for k, v in dataset.attrs.items()
-           if k not in ("action_low", "action_high", "env_spec") and _json_safe(v)}
+           if k not in ("action_low", "action_high", "env_spec") and json_safe(v)}
     fdq["feature_names"] = encode_attr("feature_names", list(dataset.feature_names))
     meta: dict[str, Any] = {
         "dataset_id": dataset_id, "minari_version": FORMAT_VERSION, "data_format": "hdf5", "jpeg_encoding": False,
@@ -276,14 +263,6 @@ def _metadata(dataset: TransitionDataset, dataset_id: str, episodes: int, env_sp
     if env_spec:
         meta["env_spec"] = env_spec
     return meta
-
-
-def _json_safe(value: Any) -> bool:
-    try:
-        json.dumps(value)
-    except (TypeError, ValueError):
-        return False
-    return True
 
 
 def check_dataset_id(dataset_id: str) -> None:
