@@ -20,7 +20,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from fdq_core.errors import FdqError
-from fdq_core.shutdown import raise_pending
+from fdq_core.shutdown import raise_pending, signals_deferred
 
 
 def _umask() -> int:
@@ -92,7 +92,9 @@ def _remove_empty(folders: list[Path]) -> None:
 
 def temp_beside(path: str | os.PathLike, suffix: str = ".tmp") -> Path:
     """An empty temp file in `path`'s folder (created if missing), hidden by a leading dot; stale
-    temp files of the same target and suffix are removed first."""
+    temp files of the same target and suffix are removed first. Call it inside `signals_deferred`,
+    assigning to a name the caller's `finally` removes: an interrupt between its creation and that
+    assignment would leave it behind."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     remove_stale(path, suffix)
@@ -114,14 +116,18 @@ def publish(tmp: str | os.PathLike, path: str | os.PathLike) -> Path:
 def atomic_path(path: str | os.PathLike, suffix: str = ".tmp") -> Iterator[Path]:
     """`with atomic_path(p) as tmp: write(tmp)` -> `p` appears complete, or not at all on error
     (nor the folders made for it)."""
-    made = _make_parents(Path(path).parent)
-    tmp = temp_beside(path, suffix)
+    made: list[Path] = []
+    tmp: Path | None = None
     try:
+        with signals_deferred():  # made and held in one step: an interrupt cannot leave them unowned
+            made = _make_parents(Path(path).parent)
+            tmp = temp_beside(path, suffix)
         yield tmp
         publish(tmp, path)
         made = []
     finally:
-        tmp.unlink(missing_ok=True)
+        if tmp is not None:
+            tmp.unlink(missing_ok=True)
         _remove_empty(made)
 
 
@@ -134,16 +140,20 @@ def atomic_dir(path: str | os.PathLike) -> Iterator[Path]:
     path = Path(path)
     if path.exists():
         raise FileExistsError(f"{path} exists already: choose another path or delete it")
-    made = _make_parents(path.parent)
-    remove_stale(path, ".partial")
-    stage = Path(tempfile.mkdtemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".partial", dir=path.parent))
+    made: list[Path] = []
+    stage: Path | None = None
     try:
+        with signals_deferred():  # made and held in one step: an interrupt cannot leave them unowned
+            made = _make_parents(path.parent)
+            remove_stale(path, ".partial")
+            stage = Path(tempfile.mkdtemp(prefix=f".{path.name}.{os.getpid()}.", suffix=".partial", dir=path.parent))
         yield stage / path.name
         raise_pending()
         os.replace(stage / path.name, path)
         made = []
     finally:
-        shutil.rmtree(stage, ignore_errors=True)
+        if stage is not None:
+            shutil.rmtree(stage, ignore_errors=True)
         _remove_empty(made)
 
 

@@ -41,10 +41,11 @@ def run_tool(prog: str, body: Callable[[], int], kept: str | Callable[[], str] =
     interrupt (the shutdown rule, fdq_core.shutdown) gives `prog: interrupted (SIGTERM); <kept>` and
     130 / 143, `kept` saying what is on disk (a callable: asked at that moment). Anything else is a
     bug and keeps its traceback."""
-    from fdq_core.shutdown import interrupted
+    from fdq_core.shutdown import interrupt_on_signals, interrupted
 
     try:
-        return body()
+        with interrupt_on_signals():  # the rule holds from the tool's first step to its last, not only in its blocks
+            return body()
     except interrupts as exc:
         return interrupted(prog, exc, kept() if callable(kept) else kept)
     except (FdqError,) + expected as exc:

@@ -93,19 +93,22 @@ def interrupt_in(exc: BaseException) -> KeyboardInterrupt | None:
 @contextmanager
 def interrupt_on_signals(handler: Handler = raise_interrupt) -> Iterator[None]:
     """Run the block with `handler` on SIGINT and SIGTERM, then put the previous handlers back. An
-    exception leaving the block that a signal's KeyboardInterrupt caused leaves it as a
-    KeyboardInterrupt again, so a tool catches every interrupt with one `except` around the block.
+    exception leaving the block after a signal came in it (the signal's KeyboardInterrupt, one
+    wrapped in another error, or an error that followed it) leaves it as a KeyboardInterrupt, so a
+    tool catches every interrupt with one `except` around the block.
 
     Only the main thread may set handlers: elsewhere (a tool's main called from a worker thread)
     the block runs under whatever is installed. A previous handler not set from Python (None) is
     restored as the default.
     """
     main = threading.current_thread() is threading.main_thread()
-    received: list[int] = []
+    received: list[int] = []  # the signals whose handler raised in this block
 
     def noted(signum: int, frame: FrameType | None) -> object:
         received.append(signum)
-        return handler(signum, frame)
+        kept = handler(signum, frame)
+        received.pop()  # handled without an interrupt (a tool's graceful stop): no error is its doing
+        return kept
 
     if main and _depth[0] == 0:
         _undelivered.clear()  # a signal noted before (caught outside any block) is no part of this work
@@ -116,8 +119,14 @@ def interrupt_on_signals(handler: Handler = raise_interrupt) -> Iterator[None]:
         raise_pending()  # a signal that came in the block, but whose interrupt a callback dropped
     except (KeyboardInterrupt, Exception) as exc:
         interrupt = interrupt_in(exc)
-        if interrupt is None:
+        if interrupt is None and not received:
             raise
+        if interrupt is None:
+            # A signal came in the block but what leaves it is another error: the interrupt was raised
+            # inside a C library that turned it (or the EINTR it caused) into its own error, or it was
+            # dropped by a callback before the work failed on. The signal is what stopped the tool.
+            _undelivered.clear()
+            raise KeyboardInterrupt(signal.Signals(received[-1]).name) from exc
         _undelivered.clear()  # it reached the block: the tool acts on it now
         # A C extension that checks for signals itself raises a KeyboardInterrupt of its own, without
         # the signal's name (Ray's ray.wait, seen with SIGTERM): name the signal that came

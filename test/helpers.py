@@ -106,6 +106,23 @@ def wait_for_reader(proc: subprocess.Popen, fifo: Path, what: str, timeout_s: fl
             time.sleep(0.05)
 
 
+def wait_blocked_opening(proc: subprocess.Popen, what: str, timeout_s: float = 120.0) -> None:
+    """Wait until a thread of `proc` is blocked opening a FIFO for reading (Linux's wchan
+    `wait_for_partner`), without opening its write end: for a reader such as h5py that fails at once
+    on a FIFO once it is open, so the test's signal, not that failure, is what it meets."""
+    deadline = time.monotonic() + timeout_s
+    tasks = Path(f"/proc/{proc.pid}/task")
+    while True:
+        assert proc.poll() is None, f"{what} exited first: {proc.communicate()}"
+        assert time.monotonic() < deadline, f"{what} never blocked opening its FIFO"
+        try:
+            if any((task / "wchan").read_text() == "wait_for_partner" for task in tasks.iterdir()):
+                return
+        except OSError:  # a thread ended while listed
+            pass
+        time.sleep(0.05)
+
+
 def yaml_bomb(levels: int, width: int = 10) -> str:
     """A 'billion laughs' document: `levels` anchors, each `width` aliases of the one before, so a few
     hundred bytes stand for width**levels leaves."""

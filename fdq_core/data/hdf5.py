@@ -31,6 +31,7 @@ from numpy.typing import ArrayLike, DTypeLike
 from fdq_core.atomic import publish, temp_beside
 from fdq_core.data.dataset import ARRAY_KEYS, DatasetError, TransitionDataset
 from fdq_core.errors import FdqError
+from fdq_core.shutdown import signals_deferred
 
 FORMAT_VERSION = 2  # 2: `content_sha256` is required (1: written before it was)
 HASH_REQUIRED_FROM = 2
@@ -141,11 +142,10 @@ class DatasetWriter:
         self._pending_rows = 0
         self._done = False
         self._file: h5py.File | None = None
+        self.tmp_path: Path | None = None
         try:
-            self.tmp_path = temp_beside(self.path, suffix=".partial")
-        except OSError as err:
-            raise DatasetWriteError(f"{self.path}: cannot create the output file ({err})") from None
-        try:
+            with signals_deferred():  # made and held in one step: an interrupt cannot leave it unowned
+                self.tmp_path = temp_beside(self.path, suffix=".partial")
             # No chunk cache: blocks are written whole, and HDF5's cache otherwise grows with the
             # file (measured: +25 MB RSS for 200k transitions; flat without it).
             self._file = h5py.File(self.tmp_path, "w", rdcc_nbytes=0)
@@ -229,8 +229,8 @@ class DatasetWriter:
             self._write(final=True)
             own = {"fdq_format_version": FORMAT_VERSION, "obs_dim": self.obs_dim, "act_dim": self.act_dim,
                    "num_transitions": self._written}
-            file = self._file
-            if file is None:
+            file, tmp = self._file, self.tmp_path
+            if file is None or tmp is None:
                 raise ValueError("the writer was aborted")
             for key, value in {**attrs, **own}.items():
                 if key != HASH_ATTR:
@@ -239,7 +239,7 @@ class DatasetWriter:
             content[ATTRS_HASH_KEY] = _attrs_digest(dict(file.attrs))  # as stored, read back
             file.attrs[HASH_ATTR] = encode_attr(HASH_ATTR, content)
             file.close()
-            publish(self.tmp_path, self.path)
+            publish(tmp, self.path)
         except (OSError, ValueError, TypeError) as err:
             self.abort()
             raise DatasetWriteError(f"{self.path}: writing failed ({err}); nothing was written") from None
@@ -256,7 +256,14 @@ class DatasetWriter:
                 self._file.close()
             except Exception:  # noqa: BLE001 - closing a broken file is best effort
                 pass
-        self.tmp_path.unlink(missing_ok=True)
+        if self.tmp_path is not None:
+            self.tmp_path.unlink(missing_ok=True)
+
+    def __del__(self) -> None:
+        # A writer dropped unfinished (an interrupt between its creation and the caller's `with` or
+        # `try`) takes its temp file with it.
+        if not getattr(self, "_done", True):
+            self.abort()
 
     def __enter__(self) -> DatasetWriter:
         return self

@@ -24,7 +24,7 @@ from fdq_core.config_cli import add_config_arguments, config_from_args
 from fdq_core.data.hdf5 import DatasetWriteError, DatasetWriter
 from fdq_core.errors import FdqError, run_tool
 from fdq_core.progress import progress_bar
-from fdq_core.shutdown import interrupt_on_signals
+from fdq_core.shutdown import interrupt_on_signals, signals_deferred
 from fdq_ros.convert.align import StepAligner
 from fdq_ros.convert.label import TransitionLabeler
 from fdq_ros.convert.plan import TopicPlan, align_config
@@ -110,9 +110,9 @@ def convert_bags(
         writer = DatasetWriter(out, task.obs_dim, task.act_dim, extra=TransitionWriter.EXTRA)
     except DatasetWriteError as err:
         raise BagConversionError(str(err)) from None
-    rows = TransitionWriter(writer, labeler.stats, task.feature_names)
-    checks: dict[str, StampCheck] = {}  # per topic, over all bags (one bag per episode: learnt once)
-    try:
+    try:  # from here on every way out either commits or aborts the writer (its temp file)
+        rows = TransitionWriter(writer, labeler.stats, task.feature_names)
+        checks: dict[str, StampCheck] = {}  # per topic, over all bags (one bag per episode: learnt once)
         for bag in inputs:
             report.bags.append(_convert_one(bag, task, labeler, rows, salvage, progress, settle_s, checks))
         report.stamps = {t: c.figures() for t, c in sorted(checks.items())}
@@ -382,7 +382,8 @@ def convert_main(args: ConvertConfig, prog: str = "fdq-convert") -> int:
             if args.reward_signal:
                 spec = with_reward_signal(spec, args.reward_signal)
             if args.report_json:  # written atomically at the end
-                report_tmp = _report_temp(args.report_json)
+                with signals_deferred():  # made and held in one step: the finally below removes it
+                    report_tmp = _report_temp(args.report_json)
             report = convert_bags(
                 args.bags, spec, args.out, strict=args.strict, salvage=args.salvage,
                 progress=args.progress, settle_s=args.settle_s,

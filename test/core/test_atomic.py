@@ -84,3 +84,49 @@ def test_stale_temp_leftovers_are_removed_live_ones_kept(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["bag", live.name, other.name])
     tmp = temp_beside(tmp_path / "bag2", suffix=".partial")
     assert not other.exists() and tmp.name.startswith(f".bag2.{os.getpid()}.")
+
+
+@pytest.mark.parametrize("make", ["path", "dir", "dataset"])
+def test_a_signal_while_the_temp_is_made_leaves_no_temp(tmp_path: Path, make: str,
+                                                        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The temp file exists before the name that owns it does: a signal in between (here, the moment it
+    is created) must not leave it behind. It is held back until the temp is owned, then acts."""
+    import signal
+
+    from fdq_core import atomic
+    from fdq_core.data.hdf5 import DatasetWriter
+    from fdq_core.shutdown import interrupt_on_signals
+
+    for name in ("mkstemp", "mkdtemp"):
+        made = getattr(atomic.tempfile, name)
+
+        def signalled(*args, _made=made, **kwargs):
+            created = _made(*args, **kwargs)
+            signal.raise_signal(signal.SIGTERM)
+            return created
+
+        monkeypatch.setattr(atomic.tempfile, name, signalled)
+    target = tmp_path / "out"
+    with pytest.raises(KeyboardInterrupt), interrupt_on_signals():
+        if make == "path":
+            with atomic.atomic_path(target) as tmp:
+                tmp.write_text("complete")
+        elif make == "dir":
+            with atomic.atomic_dir(target) as tmp:
+                tmp.mkdir()
+        else:
+            with DatasetWriter(target, 2, 1):
+                pass
+    assert list(tmp_path.iterdir()) == [], "a temp file was left behind"
+
+
+def test_a_dataset_writer_dropped_unfinished_takes_its_temp_file(tmp_path: Path) -> None:
+    import gc
+
+    from fdq_core.data.hdf5 import DatasetWriter
+
+    writer = DatasetWriter(tmp_path / "data.hdf5", 2, 1)
+    assert len(list(tmp_path.iterdir())) == 1
+    del writer
+    gc.collect()
+    assert list(tmp_path.iterdir()) == []

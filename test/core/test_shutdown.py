@@ -25,7 +25,7 @@ from fdq_core.shutdown import (
     signals_deferred,
 )
 from fdq_ros.nodes.runtime import child_env
-from helpers import blocking_bag, wait_for_reader
+from helpers import blocking_bag, wait_blocked_opening, wait_for_reader
 
 # -- the module ------------------------------------------------------------------------------------
 
@@ -135,6 +135,42 @@ def test_an_interrupt_a_c_extension_wrapped_leaves_the_block_as_an_interrupt() -
         raise ValueError("not an interrupt")
 
 
+def test_an_error_that_follows_a_signal_leaves_the_block_as_its_interrupt() -> None:
+    """A C library that meets the signal's EINTR, or runs the handler inside itself, raises an error of
+    its own with no interrupt in its chain (h5py opening a file: "Illegal seek"); the signal is still
+    what stopped the tool. An error with no signal before it stays itself."""
+    with pytest.raises(KeyboardInterrupt) as caught, interrupt_on_signals():
+        try:
+            signal.raise_signal(signal.SIGTERM)
+        except KeyboardInterrupt:
+            pass  # the library swallowed it ...
+        raise OSError(29, "Illegal seek")  # ... and failed on
+    assert signal_of(caught.value) is signal.SIGTERM and isinstance(caught.value.__cause__, OSError)
+    with pytest.raises(OSError, match="Illegal seek"), interrupt_on_signals():
+        raise OSError(29, "Illegal seek")
+
+
+def test_an_error_after_a_graceful_stop_stays_the_error() -> None:
+    """A tool's own handler that stops it gracefully (fdq-train saves a checkpoint) raised nothing: a
+    failure after it (the disk full while saving) is reported as what it is."""
+    seen: list[int] = []
+    with pytest.raises(OSError, match="No space"), interrupt_on_signals(lambda signum, _frame: seen.append(signum)):
+        signal.raise_signal(signal.SIGTERM)
+        raise OSError(28, "No space left on device")
+    assert seen == [signal.SIGTERM]
+
+
+def test_every_tool_is_under_the_rule_from_its_first_step(capsys: pytest.CaptureFixture[str]) -> None:
+    """run_tool holds the rule around the whole body, so a signal between a tool's own blocks (fdq-study
+    between reading its datasets and starting its runs) stops it in one line, not at the default action."""
+    from fdq_core.errors import run_tool
+
+    outside: list[int] = []  # what reaches the handler around the tool: nothing, if the tool has its own
+    with interrupt_on_signals(lambda signum, _frame: outside.append(signum)):
+        assert run_tool("fdq-x", lambda: int(bool(signal.raise_signal(signal.SIGTERM)))) == 143
+    assert capsys.readouterr().err == "fdq-x: interrupted (SIGTERM); nothing written\n" and outside == []
+
+
 def test_a_handler_of_the_tools_own_is_installed_for_both() -> None:
     seen: list[int] = []
     with interrupt_on_signals(lambda signum, _frame: seen.append(signum)):
@@ -209,7 +245,9 @@ def test_sigterm_stops_every_tool_in_one_line_and_leaves_nothing(tmp_path: Path,
                             stderr=subprocess.PIPE, text=True)
     writer_fd = None
     try:
-        if fifo is not None:
+        if tool == "study":  # h5py fails on a FIFO as soon as it is open: hold the study in its open
+            wait_blocked_opening(proc, f"fdq {tool}")
+        elif fifo is not None:
             writer_fd = wait_for_reader(proc, fifo, f"fdq {tool}")
         else:  # collect: its bag is staged in a hidden folder beside --out, the nodes are being made
             import time
