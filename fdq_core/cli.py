@@ -321,16 +321,18 @@ class StopOnSignal:
 
 
 def train_online_main(argv: Sequence[str] | None = None) -> int:
-    """Train (or resume) an online SAC or TD3 run in a gymnasium task, vanilla or with forward-dynamics
-    pretraining (App. A: Algorithm 2 on random-action data, Algorithm 3 on a dataset, the joint loss)."""
-    from fdq_core.envs.gym_tasks import TASKS
+    """Train (or resume) an online SAC or TD3 run in a gymnasium or DeepMind Control task, vanilla or with
+    forward-dynamics pretraining (App. A: Algorithm 2 on random-action data, Algorithm 3 on a dataset, the
+    joint loss), or reward-free on an intrinsic reward (--intrinsic rnd|icm: ExoRL's exploration data)."""
+    from fdq_core.algos.explorers import EXPLORERS
+    from fdq_core.envs import online_tasks
     from fdq_core.online import ONLINE_ALGORITHMS, PRETRAIN_MODES, OnlineConfig, OnlineTrainer
 
     p = argparse.ArgumentParser(prog="fdq-train-online", description=train_online_main.__doc__)
     p.add_argument("--out", required=True, help="run directory; an existing checkpoint there is resumed")
     add_config_arguments(p, OnlineConfig, skip=("algo_params",),
-                         choices={"algo": sorted(ONLINE_ALGORITHMS), "env": sorted(TASKS),
-                                  "pretrain": list(PRETRAIN_MODES)},
+                         choices={"algo": sorted(ONLINE_ALGORITHMS), "env": online_tasks.names(),
+                                  "pretrain": list(PRETRAIN_MODES), "intrinsic": ["none", *EXPLORERS]},
                          aliases={"total_steps": ["--steps"], "num_threads": ["--threads"]})
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="algorithm setting")
     add_variant_arguments(p, ("joint_loss_weight",))

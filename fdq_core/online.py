@@ -1,6 +1,7 @@
 """Online off-policy training on the shared Q-network (the paper's App. A): SAC or TD3 collect their own
-data in a gymnasium task (fdq_core/envs/gym_tasks.py), with or without forward-dynamics pretraining of
-the critics' trunks. Every variant takes the same environment steps; they differ only in the switch:
+data in a gymnasium or DeepMind Control task (fdq_core/envs/online_tasks.py), with or without
+forward-dynamics pretraining of the critics' trunks, or reward-free on an intrinsic reward (`intrinsic`:
+ExoRL's exploration datasets, fdq_core/algos/explorers.py). Every variant takes the same environment steps; they differ only in the switch:
 
 - "none" (vanilla): `start_steps` uniformly random actions fill the buffer, no gradient step yet
   (TD3's reference recipe), then RL with `updates_per_step` updates per environment step;
@@ -21,6 +22,7 @@ episode's reset seed, so a resumed run equals an uninterrupted one. A stop keeps
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -31,11 +33,12 @@ import numpy as np
 import torch
 
 from fdq_core.algos import AlgoConfig, OfflineAlgorithm
+from fdq_core.algos.explorers import EXPLORERS, Explorer, ExplorerConfig
 from fdq_core.algos.sac import OnlineSAC
 from fdq_core.algos.td3 import TD3
 from fdq_core.batch import Batch, TensorBatchSampler, as_tensor
 from fdq_core.data.dataset import DatasetError, Normalizer, TransitionDataset
-from fdq_core.envs.gym_tasks import TaskEnv, find_task
+from fdq_core.envs import online_tasks
 from fdq_core.errors import FdqError
 from fdq_core.export import export_policy
 from fdq_core.metrics import MetricsLogger
@@ -66,7 +69,7 @@ class OnlineConfig:
     """One online run. Dumped as config.yaml beside every checkpoint."""
 
     algo: str = "sac"  # online algorithm: sac or td3
-    env: str = "halfcheetah"  # gymnasium task (fdq_core.envs.gym_tasks.TASKS)
+    env: str = "halfcheetah"  # gymnasium task (fdq_core.envs.gym_tasks.TASKS) or DeepMind Control domain_task (walker_walk)
     total_steps: int = 100_000  # environment steps, the random-action ones included
     start_steps: int = 10_000  # first steps with uniformly random actions, before any RL update
     # forward-dynamics pretraining of the critics' trunks: "none"; "random": one dynamics step on the buffer
@@ -90,11 +93,16 @@ class OnlineConfig:
     device: str = "cpu"  # torch device of the networks and the buffer
     progress: bool = True  # show progress (a bar on a terminal, a line every few seconds otherwise)
     algo_params: dict[str, Any] = field(default_factory=dict)  # overrides of the algorithm's settings
+    # reward-free exploration, as ExoRL made its datasets (fdq_core/algos/explorers.py): "rnd" or "icm" trains
+    # the agent on that intrinsic reward alone; the buffer (replay.hdf5) keeps the task's own reward
+    intrinsic: str = "none"
 
     def __post_init__(self) -> None:
         if self.algo not in ONLINE_ALGORITHMS:
             raise OnlineError(f"algo {self.algo!r} is not an online algorithm: use one of {sorted(ONLINE_ALGORITHMS)}")
-        find_task(self.env)
+        online_tasks.find(self.env)
+        if self.intrinsic != "none" and self.intrinsic not in EXPLORERS:
+            raise OnlineError(f"intrinsic must be none or one of {sorted(EXPLORERS)}, got {self.intrinsic!r}")
         if self.pretrain not in PRETRAIN_MODES:
             raise OnlineError(f"pretrain must be one of {PRETRAIN_MODES}, got {self.pretrain!r}")
         if self.pretrain == "dataset" and not self.pretrain_dataset:
@@ -200,11 +208,13 @@ class OnlineTrainer(RunLoop):
         self.algo_config = make_online_algo_config(config.algo, config.algo_params)
         check_device(config.device)  # before the environment and the buffer are built
         super().__init__(out_dir, on_progress, config.num_threads, config.seed)
-        self.task = find_task(config.env)
-        self.env = TaskEnv(self.task)
+        self.task = online_tasks.find(config.env)
+        self.env = online_tasks.make_env(self.task)
         self.obs_dim, self.act_dim = self.env.obs_dim, self.env.act_dim
         self.pretrain_data = self._pretrain_sampler() if config.pretrain == "dataset" else None
         self.algo = ONLINE_ALGORITHMS[config.algo](self.obs_dim, self.act_dim, self.algo_config, device=config.device)
+        self.explorer: Explorer | None = None if config.intrinsic == "none" else \
+            EXPLORERS[config.intrinsic](self.obs_dim, self.act_dim, ExplorerConfig(), config.device)
         self.buffer = ReplayBuffer(self.obs_dim, self.act_dim, config.capacity, config.seed, config.device)
         self.rng = np.random.default_rng(config.seed)  # the random-action phase's actions
         self.normalizer = Normalizer.identity(self.obs_dim)  # online: raw states, as SAC and TD3 are run
@@ -240,6 +250,7 @@ class OnlineTrainer(RunLoop):
         return {
             "format": CHECKPOINT_FORMAT, "kind": "online", "step": self.step, "episode": self.episode,
             "pretrain_done": self.pretrain_done, "config": self.config_dict(), "algo": self.algo.state_dict(),
+            "explorer": self.explorer.checkpoint() if self.explorer else None,
             "buffer": self.buffer.state_dict(), "torch_rng": torch.get_rng_state(),
             "action_rng": self.rng.bit_generator.state,
             "pretrain_sampler": self.pretrain_data.state_dict() if self.pretrain_data else None,
@@ -262,6 +273,8 @@ class OnlineTrainer(RunLoop):
 
     def _restore(self, state: dict[str, Any]) -> None:
         self.buffer.load_state_dict(state["buffer"])
+        if self.explorer is not None:
+            self.explorer.restore(state["explorer"])
         self.rng.bit_generator.state = state["action_rng"]
         if self.pretrain_data is not None:
             self.pretrain_data.load_state_dict(state["pretrain_sampler"])
@@ -298,10 +311,8 @@ class OnlineTrainer(RunLoop):
         return export_policy(self.algo.actor, self.normalizer, path, metadata, -1.0, 1.0)
 
     def _run_evaluation(self) -> dict[str, float]:
-        from fdq_core.envs.gym_tasks import evaluate
-
         cfg = self.config
-        return evaluate(self.task, self.policy_fn(), episodes=cfg.eval_episodes, seed=cfg.eval_seed)
+        return online_tasks.evaluate(self.task, self.policy_fn(), episodes=cfg.eval_episodes, seed=cfg.eval_seed)
 
     def _evaluated(self, metrics: dict[str, float]) -> None:
         if self.config.keep_policies:
@@ -361,7 +372,7 @@ class OnlineTrainer(RunLoop):
                         self.algo.start_training()  # targets start from the (pretrained) critics
                 else:
                     for _ in range(cfg.updates_per_step):
-                        self._accumulate(self.algo.update(self.buffer.sample(cfg.batch_size)))
+                        self._accumulate(self.algo.update(self._rl_batch()))
                 ended = terminated or truncated
                 if ended:
                     self._episode_returns.append(episode_return)
@@ -380,6 +391,14 @@ class OnlineTrainer(RunLoop):
         if self._stop.is_set() and self.step < cfg.total_steps:
             self.step = last_checkpoint  # what the kept checkpoint holds: the step a rerun resumes from
         return final
+
+    def _rl_batch(self) -> Batch:
+        """A batch for the RL update: the buffer's, its rewards the explorer's intrinsic ones if there is one."""
+        batch = self.buffer.sample(self.config.batch_size)
+        if self.explorer is None:
+            return batch
+        self._accumulate(self.explorer.update(batch))
+        return dataclasses.replace(batch, rewards=self.explorer.reward(batch))
 
     def _interval_metrics(self, row: dict[str, float], steps_per_s: float) -> None:
         row["charts/steps_per_s"] = steps_per_s
@@ -409,14 +428,15 @@ class OnlineTrainer(RunLoop):
         columns["timeouts"][-1] = columns["timeouts"][-1] or not columns["terminals"][-1]
         dataset = TransitionDataset.from_columns(columns, attrs={"source": f"fdq online {self.config.algo} replay buffer",
                                            "task": self.task.name, "env_id": self.task.env_id,
-                                           "seed": self.config.seed, "steps": self.step})
+                                           "seed": self.config.seed, "steps": self.step,
+                                           "intrinsic": self.config.intrinsic})
         return write_hdf5(path, dataset)
 
     def _summary(self, result: TrainResult) -> dict[str, Any]:
         cfg = self.config
         return {
             "algo": cfg.algo, "env": cfg.env, "env_id": self.task.env_id, "seed": cfg.seed,
-            "pretrain": cfg.pretrain, "pretrain_steps": self.pretrain_done,
+            "pretrain": cfg.pretrain, "pretrain_steps": self.pretrain_done, "intrinsic": cfg.intrinsic,
             "joint_loss_weight": self.algo_config.joint_loss_weight, "total_steps": cfg.total_steps,
             "episodes": self.episode, "final_metrics": result.final_metrics,
             "final_eval": result.final_metrics.get("eval/return_mean"),

@@ -60,6 +60,8 @@ class DMCEnv:
         self.low, self.high = np.asarray(spec.minimum, np.float64), np.asarray(spec.maximum, np.float64)
         self.act_dim = int(np.prod(spec.shape))
         self.obs_dim = int(self.env.observation_spec()["observations"].shape[0])
+        limit = getattr(self.env, "_step_limit", float("inf"))  # the suite's time limit in steps (1000)
+        self.horizon = int(limit) if limit != float("inf") else 0
 
     def _obs(self, time_step: Any) -> np.ndarray:
         return np.asarray(time_step.observation["observations"], np.float32)
@@ -75,6 +77,10 @@ class DMCEnv:
         ended = time_step.last()
         terminated = bool(ended and time_step.discount == 0)
         return self._obs(time_step), float(time_step.reward or 0.0), terminated, bool(ended and not terminated)
+
+
+    def close(self) -> None:
+        self.env.close()
 
 
 def relabel(name: str, physics: np.ndarray) -> np.ndarray:

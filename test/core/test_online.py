@@ -41,12 +41,14 @@ def actor_weights(run):
     return read_checkpoint(run / "checkpoint.pt")["algo"]["actor"]
 
 
-@pytest.mark.parametrize(("algo", "pretrain", "start_steps", "stop_at"), [
-    ("td3", "none", 250, 650),  # stopped in the RL phase: resumes from the checkpoint at 600
-    ("sac", "random", 450, 500),  # Algorithm 2, stopped after the switch: resumes inside the random phase (400)
+@pytest.mark.parametrize(("algo", "pretrain", "start_steps", "stop_at", "intrinsic"), [
+    ("td3", "none", 250, 650, "none"),  # stopped in the RL phase: resumes from the checkpoint at 600
+    ("sac", "random", 450, 500, "none"),  # Algorithm 2, stopped after the switch: resumes inside the random phase (400)
+    ("td3", "none", 250, 650, "rnd"),  # reward-free exploration: the explorer's networks and statistics resume too
+    ("sac", "none", 250, 650, "icm"),
 ])
-def test_a_resumed_run_equals_an_uninterrupted_one(tmp_path, algo, pretrain, start_steps, stop_at):
-    config = tiny(algo=algo, pretrain=pretrain, start_steps=start_steps)
+def test_a_resumed_run_equals_an_uninterrupted_one(tmp_path, algo, pretrain, start_steps, stop_at, intrinsic):
+    config = tiny(algo=algo, pretrain=pretrain, start_steps=start_steps, intrinsic=intrinsic)
     whole = OnlineTrainer(config, tmp_path / "whole").run()
     assert whole.finished and whole.step == 900
 
@@ -135,6 +137,7 @@ def test_the_joint_loss_trains_the_dynamics_head_throughout(tmp_path):
     ({"eval_seed": 0}, "evaluate on other episodes than training's"),
     ({"eval_seed": 1_000_003}, "evaluate on other episodes than training's"),
     ({"env": "ant"}, "unknown task"),
+    ({"intrinsic": "apt"}, "intrinsic must be none or one of"),
 ])
 def test_settings_that_cannot_run_are_refused(overrides, message):
     with pytest.raises((OnlineError, gym_tasks.TaskError), match=message):

@@ -1,0 +1,143 @@
+"""Reward-free exploration (URLB's agents, Laskin et al., 2021), which is how ExoRL made its datasets:
+an online agent is trained on an intrinsic reward alone, and what it collects, with the task's own
+reward kept beside it, is the offline dataset (fdq_core/online.py, `OnlineConfig.intrinsic`).
+
+- RND (Burda et al., 2019): a predictor learns to match a fixed random network on the observation;
+  the reward is the prediction error over its running standard deviation (URLB's rnd.py). Observations
+  go in normalised by running statistics and clipped to [-5, 5], as URLB's BatchNorm without affine.
+- ICM (Pathak et al., 2017), URLB's state-based form: a forward model (s, a) -> s' and an inverse model
+  (s, s') -> a trained together; the reward is log(1 + scale * the forward model's error) (URLB's icm.py).
+
+Each module has its own optimiser and running statistics; `state_dict` holds all of it, so an online
+run with an explorer resumes exactly. The networks are fdq's (EnsembleMLP of one member).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from torch import nn
+
+from fdq_core.algos.base import Metrics, make_optimizer
+from fdq_core.batch import Batch
+from fdq_core.networks import EnsembleMLP
+
+
+@dataclass
+class ExplorerConfig:
+    hidden_sizes: tuple[int, ...] = (256, 256)  # hidden layers of every network (URLB: 1024 wide)
+    lr: float = 1e-4  # Adam learning rate (URLB's)
+    scale: float = 1.0  # multiplier of the intrinsic reward (URLB's rnd_scale, icm_scale)
+    rnd_rep_dim: int = 64  # RND: output width of the random target and the predictor (URLB: 512)
+
+
+class RunningMeanStd(nn.Module):
+    """Mean and variance of everything seen so far (Chan et al.'s parallel update), as buffers."""
+
+    mean: torch.Tensor
+    var: torch.Tensor
+    count: torch.Tensor
+
+    def __init__(self, shape: tuple[int, ...] = ()) -> None:
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(shape))
+        self.register_buffer("var", torch.ones(shape))
+        self.register_buffer("count", torch.tensor(1e-4))
+
+    @torch.no_grad()
+    def update(self, x: torch.Tensor) -> None:
+        mean, var, n = x.mean(0), x.var(0, unbiased=False), x.shape[0]
+        delta, total = mean - self.mean, self.count + n
+        self.mean.add_(delta * n / total)
+        self.var.copy_((self.var * self.count + var * n + delta.pow(2) * self.count * n / total) / total)
+        self.count.copy_(total)
+
+
+class Explorer(nn.Module):
+    """An intrinsic reward: `reward(batch)` for the agent's update, `update(batch)` trains the module."""
+
+    name = ""
+
+    def __init__(self, obs_dim: int, act_dim: int, config: ExplorerConfig, device: str | torch.device = "cpu") -> None:
+        super().__init__()
+        self.config = config
+        self.build(obs_dim, act_dim)
+        self.to(device)
+        self.optimizer = make_optimizer((p for p in self.parameters() if p.requires_grad), config.lr, fused=False)
+
+    def build(self, obs_dim: int, act_dim: int) -> None:
+        raise NotImplementedError
+
+    def loss(self, batch: Batch) -> torch.Tensor:
+        """Per-transition training loss, (B,)."""
+        raise NotImplementedError
+
+    @torch.no_grad()
+    def reward(self, batch: Batch) -> torch.Tensor:
+        raise NotImplementedError
+
+    def update(self, batch: Batch) -> Metrics:
+        loss = self.loss(batch).mean()
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        return {f"explore/{self.name}_loss": loss.detach()}
+
+    def checkpoint(self) -> dict[str, Any]:
+        return {"module": self.state_dict(), "optimizer": self.optimizer.state_dict()}
+
+    def restore(self, state: dict[str, Any]) -> None:
+        self.load_state_dict(state["module"])
+        self.optimizer.load_state_dict(state["optimizer"])
+
+
+class RND(Explorer):
+    name = "rnd"
+
+    def build(self, obs_dim: int, act_dim: int) -> None:
+        hidden, rep = self.config.hidden_sizes, self.config.rnd_rep_dim
+        self.obs_stats = RunningMeanStd((obs_dim,))
+        self.error_stats = RunningMeanStd()
+        self.predictor = EnsembleMLP(1, obs_dim, hidden, rep)
+        self.target = EnsembleMLP(1, obs_dim, hidden, rep)
+        self.target.requires_grad_(False)  # a fixed random network: what is novel is what the predictor misses
+
+    def _error(self, observations: torch.Tensor) -> torch.Tensor:
+        x = ((observations - self.obs_stats.mean) / (self.obs_stats.var.sqrt() + 1e-8)).clamp(-5.0, 5.0)
+        return (self.predictor(x)[0] - self.target(x)[0]).pow(2).mean(-1)
+
+    def loss(self, batch: Batch) -> torch.Tensor:
+        self.obs_stats.update(batch.observations)
+        return self._error(batch.observations)
+
+    @torch.no_grad()
+    def reward(self, batch: Batch) -> torch.Tensor:
+        error = self._error(batch.observations)
+        self.error_stats.update(error)
+        return self.config.scale * error / (self.error_stats.var.sqrt() + 1e-8)
+
+
+class ICM(Explorer):
+    name = "icm"
+
+    def build(self, obs_dim: int, act_dim: int) -> None:
+        hidden = self.config.hidden_sizes
+        self.forward_model = EnsembleMLP(1, obs_dim + act_dim, hidden, obs_dim)
+        self.inverse_model = EnsembleMLP(1, 2 * obs_dim, hidden, act_dim)
+
+    def _forward_error(self, batch: Batch) -> torch.Tensor:
+        predicted = self.forward_model(torch.cat([batch.observations, batch.actions], -1))[0]
+        return (predicted - batch.next_observations).norm(dim=-1)
+
+    def loss(self, batch: Batch) -> torch.Tensor:
+        actions = torch.tanh(self.inverse_model(torch.cat([batch.observations, batch.next_observations], -1))[0])
+        return self._forward_error(batch) + (actions - batch.actions).norm(dim=-1)
+
+    @torch.no_grad()
+    def reward(self, batch: Batch) -> torch.Tensor:
+        return torch.log1p(self.config.scale * self._forward_error(batch))
+
+
+EXPLORERS: dict[str, type[Explorer]] = {"rnd": RND, "icm": ICM}
