@@ -39,7 +39,7 @@ from torch import nn
 from fdq_core.algos.base import Metrics, make_optimizer
 from fdq_core.algos.bcq import BCQ, BCQConfig, BCQPolicy, ConditionalVAE, PerturbationActor
 from fdq_core.batch import Batch, TensorBatchSampler
-from fdq_core.data.dataset import TransitionDataset
+from fdq_core.data.dataset import TransitionDataset, chain_ends
 from fdq_core.networks import DeterministicActor, EnsembleMLP, SharedQNetwork
 
 
@@ -48,9 +48,7 @@ def subgoal_rows(dataset: TransitionDataset, horizon: int) -> np.ndarray:
     episode, or the episode's last row when it ends sooner. A row continues into the next unless it is
     terminal or a time-out, or the next row's state is not its next state."""
     n = len(dataset)
-    continues = np.zeros(n, dtype=bool)
-    same_state = np.isclose(dataset.next_observations[:-1], dataset.observations[1:], rtol=1e-5, atol=1e-6).all(axis=1)
-    continues[:-1] = ~(dataset.terminals[:-1] | dataset.timeouts[:-1]) & same_state
+    continues = ~chain_ends(dataset, exact=False)
     rows = np.arange(n)
     episode_end = np.minimum.accumulate(np.where(continues, n, rows)[::-1])[::-1]  # first row >= i that ends
     return np.minimum(rows + horizon - 1, episode_end)

@@ -187,14 +187,23 @@ class Normalizer:
         return cls(np.asarray(state["mean"], np.float32), np.asarray(state["std"], np.float32))
 
 
+def chain_ends(dataset: TransitionDataset, exact: bool = True) -> np.ndarray:
+    """Whether each row ends its episode's chain: a terminal, a time-out, the last row, or a row whose s'
+    is not the next row's s (a random fraction of a dataset, a gap) - compared exactly, or with
+    `exact=False` to float32 rounding (for a learner that only follows the chain)."""
+    cut = dataset.terminals | dataset.timeouts
+    after, before = dataset.next_observations[:-1], dataset.observations[1:]
+    same = np.all(after == before, axis=1) if exact else np.isclose(after, before, rtol=1e-5, atol=1e-6).all(axis=1)
+    cut[:-1] |= ~same
+    cut[-1] = True
+    return cut
+
+
 def episode_bounds(dataset: TransitionDataset) -> Iterator[tuple[int, int]]:
     """[start, end) of each episode as the formats that store each observation once write them (Minari,
     LeRobot): fdq's episodes (ending at a terminal or timeout, the last one open), cut also where s' is
-    not the next row's s (a random fraction of a dataset, a gap)."""
-    cut = dataset.terminals | dataset.timeouts
-    cut[:-1] |= np.any(dataset.next_observations[:-1] != dataset.observations[1:], axis=1)
-    cut[-1] = True
+    not exactly the next row's s."""
     start = 0
-    for end in np.nonzero(cut)[0]:
+    for end in np.nonzero(chain_ends(dataset))[0]:
         yield start, int(end) + 1
         start = int(end) + 1
