@@ -93,9 +93,9 @@ class OnlineConfig:
     device: str = "cpu"  # torch device of the networks and the buffer
     progress: bool = True  # show progress (a bar on a terminal, a line every few seconds otherwise)
     algo_params: dict[str, Any] = field(default_factory=dict)  # overrides of the algorithm's settings
-    # reward-free exploration, as ExoRL made its datasets (fdq_core/algos/explorers.py): "rnd" or "icm" trains
+    # reward-free exploration, as ExoRL made its datasets (fdq_core/algos/explorers.py): "rnd", "icm" or "smm" trains
     # the agent on that intrinsic reward alone; the buffer (replay.hdf5) keeps the task's own reward
-    intrinsic: str = "none"
+    intrinsic: str = "none"  # none, rnd, icm or smm
 
     def __post_init__(self) -> None:
         if self.algo not in ONLINE_ALGORITHMS:
@@ -103,6 +103,9 @@ class OnlineConfig:
         online_tasks.find(self.env)
         if self.intrinsic != "none" and self.intrinsic not in EXPLORERS:
             raise OnlineError(f"intrinsic must be none or one of {sorted(EXPLORERS)}, got {self.intrinsic!r}")
+        if self.intrinsic == "smm" and self.pretrain == "dataset":
+            raise OnlineError("intrinsic 'smm' conditions the agent on a skill, which a dataset's states lack: "
+                              "pretrain 'none' or 'random' with it")
         if self.pretrain not in PRETRAIN_MODES:
             raise OnlineError(f"pretrain must be one of {PRETRAIN_MODES}, got {self.pretrain!r}")
         if self.pretrain == "dataset" and not self.pretrain_dataset:
@@ -191,6 +194,20 @@ class ReplayBuffer:
         self.generator.set_state(state["generator"])
 
 
+class WithSkill(torch.nn.Module):
+    """An actor of s and a skill, exported as a policy of s alone with the skill fixed."""
+
+    skill: torch.Tensor
+
+    def __init__(self, actor: torch.nn.Module, skill: torch.Tensor) -> None:
+        super().__init__()
+        self.actor = actor
+        self.register_buffer("skill", skill.clone())
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.actor(torch.cat([obs, self.skill.to(obs).expand(*obs.shape[:-1], -1)], dim=-1))
+
+
 class OnlineTrainer(RunLoop):
     """Runs (or resumes) one online run in `out_dir`; `request_stop` (thread-safe) ends it at the next step.
     The run skeleton is RunLoop's (fdq_core/run_loop.py); this fills in collection, its checkpoint
@@ -212,10 +229,12 @@ class OnlineTrainer(RunLoop):
         self.env = online_tasks.make_env(self.task)
         self.obs_dim, self.act_dim = self.env.obs_dim, self.env.act_dim
         self.pretrain_data = self._pretrain_sampler() if config.pretrain == "dataset" else None
-        self.algo = ONLINE_ALGORITHMS[config.algo](self.obs_dim, self.act_dim, self.algo_config, device=config.device)
         self.explorer: Explorer | None = None if config.intrinsic == "none" else \
             EXPLORERS[config.intrinsic](self.obs_dim, self.act_dim, ExplorerConfig(), config.device)
-        self.buffer = ReplayBuffer(self.obs_dim, self.act_dim, config.capacity, config.seed, config.device)
+        self.skill_dim = self.explorer.skill_dim if self.explorer else 0  # SMM: the agent sees s and its skill
+        agent_dim = self.obs_dim + self.skill_dim
+        self.algo = ONLINE_ALGORITHMS[config.algo](agent_dim, self.act_dim, self.algo_config, device=config.device)
+        self.buffer = ReplayBuffer(agent_dim, self.act_dim, config.capacity, config.seed, config.device)
         self.rng = np.random.default_rng(config.seed)  # the random-action phase's actions
         self.normalizer = Normalizer.identity(self.obs_dim)  # online: raw states, as SAC and TD3 are run
         self.pretrain_done = 0  # dynamics steps taken (Algorithm 2 or 3); self.step: environment steps taken
@@ -297,9 +316,22 @@ class OnlineTrainer(RunLoop):
             self.episode += 1
 
     # --- policy -------------------------------------------------------------------------------------
+    def _agent_obs(self, obs: np.ndarray, episode: int | None = None) -> np.ndarray:
+        """What the agent sees: the observation, and with a skill-conditioned explorer (SMM) the one-hot
+        skill of training episode `episode` (None: skill 0, the one evaluations and exports use)."""
+        if self.explorer is None or not self.skill_dim:
+            return obs
+        skill = self.explorer.skill(self.config.seed, episode) if episode is not None else self._fixed_skill()
+        return np.concatenate([obs, skill.numpy().astype(obs.dtype)], axis=-1)
+
+    def _fixed_skill(self) -> torch.Tensor:
+        skill = torch.zeros(self.skill_dim)
+        skill[0] = 1.0
+        return skill
+
     def policy_fn(self) -> Callable[[np.ndarray], np.ndarray]:
         def act(obs: np.ndarray) -> np.ndarray:
-            x = as_tensor(np.atleast_2d(obs), self.config.device)
+            x = as_tensor(np.atleast_2d(self._agent_obs(np.asarray(obs, np.float32))), self.config.device)
             return self.algo.act(x).cpu().numpy().reshape(np.shape(obs)[:-1] + (-1,))
 
         return act
@@ -308,7 +340,8 @@ class OnlineTrainer(RunLoop):
         metadata = {"task": self.task.name, "env_id": self.task.env_id, "algo": self.config.algo,
                     "step": self.step, "feature_names": [f"obs[{i}]" for i in range(self.obs_dim)],
                     "act_dim": self.act_dim, "config": self.config_dict()}
-        return export_policy(self.algo.actor, self.normalizer, path, metadata, -1.0, 1.0)
+        actor = self.algo.actor if not self.skill_dim else WithSkill(self.algo.actor, self._fixed_skill())
+        return export_policy(actor, self.normalizer, path, metadata, -1.0, 1.0)
 
     def _run_evaluation(self) -> dict[str, float]:
         cfg = self.config
@@ -349,7 +382,7 @@ class OnlineTrainer(RunLoop):
         cfg = self.config
         final: dict[str, float] = {}
         bar = progress_bar(cfg.total_steps, f"{cfg.algo} {cfg.env}", "step", enabled=cfg.progress, initial=self.step)
-        obs = self.env.reset(seed=train_episode_seed(cfg.seed, self.episode))
+        obs = self._agent_obs(self.env.reset(seed=train_episode_seed(cfg.seed, self.episode)), self.episode)
         episode_return, last_checkpoint = 0.0, self.step
         self._start_clock()
         try:
@@ -360,7 +393,8 @@ class OnlineTrainer(RunLoop):
                 else:
                     x = as_tensor(obs[None], cfg.device)
                     action = self.algo.explore(x)[0].cpu().numpy()
-                next_obs, reward, terminated, truncated = self.env.step(action)
+                next_env_obs, reward, terminated, truncated = self.env.step(action)
+                next_obs = self._agent_obs(next_env_obs, self.episode)
                 self.buffer.add(obs, action, reward, next_obs, terminated, truncated)
                 self._stepped(bar)
                 episode_return += reward
@@ -377,7 +411,8 @@ class OnlineTrainer(RunLoop):
                 if ended:
                     self._episode_returns.append(episode_return)
                     self.episode += 1
-                    obs, episode_return = self.env.reset(seed=train_episode_seed(cfg.seed, self.episode)), 0.0
+                    obs = self._agent_obs(self.env.reset(seed=train_episode_seed(cfg.seed, self.episode)), self.episode)
+                    episode_return = 0.0
                 else:
                     obs = next_obs
                 evaluate_now = bool(cfg.eval_interval) and self.step % cfg.eval_interval == 0
@@ -425,6 +460,8 @@ class OnlineTrainer(RunLoop):
         from fdq_core.data.hdf5 import write_hdf5
 
         columns = self.buffer.ordered()
+        for key in ("observations", "next_observations"):  # the environment's observation, without a skill
+            columns[key] = columns[key][:, : self.obs_dim]
         columns["timeouts"][-1] = columns["timeouts"][-1] or not columns["terminals"][-1]
         dataset = TransitionDataset.from_columns(columns, attrs={"source": f"fdq online {self.config.algo} replay buffer",
                                            "task": self.task.name, "env_id": self.task.env_id,

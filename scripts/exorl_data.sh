@@ -4,14 +4,14 @@
 # it was stopped); its replay.hdf5 is the dataset, in collection order, with the task's own reward.
 # Rerun the same command after an interruption; a finished run is left as it is.
 #
-#   scripts/venv.sh scripts/exorl_data.sh walker_walk /data/fdq 100000 rnd,icm
+#   scripts/venv.sh scripts/exorl_data.sh walker_walk /data/fdq 100000 rnd,icm,smm
 #
 # Each run takes one core (--threads 1), so two agents' runs share a 2-core machine (run two commands).
 set -euo pipefail
 task="${1:?usage: exorl_data.sh TASK DATA_DIR [STEPS] [AGENTS]}"
 data="${2:?usage: exorl_data.sh TASK DATA_DIR [STEPS] [AGENTS]}"
 steps="${3:-100000}"
-agents="${4:-rnd,icm}"
+agents="${4:-rnd,icm,smm}"
 mkdir -p "$data"
 for agent in ${agents//,/ }; do
     fdq-train-online --env "$task" --algo td3 --intrinsic "$agent" --steps "$steps" --start-steps 4000 \

@@ -6,7 +6,12 @@ reward kept beside it, is the offline dataset (fdq_core/online.py, `OnlineConfig
   the reward is the prediction error over its running standard deviation (URLB's rnd.py). Observations
   go in normalised by running statistics and clipped to [-5, 5], as URLB's BatchNorm without affine.
 - ICM (Pathak et al., 2017), URLB's state-based form: a forward model (s, a) -> s' and an inverse model
-  (s, s') -> a trained together; the reward is log(1 + scale * the forward model's error) (URLB's icm.py).
+  (s, s') -> a, one hidden layer each, trained together; the reward is log(1 + scale * the forward
+  model's error) (URLB's icm.py).
+- SMM (Lee et al., 2019), URLB's smm.py: a policy conditioned on a one-hot skill z (4 of them, one drawn
+  per episode), a VAE of (s, z) and a discriminator q(z | s); the reward is the VAE's reconstruction
+  error (the state-entropy term) + log |Z| + the discriminator's cross-entropy, with URLB's signs and
+  coefficients of 1. The run's observations carry z (`skill_dim` columns); its replay file does not.
 
 Each module has its own optimiser and running statistics; `state_dict` holds all of it, so an online
 run with an explorer resumes exactly. The networks are fdq's (EnsembleMLP of one member).
@@ -14,13 +19,14 @@ run with an explorer resumes exactly. The networks are fdq's (EnsembleMLP of one
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
 import torch
 from torch import nn
 
-from fdq_core.algos.base import Metrics, make_optimizer
+from fdq_core.algos.base import Metrics
 from fdq_core.batch import Batch
 from fdq_core.networks import EnsembleMLP
 
@@ -31,6 +37,10 @@ class ExplorerConfig:
     lr: float = 1e-4  # Adam learning rate (URLB's)
     scale: float = 1.0  # multiplier of the intrinsic reward (URLB's rnd_scale, icm_scale)
     rnd_rep_dim: int = 64  # RND: output width of the random target and the predictor (URLB: 512)
+    smm_skills: int = 4  # SMM: number of one-hot skills (URLB's z_dim)
+    smm_vae_lr: float = 1e-2  # SMM: the VAE's learning rate (URLB's; the discriminator's is 1e-3, sp_lr)
+    smm_vae_beta: float = 0.5  # SMM: weight of the VAE's KL term
+    smm_code_dim: int = 128  # SMM: the VAE's latent width; its layers are 150 wide, as URLB's
 
 
 class RunningMeanStd(nn.Module):
@@ -65,10 +75,22 @@ class Explorer(nn.Module):
         self.config = config
         self.build(obs_dim, act_dim)
         self.to(device)
-        self.optimizer = make_optimizer((p for p in self.parameters() if p.requires_grad), config.lr, fused=False)
+        self.optimizer = torch.optim.Adam(self.param_groups())
+
+    @property
+    def skill_dim(self) -> int:
+        """Columns of a one-hot skill the agent's observations carry (0: none)."""
+        return 0
+
+    def skill(self, seed: int, episode: int) -> torch.Tensor:
+        """The skill of training episode `episode` (a function of it, so a resumed run draws the same)."""
+        return torch.zeros(0)
 
     def build(self, obs_dim: int, act_dim: int) -> None:
         raise NotImplementedError
+
+    def param_groups(self) -> list[dict[str, Any]]:
+        return [{"params": [p for p in self.parameters() if p.requires_grad], "lr": self.config.lr}]
 
     def loss(self, batch: Batch) -> torch.Tensor:
         """Per-transition training loss, (B,)."""
@@ -123,7 +145,7 @@ class ICM(Explorer):
     name = "icm"
 
     def build(self, obs_dim: int, act_dim: int) -> None:
-        hidden = self.config.hidden_sizes
+        hidden = self.config.hidden_sizes[:1]  # URLB's ICM: one hidden layer
         self.forward_model = EnsembleMLP(1, obs_dim + act_dim, hidden, obs_dim)
         self.inverse_model = EnsembleMLP(1, 2 * obs_dim, hidden, act_dim)
 
@@ -140,4 +162,50 @@ class ICM(Explorer):
         return torch.log1p(self.config.scale * self._forward_error(batch))
 
 
-EXPLORERS: dict[str, type[Explorer]] = {"rnd": RND, "icm": ICM}
+class SMM(Explorer):
+    name = "smm"
+
+    def build(self, obs_dim: int, act_dim: int) -> None:
+        cfg = self.config
+        self.obs_dim, self.skills = obs_dim, cfg.smm_skills
+        width = obs_dim + cfg.smm_skills
+        self.encoder = EnsembleMLP(1, width, (150, 150), 2 * cfg.smm_code_dim)  # mean and log-variance
+        self.decoder = EnsembleMLP(1, cfg.smm_code_dim, (150, 150), width)
+        self.discriminator = EnsembleMLP(1, obs_dim, self.config.hidden_sizes, cfg.smm_skills)
+
+    @property
+    def skill_dim(self) -> int:
+        return self.skills
+
+    def skill(self, seed: int, episode: int) -> torch.Tensor:
+        z = torch.zeros(self.skills)
+        z[int(torch.randint(self.skills, (1,), generator=torch.Generator().manual_seed(seed * 1_000_003 + episode)))] = 1.0
+        return z
+
+    def param_groups(self) -> list[dict[str, Any]]:
+        vae = [*self.encoder.parameters(), *self.decoder.parameters()]
+        return [{"params": vae, "lr": self.config.smm_vae_lr}, {"params": list(self.discriminator.parameters()),
+                                                                 "lr": 1e-3}]
+
+    def _terms(self, observations: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Per transition: the VAE's reconstruction error (h(s|z)), its KL term, and q(z|s)'s cross-entropy."""
+        obs, z = observations[:, : self.obs_dim], observations[:, self.obs_dim:]
+        mean, log_var = self.encoder(observations)[0].chunk(2, dim=-1)
+        code = mean + torch.randn_like(mean) * (0.5 * log_var).exp()
+        reconstruction = (self.decoder(code)[0] - observations).pow(2)
+        kl = -0.5 * (1 + log_var - mean.pow(2) - log_var.exp()).sum(-1)
+        cross_entropy = nn.functional.cross_entropy(self.discriminator(obs)[0], z.argmax(-1), reduction="none")
+        return reconstruction.sum(-1), kl, cross_entropy
+
+    def loss(self, batch: Batch) -> torch.Tensor:
+        reconstruction, kl, cross_entropy = self._terms(batch.observations)
+        width = batch.observations.shape[-1]
+        return self.config.smm_vae_beta * kl + reconstruction / width + cross_entropy  # URLB's VAE loss + q(z|s)'s
+
+    @torch.no_grad()
+    def reward(self, batch: Batch) -> torch.Tensor:
+        reconstruction, _, cross_entropy = self._terms(batch.observations)
+        return self.config.scale * (reconstruction + math.log(self.skills) + cross_entropy)
+
+
+EXPLORERS: dict[str, type[Explorer]] = {"rnd": RND, "icm": ICM, "smm": SMM}

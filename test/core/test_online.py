@@ -46,6 +46,7 @@ def actor_weights(run):
     ("sac", "random", 450, 500, "none"),  # Algorithm 2, stopped after the switch: resumes inside the random phase (400)
     ("td3", "none", 250, 650, "rnd"),  # reward-free exploration: the explorer's networks and statistics resume too
     ("sac", "none", 250, 650, "icm"),
+    ("td3", "none", 250, 650, "smm"),  # skill-conditioned: each episode's skill is drawn again on resume
 ])
 def test_a_resumed_run_equals_an_uninterrupted_one(tmp_path, algo, pretrain, start_steps, stop_at, intrinsic):
     config = tiny(algo=algo, pretrain=pretrain, start_steps=start_steps, intrinsic=intrinsic)
@@ -138,6 +139,7 @@ def test_the_joint_loss_trains_the_dynamics_head_throughout(tmp_path):
     ({"eval_seed": 1_000_003}, "evaluate on other episodes than training's"),
     ({"env": "ant"}, "unknown task"),
     ({"intrinsic": "apt"}, "intrinsic must be none or one of"),
+    ({"intrinsic": "smm", "pretrain": "dataset", "pretrain_dataset": "x.hdf5"}, "conditions the agent on a skill"),
 ])
 def test_settings_that_cannot_run_are_refused(overrides, message):
     with pytest.raises((OnlineError, gym_tasks.TaskError), match=message):
