@@ -56,7 +56,7 @@ TASKS: dict[str, GymTask] = {
         # 1000-1099) each of uniform random actions and of the expert (results/locomotion/README.md)
         GymTask("halfcheetah", "HalfCheetah-v5", random_return=-294.2, expert_return=4980.8),
         GymTask("hopper", "Hopper-v5", random_return=17.7, expert_return=893.3),
-        GymTask("walker2d", "Walker2d-v5"),
+        GymTask("walker2d", "Walker2d-v5", random_return=2.0, expert_return=2211.3),
         GymTask("pendulum", "Pendulum-v1"),
     )
 }
