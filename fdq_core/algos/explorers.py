@@ -38,7 +38,8 @@ class ExplorerConfig:
     scale: float = 1.0  # multiplier of the intrinsic reward (URLB's rnd_scale, icm_scale)
     rnd_rep_dim: int = 64  # RND: output width of the random target and the predictor (URLB: 512)
     smm_skills: int = 4  # SMM: number of one-hot skills (URLB's z_dim)
-    smm_vae_lr: float = 1e-2  # SMM: the VAE's learning rate (URLB's; the discriminator's is 1e-3, sp_lr)
+    smm_vae_lr: float = 1e-2  # SMM: the VAE's learning rate (URLB's vae_lr)
+    smm_discriminator_lr: float = 1e-3  # SMM: q(z | s)'s learning rate (URLB's sp_lr)
     smm_vae_beta: float = 0.5  # SMM: weight of the VAE's KL term
     smm_code_dim: int = 128  # SMM: the VAE's latent width; its layers are 150 wide, as URLB's
 
@@ -185,7 +186,7 @@ class SMM(Explorer):
     def param_groups(self) -> list[dict[str, Any]]:
         vae = [*self.encoder.parameters(), *self.decoder.parameters()]
         return [{"params": vae, "lr": self.config.smm_vae_lr}, {"params": list(self.discriminator.parameters()),
-                                                                 "lr": 1e-3}]
+                                                                 "lr": self.config.smm_discriminator_lr}]
 
     def _terms(self, observations: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Per transition: the VAE's reconstruction error (h(s|z)), its KL term, and q(z|s)'s cross-entropy."""
