@@ -214,8 +214,9 @@ def train_main(argv: Sequence[str] | None = None) -> int:
                    help="robomimic file: the task spec to read its keys onto (default: the spec of the robosuite "
                    "env the file names, if one is known; 'none': keep robomimic's names, no spec)")
     p.add_argument("--reward-task", metavar="DOMAIN_TASK", default=None,
-                   help="ExoRL episode folder: relabel its rewards for this DeepMind Control task from the stored "
-                   "physics, as ExoRL does (e.g. walker_walk); default: the rewards in the files")
+                   help="relabel the rewards for this DeepMind Control task from the stored simulator states, as "
+                   "ExoRL does (e.g. walker_run): an ExoRL episode folder, or a DeepMind Control run's replay.hdf5; "
+                   "default: the rewards in the files")
     p.add_argument("--out", help="run directory; an existing checkpoint there is resumed")
     add_config_arguments(p, TrainConfig, skip=("algo_params",), choices=TRAIN_CHOICES, aliases=TRAIN_ALIASES)
     add_config_arguments(p, EvalOptions)
@@ -323,7 +324,7 @@ class StopOnSignal:
 def train_online_main(argv: Sequence[str] | None = None) -> int:
     """Train (or resume) an online SAC or TD3 run in a gymnasium or DeepMind Control task, vanilla or with
     forward-dynamics pretraining (App. A: Algorithm 2 on random-action data, Algorithm 3 on a dataset, the
-    joint loss), or reward-free on an intrinsic reward (--intrinsic rnd|icm: ExoRL's exploration data)."""
+    joint loss), or reward-free on an intrinsic reward (--intrinsic rnd|icm|smm|diayn: ExoRL's exploration data)."""
     from fdq_core.algos.explorers import EXPLORERS
     from fdq_core.envs import online_tasks
     from fdq_core.online import ONLINE_ALGORITHMS, PRETRAIN_MODES, OnlineConfig, OnlineTrainer

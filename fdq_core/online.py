@@ -13,7 +13,8 @@ ExoRL's exploration datasets, fdq_core/algos/explorers.py). Every variant takes 
 A run is a directory like an offline run's: config.yaml, checkpoint.pt, metrics.csv, policy.pt2 (the
 final actor), policy_best.pt2, policy_step_<N>.pt2 (every evaluation's actor, `keep_policies`: D4RL's
 "medium" policy is one of them), replay.hdf5 (the buffer in collection order: "medium-replay" is a
-prefix of it), summary.json and learning_curve.png. The x axis of every metric is the environment step.
+prefix of it; on a DeepMind Control task with each transition's simulator state, `next_physics`, for
+relabelling), summary.json and learning_curve.png. The x axis of every metric is the environment step.
 
 Exact resume: checkpoints are taken at episode ends, where the environment's whole state is the next
 episode's reset seed, so a resumed run equals an uninterrupted one. A stop keeps the last checkpoint
@@ -33,7 +34,7 @@ import numpy as np
 import torch
 
 from fdq_core.algos import AlgoConfig, OfflineAlgorithm
-from fdq_core.algos.explorers import EXPLORERS, Explorer, ExplorerConfig
+from fdq_core.algos.explorers import EXPLORERS, SKILL_EXPLORERS, Explorer, ExplorerConfig
 from fdq_core.algos.sac import OnlineSAC
 from fdq_core.algos.td3 import TD3
 from fdq_core.batch import Batch, TensorBatchSampler, as_tensor
@@ -93,9 +94,9 @@ class OnlineConfig:
     device: str = "cpu"  # torch device of the networks and the buffer
     progress: bool = True  # show progress (a bar on a terminal, a line every few seconds otherwise)
     algo_params: dict[str, Any] = field(default_factory=dict)  # overrides of the algorithm's settings
-    # reward-free exploration, as ExoRL made its datasets (fdq_core/algos/explorers.py): "rnd", "icm" or "smm" trains
-    # the agent on that intrinsic reward alone; the buffer (replay.hdf5) keeps the task's own reward
-    intrinsic: str = "none"  # none, rnd, icm or smm
+    # reward-free exploration, as ExoRL made its datasets (fdq_core/algos/explorers.py): "rnd", "icm", "smm" or
+    # "diayn" trains the agent on that intrinsic reward alone; the buffer (replay.hdf5) keeps the task's own reward
+    intrinsic: str = "none"  # none, rnd, icm, smm or diayn
 
     def __post_init__(self) -> None:
         if self.algo not in ONLINE_ALGORITHMS:
@@ -103,8 +104,8 @@ class OnlineConfig:
         online_tasks.find(self.env)
         if self.intrinsic != "none" and self.intrinsic not in EXPLORERS:
             raise OnlineError(f"intrinsic must be none or one of {sorted(EXPLORERS)}, got {self.intrinsic!r}")
-        if self.intrinsic == "smm" and self.pretrain == "dataset":
-            raise OnlineError("intrinsic 'smm' conditions the agent on a skill, which a dataset's states lack: "
+        if self.intrinsic in SKILL_EXPLORERS and self.pretrain == "dataset":
+            raise OnlineError(f"intrinsic {self.intrinsic!r} conditions the agent on a skill, which a dataset's states lack: "
                               "pretrain 'none' or 'random' with it")
         if self.pretrain not in PRETRAIN_MODES:
             raise OnlineError(f"pretrain must be one of {PRETRAIN_MODES}, got {self.pretrain!r}")
@@ -141,12 +142,16 @@ class ReplayBuffer:
     uniformly with a checkpointed generator."""
 
     COLUMNS = ("observations", "actions", "rewards", "next_observations", "terminals", "timeouts")
+    PHYSICS = "next_physics"  # the simulator state each reward was taken in (float64), for relabelling
 
-    def __init__(self, obs_dim: int, act_dim: int, capacity: int, seed: int, device: str = "cpu") -> None:
+    def __init__(self, obs_dim: int, act_dim: int, capacity: int, seed: int, device: str = "cpu",
+                 physics_dim: int = 0) -> None:
         self.capacity, self.device = capacity, torch.device(device)
         widths = {"observations": obs_dim, "actions": act_dim, "next_observations": obs_dim}
         self.data = {k: torch.zeros((capacity, widths[k]) if k in widths else (capacity,), device=self.device)
                      for k in self.COLUMNS}
+        if physics_dim:
+            self.data[self.PHYSICS] = torch.zeros((capacity, physics_dim), dtype=torch.float64, device=self.device)
         self.size = self.ptr = 0
         self.generator = torch.Generator(device="cpu").manual_seed(seed)
 
@@ -154,8 +159,10 @@ class ReplayBuffer:
         return self.size
 
     def add(self, obs: np.ndarray, action: np.ndarray, reward: float, next_obs: np.ndarray,
-            terminal: bool, timeout: bool) -> None:
+            terminal: bool, timeout: bool, physics: np.ndarray | None = None) -> None:
         i, d = self.ptr, self.data
+        if self.PHYSICS in d:
+            d[self.PHYSICS][i] = torch.as_tensor(physics)
         d["observations"][i] = torch.as_tensor(obs)
         d["actions"][i] = torch.as_tensor(action)
         d["rewards"][i] = reward
@@ -187,7 +194,9 @@ class ReplayBuffer:
         self.size, self.ptr = int(state["size"]), int(state["ptr"])
         grown = self.capacity > self.size and self.ptr != self.size
         order = (torch.arange(self.size) + self.ptr) % self.size if grown else slice(None)
-        for k in self.COLUMNS:
+        if self.PHYSICS not in state:  # a run begun before states were stored: its replay has none
+            self.data.pop(self.PHYSICS, None)
+        for k in self.data:
             self.data[k][: self.size] = state[k][order].to(self.device)
         if grown:
             self.ptr = self.size
@@ -231,10 +240,12 @@ class OnlineTrainer(RunLoop):
         self.pretrain_data = self._pretrain_sampler() if config.pretrain == "dataset" else None
         self.explorer: Explorer | None = None if config.intrinsic == "none" else \
             EXPLORERS[config.intrinsic](self.obs_dim, self.act_dim, ExplorerConfig(), config.device)
-        self.skill_dim = self.explorer.skill_dim if self.explorer else 0  # SMM: the agent sees s and its skill
+        self.skill_dim = self.explorer.skill_dim if self.explorer else 0  # SMM, DIAYN: the agent sees s and its skill
         agent_dim = self.obs_dim + self.skill_dim
         self.algo = ONLINE_ALGORITHMS[config.algo](agent_dim, self.act_dim, self.algo_config, device=config.device)
-        self.buffer = ReplayBuffer(agent_dim, self.act_dim, config.capacity, config.seed, config.device)
+        physics = getattr(self.env, "physics_state", None)  # DeepMind Control: states kept for relabelling
+        self.buffer = ReplayBuffer(agent_dim, self.act_dim, config.capacity, config.seed, config.device,
+                                   physics_dim=len(physics()) if physics else 0)
         self.rng = np.random.default_rng(config.seed)  # the random-action phase's actions
         self.normalizer = Normalizer.identity(self.obs_dim)  # online: raw states, as SAC and TD3 are run
         self.pretrain_done = 0  # dynamics steps taken (Algorithm 2 or 3); self.step: environment steps taken
@@ -395,7 +406,7 @@ class OnlineTrainer(RunLoop):
                     action = self.algo.explore(x)[0].cpu().numpy()
                 next_env_obs, reward, terminated, truncated = self.env.step(action)
                 next_obs = self._agent_obs(next_env_obs, self.episode)
-                self.buffer.add(obs, action, reward, next_obs, terminated, truncated)
+                self.buffer.add(obs, action, reward, next_obs, terminated, truncated, self._physics())
                 self._stepped(bar)
                 episode_return += reward
                 if random_phase:
@@ -426,6 +437,10 @@ class OnlineTrainer(RunLoop):
         if self._stop.is_set() and self.step < cfg.total_steps:
             self.step = last_checkpoint  # what the kept checkpoint holds: the step a rerun resumes from
         return final
+
+    def _physics(self) -> np.ndarray | None:
+        state = getattr(self.env, "physics_state", None)
+        return state() if state and ReplayBuffer.PHYSICS in self.buffer.data else None
 
     def _rl_batch(self) -> Batch:
         """A batch for the RL update: the buffer's, its rewards the explorer's intrinsic ones if there is one."""
@@ -467,7 +482,8 @@ class OnlineTrainer(RunLoop):
                                            "task": self.task.name, "env_id": self.task.env_id,
                                            "seed": self.config.seed, "steps": self.step,
                                            "intrinsic": self.config.intrinsic})
-        return write_hdf5(path, dataset)
+        physics = {k: columns[k] for k in (ReplayBuffer.PHYSICS,) if k in columns}  # fdq-train --reward-task's
+        return write_hdf5(path, dataset, extra=physics)
 
     def _summary(self, result: TrainResult) -> dict[str, Any]:
         cfg = self.config

@@ -84,7 +84,8 @@ class StudyConfig:
     # which share a fraction keeps: random (a uniform draw by seed) or front (the first transitions in the
     # dataset's order: ExoRL's protocol)
     fraction_order: str = field(default="random", metadata={"choices": ("random", "front")})
-    # ExoRL episode folders: relabel their rewards for this DeepMind Control task (e.g. walker_walk); "": as stored
+    # relabel the rewards for this DeepMind Control task from the stored simulator states (ExoRL episode
+    # folders, a DeepMind Control run's replay.hdf5), e.g. point_mass_maze_reach_bottom_right; "": as stored
     reward_task: str = ""
     seeds: str = "0,1,2"  # comma-separated training seeds
     steps: int = 100_000  # gradient-step budget of every run

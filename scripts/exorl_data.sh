@@ -1,10 +1,12 @@
 #!/usr/bin/env bash
 # ExoRL-style exploration datasets (README "formats", fdq_core/algos/explorers.py): for each intrinsic
 # reward, a reward-free TD3 run on a DeepMind Control task (DATA_DIR/explore_<task>_<agent>, resumed if
-# it was stopped); its replay.hdf5 is the dataset, in collection order, with the task's own reward.
+# it was stopped); its replay.hdf5 is the dataset, in collection order, with the task's own reward and
+# each step's simulator state (fdq-train --reward-task relabels it for the domain's other tasks).
 # Rerun the same command after an interruption; a finished run is left as it is.
 #
 #   scripts/venv.sh scripts/exorl_data.sh walker_walk /data/fdq 100000 rnd,icm,smm
+#   scripts/venv.sh scripts/exorl_data.sh point_mass_maze_reach_top_right /data/fdq 100000 diayn,rnd
 #
 # Each run takes one core (--threads 1), so two agents' runs share a 2-core machine (run two commands).
 set -euo pipefail

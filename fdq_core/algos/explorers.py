@@ -12,6 +12,9 @@ reward kept beside it, is the offline dataset (fdq_core/online.py, `OnlineConfig
   per episode), a VAE of (s, z) and a discriminator q(z | s); the reward is the VAE's reconstruction
   error (the state-entropy term) + log |Z| + the discriminator's cross-entropy, with URLB's signs and
   coefficients of 1. The run's observations carry z (`skill_dim` columns); its replay file does not.
+- DIAYN (Eysenbach et al., 2019), URLB's diayn.py: 16 one-hot skills, a discriminator q(z | s') trained by
+  cross-entropy; the reward is log q(z | s') - log p(z), p uniform. URLB redraws the skill every 50
+  steps; here, as for SMM, once per episode (a skill is a function of the run's seed and the episode).
 
 Each module has its own optimiser and running statistics; `state_dict` holds all of it, so an online
 run with an explorer resumes exactly. The networks are fdq's (EnsembleMLP of one member).
@@ -42,6 +45,7 @@ class ExplorerConfig:
     smm_discriminator_lr: float = 1e-3  # SMM: q(z | s)'s learning rate (URLB's sp_lr)
     smm_vae_beta: float = 0.5  # SMM: weight of the VAE's KL term
     smm_code_dim: int = 128  # SMM: the VAE's latent width; its layers are 150 wide, as URLB's
+    diayn_skills: int = 16  # DIAYN: number of one-hot skills (URLB's skill_dim)
 
 
 class RunningMeanStd(nn.Module):
@@ -163,16 +167,11 @@ class ICM(Explorer):
         return torch.log1p(self.config.scale * self._forward_error(batch))
 
 
-class SMM(Explorer):
-    name = "smm"
+class SkillExplorer(Explorer):
+    """An agent conditioned on a one-hot skill, one drawn per episode (`skills` of them)."""
 
-    def build(self, obs_dim: int, act_dim: int) -> None:
-        cfg = self.config
-        self.obs_dim, self.skills = obs_dim, cfg.smm_skills
-        width = obs_dim + cfg.smm_skills
-        self.encoder = EnsembleMLP(1, width, (150, 150), 2 * cfg.smm_code_dim)  # mean and log-variance
-        self.decoder = EnsembleMLP(1, cfg.smm_code_dim, (150, 150), width)
-        self.discriminator = EnsembleMLP(1, obs_dim, self.config.hidden_sizes, cfg.smm_skills)
+    skills = 0
+    obs_dim = 0
 
     @property
     def skill_dim(self) -> int:
@@ -182,6 +181,18 @@ class SMM(Explorer):
         z = torch.zeros(self.skills)
         z[int(torch.randint(self.skills, (1,), generator=torch.Generator().manual_seed(seed * 1_000_003 + episode)))] = 1.0
         return z
+
+
+class SMM(SkillExplorer):
+    name = "smm"
+
+    def build(self, obs_dim: int, act_dim: int) -> None:
+        cfg = self.config
+        self.obs_dim, self.skills = obs_dim, cfg.smm_skills
+        width = obs_dim + cfg.smm_skills
+        self.encoder = EnsembleMLP(1, width, (150, 150), 2 * cfg.smm_code_dim)  # mean and log-variance
+        self.decoder = EnsembleMLP(1, cfg.smm_code_dim, (150, 150), width)
+        self.discriminator = EnsembleMLP(1, obs_dim, self.config.hidden_sizes, cfg.smm_skills)
 
     def param_groups(self) -> list[dict[str, Any]]:
         vae = [*self.encoder.parameters(), *self.decoder.parameters()]
@@ -209,4 +220,27 @@ class SMM(Explorer):
         return self.config.scale * (reconstruction + math.log(self.skills) + cross_entropy)
 
 
-EXPLORERS: dict[str, type[Explorer]] = {"rnd": RND, "icm": ICM, "smm": SMM}
+class DIAYN(SkillExplorer):
+    name = "diayn"
+
+    def build(self, obs_dim: int, act_dim: int) -> None:
+        self.obs_dim, self.skills = obs_dim, self.config.diayn_skills
+        self.discriminator = EnsembleMLP(1, obs_dim, self.config.hidden_sizes, self.skills)
+
+    def _log_q(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
+        """log q(z | s') of every skill, and the batch's skill index."""
+        logits = self.discriminator(batch.next_observations[:, : self.obs_dim])[0]
+        return logits.log_softmax(-1), batch.observations[:, self.obs_dim:].argmax(-1)
+
+    def loss(self, batch: Batch) -> torch.Tensor:
+        log_q, z = self._log_q(batch)
+        return -log_q.gather(-1, z[:, None])[:, 0]
+
+    @torch.no_grad()
+    def reward(self, batch: Batch) -> torch.Tensor:
+        log_q, z = self._log_q(batch)
+        return self.config.scale * (log_q.gather(-1, z[:, None])[:, 0] + math.log(self.skills))
+
+
+EXPLORERS: dict[str, type[Explorer]] = {"rnd": RND, "icm": ICM, "smm": SMM, "diayn": DIAYN}
+SKILL_EXPLORERS = tuple(name for name, kind in EXPLORERS.items() if issubclass(kind, SkillExplorer))

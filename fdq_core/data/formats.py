@@ -5,34 +5,68 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections.abc import Callable
 from typing import Any
 
 from fdq_core.data import exorl, lerobot, minari
 from fdq_core.data.dataset import DatasetError, TransitionDataset
+from fdq_core.data.hdf5 import read_column
 from fdq_core.data.robomimic_spec import read_with_spec
 
 
 def read_dataset(path: str | os.PathLike, spec: str | None = None,
                  reward_task: str | None = None) -> tuple[TransitionDataset, str]:
     """The dataset at `path` and a line saying how it was read ("" where there is nothing to say).
-    `spec`: robomimic files only (read_with_spec); `reward_task`: ExoRL folders only, their rewards
-    relabelled for that DeepMind Control task."""
+    `spec`: robomimic files only (read_with_spec); `reward_task`: the rewards relabelled for that DeepMind
+    Control task from the stored simulator states (ExoRL folders, and HDF5 files with `next_physics`)."""
     if exorl.is_exorl(path):
         _only_for(spec, path, "an ExoRL folder")
         dataset = exorl.read_exorl(path, reward_task=reward_task)
         rewards = f"rewards relabelled for {reward_task}" if reward_task else "the rewards stored in the files"
         return dataset, (f"read ExoRL episodes {path} ({dataset.attrs['exorl_episodes']} episodes, {len(dataset)} "
                          f"transitions, {rewards})")
-    if reward_task:
-        raise DatasetError(f"--reward-task relabels ExoRL episode folders; {path} is not one: drop --reward-task")
     for is_format, read, what, describe in FOLDER_FORMATS:
         if is_format(path):
             _only_for(spec, path, what)
+            _no_relabel(reward_task, path)
             dataset = read(path)
             return dataset, describe(path, dataset)
-    return read_with_spec(path, spec)
+    dataset, note = read_with_spec(path, spec)
+    if not reward_task:
+        return dataset, note
+    return relabelled(path, dataset, reward_task), (f"read {path} ({len(dataset)} transitions, rewards relabelled "
+                                                    f"for {reward_task} from its next_physics column)")
+
+
+def relabelled(path: str | os.PathLike, dataset: TransitionDataset, reward_task: str) -> TransitionDataset:
+    """`dataset` (read from the HDF5 file `path`) with its rewards those of `reward_task` at each transition's
+    stored simulator state (`next_physics`, which fdq-train-online writes for DeepMind Control tasks), as
+    ExoRL relabels its episodes."""
+    from fdq_core.envs import dmc
+
+    physics = read_column(path, "next_physics")
+    if physics is None:
+        raise DatasetError(_NO_STATES.format(path=path))
+    try:
+        dmc.split_name(reward_task)
+    except dmc.DMCError as e:
+        raise DatasetError(f"--reward-task: {e}") from None
+    try:
+        rewards = dmc.relabel(reward_task, physics)
+    except dmc.DMCError as e:
+        raise DatasetError(f"{path}: {e}") from None
+    return dataclasses.replace(dataset, rewards=rewards, attrs={**dataset.attrs, "reward_task": reward_task})
+
+
+_NO_STATES = ("--reward-task relabels from stored simulator states (an ExoRL episode folder, or a DeepMind Control "
+              "run's replay.hdf5 with next_physics); {path} has none: drop --reward-task")
+
+
+def _no_relabel(reward_task: str | None, path: str | os.PathLike) -> None:
+    if reward_task:
+        raise DatasetError(_NO_STATES.format(path=path))
 
 
 def _lerobot_line(path: str | os.PathLike, dataset: TransitionDataset) -> str:

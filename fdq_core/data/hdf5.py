@@ -22,7 +22,7 @@ import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import Any, cast
 
 import h5py
 import numpy as np
@@ -116,12 +116,13 @@ class DatasetWriter:
             writer.append({"observations": ..., "actions": ..., ...})  # any number of rows, repeatedly
             writer.commit(attrs)
 
-    Columns: the six D4RL keys, plus `extra` (name -> dtype, one scalar per transition).
+    Columns: the six D4RL keys, plus `extra`: name -> dtype (one scalar per transition) or
+    (dtype, row shape), e.g. an online run's `next_physics` (the simulator state each reward was taken in).
     """
 
     def __init__(
         self, path: str | os.PathLike, obs_dim: int, act_dim: int,
-        extra: Mapping[str, DTypeLike] | None = None, block: int = BLOCK,
+        extra: Mapping[str, DTypeLike | tuple[DTypeLike, tuple[int, ...]]] | None = None, block: int = BLOCK,
     ) -> None:
         self.path = Path(path)
         self.obs_dim = obs_dim
@@ -133,8 +134,9 @@ class DatasetWriter:
         }
         dtypes: dict[str, Any] = {k: np.float32 for k in ("observations", "actions", "rewards", "next_observations")}
         dtypes |= {"terminals": np.bool_, "timeouts": np.bool_}
-        for key, dtype in (extra or {}).items():
-            self._shapes[key] = ()
+        for key, kind in (extra or {}).items():  # a dtype (one scalar per row) or (dtype, row shape)
+            dtype, shape = cast("tuple[Any, tuple[int, ...]]", kind) if isinstance(kind, tuple) else (kind, ())
+            self._shapes[key] = tuple(int(n) for n in shape)
             dtypes[key] = dtype
         self._written = 0
         self._hashes = {key: hashlib.sha256() for key in self._shapes}  # of the rows written so far
@@ -274,11 +276,14 @@ class DatasetWriter:
         self.abort()
 
 
-def write_hdf5(path: str | os.PathLike, dataset: TransitionDataset, attrs: dict[str, Any] | None = None) -> Path:
+def write_hdf5(path: str | os.PathLike, dataset: TransitionDataset, attrs: dict[str, Any] | None = None,
+               extra: Mapping[str, np.ndarray] | None = None) -> Path:
     """A whole dataset, through `DatasetWriter` (same layout, encoding and atomic publish);
-    `attrs` add to (and override) `dataset.attrs`."""
-    with DatasetWriter(path, dataset.obs_dim, dataset.act_dim) as writer:
-        writer.append({key: getattr(dataset, key) for key in ARRAY_KEYS})
+    `attrs` add to (and override) `dataset.attrs`; `extra`: more columns, one row per transition."""
+    extra = dict(extra or {})
+    kinds = {key: (array.dtype, array.shape[1:]) for key, array in extra.items()}
+    with DatasetWriter(path, dataset.obs_dim, dataset.act_dim, extra=kinds) as writer:
+        writer.append({**{key: getattr(dataset, key) for key in ARRAY_KEYS}, **extra})
         return writer.commit({**dataset.attrs, **(attrs or {}), "feature_names": list(dataset.feature_names)})
 
 
@@ -320,6 +325,24 @@ def read_hdf5(path: str | os.PathLike) -> TransitionDataset:
         return TransitionDataset(**arrays, feature_names=list(feature_names), attrs=attrs)
     except DatasetError as e:
         raise DatasetError(f"{path}: {e}") from None
+
+
+def read_column(path: str | os.PathLike, key: str) -> np.ndarray | None:
+    """One extra column of an HDF5 dataset file (None if it has none of that name: a robomimic or D4RL
+    file, or ours without it), checked against the file's content hash as `read_hdf5` checks the others."""
+    path = Path(path)
+    try:
+        with h5py.File(path, "r") as f:
+            if key not in f or not isinstance(f[key], h5py.Dataset):
+                return None
+            column = f[key][()]
+            stored = decode_attr(f.attrs[HASH_ATTR]) if HASH_ATTR in f.attrs else None
+    except (OSError, RuntimeError, KeyError) as e:
+        raise DatasetIntegrityError(f"{path} is damaged: HDF5 cannot read its column '{key}' ({e})") from None
+    if isinstance(stored, dict) and stored.get(key) != hashlib.sha256(_column_bytes(column)).hexdigest():
+        raise DatasetIntegrityError(f"{path} is damaged or was changed after it was written: column '{key}' does not "
+                                    "match the content hash stored in the file; restore it from a copy")
+    return column
 
 
 def _verify_content(f: h5py.File, path: Path, loaded: Mapping[str, np.ndarray], attrs: Mapping[str, Any]) -> None:

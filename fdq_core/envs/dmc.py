@@ -5,8 +5,8 @@ of the suite's 1000 steps with discount 1 (DeepMind Control's tasks never end).
 
 For ExoRL's data (fdq_core/data/exorl.py): `relabel` recomputes an episode's rewards for a task from
 its stored physics states, as ExoRL's relable_episode does before offline training; and the tasks are
-evaluators (`fdq-train --eval walker_walk`). Tasks from dm_control's suite only: ExoRL's own
-point-mass maze (custom_dmc_tasks) is not here yet.
+evaluators (`fdq-train --eval walker_walk`). Tasks: dm_control's suite, and ExoRL's own point-mass
+maze (`point_mass_maze_reach_top_right` etc., fdq_core/envs/point_mass_maze.py).
 """
 
 from __future__ import annotations
@@ -21,7 +21,8 @@ from fdq_core.errors import FdqError
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
 # ExoRL's task names (domain_task) offered as evaluators; any suite task works with make().
-EVALUATORS = ("walker_walk", "walker_run", "walker_stand", "cheetah_run", "quadruped_walk")
+EVALUATORS = ("walker_walk", "walker_run", "walker_stand", "cheetah_run", "quadruped_walk",
+              "point_mass_maze_reach_top_right", "point_mass_maze_reach_bottom_right")
 
 
 class DMCError(FdqError, ValueError):
@@ -38,13 +39,32 @@ def _suite():
 
 
 def split_name(name: str) -> tuple[str, str]:
-    """ExoRL's task name -> (domain, task): walker_walk -> (walker, walk), cup_catch -> (ball_in_cup, catch)."""
+    """ExoRL's task name -> (domain, task): walker_walk -> (walker, walk), cup_catch -> (ball_in_cup, catch),
+    point_mass_maze_reach_top_right -> (point_mass_maze, reach_top_right), as ExoRL's dmc.make."""
+    from fdq_core.envs import point_mass_maze as maze
+
+    if name.startswith(maze.DOMAIN + "_"):
+        task = name[len(maze.DOMAIN) + 1:]
+        if task not in maze.tasks():
+            raise DMCError(f"point-mass maze task {name!r}: use one of "
+                           f"{[maze.DOMAIN + '_' + t for t in maze.tasks()]}")
+        return maze.DOMAIN, task
     domain, _, task = name.partition("_")
     domain = {"cup": "ball_in_cup"}.get(domain, domain)
     if (domain, task) not in _suite().ALL_TASKS:
         raise DMCError(f"DeepMind Control task {name!r}: not domain_task of dm_control's suite "
                        "(e.g. walker_walk, cheetah_run)")
     return domain, task
+
+
+def _load(domain: str, task: str, seed: int) -> Any:
+    from fdq_core.envs import point_mass_maze as maze
+
+    flat = {"flat_observation": True}
+    if domain == maze.DOMAIN:
+        _suite()  # the renderer's environment, as for the suite's tasks
+        return maze.load(task, seed, environment_kwargs=flat)
+    return _suite().load(domain, task, task_kwargs={"random": seed}, environment_kwargs=flat)
 
 
 class DMCEnv:
@@ -54,8 +74,7 @@ class DMCEnv:
     def __init__(self, name: str, seed: int = 1) -> None:
         domain, task = split_name(name)
         self.name = name
-        self.env = _suite().load(domain, task, task_kwargs={"random": seed},
-                                 environment_kwargs={"flat_observation": True})
+        self.env = _load(domain, task, seed)
         spec = self.env.action_spec()
         self.low, self.high = np.asarray(spec.minimum, np.float64), np.asarray(spec.maximum, np.float64)
         self.act_dim = int(np.prod(spec.shape))
@@ -78,6 +97,9 @@ class DMCEnv:
         terminated = bool(ended and time_step.discount == 0)
         return self._obs(time_step), float(time_step.reward or 0.0), terminated, bool(ended and not terminated)
 
+    def physics_state(self) -> np.ndarray:
+        """The simulator's state now (positions, velocities, activations), what `relabel` takes a reward from."""
+        return np.asarray(self.env.physics.get_state(), np.float64).copy()
 
     def close(self) -> None:
         self.env.close()
@@ -86,8 +108,13 @@ class DMCEnv:
 def relabel(name: str, physics: np.ndarray) -> np.ndarray:
     """The task's reward at each stored physics state (rows of `physics`), as ExoRL's relable_episode."""
     env = DMCEnv(name)
+    physics = np.asarray(physics)
+    width = len(env.physics_state())
+    if physics.ndim != 2 or physics.shape[1] != width:
+        raise DMCError(f"relabelling for {name}: its simulator state has {width} values, the stored states "
+                       f"{physics.shape[1:]}: relabel for a task of the domain the data was collected in")
     rewards = np.empty(len(physics), np.float32)
-    for i, state in enumerate(np.asarray(physics)):
+    for i, state in enumerate(physics):
         with env.env.physics.reset_context():
             env.env.physics.set_state(state)
         rewards[i] = env.env.task.get_reward(env.env.physics)

@@ -236,6 +236,21 @@ def test_content_hash_is_written_streaming_and_verified(tmp_path):
     assert HASH_ATTR not in read_hdf5(whole).attrs
 
 
+def test_a_vector_extra_column_is_stored_hashed_and_read_back_checked(tmp_path):
+    from fdq_core.data.hdf5 import DatasetIntegrityError, read_column
+
+    ds = linear_system_dataset(300)
+    states = np.random.default_rng(0).normal(size=(300, 5))  # float64, five values per transition
+    path = write_hdf5(tmp_path / "d.hdf5", ds, extra={"next_physics": states})
+    assert read_column(path, "next_physics").dtype == np.float64
+    np.testing.assert_array_equal(read_column(path, "next_physics"), states)
+    assert read_column(path, "episode_ids") is None and len(read_hdf5(path)) == 300
+    with h5py.File(path, "r+") as f:
+        f["next_physics"][7, 2] += 1.0
+    with pytest.raises(DatasetIntegrityError, match="column 'next_physics' does not match"):
+        read_column(path, "next_physics")
+
+
 def test_a_version_2_file_without_its_hash_is_refused(tmp_path):
     """Deleting the hash attribute is no way back to the rule of files written before it."""
     from fdq_core.data.hdf5 import DatasetIntegrityError

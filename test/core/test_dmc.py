@@ -12,6 +12,7 @@ import pytest
 from fdq_core.cli import train_main
 from fdq_core.data.dataset import DatasetError
 from fdq_core.data.exorl import read_exorl
+from fdq_core.data.hdf5 import write_hdf5
 from fdq_core.envs import dmc
 from helpers import write_walker_episodes
 
@@ -51,6 +52,31 @@ def test_fdq_train_relabels_an_exorl_folder_and_evaluates_on_the_task(tmp_path, 
     assert "rewards relabelled for walker_walk" in captured.err
     summary = json.loads(captured.out[captured.out.index("{"):])
     assert 0.0 <= summary["eval/return_mean"] <= 10.0  # 10 steps of a reward in [0, 1]
-    assert train_main(["--dataset", str(tmp_path / "run" / "config.yaml"), "--reward-task", "walker_walk",
+    plain = write_hdf5(tmp_path / "plain.hdf5", read_exorl(tmp_path / "rnd"))  # no simulator states in it
+    assert train_main(["--dataset", str(plain), "--reward-task", "walker_walk",
                        "--out", str(tmp_path / "run2")]) == 2
-    assert "--reward-task relabels ExoRL episode folders" in capsys.readouterr().err
+    assert "--reward-task relabels from stored simulator states" in capsys.readouterr().err
+
+
+def test_point_mass_maze_is_exorls_four_room_task_seeded_from_the_top_left_room():
+    from fdq_core.envs import point_mass_maze as maze
+
+    env = dmc.DMCEnv("point_mass_maze_reach_bottom_right", seed=4)
+    assert (env.obs_dim, env.act_dim, env.horizon) == (4, 2, 1000)
+    starts = np.array([env.reset(seed) for seed in range(20)])
+    assert (starts[:, 0] < -0.15).all() and (starts[:, 1] > 0.15).all() and (starts[:, 2:] == 0).all()
+    np.testing.assert_array_equal(dmc.DMCEnv("point_mass_maze_reach_bottom_right").reset(3), starts[3])
+    # the reward is the target's: 1 on it (no control), falling to 0 a few centimetres off
+    states = np.array([[0.15, -0.15, 0, 0], [0.175, -0.15, 0, 0], [0.15, 0.15, 0, 0], [-0.15, 0.15, 0, 0]])
+    on, near, *others = dmc.relabel("point_mass_maze_reach_bottom_right", states)
+    assert on == pytest.approx(1.0) and 0.05 < near < 0.9 and others == pytest.approx([0, 0], abs=1e-6)
+    np.testing.assert_allclose(dmc.relabel("point_mass_maze_reach_top_left", states), [0, 0, 0, 1], atol=1e-6)
+    # the wall: pushing right from the top-left room's lower part stops at x = 0
+    env.reset(0)
+    env.env.physics.set_state(np.array([-0.2, 0.05, 0, 0]))
+    for _ in range(300):
+        obs = env.step(np.array([1.0, 0.0]))[0]
+    assert -0.05 < obs[0] < 0.0, obs
+    with pytest.raises(dmc.DMCError, match="point-mass maze task"):
+        dmc.DMCEnv("point_mass_maze_reach_centre")
+    assert set(maze.tasks()) == {"reach_top_left", "reach_top_right", "reach_bottom_left", "reach_bottom_right"}

@@ -10,6 +10,7 @@ import torch
 
 from fdq_core.algos.explorers import EXPLORERS, ExplorerConfig
 from fdq_core.batch import Batch
+from fdq_core.data.dataset import DatasetError
 from fdq_core.data.hdf5 import read_hdf5
 from fdq_core.online import OnlineConfig, OnlineTrainer
 
@@ -26,7 +27,7 @@ def _batch(rng: np.random.Generator, n: int, shift: float, skills: int = 0) -> B
     return Batch(t(obs), t(act), torch.zeros(n), t(nxt), torch.zeros(n))
 
 
-@pytest.mark.parametrize("name", sorted(EXPLORERS))
+@pytest.mark.parametrize("name", sorted(set(EXPLORERS) - {"diayn"}))  # DIAYN rewards skills, not novelty: below
 def test_the_intrinsic_reward_is_higher_where_the_explorer_has_not_been(name: str) -> None:
     torch.manual_seed(0)
     rng = np.random.default_rng(0)
@@ -38,6 +39,26 @@ def test_the_intrinsic_reward_is_higher_where_the_explorer_has_not_been(name: st
     familiar = explorer.reward(_batch(rng, 256, 0.0, k)).mean()  # new draws of what it was trained on
     novel = explorer.reward(_batch(rng, 256, 3.0, k)).mean()
     assert novel > 2 * familiar, (float(novel), float(familiar))
+
+
+def test_diayns_reward_is_higher_where_the_state_tells_the_skill() -> None:
+    """Skill k's states lie around 3k: once q(z | s') has learned that, a transition of skill k into its own
+    region earns more than the same transition labelled with another skill, and log |Z| at the most."""
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    explorer = EXPLORERS["diayn"](4, 4, ExplorerConfig(hidden_sizes=(64, 64), lr=1e-3, diayn_skills=4))
+
+    def batch(relabel: int = 0) -> Batch:
+        z = rng.integers(4, size=256)
+        b = _batch(rng, 256, 0.0, 0)
+        nxt = b.next_observations + torch.as_tensor(3.0 * z[:, None], dtype=torch.float32)
+        skill = torch.as_tensor(np.eye(4, dtype=np.float32)[(z + relabel) % 4])
+        return Batch(torch.cat([b.observations, skill], 1), b.actions, b.rewards, torch.cat([nxt, skill], 1), b.dones)
+
+    for _ in range(300):
+        explorer.update(batch())
+    own, other = explorer.reward(batch()), explorer.reward(batch(relabel=1))
+    assert own.mean() > other.mean() + 2 and own.max() <= np.log(4) + 1e-5, (float(own.mean()), float(other.mean()))
 
 
 def _q_means(run) -> list[float]:
@@ -75,6 +96,16 @@ def test_deepmind_control_runs_online_as_exorl_makes_its_tasks(tmp_path) -> None
     assert 0 <= data.rewards.min() and data.rewards.max() <= 1  # walker walk's reward
     assert data.attrs["env_id"] == "dm_control/walker_walk"
     assert result.final_metrics["eval/episode_length"] == 1000
+    # each transition's simulator state is kept, so the file relabels for any walker task, as ExoRL's do
+    from fdq_core.data.formats import read_dataset
+
+    same = read_dataset(tmp_path / "replay.hdf5", reward_task="walker_walk")[0]
+    np.testing.assert_allclose(same.rewards, data.rewards, atol=1e-6)
+    run = read_dataset(tmp_path / "replay.hdf5", reward_task="walker_run")[0]
+    assert run.attrs["reward_task"] == "walker_run" and 0 <= run.rewards.min() and run.rewards.max() <= 1
+    assert not np.allclose(run.rewards, data.rewards)
+    with pytest.raises(DatasetError, match="simulator state has 4 values"):
+        read_dataset(tmp_path / "replay.hdf5", reward_task="point_mass_maze_reach_top_right")
 
 
 def test_smm_conditions_the_agent_on_a_skill_per_episode_and_its_files_on_the_state_alone(tmp_path) -> None:

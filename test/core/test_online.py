@@ -47,6 +47,7 @@ def actor_weights(run):
     ("td3", "none", 250, 650, "rnd"),  # reward-free exploration: the explorer's networks and statistics resume too
     ("sac", "none", 250, 650, "icm"),
     ("td3", "none", 250, 650, "smm"),  # skill-conditioned: each episode's skill is drawn again on resume
+    ("td3", "none", 250, 650, "diayn"),
 ])
 def test_a_resumed_run_equals_an_uninterrupted_one(tmp_path, algo, pretrain, start_steps, stop_at, intrinsic):
     config = tiny(algo=algo, pretrain=pretrain, start_steps=start_steps, intrinsic=intrinsic)
@@ -72,6 +73,29 @@ def test_a_resumed_run_equals_an_uninterrupted_one(tmp_path, algo, pretrain, sta
         assert torch.equal(value, actor_weights(tmp_path / "cut")[key]), key
     a, b = read_hdf5(tmp_path / "whole" / "replay.hdf5"), read_hdf5(tmp_path / "cut" / "replay.hdf5")
     assert np.array_equal(a.observations, b.observations) and np.array_equal(a.actions, b.actions)
+
+
+def test_a_deepmind_control_run_resumes_with_its_simulator_states(tmp_path):
+    """ExoRL's point-mass maze with DIAYN: the states kept for relabelling survive a stop and resume."""
+    from fdq_core.data.hdf5 import read_column
+
+    config = tiny(env="point_mass_maze_reach_top_right", intrinsic="diayn", total_steps=2300, start_steps=1000,
+                  checkpoint_interval=1000, eval_interval=0, log_interval=100)
+    OnlineTrainer(config, tmp_path / "whole").run()
+    holder: dict = {}
+
+    def stop_at_step(progress):
+        if progress["step"] >= 1500:
+            holder["trainer"].request_stop()
+
+    holder["trainer"] = OnlineTrainer(config, tmp_path / "cut", on_progress=stop_at_step)
+    assert not holder["trainer"].run().finished
+    assert OnlineTrainer(config, tmp_path / "cut").run().finished
+    whole, cut = (read_column(tmp_path / run / "replay.hdf5", "next_physics") for run in ("whole", "cut"))
+    assert whole.shape == (2300, 4) and np.array_equal(whole, cut)
+    replay = read_hdf5(tmp_path / "cut" / "replay.hdf5")
+    # the point mass's state is its observation: each row's stored state is that of its s'
+    np.testing.assert_allclose(whole, replay.next_observations, atol=1e-6)
 
 
 def test_the_replay_file_is_the_buffer_in_collection_order(tmp_path):
