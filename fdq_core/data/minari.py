@@ -169,9 +169,12 @@ def env_spec_json(env_id: str) -> str | None:
     """The gymnasium EnvSpec of `env_id` as Minari records it (None where gymnasium lacks the id)."""
     import gymnasium as gym
 
+    from fdq_core.envs.gym_tasks import register
+
     try:
+        register(env_id)
         return gym.spec(env_id).to_json()
-    except gym.error.Error:
+    except (gym.error.Error, ImportError):
         return None
 
 

@@ -3,13 +3,14 @@ datasets made from it (fdq_experiments/d4rl_recipe.py) and in-process evaluation
 (`fdq-train --eval halfcheetah`).
 
 The MuJoCo locomotion tasks of the paper's D4RL and App. A experiments, in their v5 versions (the
-ones that run on the pinned mujoco; D4RL used v2, whose physics and rewards differ), and Pendulum-v1
-for toy budgets. Policies act in [-1, 1] like every fdq command; this module scales to the task's
+ones that run on the pinned mujoco; D4RL used v2, whose physics and rewards differ), Adroit's four hand
+tasks (gymnasium-robotics' v1: D4RL's tasks, their dense reward) and Pendulum-v1 for toy budgets. Policies act in [-1, 1] like every fdq command; this module scales to the task's
 bounds. No ROS: these tasks have no topics.
 """
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
@@ -42,6 +43,7 @@ class GymTask:
     # the gymnasium EnvSpec as JSON (EnvSpec.to_json), where a dataset records the exact env that made
     # it (a Minari dataset's env_spec: its kwargs and time limit included); None: gym.make(env_id)
     env_spec: str | None = None
+    registers: str | None = None  # the package whose import registers env_id (gymnasium_robotics for Adroit)
 
     def normalized_score(self, episode_return: float) -> float | None:
         if self.random_return is None or self.expert_return is None:
@@ -58,9 +60,13 @@ TASKS: dict[str, GymTask] = {
         GymTask("hopper", "Hopper-v5", random_return=17.7, expert_return=893.3),
         GymTask("walker2d", "Walker2d-v5", random_return=2.0, expert_return=2211.3),
         GymTask("pendulum", "Pendulum-v1"),
+        # Adroit (gymnasium-robotics, D4RL's hand tasks on mujoco 3): the dense reward, no references yet
+        *(GymTask(name, f"AdroitHand{name.capitalize()}-v1", registers="gymnasium_robotics")
+          for name in ("pen", "door", "hammer", "relocate")),
     )
 }
 LOCOMOTION = ("halfcheetah", "hopper", "walker2d")
+ADROIT = ("pen", "door", "hammer", "relocate")
 
 
 def find_task(name: str) -> GymTask:
@@ -68,6 +74,17 @@ def find_task(name: str) -> GymTask:
         return TASKS[name]
     except KeyError:
         raise TaskError(f"unknown task {name!r}: use one of {sorted(TASKS)}") from None
+
+
+def register(task: GymTask | str) -> None:
+    """Import the package that registers the task's gymnasium id (a task, or an id fdq knows a task of:
+    Adroit's come from gymnasium_robotics), so gym.make and gym.spec find it; nothing for gymnasium's own."""
+    import gymnasium as gym
+
+    tasks = [task] if isinstance(task, GymTask) else [t for t in TASKS.values() if t.env_id == task]
+    for known in tasks:
+        if known.registers:
+            gym.register_envs(importlib.import_module(known.registers))
 
 
 class TaskEnv:
@@ -79,6 +96,7 @@ class TaskEnv:
 
         self.task = find_task(task) if isinstance(task, str) else task
         try:
+            register(self.task)
             self.env = gym.make(_spec_from_json(self.task.env_spec) if self.task.env_spec else self.task.env_id)
         except (gym.error.Error, ImportError, ModuleNotFoundError) as e:  # an id or entry point this install lacks
             raise TaskError(f"{self.task.env_id}: gymnasium cannot make it here ({e}); install the package that "
@@ -207,9 +225,9 @@ def _cli_evaluator(task: GymTask) -> Callable[..., Callable[[PolicyFn], dict[str
 
 
 def evaluators() -> dict:
-    """This module's evaluators for fdq-train (fdq_core.evaluators): the locomotion tasks (Pendulum
-    has its own in fdq_core.envs.pendulum, with its dataset's action scaling)."""
+    """This module's evaluators for fdq-train (fdq_core.evaluators): the locomotion and Adroit tasks
+    (Pendulum has its own in fdq_core.envs.pendulum, with its dataset's action scaling)."""
     from fdq_core.evaluators import EvaluatorSpec
 
     return {name: EvaluatorSpec(_cli_evaluator(TASKS[name]), "eval/return_mean", f"gymnasium {TASKS[name].env_id}")
-            for name in LOCOMOTION}
+            for name in LOCOMOTION + ADROIT}

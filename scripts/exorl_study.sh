@@ -1,0 +1,39 @@
+#!/usr/bin/env bash
+# The ExoRL tables (results/exorl/README.md): the exploration datasets (scripts/exorl_data.sh, each made
+# once), then the study of each benchmark, all resumable: rerun the same command after an interruption.
+#
+#   scripts/venv.sh scripts/exorl_study.sh walker DATA_DIR [STEPS]   # TD3 on walker walk, SMM/RND/ICM data,
+#                                                                    # 1/10/100% from the front, 3 seeds
+#   scripts/venv.sh scripts/exorl_study.sh maze DATA_DIR [STEPS]     # CQL on point-mass maze, DIAYN/RND data,
+#                                                                    # both goals (top right, bottom right), 3 seeds
+#
+# One worker per study (the 2-core machines here run two commands side by side). STEPS: gradient steps
+# per run (default 10000; ExoRL's own: 500000). Exploration runs are 100,000 environment steps (ExoRL's: 10M).
+set -euo pipefail
+bench="${1:?usage: exorl_study.sh walker|maze DATA_DIR [STEPS]}"
+data="${2:?usage: exorl_study.sh walker|maze DATA_DIR [STEPS]}"
+steps="${3:-10000}"
+here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
+common=(--rates 0,0.1 --seeds 0,1,2 --steps "$steps" --eval-episodes 10 --eval-interval 5000 --workers 1)
+case "$bench" in
+walker)
+    "$here/exorl_data.sh" walker_walk "$data" 100000 smm,rnd,icm
+    fdq-study run --task walker_walk --algos td3 --fractions 0.01,0.1,1 --fraction-order front "${common[@]}" \
+        --dataset smm="$data/explore_walker_walk_smm/replay.hdf5" \
+        --dataset rnd="$data/explore_walker_walk_rnd/replay.hdf5" \
+        --dataset icm="$data/explore_walker_walk_icm/replay.hdf5" --out "$data/walker_walk_td3"
+    ;;
+maze)
+    "$here/exorl_data.sh" point_mass_maze_reach_top_right "$data" 100000 diayn,rnd
+    for goal in top_right bottom_right; do
+        task="point_mass_maze_reach_$goal"
+        fdq-study run --task "$task" --reward-task "$task" --algos cql --fractions 1 "${common[@]}" \
+            --dataset diayn="$data/explore_point_mass_maze_reach_top_right_diayn/replay.hdf5" \
+            --dataset rnd="$data/explore_point_mass_maze_reach_top_right_rnd/replay.hdf5" --out "$data/maze_${goal}_cql"
+    done
+    ;;
+*)
+    echo "exorl_study.sh: unknown benchmark '$bench': use walker or maze" >&2
+    exit 2
+    ;;
+esac
