@@ -324,7 +324,7 @@ class StopOnSignal:
 def train_online_main(argv: Sequence[str] | None = None) -> int:
     """Train (or resume) an online SAC or TD3 run in a gymnasium or DeepMind Control task, vanilla or with
     forward-dynamics pretraining (App. A: Algorithm 2 on random-action data, Algorithm 3 on a dataset, the
-    joint loss), or reward-free on an intrinsic reward (--intrinsic rnd|icm|smm|diayn: ExoRL's exploration data)."""
+    joint loss), or reward-free on an intrinsic reward (--intrinsic rnd|icm|smm|diayn|proto: ExoRL's exploration data)."""
     from fdq_core.algos.explorers import EXPLORERS
     from fdq_core.envs import online_tasks
     from fdq_core.online import ONLINE_ALGORITHMS, PRETRAIN_MODES, OnlineConfig, OnlineTrainer

@@ -94,9 +94,9 @@ class OnlineConfig:
     device: str = "cpu"  # torch device of the networks and the buffer
     progress: bool = True  # show progress (a bar on a terminal, a line every few seconds otherwise)
     algo_params: dict[str, Any] = field(default_factory=dict)  # overrides of the algorithm's settings
-    # reward-free exploration, as ExoRL made its datasets (fdq_core/algos/explorers.py): "rnd", "icm", "smm" or
-    # "diayn" trains the agent on that intrinsic reward alone; the buffer (replay.hdf5) keeps the task's own reward
-    intrinsic: str = "none"  # none, rnd, icm, smm or diayn
+    # reward-free exploration, as ExoRL made its datasets (fdq_core/algos/explorers.py): "rnd", "icm", "smm",
+    # "diayn" or "proto" trains the agent on that intrinsic reward alone; the buffer (replay.hdf5) keeps the task's own reward
+    intrinsic: str = "none"  # none, rnd, icm, smm, diayn or proto
 
     def __post_init__(self) -> None:
         if self.algo not in ONLINE_ALGORITHMS:

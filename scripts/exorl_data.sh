@@ -6,7 +6,7 @@
 # Rerun the same command after an interruption; a finished run is left as it is.
 #
 #   scripts/venv.sh scripts/exorl_data.sh walker_walk /data/fdq 100000 rnd,icm,smm
-#   scripts/venv.sh scripts/exorl_data.sh point_mass_maze_reach_top_right /data/fdq 100000 diayn,rnd
+#   scripts/venv.sh scripts/exorl_data.sh point_mass_maze_reach_top_right /data/fdq 100000 diayn,proto
 #
 # Each run takes one core (--threads 1), so two agents' runs share a 2-core machine (run two commands).
 set -euo pipefail

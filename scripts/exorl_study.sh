@@ -4,7 +4,7 @@
 #
 #   scripts/venv.sh scripts/exorl_study.sh walker DATA_DIR [STEPS]   # TD3 on walker walk, SMM/RND/ICM data,
 #                                                                    # 1/10/100% from the front, 3 seeds
-#   scripts/venv.sh scripts/exorl_study.sh maze DATA_DIR [STEPS]     # CQL on point-mass maze, DIAYN/RND data,
+#   scripts/venv.sh scripts/exorl_study.sh maze DATA_DIR [STEPS]     # CQL on point-mass maze, DIAYN/Proto data,
 #                                                                    # both goals (top right, bottom right), 3 seeds
 #
 # One worker per study (the 2-core machines here run two commands side by side). STEPS: gradient steps
@@ -24,12 +24,12 @@ walker)
         --dataset icm="$data/explore_walker_walk_icm/replay.hdf5" --out "$data/walker_walk_td3"
     ;;
 maze)
-    "$here/exorl_data.sh" point_mass_maze_reach_top_right "$data" 100000 diayn,rnd
+    "$here/exorl_data.sh" point_mass_maze_reach_top_right "$data" 100000 diayn,proto
     for goal in top_right bottom_right; do
         task="point_mass_maze_reach_$goal"
         fdq-study run --task "$task" --reward-task "$task" --algos cql --fractions 1 "${common[@]}" \
             --dataset diayn="$data/explore_point_mass_maze_reach_top_right_diayn/replay.hdf5" \
-            --dataset rnd="$data/explore_point_mass_maze_reach_top_right_rnd/replay.hdf5" --out "$data/maze_${goal}_cql"
+            --dataset proto="$data/explore_point_mass_maze_reach_top_right_proto/replay.hdf5" --out "$data/maze_${goal}_cql"
     done
     ;;
 *)

@@ -12,6 +12,10 @@ reward kept beside it, is the offline dataset (fdq_core/online.py, `OnlineConfig
   per episode), a VAE of (s, z) and a discriminator q(z | s); the reward is the VAE's reconstruction
   error (the state-entropy term) + log |Z| + the discriminator's cross-entropy, with URLB's signs and
   coefficients of 1. The run's observations carry z (`skill_dim` columns); its replay file does not.
+- Proto (Yarats et al., 2021), URLB's proto.py on states (its encoder the identity): a predictor and a
+  projector map s onto 512 unit prototypes, trained to predict the Sinkhorn-Knopp assignment of s' under
+  a slowly following target predictor; each update enqueues one candidate per prototype, and the reward
+  is the distance from s' to its 3rd-nearest queued candidate (a particle estimate of state entropy).
 - DIAYN (Eysenbach et al., 2019), URLB's diayn.py: 16 one-hot skills, a discriminator q(z | s') trained by
   cross-entropy; the reward is log q(z | s') - log p(z), p uniform. URLB redraws the skill every 50
   steps; here, as for SMM, once per episode (a skill is a function of the run's seed and the episode).
@@ -46,6 +50,13 @@ class ExplorerConfig:
     smm_vae_beta: float = 0.5  # SMM: weight of the VAE's KL term
     smm_code_dim: int = 128  # SMM: the VAE's latent width; its layers are 150 wide, as URLB's
     diayn_skills: int = 16  # DIAYN: number of one-hot skills (URLB's skill_dim)
+    proto_pred_dim: int = 128  # Proto: width of the predicted (and projected) representation (URLB's pred_dim)
+    proto_proj_dim: int = 512  # Proto: hidden width of the projector (URLB's proj_dim)
+    proto_count: int = 512  # Proto: number of prototypes (URLB's num_protos)
+    proto_tau: float = 0.1  # Proto: softmax temperature of the prototype scores (URLB's tau)
+    proto_topk: int = 3  # Proto: the reward is the distance to the k-th nearest queued candidate (URLB's topk)
+    proto_queue: int = 2048  # Proto: candidates kept, one per prototype enqueued per update (URLB's queue_size)
+    proto_target_tau: float = 0.05  # Proto: Polyak rate of the target predictor (URLB's encoder_target_tau)
 
 
 class RunningMeanStd(nn.Module):
@@ -242,5 +253,74 @@ class DIAYN(SkillExplorer):
         return self.config.scale * (log_q.gather(-1, z[:, None])[:, 0] + math.log(self.skills))
 
 
-EXPLORERS: dict[str, type[Explorer]] = {"rnd": RND, "icm": ICM, "smm": SMM, "diayn": DIAYN}
+def sinkhorn_knopp(scores: torch.Tensor, iterations: int = 3) -> torch.Tensor:
+    """Soft assignments of a batch (rows) to prototypes (columns) with equal mass per prototype (URLB's)."""
+    q = (scores - scores.max()).exp().T
+    q = q / q.sum()
+    rows, cols = q.shape
+    for _ in range(iterations):
+        q = q * ((1.0 / rows) / q.sum(1)).unsqueeze(1)
+        q = q * ((1.0 / cols) / q.sum(0)).unsqueeze(0)
+    return (q / q.sum(0, keepdim=True)).T
+
+
+class Proto(Explorer):
+    name = "proto"
+    queue: torch.Tensor
+    queue_ptr: torch.Tensor
+
+    def build(self, obs_dim: int, act_dim: int) -> None:
+        cfg = self.config
+        self.predictor = nn.Linear(obs_dim, cfg.proto_pred_dim)
+        self.predictor_target = nn.Linear(obs_dim, cfg.proto_pred_dim)
+        self.predictor_target.load_state_dict(self.predictor.state_dict())
+        self.predictor_target.requires_grad_(False)
+        self.projector = EnsembleMLP(1, cfg.proto_pred_dim, (cfg.proto_proj_dim,), cfg.proto_pred_dim)
+        self.protos = nn.Linear(cfg.proto_pred_dim, cfg.proto_count, bias=False)
+        self.register_buffer("queue", torch.zeros(cfg.proto_queue, cfg.proto_pred_dim))
+        self.register_buffer("queue_ptr", torch.zeros((), dtype=torch.long))
+        self.generator = torch.Generator().manual_seed(0)  # the candidates' draws, checkpointed
+
+    def _normalize_protos(self) -> None:
+        with torch.no_grad():
+            self.protos.weight.copy_(nn.functional.normalize(self.protos.weight, dim=1))
+
+    def loss(self, batch: Batch) -> torch.Tensor:
+        self._normalize_protos()
+        online = nn.functional.normalize(self.projector(self.predictor(batch.observations))[0], dim=1)
+        log_p = (self.protos(online) / self.config.proto_tau).log_softmax(1)
+        with torch.no_grad():
+            target = nn.functional.normalize(self.predictor_target(batch.next_observations), dim=1)
+            q = sinkhorn_knopp(self.protos(target) / self.config.proto_tau)
+        return -(q * log_p).sum(1)
+
+    def update(self, batch: Batch) -> Metrics:
+        metrics = super().update(batch)
+        with torch.no_grad():  # the target predictor follows slowly (URLB's encoder_target_tau)
+            for target, online in zip(self.predictor_target.parameters(), self.predictor.parameters(), strict=True):
+                target.lerp_(online, self.config.proto_target_tau)
+        return metrics
+
+    @torch.no_grad()
+    def reward(self, batch: Batch) -> torch.Tensor:
+        self._normalize_protos()
+        z = nn.functional.normalize(self.predictor(batch.next_observations), dim=1)
+        prob = self.protos(z).T.softmax(1).cpu()  # each prototype's pick among the batch
+        picks = torch.multinomial(prob, 1, generator=self.generator)[:, 0].to(z.device)
+        slots = (self.queue_ptr + torch.arange(len(picks), device=z.device)) % len(self.queue)
+        self.queue[slots] = z[picks]
+        self.queue_ptr.fill_(int(self.queue_ptr + len(picks)) % len(self.queue))
+        distances = torch.cdist(z, self.queue)
+        kth = distances.topk(self.config.proto_topk, dim=1, largest=False).values[:, -1]
+        return self.config.scale * kth
+
+    def checkpoint(self) -> dict[str, Any]:
+        return {**super().checkpoint(), "generator": self.generator.get_state()}
+
+    def restore(self, state: dict[str, Any]) -> None:
+        super().restore(state)
+        self.generator.set_state(state["generator"])
+
+
+EXPLORERS: dict[str, type[Explorer]] = {"rnd": RND, "icm": ICM, "smm": SMM, "diayn": DIAYN, "proto": Proto}
 SKILL_EXPLORERS = tuple(name for name, kind in EXPLORERS.items() if issubclass(kind, SkillExplorer))

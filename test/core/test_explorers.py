@@ -27,7 +27,7 @@ def _batch(rng: np.random.Generator, n: int, shift: float, skills: int = 0) -> B
     return Batch(t(obs), t(act), torch.zeros(n), t(nxt), torch.zeros(n))
 
 
-@pytest.mark.parametrize("name", sorted(set(EXPLORERS) - {"diayn"}))  # DIAYN rewards skills, not novelty: below
+@pytest.mark.parametrize("name", sorted(set(EXPLORERS) - {"diayn", "proto"}))  # they reward skills, coverage: below
 def test_the_intrinsic_reward_is_higher_where_the_explorer_has_not_been(name: str) -> None:
     torch.manual_seed(0)
     rng = np.random.default_rng(0)
@@ -59,6 +59,26 @@ def test_diayns_reward_is_higher_where_the_state_tells_the_skill() -> None:
         explorer.update(batch())
     own, other = explorer.reward(batch()), explorer.reward(batch(relabel=1))
     assert own.mean() > other.mean() + 2 and own.max() <= np.log(4) + 1e-5, (float(own.mean()), float(other.mean()))
+
+
+def test_protos_reward_is_higher_for_states_spread_wide_than_for_states_bunched_together() -> None:
+    """Proto's reward is the distance to the k-th nearest recent candidate (a particle entropy estimate):
+    a batch covering a wide region earns more than one bunched at a point, whatever was seen before."""
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    explorer = EXPLORERS["proto"](4, 4, ExplorerConfig(lr=1e-3, proto_count=64, proto_queue=256))
+    for _ in range(100):
+        explorer.update(_batch(rng, 256, 0.0))
+        explorer.reward(_batch(rng, 256, 0.0))
+
+    def bunched(spread: float) -> Batch:
+        b = _batch(rng, 256, 0.0)
+        centre = b.next_observations[:1]
+        return Batch(b.observations, b.actions, b.rewards, centre + spread * (b.next_observations - centre), b.dones)
+
+    wide = torch.stack([explorer.reward(bunched(1.0)).mean() for _ in range(4)]).mean()
+    tight = torch.stack([explorer.reward(bunched(0.01)).mean() for _ in range(4)]).mean()
+    assert wide > 5 * tight, (float(wide), float(tight))
 
 
 def _q_means(run) -> list[float]:

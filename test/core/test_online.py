@@ -48,6 +48,7 @@ def actor_weights(run):
     ("sac", "none", 250, 650, "icm"),
     ("td3", "none", 250, 650, "smm"),  # skill-conditioned: each episode's skill is drawn again on resume
     ("td3", "none", 250, 650, "diayn"),
+    ("td3", "none", 250, 650, "proto"),  # its candidate queue and draws resume too
 ])
 def test_a_resumed_run_equals_an_uninterrupted_one(tmp_path, algo, pretrain, start_steps, stop_at, intrinsic):
     config = tiny(algo=algo, pretrain=pretrain, start_steps=start_steps, intrinsic=intrinsic)
