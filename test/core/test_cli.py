@@ -132,8 +132,9 @@ def test_unknown_evaluator_lists_the_available_ones(tmp_path, capsys):
     with pytest.raises(evaluators.EvaluatorError) as info:
         evaluators.find_evaluator("lfit")
     assert str(info.value) == ("--eval 'lfit': no such evaluator; use one of ['none', 'dataset', 'can', 'cheetah_run', "
-                               "'halfcheetah', 'hopper', 'lift', 'pendulum', 'quadruped_walk', 'walker2d', "
-                               "'walker_run', 'walker_stand', 'walker_walk']")
+                               "'door', 'halfcheetah', 'hammer', 'hopper', 'lift', 'pen', 'pendulum', "
+                               "'point_mass_maze_reach_bottom_right', 'point_mass_maze_reach_top_right', "
+                               "'quadruped_walk', 'relocate', 'walker2d', 'walker_run', 'walker_stand', 'walker_walk']")
     data = write_hdf5(tmp_path / "d.hdf5", linear_system_dataset(100))
     assert train_main(["--dataset", str(data), "--out", str(tmp_path / "o"), "--eval", "lfit", *TOY]) == 2
     assert "no such evaluator" in one_line_error(capsys)
