@@ -51,10 +51,7 @@ def read_exorl(path: str | os.PathLike, max_transitions: int | None = None,
     if reward_task:
         from fdq_core.envs import dmc
 
-        try:
-            dmc.split_name(reward_task)
-        except dmc.DMCError as e:
-            raise DatasetError(f"--reward-task: {e}") from None
+        check_reward_task(reward_task)
         relabel = dmc.relabel
     parts: dict[str, list[np.ndarray]] = {k: [] for k in ("obs", "next", "act", "rew", "term", "end")}
     total = 0
@@ -83,6 +80,16 @@ def read_exorl(path: str | os.PathLike, max_transitions: int | None = None,
     return TransitionDataset(observations=np.concatenate(parts["obs"]), actions=np.concatenate(parts["act"]),
                              rewards=np.concatenate(parts["rew"]), next_observations=np.concatenate(parts["next"]),
                              terminals=terminals, timeouts=np.concatenate(parts["end"]) & ~terminals, attrs=attrs)
+
+
+def check_reward_task(reward_task: str) -> None:
+    """`--reward-task`'s name: a DeepMind Control task the rewards can be relabelled for, else DatasetError."""
+    from fdq_core.envs import dmc
+
+    try:
+        dmc.split_name(reward_task)
+    except dmc.DMCError as e:
+        raise DatasetError(f"--reward-task: {e}") from None
 
 
 def _load(path: Path, physics: bool = False) -> dict[str, np.ndarray]:

@@ -49,10 +49,7 @@ def relabelled(path: str | os.PathLike, dataset: TransitionDataset, reward_task:
     physics = read_column(path, "next_physics")
     if physics is None:
         raise DatasetError(_NO_STATES.format(path=path))
-    try:
-        dmc.split_name(reward_task)
-    except dmc.DMCError as e:
-        raise DatasetError(f"--reward-task: {e}") from None
+    exorl.check_reward_task(reward_task)
     try:
         rewards = dmc.relabel(reward_task, physics)
     except dmc.DMCError as e:

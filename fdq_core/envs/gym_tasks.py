@@ -4,8 +4,9 @@ datasets made from it (fdq_experiments/d4rl_recipe.py) and in-process evaluation
 
 The MuJoCo locomotion tasks of the paper's D4RL and App. A experiments, in their v5 versions (the
 ones that run on the pinned mujoco; D4RL used v2, whose physics and rewards differ), Adroit's four hand
-tasks (gymnasium-robotics' v1: D4RL's tasks, their dense reward) and Pendulum-v1 for toy budgets. Policies act in [-1, 1] like every fdq command; this module scales to the task's
-bounds. No ROS: these tasks have no topics.
+tasks (gymnasium-robotics' v1: D4RL's tasks, their dense reward) and Pendulum-v1 for toy budgets.
+Policies act in [-1, 1] like every fdq command; this module scales to the task's bounds. No ROS: these
+tasks have no topics.
 """
 
 from __future__ import annotations
@@ -51,6 +52,7 @@ class GymTask:
         return 100.0 * (episode_return - self.random_return) / (self.expert_return - self.random_return)
 
 
+ADROIT = ("pen", "door", "hammer", "relocate")
 TASKS: dict[str, GymTask] = {
     task.name: task
     for task in (
@@ -62,11 +64,10 @@ TASKS: dict[str, GymTask] = {
         GymTask("pendulum", "Pendulum-v1"),
         # Adroit (gymnasium-robotics, D4RL's hand tasks on mujoco 3): the dense reward, no references yet
         *(GymTask(name, f"AdroitHand{name.capitalize()}-v1", registers="gymnasium_robotics")
-          for name in ("pen", "door", "hammer", "relocate")),
+          for name in ADROIT),
     )
 }
 LOCOMOTION = ("halfcheetah", "hopper", "walker2d")
-ADROIT = ("pen", "door", "hammer", "relocate")
 
 
 def find_task(name: str) -> GymTask:
