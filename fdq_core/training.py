@@ -69,6 +69,9 @@ class TrainConfig:
     # which share: "random", a uniform draw by seed (the paper's D4RL and Robomimic protocol), or "front",
     # the first transitions in the dataset's order (ExoRL's: what an exploration agent collected first)
     fraction_order: str = "random"
+    # rows dropped from the dataset's front before the episode filter and the fraction: an exploration
+    # run's uniformly random seed steps, which are 0.04% of an ExoRL 10M-step file but 4% of a 100k one
+    dataset_skip: int = 0
     # "all" episodes, or "success": only those ending in a terminal (a task end; success in the Lift/Can
     # specs), before the fraction is drawn (bc on them: filtered BC, robomimic's "BC on the good data");
     # "": the algorithm's own (success for filtered_bc, all for the others)
@@ -118,6 +121,8 @@ class TrainConfig:
             raise ValueError(f"dataset_fraction is {self.dataset_fraction}: it must be in (0, 1]")
         if self.fraction_order not in ("random", "front"):
             raise ValueError(f"fraction_order is {self.fraction_order!r}: use random or front")
+        if self.dataset_skip < 0:
+            raise ValueError(f"dataset_skip is {self.dataset_skip}: use 0 or a number of rows to drop")
         algo = algorithm_class(self.algo)  # unknown algorithm: fail now
         if self.normalize_states is None:  # resolved here, so config.yaml records what the run did
             self.normalize_states = algo.normalize_states
@@ -197,7 +202,8 @@ class Trainer(RunLoop):
         super().__init__(out_dir, on_progress, config.num_threads, config.seed)
         self.full_dataset = dataset
         episodes = config.episode_filter or algorithm_class(config.algo).episode_filter
-        kept = dataset.successful_episodes() if episodes == "success" else dataset
+        kept = dataset.without_front(config.dataset_skip)
+        kept = kept.successful_episodes() if episodes == "success" else kept
         self.dataset = kept.fraction(config.dataset_fraction, seed=config.seed, order=config.fraction_order)
         # Fewer transitions than one batch train on a handful drawn over and over (0.00001 of the Lift
         # data: one): a fraction that leaves so few is refused; a file (or its successful episodes) that
@@ -457,6 +463,7 @@ class Trainer(RunLoop):
             "total_steps": self.config.total_steps,
             "dataset_fraction": self.config.dataset_fraction,
             "fraction_order": self.config.fraction_order,
+            "dataset_skip": self.config.dataset_skip,
             "episode_filter": self.dataset.attrs.get("episode_filter", "all"),
             "transitions": len(self.dataset),
             "dataset": {"transitions": len(self.full_dataset), **self.dataset_source},

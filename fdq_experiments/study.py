@@ -84,6 +84,9 @@ class StudyConfig:
     # which share a fraction keeps: random (a uniform draw by seed) or front (the first transitions in the
     # dataset's order: ExoRL's protocol)
     fraction_order: str = field(default="random", metadata={"choices": ("random", "front")})
+    # rows dropped from each dataset's front before its fraction is taken (an exploration run's random
+    # seed steps: scripts/exorl_study.sh drops its runs' 4,000)
+    dataset_skip: int = 0
     # relabel the rewards for this DeepMind Control task from the stored simulator states (ExoRL episode
     # folders, a DeepMind Control run's replay.hdf5), e.g. point_mass_maze_reach_bottom_right; "": as stored
     reward_task: str = ""
@@ -132,7 +135,8 @@ def run_cell(cell: Cell, run_dir: Path, datasets: dict[str, str], config: StudyC
         metric = score.replace("eval/", "screen/", 1)
     train_config = TrainConfig(
         algo=cell.algo, total_steps=steps, pretrain_rate=cell.pretrain_rate, seed=cell.seed, batch_size=config.batch_size,
-        dataset_fraction=cell.fraction, fraction_order=config.fraction_order, eval_interval=eval_interval,
+        dataset_fraction=cell.fraction, fraction_order=config.fraction_order, dataset_skip=config.dataset_skip,
+        eval_interval=eval_interval,
         eval_metric=metric,
         log_interval=min(1000, eval_interval or 1000), checkpoint_interval=config.checkpoint_interval,
         progress=False, num_threads=1,
@@ -178,9 +182,9 @@ def _protocol_refusal(datasets: dict[str, str], config: StudyConfig) -> str:
     traceback from a worker."""
     for condition, path in datasets.items():
         try:
-            n = len(condition_dataset(path, config))
+            n = len(condition_dataset(path, config).without_front(config.dataset_skip))
         except DatasetError as e:
-            return str(e)
+            return f"{condition}={path}: {e}"
         for fraction in _floats(config.fractions):
             if not 0.0 < fraction <= 1.0:
                 return f"--fractions: {fraction:g} is not in (0, 1]"

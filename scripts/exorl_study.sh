@@ -8,13 +8,16 @@
 #                                                                    # both goals (top right, bottom right), 3 seeds
 #
 # One worker per study (the 2-core machines here run two commands side by side). STEPS: gradient steps
-# per run (default 10000; ExoRL's own: 500000). Exploration runs are 100,000 environment steps (ExoRL's: 10M).
+# per run (default 10000; ExoRL's own: 500000). Exploration runs are 100,000 environment steps (ExoRL's: 10M),
+# the first 4,000 of them uniformly random seed steps: dropped (--dataset-skip), since they are 4% of these
+# runs but 0.04% of ExoRL's, and would make every agent's 1% the same random data.
 set -euo pipefail
 bench="${1:?usage: exorl_study.sh walker|maze DATA_DIR [STEPS]}"
 data="${2:?usage: exorl_study.sh walker|maze DATA_DIR [STEPS]}"
 steps="${3:-10000}"
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
-common=(--rates 0,0.1 --seeds 0,1,2 --steps "$steps" --eval-episodes 10 --eval-interval 5000 --workers 1)
+common=(--rates 0,0.1 --seeds 0,1,2 --steps "$steps" --eval-episodes 10 --eval-interval 5000 --workers 1
+        --dataset-skip 4000)
 case "$bench" in
 walker)
     "$here/exorl_data.sh" walker_walk "$data" 100000 smm,rnd,icm

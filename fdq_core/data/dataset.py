@@ -109,6 +109,17 @@ class TransitionDataset:
             attrs=dict(self.attrs),
         )
 
+    def without_front(self, rows: int) -> TransitionDataset:
+        """The dataset less its first `rows` rows (an exploration run's random seed steps)."""
+        if rows == 0:
+            return self
+        if rows >= len(self):
+            raise DatasetError(f"dataset_skip {rows} drops every row of a dataset of {len(self)} transitions: "
+                               f"skip fewer")
+        out = self.subset(np.arange(rows, len(self)))
+        out.attrs["dataset_skip"] = rows
+        return out
+
     def fraction(self, fraction: float, seed: int, order: str = "random") -> TransitionDataset:
         """A share of the transitions (the paper's 1/3/10/30/100%): `order` "random", a uniform draw
         reproducible by seed (its D4RL and Robomimic protocol); "front", the first rows in the

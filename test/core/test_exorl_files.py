@@ -75,3 +75,23 @@ def test_fdq_train_takes_the_folder_and_a_fraction_from_the_front(tmp_path, caps
     assert "read ExoRL episodes" in captured.err and "3 episodes, 120 transitions" in captured.err
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["transitions"] == 12 and summary["fraction_order"] == "front"
+
+
+def test_dataset_skip_drops_the_seed_steps_before_the_front_fraction(tmp_path, capsys):
+    """--dataset-skip drops an exploration run's first rows (its random seed steps) before the fraction
+    is taken, so a 1% from the front is the agent's own data; skipping every row is refused in one line."""
+    episodes = write_exorl(tmp_path / "rnd" / "buffer", lengths=(40, 40, 40))
+    assert train_main(["--dataset", str(tmp_path / "rnd"), "--algo", "td3_bc", "--fraction", "0.5",
+                       "--fraction-order", "front", "--dataset-skip", "40", "--out", str(tmp_path / "run"), *TOY]) == 0
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["transitions"] == 40 and summary["dataset_skip"] == 40
+    assert summary["dataset"]["transitions"] == 120
+    kept = read_exorl(tmp_path / "rnd").without_front(40).fraction(0.5, seed=0, order="front")
+    np.testing.assert_array_equal(kept.observations, episodes[1]["observation"][:-1])  # the second episode
+    capsys.readouterr()
+    assert train_main(["--dataset", str(tmp_path / "rnd"), "--algo", "td3_bc", "--dataset-skip", "120",
+                       "--out", str(tmp_path / "all"), *TOY]) == 2
+    err = capsys.readouterr().err
+    errors = [line for line in err.splitlines() if "error" in line]
+    assert len(errors) == 1 and "dataset_skip 120 drops every row" in errors[0] and "Traceback" not in err
+    assert not (tmp_path / "all" / "checkpoint.pt").exists()

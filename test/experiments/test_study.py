@@ -259,18 +259,19 @@ def test_a_toy_study_sets_its_batch_and_horizon_and_a_short_fraction_is_one_line
 
 def test_an_exorl_study_relabels_takes_fractions_from_the_front_and_scores_the_return(tmp_path: Path) -> None:
     """ExoRL's protocol through fdq-study: an episode folder relabelled for walker walk, the fractions
-    taken from the front, each run evaluated on the DeepMind Control task and scored by its return."""
+    taken from the front after the first episode (--dataset-skip), each run evaluated on the DeepMind Control task and scored by its return."""
     from helpers import write_walker_episodes
 
     write_walker_episodes(tmp_path / "rnd" / "buffer", episodes=3, steps=30)
     out = tmp_path / "study"
     assert main(["run", "--dataset", f"rnd={tmp_path / 'rnd'}", "--task", "walker_walk", "--reward-task", "walker_walk",
-                 "--fraction-order", "front", "--algos", "td3_bc", "--rates", "0", "--fractions", "0.5,1",
+                 "--fraction-order", "front", "--dataset-skip", "30", "--algos", "td3_bc", "--rates", "0",
+                 "--fractions", "0.5,1",
                  "--seeds", "0", "--steps", "10", "--batch-size", "16", "--eval-episodes", "1", "--eval-interval", "10",
                  "--workers", "1", "--out", str(out)]) == 0
     results = {json.loads(p.read_text())["cell"]["fraction"]: p for p in out.rglob("result.json")}
     assert sorted(results) == [0.5, 1.0]
     half = json.loads((results[0.5].parent / "train" / "summary.json").read_text())
-    assert half["transitions"] == 45 and half["fraction_order"] == "front"
+    assert half["transitions"] == 30 and half["fraction_order"] == "front" and half["dataset_skip"] == 30
     r = json.loads(results[1.0].read_text())
     assert r["task"] == "walker_walk" and r["score"] == "eval/return_mean" and 0 <= r["final"]["eval/return_mean"] <= 1000
