@@ -57,7 +57,7 @@ def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
     for item in items:
         key, sep, value = item.partition("=")
         if not sep or not key:
-            raise SystemExit(f"--set expects key=value, got {item!r}")
+            raise ValueError(f"--set expects key=value, got {item!r}")
         parsed = yaml.safe_load(value)
         if isinstance(parsed, str) and EXPONENT_NUMBER.fullmatch(parsed.strip()):
             parsed = float(parsed)  # PyYAML (YAML 1.1) reads 3e-4, without a dot, as a string

@@ -26,7 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from fdq_core.algos import algorithm_class
+from fdq_core.algos import algorithm_class, make_algo_config
+from fdq_core.cli import parse_overrides
 from fdq_core.config_cli import add_config_arguments, config_from_args
 from fdq_core.data import minari
 from fdq_core.data.dataset import DatasetError, fraction_size
@@ -110,8 +111,10 @@ class StudyConfig:
     address: str = ""  # Ray cluster address (backend ray); empty: a local Ray
 
 
-def run_cell(cell: Cell, run_dir: Path, datasets: dict[str, str], config: StudyConfig) -> dict[str, Any]:
-    """Train one cell (resuming if its run directory holds a checkpoint) and summarise its evaluations."""
+def run_cell(cell: Cell, run_dir: Path, datasets: dict[str, str], config: StudyConfig,
+             algo_params: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Train one cell (resuming if its run directory holds a checkpoint) and summarise its evaluations;
+    `algo_params`: the algorithm settings every run of the study overrides (--set)."""
     task, steps, eval_episodes = config.task, config.steps, config.eval_episodes
     eval_interval, eval_seed = config.eval_interval, config.eval_seed
 
@@ -139,7 +142,7 @@ def run_cell(cell: Cell, run_dir: Path, datasets: dict[str, str], config: StudyC
         eval_interval=eval_interval,
         eval_metric=metric,
         log_interval=min(1000, eval_interval or 1000), checkpoint_interval=config.checkpoint_interval,
-        progress=False, num_threads=1,
+        progress=False, num_threads=1, algo_params=dict(algo_params or {}),
     )
     trainer = Trainer(train_config, dataset, run_dir / "train", evaluator=evaluator)
     result = trainer.run()
@@ -165,6 +168,7 @@ def run_cell(cell: Cell, run_dir: Path, datasets: dict[str, str], config: StudyC
         "pretrain_steps": train_config.pretrain_steps,
         "total_steps": steps,
         "eval_episodes": eval_episodes,
+        "algo_params": train_config.algo_params,  # --set
         "final": final,
         "best_score": best,
         **picked,
@@ -201,6 +205,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     r.add_argument("--dataset", action="append", required=True, metavar="CONDITION=PATH",
                    help="an HDF5 dataset per reward condition, e.g. sparse=data/lift.hdf5 (repeat)")
     add_config_arguments(r, StudyConfig)
+    r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="an algorithm setting for every run, as fdq-train's --set, e.g. cql_alpha=0.01 (repeat)")
     r.add_argument("--out", required=True, help="sweep directory (one folder per run; resumed)")
     g = sub.add_parser("report", help="tabulate and plot finished runs")
     g.add_argument("--root", required=True)
@@ -245,6 +251,12 @@ def _run_command(args: argparse.Namespace) -> int:
         algos = {a: algorithm_class(a) for a in config.algos.split(",")}
     except ValueError as e:
         raise StudyError(f"--algos: {e}") from None
+    algo_params = parse_overrides(args.set)
+    for name in algos:
+        try:
+            make_algo_config(name, algo_params)
+        except ValueError as e:
+            raise StudyError(f"--set: {e}") from None
     with interrupt_on_signals():  # reading a dataset can take a while: the shutdown rule holds here too
         refusal = _protocol_refusal(datasets, config)
     if refusal:
@@ -261,7 +273,8 @@ def _run_command(args: argparse.Namespace) -> int:
         print(f"done {Cell(**c).key}: best {best_score(result)}, final {result['final']}", flush=True)
 
     return run_and_report("fdq-study", cells, run_cell, args.out, report, show, workers=config.workers,
-                          backend=config.backend, address=config.address or None, datasets=datasets, config=config)
+                          backend=config.backend, address=config.address or None, datasets=datasets, config=config,
+                          algo_params=algo_params)
 
 
 if __name__ == "__main__":

@@ -5,7 +5,8 @@
 #   scripts/venv.sh scripts/exorl_study.sh walker DATA_DIR [STEPS]   # TD3 on walker walk, SMM/RND/ICM data,
 #                                                                    # 1/10/100% from the front, 3 seeds
 #   scripts/venv.sh scripts/exorl_study.sh maze DATA_DIR [STEPS]     # CQL on point-mass maze, DIAYN/Proto data,
-#                                                                    # both goals (top right, bottom right), 3 seeds
+#                                                                    # both goals (top right, bottom right), 3 seeds,
+#                                                                    # ExoRL's CQL settings (agent/cql.yaml)
 #
 # One worker per study (the 2-core machines here run two commands side by side). STEPS: gradient steps
 # per run (default 10000; ExoRL's own: 500000). Exploration runs are 100,000 environment steps (ExoRL's: 10M),
@@ -31,6 +32,7 @@ maze)
     for goal in top_right bottom_right; do
         task="point_mass_maze_reach_$goal"
         fdq-study run --task "$task" --reward-task "$task" --algos cql --fractions 1 "${common[@]}" \
+            --set cql_alpha=0.01 --set n_action_samples=3 --set critic_lr=1e-4 --set actor_lr=1e-4 --set tau=0.01 \
             --dataset diayn="$data/explore_point_mass_maze_reach_top_right_diayn/replay.hdf5" \
             --dataset proto="$data/explore_point_mass_maze_reach_top_right_proto/replay.hdf5" --out "$data/maze_${goal}_cql"
     done

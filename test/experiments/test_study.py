@@ -275,3 +275,25 @@ def test_an_exorl_study_relabels_takes_fractions_from_the_front_and_scores_the_r
     assert half["transitions"] == 30 and half["fraction_order"] == "front" and half["dataset_skip"] == 30
     r = json.loads(results[1.0].read_text())
     assert r["task"] == "walker_walk" and r["score"] == "eval/return_mean" and 0 <= r["final"]["eval/return_mean"] <= 1000
+
+
+def test_set_gives_every_run_an_algorithm_setting_and_an_unknown_one_is_refused(tmp_path: Path, capsys) -> None:
+    """--set overrides an algorithm setting in every run of the study (ExoRL's CQL: alpha 0.01, 3 samples),
+    recorded in each result; a setting the algorithm lacks is one line, exit 2, before any run."""
+    from helpers import write_walker_episodes
+
+    from fdq_core.safe_yaml import load_yaml
+
+    write_walker_episodes(tmp_path / "rnd" / "buffer", episodes=2, steps=20)
+    out = tmp_path / "study"
+    base = ["run", "--dataset", f"rnd={tmp_path / 'rnd'}", "--task", "walker_walk", "--algos", "cql", "--rates", "0",
+            "--fractions", "1", "--seeds", "0", "--steps", "4", "--batch-size", "8", "--eval-episodes", "1",
+            "--eval-interval", "4", "--workers", "1", "--out", str(out)]
+    assert main([*base, "--set", "cql_alpha=0.01", "--set", "n_actoin_samples=3"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "n_actoin_samples" in err and not out.exists()
+    assert main([*base, "--set", "cql_alpha=0.01", "--set", "n_action_samples=3"]) == 0
+    (result,) = [json.loads(p.read_text()) for p in out.rglob("result.json")]
+    assert result["algo_params"] == {"cql_alpha": 0.01, "n_action_samples": 3}
+    algo = load_yaml(next(out.rglob("config.yaml")).read_text(), "config.yaml")["algo"]
+    assert algo["cql_alpha"] == 0.01 and algo["n_action_samples"] == 3
