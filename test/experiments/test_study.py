@@ -280,9 +280,8 @@ def test_an_exorl_study_relabels_takes_fractions_from_the_front_and_scores_the_r
 def test_set_gives_every_run_an_algorithm_setting_and_an_unknown_one_is_refused(tmp_path: Path, capsys) -> None:
     """--set overrides an algorithm setting in every run of the study (ExoRL's CQL: alpha 0.01, 3 samples),
     recorded in each result; a setting the algorithm lacks is one line, exit 2, before any run."""
-    from helpers import write_walker_episodes
-
     from fdq_core.safe_yaml import load_yaml
+    from helpers import write_walker_episodes
 
     write_walker_episodes(tmp_path / "rnd" / "buffer", episodes=2, steps=20)
     out = tmp_path / "study"
