@@ -36,7 +36,7 @@ from fdq_core.errors import FdqError, run_tool
 from fdq_core.inference import LoadedPolicy
 from fdq_core.metrics import read_metrics
 from fdq_core.shutdown import interrupt_on_signals
-from fdq_core.sweep import BACKENDS, Cell, run_and_report
+from fdq_core.sweep import BACKENDS, Cell, load_results, run_and_report
 from fdq_core.training import FRACTION_FIX, TrainConfig, Trainer, batch_shortfall
 from fdq_experiments.study_report import report
 from fdq_experiments.study_scores import (
@@ -111,6 +111,37 @@ class StudyConfig:
     address: str = ""  # Ray cluster address (backend ray); empty: a local Ray
 
 
+# The settings that change what a finished run measured: a rerun into the same --out must match them.
+PROTOCOL = ("task", "steps", "batch_size", "eval_episodes", "eval_interval", "eval_seed", "eval_horizon",
+            "screen_episodes", "fraction_order", "dataset_skip", "reward_task")
+
+
+def protocol(config: StudyConfig, algo_params: dict[str, Any]) -> dict[str, Any]:
+    """What each result.json records of how it was made (PROTOCOL and --set)."""
+    return {**{name: getattr(config, name) for name in PROTOCOL}, "algo_params": dict(algo_params)}
+
+
+def protocol_mismatch(root: str | Path, current: dict[str, Any], datasets: dict[str, str]) -> str:
+    """Why the finished runs under `root` cannot join this command's ('' if they can): a condition's
+    dataset, or a setting of PROTOCOL or --set, that differs. A rerun skips finished runs, so a changed --steps would otherwise
+    report the old runs as the new protocol's. Results written before runs recorded it are not checked."""
+    for result in load_results(root):
+        condition = result["cell"]["condition"]
+        path = Path(datasets.get(condition, ""))
+        if condition in datasets and path.exists() and result["dataset"] != str(path.resolve()):  # a file, not a Minari id
+            return (f"{root} holds runs of --dataset {condition}={result['dataset']}, this command gives "
+                    f"{datasets[condition]}: rerun with the same file, or give another --out")
+        made = result.get("protocol")
+        if made is None:
+            continue
+        for key in current:
+            if made.get(key) != current[key]:
+                flag = "--set" if key == "algo_params" else "--" + key.replace("_", "-")
+                return (f"{root} holds runs made with {flag} {made.get(key)!r}, this command has {current[key]!r}: "
+                        f"rerun with the same settings, or give another --out")
+    return ""
+
+
 def run_cell(cell: Cell, run_dir: Path, datasets: dict[str, str], config: StudyConfig,
              algo_params: dict[str, Any] | None = None) -> dict[str, Any]:
     """Train one cell (resuming if its run directory holds a checkpoint) and summarise its evaluations;
@@ -169,6 +200,7 @@ def run_cell(cell: Cell, run_dir: Path, datasets: dict[str, str], config: StudyC
         "total_steps": steps,
         "eval_episodes": eval_episodes,
         "algo_params": train_config.algo_params,  # --set
+        "protocol": protocol(config, train_config.algo_params),
         "final": final,
         "best_score": best,
         **picked,
@@ -259,6 +291,7 @@ def _run_command(args: argparse.Namespace) -> int:
             raise StudyError(f"--set: {e}") from None
     with interrupt_on_signals():  # reading a dataset can take a while: the shutdown rule holds here too
         refusal = _protocol_refusal(datasets, config)
+    refusal = refusal or protocol_mismatch(args.out, protocol(config, algo_params), datasets)
     if refusal:
         raise StudyError(refusal)
     cells = [

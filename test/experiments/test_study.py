@@ -296,3 +296,29 @@ def test_set_gives_every_run_an_algorithm_setting_and_an_unknown_one_is_refused(
     assert result["algo_params"] == {"cql_alpha": 0.01, "n_action_samples": 3}
     algo = load_yaml(next(out.rglob("config.yaml")).read_text(), "config.yaml")["algo"]
     assert algo["cql_alpha"] == 0.01 and algo["n_action_samples"] == 3
+
+
+def test_a_rerun_with_other_settings_or_another_file_is_refused_not_mixed_in(tmp_path: Path, capsys) -> None:
+    """A rerun skips finished runs: one with another --steps, --set or dataset into the same --out
+    would have reported the old runs as its own. It is refused in one line, and nothing is run."""
+    from helpers import write_walker_episodes
+
+    for name in ("rnd", "icm"):
+        write_walker_episodes(tmp_path / name / "buffer", episodes=2, steps=20)
+    out = tmp_path / "study"
+    base = ["run", "--task", "walker_walk", "--algos", "td3_bc", "--rates", "0", "--fractions", "1",
+            "--seeds", "0", "--batch-size", "8", "--eval-episodes", "1", "--workers", "1", "--out", str(out)]
+    assert main([*base, "--dataset", f"rnd={tmp_path / 'rnd'}", "--steps", "4", "--eval-interval", "4"]) == 0
+    (result,) = list(out.rglob("result.json"))
+    stamp = result.stat().st_mtime_ns
+    capsys.readouterr()
+    for changed, word in ((["--steps", "8", "--eval-interval", "4"], "--steps 4"),
+                          (["--steps", "4", "--eval-interval", "4", "--set", "policy_noise=0.1"], "--set {}"),
+                          (["--steps", "4", "--eval-interval", "4", "--dataset-skip", "1"], "--dataset-skip 0")):
+        assert main([*base, "--dataset", f"rnd={tmp_path / 'rnd'}", *changed]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and word in err, err
+    assert main([*base, "--dataset", f"rnd={tmp_path / 'icm'}", "--steps", "4", "--eval-interval", "4"]) == 2
+    assert "--dataset rnd=" in capsys.readouterr().err
+    assert main([*base, "--dataset", f"rnd={tmp_path / 'rnd'}", "--steps", "4", "--eval-interval", "4"]) == 0
+    assert result.stat().st_mtime_ns == stamp and len(list(out.rglob("result.json"))) == 1
