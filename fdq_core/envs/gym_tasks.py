@@ -53,6 +53,7 @@ class GymTask:
 
 
 ADROIT = ("pen", "door", "hammer", "relocate")
+ADROIT_REFERENCES = {"pen": {"random_return": -695.0, "expert_return": -78.6}}
 TASKS: dict[str, GymTask] = {
     task.name: task
     for task in (
@@ -62,9 +63,10 @@ TASKS: dict[str, GymTask] = {
         GymTask("hopper", "Hopper-v5", random_return=17.7, expert_return=893.3),
         GymTask("walker2d", "Walker2d-v5", random_return=2.0, expert_return=2211.3),
         GymTask("pendulum", "Pendulum-v1"),
-        # Adroit (gymnasium-robotics, D4RL's hand tasks on mujoco 3): the dense reward, no references yet
-        *(GymTask(name, f"AdroitHand{name.capitalize()}-v1", registers="gymnasium_robotics")
-          for name in ADROIT),
+        # Adroit (gymnasium-robotics, D4RL's hand tasks on mujoco 3), the dense reward. pen's references:
+        # fdq-d4rl-data on its 150k-step SAC run, as above (results/adroit/README.md); the others: none yet
+        *(GymTask(name, f"AdroitHand{name.capitalize()}-v1", registers="gymnasium_robotics",
+                  **ADROIT_REFERENCES.get(name, {})) for name in ADROIT),
     )
 }
 LOCOMOTION = ("halfcheetah", "hopper", "walker2d")
