@@ -50,20 +50,56 @@ def aggregate(results: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     return rows
 
 
-def paired_differences(results: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Pretrained minus vanilla final success, paired by seed (the same seed draws the same dataset
-    fraction and evaluation episodes), per (task, condition, algo, pretraining rate, fraction)."""
+def paired_interval(diffs: Sequence[float], level: float = 0.95) -> dict[str, Any]:
+    """A paired t-interval over seeds for the mean of `diffs` (each seed's pretrained minus vanilla),
+    its verdict (better: the interval above 0; worse: below; else not resolved) and, where not
+    resolved, the seeds at which an interval of the same spread around the same mean would exclude 0
+    (None: no difference to resolve, or more than 100)."""
+    from scipy import stats
+
+    d = np.asarray(diffs, dtype=float)
+    n, mean = len(d), float(d.mean())
+    if n < 2:
+        return {"ci_low": None, "ci_high": None, "verdict": "not resolved", "seeds_to_resolve": None}
+    sd = float(d.std(ddof=1))
+    half = float(stats.t.ppf(0.5 + level / 2, n - 1)) * sd / np.sqrt(n)
+    verdict = "better" if mean - half > 0 else "worse" if mean + half < 0 else "not resolved"
+    needed = None
+    if verdict == "not resolved" and mean != 0:
+        needed = next((m for m in range(n + 1, 101)
+                       if float(stats.t.ppf(0.5 + level / 2, m - 1)) * sd / np.sqrt(m) < abs(mean)), None)
+    return {"ci_low": mean - half, "ci_high": mean + half, "verdict": verdict, "seeds_to_resolve": needed}
+
+
+def _paired_rows(groups: dict[tuple, list[float]], scores: dict[tuple, str], **extra: Any) -> list[dict[str, Any]]:
+    return [{"task": t, "condition": c, "algo": a, "pretrain_rate": r, "fraction": f, "score": scores[(t, c)], **extra,
+             "seeds": len(d), "diff_mean": float(np.mean(d)), "diff_std": float(np.std(d)), "diffs": d,
+             "pretrained_better": sum(x > 0 for x in d), "vanilla_better": sum(x < 0 for x in d), **paired_interval(d)}
+            for (t, c, a, r, f), d in sorted(groups.items())]
+
+
+def paired_differences(results: Sequence[dict[str, Any]], against_full: bool = False) -> list[dict[str, Any]]:
+    """Pretrained minus vanilla final score, paired by seed (the same seed draws the same dataset
+    fraction and evaluation episodes), per (task, condition, algo, pretraining rate, fraction).
+    `against_full`: each pretrained fraction below the largest against vanilla on the largest fraction
+    of the same seed, the paper's data-efficiency claim ("10% with pretraining beats vanilla on 100%")."""
     final = {(*run_key(r), r["cell"]["seed"]): final_score(r) for r in results}
     scores = {(task_of(r), r["cell"]["condition"]): score_of(r) for r in results}
+    largest: dict[tuple, float] = {}
+    for task, condition, algo, _, fraction, _ in final:
+        largest[(task, condition, algo)] = max(fraction, largest.get((task, condition, algo), 0.0))
     groups: dict[tuple, list[float]] = defaultdict(list)
     for (task, condition, algo, rate, fraction, seed), value in sorted(final.items()):
-        vanilla = final.get((task, condition, algo, 0.0, fraction, seed))
+        full = largest[(task, condition, algo)]
+        if against_full and fraction >= full:
+            continue
+        vanilla = final.get((task, condition, algo, 0.0, full if against_full else fraction, seed))
         if rate > 0 and vanilla is not None:
             groups[(task, condition, algo, rate, fraction)].append(value - vanilla)
-    return [{"task": t, "condition": c, "algo": a, "pretrain_rate": r, "fraction": f, "score": scores[(t, c)],
-             "seeds": len(d), "diff_mean": float(np.mean(d)), "diff_std": float(np.std(d)), "diffs": d,
-             "pretrained_better": sum(x > 0 for x in d), "vanilla_better": sum(x < 0 for x in d)}
-            for (t, c, a, r, f), d in sorted(groups.items())]
+    if against_full:
+        return [{**row, "vanilla_fraction": largest[(row["task"], row["condition"], row["algo"])]}
+                for row in _paired_rows(groups, scores)]
+    return _paired_rows(groups, scores)
 
 
 def _markdown(columns: Sequence[str], rows: Sequence[dict[str, Any]], cells: Any) -> str:
@@ -89,11 +125,16 @@ def _file_prefix(rows: Sequence[dict[str, Any]]) -> str:
 def markdown_paired_table(rows: Sequence[dict[str, Any]]) -> str:
     def cells(r: dict[str, Any]) -> list[str]:
         k = SCORES[r.get("score", LEGACY_SCORE)][0]
+        low, high = r.get("ci_low"), r.get("ci_high")
+        interval = "-" if low is None or high is None else f"[{k * low:+.1f}, {k * high:+.1f}]"
+        needed = r.get("seeds_to_resolve")
+        verdict = r.get("verdict", "-") + (f" ({needed} seeds would)" if needed else "")
         return [str(r["seeds"]), f"{k * r['diff_mean']:+.1f} ± {k * r['diff_std']:.1f}",
-                ", ".join(f"{k * x:+.0f}" for x in r["diffs"]), f"{r['pretrained_better']} / {r['vanilla_better']}"]
+                ", ".join(f"{k * x:+.0f}" for x in r["diffs"]), f"{r['pretrained_better']} / {r['vanilla_better']}",
+                interval, verdict]
 
-    return _markdown(["seeds", f"pretrained - vanilla ({_label_of(rows)} points)", "per seed", "better / worse"],
-                     rows, cells)
+    return _markdown(["seeds", f"pretrained - vanilla ({_label_of(rows)} points)", "per seed", "better / worse",
+                      "95% interval (paired t over seeds)", "verdict"], rows, cells)
 
 
 def markdown_table(rows: Sequence[dict[str, Any]]) -> str:
@@ -367,6 +408,7 @@ def report(root: str | Path, out: str | Path, include: Sequence[str | Path] = ()
             ranked.add(row_key(r))
     ranks.sort(key=row_key)
     paired = paired_differences(results)
+    efficiency = paired_differences(results, against_full=True)
     table = markdown_table(rows)
     text = table + "\n"
     if include:
@@ -374,6 +416,10 @@ def report(root: str | Path, out: str | Path, include: Sequence[str | Path] = ()
     if paired:
         label = SCORES[score_of(results[0])][1]
         text += f"\nFinal {label}, pretrained minus vanilla, paired by seed:\n\n" + markdown_paired_table(paired) + "\n"
+    if efficiency:
+        label = SCORES[score_of(results[0])][1]
+        text += (f"\nData efficiency: final {label} pretrained on each smaller fraction minus vanilla on the largest "
+                 "(the fraction column: the pretrained run's), paired by seed:\n\n" + markdown_paired_table(efficiency) + "\n")
     if ranks:
         # the rows of a report written before they recorded it: rank_rows' default of 512
         samples = " / ".join(f"{n:,}" for n in sorted({int(r.get("samples", 512)) for r in ranks}))
@@ -384,8 +430,9 @@ def report(root: str | Path, out: str | Path, include: Sequence[str | Path] = ()
              "curve": {"step": r["curve"]["step"], "score": curve_scores(r)},
              **{k: r.get(k) for k in ("task", "final", "wall_s")}} for r in results]
     atomic_write_text(out / "results.json",
-                      json.dumps({"rows": rows, "paired": paired, "rank_rows": ranks, "runs": runs}, indent=2))
+                      json.dumps({"rows": rows, "paired": paired, "efficiency": efficiency, "rank_rows": ranks,
+                                  "runs": runs}, indent=2))
     plots = plot_report(results, rows, out)
-    return {"rows": rows, "paired": paired, "rank_rows": ranks, "table": text, "plots": [str(p) for p in plots]}
+    return {"rows": rows, "paired": paired, "efficiency": efficiency, "rank_rows": ranks, "table": text, "plots": [str(p) for p in plots]}
 
 

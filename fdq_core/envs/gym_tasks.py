@@ -53,7 +53,14 @@ class GymTask:
 
 
 ADROIT = ("pen", "door", "hammer", "relocate")
-ADROIT_REFERENCES = {"pen": {"random_return": -695.0, "expert_return": -78.6}}
+ADROIT_REFERENCES: dict[str, tuple[float | None, float | None]] = {"pen": (-695.0, -78.6)}  # (random, expert)
+
+
+def _adroit_task(name: str) -> GymTask:
+    random_return, expert_return = ADROIT_REFERENCES.get(name, (None, None))
+    return GymTask(name, f"AdroitHand{name.capitalize()}-v1", random_return, expert_return, registers="gymnasium_robotics")
+
+
 TASKS: dict[str, GymTask] = {
     task.name: task
     for task in (
@@ -65,8 +72,7 @@ TASKS: dict[str, GymTask] = {
         GymTask("pendulum", "Pendulum-v1"),
         # Adroit (gymnasium-robotics, D4RL's hand tasks on mujoco 3), the dense reward. pen's references:
         # fdq-d4rl-data on its 150k-step SAC run, as above (results/adroit/README.md); the others: none yet
-        *(GymTask(name, f"AdroitHand{name.capitalize()}-v1", registers="gymnasium_robotics",
-                  **ADROIT_REFERENCES.get(name, {})) for name in ADROIT),
+        *(_adroit_task(name) for name in ADROIT),
     )
 }
 LOCOMOTION = ("halfcheetah", "hopper", "walker2d")

@@ -322,3 +322,39 @@ def test_a_rerun_with_other_settings_or_another_file_is_refused_not_mixed_in(tmp
     assert "--dataset rnd=" in capsys.readouterr().err
     assert main([*base, "--dataset", f"rnd={tmp_path / 'rnd'}", "--steps", "4", "--eval-interval", "4"]) == 0
     assert result.stat().st_mtime_ns == stamp and len(list(out.rglob("result.json"))) == 1
+
+
+def _result(rate: float, fraction: float, seed: int, final: float) -> dict:
+    cell = {"algo": "td3", "pretrain_rate": rate, "fraction": fraction, "seed": seed, "condition": "rnd"}
+    return {"cell": cell, "task": "walker_walk", "score": "eval/return_mean", "final": {"eval/return_mean": final},
+            "best_score": final, "transitions": 10, "total_steps": 20, "eval_episodes": 5,
+            "curve": {"step": [20], "score": [final]}}
+
+
+def test_paired_differences_get_a_t_interval_a_verdict_and_the_seeds_that_would_resolve_them() -> None:
+    """Each pair's 95% paired t-interval over seeds decides its verdict; an unresolved one says how many
+    seeds an interval of the same spread would need; the data-efficiency rows pair each pretrained
+    smaller fraction with vanilla on the largest (the paper's "10% beats vanilla on 100%")."""
+    from scipy import stats
+
+    from fdq_experiments.study_report import paired_differences, paired_interval
+
+    half = stats.t.ppf(0.975, 2) * 0.05 / np.sqrt(3)
+    sure = paired_interval([0.2, 0.3, 0.25])
+    assert sure["verdict"] == "better" and sure["seeds_to_resolve"] is None
+    assert (sure["ci_low"], sure["ci_high"]) == pytest.approx((0.25 - half, 0.25 + half))
+    assert paired_interval([-0.2, -0.3, -0.25])["verdict"] == "worse"
+    unsure = paired_interval([0.3, -0.1, 0.1])  # mean 0.1, sd 0.2: t(m-1) / sqrt(m) < 0.5 first at m = 18
+    assert unsure["verdict"] == "not resolved" and unsure["seeds_to_resolve"] == 18
+    assert paired_interval([0.1])["verdict"] == "not resolved" and paired_interval([0.1])["ci_low"] is None
+    assert paired_interval([0.0, 0.0, 0.0])["seeds_to_resolve"] is None
+
+    results = []
+    for seed, (v10, v100, p10, p100) in enumerate([(10, 40, 55, 60), (20, 50, 70, 50), (30, 60, 85, 70)]):
+        results += [_result(0.0, 0.1, seed, v10), _result(0.0, 1.0, seed, v100),
+                    _result(0.1, 0.1, seed, p10), _result(0.1, 1.0, seed, p100)]
+    same = paired_differences(results)
+    assert [(r["fraction"], r["diffs"]) for r in same] == [(0.1, [45, 50, 55]), (1.0, [20, 0, 10])]
+    (efficiency,) = paired_differences(results, against_full=True)
+    assert efficiency["fraction"] == 0.1 and efficiency["vanilla_fraction"] == 1.0
+    assert efficiency["diffs"] == [15, 20, 25] and efficiency["verdict"] == "better"
