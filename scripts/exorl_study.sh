@@ -9,15 +9,17 @@
 #                                                                    # ExoRL's CQL settings (agent/cql.yaml)
 #
 # One worker per study (the 2-core machines here run two commands side by side). STEPS: gradient steps
-# per run (default 10000; ExoRL's own: 500000). Exploration runs are 100,000 environment steps (ExoRL's: 10M),
+# per run (default 30000, evaluated every 10000; ExoRL's own: 500000). At 10000 TD3 had not propagated the
+# walker's reward yet: vanilla on RND's data scores 43 at 10k and 101-258 from 15k to 40k (one run,
+# results/exorl/README.md). Exploration runs are 100,000 environment steps (ExoRL's: 10M),
 # the first 4,000 of them uniformly random seed steps: dropped (--dataset-skip), since they are 4% of these
 # runs but 0.04% of ExoRL's, and would make every agent's 1% the same random data.
 set -euo pipefail
 bench="${1:?usage: exorl_study.sh walker|maze DATA_DIR [STEPS]}"
 data="${2:?usage: exorl_study.sh walker|maze DATA_DIR [STEPS]}"
-steps="${3:-10000}"
+steps="${3:-30000}"
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
-common=(--rates 0,0.1 --seeds 0,1,2 --steps "$steps" --eval-episodes 10 --eval-interval 5000 --workers 1
+common=(--rates 0,0.1 --seeds 0,1,2 --steps "$steps" --eval-episodes 10 --eval-interval 10000 --workers 1
         --dataset-skip 4000)
 case "$bench" in
 walker)
@@ -25,7 +27,7 @@ walker)
     fdq-study run --task walker_walk --algos td3 --fractions 0.01,0.1,1 --fraction-order front "${common[@]}" \
         --dataset smm="$data/explore_walker_walk_smm/replay.hdf5" \
         --dataset rnd="$data/explore_walker_walk_rnd/replay.hdf5" \
-        --dataset icm="$data/explore_walker_walk_icm/replay.hdf5" --out "$data/walker_walk_td3"
+        --dataset icm="$data/explore_walker_walk_icm/replay.hdf5" --out "$data/walker_walk_td3_${steps}"
     ;;
 maze)
     "$here/exorl_data.sh" point_mass_maze_reach_top_right "$data" 100000 diayn,proto
@@ -34,7 +36,7 @@ maze)
         fdq-study run --task "$task" --reward-task "$task" --algos cql --fractions 1 "${common[@]}" \
             --set cql_alpha=0.01 --set n_action_samples=3 --set critic_lr=1e-4 --set actor_lr=1e-4 --set tau=0.01 \
             --dataset diayn="$data/explore_point_mass_maze_reach_top_right_diayn/replay.hdf5" \
-            --dataset proto="$data/explore_point_mass_maze_reach_top_right_proto/replay.hdf5" --out "$data/maze_${goal}_cql"
+            --dataset proto="$data/explore_point_mass_maze_reach_top_right_proto/replay.hdf5" --out "$data/maze_${goal}_cql_${steps}"
     done
     ;;
 *)
