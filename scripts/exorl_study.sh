@@ -5,7 +5,7 @@
 #   scripts/venv.sh scripts/exorl_study.sh walker DATA_DIR [STEPS]   # TD3 on walker walk, SMM/RND/ICM data,
 #                                                                    # 1/10/100% from the front, 3 seeds
 #   scripts/venv.sh scripts/exorl_study.sh maze DATA_DIR [STEPS]     # CQL on point-mass maze, DIAYN/Proto data,
-#                                                                    # both goals (top right, bottom right), 3 seeds,
+#                                                                    # the short goal (top right; GOALS for both), 3 seeds,
 #                                                                    # ExoRL's CQL settings (agent/cql.yaml)
 #
 # One worker per study (the 2-core machines here run two commands side by side). STEPS: gradient steps
@@ -31,7 +31,10 @@ walker)
     ;;
 maze)
     "$here/exorl_data.sh" point_mass_maze_reach_top_right "$data" 100000 diayn,proto
-    for goal in top_right bottom_right; do
+    # Only the short goal by default: neither 100k-step dataset earns any reward of the long one (reach
+    # bottom right: 0 transitions above 0.01 after relabelling; results/exorl/README.md), so its table
+    # would measure nothing. Pass GOALS="top_right bottom_right" for data that does.
+    for goal in ${GOALS:-top_right}; do
         task="point_mass_maze_reach_$goal"
         fdq-study run --task "$task" --reward-task "$task" --algos cql --fractions 1 "${common[@]}" \
             --set cql_alpha=0.01 --set n_action_samples=3 --set critic_lr=1e-4 --set actor_lr=1e-4 --set tau=0.01 \
