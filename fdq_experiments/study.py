@@ -135,7 +135,7 @@ def protocol_mismatch(root: str | Path, current: dict[str, Any], datasets: dict[
         if made is None:
             continue
         for key in current:
-            if made.get(key) != current[key]:
+            if key in made and made[key] != current[key]:  # a setting added later is not in earlier results
                 flag = "--set" if key == "algo_params" else "--" + key.replace("_", "-")
                 return (f"{root} holds runs made with {flag} {made.get(key)!r}, this command has {current[key]!r}: "
                         f"rerun with the same settings, or give another --out")
