@@ -7,7 +7,8 @@
 #   scripts/venv.sh scripts/adroit_study.sh pen DATA_DIR [STEPS]
 #
 # One worker (a 2-core machine runs two commands side by side). STEPS: gradient steps per run (default
-# 10000; the paper's Adroit runs: D4RL's 1M).
+# 10000; the paper's Adroit runs: D4RL's 1M). 100 evaluation episodes: pen's returns spread by about
+# 1,600 per episode (it is dropped or it is not), so 10 episodes leave about 80 normalised points of noise.
 set -euo pipefail
 task="${1:?usage: adroit_study.sh TASK DATA_DIR [STEPS]}"
 data="${2:?usage: adroit_study.sh TASK DATA_DIR [STEPS]}"
@@ -15,6 +16,6 @@ steps="${3:-10000}"
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 "$here/locomotion_data.sh" "$task" "$data" 150000 100000
 fdq-study run --task "$task" --algos awac,iql,td3_bc --rates 0,0.1 --fractions 1 --seeds 0,1,2 \
-    --steps "$steps" --eval-episodes 10 --eval-interval 5000 --workers 1 \
+    --steps "$steps" --eval-episodes 100 --eval-interval 5000 --workers 1 \
     --dataset expert="$data/$task/$task-expert.hdf5" --dataset medium-replay="$data/$task/$task-medium-replay.hdf5" \
     --out "$data/${task}_study"
