@@ -137,7 +137,7 @@ def protocol_mismatch(root: str | Path, current: dict[str, Any], datasets: dict[
         for key in current:
             if key in made and made[key] != current[key]:  # a setting added later is not in earlier results
                 flag = "--set" if key == "algo_params" else "--" + key.replace("_", "-")
-                return (f"{root} holds runs made with {flag} {made.get(key)!r}, this command has {current[key]!r}: "
+                return (f"{root} holds runs made with {flag} {made[key]!r}, this command has {current[key]!r}: "
                         f"rerun with the same settings, or give another --out")
     return ""
 
@@ -199,8 +199,7 @@ def run_cell(cell: Cell, run_dir: Path, datasets: dict[str, str], config: StudyC
         "pretrain_steps": train_config.pretrain_steps,
         "total_steps": steps,
         "eval_episodes": eval_episodes,
-        "algo_params": train_config.algo_params,  # --set
-        "protocol": protocol(config, train_config.algo_params),
+        "protocol": protocol(config, train_config.algo_params),  # its algo_params: --set
         "final": final,
         "best_score": best,
         **picked,

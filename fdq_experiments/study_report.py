@@ -71,8 +71,8 @@ def paired_interval(diffs: Sequence[float], level: float = 0.95) -> dict[str, An
     return {"ci_low": mean - half, "ci_high": mean + half, "verdict": verdict, "seeds_to_resolve": needed}
 
 
-def _paired_rows(groups: dict[tuple, list[float]], scores: dict[tuple, str], **extra: Any) -> list[dict[str, Any]]:
-    return [{"task": t, "condition": c, "algo": a, "pretrain_rate": r, "fraction": f, "score": scores[(t, c)], **extra,
+def _paired_rows(groups: dict[tuple, list[float]], scores: dict[tuple, str]) -> list[dict[str, Any]]:
+    return [{"task": t, "condition": c, "algo": a, "pretrain_rate": r, "fraction": f, "score": scores[(t, c)],
              "seeds": len(d), "diff_mean": float(np.mean(d)), "diff_std": float(np.std(d)), "diffs": d,
              "pretrained_better": sum(x > 0 for x in d), "vanilla_better": sum(x < 0 for x in d), **paired_interval(d)}
             for (t, c, a, r, f), d in sorted(groups.items())]
@@ -413,11 +413,10 @@ def report(root: str | Path, out: str | Path, include: Sequence[str | Path] = ()
     text = table + "\n"
     if include:
         text += f"\nIncludes the runs of {', '.join(str(p) for p in include)}.\n"
+    label = SCORES[score_of(results[0])][1]
     if paired:
-        label = SCORES[score_of(results[0])][1]
         text += f"\nFinal {label}, pretrained minus vanilla, paired by seed:\n\n" + markdown_paired_table(paired) + "\n"
     if efficiency:
-        label = SCORES[score_of(results[0])][1]
         text += (f"\nData efficiency: final {label} pretrained on each smaller fraction minus vanilla on the largest "
                  "(the fraction column: the pretrained run's), paired by seed:\n\n" + markdown_paired_table(efficiency) + "\n")
     if ranks:

@@ -293,7 +293,7 @@ def test_set_gives_every_run_an_algorithm_setting_and_an_unknown_one_is_refused(
     assert len(err.splitlines()) == 1 and "n_actoin_samples" in err and not out.exists()
     assert main([*base, "--set", "cql_alpha=0.01", "--set", "n_action_samples=3"]) == 0
     (result,) = [json.loads(p.read_text()) for p in out.rglob("result.json")]
-    assert result["algo_params"] == {"cql_alpha": 0.01, "n_action_samples": 3}
+    assert result["protocol"]["algo_params"] == {"cql_alpha": 0.01, "n_action_samples": 3}
     algo = load_yaml(next(out.rglob("config.yaml")).read_text(), "config.yaml")["algo"]
     assert algo["cql_alpha"] == 0.01 and algo["n_action_samples"] == 3
 
