@@ -9,6 +9,9 @@
 # One worker (a 2-core machine runs two commands side by side). STEPS: gradient steps per run (default
 # 10000; the paper's Adroit runs: D4RL's 1M). 100 evaluation episodes: pen's returns spread by about
 # 1,600 per episode (it is dropped or it is not), so 10 episodes leave about 80 normalised points of noise.
+# The body is one { ...; exit; } block, read whole before it runs: editing this file while it runs
+# cannot change what the running command does.
+{
 set -euo pipefail
 task="${1:?usage: adroit_study.sh TASK DATA_DIR [STEPS]}"
 data="${2:?usage: adroit_study.sh TASK DATA_DIR [STEPS]}"
@@ -19,3 +22,5 @@ fdq-study run --task "$task" --algos awac,iql,td3_bc --rates 0,0.1 --fractions 1
     --steps "$steps" --eval-episodes 100 --eval-interval 5000 --workers 1 \
     --dataset expert="$data/$task/$task-expert.hdf5" --dataset medium-replay="$data/$task/$task-medium-replay.hdf5" \
     --out "$data/${task}_study"
+exit
+}

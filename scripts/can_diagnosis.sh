@@ -10,6 +10,9 @@
 # "proficient human" counterpart) and converts it to DATA_DIR/can_ph_sparse.hdf5 if missing.
 # Runs go to DATA_DIR/can_diag/<name>; every run evaluates 50 seeded episodes (seed 1000) every
 # 10,000 steps and at the end.
+# The body is one { ...; exit; } block, read whole before it runs: editing this file while it runs
+# cannot change what the running command does.
+{
 set -euo pipefail
 data="${1:?usage: can_diagnosis.sh DATA_DIR}"
 only="${2:-}"   # optional: run only the runs whose name contains this
@@ -85,3 +88,5 @@ for run in sorted(p for p in root.iterdir() if p.is_dir()):
                        for k, v in sorted(curve.items())) + " |")
 print(json.dumps(rows))
 PY
+exit
+}

@@ -9,6 +9,9 @@
 #   scripts/venv.sh scripts/exorl_data.sh point_mass_maze_reach_top_right /data/fdq 100000 diayn,proto
 #
 # Each run takes one core (--threads 1), so two agents' runs share a 2-core machine (run two commands).
+# The body is one { ...; exit; } block, read whole before it runs: editing this file while it runs
+# cannot change what the running command does.
+{
 set -euo pipefail
 task="${1:?usage: exorl_data.sh TASK DATA_DIR [STEPS] [AGENTS]}"
 data="${2:?usage: exorl_data.sh TASK DATA_DIR [STEPS] [AGENTS]}"
@@ -20,3 +23,5 @@ for agent in ${agents//,/ }; do
         --eval-interval 10000 --eval-episodes 5 --checkpoint-interval 10000 --threads 1 --no-progress \
         --out "$data/explore_${task}_${agent}"
 done
+exit
+}

@@ -14,6 +14,9 @@
 # results/exorl/README.md). Exploration runs are 100,000 environment steps (ExoRL's: 10M),
 # the first 4,000 of them uniformly random seed steps: dropped (--dataset-skip), since they are 4% of these
 # runs but 0.04% of ExoRL's, and would make every agent's 1% the same random data.
+# The body is one { ...; exit; } block, read whole before it runs: editing this file while it runs
+# cannot change what the running command does.
+{
 set -euo pipefail
 bench="${1:?usage: exorl_study.sh walker|maze DATA_DIR [STEPS]}"
 data="${2:?usage: exorl_study.sh walker|maze DATA_DIR [STEPS]}"
@@ -47,3 +50,5 @@ maze)
     exit 2
     ;;
 esac
+exit
+}

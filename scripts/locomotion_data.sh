@@ -6,6 +6,9 @@
 #   scripts/venv.sh scripts/locomotion_data.sh hopper /data/fdq 150000 100000
 #
 # The run takes one core (--threads 1), so two tasks' runs share a 2-core machine.
+# The body is one { ...; exit; } block, read whole before it runs: editing this file while it runs
+# cannot change what the running command does.
+{
 set -euo pipefail
 task="${1:?usage: locomotion_data.sh TASK DATA_DIR [SAC_STEPS] [DATASET_SIZE]}"
 data="${2:?usage: locomotion_data.sh TASK DATA_DIR [SAC_STEPS] [DATASET_SIZE]}"
@@ -17,3 +20,5 @@ fdq-train-online --env "$task" --algo sac --steps "$steps" --start-steps 5000 --
 if [ ! -f "$data/$task/recipe.json" ]; then
     fdq-d4rl-data --run "$data/expert_$task" --out "$data/$task" --size "$size"
 fi
+exit
+}

@@ -11,6 +11,9 @@
 # The noise levels are split over two collectors that run side by side (one per core), each on its
 # own ROS domain and seed; the same command reproduces identical messages. A finished half is kept
 # on a rerun, so an interrupted collection only redoes the half that did not finish.
+# The body is one { ...; exit; } block, read whole before it runs: editing this file while it runs
+# cannot change what the running command does.
+{
 set -euo pipefail
 task="${1:?usage: study_data.sh TASK DATA_DIR [EPISODES_PER_LEVEL]}"
 data="${2:?usage: study_data.sh TASK DATA_DIR [EPISODES_PER_LEVEL]}"
@@ -49,3 +52,5 @@ fdq-convert "$data/${task}_mg_a" "$data/${task}_mg_b" --spec "$task" --out "$dat
     --report-json "$data/${task}_mg_sparse.report.json" --no-progress
 fdq-convert "$data/${task}_mg_a" "$data/${task}_mg_b" --spec "$task" --reward-signal shaped_reward \
     --out "$data/${task}_mg_shaped.hdf5" --report-json "$data/${task}_mg_shaped.report.json" --no-progress
+exit
+}
