@@ -208,6 +208,7 @@ class StepAligner:
         self.events: list[Step | SegmentEnd] = []
         self.log_now = -(2**63)
         self.last_t: int | None = None  # stamp of the last resolved step
+        self.segment_start: int | None = None  # stamp of the first step of the current segment
         self.last_episode: float | None = None
         self.late_commands = 0
         self.fast_steps = 0  # step_source command: steps less than half a period after the previous one
@@ -290,7 +291,7 @@ class StepAligner:
         while self.pending:
             self._resolve(self.pending.popleft())
         if self.last_t is not None:
-            self._end_segment("end", self.last_t + self.cfg.period_ns)
+            self._end_segment("end", self.last_t + self.cfg.period_ns, None)
             self.last_t = None
 
     # -- resolution ----------------------------------------------------------------------------
@@ -373,15 +374,32 @@ class StepAligner:
         return float(buf.values[j])
 
     def _success_at(self, t: int) -> bool:
-        j = self.success.at_or_before(t)
-        return j >= 0 and bool(self.success.values[j] > 0.5)
+        """The success signal held at t, within the current segment: a success set in an earlier
+        episode (a flag published once, on success, and never unset) does not carry into the next."""
+        buf = self.success
+        j = buf.at_or_before(t)
+        start = self.segment_start
+        return j >= 0 and (start is None or buf.stamps[j] >= start) and bool(buf.values[j] > 0.5)
 
-    def _end_segment(self, cause: str, t_end: int) -> None:
+    def _success_after(self, t: int, until: int | None) -> bool:
+        """Whether success was set by a sample stamped in (t, until) (until None: the end of input).
+
+        An episode's success is often reported after its last command (a task manager's verdict, a
+        slow state topic): until the next episode starts, it belongs to this episode's last step."""
+        buf = self.success
+        i = bisect_right(buf.stamps, t, lo=buf.head)
+        end = len(buf.stamps) if until is None else bisect_left(buf.stamps, until, lo=i)
+        return any(v > 0.5 for v in buf.values[i:end])
+
+    def _end_segment(self, cause: str, t_end: int, until: int | None) -> None:
+        """Close the segment whose last step is `last_t`: its next observation at t_end; `until`: where
+        the next segment starts (None: the end of input), the end of what its success may be read from."""
         last = self.last_t
         assert last is not None
         obs, problem = self._sample_obs(t_end, since=last)
         reward = self._reward_in(last, t_end) if self.cfg.reward_topic else None
-        self.events.append(SegmentEnd(cause, obs, problem, reward, self._success_at(t_end)))
+        success = self._success_at(t_end) or self._success_after(last, until)
+        self.events.append(SegmentEnd(cause, obs, problem, reward, success))
 
     def _resolve(self, p: _Pending) -> None:
         t = p.t
@@ -391,14 +409,16 @@ class StepAligner:
         if self.last_t is not None:
             if episode != self.last_episode:
                 t_end = min(began - 1, self.last_t + cfg.period_ns) if began is not None else t - 1
-                self._end_segment("episode", max(t_end, self.last_t))
+                self._end_segment("episode", max(t_end, self.last_t), began if began is not None else t)
                 new_segment = True
             elif t - self.last_t > self.gap_ns:
-                self._end_segment("gap", self.last_t + cfg.period_ns)
+                self._end_segment("gap", self.last_t + cfg.period_ns, t)
                 self.gaps += 1
                 new_segment = True
         else:
             new_segment = True
+        if new_segment:
+            self.segment_start = t
         obs, obs_problem = self._sample_obs(t, since=None)
         if cfg.step_source == "grid":
             if self._window:

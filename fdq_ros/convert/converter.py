@@ -62,7 +62,7 @@ class StrictModeError(BagConversionError):
 
 def _check_topics(bag: BagInput, reader: BagReader, plan: TopicPlan) -> None:
     present = reader.topics
-    missing = [t for t in plan.topics if t not in present and t not in plan.optional]
+    missing = [t for t in plan.topics if t not in present and t not in plan.optional and t != plan.success_topic]
     if missing:
         listing = ", ".join(f"{t} ({present[t]})" for t in sorted(present)) or "none"
         raise BagConversionError(
@@ -76,6 +76,19 @@ def _check_topics(bag: BagInput, reader: BagReader, plan: TopicPlan) -> None:
     ]
     if wrong:
         raise BagConversionError(f"{bag.label}: wrong message type: {'; '.join(wrong)}. Fix the spec or the recorder.")
+
+
+def _check_success_seen(task: TaskSpec, report: ConversionReport) -> None:
+    """A success topic may be missing from some bags (each is then an episode without success, said in
+    its warnings), but not from all: that is a wrong topic name, not a run of failures."""
+    topic = task.success.topic
+    lacking = [b for b in report.bags if topic not in b.topics]
+    if lacking and len(lacking) == len(report.bags):
+        raise BagConversionError(
+            f"no bag has the success topic {topic} ({task.success.type}) of task spec {task.source}: "
+            "fix success.topic, or record it")
+    for b in lacking:
+        b.warnings.append(f"no {topic} in this bag: its episode has no success")
 
 
 # -- the conversion ------------------------------------------------------------------------------
@@ -116,6 +129,7 @@ def convert_bags(
         for bag in inputs:
             report.bags.append(_convert_one(bag, task, labeler, rows, salvage, progress, settle_s, checks))
         report.stamps = {t: c.figures() for t, c in sorted(checks.items())}
+        _check_success_seen(task, report)
         rows.flush()  # the last transitions: their finiteness check can still drop some
         report.absorb_labels(labeler.stats)
         if strict and report.dropped_total:

@@ -72,7 +72,8 @@ class TopicPlan:
             else:
                 part(p.topic, p.type, [(p.fields, None)], _part_sink(aligner, others))
                 others += 1
-        signals: list[tuple[SignalSpec, Callable[[int, int, float], None]]] = [(spec.success, aligner.success.add)]
+        signals: list[tuple[SignalSpec, Callable[[int, int, float], None]]] = [
+            (spec.success, _success_sink(spec.success, aligner.success.add))]
         if spec.episode is not None:  # else one bag is one episode
             signals.append((spec.episode, aligner.add_episode))
         if spec.reward.source == "topic":
@@ -96,6 +97,11 @@ class TopicPlan:
         # tf chains: the aligner's streams after the topics', fed by /tf and /tf_static.
         self.tf: TfChains | None = None
         self.optional: set[str] = set()  # topics a bag may lack
+        # A success topic that carries nothing else may be missing from some bags (not all: see
+        # convert_bags): a task manager that publishes only on success never advertised it in a bag
+        # whose episode failed, so the recorder has no such topic there.
+        alone = len(groups[spec.success.topic]) == 1 and spec.success.topic not in spec.observation_layout
+        self.success_topic = spec.success.topic if alone else None
         if spec.tf_layout:
             clash = sorted(set(spec.tf_topics) & set(self.topics))
             if clash:
@@ -205,6 +211,14 @@ def _part_sink(aligner: StepAligner, index: int) -> Callable[[int, int, tuple[fl
 
 def _feature_sink(aligner: StepAligner, index: int) -> Callable[[int, int, tuple[float, ...]], None]:
     return aligner.features[index].add
+
+
+def _success_sink(signal: SignalSpec, add: Callable[[int, int, float], None]) -> Callable[[int, int, float], None]:
+    """The success signal as 1.0 (set) or 0.0, by the spec's rule (`SignalSpec.is_set`)."""
+    def sink(stamp: int, log: int, x: float) -> None:
+        add(stamp, log, 1.0 if signal.is_set(x) else 0.0)
+
+    return sink
 
 
 def _scalars_sink(adds: list[Callable[[int, int, float], None]]) -> Callable[[int, int, tuple[float, ...]], None]:

@@ -111,7 +111,7 @@ class BehaviorNode(Node):
             self.current_sigma = sigma
             self.policy.reset(behaviour_rng(self.seed, episode), sigma=sigma)
         if ended:
-            self._tally(float(self._cv.extract_signal(task, spec.success)) > 0.5)
+            self._tally(spec.success.is_set(float(self._cv.extract_signal(task, spec.success))))
             return  # the sim resets (or waits for a reset); no command for a terminal state
         named = {name: obs[sl] for name, sl in self._feature_slices}
         action = self.policy.act(named)

@@ -95,7 +95,7 @@ def task_values(spec: TaskSpec, msg: Any) -> tuple[int, int, float, float, float
     """(episode, step, reward, sparse, shaped, success, terminated, truncated) of one task-state message."""
 
     reward_sig, shaped_sig, step_sig, term_sig, trunc_sig, success_sig = _signal_keys(spec)
-    success = extract_signal(msg, success_sig) > 0.5
+    success = success_sig.is_set(extract_signal(msg, success_sig))
     sparse = 1.0 if success else 0.0
     reward = extract_signal(msg, reward_sig) if reward_sig is not None else sparse
     shaped = extract_signal(msg, shaped_sig) if shaped_sig is not None else reward

@@ -25,6 +25,8 @@ from fdq_ros.spec.message_defs import (
 )
 from fdq_ros.spec.spec_context import Ctx, names_for, short
 from fdq_ros.spec.spec_types import (
+    EMPTY_FIELD,
+    EMPTY_TYPE,
     AlignmentSpec,
     EnvSpec,
     FeatureSpec,
@@ -243,8 +245,19 @@ def _parse_reward(ctx: Ctx, data: dict[str, Any]) -> RewardSpec:
 
 
 def _parse_success(ctx: Ctx, data: dict[str, Any]) -> SignalSpec:
-    """`success`: the signal that says the task is done."""
-    return _signal(ctx, ctx.get(data, "success", "", dict), "success")
+    """`success`: the signal that says the task is done. `value`: the field's value that means success
+    (an enumerated task state), instead of any value above 0.5; a std_msgs/Empty needs no field (each
+    message is a success)."""
+    raw = dict(ctx.get(data, "success", "", dict))
+    if raw.get("type") == EMPTY_TYPE:
+        if "value" in raw:
+            raise ctx.fail("success.value", "a std_msgs/msg/Empty has no value", "remove success.value")
+        raw.setdefault("field", EMPTY_FIELD)
+    signal = _signal(ctx, raw, "success", ("value",))
+    value = raw.get("value")
+    if value is not None and (isinstance(value, bool) or not isinstance(value, int | float)):
+        raise ctx.fail("success.value", f"is {value!r}", "give the number the field holds on success")
+    return dataclasses.replace(signal, value=float(value)) if value is not None else signal
 
 
 def _parse_episode(ctx: Ctx, data: dict[str, Any]) -> tuple[SignalSpec | None, bool]:

@@ -326,6 +326,10 @@ class CommandSpec:
         return np.clip(np.asarray(action, dtype=np.float64), self.low, self.high)
 
 
+EMPTY_TYPE = "std_msgs/msg/Empty"  # a success event with no value: each message sets it
+EMPTY_FIELD = "structure_needs_at_least_one_member"  # the one (always 0) field ROS 2 gives an Empty
+
+
 @dataclass(frozen=True)
 class SignalSpec:
     """A scalar signal (reward, success, episode index, ...) read from one field of a topic."""
@@ -334,6 +338,15 @@ class SignalSpec:
     type: str
     field: str
     name: str | None = None  # expected msg.name[i] when `field` indexes a named array
+    # success only: set when the field equals this value (an enumerated task state such as 0 running,
+    # 1 succeeded, 2 failed); None: set when above 0.5, or by every message of a std_msgs/Empty
+    value: float | None = None
+
+    def is_set(self, x: float) -> bool:
+        """Whether a message whose field reads `x` sets this signal."""
+        if self.type == EMPTY_TYPE:
+            return True
+        return x == self.value if self.value is not None else x > 0.5
 
 
 @dataclass(frozen=True)
