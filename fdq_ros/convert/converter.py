@@ -60,9 +60,12 @@ class StrictModeError(BagConversionError):
 # -- checks before reading -----------------------------------------------------------------------
 
 
-def _check_topics(bag: BagInput, reader: BagReader, plan: TopicPlan) -> None:
+def _check_topics(bag: BagInput, reader: BagReader, plan: TopicPlan, several: bool) -> None:
+    """The bag has every topic of the plan, in the spec's types; of several bags, some may lack a
+    success-only topic (`_check_success_seen`)."""
     present = reader.topics
-    missing = [t for t in plan.topics if t not in present and t not in plan.optional and t != plan.success_topic]
+    optional = plan.optional | ({plan.success_topic} if several and plan.success_topic else set())
+    missing = [t for t in plan.topics if t not in present and t not in optional]
     if missing:
         listing = ", ".join(f"{t} ({present[t]})" for t in sorted(present)) or "none"
         raise BagConversionError(
@@ -127,7 +130,8 @@ def convert_bags(
         rows = TransitionWriter(writer, labeler.stats, task.feature_names)
         checks: dict[str, StampCheck] = {}  # per topic, over all bags (one bag per episode: learnt once)
         for bag in inputs:
-            report.bags.append(_convert_one(bag, task, labeler, rows, salvage, progress, settle_s, checks))
+            report.bags.append(_convert_one(bag, task, labeler, rows, salvage, progress, settle_s, checks,
+                                            len(inputs) > 1))
         report.stamps = {t: c.figures() for t, c in sorted(checks.items())}
         _check_success_seen(task, report)
         rows.flush()  # the last transitions: their finiteness check can still drop some
@@ -183,6 +187,7 @@ def _convert_one(  # one bag through reader -> aligner -> labeler -> writer; ret
     progress: bool,
     settle_s: float,
     checks: dict[str, StampCheck],
+    several: bool,
 ) -> BagReport:
     problems: dict[str, Any] = {}
     aligner = StepAligner(align_config(task, settle_s))
@@ -195,7 +200,7 @@ def _convert_one(  # one bag through reader -> aligner -> labeler -> writer; ret
     with BagReader(bag, salvage=salvage) as reader:
         if not reader.topics or all(c.expected == 0 for c in reader.counts.values()):
             raise BagConversionError(f"{bag.label}: the bag is empty (no messages); record some data or drop this bag")
-        _check_topics(bag, reader, plan)
+        _check_topics(bag, reader, plan, several)
         wanted = [t for t in plan.topics if t in reader.topics]
         # Progress in control steps (one per command in lock-step data), updated as steps resolve.
         total = reader.counts[task.command.topic].expected if task.alignment.step_source == "command" else None

@@ -155,6 +155,26 @@ class TopicCounts:
     undecodable: int = 0
 
 
+def mcap_magic_problem(bag: BagInput) -> str | None:
+    """What is wrong with an MCAP bag whose file does not start with the MCAP magic (None: nothing): it
+    is no MCAP file at all (random bytes, another format renamed), which --salvage cannot help, unlike
+    a file whose start is right and whose end is missing (a killed recorder)."""
+    if bag.storage != "mcap":
+        return None
+    for file in bag.files:
+        try:
+            with open(file, "rb") as f:
+                head = f.read(len(MCAP_MAGIC))
+        except OSError:
+            continue  # the reader says what is wrong with it
+        if head != MCAP_MAGIC:
+            what = "an empty file" if not head else "bad magic: its first bytes are not the MCAP file magic"
+            where = f"{bag.label}:" if file == bag.path else f"{bag.label}: {file.name}"
+            return (f"{where} not an MCAP file ({what}) -> give a rosbag2 directory, a .mcap or .db3 file, "
+                    "or a folder holding bags")
+    return None
+
+
 def _is_truncation(err: BaseException) -> bool:
     text = " ".join(str(a) for a in err.args).lower()
     return any(marker in text for marker in TRUNCATION_MARKERS)
@@ -230,6 +250,9 @@ class BagReader:
 
     def _open_failed(self, err: BaseException) -> None:
         what = " ".join(str(a) for a in err.args) or type(err).__name__
+        not_mcap = mcap_magic_problem(self.bag)
+        if not_mcap is not None:
+            raise CorruptBagError(not_mcap) from None
         if self.bag.storage == "mcap" and _is_truncation(err):
             if not self.salvage:
                 raise TruncatedBagError(

@@ -342,6 +342,16 @@ def test_cli_error_exit_names_the_problem(tmp_path: Path, spec: Path, capsys) ->
     assert "nope: no such file or directory" in err
 
 
+def test_random_bytes_named_mcap_are_not_an_mcap_file_not_a_truncated_one(tmp_path: Path, spec: Path, capsys) -> None:
+    bag = tmp_path / "x.mcap"
+    bag.write_bytes(np.random.default_rng(8).bytes(5000))
+    for salvage in ([], ["--salvage"]):  # --salvage cannot help, and says the same
+        rc = main([str(bag), "--spec", str(spec), "--out", str(tmp_path / "o.hdf5"), *salvage])
+        err = capsys.readouterr().err
+        assert rc == 2 and err.count("\n") == 1 and "not an MCAP file (bad magic" in err, err
+    assert not list(tmp_path.glob("o.hdf5*"))
+
+
 def test_cli_bad_spec(tmp_path: Path, capsys) -> None:
     bag = _make_bag(tmp_path, "mcap", bb.standard_recording())
     rc = main([str(bag), "--spec", str(tmp_path / "missing.yaml"), "--out", str(tmp_path / "o.hdf5")])

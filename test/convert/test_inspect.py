@@ -461,7 +461,8 @@ def _empty_rosbag2(path: Path) -> Path:
 @pytest.mark.parametrize("case, needle", [
     ("missing", "no such file or directory -> give a rosbag2 directory"),
     ("not_a_bag", "not a bag (expected a rosbag2 directory"),
-    ("garbage_mcap", "Rerun with --salvage"),
+    ("garbage_mcap", "not an MCAP file (bad magic"),  # not a truncated one: --salvage cannot help
+    ("random_mcap", "not an MCAP file (bad magic"),
     ("empty_mcap", "the bag is empty (no messages) -> record some data"),
     ("empty_rosbag2", "the bag is empty (no messages) -> record some data"),
     ("empty_dir", "no bag found"),
@@ -474,6 +475,9 @@ def test_bad_input_exits_2_with_one_line(tmp_path, capsys, case, needle):
     elif case == "garbage_mcap":
         path = tmp_path / "x.mcap"
         path.write_bytes(b"\x00" * 100)
+    elif case == "random_mcap":
+        path = tmp_path / "x.mcap"
+        path.write_bytes(np.random.default_rng(8).bytes(5000))
     elif case == "empty_mcap":
         path = _empty_mcap(tmp_path / "e.mcap")
     elif case == "empty_rosbag2":

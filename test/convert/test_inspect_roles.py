@@ -169,7 +169,7 @@ def test_the_cells_draft_has_two_parts_with_axes_bounds_and_timing(cell):
     assert {"tf": {"parent": "world", "child": "panda_hand"}}.items() <= data["observation"][-2].items()
     assert "# /joint_states: GUESS: the robot's state, not a command" in text
     assert "rounded up to 1, 2, 2.5 or 5 x 10^k" in text and "GUESS: the gripper part" in text
-    assert "before its message in a bag (none in a failed episode)" in text
+    assert "it counts in the episode it is published in (or right after its last command)" in text
 
 
 def test_the_cells_draft_parses(cell):
@@ -309,14 +309,21 @@ def test_success_rules_read_type_name_and_timing():
                     content={"values": {"data": {"rises": 2, "nonzero": 2, "distinct": [1.0]}}})
     goal_id = _summary("/goal", "std_msgs/msg/Int32", content={"values": {"data": {"distinct": list(range(9))}}})
     episode_done = _summary("/episode_done", "std_msgs/msg/Bool", periodic=False, count=3)
-    topic, why, note = guess_success({s.topic: s for s in (goal_id, episode_done, flag)}, episodes=3)
+    topic, why, note, code = guess_success({s.topic: s for s in (goal_id, episode_done, flag)}, episodes=3)
     assert topic == "/task/complete" and "(complete)" in why and "once per episode" in why and not note
+    assert code is None
     busy = _summary("/success", "std_msgs/msg/Bool", content={"values": {"data": {"rises": 40, "nonzero": 50}}})
-    topic, _why, note = guess_success({"/success": busy}, episodes=3)
+    topic, _why, note, _code = guess_success({"/success": busy}, episodes=3)
     assert topic == "/success" and "not the timing of a success flag" in note
     empty = _summary("/done", "std_msgs/msg/Empty", periodic=False, count=2)
-    topic, _why, note = guess_success({"/done": empty}, episodes=3)
-    assert topic == "/done" and "has no value for the converter to read" in note
+    topic, _why, note, code = guess_success({"/done": empty}, episodes=3)
+    assert topic == "/done" and not note and code is None  # each message is a success: nothing to read
+    # An integer of a few codes named like a task state: after every flag, its smallest code above 0.
+    state = _summary("/cell/task_status", "std_msgs/msg/UInt8", content={"values": {"data": {"distinct": [0.0, 2.0, 3.0]}}})
+    topic, _why, note, code = guess_success({s.topic: s for s in (state, goal_id)}, episodes=3)
+    assert topic == "/cell/task_status" and code == 2.0 and "an enumerated task state: success is value 2" in note
+    topic, _why, _note, code = guess_success({s.topic: s for s in (state, flag)}, episodes=3)
+    assert topic == "/task/complete" and code is None
 
 
 def test_bounds_round_up_or_keep_the_normalised_range():

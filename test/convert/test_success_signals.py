@@ -14,6 +14,7 @@ import pytest
 import yaml
 
 from fdq_ros.convert.converter import BagConversionError, convert_bags
+from fdq_ros.convert.inspect import inspect_bags
 from fdq_ros.spec.task_spec import TaskSpecError, parse_task_spec
 
 EPISODES = 3
@@ -46,11 +47,13 @@ def _flags(msgtype: str, events: list[tuple[int, float | None]]) -> list[bb.Reco
 
 
 def _bag(tmp_path: Path, name: str, msgtype: str | None, events: list[tuple[int, float | None]],
-         episodes: range = range(EPISODES)) -> Path:
+         episodes: range = range(EPISODES), task_state: bool = True) -> Path:
+    """The tiny recording with /done; without `task_state` no /task_state either (episodes split where
+    the commands pause), as fdq-inspect must then find the success on /done."""
     base = bb.recording([bb.Episode(states=STATES, commands=STATES - 1) for _ in range(EPISODES)])
     first, last = _tick(episodes.start, 0), _tick(episodes.stop - 1, STATES)
-    records = [r for r in base if first <= r.log <= last + bb.PERIOD]
-    types = dict(bb.TYPES)
+    records = [r for r in base if first <= r.log <= last + bb.PERIOD and (task_state or r.topic != "/task_state")]
+    types = {k: v for k, v in bb.TYPES.items() if task_state or k != "/task_state"}
     if msgtype is not None:
         types["/done"] = msgtype
         records = sorted(records + _flags(msgtype, events))
@@ -78,12 +81,7 @@ def test_an_enumerated_task_state_counts_only_its_success_value_reported_after_t
     # 0 while running; the verdict (1 succeeded, 2 failed) 60 ms after the state that follows the
     # last command (later than that state, so only "until the next episode" finds it), held through the
     # reset; 0 again at the next episode's first state.
-    events: list[tuple[int, float | None]] = []
-    for episode, verdict in enumerate((1, 2, 0)):
-        events += [(_tick(episode, k) + 3_000_000, 0) for k in range(STATES)]
-        if verdict:
-            events.append((_tick(episode, STATES - 1) + 60_000_000, verdict))
-    bag = _bag(tmp_path, "bag", UINT8, events)
+    bag = _bag(tmp_path, "bag", UINT8, _verdicts())
     spec = _spec(tmp_path, f"{{topic: /done, type: {UINT8}, field: data, value: 1}}")
     convert_bags([bag], spec, tmp_path / "out.hdf5")
     assert _episodes(tmp_path / "out.hdf5") == [(5, True, 1.0), (5, False, 0.0), (5, False, 0.0)]
@@ -106,8 +104,11 @@ def test_a_bag_without_the_success_topic_is_an_episode_without_success(tmp_path)
     assert _episodes(tmp_path / "out.hdf5") == [(5, True, 1.0), (5, False, 0.0)]
     assert report.bags[0].warnings == []
     assert report.bags[1].warnings == ["no /done in this bag: its episode has no success"]
-    # In no bag at all: a wrong topic name, refused with nothing written.
+    # In no bag at all: a wrong topic name, refused with nothing written; one bag alone must have it.
+    also_lost = _bag(tmp_path, "also_lost", None, [], episodes=range(2, 3))
     with pytest.raises(BagConversionError, match=r"no bag has the success topic /done .*fix success.topic"):
+        convert_bags([lost, also_lost], spec, tmp_path / "none.hdf5")
+    with pytest.raises(BagConversionError, match=r"needs topic\(s\) \['/done'\]"):
         convert_bags([lost], spec, tmp_path / "none.hdf5")
     assert not list(tmp_path.glob("none.hdf5*"))
 
@@ -122,3 +123,43 @@ def test_bad_success_entries_are_one_clear_error(tmp_path, success, says):
     with pytest.raises(TaskSpecError) as err:
         parse_task_spec(data)
     assert says in str(err.value)
+
+
+def _verdicts() -> list[tuple[int, float | None]]:
+    """0 at every state; after the last command, episode 0's verdict 1 (succeeded), episode 1's 2
+    (failed), each held through the reset; episode 2 still running (0) at the end."""
+    events: list[tuple[int, float | None]] = []
+    for episode, verdict in enumerate((1, 2, 0)):
+        events += [(_tick(episode, k) + 3_000_000, 0) for k in range(STATES)]
+        if verdict:
+            events.append((_tick(episode, STATES - 1) + 60_000_000, verdict))
+    return sorted(events)
+
+
+@pytest.mark.parametrize(("msgtype", "events", "entry", "expected"), [
+    (EMPTY, [(_tick(2, STATES - 1) + 3_000_000, None)], {"topic": "/done", "type": EMPTY},
+     [(5, False, 0.0), (5, False, 0.0), (5, True, 1.0)]),
+    (BOOL, [(_tick(0, STATES - 1) + 3_000_000, True)], {"topic": "/done", "type": BOOL, "field": "data"},
+     [(5, True, 1.0), (5, False, 0.0), (5, False, 0.0)]),
+])
+def test_inspect_drafts_an_event_success_that_converts_as_written(tmp_path, msgtype, events, entry, expected):
+    bag = _bag(tmp_path, "bag", msgtype, events, task_state=False)
+    text = inspect_bags([bag]).draft_spec()
+    assert yaml.safe_load(text)["success"] == entry and "PLACEHOLDER" not in text
+    (tmp_path / "draft.yaml").write_text(text)
+    convert_bags([bag], tmp_path / "draft.yaml", tmp_path / "out.hdf5")
+    assert _episodes(tmp_path / "out.hdf5") == expected
+
+
+def test_inspect_drafts_an_enumerated_task_state_with_its_success_code(tmp_path):
+    bag = bb.write_rosbags(tmp_path / "bag", sorted(
+        [r for r in bb.recording([bb.Episode(states=STATES, commands=STATES - 1) for _ in range(EPISODES)])
+         if r.topic != "/task_state"]
+        + [bb.Record(log, "/task_result", bb.TS.types[UINT8](data=v)) for log, v in _verdicts()]),
+        types={**{k: v for k, v in bb.TYPES.items() if k != "/task_state"}, "/task_result": UINT8})
+    text = inspect_bags([bag]).draft_spec()
+    assert yaml.safe_load(text)["success"] == {"topic": "/task_result", "type": UINT8, "field": "data", "value": 1}
+    assert "an enumerated task state: success is value 1 (GUESS" in text
+    (tmp_path / "draft.yaml").write_text(text)
+    convert_bags([bag], tmp_path / "draft.yaml", tmp_path / "out.hdf5")
+    assert _episodes(tmp_path / "out.hdf5") == [(5, True, 1.0), (5, False, 0.0), (5, False, 0.0)]

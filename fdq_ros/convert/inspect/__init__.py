@@ -27,10 +27,13 @@ JointState (position, velocity), PoseStamped (position, orientation) and Vector3
 and per observation topic, where the default tolerance would drop steps, an `alignment.topics`
 entry from what was measured: `max_age_s` covering its period, jitter (its own and the
 command's) and drop holes, `delay_s` its p95 stamp-to-receive latency when that is over LATE_MS;
-an unstamped command part gets `stamp: log` and a `max_age_s` covering its period. Reward /
-success / episode signals: stamped JointState entries by name, or std_msgs scalars without header
-(placed by receive time, with a negative `delay_s` when a flag is logged just after the tick it
-reports; an episode index published once per episode `held`); without an episode topic
+an unstamped command part, or one whose header stamps are all zero (the step part included), gets
+`stamp: log` (and, besides the step part, a `max_age_s` covering its period); a step part more than
+1.5x faster than every observation stream makes the draft step on the fastest observation's grid
+(`step_source: grid`, `aggregate: mean`). Reward / success / episode signals: stamped JointState
+entries by name, or std_msgs scalars without header (placed by receive time, with a negative
+`delay_s` when a flag published at every tick is logged just after the tick it reports, none for an
+event such as a once-per-episode success; an episode index published once per episode `held`); without an episode topic
 `episode: {source: bag}`. A frame that moves on /tf and is a leaf of the tf tree gets tf features
 (position, quaternion) in its tree's root, with an `alignment.topics./tf` entry by the same rule as
 the observation topics (measured on the chain's /tf stamps); where an end-effector-like and an
@@ -43,7 +46,8 @@ Library: `inspect_bags(paths) -> BagSummary` (`.format()`, `.to_dict()`, `.draft
 
 One module per step, each importing (at run time) only the ones before it: reading (bags -> one
 record per topic), statistics (records -> per-topic summaries, the tf tree), roles (which topic is
-a command part, the state, the success flag), timing and guesses (what the draft chooses), dump (a
+a command part, the state, the success flag), timing, steps (the control rate and step source) and
+guesses (what the draft chooses), dump (a
 draft as data -> YAML text), commands (the draft's command parts), notes, table (the printed
 summary), draft (the draft task spec as data), summary (`BagSummary`, `inspect_bags`) and cli
 (`InspectConfig`, `main`).

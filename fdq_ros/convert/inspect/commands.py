@@ -115,6 +115,10 @@ def _block(summary: BagSummary, p: PartGuess, legacy: bool) -> list[Node]:
         why += f"; NOTE: {s.content['inconsistent']} messages differ from the first in names or length"
     block += [Entry("low", low, why), Entry("high", high),
               Entry("safe_command", safe, "GUESS: what the robot may always execute")]
+    g = summary.guess
+    if g.aggregate and g.parts and p.topic == g.parts[0].topic:
+        block.append(Entry("aggregate", g.aggregate, f"GUESS: the step's action is the {g.aggregate} of the commands "
+                                                     "in its period (step_source: grid); sum for deltas"))
     return block
 
 

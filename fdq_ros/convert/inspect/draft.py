@@ -85,11 +85,11 @@ def draft_nodes(summary: BagSummary, name: str | None = None) -> list[Node]:
 
 
 def _part_entries(summary: BagSummary) -> list[TimingEntry]:
-    """The alignment.topics entries of the command parts besides the step part (an unstamped one:
-    stamp: log, written out)."""
+    """The alignment.topics entries of the command parts (an unstamped one: stamp: log, written out;
+    the step part only where its stamps are zero: stamp: log)."""
     g = summary.guess
     out = []
-    for p in g.parts[1:]:
+    for p in g.parts:
         t = g.timing.get(p.topic)
         if t is None:
             continue
@@ -124,15 +124,16 @@ def _header(summary: BagSummary, name: str, command: str, rate: float) -> list[N
         out.append(Comment(f"NOTE: the stamps of {', '.join(other)} are on another clock than the receive times "
                            "(sim time, or an unsynchronised machine): their latency and lying stamps are not judged"))
     out += [Comment(f"NOTE: {n}") for n in _lying_notes(summary)]
-    why = ("GUESS: the longest episode seen, in commands" if g.longest_episode_steps else
+    out += [Comment(f"NOTE: {n}") for n in g.step_notes]
+    steps = "commands" if g.step_source == "command" else f"steps of the {rate:g} Hz grid"
+    why = (f"GUESS: the longest episode seen, in {steps}" if g.longest_episode_steps else
            "GUESS: default, no episode seen")
     return out + [
         Entry("schema_version", 1),
         Entry("name", Quoted(name)),
         Entry("description", Quoted("Drafted by fdq-inspect; describe the task here.")),
         Entry("env", {"suite": "none", "name": Quoted(name)}, "read by the simulator only"),
-        Entry("control_rate_hz", float(rate), f"GUESS: the rate of the command topic {command} "
-                                              f"({summary.totals[command].rate_hz:.3f} Hz measured)"),
+        Entry("control_rate_hz", float(rate), g.control_rate_why),
         Entry("horizon", g.longest_episode_steps or DEFAULT_HORIZON, why),
         Entry("success_ends_episode", True),
     ]
@@ -165,7 +166,10 @@ def _alignment(summary: BagSummary, rate: float, entries: Sequence[TimingEntry])
         Entry("stamp", "header", "align on header.stamp (the publishers' clock), not on receive time"),
         Entry("tolerance_s", Verbatim(f"{round(0.5 / rate, 6):g}"),
               "half a control period: the default max_age_s of every topic"),
-        Entry("step_source", "command", "one transition per command message; `grid` for one per period"),
+        Entry("step_source", "command", "one transition per command message; `grid` for one per period")
+        if summary.guess.step_source == "command" else
+        Entry("step_source", "grid", "GUESS: one transition per control period, the commands much faster than "
+                                     "the observations (see the NOTE at the top)"),
     ]
     if len(parts) > 1:
         block.append(Entry("step_part", parts[0].name, f"{parts[0].topic}'s messages make the steps (the control "
@@ -326,7 +330,7 @@ def _signals(summary: BagSummary, used: set[str]) -> tuple[list[Node], list[Timi
             if found is not None:
                 stamped[role] = (topic, *found)
                 used.add(topic)
-        elif s.type in SCALAR_TYPES:
+        elif s.type in SCALAR_TYPES or (role == "success" and s.type == EMPTY):
             scalar[role] = s
     out: list[Node] = []
     if "reward" in scalar and not _at_rate(scalar["reward"], rate):
@@ -373,12 +377,6 @@ def _reward(stamped: dict[str, StampedSignal], scalar: dict[str, TopicSummary]) 
                  block=[Entry("source", "success")])
 
 
-def _once_per_bag(summary: BagSummary, topic: str) -> bool:
-    """No episode topic, several bags (one episode each), and `topic` at most once in each."""
-    return (summary.guess.episode is None and len(summary.bags) > 1
-            and all(b.topics[topic].count <= 1 for b in summary.bags if topic in b.topics))
-
-
 def _success(summary: BagSummary, stamped: dict[str, StampedSignal], scalar: dict[str, TopicSummary],
              rate: float) -> Entry:
     g = summary.guess
@@ -388,17 +386,14 @@ def _success(summary: BagSummary, stamped: dict[str, StampedSignal], scalar: dic
     if "success" in scalar:
         s = scalar["success"]
         why = f"{g.success_why}; no header stamp: placed by receive time"
-        if _once_per_bag(summary, s.topic):
-            why += "; before its message in a bag (none in a failed episode) the converter reads it as unset"
-        elif not _at_rate(s, rate):
-            notes.append(Comment(f"NOTE: {s.count} messages only: the converter holds its latest value until the "
-                                 "next one, so it must also publish the unset value (e.g. at each episode start)"))
-        return Entry("success", comment=why, block=notes + _scalar_block(s))
-    if g.success is not None and summary.totals[g.success].type == EMPTY:
-        return Entry("success", comment=f"PLACEHOLDER: {g.success_why}",
-                     block=[*notes, Comment("-> the converter refuses this placeholder topic"),
-                            Entry("topic", PLACEHOLDER_TOPIC), Entry("type", JOINT_STATE),
-                            Entry("field", Quoted("position[0]")), Entry("name", "success")])
+        if not _at_rate(s, rate):  # the converter holds it within its episode only, up to the next one
+            why += "; it counts in the episode it is published in (or right after its last command)"
+        if s.type == EMPTY:  # each message is a success: no field
+            return Entry("success", comment=why, block=[*notes, Entry("topic", s.topic), Entry("type", s.type)])
+        value: list[Node] = [] if g.success_value is None else [
+            Entry("value", int(g.success_value) if g.success_value.is_integer() else g.success_value,
+                  comment="GUESS: the task state's success code (see the NOTE)")]
+        return Entry("success", comment=why, block=notes + _scalar_block(s) + value)
     return Entry("success", comment="PLACEHOLDER: no success-like topic in the bag (a std_msgs Bool or integer flag "
                                     "named like success, done, goal or complete, or a stamped JointState entry named "
                                     "success)",

@@ -32,16 +32,19 @@ from fdq_ros.convert.inspect.roles import (
     guess_parts,
     guess_success,
     is_signal_joint_state,
+    set_count,
     state_roles,
 )
 from fdq_ros.convert.inspect.roles import command_candidates as _candidates
 from fdq_ros.convert.inspect.statistics import TopicSummary, nice_rate
+from fdq_ros.convert.inspect.steps import grid_steps, guess_steps
 from fdq_ros.convert.inspect.timing import (
     TimingGuess,
     observation_timing,
     part_timing,
     signal_timing,
     stale_at_commands,
+    step_part_timing,
 )
 from fdq_ros.spec.task_spec import TF_TOPIC
 
@@ -75,9 +78,14 @@ class Guess:
     command: str | None = None  # the step part's topic (the one of a one-topic command)
     command_why: str = ""
     control_rate_hz: float | None = None
+    control_rate_why: str = ""
+    step_source: str = "command"  # command, or grid where the step part is much faster than every observation
+    aggregate: str | None = None  # the step part's command.aggregate on the grid
+    step_notes: list[str] = field(default_factory=list)  # why the steps come from where they do
     parts: list[PartGuess] = field(default_factory=list)  # the command parts, in action order (step part first)
     state: dict[str, str] = field(default_factory=dict)  # JointState topic -> why it is state, not a command
     success_why: str = ""
+    success_value: float | None = None  # an enumerated task state's success code (success.value)
     # what the roles could not settle: candidates left out, a success topic that does not fit
     role_notes: list[str] = field(default_factory=list)
     success: str | None = None
@@ -165,15 +173,15 @@ def make_guess(summary: BagSummary, command: Sequence[str] | None) -> Guess:
         g.episodes = _episode_count(summary, g.episode)
     g.success = _signal_topic(summary, "success", None)
     if g.success is None:
-        g.success, g.success_why, note = guess_success(totals, _episodes_seen(summary, g))
+        g.success, g.success_why, note, g.success_value = guess_success(totals, _episodes_seen(summary, g))
         g.role_notes += [note] if note else []
     else:
         g.success_why = "GUESS: the entry named success of a stamped JointState of named signals"
     if g.success is not None:
-        v = signal_values(totals[g.success], "success")
-        g.successes = v.get("rises") if v else totals[g.success].count  # an Empty: each message
+        # an enumerated task state's rises count every verdict, failures too: not a success count
+        g.successes = set_count(totals[g.success]) if g.success_value is None else None
     if g.command is not None and g.control_rate_hz is not None:  # a step part always has a rate (roles)
-        _alignment(summary, g, g.command, g.control_rate_hz)
+        _alignment(summary, g, g.command)
     return g
 
 
@@ -215,22 +223,32 @@ def episode_starts(totals: dict[str, TopicSummary], records: Sequence[dict[str, 
     return [_episode_starts(r[topic]) if topic in r else [] for r in records]
 
 
-def _alignment(summary: BagSummary, g: Guess, command: str, rate: float) -> None:
-    """The horizon, the tf poses and every topic's timing, against the command's stamps."""
+def _alignment(summary: BagSummary, g: Guess, command: str) -> None:
+    """The steps (control rate, step source), the horizon, the tf poses and every topic's timing,
+    against the command's stamps."""
     totals = summary.totals
-    g.longest_episode_steps = _longest_episode(summary, command, g.episode)
     g.tf_chains = tf_chain_guesses(summary)
-    g.stale_at_commands = stale_at_commands(summary, command, 0.5 / rate, g.tf_chains)
-    horizon = g.longest_episode_steps or DEFAULT_HORIZON
     parts = {p.topic for p in g.parts}
     seen = [s for s in totals.values() if observed(s, parts)]
+    steps = guess_steps(summary, totals[command], seen, g.tf_chains)
+    g.control_rate_hz = rate = steps.control_rate_hz
+    g.control_rate_why, g.step_source, g.aggregate, g.step_notes = steps.why, steps.step_source, steps.aggregate, \
+        steps.notes
+    g.longest_episode_steps = _longest_episode(summary, command, g.episode)
+    if g.longest_episode_steps and g.step_source == "grid":
+        g.longest_episode_steps = grid_steps(g.longest_episode_steps, totals[command], rate)
+    g.stale_at_commands = stale_at_commands(summary, command, 0.5 / rate, g.tf_chains)
+    horizon = g.longest_episode_steps or DEFAULT_HORIZON
     g.timing, g.fresh_at_commands = observation_timing(summary, command, seen, rate, horizon, g.tf_chains)
+    step = step_part_timing(totals[command])
+    if step is not None:
+        g.timing = {command: step, **g.timing}
     for p in g.parts[1:]:
         g.timing[p.topic] = part_timing(summary, command, totals[p.topic], rate, horizon)
     for role in SIGNAL_ROLES:
         topic = getattr(g, role)
         if topic is not None and topic not in g.timing and not totals[topic].stamped:
-            g.timing[topic] = signal_timing(summary, command, topic, rate)
+            g.timing[topic] = signal_timing(summary, command, topic, rate, grid=g.step_source == "grid")
 
 
 def tf_chain_guesses(summary: BagSummary) -> list[TfChainGuess]:

@@ -41,7 +41,7 @@ def make_notes(summary: BagSummary) -> list[str]:
                      f"as missing: {', '.join(f'{t} {n}' for t, n in ends.items())}")
     for s in totals.values():
         notes += _topic_notes(summary, s)
-    notes += _command_notes(summary) + summary.guess.role_notes
+    notes += _command_notes(summary) + summary.guess.step_notes + summary.guess.role_notes
     for t in totals:
         types = sorted({b.topics[t].type for b in summary.bags if t in b.topics})
         if len(types) > 1:
@@ -59,8 +59,11 @@ def _topic_notes(summary: BagSummary, s: TopicSummary) -> list[str]:
     t = s.topic
     rate = summary.guess.control_rate_hz
     if s.zero_stamps:
+        timing = summary.guess.timing.get(t)
+        done = ("the draft places it by receive time (stamp: log)" if timing is not None and timing.stamp == "log"
+                else "align it on receive time (stamp: log)")
         notes.append(f"{t}: {s.zero_stamps} messages have a zero header stamp (the publisher does not "
-                     "fill it): align it on receive time, or fix the publisher")
+                     f"fill it): {done}, or fix the publisher")
     if not s.periodic and s.period_s:
         notes.append(f"{t}: irregular ({s.count} messages, median period {s.period_s:.3g} s): events, "
                      "not a stream at a rate")
@@ -114,7 +117,7 @@ def _command_notes(summary: BagSummary) -> list[str]:
             fix = (f"; the draft's alignment.topics entry {flow(entry)} leaves {100 * timing.stale:.1f}%"
                    if entry and timing is not None and timing.stale is not None else "")
             notes.append(f"{t}: at {100 * share:.0f}% of the {g.command} stamps its latest sample stamped at or "
-                         f"before is missing or older than {tol_ms:g} ms (half a period): the default rule "
+                         f"before is missing or older than {tol_ms:.3g} ms (half a period): the default rule "
                          f"would drop those steps (missing/stale){fix}")
     return notes
 

@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from fdq_core.errors import FdqError
-from fdq_ros.convert.reader import BagReader, BagReadError
+from fdq_ros.convert.reader import BagReader, BagReadError, mcap_magic_problem
 from fdq_ros.convert.sources import BagInput
 from fdq_ros.spec.task_spec import TF_TYPE
 
@@ -201,9 +201,17 @@ def with_hint(message: str) -> str:
     return f"{message} -> give a rosbag2 directory, a .mcap or .db3 file, or a folder holding bags"
 
 
+def check_mcap_magic(bag: BagInput) -> None:
+    """Raise InspectError for an MCAP bag that is no MCAP file at all (the converter's rule)."""
+    problem = mcap_magic_problem(bag)
+    if problem is not None:
+        raise InspectError(problem)
+
+
 def read_bag(bag: BagInput, salvage: bool) -> tuple[dict[str, TopicRecord], list[str]]:
     """One record per topic that has a message (by topic name), and the bag's integrity problems;
     raises InspectError for a bag that cannot be read or holds nothing."""
+    check_mcap_magic(bag)
     try:
         with BagReader(bag, salvage=salvage) as reader:
             if not reader.topics or all(c.expected == 0 for c in reader.counts.values()):

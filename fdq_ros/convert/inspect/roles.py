@@ -48,6 +48,8 @@ GRIPPER_NAME = _words("gripper", "grip", "finger", "hand", "claw", "jaw", "sucti
 SUCCESS_NAME = _words("done", "success", "successful", "succeeded", "succeed", "goal", "goal_reached",
                       "complete", "completed", "finished")
 SUCCESS_STRICT = _words("success", "successful", "succeeded", "succeed", "goal_reached")
+# an integer topic of a few codes (0 running, 1 succeeded, 2 failed, ...) named like this is a task state
+TASK_STATE_NAME = _words("task_state", "task_status", "outcome", "result", "verdict")
 EPISODE_NAME = re.compile(r"episode|trial|demo_index|rollout", re.IGNORECASE)
 # the arm part's type preference: what a policy sends (a twist to MoveIt Servo, a named JointState)
 # before what a servo or controller is sent downstream of it (trajectories, raw arrays)
@@ -204,12 +206,23 @@ def state_roles(totals: dict[str, TopicSummary], parts: Sequence[PartGuess]) -> 
     return out
 
 
+def set_count(s: TopicSummary) -> int:
+    """How many times a success flag is set: its rising edges for a stream (published at every step,
+    set for a while), each set message for events (once per episode, never reset in between: four
+    True messages are four successes, one rising edge), each message of an Empty."""
+    values = s.content.get("values") or {}
+    v = values.get("data") or next((x for k, x in values.items() if k.lower() == "success"), None)
+    if s.type == EMPTY or not v:
+        return s.count
+    return int(v.get("rises") or 0) if s.periodic else int(v.get("nonzero") or 0)
+
+
 def _success_fit(s: TopicSummary, episodes: int) -> tuple[bool, str]:
     """Whether `s` is published like a success flag: about once per episode (at the success step), or
     at every step with a rare set value; and what was seen."""
     v = (s.content.get("values") or {}).get("data") or {}
     rises = s.count if s.type == EMPTY else int(v.get("rises") or 0)
-    seen = f"{s.count} message(s) for {episodes} episode(s), set {rises} time(s)"
+    seen = f"{s.count} message(s) for {episodes} episode(s), set {set_count(s)} time(s)"
     if not s.periodic and s.count <= 1.5 * episodes + 1:
         return True, f"{seen}: about once per episode (at the success step)"
     nonzero = s.count if s.type == EMPTY else int(v.get("nonzero") or 0)
@@ -218,12 +231,31 @@ def _success_fit(s: TopicSummary, episodes: int) -> tuple[bool, str]:
     return False, f"{seen}: not the timing of a success flag (once per episode, or a rare set value)"
 
 
-def guess_success(totals: dict[str, TopicSummary], episodes: int) -> tuple[str | None, str, str]:
-    """The success topic among the unstamped std_msgs flags (Bool, Empty, integers; floats last):
-    (topic, why, a note where its timing or type does not fit), or (None, '', '')."""
-    found = []
+def _task_state_code(s: TopicSummary) -> float | None:
+    """For an integer topic of 3-5 codes named like a task state: the GUESS of its success code (the
+    smallest above 0, as in 0 running / 1 succeeded / 2 failed); None for anything else."""
+    distinct = ((s.content.get("values") or {}).get("data") or {}).get("distinct")
+    if s.type not in INTEGER_TYPES or distinct is None or not 2 < len(distinct) <= 5:
+        return None
+    if _match(TASK_STATE_NAME, s.topic) is None and _match(SUCCESS_NAME, s.topic) is None:
+        return None
+    above = [x for x in distinct if x > 0]
+    return min(above) if above else None
+
+
+def guess_success(totals: dict[str, TopicSummary], episodes: int) -> tuple[str | None, str, str, float | None]:
+    """The success topic among the unstamped std_msgs flags (Bool, Empty, integers; floats last; an
+    enumerated task state after them): (topic, why, a note where its timing or type does not fit, the
+    task state's success code or None), or (None, '', '', None)."""
+    found: list[tuple[tuple[bool, int, str], TopicSummary, str, bool, str, float | None]] = []
     for s in totals.values():
         if s.type not in SCALAR_TYPES and s.type != EMPTY:
+            continue
+        code = _task_state_code(s)
+        if code is not None:
+            values = ((s.content.get("values") or {}).get("data") or {}).get("distinct") or []
+            found.append(((False, 4, s.topic), s, "task state", True,
+                          f"{s.count} message(s), values {', '.join(f'{x:g}' for x in values)}", code))
             continue
         word = _match(SUCCESS_NAME, s.topic)
         if word is None or (EPISODE_NAME.search(s.topic) and not _match(SUCCESS_STRICT, s.topic)):
@@ -233,18 +265,18 @@ def guess_success(totals: dict[str, TopicSummary], episodes: int) -> tuple[str |
             continue  # more than two values: a counter or an index, not a flag
         fits, seen = _success_fit(s, episodes)
         rank = 0 if s.type == BOOL else 1 if s.type in INTEGER_TYPES else 2 if s.type == EMPTY else 3
-        found.append(((not fits, rank, s.topic), s, word, fits, seen))
+        found.append(((not fits, rank, s.topic), s, word, fits, seen, None))
     if not found:
-        return None, "", ""
-    _key, s, word, fits, seen = min(found, key=lambda f: f[0])
+        return None, "", "", None
+    _key, s, word, fits, seen, code = min(found, key=lambda f: f[0])
     why = f"GUESS: {s.type} named like a success signal ({word}); {seen}"
-    if s.type == EMPTY:
-        note = (f"{s.topic} is a std_msgs/msg/Empty: it has no value for the converter to read -> publish a "
-                "std_msgs/msg/Bool (true at the success step) and name it as success")
+    if code is not None:
+        note = (f"{s.topic}: an enumerated task state: success is value {code:g} (GUESS: the smallest code above 0, "
+                "as in 0 running / 1 succeeded / 2 failed) -> set success.value to the code that means success")
     elif not fits:
         note = f"{s.topic}: {seen}: check it is the success signal"
-    elif s.type not in INTEGER_TYPES | {BOOL}:
+    elif s.type not in INTEGER_TYPES | {BOOL, EMPTY}:
         note = f"{s.topic}: a {s.type} as the success flag: any value above 0.5 counts as success"
     else:
         note = ""
-    return s.topic, why, note
+    return s.topic, why, note, code

@@ -53,7 +53,7 @@ class TopicSummary:
     rate_hz: float | None
     period_s: float | None  # median period
     jitter_ms: float | None  # std of the periods within 0.5..1.5 median periods
-    latency_ms: float | None  # median of receive time - header stamp
+    latency_ms: float | None  # median of receive time - header stamp (zero stamps left out: unset, not late)
     latency_p95_ms: float | None
     latency_min_ms: float | None
     largest_gap_s: float | None
@@ -113,7 +113,7 @@ def summarise(topic: str, records: list[TopicRecord], *, max_skew_s: float = MAX
             if liars is not None:
                 keep, lying = ~liars, (lying or 0) + int(np.count_nonzero(liars))
                 lying_max = max(lying_max, furthest)
-            latencies.append((logs - stamps)[keep])
+            latencies.append((logs - stamps)[keep & (stamps != 0)])  # an unset (zero) stamp has no latency
             out_of_order += int(np.count_nonzero(np.diff(stamps) < 0))
             lo, hi = int(stamps.min()), int(stamps.max())
             first_stamp = lo if first_stamp is None else min(first_stamp, lo)

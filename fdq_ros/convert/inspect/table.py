@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 from fdq_ros.convert.inspect.dump import flow
 from fdq_ros.convert.inspect.guesses import has_stamps
 from fdq_ros.convert.inspect.reading import TF_MESSAGE
-from fdq_ros.convert.inspect.statistics import GAP_FACTOR, TfEdge, TopicSummary
+from fdq_ros.convert.inspect.statistics import GAP_FACTOR, TfEdge, TopicSummary, nice_rate
 
 if TYPE_CHECKING:
     from fdq_ros.convert.inspect.summary import BagSummary
@@ -116,10 +116,14 @@ def _guess_lines(summary: BagSummary) -> list[str]:
     """What the draft takes for each role, and why: the command parts, the state, the signals."""
     g = summary.guess
     lines = ["guess:"]
+    grid = f" on the {g.control_rate_hz:g} Hz grid (step_source: grid, aggregate: {g.aggregate})" \
+        if g.step_source == "grid" else ""
     if len(g.parts) == 1:
-        lines.append(f"  command {g.command} at {g.control_rate_hz:g} Hz ({g.command_why})")
+        rate = nice_rate(g.parts[0].rate_hz) if g.parts[0].rate_hz else g.control_rate_hz
+        lines.append(f"  command {g.command} at {rate:g} Hz{grid} ({g.command_why})")
     elif g.parts:
-        lines.append(f"  command: {len(g.parts)} parts at {g.control_rate_hz:g} Hz (the step part's rate)")
+        lines.append(f"  command: {len(g.parts)} parts at {g.control_rate_hz:g} Hz"
+                     + (grid or " (the step part's rate)"))
         lines += [f"    {p.name}: {p.topic} ({p.type}): {p.why}" for p in g.parts]
     else:
         lines.append("  command: none found (no command-like topic: a Twist / TwistStamped, a JointState or Float64 "
@@ -156,7 +160,8 @@ def format_summary(summary: BagSummary) -> str:
     lines += _guess_lines(summary)
     g = summary.guess
     if g.longest_episode_steps:
-        lines.append(f"  longest episode: {g.longest_episode_steps} commands")
+        unit = "commands" if g.step_source == "command" else f"steps of the {g.control_rate_hz:g} Hz grid"
+        lines.append(f"  longest episode: {g.longest_episode_steps} {unit}")
     for c in g.tf_chains:
         lines.append(f"  tf pose: {c.child} in {c.parent} (GUESS: a moving leaf of the tf tree, from its root)")
     timed = [(t, x.entry(has_stamps(summary.totals[t]))) for t, x in g.timing.items()]

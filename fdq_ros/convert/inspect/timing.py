@@ -202,7 +202,7 @@ def _stream_timing(summary: BagSummary, command: str, s: TopicSummary, source: S
             t.max_age_s = min(hold, horizon / rate)
     elif not s.periodic and t.old_default:
         t.notes.append(f"irregular ({s.count} messages): at {100 * t.old_default:.0f}% of the commands its "
-                       f"latest sample is older than tolerance_s ({tol_s * 1e3:g} ms): set max_age_s by hand")
+                       f"latest sample is older than tolerance_s ({tol_s * 1e3:.3g} ms): set max_age_s by hand")
     if t.stamp == "log":
         t.notes.append(f"{s.zero_stamps} messages have a zero header stamp: placed by receive time (stamp: log)")
     return t, ages
@@ -305,12 +305,27 @@ def _command_offsets(summary: BagSummary, command: str, topic: str, period: int)
     return offsets
 
 
-def signal_timing(summary: BagSummary, command: str, topic: str, rate: float) -> TimingGuess:
+def per_tick(s: TopicSummary, rate: float) -> bool:
+    """Published at (about) every control tick: a stream at the control rate or faster."""
+    return bool(s.periodic and s.rate_hz and s.rate_hz >= 0.9 * rate)
+
+
+def signal_timing(summary: BagSummary, command: str, topic: str, rate: float, grid: bool = False) -> TimingGuess:
     """A signal placed by receive time: where its messages fall against the command ticks, and the
-    delay_s (< 0) that moves a flag logged just after its tick back onto it."""
+    delay_s (< 0) that moves a flag logged just after its tick back onto it. Only a signal published
+    at every tick reports the tick it follows: an event (a success published once per episode, after
+    the episode's last command) moved back would land before that command's step, and the converter
+    would drop the command as after the terminal; on the grid the steps are not the command ticks."""
     offsets = _command_offsets(summary, command, topic, round(1e9 / rate))
     t = TimingGuess(topic, stamp="log")
     if not offsets:
+        return t
+    s = summary.totals[topic]
+    if grid or not per_tick(s, rate):
+        what = ("the steps are on the grid, not at the command ticks" if grid else
+                f"{s.count} message(s) for {summary.totals[command].count} commands: events, not one per "
+                "control tick")
+        t.why = f"{what}: placed by receive time as is"
         return t
     o = np.concatenate(offsets) / 1e6
     med, lo, hi = float(np.median(o)), float(o.min()), float(o.max())
@@ -333,6 +348,17 @@ def signal_timing(summary: BagSummary, command: str, topic: str, rate: float) ->
     t.delay_s = -delay / 1e3
     t.why = (f"GUESS: no header stamp, logged {med:.1f} ms (up to {hi:.1f}) after the command tick it reports: "
              f"placed {delay} ms earlier, at that tick")
+    return t
+
+
+def step_part_timing(s: TopicSummary) -> TimingGuess | None:
+    """The step part's own entry: `stamp: log` where it has a header whose stamps are zero (unset: a
+    JointTrajectory's "start now"), as the steps are then made at its receive times; else None."""
+    if not s.stamped or not s.zero_stamps:
+        return None
+    t = TimingGuess(s.topic, stamp="log")
+    t.why = (f"GUESS: the step part: {s.zero_stamps} of its {s.count} messages have a zero header stamp (unset): "
+             "the steps are placed at its receive times")
     return t
 
 
