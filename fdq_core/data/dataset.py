@@ -17,6 +17,21 @@ class DatasetError(FdqError, ValueError):
     """A dataset that cannot be trained on; the message names the key and what to do."""
 
 
+def refuse_non_finite(where: object, columns: Mapping[str, tuple[np.ndarray, np.ndarray]]) -> None:
+    """Raise DatasetError on a NaN/inf (as float32) in the rows of each column (name -> (array, rows
+    used)) that a reader derives transitions from, naming the file and its own row: after the
+    derivation the rows are renumbered, and a row the reader drops is not refused."""
+    for key, (array, rows) in columns.items():
+        if not len(rows):
+            continue
+        with np.errstate(over="ignore", invalid="ignore"):  # beyond float32's range: inf, refused below
+            used = np.asarray(array[rows], dtype=np.float32).reshape(len(rows), -1)
+        bad = ~np.isfinite(used).all(axis=1)
+        if bad.any():
+            raise DatasetError(f"{where}: '{key}' has NaN/inf values in {int(bad.sum())} of the rows used (first "
+                               f"at row {int(rows[bad][0])} of the file): drop or repair those transitions first")
+
+
 def fraction_size(n: int, fraction: float) -> int:
     """How many of `n` transitions `TransitionDataset.fraction(fraction)` keeps."""
     return n if fraction >= 1.0 else max(1, int(round(fraction * n)))
@@ -42,6 +57,8 @@ class TransitionDataset:
     def __post_init__(self) -> None:
         self.observations = np.asarray(self.observations, dtype=np.float32)
         self.actions = np.asarray(self.actions, dtype=np.float32)
+        if self.actions.ndim == 1:  # a 1-D action space stored flat, (N,), as many D4RL-style writers do
+            self.actions = self.actions.reshape(-1, 1)
         self.rewards = np.asarray(self.rewards, dtype=np.float32).reshape(-1)
         self.next_observations = np.asarray(self.next_observations, dtype=np.float32)
         self.terminals = np.asarray(self.terminals, dtype=bool).reshape(-1)

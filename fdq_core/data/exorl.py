@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fdq_core.data.dataset import DatasetError, TransitionDataset
+from fdq_core.data.dataset import DatasetError, TransitionDataset, refuse_non_finite
 
 KEYS = ("observation", "action", "reward", "discount")
 
@@ -62,6 +62,9 @@ def read_exorl(path: str | os.PathLike, max_transitions: int | None = None,
         if relabel is not None:
             episode["reward"] = relabel(str(reward_task), episode["physics"])
         steps = len(episode["observation"]) - 1
+        used = np.arange(1, steps + 1)  # row 0 is the reset: its action and reward are not read
+        refuse_non_finite(f, {"observation": (episode["observation"], np.arange(steps + 1)),
+                              "action": (episode["action"], used), "reward": (episode["reward"], used)})
         parts["obs"].append(episode["observation"][:-1])
         parts["next"].append(episode["observation"][1:])
         parts["act"].append(episode["action"][1:])
@@ -96,12 +99,17 @@ def _load(path: Path, physics: bool = False) -> dict[str, np.ndarray]:
     keys = KEYS + ("physics",) if physics else KEYS
     try:
         with np.load(path) as f:
-            missing = [k for k in keys if k not in f]
-            if missing:
-                raise DatasetError(f"{path}: an ExoRL episode file lacks {missing} (has {sorted(f.keys())})")
-            episode = {k: np.asarray(f[k]) for k in keys}
+            present = sorted(f.keys())
+            episode = {k: np.asarray(f[k]) for k in keys if k in f}
     except (OSError, ValueError, zipfile.BadZipFile) as e:
         raise DatasetError(f"{path}: not a readable .npz file ({e}); was it fully written?") from None
+    missing = [k for k in keys if k not in episode]
+    if missing == ["physics"]:
+        raise DatasetError(f"{path}: an ExoRL episode file without 'physics' (has {present}): --reward-task "
+                           "relabels the rewards from each step's stored simulator state; drop --reward-task to "
+                           "train on the rewards stored in the files")
+    if missing:
+        raise DatasetError(f"{path}: an ExoRL episode file lacks {missing} (has {present})")
     rows = len(episode["observation"])
     if rows < 2 or any(len(v) != rows for v in episode.values()):
         raise DatasetError(f"{path}: an ExoRL episode has one row per step plus the reset in every key; got "

@@ -6,13 +6,15 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from fdq_core.data import exorl, lerobot, minari
 from fdq_core.data.dataset import DatasetError, TransitionDataset
-from fdq_core.data.hdf5 import read_column
+from fdq_core.data.hdf5 import NO_TIMEOUTS_ATTR, read_column
 from fdq_core.data.robomimic_spec import read_with_spec
 
 
@@ -33,11 +35,51 @@ def read_dataset(path: str | os.PathLike, spec: str | None = None,
             _no_relabel(reward_task, path)
             dataset = read(path)
             return dataset, describe(path, dataset)
+    if Path(path).is_dir():
+        raise DatasetError(unknown_folder(path))
     dataset, note = read_with_spec(path, spec)
+    if dataset.attrs.get(NO_TIMEOUTS_ATTR):
+        note = "; ".join(filter(None, [note, (
+            f"read {path} ({len(dataset)} transitions), which has no 'timeouts' (an old D4RL file): every timeout "
+            f"taken as False, as d4rl.qlearning_dataset does, so its episodes end only at its "
+            f"{int(dataset.terminals.sum())} terminals")]))
     if not reward_task:
         return dataset, note
     return relabelled(path, dataset, reward_task), (f"read {path} ({len(dataset)} transitions, rewards relabelled "
                                                     f"for {reward_task} from its next_physics column)")
+
+
+EXPECTED_FOLDERS = ("give an HDF5 dataset file, an ExoRL folder of <stamp>_<index>_<length>.npz episode files (or "
+                    "its buffer/), a LeRobot dataset folder (meta/info.json) or a Minari dataset folder "
+                    "(data/metadata.json and data/main_data.hdf5)")
+
+
+def unknown_folder(path: str | os.PathLike) -> str:
+    """Why the folder `path` is none of the dataset folders fdq reads: what was found in it, and what
+    each format expects, so a near miss (ExoRL files renamed, a Minari dataset in arrow) says so."""
+    folder = Path(path)
+    npz = sorted(p.name for d in (folder, folder / "buffer") if d.is_dir() for p in d.glob("*.npz"))
+    if npz:
+        return (f"{path} holds .npz files ({', '.join(npz[:3])}{', ...' if len(npz) > 3 else ''}) not named as "
+                "ExoRL's episode files <stamp>_<index>_<length>.npz (e.g. 20220101T000000_0_500.npz; read in name "
+                "order): rename them so")
+    for data in (folder / "data", folder):
+        meta, main = data / "metadata.json", data / "main_data.hdf5"
+        if main.is_file() and not meta.is_file():
+            return (f"{data} has main_data.hdf5 but no metadata.json: a Minari dataset needs both (load it with "
+                    "minari and save it again)")
+        if meta.is_file() and not main.is_file():
+            try:
+                data_format = json.loads(meta.read_bytes()).get("data_format", "hdf5")
+            except (OSError, ValueError, AttributeError):
+                data_format = "unknown"
+            if data_format != "hdf5":
+                return (f"{data} is a Minari dataset in the {data_format!r} data format: fdq reads Minari's "
+                        "'hdf5' format (data/main_data.hdf5); save it again with minari's data_format='hdf5'")
+            return f"{data} has metadata.json but no main_data.hdf5: a Minari dataset needs both"
+    found = sorted(p.name + ("/" if p.is_dir() else "") for p in folder.iterdir())
+    shown = ", ".join(found[:6]) + (", ..." if len(found) > 6 else "") if found else "nothing"
+    return f"{path} is a folder of none of the dataset formats fdq reads (it holds {shown}): {EXPECTED_FOLDERS}"
 
 
 def relabelled(path: str | os.PathLike, dataset: TransitionDataset, reward_task: str) -> TransitionDataset:

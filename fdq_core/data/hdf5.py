@@ -29,7 +29,7 @@ import numpy as np
 from numpy.typing import ArrayLike, DTypeLike
 
 from fdq_core.atomic import publish, temp_beside
-from fdq_core.data.dataset import ARRAY_KEYS, DatasetError, TransitionDataset
+from fdq_core.data.dataset import ARRAY_KEYS, DatasetError, TransitionDataset, refuse_non_finite
 from fdq_core.errors import FdqError
 from fdq_core.shutdown import signals_deferred
 
@@ -38,6 +38,7 @@ HASH_REQUIRED_FROM = 2
 # Attributes stored as JSON text so any HDF5 tool shows them readably.
 JSON_ATTRS = ("feature_names", "source_bags", "task_spec_dict", "extra", "content_sha256")
 HASH_ATTR = "content_sha256"
+NO_TIMEOUTS_ATTR = "d4rl_no_timeouts"  # set on a file read without `timeouts` (old D4RL v0 files): all taken False
 ATTRS_HASH_KEY = "@attrs"  # the hash of the attributes, beside the columns' in HASH_ATTR
 BLOCK = 4096  # rows per chunk: the writer writes whole chunks, each compressed once
 # Measured on the converted Lift bags (63,126 transitions, obs 19, act 7, + episode_ids and
@@ -104,6 +105,21 @@ def decode_attr(value: Any) -> Any:
     if isinstance(value, np.generic):
         return value.item()
     return value
+
+
+def decode_attrs(raw: Mapping[str, Any], path: str | os.PathLike) -> dict[str, Any]:
+    """A file's attributes decoded (`decode_attr`; the content hash left out), a bytes value that is not
+    UTF-8 text refused naming the file and the attribute, so the user knows which one to fix."""
+    out = {}
+    for key, value in raw.items():
+        if key == HASH_ATTR:
+            continue
+        try:
+            out[key] = decode_attr(value)
+        except UnicodeDecodeError as e:
+            raise DatasetError(f"{path}: attribute '{key}' holds bytes that are not UTF-8 text ({e}); store it as "
+                               f"UTF-8 text or delete it (h5py: del f.attrs['{key}'])") from None
+    return out
 
 
 class DatasetWriter:
@@ -307,19 +323,23 @@ def read_hdf5(path: str | os.PathLike) -> TransitionDataset:
             missing = [k for k in ARRAY_KEYS if k not in f]
             if missing == ["next_observations"]:
                 return _read_d4rl(f, path)
-            if missing:
+            no_timeouts = missing == ["timeouts"]  # an old D4RL file (v0): episodes end only at its terminals
+            if missing and not no_timeouts:
                 raise DatasetError(
                     f"{path} lacks the D4RL key(s) {missing} (has {sorted(f.keys())}); "
                     "expected observations, actions, rewards, next_observations, terminals, timeouts"
                 )
-            arrays = {k: f[k][()] for k in ARRAY_KEYS}
+            arrays = {k: f[k][()] for k in ARRAY_KEYS if k in f}
             raw_attrs = dict(f.attrs)
-            _verify_content(f, path, arrays, raw_attrs)
+            _verify_content(f, path, arrays, raw_attrs)  # a file whose hash names `timeouts` is refused here
     except (OSError, RuntimeError, KeyError, UnicodeDecodeError) as e:  # h5py on damaged chunks, heaps, headers
         raise DatasetIntegrityError(
             f"{path} is damaged: HDF5 cannot read it ({e}); convert the bags again or restore it from a copy"
         ) from None
-    attrs = {k: decode_attr(v) for k, v in raw_attrs.items() if k != HASH_ATTR}
+    attrs = decode_attrs(raw_attrs, path)
+    if no_timeouts:  # as d4rl.qlearning_dataset without timeouts (and without an env to count steps by)
+        arrays["timeouts"] = np.zeros(np.asarray(arrays["terminals"]).reshape(-1).shape, bool)
+        attrs[NO_TIMEOUTS_ATTR] = True
     feature_names = attrs.pop("feature_names", []) or []
     try:
         return TransitionDataset(**arrays, feature_names=list(feature_names), attrs=attrs)
@@ -405,12 +425,9 @@ def _read_robomimic(f: h5py.File, path: Path, obs_keys: Sequence[str] | None = N
     parts: dict[str, list[np.ndarray]] = {k: [] for k in ARRAY_KEYS}
     for name in demos:
         demo = f["data"][name]
-        for group in ("obs", "next_obs"):
-            absent = [k for k in keys if k not in demo[group]]
-            if absent:
-                raise DatasetError(f"{path}: data/{name}/{group} lacks {absent}")
-        obs = np.concatenate([demo["obs"][k][()].reshape(len(demo["actions"]), -1) for k in keys], 1)
-        nxt = np.concatenate([demo["next_obs"][k][()].reshape(len(demo["actions"]), -1) for k in keys], 1)
+        steps = _check_demo(demo, f"{path}: data/{name}", keys)
+        obs = np.concatenate([demo["obs"][k][()].reshape(steps, -1) for k in keys], 1)
+        nxt = np.concatenate([demo["next_obs"][k][()].reshape(steps, -1) for k in keys], 1)
         dones = demo["dones"][()].astype(bool)
         timeouts = np.zeros_like(dones)
         if not dones[-1]:
@@ -433,6 +450,56 @@ def _read_robomimic(f: h5py.File, path: Path, obs_keys: Sequence[str] | None = N
         raise DatasetError(f"{path}: {e}") from None
 
 
+ROBOMIMIC_NO_NEXT_OBS = (
+    "{where} has no next_obs (written with robomimic's --exclude-next-obs?): fdq's algorithms need each step's "
+    "next observation, as robomimic's own offline-RL algorithms (BCQ, CQL, IQL) do; write the file again with "
+    "next_obs (robomimic's dataset_states_to_obs.py without --exclude-next-obs)")
+
+
+def _check_demo(demo: h5py.Group, where: str, keys: Sequence[str]) -> int:
+    """A demo's step count, after checking it has every group and key read and one row per step in each,
+    so a file written without next_obs, or with a short key, is named by its demo in one line."""
+    if "next_obs" not in demo:
+        raise DatasetError(ROBOMIMIC_NO_NEXT_OBS.format(where=where))
+    for group in ("obs", "next_obs"):
+        if group not in demo or not isinstance(demo[group], h5py.Group):
+            raise DatasetError(f"{where}/{group} is not a group of observation keys")
+        absent = [k for k in keys if k not in demo[group]]
+        if absent:
+            raise DatasetError(f"{where}/{group} lacks {absent}")
+    lacking = [k for k in ("actions", "rewards", "dones") if k not in demo]
+    if lacking:
+        raise DatasetError(f"{where} lacks {lacking}: a robomimic demo has obs, next_obs, actions, rewards and dones")
+    first = f"obs/{keys[0]}"
+    rows = {first: demo[first].shape[:1]} | {f"{g}/{k}": demo[g][k].shape[:1] for g in ("obs", "next_obs") for k in keys}
+    rows |= {k: demo[k].shape[:1] for k in ("actions", "rewards", "dones")}
+    steps = rows[first][0] if rows[first] else 0
+    for key, shape in rows.items():
+        if shape != (steps,):
+            raise DatasetError(f"{where}: '{key}' has {shape[0] if shape else 0} rows but '{first}' has {steps}: "
+                               "every key of a demo has one row per step")
+    if steps == 0:
+        raise DatasetError(f"{where} has no steps: drop the empty demo")
+    return int(steps)
+
+
+def _d4rl_columns(f: h5py.File, path: Path, n: int) -> dict[str, np.ndarray]:
+    """actions, rewards, terminals, timeouts of a D4RL file, each checked to have one row per observation
+    (before s' is derived from the rows, where a length mismatch would shift or break it)."""
+    if n < 2:
+        raise DatasetError(f"{path}: a D4RL file without next_observations needs at least 2 rows (s' is the "
+                           f"next row's s); it has {n}")
+    columns = {k: np.asarray(f[k][()]) for k in ("actions", "rewards", "terminals", "timeouts")}
+    for key, column in columns.items():
+        rows = len(column) if column.ndim else 0
+        if rows != n:
+            raise DatasetError(f"{path}: '{key}' has {rows} rows but 'observations' has {n}: all D4RL keys must "
+                               "have one row per transition")
+        if key != "actions" and column.size != n:
+            raise DatasetError(f"{path}: '{key}' has shape {column.shape}: one value per row expected")
+    return columns
+
+
 def _read_d4rl(f: h5py.File, path: Path) -> TransitionDataset:
     """D4RL's own files (observations, actions, rewards, terminals, timeouts; no next_observations),
     as d4rl.qlearning_dataset reads them: s' = the next row's s, and a step that times out is dropped
@@ -440,20 +507,26 @@ def _read_d4rl(f: h5py.File, path: Path) -> TransitionDataset:
     kept as a timeout, so fdq still sees where each episode ends."""
     obs = np.asarray(f["observations"][()])
     n = len(obs)
-    timeouts = np.asarray(f["timeouts"][()]).reshape(-1).astype(bool)
-    terminals = np.asarray(f["terminals"][()]).reshape(-1).astype(bool)
-    if n < 2 or not len(timeouts) == len(terminals) == n:
-        raise DatasetError(f"{path}: a D4RL file needs at least 2 rows and one terminal and timeout per row")
+    columns = _d4rl_columns(f, path, n)
+    timeouts = columns["timeouts"].reshape(-1).astype(bool)
+    terminals = columns["terminals"].reshape(-1).astype(bool)
     keep = ~timeouts
     keep[-1] = False
     index = np.flatnonzero(keep)
     ends = np.zeros(n, bool)
     ends[:-1] = ~keep[1:]  # the step before a dropped one ends its episode
-    attrs = {k: decode_attr(v) for k, v in f.attrs.items()}
+    rewards = columns["rewards"].reshape(-1)
+    if obs.ndim == 2:  # NaN named by the file's row: the derived rows are renumbered
+        refuse_non_finite(path, {"observations": (obs, np.union1d(index, index + 1)),
+                                 "actions": (columns["actions"], index), "rewards": (rewards, index)})
+    attrs = decode_attrs(f.attrs, path)
     attrs.update(source=str(path), source_format="d4rl")
-    return TransitionDataset(observations=obs[index], actions=np.asarray(f["actions"][()])[index],
-                             rewards=np.asarray(f["rewards"][()]).reshape(-1)[index], next_observations=obs[index + 1],
-                             terminals=terminals[index], timeouts=(ends & ~terminals)[index], attrs=attrs)
+    try:
+        return TransitionDataset(observations=obs[index], actions=columns["actions"][index], rewards=rewards[index],
+                                 next_observations=obs[index + 1], terminals=terminals[index],
+                                 timeouts=(ends & ~terminals)[index], attrs=attrs)
+    except DatasetError as e:
+        raise DatasetError(f"{path}: {e}") from None
 
 
 def read_robomimic(path: str | os.PathLike, obs_keys: Sequence[str] | None = None) -> TransitionDataset:

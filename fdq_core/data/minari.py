@@ -86,19 +86,26 @@ def read_minari(path: str | os.PathLike) -> TransitionDataset:
     if data is None:
         raise DatasetError(f"{path}: not a Minari dataset (no data/{METADATA_FILE} and data/{MAIN_FILE}); "
                            f"give its folder or its id under {datasets_root()}")
-    meta = json.loads((data / METADATA_FILE).read_text())
+    meta = _metadata_json(data / METADATA_FILE)
     try:
         obs_space, act_space = json.loads(meta["observation_space"]), json.loads(meta["action_space"])
     except KeyError as e:
         raise DatasetError(f"{data / METADATA_FILE} has no {e.args[0]}: a Minari dataset written before 0.4 "
                            "(load it with minari and save it again)") from None
+    except (TypeError, json.JSONDecodeError) as e:
+        raise DatasetError(f"{data / METADATA_FILE}: its observation_space or action_space is not a serialised "
+                           f"space ({e})") from None
     keys = _observation_keys(obs_space, data)
     low, high = _box(act_space, "action", data)
     columns: dict[str, list[np.ndarray]] = {k: [] for k in ("obs", "next", "act", "rew", "term", "trunc")}
-    with h5py.File(data / MAIN_FILE, "r") as f:
-        names = sorted((n for n in f if n.startswith("episode_")), key=lambda n: int(n.split("_")[1]))
-        for name in names:
-            _read_episode(f[name], keys, columns, data / MAIN_FILE)
+    try:
+        with h5py.File(data / MAIN_FILE, "r") as f:
+            names = sorted((n for n in f if n.startswith("episode_")), key=lambda n: int(n.split("_")[1]))
+            for name in names:
+                _read_episode(f[name], keys, columns, data / MAIN_FILE)
+    except (OSError, RuntimeError) as e:  # h5py on a truncated or damaged file
+        reason = " ".join(str(e).split())
+        raise DatasetError(f"{data / MAIN_FILE} is not a readable HDF5 file ({reason}); was it fully written?") from None
     if not names:
         raise DatasetError(f"{data / MAIN_FILE} holds no episode_<k> group: nothing to train on")
     actions = np.concatenate(columns["act"]).astype(np.float64)
@@ -116,6 +123,17 @@ def read_minari(path: str | os.PathLike) -> TransitionDataset:
                                  attrs=attrs)
     except DatasetError as e:
         raise DatasetError(f"{data}: {e}") from None
+
+
+def _metadata_json(path: Path) -> dict[str, Any]:
+    """metadata.json as a dict, a file that is not one (cut short, hand-edited) refused naming it."""
+    try:
+        meta = json.loads(path.read_bytes())
+    except (OSError, ValueError) as e:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
+        raise DatasetError(f"{path} is not readable JSON ({e}); was it fully written?") from None
+    if not isinstance(meta, dict):
+        raise DatasetError(f"{path} holds a JSON {type(meta).__name__}, not Minari's metadata object")
+    return meta
 
 
 def _read_episode(group: h5py.Group, keys: list[tuple[str, int]], columns: dict[str, list[np.ndarray]],

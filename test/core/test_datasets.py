@@ -337,3 +337,83 @@ def test_a_d4rl_file_reads_as_d4rl_qlearning_dataset_does(tmp_path):
     assert ds.terminals.tolist() == [False, False, True, False, False, False]
     assert ds.timeouts.tolist() == [False, False, False, False, True, True]
     assert ds.episode_returns().tolist() == [3.0, 7.0, 6.0] and ds.attrs["source_format"] == "d4rl"
+
+
+def _write_d4rl(path, n=8, drop=(), **columns):
+    """A D4RL-style file of `n` rows (obs row i = [i, 10 i]), keys in `drop` left out, `columns` replacing keys."""
+    cols = {"observations": np.stack([np.arange(n), 10 * np.arange(n)], 1).astype(np.float32),
+            "actions": np.zeros((n, 2), np.float32), "rewards": np.arange(n, dtype=np.float32),
+            "next_observations": np.stack([np.arange(1, n + 1), 10 * np.arange(1, n + 1)], 1).astype(np.float32),
+            "terminals": np.eye(n, dtype=bool)[3], "timeouts": np.eye(n, dtype=bool)[5]} | columns
+    with h5py.File(path, "w") as f:
+        for key, value in cols.items():
+            if key not in drop:
+                f[key] = value
+    return path
+
+
+@pytest.mark.parametrize("key, rows", [("actions", 7), ("actions", 11), ("actions", 5), ("rewards", 5),
+                                       ("terminals", 6), ("timeouts", 9)])
+def test_a_d4rl_file_without_next_observations_refuses_a_length_mismatch(tmp_path, capsys, key, rows):
+    """s' is derived from the rows, so a key one row short or long would shift or break it: refused
+    before, in the full-key file's words, and by fdq-train in one line with nothing in --out."""
+    width = {"actions": (rows, 2)}.get(key, (rows,))
+    path = _write_d4rl(tmp_path / "d.hdf5", drop=("next_observations",), **{key: np.zeros(width, np.float32)})
+    with pytest.raises(DatasetError, match=rf"d\.hdf5: '{key}' has {rows} rows but 'observations' has 8"):
+        read_hdf5(path)
+    from fdq_core.cli import train_main
+
+    assert train_main(["--dataset", str(path), "--out", str(tmp_path / "run"), "--steps", "2"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("fdq-train: error: ") and "\n" not in err and "Traceback" not in err
+    assert not (tmp_path / "run").exists()
+
+
+def test_an_old_d4rl_file_without_timeouts_reads_with_every_timeout_false(tmp_path):
+    """D4RL's v0 files have no `timeouts`: read as d4rl.qlearning_dataset does (all False, episodes end
+    only at terminals), and the read's note line says so; a file whose fdq hash names timeouts stays refused."""
+    from fdq_core.data.formats import read_dataset
+
+    path = _write_d4rl(tmp_path / "old.hdf5", drop=("timeouts",))
+    ds, note = read_dataset(path)
+    assert len(ds) == 8 and not ds.timeouts.any() and ds.terminals.tolist() == np.eye(8, dtype=bool)[3].tolist()
+    np.testing.assert_array_equal(ds.next_observations[:, 0], np.arange(1, 9))
+    assert "no 'timeouts'" in note and "end only at its 1 terminals" in note and str(path) in note
+    written = write_hdf5(tmp_path / "fdq.hdf5", linear_system_dataset(20))
+    with h5py.File(written, "r+") as f:
+        del f["timeouts"]
+    with pytest.raises(DatasetError, match="column 'timeouts' \\(missing\\)"):
+        read_hdf5(written)
+    with pytest.raises(DatasetError, match="lacks the D4RL key"):  # no s' and no episode ends: not guessed
+        read_hdf5(_write_d4rl(tmp_path / "neither.hdf5", drop=("timeouts", "next_observations")))
+
+
+@pytest.mark.parametrize("drop", [(), ("next_observations",)], ids=["full", "no-next"])
+def test_a_non_utf8_bytes_attribute_is_refused_naming_file_and_attribute(tmp_path, drop):
+    path = _write_d4rl(tmp_path / "latin.hdf5", drop=drop)
+    with h5py.File(path, "r+") as f:
+        f.attrs["env"] = np.bytes_(b"caf\xe9")
+        f.attrs["fine"] = np.bytes_(b"hopper")
+    with pytest.raises(DatasetError, match=r"latin\.hdf5: attribute 'env' holds bytes that are not UTF-8") as err:
+        read_hdf5(path)
+    assert "damaged" not in str(err.value)
+
+
+def test_a_nan_in_a_derived_d4rl_file_is_named_by_the_files_row(tmp_path):
+    """Row 6 of the file is row 5 of the derived transitions (timed-out row 5 is dropped): name the file's."""
+    obs = np.stack([np.arange(8), 10 * np.arange(8)], 1).astype(np.float32)
+    obs[6, 1] = np.nan
+    path = _write_d4rl(tmp_path / "nan.hdf5", drop=("next_observations",), observations=obs)
+    with pytest.raises(DatasetError, match=r"nan\.hdf5: 'observations' has NaN/inf .* at row 6 of the file"):
+        read_hdf5(path)
+    actions = np.zeros((8, 2), np.float32)
+    actions[5] = np.inf  # the timed-out row's action is dropped by the rule: read as before
+    assert len(read_hdf5(_write_d4rl(tmp_path / "ok.hdf5", drop=("next_observations",), actions=actions))) == 6
+
+
+@pytest.mark.parametrize("drop", [(), ("next_observations",)], ids=["full", "no-next"])
+def test_flat_actions_of_a_1d_action_space_read_as_one_column(tmp_path, drop):
+    path = _write_d4rl(tmp_path / "flat.hdf5", drop=drop, actions=np.linspace(-1, 1, 8, dtype=np.float32))
+    ds = read_hdf5(path)
+    assert ds.act_dim == 1 and ds.actions.shape == (len(ds), 1)
+    assert ds.actions[0, 0] == -1.0

@@ -95,3 +95,34 @@ def test_dataset_skip_drops_the_seed_steps_before_the_front_fraction(tmp_path, c
     errors = [line for line in err.splitlines() if "error" in line]
     assert len(errors) == 1 and "dataset_skip 120 drops every row" in errors[0] and "Traceback" not in err
     assert not (tmp_path / "all" / "checkpoint.pt").exists()
+
+
+def test_relabelling_a_folder_without_physics_says_the_files_lack_it(tmp_path):
+    episodes = write_exorl(tmp_path / "buffer", lengths=(3,))
+    del episodes[0]["physics"]
+    np.savez(tmp_path / "buffer" / "20220103T000000_0_3.npz", **episodes[0])
+    assert len(read_exorl(tmp_path)) == 3  # the stored rewards need no physics
+    with pytest.raises(DatasetError, match=r"_0_3\.npz: an ExoRL episode file without 'physics'") as err:
+        read_exorl(tmp_path, reward_task="walker_walk")
+    assert "readable" not in str(err.value) and "drop --reward-task" in str(err.value)
+
+
+def test_npz_files_not_in_exorls_naming_are_named_so(tmp_path, capsys):
+    episodes = write_exorl(tmp_path / "named" / "buffer", lengths=(3,))
+    (tmp_path / "named" / "buffer" / "20220103T000000_0_3.npz").rename(tmp_path / "named" / "buffer" / "episode_0.npz")
+    assert train_main(["--dataset", str(tmp_path / "named"), "--out", str(tmp_path / "run"), *TOY]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "episode_0.npz" in err and "<stamp>_<index>_<length>.npz" in err and "not an HDF5 file" not in err
+    assert "\n" not in err and not (tmp_path / "run").exists() and episodes
+
+
+def test_a_nan_is_named_by_its_episode_file_and_row(tmp_path):
+    episodes = write_exorl(tmp_path / "buffer", lengths=(3, 4))
+    episodes[1]["observation"][2, 1] = np.nan
+    np.savez(tmp_path / "buffer" / "20220103T000001_1_4.npz", **episodes[1])
+    with pytest.raises(DatasetError, match=r"_1_4\.npz: 'observation' has NaN/inf .* at row 2 of the file"):
+        read_exorl(tmp_path)
+    episodes[1]["observation"][2, 1] = 0.0
+    episodes[1]["action"][0] = np.nan  # the reset row's dummy action is never read
+    np.savez(tmp_path / "buffer" / "20220103T000001_1_4.npz", **episodes[1])
+    assert len(read_exorl(tmp_path)) == 7

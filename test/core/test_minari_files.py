@@ -200,3 +200,24 @@ def test_a_dict_observation_is_read_as_its_parts_concatenated_in_the_spaces_orde
     np.testing.assert_array_equal(ds.observations, [[7, 0, 1], [7, 2, 3], [7, 4, 5], [7, 6, 7]])
     np.testing.assert_array_equal(ds.next_observations[-1], [7, 8, 9])
     assert ds.terminals.tolist() == [False, False, False, True] and not ds.timeouts.any()
+
+
+def test_damaged_and_foreign_minari_folders_are_named_in_one_line(tmp_path, capsys):
+    """A cut main_data.hdf5 or metadata.json names the file; a dataset in Minari's arrow format, or one
+    without metadata.json, says what was found and what fdq reads (not 'not an HDF5 file')."""
+    out = write_minari(toy_dataset(), "fdq/toy/base-v0", root=tmp_path)
+    main, meta = out / "data" / "main_data.hdf5", out / "data" / "metadata.json"
+    text, data = meta.read_text(), main.read_bytes()
+    cases = {"cut-hdf5": (lambda: main.write_bytes(data[: len(data) // 2]), f"{main} is not a readable HDF5 file"),
+             "cut-json": (lambda: meta.write_text(text[:40]), f"{meta} is not readable JSON"),
+             "arrow": (lambda: (main.unlink(), meta.write_text(json.dumps({**json.loads(text), "data_format": "arrow"}))),
+                       "in the 'arrow' data format"),
+             "no-metadata": (lambda: meta.unlink(), "has main_data.hdf5 but no metadata.json")}
+    for name, (damage, expected) in cases.items():
+        meta.write_text(text)
+        main.write_bytes(data)
+        damage()
+        assert train_main(["--dataset", str(out), "--out", str(tmp_path / name), *TOY]) == 2, name
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("fdq-train: error: ") and expected in err and "\n" not in err, (name, err)
+        assert "not an HDF5 file" not in err and not (tmp_path / name).exists()

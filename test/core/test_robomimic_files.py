@@ -192,3 +192,30 @@ def test_write_robomimic_refuses_a_dataset_of_another_width(tmp_path):
     with pytest.raises(DatasetError, match="5 wide"):
         write_fdq(tmp_path / "out.hdf5", linear_system_dataset(100), load_spec_layout("lift"))
     assert not (tmp_path / "out.hdf5").exists()
+
+
+@pytest.mark.parametrize("env_name", ["Lift", None], ids=["spec-from-env-args", "no-spec"])
+def test_a_file_written_without_next_obs_is_refused_naming_the_demo(tmp_path, capsys, env_name):
+    """robomimic's --exclude-next-obs: s' is not derived (each demo's last step has none, and robomimic's
+    own offline-RL algorithms need next_obs too): one line naming the demo and what to write."""
+    path = tmp_path / "no_next.hdf5"
+    write_robomimic(path, env_name=env_name)
+    with h5py.File(path, "r+") as f:
+        for demo in f["data"].values():
+            del demo["next_obs"]
+    assert train_main(["--dataset", str(path), "--out", str(tmp_path / "run"), *TOY]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("fdq-train: error: ") and "\n" not in err and "damaged" not in err
+    assert "data/demo_0 has no next_obs" in err and "--exclude-next-obs" in err and str(path) in err
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_key_short_in_one_demo_is_named(tmp_path, capsys):
+    path = tmp_path / "short.hdf5"
+    write_robomimic(path, env_name=None)
+    with h5py.File(path, "r+") as f:
+        del f["data/demo_1/actions"]
+        f["data/demo_1/actions"] = np.zeros((3, 7))
+    assert train_main(["--dataset", str(path), "--out", str(tmp_path / "run"), *TOY]) == 2
+    err = capsys.readouterr().err.strip()
+    assert f"{path}: data/demo_1: 'actions' has 3 rows but 'obs/robot0_eef_pos' has 5" in err and "\n" not in err
