@@ -12,8 +12,7 @@ from typing import Any
 from fdq_ros.convert.align import AlignConfig, PartStream, StepAligner
 from fdq_ros.convert.stamps import StampCheck
 from fdq_ros.spec.codec import MessageFieldError
-from fdq_ros.spec.extractor import TopicExtractor, topic_reader
-from fdq_ros.spec.message_defs import name_array_field
+from fdq_ros.spec.extractor import TopicExtractor, command_group, topic_reader
 from fdq_ros.spec.observation import observation_assembler
 from fdq_ros.spec.task_spec import (
     TF_STATIC_TOPIC,
@@ -56,11 +55,11 @@ class TopicPlan:
             types[topic], groups[topic], width[topic] = obs.type, [], obs.dim
             sinks[topic] = [(_feature_sink(aligner, index), 0, obs.dim)]
 
-        def part(topic: str, msgtype: str, parts: Sequence[tuple[Sequence[str], Any]], sink: Callable[..., None]) -> None:
+        def part(topic: str, msgtype: str, parts: Sequence[tuple[Any, ...]], sink: Callable[..., None]) -> None:
             """Read `parts` ((fields, names) groups) from `topic` too, hand their values to `sink`."""
             types.setdefault(topic, msgtype)
-            offset, length = width.get(topic, 0), sum(len(f) for f, _n in parts)
-            groups.setdefault(topic, []).extend((tuple(f), n) for f, n in parts)
+            offset, length = width.get(topic, 0), sum(len(g[0]) for g in parts)
+            groups.setdefault(topic, []).extend((tuple(g[0]), *g[1:]) for g in parts)
             sinks.setdefault(topic, []).append((sink, offset, length))
             width[topic] = offset + length
 
@@ -68,9 +67,9 @@ class TopicPlan:
         others = 0
         for p in cmd.parts:  # the step part makes the steps, every other part is paired with them
             if p is cmd.step:
-                part(p.topic, p.type, [(p.fields, None)], aligner.add_command)
+                part(p.topic, p.type, [command_group(p)], aligner.add_command)
             else:
-                part(p.topic, p.type, [(p.fields, None)], _part_sink(aligner, others))
+                part(p.topic, p.type, [command_group(p)], _part_sink(aligner, others))
                 others += 1
         signals: list[tuple[SignalSpec, Callable[[int, int, float], None]]] = [
             (spec.success, _success_sink(spec.success, aligner.success.add))]
@@ -85,12 +84,10 @@ class TopicPlan:
         for topic, items in by_topic.items():  # all scalar signals of one topic: one read, one sink
             parts = [([sig.field], [sig.name] if sig.name is not None else None) for sig, _add in items]
             part(topic, items[0][0].type, parts, _scalars_sink([add for _sig, add in items]))
-        command_names = {p.topic: list(p.names) for p in cmd.parts if p.names is not None}
         self.topics = {
             topic: _TopicPlan(
                 topic, types[topic],
-                self._handler(topic, topic_reader(spec, topic, what=topic, extra=groups[topic]), sinks[topic],
-                              command_names.get(topic)),
+                self._handler(topic, topic_reader(spec, topic, what=topic, extra=groups[topic]), sinks[topic]),
             )
             for topic in groups
         }
@@ -135,7 +132,6 @@ class TopicPlan:
 
     def _handler(
         self, topic: str, extract: TopicExtractor, sinks: list[tuple[Callable[..., None], int, int]],
-        command_names: list[str] | None,
     ) -> Callable[[int, Any], None]:
         problems = self.problems
         whole = len(sinks) == 1 and sinks[0][1] == 0 and sinks[0][2] == extract.dim
@@ -155,16 +151,6 @@ class TopicPlan:
             problems.setdefault(f"first_error:{topic}", f"{topic}: {err}")
 
         reader = read
-        if command_names is not None:
-            name_attr = name_array_field(self.spec.topics()[topic]) or "name"
-
-            def read_checked(msg: Any) -> tuple[float, ...]:
-                got = getattr(msg, name_attr)
-                if len(got) and list(got[: len(command_names)]) != command_names:
-                    raise MessageFieldError(f"command axis names {list(got)} differ from the spec's {command_names}")
-                return read(msg)
-
-            reader = read_checked
         check = None
         if header:
             check = self.stamp_checks.setdefault(topic, StampCheck(topic, self.spec.alignment.max_stamp_skew_s))

@@ -33,6 +33,22 @@ from typing import Any
 import numpy as np
 
 from fdq_core.errors import FdqError
+from fdq_ros.spec.messages import (
+    Floats,
+    _set_header,
+    _set_stamp,
+    make_clock,
+    make_joint_state,
+    make_pose_stamped,
+    make_vector3_stamped,
+)
+from fdq_ros.spec.names import (
+    MessageFieldError,
+    NameLookup,
+    name_array,
+    named_index_checks,
+    with_index,
+)
 from fdq_ros.spec.task_spec import (
     CommandPart,
     CommandSpec,
@@ -46,6 +62,7 @@ __all__ = [
     "CommandBuilder",
     "MessageFieldError",
     "FieldExtractor",
+    "NameLookup",
     "InvalidCommand",
     "build_message",
     "command_messages",
@@ -67,16 +84,6 @@ __all__ = [
 ]
 
 
-Floats = Sequence[float] | np.ndarray  # numbers for a message: a list, a tuple or a numpy array
-
-
-class MessageFieldError(FdqError, ValueError):
-    """A message does not have what the spec says (missing field, short array, wrong name).
-
-    One message's fields, not a whole conversion: the converter counts such messages as invalid and
-    goes on, the policy node skips them. Raised by the codec, per message; not
-    `fdq_ros.convert.converter.BagConversionError`, which is the bag -> dataset conversion failing as a
-    whole."""
 
 
 class InvalidCommand(FdqError, ValueError):
@@ -140,53 +147,58 @@ def compile_field_path(path: str) -> Callable[[Any], float]:
     return get
 
 
-def _named_index_checks(fields: Sequence[str], names: Sequence[str] | None) -> list[tuple[str, int, str]]:
-    """For `x[i]` fields with expected names: (array attribute, i, expected msg.name[i])."""
-    if names is None:
-        return []
-    checks = []
-    for path, expected in zip(fields, names, strict=True):
-        steps = parse_field_path(path)
-        if len(steps) == 1 and steps[0][1] is not None:
-            checks.append((steps[0][0], steps[0][1], expected))
-    return checks
-
-
 class FieldExtractor:
     """Reads a fixed list of field paths from a message into a float64 vector.
 
-    If `names` is given (JointState-style named arrays), `msg.name[i]` is checked against the
-    expected name for each indexed field, so reordered joints are an error, not wrong data.
+    If `names` is given (JointState-style named arrays), each indexed field `x[i]` is read at the
+    index of its expected name in `msg.name` (reordered or extra joints are fine); a message lacking
+    an expected name is an error, not wrong data. A message already in the spec's order reads `x[i]`.
     """
 
-    def __init__(self, fields: Sequence[str], names: Sequence[str] | None = None, what: str = "") -> None:
+    def __init__(self, fields: Sequence[str], names: Sequence[str] | None = None, what: str = "",
+                 bare_ok: bool = False) -> None:
         self.fields = tuple(fields)
+        self.bare_ok = bare_ok  # an empty name list reads in the spec's order (command parts)
         self._getters = [compile_field_path(p) for p in self.fields]
-        self._checks = _named_index_checks(self.fields, names)
+        self._checks = named_index_checks(self.fields, names)
         self.what = what
+        self._lookup = NameLookup([c[2] for c in self._checks], what) if self._checks else None
+        self._by_names: dict[tuple[str, ...], list[Callable[[Any], float]]] = {}
 
     @property
     def dim(self) -> int:
         return len(self.fields)
 
-    def check_names(self, msg: Any) -> None:
+    def getters(self, msg: Any) -> list[Callable[[Any], float]]:
+        """The getters for this message: the spec's paths, or (names in another order) the named
+        fields at their names' indices, resolved once per distinct name list."""
         if not self._checks:
-            return
-        got = getattr(msg, "name", None)
+            return self._getters
+        attr = name_array(msg)
+        got = getattr(msg, attr) if attr is not None else None
         if got is None:
             raise MessageFieldError(f"{self.what}: message has no `name` array to check against")
-        for _attr, i, expected in self._checks:
-            actual = got[i] if i < len(got) else None
-            if actual != expected:
-                raise MessageFieldError(
-                    f"{self.what}: expected name[{i}] == {expected!r}, got {actual!r}: the publisher's "
-                    "joint/axis order differs from the task spec")
+        if all(i < len(got) and got[i] == expected for _k, i, expected in self._checks) or (
+                self.bare_ok and not len(got)):
+            return self._getters
+        key = tuple(got)
+        getters = self._by_names.get(key)
+        if getters is None:
+            assert self._lookup is not None
+            found = self._lookup.resolve(key)
+            getters = list(self._getters)
+            for (k, _i, _expected), j in zip(self._checks, found, strict=True):
+                getters[k] = compile_field_path(with_index(self.fields[k], j))
+            if len(self._by_names) >= NameLookup.MAX_CACHED:
+                self._by_names.clear()
+            self._by_names[key] = getters
+        return getters
 
     def __call__(self, msg: Any, out: np.ndarray | None = None) -> np.ndarray:
-        self.check_names(msg)
+        getters = self.getters(msg)
         if out is None:
-            out = np.empty(len(self._getters), dtype=np.float64)
-        for i, g in enumerate(self._getters):
+            out = np.empty(len(getters), dtype=np.float64)
+        for i, g in enumerate(getters):
             out[i] = g(msg)
         return out
 
@@ -240,21 +252,15 @@ def command_part(spec: TaskSpec | CommandSpec | CommandPart) -> CommandPart:
     return spec.single if isinstance(spec, CommandSpec) else spec
 
 
-def name_array(msg_or_cls: Any) -> str | None:
-    """The attribute naming a message's array entries: JointState `name`, JointTrajectory `joint_names`."""
-    for key in ("name", "joint_names"):
-        if hasattr(msg_or_cls, key):
-            return key
-    return None
-
-
 class CommandReader:
     """`reader(msg)` -> the axes of one command part from its message (not clipped); raises
     InvalidCommand if unusable. The field paths are parsed once here, not per message (the sim arm's
     hot path).
 
-    For JointState-style parts with names, a message that carries names must carry the spec's names
-    in the spec's order; an empty name list is accepted (bare arrays).
+    For JointState-style parts with names, a message whose names start with the spec's names is read
+    at the spec's indices (its arrays exactly as long as they need); one that names its joints in
+    another order, or with more joints, is read by name (resolved once per distinct name list), a
+    missing name rejects it; an empty name list is accepted (bare arrays, in the spec's order).
     """
 
     def __init__(self, spec: TaskSpec | CommandSpec | CommandPart) -> None:
@@ -266,20 +272,57 @@ class CommandReader:
         self._lengths = {a: 1 + max(i for n, i in indexed if n == a) for a in {n for n, _i in indexed}}
         self._names = list(cmd.names) if cmd.names is not None else None
         self._extract = FieldExtractor(cmd.fields, None, what=cmd.topic)
+        self._lookup = NameLookup(self._names, cmd.topic) if self._names is not None else None
+        self._by_names: dict[tuple[str, ...], FieldExtractor] = {}
+
+    def _named(self, names: Sequence[str]) -> FieldExtractor:
+        """The reader of a message naming its joints in another order: each field's last index moved
+        to its name's index, built once per distinct name list."""
+        key = tuple(names)
+        found = self._by_names.get(key)
+        if found is None:
+            assert self._lookup is not None
+            try:
+                at = self._lookup.resolve(key)
+            except MessageFieldError as exc:
+                raise InvalidCommand(f"{self.cmd.topic}: axis names {list(key)} differ from the spec's "
+                                     f"{self._names}: {str(exc).split(': ', 1)[1]}") from None
+            fields = [with_index(p, j) if parse_field_path(p)[-1][1] is not None else p
+                      for p, j in zip(self.cmd.fields, at, strict=True)]
+            found = FieldExtractor(fields, None, what=self.cmd.topic)
+            if len(self._by_names) >= NameLookup.MAX_CACHED:
+                self._by_names.clear()
+            self._by_names[key] = found
+        return found
+
+    def _lengths_differ(self, msg: Any) -> bool:
+        """An indexed array is not as long as the spec's indices need (the positional reading's check)."""
+        return any(len(getattr(msg, attr, ())) != want for attr, want in self._lengths.items())
 
     def __call__(self, msg: Any) -> np.ndarray:
         cmd = self.cmd
-        for attr, want in self._lengths.items():
-            n = len(getattr(msg, attr, ()))
-            if n != want:
-                raise InvalidCommand(f"{cmd.topic}: {attr} has {n} values, expected {want} ({', '.join(cmd.axes)})")
+        extract = self._extract
+        names: Any = None
         if self._names is not None:
             key = name_array(msg)
             names = getattr(msg, key) if key is not None else None
-            if names is not None and len(names) > 0 and list(names)[: len(self._names)] != self._names:
+            if names is not None and len(names) >= len(self._names) and (  # fewer cannot hold the axes
+                    list(names)[: len(self._names)] != self._names
+                    or (len(names) != len(self._names) and self._lengths_differ(msg))):
+                extract = self._named(names)
+                for attr in self._lengths:  # a JointState's arrays run along its names
+                    n = len(getattr(msg, attr, ()))
+                    if n != len(names):
+                        raise InvalidCommand(f"{cmd.topic}: {attr} has {n} values for {len(names)} names")
+        if extract is self._extract:
+            for attr, want in self._lengths.items():
+                n = len(getattr(msg, attr, ()))
+                if n != want:
+                    raise InvalidCommand(f"{cmd.topic}: {attr} has {n} values, expected {want} ({', '.join(cmd.axes)})")
+            if names is not None and 0 < len(names) < len(self._names or ()):
                 raise InvalidCommand(f"{cmd.topic}: axis names {list(names)} differ from the spec's {self._names}")
         try:
-            arr = self._extract(msg)
+            arr = extract(msg)
         except MessageFieldError as exc:
             raise InvalidCommand(str(exc)) from None
         if not np.all(np.isfinite(arr)):
@@ -307,19 +350,6 @@ def message_class(msgtype: str) -> type:
         return getattr(module, parts[2])
     except (ImportError, AttributeError):
         raise ValueError(f"message type {msgtype!r} is not installed for rclpy") from None
-
-
-def _set_stamp(stamp: Any, stamp_ns: int) -> None:
-    stamp_ns = int(stamp_ns)
-    if stamp_ns < 0:
-        raise ValueError(f"negative time stamp {stamp_ns} ns")
-    stamp.sec, stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
-
-
-def _set_header(msg: Any, stamp_ns: int, frame_id: str) -> None:
-    _set_stamp(msg.header.stamp, stamp_ns)
-    if msg.header.frame_id != frame_id:
-        msg.header.frame_id = frame_id
 
 
 def build_message(msgtype: str, fields: Sequence[str], values: Iterable[float], stamp_ns: int | None = None,
@@ -386,12 +416,13 @@ def _element_class(seq: Any) -> type:
 def make_command(spec: TaskSpec | CommandSpec | CommandPart, action: Floats, stamp_ns: int,
                  period_s: float | None = None) -> Any:
     """The command message of a one-topic command (or of one part, given its axes), stamped with the
-    observation it answers. A JointTrajectory's point is due one control period ahead (`period_s`)."""
+    observation it answers, in the part's `frame_id` (if given). A JointTrajectory's point is due one
+    control period ahead (`period_s`)."""
     cmd = command_part(spec)
     values = np.asarray(action, dtype=np.float64).reshape(-1)
     if values.shape[0] != cmd.dim:
         raise ValueError(f"action has {values.shape[0]} values, the command has {cmd.dim} fields")
-    msg = build_message(cmd.type, cmd.fields, values, stamp_ns, cmd.names)
+    msg = build_message(cmd.type, cmd.fields, values, stamp_ns, cmd.names, cmd.frame_id or "")
     if period_s is not None and hasattr(msg, "points"):
         for point in msg.points:
             sec, nsec = divmod(round(period_s * 1e9), 1_000_000_000)
@@ -434,6 +465,7 @@ class CommandBuilder:
         self.names = list(cmd.names) if cmd.names is not None else None
         self.name_attr = name_array(self.cls())
         self.stamped = hasattr(self.cls(), "header")
+        self.frame_id = cmd.frame_id or ""  # the header's frame (moveit_servo rejects an empty one)
 
     def __call__(self, action: Any, stamp_ns: int) -> Any:
         action = np.asarray(action, dtype=np.float64).reshape(-1)
@@ -445,7 +477,7 @@ class CommandBuilder:
         if msg is None:
             msg = self.cls()
             if self.stamped:
-                _set_header(msg, stamp_ns, "")
+                _set_header(msg, stamp_ns, self.frame_id)
             if self.names is not None and self.name_attr is not None:
                 setattr(msg, self.name_attr, list(self.names))
             if self.reuse:
@@ -481,63 +513,6 @@ def make_signals_message(spec: TaskSpec, topic: str, values: Mapping[str, float]
     keys = list(mine)
     names = [mine[k].name or k for k in keys]
     return build_message(types.pop(), [mine[k].field for k in keys], [values[k] for k in keys], stamp_ns, names)
-
-
-# The make_* helpers take `out=`: a message from an earlier call to fill in again instead of
-# building a new one (constructing a PoseStamped costs ~5x setting its fields). Safe for a publisher
-# (rclpy serialises the message inside publish), not for a message something else keeps.
-
-
-def _floats(values: Any) -> list[float]:
-    """Python floats (what rclpy's float fields accept) from an array or a sequence."""
-    if isinstance(values, np.ndarray):
-        return values.astype(np.float64, copy=False).reshape(-1).tolist()
-    return [float(v) for v in values]
-
-
-def make_pose_stamped(stamp_ns: int, frame_id: str, position: Floats, quat_xyzw: Floats,
-                      out: Any = None) -> Any:
-    from geometry_msgs.msg import PoseStamped
-
-    msg = out if out is not None else PoseStamped()
-    _set_header(msg, stamp_ns, frame_id)
-    p, q = msg.pose.position, msg.pose.orientation
-    p.x, p.y, p.z = _floats(position)
-    q.x, q.y, q.z, q.w = _floats(quat_xyzw)
-    return msg
-
-
-def make_vector3_stamped(stamp_ns: int, frame_id: str, vector: Floats, out: Any = None) -> Any:
-    from geometry_msgs.msg import Vector3Stamped
-
-    msg = out if out is not None else Vector3Stamped()
-    _set_header(msg, stamp_ns, frame_id)
-    msg.vector.x, msg.vector.y, msg.vector.z = _floats(vector)
-    return msg
-
-
-def make_joint_state(stamp_ns: int, names: Sequence[str], position: Floats,
-                     velocity: Floats | None = None, effort: Floats | None = None,
-                     frame_id: str = "", out: Any = None) -> Any:
-    from sensor_msgs.msg import JointState
-
-    msg = out if out is not None else JointState()
-    _set_header(msg, stamp_ns, frame_id)
-    names = list(names)
-    if msg.name != names:
-        msg.name = names
-    msg.position = _floats(position)
-    msg.velocity = _floats(velocity) if velocity is not None else []
-    msg.effort = _floats(effort) if effort is not None else []
-    return msg
-
-
-def make_clock(stamp_ns: int, out: Any = None) -> Any:
-    from rosgraph_msgs.msg import Clock
-
-    msg = out if out is not None else Clock()
-    _set_stamp(msg.clock, stamp_ns)
-    return msg
 
 
 def is_finite_vector(x: Any) -> bool:

@@ -9,13 +9,14 @@ from typing import Any
 
 import numpy as np
 
-from fdq_ros.spec.spec_context import MAX_INT_FLOAT, Ctx, names_for
+from fdq_ros.spec.spec_context import MAX_INT_FLOAT, Ctx, frame_id_for, names_for
 from fdq_ros.spec.spec_types import AlignmentSpec, CommandPart, CommandSpec, FeatureSpec
 
 __all__ = ["AGGREGATES", "parse_command"]
 
 AGGREGATES = ("latest", "mean", "sum")
-_PART_KEYS = {"name", "topic", "type", "fields", "names", "axes", "dim", "low", "high", "safe_command", "aggregate"}
+_PART_KEYS = {"name", "topic", "type", "fields", "names", "axes", "dim", "low", "high", "safe_command", "aggregate",
+              "frame_id"}
 _PART_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]{0,63}")
 
 
@@ -140,7 +141,8 @@ def _command_part(ctx: Ctx, c: Any, entry: str, legacy: bool, start: int, observ
                        "is a step of its own)", f"set alignment.step_source: grid, or {entry}.aggregate: latest")
     names = names_for(ctx, c, cfields, entry, ctype)
     axes = _axes(ctx, c, cfields, entry, name, names)
-    return CommandPart(name, ctopic, ctype, tuple(cfields), names, axes, low, high, safe, aggregate, start)
+    frame_id = frame_id_for(ctx, c, entry, ctype)
+    return CommandPart(name, ctopic, ctype, tuple(cfields), names, axes, low, high, safe, aggregate, start, frame_id)
 
 
 def _axes(ctx: Ctx, c: dict[str, Any], fields: list[str], entry: str, part: str,

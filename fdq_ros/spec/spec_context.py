@@ -8,10 +8,10 @@ from __future__ import annotations
 import re
 from typing import Any
 
-from fdq_ros.spec.message_defs import _typestore, name_array_field, validate_field_path
+from fdq_ros.spec.message_defs import _typestore, has_header, name_array_field, validate_field_path
 from fdq_ros.spec.spec_types import TaskSpecError
 
-__all__ = ["MAX_INT_FLOAT", "Ctx", "names_for", "short"]
+__all__ = ["MAX_INT_FLOAT", "Ctx", "frame_id_for", "names_for", "short"]
 
 MAX_INT_FLOAT = 1e300  # an int beyond this does not convert to a float (or overflows once scaled)
 
@@ -107,3 +107,17 @@ def names_for(ctx: Ctx, d: dict, fields: list[str], entry: str, msgtype: str | N
     if len(set(names)) != len(names):
         raise ctx.fail(f"{entry}.names", f"names repeat: {names}")
     return tuple(names)
+
+
+def frame_id_for(ctx: Ctx, d: dict, entry: str, msgtype: str) -> str | None:
+    """`frame_id` (optional): the header.frame_id of a stamped message, e.g. base_link; only on a type
+    with a std_msgs/Header (an unstamped message has no frame to check or set)."""
+    if "frame_id" not in d:
+        return None
+    frame = d["frame_id"]
+    if not has_header(msgtype):
+        raise ctx.fail(f"{entry}.frame_id", f"{msgtype} has no header, so no frame_id", "drop frame_id")
+    if not isinstance(frame, str) or not frame or frame.startswith("/") or frame.strip() != frame or " " in frame:
+        raise ctx.fail(f"{entry}.frame_id", f"bad frame id {frame!r}",
+                       "use the frame_id as the publisher writes it, e.g. base_link (no leading /)")
+    return frame

@@ -23,7 +23,7 @@ from fdq_ros.spec.message_defs import (
     TRANSFORM_TYPE,
     has_stamps,
 )
-from fdq_ros.spec.spec_context import Ctx, names_for, short
+from fdq_ros.spec.spec_context import Ctx, frame_id_for, names_for, short
 from fdq_ros.spec.spec_types import (
     EMPTY_FIELD,
     EMPTY_TYPE,
@@ -201,7 +201,18 @@ def _parse_observation(ctx: Ctx, data: dict[str, Any]) -> list[FeatureSpec]:
         else:
             features.append(_read_feature(ctx, f, fname, entry))
     _check_differences(ctx, features)
+    _check_frames(ctx, features)
     return features
+
+
+def _check_frames(ctx: Ctx, features: list[FeatureSpec]) -> None:
+    """One `frame_id` per topic: its messages are read in one call, so they are checked once."""
+    frames: dict[str, str] = {}
+    for i, f in enumerate(features):
+        if f.frame_id is not None and frames.setdefault(f.topic, f.frame_id) != f.frame_id:
+            raise ctx.fail(f"observation[{i}] ({f.name}).frame_id",
+                           f"is {f.frame_id!r}, another feature of {f.topic} says {frames[f.topic]!r}",
+                           "one topic's messages are in one frame: give the same frame_id")
 
 
 def _read_feature(ctx: Ctx, f: dict[str, Any], fname: str, entry: str) -> FeatureSpec:
@@ -224,13 +235,14 @@ def _read_feature(ctx: Ctx, f: dict[str, Any], fname: str, entry: str) -> Featur
         raise ctx.fail(f"{entry}.dim", f"says {f['dim']} but {len(fields)} fields are listed",
                        "make dim match the fields (or drop dim)")
     allowed = {"name", "tf", "fields", "dim"} if tf_frames is not None else \
-        {"name", "topic", "type", "fields", "names", "dim"}
+        {"name", "topic", "type", "fields", "names", "dim", "frame_id"}
     extra = set(f) - allowed
     if extra:
         fix = "a tf feature takes name, tf, fields (the topic is /tf)" if tf_frames is not None else "remove them"
         raise ctx.fail(entry, f"unknown key(s) {sorted(extra)}", fix)
     names = names_for(ctx, f, fields, entry, msgtype) if tf_frames is None else None
-    return FeatureSpec(fname, topic, msgtype, tuple(fields), names, tf=tf_frames)
+    frame_id = frame_id_for(ctx, f, entry, msgtype) if tf_frames is None else None
+    return FeatureSpec(fname, topic, msgtype, tuple(fields), names, tf=tf_frames, frame_id=frame_id)
 
 
 def _parse_reward(ctx: Ctx, data: dict[str, Any]) -> RewardSpec:

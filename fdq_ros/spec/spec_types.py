@@ -127,6 +127,7 @@ class FeatureSpec:
     names: tuple[str, ...] | None = None  # expected msg.name[i] for each `x[i]` field, if any
     tf: tuple[str, str] | None = None  # (parent frame, child frame): the pose of child in parent
     difference: tuple[str, str] | None = None  # (a, b): this block is feature a minus feature b
+    frame_id: str | None = None  # the header.frame_id its messages must carry (others are unusable)
 
     @property
     def kind(self) -> str:
@@ -165,6 +166,11 @@ class TopicLayout:
     def groups(self) -> list[tuple[tuple[str, ...], tuple[str, ...] | None]]:
         """(fields, names) per feature, in read order: what a per-topic reader is built from."""
         return [(f.fields, f.names) for f in self.features]
+
+    @property
+    def frame_id(self) -> str | None:
+        """The frame the topic's messages must be in (its features' `frame_id`; one per topic), or None."""
+        return next((f.frame_id for f in self.features if f.frame_id is not None), None)
 
     @property
     def dest(self) -> slice | np.ndarray:
@@ -220,6 +226,7 @@ class CommandPart:
     # arm axes with an absolute gripper); mean and sum need alignment.step_source grid.
     aggregate: str | tuple[str, ...] = "latest"
     start: int = 0  # index of its first axis in the action
+    frame_id: str | None = None  # header.frame_id of each command built (moveit_servo rejects an empty one)
 
     @property
     def dim(self) -> int:
@@ -236,7 +243,8 @@ class CommandPart:
         return has_stamps(self.type)
 
     def _key(self) -> tuple:
-        return (self.name, self.topic, self.type, self.fields, self.names, self.axes, self.aggregate, self.start)
+        return (self.name, self.topic, self.type, self.fields, self.names, self.axes, self.aggregate, self.start,
+                self.frame_id)
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, CommandPart):
@@ -511,10 +519,11 @@ class TaskSpec:
     def fingerprint(self) -> str:
         """sha256 of the contract part (features, command, rate): equal specs, equal policies."""
         contract = {
-            # tf frames / difference operands only where set: older specs keep their fingerprints
+            # tf frames / difference operands / frame ids only where set: older specs keep their fingerprints
             "observation": [[f.topic, f.type, list(f.fields)]
                             + ([list(f.tf)] if f.tf is not None else [])
                             + ([list(f.difference)] if f.difference is not None else [])
+                            + ([{"frame_id": f.frame_id}] if f.frame_id is not None else [])
                             for f in self.observation],
             "command": _command_contract(self.command.parts[0]) if len(self.command.parts) == 1
             else [_command_contract(p) for p in self.command.parts],
@@ -529,4 +538,7 @@ class TaskSpec:
 
 def _command_contract(part: CommandPart) -> list:
     """A part's share of the fingerprint: what the policy's outputs mean (the one-topic form's entry)."""
-    return [part.topic, part.type, list(part.fields), part.low.tolist(), part.high.tolist()]
+    out = [part.topic, part.type, list(part.fields), part.low.tolist(), part.high.tolist()]
+    if part.frame_id is not None:  # a twist in base_link and one in the tool frame are different actions
+        out.append({"frame_id": part.frame_id})
+    return out

@@ -416,15 +416,23 @@ def test_log_time_alignment(tmp_path: Path) -> None:
     assert report.dropped == {"next_stale:/eef": 1, "stale:/eef": 1}
 
 
-def test_reordered_joint_names_are_not_silently_misread(tmp_path: Path, spec: Path) -> None:
-    records = []
-    for r in bb.standard_recording():
-        if r.topic == "/js":
-            r = bb.Record(r.log, r.topic, bb.joint_state(bb.T0, ["finger", "arm"], r.msg.position[::-1]))
-        records.append(r)
-    bag = _make_bag(tmp_path, "mcap", records)
-    with pytest.raises(BagConversionError, match=r"unreadable messages: /js: .*expected name\[1\] == 'finger', got 'arm'"):
-        convert_bags([bag], spec, tmp_path / "out.hdf5")
+def test_joints_are_read_by_name_and_a_missing_one_is_refused(tmp_path: Path, spec: Path) -> None:
+    def recorded(names: list[str]) -> list[bb.Record]:
+        out = []
+        for r in bb.standard_recording():
+            if r.topic == "/js":  # the same joints, listed the other way round (a merged joint_state_broadcaster)
+                r = bb.Record(r.log, r.topic, bb.joint_state(r.msg.header.stamp.sec * 1_000_000_000
+                                                             + r.msg.header.stamp.nanosec, names, r.msg.position[::-1]))
+            out.append(r)
+        return out
+
+    bag = _make_bag(tmp_path, "mcap", recorded(["finger", "arm"]))
+    convert_bags([bag], spec, tmp_path / "out.hdf5")
+    _assert_expected(tmp_path / "out.hdf5", bb.expected_standard())
+    shutil.rmtree(bag)
+    bag = _make_bag(tmp_path, "mcap", recorded(["fingers", "arm"]))
+    with pytest.raises(BagConversionError, match=r"unreadable messages: /js: .*joint 'finger' missing"):
+        convert_bags([bag], spec, tmp_path / "missing.hdf5")
 
 
 def test_aligner_memory_stays_bounded_without_commands() -> None:

@@ -189,7 +189,7 @@ def test_bad_commands_are_rejected_without_a_crash(ros_context):
             cv.make_command(spec, np.full(7, np.nan), t),                        # NaN
             cv.make_command(spec, np.array([np.inf, 0, 0, 0, 0, 0, 0]), t),      # inf
             cv.make_command(spec, good, t + 1),                                  # answers no state
-            cv.make_joint_state(t, list(reversed(spec.action_names)), good),     # axes reordered
+            cv.make_joint_state(t, [*spec.action_names[:-1], "grip"], good),  # an axis the spec lacks
         ]
         for m in bad:
             pub.publish(m)

@@ -257,10 +257,15 @@ def test_topic_readers_fill_the_layout_like_the_observation_reader():
 
 
 def test_named_array_order_is_checked():
+    """Names, not positions: a reordered joint list reads the same joints; a missing one is an error."""
     spec = load_task_spec("lift")
     msgs = _state_messages(5)
-    msgs["/fdq/joint_states"].name = list(reversed(msgs["/fdq/joint_states"].name))
-    with pytest.raises(cv.MessageFieldError, match="expected name\\[7\\] == 'gripper0_right_finger_joint1'"):
+    expected = ObservationReader(spec).assemble(msgs)
+    js = msgs["/fdq/joint_states"]
+    js.name, js.position = list(reversed(js.name)), list(reversed(js.position))
+    np.testing.assert_array_equal(ObservationReader(spec).assemble(msgs), expected)
+    js.name = [n.replace("finger_joint1", "finger_jointX") for n in js.name]
+    with pytest.raises(cv.MessageFieldError, match="joint 'gripper0_right_finger_joint1' missing"):
         ObservationReader(spec).assemble(msgs)
     short = cv.make_joint_state(5, ["robot0_joint1"], [0.0])
     with pytest.raises(cv.MessageFieldError):
@@ -287,9 +292,12 @@ def test_command_roundtrip_and_validation():
     nan.position[2] = float("nan")
     with pytest.raises(cv.InvalidCommand, match="NaN"):
         cv.command_to_array(nan, spec)
+    reordered = cv.make_command(spec, action, 42)  # axes picked by name, in any order
+    reordered.name, reordered.position = list(reversed(reordered.name)), list(reversed(reordered.position))
+    np.testing.assert_array_equal(cv.command_to_array(reordered, spec), action)
     renamed = cv.make_command(spec, action, 42)
-    renamed.name = list(reversed(renamed.name))
-    with pytest.raises(cv.InvalidCommand, match="axis names"):
+    renamed.name = [*renamed.name[:-1], "grip"]
+    with pytest.raises(cv.InvalidCommand, match="axis names .* differ .*joint 'gripper' missing"):
         cv.command_to_array(renamed, spec)
 
 

@@ -13,7 +13,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from fdq_ros.convert.inspect.dump import Entry, Node
+from fdq_ros.convert.inspect.dump import Comment, Entry, Node, Quoted
 from fdq_ros.convert.inspect.reading import (
     FLOAT64,
     FLOAT64_ARRAY,
@@ -69,6 +69,29 @@ def part_fields(s: TopicSummary, part: str) -> PartFields:
     return PartFields([f"{key}[{i}]" for i in range(n)], names if len(names) == n and n else None, None, lo, hi)
 
 
+def frame_entries(s: TopicSummary, command: bool = False) -> list[Node]:
+    """`frame_id` of a stamped topic's block, from the header.frame_id its messages carry: the one frame
+    seen (GUESS), a NOTE where they use several; a TwistStamped command sent with an empty one gets a
+    commented-out example (moveit_servo rejects a command without a frame)."""
+    frames = s.content.get("frames")
+    if not frames:
+        return []  # unstamped: no frame to check or set
+    if len(frames) > 1:
+        seen = ", ".join(repr(f) for f in frames[:5]) + (", ..." if len(frames) > 5 else "")
+        return [Comment(f"NOTE: {s.topic} uses {len(frames)} frames ({seen}): no frame_id drafted; with frame_id "
+                        "only messages in that frame are read" if not command else
+                        f"NOTE: {s.topic}'s commands use {len(frames)} frames ({seen}): give the one the policy "
+                        "should send in frame_id")]
+    if frames[0]:
+        why = ("GUESS: the one header.frame_id its commands carry; every command sent is in it" if command else
+               "GUESS: the one header.frame_id seen; a message in another frame is unusable (counted)")
+        return [Entry("frame_id", Quoted(frames[0]), why)]
+    if command and s.type == TWIST_STAMPED:  # a servo command: give the frame it must be sent in
+        return [Entry("frame_id", Quoted("base_link"), "its commands carry an empty header.frame_id, which "
+                      "moveit_servo rejects: name the frame they are in", commented_out=True)]
+    return []
+
+
 def round_up(x: float) -> float:
     """The smallest of 1, 2, 2.5, 5 x 10^k at or above `x` (> 0)."""
     e = math.floor(math.log10(x))
@@ -111,6 +134,7 @@ def _block(summary: BagSummary, p: PartGuess, legacy: bool) -> list[Node]:
         block.append(Entry("names", f.names, "the message's name array, checked at every message"))
     if f.axes:
         block.append(Entry("axes", f.axes, "the axes' names in the dataset (action_names)"))
+    block += frame_entries(s, command=True)
     if s.content.get("inconsistent"):
         why += f"; NOTE: {s.content['inconsistent']} messages differ from the first in names or length"
     block += [Entry("low", low, why), Entry("high", high),

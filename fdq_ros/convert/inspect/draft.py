@@ -14,7 +14,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from fdq_ros.convert.inspect.commands import command_entry
+from fdq_ros.convert.inspect.commands import command_entry, frame_entries
 from fdq_ros.convert.inspect.dump import Blank, Comment, Entry, Node, Quoted, Verbatim, dump
 from fdq_ros.convert.inspect.guesses import (
     DEFAULT_HORIZON,
@@ -220,6 +220,7 @@ def _observation(summary: BagSummary, seen: Sequence[TopicSummary], tf_timing: T
                                  Entry("fields", fields)]
             if names:
                 block.append(Entry("names", names))
+            block += frame_entries(s)
             out.append(Entry(None, block=block))
             if fields[0] == "pose.position.x":
                 positions.append((fname, s.content.get("frame_id")))

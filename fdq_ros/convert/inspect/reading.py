@@ -65,7 +65,9 @@ class TopicRecord:
         # Twist: linear then angular; Float64MultiArray: data; JointTrajectory: points[0].positions)
         self.lo: np.ndarray | None = None
         self.hi: np.ndarray | None = None
-        self.frame_id: str | None = None
+        self.frame_id: str | None = None  # the first message's header.frame_id (None: empty)
+        self.frames: set[str] = set()  # every header.frame_id seen ("" too): the draft's `frame_id`
+        self._frame: Any = None  # the last frame_id seen: a set insert only where it changes
         self.values: dict[str, ValueStats] = {}  # scalar signals: key -> value stats
         self._main = 0  # JointState: which array the range is taken of (position, velocity, effort)
         self._signals: list[ValueStats] | None = None  # JointState of named signals: one per entry
@@ -80,6 +82,10 @@ class TopicRecord:
             if self.stamped:
                 self.frame_id = str(getattr(header, "frame_id", "")) or None
         if self.stamped and header is not None:
+            frame = header.frame_id
+            if frame != self._frame:
+                self.frames.add(str(frame))
+                self._frame = frame
             st = header.stamp
             stamp = st.sec * 1_000_000_000 + st.nanosec
             self.stamps.append(stamp)

@@ -203,6 +203,9 @@ def _content(records: list[TopicRecord]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     if a.frame_id:
         out["frame_id"] = a.frame_id
+    frames = set().union(*(x.frames for x in records))
+    if frames and a.msgtype != TF_MESSAGE:  # tf's frames are per transform (its edges)
+        out["frames"] = sorted(frames)
     if a.msgtype == JOINT_STATE and a.lengths is not None:
         out["position"], out["velocity"], out["effort"] = a.lengths
     if a.names is not None:
