@@ -85,14 +85,28 @@ class RecordingPolicy:
         return self.action
 
 
+def bag_clock(node):
+    """The node's clock set to a bag's time, as `ros2 bag play --clock` with `use_sim_time` does: the
+    node judges stamps against its clock, and a bag's stamps are from when it was recorded. Returns
+    set(t_ns)."""
+    from rclpy.parameter import Parameter
+    from rclpy.time import Time
+
+    node.set_parameters([Parameter("use_sim_time", value=True)])
+    clock = node.get_clock()
+    return lambda t: clock.set_ros_time_override(Time(nanoseconds=int(t), clock_type=clock.clock_type))
+
+
 def replay_to_node(node, bags, spec, converted: dict) -> int:
     """Deliver the bags' messages to the policy node's subscriptions in the order a live node would
     receive them (each at its stamp + the topic's declared delay; /tf at its transforms' stamp,
-    /tf_static latched, there from the start) and check, at every converted step, that the node
-    holds exactly the converter's observation. Returns the steps checked."""
+    /tf_static latched, there from the start), the node's clock at each arrival time (bag_clock), and
+    check, at every converted step, that the node holds exactly the converter's observation. Returns
+    the steps checked."""
     from rosbags.highlevel import AnyReader
 
     deliver = {s.topic_name: s.callback for s in node.subscriptions}
+    set_clock = bag_clock(node)
     events = []
     with AnyReader(bags) as reader:
         for conn, log, raw in reader.messages():
@@ -108,6 +122,7 @@ def replay_to_node(node, bags, spec, converted: dict) -> int:
     events.sort(key=lambda e: (e[0], not e[1]))  # at equal times a message arrives before the step
     checked = 0
     for t, is_obs, topic, msg in events:
+        set_clock(max(t, 1))  # (a clock at 0 reads as "not started")
         if is_obs:
             deliver[topic](msg)
         elif t in converted:

@@ -29,6 +29,7 @@ from fdq_core.errors import FdqError
 from fdq_core.inference import LoadedPolicy
 from fdq_ros.nodes.params import load_config, node_kwargs
 from fdq_ros.nodes.policy import PolicyNode, PolicyNodeConfig
+from fdq_ros.nodes.policy_guard import refuse_runtime_changes
 from fdq_ros.spec.contract import check_policy_matches_spec
 
 OK, FAILED = TransitionCallbackReturn.SUCCESS, TransitionCallbackReturn.FAILURE
@@ -48,6 +49,7 @@ class ManagedPolicyNode(PolicyNode, LifecycleNode):
         self._made: list[tuple[Any, Any]] = []  # (destroy, entity) of what configure made
         self.lifecycle_state = "unconfigured"
         self.policy: Any = None
+        self.add_on_set_parameters_callback(refuse_runtime_changes(("policy",), self.get_logger()))
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.get_logger().info(f"managed policy node, unconfigured: configure it (/policy/change_state) to load "
                                f"{self.config.policy or 'the policy parameter'}")
@@ -70,7 +72,7 @@ class ManagedPolicyNode(PolicyNode, LifecycleNode):
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._stamp = dict.fromkeys(self._stamp)  # command only on inputs that arrive from now on
         self._parts = [None] * len(self._parts)
-        self._have, self._last_obs_time, self.stale = 0, None, False
+        self._have, self._last_obs_time, self.stale, self._all_since = 0, None, False, None
         self.active = True
         return self._entered("active")
 

@@ -13,6 +13,7 @@ from collections.abc import Sequence
 from typing import Any, TypeVar
 
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.exceptions import InvalidParameterTypeException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -92,28 +93,45 @@ def declare_config(node: Node, cls: type, skip: tuple[str, ...] = (),
     for f in dataclasses.fields(cls):
         if f.name in skip:
             continue
-        default, tp = field_default(f), field_type(cls, f)
-        desc = helps.get(f.name, "")
-        options = (choices or {}).get(f.name) or f.metadata.get("choices")
-        if default is None and is_bool(tp, default):
-            out[f.name] = declare_optional_bool(node, f.name, desc)
-        elif is_bool(tp, default):
-            out[f.name] = declare_bool(node, f.name, default, desc)
-        elif tp is int:
-            out[f.name] = declare_int(node, f.name, default, desc)
-        elif tp is float:
-            out[f.name] = declare_float(node, f.name, default, desc)
-        elif tp is str:
-            out[f.name] = declare_str(node, f.name, default, desc, choices=options)
-        elif isinstance(default, (list, tuple)) and typing.get_args(tp)[:1] == (int,):
-            out[f.name] = declare_int_list(node, f.name, default, desc)
-        elif isinstance(default, (list, tuple)) and typing.get_args(tp)[:1] == (float,):
-            out[f.name] = declare_float_list(node, f.name, default, desc)
-        elif isinstance(default, (list, tuple)) and all(isinstance(v, str) for v in default):
-            out[f.name] = declare_str_list(node, f.name, default, desc)
-        else:
-            raise TypeError(f"config field {cls.__name__}.{f.name} ({tp}) has no ROS parameter type: skip it")
+        try:
+            out[f.name] = _declare_field(node, cls, f, helps.get(f.name, ""), choices)
+        except InvalidParameterTypeException as exc:  # `-p qos_depth:=2.5`: rclpy's traceback -> one line
+            raise ValueError(f"parameter {f.name!r} must be of type {_type_word(field_type(cls, f))}, "
+                             f"got {_given_value(node, f.name)}") from exc
     return out
+
+
+def _type_word(tp: Any) -> str:
+    return getattr(tp, "__name__", str(tp))
+
+
+def _given_value(node: Node, name: str) -> str:
+    given = getattr(node, "_parameter_overrides", {}).get(name)
+    return repr(given.value) if given is not None else "a value of another type"
+
+
+def _declare_field(node: Node, cls: type, f: Any, desc: str,
+                   choices: dict[str, Sequence[str]] | None) -> Any:
+    """One field's parameter, declared as its type says (declare_config)."""
+    default, tp = field_default(f), field_type(cls, f)
+    options = (choices or {}).get(f.name) or f.metadata.get("choices")
+    if default is None and is_bool(tp, default):
+        return declare_optional_bool(node, f.name, desc)
+    if is_bool(tp, default):
+        return declare_bool(node, f.name, default, desc)
+    if tp is int:
+        return declare_int(node, f.name, default, desc)
+    if tp is float:
+        return declare_float(node, f.name, default, desc)
+    if tp is str:
+        return declare_str(node, f.name, default, desc, choices=options)
+    if isinstance(default, (list, tuple)) and typing.get_args(tp)[:1] == (int,):
+        return declare_int_list(node, f.name, default, desc)
+    if isinstance(default, (list, tuple)) and typing.get_args(tp)[:1] == (float,):
+        return declare_float_list(node, f.name, default, desc)
+    if isinstance(default, (list, tuple)) and all(isinstance(v, str) for v in default):
+        return declare_str_list(node, f.name, default, desc)
+    raise TypeError(f"config field {cls.__name__}.{f.name} ({tp}) has no ROS parameter type: skip it")
 
 
 def load_config(node: Node, cls: type[C], renamed: dict[str, str] | None = None) -> C:

@@ -7,7 +7,8 @@ spec whose features or dimensions differ from the policy's. Two modes:
 - lockstep: a command is published as soon as every observation topic has delivered a message with
   the same, new header stamp (one answer per sim step; the command carries that stamp).
 - timer: at the control rate, the latest message of each observation topic is used (the mode for a
-  real robot's topics: unstamped types, mixed rates).
+  real robot's topics: unstamped types, mixed rates); commands carry the node's clock, header stamps
+  off it by more than alignment.max_stamp_skew_s are refused, and a topic ages from its stamp.
 
 The observation is assembled as the converter assembles a step (fdq_ros.spec.observation): the latest
 values of each topic, of each tf chain (composed from /tf and /tf_static by fdq_ros.spec.tf), then
@@ -16,8 +17,8 @@ the derived blocks, so a deployed policy sees exactly the dataset's values.
 Safety: a command is never NaN/inf nor out of the spec's bounds (a NaN action is dropped and
 counted, an out-of-bounds one clipped and counted). An observation message of the wrong size, with
 wrong joint names or with NaN/inf is skipped and counted. A watchdog checks the age of the newest
-observation; after `stale_timeout_s` it either stops commanding or sends the spec's safe command
-(`on_stale`), and reports it. Ages are measured on the node's clock (ROS time: the wall clock, or
+observation; after its window it either stops commanding or sends the safe command (`on_stale`; per part:
+fdq_ros.nodes.policy_guard.SafeCommand), and reports it. Ages are measured on the node's clock (ROS time: the wall clock, or
 /clock with `use_sim_time`), so a lock-step simulator that stands still while its machine is busy
 does not trip the watchdog, and a real cell's node ages its inputs in wall seconds. Diagnostics go to /diagnostics (diagnostic_msgs/DiagnosticArray).
 
@@ -42,6 +43,7 @@ from typing import Any
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Vector3Stamped
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -49,13 +51,14 @@ from fdq_core.config_cli import check_finite
 from fdq_core.inference import LoadedPolicy
 from fdq_ros.nodes.commands import CommandPublisher
 from fdq_ros.nodes.monitoring import (
-    LEVELS,
     DynamicsMonitor,
     TransitionMonitor,
     load_monitor,
     resolve_monitor_path,
 )
 from fdq_ros.nodes.params import load_config, node_kwargs
+from fdq_ros.nodes.policy_guard import SafeCommand, refuse_runtime_changes, stamp_skew_s
+from fdq_ros.nodes.policy_report import InferenceStats, log_start, monitor_status
 from fdq_ros.nodes.runtime import run_node
 from fdq_ros.spec import codec as cv
 from fdq_ros.spec.contract import check_policy_matches_spec, spec_from_metadata
@@ -75,24 +78,6 @@ SCORE_TOPIC = "~/dynamics_score"  # geometry_msgs/Vector3Stamped: x step score, 
 MODES = ("lockstep", "timer")
 ON_STALE = ("stop", "safe_command")
 
-
-
-class _Stats:
-    """Fixed-size ring of inference times (seconds) and publish times (for the rate)."""
-
-    def __init__(self, n: int = 2048) -> None:
-        self.infer = np.zeros(n)
-        self.n = n
-        self.count = 0
-
-    def add(self, dt: float) -> None:
-        self.infer[self.count % self.n] = dt
-        self.count += 1
-
-    def recent(self) -> np.ndarray:
-        return self.infer[: min(self.count, self.n)]
-
-
 ANSWERED_KEPT = 64  # lockstep: how many recent stamps are remembered as answered
 
 @dataclass
@@ -104,11 +89,14 @@ class PolicyNodeConfig:
     # lockstep: answer each complete new observation stamp; timer: command at the control rate from the
     # latest message of each topic (each topic timed as the spec times it for the converter)
     mode: str = field(default="lockstep", metadata={"choices": MODES})
-    control_rate_hz: float = 0.0  # timer mode: command rate in Hz (0: the spec's rate)
+    # command rate in Hz: 0 or the spec's (the policy's) rate; another is refused (a policy trained at 20 Hz
+    # outputs per-period deltas: at 50 Hz it would move 2.5x as far per second)
+    control_rate_hz: float = 0.0
     # observations older than this are stale: the watchdog stops commanding or sends the safe command
+    # (lockstep: the newest complete observation; timer: each topic the spec's alignment.topics leaves out)
     stale_timeout_s: float = 0.5
     # what to do while observations are stale: stop (publish nothing) or safe_command (the spec's safe
-    # command at the control rate)
+    # command at the control rate; a part without one holds its last command, a velocity part sends zero)
     on_stale: str = field(default="stop", metadata={"choices": ON_STALE})
     diagnostics_period_s: float = 1.0  # seconds between /diagnostics reports (0: none)
     num_threads: int = 1  # torch intra-op threads for inference (process-wide)
@@ -155,6 +143,7 @@ class PolicyNode(Node):
                  **kwargs: Any) -> None:
         super().__init__("policy", **node_kwargs(config, kwargs))
         self.config = load_config(self, PolicyNodeConfig)
+        self.add_on_set_parameters_callback(refuse_runtime_changes((), self.get_logger()))
         self._serve(spec, policy, monitor)
 
     # commanding; a managed node (fdq_ros.nodes.managed_policy) is not until activated
@@ -168,7 +157,11 @@ class PolicyNode(Node):
         self.policy = policy = policy if policy is not None else self._load_policy(c)
         self.spec = spec = spec if spec is not None else self._load_spec(c, policy)
         check_policy_matches_spec(policy.metadata, spec, policy.path)
-        self.rate_hz = c.control_rate_hz or spec.control_rate_hz
+        if c.control_rate_hz and abs(c.control_rate_hz - spec.control_rate_hz) > 1e-9:
+            raise ValueError(f"policy: control_rate_hz {c.control_rate_hz:g} but the policy was trained at "
+                             f"{spec.control_rate_hz:g} Hz (its task spec's rate) -> leave control_rate_hz at 0")
+        self.rate_hz = spec.control_rate_hz
+        self.safe = SafeCommand(spec)
         if monitor is None and (monitor_path := resolve_monitor_path(c.monitor, policy.path)) is not None:
             monitor = load_monitor(monitor_path, spec.obs_dim, spec.act_dim, spec.feature_names)
         self.monitor = None if monitor is None else TransitionMonitor(
@@ -179,11 +172,11 @@ class PolicyNode(Node):
         self.low, self.high = spec.command.low, spec.command.high
         self._setup_topics(spec, c.qos_depth)
         self.counts = {"observations": 0, "skipped_observations": 0, "skipped_wrong_size": 0, "skipped_nonfinite": 0,
-                       "skipped_bad_stamp": 0,
+                       "skipped_bad_stamp": 0, "skipped_stamp_skew": 0,
                        "commands": 0, "safe_commands": 0, "clipped_actions": 0, "dropped_nonfinite_actions": 0,
                        "stale_periods": 0}
         self.last_action_finite = True  # the diagnostics level: the current state (the counts keep the history)
-        self.stats = _Stats()
+        self.stats = InferenceStats()
         self.stale = False
         self._stale_since = 0.0
         self._diag_last_time = self._now()
@@ -194,6 +187,9 @@ class PolicyNode(Node):
         self._tick_s = period if self.mode == "timer" else min(period, self.stale_timeout_s / 2)
         self._next_diag = self._now() + self.diagnostics_period_s
         self.create_timer(self._tick_s, self._on_tick)
+        self._diag_last_skew, self.no_clock = 0, False
+        if self.get_parameter("use_sim_time").value:  # a ROS-time timer stands still until /clock moves
+            self.create_timer(1.0, self._check_clock, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._log_start()
 
     @staticmethod
@@ -242,7 +238,13 @@ class PolicyNode(Node):
         self.max_age_s = {t: window.get(t, self.stale_timeout_s) for t in spec.observation_layout}
         for chain in spec.tf_layout.values():
             self.max_age_s[chain.stream] = window.get(TF_TOPIC, self.stale_timeout_s)
+        # timer mode, a topic the spec times by header stamp: it counts from stamp + delay_s (the converter's
+        # placement), and a stamp further than alignment.max_stamp_skew_s from the node's clock is refused
+        self._by_stamp = {t: self.mode == "timer" and spec.timing(t).stamp == "header" for t in spec.observation_layout}
+        self._delay = {t: spec.timing(t).delay_s for t in spec.observation_layout}
+        self.max_skew_s = spec.alignment.max_stamp_skew_s
         self._have = 0  # topics with at least one valid message
+        self._all_since: float | None = None  # when every stream had a message (lockstep: waiting for a stamp)
         # lockstep: the stamps answered lately (insertion order), so a repeated or re-sent stamp is answered once
         self._answered: dict[int, None] = {}
         self._last_obs_time: float | None = None
@@ -272,19 +274,7 @@ class PolicyNode(Node):
         self.score_pub = None if self.monitor is None else self.create_publisher(Vector3Stamped, SCORE_TOPIC, qos)
 
     def _log_start(self) -> None:
-        spec, meta = self.spec, self.policy.metadata
-        self.get_logger().info(
-            f"policy {self.policy.path} ({meta.get('algo', '?')}, step {meta.get('step', '?')}) on task {spec.name}: "
-            f"{spec.obs_dim}-D observation from {len(self.topics)} topics -> {', '.join(p.topic for p in spec.command.parts)}, mode {self.mode}, "
-            f"{self.rate_hz:g} Hz, stale after {self.stale_timeout_s:g} s ({self.on_stale})")
-        if self.monitor is not None:
-            m = self.monitor
-            self.get_logger().info(
-                f"dynamics monitor {m.source or '(given)'}: mean of {m.window} steps, WARN above {m.warn:.4g} "
-                f"({m.threshold_sources[0]}), ERROR above {m.error:.4g} ({m.threshold_sources[1]})"
-                + (f", safe command after {m.stop_after} ERROR steps" if m.stop_after else ""))
-        elif self.config.monitor == "auto":
-            self.get_logger().info("dynamics monitor off: no monitor.pt2 beside the policy (monitor: auto)")
+        log_start(self)
 
     # -- observations -------------------------------------------------------------------------
 
@@ -295,6 +285,7 @@ class PolicyNode(Node):
         # The spec's timing of the topic, as the converter placed its messages: header stamps, or the
         # receive time (an unstamped type, or a stamped one the spec times by `log`).
         stamped = self.spec.timing(topic).stamp == "header"
+        by_stamp, delay_s = self._by_stamp[topic], self._delay[topic]
         update = self._update
 
         def on_message(msg: Any) -> None:
@@ -314,9 +305,16 @@ class PolicyNode(Node):
                 if stamp < 0:  # before the epoch: a driver whose clock is not set; no command can carry it
                     self._skip("skipped_bad_stamp", f"{topic}: negative header stamp {stamp} ns")
                     return
+                if by_stamp and (now := self._now()) > 0.0 and stamp_skew_s(now, stamp, delay_s) > self.max_skew_s:
+                    self._skip("skipped_stamp_skew", f"{topic}: header stamp {stamp * 1e-9:.3f} s (+ delay_s "
+                               f"{delay_s:g}) is {stamp_skew_s(now, stamp, delay_s):.3f} s from the node's clock "
+                               f"{now:.3f} s (> alignment.max_stamp_skew_s {self.max_skew_s:g})")
+                    return
             else:  # an unstamped type: its receive time on the node's clock
                 stamp = self.get_clock().now().nanoseconds
             update(k, topic, values, stamp)
+            if by_stamp:  # its age counts from its stamp, not from when it came (a frozen stamp ages)
+                self._recv[topic] = stamp * 1e-9 + delay_s
 
         return on_message
 
@@ -345,6 +343,8 @@ class PolicyNode(Node):
         stamps = self._stamp
         if stamps[stream] is None:
             self._have += 1
+            if self._have == len(stamps):
+                self._all_since = self._now()
         stamps[stream] = stamp
         now = self._now()
         self._recv[stream] = now
@@ -376,6 +376,8 @@ class PolicyNode(Node):
     # -- acting -------------------------------------------------------------------------------
 
     def _act(self, stamp: int) -> None:
+        """Act on the held observation (newest stamp `stamp`). Lockstep: the command carries `stamp` (the
+        sim step it answers); timer: the node's clock at publish time (what a servo ages it by)."""
         if not self.active:
             return
         t0 = time.perf_counter()
@@ -399,7 +401,8 @@ class PolicyNode(Node):
         if (action < self.low).any() or (action > self.high).any():
             action = np.clip(action, self.low, self.high)
             self.counts["clipped_actions"] += 1
-        self.commands.publish(action, stamp)
+        self.commands.publish(action, stamp if self.mode == "lockstep" else self._now_ns())
+        self.safe.sent(action)
         self.counts["commands"] += 1
         self.last_action_finite = True
         if self.monitor is not None:
@@ -422,16 +425,21 @@ class PolicyNode(Node):
                     f"> {m.error:.4g}): sending the safe command instead of the policy's until the node restarts")
         if not m.stopped:
             return False
-        self._publish_safe(stamp)
-        m.sent(obs, self.spec.command.safe_command)  # still scored: the world's answer to the safe command
+        m.sent(obs, self._publish_safe(stamp))  # still scored: the world's answer to the safe command
         return True
 
-    def _publish_safe(self, stamp: int | None = None) -> None:
+    def _publish_safe(self, stamp: int | None = None) -> np.ndarray:
+        """The safe command (fdq_ros.nodes.policy_guard.SafeCommand), stamped `stamp` in lockstep, else now."""
+        command = self.safe.command()
         if not self.active:
-            return
-        stamp = max(self.get_clock().now().nanoseconds, 0) if stamp is None else stamp
-        self.commands.publish(self.spec.command.safe_command, stamp)
+            return command
+        self.commands.publish(command, stamp if stamp is not None and self.mode == "lockstep" else self._now_ns())
+        self.safe.sent(command)
         self.counts["safe_commands"] += 1
+        return command
+
+    def _now_ns(self) -> int:
+        return max(self.get_clock().now().nanoseconds, 0)
 
     def _obs_age(self, now: float) -> float | None:
         """Seconds since the newest complete observation (lockstep) / the oldest topic's latest (timer)."""
@@ -511,14 +519,25 @@ class PolicyNode(Node):
         self._diag_last_time = self._now()
         self._diag_last_commands = self.counts["commands"]
         status = DiagnosticStatus(name=f"fdq policy: {self.spec.name}", hardware_id=self.get_fully_qualified_name())
+        skewed = self.counts["skipped_stamp_skew"] - self._diag_last_skew
+        self._diag_last_skew = self.counts["skipped_stamp_skew"]
         if not self.active:
             status.level, status.message = DiagnosticStatus.OK, "inactive: not commanding (activate it)"
+        elif self.no_clock:
+            status.level, status.message = DiagnosticStatus.WARN, "use_sim_time is true but no /clock has arrived"
         elif self.stale:
             status.level, status.message = DiagnosticStatus.WARN, f"observations stale ({self.on_stale})"
+        elif skewed:
+            status.level = DiagnosticStatus.WARN
+            status.message = f"{skewed} observations refused since the last report: header stamp off the node's clock"
         elif self._have < len(self.topics):
             status.level, status.message = DiagnosticStatus.OK, "waiting for observations"
         elif not self.last_action_finite:
             status.level, status.message = DiagnosticStatus.ERROR, "policy produced a non-finite action (dropped)"
+        elif self._waiting_for_stamp():
+            status.level = DiagnosticStatus.WARN
+            status.message = f"waiting for a complete stamp (no header stamp shared by every topic for " \
+                             f"{self._now() - (self._all_since or 0.0):.1f} s)"
         else:  # commanding normally (again): OK; the counters say what happened before
             dropped = self.counts["dropped_nonfinite_actions"]
             status.level = DiagnosticStatus.OK
@@ -529,23 +548,22 @@ class PolicyNode(Node):
         self.diag_pub.publish(arr)
 
 
+    def _waiting_for_stamp(self) -> bool:
+        """Lockstep: every topic has delivered, yet no stamp shared by all of them for stale_timeout_s."""
+        return (self.mode == "lockstep" and self._last_obs_time is None and self._all_since is not None
+                and self._now() - self._all_since > self.stale_timeout_s)
+
+    def _check_clock(self) -> None:
+        """use_sim_time (a steady timer: ROS-time timers wait for /clock): warn while no /clock has come."""
+        self.no_clock = self.get_clock().now().nanoseconds <= 0
+        if self.no_clock:
+            self.get_logger().warning("use_sim_time is true but no /clock has arrived: the node's clock reads 0, "
+                                      "nothing is aged or commanded on time", throttle_duration_sec=self.log_throttle_s)
+            if self.diagnostics_period_s > 0:
+                self.publish_diagnostics()
+
     def _monitor_status(self) -> DiagnosticStatus:
-        """The "fdq dynamics monitor" status: the running mean's level, thresholds and counts."""
-        m = self.monitor
-        assert m is not None
-        status = DiagnosticStatus(name="fdq dynamics monitor", hardware_id=self.get_fully_qualified_name())
-        status.level = bytes([m.last.level])
-        if m.stopped:
-            status.level = DiagnosticStatus.ERROR
-            status.message = f"stopped after {m.stop_after} consecutive ERROR steps: sending the safe command"
-        elif not m.counts["scored"]:
-            status.message = "no transition scored yet"
-        else:
-            status.message = f"{LEVELS[m.last.level]}: running mean {m.last.mean:.4g} (WARN > {m.warn:.4g}, " \
-                             f"ERROR > {m.error:.4g})"
-        status.values = [KeyValue(key=k, value=(f"{v:.4g}" if isinstance(v, float) else str(v)))
-                         for k, v in m.diagnostics().items()]
-        return status
+        return monitor_status(self)
 
 
 def main(args: list[str] | None = None) -> None:

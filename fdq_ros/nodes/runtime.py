@@ -99,7 +99,7 @@ def run_nodes(entries: Sequence[NodeEntry], prog: str, args: list[str] | None = 
     its name (a params file's section); the process ends on Ctrl-C/SIGTERM, or once every node that
     has a `done` is done. A node that cannot be built is one line naming it, exit 2; those built
     before it are destroyed, in reverse order, as at every end."""
-    rclpy.init(args=args)
+    init_ros(prog, args)
     built: list[tuple[Node, NodeEntry]] = []
     code = 0
     current = prog
@@ -132,6 +132,22 @@ def run_nodes(entries: Sequence[NodeEntry], prog: str, args: list[str] | None = 
         rclpy.try_shutdown()
     if code:
         sys.exit(code)
+
+
+def init_ros(prog: str, args: list[str] | None = None) -> None:
+    """`rclpy.init(args)`; ROS arguments rcl cannot read (a missing or broken `--params-file`) are one
+    line naming `prog`, exit 2, instead of rclpy's RCLError traceback."""
+    from rclpy._rclpy_pybind11 import RCLError
+
+    argv = list(sys.argv if args is None else args)
+    for flag, path in zip(argv, argv[1:], strict=False):
+        if flag == "--params-file" and not Path(path).is_file():  # else rcl logs its own line first
+            sys.exit(error_exit(prog, ValueError(f"--params-file {path} does not exist")))
+    try:
+        rclpy.init(args=args)
+    except RCLError as exc:
+        lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+        sys.exit(error_exit(prog, ValueError(f"bad ROS arguments: {lines[0] if lines else exc}")))
 
 
 def spin_until(executor, done: Callable[[], bool], timeout_s: float = 30.0, step_s: float = 0.01) -> bool:

@@ -11,6 +11,7 @@ import pytest
 import robot_bags as rb
 from real_cell import (
     RecordingPolicy,
+    bag_clock,
     cell_spec,
     expected_observations,
     replay_to_node,
@@ -177,8 +178,9 @@ def test_the_policy_node_deploys_on_the_cell_spec_over_topics(tmp_path, ros_cont
     converted = dict(zip(data["stamps_ns"].tolist(), data["observations"], strict=True))
     policy_path = train_tiny_policy(spec, tmp_path / "run")
 
-    node = PolicyNode(config=PolicyNodeConfig(policy=str(policy_path), mode="timer", control_rate_hz=100.0,
-                                              diagnostics_period_s=0.0), context=ros_context)
+    node = PolicyNode(config=PolicyNodeConfig(policy=str(policy_path), mode="timer", diagnostics_period_s=0.0),
+                      context=ros_context)
+    set_clock = bag_clock(node)  # the node's clock at the bag's time, as a replay with --clock
     peer = Node("cell", context=ros_context)
     qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
     topics = list(spec.observation_topics)
@@ -204,7 +206,12 @@ def test_the_policy_node_deploys_on_the_cell_spec_over_topics(tmp_path, ros_cont
             events += [(int(t), False, None, None) for t in ep.ticks_ns.tolist()]
         events.sort(key=lambda e: (e[0], not e[1]))
         sent = checked = 0
+        last = events[0][0]
         for t, is_obs, msg, topic in events:
+            if t - last > 100_000_000:  # a reset between episodes: what was sent arrives before the clock jumps
+                assert spin_until(ex, lambda n=sent: node.counts["observations"] == n, 10.0)
+            set_clock(t)
+            last = t
             if is_obs:
                 pubs[topic].publish(msg)
                 sent += 1

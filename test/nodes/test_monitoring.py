@@ -79,10 +79,13 @@ class Rig:
         if monitor is not None:
             assert spin_until(self.ex, lambda: self.node.score_pub.get_subscription_count() >= 1)
 
+    def publish(self, obs, stamp_ns):
+        for topic, msg in observation_messages(self.spec, obs, stamp_ns).items():
+            self.pubs[topic].publish(msg)
+
     def step(self, obs, k):
         """Publish observation k and wait for its command (the lock-step sim's loop)."""
-        for topic, msg in observation_messages(self.spec, obs, k * DT).items():
-            self.pubs[topic].publish(msg)
+        self.publish(obs, k * DT)
         assert spin_until(self.ex, lambda: any(cv.header_stamp_ns(c) == k * DT for c in self.commands)), \
             f"no command for observation {k}"
 
@@ -210,15 +213,17 @@ def test_off_by_default_no_score_topic(ros_context, spec):
 
 
 def test_timer_mode_scores_each_tick_against_the_next(ros_context, spec):
-    """Timer mode: the transition closes at the next tick, with whatever observation is held then."""
+    """Timer mode: the transition closes at the next tick, with whatever observation is held then (stamps
+    near the node's clock: timer mode refuses header stamps off it)."""
     stub = StubMonitor([1.0] * 1000)
-    rig = Rig(ros_context, spec, stub, mode="timer", control_rate_hz=50.0, stale_timeout_s=2.0)
+    rig = Rig(ros_context, spec, stub, mode="timer", stale_timeout_s=2.0)
     try:
         obs = _observations(spec, 2)
-        rig.step(obs[0], 1)
+        base = rig.node.get_clock().now().nanoseconds
+        rig.publish(obs[0], base)
         assert spin_until(rig.ex, lambda: len(rig.scores) >= 2)
-        rig.step(obs[1], 2)
-        assert spin_until(rig.ex, lambda: any(cv.header_stamp_ns(m) == 2 * DT for m in rig.scores))
+        rig.publish(obs[1], base + DT)
+        assert spin_until(rig.ex, lambda: any(cv.header_stamp_ns(m) == base + DT for m in rig.scores))
         first = obs[0].astype(np.float32)
         assert all(np.allclose(c[0], first) for c in stub.calls[:2])  # a held observation scores against itself
         changed = [k for k, c in enumerate(stub.calls) if np.allclose(c[2], obs[1].astype(np.float32))]

@@ -275,15 +275,19 @@ def test_console_script_exits_2_on_a_missing_policy(tmp_path):
 
 
 def test_timer_mode_commands_at_the_control_rate_from_the_latest_observation(ros_context, spec, policy_path):
-    node, peer, ex = _setup(ros_context, spec, policy_path, mode="timer", control_rate_hz=50, stale_timeout_s=0.4)
+    """Timer mode stamps each command with the node's clock at publish time (a servo ages it by that)."""
+    node, peer, ex = _setup(ros_context, spec, policy_path, mode="timer", stale_timeout_s=0.4)
     try:
         spin_until(ex, lambda: False, 0.2)
         assert peer.commands == [], "commanded before any observation"
-        peer.publish(_random_obs(spec), DT)
+        t0 = node.get_clock().now().nanoseconds
+        peer.publish(_random_obs(spec), t0)
         assert spin_until(ex, lambda: len(peer.commands) >= 3), "timer mode did not command repeatedly"
-        assert {cv.header_stamp_ns(c) for c in peer.commands} == {DT}
-        peer.publish(_random_obs(spec, 1), 2 * DT)
-        assert spin_until(ex, lambda: cv.header_stamp_ns(peer.commands[-1]) == 2 * DT)
+        stamps = [cv.header_stamp_ns(c) for c in peer.commands]
+        assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps) and stamps[0] >= t0
+        first = cv.command_to_array(peer.commands[-1], spec)
+        peer.publish(_random_obs(spec, 1), node.get_clock().now().nanoseconds)
+        assert spin_until(ex, lambda: not np.allclose(cv.command_to_array(peer.commands[-1], spec), first))
         assert spin_until(ex, lambda: node.stale, 5.0)  # no new observations: the watchdog stops it
         n = len(peer.commands)
         spin_until(ex, lambda: False, 0.3)
@@ -449,19 +453,22 @@ def test_timer_mode_keeps_commanding_after_an_observation_with_a_negative_zero_o
     """Before: one negative header stamp was taken for the -1 "never received" sentinel, the node
     counted a stream twice and stopped commanding for good while /diagnostics said OK."""
     node, peer, ex = _setup(ros_context, spec, policy_path, mode="timer", stale_timeout_s=5.0)
+    now = node.get_clock().now
     try:
-        peer.publish(_random_obs(spec, 0), DT)
+        peer.publish(_random_obs(spec, 0), now().nanoseconds)
         assert spin_until(ex, lambda: len(peer.commands) >= 2), "timer mode never commanded"
         for topic, msg in observation_messages(spec, _random_obs(spec, 1), 0).items():
             if hasattr(msg, "header"):
                 msg.header.stamp.sec = sec  # a clock step, or a driver that stamps before its clock is set
             peer.pubs[topic].publish(msg)
         spin_until(ex, lambda: False, 0.2)
-        peer.publish(_random_obs(spec, 2), 2 * DT)
+        peer.publish(_random_obs(spec, 2), now().nanoseconds)
         spin_until(ex, lambda: False, 0.2)
         seen = len(peer.commands)
         assert spin_until(ex, lambda: len(peer.commands) >= seen + 3), "the node stopped commanding"
-        assert node.counts["skipped_bad_stamp"] == (len(spec.observation_topics) if sec < 0 else 0)
+        n = len(spec.observation_topics)
+        assert node.counts["skipped_bad_stamp"] == (n if sec < 0 else 0)
+        assert node.counts["skipped_stamp_skew"] == (0 if sec < 0 else n)  # 1970 / 2038: off the node's clock
         assert all(cv.header_stamp_ns(c) >= 0 for c in peer.commands)
     finally:
         _teardown(node, peer, ex)
