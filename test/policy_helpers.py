@@ -107,3 +107,27 @@ class Peer:
     def last_status(self):
         s = self.diagnostics[-1].status[0]
         return s, {kv.key: kv.value for kv in s.values}
+
+
+def setup_policy_node(ros_context, spec, policy_path, overrides=(), **params):
+    """A policy node on `policy_path` (PolicyNodeConfig fields in `params`, ROS parameter overrides),
+    a connected Peer and an executor holding both: (node, peer, executor)."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    from fdq_ros.nodes.policy import PolicyNode, PolicyNodeConfig
+    from fdq_ros.nodes.runtime import spin_until
+
+    node = PolicyNode(config=PolicyNodeConfig(**{"policy": str(policy_path), "diagnostics_period_s": 0.2, **params}),
+                      context=ros_context, parameter_overrides=list(overrides))
+    peer = Peer(spec, ros_context)
+    ex = SingleThreadedExecutor(context=ros_context)
+    ex.add_node(node)
+    ex.add_node(peer.node)
+    assert spin_until(ex, lambda: peer.connected(node)), "policy node and peer did not connect"
+    return node, peer, ex
+
+
+def teardown_policy_node(node, peer, ex) -> None:
+    ex.shutdown()
+    node.destroy_node()
+    peer.node.destroy_node()

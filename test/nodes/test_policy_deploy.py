@@ -10,32 +10,12 @@ import sys
 import numpy as np
 import pytest
 import yaml
-from policy_helpers import Peer
+from policy_helpers import setup_policy_node as _setup
+from policy_helpers import teardown_policy_node as _teardown
 
 from fdq_ros.nodes.runtime import child_env, spin_until
 from fdq_ros.spec import codec as cv
 from fdq_ros.spec.task_spec import load_task_spec
-
-
-def _setup(ros_context, spec, policy_path, overrides=(), **params):
-    from rclpy.executors import SingleThreadedExecutor
-
-    from fdq_ros.nodes.policy import PolicyNode, PolicyNodeConfig
-
-    node = PolicyNode(config=PolicyNodeConfig(**{"policy": str(policy_path), "diagnostics_period_s": 0.2, **params}),
-                      context=ros_context, parameter_overrides=list(overrides))
-    peer = Peer(spec, ros_context)
-    ex = SingleThreadedExecutor(context=ros_context)
-    ex.add_node(node)
-    ex.add_node(peer.node)
-    assert spin_until(ex, lambda: peer.connected(node)), "policy node and peer did not connect"
-    return node, peer, ex
-
-
-def _teardown(node, peer, ex):
-    ex.shutdown()
-    node.destroy_node()
-    peer.node.destroy_node()
 
 
 def _obs(spec, seed=0):
