@@ -150,7 +150,6 @@ class TopicPlan:
             problems[key] = problems.get(key, 0) + 1
             problems.setdefault(f"first_error:{topic}", f"{topic}: {err}")
 
-        reader = read
         check = None
         if header:
             check = self.stamp_checks.setdefault(topic, StampCheck(topic, self.spec.alignment.max_stamp_skew_s))
@@ -167,7 +166,7 @@ class TopicPlan:
             else:
                 stamp = log + delay
             try:
-                value = reader(msg)
+                value = read(msg)
             except (MessageFieldError, TypeError, ValueError) as err:
                 invalid(err)
             else:
