@@ -397,3 +397,32 @@ def test_report_json_path_is_checked_before_any_work(clean, tmp_path: Path, caps
                  "--report-json", str(tmp_path / "report.json")]) == 0
     assert json.loads((tmp_path / "report.json").read_text())["kept"] > 0
     assert sorted(p.name for p in tmp_path.iterdir()) == ["data.hdf5", "file", "report.json"]
+
+
+def test_inspect_refuses_a_damaged_bag_exactly_where_the_converter_does(clean, tmp_path: Path, capsys) -> None:
+    """A bag without CRCs, damaged inside: fdq-inspect exits 2 wherever fdq-convert does (it had drafted
+    a spec from the part it could read, 4 of 72 messages, with exit 0), and --salvage inspects it."""
+    from fdq_ros.convert.inspect.cli import main as inspect_main
+
+    spec, _bag, _data = clean
+    plain = bb.write_rosbags(tmp_path / "plain", _recording())
+    (mcap,) = plain.glob("*.mcap")
+    original = mcap.read_bytes()
+    missing = 0
+    for where in sorted(int(x) for x in np.random.default_rng(3).integers(0, len(original) - DAMAGE_BYTES, 12)):
+        case = tmp_path / f"damaged_{where}"
+        shutil.copytree(plain, case)
+        damaged = bytearray(original)
+        damaged[where : where + DAMAGE_BYTES] = np.random.default_rng(where).integers(
+            0, 256, DAMAGE_BYTES, dtype=np.uint8).tobytes()
+        (case / mcap.name).write_bytes(bytes(damaged))
+        inspected = inspect_main([str(case)])
+        err = capsys.readouterr().err.strip()
+        converted, convert_err, _report = _convert_cli(case, spec, tmp_path / f"{where}.hdf5", False, capsys)
+        assert inspected == converted, f"damage at {where}: inspect {inspected} ({err}), convert {converted} ({convert_err})"
+        if "messages are missing" in err:
+            missing += 1
+            assert "\n" not in err and str(case) in err and "--salvage" in err, err
+            assert inspect_main([str(case), "--salvage"]) == 0
+            assert "messages in the bag's index" in capsys.readouterr().out
+    assert missing >= 2  # the cases that exited 0 before

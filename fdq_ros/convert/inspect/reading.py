@@ -231,6 +231,9 @@ def read_bag(bag: BagInput, salvage: bool) -> tuple[dict[str, TopicRecord], list
                 records[topic].undecodable = counts.undecodable
     except BagReadError as err:
         raise InspectError(str(err)) from None
+    if problems and not salvage:  # the converter's rule: a draft from part of a bag, unsaid, misleads
+        raise InspectError(f"{bag.label}: the bag is corrupted, messages are missing: {'; '.join(problems)} "
+                           "-> rerun with --salvage to inspect what is readable")
     records = {t: r for t, r in records.items() if r.logs}
     if not records:
         raise InspectError(f"{bag.label}: no message could be read -> the bag is empty or damaged; "
