@@ -8,7 +8,7 @@ spec whose features or dimensions differ from the policy's. Two modes:
   the same, new header stamp (one answer per sim step; the command carries that stamp).
 - timer: at the control rate, the latest message of each observation topic is used (the mode for a
   real robot's topics: unstamped types, mixed rates); commands carry the node's clock, header stamps
-  off it by more than alignment.max_stamp_skew_s are refused, and a topic ages from its stamp.
+  off it by more than alignment.max_stamp_skew_s are refused, and a topic (or tf chain) ages from its stamp.
 
 The observation is assembled as the converter assembles a step (fdq_ros.spec.observation): the latest
 values of each topic, of each tf chain (composed from /tf and /tf_static by fdq_ros.spec.tf), then
@@ -326,14 +326,28 @@ class PolicyNode(Node):
         streams = self.topics
         isfinite = math.isfinite
 
+        # timer mode, /tf timed by header stamps: a chain's stamp (its newest transform's, + delay_s) ages
+        # the chain, as a stamped topic's does, and is checked against the node's clock when a /tf message
+        # brought it (a /tf_static message recomposes with transforms checked when they came)
+        by_stamp = self.mode == "timer" and chains.header_stamps
+        check_skew = by_stamp and not static
+
         def on_tf(msg: Any) -> None:
             self.counts["observations"] += 1
             now = self.get_clock().now().nanoseconds
             for k, stamp, values in chains.add(msg, static, now):
+                stream = streams[first + k]
                 if not all(isfinite(v) for v in values):
-                    self._skip("skipped_nonfinite", f"{streams[first + k]}: NaN/inf in the composed transform")
+                    self._skip("skipped_nonfinite", f"{stream}: NaN/inf in the composed transform")
                     continue
-                self._update(first + k, streams[first + k], values, stamp)
+                if check_skew and now > 0 and stamp_skew_s(now * 1e-9, stamp, 0.0) > self.max_skew_s:
+                    self._skip("skipped_stamp_skew", f"{stream}: its newest transform's stamp {stamp * 1e-9:.3f} s "
+                               f"(with /tf's delay_s) is {stamp_skew_s(now * 1e-9, stamp, 0.0):.3f} s from the "
+                               f"node's clock {now * 1e-9:.3f} s (> alignment.max_stamp_skew_s {self.max_skew_s:g})")
+                    continue
+                self._update(first + k, stream, values, stamp)
+                if by_stamp:  # its age counts from its stamp (a tracker republishing one frozen pose ages)
+                    self._recv[stream] = stamp * 1e-9
 
         return on_tf
 

@@ -189,3 +189,51 @@ def test_the_policy_node_composes_tf_and_derived_blocks_bit_for_bit(tf_bag, tmp_
         assert node.counts["skipped_observations"] == 0
     finally:
         node.destroy_node()
+
+
+def test_the_policy_node_ages_a_tf_chain_from_its_stamp_and_refuses_one_off_its_clock(tf_bag, ros_context,
+                                                                                      monkeypatch):
+    """A tracker on /tf that republishes one frozen transform goes stale (it aged from receive time, and
+    commanded on); a transform stamped 60 s from the node's clock is refused and counted."""
+    from real_cell import RecordingPolicy, bag_clock, stand_in_for_tf2_msgs
+    from rosbags.highlevel import AnyReader
+
+    from fdq_ros.nodes.policy import PolicyNode, PolicyNodeConfig
+
+    stand_in_for_tf2_msgs(monkeypatch)
+    spec = parse_task_spec(tf_spec(), "tf (test)")
+    last = {}
+    with AnyReader(tf_bag.bags[:1]) as reader:
+        for conn, _log, raw in reader.messages():
+            last[conn.topic] = reader.deserialize(raw, conn.msgtype)
+    node = PolicyNode(spec, policy=RecordingPolicy(spec), context=ros_context,
+                      config=PolicyNodeConfig(mode="timer", diagnostics_period_s=0.0))
+    deliver = {s.topic_name: s.callback for s in node.subscriptions}
+    set_clock = bag_clock(node)
+
+    def stamp(msg, t_ns: int) -> None:
+        for header in [tr.header for tr in msg.transforms] if hasattr(msg, "transforms") else [msg.header]:
+            header.stamp.sec, header.stamp.nanosec = divmod(t_ns, 1_000_000_000)
+
+    def send(t_ns: int, tf_ns: int) -> None:
+        set_clock(t_ns)
+        for topic, msg in last.items():
+            if topic in deliver and topic != "/tf_static":
+                if hasattr(msg, "header") or topic == "/tf":
+                    stamp(msg, tf_ns if topic == "/tf" else t_ns)
+                deliver[topic](msg)
+
+    try:
+        chains = [c.stream for c in spec.tf_layout.values()]
+        deliver["/tf_static"](last["/tf_static"])
+        t0 = 1_000 * 1_000_000_000
+        send(t0, t0)
+        assert node.stale_topics(t0 * 1e-9) == []
+        send(t0 + 1_000_000_000, t0)  # every topic fresh, the tracker's transform frozen at t0
+        assert sorted(node.stale_topics((t0 + 1_000_000_000) * 1e-9)) == sorted(set(chains))
+        skipped = node.counts["skipped_stamp_skew"]
+        send(t0 + 2_000_000_000, t0 + 62_000_000_000)  # a tf clock a minute ahead
+        assert node.counts["skipped_stamp_skew"] > skipped
+        assert sorted(node.stale_topics((t0 + 2_000_000_000) * 1e-9)) == sorted(set(chains))
+    finally:
+        node.destroy_node()
