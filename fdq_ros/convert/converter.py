@@ -34,6 +34,7 @@ from fdq_ros.convert.sources import BagInput, BagInputError, resolve_bags, sha25
 from fdq_ros.convert.stamps import StampCheck
 from fdq_ros.convert.writer import TransitionWriter
 from fdq_ros.spec.task_spec import (
+    TF_STATIC_TOPIC,
     TaskSpec,
     TaskSpecError,
     load_task_spec,
@@ -92,6 +93,22 @@ def _check_success_seen(task: TaskSpec, report: ConversionReport) -> None:
             "fix success.topic, or record it")
     for b in lacking:
         b.warnings.append(f"no {topic} in this bag: its episode has no success")
+
+
+def _check_one_clock(bag: BagInput, task: TaskSpec, plan: TopicPlan, checks: dict[str, StampCheck]) -> None:
+    """Header stamps on another clock than the receive times (sim time against the logger's wall clock)
+    cannot be paired with topics placed by receive time: a success logged on the wall clock would land
+    on another episode's steps. Raised once the stamps' clock is known (fdq_ros/convert/stamps.py)."""
+    other = sorted(t for t, c in checks.items() if c.other_clock and t in plan.topics)
+    by_log = sorted(t for t in plan.topics if t != TF_STATIC_TOPIC and task.timing(t).stamp == "log")
+    if other and by_log:
+        lag = checks[other[0]].figures()["typical_latency_s"]
+        raise BagConversionError(
+            f"{bag.label}: the header stamps of {', '.join(other)} are on another clock than the receive times "
+            f"(receive time - stamp {lag:+.1f} s: sim time, or an unsynchronised machine), but "
+            f"{', '.join(by_log)} {'is' if len(by_log) == 1 else 'are'} placed by receive time, so the two cannot "
+            "be paired -> set alignment.stamp: log (every topic by its receive time), or record "
+            f"{', '.join(by_log)} stamped on the stamps' clock")
 
 
 # -- the conversion ------------------------------------------------------------------------------
@@ -206,6 +223,7 @@ def _convert_one(  # one bag through reader -> aligner -> labeler -> writer; ret
         total = reader.counts[task.command.topic].expected if task.alignment.step_source == "command" else None
         bar = _progress_bar(progress, total, bag.path.name)
         _stream(reader, wanted, plan, labeler, writer, bar)
+        _check_one_clock(bag, task, plan, checks)
         _report_reading(bag, reader, plan, wanted, salvage, bag_report)
     _report_alignment(task, aligner, problems, bag_report)
     bag_report.lying_stamps = {t: c.lying - lying_before.get(t, 0) for t, c in checks.items()

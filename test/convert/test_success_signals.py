@@ -163,3 +163,39 @@ def test_inspect_drafts_an_enumerated_task_state_with_its_success_code(tmp_path)
     (tmp_path / "draft.yaml").write_text(text)
     convert_bags([bag], tmp_path / "draft.yaml", tmp_path / "out.hdf5")
     assert _episodes(tmp_path / "out.hdf5") == [(5, True, 1.0), (5, False, 0.0), (5, False, 0.0)]
+
+
+WALL = 1_700_000_000 * 1_000_000_000  # the logger's wall clock; the header stamps are sim time (from 1 s)
+
+
+def _sim_time_bag(tmp_path: Path, task_state: bool = True) -> Path:
+    """The tiny recording logged on the wall clock (header stamps stay sim time, as under use_sim_time),
+    with an unstamped Bool success on episode 0, logged 3 ms after the state after its last command."""
+    base = bb.recording([bb.Episode(states=STATES, commands=STATES - 1) for _ in range(EPISODES)])
+    records = [bb.Record(r.log + WALL, r.topic, r.msg) for r in base if task_state or r.topic != "/task_state"]
+    records += _flags(BOOL, [(WALL + _tick(0, STATES - 1) + 3_000_000, True)])
+    types = {**{k: v for k, v in bb.TYPES.items() if task_state or k != "/task_state"}, "/done": BOOL}
+    return bb.write_rosbags(tmp_path / "sim_time", sorted(records), types=types)
+
+
+def test_sim_time_stamps_with_a_success_by_receive_time_are_refused_not_mislabelled(tmp_path):
+    """Before: exit 0 with the success on no episode's steps (a probe's Gazebo-shaped bag lost both of its
+    successes and labelled a failed episode a success)."""
+    bag = _sim_time_bag(tmp_path)
+    spec = _spec(tmp_path, f"{{topic: /done, type: {BOOL}, field: data}}")
+    with pytest.raises(BagConversionError, match=r"header stamps of /cmd, /eef, /js, /task_state are on another clock .* /done is "
+                                                 r"placed by receive time.*set alignment.stamp: log") as err:
+        convert_bags([bag], spec, tmp_path / "out.hdf5")
+    assert "\n" not in str(err.value) and not list(tmp_path.glob("out.hdf5*"))
+    logged = spec.read_text().replace("alignment: {stamp: header,", "alignment: {stamp: log,")
+    convert_bags([bag], bb.write_spec(tmp_path / "..", logged), tmp_path / "logged.hdf5")
+    assert _episodes(tmp_path / "logged.hdf5") == [(5, True, 1.0), (5, False, 0.0), (5, False, 0.0)]
+
+
+def test_inspect_drafts_receive_time_for_sim_time_stamps_beside_an_unstamped_success(tmp_path):
+    bag = _sim_time_bag(tmp_path, task_state=False)
+    text = inspect_bags([bag]).draft_spec()
+    assert yaml.safe_load(text)["alignment"]["stamp"] == "log"
+    (tmp_path / "draft.yaml").write_text(text)
+    convert_bags([bag], tmp_path / "draft.yaml", tmp_path / "out.hdf5")
+    assert _episodes(tmp_path / "out.hdf5") == [(5, True, 1.0), (5, False, 0.0), (5, False, 0.0)]

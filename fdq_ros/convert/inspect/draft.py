@@ -71,9 +71,10 @@ def draft_nodes(summary: BagSummary, name: str | None = None) -> list[Node]:
         used |= {TF_TOPIC, TF_STATIC_TOPIC}  # read by the tf features, recorded for them
     signals, signal_timing = _signals(summary, used)
     entries = _timing_entries(summary, seen, tf_timing) + _part_entries(summary) + signal_timing
+    by_log = _clocks_apart(summary, used, entries)
     return [
         *_header(summary, name, g.command, g.control_rate_hz),
-        _alignment(summary, g.control_rate_hz, entries),
+        _alignment(summary, g.control_rate_hz, entries, by_log),
         Blank(),
         Entry("observation", block=_observation(summary, seen, tf_timing)),
         Blank(),
@@ -160,10 +161,25 @@ def _lying_notes(summary: BagSummary) -> list[str]:
             and s.latency_ms is not None]
 
 
-def _alignment(summary: BagSummary, rate: float, entries: Sequence[TimingEntry]) -> Entry:
+def _clocks_apart(summary: BagSummary, used: set[str], entries: Sequence[TimingEntry]) -> str | None:
+    """Why every topic must be placed by receive time, or None: the used header stamps are on another
+    clock than the receive times and some used topic is placed by receive time (the converter refuses
+    to pair the two: fdq_ros/convert/converter.py `_check_one_clock`)."""
+    totals = summary.totals
+    logged = {t for t, entry, _why in entries if entry.get("stamp") == "log"}
+    other = sorted(t for t in used if t in totals and totals[t].other_clock)
+    by_log = sorted(t for t in used if t in totals and t != TF_STATIC_TOPIC and (not totals[t].stamped or t in logged))
+    if not other or not by_log:
+        return None
+    return (f"GUESS: receive time for every topic: the header stamps of {', '.join(other)} are on another clock "
+            f"(sim time?) and {', '.join(by_log)} has none to place it on that clock")
+
+
+def _alignment(summary: BagSummary, rate: float, entries: Sequence[TimingEntry], by_log: str | None = None) -> Entry:
     parts = summary.guess.parts
     block: list[Node] = [
-        Entry("stamp", "header", "align on header.stamp (the publishers' clock), not on receive time"),
+        Entry("stamp", "header", "align on header.stamp (the publishers' clock), not on receive time")
+        if by_log is None else Entry("stamp", "log", by_log),
         Entry("tolerance_s", Verbatim(f"{round(0.5 / rate, 6):g}"),
               "half a control period: the default max_age_s of every topic"),
         Entry("step_source", "command", "one transition per command message; `grid` for one per period")
