@@ -193,7 +193,7 @@ class BagReader:
         self.unchecked: list[str] = []  # files whose damage no reader can detect (no CRCs, or sqlite3)
         self._summary_ok = False  # the first file's summary passed its CRC check (the salvager may use it)
         self._reader: AnyReader | None = None
-        self._salvage_reader: McapSalvager | None = None
+        self._salvage_readers: list[McapSalvager] | None = None  # one per storage file, in order
 
     # -- opening -------------------------------------------------------------------------------
     def __enter__(self) -> BagReader:
@@ -206,7 +206,9 @@ class BagReader:
             self._scan_salvage_topics()  # the summary (index, counts) is damaged: read record by record
             return self
         try:
-            reader = AnyReader([self.bag.path])
+            # a split recording without metadata.yaml: its files, merged by log time (sources.py)
+            paths = list(self.bag.files) if not self.bag.has_metadata and len(self.bag.files) > 1 else [self.bag.path]
+            reader = AnyReader(paths)
             reader.open()
         except (AnyReaderError, OSError, ValueError, KeyError) as err:
             self._open_failed(err)
@@ -294,11 +296,11 @@ class BagReader:
         decoders: dict[int, tuple[TopicCounts, Any, Any]] = {}
         try:
             for conn, log_time, raw in source:
-                decoder = decoders.get(conn.id)
+                decoder = decoders.get(id(conn))  # (not conn.id: the files of a split each number from 1)
                 if decoder is None:
                     msgdef = typestore.get_msgdef(conn.msgtype)
                     decoder = (self.counts[conn.topic], msgdef.deserialize_cdr_le, msgdef.cls)
-                    decoders[conn.id] = decoder
+                    decoders[id(conn)] = decoder
                 entry, decode_le, cls = decoder
                 entry.read += 1
                 try:
@@ -352,22 +354,37 @@ class BagReader:
         return problems
 
     # -- salvage (MCAP only) -------------------------------------------------------------------
-    def _salvager(self) -> McapSalvager:
-        if self._salvage_reader is None:
+    def _salvagers(self) -> list[McapSalvager]:
+        """One salvager per storage file, in the bag's order (a split recording: the killed recorder's
+        last file is the truncated one); only the first file's summary may stand in for its schemas."""
+        if self._salvage_readers is None:
             compressed = self._metadata().get("compression_mode", "").lower() == "message"
-            self._salvage_reader = McapSalvager(self.bag.files[0], message_compressed=compressed,
-                                                use_summary=self._summary_ok)
-        return self._salvage_reader
+            self._salvage_readers = [McapSalvager(f, message_compressed=compressed, use_summary=k == 0 and self._summary_ok)
+                                     for k, f in enumerate(self.bag.files)]
+        return self._salvage_readers
+
+    def _salvage_info(self) -> SalvageInfo:
+        """The salvagers' figures as one (per file where the bag has several)."""
+        salvagers = self._salvagers()
+        if len(salvagers) == 1:
+            return salvagers[0].info
+        infos = [(s.path.name, s.info) for s in salvagers]
+        stops = [f"{name}: {i.stopped_because}" for name, i in infos if i.stopped_because not in ("", "end of file")]
+        return SalvageInfo(bytes_total=sum(i.bytes_total for _n, i in infos), bytes_read=sum(i.bytes_read for _n, i in infos),
+                           chunks_read=sum(i.chunks_read for _n, i in infos),
+                           chunks_skipped=sum(i.chunks_skipped for _n, i in infos),
+                           stopped_because="; ".join(stops) or "end of file",
+                           damage=[f"{name}: {d}" for name, i in infos for d in i.damage])
 
     def _scan_salvage_topics(self) -> None:
-        """Topics and types from the readable prefix; expected counts only from metadata.yaml."""
+        """Topics and types from the readable part of each file; expected counts only from metadata.yaml."""
         expected = self._expected_counts_from_metadata()
-        salvager = self._salvager()
-        for topic, msgtype in salvager.topics().items():
-            self.topics[topic] = msgtype
-            self.counts[topic] = TopicCounts(msgtype, expected.get(topic))
+        for salvager in self._salvagers():
+            for topic, msgtype in salvager.topics().items():
+                self.topics[topic] = msgtype
+                self.counts[topic] = TopicCounts(msgtype, expected.get(topic))
         if not self.topics:
-            info = salvager.info
+            info = self._salvage_info()
             damage = "; ".join([*self.crc_problems, *info.damage[:3]])
             raise CorruptBagError(
                 f"{self.bag.label}: nothing is salvageable: no intact chunk names a topic in the "
@@ -376,17 +393,17 @@ class BagReader:
             )
 
     def _salvage_messages(self, topics: set[str]) -> Iterator[tuple[str, int, Any]]:
-        salvager = self._salvager()
-        self.salvaged = salvager.info
         counts = self.counts
-        for topic, log_time, msg in salvager.messages(topics):
-            entry = counts[topic]
-            entry.read += 1
-            if msg is None:
-                entry.undecodable += 1
-                continue
-            yield topic, log_time, msg
-        self.salvaged = salvager.info
+        self.salvaged = self._salvage_info()
+        for salvager in self._salvagers():  # file after file: a split's files follow each other in time
+            for topic, log_time, msg in salvager.messages(topics):
+                entry = counts[topic]
+                entry.read += 1
+                if msg is None:
+                    entry.undecodable += 1
+                    continue
+                yield topic, log_time, msg
+        self.salvaged = self._salvage_info()
 
     def _metadata(self) -> dict[str, Any]:
         """rosbag2_bagfile_information of metadata.yaml, {} without one (or if unreadable)."""

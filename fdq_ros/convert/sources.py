@@ -7,6 +7,7 @@ message is decoded, and so that a bad path fails with a message that says what w
 from __future__ import annotations
 
 import hashlib
+import re
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -67,6 +68,20 @@ def _bare(file: Path) -> BagInput:
     return BagInput(file, STORAGE_SUFFIXES[file.suffix], False, (file,))
 
 
+def _without_metadata(directory: Path, files: list[Path]) -> list[BagInput]:
+    """Storage files in a directory without metadata.yaml. rosbag2 names a split recording's files
+    `<directory name>_<N>` (a recorder killed before writing metadata.yaml leaves them so): those are
+    one bag, its files in N's order (not name order: _10 after _9). Any other file is a bag of its own."""
+    split = re.compile(rf"{re.escape(directory.name)}_(\d+)")
+    numbered = {f: int(m.group(1)) for f in files if (m := split.fullmatch(f.stem))}
+    suffixes = {f.suffix for f in numbered}
+    if len(numbered) < 2 or len(suffixes) > 1:
+        return [_bare(f) for f in files]
+    parts = tuple(sorted(numbered, key=numbered.__getitem__))
+    split_bag = BagInput(directory, STORAGE_SUFFIXES[parts[0].suffix], False, parts)
+    return [split_bag] + [_bare(f) for f in files if f not in numbered]
+
+
 def _resolve_one(path: Path) -> list[BagInput]:
     if not path.exists():
         where = f" (relative to the working directory {Path.cwd()}: run from the folder the path is relative to, " \
@@ -82,13 +97,13 @@ def _resolve_one(path: Path) -> list[BagInput]:
         return [_from_directory_with_metadata(path)]
     if files := _storage_files(path):
         # A rosbag2 directory that lost its metadata.yaml, or a folder of bare files.
-        return [_bare(f) for f in files]
+        return _without_metadata(path, files)
     found: list[BagInput] = []
     for sub in sorted(p for p in path.iterdir() if p.is_dir()):
         if (sub / "metadata.yaml").exists():
             found.append(_from_directory_with_metadata(sub))
         else:
-            found.extend(_bare(f) for f in _storage_files(sub))
+            found.extend(_without_metadata(sub, _storage_files(sub)))
     if not found:
         raise BagInputError(
             f"{path}: no bag found (expected metadata.yaml with .mcap/.db3 files, bare .mcap/.db3 "
