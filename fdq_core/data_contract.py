@@ -38,18 +38,25 @@ def _attrs_spec(attrs: dict[str, Any]) -> Any:
     return load_yaml(spec, "the dataset's task spec") if isinstance(spec, str) else spec
 
 
-def contract_action_bounds(attrs: dict[str, Any]) -> tuple[float, float] | None:
-    """(lowest, highest) command bound of the dataset's task spec, as the trainer node exports with;
-    None without a spec or bounds."""
+def contract_action_bounds(attrs: dict[str, Any]) -> tuple[np.ndarray, np.ndarray] | None:
+    """Per-axis (low, high) command bounds of the dataset's task spec (its command, or its parts in
+    action order), as the trainer trains and exports with (fdq_core.action_bounds); None without a spec
+    or bounds."""
     spec = _attrs_spec(attrs)
     command = spec.get("command") if isinstance(spec, dict) else None
-    if not isinstance(command, dict) or "low" not in command or "high" not in command:
-        return None
-    try:
-        low, high = np.min(np.asarray(command["low"], float)), np.max(np.asarray(command["high"], float))
-    except (TypeError, ValueError):
-        return None
-    return float(low), float(high)
+    parts = command if isinstance(command, list) else [command]
+    lows: list[np.ndarray] = []
+    highs: list[np.ndarray] = []
+    for part in parts:
+        if not isinstance(part, dict) or "low" not in part or "high" not in part:
+            return None
+        try:
+            dim = len(part["fields"]) if isinstance(part.get("fields"), list) else int(part.get("dim", 1))
+            lows.append(np.broadcast_to(np.asarray(part["low"], float), (dim,)))
+            highs.append(np.broadcast_to(np.asarray(part["high"], float), (dim,)))
+        except (TypeError, ValueError):
+            return None
+    return np.concatenate(lows), np.concatenate(highs)
 
 
 def dataset_source(path: Any) -> dict[str, str]:

@@ -45,6 +45,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from fdq_core.action_bounds import ActionBounds
 from fdq_core.atomic import atomic_path
 from fdq_core.data.dataset import Normalizer
 from fdq_core.errors import FdqError
@@ -98,20 +99,31 @@ def is_onnx_path(path: str | os.PathLike) -> bool:
 
 
 class DeployablePolicy(nn.Module):
-    """obs (B, obs_dim) -> clip(actor((obs - mean) / std), low, high)."""
+    """obs (B, obs_dim) -> clip(actor((obs - mean) / std), low, high); with `bounds` scaled (fdq_core.action_bounds),
+    the actor's [-1, 1] mapped to each axis's [low, high] first."""
 
     mean: torch.Tensor  # buffers, registered in __init__
     std: torch.Tensor
 
-    def __init__(self, actor: nn.Module, normalizer: Normalizer, low: float, high: float) -> None:
+    def __init__(self, actor: nn.Module, normalizer: Normalizer, low: float, high: float,
+                 bounds: ActionBounds | None = None) -> None:
         super().__init__()
         self.actor = actor
         self.register_buffer("mean", torch.as_tensor(normalizer.mean))
         self.register_buffer("std", torch.as_tensor(normalizer.std))
         self.low, self.high = float(low), float(high)
+        self.scaled = bounds is not None and bounds.scaled
+        if bounds is not None and bounds.scaled:
+            for name, value in (("action_mid", bounds.mid), ("action_half", bounds.half), ("action_lo", bounds.low),
+                                ("action_hi", bounds.high)):
+                self.register_buffer(name, torch.as_tensor(value, dtype=torch.float32))
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.actor((obs - self.mean) / self.std).clamp(self.low, self.high)
+        action = self.actor((obs - self.mean) / self.std)
+        if self.scaled:  # (Min / Max, not Clip: ONNX's Clip takes one bound for every axis)
+            return torch.minimum(torch.maximum(action * self.action_half + self.action_mid, self.action_lo),
+                                 self.action_hi)
+        return action.clamp(self.low, self.high)
 
 
 def export_policy(
@@ -122,21 +134,27 @@ def export_policy(
     low: float = -1.0,
     high: float = 1.0,
     probe: np.ndarray | None = None,
+    bounds: ActionBounds | None = None,
 ) -> Path:
     """Export to `path` atomically: a .pt2, or (a path ending in .onnx) an ONNX model of the same
     program (see the module docstring). `metadata` must be JSON-serialisable. The policy's commands
     on `probe` states (raw, (N, obs_dim); default: the normaliser's mean and +-2 std) must be finite,
-    and so must its weights: NonFinitePolicyError otherwise, and nothing is written."""
+    and so must its weights: NonFinitePolicyError otherwise, and nothing is written. `bounds` (a run's,
+    fdq_core.action_bounds) stands for low / high: one number each, or scaled, per axis."""
     import copy
 
     path = Path(path)
-    module = DeployablePolicy(copy.deepcopy(actor).cpu().eval(), normalizer, low, high).eval()
+    bound_meta: dict[str, Any] = {"action_low": low, "action_high": high}
+    if bounds is not None:
+        low, high = float(bounds.low.min()), float(bounds.high.max())
+        bound_meta = bounds.metadata() if bounds.scaled else {"action_low": low, "action_high": high}
+    module = DeployablePolicy(copy.deepcopy(actor).cpu().eval(), normalizer, low, high, bounds).eval()
     check_finite_policy(module, normalizer, probe)
     obs_dim = int(normalizer.mean.shape[0])
     example = (torch.zeros(2, obs_dim),)
     batch = torch.export.Dim("batch", min=1, max=65536)
     program = torch.export.export(module, example, dynamic_shapes=({0: batch},))
-    meta = {**metadata, "obs_dim": obs_dim, "action_low": low, "action_high": high, "format": POLICY_FORMAT}
+    meta = {**metadata, "obs_dim": obs_dim, **bound_meta, "format": POLICY_FORMAT}
     if is_onnx_path(path):
         states = onnx_check_states(normalizer, probe)
         return save_onnx_policy(program, path, {**meta, "format": ONNX_FORMAT}, states)

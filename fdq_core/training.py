@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from fdq_core.action_bounds import ActionBounds
 from fdq_core.algos import OfflineAlgorithm, algorithm_class, make_algo_config
 from fdq_core.allocator import keep_freed_memory
 from fdq_core.batch import TensorBatchSampler, as_tensor
@@ -179,7 +180,7 @@ class Trainer(RunLoop):
         dataset: TransitionDataset,
         out_dir: str | os.PathLike,
         evaluator: Evaluator | None = None,
-        action_bounds: tuple[float, float] | None = None,
+        action_bounds: ActionBounds | tuple[Any, Any] | None = None,
         metadata: dict[str, Any] | None = None,
         on_progress: Callable[[dict[str, Any]], None] | None = None,
     ) -> None:
@@ -192,8 +193,11 @@ class Trainer(RunLoop):
         if refusal:
             raise ValueError(f"cuda_graphs: {refusal}")
         self.evaluator = evaluator
-        # Default: the bounds of the dataset's task spec, else [-1, 1].
-        self.action_bounds = action_bounds or contract_action_bounds(dataset.attrs) or (-1.0, 1.0)
+        # Default: the bounds of the dataset's task spec, else [-1, 1]; the networks act in [-1, 1], mapped
+        # to them per axis where they differ (fdq_core.action_bounds).
+        bounds = action_bounds if action_bounds is not None else contract_action_bounds(dataset.attrs)
+        self.action_bounds = bounds if isinstance(bounds, ActionBounds) else \
+            ActionBounds.of(bounds if bounds is not None else (-1.0, 1.0), dataset.act_dim)
         # The dataset's task contract goes into every exported policy; the caller's metadata wins.
         self.metadata = {**dataset_contract(dataset.attrs), **(metadata or {})}
         self.dataset_source = dataset_source(self.metadata.get("dataset"))  # path + content hash, if a file
@@ -205,6 +209,8 @@ class Trainer(RunLoop):
         kept = dataset.without_front(config.dataset_skip)
         kept = kept.successful_episodes() if episodes == "success" else kept
         self.dataset = kept.fraction(config.dataset_fraction, seed=config.seed, order=config.fraction_order)
+        if self.action_bounds.scaled:
+            self.dataset = self.dataset.with_actions(self.action_bounds.to_unit(self.dataset.actions))
         # Fewer transitions than one batch train on a handful drawn over and over (0.00001 of the Lift
         # data: one): a fraction that leaves so few is refused; a file (or its successful episodes) that
         # small still trains, as tests and smoke runs do, but not silently.
@@ -287,7 +293,7 @@ class Trainer(RunLoop):
             "normalizer": self.normalizer.state_dict(),
             **self._best_state(),
             # What export() adds to the weights, so fdq-export reproduces the run's policy file exactly.
-            "export": {"metadata": self.metadata, "action_bounds": list(self.action_bounds)},
+            "export": {"metadata": self.metadata, **self.action_bounds.state()},
             **self._interval_state(),
         }
 
@@ -316,6 +322,14 @@ class Trainer(RunLoop):
         return ["dataset"] if saved_data != current_data else []
 
     def _restore(self, state: dict[str, Any]) -> None:
+        export = state.get("export", {})
+        if bool(export.get("action_scaled", False)) != self.action_bounds.scaled:
+            raise CheckpointError("the checkpoint's run learnt its actions "
+                                  + ("in [-1, 1] mapped to the command bounds" if export.get("action_scaled")
+                                     else "as the dataset holds them")
+                                  + ", this version " + ("maps them to [-1, 1] from the command bounds"
+                                                         if self.action_bounds.scaled else "does not")
+                                  + ": start a new run (another --out)")
         self.sampler.load_state_dict(state["sampler"])
         self.normalizer = Normalizer.from_state_dict(state["normalizer"])
 
@@ -323,11 +337,21 @@ class Trainer(RunLoop):
     def policy_fn(self) -> PolicyFn:
         """Raw observations (numpy) -> actions, as the deployed policy computes them; its `export(path)`
         writes it as a policy file, for an evaluator that runs it in other processes."""
-        low, high = self.action_bounds
+        bounds = self.action_bounds
+        low, high = float(bounds.low.min()), float(bounds.high.max())
+        if bounds.scaled:  # [-1, 1] -> each axis's [low, high]
+            device = self.config.device
+            mid, half, lo, hi = (torch.as_tensor(v, dtype=torch.float32, device=device)
+                                 for v in (bounds.mid, bounds.half, bounds.low, bounds.high))
 
-        def act(obs: np.ndarray) -> np.ndarray:
-            x = as_tensor(self.normalizer(np.atleast_2d(obs)), self.config.device)
-            return self.algo.act(x).clamp(low, high).cpu().numpy().reshape(np.shape(obs)[:-1] + (-1,))
+            def act(obs: np.ndarray) -> np.ndarray:
+                x = as_tensor(self.normalizer(np.atleast_2d(obs)), device)
+                a = torch.minimum(torch.maximum(self.algo.act(x) * half + mid, lo), hi)
+                return a.cpu().numpy().reshape(np.shape(obs)[:-1] + (-1,))
+        else:  # [-1, 1] (or a run from before the map): the clamp as it always was
+            def act(obs: np.ndarray) -> np.ndarray:
+                x = as_tensor(self.normalizer(np.atleast_2d(obs)), self.config.device)
+                return self.algo.act(x).clamp(low, high).cpu().numpy().reshape(np.shape(obs)[:-1] + (-1,))
 
         act.export = self.export  # type: ignore[attr-defined]
         return act
@@ -500,12 +524,12 @@ def policy_metadata(contract: dict[str, Any], config: dict[str, Any], step: int)
 
 
 def export_run_policy(algo: OfflineAlgorithm, normalizer: Normalizer, config: dict[str, Any], step: int,
-                      contract: dict[str, Any], action_bounds: tuple[float, float] | list[float],
+                      contract: dict[str, Any], action_bounds: ActionBounds,
                       path: str | os.PathLike, probe: np.ndarray | None = None) -> Path:
     """Export a run's actor at `step` to `path` (.pt2); its commands on `probe` (dataset states) must be
     finite (fdq_core.export.check_finite_policy)."""
-    low, high = action_bounds
-    return export_policy(algo.actor, normalizer, path, policy_metadata(contract, config, step), low, high, probe)
+    return export_policy(algo.actor, normalizer, path, policy_metadata(contract, config, step),
+                         bounds=action_bounds, probe=probe)
 
 
 def export_checkpoint(checkpoint: str | os.PathLike, out: str | os.PathLike) -> Path:
@@ -521,7 +545,7 @@ def export_checkpoint(checkpoint: str | os.PathLike, out: str | os.PathLike) -> 
     algo = _algo_of(state, "cpu")
     export = state["export"]
     return export_run_policy(algo, Normalizer.from_state_dict(state["normalizer"]), state["config"], int(state["step"]),
-                             export["metadata"], export["action_bounds"], out)
+                             export["metadata"], ActionBounds.from_state(export, algo.act_dim), out)
 
 
 def _algo_of(state: dict[str, Any], device: str) -> OfflineAlgorithm:
@@ -556,7 +580,7 @@ def write_run_monitor(out_dir: str | os.PathLike, dataset: TransitionDataset) ->
     train = {**state["config"]["train"], "progress": False}
     export = state.get("export", {})
     trainer = Trainer(TrainConfig(**train), dataset, out_dir, metadata=export.get("metadata"),
-                      action_bounds=tuple(export["action_bounds"]) if "action_bounds" in export else None)
+                      action_bounds=ActionBounds.from_state(export, dataset.act_dim) if "action_bounds" in export else None)
     trainer.load_checkpoint(path)
     trainer.write_monitor()
     return trainer.monitor_report or {}

@@ -166,7 +166,7 @@ def train_and_evaluate(config: MainConfig, run: str, index: int, dataset_path: s
                                     horizon=config.horizon) if interval else None)
     trainer = Trainer(
         train_config, dataset, run_dir / "train", evaluator=evaluator,
-        action_bounds=(float(spec.command.low.min()), float(spec.command.high.max())),
+        action_bounds=(spec.command.low, spec.command.high),
         metadata={"task": spec.name, "task_spec": spec.to_yaml(), "task_spec_fingerprint": spec.fingerprint(),
                   "dataset": str(dataset_path), "reward": config.reward, "main_job_run": run},
         on_progress=lambda row: report("train", int(row["step"]), config.steps, phase=row["phase"]),

@@ -188,6 +188,8 @@ def cmd_deploy(args: argparse.Namespace) -> int:
     out = run_dir(root, "fdq", "bcq", f"{args.variant}+{args.tag}", args.seed)
     if (out / "result.json").exists():
         return 0
+    from fdq_core.action_bounds import ActionBounds
+
     state = read_checkpoint(source / "run" / "checkpoint.pt")
     algo = _algo_of(state, "cpu")
     algo.actor.resample(args.samples, fresh=args.latents == "fresh")
@@ -195,7 +197,7 @@ def cmd_deploy(args: argparse.Namespace) -> int:
                                           "policy_samples": args.samples}}
     out.mkdir(parents=True, exist_ok=True)
     policy = export_run_policy(algo, Normalizer.from_state_dict(state["normalizer"]), config, int(state["step"]), state["export"]["metadata"],
-                               state["export"]["action_bounds"], out / "policy.pt2")
+                               ActionBounds.from_state(state["export"], algo.act_dim), out / "policy.pt2")
     loaded = LoadedPolicy(policy, num_threads=1)
 
     def act(obs: np.ndarray) -> np.ndarray:

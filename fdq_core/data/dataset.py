@@ -126,6 +126,11 @@ class TransitionDataset:
             attrs=dict(self.attrs),
         )
 
+    def with_actions(self, actions: np.ndarray) -> TransitionDataset:
+        """The same transitions with other actions (the networks' [-1, 1]: fdq_core.action_bounds)."""
+        return TransitionDataset(**{k: actions if k == "actions" else getattr(self, k) for k in ARRAY_KEYS},
+                                 feature_names=list(self.feature_names), attrs=dict(self.attrs))
+
     def without_front(self, rows: int) -> TransitionDataset:
         """The dataset less its first `rows` rows (an exploration run's random seed steps)."""
         if rows == 0:

@@ -104,7 +104,7 @@ class TrainerNode(Node):
                     f"({spec.obs_dim}): convert the bags with this task spec"
                 )
             metadata.update(task=spec.name, task_spec=spec.to_yaml(), task_spec_fingerprint=spec.fingerprint())
-        bounds = (float(spec.command.low.min()), float(spec.command.high.max())) if spec is not None else (-1.0, 1.0)
+        bounds = (spec.command.low, spec.command.high) if spec is not None else (-1.0, 1.0)  # per axis
         self.trainer = Trainer(
             config, dataset, self.out_dir, evaluator=self._make_evaluator(spec), action_bounds=bounds,
             metadata=metadata, on_progress=self._on_progress,

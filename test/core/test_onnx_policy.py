@@ -20,7 +20,7 @@ from fdq_core.inference import LoadedPolicy
 from fdq_core.training import TrainConfig, Trainer, load_run
 
 OBS_DIM, ACT_DIM = 6, 3
-LOW, HIGH = -0.5, 0.5  # narrower than the actors' tanh range: out-of-range states are clipped
+LOW, HIGH = -0.5, 0.5  # not [-1, 1]: the actors' [-1, 1] is mapped onto them (fdq_core.action_bounds)
 # Float32 rounding, as LoadedPolicy's numpy check and the export's own check have it.
 RTOL = ATOL = 1e-5
 ALGOS = sorted(ALGORITHMS)
@@ -80,7 +80,7 @@ def bcq_ties(run: Path, obs: np.ndarray, got: np.ndarray) -> np.ndarray:
         z = policy.latents.unsqueeze(1).expand(k, b, policy.latents.shape[1]).reshape(k * b, -1)
         actions = policy.perturbation(rep, policy.vae.decode(rep, z))
         q = policy.critic(rep, actions)[0].reshape(k, b).numpy()
-        candidates = actions.reshape(k, b, -1).clamp(LOW, HIGH).numpy()
+        candidates = (actions.reshape(k, b, -1) * (HIGH - LOW) / 2 + (HIGH + LOW) / 2).clamp(LOW, HIGH).numpy()
     near_best = q >= q.max(axis=0) - 1e-4 * np.maximum(1.0, np.abs(q).max(axis=0))
     is_candidate = np.isclose(candidates, got[None], rtol=RTOL, atol=ATOL).all(axis=-1)
     return (near_best & is_candidate).any(axis=0)
@@ -96,7 +96,7 @@ def test_onnx_export_gives_the_pt2_commands_to_float32_rounding(runs, onnx_files
     got = np.stack([onnx(o) for o in obs])
     assert got.shape == ref.shape == (len(obs), ACT_DIM)
     assert got.min() >= LOW and got.max() <= HIGH
-    assert (np.abs(ref[48:]) == HIGH).mean() > 0.3, "the out-of-range states should hit the bounds"
+    assert (np.abs(ref[48:]) > 0.9 * HIGH).mean() > 0.3, "the out-of-range states should reach the bounds"
     with torch.inference_mode():  # batched too: the batch dimension is dynamic in both
         ref_batch = pt2.module(torch.from_numpy(obs)).numpy()
     got_batch = onnx.session.run(None, {"obs": obs})[0]
