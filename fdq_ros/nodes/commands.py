@@ -30,12 +30,14 @@ class CommandPublisher:
         self.publishers = {p.topic: node.create_publisher(cv.message_class(p.type), p.topic, qos) for p in parts}
         self.step_publisher = self.publishers[spec.command.topic]  # the step part's (discovery checks)
         order = sorted(range(len(parts)), key=lambda k: k == spec.command.step_part)
-        self._out = [(parts[k].slice, cv.CommandBuilder(parts[k], reuse=True, period_s=spec.dt),
+        self._out = [(k, parts[k].slice, cv.CommandBuilder(parts[k], reuse=True, period_s=spec.dt),
                       self.publishers[parts[k].topic]) for k in order]
 
-    def publish(self, action: np.ndarray, stamp_ns: int) -> None:
-        for axes, build, pub in self._out:
-            pub.publish(build(action[axes], stamp_ns))
+    def publish(self, action: np.ndarray, stamp_ns: int, parts: list[bool] | None = None) -> None:
+        """`parts`: per command part, whether to publish it (default: all)."""
+        for k, axes, build, pub in self._out:
+            if parts is None or parts[k]:
+                pub.publish(build(action[axes], stamp_ns))
 
 
 class CommandSubscriber:

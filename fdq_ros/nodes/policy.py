@@ -445,10 +445,13 @@ class PolicyNode(Node):
     def _publish_safe(self, stamp: int | None = None) -> np.ndarray:
         """The safe command (fdq_ros.nodes.policy_guard.SafeCommand), stamped `stamp` in lockstep, else now."""
         command = self.safe.command()
-        if not self.active:
+        ready = self.safe.ready()
+        if not self.active or not any(ready):
             return command
-        self.commands.publish(command, stamp if stamp is not None and self.mode == "lockstep" else self._now_ns())
-        self.safe.sent(command)
+        self.commands.publish(command, stamp if stamp is not None and self.mode == "lockstep" else self._now_ns(),
+                              ready)
+        if all(ready):  # a part held before it ever sent keeps nothing to hold (not the spec's 0 filler)
+            self.safe.sent(command)
         self.counts["safe_commands"] += 1
         return command
 

@@ -14,10 +14,11 @@ from typing import Any
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 
+from fdq_ros.spec.message_defs import (
+    VELOCITY_TYPES,  # their zero is stand still: held, they would keep moving
+)
 from fdq_ros.spec.task_spec import TaskSpec
 
-# A velocity command's zero is "stand still": holding the last one would keep the arm moving.
-VELOCITY_TYPES = ("geometry_msgs/msg/TwistStamped", "geometry_msgs/msg/Twist")
 RUNTIME_EXEMPT = ("use_sim_time",)  # rclpy's own parameter: its time source applies a change itself
 
 
@@ -34,8 +35,9 @@ def explicit_safe_parts(spec: TaskSpec) -> list[bool]:
 class SafeCommand:
     """The command sent when the input cannot be trusted (stale, monitor stop, deactivate), per part:
     the spec's `safe_command` where the spec gives one; else a velocity part (Twist) sends zero (stop)
-    and any other part (a gripper, a position) holds: repeats its last command (the spec's value until
-    one was sent), so a gripper holding a lifted cube stays closed."""
+    and any other part (a gripper, a position) holds: repeats its last command, so a gripper holding a
+    lifted cube stays closed; before any command was sent such a part sends nothing (`ready`): a zero
+    would be a real position to drive to."""
 
     def __init__(self, spec: TaskSpec) -> None:
         self.safe = np.asarray(spec.command.safe_command, dtype=np.float64).copy()
@@ -51,6 +53,7 @@ class SafeCommand:
                 self.hold[part.slice] = True
                 self.held_parts.append(part.name or part.topic)
         self.last: np.ndarray | None = None
+        self.part_holds = [bool(self.hold[p.slice].any()) for p in spec.command.parts]
 
     def sent(self, action: np.ndarray) -> None:
         """The command just published (policy's or safe): what a holding part repeats."""
@@ -60,6 +63,10 @@ class SafeCommand:
         if self.last is None or not self.hold.any():
             return self.safe
         return np.where(self.hold, self.last, self.safe)
+
+    def ready(self) -> list[bool]:
+        """Per part: whether it has a safe command to publish now (a holding part: once it sent one)."""
+        return [self.last is not None or not holds for holds in self.part_holds]
 
     def startup_warning(self) -> str | None:
         if not self.held_parts and not self.zero_parts:

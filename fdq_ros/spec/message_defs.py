@@ -35,6 +35,8 @@ _NUMERIC_BASE_TYPES = {
 }
 _PATH_STEP = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)(?:\[(\d+)\])?$")
 TF_TOPIC = "/tf"  # dynamic transforms (tf2_msgs/msg/TFMessage)
+# Velocity commands: their zero is "stand still" (the policy node stops them; fdq-inspect drafts a 0 safe command)
+VELOCITY_TYPES = ("geometry_msgs/msg/TwistStamped", "geometry_msgs/msg/Twist")
 TF_STATIC_TOPIC = "/tf_static"  # static transforms, published once (transient local)
 TF_TYPE = "tf2_msgs/msg/TFMessage"
 TRANSFORM_TYPE = "geometry_msgs/msg/Transform"  # what a tf feature's field paths name

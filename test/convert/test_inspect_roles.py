@@ -157,8 +157,12 @@ def test_the_cells_draft_has_two_parts_with_axes_bounds_and_timing(cell):
     assert arm["axes"] == ["linear_x", "linear_y", "linear_z", "angular_x", "angular_y", "angular_z"]
     # |linear| <= 0.3 -> 0.5; angular x, y never moved -> 1; |angular z| <= 1.5 -> 2
     assert arm["high"] == [0.5, 0.5, 0.5, 1.0, 1.0, 2.0] and arm["low"] == [-0.5, -0.5, -0.5, -1.0, -1.0, -2.0]
+    # The twist's zero stops the arm; a gripper's 0 is a position (open or closed): no safe_command, so
+    # the policy node holds its last command (it had drafted 0.0, which dropped a lifted cube).
+    assert arm["safe_command"] == [0.0] * 6
     assert gripper == {"name": "gripper", "topic": GRIPPER, "type": "std_msgs/msg/Float64", "fields": ["data"],
-                       "axes": ["gripper"], "low": -1.0, "high": 1.0, "safe_command": [0.0]}
+                       "axes": ["gripper"], "low": -1.0, "high": 1.0}
+    assert "NOTE: no safe_command: a position target" in text
     a = data["alignment"]
     assert a["step_part"] == "arm" and a["topics"][GRIPPER]["stamp"] == "log"
     assert 0.05 <= a["topics"][GRIPPER]["max_age_s"] <= 0.1  # covers its 50 ms period
@@ -338,3 +342,18 @@ def test_bounds_round_up_or_keep_the_normalised_range():
                     "arm")
     assert f.fields == ["points[0].positions[0]", "points[0].positions[1]"] and f.names == ["a", "b"]
 
+
+
+@pytest.mark.parametrize(("msgtype", "topic", "fields", "normalised", "stops"), [
+    ("std_msgs/msg/Float64MultiArray", "/forward_position_controller/commands", ["data[0]"], False, False),
+    ("std_msgs/msg/Float64MultiArray", "/forward_velocity_controller/commands", ["data[0]"], False, True),
+    ("geometry_msgs/msg/TwistStamped", "/servo_node/delta_twist_cmds", ["twist.linear.x"], False, True),
+    ("sensor_msgs/msg/JointState", "/joint_command", ["velocity[0]"], False, True),
+    ("std_msgs/msg/Float64", "/gripper/command", ["data"], True, False),
+    ("sensor_msgs/msg/JointState", "/cmd", ["position[0]"], True, True),  # normalised OSC deltas
+])
+def test_a_safe_command_is_drafted_only_where_zero_stops(msgtype, topic, fields, normalised, stops):
+    """A position target's 0 is a pose (a probe's 6-joint arm was sent to the zero pose when stale)."""
+    from fdq_ros.convert.inspect.commands import moves_at_rest_zero
+
+    assert moves_at_rest_zero(msgtype, topic, fields, normalised) is stops

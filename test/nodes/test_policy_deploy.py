@@ -98,8 +98,10 @@ def test_parts_without_a_safe_command_hold_and_velocity_parts_stop():
     safe = SafeCommand(cell)
     assert safe.held_parts == ["gripper"] and safe.zero_parts == ["arm"]
     np.testing.assert_array_equal(safe.command(), np.zeros(7))  # nothing sent yet: the spec's values
+    assert safe.ready() == [True, False]  # ... of which the gripper sends none (0 would be a position)
     safe.sent(np.array([0.5, -0.2, 0.1, 0.0, 0.3, 0.0, 0.9]))  # a closed gripper holding the cube
     np.testing.assert_array_equal(safe.command(), [0, 0, 0, 0, 0, 0, 0.9])
+    assert safe.ready() == [True, True]
     assert "gripper" in safe.startup_warning() and "arm" in safe.startup_warning()
     lift = SafeCommand(load_task_spec("lift"))  # an explicit safe_command: sent as it is
     lift.sent(np.full(7, 0.7))
@@ -170,3 +172,35 @@ def test_bad_parameters_are_one_line_and_exit_2(policy_path, tmp_path, case):
     out = (proc.stdout + proc.stderr).strip()
     assert proc.returncode == 2, out
     assert "Traceback" not in out and len(proc.stderr.strip().splitlines()) == 1, out
+
+
+def test_a_holding_part_sends_nothing_before_its_first_command(ros_context, monkeypatch):
+    """Before: deactivating (or going stale) before any command drove a holding part to the parser's 0.0
+    filler (a probe's 6-joint position arm went to the zero pose); now only the parts with a safe
+    command of their own (here the arm's velocity zero) are published, and the gripper after it sent one."""
+    from real_cell import RecordingPolicy
+
+    from fdq_ros.nodes.policy import PolicyNode, PolicyNodeConfig
+
+    cell = load_task_spec("cell_lift")
+    node = PolicyNode(cell, policy=RecordingPolicy(cell), context=ros_context,
+                      config=PolicyNodeConfig(mode="timer", diagnostics_period_s=0.0))
+    sent: dict[int, list] = {0: [], 1: []}
+
+    class Recorder:
+        def __init__(self, k: int) -> None:
+            self.k = k
+
+        def publish(self, msg) -> None:
+            sent[self.k].append(msg)
+
+    try:
+        node.commands._out = [(k, axes, build, Recorder(k)) for k, axes, build, _pub in node.commands._out]
+        node._publish_safe()
+        assert (len(sent[0]), len(sent[1])) == (1, 0) and node.counts["safe_commands"] == 1
+        node.safe.sent(np.array([0.1, 0, 0, 0, 0, 0, 0.9]))  # the policy's command: the gripper closed
+        node._publish_safe()
+        assert (len(sent[0]), len(sent[1])) == (2, 1)
+        assert sent[1][0].data == pytest.approx(0.9)
+    finally:
+        node.destroy_node()

@@ -9,6 +9,7 @@ mapping form (its fingerprint as before); several in the list form, the step par
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -24,6 +25,7 @@ from fdq_ros.convert.inspect.reading import (
 )
 from fdq_ros.convert.inspect.roles import PartGuess
 from fdq_ros.convert.inspect.statistics import TopicSummary
+from fdq_ros.spec.message_defs import VELOCITY_TYPES
 
 if TYPE_CHECKING:
     from fdq_ros.convert.inspect.summary import BagSummary
@@ -120,6 +122,18 @@ def bounds(lo: list[float] | None, hi: list[float] | None, n: int) -> tuple[Boun
                        "symmetric (from 0 where never negative): set the real limits")
 
 
+def moves_at_rest_zero(msgtype: str, topic: str, fields: Sequence[str], normalised: bool) -> bool:
+    """Whether a command's zero means "stand still": a twist, joint velocities, a topic named as a
+    velocity, delta or servo command, or a normalised command in [-1, 1] (an OSC controller's deltas)
+    that is no gripper's. Else it is a position target (a gripper's 0 is open or closed), whose zero is
+    a real pose."""
+    if msgtype in VELOCITY_TYPES or any(f.startswith("velocity") for f in fields):
+        return True
+    if re.search(r"vel|twist|delta|servo|speed", topic, re.IGNORECASE):
+        return True
+    return normalised and not re.search(r"grip|finger|hand|claw", topic, re.IGNORECASE)
+
+
 def _block(summary: BagSummary, p: PartGuess, legacy: bool) -> list[Node]:
     """One part's entries: name (list form), topic, type, fields, names / axes, bounds, safe command."""
     s = summary.totals[p.topic]
@@ -128,6 +142,7 @@ def _block(summary: BagSummary, p: PartGuess, legacy: bool) -> list[Node]:
     lows = low if isinstance(low, list) else [low] * len(f.fields)
     highs = high if isinstance(high, list) else [high] * len(f.fields)
     safe = [0.0 if a <= 0.0 <= b else round((a + b) / 2, 4) for a, b in zip(lows, highs, strict=True)]
+    moves = moves_at_rest_zero(p.type, p.topic, f.fields, normalised=min(lows) >= -1.0 and max(highs) <= 1.0)
     block: list[Node] = [] if legacy else [Entry("name", p.name, p.why)]
     block += [Entry("topic", p.topic), Entry("type", p.type), Entry("fields", f.fields)]
     if f.names:
@@ -137,8 +152,13 @@ def _block(summary: BagSummary, p: PartGuess, legacy: bool) -> list[Node]:
     block += frame_entries(s, command=True)
     if s.content.get("inconsistent"):
         why += f"; NOTE: {s.content['inconsistent']} messages differ from the first in names or length"
-    block += [Entry("low", low, why), Entry("high", high),
-              Entry("safe_command", safe, "GUESS: what the robot may always execute")]
+    block += [Entry("low", low, why), Entry("high", high)]
+    if moves:
+        block.append(Entry("safe_command", safe, "GUESS: a velocity / delta command's stop: what the robot may "
+                                                 "always execute"))
+    else:  # a position target: 0 is a pose to drive to, not a stop
+        block.append(Comment("NOTE: no safe_command: a position target, which the policy node holds (repeats its last "
+                             "command) when it cannot trust its input; give the robot's safe pose here if it has one"))
     g = summary.guess
     if g.aggregate and g.parts and p.topic == g.parts[0].topic:
         block.append(Entry("aggregate", g.aggregate, f"GUESS: the step's action is the {g.aggregate} of the commands "
