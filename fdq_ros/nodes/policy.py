@@ -79,6 +79,7 @@ MODES = ("lockstep", "timer")
 ON_STALE = ("stop", "safe_command")
 
 ANSWERED_KEPT = 64  # lockstep: how many recent stamps are remembered as answered
+FLOAT32_MAX = float(np.finfo(np.float32).max)  # an observation value beyond it is inf to the policy
 
 @dataclass
 class PolicyNodeConfig:
@@ -172,7 +173,8 @@ class PolicyNode(Node):
         self.low, self.high = spec.command.low, spec.command.high
         self._setup_topics(spec, c.qos_depth)
         self.counts = {"observations": 0, "skipped_observations": 0, "skipped_wrong_size": 0, "skipped_nonfinite": 0,
-                       "skipped_bad_stamp": 0, "skipped_stamp_skew": 0,
+                       "skipped_bad_stamp": 0, "skipped_stamp_skew": 0, "skipped_out_of_order": 0,
+                       "skipped_too_soon": 0,
                        "commands": 0, "safe_commands": 0, "clipped_actions": 0, "dropped_nonfinite_actions": 0,
                        "stale_periods": 0}
         self.last_action_finite = True  # the diagnostics level: the current state (the counts keep the history)
@@ -182,6 +184,7 @@ class PolicyNode(Node):
         self._diag_last_time = self._now()
         self._diag_last_commands = 0
         period = 1.0 / self.rate_hz
+        self._min_step_ns = round(0.9e9 * period)  # lockstep: a complete stamp sooner after the last one is not a step
         # One timer does the watchdog (and, in timer mode, the control step) and the diagnostics:
         # fewer entities in the wait set keep the executor's per-message cost down.
         self._tick_s = period if self.mode == "timer" else min(period, self.stale_timeout_s / 2)
@@ -287,6 +290,8 @@ class PolicyNode(Node):
         stamped = self.spec.timing(topic).stamp == "header"
         by_stamp, delay_s = self._by_stamp[topic], self._delay[topic]
         update = self._update
+        timer = self.mode == "timer"  # lockstep answers each stamp as it comes (a sim's are in order)
+        skew_ns = round(self.max_skew_s * 1e9)
 
         def on_message(msg: Any) -> None:
             self.counts["observations"] += 1
@@ -296,8 +301,8 @@ class PolicyNode(Node):
                 self._skip("skipped_wrong_size", str(exc))
                 return
             for v in values:
-                if not isfinite(v):
-                    self._skip("skipped_nonfinite", f"{topic}: NaN/inf in observation {list(values)}")
+                if not isfinite(v) or abs(v) > FLOAT32_MAX:  # beyond float32: inf in the policy's input
+                    self._skip("skipped_nonfinite", f"{topic}: NaN/inf (or beyond float32) in observation {list(values)}")
                     return
             if stamped:
                 st = msg.header.stamp
@@ -309,6 +314,13 @@ class PolicyNode(Node):
                     self._skip("skipped_stamp_skew", f"{topic}: header stamp {stamp * 1e-9:.3f} s (+ delay_s "
                                f"{delay_s:g}) is {stamp_skew_s(now, stamp, delay_s):.3f} s from the node's clock "
                                f"{now:.3f} s (> alignment.max_stamp_skew_s {self.max_skew_s:g})")
+                    return
+                held = self._stamp[topic]
+                # A late message (older, within the skew window): the newer one stays held. Further back is a
+                # clock that restarted (a sim reset), whose stamps the skew check above has judged.
+                if timer and held is not None and 0 < held - stamp <= skew_ns:
+                    self._skip("skipped_out_of_order", f"{topic}: header stamp {stamp * 1e-9:.3f} s is older than the "
+                               f"held message's {held * 1e-9:.3f} s (arrived out of order)")
                     return
             else:  # an unstamped type: its receive time on the node's clock
                 stamp = self.get_clock().now().nanoseconds
@@ -367,6 +379,14 @@ class PolicyNode(Node):
         for s in stamps.values():
             if s != stamp:
                 return
+        last = next(reversed(self._answered), None)
+        if last is not None and 0 < stamp - last < self._min_step_ns:  # not a lock-step sim: a live driver
+            self.counts["skipped_too_soon"] += 1
+            self.get_logger().warning(
+                f"lockstep: complete stamps {(stamp - last) * 1e-6:.1f} ms apart, faster than the policy's control "
+                f"period ({1e3 / self.rate_hz:.0f} ms): not answered (it would command faster than the "
+                "policy was trained for); a live robot's topics need mode:=timer", throttle_duration_sec=self.log_throttle_s)
+            return
         self._answered[stamp] = None
         if len(self._answered) > ANSWERED_KEPT:
             del self._answered[next(iter(self._answered))]

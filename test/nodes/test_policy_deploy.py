@@ -204,3 +204,52 @@ def test_a_holding_part_sends_nothing_before_its_first_command(ros_context, monk
         assert sent[1][0].data == pytest.approx(0.9)
     finally:
         node.destroy_node()
+
+
+def test_timer_keeps_the_newer_of_two_messages_that_arrive_out_of_order(ros_context, spec, policy_path):
+    """Before: a message stamped 40 ms before the held one, arriving after it, replaced it (and aged the
+    topic from its older stamp); the converter holds the newest stamp at or before each step."""
+    node, peer, ex = _setup(ros_context, spec, policy_path, mode="timer", stale_timeout_s=5.0)
+    try:
+        now = _now(node)
+        newer, older = _obs(spec, 1), _obs(spec, 2)
+        peer.publish(newer, now)
+        n = len(spec.observation_topics)
+        assert spin_until(ex, lambda: node.counts["observations"] >= n)
+        peer.publish(older, now - 40_000_000)
+        assert spin_until(ex, lambda: node.counts["skipped_out_of_order"] == n), node.counts
+        np.testing.assert_allclose(node.observation(), newer, rtol=1e-6)
+    finally:
+        _teardown(node, peer, ex)
+
+
+def test_a_value_beyond_float32_is_skipped_as_non_finite(ros_context, spec, policy_path):
+    """Before: 1e39 passed the check, became inf in the float32 input and was blamed on the policy."""
+    node, peer, ex = _setup(ros_context, spec, policy_path, mode="timer", stale_timeout_s=5.0)
+    try:
+        obs = _obs(spec)
+        obs[0] = 1e39
+        peer.publish(obs, _now(node))
+        assert spin_until(ex, lambda: node.counts["skipped_nonfinite"] >= 1), node.counts
+        assert node.counts["dropped_nonfinite_actions"] == 0 and peer.commands == []
+    finally:
+        _teardown(node, peer, ex)
+
+
+def test_lockstep_on_a_driver_faster_than_the_control_rate_commands_at_the_control_rate(ros_context, spec,
+                                                                                        policy_path):
+    """Before: every complete stamp of a 100 Hz driver was answered, 100 commands a second for a 20 Hz
+    policy; stamps sooner than 0.9 of a period after the last answered one are now skipped and counted."""
+    node, peer, ex = _setup(ros_context, spec, policy_path, mode="lockstep")
+    try:
+        period_ns = round(1e9 / spec.control_rate_hz)
+        t0 = _now(node)
+        ticks = 5 * 10  # 5 control periods at 10 stamps each
+        for i in range(ticks):
+            peer.publish(_obs(spec, i), t0 + i * period_ns // 10)
+            spin_until(ex, lambda: False, 0.01)
+        assert spin_until(ex, lambda: node.counts["commands"] + node.counts["skipped_too_soon"] >= ticks, 5.0), node.counts
+        answered = len(range(0, ticks, 9))  # every 9th stamp: 0.9 of a period after the last answered one
+        assert node.counts["commands"] == answered and node.counts["skipped_too_soon"] == ticks - answered
+    finally:
+        _teardown(node, peer, ex)
