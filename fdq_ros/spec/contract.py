@@ -53,11 +53,28 @@ def check_policy_matches_spec(meta: dict[str, Any], spec: TaskSpec, policy_path:
             problems.append(f"task spec fingerprint differs (policy {fp[:12]}, spec {spec.fingerprint()[:12]}): "
                             + ("; ".join(changed) if changed else
                                "topics, types, fields, bounds or control rate changed"))
+    if trained is not None and not problems:
+        problems += names_differences(trained, spec)
     if problems:
         raise PolicyMismatchError(f"{where} do not match: " + "; ".join(problems)
                                   + " -> use the task spec the policy was trained with (leave `task` empty to "
                                     "use the one embedded in the policy) or retrain")
 
+
+
+def names_differences(trained: TaskSpec, spec: TaskSpec) -> list[str]:
+    """The joint names (a feature's or command part's `names`, read by name) that differ from the
+    trained spec's: the fingerprint leaves them out (older policies keep theirs), yet a renamed or
+    swapped joint feeds the policy another joint's value, or sends its command to another joint."""
+    out = []
+    pairs = [(f"observation {a.name}", a.names, b.names) for a, b in zip(trained.observation, spec.observation,
+                                                                          strict=False)]
+    pairs += [(f"command part {a.name or a.topic}", a.names, b.names)
+              for a, b in zip(trained.command.parts, spec.command.parts, strict=False)]
+    for what, ours, theirs in pairs:
+        if ours is not None and theirs is not None and tuple(ours) != tuple(theirs):
+            out.append(f"{what}: joint names {list(theirs)} in the spec, {list(ours)} in the policy")
+    return out
 
 
 def _embedded_spec(meta: dict[str, Any], source: str) -> TaskSpec | None:

@@ -252,3 +252,21 @@ def test_command_group_reads_a_command_topic_by_name_like_the_command_reader() -
     # an observation feature is not bare-ok: a JointState without names is unusable
     with pytest.raises(cv.MessageFieldError):
         topic_reader(spec, JS, what=JS)(cv.make_joint_state(1, [], [0.0] * 9))
+
+
+def test_a_spec_with_other_joint_names_does_not_match_the_policy() -> None:
+    """The fingerprint leaves names out (older policies keep theirs); a swapped pair of joints was
+    accepted and fed the policy each other's values (a probe: 0.63 rad off on a 6-joint arm)."""
+    from fdq_ros.spec.contract import PolicyMismatchError, check_policy_matches_spec
+
+    trained = load_task_spec("lift")
+    meta = {"obs_dim": trained.obs_dim, "act_dim": trained.act_dim, "feature_names": trained.feature_names,
+            "task_spec": trained.to_yaml(), "task_spec_fingerprint": trained.fingerprint()}
+    check_policy_matches_spec(meta, trained, "policy.pt2")
+    raw = _raw()
+    feature = next(f for f in raw["observation"] if f.get("names"))
+    feature["names"][0], feature["names"][1] = feature["names"][1], feature["names"][0]
+    swapped = parse_task_spec(raw, "swapped")
+    assert swapped.fingerprint() == trained.fingerprint()  # what let it through
+    with pytest.raises(PolicyMismatchError, match=rf"observation {feature['name']}: joint names .* in the spec"):
+        check_policy_matches_spec(meta, swapped, "policy.pt2")
