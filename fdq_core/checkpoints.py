@@ -48,7 +48,8 @@ def write_checkpoint(state: dict[str, Any], path: str | os.PathLike) -> Path:
 
 
 _UNREADABLE = (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, zipfile.BadZipFile, KeyError,
-               AttributeError, TypeError, IndexError, OverflowError, UnicodeDecodeError)
+               AttributeError, TypeError, IndexError, OverflowError, UnicodeDecodeError,
+               OSError)  # a file cut short: torch's reader raises "[Errno 22] Invalid argument"
 
 
 def read_checkpoint(path: str | os.PathLike, device: str = "cpu") -> dict[str, Any]:

@@ -70,6 +70,11 @@ class AlgoConfig:
     def __post_init__(self) -> None:
         check_finite(self)  # a NaN or infinite learning rate or weight trains a NaN policy
         self.hidden_sizes = tuple(int(h) for h in self.hidden_sizes)
+        if self.n_critics < 1 or any(h < 1 for h in self.hidden_sizes):
+            raise ValueError(f"n_critics must be >= 1 and every hidden size >= 1, got n_critics {self.n_critics}, "
+                             f"hidden_sizes {list(self.hidden_sizes)}")
+        if not (0.0 < self.gamma <= 1.0 and 0.0 < self.tau <= 1.0):
+            raise ValueError(f"gamma and tau must be in (0, 1], got gamma {self.gamma:g}, tau {self.tau:g}")
         if self.dynamics_target not in DYNAMICS_TARGETS:
             raise ValueError(f"dynamics_target must be one of {DYNAMICS_TARGETS}, got {self.dynamics_target!r}")
 

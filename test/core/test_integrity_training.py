@@ -85,6 +85,15 @@ def test_a_foreign_or_truncated_checkpoint_is_one_line_for_train_and_rank(tmp_pa
         assert "not a readable training checkpoint" in one_line(capsys)
         assert rank_main(["--dataset", str(data), "--run", str(run)]) == 2
         assert "not a readable training checkpoint" in one_line(capsys)
+    # A real checkpoint cut short (torch's reader raised a bare "[Errno 22] Invalid argument"): named.
+    argv = ["--dataset", str(data), "--out", str(tmp_path / "real"), "--steps", "10", "--batch-size", "32",
+            "--no-progress", "--no-monitor", "--set", "hidden_sizes=[16, 16]"]
+    assert train_main(argv) == 0
+    real = (tmp_path / "real" / "checkpoint.pt").read_bytes()
+    (run / "checkpoint.pt").write_bytes(real[: len(real) // 2])
+    assert train_main(["--dataset", str(data), "--out", str(run), "--steps", "10", "--no-progress"]) == 2
+    err = one_line(capsys)
+    assert "not a readable training checkpoint" in err and str(run / "checkpoint.pt") in err, err
     torch.save({"weights": torch.zeros(3)}, run / "checkpoint.pt")  # some other program's checkpoint
     assert train_main(["--dataset", str(data), "--out", str(run), "--steps", "10", "--no-progress"]) == 2
     assert "not an offline training run's checkpoint" in one_line(capsys)
@@ -162,3 +171,18 @@ def test_a_full_disk_during_a_checkpoint_is_one_line_and_keeps_the_last_one(tmp_
     assert (out / "checkpoint.pt").read_bytes() == before
     assert not [p for p in out.iterdir() if p.name.startswith(".checkpoint")], "a temp file was left"
     assert subprocess.run(argv, env=child_env(), capture_output=True, text=True, timeout=300).returncode == 0
+
+
+@pytest.mark.parametrize("setting, says", [("n_critics=0", "n_critics must be >= 1"),
+                                           ("hidden_sizes=[0]", "every hidden size >= 1"),
+                                           ("gamma=2", "gamma and tau must be in (0, 1]"),
+                                           ("tau=-1", "gamma and tau must be in (0, 1]")])
+def test_an_impossible_algorithm_setting_is_one_line_and_writes_nothing(tmp_path, capsys, setting, says):
+    """Before: n_critics=0 ended in a ZeroDivisionError traceback with config.yaml and metrics.csv written."""
+    data = tmp_path / "d.hdf5"
+    write_hdf5(data, linear_system_dataset(300))
+    out = tmp_path / "run"
+    assert train_main(["--dataset", str(data), "--out", str(out), "--steps", "10", "--no-progress",
+                       "--set", setting]) == 2
+    assert says in one_line(capsys)
+    assert not out.exists() or not any(out.iterdir())
