@@ -130,6 +130,15 @@ def test_a_policy_file_is_not_taken_for_a_monitor(run):
         LoadedMonitor(run.out_dir / "policy.pt2")
 
 
+def test_a_monitor_file_is_not_taken_for_a_policy(run):
+    """Before: served as the policy, a torch pytree dump of 8 lines (a deployment probe)."""
+    from fdq_core.inference import LoadedPolicy
+
+    with pytest.raises(PolicyFileError, match=r"is an fdq dynamics monitor .* serve the run's policy.pt2") as err:
+        LoadedPolicy(run.out_dir / "monitor.pt2")
+    assert "\n" not in str(err.value)
+
+
 def test_a_finished_run_without_a_monitor_gets_the_same_one_afterwards(run, dataset, tmp_path):
     trainer = Trainer(config(monitor=False), dataset, tmp_path)
     trainer.run()
