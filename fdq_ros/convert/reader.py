@@ -162,6 +162,8 @@ def mcap_magic_problem(bag: BagInput) -> str | None:
     if bag.storage != "mcap":
         return None
     for file in bag.files:
+        if file.suffix != ".mcap":  # a file-compressed split (.mcap.zstd): its first bytes are zstd's
+            continue
         try:
             with open(file, "rb") as f:
                 head = f.read(len(MCAP_MAGIC))

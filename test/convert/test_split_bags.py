@@ -77,3 +77,27 @@ def test_a_split_whose_last_file_is_truncated_salvages_every_file(tmp_path):
         np.testing.assert_array_equal(got[k][:n], expected[k][:n], err_msg=k)
     (bag,) = report.bags
     assert bag.salvage["bytes_read"] < bag.salvage["bytes_total"]
+
+
+def test_a_file_compressed_mcap_bag_is_inspected_as_it_converts(tmp_path):
+    """`ros2 bag record --compression-mode file --compression-format zstd` writes x.mcap.zstd: fdq-inspect
+    refused it as "not an MCAP file" (zstd's first bytes), while fdq-convert read it."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
+
+    spec = bb.write_spec(tmp_path)
+    bag = tmp_path / "zstd"
+    writer = Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP)
+    writer.set_compression(CompressionMode.FILE, CompressionFormat.ZSTD)
+    with writer:
+        conns = {t: writer.add_connection(t, m, typestore=bb.TS) for t, m in bb.TYPES.items()}
+        for rec in _records():
+            writer.write(conns[rec.topic], rec.log, bb.TS.serialize_cdr(rec.msg, bb.TYPES[rec.topic]))
+    assert [p.name for p in bag.glob("*.zstd")]
+    summary = inspect_bags([bag])
+    assert summary.bags[0].messages == len(_records())
+    whole = bb.write_rosbags(tmp_path / "whole", _records())
+    convert_bags([whole], spec, tmp_path / "whole.hdf5")
+    convert_bags([bag], spec, tmp_path / "zstd.hdf5")
+    for k, v in _read(tmp_path / "whole.hdf5").items():
+        np.testing.assert_array_equal(_read(tmp_path / "zstd.hdf5")[k], v, err_msg=k)
