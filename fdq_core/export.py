@@ -104,6 +104,10 @@ class DeployablePolicy(nn.Module):
 
     mean: torch.Tensor  # buffers, registered in __init__
     std: torch.Tensor
+    action_mid: torch.Tensor  # (scaled bounds only)
+    action_half: torch.Tensor
+    action_lo: torch.Tensor
+    action_hi: torch.Tensor
 
     def __init__(self, actor: nn.Module, normalizer: Normalizer, low: float, high: float,
                  bounds: ActionBounds | None = None) -> None:
