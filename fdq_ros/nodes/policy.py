@@ -131,9 +131,10 @@ class PolicyNodeConfig:
 
     def __post_init__(self) -> None:
         check_finite(self)
-        if self.control_rate_hz < 0 or self.stale_timeout_s <= 0 or self.diagnostics_period_s < 0 or self.qos_depth < 1:
+        if self.control_rate_hz < 0 or self.stale_timeout_s <= 0 or self.diagnostics_period_s < 0 or self.qos_depth < 1 \
+                or self.num_threads < 1 or self.log_throttle_s < 0:
             raise ValueError("policy: control_rate_hz must be >= 0, stale_timeout_s > 0, diagnostics_period_s >= 0, "
-                             "qos_depth >= 1")
+                             "qos_depth >= 1, num_threads >= 1, log_throttle_s >= 0")
 
 
 class PolicyNode(Node):

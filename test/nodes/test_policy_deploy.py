@@ -159,7 +159,8 @@ def _run_policy(*args: str, cwd) -> subprocess.CompletedProcess:
                           cwd=cwd, capture_output=True, text=True, timeout=120)
 
 
-@pytest.mark.parametrize("case", ["float_for_int", "params_file_float_for_int", "missing_params_file", "rate"])
+@pytest.mark.parametrize("case", ["float_for_int", "params_file_float_for_int", "missing_params_file", "rate",
+                                  "negative_threads"])
 def test_bad_parameters_are_one_line_and_exit_2(policy_path, tmp_path, case):
     """Before: rclpy's InvalidParameterTypeException / RCLError tracebacks, exit 1; the rate accepted."""
     params = tmp_path / "p.yaml"
@@ -167,7 +168,8 @@ def test_bad_parameters_are_one_line_and_exit_2(policy_path, tmp_path, case):
     args = {"float_for_int": ["-p", f"policy:={policy_path}", "-p", "qos_depth:=2.5"],
             "params_file_float_for_int": ["--params-file", str(params)],
             "missing_params_file": ["--params-file", str(tmp_path / "nope.yaml")],
-            "rate": ["-p", f"policy:={policy_path}", "-p", "control_rate_hz:=50"]}[case]
+            "rate": ["-p", f"policy:={policy_path}", "-p", "control_rate_hz:=50"],
+            "negative_threads": ["-p", f"policy:={policy_path}", "-p", "num_threads:=-3"]}[case]
     proc = _run_policy(*args, cwd=tmp_path)
     out = (proc.stdout + proc.stderr).strip()
     assert proc.returncode == 2, out
