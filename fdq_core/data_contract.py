@@ -20,15 +20,27 @@ def dataset_contract(attrs: dict[str, Any]) -> dict[str, Any]:
     and rate its data came from, and the policy node refuses any other spec by this fingerprint.
     Plain data here (fdq_core knows no ROS); fdq_ros.spec.contract parses and checks it. Empty for a
     dataset without a spec (D4RL or robomimic files)."""
+    units = _action_units(attrs)
     spec = _attrs_spec(attrs)
     if not isinstance(spec, dict):
-        return {}
-    out: dict[str, Any] = {"task_spec": yaml.safe_dump(spec, sort_keys=False)}
+        return units
+    out: dict[str, Any] = {**units, "task_spec": yaml.safe_dump(spec, sort_keys=False)}
     if spec.get("name"):
         out["task"] = str(spec["name"])
     if attrs.get("task_fingerprint"):
         out["task_spec_fingerprint"] = str(attrs["task_fingerprint"])
     return out
+
+
+def _action_units(attrs: dict[str, Any]) -> dict[str, Any]:
+    """A dataset whose reader rescaled its actions into [-1, 1] (Minari, LeRobot: attrs action_low /
+    action_high): the policy acts in [-1, 1] as the gym evaluators step it, and its file says how to
+    map that back to the dataset's units for a deployment without fdq."""
+    if "action_low" not in attrs or "action_high" not in attrs:
+        return {}
+    low, high = (np.asarray(attrs[k], float).reshape(-1).tolist() for k in ("action_low", "action_high"))
+    return {"action_units": {"low": low, "high": high,
+                             "map": "command = low + (policy output + 1) / 2 * (high - low), per axis"}}
 
 
 def _attrs_spec(attrs: dict[str, Any]) -> Any:

@@ -75,3 +75,20 @@ def test_a_run_resumed_across_the_map_is_refused(tmp_path):
     Trainer(config, _dataset(), tmp_path / "run", action_bounds=ActionBounds.of((LOW, HIGH), 3, scaled=False)).run()
     with pytest.raises(CheckpointError, match="start a new run"):
         Trainer(config, _dataset(), tmp_path / "again").load_checkpoint(tmp_path / "run" / "checkpoint.pt")
+
+
+def test_a_policy_from_rescaled_dataset_actions_says_how_to_map_them_back(tmp_path):
+    """A Minari or LeRobot reader rescales actions into [-1, 1] (attrs action_low / action_high); the
+    policy acts in [-1, 1] as fdq's gym evaluators step it, and its file said nothing of the units
+    (a training probe: a LeRobot policy's outputs read as 0.1 where the data held 500)."""
+    rng = np.random.default_rng(0)
+    n = 64
+    ds = TransitionDataset(rng.normal(size=(n, 2)), rng.uniform(-1, 1, (n, 2)), np.zeros(n), rng.normal(size=(n, 2)),
+                           np.zeros(n, bool), np.zeros(n, bool), attrs={"action_low": [3.0, 0.0],
+                                                                      "action_high": [8.6, 510.0]})
+    config = TrainConfig(algo="bc", pretrain_rate=0.0, total_steps=5, batch_size=16, log_interval=5,
+                         checkpoint_interval=5, progress=False, monitor=False, algo_params={"hidden_sizes": [8]})
+    result = Trainer(config, ds, tmp_path / "run").run()
+    _program, meta = load_policy(result.policy_path)
+    assert meta["action_units"]["low"] == [3.0, 0.0] and meta["action_units"]["high"] == [8.6, 510.0]
+    assert meta["action_low"] == -1.0 and meta["action_high"] == 1.0  # what the policy itself outputs
