@@ -423,6 +423,7 @@ def _read_robomimic(f: h5py.File, path: Path, obs_keys: Sequence[str] | None = N
             f"(has {sorted(first['obs'].keys())})"
         )
     parts: dict[str, list[np.ndarray]] = {k: [] for k in ARRAY_KEYS}
+    failed = _failed_demos(f, demos)
     for name in demos:
         demo = f["data"][name]
         steps = _check_demo(demo, f"{path}: data/{name}", keys)
@@ -430,6 +431,9 @@ def _read_robomimic(f: h5py.File, path: Path, obs_keys: Sequence[str] | None = N
         nxt = np.concatenate([demo["next_obs"][k][()].reshape(steps, -1) for k in keys], 1)
         dones = demo["dones"][()].astype(bool)
         timeouts = np.zeros_like(dones)
+        if name in failed and dones[-1]:  # done_mode 2's done at every demo's end: a failed one was cut short
+            dones = dones.copy()
+            dones[-1] = False
         if not dones[-1]:
             timeouts[-1] = True  # demo cut at its end without a task end: truncation
         parts["observations"].append(obs)
@@ -443,11 +447,33 @@ def _read_robomimic(f: h5py.File, path: Path, obs_keys: Sequence[str] | None = N
         width = int(np.prod(first["obs"][k].shape[1:]))
         feature_names += [f"{k}[{i}]" for i in range(width)]
     arrays = {k: np.concatenate(v) for k, v in parts.items()}
-    attrs = {"source": str(path), "source_format": "robomimic", "robomimic_obs_keys": keys}
+    attrs = {"source": str(path), "source_format": "robomimic", "robomimic_obs_keys": keys,
+             "robomimic_failed_demos": len(failed)}
     try:
         return TransitionDataset(**arrays, feature_names=feature_names, attrs=attrs)
     except DatasetError as e:
         raise DatasetError(f"{path}: {e}") from None
+
+
+def _failed_demos(f: h5py.File, demos: Sequence[str]) -> set[str]:
+    """The demos known to fail: those outside `mask/successful` (robomimic's filter key), or in
+    `mask/failed`; without either, in a sparse-reward file (rewards 0 / 1, some demo rewarded), those
+    never rewarded. Why: robomimic's done_mode 2 (its default) sets done at the end of every demo, so a
+    failed demo's end would read as a task end (the success filter kept every demo)."""
+    def names(key: str) -> set[str]:
+        return {n.decode() if isinstance(n, bytes) else str(n) for n in f["mask"][key][()]}
+
+    if "mask" in f and "successful" in f["mask"]:
+        return set(demos) - names("successful")
+    if "mask" in f and "failed" in f["mask"]:
+        return names("failed") & set(demos)
+    rewards = {name: f["data"][name]["rewards"][()] for name in demos if "rewards" in f["data"][name]}
+    if len(rewards) != len(demos):
+        return set()
+    values = np.unique(np.concatenate([np.asarray(r, float).reshape(-1) for r in rewards.values()]))
+    if not set(values.tolist()) <= {0.0, 1.0} or 1.0 not in values:
+        return set()  # dense rewards, or none: success cannot be told from them
+    return {name for name, r in rewards.items() if not np.any(np.asarray(r) == 1.0)}
 
 
 ROBOMIMIC_NO_NEXT_OBS = (

@@ -219,3 +219,23 @@ def test_a_key_short_in_one_demo_is_named(tmp_path, capsys):
     assert train_main(["--dataset", str(path), "--out", str(tmp_path / "run"), *TOY]) == 2
     err = capsys.readouterr().err.strip()
     assert f"{path}: data/demo_1: 'actions' has 3 rows but 'obs/robot0_eef_pos' has 5" in err and "\n" not in err
+
+
+@pytest.mark.parametrize("masks", [True, False], ids=["mask/successful", "sparse-rewards"])
+def test_done_mode_2_failed_demos_end_in_a_timeout_so_the_success_filter_drops_them(tmp_path, masks):
+    """robomimic's default done_mode 2 sets done at the end of every demo; a failed demo's end was read
+    as a task end, so filtered BC (--filter success) kept all 12 of 12 demos (a training probe)."""
+    from fdq_core.data.formats import read_dataset
+
+    path = tmp_path / "mg.hdf5"
+    write_robomimic(path, lengths=(6, 5, 7, 4))
+    with h5py.File(path, "a") as f:
+        for name in ("demo_1", "demo_3"):  # failed: never rewarded, done at their end all the same
+            del f[f"data/{name}/rewards"]
+            f[f"data/{name}/rewards"] = np.zeros(len(f[f"data/{name}/dones"]))
+        if masks:
+            f["mask/successful"] = np.array([b"demo_0", b"demo_2"])
+    data, _line = read_dataset(path, spec="lift")
+    assert data.terminals.sum() == 2 and data.timeouts.sum() == 2
+    kept = data.successful_episodes()
+    assert len(kept) == 6 + 7
