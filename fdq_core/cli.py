@@ -439,6 +439,8 @@ def rank_main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--json", help="also write the table as JSON here")
     p.epilog = RANK_LEGEND.format(samples="--samples")
     args = p.parse_args(argv)
+    if args.samples < 2:  # a rank over fewer than two feature rows says nothing (0 was a torch traceback)
+        p.error(f"--samples must be at least 2, got {args.samples}")
 
     def body() -> int:
         with interrupt_on_signals():  # the shutdown rule (fdq_core.shutdown); --json is written atomically

@@ -94,6 +94,9 @@ def test_a_foreign_or_truncated_checkpoint_is_one_line_for_train_and_rank(tmp_pa
     assert train_main(["--dataset", str(data), "--out", str(run), "--steps", "10", "--no-progress"]) == 2
     err = one_line(capsys)
     assert "not a readable training checkpoint" in err and str(run / "checkpoint.pt") in err, err
+    with pytest.raises(SystemExit) as exit_:  # (a torch traceback before)
+        rank_main(["--dataset", str(data), "--run", str(tmp_path / "real"), "--samples", "0"])
+    assert exit_.value.code == 2 and "--samples must be at least 2" in capsys.readouterr().err
     torch.save({"weights": torch.zeros(3)}, run / "checkpoint.pt")  # some other program's checkpoint
     assert train_main(["--dataset", str(data), "--out", str(run), "--steps", "10", "--no-progress"]) == 2
     assert "not an offline training run's checkpoint" in one_line(capsys)
