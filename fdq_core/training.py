@@ -322,14 +322,11 @@ class Trainer(RunLoop):
         return ["dataset"] if saved_data != current_data else []
 
     def _restore(self, state: dict[str, Any]) -> None:
-        export = state.get("export", {})
-        if bool(export.get("action_scaled", False)) != self.action_bounds.scaled:
-            raise CheckpointError("the checkpoint's run learnt its actions "
-                                  + ("in [-1, 1] mapped to the command bounds" if export.get("action_scaled")
-                                     else "as the dataset holds them")
-                                  + ", this version " + ("maps them to [-1, 1] from the command bounds"
-                                                         if self.action_bounds.scaled else "does not")
-                                  + ": start a new run (another --out)")
+        saved = bool(state.get("export", {}).get("action_scaled", False))
+        if saved != self.action_bounds.scaled:
+            how = {True: "in [-1, 1], mapped from the command bounds", False: "as the dataset holds them"}
+            raise CheckpointError(f"the checkpoint's run learnt its actions {how[saved]}, this run would learn them "
+                                  f"{how[self.action_bounds.scaled]}: start a new run (another --out)")
         self.sampler.load_state_dict(state["sampler"])
         self.normalizer = Normalizer.from_state_dict(state["normalizer"])
 
