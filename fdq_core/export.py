@@ -278,16 +278,15 @@ def verify_policy_file(path: str | os.PathLike, kind: str = "policy") -> dict[st
 def load_policy(path: str | os.PathLike) -> tuple[nn.Module, dict[str, Any]]:
     """(callable module, metadata) of a verified policy file (see the module docstring); the load
     itself is exactly what a deployment without fdq would do."""
-    meta = verify_policy_file(path)
-    if str(meta.get("format", "")).startswith("fdq-monitor"):  # the file beside policy.pt2 in a run
-        raise PolicyFileError(f"policy file {path} is an fdq dynamics monitor (format {meta['format']!r}), not a "
-                              "policy: serve the run's policy.pt2 (a monitor goes to the node's `monitor` parameter)")
     return load_program(path)
 
 
 def load_program(path: str | os.PathLike, kind: str = "policy") -> tuple[nn.Module, dict[str, Any]]:
     """(callable module, metadata) of a verified fdq .pt2 file (a policy, or a monitor: `kind`)."""
     meta = verify_policy_file(path, kind)
+    if kind == "policy" and str(meta.get("format", "")).startswith("fdq-monitor"):  # the file beside policy.pt2
+        raise PolicyFileError(f"policy file {path} is an fdq dynamics monitor (format {meta['format']!r}), not a "
+                              "policy: serve the run's policy.pt2 (a monitor goes to the node's `monitor` parameter)")
     extra = {METADATA_FILE: ""}
     try:
         program = torch.export.load(str(path), extra_files=extra)
